@@ -1,0 +1,1 @@
+//! Closed-loop vision simulation (not built yet).
