@@ -1,10 +1,13 @@
-//! The `tagloop` command line: a thin shell over the library (see `tagloop::cli`).
+//! The `tagloop` command line: a thin shell over the library. Each subcommand lives in
+//! `src/cli/<name>.rs`, parses its arguments, calls the library and prints.
 
 use clap::Parser;
 
+mod cli;
+
 fn main() -> std::process::ExitCode {
-    let cli = tagloop_cli::Cli::parse();
-    match tagloop_cli::run(cli) {
+    let args = cli::Cli::parse();
+    match cli::run(args) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -12,6 +15,3 @@ fn main() -> std::process::ExitCode {
         }
     }
 }
-
-#[path = "cli/mod.rs"]
-mod tagloop_cli;

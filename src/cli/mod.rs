@@ -4,8 +4,20 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod bench;
+mod detect;
+mod eval;
+mod latency;
+mod record;
+mod render;
+mod sim;
+
 #[derive(Parser, Debug)]
-#[command(name = "tagloop", version, about = "Vision-in-the-loop quadrotor perception pipeline (Beard 2008)")]
+#[command(
+    name = "tagloop",
+    version,
+    about = "Vision-in-the-loop quadrotor perception pipeline (Beard 2008)"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -14,17 +26,30 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Closed-loop vision simulation (default scenario: circle).
-    Sim(NotYet),
+    Sim(sim::SimArgs),
     /// Render one camera frame from a pose.
-    Render(NotYet),
+    Render(render::RenderArgs),
     /// Detect tags in image files.
-    Detect(NotYet),
+    Detect(detect::DetectArgs),
     /// Record an image sequence (EuRoC layout).
-    Record(NotYet),
+    Record(record::RecordArgs),
     /// Evaluate estimation on a recorded sequence.
-    Eval(NotYet),
+    Eval(eval::EvalArgs),
     /// Benchmarks: dynamics, render, detect, latency.
-    Bench(NotYet),
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// RK4 steps of the 12-state truth model with mixer.
+    Dynamics(bench::DynamicsBenchArgs),
+    /// Rendering throughput.
+    Render(render::RenderBenchArgs),
+    /// Detector throughput.
+    Detect(detect::DetectBenchArgs),
+    /// Detector-to-controller latency through the threaded pipeline.
+    Latency(latency::LatencyArgs),
 }
 
 /// Placeholder arguments for a subcommand that a later issue fills in.
@@ -32,19 +57,25 @@ pub enum Command {
 pub struct NotYet {
     #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
     pub rest: Vec<String>,
-    #[arg(long)]
-    pub json: bool,
+}
+
+impl NotYet {
+    pub fn run(&self, name: &str) -> anyhow::Result<ExitCode> {
+        eprintln!("tagloop {name}: not built yet");
+        Ok(ExitCode::from(2))
+    }
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
-    let name = match cli.command {
-        Command::Sim(_) => "sim",
-        Command::Render(_) => "render",
-        Command::Detect(_) => "detect",
-        Command::Record(_) => "record",
-        Command::Eval(_) => "eval",
-        Command::Bench(_) => "bench",
-    };
-    eprintln!("tagloop {name}: not built yet");
-    Ok(ExitCode::from(2))
+    match cli.command {
+        Command::Sim(a) => sim::run(a),
+        Command::Render(a) => render::run(a),
+        Command::Detect(a) => detect::run(a),
+        Command::Record(a) => record::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Bench(BenchCommand::Dynamics(a)) => bench::run_dynamics(a),
+        Command::Bench(BenchCommand::Render(a)) => render::run_bench(a),
+        Command::Bench(BenchCommand::Detect(a)) => detect::run_bench(a),
+        Command::Bench(BenchCommand::Latency(a)) => latency::run(a),
+    }
 }

@@ -1,0 +1,6 @@
+//! `tagloop latency`.
+pub type LatencyArgs = super::NotYet;
+
+pub fn run(a: LatencyArgs) -> anyhow::Result<std::process::ExitCode> {
+    a.run("bench latency")
+}
