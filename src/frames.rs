@@ -78,17 +78,7 @@ pub fn euler_rates_from_body_rates(phi: f64, theta: f64) -> Matrix3<f64> {
     let (sp, cp) = phi.sin_cos();
     let (st, ct) = theta.sin_cos();
     let tt = st / ct;
-    Matrix3::new(
-        1.0,
-        sp * tt,
-        cp * tt,
-        0.0,
-        cp,
-        -sp,
-        0.0,
-        sp / ct,
-        cp / ct,
-    )
+    Matrix3::new(1.0, sp * tt, cp * tt, 0.0, cp, -sp, 0.0, sp / ct, cp / ct)
 }
 
 /// Wraps an angle to (-pi, pi].

@@ -94,7 +94,11 @@ pub fn embedded(name: &str) -> Result<&'static str, ParamError> {
         .ok_or_else(|| {
             ParamError::UnknownEmbedded(
                 name.to_string(),
-                EMBEDDED.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
+                EMBEDDED
+                    .iter()
+                    .map(|(n, _)| *n)
+                    .collect::<Vec<_>>()
+                    .join(", "),
             )
         })
 }
@@ -112,7 +116,10 @@ pub fn finite(field: &str, value: f64) -> Result<(), FieldError> {
     if value.is_finite() {
         Ok(())
     } else {
-        Err(FieldError::new(field, format!("must be finite, got {value}")))
+        Err(FieldError::new(
+            field,
+            format!("must be finite, got {value}"),
+        ))
     }
 }
 

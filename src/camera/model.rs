@@ -49,7 +49,10 @@ impl IntrinsicsSpec {
         if self.width < 8 || self.height < 8 || self.width > 16384 || self.height > 16384 {
             return Err(FieldError::new(
                 "width",
-                format!("image size {}x{} out of [8, 16384]", self.width, self.height),
+                format!(
+                    "image size {}x{} out of [8, 16384]",
+                    self.width, self.height
+                ),
             ));
         }
         let (w, h) = (self.width as f64, self.height as f64);

@@ -1,6 +1,58 @@
-//! `tagloop bench`.
-pub type DynamicsBenchArgs = super::NotYet;
+//! `tagloop bench dynamics`: RK4 steps per second of the truth model with mixer.
 
-pub fn run_dynamics(a: DynamicsBenchArgs) -> anyhow::Result<std::process::ExitCode> {
-    a.run("bench dynamics")
+use clap::Args;
+use nalgebra::{Vector3, Vector4};
+use std::process::ExitCode;
+use std::time::Instant;
+use tagloop::dynamics::{Airframe, QuadModel, QuadState};
+
+#[derive(Args, Debug)]
+pub struct DynamicsBenchArgs {
+    /// RK4 steps per repetition.
+    #[arg(long, default_value_t = 2_000_000)]
+    pub steps: usize,
+    /// Repetitions; the median is reported.
+    #[arg(long, default_value_t = 5)]
+    pub repeats: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run_dynamics(a: DynamicsBenchArgs) -> anyhow::Result<ExitCode> {
+    let af = Airframe::default_model()?;
+    let m = QuadModel::new(&af);
+    let wrench = Vector4::new(af.mass_kg * af.gravity_mps2, 0.001, -0.001, 0.0001);
+    let mut rates = Vec::with_capacity(a.repeats.max(1));
+    let mut checksum = 0.0;
+    for _ in 0..a.repeats.max(1) {
+        let mut s = QuadState::at_rest(Vector3::new(0.0, 0.0, -3.0), 0.0, af.hover_pwm());
+        let t0 = Instant::now();
+        for _ in 0..a.steps {
+            s = m.step_wrench(&s, &wrench, Vector3::zeros(), 1e-4).0;
+        }
+        let dt = t0.elapsed().as_secs_f64();
+        checksum += s.x.sum();
+        rates.push(a.steps as f64 / dt);
+    }
+    rates.sort_by(f64::total_cmp);
+    let median = rates[rates.len() / 2];
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "steps": a.steps, "repeats": rates.len(), "steps_per_s_median": median,
+                "ns_per_step_median": 1e9 / median, "steps_per_s_min": rates[0],
+                "steps_per_s_max": rates[rates.len() - 1], "checksum": checksum,
+            })
+        );
+    } else {
+        println!(
+            "RK4 step with mixer: median {:.2} M steps/s ({:.0} ns/step) over {} repeats of {} steps",
+            median / 1e6,
+            1e9 / median,
+            rates.len(),
+            a.steps
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }
