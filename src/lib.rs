@@ -45,5 +45,6 @@ pub mod estimate;
 pub mod frames;
 pub mod params;
 pub mod pipeline;
+pub mod plot;
 pub mod sensors;
 pub mod sim;

@@ -1,0 +1,303 @@
+//! PNG figures (plotters, bitmap backend) and the animated camera GIF.
+//!
+//! Text uses DejaVu Sans embedded from the `dejavu` crate, so figures render the same on a
+//! machine with no fonts installed.
+
+use image::{GrayImage, Rgb, RgbImage};
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::Once;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum PlotError {
+    #[error("{path}: {message}")]
+    Draw { path: String, message: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: {source}")]
+    Image {
+        path: String,
+        #[source]
+        source: image::ImageError,
+    },
+}
+
+static FONT: Once = Once::new();
+
+/// Registers the embedded font once per process.
+pub fn ensure_font() {
+    FONT.call_once(|| {
+        // The bytes are a valid TTF shipped by the crate; failure would only lose the labels.
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
+    });
+}
+
+/// One line on a panel.
+pub struct Series<'a> {
+    pub name: &'a str,
+    pub points: Vec<(f64, f64)>,
+    pub color: RGBColor,
+}
+
+/// A shaded band (e.g. estimate +- 3 sigma): `(x, lo, hi)` triples.
+pub struct Band {
+    pub points: Vec<(f64, f64, f64)>,
+    pub color: RGBColor,
+}
+
+/// One stacked panel of a figure.
+pub struct Panel<'a> {
+    pub y_label: &'a str,
+    pub series: Vec<Series<'a>>,
+    pub bands: Vec<Band>,
+}
+
+pub const COLORS: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(23, 190, 207),
+];
+
+fn range_of(panel: &Panel) -> Option<(f64, f64, f64, f64)> {
+    let mut r: Option<(f64, f64, f64, f64)> = None;
+    let mut add = |x: f64, y: f64| {
+        if !(x.is_finite() && y.is_finite()) {
+            return;
+        }
+        r = Some(match r {
+            None => (x, x, y, y),
+            Some((a, b, c, d)) => (a.min(x), b.max(x), c.min(y), d.max(y)),
+        });
+    };
+    for s in &panel.series {
+        for &(x, y) in &s.points {
+            add(x, y);
+        }
+    }
+    for b in &panel.bands {
+        for &(x, lo, hi) in &b.points {
+            add(x, lo);
+            add(x, hi);
+        }
+    }
+    r.map(|(a, b, c, d)| {
+        let pad = ((d - c) * 0.05).max(1e-6);
+        (a, if b > a { b } else { a + 1.0 }, c - pad, d + pad)
+    })
+}
+
+fn draw_err(path: &Path, e: impl std::fmt::Display) -> PlotError {
+    PlotError::Draw {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    }
+}
+
+/// Stacked time-series panels sharing the x axis.
+pub fn panels(path: &Path, title: &str, x_label: &str, panels: &[Panel]) -> Result<(), PlotError> {
+    ensure_font();
+    let h = 260 * panels.len().max(1) as u32 + 40;
+    let root = BitMapBackend::new(path, (1000, h)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
+    let root = root
+        .titled(title, ("sans-serif", 22))
+        .map_err(|e| draw_err(path, e))?;
+    let areas = root.split_evenly((panels.len().max(1), 1));
+    for (area, panel) in areas.iter().zip(panels) {
+        let Some((x0, x1, y0, y1)) = range_of(panel) else {
+            continue;
+        };
+        let mut chart = ChartBuilder::on(area)
+            .margin(8)
+            .x_label_area_size(30)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x0..x1, y0..y1)
+            .map_err(|e| draw_err(path, e))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_label)
+            .y_desc(panel.y_label)
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(|e| draw_err(path, e))?;
+        for b in &panel.bands {
+            let mut poly: Vec<(f64, f64)> = b.points.iter().map(|p| (p.0, p.2)).collect();
+            poly.extend(b.points.iter().rev().map(|p| (p.0, p.1)));
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    poly,
+                    b.color.mix(0.2).filled(),
+                )))
+                .map_err(|e| draw_err(path, e))?;
+        }
+        for s in &panel.series {
+            let color = s.color;
+            chart
+                .draw_series(LineSeries::new(
+                    s.points
+                        .iter()
+                        .copied()
+                        .filter(|p| p.0.is_finite() && p.1.is_finite()),
+                    color.stroke_width(2),
+                ))
+                .map_err(|e| draw_err(path, e))?
+                .label(s.name)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .draw()
+            .map_err(|e| draw_err(path, e))?;
+    }
+    root.present().map_err(|e| draw_err(path, e))?;
+    Ok(())
+}
+
+/// An x-y figure with equal axis scales (a top view of tracks).
+pub fn xy(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> Result<(), PlotError> {
+    ensure_font();
+    let mut r: Option<(f64, f64, f64, f64)> = None;
+    for s in series {
+        for &(x, y) in &s.points {
+            if x.is_finite() && y.is_finite() {
+                r = Some(match r {
+                    None => (x, x, y, y),
+                    Some((a, b, c, d)) => (a.min(x), b.max(x), c.min(y), d.max(y)),
+                });
+            }
+        }
+    }
+    let (x0, x1, y0, y1) = r.unwrap_or((-1.0, 1.0, -1.0, 1.0));
+    let half = ((x1 - x0).max(y1 - y0) / 2.0 * 1.1).max(0.5);
+    let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
+    let root = BitMapBackend::new(path, (800, 800)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(10)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d((cx - half)..(cx + half), (cy - half)..(cy + half))
+        .map_err(|e| draw_err(path, e))?;
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .label_style(("sans-serif", 13))
+        .draw()
+        .map_err(|e| draw_err(path, e))?;
+    for s in series {
+        let color = s.color;
+        chart
+            .draw_series(LineSeries::new(
+                s.points.iter().copied(),
+                color.stroke_width(2),
+            ))
+            .map_err(|e| draw_err(path, e))?
+            .label(s.name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(|e| draw_err(path, e))?;
+    root.present().map_err(|e| draw_err(path, e))?;
+    Ok(())
+}
+
+/// Draws a line into an RGB image (Bresenham; pixels outside the image are skipped).
+pub fn draw_line(img: &mut RgbImage, a: [f64; 2], b: [f64; 2], color: Rgb<u8>) {
+    if !(a
+        .iter()
+        .chain(b.iter())
+        .all(|v| v.is_finite() && v.abs() < 1e6))
+    {
+        return;
+    }
+    let (mut x0, mut y0) = (a[0].round() as i64, a[1].round() as i64);
+    let (x1, y1) = (b[0].round() as i64, b[1].round() as i64);
+    let (dx, dy) = ((x1 - x0).abs(), -(y1 - y0).abs());
+    let (sx, sy) = (if x0 < x1 { 1 } else { -1 }, if y0 < y1 { 1 } else { -1 });
+    let mut err = dx + dy;
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    loop {
+        if (0..w).contains(&x0) && (0..h).contains(&y0) {
+            img.put_pixel(x0 as u32, y0 as u32, color);
+        }
+        if x0 == x1 && y0 == y1 {
+            break;
+        }
+        let e2 = 2 * err;
+        if e2 >= dy {
+            err += dy;
+            x0 += sx;
+        }
+        if e2 <= dx {
+            err += dx;
+            y0 += sy;
+        }
+    }
+}
+
+/// A grayscale frame as RGB, ready for overlays.
+pub fn to_rgb(gray: &GrayImage) -> RgbImage {
+    RgbImage::from_fn(gray.width(), gray.height(), |x, y| {
+        let v = gray.get_pixel(x, y).0[0];
+        Rgb([v, v, v])
+    })
+}
+
+/// Writes an animated GIF, `delay_ms` per frame, looping forever.
+pub fn write_gif(path: &Path, frames: &[RgbImage], delay_ms: u32) -> Result<(), PlotError> {
+    use image::codecs::gif::{GifEncoder, Repeat};
+    use image::{Delay, Frame};
+    let file = std::fs::File::create(path).map_err(|source| PlotError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    let mut enc = GifEncoder::new_with_speed(std::io::BufWriter::new(file), 10);
+    let err = |source| PlotError::Image {
+        path: path.display().to_string(),
+        source,
+    };
+    enc.set_repeat(Repeat::Infinite).map_err(err)?;
+    for f in frames {
+        let rgba = image::DynamicImage::ImageRgb8(f.clone()).to_rgba8();
+        enc.encode_frame(Frame::from_parts(
+            rgba,
+            0,
+            0,
+            Delay::from_numer_denom_ms(delay_ms, 1),
+        ))
+        .map_err(err)?;
+    }
+    Ok(())
+}

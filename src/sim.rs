@@ -1,1 +1,0 @@
-//! Closed-loop vision simulation (not built yet).

@@ -1,0 +1,145 @@
+//! Run metrics, with the JSON keys `tagloop sim --json` promises.
+
+use super::{LogRow, Scenario};
+use serde::Serialize;
+
+/// Figures of one run. Tracking = horizontal distance between quadrotor and tag (truth);
+/// altitude = height above the tag minus its set point; heading = relative heading
+/// `psi - psi_t`; est = EKF relative position (3-D) and roll/pitch (RMS over both angles)
+/// against truth. All RMS figures skip the scenario's first `settle_s` seconds.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct Metrics {
+    pub scenario: String,
+    pub seed: u64,
+    pub duration_s: f64,
+    pub frames: u64,
+    pub detections: u64,
+    pub detection_rate: f64,
+    pub tracking_rms_m: f64,
+    pub tracking_max_m: f64,
+    /// Tracking RMS over the last `tail_s` seconds (the scenario's, else 5 s).
+    pub tracking_tail_rms_m: f64,
+    pub altitude_rms_m: f64,
+    pub heading_rms_rad: f64,
+    pub est_pos_rms_m: f64,
+    pub est_pos_rms_xy_m: f64,
+    pub est_pos_rms_z_m: f64,
+    pub est_att_rms_rad: f64,
+    pub nees_mean: f64,
+    pub nan: u64,
+    pub saturation_fraction: f64,
+    pub wall_s: f64,
+    pub real_time_factor: f64,
+}
+
+fn rms(v: impl Iterator<Item = f64>) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for x in v {
+        s += x * x;
+        n += 1;
+    }
+    if n == 0 {
+        f64::NAN
+    } else {
+        (s / n as f64).sqrt()
+    }
+}
+
+pub fn compute(
+    s: &Scenario,
+    log: &[LogRow],
+    frames: u64,
+    detections: u64,
+    nan: u64,
+    wall_s: f64,
+) -> Metrics {
+    let settled: Vec<&LogRow> = log.iter().filter(|r| r.t_s >= s.settle_s).collect();
+    let tail = s.tail_s.unwrap_or(5.0);
+    let horiz = |r: &LogRow| r.truth_x[0].hypot(r.truth_x[1]);
+    let est: Vec<&&LogRow> = settled.iter().filter(|r| r.est_initialized).collect();
+    let nees: Vec<f64> = settled
+        .iter()
+        .map(|r| r.nees)
+        .filter(|v| v.is_finite())
+        .collect();
+    let sat = if log.is_empty() {
+        0.0
+    } else {
+        log.iter().filter(|r| r.saturated).count() as f64 / log.len() as f64
+    };
+    Metrics {
+        scenario: s.name.clone(),
+        seed: s.seed,
+        duration_s: s.duration_s,
+        frames,
+        detections,
+        detection_rate: if frames == 0 {
+            0.0
+        } else {
+            detections as f64 / frames as f64
+        },
+        tracking_rms_m: rms(settled.iter().map(|r| horiz(r))),
+        tracking_max_m: settled.iter().map(|r| horiz(r)).fold(f64::NAN, f64::max),
+        tracking_tail_rms_m: rms(log
+            .iter()
+            .filter(|r| r.t_s >= s.duration_s - tail)
+            .map(horiz)),
+        altitude_rms_m: rms(settled.iter().map(|r| -r.truth_x[2] - r.height_setpoint_m)),
+        heading_rms_rad: rms(settled
+            .iter()
+            .map(|r| crate::frames::wrap_angle(r.truth_x[8]))),
+        est_pos_rms_m: rms(est.iter().map(|r| {
+            (0..3)
+                .map(|i| (r.est_x[i] - r.truth_x[i]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })),
+        est_pos_rms_xy_m: rms(est
+            .iter()
+            .map(|r| (r.est_x[0] - r.truth_x[0]).hypot(r.est_x[1] - r.truth_x[1]))),
+        est_pos_rms_z_m: rms(est.iter().map(|r| r.est_x[2] - r.truth_x[2])),
+        est_att_rms_rad: rms(est
+            .iter()
+            .flat_map(|r| [r.est_x[6] - r.truth_x[6], r.est_x[7] - r.truth_x[7]])),
+        nees_mean: if nees.is_empty() {
+            f64::NAN
+        } else {
+            nees.iter().sum::<f64>() / nees.len() as f64
+        },
+        nan,
+        saturation_fraction: sat,
+        wall_s,
+        real_time_factor: s.duration_s / wall_s.max(1e-9),
+    }
+}
+
+/// Mean and 95th percentile of each numeric metric over Monte Carlo runs.
+pub fn summarize(runs: &[Metrics]) -> (serde_json::Value, serde_json::Value) {
+    let values: Vec<serde_json::Value> = runs
+        .iter()
+        .filter_map(|m| serde_json::to_value(m).ok())
+        .collect();
+    let mut mean = serde_json::Map::new();
+    let mut p95 = serde_json::Map::new();
+    if let Some(serde_json::Value::Object(first)) = values.first() {
+        for key in first.keys() {
+            let mut xs: Vec<f64> = values
+                .iter()
+                .filter_map(|v| v.get(key).and_then(|x| x.as_f64()))
+                .collect();
+            if xs.len() != values.len() || key == "seed" {
+                continue;
+            }
+            xs.sort_by(f64::total_cmp);
+            let m = xs.iter().sum::<f64>() / xs.len() as f64;
+            // Nearest-rank 95th percentile.
+            let idx = ((0.95 * xs.len() as f64).ceil() as usize).clamp(1, xs.len()) - 1;
+            mean.insert(key.clone(), serde_json::json!(m));
+            p95.insert(key.clone(), serde_json::json!(xs[idx]));
+        }
+    }
+    (
+        serde_json::Value::Object(mean),
+        serde_json::Value::Object(p95),
+    )
+}

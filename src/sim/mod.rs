@@ -1,0 +1,749 @@
+//! The closed-loop vision simulation: truth dynamics at 1 kHz, IMU and altimeter at their
+//! rates, the software camera rendering real frames at its rate, the chosen detector on each
+//! frame, the EKF (camera frames fused at their capture time after the configured latency),
+//! the section 7 controller and the mixer, back to the dynamics.
+//!
+//! Consumes a [`Scenario`] and the models; produces a [`SimResult`]: per-step log rows,
+//! metrics and (optionally) camera frames with the detection drawn on them. Deterministic:
+//! the same scenario and seed give the same log bit for bit, whatever the thread count.
+
+pub mod metrics;
+pub mod output;
+pub mod scenario;
+
+pub use metrics::Metrics;
+pub use scenario::{InputSource, Scenario, DEFAULT_SCENARIO, EMBEDDED_SCENARIOS};
+
+use crate::camera::{CameraParams, QuadPose, Renderer, TargetParams, TargetPose};
+use crate::control::{
+    ControlInput, ControlOutput, Controller, Feedforward, Gains, GainsFile, Setpoint,
+};
+use crate::detect::{self, Detection, Detector, DetectorConfig, GrayView};
+use crate::dynamics::{Airframe, MotorCommand, QuadModel, QuadState, Robot, RobotState};
+use crate::estimate::{CameraMeasurement, Ekf, EstimatorParams, TargetFeedforward};
+use crate::frames::{self, wrap_angle};
+use crate::params::{self, ParamError};
+use crate::sensors::{SensorParams, Sensors};
+use image::{GrayImage, RgbImage};
+use nalgebra::{SVector, Vector3, Vector4};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use serde::Serialize;
+use std::collections::VecDeque;
+use std::time::Instant;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum SimError {
+    #[error(transparent)]
+    Params(#[from] ParamError),
+    #[error("camera: {0}")]
+    Render(#[from] crate::camera::RenderError),
+    #[error("detector: {0}")]
+    Detect(#[from] detect::DetectError),
+    #[error("estimator: {0}")]
+    Estimate(#[from] crate::estimate::EstimateError),
+    #[error("scenario: {0}")]
+    Scenario(String),
+}
+
+/// Every model a run needs.
+#[derive(Debug, Clone)]
+pub struct Models {
+    pub airframe: Airframe,
+    pub sensors: SensorParams,
+    pub camera: CameraParams,
+    pub target: TargetParams,
+    pub gains: GainsFile,
+    pub estimator: EstimatorParams,
+    pub detector: DetectorConfig,
+}
+
+impl Models {
+    /// The embedded defaults, replaced by any file the scenario names.
+    pub fn for_scenario(s: &Scenario) -> Result<Self, SimError> {
+        let m = &s.models;
+        let airframe = match s.model_path(&m.airframe) {
+            Some(p) => params::load(&p)?,
+            None => Airframe::default_model()?,
+        };
+        let mut sensors: SensorParams = match s.model_path(&m.sensors) {
+            Some(p) => params::load(&p)?,
+            None => SensorParams::default_model()?,
+        };
+        if let Some(b) = s.disturbances.gyro_bias_radps {
+            sensors.gyro.bias_radps = b;
+        }
+        if let Some(b) = s.disturbances.accel_bias_mps2 {
+            sensors.accel.bias_mps2 = b;
+        }
+        let mut camera: CameraParams = match s.model_path(&m.camera) {
+            Some(p) => params::load(&p)?,
+            None => params::load_embedded("camera.toml")?,
+        };
+        if let Some([w, h]) = s.camera.resolution {
+            camera = camera.with_resolution(w, h);
+        }
+        if !s.camera.noise {
+            camera = camera.without_noise();
+        }
+        let target: TargetParams = match s.model_path(&m.target) {
+            Some(p) => params::load(&p)?,
+            None => params::load_embedded("target.toml")?,
+        };
+        let gains = match s.model_path(&m.gains) {
+            Some(p) => params::load(&p)?,
+            None => GainsFile::default_model()?,
+        };
+        let estimator = match s.model_path(&m.estimator) {
+            Some(p) => params::load(&p)?,
+            None => EstimatorParams::load_default()?,
+        };
+        let detector = match s.model_path(&m.detector) {
+            Some(p) => DetectorConfig::load(&p)?,
+            None => DetectorConfig::embedded()?,
+        };
+        Ok(Self {
+            airframe,
+            sensors,
+            camera,
+            target,
+            gains,
+            estimator,
+            detector,
+        })
+    }
+}
+
+/// Run options that are not part of the scenario.
+#[derive(Debug, Clone)]
+pub struct SimOptions {
+    /// Keep every `gif_every`-th camera frame (with overlays) for the GIF; `None` keeps none.
+    pub gif_every: Option<usize>,
+    /// Longest GIF, frames.
+    pub gif_max_frames: usize,
+    /// Show a progress bar on stderr.
+    pub progress: bool,
+}
+
+impl Default for SimOptions {
+    fn default() -> Self {
+        Self {
+            gif_every: None,
+            gif_max_frames: 150,
+            progress: false,
+        }
+    }
+}
+
+/// One log row, written at every control update (the IMU rate).
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct LogRow {
+    pub t_s: f64,
+    pub quad_ned_m: [f64; 3],
+    pub quad_euler_rad: [f64; 3],
+    pub robot_ne_m: [f64; 2],
+    pub robot_heading_rad: f64,
+    /// Truth relative state (crate convention): p (v1), p_dot (v1), phi, theta, psi_rel.
+    pub truth_x: [f64; 9],
+    /// EKF state and 1-sigma.
+    pub est_x: [f64; 9],
+    pub est_sigma: [f64; 9],
+    pub est_valid: bool,
+    pub est_initialized: bool,
+    /// NEES of the 9-state estimate against truth (NaN before the first fix).
+    pub nees: f64,
+    /// Latest camera measurement (NaN when none): centre u, v (px), size (px), heading (rad).
+    pub meas: [f64; 4],
+    /// Latest camera frame's truth centre, px.
+    pub meas_truth_center: [f64; 2],
+    /// NIS of the latest tag-centre update (2 dof), NaN if none.
+    pub center_nis: f64,
+    pub control: ControlOutput,
+    pub pwm: [f64; 4],
+    pub saturated: bool,
+    pub height_setpoint_m: f64,
+}
+
+/// What a run produced.
+#[derive(Debug, Clone)]
+pub struct SimResult {
+    pub scenario: Scenario,
+    pub metrics: Metrics,
+    pub log: Vec<LogRow>,
+    pub gif: Vec<RgbImage>,
+    pub gains: Gains,
+    /// Wall time of every detector call, us.
+    pub detect_us: Vec<f64>,
+    /// Wall time of every render, us.
+    pub render_us: Vec<f64>,
+    /// Estimator rejection counters, `(source, reason, count)`.
+    pub rejections: Vec<(String, String, u64)>,
+}
+
+/// A camera frame's result waiting for its delivery time.
+#[derive(Debug, Clone)]
+struct Pending {
+    arrival_s: f64,
+    capture_s: f64,
+    detection: Option<Detection>,
+}
+
+/// The truth relative state in the EKF's layout (crate convention).
+pub fn truth_relative(q: &QuadState, r: &RobotState, plate_height_m: f64) -> SVector<f64, 9> {
+    let psi = q.x[crate::dynamics::PSI];
+    let rz = frames::vehicle1_from_vehicle(psi);
+    let tag = Vector3::new(r.north_m, r.east_m, -plate_height_m);
+    let p = rz * (q.position_ned() - tag);
+    let (sh, ch) = r.heading_rad.sin_cos();
+    let v_robot = Vector3::new(r.speed_mps * ch, r.speed_mps * sh, 0.0);
+    let v = rz * (q.velocity_ned() - v_robot);
+    SVector::<f64, 9>::from_column_slice(&[
+        p.x,
+        p.y,
+        p.z,
+        v.x,
+        v.y,
+        v.z,
+        q.x[crate::dynamics::PHI],
+        q.x[crate::dynamics::THETA],
+        wrap_angle(psi - r.heading_rad),
+    ])
+}
+
+fn quad_pose(q: &QuadState) -> QuadPose {
+    let e = q.euler();
+    let w = q.rates();
+    QuadPose::at(q.position_ned(), [e.x, e.y, e.z]).moving(q.velocity_ned(), [w.x, w.y, w.z])
+}
+
+fn target_pose(r: &Robot) -> TargetPose {
+    let mut t = TargetPose::at(r.state.north_m, r.state.east_m, r.state.heading_rad);
+    t.speed_mps = r.state.speed_mps;
+    t.turn_rate_rad_s = r.input.u2;
+    t
+}
+
+/// The raw-measurement path (the seed's eqs. 42, 43 and Fig. 18): relative position from the
+/// latest tag centre and size through the exact camera model, rates by finite differences.
+#[derive(Debug, Clone, Default)]
+struct RawState {
+    last: Option<(f64, Vector3<f64>, f64)>,
+    pos: Option<Vector3<f64>>,
+    vel: Vector3<f64>,
+    eps: Option<f64>,
+    eps_rate: f64,
+    heading: f64,
+}
+
+/// One closed-loop simulation.
+pub struct Sim {
+    pub scenario: Scenario,
+    pub models: Models,
+    model: QuadModel,
+    quad: QuadState,
+    robot: Robot,
+    sensors: Sensors,
+    ekf: Ekf,
+    controller: Controller,
+    gains: Gains,
+    renderer: Renderer,
+    detector: Option<Box<dyn Detector>>,
+    rng: ChaCha8Rng,
+    cmd: MotorCommand,
+    next_cam_s: f64,
+    frame_index: u64,
+    pending: VecDeque<Pending>,
+    image: GrayImage,
+    detections: Vec<Detection>,
+    last_meas: [f64; 4],
+    last_truth_center: [f64; 2],
+    last_center_nis: f64,
+    raw: RawState,
+    last_rates: Vector3<f64>,
+    step_index: u64,
+    // Statistics.
+    frames: u64,
+    detected: u64,
+    nan_events: u64,
+    detect_us: Vec<f64>,
+    render_us: Vec<f64>,
+    gif: Vec<RgbImage>,
+    log: Vec<LogRow>,
+    options: SimOptions,
+}
+
+impl Sim {
+    pub fn new(scenario: Scenario, models: Models, options: SimOptions) -> Result<Self, SimError> {
+        let s = &scenario;
+        let model = QuadModel::new(&models.airframe);
+        let hover = models.airframe.hover_pwm();
+        let quad = QuadState::at_rest(
+            Vector3::from(s.quad.start_ned_m),
+            s.quad.yaw_deg.to_radians(),
+            hover,
+        );
+        let robot = Robot::new(
+            s.robot.trajectory.clone(),
+            RobotState {
+                north_m: s.robot.start_ne_m[0],
+                east_m: s.robot.start_ne_m[1],
+                speed_mps: 0.0,
+                heading_rad: s.robot.heading_deg.to_radians(),
+            },
+        );
+        let renderer = Renderer::new(&models.camera, &models.target, s.seed)?;
+        let camera = *renderer.camera();
+        let ekf = Ekf::new(
+            &models.estimator,
+            &camera,
+            models.target.tag_size_m,
+            models.target.plate_height_m,
+        )?;
+        let gains = Gains::design(&models.airframe, &models.gains);
+        let controller = Controller::new(
+            &models.airframe,
+            gains,
+            camera.k.fx,
+            models.target.tag_size_m,
+        );
+        let detector = match s.detector.name.as_str() {
+            "truth" => None,
+            name => Some(detect::create(name, &models.detector)?),
+        };
+        let image = renderer.new_image();
+        Ok(Self {
+            model,
+            quad,
+            robot,
+            sensors: Sensors::new(models.sensors.clone()),
+            ekf,
+            controller,
+            gains,
+            detector,
+            rng: ChaCha8Rng::seed_from_u64(s.seed ^ 0x7461_676c_6f6f_70),
+            cmd: MotorCommand {
+                pwm: Vector4::repeat(hover),
+                saturated: [false; 4],
+            },
+            next_cam_s: 0.0,
+            frame_index: 0,
+            pending: VecDeque::new(),
+            image,
+            renderer,
+            detections: Vec::with_capacity(8),
+            last_meas: [f64::NAN; 4],
+            last_truth_center: [f64::NAN; 2],
+            last_center_nis: f64::NAN,
+            raw: RawState::default(),
+            last_rates: Vector3::zeros(),
+            step_index: 0,
+            frames: 0,
+            detected: 0,
+            nan_events: 0,
+            detect_us: Vec::new(),
+            render_us: Vec::new(),
+            gif: Vec::new(),
+            log: Vec::new(),
+            options,
+            scenario,
+            models,
+        })
+    }
+
+    pub fn gains(&self) -> &Gains {
+        &self.gains
+    }
+
+    pub fn time_s(&self) -> f64 {
+        self.step_index as f64 * self.scenario.dt_s
+    }
+
+    fn steps_total(&self) -> u64 {
+        (self.scenario.duration_s / self.scenario.dt_s).round() as u64
+    }
+
+    /// Runs to the end of the scenario.
+    pub fn run(mut self) -> Result<SimResult, SimError> {
+        let total = self.steps_total();
+        let bar = if self.options.progress {
+            let b = indicatif::ProgressBar::new(total);
+            b.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{prefix} [{bar:40}] {percent:>3}% sim {msg} eta {eta}",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+            );
+            b.set_prefix(self.scenario.name.clone());
+            Some(b)
+        } else {
+            None
+        };
+        let wall = Instant::now();
+        while self.step_index < total {
+            self.step()?;
+            if let Some(b) = &bar {
+                if self.step_index % 500 == 0 {
+                    b.set_position(self.step_index);
+                    b.set_message(format!("{:.1} s", self.time_s()));
+                }
+            }
+        }
+        if let Some(b) = bar {
+            b.finish_and_clear();
+        }
+        let wall_s = wall.elapsed().as_secs_f64();
+        let metrics = metrics::compute(
+            &self.scenario,
+            &self.log,
+            self.frames,
+            self.detected,
+            self.nan_events,
+            wall_s,
+        );
+        let status = self.ekf.status();
+        let rejections = status
+            .counters
+            .rejection_table()
+            .into_iter()
+            .map(|(s, r, n)| (s.name().to_string(), r.name().to_string(), n))
+            .collect();
+        Ok(SimResult {
+            metrics,
+            log: self.log,
+            gif: self.gif,
+            gains: self.gains,
+            detect_us: self.detect_us,
+            render_us: self.render_us,
+            rejections,
+            scenario: self.scenario,
+        })
+    }
+
+    /// One truth step: sensors due now, camera frames due now, deliveries due now, then the
+    /// integration to the next step.
+    pub fn step(&mut self) -> Result<(), SimError> {
+        let t = self.time_s();
+        let dt = self.scenario.dt_s;
+        let dist = self.scenario.disturbance_at(t);
+
+        // Camera frames whose detection has arrived are fused at their capture time.
+        while self
+            .pending
+            .front()
+            .is_some_and(|p| p.arrival_s <= t + 1e-12)
+        {
+            if let Some(p) = self.pending.pop_front() {
+                self.deliver(p);
+            }
+        }
+        if let Some(a) = self.sensors.altimeter(t, &self.quad, &mut self.rng) {
+            if let Some(r) = a.range_m {
+                self.ekf.fuse_altimeter(t, r);
+            }
+        }
+        if t + 1e-12 >= self.next_cam_s {
+            self.next_cam_s += 1.0 / self.scenario.camera.rate_hz;
+            self.capture(t)?;
+        }
+        if let Some(imu) = self
+            .sensors
+            .imu(t, &self.model, &self.quad, &dist, &mut self.rng)
+        {
+            let ff = self
+                .scenario
+                .control
+                .feedforward
+                .then(|| TargetFeedforward {
+                    speed_mps: self.robot.state.speed_mps,
+                    accel_mps2: self.robot.input.u1,
+                    yaw_rate_radps: self.robot.input.u2,
+                });
+            if self
+                .ekf
+                .predict_imu(t, imu.gyro_radps, imu.accel_mps2, ff)
+                .is_err()
+            {
+                self.nan_events += u64::from(
+                    !imu.gyro_radps
+                        .iter()
+                        .chain(imu.accel_mps2.iter())
+                        .all(|v| v.is_finite()),
+                );
+            }
+            self.last_rates = self.ekf.filtered_rates_radps().unwrap_or(imu.gyro_radps);
+            self.control(t, 1.0 / self.models.sensors.gyro.rate_hz);
+        }
+
+        // Integrate truth to t + dt.
+        self.robot.step(t, dt);
+        self.quad = self.model.rk4_step(
+            &self.quad,
+            &crate::dynamics::StepInput {
+                pwm_cmd: self.cmd.pwm,
+                disturbance_ned_n: dist,
+            },
+            dt,
+        );
+        if !self.quad.is_finite() {
+            self.nan_events += 1;
+            return Err(SimError::Scenario(format!(
+                "truth state became non-finite at t = {t:.3} s"
+            )));
+        }
+        self.step_index += 1;
+        Ok(())
+    }
+
+    /// Renders (or, for the `truth` detector, projects) the frame captured at `t` and runs the
+    /// detector; the result is delivered `latency_s` later.
+    fn capture(&mut self, t: f64) -> Result<(), SimError> {
+        self.frames += 1;
+        let qp = quad_pose(&self.quad);
+        let tp = target_pose(&self.robot);
+        let blackout = self.scenario.in_blackout(t);
+        let tag_id = self.models.target.tag_id;
+        let mut found: Option<Detection> = None;
+        let truth = if self.detector.is_some() {
+            let t0 = Instant::now();
+            let truth = self
+                .renderer
+                .render_into(&qp, &tp, self.frame_index, &mut self.image)?;
+            self.render_us.push(t0.elapsed().as_secs_f64() * 1e6);
+            if blackout {
+                self.image.fill(0);
+            }
+            if let Some(det) = self.detector.as_mut() {
+                let t0 = Instant::now();
+                det.detect_into(
+                    &GrayView::from_gray(&self.image),
+                    None,
+                    &mut self.detections,
+                )?;
+                self.detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
+                found = self
+                    .detections
+                    .iter()
+                    .find(|d| d.id == tag_id && d.is_finite())
+                    .cloned();
+            }
+            truth
+        } else {
+            let truth = self.renderer.truth(&qp, &tp);
+            if truth.visible && !blackout {
+                let sigma = self.scenario.detector.truth_noise_px;
+                let mut c = truth.corners;
+                for corner in c.iter_mut() {
+                    for v in corner.iter_mut() {
+                        *v += sigma * self.rng.sample::<f64, _>(StandardNormal);
+                    }
+                }
+                let k = self.renderer.camera().k;
+                found = Some(Detection::from_corners(
+                    tag_id,
+                    c,
+                    None,
+                    f64::INFINITY,
+                    (k.width, k.height),
+                    self.models.detector.border_px,
+                ));
+            }
+            truth
+        };
+        self.last_truth_center = truth.center;
+        if found.is_some() {
+            self.detected += 1;
+        }
+        if let Some(every) = self.options.gif_every {
+            if self.detector.is_some()
+                && (self.frame_index as usize) % every.max(1) == 0
+                && self.gif.len() < self.options.gif_max_frames
+            {
+                self.gif
+                    .push(output::overlay(&self.image, found.as_ref(), &truth, t));
+            }
+        }
+        self.frame_index += 1;
+        self.pending.push_back(Pending {
+            arrival_s: t + self.scenario.camera.latency_s,
+            capture_s: t,
+            detection: found,
+        });
+        Ok(())
+    }
+
+    fn deliver(&mut self, p: Pending) {
+        let Some(d) = p.detection else {
+            return;
+        };
+        self.last_meas = [d.center[0], d.center[1], d.size_px, d.heading_rad];
+        let outcome = self
+            .ekf
+            .fuse_camera(p.capture_s, &CameraMeasurement::from_detection(&d));
+        self.last_center_nis = outcome
+            .report()
+            .and_then(|r| r.center)
+            .map(|c| c.nis)
+            .unwrap_or(f64::NAN);
+        self.update_raw(p.capture_s, &d);
+    }
+
+    /// Raw relative position from one detection: the ray through the centre, rotated to the
+    /// vehicle-1 frame with the current attitude estimate, scaled by the height `f S / eps_s`.
+    fn update_raw(&mut self, t: f64, d: &Detection) {
+        let cam = self.renderer.camera();
+        let est = self.ekf.estimate();
+        let (phi, theta) = (est.roll_rad(), est.pitch_rad());
+        let ray_c = cam.ray_camera(d.center[0], d.center[1]);
+        let ray_v1 = frames::body_from_vehicle1(phi, theta).transpose()
+            * (cam.camera_from_body.transpose() * ray_c);
+        let fs = self.controller.fs_pxm();
+        let eps = d.size_px;
+        if !(eps > 0.0 && ray_v1.z > 1e-3 && eps.is_finite()) {
+            return;
+        }
+        let h = fs / eps;
+        let p = -ray_v1 * (h / ray_v1.z);
+        // First-order low-pass on the finite differences (20 rad/s) keeps the derivative usable.
+        if let Some((t0, p0, e0)) = self.raw.last {
+            let dt = (t - t0).max(1e-3);
+            let a = 1.0 - (-20.0 * dt).exp();
+            self.raw.vel += ((p - p0) / dt - self.raw.vel) * a;
+            self.raw.eps_rate += ((eps - e0) / dt - self.raw.eps_rate) * a;
+        }
+        self.raw.last = Some((t, p, eps));
+        self.raw.pos = Some(p);
+        self.raw.eps = Some(eps);
+        self.raw.heading = d.heading_rad;
+    }
+
+    fn control(&mut self, t: f64, dt: f64) {
+        let s = &self.scenario;
+        let plate = self.models.target.plate_height_m;
+        let truth = truth_relative(&self.quad, &self.robot.state, plate);
+        let est = self.ekf.estimate();
+        let status = self.ekf.status();
+        let fs = self.controller.fs_pxm();
+        let c = &s.control;
+
+        let (phi, theta) = match c.attitude_source {
+            InputSource::Truth => (truth[6], truth[7]),
+            _ => (est.roll_rad(), est.pitch_rad()),
+        };
+        // Relative position and velocity.
+        let (mut pos, mut vel) = match c.position_source {
+            InputSource::Truth => (
+                truth.fixed_rows::<3>(0).into_owned(),
+                truth.fixed_rows::<3>(3).into_owned(),
+            ),
+            InputSource::Raw => (self.raw.pos.unwrap_or_default(), self.raw.vel),
+            InputSource::Ekf => (est.position_m(), est.velocity_mps()),
+        };
+        let have_fix = match c.position_source {
+            InputSource::Truth => true,
+            InputSource::Raw => self.raw.pos.is_some(),
+            InputSource::Ekf => est.valid,
+        };
+        if !have_fix {
+            // No usable fix: hold position (no horizontal error), keep damping the velocity
+            // the estimator still predicts from the IMU.
+            pos.x = 0.0;
+            pos.y = 0.0;
+            if !status.initialized && c.position_source == InputSource::Ekf {
+                vel = Vector3::zeros();
+            }
+        }
+        let (eps, eps_rate) = match c.altitude_source {
+            InputSource::Truth => (fs / -truth[2], fs * truth[5] / (truth[2] * truth[2])),
+            InputSource::Raw => (self.raw.eps.unwrap_or(f64::NAN), self.raw.eps_rate),
+            InputSource::Ekf => {
+                let pz = est.position_m().z;
+                (fs / -pz, fs * est.velocity_mps().z / (pz * pz))
+            }
+        };
+        let psi_rel = match c.heading_source {
+            InputSource::Truth => truth[8],
+            InputSource::Raw => -self.raw.heading,
+            InputSource::Ekf => est.psi_rel_rad(),
+        };
+        let feedforward = c.feedforward.then(|| {
+            Feedforward::from_robot(
+                self.robot.state.speed_mps,
+                self.robot.input.u1,
+                self.robot.input.u2,
+                psi_rel,
+            )
+        });
+        let inp = ControlInput {
+            rel_pos_m: pos,
+            rel_vel_mps: vel,
+            phi_rad: phi,
+            theta_rad: theta,
+            psi_rel_rad: if have_fix { psi_rel } else { 0.0 },
+            rates_radps: self.last_rates,
+            eps_s_px: eps,
+            eps_s_rate_pxps: eps_rate,
+            feedforward,
+        };
+        let sp = Setpoint {
+            height_m: s.height_setpoint(t),
+            offset_m: [0.0, 0.0],
+        };
+        let initialized = status.initialized || c.position_source != InputSource::Ekf;
+        let out = if initialized {
+            self.controller
+                .update(&inp, &sp, dt, self.cmd.any_saturated())
+        } else {
+            // Before the first fix: level, hover thrust.
+            ControlOutput {
+                wrench: [self.model.mass_kg * self.model.gravity_mps2, 0.0, 0.0, 0.0],
+                ..Default::default()
+            }
+        };
+        if out.held {
+            self.nan_events += 1;
+        }
+        self.cmd = self.model.mixer.pwm_for(&Controller::wrench(&out));
+
+        let est_x: [f64; 9] = std::array::from_fn(|i| est.x[i]);
+        let est_sigma: [f64; 9] = std::array::from_fn(|i| est.sigma(i));
+        let nees = if status.initialized {
+            crate::estimate::nees(&truth, &est.x, &est.p).unwrap_or(f64::NAN)
+        } else {
+            f64::NAN
+        };
+        if status.initialized && !est_x.iter().all(|v| v.is_finite()) {
+            self.nan_events += 1;
+        }
+        let e = self.quad.euler();
+        self.log.push(LogRow {
+            t_s: t,
+            quad_ned_m: self.quad.position_ned().into(),
+            quad_euler_rad: [e.x, e.y, e.z],
+            robot_ne_m: [self.robot.state.north_m, self.robot.state.east_m],
+            robot_heading_rad: self.robot.state.heading_rad,
+            truth_x: std::array::from_fn(|i| truth[i]),
+            est_x,
+            est_sigma,
+            est_valid: est.valid,
+            est_initialized: status.initialized,
+            nees,
+            meas: self.last_meas,
+            meas_truth_center: self.last_truth_center,
+            center_nis: self.last_center_nis,
+            control: out,
+            pwm: self.cmd.pwm.into(),
+            saturated: self.cmd.any_saturated(),
+            height_setpoint_m: sp.height_m,
+        });
+        self.last_center_nis = f64::NAN;
+    }
+}
+
+/// Builds and runs one simulation.
+pub fn run(scenario: Scenario, options: SimOptions) -> Result<SimResult, SimError> {
+    let models = Models::for_scenario(&scenario)?;
+    Sim::new(scenario, models, options)?.run()
+}

@@ -1,0 +1,367 @@
+//! Scenario files (`models/scenarios/*.toml`): what a closed-loop run simulates.
+//!
+//! A scenario names the robot's trajectory, the quadrotor's start and set point, the camera's
+//! rate, latency and noise, the detector, where each control loop takes its input from, and
+//! optional disturbances (wind gusts, sensor biases, camera blackouts). Model files default to
+//! the embedded `models/*.toml`; a scenario can point at others (paths relative to itself).
+
+use crate::dynamics::Profile;
+use crate::params::{self, FieldError, ParamError, Validate};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The scenarios compiled into the binary.
+pub const EMBEDDED_SCENARIOS: &[(&str, &str)] = &[
+    ("circle", include_str!("../../models/scenarios/circle.toml")),
+    ("hover", include_str!("../../models/scenarios/hover.toml")),
+    ("line", include_str!("../../models/scenarios/line.toml")),
+    (
+        "figure8",
+        include_str!("../../models/scenarios/figure8.toml"),
+    ),
+    (
+        "stop-and-go",
+        include_str!("../../models/scenarios/stop-and-go.toml"),
+    ),
+    (
+        "altitude-step",
+        include_str!("../../models/scenarios/altitude-step.toml"),
+    ),
+    ("lost", include_str!("../../models/scenarios/lost.toml")),
+    ("gust", include_str!("../../models/scenarios/gust.toml")),
+    (
+        "gyro-bias",
+        include_str!("../../models/scenarios/gyro-bias.toml"),
+    ),
+];
+
+/// The default scenario of `tagloop sim`.
+pub const DEFAULT_SCENARIO: &str = "circle";
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct QuadSetup {
+    /// Initial position, NED, m.
+    pub start_ned_m: [f64; 3],
+    #[serde(default)]
+    pub yaw_deg: f64,
+    /// Height above the tag to hold, m (eps_s^d = f S / height).
+    pub height_m: f64,
+    /// Optional set-point step: `[t_s, new_height_m]`.
+    #[serde(default)]
+    pub height_step: Option<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSetup {
+    #[serde(default)]
+    pub start_ne_m: [f64; 2],
+    #[serde(default)]
+    pub heading_deg: f64,
+    pub trajectory: Profile,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSetup {
+    pub rate_hz: f64,
+    /// Capture-to-delivery latency seen by the estimator, s (simulated time).
+    pub latency_s: f64,
+    /// Override of the camera model's resolution `[W, H]` (the field of view is kept).
+    #[serde(default)]
+    pub resolution: Option<[u32; 2]>,
+    /// Sensor noise on (read/shot noise as configured in the camera model).
+    #[serde(default = "yes")]
+    pub noise: bool,
+    /// Time windows `[start_s, end_s]` in which the camera sees nothing (a black frame).
+    #[serde(default)]
+    pub blackout_s: Vec<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorSetup {
+    /// `apriltag`, `opencv`, or `truth` (analytic corners plus Gaussian noise, no rendering).
+    pub name: String,
+    /// Corner noise of the `truth` detector, px.
+    #[serde(default = "truth_noise")]
+    pub truth_noise_px: f64,
+}
+
+/// Where a control loop takes its input from.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum InputSource {
+    /// The EKF's estimate (default).
+    Ekf,
+    /// The raw detector measurement (eqs. 42, 43 and Fig. 18), as the seed's equations use.
+    Raw,
+    /// Ground truth (debugging).
+    Truth,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ControlSetup {
+    #[serde(default = "ekf")]
+    pub position_source: InputSource,
+    #[serde(default = "ekf")]
+    pub altitude_source: InputSource,
+    #[serde(default = "ekf")]
+    pub attitude_source: InputSource,
+    #[serde(default = "ekf")]
+    pub heading_source: InputSource,
+    /// Section 7.6 feedforward of the robot's communicated `V_t, u1, u2` (controller and
+    /// estimator).
+    #[serde(default = "yes")]
+    pub feedforward: bool,
+}
+
+impl Default for ControlSetup {
+    fn default() -> Self {
+        Self {
+            position_source: InputSource::Ekf,
+            altitude_source: InputSource::Ekf,
+            attitude_source: InputSource::Ekf,
+            heading_source: InputSource::Ekf,
+            feedforward: true,
+        }
+    }
+}
+
+/// A constant force for a while (a wind gust), inertial NED.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Gust {
+    pub start_s: f64,
+    pub duration_s: f64,
+    pub force_ned_n: [f64; 3],
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Disturbances {
+    #[serde(default)]
+    pub gusts: Vec<Gust>,
+    /// Replaces the sensor model's gyro bias, rad/s.
+    #[serde(default)]
+    pub gyro_bias_radps: Option<[f64; 3]>,
+    /// Replaces the sensor model's accelerometer bias, m/s^2.
+    #[serde(default)]
+    pub accel_bias_mps2: Option<[f64; 3]>,
+}
+
+/// Optional model files (paths relative to the scenario file).
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ModelFiles {
+    pub airframe: Option<PathBuf>,
+    pub sensors: Option<PathBuf>,
+    pub camera: Option<PathBuf>,
+    pub target: Option<PathBuf>,
+    pub gains: Option<PathBuf>,
+    pub estimator: Option<PathBuf>,
+    pub detector: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub duration_s: f64,
+    #[serde(default)]
+    pub seed: u64,
+    /// Truth integration step, s (1 kHz default).
+    #[serde(default = "dt")]
+    pub dt_s: f64,
+    /// Metrics skip the first `settle_s` seconds.
+    #[serde(default = "settle")]
+    pub settle_s: f64,
+    /// Extra window for "the last N seconds" metrics (e.g. after reacquisition), s.
+    #[serde(default)]
+    pub tail_s: Option<f64>,
+    pub quad: QuadSetup,
+    pub robot: RobotSetup,
+    pub camera: CameraSetup,
+    pub detector: DetectorSetup,
+    #[serde(default)]
+    pub control: ControlSetup,
+    #[serde(default)]
+    pub disturbances: Disturbances,
+    #[serde(default)]
+    pub models: ModelFiles,
+    /// Directory model paths are relative to (set on load, not read from the file).
+    #[serde(skip)]
+    pub base_dir: Option<PathBuf>,
+}
+
+fn yes() -> bool {
+    true
+}
+fn ekf() -> InputSource {
+    InputSource::Ekf
+}
+fn dt() -> f64 {
+    1e-3
+}
+fn settle() -> f64 {
+    5.0
+}
+fn truth_noise() -> f64 {
+    0.1
+}
+
+impl Validate for Scenario {
+    fn validate(&self) -> Result<(), FieldError> {
+        if self.name.trim().is_empty() {
+            return Err(FieldError::new("name", "must not be empty"));
+        }
+        params::in_range("duration_s", self.duration_s, 0.01, 86_400.0)?;
+        params::in_range("dt_s", self.dt_s, 1e-5, 0.01)?;
+        params::non_negative("settle_s", self.settle_s)?;
+        if let Some(t) = self.tail_s {
+            params::positive("tail_s", t)?;
+        }
+        params::all_finite("quad.start_ned_m", &self.quad.start_ned_m)?;
+        params::finite("quad.yaw_deg", self.quad.yaw_deg)?;
+        params::in_range("quad.height_m", self.quad.height_m, 0.3, 50.0)?;
+        if let Some([t, h]) = self.quad.height_step {
+            params::non_negative("quad.height_step[0]", t)?;
+            params::in_range("quad.height_step[1]", h, 0.3, 50.0)?;
+        }
+        params::all_finite("robot.start_ne_m", &self.robot.start_ne_m)?;
+        params::finite("robot.heading_deg", self.robot.heading_deg)?;
+        params::nested("robot.trajectory", self.robot.trajectory.validate())?;
+        params::in_range("camera.rate_hz", self.camera.rate_hz, 0.1, 1000.0)?;
+        params::in_range("camera.latency_s", self.camera.latency_s, 0.0, 1.0)?;
+        for (i, w) in self.camera.blackout_s.iter().enumerate() {
+            params::all_finite(&format!("camera.blackout_s[{i}]"), w)?;
+            if w[1] <= w[0] {
+                return Err(FieldError::new(
+                    format!("camera.blackout_s[{i}]"),
+                    "end must follow start",
+                ));
+            }
+        }
+        if !["apriltag", "opencv", "truth"].contains(&self.detector.name.as_str()) {
+            return Err(FieldError::new(
+                "detector.name",
+                format!("`{}` is not apriltag, opencv or truth", self.detector.name),
+            ));
+        }
+        params::non_negative("detector.truth_noise_px", self.detector.truth_noise_px)?;
+        for (i, g) in self.disturbances.gusts.iter().enumerate() {
+            params::non_negative(&format!("disturbances.gusts[{i}].start_s"), g.start_s)?;
+            params::positive(&format!("disturbances.gusts[{i}].duration_s"), g.duration_s)?;
+            params::all_finite(
+                &format!("disturbances.gusts[{i}].force_ned_n"),
+                &g.force_ned_n,
+            )?;
+        }
+        if let Some(b) = &self.disturbances.gyro_bias_radps {
+            params::all_finite("disturbances.gyro_bias_radps", b)?;
+        }
+        if let Some(b) = &self.disturbances.accel_bias_mps2 {
+            params::all_finite("disturbances.accel_bias_mps2", b)?;
+        }
+        Ok(())
+    }
+}
+
+impl Scenario {
+    /// An embedded scenario by name, or a scenario file by path.
+    pub fn resolve(name_or_path: &str) -> Result<Self, ParamError> {
+        let path = Path::new(name_or_path);
+        if path.is_file() {
+            let mut s: Scenario = params::load(path)?;
+            s.base_dir = path.parent().map(Path::to_path_buf);
+            return Ok(s);
+        }
+        let text = EMBEDDED_SCENARIOS
+            .iter()
+            .find(|(n, _)| *n == name_or_path)
+            .map(|(_, t)| *t)
+            .ok_or_else(|| {
+                ParamError::UnknownEmbedded(
+                    name_or_path.to_string(),
+                    EMBEDDED_SCENARIOS
+                        .iter()
+                        .map(|(n, _)| *n)
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                )
+            })?;
+        params::parse(
+            text,
+            &Path::new("<embedded>/models/scenarios").join(format!("{name_or_path}.toml")),
+        )
+    }
+
+    /// Path of an optional model file, relative to the scenario's directory.
+    pub fn model_path(&self, p: &Option<PathBuf>) -> Option<PathBuf> {
+        p.as_ref().map(|p| match &self.base_dir {
+            Some(d) if p.is_relative() => d.join(p),
+            _ => p.clone(),
+        })
+    }
+
+    /// The height set point at time `t_s`.
+    pub fn height_setpoint(&self, t_s: f64) -> f64 {
+        match self.quad.height_step {
+            Some([t, h]) if t_s >= t => h,
+            _ => self.quad.height_m,
+        }
+    }
+
+    /// The gust force in force at `t_s`.
+    pub fn disturbance_at(&self, t_s: f64) -> nalgebra::Vector3<f64> {
+        self.disturbances
+            .gusts
+            .iter()
+            .filter(|g| t_s >= g.start_s && t_s < g.start_s + g.duration_s)
+            .fold(nalgebra::Vector3::zeros(), |acc, g| {
+                acc + nalgebra::Vector3::from(g.force_ned_n)
+            })
+    }
+
+    pub fn in_blackout(&self, t_s: f64) -> bool {
+        self.camera
+            .blackout_s
+            .iter()
+            .any(|w| t_s >= w[0] && t_s < w[1])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_embedded_scenario_parses() {
+        for (name, _) in EMBEDDED_SCENARIOS {
+            let s = Scenario::resolve(name).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert_eq!(&s.name, name);
+        }
+    }
+
+    #[test]
+    fn bad_scenario_names_the_field() {
+        let text = EMBEDDED_SCENARIOS[0]
+            .1
+            .replace("rate_hz = 30.0", "rate_hz = -30.0");
+        let err = params::parse::<Scenario>(&text, Path::new("bad.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("bad.toml") && err.contains("camera.rate_hz"),
+            "{err}"
+        );
+        let err = Scenario::resolve("no-such-scenario")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("circle"), "lists the known scenarios: {err}");
+    }
+}

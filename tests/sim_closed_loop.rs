@@ -1,0 +1,118 @@
+//! Closed-loop integration: render -> detect -> estimate -> control -> dynamics.
+//!
+//! Short runs; the `truth` detector (analytic corners + 0.1 px noise) stands in for rendering
+//! where a test is about control rather than vision, so the suite stays fast.
+
+use tagloop::sim::{self, output, Scenario, SimOptions};
+
+fn scenario(name: &str, duration_s: f64) -> Scenario {
+    let mut s = Scenario::resolve(name).expect("embedded scenario");
+    s.duration_s = duration_s;
+    s
+}
+
+#[test]
+fn hover_converges_through_the_rendered_apriltag_loop() {
+    let mut s = scenario("hover", 8.0);
+    s.settle_s = 5.0;
+    let res = sim::run(s, SimOptions::default()).expect("run");
+    let m = &res.metrics;
+    assert_eq!(m.nan, 0);
+    assert!(
+        m.detection_rate > 0.95,
+        "detection rate {}",
+        m.detection_rate
+    );
+    // Started 0.36 m off; after 5 s the loop (position omega_n ~ 2 rad/s, zeta 0.9) has
+    // settled, leaving estimator noise: well under 5 cm.
+    assert!(m.tracking_rms_m < 0.05, "tracking RMS {}", m.tracking_rms_m);
+    assert!(m.altitude_rms_m < 0.05, "altitude RMS {}", m.altitude_rms_m);
+    assert!(m.est_pos_rms_m < 0.05, "estimate RMS {}", m.est_pos_rms_m);
+}
+
+#[test]
+fn circle_with_feedforward_beats_without() {
+    let mut with = scenario("circle", 20.0);
+    with.detector.name = "truth".into();
+    let mut without = with.clone();
+    without.control.feedforward = false;
+    let a = sim::run(with, SimOptions::default()).expect("run with feedforward");
+    let b = sim::run(without, SimOptions::default()).expect("run without feedforward");
+    assert_eq!(a.metrics.nan + b.metrics.nan, 0);
+    // Without feedforward the PID lags the robot's 0.33 m/s^2 centripetal acceleration by
+    // roughly a / omega_n^2 ~ 10 cm; feedforward removes most of it.
+    assert!(
+        a.metrics.tracking_rms_m * 2.0 < b.metrics.tracking_rms_m,
+        "feedforward {} vs without {}",
+        a.metrics.tracking_rms_m,
+        b.metrics.tracking_rms_m
+    );
+    assert!(
+        a.metrics.tracking_rms_m < 0.10,
+        "feedforward tracking {}",
+        a.metrics.tracking_rms_m
+    );
+}
+
+fn csv_bytes(res: &sim::SimResult) -> Vec<u8> {
+    let dir = std::env::temp_dir().join(format!(
+        "tagloop-det-{}-{}",
+        std::process::id(),
+        res.scenario.seed
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    let p = dir.join("log.csv");
+    output::write_csv(&p, &res.log).unwrap();
+    let b = std::fs::read(&p).unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    b
+}
+
+#[test]
+fn same_seed_gives_identical_logs() {
+    let s = scenario("circle", 2.0);
+    let a = sim::run(s.clone(), SimOptions::default()).expect("run a");
+    let b = sim::run(s.clone(), SimOptions::default()).expect("run b");
+    assert!(!a.log.is_empty());
+    assert_eq!(csv_bytes(&a), csv_bytes(&b), "same seed, different log");
+    let mut other = s;
+    other.seed += 1;
+    let c = sim::run(other, SimOptions::default()).expect("run c");
+    assert_ne!(
+        csv_bytes(&a),
+        csv_bytes(&c),
+        "a different seed should change the noise"
+    );
+}
+
+#[test]
+fn camera_blackout_coasts_without_diverging() {
+    let mut s = scenario("hover", 9.0);
+    s.detector.name = "truth".into();
+    s.camera.blackout_s = vec![[4.0, 6.0]];
+    let res = sim::run(s, SimOptions::default()).expect("run");
+    assert_eq!(res.metrics.nan, 0);
+    let during: Vec<_> = res
+        .log
+        .iter()
+        .filter(|r| r.t_s > 4.0 && r.t_s < 6.0)
+        .collect();
+    // Coasting on the IMU for 2 s over a stationary robot: the quadrotor stays within 0.5 m
+    // of the tag (noise-driven drift of a few cm/s at most) and the estimate stays finite.
+    let worst = during
+        .iter()
+        .map(|r| r.truth_x[0].hypot(r.truth_x[1]))
+        .fold(0.0, f64::max);
+    assert!(worst < 0.5, "drifted {worst} m while blind");
+    assert!(during.iter().all(|r| r.est_x.iter().all(|v| v.is_finite())));
+    // The covariance of the horizontal position grows while blind.
+    let first = during.first().unwrap().est_sigma[0];
+    let last = during.last().unwrap().est_sigma[0];
+    assert!(last > first, "sigma_x {first} -> {last}");
+    // And the loop recovers once the tag is back.
+    assert!(
+        res.metrics.tracking_tail_rms_m < 0.05,
+        "after reacquisition {}",
+        res.metrics.tracking_tail_rms_m
+    );
+}
