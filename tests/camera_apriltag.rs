@@ -170,6 +170,17 @@ fn rendered_frames_decode_in_truth_corner_order() {
             // here) away, so 2 px cannot be a mismatched order.
             assert!(dx.hypot(dy) < 2.0, "case {i} corner {k}: {dx}, {dy}");
         }
+        // The image heading from the detected corners (crate convention: centre -> midpoint
+        // of p[2], p[3], from image -y towards +x) agrees with the truth; corner noise of
+        // ~0.05 px over a >= 20 px lever arm is ~0.003 rad.
+        let c = d[0].center;
+        let mid = [
+            0.5 * (d[0].corners[2][0] + d[0].corners[3][0]),
+            0.5 * (d[0].corners[2][1] + d[0].corners[3][1]),
+        ];
+        let heading = (mid[0] - c[0]).atan2(-(mid[1] - c[1]));
+        let err = tagloop::frames::wrap_angle(heading - truth.heading_rad);
+        assert!(err.abs() < 0.01, "case {i}: heading {heading} vs {}", truth.heading_rad);
         eprintln!(
             "case {i}: truth centre {:?}, detected {:?}",
             truth.center, d[0].center
@@ -184,7 +195,7 @@ fn rendered_frames_decode_in_truth_corner_order() {
     // (0.495, 0.505) over 16 corners; 0.05 px allows for the noise on 16 edge fits.
     assert!((mx - 0.5).abs() < 0.05 && (my - 0.5).abs() < 0.05, "({mx}, {my})");
     for (dx, dy) in &offsets {
-        // Per corner, after the half-pixel shift: measured <= 0.045 px; 0.15 px is three times
+        // Per corner, after the half-pixel shift: measured <= 0.06 px; 0.15 px is 2.5 times
         // that, still far below anything a real geometric error would produce.
         assert!((dx - 0.5).hypot(dy - 0.5) < 0.15, "{dx}, {dy}");
     }

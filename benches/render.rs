@@ -1,0 +1,65 @@
+//! Rendering throughput (issue 3): one frame at 320x240, 640x480 and 1280x960 with the
+//! default camera model (area anti-aliasing, read + shot noise, vignetting, exposure), the
+//! quadrotor hovering 3 m up, slightly off the robot and tilted. Also: a moving quadrotor
+//! (motion blur integrates several instants) and anti-aliasing/noise off at 640x480.
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use std::hint::black_box;
+use tagloop::camera::{Antialias, CameraParams, QuadPose, Renderer, TargetParams, TargetPose};
+use tagloop::params;
+
+fn setup(cam: &CameraParams) -> Renderer {
+    let target: TargetParams = params::load_embedded("target.toml").unwrap();
+    Renderer::new(cam, &target, 1).unwrap()
+}
+
+fn bench(c: &mut Criterion) {
+    let base: CameraParams = params::load_embedded("camera.toml").unwrap();
+    let quad = QuadPose::at(nalgebra::Vector3::new(0.3, -0.2, -3.0), [0.03, -0.02, 0.4]);
+    let target = TargetPose::at(0.0, 0.0, 1.0);
+    let mut g = c.benchmark_group("render");
+    for (w, h) in [(320u32, 240u32), (640, 480), (1280, 960)] {
+        let r = setup(&base.with_resolution(w, h));
+        let mut img = r.new_image();
+        let mut frame = 0u64;
+        g.throughput(Throughput::Elements(1));
+        g.bench_function(format!("{w}x{h}"), |b| {
+            b.iter(|| {
+                frame += 1;
+                black_box(r.render_into(&quad, &target, frame, &mut img).unwrap())
+            })
+        });
+    }
+    let variants: [(&str, CameraParams, QuadPose); 3] = [
+        (
+            "640x480_moving",
+            base.clone(),
+            quad.moving(nalgebra::Vector3::new(1.0, 0.5, 0.0), [0.5, -0.3, 0.4]),
+        ),
+        (
+            "640x480_no_aa",
+            {
+                let mut p = base.clone();
+                p.render.antialias = Antialias::None;
+                p
+            },
+            quad,
+        ),
+        ("640x480_no_noise", base.without_noise(), quad),
+    ];
+    for (name, p, q) in variants {
+        let r = setup(&p);
+        let mut img = r.new_image();
+        let mut frame = 0u64;
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                frame += 1;
+                black_box(r.render_into(&q, &target, frame, &mut img).unwrap())
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
