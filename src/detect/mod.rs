@@ -1,6 +1,36 @@
 //! Tag detectors (AprilTag C library, OpenCV aruco): image in, tag measurements out.
+//!
+//! Two backends sit behind one [`Detector`] trait, chosen by name ([`create`]):
+//! - `apriltag`: the AprilRobotics AprilTag 3.4.5 C library bundled by `apriltag-sys` 0.4,
+//!   through the safe wrapper in [`apriltag`];
+//! - `opencv` (cargo feature `opencv`): OpenCV 4.6 aruco with the AprilTag dictionaries and the
+//!   pre-4.7 API (`DetectorParameters::create` + `detect_markers`), see `opencv.rs`.
+//!
+//! Both report corners in OpenCV's pixel convention ((0, 0) = centre of the top-left pixel)
+//! and in the AprilTag library's corner order, which for a tag seen upright (its top row of
+//! bits towards image -y) is: bottom-left, bottom-right, top-right, top-left (counter-clockwise
+//! as displayed). The tag's *top edge* is therefore `corners[2]`-`corners[3]`, and the image
+//! heading (crate convention) is the direction from the centre to that edge's midpoint.
+//!
+//! The AprilTag library puts the centre of the top-left pixel at (0.5, 0.5) (its quad fit adds
+//! 0.5 "for pixel center bias"): the backend subtracts the configured `offset_px` (-0.5).
+//! OpenCV's aruco corners are already in OpenCV's convention except with
+//! `CORNER_REFINE_APRILTAG`, which inherits AprilTag's shift (measured, see `models/detector.toml`).
+//!
+//! Region of interest: [`Detector::detect_into`] takes an optional [`Roi`]; the backend runs on
+//! the sub-image (no copy), coordinates come back in full-frame pixels, detections cut by the
+//! ROI edge are dropped, and a miss falls back to the full frame (counted in [`DetectStats`]).
 
+pub mod apriltag;
+pub mod geometry;
+#[cfg(feature = "opencv")]
+pub mod opencv;
+pub mod synth;
+
+use crate::params::{self, FieldError, ParamError, Validate};
 use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
 
 /// One detected tag, in OpenCV's pixel convention (see [`crate::camera::model`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -17,4 +47,783 @@ pub struct Detection {
     pub margin: f64,
     /// The tag touches the image border: corners and size are unreliable.
     pub border: bool,
+}
+
+/// Index of the bottom-left corner (tag coordinates (-1, +1)) in [`Detection::corners`].
+pub const CORNER_BOTTOM_LEFT: usize = 0;
+/// Index of the bottom-right corner (tag coordinates (+1, +1)).
+pub const CORNER_BOTTOM_RIGHT: usize = 1;
+/// Index of the top-right corner (tag coordinates (+1, -1)).
+pub const CORNER_TOP_RIGHT: usize = 2;
+/// Index of the top-left corner (tag coordinates (-1, -1)).
+pub const CORNER_TOP_LEFT: usize = 3;
+
+impl Detection {
+    /// Builds a detection from corners (AprilTag order, OpenCV convention, full-frame pixels),
+    /// deriving size, heading and the border flag. `center` is the projective centre (the
+    /// diagonals' intersection) unless the backend gives one.
+    pub fn from_corners(
+        id: u32,
+        corners: [[f64; 2]; 4],
+        center: Option<[f64; 2]>,
+        margin: f64,
+        image_size: (u32, u32),
+        border_px: f64,
+    ) -> Self {
+        let center = center
+            .or_else(|| diagonal_intersection(&corners))
+            .unwrap_or_else(|| quad_mean(&corners));
+        Self {
+            id,
+            corners,
+            center,
+            size_px: quad_area(&corners).abs().sqrt(),
+            heading_rad: heading_from_corners(&corners, center),
+            margin,
+            border: near_edge(&corners, image_size, border_px),
+        }
+    }
+
+    /// All coordinates finite.
+    pub fn is_finite(&self) -> bool {
+        self.corners.iter().flatten().all(|v| v.is_finite())
+            && self.center.iter().all(|v| v.is_finite())
+            && self.size_px.is_finite()
+            && self.heading_rad.is_finite()
+    }
+}
+
+/// Signed shoelace area of a quad, px^2 (its sign depends on the corner winding).
+pub fn quad_area(c: &[[f64; 2]; 4]) -> f64 {
+    let mut a = 0.0;
+    for i in 0..4 {
+        let j = (i + 1) % 4;
+        a += c[i][0] * c[j][1] - c[j][0] * c[i][1];
+    }
+    0.5 * a
+}
+
+fn quad_mean(c: &[[f64; 2]; 4]) -> [f64; 2] {
+    let mut m = [0.0; 2];
+    for p in c {
+        m[0] += 0.25 * p[0];
+        m[1] += 0.25 * p[1];
+    }
+    m
+}
+
+/// Intersection of the quad's diagonals (0-2 and 1-3): the image of the tag centre under any
+/// homography. `None` for a degenerate quad.
+pub fn diagonal_intersection(c: &[[f64; 2]; 4]) -> Option<[f64; 2]> {
+    let (p, r) = (c[0], [c[2][0] - c[0][0], c[2][1] - c[0][1]]);
+    let (q, s) = (c[1], [c[3][0] - c[1][0], c[3][1] - c[1][1]]);
+    let denom = r[0] * s[1] - r[1] * s[0];
+    if denom.abs() < 1e-12 {
+        return None;
+    }
+    let t = ((q[0] - p[0]) * s[1] - (q[1] - p[1]) * s[0]) / denom;
+    let x = [p[0] + t * r[0], p[1] + t * r[1]];
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// Image heading: angle from image -y towards image +x of the vector from `center` to the
+/// midpoint of the tag's top edge (`corners[2]`-`corners[3]`), wrapped to (-pi, pi].
+pub fn heading_from_corners(c: &[[f64; 2]; 4], center: [f64; 2]) -> f64 {
+    let mx = 0.5 * (c[CORNER_TOP_RIGHT][0] + c[CORNER_TOP_LEFT][0]) - center[0];
+    let my = 0.5 * (c[CORNER_TOP_RIGHT][1] + c[CORNER_TOP_LEFT][1]) - center[1];
+    crate::frames::wrap_angle(mx.atan2(-my))
+}
+
+/// Whether a corner lies within `border_px` of the image area's edge (the area spans half a
+/// pixel beyond the outer pixel centres: `[-0.5, W - 0.5]`).
+fn near_edge(c: &[[f64; 2]; 4], (w, h): (u32, u32), border_px: f64) -> bool {
+    let (xmax, ymax) = (w as f64 - 0.5, h as f64 - 0.5);
+    c.iter().any(|p| {
+        p[0] < -0.5 + border_px
+            || p[1] < -0.5 + border_px
+            || p[0] > xmax - border_px
+            || p[1] > ymax - border_px
+    })
+}
+
+/// Errors of the detectors.
+#[derive(Debug, Error)]
+pub enum DetectError {
+    #[error("unknown detector `{0}` (known: {1})")]
+    UnknownDetector(String, String),
+    #[error("detector `{0}` is not built in (rebuild with the `{0}` cargo feature)")]
+    NotBuiltIn(String),
+    #[error("unsupported tag family `{family}` for {backend} (known: {known})")]
+    UnknownFamily {
+        family: String,
+        backend: &'static str,
+        known: String,
+    },
+    #[error("image buffer: {0}")]
+    BadImage(String),
+    #[error("{backend}: {message}")]
+    Backend {
+        backend: &'static str,
+        message: String,
+    },
+    #[error("{path}: {message}")]
+    Image { path: String, message: String },
+    #[error(transparent)]
+    Params(#[from] ParamError),
+}
+
+/// Reads an image file as 8-bit grey. Baseline JPEGs are decoded by the AprilTag library's own
+/// decoder to their luma channel (what its regression test feeds the detector); everything
+/// else (PNG, GIF, progressive JPEG) by the `image` crate, converted to luma with the JPEG
+/// (Rec. 601) weights `Y = 0.299 R + 0.587 G + 0.114 B`, rounded.
+pub fn load_gray(path: &Path) -> Result<image::GrayImage, DetectError> {
+    let err = |message: String| DetectError::Image {
+        path: path.display().to_string(),
+        message,
+    };
+    let bytes = std::fs::read(path).map_err(|e| err(format!("cannot read: {e}")))?;
+    if bytes.starts_with(&[0xFF, 0xD8]) {
+        if let Some(img) = apriltag::decode_jpeg_luma(&bytes) {
+            return Ok(img);
+        }
+    }
+    let img = image::load_from_memory(&bytes).map_err(|e| err(format!("not an image: {e}")))?;
+    Ok(match img {
+        image::DynamicImage::ImageLuma8(g) => g,
+        other => luma601(&other.to_rgb8()),
+    })
+}
+
+/// Rec. 601 luma of an RGB image, `Y = round(0.299 R + 0.587 G + 0.114 B)`.
+pub fn luma601(rgb: &image::RgbImage) -> image::GrayImage {
+    let (w, h) = rgb.dimensions();
+    let mut out = image::GrayImage::new(w, h);
+    for (o, p) in out.pixels_mut().zip(rgb.pixels()) {
+        let [r, g, b] = p.0.map(u32::from);
+        o[0] = ((299 * r + 587 * g + 114 * b + 500) / 1000) as u8;
+    }
+    out
+}
+
+/// A borrowed 8-bit grey image: row `y` starts at `data[y * stride]`.
+#[derive(Debug, Clone, Copy)]
+pub struct GrayView<'a> {
+    data: &'a [u8],
+    width: u32,
+    height: u32,
+    stride: u32,
+}
+
+impl<'a> GrayView<'a> {
+    /// Checks that `data` holds `height` rows of `stride >= width` bytes (the last row needs
+    /// only `width`).
+    pub fn new(data: &'a [u8], width: u32, height: u32, stride: u32) -> Result<Self, DetectError> {
+        if width == 0 || height == 0 {
+            return Err(DetectError::BadImage(format!(
+                "empty image {width}x{height}"
+            )));
+        }
+        if stride < width {
+            return Err(DetectError::BadImage(format!(
+                "stride {stride} < width {width}"
+            )));
+        }
+        if width > i32::MAX as u32 / 2 || height > i32::MAX as u32 / 2 || stride > i32::MAX as u32 {
+            return Err(DetectError::BadImage(format!(
+                "image {width}x{height} too large"
+            )));
+        }
+        let need = (height as usize - 1) * stride as usize + width as usize;
+        if data.len() < need {
+            return Err(DetectError::BadImage(format!(
+                "{} bytes for {width}x{height} stride {stride} (need {need})",
+                data.len()
+            )));
+        }
+        Ok(Self {
+            data,
+            width,
+            height,
+            stride,
+        })
+    }
+
+    /// A view of a packed `image` grey buffer.
+    pub fn from_gray(img: &'a image::GrayImage) -> Self {
+        let (w, h) = img.dimensions();
+        Self {
+            data: img.as_raw(),
+            width: w,
+            height: h,
+            stride: w,
+        }
+    }
+
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+    pub fn stride(&self) -> u32 {
+        self.stride
+    }
+    /// The bytes from the first pixel on (rows `stride` apart).
+    pub fn data(&self) -> &'a [u8] {
+        self.data
+    }
+
+    /// Pixel value, `None` outside the image.
+    pub fn get(&self, x: i64, y: i64) -> Option<u8> {
+        if x < 0 || y < 0 || x >= self.width as i64 || y >= self.height as i64 {
+            return None;
+        }
+        self.data
+            .get(y as usize * self.stride as usize + x as usize)
+            .copied()
+    }
+
+    /// The sub-image `roi` (clamped to the image) without copying; `None` when empty.
+    pub fn crop(&self, roi: Roi) -> Option<GrayView<'a>> {
+        let roi = roi.clamp(self.width, self.height)?;
+        let start = roi.y as usize * self.stride as usize + roi.x as usize;
+        Some(GrayView {
+            data: &self.data[start..],
+            width: roi.width,
+            height: roi.height,
+            stride: self.stride,
+        })
+    }
+}
+
+/// A rectangle of pixels: columns `x..x + width`, rows `y..y + height`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Roi {
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Roi {
+    /// The square of half-side `half_px` around a predicted centre (OpenCV convention),
+    /// clamped to a `width x height` image; `None` when nothing is left or the input is NaN.
+    pub fn around(center: [f64; 2], half_px: f64, width: u32, height: u32) -> Option<Roi> {
+        if !(center[0].is_finite() && center[1].is_finite() && half_px.is_finite()) {
+            return None;
+        }
+        let x0 = (center[0] - half_px).floor().max(0.0);
+        let y0 = (center[1] - half_px).floor().max(0.0);
+        let x1 = (center[0] + half_px).ceil().min(width as f64 - 1.0);
+        let y1 = (center[1] + half_px).ceil().min(height as f64 - 1.0);
+        if x1 < x0 || y1 < y0 {
+            return None;
+        }
+        Some(Roi {
+            x: x0 as u32,
+            y: y0 as u32,
+            width: (x1 - x0) as u32 + 1,
+            height: (y1 - y0) as u32 + 1,
+        })
+    }
+
+    /// Intersection with a `width x height` image; `None` when empty.
+    pub fn clamp(&self, width: u32, height: u32) -> Option<Roi> {
+        let x1 = self.x.saturating_add(self.width).min(width);
+        let y1 = self.y.saturating_add(self.height).min(height);
+        (x1 > self.x && y1 > self.y).then(|| Roi {
+            x: self.x,
+            y: self.y,
+            width: x1 - self.x,
+            height: y1 - self.y,
+        })
+    }
+}
+
+/// A detection as a backend reports it, before the common post-processing: coordinates in
+/// OpenCV's convention relative to the view the backend was given.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RawDetection {
+    pub id: u32,
+    pub corners: [[f64; 2]; 4],
+    /// The backend's own centre, if it computes one.
+    pub center: Option<[f64; 2]>,
+    pub margin: f64,
+}
+
+/// What one backend does: detect tags in a (sub-)image into a reused buffer.
+pub trait Backend: Send {
+    fn name(&self) -> &'static str;
+    /// Appends the tags found in `img` to `out` (which the caller clears).
+    fn detect_raw(
+        &mut self,
+        img: &GrayView,
+        out: &mut Vec<RawDetection>,
+    ) -> Result<(), DetectError>;
+}
+
+/// Counters a detector keeps over its lifetime.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DetectStats {
+    pub frames: u64,
+    /// Frames that came with an ROI.
+    pub roi_frames: u64,
+    /// ROI frames where the ROI held no usable tag and the full frame was searched.
+    pub roi_fallbacks: u64,
+}
+
+/// A tag detector.
+pub trait Detector: Send {
+    /// `apriltag` or `opencv`.
+    fn name(&self) -> &'static str;
+
+    /// Detects tags in `img` (in `roi` first when given, falling back to the full frame on a
+    /// miss), clearing `out` and filling it in full-frame pixels.
+    fn detect_into(
+        &mut self,
+        img: &GrayView,
+        roi: Option<Roi>,
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DetectError>;
+
+    /// [`Detector::detect_into`] into a new vector.
+    fn detect(&mut self, img: &GrayView, roi: Option<Roi>) -> Result<Vec<Detection>, DetectError> {
+        let mut out = Vec::new();
+        self.detect_into(img, roi, &mut out)?;
+        Ok(out)
+    }
+
+    fn stats(&self) -> DetectStats;
+}
+
+/// The common front end over a [`Backend`]: ROI handling, convention checks, border flags.
+pub struct TagDetector<B: Backend> {
+    backend: B,
+    border_px: f64,
+    min_margin: f64,
+    raw: Vec<RawDetection>,
+    stats: DetectStats,
+}
+
+impl<B: Backend> TagDetector<B> {
+    pub fn new(backend: B, border_px: f64, min_margin: f64) -> Self {
+        Self {
+            backend,
+            border_px,
+            min_margin,
+            raw: Vec::with_capacity(16),
+            stats: DetectStats::default(),
+        }
+    }
+
+    pub fn backend_mut(&mut self) -> &mut B {
+        &mut self.backend
+    }
+
+    /// Runs the backend on `img` cropped to `roi` (or whole) and appends accepted detections.
+    fn run(
+        &mut self,
+        img: &GrayView,
+        roi: Option<Roi>,
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DetectError> {
+        let (view, ox, oy, r) = match roi.and_then(|r| r.clamp(img.width, img.height)) {
+            Some(r) => match img.crop(r) {
+                Some(v) => (v, r.x as f64, r.y as f64, Some(r)),
+                None => (*img, 0.0, 0.0, None),
+            },
+            None => (*img, 0.0, 0.0, None),
+        };
+        self.raw.clear();
+        self.backend.detect_raw(&view, &mut self.raw)?;
+        for d in &self.raw {
+            if !(d.margin >= self.min_margin) {
+                continue;
+            }
+            let mut corners = d.corners;
+            for c in &mut corners {
+                c[0] += ox;
+                c[1] += oy;
+            }
+            let center = d.center.map(|c| [c[0] + ox, c[1] + oy]);
+            let det = Detection::from_corners(
+                d.id,
+                corners,
+                center,
+                d.margin,
+                (img.width, img.height),
+                self.border_px,
+            );
+            if !det.is_finite() {
+                continue;
+            }
+            // Cut by an ROI edge that is not the image edge: corners unreliable, drop it (the
+            // full-frame fallback then finds it whole).
+            if let Some(r) = r {
+                let inner = Detection::from_corners(
+                    d.id,
+                    d.corners,
+                    d.center,
+                    d.margin,
+                    (r.width, r.height),
+                    self.border_px,
+                );
+                if inner.border && !det.border {
+                    continue;
+                }
+            }
+            out.push(det);
+        }
+        Ok(())
+    }
+}
+
+impl<B: Backend> Detector for TagDetector<B> {
+    fn name(&self) -> &'static str {
+        self.backend.name()
+    }
+
+    fn detect_into(
+        &mut self,
+        img: &GrayView,
+        roi: Option<Roi>,
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DetectError> {
+        out.clear();
+        self.stats.frames += 1;
+        match roi {
+            Some(r) => {
+                self.stats.roi_frames += 1;
+                self.run(img, Some(r), out)?;
+                if out.is_empty() {
+                    self.stats.roi_fallbacks += 1;
+                    self.run(img, None, out)?;
+                }
+            }
+            None => self.run(img, None, out)?,
+        }
+        Ok(())
+    }
+
+    fn stats(&self) -> DetectStats {
+        self.stats
+    }
+}
+
+// ----- settings (models/detector.toml) -----
+
+/// AprilTag C library settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AprilTagSettings {
+    /// Quad detection on an image decimated by this factor (1 = full resolution).
+    pub quad_decimate: f32,
+    /// Gaussian blur sigma applied before quad detection (negative sharpens, 0 = off).
+    pub quad_sigma: f32,
+    pub nthreads: u32,
+    /// Refine the decimated quad edges on the full-resolution image.
+    pub refine_edges: bool,
+    pub decode_sharpening: f64,
+    /// Bit errors the decoder may correct (AprilTag's `bits_corrected`, default 2).
+    pub bits_corrected: u32,
+    /// Detections with more bit errors than this are dropped.
+    pub max_hamming: u32,
+    /// Detections with a smaller decision margin are dropped.
+    pub min_margin: f64,
+    /// Added to every coordinate the library returns to reach OpenCV's convention.
+    pub offset_px: f64,
+}
+
+impl Default for AprilTagSettings {
+    fn default() -> Self {
+        Self {
+            quad_decimate: 2.0,
+            quad_sigma: 0.0,
+            nthreads: 1,
+            refine_edges: true,
+            decode_sharpening: 0.25,
+            bits_corrected: 2,
+            max_hamming: 2,
+            min_margin: 0.0,
+            offset_px: -0.5,
+        }
+    }
+}
+
+/// OpenCV aruco corner refinement.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CornerRefinement {
+    None,
+    Subpix,
+    Apriltag,
+}
+
+impl std::str::FromStr for CornerRefinement {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "none" => Ok(Self::None),
+            "subpix" => Ok(Self::Subpix),
+            "apriltag" => Ok(Self::Apriltag),
+            other => Err(format!(
+                "unknown corner refinement `{other}` (none|subpix|apriltag)"
+            )),
+        }
+    }
+}
+
+/// OpenCV aruco settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OpenCvSettings {
+    pub corner_refinement: CornerRefinement,
+    /// `cornerRefinementWinSize` (subpix), px.
+    pub refine_win_px: u32,
+    /// `minMarkerDistanceRate` (OpenCV default 0.05): candidates whose corners are closer than
+    /// this times the perimeter count as one. The default merges a tag with the outline of a
+    /// one-cell quiet ring (1/32 of the perimeter away) and keeps the wrong one.
+    pub min_marker_distance_rate: f64,
+    /// `minMarkerPerimeterRate` (OpenCV default 0.03): smallest perimeter relative to the
+    /// image's larger dimension.
+    pub min_marker_perimeter_rate: f64,
+    /// Detections whose border contrast (grey levels) is below this are dropped.
+    pub min_margin: f64,
+    /// Added to the corners for each refinement mode to reach OpenCV's convention (measured
+    /// against the apriltag backend on rendered frames).
+    pub offset_none_px: f64,
+    pub offset_subpix_px: f64,
+    pub offset_apriltag_px: f64,
+}
+
+impl Default for OpenCvSettings {
+    fn default() -> Self {
+        Self {
+            corner_refinement: CornerRefinement::Subpix,
+            refine_win_px: 5,
+            min_marker_distance_rate: 0.05,
+            min_marker_perimeter_rate: 0.03,
+            min_margin: 0.0,
+            offset_none_px: 0.0,
+            offset_subpix_px: 0.0,
+            offset_apriltag_px: -0.5,
+        }
+    }
+}
+
+impl OpenCvSettings {
+    /// The offset for the configured refinement.
+    pub fn offset_px(&self) -> f64 {
+        match self.corner_refinement {
+            CornerRefinement::None => self.offset_none_px,
+            CornerRefinement::Subpix => self.offset_subpix_px,
+            CornerRefinement::Apriltag => self.offset_apriltag_px,
+        }
+    }
+}
+
+/// Everything in `models/detector.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectorConfig {
+    /// Tag family: `tag36h11`, `tag25h9` or `tag16h5`.
+    pub family: String,
+    /// Detections with a corner within this distance of the image edge are flagged `border`.
+    pub border_px: f64,
+    pub apriltag: AprilTagSettings,
+    pub opencv: OpenCvSettings,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self {
+            family: "tag36h11".into(),
+            border_px: 1.5,
+            apriltag: AprilTagSettings::default(),
+            opencv: OpenCvSettings::default(),
+        }
+    }
+}
+
+/// Tag families both backends know.
+pub const FAMILIES: &[&str] = &["tag36h11", "tag25h9", "tag16h5"];
+
+impl Validate for DetectorConfig {
+    fn validate(&self) -> Result<(), FieldError> {
+        if !FAMILIES.contains(&self.family.as_str()) {
+            return Err(FieldError::new(
+                "family",
+                format!("`{}` not one of {}", self.family, FAMILIES.join(", ")),
+            ));
+        }
+        params::in_range("border_px", self.border_px, 0.0, 50.0)?;
+        let a = &self.apriltag;
+        params::in_range("apriltag.quad_decimate", a.quad_decimate as f64, 1.0, 8.0)?;
+        params::in_range("apriltag.quad_sigma", a.quad_sigma as f64, -5.0, 5.0)?;
+        if a.nthreads == 0 || a.nthreads > 64 {
+            return Err(FieldError::new("apriltag.nthreads", "must be in [1, 64]"));
+        }
+        params::in_range("apriltag.decode_sharpening", a.decode_sharpening, 0.0, 5.0)?;
+        if a.bits_corrected > 3 {
+            return Err(FieldError::new(
+                "apriltag.bits_corrected",
+                "must be in [0, 3] (the library's tables grow quickly)",
+            ));
+        }
+        params::finite("apriltag.min_margin", a.min_margin)?;
+        params::in_range("apriltag.offset_px", a.offset_px, -2.0, 2.0)?;
+        let o = &self.opencv;
+        if o.refine_win_px == 0 || o.refine_win_px > 50 {
+            return Err(FieldError::new(
+                "opencv.refine_win_px",
+                "must be in [1, 50]",
+            ));
+        }
+        params::in_range(
+            "opencv.min_marker_distance_rate",
+            o.min_marker_distance_rate,
+            0.0,
+            1.0,
+        )?;
+        params::in_range(
+            "opencv.min_marker_perimeter_rate",
+            o.min_marker_perimeter_rate,
+            0.0,
+            4.0,
+        )?;
+        params::finite("opencv.min_margin", o.min_margin)?;
+        params::in_range("opencv.offset_none_px", o.offset_none_px, -2.0, 2.0)?;
+        params::in_range("opencv.offset_subpix_px", o.offset_subpix_px, -2.0, 2.0)?;
+        params::in_range("opencv.offset_apriltag_px", o.offset_apriltag_px, -2.0, 2.0)
+    }
+}
+
+/// The shipped `models/detector.toml` text.
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../models/detector.toml");
+
+impl DetectorConfig {
+    /// The shipped defaults (`models/detector.toml`, embedded).
+    pub fn embedded() -> Result<Self, ParamError> {
+        params::parse(
+            DEFAULT_CONFIG_TOML,
+            &Path::new("<embedded>/models").join("detector.toml"),
+        )
+    }
+
+    /// Reads a detector settings file.
+    pub fn load(path: &Path) -> Result<Self, ParamError> {
+        params::load(path)
+    }
+}
+
+/// Detector names [`create`] knows (whether or not built in).
+pub const DETECTORS: &[&str] = &["apriltag", "opencv"];
+
+/// Whether the named backend is compiled into this build.
+pub fn is_available(name: &str) -> bool {
+    match name {
+        "apriltag" => true,
+        "opencv" => cfg!(feature = "opencv"),
+        _ => false,
+    }
+}
+
+/// A detector by name (`apriltag` or `opencv`).
+pub fn create(name: &str, config: &DetectorConfig) -> Result<Box<dyn Detector>, DetectError> {
+    match name {
+        "apriltag" => {
+            let backend = apriltag::AprilTag::new(&config.family, &config.apriltag)?;
+            Ok(Box::new(TagDetector::new(
+                backend,
+                config.border_px,
+                config.apriltag.min_margin,
+            )))
+        }
+        "opencv" => create_opencv(config),
+        other => Err(DetectError::UnknownDetector(
+            other.to_string(),
+            DETECTORS.join(", "),
+        )),
+    }
+}
+
+#[cfg(feature = "opencv")]
+fn create_opencv(config: &DetectorConfig) -> Result<Box<dyn Detector>, DetectError> {
+    let backend = opencv::OpenCvAruco::new(&config.family, &config.opencv)?;
+    Ok(Box::new(TagDetector::new(
+        backend,
+        config.border_px,
+        config.opencv.min_margin,
+    )))
+}
+
+#[cfg(not(feature = "opencv"))]
+fn create_opencv(_config: &DetectorConfig) -> Result<Box<dyn Detector>, DetectError> {
+    Err(DetectError::NotBuiltIn("opencv".into()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An upright square: BL, BR, TR, TL as displayed (y down).
+    fn square(cx: f64, cy: f64, half: f64) -> [[f64; 2]; 4] {
+        [
+            [cx - half, cy + half],
+            [cx + half, cy + half],
+            [cx + half, cy - half],
+            [cx - half, cy - half],
+        ]
+    }
+
+    #[test]
+    fn upright_square_geometry() {
+        let d = Detection::from_corners(3, square(100.0, 80.0, 10.0), None, 50.0, (640, 480), 1.5);
+        assert!((d.size_px - 20.0).abs() < 1e-12);
+        assert!((d.center[0] - 100.0).abs() < 1e-12 && (d.center[1] - 80.0).abs() < 1e-12);
+        assert!(d.heading_rad.abs() < 1e-12);
+        assert!(!d.border);
+    }
+
+    #[test]
+    fn heading_follows_rotation() {
+        // Rotating the tag clockwise as displayed (top edge towards +x) by a gives heading +a.
+        for &a in &[0.3f64, 1.2, -2.0, 3.0] {
+            let (s, c) = a.sin_cos();
+            let rot = |p: [f64; 2]| {
+                let (x, y) = (p[0] - 50.0, p[1] - 50.0);
+                // y-down image: clockwise as displayed = (x c - y s, x s + y c).
+                [50.0 + x * c - y * s, 50.0 + x * s + y * c]
+            };
+            let sq = square(50.0, 50.0, 10.0).map(rot);
+            let d = Detection::from_corners(0, sq, None, 1.0, (100, 100), 1.0);
+            assert!((crate::frames::wrap_angle(d.heading_rad - a)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn border_flag() {
+        let d = Detection::from_corners(0, square(10.0, 50.0, 10.0), None, 1.0, (100, 100), 1.5);
+        assert!(d.border, "left edge at x = 0 is within 1.5 px of -0.5");
+        let d = Detection::from_corners(0, square(12.0, 50.0, 10.0), None, 1.0, (100, 100), 1.5);
+        assert!(
+            !d.border,
+            "left edge at x = 2 is 2.5 px from the image edge"
+        );
+    }
+
+    #[test]
+    fn roi_clamps() {
+        let r = Roi::around([5.0, 470.0], 20.0, 640, 480).unwrap();
+        assert_eq!((r.x, r.y), (0, 450));
+        assert_eq!(r.y + r.height, 480);
+        assert!(Roi::around([f64::NAN, 1.0], 5.0, 640, 480).is_none());
+        assert!(Roi::around([-100.0, 1.0], 5.0, 640, 480).is_none());
+    }
+
+    #[test]
+    fn embedded_config_loads() {
+        let c = DetectorConfig::embedded().unwrap();
+        assert_eq!(c.family, "tag36h11");
+    }
 }

@@ -1,0 +1,411 @@
+//! Safe wrapper over the AprilTag 3.4.5 C library (`apriltag-sys` 0.4, built from its bundled
+//! source and linked statically: see `.cargo/config.toml`).
+//!
+//! The wrapper owns one `apriltag_detector_t` and one family, both created once. Per frame it
+//! points an `image_u8_t` header at the caller's pixels (no copy; a ROI is the same buffer
+//! with an offset and the full stride), runs the detector, copies the detections out and
+//! frees the library's list. The one exception: with `quad_decimate <= 1` and a non-zero
+//! `quad_sigma` the library blurs its input in place, so then the frame is first copied into a
+//! buffer owned by the wrapper (allocated once, reused).
+
+use super::{AprilTagSettings, Backend, DetectError, GrayView, RawDetection};
+use apriltag_sys as sys;
+use std::ptr::NonNull;
+
+/// A tag family object of the C library with its matching destructor.
+struct Family {
+    ptr: NonNull<sys::apriltag_family_t>,
+    destroy: unsafe extern "C" fn(*mut sys::apriltag_family_t),
+}
+
+impl Family {
+    fn new(name: &str) -> Result<Self, DetectError> {
+        type Create = unsafe extern "C" fn() -> *mut sys::apriltag_family_t;
+        type Destroy = unsafe extern "C" fn(*mut sys::apriltag_family_t);
+        let (create, destroy): (Create, Destroy) = match name {
+            "tag36h11" => (sys::tag36h11_create, sys::tag36h11_destroy),
+            "tag25h9" => (sys::tag25h9_create, sys::tag25h9_destroy),
+            "tag16h5" => (sys::tag16h5_create, sys::tag16h5_destroy),
+            other => {
+                return Err(DetectError::UnknownFamily {
+                    family: other.to_string(),
+                    backend: "apriltag",
+                    known: super::FAMILIES.join(", "),
+                })
+            }
+        };
+        // SAFETY: the family constructors take no input and return a heap object or NULL.
+        let ptr = NonNull::new(unsafe { create() }).ok_or_else(|| DetectError::Backend {
+            backend: "apriltag",
+            message: format!("{name}_create returned NULL"),
+        })?;
+        Ok(Self { ptr, destroy })
+    }
+}
+
+impl Drop for Family {
+    fn drop(&mut self) {
+        // SAFETY: created by the matching constructor, destroyed once.
+        unsafe { (self.destroy)(self.ptr.as_ptr()) }
+    }
+}
+
+/// The AprilTag detector (one C detector object, one family).
+pub struct AprilTag {
+    td: NonNull<sys::apriltag_detector_t>,
+    // Declared after `td` is irrelevant: Drop below destroys the detector first.
+    family: Option<Family>,
+    max_hamming: u32,
+    offset_px: f64,
+    /// Copy of the frame when the library would otherwise modify the caller's pixels.
+    scratch: Vec<u8>,
+    copy_input: bool,
+}
+
+// SAFETY: the detector and family are owned exclusively by this value and only used through
+// `&mut self`; the C objects hold no thread-local state (the worker pool's threads are
+// internal to each call).
+unsafe impl Send for AprilTag {}
+
+impl AprilTag {
+    /// Creates the detector for `family` with the given settings.
+    pub fn new(family: &str, s: &AprilTagSettings) -> Result<Self, DetectError> {
+        let family = Family::new(family)?;
+        // SAFETY: no input; returns a heap object or NULL.
+        let td = NonNull::new(unsafe { sys::apriltag_detector_create() }).ok_or_else(|| {
+            DetectError::Backend {
+                backend: "apriltag",
+                message: "apriltag_detector_create returned NULL".into(),
+            }
+        })?;
+        let mut me = Self {
+            td,
+            family: None,
+            max_hamming: s.max_hamming,
+            offset_px: s.offset_px,
+            scratch: Vec::new(),
+            copy_input: false,
+        };
+        // SAFETY: `td` and the family are valid; the detector keeps a pointer to the family,
+        // which `me` owns and frees only after the detector (see Drop).
+        unsafe {
+            sys::apriltag_detector_add_family_bits(
+                td.as_ptr(),
+                family.ptr.as_ptr(),
+                s.bits_corrected as i32,
+            );
+        }
+        me.family = Some(family);
+        me.configure(s);
+        Ok(me)
+    }
+
+    /// Applies detector settings (decimation, sigma, threads, edge refinement...); the family
+    /// and its decoding tables stay.
+    pub fn configure(&mut self, s: &AprilTagSettings) {
+        // SAFETY: `td` is valid and exclusively ours.
+        let td = unsafe { self.td.as_mut() };
+        td.nthreads = s.nthreads.max(1) as i32;
+        td.quad_decimate = s.quad_decimate.max(1.0);
+        td.quad_sigma = s.quad_sigma;
+        td.refine_edges = s.refine_edges;
+        td.decode_sharpening = s.decode_sharpening;
+        td.debug = false;
+        self.max_hamming = s.max_hamming;
+        self.offset_px = s.offset_px;
+        // The library blurs `im_orig` in place when it does not decimate (kernel > 1 px).
+        let ksz = (4.0 * s.quad_sigma.abs()) as i32 | 1;
+        self.copy_input = s.quad_decimate <= 1.0 && s.quad_sigma != 0.0 && ksz > 1;
+    }
+
+    /// Runs the library and calls `f` with each raw detection (library convention: top-left
+    /// pixel centre at (0.5, 0.5)), in the library's order.
+    fn run<F: FnMut(&sys::apriltag_detection_t)>(
+        &mut self,
+        img: &GrayView,
+        mut f: F,
+    ) -> Result<(), DetectError> {
+        let (w, h, stride) = (img.width(), img.height(), img.stride());
+        let buf: *mut u8 = if self.copy_input {
+            let row = w as usize;
+            self.scratch.resize(row * h as usize, 0);
+            for y in 0..h as usize {
+                let src = &img.data()[y * stride as usize..y * stride as usize + row];
+                self.scratch[y * row..(y + 1) * row].copy_from_slice(src);
+            }
+            self.scratch.as_mut_ptr()
+        } else {
+            // The library only reads its input unless it blurs in place (handled above).
+            img.data().as_ptr() as *mut u8
+        };
+        let stride = if self.copy_input { w } else { stride };
+        let mut im = sys::image_u8_t {
+            width: w as i32,
+            height: h as i32,
+            stride: stride as i32,
+            buf,
+        };
+        // SAFETY: `im` describes `h` rows of `stride` bytes inside a live buffer (checked by
+        // GrayView::new / crop); the detector is valid. The returned zarray holds
+        // `apriltag_detection_t*` and is freed with apriltag_detections_destroy.
+        unsafe {
+            let dets = sys::apriltag_detector_detect(self.td.as_ptr(), &mut im);
+            if dets.is_null() {
+                return Err(DetectError::Backend {
+                    backend: "apriltag",
+                    message: "apriltag_detector_detect returned NULL".into(),
+                });
+            }
+            let n = (*dets).size.max(0) as usize;
+            let data = (*dets).data as *const *const sys::apriltag_detection_t;
+            for i in 0..n {
+                let det = *data.add(i);
+                if let Some(det) = det.as_ref() {
+                    f(det);
+                }
+            }
+            sys::apriltag_detections_destroy(dets);
+        }
+        Ok(())
+    }
+
+    /// The library's raw corners exactly as it returns them (its own pixel convention), for
+    /// regression tests against its reference output: `(id, [[x, y]; 4])`.
+    pub fn detect_library_raw(
+        &mut self,
+        img: &GrayView,
+    ) -> Result<Vec<(u32, [[f64; 2]; 4])>, DetectError> {
+        let mut out = Vec::new();
+        self.run(img, |d| out.push((d.id as u32, d.p)))?;
+        Ok(out)
+    }
+}
+
+impl Backend for AprilTag {
+    fn name(&self) -> &'static str {
+        "apriltag"
+    }
+
+    fn detect_raw(
+        &mut self,
+        img: &GrayView,
+        out: &mut Vec<RawDetection>,
+    ) -> Result<(), DetectError> {
+        let (off, max_hamming) = (self.offset_px, self.max_hamming);
+        self.run(img, |d| {
+            if d.id < 0 || d.hamming < 0 || d.hamming as u32 > max_hamming {
+                return;
+            }
+            let corners = d.p.map(|p| [p[0] + off, p[1] + off]);
+            out.push(RawDetection {
+                id: d.id as u32,
+                corners,
+                center: Some([d.c[0] + off, d.c[1] + off]),
+                margin: d.decision_margin as f64,
+            });
+        })
+    }
+}
+
+impl Drop for AprilTag {
+    fn drop(&mut self) {
+        // SAFETY: destroy the detector (which references the family) before the family.
+        unsafe { sys::apriltag_detector_destroy(self.td.as_ptr()) };
+        self.family.take();
+    }
+}
+
+/// The canonical image of tag `id` of `family` as the C library draws it
+/// (`apriltag_to_image`): `total_width` cells square, one pixel per cell, row 0 at the top,
+/// including the white quiet ring for families with a normal border. `None` for an unknown
+/// family or id.
+pub fn tag_image(family: &str, id: u32) -> Option<image::GrayImage> {
+    let fam = Family::new(family).ok()?;
+    // SAFETY: valid family; `ncodes` bounds the id; the returned image is freed below.
+    unsafe {
+        if id >= fam.ptr.as_ref().ncodes {
+            return None;
+        }
+        let im = sys::apriltag_to_image(fam.ptr.as_ptr(), id);
+        let im = NonNull::new(im)?;
+        let r = im.as_ref();
+        let (w, h, s) = (
+            r.width.max(0) as u32,
+            r.height.max(0) as u32,
+            r.stride as usize,
+        );
+        let mut out = image::GrayImage::new(w, h);
+        for y in 0..h as usize {
+            for x in 0..w as usize {
+                out.put_pixel(x as u32, y as u32, image::Luma([*r.buf.add(y * s + x)]));
+            }
+        }
+        sys::image_u8_destroy(im.as_ptr());
+        Some(out)
+    }
+}
+
+/// Side of the tag's black border square in cells of [`tag_image`] (`width_at_border`), and
+/// the full width including the quiet ring (`total_width`).
+pub fn family_widths(family: &str) -> Option<(u32, u32)> {
+    let fam = Family::new(family).ok()?;
+    // SAFETY: valid family.
+    let f = unsafe { fam.ptr.as_ref() };
+    Some((f.width_at_border as u32, f.total_width as u32))
+}
+
+// ----- the library's own baseline JPEG decoder (common/pjpeg.c), to its luma channel -----
+
+#[repr(C)]
+struct PjpegComponent {
+    width: u32,
+    height: u32,
+    stride: u32,
+    data: *mut u8,
+    id: u8,
+    hv: u8,
+    scalex: u8,
+    scaley: u8,
+    tq: u8,
+    tda: u8,
+}
+
+#[repr(C)]
+struct Pjpeg {
+    error: i32,
+    width: u32,
+    height: u32,
+    ncomponents: i32,
+    components: *mut PjpegComponent,
+}
+
+extern "C" {
+    // common/pjpeg.h, compiled into the same static library by apriltag-sys.
+    fn pjpeg_create_from_buffer(
+        buf: *mut u8,
+        buflen: i32,
+        flags: u32,
+        error: *mut i32,
+    ) -> *mut Pjpeg;
+    fn pjpeg_destroy(pj: *mut Pjpeg);
+}
+
+/// Rewrites a JPEG for the library's decoder, or `None` when that decoder should not see it:
+/// keeps SOI, DQT, DHT, DRI, baseline SOF0 and everything from the first SOS on; drops APPn
+/// and COM segments (the decoder prints a line to stdout for each APPn it does not know);
+/// declines non-baseline SOFs, other markers, CMYK and Adobe-RGB (APP14 transform 0) files,
+/// whose first component is not luma.
+fn baseline_for_pjpeg(bytes: &[u8]) -> Option<Vec<u8>> {
+    if bytes.len() < 4 || bytes.len() > i32::MAX as usize || bytes[0..2] != [0xFF, 0xD8] {
+        return None;
+    }
+    let mut out = Vec::with_capacity(bytes.len());
+    out.extend_from_slice(&bytes[0..2]);
+    let mut i = 2;
+    let mut adobe_rgb = false;
+    let mut ncomp = 0u8;
+    loop {
+        if i + 4 > bytes.len() || bytes[i] != 0xFF {
+            return None;
+        }
+        let marker = bytes[i + 1];
+        if marker == 0xFF {
+            i += 1; // fill byte
+            continue;
+        }
+        let len = u16::from_be_bytes([bytes[i + 2], bytes[i + 3]]) as usize;
+        if len < 2 || i + 2 + len > bytes.len() {
+            return None;
+        }
+        let seg = &bytes[i..i + 2 + len];
+        match marker {
+            0xDB | 0xC4 | 0xDD => out.extend_from_slice(seg),
+            0xC0 => {
+                ncomp = *seg.get(9)?;
+                out.extend_from_slice(seg);
+            }
+            0xEE => {
+                // Adobe APP14: "Adobe", version(2), flags0(2), flags1(2), transform(1).
+                let p = &seg[4..];
+                if p.len() >= 12 && &p[0..5] == b"Adobe" && p[11] == 0 {
+                    adobe_rgb = true;
+                }
+            }
+            0xE0..=0xEF | 0xFE => {}
+            0xDA => {
+                if ncomp == 0 || ncomp == 4 || (adobe_rgb && ncomp == 3) {
+                    return None;
+                }
+                out.extend_from_slice(&bytes[i..]);
+                return Some(out);
+            }
+            _ => return None,
+        }
+        i += 2 + len;
+    }
+}
+
+/// Decodes a baseline JPEG with the AprilTag library's decoder and returns its Y (luma)
+/// channel, exactly the pixels the library's own regression test feeds the detector. `None`
+/// when the file is not a plain baseline YCbCr/grey JPEG or the decoder rejects it (the
+/// caller then uses another decoder).
+pub fn decode_jpeg_luma(bytes: &[u8]) -> Option<image::GrayImage> {
+    let mut buf = baseline_for_pjpeg(bytes)?;
+    let mut err = 0i32;
+    // SAFETY: `buf` is live for the call; the result is checked and freed below.
+    unsafe {
+        let pj = pjpeg_create_from_buffer(buf.as_mut_ptr(), buf.len() as i32, 0, &mut err);
+        let pj = NonNull::new(pj)?;
+        let out = (|| {
+            let p = pj.as_ref();
+            if err != 0 || p.ncomponents < 1 || p.components.is_null() {
+                return None;
+            }
+            let c = &*p.components;
+            if c.data.is_null()
+                || c.width < p.width
+                || c.height < p.height
+                || c.stride < p.width
+                || p.width == 0
+                || p.height == 0
+            {
+                return None;
+            }
+            let mut img = image::GrayImage::new(p.width, p.height);
+            for y in 0..p.height as usize {
+                let row =
+                    std::slice::from_raw_parts(c.data.add(y * c.stride as usize), p.width as usize);
+                let w = p.width as usize;
+                img.as_mut()[y * w..(y + 1) * w].copy_from_slice(row);
+            }
+            Some(img)
+        })();
+        pjpeg_destroy(pj.as_ptr());
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tag_image_has_black_border_and_white_ring() {
+        let img = tag_image("tag36h11", 0).unwrap();
+        let (wb, tw) = family_widths("tag36h11").unwrap();
+        assert_eq!((wb, tw), (8, 10));
+        assert_eq!(img.dimensions(), (10, 10));
+        // Outer ring white, next ring black.
+        assert_eq!(img.get_pixel(0, 0)[0], 255);
+        assert_eq!(img.get_pixel(1, 1)[0], 0);
+        assert_eq!(img.get_pixel(8, 4)[0], 0);
+        assert!(tag_image("tag36h11", 100_000).is_none());
+        assert!(tag_image("nope", 0).is_none());
+    }
+
+    #[test]
+    fn rejects_garbage_jpeg() {
+        assert!(decode_jpeg_luma(b"not a jpeg").is_none());
+        assert!(decode_jpeg_luma(&[0xFF, 0xD8, 0xFF, 0xD9, 0, 0]).is_none());
+    }
+}

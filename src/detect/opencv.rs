@@ -1,0 +1,197 @@
+//! OpenCV 4.6 aruco backend (`DICT_APRILTAG_*`, the pre-4.7 API:
+//! `DetectorParameters::create` + `aruco::detect_markers`).
+//!
+//! Per frame the caller's pixels are wrapped in a `Mat` header (no copy; a ROI keeps the full
+//! stride), and the output vectors (`corners`, `ids`, `rejected`) are reused. aruco reports
+//! corners clockwise as displayed starting at its marker's top-left, which for the AprilTag
+//! dictionaries is the AprilTag tag's bottom-right; they are reordered into the AprilTag
+//! library's order (bottom-left, bottom-right, top-right, top-left).
+//!
+//! aruco's contour-based candidate search (refinement `none`/`subpix`) needs a quiet zone wider
+//! than the tag image's one-cell white ring: with exactly one cell it drops near-axis-aligned
+//! tags (its too-close-candidates filter keeps the plate's outline); 1.4 cells suffice.
+//! `CORNER_REFINE_APRILTAG` uses AprilTag's quad search and has no such limit. aruco has no
+//! decision margin; its stand-in here is the border contrast: the mean grey level of the
+//! quiet ring just outside the black border minus that of the black border cells, sampled at
+//! twelve points through the quad's homography.
+
+use super::synth::{self, TAG_CORNERS};
+use super::{Backend, CornerRefinement, DetectError, GrayView, OpenCvSettings, RawDetection};
+use opencv::core::{self, Mat, Point2f, Ptr, Vector};
+use opencv::prelude::*;
+use opencv::{aruco, Error as CvError};
+
+fn cv_err(e: CvError) -> DetectError {
+    DetectError::Backend {
+        backend: "opencv",
+        message: e.to_string(),
+    }
+}
+
+/// The aruco detector with its dictionary, parameters and reused output buffers.
+pub struct OpenCvAruco {
+    dictionary: Ptr<aruco::Dictionary>,
+    params: Ptr<aruco::DetectorParameters>,
+    offset_px: f64,
+    /// Black border cells per side (`width_at_border` of the family).
+    width_at_border: f64,
+    corners: Vector<Vector<Point2f>>,
+    ids: Vector<i32>,
+    rejected: Vector<Vector<Point2f>>,
+}
+
+// SAFETY: the OpenCV objects are owned exclusively by this value and used only through
+// `&mut self`; OpenCV's aruco objects carry no thread affinity.
+unsafe impl Send for OpenCvAruco {}
+
+impl OpenCvAruco {
+    pub fn new(family: &str, s: &OpenCvSettings) -> Result<Self, DetectError> {
+        use aruco::PREDEFINED_DICTIONARY_NAME as D;
+        let (dict, wb) = match family {
+            "tag36h11" => (D::DICT_APRILTAG_36h11, 8.0),
+            "tag25h9" => (D::DICT_APRILTAG_25h9, 7.0),
+            "tag16h5" => (D::DICT_APRILTAG_16h5, 6.0),
+            other => {
+                return Err(DetectError::UnknownFamily {
+                    family: other.to_string(),
+                    backend: "opencv",
+                    known: super::FAMILIES.join(", "),
+                })
+            }
+        };
+        let dictionary = aruco::get_predefined_dictionary(dict).map_err(cv_err)?;
+        let params = aruco::DetectorParameters::create().map_err(cv_err)?;
+        let mut me = Self {
+            dictionary,
+            params,
+            offset_px: 0.0,
+            width_at_border: wb,
+            corners: Vector::new(),
+            ids: Vector::new(),
+            rejected: Vector::new(),
+        };
+        me.configure(s)?;
+        Ok(me)
+    }
+
+    /// Applies the refinement settings.
+    pub fn configure(&mut self, s: &OpenCvSettings) -> Result<(), DetectError> {
+        let method = match s.corner_refinement {
+            CornerRefinement::None => aruco::CornerRefineMethod::CORNER_REFINE_NONE,
+            CornerRefinement::Subpix => aruco::CornerRefineMethod::CORNER_REFINE_SUBPIX,
+            CornerRefinement::Apriltag => aruco::CornerRefineMethod::CORNER_REFINE_APRILTAG,
+        };
+        self.params.set_corner_refinement_method(method as i32);
+        self.params
+            .set_corner_refinement_win_size(s.refine_win_px as i32);
+        self.params
+            .set_min_marker_distance_rate(s.min_marker_distance_rate);
+        self.params
+            .set_min_marker_perimeter_rate(s.min_marker_perimeter_rate);
+        self.offset_px = s.offset_px();
+        Ok(())
+    }
+
+    /// Border contrast of a quad (AprilTag order, view pixels): outside ring minus black border.
+    fn contrast(&self, img: &GrayView, corners: &[[f64; 2]; 4]) -> f64 {
+        let Some(h) = synth::homography(&TAG_CORNERS, corners) else {
+            return 0.0;
+        };
+        let cell = 2.0 / self.width_at_border;
+        let (inner, outer) = (1.0 - 0.5 * cell, 1.0 + 0.5 * cell);
+        let (mut sum_in, mut sum_out, mut n) = (0.0, 0.0, 0.0);
+        for &t in &[-0.5, 0.0, 0.5] {
+            for side in 0..4 {
+                let (pi, po) = match side {
+                    0 => ([t, -inner], [t, -outer]),
+                    1 => ([inner, t], [outer, t]),
+                    2 => ([t, inner], [t, outer]),
+                    _ => ([-inner, t], [-outer, t]),
+                };
+                let (Some(a), Some(b)) = (synth::apply(&h, pi), synth::apply(&h, po)) else {
+                    continue;
+                };
+                let (Some(va), Some(vb)) = (bilinear(img, a), bilinear(img, b)) else {
+                    continue;
+                };
+                sum_in += va;
+                sum_out += vb;
+                n += 1.0;
+            }
+        }
+        if n > 0.0 {
+            (sum_out - sum_in) / n
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Bilinear sample at `p` (OpenCV convention); `None` outside the pixel centres' hull.
+fn bilinear(img: &GrayView, p: [f64; 2]) -> Option<f64> {
+    let (x0, y0) = (p[0].floor(), p[1].floor());
+    let (fx, fy) = (p[0] - x0, p[1] - y0);
+    let (x, y) = (x0 as i64, y0 as i64);
+    let g = |dx: i64, dy: i64| img.get(x + dx, y + dy).map(f64::from);
+    let (a, b, c, d) = (g(0, 0)?, g(1, 0)?, g(0, 1)?, g(1, 1)?);
+    Some((a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy)
+}
+
+impl Backend for OpenCvAruco {
+    fn name(&self) -> &'static str {
+        "opencv"
+    }
+
+    fn detect_raw(
+        &mut self,
+        img: &GrayView,
+        out: &mut Vec<RawDetection>,
+    ) -> Result<(), DetectError> {
+        // SAFETY: the header describes `height` rows of `stride` bytes inside the borrowed
+        // buffer (checked by GrayView); aruco only reads its input image; the Mat header does
+        // not outlive this call.
+        let mat = unsafe {
+            Mat::new_rows_cols_with_data_unsafe(
+                img.height() as i32,
+                img.width() as i32,
+                core::CV_8UC1,
+                img.data().as_ptr() as *mut std::ffi::c_void,
+                img.stride() as usize,
+            )
+        }
+        .map_err(cv_err)?;
+        aruco::detect_markers(
+            &mat,
+            &self.dictionary,
+            &mut self.corners,
+            &mut self.ids,
+            &self.params,
+            &mut self.rejected,
+        )
+        .map_err(cv_err)?;
+        let off = self.offset_px;
+        for (quad, id) in self.corners.iter().zip(self.ids.iter()) {
+            if quad.len() != 4 || id < 0 {
+                continue;
+            }
+            let p = |i: usize| -> [f64; 2] {
+                let q = quad.get(i).unwrap_or_default();
+                [q.x as f64 + off, q.y as f64 + off]
+            };
+            // aruco lists its corners clockwise as displayed from its marker's top-left; its
+            // DICT_APRILTAG_* codes are the AprilTag library's tag turned by 180 degrees, so
+            // aruco's corner 0 is the AprilTag tag's bottom-right (measured on synthetic
+            // frames and on the real photos' reference corners): AprilTag order BL, BR, TR,
+            // TL = aruco 1, 0, 3, 2.
+            let corners = [p(1), p(0), p(3), p(2)];
+            let margin = self.contrast(img, &corners);
+            out.push(RawDetection {
+                id: id as u32,
+                corners,
+                center: None,
+                margin,
+            });
+        }
+        Ok(())
+    }
+}
