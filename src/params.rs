@@ -83,6 +83,7 @@ pub const EMBEDDED: &[(&str, &str)] = &[
     ("sensors.toml", include_str!("../models/sensors.toml")),
     ("camera.toml", include_str!("../models/camera.toml")),
     ("target.toml", include_str!("../models/target.toml")),
+    ("estimator.toml", include_str!("../models/estimator.toml")),
 ];
 
 /// An embedded model file's text.

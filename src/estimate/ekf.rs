@@ -1,0 +1,443 @@
+//! The continuous-discrete EKF's state, propagation model and covariance algebra
+//! (Beard 2008, section 6.6, Algorithm 2).
+//!
+//! State (9): `x = (p_x, p_y, p_z, v_x, v_y, v_z, phi, theta, psi_rel)`:
+//! - `p = R_v^v1(psi) (p_quad - p_tag)`, the quadrotor relative to the tag centre in the
+//!   vehicle-1 frame (`p_z < 0` above the tag);
+//! - `v = R_v^v1(psi) (v_quad - v_tag)`, the relative velocity resolved in vehicle-1 (equal to
+//!   `p_dot` when the rotation of the vehicle-1 frame is neglected, as eqs. (20) and (33) do);
+//! - `phi, theta` the quadrotor's roll and pitch;
+//! - `psi_rel = psi - psi_t` the relative heading (section 7.5's `psi_tilde`).
+//!
+//! Input `u`: gyro `(p, q, r)`, accelerometer `a_z = -F/m` (specific force, section 5.2), and
+//! optionally the target's communicated `V_t, u1, u2` (section 7.6 feedforward).
+//!
+//! **Feedforward.** The printed feedforward `f` subtracts the target velocity from the
+//! position rows *and* the target acceleration from the velocity rows, which counts the
+//! target motion twice for any one choice of velocity state. Here the velocity state is the
+//! relative velocity, so the position rows are `p_dot = v` and only the target acceleration
+//! enters: `v_dot = a_quad^v1 - m_ddot^v1` with
+//! `m_dot^v1 = V_t (cos(-psi_rel), sin(-psi_rel))` and
+//! `m_ddot^v1 = R_v^v1 m_ddot^i = u1 (cos psi_rel, -sin psi_rel) + V_t u2 (sin psi_rel, cos psi_rel)`
+//! (the inertial target acceleration resolved in v1, consistent with `a_quad^v1` of eq. (34);
+//! the printed `m_ddot` mixes in the frame rotation and drops `V_t`). The relative heading
+//! obeys `psi_rel_dot = psi_dot - u2`.
+//!
+//! **Frame rotation** (optional, [`Model::frame_rotation`]): the vehicle-1 frame turns with
+//! the quadrotor yaw rate `psi_dot = (q s_phi + r c_phi) / c_theta` (eq. 18), which adds the
+//! transport terms `p_dot += psi_dot (p_y, -p_x, 0)` and `v_dot += psi_dot (v_y, -v_x, 0)`
+//! (`d/dt R_v^v1(psi) = psi_dot [[0, 1, 0], [-1, 0, 0], [0, 0, 0]] R_v^v1`).
+
+use nalgebra::{SMatrix, SVector, Vector3};
+
+use super::params::{ModelForm, ProcessNoise};
+use crate::frames::wrap_angle;
+
+/// Number of states.
+pub const NX: usize = 9;
+/// State indices.
+pub const PX: usize = 0;
+pub const PY: usize = 1;
+pub const PZ: usize = 2;
+pub const VX: usize = 3;
+pub const VY: usize = 4;
+pub const VZ: usize = 5;
+pub const PHI: usize = 6;
+pub const THETA: usize = 7;
+pub const PSI: usize = 8;
+/// Number of noisy inputs in `G` (gyro p, q, r and accelerometer a_z).
+pub const NU: usize = 4;
+
+pub type State = SVector<f64, NX>;
+pub type Cov = SMatrix<f64, NX, NX>;
+
+/// The target robot's communicated motion (section 7.6): `V_t`, `u1 = V_t_dot`,
+/// `u2 = psi_t_dot`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TargetFeedforward {
+    pub speed_mps: f64,
+    /// `u1`, m/s^2.
+    pub accel_mps2: f64,
+    /// `u2`, rad/s.
+    pub yaw_rate_radps: f64,
+}
+
+impl TargetFeedforward {
+    pub fn is_finite(&self) -> bool {
+        self.speed_mps.is_finite() && self.accel_mps2.is_finite() && self.yaw_rate_radps.is_finite()
+    }
+
+    /// `m_dot^v1 = V_t (cos(-psi_rel), sin(-psi_rel))`: target velocity in vehicle-1.
+    pub fn velocity_v1(&self, psi_rel: f64) -> [f64; 2] {
+        let (s, c) = psi_rel.sin_cos();
+        [self.speed_mps * c, -self.speed_mps * s]
+    }
+
+    /// `m_ddot^v1` (see the module docs) and its derivative with respect to `psi_rel`.
+    pub fn accel_v1(&self, psi_rel: f64) -> ([f64; 2], [f64; 2]) {
+        let (s, c) = psi_rel.sin_cos();
+        let (u1, w) = (self.accel_mps2, self.speed_mps * self.yaw_rate_radps);
+        (
+            [u1 * c + w * s, -u1 * s + w * c],
+            [-u1 * s + w * c, -u1 * c - w * s],
+        )
+    }
+}
+
+/// One input sample, held constant until the next one (zero-order hold).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Input {
+    /// Gyro `(p, q, r)`, rad/s.
+    pub gyro_radps: Vector3<f64>,
+    /// Accelerometer z, `a_z = -F/m`, m/s^2.
+    pub accel_z_mps2: f64,
+    pub target: Option<TargetFeedforward>,
+}
+
+impl Input {
+    /// Hover: zero rates, `a_z = -g`.
+    pub fn hover(g: f64) -> Self {
+        Self {
+            gyro_radps: Vector3::zeros(),
+            accel_z_mps2: -g,
+            target: None,
+        }
+    }
+}
+
+/// The propagation model's configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Model {
+    pub form: ModelForm,
+    pub frame_rotation: bool,
+    pub gravity_mps2: f64,
+}
+
+/// Yaw rate of the vehicle-1 frame and its partials with respect to `(phi, theta)` and the
+/// gyro `(q, r)`: eq. (18), last row (small-angle form: `r`).
+fn yaw_rate(m: &Model, phi: f64, theta: f64, q: f64, r: f64) -> (f64, [f64; 2], [f64; 2]) {
+    match m.form {
+        ModelForm::Full => {
+            let (sp, cp) = phi.sin_cos();
+            let (st, ct) = theta.sin_cos();
+            let a = q * sp + r * cp;
+            (
+                a / ct,
+                [(q * cp - r * sp) / ct, a * st / (ct * ct)],
+                [sp / ct, cp / ct],
+            )
+        }
+        ModelForm::SmallAngle => (r, [0.0, 0.0], [0.0, 1.0]),
+    }
+}
+
+/// `f(x, u)` of section 6.6 (full or small-angle), with the feedforward and frame-rotation
+/// terms described in the module docs.
+pub fn f(m: &Model, x: &State, u: &Input) -> State {
+    let (phi, theta, psi) = (x[PHI], x[THETA], x[PSI]);
+    let (p, q, r) = (u.gyro_radps.x, u.gyro_radps.y, u.gyro_radps.z);
+    let az = u.accel_z_mps2;
+    let mut d = State::zeros();
+    d[PX] = x[VX];
+    d[PY] = x[VY];
+    d[PZ] = x[VZ];
+    let (psi_dot, _, _) = yaw_rate(m, phi, theta, q, r);
+    match m.form {
+        ModelForm::Full => {
+            let (sp, cp) = phi.sin_cos();
+            let (st, ct) = theta.sin_cos();
+            let tt = st / ct;
+            // Eqs. (35)-(37) with a_z = -F/m.
+            d[VX] = cp * st * az;
+            d[VY] = -sp * az;
+            d[VZ] = m.gravity_mps2 + cp * ct * az;
+            // Eq. (18).
+            d[PHI] = p + q * sp * tt + r * cp * tt;
+            d[THETA] = q * cp - r * sp;
+        }
+        ModelForm::SmallAngle => {
+            d[VX] = theta * az;
+            d[VY] = -phi * az;
+            d[VZ] = m.gravity_mps2 + az;
+            d[PHI] = p;
+            d[THETA] = q;
+        }
+    }
+    d[PSI] = psi_dot;
+    if m.frame_rotation {
+        d[PX] += psi_dot * x[PY];
+        d[PY] -= psi_dot * x[PX];
+        d[VX] += psi_dot * x[VY];
+        d[VY] -= psi_dot * x[VX];
+    }
+    if let Some(t) = &u.target {
+        let (acc, _) = t.accel_v1(psi);
+        d[VX] -= acc[0];
+        d[VY] -= acc[1];
+        d[PSI] -= t.yaw_rate_radps;
+    }
+    d
+}
+
+/// Analytic `A = df/dx` (section 6.6, with errata items 2 and 3: the psi column is present
+/// and the last row's theta entry is `+(q s_phi + r c_phi) s_theta / c_theta^2`).
+pub fn jacobian_a(m: &Model, x: &State, u: &Input) -> Cov {
+    let (phi, theta, psi) = (x[PHI], x[THETA], x[PSI]);
+    let (q, r) = (u.gyro_radps.y, u.gyro_radps.z);
+    let az = u.accel_z_mps2;
+    let mut a = Cov::zeros();
+    a[(PX, VX)] = 1.0;
+    a[(PY, VY)] = 1.0;
+    a[(PZ, VZ)] = 1.0;
+    let (psi_dot, dpsi, _) = yaw_rate(m, phi, theta, q, r);
+    match m.form {
+        ModelForm::Full => {
+            let (sp, cp) = phi.sin_cos();
+            let (st, ct) = theta.sin_cos();
+            let tt = st / ct;
+            a[(VX, PHI)] = -sp * st * az;
+            a[(VX, THETA)] = cp * ct * az;
+            a[(VY, PHI)] = -cp * az;
+            a[(VZ, PHI)] = -sp * ct * az;
+            a[(VZ, THETA)] = -cp * st * az;
+            a[(PHI, PHI)] = q * cp * tt - r * sp * tt;
+            a[(PHI, THETA)] = (q * sp + r * cp) / (ct * ct);
+            a[(THETA, PHI)] = -q * sp - r * cp;
+        }
+        ModelForm::SmallAngle => {
+            a[(VX, THETA)] = az;
+            a[(VY, PHI)] = -az;
+        }
+    }
+    a[(PSI, PHI)] = dpsi[0];
+    a[(PSI, THETA)] = dpsi[1];
+    if m.frame_rotation {
+        a[(PX, PY)] += psi_dot;
+        a[(PY, PX)] -= psi_dot;
+        a[(VX, VY)] += psi_dot;
+        a[(VY, VX)] -= psi_dot;
+        for (k, col) in [(0, PHI), (1, THETA)] {
+            a[(PX, col)] += x[PY] * dpsi[k];
+            a[(PY, col)] -= x[PX] * dpsi[k];
+            a[(VX, col)] += x[VY] * dpsi[k];
+            a[(VY, col)] -= x[VX] * dpsi[k];
+        }
+    }
+    if let Some(t) = &u.target {
+        let (_, dacc) = t.accel_v1(psi);
+        a[(VX, PSI)] -= dacc[0];
+        a[(VY, PSI)] -= dacc[1];
+    }
+    a
+}
+
+/// Central-difference `df/dx` (step `h` on every state), the check of [`jacobian_a`].
+pub fn jacobian_a_numerical(m: &Model, x: &State, u: &Input, h: f64) -> Cov {
+    let mut a = Cov::zeros();
+    for j in 0..NX {
+        let mut xp = *x;
+        let mut xm = *x;
+        xp[j] += h;
+        xm[j] -= h;
+        let col = (f(m, &xp, u) - f(m, &xm, u)) / (2.0 * h);
+        a.set_column(j, &col);
+    }
+    a
+}
+
+/// `G = df/du` for the noisy inputs `(p, q, r, a_z)`.
+pub fn jacobian_g(m: &Model, x: &State, u: &Input) -> SMatrix<f64, NX, NU> {
+    let (phi, theta) = (x[PHI], x[THETA]);
+    let (q, r) = (u.gyro_radps.y, u.gyro_radps.z);
+    let mut g = SMatrix::<f64, NX, NU>::zeros();
+    let (_, _, dpsi_dqr) = yaw_rate(m, phi, theta, q, r);
+    match m.form {
+        ModelForm::Full => {
+            let (sp, cp) = phi.sin_cos();
+            let (st, ct) = theta.sin_cos();
+            let tt = st / ct;
+            g[(PHI, 0)] = 1.0;
+            g[(PHI, 1)] = sp * tt;
+            g[(PHI, 2)] = cp * tt;
+            g[(THETA, 1)] = cp;
+            g[(THETA, 2)] = -sp;
+            g[(VX, 3)] = cp * st;
+            g[(VY, 3)] = -sp;
+            g[(VZ, 3)] = cp * ct;
+        }
+        ModelForm::SmallAngle => {
+            g[(PHI, 0)] = 1.0;
+            g[(THETA, 1)] = 1.0;
+            g[(VX, 3)] = theta;
+            g[(VY, 3)] = -phi;
+            g[(VZ, 3)] = 1.0;
+        }
+    }
+    g[(PSI, 1)] = dpsi_dqr[0];
+    g[(PSI, 2)] = dpsi_dqr[1];
+    if m.frame_rotation {
+        for (k, col) in [(0, 1), (1, 2)] {
+            g[(PX, col)] += x[PY] * dpsi_dqr[k];
+            g[(PY, col)] -= x[PX] * dpsi_dqr[k];
+            g[(VX, col)] += x[VY] * dpsi_dqr[k];
+            g[(VY, col)] -= x[VX] * dpsi_dqr[k];
+        }
+    }
+    g
+}
+
+/// Continuous-time process noise `Q = G Q_u G^T + Q_add` (section 6.5.1's `G Q G^T`): gyro
+/// and accelerometer noise through `G`, plus the unmodelled specific force and the target's
+/// random walk (smaller when feedforward is communicated) added on the velocity and heading.
+pub fn process_noise(m: &Model, n: &ProcessNoise, x: &State, u: &Input) -> Cov {
+    let g = jacobian_g(m, x, u);
+    let qu = SVector::<f64, NU>::new(
+        n.gyro_psd_rad2_per_s,
+        n.gyro_psd_rad2_per_s,
+        n.gyro_psd_rad2_per_s,
+        n.accel_z_psd_m2_per_s3,
+    );
+    let mut q = g * SMatrix::<f64, NU, NU>::from_diagonal(&qu) * g.transpose();
+    let (acc, yaw) = if u.target.is_some() {
+        (
+            n.target_accel_psd_ff_m2_per_s3,
+            n.target_yaw_rate_psd_ff_rad2_per_s,
+        )
+    } else {
+        (n.target_accel_psd_m2_per_s3, n.target_yaw_rate_psd_rad2_per_s)
+    };
+    q[(VX, VX)] += n.accel_xy_psd_m2_per_s3 + acc;
+    q[(VY, VY)] += n.accel_xy_psd_m2_per_s3 + acc;
+    q[(VZ, VZ)] += n.accel_vz_psd_m2_per_s3;
+    q[(PSI, PSI)] += yaw;
+    q
+}
+
+/// One Euler sub-step of Algorithm 2 (lines 5-7): `x += h f(x, u)`, and
+/// `P = Phi P Phi^T + Q h` with `Phi = I + A h`, i.e. line 7's `P + h (A P + P A^T + Q)` plus
+/// the `h^2 A P A^T` term that keeps `P` positive semi-definite (and makes `P` the exact
+/// covariance of the Euler-discretised error dynamics). `psi_rel` is wrapped to (-pi, pi].
+pub fn propagate(m: &Model, n: &ProcessNoise, x: &mut State, p: &mut Cov, u: &Input, h: f64) {
+    let a = jacobian_a(m, x, u);
+    let q = process_noise(m, n, x, u);
+    let dx = f(m, x, u);
+    let phi = Cov::identity() + a * h;
+    *p = phi * *p * phi.transpose() + q * h;
+    symmetrize(p);
+    *x += dx * h;
+    x[PSI] = wrap_angle(x[PSI]);
+}
+
+/// `P = (P + P^T) / 2`.
+pub fn symmetrize(p: &mut Cov) {
+    for i in 0..NX {
+        for j in (i + 1)..NX {
+            let v = 0.5 * (p[(i, j)] + p[(j, i)]);
+            p[(i, j)] = v;
+            p[(j, i)] = v;
+        }
+    }
+}
+
+/// Variance floor and ceiling: a diagonal below the floor is raised to it; one above the
+/// ceiling is brought down by scaling its row and column (a congruence, so `P` stays PSD).
+pub fn limit_variances(p: &mut Cov, floor: &[f64; NX], ceiling: &[f64; NX]) {
+    for i in 0..NX {
+        let d = p[(i, i)];
+        if d > ceiling[i] {
+            let s = (ceiling[i] / d).sqrt();
+            for j in 0..NX {
+                p[(i, j)] *= s;
+                p[(j, i)] *= s;
+            }
+        } else if d < floor[i] || d.is_nan() {
+            p[(i, i)] = floor[i];
+        }
+    }
+}
+
+/// Why an update could not be computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UpdateError {
+    /// The innovation covariance is not positive definite.
+    SingularInnovation,
+    /// The result contains NaN or infinity.
+    NonFinite,
+}
+
+/// Kalman update in Joseph form, `P = (I - K H) P (I - K H)^T + K R K^T`, symmetrised
+/// (Algorithm 2, lines 11-13, in the form that stays PSD under round-off and suboptimal
+/// gains). Leaves `x` and `P` untouched on error.
+pub fn joseph_update<const M: usize>(
+    x: &mut State,
+    p: &mut Cov,
+    h: &SMatrix<f64, M, NX>,
+    innovation: &SVector<f64, M>,
+    r: &SMatrix<f64, M, M>,
+) -> Result<(), UpdateError> {
+    let pht = *p * h.transpose();
+    let s = h * pht + r;
+    let chol = s.cholesky().ok_or(UpdateError::SingularInnovation)?;
+    // K = P H^T S^-1  <=>  S K^T = H P (S symmetric).
+    let k = chol.solve(&pht.transpose()).transpose();
+    let ikh = Cov::identity() - k * h;
+    let mut p_new = ikh * *p * ikh.transpose() + k * r * k.transpose();
+    symmetrize(&mut p_new);
+    let x_new = *x + k * innovation;
+    if !x_new.iter().all(|v| v.is_finite()) || !p_new.iter().all(|v| v.is_finite()) {
+        return Err(UpdateError::NonFinite);
+    }
+    *x = x_new;
+    x[PSI] = wrap_angle(x[PSI]);
+    *p = p_new;
+    Ok(())
+}
+
+/// The filter's output: state, covariance, time and validity.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// Time of the estimate (the newest event fused or predicted to), s.
+    pub t_s: f64,
+    pub x: State,
+    pub p: Cov,
+    /// The filter has a fix on the tag and it is not older than the lost timeout.
+    pub valid: bool,
+}
+
+impl Estimate {
+    /// Relative position `p` (quadrotor relative to the tag, vehicle-1), m.
+    pub fn position_m(&self) -> Vector3<f64> {
+        Vector3::new(self.x[PX], self.x[PY], self.x[PZ])
+    }
+    /// Relative velocity resolved in vehicle-1, m/s.
+    pub fn velocity_mps(&self) -> Vector3<f64> {
+        Vector3::new(self.x[VX], self.x[VY], self.x[VZ])
+    }
+    pub fn roll_rad(&self) -> f64 {
+        self.x[PHI]
+    }
+    pub fn pitch_rad(&self) -> f64 {
+        self.x[THETA]
+    }
+    /// `psi_rel = psi - psi_t`, rad.
+    pub fn psi_rel_rad(&self) -> f64 {
+        self.x[PSI]
+    }
+    /// Standard deviation of state `i`.
+    pub fn sigma(&self, i: usize) -> f64 {
+        self.p[(i, i)].max(0.0).sqrt()
+    }
+    /// Height above the tag plate, `-p_z`, m.
+    pub fn height_above_tag_m(&self) -> f64 {
+        -self.x[PZ]
+    }
+}
+
+/// Normalised estimation error squared `e^T P^-1 e`, `e = x_true - x_hat` with the heading
+/// error wrapped; `None` if `P` is not positive definite.
+pub fn nees(x_true: &State, est: &State, p: &Cov) -> Option<f64> {
+    let mut e = x_true - est;
+    e[PSI] = wrap_angle(e[PSI]);
+    let chol = p.cholesky()?;
+    Some(e.dot(&chol.solve(&e)))
+}

@@ -1,0 +1,1014 @@
+//! The estimator object: prediction from the IMU, rate-independent measurement updates with
+//! gating, delayed fusion through the history, initialisation, target-lost handling, and
+//! counters of every rejection.
+//!
+//! Timing convention: an IMU sample at `t_k` is held (zero-order hold) until the next sample;
+//! the filter propagates with the held input to whatever time the next event carries (an IMU
+//! sample or a measurement's capture time), so a measurement between two IMU samples is fused
+//! at its own time, on time or late alike.
+
+use nalgebra::{SMatrix, SVector, Vector3};
+use thiserror::Error;
+
+use super::ekf::{
+    self, Cov, Estimate, Input, Model, State, TargetFeedforward, NX, PHI, PSI, PX, PY, PZ, THETA,
+    VX, VY, VZ,
+};
+use super::fuse_altimeter;
+use super::fuse_camera::{CameraMeasurement, CameraModel, NZ, ZHEADING, ZSIZE, ZU, ZV};
+use super::fuse_heading;
+use super::history::History;
+use super::lpf::Lpf3;
+use super::params::EstimatorParams;
+use crate::camera::Camera;
+use crate::params::Validate;
+
+/// Why a sample or measurement was not (fully) used. Every occurrence is counted in
+/// [`Counters`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Rejection {
+    /// A NaN or infinite time or value.
+    NonFinite,
+    /// A finite but impossible value (non-positive pixel size).
+    Invalid,
+    /// Altimeter reading outside the sensor's range window.
+    OutOfRange,
+    /// Failed the chi-square innovation gate.
+    Gate,
+    /// Stamped at or before the previous sample of the same sensor.
+    OutOfOrder,
+    /// Older than the admissible delay / the history.
+    Stale,
+    /// Stamped later than the newest IMU sample by more than the tolerance.
+    Future,
+    /// No IMU sample yet: the filter has no time base.
+    NoImu,
+    /// Altimeter before the first camera fix (kept for the initial height, not fused).
+    NoFix,
+    /// Cannot initialise: no size, no recent altimeter reading and no previous height.
+    NoRange,
+    /// The predicted tag is behind the camera / the quadrotor is inverted.
+    Geometry,
+    /// Innovation covariance not positive definite or a non-finite update.
+    Numerical,
+    /// This measurement type is disabled in the parameters.
+    Disabled,
+}
+
+impl Rejection {
+    pub const ALL: [Rejection; 13] = [
+        Rejection::NonFinite,
+        Rejection::Invalid,
+        Rejection::OutOfRange,
+        Rejection::Gate,
+        Rejection::OutOfOrder,
+        Rejection::Stale,
+        Rejection::Future,
+        Rejection::NoImu,
+        Rejection::NoFix,
+        Rejection::NoRange,
+        Rejection::Geometry,
+        Rejection::Numerical,
+        Rejection::Disabled,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Rejection::NonFinite => "non_finite",
+            Rejection::Invalid => "invalid",
+            Rejection::OutOfRange => "out_of_range",
+            Rejection::Gate => "gate",
+            Rejection::OutOfOrder => "out_of_order",
+            Rejection::Stale => "stale",
+            Rejection::Future => "future",
+            Rejection::NoImu => "no_imu",
+            Rejection::NoFix => "no_fix",
+            Rejection::NoRange => "no_range",
+            Rejection::Geometry => "geometry",
+            Rejection::Numerical => "numerical",
+            Rejection::Disabled => "disabled",
+        }
+    }
+
+    fn index(self) -> usize {
+        Rejection::ALL
+            .iter()
+            .position(|r| *r == self)
+            .unwrap_or_default()
+    }
+}
+
+/// What a counter refers to: the IMU, the altimeter, a camera frame as a whole (and its
+/// centre pixel), or the frame's heading / size parts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Source {
+    Imu,
+    Altimeter,
+    Camera,
+    Heading,
+    Size,
+}
+
+impl Source {
+    pub const ALL: [Source; 5] = [
+        Source::Imu,
+        Source::Altimeter,
+        Source::Camera,
+        Source::Heading,
+        Source::Size,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Source::Imu => "imu",
+            Source::Altimeter => "altimeter",
+            Source::Camera => "camera",
+            Source::Heading => "heading",
+            Source::Size => "size",
+        }
+    }
+}
+
+/// Counts of accepted and rejected inputs, by source and reason. Each delivered sample is
+/// counted once, by the outcome of its first processing (a replay after a delayed
+/// measurement can change a later decision but is not re-counted).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Counters {
+    accepted: [u64; 5],
+    rejected: [[u64; 13]; 5],
+    /// First initialisations from a camera frame.
+    pub initializations: u64,
+    /// Re-initialisations after the target was lost.
+    pub reacquisitions: u64,
+    /// Measurements re-admitted after a run of gate rejections.
+    pub forced_readmissions: u64,
+    /// Events inserted in the past (fused at their capture time).
+    pub delayed_events: u64,
+    /// Later events re-applied after a delayed insertion.
+    pub replayed_events: u64,
+}
+
+impl Counters {
+    pub fn accepted(&self, s: Source) -> u64 {
+        self.accepted[s as usize]
+    }
+
+    pub fn rejected(&self, s: Source, r: Rejection) -> u64 {
+        self.rejected[s as usize][r.index()]
+    }
+
+    /// Rejections for a reason over all sources.
+    pub fn total_rejected(&self, r: Rejection) -> u64 {
+        Source::ALL.iter().map(|s| self.rejected(*s, r)).sum()
+    }
+
+    /// All rejections of a source.
+    pub fn rejected_from(&self, s: Source) -> u64 {
+        self.rejected[s as usize].iter().sum()
+    }
+
+    fn reject(&mut self, s: Source, r: Rejection) {
+        self.rejected[s as usize][r.index()] += 1;
+    }
+
+    /// `(source, reason, count)` for every non-zero rejection count.
+    pub fn rejection_table(&self) -> Vec<(Source, Rejection, u64)> {
+        let mut v = Vec::new();
+        for s in Source::ALL {
+            for r in Rejection::ALL {
+                let n = self.rejected(s, r);
+                if n > 0 {
+                    v.push((s, r, n));
+                }
+            }
+        }
+        v
+    }
+}
+
+/// The gate decision for one measurement part.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GateDecision {
+    /// Passed the gate and fused.
+    Accepted,
+    /// Failed the gate after a run of rejections: re-admitted (see [`Ekf::fuse_camera`]).
+    Forced,
+    /// Failed the gate: not fused.
+    Gated,
+}
+
+/// Innovation statistics of one measurement part.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PartReport {
+    /// Normalised innovation squared with the *predicted* covariance, `nu^T S^-1 nu`.
+    pub nis: f64,
+    pub dof: usize,
+    pub decision: GateDecision,
+}
+
+impl PartReport {
+    pub fn fused(&self) -> bool {
+        self.decision != GateDecision::Gated
+    }
+}
+
+/// Per-part results of an update.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct UpdateReport {
+    pub altimeter: Option<PartReport>,
+    pub center: Option<PartReport>,
+    pub heading: Option<PartReport>,
+    pub size: Option<PartReport>,
+    /// Joint NIS of all parts present in the frame (fused or not), and its dimension.
+    pub camera_nis: Option<(f64, usize)>,
+}
+
+impl UpdateReport {
+    fn parts(&self) -> [Option<PartReport>; 4] {
+        [self.altimeter, self.center, self.heading, self.size]
+    }
+
+    /// At least one part was fused.
+    pub fn any_fused(&self) -> bool {
+        self.parts().iter().flatten().any(PartReport::fused)
+    }
+}
+
+/// How the filter was (re)initialised from a camera frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InitKind {
+    /// The first fix.
+    First,
+    /// The target had been lost for longer than the timeout.
+    Reacquired,
+    /// The centre failed the gate too many times in a row.
+    Forced,
+}
+
+/// Result of a measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FuseOutcome {
+    /// The frame (re)initialised the relative position (it is not fused a second time).
+    Initialized(InitKind),
+    /// An update ran; see the parts for gate decisions and NIS.
+    Updated(UpdateReport),
+    /// Nothing was used.
+    Rejected(Rejection),
+}
+
+impl FuseOutcome {
+    /// The reason nothing was fused: the rejection, or `Gate` if every part was gated.
+    pub fn rejection(&self) -> Option<Rejection> {
+        match self {
+            FuseOutcome::Rejected(r) => Some(*r),
+            FuseOutcome::Updated(u) if !u.any_fused() => Some(Rejection::Gate),
+            _ => None,
+        }
+    }
+
+    /// The measurement changed the estimate.
+    pub fn fused(&self) -> bool {
+        self.rejection().is_none()
+    }
+
+    pub fn report(&self) -> Option<&UpdateReport> {
+        match self {
+            FuseOutcome::Updated(u) => Some(u),
+            _ => None,
+        }
+    }
+}
+
+/// Filter health.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Status {
+    /// See [`Estimate::valid`].
+    pub valid: bool,
+    /// A camera frame has initialised the relative position at least once.
+    pub initialized: bool,
+    /// Time of the estimate, s (NaN before the first IMU sample).
+    pub time_s: f64,
+    /// Capture time of the last fused tag centre (or initialisation), s.
+    pub last_fix_s: Option<f64>,
+    /// Predictions or updates that produced non-finite numbers and were undone.
+    pub numerical_faults: u64,
+    pub counters: Counters,
+}
+
+/// Construction errors.
+#[derive(Debug, Error)]
+pub enum EstimateError {
+    #[error("estimator parameters: field `{field}`: {reason}")]
+    Params { field: String, reason: String },
+    #[error("{0} must be finite and > 0, got {1}")]
+    Geometry(&'static str, f64),
+}
+
+// Indices of the gate-rejection run counters.
+const RUN_ALT: usize = 0;
+const RUN_CENTER: usize = 1;
+const RUN_HEADING: usize = 2;
+const RUN_SIZE: usize = 3;
+
+/// Everything the history snapshots: the part of the filter that events change.
+#[derive(Debug, Clone)]
+struct Core {
+    t_s: f64,
+    x: State,
+    p: Cov,
+    held: Input,
+    initialized: bool,
+    last_fix_s: f64,
+    frames_since_init: u32,
+    gate_runs: [u32; 4],
+    last_alt: Option<(f64, f64)>,
+    numerical_faults: u64,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Event {
+    Imu(Input),
+    Altimeter(f64),
+    Camera(CameraMeasurement),
+    /// Marks a state set by [`Ekf::reset_to`].
+    Reset,
+}
+
+/// Read-only configuration shared by all event applications.
+#[derive(Debug, Clone)]
+struct Ctx {
+    params: EstimatorParams,
+    model: Model,
+    camera: CameraModel,
+    plate_height_m: f64,
+}
+
+/// The continuous-discrete EKF of section 6.6 with the robustness machinery described in
+/// the module docs of [`crate::estimate`].
+#[derive(Debug, Clone)]
+pub struct Ekf {
+    ctx: Ctx,
+    core: Core,
+    history: History<Core, Event>,
+    counters: Counters,
+    rates: Lpf3,
+    last_imu_s: Option<f64>,
+    last_alt_s: Option<f64>,
+    last_cam_s: Option<f64>,
+}
+
+impl Ekf {
+    /// A filter for `camera` and a tag of border edge `tag_size_m` on a plate
+    /// `plate_height_m` above the ground (the altimeter model's offset; 0 if the sonar sees
+    /// the plate). The filter starts level (`phi = theta = 0` with the configured
+    /// uncertainty) and without a fix; the first camera frame initialises the relative
+    /// position.
+    pub fn new(
+        params: &EstimatorParams,
+        camera: &Camera,
+        tag_size_m: f64,
+        plate_height_m: f64,
+    ) -> Result<Self, EstimateError> {
+        params.validate().map_err(|e| EstimateError::Params {
+            field: e.field,
+            reason: e.reason,
+        })?;
+        if !(tag_size_m.is_finite() && tag_size_m > 0.0) {
+            return Err(EstimateError::Geometry("tag_size_m", tag_size_m));
+        }
+        if !(plate_height_m.is_finite() && plate_height_m >= 0.0) {
+            return Err(EstimateError::Geometry("plate_height_m", plate_height_m));
+        }
+        let model = Model {
+            form: params.prediction.model,
+            frame_rotation: params.prediction.frame_rotation,
+            gravity_mps2: params.prediction.gravity_mps2,
+        };
+        let ctx = Ctx {
+            params: params.clone(),
+            model,
+            camera: CameraModel::new(camera, tag_size_m, params.camera.model),
+            plate_height_m,
+        };
+        let core = ctx.initial_core();
+        Ok(Self {
+            rates: Lpf3::new(params.lpf.gyro_cutoff_hz),
+            ctx,
+            core,
+            history: History::new(),
+            counters: Counters::default(),
+            last_imu_s: None,
+            last_alt_s: None,
+            last_cam_s: None,
+        })
+    }
+
+    /// Prediction input: gyro `(p, q, r)` and accelerometer (only `a_z = -F/m` is used; the
+    /// drag-free model makes `a_x = a_y = 0`) sampled at `t_s`, and the target's
+    /// communicated motion if any. The filter propagates with the previous sample up to
+    /// `t_s` and then holds this one. Samples must have increasing times.
+    pub fn predict_imu(
+        &mut self,
+        t_s: f64,
+        gyro_radps: Vector3<f64>,
+        accel_mps2: Vector3<f64>,
+        target_ff: Option<TargetFeedforward>,
+    ) -> Result<(), Rejection> {
+        let r = self.check_imu(t_s, &gyro_radps, &accel_mps2, &target_ff);
+        if let Err(e) = r {
+            self.counters.reject(Source::Imu, e);
+            return Err(e);
+        }
+        self.rates.update(t_s, &gyro_radps);
+        let input = Input {
+            gyro_radps,
+            accel_z_mps2: accel_mps2.z,
+            target: target_ff,
+        };
+        if self.last_imu_s.is_none() {
+            self.core.t_s = t_s;
+            self.core.held = input;
+            self.history.push(t_s, Event::Imu(input), self.core.clone());
+        } else {
+            self.insert(t_s, Event::Imu(input));
+        }
+        self.last_imu_s = Some(t_s);
+        self.history
+            .prune(t_s - self.ctx.params.timing.history_s.max(1e-9));
+        self.counters.accepted[Source::Imu as usize] += 1;
+        Ok(())
+    }
+
+    fn check_imu(
+        &self,
+        t_s: f64,
+        gyro: &Vector3<f64>,
+        accel: &Vector3<f64>,
+        ff: &Option<TargetFeedforward>,
+    ) -> Result<(), Rejection> {
+        let finite = t_s.is_finite()
+            && gyro.iter().all(|v| v.is_finite())
+            && accel.z.is_finite()
+            && ff.as_ref().is_none_or(TargetFeedforward::is_finite);
+        if !finite {
+            return Err(Rejection::NonFinite);
+        }
+        if self.last_imu_s.is_some_and(|t0| t_s <= t0) {
+            return Err(Rejection::OutOfOrder);
+        }
+        Ok(())
+    }
+
+    /// Admissibility of a measurement time relative to the IMU clock and the history.
+    fn check_time(&self, t_s: f64, last_same_sensor: Option<f64>) -> Result<(), Rejection> {
+        let tm = &self.ctx.params.timing;
+        let Some(now) = self.last_imu_s else {
+            return Err(Rejection::NoImu);
+        };
+        if t_s > now + tm.future_tolerance_s {
+            return Err(Rejection::Future);
+        }
+        if last_same_sensor.is_some_and(|t0| t_s <= t0) {
+            return Err(Rejection::OutOfOrder);
+        }
+        if t_s < now - tm.max_delay_s || self.history.oldest_s().is_none_or(|t0| t_s < t0) {
+            return Err(Rejection::Stale);
+        }
+        Ok(())
+    }
+
+    /// Altimeter range (m) sampled at `t_capture_s`: eq. (54) for a tilted sonar over the
+    /// ground (see [`super::fuse_altimeter`]). Before the first camera fix the reading is
+    /// only kept for the initial height (`NoFix`).
+    pub fn fuse_altimeter(&mut self, t_capture_s: f64, range_m: f64) -> FuseOutcome {
+        let out = self.fuse_altimeter_inner(t_capture_s, range_m);
+        self.count(Source::Altimeter, &out);
+        out
+    }
+
+    fn fuse_altimeter_inner(&mut self, t_s: f64, range_m: f64) -> FuseOutcome {
+        let a = &self.ctx.params.altimeter;
+        if !t_s.is_finite() || !range_m.is_finite() {
+            return FuseOutcome::Rejected(Rejection::NonFinite);
+        }
+        if !a.enabled {
+            return FuseOutcome::Rejected(Rejection::Disabled);
+        }
+        if range_m < a.min_range_m || range_m > a.max_range_m {
+            return FuseOutcome::Rejected(Rejection::OutOfRange);
+        }
+        if let Err(r) = self.check_time(t_s, self.last_alt_s) {
+            return FuseOutcome::Rejected(r);
+        }
+        self.last_alt_s = Some(t_s);
+        self.insert(t_s, Event::Altimeter(range_m))
+    }
+
+    /// A camera frame's tag measurement, captured (exposure time) at `t_capture_s`. A frame
+    /// older than the newest IMU sample is fused at its capture time and the later samples
+    /// are re-propagated (delayed fusion). The centre, heading and size parts are gated
+    /// separately with chi-square tests on their NIS and fused together in one Joseph-form
+    /// update. Without a fix (start-up, or no fused frame for `lost_timeout_s`) the frame
+    /// initialises the relative position instead. A part failing its gate
+    /// `max_consecutive_rejections` times in a row is re-admitted: the centre re-initialises
+    /// the position, the heading and size are fused after resetting the variance of the state
+    /// they observe, so the filter cannot lock itself out.
+    pub fn fuse_camera(&mut self, t_capture_s: f64, m: &CameraMeasurement) -> FuseOutcome {
+        let out = self.fuse_camera_inner(t_capture_s, m);
+        self.count(Source::Camera, &out);
+        out
+    }
+
+    fn fuse_camera_inner(&mut self, t_s: f64, m: &CameraMeasurement) -> FuseOutcome {
+        if !t_s.is_finite() || !m.is_finite() {
+            return FuseOutcome::Rejected(Rejection::NonFinite);
+        }
+        if m.size_px.is_some_and(|s| s <= 0.0) {
+            return FuseOutcome::Rejected(Rejection::Invalid);
+        }
+        if !self.ctx.params.camera.enabled {
+            return FuseOutcome::Rejected(Rejection::Disabled);
+        }
+        if let Err(r) = self.check_time(t_s, self.last_cam_s) {
+            return FuseOutcome::Rejected(r);
+        }
+        self.last_cam_s = Some(t_s);
+        self.insert(t_s, Event::Camera(*m))
+    }
+
+    /// Applies an event now or, if it is older than the current estimate, at its time
+    /// through the history.
+    fn insert(&mut self, t_s: f64, event: Event) -> FuseOutcome {
+        if t_s >= self.core.t_s {
+            let out = self.ctx.apply(&mut self.core, t_s, &event);
+            self.history.push(t_s, event, self.core.clone());
+            return out;
+        }
+        let n_after = self.history.len() - self.history.count_at_or_before(t_s);
+        let ctx = &self.ctx;
+        match self
+            .history
+            .insert_and_replay(t_s, event, |c, t, e, _replay| ctx.apply(c, t, e))
+        {
+            Some((out, core)) => {
+                self.core = core;
+                self.counters.delayed_events += 1;
+                self.counters.replayed_events += n_after as u64;
+                out
+            }
+            None => FuseOutcome::Rejected(Rejection::Stale),
+        }
+    }
+
+    fn count(&mut self, source: Source, out: &FuseOutcome) {
+        let c = &mut self.counters;
+        match out {
+            FuseOutcome::Rejected(r) => c.reject(source, *r),
+            FuseOutcome::Initialized(kind) => {
+                c.accepted[Source::Camera as usize] += 1;
+                match kind {
+                    InitKind::First => c.initializations += 1,
+                    InitKind::Reacquired => c.reacquisitions += 1,
+                    InitKind::Forced => c.forced_readmissions += 1,
+                }
+            }
+            FuseOutcome::Updated(u) => {
+                for (s, part) in [
+                    (Source::Altimeter, u.altimeter),
+                    (Source::Camera, u.center),
+                    (Source::Heading, u.heading),
+                    (Source::Size, u.size),
+                ] {
+                    if let Some(pr) = part {
+                        match pr.decision {
+                            GateDecision::Accepted => c.accepted[s as usize] += 1,
+                            GateDecision::Forced => {
+                                c.accepted[s as usize] += 1;
+                                c.forced_readmissions += 1;
+                            }
+                            GateDecision::Gated => c.reject(s, Rejection::Gate),
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The current estimate (at the newest event's time).
+    pub fn estimate(&self) -> Estimate {
+        Estimate {
+            t_s: self.core.t_s,
+            x: self.core.x,
+            p: self.core.p,
+            valid: self.ctx.valid(&self.core),
+        }
+    }
+
+    /// Validity, counters and timing.
+    pub fn status(&self) -> Status {
+        Status {
+            valid: self.ctx.valid(&self.core),
+            initialized: self.core.initialized,
+            time_s: if self.last_imu_s.is_some() {
+                self.core.t_s
+            } else {
+                f64::NAN
+            },
+            last_fix_s: self.core.initialized.then_some(self.core.last_fix_s),
+            numerical_faults: self.core.numerical_faults,
+            counters: self.counters.clone(),
+        }
+    }
+
+    /// Low-pass filtered body rates `(p_hat, q_hat, r_hat)`, eqs. (46)-(48).
+    pub fn filtered_rates_radps(&self) -> Option<Vector3<f64>> {
+        self.rates.output()
+    }
+
+    /// The measurement model in use.
+    pub fn camera_model(&self) -> &CameraModel {
+        &self.ctx.camera
+    }
+
+    pub fn model(&self) -> &Model {
+        &self.ctx.model
+    }
+
+    pub fn params(&self) -> &EstimatorParams {
+        &self.ctx.params
+    }
+
+    /// Sets a known state and covariance at `t_s` and marks the filter as having a fix
+    /// (for tests and for hand-over from another estimator). The held IMU input is kept
+    /// (hover if there is none yet); the history restarts at `t_s`.
+    pub fn reset_to(&mut self, t_s: f64, x: &State, p: &Cov) {
+        let c = &mut self.core;
+        c.t_s = t_s;
+        c.x = *x;
+        c.p = *p;
+        ekf::symmetrize(&mut c.p);
+        c.initialized = true;
+        c.last_fix_s = t_s;
+        c.frames_since_init = self.ctx.params.camera.frames_to_valid;
+        c.gate_runs = [0; 4];
+        self.history.clear();
+        self.history.push(t_s, Event::Reset, self.core.clone());
+        if self.last_imu_s.is_none_or(|t| t < t_s) {
+            self.last_imu_s = Some(t_s);
+        }
+        self.last_alt_s = None;
+        self.last_cam_s = None;
+    }
+}
+
+impl Ctx {
+    fn initial_core(&self) -> Core {
+        let prm = &self.params;
+        let ceil = &prm.covariance.variance_ceiling;
+        let mut p = Cov::zeros();
+        for i in [PX, PY, PZ, VX, VY, VZ] {
+            p[(i, i)] = ceil[i];
+        }
+        p[(PHI, PHI)] = prm.init.attitude_sigma_rad.powi(2);
+        p[(THETA, THETA)] = prm.init.attitude_sigma_rad.powi(2);
+        p[(PSI, PSI)] = (std::f64::consts::PI.powi(2)).min(ceil[PSI]);
+        Core {
+            t_s: f64::NEG_INFINITY,
+            x: State::zeros(),
+            p,
+            held: Input::hover(prm.prediction.gravity_mps2),
+            initialized: false,
+            last_fix_s: f64::NEG_INFINITY,
+            frames_since_init: 0,
+            gate_runs: [0; 4],
+            last_alt: None,
+            numerical_faults: 0,
+        }
+    }
+
+    fn valid(&self, c: &Core) -> bool {
+        c.initialized
+            && c.frames_since_init >= self.params.camera.frames_to_valid
+            && c.t_s - c.last_fix_s <= self.params.timing.lost_timeout_s
+    }
+
+    fn limit(&self, p: &mut Cov) {
+        let cv = &self.params.covariance;
+        ekf::limit_variances(p, &cv.variance_floor, &cv.variance_ceiling);
+    }
+
+    /// Advances `c` to `t_s` and applies `event`.
+    fn apply(&self, c: &mut Core, t_s: f64, event: &Event) -> FuseOutcome {
+        self.advance(c, t_s);
+        match event {
+            Event::Imu(u) => {
+                c.held = *u;
+                FuseOutcome::Updated(UpdateReport::default())
+            }
+            Event::Reset => FuseOutcome::Updated(UpdateReport::default()),
+            Event::Altimeter(r) => self.fuse_altimeter(c, t_s, *r),
+            Event::Camera(m) => self.fuse_camera(c, t_s, m),
+        }
+    }
+
+    /// Propagates with the held input from `c.t_s` to `t_s` in equal Euler sub-steps no
+    /// longer than `max_substep_s`; a non-finite result is undone and counted.
+    fn advance(&self, c: &mut Core, t_s: f64) {
+        let dt = t_s - c.t_s;
+        if !(dt > 0.0) || !dt.is_finite() {
+            if dt.is_finite() || c.t_s == f64::NEG_INFINITY {
+                c.t_s = c.t_s.max(t_s);
+            }
+            return;
+        }
+        let n = (dt / self.params.prediction.max_substep_s).ceil().max(1.0) as usize;
+        let h = dt / n as f64;
+        let (x0, p0) = (c.x, c.p);
+        for _ in 0..n {
+            ekf::propagate(
+                &self.model,
+                &self.params.process_noise,
+                &mut c.x,
+                &mut c.p,
+                &c.held,
+                h,
+            );
+            self.limit(&mut c.p);
+        }
+        if !c.x.iter().all(|v| v.is_finite()) || !c.p.iter().all(|v| v.is_finite()) {
+            c.x = x0;
+            c.p = p0;
+            c.numerical_faults += 1;
+        }
+        c.t_s = t_s;
+    }
+
+    /// Zeroes the rows and columns of `idx` in `P` and sets their variances.
+    fn reset_block(p: &mut Cov, idx: &[usize], var: &[f64]) {
+        for (&i, &v) in idx.iter().zip(var) {
+            for j in 0..NX {
+                p[(i, j)] = 0.0;
+                p[(j, i)] = 0.0;
+            }
+            p[(i, i)] = v;
+        }
+    }
+
+    fn gate(&self, nis: f64, gate: f64, run: &mut u32, max_run: u32) -> GateDecision {
+        if nis <= gate {
+            *run = 0;
+            GateDecision::Accepted
+        } else if *run >= max_run {
+            *run = 0;
+            GateDecision::Forced
+        } else {
+            *run += 1;
+            GateDecision::Gated
+        }
+    }
+
+    fn fuse_altimeter(&self, c: &mut Core, t_s: f64, range_m: f64) -> FuseOutcome {
+        c.last_alt = Some((t_s, range_m));
+        if !c.initialized {
+            return FuseOutcome::Rejected(Rejection::NoFix);
+        }
+        let a = &self.params.altimeter;
+        let (Some(y), Some(h)) = (
+            fuse_altimeter::predict(&c.x, self.plate_height_m),
+            fuse_altimeter::jacobian(&c.x, self.plate_height_m),
+        ) else {
+            return FuseOutcome::Rejected(Rejection::Geometry);
+        };
+        let r = SMatrix::<f64, 1, 1>::new(a.sigma_m * a.sigma_m);
+        let nu = SVector::<f64, 1>::new(range_m - y);
+        let s = (h * c.p * h.transpose())[(0, 0)] + r[(0, 0)];
+        if !(s > 0.0) {
+            return FuseOutcome::Rejected(Rejection::Numerical);
+        }
+        let nis = nu[0] * nu[0] / s;
+        let decision = self.gate(
+            nis,
+            a.gate_chi2,
+            &mut c.gate_runs[RUN_ALT],
+            a.max_consecutive_rejections,
+        );
+        let report = UpdateReport {
+            altimeter: Some(PartReport {
+                nis,
+                dof: 1,
+                decision,
+            }),
+            ..Default::default()
+        };
+        match decision {
+            GateDecision::Gated => return FuseOutcome::Updated(report),
+            GateDecision::Forced => {
+                let var = (self.params.init.range_sigma_frac * (-c.x[PZ]).abs().max(0.1)).powi(2);
+                Self::reset_block(&mut c.p, &[PZ], &[var]);
+            }
+            GateDecision::Accepted => {}
+        }
+        if ekf::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
+            c.numerical_faults += 1;
+            return FuseOutcome::Rejected(Rejection::Numerical);
+        }
+        self.limit(&mut c.p);
+        FuseOutcome::Updated(report)
+    }
+
+    fn fuse_camera(&self, c: &mut Core, t_s: f64, m: &CameraMeasurement) -> FuseOutcome {
+        let prm = &self.params.camera;
+        if !c.initialized {
+            return self.initialize(c, t_s, m, InitKind::First);
+        }
+        if t_s - c.last_fix_s > self.params.timing.lost_timeout_s {
+            return self.initialize(c, t_s, m, InitKind::Reacquired);
+        }
+        let Some((z, jac)) =
+            self.camera
+                .predict_with_jacobian(&c.x, prm.jacobian_step_m, prm.jacobian_step_rad)
+        else {
+            return FuseOutcome::Rejected(Rejection::Geometry);
+        };
+        let use_heading = prm.heading_enabled && m.heading_rad.is_some();
+        let use_size = prm.size_enabled && m.size_px.is_some();
+        let present = [true, true, use_heading, use_size];
+        let mut nu = SVector::<f64, NZ>::zeros();
+        nu[ZU] = m.center_px[0] - z[ZU];
+        nu[ZV] = m.center_px[1] - z[ZV];
+        if let Some(h) = m.heading_rad.filter(|_| use_heading) {
+            nu[ZHEADING] = fuse_heading::innovation(h, z[ZHEADING]);
+        }
+        if let Some(s) = m.size_px.filter(|_| use_size) {
+            nu[ZSIZE] = s - z[ZSIZE];
+        }
+        let sig = [
+            prm.pixel_sigma_px,
+            prm.pixel_sigma_px,
+            prm.heading_sigma_rad,
+            prm.size_sigma_px,
+        ];
+        let s_full = jac * c.p * jac.transpose();
+        // NIS of the centre (2 dof), heading and size (1 dof each), and all present parts.
+        let mut s_c = s_full.fixed_view::<2, 2>(0, 0).into_owned();
+        s_c[(0, 0)] += sig[0] * sig[0];
+        s_c[(1, 1)] += sig[1] * sig[1];
+        let nu_c = nu.fixed_rows::<2>(0).into_owned();
+        let Some(nis_c) = s_c.cholesky().map(|ch| nu_c.dot(&ch.solve(&nu_c))) else {
+            return FuseOutcome::Rejected(Rejection::Numerical);
+        };
+        let nis_1 = |i: usize| nu[i] * nu[i] / (s_full[(i, i)] + sig[i] * sig[i]);
+        let mut s_all = s_full;
+        for i in 0..NZ {
+            s_all[(i, i)] += sig[i] * sig[i];
+        }
+        let (mut s_mask, mut nu_mask) = (s_all, nu);
+        for i in 0..NZ {
+            if !present[i] {
+                for j in 0..NZ {
+                    s_mask[(i, j)] = 0.0;
+                    s_mask[(j, i)] = 0.0;
+                }
+                s_mask[(i, i)] = 1.0;
+                nu_mask[i] = 0.0;
+            }
+        }
+        let dof = present.iter().filter(|p| **p).count();
+        let camera_nis = s_mask
+            .cholesky()
+            .map(|ch| (nu_mask.dot(&ch.solve(&nu_mask)), dof));
+
+        let max_run = prm.max_consecutive_rejections;
+        let center = PartReport {
+            nis: nis_c,
+            dof: 2,
+            decision: self.gate(
+                nis_c,
+                prm.center_gate_chi2,
+                &mut c.gate_runs[RUN_CENTER],
+                max_run,
+            ),
+        };
+        if center.decision == GateDecision::Forced {
+            return self.initialize(c, t_s, m, InitKind::Forced);
+        }
+        let part = |i: usize, gate: f64, run: &mut u32| {
+            let nis = nis_1(i);
+            PartReport {
+                nis,
+                dof: 1,
+                decision: self.gate(nis, gate, run, max_run),
+            }
+        };
+        let heading =
+            use_heading.then(|| part(ZHEADING, prm.heading_gate_chi2, &mut c.gate_runs[RUN_HEADING]));
+        let size = use_size.then(|| part(ZSIZE, prm.size_gate_chi2, &mut c.gate_runs[RUN_SIZE]));
+        let report = UpdateReport {
+            center: Some(center),
+            heading,
+            size,
+            camera_nis,
+            ..Default::default()
+        };
+        if heading.is_some_and(|h| h.decision == GateDecision::Forced) {
+            Self::reset_block(
+                &mut c.p,
+                &[PSI],
+                &[self.params.init.heading_sigma_rad.powi(2)],
+            );
+        }
+        if size.is_some_and(|s| s.decision == GateDecision::Forced) {
+            let var = (self.params.init.range_sigma_frac * (-c.x[PZ]).abs().max(0.1)).powi(2);
+            Self::reset_block(&mut c.p, &[PZ], &[var]);
+        }
+        let fused = [
+            center.fused(),
+            center.fused(),
+            heading.is_some_and(|h| h.fused()),
+            size.is_some_and(|s| s.fused()),
+        ];
+        if !fused.iter().any(|f| *f) {
+            return FuseOutcome::Updated(report);
+        }
+        // One update with the fused rows; the others get zero rows (no effect on K or P).
+        let mut h = jac;
+        let mut r = SMatrix::<f64, NZ, NZ>::identity();
+        for i in 0..NZ {
+            if fused[i] {
+                r[(i, i)] = sig[i] * sig[i];
+            } else {
+                h.row_mut(i).fill(0.0);
+                nu[i] = 0.0;
+            }
+        }
+        if ekf::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
+            c.numerical_faults += 1;
+            return FuseOutcome::Rejected(Rejection::Numerical);
+        }
+        self.limit(&mut c.p);
+        if center.fused() {
+            c.last_fix_s = t_s;
+            c.frames_since_init = c.frames_since_init.saturating_add(1);
+        }
+        FuseOutcome::Updated(report)
+    }
+
+    /// (Re)initialises the relative position from a frame: the range along the centre ray
+    /// from the pixel size, else from a recent altimeter reading, else (reacquisition) from
+    /// the current height estimate; the heading from the image heading.
+    fn initialize(
+        &self,
+        c: &mut Core,
+        t_s: f64,
+        m: &CameraMeasurement,
+        kind: InitKind,
+    ) -> FuseOutcome {
+        let prm = &self.params;
+        let (phi, theta) = (c.x[PHI], c.x[THETA]);
+        let cam = &self.camera;
+        let recent_alt = c
+            .last_alt
+            .filter(|(ta, _)| (t_s - ta).abs() <= prm.init.altimeter_max_age_s);
+        let p = if let Some(s) = m.size_px.filter(|_| prm.camera.size_enabled) {
+            cam.position_from_size(phi, theta, m.center_px, s)
+        } else if let Some((_, r)) = recent_alt {
+            let h = r * phi.cos() * theta.cos() - self.plate_height_m;
+            cam.position_from_height(phi, theta, m.center_px, h)
+        } else if c.initialized {
+            cam.position_from_height(phi, theta, m.center_px, -c.x[PZ])
+        } else {
+            return FuseOutcome::Rejected(Rejection::NoRange);
+        };
+        let Some(p) = p.filter(|p| p.iter().all(|v| v.is_finite())) else {
+            return FuseOutcome::Rejected(Rejection::Geometry);
+        };
+        c.x[PX] = p.x;
+        c.x[PY] = p.y;
+        c.x[PZ] = p.z;
+        let sp = prm.init.position_sigma_m.powi(2);
+        let sz = (prm.init.range_sigma_frac * p.z.abs()).powi(2);
+        Self::reset_block(&mut c.p, &[PX, PY, PZ], &[sp, sp, sz]);
+        if kind == InitKind::First {
+            let sv = prm.init.velocity_sigma_mps.powi(2);
+            c.x[VX] = 0.0;
+            c.x[VY] = 0.0;
+            c.x[VZ] = 0.0;
+            Self::reset_block(&mut c.p, &[VX, VY, VZ], &[sv, sv, sv]);
+        }
+        let sh = prm.init.heading_sigma_rad.powi(2);
+        if let Some(h) = m.heading_rad.filter(|_| prm.camera.heading_enabled) {
+            if kind == InitKind::First || c.p[(PSI, PSI)] > sh {
+                c.x[PSI] = cam.psi_rel_from_heading(&c.x, h);
+                Self::reset_block(&mut c.p, &[PSI], &[sh]);
+            }
+        }
+        self.limit(&mut c.p);
+        c.initialized = true;
+        c.last_fix_s = t_s;
+        c.frames_since_init = 1;
+        c.gate_runs[RUN_CENTER] = 0;
+        c.gate_runs[RUN_HEADING] = 0;
+        c.gate_runs[RUN_SIZE] = 0;
+        FuseOutcome::Initialized(kind)
+    }
+}

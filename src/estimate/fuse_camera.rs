@@ -1,0 +1,296 @@
+//! Camera measurement model: the tag centre pixel (eqs. 55-56), the image heading (57) and the
+//! pixel size `eps_s`, through the **exact** projection of [`crate::camera::Camera`] (section
+//! 5.3 mounting, tilt, offset, distortion), with numerical central-difference Jacobians, or
+//! the small-angle model of section 6.6 for comparison.
+//!
+//! Geometry: the tag centre is the origin of the relative frame, so seen from the quadrotor it
+//! is at `-p` in vehicle-1 and at `p^b = R_v1^b(phi, theta) (-p)` in body coordinates
+//! (`R_v1^b = R_phi R_theta`, errata item 4); [`Camera::point_in_camera`]'s transform (offset
+//! and tilt) and [`Camera::project_camera`] give the pixel. The tag's border corners are
+//! `-p + (S/2)(+-fwd +- right)` with `fwd = (cos psi_rel, -sin psi_rel, 0)` and
+//! `right = (sin psi_rel, cos psi_rel, 0)` in vehicle-1 (see [`super::fuse_heading`]).
+//!
+//! Measurement vector `z = (u, v, heading, eps_s)`: OpenCV pixels of the centre (so
+//! `eps_x = u - cx`, `eps_y = v - cy`), radians, pixels.
+
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
+
+use super::ekf::{State, NX, PHI, PSI, PX, PY, PZ, THETA};
+use super::fuse_heading::{self, heading_from_points};
+use super::fuse_size::{self, size_from_corners};
+use super::params::CameraModelForm;
+use crate::camera::Camera;
+use crate::detect::Detection;
+use crate::frames::{self, wrap_angle};
+
+/// Dimension of the full camera measurement.
+pub const NZ: usize = 4;
+/// Indices into the camera measurement vector.
+pub const ZU: usize = 0;
+pub const ZV: usize = 1;
+pub const ZHEADING: usize = 2;
+pub const ZSIZE: usize = 3;
+
+pub type CameraVector = SVector<f64, NZ>;
+pub type CameraJacobian = SMatrix<f64, NZ, NX>;
+
+/// One camera frame's tag measurement, stamped with its exposure time by the caller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraMeasurement {
+    /// Tag centre, OpenCV pixel convention.
+    pub center_px: [f64; 2],
+    /// Image heading (crate convention), rad; `None` to skip the heading update.
+    pub heading_rad: Option<f64>,
+    /// `eps_s`, px; `None` to skip the size update.
+    pub size_px: Option<f64>,
+}
+
+impl CameraMeasurement {
+    /// From a detector output. A tag touching the image border has unreliable corners, so its
+    /// size and heading are dropped and only the centre is used.
+    pub fn from_detection(d: &Detection) -> Self {
+        Self {
+            center_px: d.center,
+            heading_rad: (!d.border).then_some(d.heading_rad),
+            size_px: (!d.border).then_some(d.size_px),
+        }
+    }
+
+    /// Every provided number is finite.
+    pub fn is_finite(&self) -> bool {
+        self.center_px.iter().all(|v| v.is_finite())
+            && self.heading_rad.is_none_or(f64::is_finite)
+            && self.size_px.is_none_or(f64::is_finite)
+    }
+}
+
+/// Rotation and tag axes for one attitude / relative heading.
+struct Pose {
+    /// `R_b^c R_v1^b`: vehicle-1 to camera.
+    camera_from_v1: Matrix3<f64>,
+    /// `(S/2) fwd` and `(S/2) right` in camera coordinates.
+    half_fwd_c: Vector3<f64>,
+    half_right_c: Vector3<f64>,
+}
+
+/// The camera measurement function `c(x)` for one camera and tag.
+#[derive(Debug, Clone, Copy)]
+pub struct CameraModel {
+    pub camera: Camera,
+    pub tag_size_m: f64,
+    pub form: CameraModelForm,
+    /// Camera optical centre offset in camera coordinates, `R_b^c offset_b`.
+    offset_c: Vector3<f64>,
+}
+
+impl CameraModel {
+    pub fn new(camera: &Camera, tag_size_m: f64, form: CameraModelForm) -> Self {
+        Self {
+            camera: *camera,
+            tag_size_m,
+            form,
+            offset_c: camera.camera_from_body * camera.offset_b,
+        }
+    }
+
+    /// Mean focal length `sqrt(fx fy)`, px.
+    pub fn focal_px(&self) -> f64 {
+        (self.camera.k.fx * self.camera.k.fy).sqrt()
+    }
+
+    fn pose(&self, phi: f64, theta: f64, psi_rel: f64) -> Pose {
+        let c = self.camera.camera_from_body * frames::body_from_vehicle1(phi, theta);
+        let (s, co) = psi_rel.sin_cos();
+        let h = 0.5 * self.tag_size_m;
+        Pose {
+            camera_from_v1: c,
+            half_fwd_c: c * Vector3::new(h * co, -h * s, 0.0),
+            half_right_c: c * Vector3::new(h * s, h * co, 0.0),
+        }
+    }
+
+    /// Exact model at one pose: project the centre and the four border corners.
+    fn eval_exact(&self, pose: &Pose, p: &Vector3<f64>) -> Option<CameraVector> {
+        let cam = &self.camera;
+        // Tag centre relative to the optical centre, camera coordinates:
+        // R_b^c (R_v1^b (-p) - offset_b), as in Camera::point_in_camera.
+        let t0 = -(pose.camera_from_v1 * p) - self.offset_c;
+        let (a, b) = (pose.half_fwd_c, pose.half_right_c);
+        let center = cam.project_camera(&t0)?;
+        let fl = cam.project_camera(&(t0 + a - b))?;
+        let fr = cam.project_camera(&(t0 + a + b))?;
+        let br = cam.project_camera(&(t0 - a + b))?;
+        let bl = cam.project_camera(&(t0 - a - b))?;
+        let top_mid = [0.5 * (fl[0] + fr[0]), 0.5 * (fl[1] + fr[1])];
+        Some(CameraVector::new(
+            center[0],
+            center[1],
+            heading_from_points(center, top_mid),
+            size_from_corners(&[fl, fr, br, bl]),
+        ))
+    }
+
+    /// Section 6.6's small-angle pixel model. Written for the target relative to the
+    /// quadrotor, it is a ratio of two linear forms in `p`, so it holds unchanged for this
+    /// crate's `p` (quadrotor relative to target): `eps_x = f (phi theta p_x + p_y + phi p_z) /
+    /// (theta p_x - phi p_y + p_z)`, `eps_y = f (-p_x + theta p_z) / (theta p_x - phi p_y +
+    /// p_z)`; heading `-psi_rel`; size `f S / (-p_z)`. Ignores mounting, tilt and distortion.
+    fn eval_small_angle(&self, x: &State) -> Option<CameraVector> {
+        let k = &self.camera.k;
+        let (px, py, pz) = (x[PX], x[PY], x[PZ]);
+        let (phi, theta) = (x[PHI], x[THETA]);
+        let den = theta * px - phi * py + pz;
+        if den > -1e-9 {
+            return None;
+        }
+        let ex = k.fx * (phi * theta * px + py + phi * pz) / den;
+        let ey = k.fy * (-px + theta * pz) / den;
+        Some(CameraVector::new(
+            ex + k.cx,
+            ey + k.cy,
+            fuse_heading::predict_small_angle(x),
+            fuse_size::predict_small_angle(x, self.focal_px(), self.tag_size_m)?,
+        ))
+    }
+
+    /// Predicted measurement `c(x) = (u, v, heading, eps_s)`; `None` if the tag centre or a
+    /// corner is behind the camera.
+    pub fn predict(&self, x: &State) -> Option<CameraVector> {
+        match self.form {
+            CameraModelForm::Exact => {
+                let pose = self.pose(x[PHI], x[THETA], x[PSI]);
+                self.eval_exact(&pose, &Vector3::new(x[PX], x[PY], x[PZ]))
+            }
+            CameraModelForm::SmallAngle => self.eval_small_angle(x),
+        }
+    }
+
+    /// Predicted measurement and its central-difference Jacobian, with step `step_m` on the
+    /// position states and `step_rad` on the angles (the velocity columns are exactly zero;
+    /// heading differences are wrapped). For the exact model the rotation is computed once for
+    /// the three position columns.
+    pub fn predict_with_jacobian(
+        &self,
+        x: &State,
+        step_m: f64,
+        step_rad: f64,
+    ) -> Option<(CameraVector, CameraJacobian)> {
+        let z = self.predict(x)?;
+        let mut jac = CameraJacobian::zeros();
+        let diff = |zp: &CameraVector, zm: &CameraVector, h: f64| {
+            let mut d = (zp - zm) / (2.0 * h);
+            d[ZHEADING] = wrap_angle(zp[ZHEADING] - zm[ZHEADING]) / (2.0 * h);
+            d
+        };
+        match self.form {
+            CameraModelForm::Exact => {
+                let pose = self.pose(x[PHI], x[THETA], x[PSI]);
+                let p = Vector3::new(x[PX], x[PY], x[PZ]);
+                for (k, col) in [PX, PY, PZ].into_iter().enumerate() {
+                    let mut dp = Vector3::zeros();
+                    dp[k] = step_m;
+                    let zp = self.eval_exact(&pose, &(p + dp))?;
+                    let zm = self.eval_exact(&pose, &(p - dp))?;
+                    jac.set_column(col, &diff(&zp, &zm, step_m));
+                }
+                for (k, col) in [PHI, THETA, PSI].into_iter().enumerate() {
+                    let mut a = [x[PHI], x[THETA], x[PSI]];
+                    a[k] += step_rad;
+                    let zp = self.eval_exact(&self.pose(a[0], a[1], a[2]), &p)?;
+                    a[k] -= 2.0 * step_rad;
+                    let zm = self.eval_exact(&self.pose(a[0], a[1], a[2]), &p)?;
+                    jac.set_column(col, &diff(&zp, &zm, step_rad));
+                }
+            }
+            CameraModelForm::SmallAngle => {
+                for (col, h) in [
+                    (PX, step_m),
+                    (PY, step_m),
+                    (PZ, step_m),
+                    (PHI, step_rad),
+                    (THETA, step_rad),
+                    (PSI, step_rad),
+                ] {
+                    let mut xp = *x;
+                    let mut xm = *x;
+                    xp[col] += h;
+                    xm[col] -= h;
+                    let zp = self.eval_small_angle(&xp)?;
+                    let zm = self.eval_small_angle(&xm)?;
+                    jac.set_column(col, &diff(&zp, &zm, h));
+                }
+            }
+        }
+        Some((z, jac))
+    }
+
+    /// Unit ray towards pixel `(u, v)` in vehicle-1 coordinates, and the camera offset in
+    /// vehicle-1, at attitude `(phi, theta)`.
+    fn ray_v1(&self, phi: f64, theta: f64, center_px: [f64; 2]) -> (Vector3<f64>, Vector3<f64>) {
+        let v1_from_body = frames::body_from_vehicle1(phi, theta).transpose();
+        let body_from_camera = self.camera.camera_from_body.transpose();
+        let ray_c = self.camera.ray_camera(center_px[0], center_px[1]);
+        (
+            v1_from_body * body_from_camera * ray_c,
+            v1_from_body * self.camera.offset_b,
+        )
+    }
+
+    /// Relative position `p` that puts the tag centre on the ray of `center_px`, at attitude
+    /// `(phi, theta)`, given the height `h_m = -p_z` of the quadrotor above the tag. `None` if
+    /// the ray does not point down (within ~3 deg of the horizon or above it).
+    pub fn position_from_height(
+        &self,
+        phi: f64,
+        theta: f64,
+        center_px: [f64; 2],
+        h_m: f64,
+    ) -> Option<Vector3<f64>> {
+        let (ray, off) = self.ray_v1(phi, theta, center_px);
+        if ray.z < 0.05 || !(h_m > 0.0) {
+            return None;
+        }
+        // Tag relative to the quadrotor: off + lambda ray, with z component h.
+        let lambda = (h_m - off.z) / ray.z;
+        (lambda > 0.0).then(|| -(off + ray * lambda))
+    }
+
+    /// Relative position from the centre pixel and the pixel size: the range along the ray
+    /// follows from the small-patch projected area `eps_s^2 = f^2 S^2 |n . P| / Z^3` (`P` the
+    /// tag centre in camera coordinates, `Z` its depth, `n` the tag normal), i.e.
+    /// `lambda = f S sqrt(|n . r| / r_z^3) / eps_s` for the unit ray `r`; exact for a small tag
+    /// seen head-on, second order in `S / range` otherwise (the update refines it).
+    pub fn position_from_size(
+        &self,
+        phi: f64,
+        theta: f64,
+        center_px: [f64; 2],
+        size_px: f64,
+    ) -> Option<Vector3<f64>> {
+        if !(size_px > 0.0) {
+            return None;
+        }
+        let ray_c = self.camera.ray_camera(center_px[0], center_px[1]);
+        let camera_from_v1 = self.camera.camera_from_body * frames::body_from_vehicle1(phi, theta);
+        let n_c = camera_from_v1 * Vector3::z();
+        let cos_n = n_c.dot(&ray_c).abs();
+        if ray_c.z < 0.05 || cos_n < 0.05 {
+            return None;
+        }
+        let lambda = self.focal_px() * self.tag_size_m * (cos_n / ray_c.z.powi(3)).sqrt() / size_px;
+        let (ray, off) = self.ray_v1(phi, theta, center_px);
+        Some(-(off + ray * lambda))
+    }
+
+    /// Relative heading consistent with an image heading at the given position and attitude:
+    /// `-heading` (exact for a level camera) refined by one Newton step on the exact model.
+    pub fn psi_rel_from_heading(&self, x: &State, heading_rad: f64) -> f64 {
+        let mut xs = *x;
+        xs[PSI] = wrap_angle(-heading_rad);
+        if let Some(z) = self.predict(&xs) {
+            // d(heading)/d(psi_rel) = -1 for a level camera.
+            xs[PSI] = wrap_angle(xs[PSI] - fuse_heading::innovation(heading_rad, z[ZHEADING]));
+        }
+        xs[PSI]
+    }
+}

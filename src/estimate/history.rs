@@ -1,0 +1,151 @@
+//! Delayed-measurement buffer: a short history of filter snapshots and the events (input
+//! samples and measurements) that produced them, so a measurement stamped in the past is
+//! fused at its capture time and the later events are replayed up to now.
+//!
+//! Each node holds an event, its time and the filter core *after* applying it. Inserting an
+//! event at time `t` restores the core of the last node at or before `t` (events with the
+//! same time keep their delivery order), applies the new event, then re-applies every later
+//! event in order, refreshing their snapshots. Applying the events in the same order from the
+//! same snapshot performs the same arithmetic, so a delayed measurement gives exactly the
+//! estimate it would have given on time.
+
+use std::collections::VecDeque;
+
+/// One event and the filter core after it.
+#[derive(Debug, Clone)]
+pub struct Node<C, E> {
+    pub t_s: f64,
+    pub event: E,
+    pub core: C,
+}
+
+/// Time-ordered event history.
+#[derive(Debug, Clone)]
+pub struct History<C, E> {
+    nodes: VecDeque<Node<C, E>>,
+}
+
+impl<C: Clone, E> Default for History<C, E> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<C: Clone, E> History<C, E> {
+    pub fn new() -> Self {
+        Self {
+            nodes: VecDeque::new(),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+
+    pub fn clear(&mut self) {
+        self.nodes.clear();
+    }
+
+    /// Time of the oldest snapshot (the earliest time an event can still be inserted at).
+    pub fn oldest_s(&self) -> Option<f64> {
+        self.nodes.front().map(|n| n.t_s)
+    }
+
+    /// Time of the newest event.
+    pub fn newest_s(&self) -> Option<f64> {
+        self.nodes.back().map(|n| n.t_s)
+    }
+
+    /// Number of stored events at or before `t_s`.
+    pub fn count_at_or_before(&self, t_s: f64) -> usize {
+        self.nodes.partition_point(|n| n.t_s <= t_s)
+    }
+
+    /// Appends an event that happened at or after every stored one.
+    pub fn push(&mut self, t_s: f64, event: E, core: C) {
+        debug_assert!(self.newest_s().is_none_or(|t| t <= t_s));
+        self.nodes.push_back(Node { t_s, event, core });
+    }
+
+    /// Drops old nodes but keeps the newest one at or before `keep_from_s`, so an event at
+    /// `keep_from_s` or later can still be inserted.
+    pub fn prune(&mut self, keep_from_s: f64) {
+        while self.nodes.len() >= 2 && self.nodes[1].t_s <= keep_from_s {
+            self.nodes.pop_front();
+        }
+    }
+
+    /// Inserts `event` at `t_s` (older than the newest event) and replays the later events.
+    /// `apply(core, t, event, replay)` advances `core` to `t` and applies `event`; `replay`
+    /// is false only for the inserted event. Returns the inserted event's outcome and the core
+    /// after the last event, or `None` if `t_s` is older than the oldest snapshot.
+    pub fn insert_and_replay<O>(
+        &mut self,
+        t_s: f64,
+        event: E,
+        mut apply: impl FnMut(&mut C, f64, &E, bool) -> O,
+    ) -> Option<(O, C)> {
+        let idx = self.nodes.partition_point(|n| n.t_s <= t_s);
+        if idx == 0 {
+            return None;
+        }
+        let mut core = self.nodes[idx - 1].core.clone();
+        let outcome = apply(&mut core, t_s, &event, false);
+        self.nodes.insert(
+            idx,
+            Node {
+                t_s,
+                event,
+                core: core.clone(),
+            },
+        );
+        for node in self.nodes.iter_mut().skip(idx + 1) {
+            apply(&mut core, node.t_s, &node.event, true);
+            node.core = core.clone();
+        }
+        Some((outcome, core))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A toy filter: the core is the running sum, events add their value.
+    fn add(core: &mut f64, _t: f64, e: &f64, _replay: bool) -> f64 {
+        *core += e;
+        *core
+    }
+
+    #[test]
+    fn insertion_replays_later_events() {
+        let mut h: History<f64, f64> = History::new();
+        let mut core = 0.0;
+        for (t, e) in [(0.0, 1.0), (1.0, 2.0), (2.0, 4.0)] {
+            add(&mut core, t, &e, false);
+            h.push(t, e, core);
+        }
+        let (out, now) = h.insert_and_replay(1.5, 10.0, add).unwrap();
+        assert_eq!(out, 13.0);
+        assert_eq!(now, 17.0);
+        assert_eq!(h.len(), 4);
+        // Older than the oldest snapshot: refused.
+        assert!(h.insert_and_replay(-1.0, 1.0, add).is_none());
+    }
+
+    #[test]
+    fn prune_keeps_a_base_snapshot() {
+        let mut h: History<f64, f64> = History::new();
+        for t in 0..10 {
+            h.push(t as f64, 0.0, 0.0);
+        }
+        h.prune(4.5);
+        assert_eq!(h.oldest_s(), Some(4.0));
+        h.prune(100.0);
+        assert_eq!(h.len(), 1);
+    }
+}

@@ -1,0 +1,429 @@
+//! Estimator parameters (`models/estimator.toml`): process and measurement noise, gates,
+//! timeouts, history length, initialisation and covariance limits.
+//!
+//! Defaults are derived from the sensor noise models of `models/sensors.toml` by
+//! [`EstimatorParams::from_sensor_noise`]; the shipped `models/estimator.toml` carries the same
+//! numbers (a test pins the two together). The conversions are:
+//! - a white noise of standard deviation `sigma` per sample at `rate_hz` has the two-sided power
+//!   spectral density `sigma^2 / rate_hz` (so the variance of its integral over `T` is
+//!   `sigma^2 T / rate_hz`); gyro and accelerometer noise become the PSDs that drive `Q`;
+//! - the altimeter's `noise_m` is its measurement standard deviation, and its range limits are
+//!   the sensor's.
+
+use crate::params::{self, FieldError, Validate};
+use serde::{Deserialize, Serialize};
+
+use super::ekf::NX;
+
+/// Which form of `f(x, u)` (section 6.6) the prediction uses.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelForm {
+    /// The full propagation model from eqs. (35)-(37) and (18).
+    Full,
+    /// The small-angle model printed after it (`theta a_z`, `-phi a_z`, `p`, `q`, `r`).
+    SmallAngle,
+}
+
+/// Which camera measurement model the update uses.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraModelForm {
+    /// Exact projection through [`crate::camera::Camera`] (mounting, distortion, no
+    /// small-angle approximation), numerical Jacobians.
+    Exact,
+    /// The small-angle pixel model of section 6.6, `eps_s = f S / (-p_z)`, heading `-psi_rel`
+    /// (for comparison; ignores mounting offset, tilt and distortion).
+    SmallAngle,
+}
+
+/// Prediction (Algorithm 2, lines 4-8).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PredictionParams {
+    pub model: ModelForm,
+    /// Include the rotation of the vehicle-1 frame with the quadrotor's yaw (`psi_dot x p` and
+    /// `psi_dot x v` transport terms) that eqs. (20) and (33) neglect.
+    pub frame_rotation: bool,
+    /// Longest Euler sub-step, s: an interval `dt` is split into `ceil(dt / max_substep_s)`
+    /// equal sub-steps (the `N` of Algorithm 2).
+    pub max_substep_s: f64,
+    /// Gravity, m/s^2.
+    pub gravity_mps2: f64,
+}
+
+/// Continuous-time process noise: power spectral densities of the white noises driving the
+/// model (units of `variance * s`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessNoise {
+    /// Gyro noise PSD per axis, rad^2/s (`noise_radps^2 / rate_hz`).
+    pub gyro_psd_rad2_per_s: f64,
+    /// Accelerometer z noise PSD, (m/s^2)^2 s (`noise_mps2^2 / rate_hz`).
+    pub accel_z_psd_m2_per_s3: f64,
+    /// Unmodelled horizontal specific force (drag, the neglected terms of eq. (33)) acting on
+    /// the relative velocity, (m/s^2)^2 s.
+    pub accel_xy_psd_m2_per_s3: f64,
+    /// Unmodelled vertical acceleration, (m/s^2)^2 s.
+    pub accel_vz_psd_m2_per_s3: f64,
+    /// Target acceleration modelled as white noise (random-walk velocity) when no
+    /// feedforward is communicated, (m/s^2)^2 s.
+    pub target_accel_psd_m2_per_s3: f64,
+    /// Target yaw rate as white noise (random-walk heading) without feedforward, rad^2/s.
+    pub target_yaw_rate_psd_rad2_per_s: f64,
+    /// Residual target acceleration noise when `V_t, u1, u2` are communicated.
+    pub target_accel_psd_ff_m2_per_s3: f64,
+    /// Residual target yaw-rate noise when `u2` is communicated.
+    pub target_yaw_rate_psd_ff_rad2_per_s: f64,
+}
+
+/// Initial uncertainty and (re)initialisation from a camera frame.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct InitParams {
+    /// Roll/pitch standard deviation at start-up (the quadrotor starts level), rad.
+    pub attitude_sigma_rad: f64,
+    /// Relative velocity standard deviation when the filter is first initialised, m/s.
+    pub velocity_sigma_mps: f64,
+    /// Lateral (x, y) position standard deviation after (re)initialisation, m.
+    pub position_sigma_m: f64,
+    /// Relative range standard deviation of the initial height (from the tag size or the
+    /// altimeter), as a fraction of the height.
+    pub range_sigma_frac: f64,
+    /// Relative heading standard deviation when initialised from an image heading, rad.
+    pub heading_sigma_rad: f64,
+    /// Oldest altimeter reading usable for the initial height, s.
+    pub altimeter_max_age_s: f64,
+}
+
+/// Altimeter update (eq. 54).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct AltimeterFusion {
+    pub enabled: bool,
+    /// Range noise standard deviation, m.
+    pub sigma_m: f64,
+    /// Chi-square gate on the 1-dof NIS.
+    pub gate_chi2: f64,
+    /// After this many consecutive gate rejections the next reading is fused ungated.
+    pub max_consecutive_rejections: u32,
+    /// Valid range window of the sensor, m.
+    pub min_range_m: f64,
+    pub max_range_m: f64,
+}
+
+/// Camera update (eqs. 55-57 and the pixel size).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CameraFusion {
+    pub enabled: bool,
+    pub model: CameraModelForm,
+    /// Tag-centre pixel noise per axis, px.
+    pub pixel_sigma_px: f64,
+    /// Chi-square gate on the 2-dof centre NIS.
+    pub center_gate_chi2: f64,
+    pub heading_enabled: bool,
+    /// Image heading noise, rad.
+    pub heading_sigma_rad: f64,
+    pub heading_gate_chi2: f64,
+    pub size_enabled: bool,
+    /// Pixel size (`eps_s`) noise, px.
+    pub size_sigma_px: f64,
+    pub size_gate_chi2: f64,
+    /// After this many consecutive gate rejections of a part the next one is re-admitted.
+    pub max_consecutive_rejections: u32,
+    /// Central-difference steps of the numerical Jacobian: position states, m ...
+    pub jacobian_step_m: f64,
+    /// ... and angle states, rad.
+    pub jacobian_step_rad: f64,
+    /// Camera frames fused since (re)initialisation before the estimate is flagged valid.
+    pub frames_to_valid: u32,
+}
+
+/// Time handling: history for delayed fusion, admissible delays, target-lost timeout.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TimingParams {
+    /// Length of the state/input history kept for delayed fusion, s.
+    pub history_s: f64,
+    /// Oldest admissible measurement, relative to the newest IMU sample, s (<= history_s).
+    pub max_delay_s: f64,
+    /// A measurement stamped later than the newest IMU sample by more than this is rejected.
+    pub future_tolerance_s: f64,
+    /// Without a fused camera frame for this long the estimate is flagged invalid and the
+    /// next frame re-initialises the relative position.
+    pub lost_timeout_s: f64,
+}
+
+/// Covariance limits applied after every prediction and update.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CovarianceLimits {
+    /// Per-state variance floor (state order `p, v, phi, theta, psi`).
+    pub variance_floor: [f64; NX],
+    /// Per-state variance ceiling: a larger variance is scaled down with its row and column
+    /// (which keeps `P` positive semi-definite) so a long coast cannot overflow.
+    pub variance_ceiling: [f64; NX],
+}
+
+/// Low-pass filter for the body rates, eqs. (45)-(48).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LpfParams {
+    /// Cut-off frequency `a / (2 pi)`, Hz.
+    pub gyro_cutoff_hz: f64,
+}
+
+/// Everything the estimator reads from `models/estimator.toml`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct EstimatorParams {
+    pub prediction: PredictionParams,
+    pub process_noise: ProcessNoise,
+    pub init: InitParams,
+    pub altimeter: AltimeterFusion,
+    pub camera: CameraFusion,
+    pub timing: TimingParams,
+    pub covariance: CovarianceLimits,
+    pub lpf: LpfParams,
+}
+
+/// The sensor noise figures the defaults derive from (the numbers of `models/sensors.toml`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorNoise {
+    pub gyro_noise_radps: f64,
+    pub gyro_rate_hz: f64,
+    pub accel_noise_mps2: f64,
+    pub accel_rate_hz: f64,
+    pub altimeter_noise_m: f64,
+    pub altimeter_min_range_m: f64,
+    pub altimeter_max_range_m: f64,
+}
+
+impl SensorNoise {
+    /// The figures of the shipped `models/sensors.toml`.
+    pub const SHIPPED: SensorNoise = SensorNoise {
+        gyro_noise_radps: 0.005,
+        gyro_rate_hz: 120.0,
+        accel_noise_mps2: 0.03,
+        accel_rate_hz: 120.0,
+        altimeter_noise_m: 0.01,
+        altimeter_min_range_m: 0.2,
+        altimeter_max_range_m: 7.0,
+    };
+}
+
+/// Chi-square 99.9% quantiles used as the default gates.
+pub const CHI2_999_DOF1: f64 = 10.828;
+pub const CHI2_999_DOF2: f64 = 13.816;
+
+impl EstimatorParams {
+    /// Defaults with the noise-derived entries computed from `s` (see the module docs); the
+    /// remaining entries are engineering choices documented in `models/estimator.toml`.
+    pub fn from_sensor_noise(s: &SensorNoise) -> Self {
+        Self {
+            prediction: PredictionParams {
+                model: ModelForm::Full,
+                frame_rotation: true,
+                max_substep_s: 0.01,
+                gravity_mps2: 9.81,
+            },
+            process_noise: ProcessNoise {
+                gyro_psd_rad2_per_s: s.gyro_noise_radps.powi(2) / s.gyro_rate_hz,
+                accel_z_psd_m2_per_s3: s.accel_noise_mps2.powi(2) / s.accel_rate_hz,
+                accel_xy_psd_m2_per_s3: 0.01,
+                accel_vz_psd_m2_per_s3: 0.01,
+                target_accel_psd_m2_per_s3: 0.25,
+                target_yaw_rate_psd_rad2_per_s: 0.05,
+                target_accel_psd_ff_m2_per_s3: 0.01,
+                target_yaw_rate_psd_ff_rad2_per_s: 0.001,
+            },
+            init: InitParams {
+                attitude_sigma_rad: 0.035,
+                velocity_sigma_mps: 1.0,
+                position_sigma_m: 0.1,
+                range_sigma_frac: 0.1,
+                heading_sigma_rad: 0.1,
+                altimeter_max_age_s: 0.5,
+            },
+            altimeter: AltimeterFusion {
+                enabled: true,
+                sigma_m: s.altimeter_noise_m,
+                gate_chi2: CHI2_999_DOF1,
+                max_consecutive_rejections: 10,
+                min_range_m: s.altimeter_min_range_m,
+                max_range_m: s.altimeter_max_range_m,
+            },
+            camera: CameraFusion {
+                enabled: true,
+                model: CameraModelForm::Exact,
+                pixel_sigma_px: 0.5,
+                center_gate_chi2: CHI2_999_DOF2,
+                heading_enabled: true,
+                heading_sigma_rad: 0.02,
+                heading_gate_chi2: CHI2_999_DOF1,
+                size_enabled: true,
+                size_sigma_px: 0.4,
+                size_gate_chi2: CHI2_999_DOF1,
+                max_consecutive_rejections: 10,
+                jacobian_step_m: 1e-4,
+                jacobian_step_rad: 1e-5,
+                frames_to_valid: 2,
+            },
+            timing: TimingParams {
+                history_s: 0.3,
+                max_delay_s: 0.25,
+                future_tolerance_s: 0.02,
+                lost_timeout_s: 1.0,
+            },
+            covariance: CovarianceLimits {
+                variance_floor: [1e-8, 1e-8, 1e-8, 1e-8, 1e-8, 1e-8, 1e-10, 1e-10, 1e-10],
+                variance_ceiling: [1e4, 1e4, 1e4, 1e2, 1e2, 1e2, 1.0, 1.0, 25.0],
+            },
+            lpf: LpfParams {
+                gyro_cutoff_hz: 20.0,
+            },
+        }
+    }
+
+    /// The shipped `models/estimator.toml`.
+    pub fn load_default() -> Result<Self, params::ParamError> {
+        params::load_embedded("estimator.toml")
+    }
+}
+
+impl Default for EstimatorParams {
+    /// [`EstimatorParams::from_sensor_noise`] of [`SensorNoise::SHIPPED`].
+    fn default() -> Self {
+        Self::from_sensor_noise(&SensorNoise::SHIPPED)
+    }
+}
+
+impl Validate for PredictionParams {
+    fn validate(&self) -> Result<(), FieldError> {
+        params::in_range("max_substep_s", self.max_substep_s, 1e-5, 0.1)?;
+        params::in_range("gravity_mps2", self.gravity_mps2, 1.0, 30.0)
+    }
+}
+
+impl Validate for ProcessNoise {
+    fn validate(&self) -> Result<(), FieldError> {
+        params::non_negative("gyro_psd_rad2_per_s", self.gyro_psd_rad2_per_s)?;
+        params::non_negative("accel_z_psd_m2_per_s3", self.accel_z_psd_m2_per_s3)?;
+        params::non_negative("accel_xy_psd_m2_per_s3", self.accel_xy_psd_m2_per_s3)?;
+        params::non_negative("accel_vz_psd_m2_per_s3", self.accel_vz_psd_m2_per_s3)?;
+        params::non_negative("target_accel_psd_m2_per_s3", self.target_accel_psd_m2_per_s3)?;
+        params::non_negative(
+            "target_yaw_rate_psd_rad2_per_s",
+            self.target_yaw_rate_psd_rad2_per_s,
+        )?;
+        params::non_negative(
+            "target_accel_psd_ff_m2_per_s3",
+            self.target_accel_psd_ff_m2_per_s3,
+        )?;
+        params::non_negative(
+            "target_yaw_rate_psd_ff_rad2_per_s",
+            self.target_yaw_rate_psd_ff_rad2_per_s,
+        )
+    }
+}
+
+impl Validate for InitParams {
+    fn validate(&self) -> Result<(), FieldError> {
+        params::in_range("attitude_sigma_rad", self.attitude_sigma_rad, 1e-6, 1.0)?;
+        params::positive("velocity_sigma_mps", self.velocity_sigma_mps)?;
+        params::positive("position_sigma_m", self.position_sigma_m)?;
+        params::in_range("range_sigma_frac", self.range_sigma_frac, 1e-4, 1.0)?;
+        params::in_range("heading_sigma_rad", self.heading_sigma_rad, 1e-6, 4.0)?;
+        params::non_negative("altimeter_max_age_s", self.altimeter_max_age_s)
+    }
+}
+
+impl Validate for AltimeterFusion {
+    fn validate(&self) -> Result<(), FieldError> {
+        params::positive("sigma_m", self.sigma_m)?;
+        params::positive("gate_chi2", self.gate_chi2)?;
+        params::non_negative("min_range_m", self.min_range_m)?;
+        params::positive("max_range_m", self.max_range_m)?;
+        if self.max_range_m <= self.min_range_m {
+            return Err(FieldError::new(
+                "max_range_m",
+                format!(
+                    "must exceed min_range_m ({} <= {})",
+                    self.max_range_m, self.min_range_m
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl Validate for CameraFusion {
+    fn validate(&self) -> Result<(), FieldError> {
+        params::positive("pixel_sigma_px", self.pixel_sigma_px)?;
+        params::positive("center_gate_chi2", self.center_gate_chi2)?;
+        params::positive("heading_sigma_rad", self.heading_sigma_rad)?;
+        params::positive("heading_gate_chi2", self.heading_gate_chi2)?;
+        params::positive("size_sigma_px", self.size_sigma_px)?;
+        params::positive("size_gate_chi2", self.size_gate_chi2)?;
+        params::in_range("jacobian_step_m", self.jacobian_step_m, 1e-9, 1e-1)?;
+        params::in_range("jacobian_step_rad", self.jacobian_step_rad, 1e-10, 1e-2)?;
+        if self.frames_to_valid == 0 {
+            return Err(FieldError::new("frames_to_valid", "must be >= 1"));
+        }
+        Ok(())
+    }
+}
+
+impl Validate for TimingParams {
+    fn validate(&self) -> Result<(), FieldError> {
+        params::in_range("history_s", self.history_s, 0.0, 10.0)?;
+        params::non_negative("max_delay_s", self.max_delay_s)?;
+        if self.max_delay_s > self.history_s {
+            return Err(FieldError::new(
+                "max_delay_s",
+                format!(
+                    "must not exceed history_s ({} > {})",
+                    self.max_delay_s, self.history_s
+                ),
+            ));
+        }
+        params::non_negative("future_tolerance_s", self.future_tolerance_s)?;
+        params::positive("lost_timeout_s", self.lost_timeout_s)
+    }
+}
+
+impl Validate for CovarianceLimits {
+    fn validate(&self) -> Result<(), FieldError> {
+        for i in 0..NX {
+            params::positive(&format!("variance_floor[{i}]"), self.variance_floor[i])?;
+            params::positive(&format!("variance_ceiling[{i}]"), self.variance_ceiling[i])?;
+            if self.variance_ceiling[i] <= self.variance_floor[i] {
+                return Err(FieldError::new(
+                    format!("variance_ceiling[{i}]"),
+                    "must exceed the floor",
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Validate for LpfParams {
+    fn validate(&self) -> Result<(), FieldError> {
+        params::in_range("gyro_cutoff_hz", self.gyro_cutoff_hz, 1e-3, 1e4)
+    }
+}
+
+impl Validate for EstimatorParams {
+    fn validate(&self) -> Result<(), FieldError> {
+        params::nested("prediction", self.prediction.validate())?;
+        params::nested("process_noise", self.process_noise.validate())?;
+        params::nested("init", self.init.validate())?;
+        params::nested("altimeter", self.altimeter.validate())?;
+        params::nested("camera", self.camera.validate())?;
+        params::nested("timing", self.timing.validate())?;
+        params::nested("covariance", self.covariance.validate())?;
+        params::nested("lpf", self.lpf.validate())
+    }
+}
