@@ -510,9 +510,10 @@ impl Ekf {
     /// separately with chi-square tests on their NIS and fused together in one Joseph-form
     /// update. Without a fix (start-up, or no fused frame for `lost_timeout_s`) the frame
     /// initialises the relative position instead. A part failing its gate
-    /// `max_consecutive_rejections` times in a row is re-admitted: the centre re-initialises
-    /// the position, the heading and size are fused after resetting the variance of the state
-    /// they observe, so the filter cannot lock itself out.
+    /// `max_consecutive_rejections` times in a row is re-admitted, so the filter cannot lock
+    /// itself out: the centre is fused ungated, or re-initialises the position if its NIS
+    /// exceeds `forced_reinit_nis` (a persistent gross error); the heading and size are fused
+    /// after resetting the variance of the state they observe.
     pub fn fuse_camera(&mut self, t_capture_s: f64, m: &CameraMeasurement) -> FuseOutcome {
         let out = self.fuse_camera_inner(t_capture_s, m);
         self.count(Source::Camera, &out);
@@ -889,7 +890,7 @@ impl Ctx {
                 max_run,
             ),
         };
-        if center.decision == GateDecision::Forced {
+        if center.decision == GateDecision::Forced && nis_c > prm.forced_reinit_nis {
             return self.initialize(c, t_s, m, InitKind::Forced);
         }
         let part = |i: usize, gate: f64, run: &mut u32| {

@@ -132,6 +132,10 @@ pub struct CameraFusion {
     pub size_gate_chi2: f64,
     /// After this many consecutive gate rejections of a part the next one is re-admitted.
     pub max_consecutive_rejections: u32,
+    /// A re-admitted centre with a NIS above this re-initialises the position instead of
+    /// being fused (a persistent gross error rather than a run of large but plausible
+    /// innovations).
+    pub forced_reinit_nis: f64,
     /// Central-difference steps of the numerical Jacobian: position states, m ...
     pub jacobian_step_m: f64,
     /// ... and angle states, rad.
@@ -265,7 +269,8 @@ impl EstimatorParams {
                 size_enabled: true,
                 size_sigma_px: 0.4,
                 size_gate_chi2: CHI2_999_DOF1,
-                max_consecutive_rejections: 10,
+                max_consecutive_rejections: 5,
+                forced_reinit_nis: 400.0,
                 jacobian_step_m: 1e-4,
                 jacobian_step_rad: 1e-5,
                 frames_to_valid: 2,
@@ -366,6 +371,7 @@ impl Validate for CameraFusion {
         params::positive("heading_gate_chi2", self.heading_gate_chi2)?;
         params::positive("size_sigma_px", self.size_sigma_px)?;
         params::positive("size_gate_chi2", self.size_gate_chi2)?;
+        params::positive("forced_reinit_nis", self.forced_reinit_nis)?;
         params::in_range("jacobian_step_m", self.jacobian_step_m, 1e-9, 1e-1)?;
         params::in_range("jacobian_step_rad", self.jacobian_step_rad, 1e-10, 1e-2)?;
         if self.frames_to_valid == 0 {
