@@ -259,7 +259,8 @@ impl CameraModel {
     /// follows from the small-patch projected area `eps_s^2 = f^2 S^2 |n . P| / Z^3` (`P` the
     /// tag centre in camera coordinates, `Z` its depth, `n` the tag normal), i.e.
     /// `lambda = f S sqrt(|n . r| / r_z^3) / eps_s` for the unit ray `r`; exact for a small tag
-    /// seen head-on, second order in `S / range` otherwise (the update refines it).
+    /// seen head-on, second order in `S / range` otherwise (the update refines it). Lens
+    /// distortion's local area scale is divided out.
     pub fn position_from_size(
         &self,
         phi: f64,
@@ -277,19 +278,48 @@ impl CameraModel {
         if ray_c.z < 0.05 || cos_n < 0.05 {
             return None;
         }
-        let lambda = self.focal_px() * self.tag_size_m * (cos_n / ray_c.z.powi(3)).sqrt() / size_px;
+        // Lens distortion scales small areas by det(d distorted / d undistorted).
+        let d = &self.camera.distortion;
+        let (xn, yn) = (ray_c.x / ray_c.z, ray_c.y / ray_c.z);
+        let e = 1e-6;
+        let (ax, ay) = d.apply(xn + e, yn);
+        let (bx, by) = d.apply(xn - e, yn);
+        let (cx, cy) = d.apply(xn, yn + e);
+        let (dx, dy) = d.apply(xn, yn - e);
+        let det = ((ax - bx) * (cy - dy) - (cx - dx) * (ay - by)) / (4.0 * e * e);
+        if !(det > 0.05) {
+            return None;
+        }
+        let size_undistorted = size_px / det.sqrt();
+        let lambda = self.focal_px() * self.tag_size_m * (cos_n / ray_c.z.powi(3)).sqrt()
+            / size_undistorted;
         let (ray, off) = self.ray_v1(phi, theta, center_px);
         Some(-(off + ray * lambda))
     }
 
     /// Relative heading consistent with an image heading at the given position and attitude:
-    /// `-heading` (exact for a level camera) refined by one Newton step on the exact model.
+    /// `-heading` (exact for a level camera) refined by Newton steps on the exact model.
     pub fn psi_rel_from_heading(&self, x: &State, heading_rad: f64) -> f64 {
         let mut xs = *x;
         xs[PSI] = wrap_angle(-heading_rad);
-        if let Some(z) = self.predict(&xs) {
-            // d(heading)/d(psi_rel) = -1 for a level camera.
-            xs[PSI] = wrap_angle(xs[PSI] - fuse_heading::innovation(heading_rad, z[ZHEADING]));
+        let h = 1e-6;
+        for _ in 0..4 {
+            let (mut xp, mut xm) = (xs, xs);
+            xp[PSI] += h;
+            xm[PSI] -= h;
+            let (Some(z), Some(zp), Some(zm)) =
+                (self.predict(&xs), self.predict(&xp), self.predict(&xm))
+            else {
+                break;
+            };
+            let slope = wrap_angle(zp[ZHEADING] - zm[ZHEADING]) / (2.0 * h);
+            // d(heading)/d(psi_rel) = -1 for a level camera; keep that if the slope degenerates.
+            let slope = if slope.abs() > 0.1 { slope } else { -1.0 };
+            let step = fuse_heading::innovation(heading_rad, z[ZHEADING]) / slope;
+            xs[PSI] = wrap_angle(xs[PSI] + step);
+            if step.abs() < 1e-12 {
+                break;
+            }
         }
         xs[PSI]
     }
