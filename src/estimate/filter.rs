@@ -468,11 +468,11 @@ impl Ekf {
         if t_s > now + tm.future_tolerance_s {
             return Err(Rejection::Future);
         }
-        if last_same_sensor.is_some_and(|t0| t_s <= t0) {
-            return Err(Rejection::OutOfOrder);
-        }
         if t_s < now - tm.max_delay_s || self.history.oldest_s().is_none_or(|t0| t_s < t0) {
             return Err(Rejection::Stale);
+        }
+        if last_same_sensor.is_some_and(|t0| t_s <= t0) {
+            return Err(Rejection::OutOfOrder);
         }
         Ok(())
     }
