@@ -55,10 +55,7 @@ impl Robot {
     fn accel(&self, t: f64) -> [f64; 2] {
         let (u1, u2) = self.controls(t);
         let (s, c) = self.heading.sin_cos();
-        [
-            u1 * c - self.speed * u2 * s,
-            u1 * s + self.speed * u2 * c,
-        ]
+        [u1 * c - self.speed * u2 * s, u1 * s + self.speed * u2 * c]
     }
 }
 
@@ -167,7 +164,8 @@ fn run(seed: u64, with_ff: bool, params: &EstimatorParams) -> (Errors, Status) {
             }
         }
         if k % ALT_EVERY == 0 {
-            let range = -quad.pos.z / (quad.att.x.cos() * quad.att.y.cos()) + 0.01 * gauss(&mut rng);
+            let range =
+                -quad.pos.z / (quad.att.x.cos() * quad.att.y.cos()) + 0.01 * gauss(&mut rng);
             ekf.fuse_altimeter(t, range);
         }
         if k % CAMERA_EVERY == CAMERA_PHASE {
@@ -214,7 +212,10 @@ fn detect(
     let br = px(tag - fwd + right)?;
     let bl = px(tag - fwd - right)?;
     // Centre: intersection of the diagonals fl-br and fr-bl.
-    let (d1, d2) = ([br[0] - fl[0], br[1] - fl[1]], [bl[0] - fr[0], bl[1] - fr[1]]);
+    let (d1, d2) = (
+        [br[0] - fl[0], br[1] - fl[1]],
+        [bl[0] - fr[0], bl[1] - fr[1]],
+    );
     let den = d1[0] * d2[1] - d1[1] * d2[0];
     let w = [fr[0] - fl[0], fr[1] - fl[1]];
     let a = (w[0] * d2[1] - w[1] * d2[0]) / den;
@@ -231,7 +232,12 @@ fn detect(
 /// position (m), roll and pitch (deg) RMSE.
 fn report(name: &str, e: &Errors, s: &Status) -> [f64; 4] {
     let deg = 180.0 / std::f64::consts::PI;
-    let (h, v, r, p) = (rms(&e.horiz), rms(&e.vert), rms(&e.roll) * deg, rms(&e.pitch) * deg);
+    let (h, v, r, p) = (
+        rms(&e.horiz),
+        rms(&e.vert),
+        rms(&e.roll) * deg,
+        rms(&e.pitch) * deg,
+    );
     println!(
         "{name}: RMSE horizontal {:.2} cm, vertical {:.2} cm, roll {r:.3} deg, pitch {p:.3} deg, heading {:.3} deg, velocity {:.3} m/s; camera fused {}, gated {}, init {} reacq {}",
         h * 100.0,
@@ -265,7 +271,11 @@ fn circle_scenario_meets_the_accuracy_target() {
             all.vel.extend(e.vel);
             last = Some(s);
         }
-        let name = if with_ff { "feedforward" } else { "no feedforward" };
+        let name = if with_ff {
+            "feedforward"
+        } else {
+            "no feedforward"
+        };
         let [h, v, r, pt] = report(name, &all, &last.unwrap());
         // The targets: < 3 cm horizontal, < 2 cm vertical, roll/pitch < 0.5 deg.
         assert!(h < 0.03, "{name}: horizontal RMSE {h}");

@@ -53,7 +53,8 @@ fn monte_carlo(p: &EstimatorParams, with_ff: bool) -> Sums {
         };
         let mut u = truth.control(ff(0.0));
         let acc = |u: &ekf::Input| Vector3::new(0.0, 0.0, u.accel_z_mps2);
-        ekf.predict_imu(0.0, u.gyro_radps, acc(&u), u.target).unwrap();
+        ekf.predict_imu(0.0, u.gyro_radps, acc(&u), u.target)
+            .unwrap();
         ekf.reset_to(0.0, &x0, &p0);
         let mut pending: VecDeque<(usize, f64, CameraMeasurement)> = VecDeque::new();
         let (mut i_cam, mut i_alt) = (0, 0);
@@ -67,14 +68,19 @@ fn monte_carlo(p: &EstimatorParams, with_ff: bool) -> Sums {
             }
             if k % ALT_EVERY == 0 {
                 let out = ekf.fuse_altimeter(t, truth.altimeter(&mut rng, p));
-                let r = out.report().and_then(|r| r.altimeter).expect("altimeter update");
+                let r = out
+                    .report()
+                    .and_then(|r| r.altimeter)
+                    .expect("altimeter update");
                 add(&mut sums.nis_alt, i_alt, r.nis);
                 i_alt += 1;
             }
             while pending.front().is_some_and(|(due, _, _)| *due <= k) {
                 let (_, tc, m) = pending.pop_front().unwrap();
                 let out = ekf.fuse_camera(tc, &m);
-                let r = out.report().unwrap_or_else(|| panic!("camera update: {out:?} at {tc}"));
+                let r = out
+                    .report()
+                    .unwrap_or_else(|| panic!("camera update: {out:?} at {tc}"));
                 add(&mut sums.nis_center, i_cam, r.center.unwrap().nis);
                 add(&mut sums.nis_camera, i_cam, r.camera_nis.unwrap().0);
                 i_cam += 1;
@@ -117,7 +123,10 @@ fn check_all(s: &Sums) {
 #[test]
 fn bounds_match_the_issue() {
     let (lo, hi) = chi2_avg_bounds(9, 50);
-    assert!((lo - 7.86).abs() < 0.01 && (hi - 10.21).abs() < 0.01, "{lo} {hi}");
+    assert!(
+        (lo - 7.86).abs() < 0.01 && (hi - 10.21).abs() < 0.01,
+        "{lo} {hi}"
+    );
 }
 
 #[test]

@@ -54,7 +54,10 @@ fn run(delay_of: impl Fn(usize) -> Option<f64>) -> (Ekf, Vec<Estimate>) {
         // Deliver whatever is due before the next IMU sample.
         let next = t + h;
         pending.sort_by(|a, b| a.0.total_cmp(&b.0));
-        while pending.first().is_some_and(|(due, _, _)| *due < next - 1e-9) {
+        while pending
+            .first()
+            .is_some_and(|(due, _, _)| *due < next - 1e-9)
+        {
             let (_, tc, m) = pending.remove(0);
             let o = ekf.fuse_camera(tc, &m);
             assert!(o.fused(), "{o:?}");
@@ -103,7 +106,10 @@ fn frame_delivered_100ms_late_equals_on_time() {
     assert!(dx < 1e-6 && dp < 1e-6, "all frames late: dx {dx} dp {dp}");
     // While the frame is in flight the estimates differ (the test can fail).
     let (dx, _) = max_diff(&on[124..135], &one[124..135], 0);
-    assert!(dx > 1e-6, "the delayed frame should matter before it arrives ({dx})");
+    assert!(
+        dx > 1e-6,
+        "the delayed frame should matter before it arrives ({dx})"
+    );
     assert_eq!(ekf_on.status().counters.delayed_events, 0);
     assert_eq!(ekf_one.status().counters.delayed_events, 1);
     assert!(ekf_all.status().counters.delayed_events >= 118);
@@ -122,24 +128,48 @@ fn time_stamp_rejections_are_named_and_counted() {
     let g = Vector3::zeros();
     let a = Vector3::new(0.0, 0.0, -9.81);
     // Nothing can be fused before the first IMU sample.
-    assert_eq!(ekf.fuse_camera(0.0, &m), FuseOutcome::Rejected(Rejection::NoImu));
-    assert_eq!(ekf.fuse_altimeter(0.0, 3.0), FuseOutcome::Rejected(Rejection::NoImu));
+    assert_eq!(
+        ekf.fuse_camera(0.0, &m),
+        FuseOutcome::Rejected(Rejection::NoImu)
+    );
+    assert_eq!(
+        ekf.fuse_altimeter(0.0, 3.0),
+        FuseOutcome::Rejected(Rejection::NoImu)
+    );
     for k in 0..=60 {
         ekf.predict_imu(k as f64 / 120.0, g, a, None).unwrap();
     }
     let now = 0.5;
     // The altimeter before the first fix is kept for the initial height only.
-    assert_eq!(ekf.fuse_altimeter(now - 0.05, 3.3), FuseOutcome::Rejected(Rejection::NoFix));
-    assert_eq!(ekf.fuse_altimeter(now, 9.0), FuseOutcome::Rejected(Rejection::OutOfRange));
+    assert_eq!(
+        ekf.fuse_altimeter(now - 0.05, 3.3),
+        FuseOutcome::Rejected(Rejection::NoFix)
+    );
+    assert_eq!(
+        ekf.fuse_altimeter(now, 9.0),
+        FuseOutcome::Rejected(Rejection::OutOfRange)
+    );
     // First frame initialises.
     assert_eq!(
         ekf.fuse_camera(now - 0.03, &m),
         FuseOutcome::Initialized(InitKind::First)
     );
-    assert_eq!(ekf.fuse_camera(now - 0.03, &m), FuseOutcome::Rejected(Rejection::OutOfOrder));
-    assert_eq!(ekf.fuse_camera(now - 0.04, &m), FuseOutcome::Rejected(Rejection::OutOfOrder));
-    assert_eq!(ekf.fuse_camera(now + 0.5, &m), FuseOutcome::Rejected(Rejection::Future));
-    assert_eq!(ekf.fuse_altimeter(now - 0.3, 3.3), FuseOutcome::Rejected(Rejection::Stale));
+    assert_eq!(
+        ekf.fuse_camera(now - 0.03, &m),
+        FuseOutcome::Rejected(Rejection::OutOfOrder)
+    );
+    assert_eq!(
+        ekf.fuse_camera(now - 0.04, &m),
+        FuseOutcome::Rejected(Rejection::OutOfOrder)
+    );
+    assert_eq!(
+        ekf.fuse_camera(now + 0.5, &m),
+        FuseOutcome::Rejected(Rejection::Future)
+    );
+    assert_eq!(
+        ekf.fuse_altimeter(now - 0.3, 3.3),
+        FuseOutcome::Rejected(Rejection::Stale)
+    );
     assert_eq!(ekf.fuse_altimeter(now - 0.02, 3.3).rejection(), None);
     assert_eq!(
         ekf.fuse_altimeter(now - 0.03, 3.3),
@@ -164,9 +194,17 @@ fn time_stamp_rejections_are_named_and_counted() {
     for k in 61..=120 {
         ekf.predict_imu(k as f64 / 120.0, g, a, None).unwrap();
     }
-    assert_eq!(ekf.fuse_camera(0.74, &m), FuseOutcome::Rejected(Rejection::Stale));
+    assert_eq!(
+        ekf.fuse_camera(0.74, &m),
+        FuseOutcome::Rejected(Rejection::Stale)
+    );
     assert!(ekf.fuse_camera(0.76, &m).fused());
-    assert_eq!(ekf.status().counters.rejected(Source::Camera, Rejection::Stale), 1);
+    assert_eq!(
+        ekf.status()
+            .counters
+            .rejected(Source::Camera, Rejection::Stale),
+        1
+    );
 }
 
 #[test]

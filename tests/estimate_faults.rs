@@ -102,7 +102,11 @@ fn outliers_are_rejected() {
             |_, _, _| {},
         );
         injected += n;
-        gated += r.ekf.status().counters.rejected(Source::Camera, Rejection::Gate);
+        gated += r
+            .ekf
+            .status()
+            .counters
+            .rejected(Source::Camera, Rejection::Gate);
         out_err.extend(r.pos_err);
     }
     let (c, o) = (rms(&clean_err), rms(&out_err));
@@ -110,7 +114,10 @@ fn outliers_are_rejected() {
     // Every 50 px outlier (100 sigma) must be gated; a few clean frames fail the 99.9 %
     // gate too (about 1 per 1000 frames).
     assert!(gated >= injected, "{gated} gated < {injected} injected");
-    assert!(gated <= injected + 10, "{gated} gated for {injected} outliers");
+    assert!(
+        gated <= injected + 10,
+        "{gated} gated for {injected} outliers"
+    );
     assert!(o <= 2.0 * c, "RMSE with outliers {o} > 2 x clean {c}");
 }
 
@@ -187,7 +194,10 @@ fn two_seconds_without_the_tag() {
         valid_again_at,
         c.reacquisitions
     );
-    assert!(grew, "position covariance must grow monotonically while coasting");
+    assert!(
+        grew,
+        "position covariance must grow monotonically while coasting"
+    );
     // Invalid once lost_timeout_s (1 s) has passed without a fused frame.
     let t_inv = invalid_at.expect("invalid flag must rise") as f64 / IMU_HZ;
     assert!((4.9..=5.1).contains(&t_inv), "invalid at {t_inv}");
@@ -256,11 +266,17 @@ fn nan_and_infinite_inputs_never_reach_the_state() {
                 );
                 expected_nonfinite += 1;
             }
-            assert_eq!(bad.fuse_camera(nan, &m), FuseOutcome::Rejected(Rejection::NonFinite));
+            assert_eq!(
+                bad.fuse_camera(nan, &m),
+                FuseOutcome::Rejected(Rejection::NonFinite)
+            );
             expected_nonfinite += 1;
             let mut zero = m;
             zero.size_px = Some(0.0);
-            assert_eq!(bad.fuse_camera(t - 0.001, &zero), FuseOutcome::Rejected(Rejection::Invalid));
+            assert_eq!(
+                bad.fuse_camera(t - 0.001, &zero),
+                FuseOutcome::Rejected(Rejection::Invalid)
+            );
             good.fuse_camera(t, &m);
             bad.fuse_camera(t, &m);
         }
@@ -285,5 +301,9 @@ fn nan_and_infinite_inputs_never_reach_the_state() {
     assert_eq!(c.total_rejected(Rejection::NonFinite), expected_nonfinite);
     assert_eq!(c.rejected(Source::Camera, Rejection::Invalid), 90);
     assert_eq!(bad.status().numerical_faults, 0);
-    assert!(bad.filtered_rates_radps().unwrap().iter().all(|v| v.is_finite()));
+    assert!(bad
+        .filtered_rates_radps()
+        .unwrap()
+        .iter()
+        .all(|v| v.is_finite()));
 }

@@ -246,13 +246,24 @@ fn numerical_jacobian_matches_richardson_differences() {
     // central differences of the projection with 10x larger steps (error O(h^4)).
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     for distorted in [false, true] {
-        let model = CameraModel::new(&mounted_camera(distorted), TAG_SIZE_M, CameraModelForm::Exact);
+        let model = CameraModel::new(
+            &mounted_camera(distorted),
+            TAG_SIZE_M,
+            CameraModelForm::Exact,
+        );
         for _ in 0..100 {
             let mut x = random_state(&mut rng);
             x[PX] *= 0.5;
             x[PY] *= 0.5;
             let (_, jac) = model.predict_with_jacobian(&x, 1e-4, 1e-5).unwrap();
-            for (col, h) in [(PX, 1e-3), (PY, 1e-3), (PZ, 1e-3), (PHI, 1e-4), (THETA, 1e-4), (PSI, 1e-4)] {
+            for (col, h) in [
+                (PX, 1e-3),
+                (PY, 1e-3),
+                (PZ, 1e-3),
+                (PHI, 1e-4),
+                (THETA, 1e-4),
+                (PSI, 1e-4),
+            ] {
                 let cd = |h: f64| {
                     let (mut xp, mut xm) = (x, x);
                     xp[col] += h;
@@ -411,7 +422,10 @@ fn small_angle_model_agrees_to_first_order() {
     for col in [PX, PY, PZ, PHI, THETA] {
         for row in [ZU, ZV] {
             let (a, b) = (je[(row, col)], js[(row, col)]);
-            assert!((a - b).abs() < 1e-5 * a.abs().max(1.0), "{row},{col}: {a} {b}");
+            assert!(
+                (a - b).abs() < 1e-5 * a.abs().max(1.0),
+                "{row},{col}: {a} {b}"
+            );
         }
     }
     // Tilted by 5 deg the models differ (second order): about 0.5 px at 3 m.
@@ -481,7 +495,9 @@ fn initialisation_inverts_the_projection() {
     let ideal = CameraModel::new(&camera(), TAG_SIZE_M, CameraModelForm::Exact);
     let x = State::from_column_slice(&[0.0, 0.0, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.2]);
     let z = ideal.predict(&x).unwrap();
-    let p = ideal.position_from_size(0.0, 0.0, [z[ZU], z[ZV]], z[ZSIZE]).unwrap();
+    let p = ideal
+        .position_from_size(0.0, 0.0, [z[ZU], z[ZV]], z[ZSIZE])
+        .unwrap();
     assert!((p - Vector3::new(0.0, 0.0, -3.0)).norm() < 1e-9);
 }
 
@@ -515,7 +531,10 @@ fn json_close(a: &serde_json::Value, b: &serde_json::Value, path: &str) {
     match (a, b) {
         (V::Number(x), V::Number(y)) => {
             let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
-            assert!((x - y).abs() <= 1e-12 * x.abs().max(y.abs()), "{path}: {x} vs {y}");
+            assert!(
+                (x - y).abs() <= 1e-12 * x.abs().max(y.abs()),
+                "{path}: {x} vs {y}"
+            );
         }
         (V::Array(x), V::Array(y)) => {
             assert_eq!(x.len(), y.len(), "{path}");

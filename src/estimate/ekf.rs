@@ -304,7 +304,10 @@ pub fn process_noise(m: &Model, n: &ProcessNoise, x: &State, u: &Input) -> Cov {
             n.target_yaw_rate_psd_ff_rad2_per_s,
         )
     } else {
-        (n.target_accel_psd_m2_per_s3, n.target_yaw_rate_psd_rad2_per_s)
+        (
+            n.target_accel_psd_m2_per_s3,
+            n.target_yaw_rate_psd_rad2_per_s,
+        )
     };
     q[(VX, VX)] += n.accel_xy_psd_m2_per_s3 + acc;
     q[(VY, VY)] += n.accel_xy_psd_m2_per_s3 + acc;

@@ -901,8 +901,13 @@ impl Ctx {
                 decision: self.gate(nis, gate, run, max_run),
             }
         };
-        let heading =
-            use_heading.then(|| part(ZHEADING, prm.heading_gate_chi2, &mut c.gate_runs[RUN_HEADING]));
+        let heading = use_heading.then(|| {
+            part(
+                ZHEADING,
+                prm.heading_gate_chi2,
+                &mut c.gate_runs[RUN_HEADING],
+            )
+        });
         let size = use_size.then(|| part(ZSIZE, prm.size_gate_chi2, &mut c.gate_runs[RUN_SIZE]));
         let report = UpdateReport {
             center: Some(center),

@@ -291,8 +291,8 @@ impl CameraModel {
             return None;
         }
         let size_undistorted = size_px / det.sqrt();
-        let lambda = self.focal_px() * self.tag_size_m * (cos_n / ray_c.z.powi(3)).sqrt()
-            / size_undistorted;
+        let lambda =
+            self.focal_px() * self.tag_size_m * (cos_n / ray_c.z.powi(3)).sqrt() / size_undistorted;
         let (ray, off) = self.ray_v1(phi, theta, center_px);
         Some(-(off + ray * lambda))
     }

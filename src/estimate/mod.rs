@@ -41,8 +41,8 @@ pub mod lpf;
 pub mod params;
 
 pub use ekf::{
-    Cov, Estimate, Input, Model, State, TargetFeedforward, NX, PHI, PSI, PX, PY, PZ, THETA, VX,
-    VY, VZ,
+    Cov, Estimate, Input, Model, State, TargetFeedforward, NX, PHI, PSI, PX, PY, PZ, THETA, VX, VY,
+    VZ,
 };
 pub use filter::{
     Counters, Ekf, EstimateError, FuseOutcome, GateDecision, InitKind, PartReport, Rejection,

@@ -317,7 +317,10 @@ impl Validate for ProcessNoise {
         params::non_negative("accel_z_psd_m2_per_s3", self.accel_z_psd_m2_per_s3)?;
         params::non_negative("accel_xy_psd_m2_per_s3", self.accel_xy_psd_m2_per_s3)?;
         params::non_negative("accel_vz_psd_m2_per_s3", self.accel_vz_psd_m2_per_s3)?;
-        params::non_negative("target_accel_psd_m2_per_s3", self.target_accel_psd_m2_per_s3)?;
+        params::non_negative(
+            "target_accel_psd_m2_per_s3",
+            self.target_accel_psd_m2_per_s3,
+        )?;
         params::non_negative(
             "target_yaw_rate_psd_rad2_per_s",
             self.target_yaw_rate_psd_rad2_per_s,

@@ -121,7 +121,10 @@ impl OwnModelTruth {
 
     /// Camera measurement `c(x) + N(0, R)`.
     pub fn camera(&self, rng: &mut ChaCha8Rng, p: &EstimatorParams) -> CameraMeasurement {
-        let z: CameraVector = self.cam.predict(&self.x).expect("tag in front of the camera");
+        let z: CameraVector = self
+            .cam
+            .predict(&self.x)
+            .expect("tag in front of the camera");
         let c = &p.camera;
         CameraMeasurement {
             center_px: [

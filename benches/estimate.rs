@@ -1,0 +1,163 @@
+//! EKF timings (issue 4): one prediction sub-step, one camera update including the numerical
+//! Jacobian, and the re-propagation of 100 ms of 120 Hz IMU after a delayed frame.
+//!
+//! `cargo bench --no-default-features --bench estimate`
+
+use criterion::{black_box, criterion_group, criterion_main, BatchSize, Criterion};
+use nalgebra::Vector3;
+use tagloop::camera::{Camera, IntrinsicsSpec};
+use tagloop::estimate::ekf::{self, Cov, Input, Model, State};
+use tagloop::estimate::*;
+
+fn camera() -> Camera {
+    Camera::ideal(
+        IntrinsicsSpec {
+            width: 640,
+            height: 480,
+            hfov_deg: Some(80.0),
+            fx: None,
+            fy: None,
+            cx: None,
+            cy: None,
+        }
+        .resolve()
+        .unwrap(),
+    )
+}
+
+fn state() -> (State, Cov) {
+    let x = State::from_column_slice(&[0.1, -0.2, -3.0, 0.05, 0.02, 0.0, 0.03, -0.02, 0.4]);
+    let mut p = Cov::identity() * 1e-3;
+    p[(PX, VX)] = 2e-4;
+    p[(VX, PX)] = 2e-4;
+    (x, p)
+}
+
+fn input(t: f64) -> Input {
+    Input {
+        gyro_radps: Vector3::new(0.01 * t.sin(), 0.02, 0.33),
+        accel_z_mps2: -9.83,
+        target: None,
+    }
+}
+
+/// A filter with a fix and 0.5 s of history at 120 Hz, ending at `t_end`.
+fn warm_filter(t_end: f64) -> Ekf {
+    let p = EstimatorParams::load_default().unwrap();
+    let mut f = Ekf::new(&p, &camera(), 0.4, 0.3).unwrap();
+    let (x, cov) = state();
+    let t0 = t_end - 0.5;
+    let u = input(t0);
+    f.predict_imu(
+        t0,
+        u.gyro_radps,
+        Vector3::new(0.0, 0.0, u.accel_z_mps2),
+        None,
+    )
+    .unwrap();
+    f.reset_to(t0, &x, &cov);
+    for k in 1..=60 {
+        let t = t0 + k as f64 / 120.0;
+        let u = input(t);
+        f.predict_imu(
+            t,
+            u.gyro_radps,
+            Vector3::new(0.0, 0.0, u.accel_z_mps2),
+            None,
+        )
+        .unwrap();
+    }
+    f
+}
+
+fn measurement(f: &Ekf) -> CameraMeasurement {
+    let z = f.camera_model().predict(&f.estimate().x).unwrap();
+    CameraMeasurement {
+        center_px: [z[0] + 0.3, z[1] - 0.2],
+        heading_rad: Some(z[2] + 0.005),
+        size_px: Some(z[3] + 0.1),
+    }
+}
+
+fn benches(c: &mut Criterion) {
+    let params = EstimatorParams::load_default().unwrap();
+    let model = Model {
+        form: params.prediction.model,
+        frame_rotation: params.prediction.frame_rotation,
+        gravity_mps2: params.prediction.gravity_mps2,
+    };
+    let (x0, p0) = state();
+    let u = input(0.0);
+
+    c.bench_function("predict_substep (f, A, Q, Phi P Phi^T + Q h)", |b| {
+        let (mut x, mut p) = (x0, p0);
+        b.iter(|| {
+            ekf::propagate(
+                &model,
+                &params.process_noise,
+                &mut x,
+                &mut p,
+                &u,
+                1.0 / 120.0,
+            );
+            if x[PZ] < -100.0 {
+                x = x0;
+                p = p0;
+            }
+            black_box(&x);
+        })
+    });
+
+    c.bench_function("predict_imu (one 120 Hz sample, with history)", |b| {
+        let mut f = warm_filter(1.0);
+        let mut t = 1.0;
+        b.iter(|| {
+            t += 1.0 / 120.0;
+            let u = input(t);
+            f.predict_imu(
+                t,
+                u.gyro_radps,
+                Vector3::new(0.0, 0.0, u.accel_z_mps2),
+                None,
+            )
+            .unwrap();
+        })
+    });
+
+    let cam = CameraModel::new(&camera(), 0.4, CameraModelForm::Exact);
+    c.bench_function("camera model + numerical Jacobian (exact)", |b| {
+        b.iter(|| black_box(cam.predict_with_jacobian(black_box(&x0), 1e-4, 1e-5)))
+    });
+
+    let base = warm_filter(1.0);
+    let m = measurement(&base);
+    c.bench_function("camera update on time (Jacobian, gates, Joseph)", |b| {
+        b.iter_batched(
+            || base.clone(),
+            |mut f| {
+                let o = f.fuse_camera(1.0, &m);
+                debug_assert!(o.fused());
+                f
+            },
+            BatchSize::SmallInput,
+        )
+    });
+
+    c.bench_function(
+        "camera update 100 ms late (+ replay of 12 IMU samples)",
+        |b| {
+            b.iter_batched(
+                || base.clone(),
+                |mut f| {
+                    let o = f.fuse_camera(1.0 - 0.1, &m);
+                    debug_assert!(o.fused());
+                    f
+                },
+                BatchSize::SmallInput,
+            )
+        },
+    );
+}
+
+criterion_group!(estimate, benches);
+criterion_main!(estimate);
