@@ -84,6 +84,7 @@ pub const EMBEDDED: &[(&str, &str)] = &[
     ("camera.toml", include_str!("../models/camera.toml")),
     ("target.toml", include_str!("../models/target.toml")),
     ("gains.toml", include_str!("../models/gains.toml")),
+    ("estimator.toml", include_str!("../models/estimator.toml")),
 ];
 
 /// An embedded model file's text.
