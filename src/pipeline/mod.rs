@@ -1,1 +1,51 @@
-//! (not built yet; see the issue tracker)
+//! Threaded perception pipeline: source -> detect -> estimate -> control -> sink.
+//!
+//! Each stage runs on its own thread; stages are joined by bounded crossbeam channels with a
+//! latest-wins policy ([`Overflow::LatestWins`]): when a stage falls behind, the oldest queued
+//! frame is dropped and counted, so queues never grow and latency never creeps. Every message
+//! is a [`Stamped`] payload carrying its frame number, capture time and per-stage enter/leave
+//! times, all from one monotonic [`Clock`]. Accounting is exact: `produced = completed +
+//! dropped + skipped + filtered` ([`Counters::is_conserved`]).
+//!
+//! Failures (an `Err` from a stage, or a panic, caught per frame) are reported with the
+//! stage's role and name; per stage the [`FailurePolicy`] either aborts the run (all threads
+//! are told to stop; `run` returns within the shutdown grace, 500 ms by default) or skips the
+//! frame (counted).
+//!
+//! Modes ([`Mode`]): lockstep (one frame in flight, simulated clock, deterministic; the
+//! single-threaded [`Pipeline::run_inline`] gives identical results), paced (frames released
+//! at a camera rate in wall-clock time, spin-sleep), flat-out (throughput).
+//!
+//! Results: per-frame [`FrameRecord`]s, HDR histograms ([`LatencyHistograms`]) and the
+//! [`LatencyReport`] (serde; the `bench latency --json` format), a per-frame CSV
+//! ([`write_frames_csv`]) and a histogram PNG ([`plot_latency_histograms`]). [`roi`] turns a
+//! predicted tag position and covariance into the detector's next search region.
+
+pub mod clock;
+pub mod output;
+pub mod queue;
+pub mod roi;
+pub mod run;
+pub mod stage;
+pub mod stats;
+
+pub use clock::{sleep_until, Clock, MonotonicClock, PipelineClock, SimClock};
+pub use output::{
+    plot_font, plot_latency_histograms, plot_latency_histograms_unlabelled, write_frames_csv,
+    write_frames_csv_to, OutputError, PlotInfo,
+};
+pub use queue::{frame_queue, FrameSender, Overflow, SendOutcome};
+pub use roi::{roi_from_prediction, roi_from_prediction_with, Roi, RoiError, RoiStats};
+pub use run::{
+    FailurePolicies, FailurePolicy, Mode, Pipeline, PipelineConfig, PipelineError, RunOutput,
+    RunSummary, StageFailure,
+};
+pub use stage::{
+    sink_fn, source_fn, stage_fn, CollectSink, FnSink, FnSource, FnStage, FrameMeta, FrameRequest,
+    NullSink, Role, Sink, Source, Stage, StageError, StageStamp, StageSummary, Stamped, CONTROL,
+    DETECT, ESTIMATE, NUM_STAGES,
+};
+pub use stats::{
+    throughput_fps, Counters, Fate, FrameRecord, LatencyHistograms, LatencyReport, Percentiles,
+    StageLatencies,
+};

@@ -1,0 +1,273 @@
+//! Per-frame CSV and the latency-histogram PNG.
+
+use super::stage::{Role, NUM_STAGES};
+use super::stats::{Fate, FrameRecord, LatencyHistograms, Percentiles};
+use hdrhistogram::Histogram;
+use plotters::prelude::*;
+use serde::Serialize;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+/// Errors writing CSV or PNG files; they name the file.
+#[derive(Debug, thiserror::Error)]
+pub enum OutputError {
+    #[error("writing CSV {path}: {source}")]
+    Csv { path: PathBuf, source: csv::Error },
+    #[error("writing CSV: {0}")]
+    CsvStream(#[from] csv::Error),
+    #[error("drawing plot {path}: {message}")]
+    Plot { path: PathBuf, message: String },
+}
+
+impl FrameRecord {
+    /// How many of detect, estimate, control handled this frame (their stamps are valid).
+    pub fn stages_reached(&self) -> usize {
+        let idx = |r: Role| r.stage_index().unwrap_or(NUM_STAGES);
+        match self.fate {
+            Fate::Completed => NUM_STAGES,
+            Fate::Dropped(Role::Sink) => NUM_STAGES,
+            Fate::Dropped(r) => idx(r),
+            Fate::Skipped(r) | Fate::Filtered(r) => idx(r) + 1,
+        }
+        .min(NUM_STAGES)
+    }
+}
+
+#[derive(Serialize)]
+struct CsvRow {
+    seq: u64,
+    fate: String,
+    capture_ns: u64,
+    detect_enter_ns: Option<u64>,
+    detect_leave_ns: Option<u64>,
+    estimate_enter_ns: Option<u64>,
+    estimate_leave_ns: Option<u64>,
+    control_enter_ns: Option<u64>,
+    control_leave_ns: Option<u64>,
+    sink_ns: Option<u64>,
+    detect_us: Option<f64>,
+    estimate_us: Option<f64>,
+    control_us: Option<f64>,
+    queue_us: Option<f64>,
+    e2e_us: Option<f64>,
+}
+
+fn row(r: &FrameRecord) -> CsvRow {
+    let n = r.stages_reached();
+    let s = &r.meta.stages;
+    let at = |i: usize| (i < n).then_some(s[i]);
+    let us = |ns: u64| ns as f64 / 1e3;
+    CsvRow {
+        seq: r.meta.seq,
+        fate: r.fate.label(),
+        capture_ns: r.meta.capture_ns,
+        detect_enter_ns: at(0).map(|x| x.enter_ns),
+        detect_leave_ns: at(0).map(|x| x.leave_ns),
+        estimate_enter_ns: at(1).map(|x| x.enter_ns),
+        estimate_leave_ns: at(1).map(|x| x.leave_ns),
+        control_enter_ns: at(2).map(|x| x.enter_ns),
+        control_leave_ns: at(2).map(|x| x.leave_ns),
+        sink_ns: r.sink_ns,
+        detect_us: at(0).map(|x| us(x.busy_ns())),
+        estimate_us: at(1).map(|x| us(x.busy_ns())),
+        control_us: at(2).map(|x| us(x.busy_ns())),
+        queue_us: r.queue_ns().map(us),
+        e2e_us: r.e2e_ns().map(us),
+    }
+}
+
+/// Write one CSV row per frame (all fates; stage columns empty where the frame never got).
+pub fn write_frames_csv_to<W: Write>(w: W, records: &[FrameRecord]) -> Result<(), OutputError> {
+    let mut wr = csv::Writer::from_writer(w);
+    for r in records {
+        wr.serialize(row(r))?;
+    }
+    wr.flush().map_err(csv::Error::from)?;
+    Ok(())
+}
+
+/// [`write_frames_csv_to`] a file.
+pub fn write_frames_csv(path: &Path, records: &[FrameRecord]) -> Result<(), OutputError> {
+    let err = |source| OutputError::Csv {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut wr = csv::Writer::from_path(path).map_err(err)?;
+    for r in records {
+        wr.serialize(row(r)).map_err(err)?;
+    }
+    wr.flush().map_err(|e| err(csv::Error::from(e)))?;
+    Ok(())
+}
+
+/// Where to look for a TrueType font for plot labels: `$TAGLOOP_FONT`, then common system
+/// fonts, then the first `.ttf` under `/usr/share/fonts`. No font ships with tagloop.
+fn font_candidates() -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = Vec::new();
+    if let Some(p) = std::env::var_os("TAGLOOP_FONT") {
+        v.push(PathBuf::from(p));
+    }
+    for p in [
+        "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+        "/usr/share/fonts/TTF/DejaVuSans.ttf",
+        "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+        "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+        "/System/Library/Fonts/Supplemental/Arial.ttf",
+        "C:\\Windows\\Fonts\\arial.ttf",
+    ] {
+        v.push(PathBuf::from(p));
+    }
+    let mut found = Vec::new();
+    find_ttf(Path::new("/usr/share/fonts"), 4, &mut found);
+    found.sort();
+    v.extend(found);
+    v
+}
+
+fn find_ttf(dir: &Path, depth: u32, out: &mut Vec<PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let p = e.path();
+        if p.is_dir() && depth > 0 {
+            find_ttf(&p, depth - 1, out);
+        } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("ttf")) {
+            out.push(p);
+        }
+    }
+}
+
+/// Register a system font with plotters (once per process). Returns the font used, or
+/// `None` if none was found (plots are then drawn without text).
+pub fn plot_font() -> Option<&'static Path> {
+    static FONT: OnceLock<Option<PathBuf>> = OnceLock::new();
+    FONT.get_or_init(|| {
+        for p in font_candidates() {
+            let Ok(bytes) = std::fs::read(&p) else {
+                continue;
+            };
+            // plotters keeps fonts for the process lifetime: leak the bytes once.
+            let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+            if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                return Some(p);
+            }
+        }
+        None
+    })
+    .as_deref()
+}
+
+/// What [`plot_latency_histograms`] drew.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PlotInfo {
+    /// The font used for titles and tick labels; `None` = drawn without text.
+    pub font: Option<PathBuf>,
+}
+
+/// Number of histogram bins per panel.
+const BINS: usize = 60;
+
+/// Draw the e2e, detect, estimate, control and queue latency histograms (one panel each,
+/// microseconds on x, frame counts on y) to a PNG. Text labels need a system font (see
+/// [`plot_font`]); without one the panels are drawn unlabelled, in the fixed order above.
+pub fn plot_latency_histograms(
+    path: &Path,
+    hist: &LatencyHistograms,
+    size_px: (u32, u32),
+) -> Result<PlotInfo, OutputError> {
+    let font = plot_font();
+    draw(path, hist, size_px, font.is_some())?;
+    Ok(PlotInfo {
+        font: font.map(Path::to_path_buf),
+    })
+}
+
+/// As [`plot_latency_histograms`] but never draws text (no font needed).
+pub fn plot_latency_histograms_unlabelled(
+    path: &Path,
+    hist: &LatencyHistograms,
+    size_px: (u32, u32),
+) -> Result<(), OutputError> {
+    draw(path, hist, size_px, false)
+}
+
+/// Bin a histogram of nanoseconds into `BINS` bins over `[lo_us, hi_us)`; values at or past
+/// `hi_us` go into the last bin.
+fn bins_us(h: &Histogram<u64>, lo_us: f64, hi_us: f64) -> Vec<u64> {
+    let mut bins = vec![0u64; BINS];
+    let width = (hi_us - lo_us) / BINS as f64;
+    for v in h.iter_recorded() {
+        let us = h.median_equivalent(v.value_iterated_to()) as f64 / 1e3;
+        let i = (((us - lo_us) / width).floor().max(0.0) as usize).min(BINS - 1);
+        bins[i] += v.count_at_value();
+    }
+    bins
+}
+
+fn draw(
+    path: &Path,
+    hist: &LatencyHistograms,
+    size_px: (u32, u32),
+    labels: bool,
+) -> Result<(), OutputError> {
+    let perr = |e: &dyn std::fmt::Display| OutputError::Plot {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let root = BitMapBackend::new(path, size_px).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| perr(&e))?;
+    let named = hist.named();
+    let panels = root.split_evenly((named.len(), 1));
+    let colors = [RED, BLUE, GREEN, MAGENTA, BLACK];
+    for ((area, (name, h)), color) in panels.iter().zip(named.iter()).zip(colors) {
+        let p = Percentiles::from_ns_histogram(h);
+        // x range: up to p99.9 with 25 % headroom (the long tail is in the report's max).
+        let lo_us = 0.0;
+        let hi_us = (p.p999 * 1.25).max(p.min + 1.0).max(1.0);
+        let bins = bins_us(h, lo_us, hi_us);
+        let ymax = bins.iter().copied().max().unwrap_or(0).max(1);
+        let mut builder = ChartBuilder::on(area);
+        builder.margin(6);
+        if labels {
+            builder
+                .caption(
+                    format!(
+                        "{name}: p50 {:.1} us, p99 {:.1} us, max {:.1} us ({} frames)",
+                        p.p50,
+                        p.p99,
+                        p.max,
+                        h.len()
+                    ),
+                    ("sans-serif", 14),
+                )
+                .x_label_area_size(22)
+                .y_label_area_size(48);
+        }
+        let mut chart = builder
+            .build_cartesian_2d(lo_us..hi_us, 0.0..(ymax as f64) * 1.1)
+            .map_err(|e| perr(&e))?;
+        let mut mesh = chart.configure_mesh();
+        if labels {
+            mesh.x_desc("latency, us").label_style(("sans-serif", 11));
+        } else {
+            mesh.x_labels(0).y_labels(0);
+        }
+        mesh.draw().map_err(|e| perr(&e))?;
+        let width = (hi_us - lo_us) / BINS as f64;
+        chart
+            .draw_series(
+                bins.iter()
+                    .enumerate()
+                    .filter(|(_, &c)| c > 0)
+                    .map(|(i, &c)| {
+                        let x0 = lo_us + i as f64 * width;
+                        Rectangle::new([(x0, 0.0), (x0 + width, c as f64)], color.mix(0.7).filled())
+                    }),
+            )
+            .map_err(|e| perr(&e))?;
+    }
+    root.present().map_err(|e| perr(&e))?;
+    Ok(())
+}

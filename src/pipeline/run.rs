@@ -1,0 +1,849 @@
+//! Running a pipeline: the threaded runner (lockstep, paced, flat-out) and the inline
+//! single-threaded reference runner.
+
+use super::clock::{Clock, MonotonicClock, PipelineClock, SimClock};
+use super::queue::{frame_queue, FrameSender, Overflow, SendOutcome};
+use super::stage::{
+    FrameMeta, FrameRequest, Role, Sink, Source, Stage, StageSummary, Stamped, NUM_STAGES,
+};
+use super::stats::{Counters, Fate, FrameRecord, LatencyHistograms, LatencyReport};
+use crossbeam_channel::{bounded, select, unbounded, Receiver, Sender};
+use serde::{Deserialize, Serialize};
+use std::any::Any;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::thread;
+use std::time::{Duration, Instant};
+
+/// How frames are released.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// One frame in flight at a time on a simulated clock: frame `k` is captured at
+    /// `k * period_ns` (or later, if the stages' simulated costs ran past it) and the next
+    /// frame is requested only after frame `k`'s command (or its skip) reached the sink.
+    /// Deterministic: same inputs, same outputs and stamps.
+    Lockstep { period_ns: u64 },
+    /// The source releases frame `k` at `t0 + k / rate_hz` wall-clock time (spin-sleep),
+    /// like a camera: a latency measurement as a robot sees it.
+    Paced { rate_hz: f64 },
+    /// Frames as fast as the source makes them (throughput).
+    FlatOut,
+}
+
+/// What a stage's failure (error or panic) does to the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailurePolicy {
+    /// Shut the pipeline down and return an error naming the stage.
+    #[default]
+    Abort,
+    /// Drop the frame (counted as skipped) and go on.
+    Skip,
+}
+
+/// Per-stage failure policies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct FailurePolicies {
+    pub detect: FailurePolicy,
+    pub estimate: FailurePolicy,
+    pub control: FailurePolicy,
+}
+
+impl FailurePolicies {
+    pub fn all(p: FailurePolicy) -> Self {
+        Self {
+            detect: p,
+            estimate: p,
+            control: p,
+        }
+    }
+
+    pub fn get(&self, role: Role) -> FailurePolicy {
+        match role {
+            Role::Detect => self.detect,
+            Role::Estimate => self.estimate,
+            Role::Control => self.control,
+            Role::Source | Role::Sink => FailurePolicy::Abort,
+        }
+    }
+}
+
+/// Pipeline settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PipelineConfig {
+    pub mode: Mode,
+    /// Capacity of each inter-stage queue (at least 1).
+    pub queue_capacity: usize,
+    pub overflow: Overflow,
+    /// Stop after this many frames (the source may end earlier).
+    pub max_frames: Option<u64>,
+    pub on_failure: FailurePolicies,
+    /// After an abort, how long to wait for threads to exit before leaving the stragglers
+    /// detached (a stage stuck inside `process` cannot be interrupted).
+    pub shutdown_grace: Duration,
+}
+
+impl PipelineConfig {
+    pub fn new(mode: Mode) -> Self {
+        Self {
+            mode,
+            queue_capacity: 1,
+            overflow: Overflow::LatestWins,
+            max_frames: None,
+            on_failure: FailurePolicies::default(),
+            shutdown_grace: Duration::from_millis(500),
+        }
+    }
+
+    pub fn with_max_frames(mut self, n: u64) -> Self {
+        self.max_frames = Some(n);
+        self
+    }
+
+    fn validate(&self) -> Result<(), PipelineError> {
+        match self.mode {
+            Mode::Lockstep { period_ns: 0 } => Err(PipelineError::Config(
+                "lockstep period_ns must be positive".into(),
+            )),
+            Mode::Paced { rate_hz } if !(rate_hz.is_finite() && rate_hz > 0.0) => Err(
+                PipelineError::Config(format!("paced rate_hz must be positive, got {rate_hz}")),
+            ),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// A stage's failure that ended a run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error(
+    "pipeline stage `{role}` ({name}) {what}{}: {message}{}",
+    frame_note(.seq),
+    stuck_note(.stuck),
+    what = if *.panicked { "panicked" } else { "failed" }
+)]
+pub struct StageFailure {
+    pub role: Role,
+    /// The stage's own name ([`Stage::name`]).
+    pub name: &'static str,
+    /// The frame it failed on, when known.
+    pub seq: Option<u64>,
+    pub message: String,
+    pub panicked: bool,
+    /// Threads still running when the shutdown grace expired (left detached).
+    pub stuck: Vec<Role>,
+    /// Accounting up to the failure (frames in flight at the abort are not counted).
+    pub counters: Counters,
+}
+
+/// Why a run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    #[error(transparent)]
+    Stage(Box<StageFailure>),
+    #[error("invalid pipeline configuration: {0}")]
+    Config(String),
+    #[error("could not start pipeline thread: {0}")]
+    Spawn(#[from] std::io::Error),
+}
+
+fn frame_note(seq: &Option<u64>) -> String {
+    seq.map(|s| format!(" on frame {s}")).unwrap_or_default()
+}
+
+fn stuck_note(stuck: &[Role]) -> String {
+    if stuck.is_empty() {
+        String::new()
+    } else {
+        let names: Vec<_> = stuck.iter().map(|r| r.as_str()).collect();
+        format!(
+            " (threads still busy at shutdown, detached: {})",
+            names.join(", ")
+        )
+    }
+}
+
+impl PipelineError {
+    /// The failing stage's role, for stage failures.
+    pub fn role(&self) -> Option<Role> {
+        self.stage_failure().map(|f| f.role)
+    }
+
+    pub fn stage_failure(&self) -> Option<&StageFailure> {
+        match self {
+            PipelineError::Stage(f) => Some(f),
+            _ => None,
+        }
+    }
+}
+
+/// Everything a successful run measured.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    pub report: LatencyReport,
+    pub counters: Counters,
+    /// One record per produced frame, sorted by `seq`.
+    pub records: Vec<FrameRecord>,
+    pub histograms: LatencyHistograms,
+    /// End-of-run summaries of detect, estimate, control.
+    pub stage_summaries: [StageSummary; NUM_STAGES],
+}
+
+/// A finished run: the sink (with whatever it collected) and the measurements.
+#[derive(Debug)]
+pub struct RunOutput<K> {
+    pub sink: K,
+    pub summary: RunSummary,
+}
+
+/// source -> detect -> estimate -> control -> sink.
+pub struct Pipeline<Src, D, E, C, K> {
+    pub source: Src,
+    pub detect: D,
+    pub estimate: E,
+    pub control: C,
+    pub sink: K,
+    pub config: PipelineConfig,
+}
+
+// ---------------------------------------------------------------------------------------
+// Shared step logic (threaded workers and the inline runner use the same code).
+
+enum Failure {
+    Error(String),
+    Panic(String),
+}
+
+impl Failure {
+    fn message(&self) -> &str {
+        match self {
+            Failure::Error(m) | Failure::Panic(m) => m,
+        }
+    }
+    fn panicked(&self) -> bool {
+        matches!(self, Failure::Panic(_))
+    }
+}
+
+fn panic_message(p: Box<dyn Any + Send>) -> String {
+    if let Some(s) = p.downcast_ref::<&str>() {
+        (*s).to_string()
+    } else if let Some(s) = p.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "non-string panic payload".to_string()
+    }
+}
+
+enum StepOut<T> {
+    Out(Stamped<T>),
+    Filtered(FrameMeta),
+    Failed(FrameMeta, Failure),
+}
+
+/// Run one stage on one frame: stamp enter, process (panics caught), charge the simulated
+/// cost, stamp leave.
+fn step<S: Stage>(
+    stage: &mut S,
+    idx: usize,
+    mut frame: Stamped<S::In>,
+    clock: &PipelineClock,
+) -> StepOut<S::Out> {
+    frame.stages[idx].enter_ns = clock.now_ns();
+    let mut meta = frame.meta();
+    let result = catch_unwind(AssertUnwindSafe(|| stage.process(frame)));
+    clock.charge_sim_cost(stage.sim_cost_ns());
+    meta.stages[idx].leave_ns = clock.now_ns();
+    match result {
+        Ok(Ok(Some(out))) => StepOut::Out(Stamped::<()>::with_payload(meta, out)),
+        Ok(Ok(None)) => StepOut::Filtered(meta),
+        Ok(Err(e)) => StepOut::Failed(meta, Failure::Error(e.message)),
+        Err(p) => StepOut::Failed(meta, Failure::Panic(panic_message(p))),
+    }
+}
+
+fn source_next<Src: Source>(src: &mut Src, req: FrameRequest) -> Result<Option<Src::Out>, Failure> {
+    match catch_unwind(AssertUnwindSafe(|| src.next_frame(req))) {
+        Ok(Ok(x)) => Ok(x),
+        Ok(Err(e)) => Err(Failure::Error(e.message)),
+        Err(p) => Err(Failure::Panic(panic_message(p))),
+    }
+}
+
+fn sink_consume<K: Sink>(sink: &mut K, cmd: Stamped<K::In>) -> Result<(), Failure> {
+    match catch_unwind(AssertUnwindSafe(|| sink.consume(cmd))) {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) => Err(Failure::Error(e.message)),
+        Err(p) => Err(Failure::Panic(panic_message(p))),
+    }
+}
+
+/// Builds the summary from per-frame records.
+struct Accounting {
+    counters: Counters,
+    records: Vec<FrameRecord>,
+}
+
+impl Accounting {
+    fn new() -> Self {
+        Self {
+            counters: Counters::default(),
+            records: Vec::new(),
+        }
+    }
+
+    fn record(&mut self, meta: FrameMeta, sink_ns: Option<u64>, fate: Fate) {
+        self.counters.count(fate);
+        self.records.push(FrameRecord {
+            meta,
+            sink_ns,
+            fate,
+        });
+    }
+
+    fn finish(mut self, summaries: [StageSummary; NUM_STAGES]) -> RunSummary {
+        self.records.sort_by_key(|r| r.meta.seq);
+        let histograms = LatencyHistograms::from_records(&self.records);
+        let roi = summaries.iter().find_map(|s| s.roi_hit_rate);
+        let report = LatencyReport::new(&self.counters, &histograms, &self.records, roi);
+        RunSummary {
+            report,
+            counters: self.counters,
+            records: self.records,
+            histograms,
+            stage_summaries: summaries,
+        }
+    }
+}
+
+fn stage_error(
+    role: Role,
+    name: &'static str,
+    seq: Option<u64>,
+    f: &Failure,
+    counters: Counters,
+) -> PipelineError {
+    PipelineError::Stage(Box::new(StageFailure {
+        role,
+        name,
+        seq,
+        message: f.message().to_string(),
+        panicked: f.panicked(),
+        stuck: Vec::new(),
+        counters,
+    }))
+}
+
+impl<Src, D, E, C, K> Pipeline<Src, D, E, C, K>
+where
+    Src: Source<Feedback = <C as Stage>::Out>,
+    D: Stage<In = <Src as Source>::Out>,
+    E: Stage<In = <D as Stage>::Out>,
+    C: Stage<In = <E as Stage>::Out>,
+    <C as Stage>::Out: Clone,
+    K: Sink<In = <C as Stage>::Out>,
+{
+    pub fn new(
+        source: Src,
+        detect: D,
+        estimate: E,
+        control: C,
+        sink: K,
+        config: PipelineConfig,
+    ) -> Self {
+        Self {
+            source,
+            detect,
+            estimate,
+            control,
+            sink,
+            config,
+        }
+    }
+
+    /// Single-threaded reference: the lockstep semantics (simulated clock, one frame at a
+    /// time, feedback before the next frame) on the calling thread. The threaded lockstep
+    /// run gives identical outputs and stamps. Requires [`Mode::Lockstep`].
+    pub fn run_inline(self) -> Result<RunOutput<K>, PipelineError> {
+        self.config.validate()?;
+        let Mode::Lockstep { period_ns } = self.config.mode else {
+            return Err(PipelineError::Config(
+                "run_inline needs Mode::Lockstep".into(),
+            ));
+        };
+        let Pipeline {
+            mut source,
+            mut detect,
+            mut estimate,
+            mut control,
+            mut sink,
+            config,
+        } = self;
+        let clock = PipelineClock::Sim(SimClock::new());
+        let mut acc = Accounting::new();
+        let policies = config.on_failure;
+        let mut seq = 0u64;
+        let fail = |role: Role, name, seq, f: &Failure, acc: &Accounting| {
+            Err(stage_error(role, name, seq, f, acc.counters))
+        };
+        while config.max_frames.is_none_or(|m| seq < m) {
+            let t_ns = lockstep_time(&clock, seq, period_ns);
+            let payload = match source_next(&mut source, FrameRequest { seq, t_ns }) {
+                Ok(Some(p)) => p,
+                Ok(None) => break,
+                Err(f) => return fail(Role::Source, source.name(), Some(seq), &f, &acc),
+            };
+            acc.counters.produced += 1;
+            let frame = Stamped {
+                seq,
+                capture_ns: clock.now_ns(),
+                stages: Default::default(),
+                payload,
+            };
+            seq += 1;
+            macro_rules! stage {
+                ($stage:expr, $role:expr, $frame:expr) => {
+                    match step(
+                        &mut $stage,
+                        $role.stage_index().unwrap_or(0),
+                        $frame,
+                        &clock,
+                    ) {
+                        StepOut::Out(x) => x,
+                        StepOut::Filtered(meta) => {
+                            acc.record(meta, None, Fate::Filtered($role));
+                            continue;
+                        }
+                        StepOut::Failed(meta, f) => match policies.get($role) {
+                            FailurePolicy::Skip => {
+                                acc.record(meta, None, Fate::Skipped($role));
+                                continue;
+                            }
+                            FailurePolicy::Abort => {
+                                return fail($role, $stage.name(), Some(meta.seq), &f, &acc)
+                            }
+                        },
+                    }
+                };
+            }
+            let d = stage!(detect, Role::Detect, frame);
+            let e = stage!(estimate, Role::Estimate, d);
+            let c = stage!(control, Role::Control, e);
+            let meta = c.meta();
+            let sink_ns = clock.now_ns();
+            let fb = c.clone();
+            if let Err(f) = sink_consume(&mut sink, c) {
+                return fail(Role::Sink, sink.name(), Some(meta.seq), &f, &acc);
+            }
+            acc.record(meta, Some(sink_ns), Fate::Completed);
+            source.feedback(fb);
+        }
+        let summaries = [detect.summary(), estimate.summary(), control.summary()];
+        Ok(RunOutput {
+            sink,
+            summary: acc.finish(summaries),
+        })
+    }
+
+    /// Run on threads (one per source and stage; the sink runs on the calling thread) in
+    /// the configured [`Mode`]. Returns when the source ends (or `max_frames` is reached)
+    /// and every frame has reached its fate, or, after a failure under
+    /// [`FailurePolicy::Abort`], within `shutdown_grace` of the failure, with an error naming
+    /// the stage.
+    pub fn run(self) -> Result<RunOutput<K>, PipelineError> {
+        self.config.validate()?;
+        let Pipeline {
+            source,
+            detect,
+            estimate,
+            control,
+            mut sink,
+            config,
+        } = self;
+        let lockstep = matches!(config.mode, Mode::Lockstep { .. });
+        let shared = Arc::new(Shared {
+            clock: if lockstep {
+                PipelineClock::Sim(SimClock::new())
+            } else {
+                PipelineClock::Wall(MonotonicClock::new())
+            },
+            stop: AtomicBool::new(false),
+            produced: AtomicU64::new(0),
+            late: AtomicU64::new(0),
+        });
+        let (shutdown_tx, shutdown_rx) = bounded::<()>(0);
+        let (event_tx, event_rx) = unbounded::<Event>();
+        let (exit_tx, exit_rx) = unbounded::<Role>();
+        let (fb_tx, fb_rx) = unbounded::<Stamped<C::Out>>();
+        let (token_tx, token_rx) = unbounded::<()>();
+        let cap = config.queue_capacity;
+        let (to_detect, detect_rx) = frame_queue(cap, config.overflow, shutdown_rx.clone());
+        let (to_estimate, estimate_rx) = frame_queue(cap, config.overflow, shutdown_rx.clone());
+        let (to_control, control_rx) = frame_queue(cap, config.overflow, shutdown_rx.clone());
+        let (to_sink, sink_rx) = frame_queue(cap, config.overflow, shutdown_rx.clone());
+
+        let ctx = |role: Role| WorkerCtx {
+            role,
+            shared: shared.clone(),
+            events: event_tx.clone(),
+            shutdown: shutdown_rx.clone(),
+            exit: exit_tx.clone(),
+            policy: config.on_failure.get(role),
+        };
+        let mut handles: Vec<(Role, thread::JoinHandle<()>)> = Vec::with_capacity(4);
+        let spawned = (|| -> std::io::Result<()> {
+            let c = ctx(Role::Source);
+            let (mode, max) = (config.mode, config.max_frames);
+            handles.push((
+                Role::Source,
+                spawn(Role::Source, move || {
+                    source_worker(source, to_detect, fb_rx, token_rx, c, mode, max)
+                })?,
+            ));
+            let c = ctx(Role::Detect);
+            handles.push((
+                Role::Detect,
+                spawn(Role::Detect, move || {
+                    stage_worker(detect, detect_rx, to_estimate, Role::Estimate, c)
+                })?,
+            ));
+            let c = ctx(Role::Estimate);
+            handles.push((
+                Role::Estimate,
+                spawn(Role::Estimate, move || {
+                    stage_worker(estimate, estimate_rx, to_control, Role::Control, c)
+                })?,
+            ));
+            let c = ctx(Role::Control);
+            handles.push((
+                Role::Control,
+                spawn(Role::Control, move || {
+                    stage_worker(control, control_rx, to_sink, Role::Sink, c)
+                })?,
+            ));
+            Ok(())
+        })();
+        drop(event_tx);
+        drop(exit_tx);
+        if let Err(e) = spawned {
+            shared.stop.store(true, Ordering::SeqCst);
+            drop(shutdown_tx);
+            return Err(PipelineError::Spawn(e));
+        }
+
+        let mut acc = Accounting::new();
+        let mut summaries = [StageSummary::default(); NUM_STAGES];
+        let mut failure: Option<(Role, &'static str, Option<u64>, Failure)> = None;
+        let mut out = sink_rx;
+        let mut events = event_rx;
+        let (mut out_open, mut events_open) = (true, true);
+        while out_open || events_open {
+            select! {
+                recv(out) -> m => match m {
+                    Ok(cmd) => {
+                        let sink_ns = shared.clock.now_ns();
+                        let meta = cmd.meta();
+                        let fb = cmd.clone();
+                        if let Err(f) = sink_consume(&mut sink, cmd) {
+                            failure = Some((Role::Sink, sink.name(), Some(meta.seq), f));
+                            break;
+                        }
+                        acc.record(meta, Some(sink_ns), Fate::Completed);
+                        let _ = fb_tx.send(fb);
+                        if lockstep {
+                            let _ = token_tx.send(());
+                        }
+                    }
+                    Err(_) => {
+                        out_open = false;
+                        out = crossbeam_channel::never();
+                    }
+                },
+                recv(events) -> ev => match ev {
+                    Ok(Event::Fate { meta, fate }) => {
+                        acc.record(meta, None, fate);
+                        if lockstep {
+                            let _ = token_tx.send(());
+                        }
+                    }
+                    Ok(Event::Summary { role, summary }) => {
+                        if let Some(i) = role.stage_index() {
+                            summaries[i] = summary;
+                        }
+                    }
+                    Ok(Event::Failed { role, name, seq, failure: f }) => {
+                        failure = Some((role, name, seq, f));
+                        break;
+                    }
+                    Err(_) => {
+                        events_open = false;
+                        events = crossbeam_channel::never();
+                    }
+                },
+            }
+        }
+        acc.counters.produced = shared.produced.load(Ordering::SeqCst);
+        acc.counters.source_late = shared.late.load(Ordering::SeqCst);
+
+        if let Some((role, name, seq, f)) = failure {
+            // Abort: raise the flag, wake every blocked thread, wait up to the grace period.
+            shared.stop.store(true, Ordering::SeqCst);
+            drop(shutdown_tx);
+            let deadline = Instant::now() + config.shutdown_grace;
+            let mut exited: Vec<Role> = Vec::new();
+            while exited.len() < handles.len() {
+                match exit_rx.recv_deadline(deadline) {
+                    Ok(r) => exited.push(r),
+                    Err(_) => break,
+                }
+            }
+            let mut stuck = Vec::new();
+            for (r, h) in handles {
+                if exited.contains(&r) {
+                    let _ = h.join();
+                } else {
+                    stuck.push(r); // detached: it exits on its own once `process` returns
+                }
+            }
+            let mut err = stage_error(role, name, seq, &f, acc.counters);
+            if let PipelineError::Stage(sf) = &mut err {
+                sf.stuck = stuck;
+            }
+            return Err(err);
+        }
+
+        drop(shutdown_tx);
+        for (_, h) in handles {
+            let _ = h.join();
+        }
+        Ok(RunOutput {
+            sink,
+            summary: acc.finish(summaries),
+        })
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Threads.
+
+struct Shared {
+    clock: PipelineClock,
+    stop: AtomicBool,
+    produced: AtomicU64,
+    late: AtomicU64,
+}
+
+enum Event {
+    /// A frame that will produce no command (dropped, skipped, filtered).
+    Fate {
+        meta: FrameMeta,
+        fate: Fate,
+    },
+    Failed {
+        role: Role,
+        name: &'static str,
+        seq: Option<u64>,
+        failure: Failure,
+    },
+    Summary {
+        role: Role,
+        summary: StageSummary,
+    },
+}
+
+struct WorkerCtx {
+    role: Role,
+    shared: Arc<Shared>,
+    events: Sender<Event>,
+    shutdown: Receiver<()>,
+    exit: Sender<Role>,
+    policy: FailurePolicy,
+}
+
+impl WorkerCtx {
+    fn stopped(&self) -> bool {
+        self.shared.stop.load(Ordering::Relaxed)
+    }
+
+    fn report_drops<T>(&self, dropped: Vec<Stamped<T>>, at: Role) {
+        for d in dropped {
+            let _ = self.events.send(Event::Fate {
+                meta: d.meta(),
+                fate: Fate::Dropped(at),
+            });
+        }
+    }
+
+    fn fail(&self, name: &'static str, seq: Option<u64>, failure: Failure) {
+        let _ = self.events.send(Event::Failed {
+            role: self.role,
+            name,
+            seq,
+            failure,
+        });
+    }
+}
+
+/// Tells the coordinator a thread has exited, and reports a panic that escaped the
+/// per-frame `catch_unwind` (a bug in the runner itself) as a failure of that role.
+struct ExitGuard<'a> {
+    ctx: &'a WorkerCtx,
+    name: &'static str,
+}
+
+impl Drop for ExitGuard<'_> {
+    fn drop(&mut self) {
+        if thread::panicking() {
+            self.ctx.fail(
+                self.name,
+                None,
+                Failure::Panic("pipeline worker thread panicked".into()),
+            );
+        }
+        let _ = self.ctx.exit.send(self.ctx.role);
+    }
+}
+
+fn spawn<F: FnOnce() + Send + 'static>(
+    role: Role,
+    f: F,
+) -> std::io::Result<thread::JoinHandle<()>> {
+    thread::Builder::new()
+        .name(format!("tagloop-{role}"))
+        .spawn(f)
+}
+
+fn stage_worker<S: Stage>(
+    mut stage: S,
+    rx: Receiver<Stamped<S::In>>,
+    tx: FrameSender<Stamped<S::Out>>,
+    next: Role,
+    ctx: WorkerCtx,
+) {
+    let _guard = ExitGuard {
+        ctx: &ctx,
+        name: stage.name(),
+    };
+    let role = ctx.role;
+    let idx = role.stage_index().unwrap_or(0);
+    loop {
+        let frame = select! {
+            recv(rx) -> m => match m {
+                Ok(f) => f,
+                Err(_) => break,
+            },
+            recv(ctx.shutdown) -> _ => break,
+        };
+        if ctx.stopped() {
+            break;
+        }
+        match step(&mut stage, idx, frame, &ctx.shared.clock) {
+            StepOut::Out(out) => match tx.send(out) {
+                SendOutcome::Sent { dropped } => ctx.report_drops(dropped, next),
+                SendOutcome::Closed(_) => break,
+            },
+            StepOut::Filtered(meta) => {
+                let _ = ctx.events.send(Event::Fate {
+                    meta,
+                    fate: Fate::Filtered(role),
+                });
+            }
+            StepOut::Failed(meta, f) => match ctx.policy {
+                FailurePolicy::Skip => {
+                    let _ = ctx.events.send(Event::Fate {
+                        meta,
+                        fate: Fate::Skipped(role),
+                    });
+                }
+                FailurePolicy::Abort => {
+                    ctx.fail(stage.name(), Some(meta.seq), f);
+                    break;
+                }
+            },
+        }
+    }
+    let _ = ctx.events.send(Event::Summary {
+        role,
+        summary: stage.summary(),
+    });
+}
+
+fn source_worker<Src: Source>(
+    mut src: Src,
+    tx: FrameSender<Stamped<Src::Out>>,
+    fb_rx: Receiver<Stamped<Src::Feedback>>,
+    token_rx: Receiver<()>,
+    ctx: WorkerCtx,
+    mode: Mode,
+    max_frames: Option<u64>,
+) {
+    let _guard = ExitGuard {
+        ctx: &ctx,
+        name: src.name(),
+    };
+    let clock = &ctx.shared.clock;
+    let t0 = clock.now_ns();
+    let mut seq = 0u64;
+    while max_frames.is_none_or(|m| seq < m) && !ctx.stopped() {
+        if let Mode::Lockstep { .. } = mode {
+            if seq > 0 {
+                // Wait until the previous frame's fate is known.
+                select! {
+                    recv(token_rx) -> t => if t.is_err() { break },
+                    recv(ctx.shutdown) -> _ => break,
+                }
+            }
+        }
+        while let Ok(fb) = fb_rx.try_recv() {
+            src.feedback(fb);
+        }
+        let t_ns = match mode {
+            Mode::Lockstep { period_ns } => lockstep_time(clock, seq, period_ns),
+            Mode::Paced { rate_hz } => t0.saturating_add(paced_offset_ns(seq, rate_hz)),
+            Mode::FlatOut => clock.now_ns(),
+        };
+        let payload = match source_next(&mut src, FrameRequest { seq, t_ns }) {
+            Ok(Some(p)) => p,
+            Ok(None) => break,
+            Err(f) => {
+                ctx.fail(src.name(), Some(seq), f);
+                break;
+            }
+        };
+        if let (Mode::Paced { .. }, PipelineClock::Wall(wall)) = (mode, clock) {
+            if wall.now_ns() > t_ns {
+                ctx.shared.late.fetch_add(1, Ordering::Relaxed);
+            } else if !wall.sleep_until_ns(t_ns, &ctx.shared.stop) {
+                break;
+            }
+        }
+        let frame = Stamped {
+            seq,
+            capture_ns: clock.now_ns(),
+            stages: Default::default(),
+            payload,
+        };
+        ctx.shared.produced.fetch_add(1, Ordering::SeqCst);
+        seq += 1;
+        match tx.send(frame) {
+            SendOutcome::Sent { dropped } => ctx.report_drops(dropped, Role::Detect),
+            SendOutcome::Closed(_) => break,
+        }
+    }
+}
+
+/// Release offset of frame `seq` at `rate_hz`, ns (computed from `seq`, so no drift
+/// accumulates).
+fn paced_offset_ns(seq: u64, rate_hz: f64) -> u64 {
+    (seq as f64 * 1e9 / rate_hz).round() as u64
+}
+
+/// Lockstep capture time of frame `seq`: `seq * period`, or now if the simulated stage costs
+/// already ran past it. Sets the simulated clock.
+fn lockstep_time(clock: &PipelineClock, seq: u64, period_ns: u64) -> u64 {
+    if let PipelineClock::Sim(c) = clock {
+        c.advance_to(seq.saturating_mul(period_ns));
+    }
+    clock.now_ns()
+}
