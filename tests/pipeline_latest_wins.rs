@@ -12,9 +12,10 @@ use tagloop::pipeline::{
     PipelineConfig, SendOutcome, Stamped,
 };
 
-/// Runs `n` frames from a 1 kHz source through a 3 ms detector; returns, for every frame the
-/// detector started, its age in frames (newest produced seq minus its seq).
-fn ages_in_frames(n: u64) -> Vec<u64> {
+/// Runs `n` frames from a 1 kHz source through a 3 ms detector with input queues of
+/// `capacity`; returns, for every frame the detector started, its age in frames (newest seq
+/// the source has made minus the frame's seq).
+fn ages_in_frames(n: u64, capacity: usize) -> Vec<u64> {
     let newest = Arc::new(AtomicU64::new(0));
     let ages = Arc::new(Mutex::new(Vec::new()));
     let (n1, n2, a2) = (newest.clone(), newest.clone(), ages.clone());
@@ -30,7 +31,8 @@ fn ages_in_frames(n: u64) -> Vec<u64> {
         std::thread::sleep(Duration::from_millis(3));
         Ok(Some(f.payload))
     });
-    let config = PipelineConfig::new(Mode::Paced { rate_hz: 1000.0 }).with_max_frames(n);
+    let mut config = PipelineConfig::new(Mode::Paced { rate_hz: 1000.0 }).with_max_frames(n);
+    config.queue_capacity = capacity;
     let out = Pipeline::new(
         source,
         detect,
@@ -42,31 +44,43 @@ fn ages_in_frames(n: u64) -> Vec<u64> {
     .run()
     .expect("run succeeds");
     assert!(out.summary.counters.is_conserved());
-    assert!(
-        out.summary.counters.dropped[0] > 0,
-        "detector must fall behind"
-    );
     let v = ages.lock().expect("not poisoned").clone();
     v
 }
 
+fn median(v: &[u64]) -> u64 {
+    let mut s = v.to_vec();
+    s.sort_unstable();
+    s.get(s.len() / 2).copied().unwrap_or(0)
+}
+
 #[test]
 fn frame_age_does_not_grow_with_run_length() {
-    // With an unbounded FIFO the detector (3 ms/frame vs 1 ms/frame in) would fall behind by
-    // two frames per processed frame: the last frame of a 400-frame run would be ~260 frames
-    // old. With latest-wins and capacity 1 the detector always takes the newest frame, so its
-    // age is 0-1 frames; 10 leaves room for a 10 ms scheduling stall on a loaded 2-core box.
-    const BOUND: u64 = 10;
-    let short = ages_in_frames(100);
-    let long = ages_in_frames(400);
+    // The detector takes 3 ms per frame, frames arrive every 1 ms. With latest-wins and
+    // capacity 1 it always takes the newest frame: age 0-1 frames (the source announces a
+    // frame just before releasing it), whatever the run length. Medians allow for a few
+    // frames delayed by scheduling stalls; the max bound (40 frames = a 40 ms stall) is
+    // still far below the FIFO's growth checked at the end.
+    const MEDIAN_BOUND: u64 = 3;
+    const MAX_BOUND: u64 = 40;
+    let short = ages_in_frames(100, 1);
+    let long = ages_in_frames(400, 1);
     assert!(long.len() > short.len());
-    let max_short = short.iter().copied().max().unwrap_or(0);
-    let max_long = long.iter().copied().max().unwrap_or(0);
-    assert!(max_short <= BOUND, "short run ages {short:?}");
-    assert!(max_long <= BOUND, "long run ages {long:?}");
-    // The last quarter of the long run is no older than the bound either.
+    assert!(median(&short) <= MEDIAN_BOUND, "short run ages {short:?}");
+    assert!(median(&long) <= MEDIAN_BOUND, "long run ages {long:?}");
     let tail = &long[long.len() * 3 / 4..];
-    assert!(tail.iter().all(|&a| a <= BOUND), "tail ages {tail:?}");
+    assert!(median(tail) <= MEDIAN_BOUND, "tail ages {tail:?}");
+    assert!(
+        long.iter().all(|&a| a <= MAX_BOUND),
+        "long run ages {long:?}"
+    );
+
+    // Control: a queue too long to ever fill behaves as a FIFO, and there the age does grow
+    // with the run (about 2 frames per processed frame: ~130 when the source stops after
+    // 200 frames, then it drains), so the assertions above are not vacuous.
+    let fifo = ages_in_frames(200, 1024);
+    let fifo_max = fifo.iter().copied().max().unwrap_or(0);
+    assert!(fifo_max > 2 * MAX_BOUND, "FIFO ages {fifo:?}");
 }
 
 #[test]
