@@ -710,7 +710,7 @@ impl Sim {
         let est_x: [f64; 9] = std::array::from_fn(|i| est.x[i]);
         let est_sigma: [f64; 9] = std::array::from_fn(|i| est.sigma(i));
         let nees = if status.initialized {
-            crate::estimate::nees(&truth, &est.x, &est.p).unwrap_or(f64::NAN)
+            crate::estimate::ekf::nees(&truth, &est.x, &est.p).unwrap_or(f64::NAN)
         } else {
             f64::NAN
         };
