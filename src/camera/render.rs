@@ -511,8 +511,7 @@ impl Renderer {
             0.5 * (corners[2][0] + corners[3][0]),
             0.5 * (corners[2][1] + corners[3][1]),
         ];
-        let heading_rad =
-            frames::wrap_angle((mid[0] - center[0]).atan2(-(mid[1] - center[1])));
+        let heading_rad = frames::wrap_angle((mid[0] - center[0]).atan2(-(mid[1] - center[1])));
         let visible = above && proj.iter().all(|p| p.is_some_and(|p| self.cam.in_image(p)));
         FrameTruth {
             corners,
@@ -697,10 +696,7 @@ impl Renderer {
         }
         {
             let tile = self.texture.tile_m();
-            let origin = [
-                (c.x / tile).floor() * tile,
-                (c.y / tile).floor() * tile,
-            ];
+            let origin = [(c.x / tile).floor() * tile, (c.y / tile).floor() * tile];
             let (rn, re, rd) = plane(0.0, origin);
             let texel = self.texture.texel_m;
             put(&mut g.ground[0..3], &(rn / texel));
@@ -924,11 +920,7 @@ impl Renderer {
             let oy = (iy as f32 + 0.5) * step - 0.5;
             for ix in 0..n {
                 let ox = (ix as f32 + 0.5) * step - 0.5;
-                acc += self.eval_point(
-                    g,
-                    a + jr[0] * ox + jr[1] * oy,
-                    b + jr[2] * ox + jr[3] * oy,
-                );
+                acc += self.eval_point(g, a + jr[0] * ox + jr[1] * oy, b + jr[2] * ox + jr[3] * oy);
             }
         }
         acc * step * step

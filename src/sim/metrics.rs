@@ -28,6 +28,8 @@ pub struct Metrics {
     pub nees_mean: f64,
     pub nan: u64,
     pub saturation_fraction: f64,
+    /// Fraction of ROI searches that found the tag inside the ROI (None without ROI).
+    pub roi_hit_rate: Option<f64>,
     pub wall_s: f64,
     pub real_time_factor: f64,
 }
@@ -108,6 +110,7 @@ pub fn compute(
         },
         nan,
         saturation_fraction: sat,
+        roi_hit_rate: None,
         wall_s,
         real_time_factor: s.duration_s / wall_s.max(1e-9),
     }

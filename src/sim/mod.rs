@@ -20,7 +20,10 @@ use crate::control::{
 };
 use crate::detect::{self, Detection, Detector, DetectorConfig, GrayView};
 use crate::dynamics::{Airframe, MotorCommand, QuadModel, QuadState, Robot, RobotState};
-use crate::estimate::{CameraMeasurement, Ekf, EstimatorParams, TargetFeedforward};
+use crate::estimate::fuse_camera::{ZSIZE, ZU, ZV};
+use crate::estimate::{
+    CameraMeasurement, CameraModel, CameraModelForm, Ekf, EstimatorParams, TargetFeedforward,
+};
 use crate::frames::{self, wrap_angle};
 use crate::params::{self, ParamError};
 use crate::sensors::{SensorParams, Sensors};
@@ -250,6 +253,10 @@ pub struct Sim {
     gains: Gains,
     renderer: Renderer,
     detector: Option<Box<dyn Detector>>,
+    /// Exact pixel model, for the ROI prediction.
+    pixel_model: CameraModel,
+    roi_frames: u64,
+    roi_hits: u64,
     rng: ChaCha8Rng,
     cmd: MotorCommand,
     next_cam_s: f64,
@@ -313,7 +320,12 @@ impl Sim {
             name => Some(detect::create(name, &models.detector)?),
         };
         let image = renderer.new_image();
+        let pixel_model =
+            CameraModel::new(&camera, models.target.tag_size_m, CameraModelForm::Exact);
         Ok(Self {
+            pixel_model,
+            roi_frames: 0,
+            roi_hits: 0,
             model,
             quad,
             robot,
@@ -395,7 +407,7 @@ impl Sim {
             b.finish_and_clear();
         }
         let wall_s = wall.elapsed().as_secs_f64();
-        let metrics = metrics::compute(
+        let mut metrics = metrics::compute(
             &self.scenario,
             &self.log,
             self.frames,
@@ -403,6 +415,8 @@ impl Sim {
             self.nan_events,
             wall_s,
         );
+        metrics.roi_hit_rate =
+            (self.roi_frames > 0).then(|| self.roi_hits as f64 / self.roi_frames as f64);
         let status = self.ekf.status();
         let rejections = status
             .counters
@@ -516,12 +530,18 @@ impl Sim {
                 self.image.fill(0);
             }
             if let Some(det) = self.detector.as_mut() {
+                let roi = if self.scenario.detector.roi {
+                    predicted_roi(&self.ekf, &self.pixel_model)
+                } else {
+                    None
+                };
+                let before = det.stats();
                 let t0 = Instant::now();
-                det.detect_into(
-                    &GrayView::from_gray(&self.image),
-                    None,
-                    &mut self.detections,
-                )?;
+                det.detect_into(&GrayView::from_gray(&self.image), roi, &mut self.detections)?;
+                if roi.is_some() {
+                    self.roi_frames += 1;
+                    self.roi_hits += u64::from(det.stats().roi_fallbacks == before.roi_fallbacks);
+                }
                 self.detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
                 found = self
                     .detections
@@ -740,6 +760,35 @@ impl Sim {
         });
         self.last_center_nis = f64::NAN;
     }
+}
+
+/// The detector's search window for the next frame: the EKF's predicted tag centre with its
+/// covariance `C P C^T` (C = the exact pixel model's Jacobian), a 3-sigma box grown by the
+/// predicted tag size. `None` (search the full frame) while the estimate is not valid.
+pub fn predicted_roi(ekf: &Ekf, model: &CameraModel) -> Option<detect::Roi> {
+    let est = ekf.estimate();
+    if !est.valid {
+        return None;
+    }
+    let (z, c) = model.predict_with_jacobian(&est.x, 1e-4, 1e-5)?;
+    let cuv = c.fixed_rows::<2>(ZU).into_owned();
+    let cov = cuv * est.p * cuv.transpose();
+    let k = &model.camera.k;
+    let r = crate::pipeline::roi::roi_from_prediction(
+        [z[ZU], z[ZV]],
+        [[cov[(0, 0)], cov[(0, 1)]], [cov[(1, 0)], cov[(1, 1)]]],
+        z[ZSIZE],
+        k.width,
+        k.height,
+    )
+    .ok()?;
+    debug_assert!(ZV == ZU + 1);
+    Some(detect::Roi {
+        x: r.x0,
+        y: r.y0,
+        width: r.width,
+        height: r.height,
+    })
 }
 
 /// Builds and runs one simulation.

@@ -87,6 +87,10 @@ pub struct DetectorSetup {
     /// Corner noise of the `truth` detector, px.
     #[serde(default = "truth_noise")]
     pub truth_noise_px: f64,
+    /// Search a region of interest around the EKF's predicted tag (3-sigma box plus the
+    /// tag's size) first, the full frame on a miss.
+    #[serde(default = "yes")]
+    pub roi: bool,
 }
 
 /// Where a control loop takes its input from.
