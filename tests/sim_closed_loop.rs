@@ -31,27 +31,27 @@ fn hover_converges_through_the_rendered_apriltag_loop() {
 }
 
 #[test]
-fn circle_with_feedforward_beats_without() {
-    let mut with = scenario("circle", 20.0);
-    with.detector.name = "truth".into();
-    let mut without = with.clone();
-    without.control.feedforward = false;
-    let a = sim::run(with, SimOptions::default()).expect("run with feedforward");
-    let b = sim::run(without, SimOptions::default()).expect("run without feedforward");
-    assert_eq!(a.metrics.nan + b.metrics.nan, 0);
-    // Without feedforward the PID lags the robot's 0.33 m/s^2 centripetal acceleration by
-    // roughly a / omega_n^2 ~ 10 cm; feedforward removes most of it.
-    assert!(
-        a.metrics.tracking_rms_m * 2.0 < b.metrics.tracking_rms_m,
-        "feedforward {} vs without {}",
-        a.metrics.tracking_rms_m,
-        b.metrics.tracking_rms_m
-    );
-    assert!(
-        a.metrics.tracking_rms_m < 0.10,
-        "feedforward tracking {}",
-        a.metrics.tracking_rms_m
-    );
+fn feedforward_beats_no_feedforward() {
+    fn pair(name: &str, duration_s: f64) -> (f64, f64) {
+        let mut with = scenario(name, duration_s);
+        with.detector.name = "truth".into();
+        let mut without = with.clone();
+        without.control.feedforward = false;
+        let a = sim::run(with, SimOptions::default()).expect("run with feedforward");
+        let b = sim::run(without, SimOptions::default()).expect("run without feedforward");
+        assert_eq!(a.metrics.nan + b.metrics.nan, 0);
+        (a.metrics.tracking_rms_m, b.metrics.tracking_rms_m)
+    }
+    // Circle: the robot's centripetal acceleration is constant in the vehicle-1 frame once the
+    // heading loop aligns the quadrotor with the robot, so the position integrators cancel
+    // most of it even without feedforward; feedforward must still win and stay under 10 cm.
+    let (ff, no_ff) = pair("circle", 20.0);
+    assert!(ff < no_ff, "circle: feedforward {ff} vs without {no_ff}");
+    assert!(ff < 0.10, "circle: feedforward tracking {ff}");
+    // Figure eight: the turn flips every loop, which an integrator cannot follow; the PD lag
+    // is about a / omega_n^2 = (V^2/R) / kp ~ 0.4 / 4.6 ~ 9 cm, which feedforward removes.
+    let (ff, no_ff) = pair("figure8", 25.0);
+    assert!(ff * 3.0 < no_ff, "figure8: feedforward {ff} vs without {no_ff}");
 }
 
 fn csv_bytes(res: &sim::SimResult) -> Vec<u8> {
