@@ -61,6 +61,26 @@ fn image_is_independent_of_thread_count() {
     assert_eq!(one.as_raw(), run(3).as_raw());
 }
 
+/// The AVX2 row loop (used when the CPU has it) and the portable one give the same bits,
+/// with distortion and motion blur exercising every path.
+#[test]
+fn simd_and_portable_paths_agree() {
+    let mut cam = camera();
+    cam.distortion.k1 = -0.1;
+    cam.distortion.p1 = 0.002;
+    let (q, t) = pose();
+    let moving = q.moving(nalgebra::Vector3::new(1.0, -2.0, 0.3), [0.4, 0.2, -0.5]);
+    for c in [camera(), cam] {
+        let fast = Renderer::new(&c, &target(), 9).unwrap();
+        let portable = Renderer::new(&c, &target(), 9).unwrap().portable();
+        for quad in [q, moving] {
+            let a = fast.render(&quad, &t, 2).unwrap().0;
+            let b = portable.render(&quad, &t, 2).unwrap().0;
+            assert_eq!(a.as_raw(), b.as_raw());
+        }
+    }
+}
+
 /// Measured noise against the configured model. Two frames of the same scene differ only by
 /// noise: `var(I1 - I2) = 2 (sigma^2 + 1/12)`, the 1/12 from 8-bit rounding of each frame
 /// (the noise dithers the rounding, sigma >= 1 DN). The expected variance is

@@ -61,10 +61,10 @@ impl GaussianTable {
         Self { table }
     }
 
-    /// The draw for a 64-bit hash (its top bits select the entry).
+    /// The draw for a 32-bit hash (its top bits select the entry).
     #[inline(always)]
-    pub fn draw(&self, hash: u64) -> f32 {
-        self.table[(hash >> (64 - TABLE_BITS)) as usize]
+    pub fn draw(&self, hash: u32) -> f32 {
+        self.table[(hash >> (32 - TABLE_BITS)) as usize]
     }
 }
 
@@ -99,10 +99,23 @@ pub fn frame_key(key: u64, frame: u64) -> u64 {
     mix64(key ^ mix64(frame.wrapping_add(0x9e37_79b9_7f4a_7c15)))
 }
 
-/// The hash of pixel `index` in a frame.
+/// A 32-bit bijective integer hash with low bias (multiply-xorshift, C. Wellons'
+/// "lowbias32" constants). 32-bit so the per-pixel loop vectorises.
 #[inline(always)]
-pub fn pixel_hash(frame_key: u64, index: u64) -> u64 {
-    mix64(frame_key ^ index.wrapping_mul(0xd6e8_feb8_6659_fd93))
+pub fn hash32(mut x: u32) -> u32 {
+    x ^= x >> 16;
+    x = x.wrapping_mul(0x7feb_352d);
+    x ^= x >> 15;
+    x = x.wrapping_mul(0x846c_a68b);
+    x ^= x >> 16;
+    x
+}
+
+/// The hash of pixel `index` in a frame: two keyed rounds of [`hash32`], a different
+/// bijection of the pixel indices for every frame key.
+#[inline(always)]
+pub fn pixel_hash(frame_key: u64, index: u32) -> u32 {
+    hash32(hash32(index ^ frame_key as u32) ^ (frame_key >> 32) as u32)
 }
 
 #[cfg(test)]
@@ -128,7 +141,7 @@ mod tests {
     fn hashed_draws_have_unit_variance() {
         let t = GaussianTable::new();
         let k = frame_key(noise_key(7), 3);
-        let n = 200_000u64;
+        let n = 200_000u32;
         let (mut s, mut s2) = (0.0f64, 0.0f64);
         for i in 0..n {
             let z = t.draw(pixel_hash(k, i)) as f64;
@@ -140,5 +153,15 @@ mod tests {
         // Standard errors: mean 1/sqrt(n) = 0.0022, variance sqrt(2/n) = 0.0032; 4 sigma.
         assert!(mean.abs() < 0.009, "mean {mean}");
         assert!((var - 1.0).abs() < 0.013, "var {var}");
+        // Neighbours in a row, in a column (640 wide) and across frames are uncorrelated:
+        // standard error of a correlation over 2e5 pairs is 0.0022; 4.5 sigma.
+        let k2 = frame_key(noise_key(7), 4);
+        for (lag, other) in [(1u32, k), (640, k), (0, k2)] {
+            let c = (0..n)
+                .map(|i| t.draw(pixel_hash(k, i)) as f64 * t.draw(pixel_hash(other, i + lag)) as f64)
+                .sum::<f64>()
+                / n as f64;
+            assert!(c.abs() < 0.01, "lag {lag}: correlation {c}");
+        }
     }
 }

@@ -39,7 +39,7 @@ use super::model::Camera;
 use super::noise::{self, GaussianTable};
 use super::params::{Antialias, CameraParams, MAX_MOTION_SAMPLES};
 use super::scene::{QuadPose, SceneError, TagBitmap, TargetParams, TargetPose};
-use super::texture::{floor_i32, GroundTexture};
+use super::texture::{floor_i32, GroundTexture, CHUNK};
 use crate::frames;
 use crate::params::{FieldError, Validate};
 use image::GrayImage;
@@ -197,6 +197,8 @@ pub struct Renderer {
     sky: f32,
     shadow_strength: f32,
     shadow_radius_cells: f32,
+    /// Use the AVX2 row loop when the CPU has it.
+    simd: bool,
 }
 
 #[inline(always)]
@@ -341,6 +343,7 @@ impl Renderer {
             sky: sc.sky_albedo as f32,
             shadow_strength: sc.shadow_strength as f32,
             shadow_radius_cells: (sc.shadow_radius_m / cell_m) as f32,
+            simd: true,
         })
     }
 
@@ -368,6 +371,13 @@ impl Renderer {
             }
         }
         RayMap { xy, jac }
+    }
+
+    /// Forces the portable row loop (no AVX2), for checking that both give the same image.
+    #[doc(hidden)]
+    pub fn portable(mut self) -> Self {
+        self.simd = false;
+        self
     }
 
     pub fn camera(&self) -> &Camera {
@@ -1060,103 +1070,158 @@ impl Renderer {
         }
     }
 
-    #[inline(always)]
-    fn sensor(&self, s: &SensorFrame, albedo: f32, x: usize, y: usize, vig_y2: f32) -> u8 {
-        let mut m = albedo * s.scale;
-        if s.vignetting > 0.0 {
-            let xn = (x as f32 - self.cam.k.cx as f32) / self.cam.k.fx as f32;
-            let c2 = 1.0 / (1.0 + xn * xn + vig_y2);
-            m *= 1.0 - s.vignetting * (1.0 - c2 * c2);
+    fn render_rows(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
+        #[cfg(target_arch = "x86_64")]
+        if self.simd && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { self.render_rows_avx2(f, y0, rows) };
+            return;
         }
-        if s.noise {
-            let idx = (y * self.width() as usize + x) as u64;
-            let z = self.gauss.draw(noise::pixel_hash(s.key, idx));
-            let var = s.read_var + s.shot_per_dn * m.max(0.0);
-            m += z * var.sqrt();
-        }
-        // Round half up; `as` saturates to 0..=255 (and maps NaN to 0).
-        (m + 0.5) as u8
+        self.render_rows_portable(f, y0, rows);
     }
 
-    fn render_rows(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
+    /// The row loop compiled for AVX2 (8 lanes). IEEE arithmetic without contraction is the
+    /// same at any vector width, so the image is bit-identical to the portable path.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn render_rows_avx2(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
+        self.render_rows_impl(f, y0, rows);
+    }
+
+    fn render_rows_portable(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
+        self.render_rows_impl(f, y0, rows);
+    }
+
+    #[inline(always)]
+    fn render_rows_impl(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
         let w = self.width() as usize;
-        let k = &self.cam.k;
         for (r, out) in rows.chunks_mut(w).enumerate() {
             let y = y0 + r;
-            let yn = (y as f32 - k.cy as f32) / k.fy as f32;
-            let vig_y2 = yn * yn;
             let yi = y as i32;
+            // Pixels x_lo..x_hi of this row may see the robot or its shadow.
             let (x_lo, x_hi) = if yi >= f.bbox[2] && yi <= f.bbox[3] {
-                (f.bbox[0].max(0) as usize, (f.bbox[1] + 1).max(0) as usize)
+                (
+                    (f.bbox[0].max(0) as usize).min(w),
+                    ((f.bbox[1] + 1).max(0) as usize).min(w),
+                )
             } else {
-                (w, w)
+                (0, 0)
             };
-            let x_hi = x_hi.min(w);
-            let x_lo = x_lo.min(x_hi);
-            self.ground_span(f, y, 0, x_lo, out, vig_y2);
-            for x in x_lo..x_hi {
-                let (a, b, jr) = self.ray(x, y);
-                let mut acc = 0.0;
-                for g in &f.geoms[..f.n] {
-                    acc += if g.in_bbox(x as i32, yi) {
-                        self.shade(g, a, b, jr)
-                    } else if g.underground {
-                        0.0
-                    } else {
-                        self.ground_plain(g, a, b)
-                    };
+            let mut x0 = 0;
+            while x0 < w {
+                let n = CHUNK.min(w - x0);
+                let mut albedo = [0.0f32; CHUNK];
+                self.ground_chunk(f, x0, y, &mut albedo);
+                let (lo, hi) = (x_lo.max(x0), x_hi.min(x0 + n));
+                for x in lo..hi {
+                    let (a, b, jr) = self.ray(x, y);
+                    let mut acc = 0.0;
+                    for g in &f.geoms[..f.n] {
+                        acc += if g.in_bbox(x as i32, yi) {
+                            self.shade(g, a, b, jr)
+                        } else if g.underground {
+                            0.0
+                        } else {
+                            self.ground_plain(g, a, b)
+                        };
+                    }
+                    albedo[x - x0] = acc * f.inv_n;
                 }
-                out[x] = self.sensor(&f.sensor, acc * f.inv_n, x, y, vig_y2);
+                self.sensor_chunk(&f.sensor, x0, y, &albedo, &mut out[x0..x0 + n]);
+                x0 += n;
             }
-            self.ground_span(f, y, x_hi, w, out, vig_y2);
         }
     }
 
-    /// Pixels `x0..x1` of row `y` that see only plain ground (or sky) at every instant.
+    /// Plain ground (or sky) for the `CHUNK` pixels from `(x0, y)` (past the row's end the
+    /// values are computed for made-up rays and ignored), averaged over the instants.
     #[inline(always)]
-    fn ground_span(
-        &self,
-        f: &FrameSetup,
-        y: usize,
-        x0: usize,
-        x1: usize,
-        out: &mut [u8],
-        vig_y2: f32,
-    ) {
-        if x0 >= x1 {
-            return;
-        }
-        let geoms = &f.geoms[..f.n];
-        if geoms.iter().any(|g| g.underground) {
-            for x in x0..x1 {
-                let (a, b, _) = self.ray(x, y);
-                let mut acc = 0.0;
-                for g in geoms {
-                    if !g.underground {
-                        acc += self.ground_plain(g, a, b);
-                    }
+    fn ground_chunk(&self, f: &FrameSetup, x0: usize, y: usize, albedo: &mut [f32; CHUNK]) {
+        let mut a = [0.0f32; CHUNK];
+        let mut b = [0.0f32; CHUNK];
+        match &self.rays {
+            None => {
+                for (i, (a, b)) in a.iter_mut().zip(b.iter_mut()).enumerate() {
+                    *a = (x0 + i) as f32;
+                    *b = y as f32;
                 }
-                out[x] = self.sensor(&f.sensor, acc * f.inv_n, x, y, vig_y2);
             }
-            return;
+            Some(m) => {
+                let w = self.width() as usize;
+                let row = &m.xy[y * w..(y + 1) * w];
+                for i in 0..CHUNK.min(w - x0) {
+                    a[i] = row[x0 + i][0];
+                    b[i] = row[x0 + i][1];
+                }
+            }
         }
-        if f.n == 1 && self.rays.is_none() {
-            // The common case, kept tight: one instant, pinhole rays.
-            let g = &geoms[0];
-            let yf = y as f32;
-            for (x, o) in out.iter_mut().enumerate().take(x1).skip(x0) {
-                let albedo = self.ground_plain(g, x as f32, yf);
-                *o = self.sensor(&f.sensor, albedo, x, y, vig_y2);
+        let mut acc = [0.0f32; CHUNK];
+        for g in &f.geoms[..f.n] {
+            if g.underground {
+                continue;
             }
-            return;
+            let h = &g.ground;
+            let mut tx = [0.0f32; CHUNK];
+            let mut ty = [0.0f32; CHUNK];
+            let mut ok = [false; CHUNK];
+            for i in 0..CHUNK {
+                let den = h[12] * a[i] + h[13] * b[i] + h[14];
+                let inv = 1.0 / den;
+                tx[i] = (h[0] * a[i] + h[1] * b[i] + h[2]) * inv;
+                ty[i] = (h[3] * a[i] + h[4] * b[i] + h[5]) * inv;
+                ok[i] = den > 0.0;
+            }
+            self.texture.sample_chunk(&tx, &ty, &ok, self.sky, &mut acc);
         }
-        for x in x0..x1 {
-            let (a, b, _) = self.ray(x, y);
-            let mut acc = 0.0;
-            for g in geoms {
-                acc += self.ground_plain(g, a, b);
+        for i in 0..CHUNK {
+            albedo[i] = acc[i] * f.inv_n;
+        }
+    }
+
+    /// Exposure, vignetting, noise and quantisation for up to `CHUNK` pixels from `(x0, y)`.
+    #[inline(always)]
+    fn sensor_chunk(
+        &self,
+        s: &SensorFrame,
+        x0: usize,
+        y: usize,
+        albedo: &[f32; CHUNK],
+        out: &mut [u8],
+    ) {
+        let k = &self.cam.k;
+        let mut m = [0.0f32; CHUNK];
+        if s.vignetting > 0.0 {
+            let (ifx, cx) = (1.0 / k.fx as f32, k.cx as f32);
+            let yn = (y as f32 - k.cy as f32) / k.fy as f32;
+            let yn2 = yn * yn;
+            for i in 0..CHUNK {
+                let xn = ((x0 + i) as f32 - cx) * ifx;
+                let c2 = 1.0 / (1.0 + xn * xn + yn2);
+                m[i] = albedo[i] * s.scale * (1.0 - s.vignetting * (1.0 - c2 * c2));
             }
-            out[x] = self.sensor(&f.sensor, acc * f.inv_n, x, y, vig_y2);
+        } else {
+            for i in 0..CHUNK {
+                m[i] = albedo[i] * s.scale;
+            }
+        }
+        if s.noise {
+            let base = (y * self.width() as usize + x0) as u32;
+            let mut hash = [0u32; CHUNK];
+            for (i, h) in hash.iter_mut().enumerate() {
+                *h = noise::pixel_hash(s.key, base.wrapping_add(i as u32));
+            }
+            let mut z = [0.0f32; CHUNK];
+            for i in 0..CHUNK {
+                z[i] = self.gauss.draw(hash[i]);
+            }
+            for i in 0..CHUNK {
+                let var = s.read_var + s.shot_per_dn * m[i].max(0.0);
+                m[i] += z[i] * var.sqrt();
+            }
+        }
+        // Round half up; `as` saturates to 0..=255 (and maps NaN to 0).
+        for (o, v) in out.iter_mut().zip(m.iter()) {
+            *o = (v + 0.5) as u8;
         }
     }
 }

@@ -15,9 +15,12 @@ const MIN_PERIOD: usize = 4;
 /// Amplitude ratio between successive octaves.
 const PERSISTENCE: f64 = 0.72;
 
+/// Pixels per chunk of the vectorised row loops.
+pub const CHUNK: usize = 64;
+
 pub struct GroundTexture {
     /// `TILE x TILE`, row = east index, column = north index; 0..255 spans the albedo range.
-    texels: Vec<u8>,
+    texels: Box<[u8]>,
     albedo_min: f32,
     albedo_per_code: f32,
     /// Texel size, m.
@@ -74,7 +77,7 @@ impl GroundTexture {
         let lo = field.iter().cloned().fold(f64::INFINITY, f64::min);
         let hi = field.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
         let span = (hi - lo).max(1e-12);
-        let texels = field
+        let texels: Box<[u8]> = field
             .iter()
             .map(|v| ((v - lo) / span * 255.0).round() as u8)
             .collect();
@@ -107,6 +110,58 @@ impl GroundTexture {
         let b = t[r1 + x0] as f32 + fx * (t[r1 + x1] as f32 - t[r1 + x0] as f32);
         self.albedo_min + self.albedo_per_code * (a + fy * (b - a))
     }
+
+    /// [`GroundTexture::sample`] for a chunk of points, added to `acc` where `ok`, `fallback`
+    /// added elsewhere. Same arithmetic as `sample`, split into loops the compiler vectorises
+    /// (index and weight arithmetic, blending) around the scalar texel loads.
+    #[inline(always)]
+    pub fn sample_chunk(
+        &self,
+        xs: &[f32; CHUNK],
+        ys: &[f32; CHUNK],
+        ok: &[bool; CHUNK],
+        fallback: f32,
+        acc: &mut [f32; CHUNK],
+    ) {
+        let mut i00 = [0u32; CHUNK];
+        let mut dx = [0u32; CHUNK];
+        let mut dy = [0u32; CHUNK];
+        let mut fx = [0.0f32; CHUNK];
+        let mut fy = [0.0f32; CHUNK];
+        for i in 0..CHUNK {
+            let ix = floor_i32(xs[i]);
+            let iy = floor_i32(ys[i]);
+            fx[i] = xs[i] - ix as f32;
+            fy[i] = ys[i] - iy as f32;
+            let x0 = ix & MASK;
+            let y0 = iy & MASK;
+            i00[i] = (y0 * TILE as i32 + x0) as u32;
+            // Offsets to the right and lower neighbours, wrapping at the tile's edge.
+            dx[i] = (((ix + 1) & MASK) - x0) as u32;
+            dy[i] = ((((iy + 1) & MASK) - y0) * TILE as i32) as u32;
+        }
+        let t = &self.texels[..TILE * TILE];
+        let mut v = [[0.0f32; 4]; CHUNK];
+        for i in 0..CHUNK {
+            let a = i00[i] as usize;
+            let (x1, y1) = (dx[i].wrapping_add(i00[i]), dy[i].wrapping_add(i00[i]));
+            let xy1 = dx[i].wrapping_add(y1);
+            let m = TILE * TILE - 1;
+            v[i] = [
+                t[a & m] as f32,
+                t[x1 as usize & m] as f32,
+                t[y1 as usize & m] as f32,
+                t[xy1 as usize & m] as f32,
+            ];
+        }
+        for i in 0..CHUNK {
+            let [t00, t10, t01, t11] = v[i];
+            let a = t00 + fx[i] * (t10 - t00);
+            let b = t01 + fx[i] * (t11 - t01);
+            let s = self.albedo_min + self.albedo_per_code * (a + fy[i] * (b - a));
+            acc[i] += if ok[i] { s } else { fallback };
+        }
+    }
 }
 
 #[cfg(test)]
@@ -127,6 +182,16 @@ mod tests {
         let c = GroundTexture::new(4, 0.05, 6.4, 0.2, 0.6);
         assert!(a.texels == b.texels);
         assert!(a.texels != c.texels);
+        // The chunked sampler is the scalar one.
+        let xs: [f32; CHUNK] = std::array::from_fn(|i| i as f32 * 37.3 - 900.0);
+        let ys: [f32; CHUNK] = std::array::from_fn(|i| 5000.0 - i as f32 * 91.7);
+        let ok: [bool; CHUNK] = std::array::from_fn(|i| i % 7 != 3);
+        let mut acc = [1.0f32; CHUNK];
+        a.sample_chunk(&xs, &ys, &ok, 0.5, &mut acc);
+        for i in 0..CHUNK {
+            let want = 1.0 + if ok[i] { a.sample(xs[i], ys[i]) } else { 0.5 };
+            assert_eq!(acc[i], want, "{i}");
+        }
         let lo = (0..TILE)
             .map(|i| a.sample(i as f32, (i * 7 % TILE) as f32))
             .fold(1.0, f32::min);
