@@ -228,29 +228,33 @@ fn mul2(j1: [f32; 4], j2: [f32; 4]) -> [f32; 4] {
 
 const IDENTITY2: [f32; 4] = [1.0, 0.0, 0.0, 1.0];
 
-/// Does the segment `p0 -> p1` meet the square `[lo, hi]^2`? (Liang-Barsky.)
+/// `0.0, 1.0, ..., CHUNK - 1` (pixel offsets within a chunk, without integer-to-float
+/// conversions in the vector loops).
+const IOTA: [f32; CHUNK] = {
+    let mut a = [0.0f32; CHUNK];
+    let mut i = 0;
+    while i < CHUNK {
+        a[i] = i as f32;
+        i += 1;
+    }
+    a
+};
+
+/// Does the segment `p0 -> p1` meet the square `[lo, hi]^2`? Separating axes: the square's
+/// two axes (bounding boxes) and the segment's normal (all four corners on one side).
 #[inline]
 fn segment_hits_square(p0: [f32; 2], p1: [f32; 2], lo: f32, hi: f32) -> bool {
-    let (mut t0, mut t1) = (0.0f32, 1.0f32);
-    for k in 0..2 {
-        let d = p1[k] - p0[k];
-        if d.abs() < 1e-12 {
-            if p0[k] < lo || p0[k] > hi {
-                return false;
-            }
-        } else {
-            let (mut ta, mut tb) = ((lo - p0[k]) / d, (hi - p0[k]) / d);
-            if ta > tb {
-                std::mem::swap(&mut ta, &mut tb);
-            }
-            t0 = t0.max(ta);
-            t1 = t1.min(tb);
-            if t0 > t1 {
-                return false;
-            }
-        }
+    if p0[0].max(p1[0]) < lo
+        || p0[0].min(p1[0]) > hi
+        || p0[1].max(p1[1]) < lo
+        || p0[1].min(p1[1]) > hi
+    {
+        return false;
     }
-    true
+    let (dx, dy) = (p1[0] - p0[0], p1[1] - p0[1]);
+    let side = |x: f32, y: f32| dx * (y - p0[1]) - dy * (x - p0[0]);
+    let c = [side(lo, lo), side(hi, lo), side(hi, hi), side(lo, hi)];
+    !(c.iter().all(|&v| v > 0.0) || c.iter().all(|&v| v < 0.0))
 }
 
 /// Convex hull (Andrew's monotone chain), counter-clockwise in a y-up sense; returns the count.
@@ -927,7 +931,77 @@ impl Renderer {
     }
 
     /// Mean of `n x n` point samples over the pixel footprint `(a, b) + jr [-1/2, 1/2]^2`.
+    ///
+    /// Across one pixel both planes' homographies are affine to ~1e-6 px, so the samples'
+    /// plate and ground coordinates come from the pixel centre's values and Jacobians, and the
+    /// ground's texture (smooth at the pixel scale, and point-sampled elsewhere too) is read
+    /// once at the centre; the shadow and the plate/side/ground classification are per
+    /// sample. Near the horizon, or from below the plate, every sample is traced in full.
     fn supersample(&self, g: &PoseGeom, a: f32, b: f32, jr: [f32; 4], n: u32) -> f32 {
+        if !g.top_visible {
+            return self.supersample_exact(g, a, b, jr, n);
+        }
+        let h = &g.top;
+        let gr = &g.ground;
+        let (ns, nt, d) = hom3(h, a, b);
+        let dg = row(gr, 4, a, b);
+        let spread = |p: f32, q: f32| {
+            0.5 * ((p * jr[0] + q * jr[2]).abs() + (p * jr[1] + q * jr[3]).abs())
+        };
+        if d <= 100.0 * spread(h[6], h[7]) || dg <= 100.0 * spread(gr[12], gr[13]) {
+            return self.supersample_exact(g, a, b, jr, n);
+        }
+        let (id, idg) = (1.0 / d, 1.0 / dg);
+        let (s0, t0) = (ns * id, nt * id);
+        let jt = mul2(
+            [
+                (h[0] - s0 * h[6]) * id,
+                (h[1] - s0 * h[7]) * id,
+                (h[3] - t0 * h[6]) * id,
+                (h[4] - t0 * h[7]) * id,
+            ],
+            jr,
+        );
+        let (sg0, tg0) = (row(gr, 2, a, b) * idg, row(gr, 3, a, b) * idg);
+        let jg = mul2(
+            [
+                (gr[6] - sg0 * gr[12]) * idg,
+                (gr[7] - sg0 * gr[13]) * idg,
+                (gr[9] - tg0 * gr[12]) * idg,
+                (gr[10] - tg0 * gr[13]) * idg,
+            ],
+            jr,
+        );
+        let tex = self
+            .texture
+            .sample(row(gr, 0, a, b) * idg, row(gr, 1, a, b) * idg);
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        let mut acc = 0.0;
+        let step = 1.0 / n as f32;
+        for iy in 0..n {
+            let oy = (iy as f32 + 0.5) * step - 0.5;
+            for ix in 0..n {
+                let ox = (ix as f32 + 0.5) * step - 0.5;
+                let s = s0 + jt[0] * ox + jt[1] * oy;
+                let t = t0 + jt[2] * ox + jt[3] * oy;
+                acc += if s >= lo && s <= hi && t >= lo && t <= hi {
+                    self.cell_albedo(floor_i32(s), floor_i32(t))
+                } else {
+                    let sg = sg0 + jg[0] * ox + jg[1] * oy;
+                    let tg = tg0 + jg[2] * ox + jg[3] * oy;
+                    if segment_hits_square([s, t], [sg, tg], lo, hi) {
+                        self.side
+                    } else {
+                        tex * (1.0 - self.shadow(sg, tg))
+                    }
+                };
+            }
+        }
+        acc * step * step
+    }
+
+    /// [`Renderer::supersample`] tracing every sample exactly.
+    fn supersample_exact(&self, g: &PoseGeom, a: f32, b: f32, jr: [f32; 4], n: u32) -> f32 {
         let mut acc = 0.0;
         let step = 1.0 / n as f32;
         for iy in 0..n {
@@ -1107,12 +1181,37 @@ impl Renderer {
             } else {
                 (0, 0)
             };
+            // Of those, pixels s_lo..s_hi are near the box's outline (or on it) and take the
+            // per-pixel path; the others are ground, with the shadow.
+            let (s_lo, s_hi) = if x_lo >= x_hi {
+                (0, 0)
+            } else if self.rays.is_some() {
+                (x_lo, x_hi)
+            } else {
+                let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                for g in &f.geoms[..f.n] {
+                    if g.in_bbox(g.bbox[0], yi) {
+                        let (a, b) = self.hull_span(g, y as f32);
+                        lo = lo.min(a);
+                        hi = hi.max(b);
+                    }
+                }
+                if lo > hi {
+                    (0, 0)
+                } else {
+                    // One pixel of slack around the exact span, for rounding.
+                    let lo = (floor_i32(lo.max(-1.0)) - 1).max(x_lo as i32) as usize;
+                    let hi = (floor_i32(hi.min(w as f32)) + 2).min(x_hi as i32).max(0) as usize;
+                    (lo.min(hi), hi)
+                }
+            };
             let mut x0 = 0;
             while x0 < w {
                 let n = CHUNK.min(w - x0);
                 let mut albedo = [0.0f32; CHUNK];
-                self.ground_chunk(f, x0, y, &mut albedo);
-                let (lo, hi) = (x_lo.max(x0), x_hi.min(x0 + n));
+                let shadow = x_lo < x0 + n && x_hi > x0;
+                self.ground_chunk(f, x0, y, shadow, &mut albedo);
+                let (lo, hi) = (s_lo.max(x0), s_hi.min(x0 + n));
                 for x in lo..hi {
                     let (a, b, jr) = self.ray(x, y);
                     let mut acc = 0.0;
@@ -1133,17 +1232,47 @@ impl Renderer {
         }
     }
 
-    /// Plain ground (or sky) for the `CHUNK` pixels from `(x0, y)` (past the row's end the
-    /// values are computed for made-up rays and ignored), averaged over the instants.
+    /// The pixels `x` on row `y` (pinhole ray coordinates) within the classification margin
+    /// of the box's outline: the interval `[lo, hi]` (empty if `lo > hi`).
+    fn hull_span(&self, g: &PoseGeom, y: f32) -> (f32, f32) {
+        if g.whole {
+            return (f32::NEG_INFINITY, f32::INFINITY);
+        }
+        let (mut lo, mut hi) = (f32::NEG_INFINITY, f32::INFINITY);
+        for l in &g.hull[..g.n_hull] {
+            // l0 x + l1 y + l2 <= margin
+            let r = self.margin - l[1] * y - l[2];
+            if l[0] > 1e-6 {
+                hi = hi.min(r / l[0]);
+            } else if l[0] < -1e-6 {
+                lo = lo.max(r / l[0]);
+            } else if r < 0.0 {
+                return (f32::INFINITY, f32::NEG_INFINITY);
+            }
+        }
+        (lo, hi)
+    }
+
+    /// Ground (or sky) for the `CHUNK` pixels from `(x0, y)` (past the row's end the values
+    /// are computed for made-up rays and ignored), averaged over the instants; with the
+    /// robot's contact shadow if `shadow`.
     #[inline(always)]
-    fn ground_chunk(&self, f: &FrameSetup, x0: usize, y: usize, albedo: &mut [f32; CHUNK]) {
+    fn ground_chunk(
+        &self,
+        f: &FrameSetup,
+        x0: usize,
+        y: usize,
+        shadow: bool,
+        albedo: &mut [f32; CHUNK],
+    ) {
         let mut a = [0.0f32; CHUNK];
         let mut b = [0.0f32; CHUNK];
         match &self.rays {
             None => {
-                for (i, (a, b)) in a.iter_mut().zip(b.iter_mut()).enumerate() {
-                    *a = (x0 + i) as f32;
-                    *b = y as f32;
+                let (xf, yf) = (x0 as f32, y as f32);
+                for i in 0..CHUNK {
+                    a[i] = xf + IOTA[i];
+                    b[i] = yf;
                 }
             }
             Some(m) => {
@@ -1163,15 +1292,26 @@ impl Renderer {
             let h = &g.ground;
             let mut tx = [0.0f32; CHUNK];
             let mut ty = [0.0f32; CHUNK];
-            let mut ok = [false; CHUNK];
+            let mut inv = [0.0f32; CHUNK];
             for i in 0..CHUNK {
                 let den = h[12] * a[i] + h[13] * b[i] + h[14];
-                let inv = 1.0 / den;
-                tx[i] = (h[0] * a[i] + h[1] * b[i] + h[2]) * inv;
-                ty[i] = (h[3] * a[i] + h[4] * b[i] + h[5]) * inv;
-                ok[i] = den > 0.0;
+                // Rays that miss the ground get inv = 0 (and the sky below).
+                inv[i] = if den > 0.0 { 1.0 / den } else { 0.0 };
+                tx[i] = (h[0] * a[i] + h[1] * b[i] + h[2]) * inv[i];
+                ty[i] = (h[3] * a[i] + h[4] * b[i] + h[5]) * inv[i];
             }
-            self.texture.sample_chunk(&tx, &ty, &ok, self.sky, &mut acc);
+            let mut tex = [0.0f32; CHUNK];
+            self.texture.sample_chunk(&tx, &ty, &mut tex);
+            if shadow {
+                for i in 0..CHUNK {
+                    let s = (h[6] * a[i] + h[7] * b[i] + h[8]) * inv[i];
+                    let t = (h[9] * a[i] + h[10] * b[i] + h[11]) * inv[i];
+                    tex[i] *= 1.0 - self.shadow(s, t);
+                }
+            }
+            for i in 0..CHUNK {
+                acc[i] += if inv[i] > 0.0 { tex[i] } else { self.sky };
+            }
         }
         for i in 0..CHUNK {
             albedo[i] = acc[i] * f.inv_n;
@@ -1194,8 +1334,9 @@ impl Renderer {
             let (ifx, cx) = (1.0 / k.fx as f32, k.cx as f32);
             let yn = (y as f32 - k.cy as f32) / k.fy as f32;
             let yn2 = yn * yn;
+            let xf = x0 as f32 - cx;
             for i in 0..CHUNK {
-                let xn = ((x0 + i) as f32 - cx) * ifx;
+                let xn = (xf + IOTA[i]) * ifx;
                 let c2 = 1.0 / (1.0 + xn * xn + yn2);
                 m[i] = albedo[i] * s.scale * (1.0 - s.vignetting * (1.0 - c2 * c2));
             }
@@ -1219,9 +1360,13 @@ impl Renderer {
                 m[i] += z[i] * var.sqrt();
             }
         }
-        // Round half up; `as` saturates to 0..=255 (and maps NaN to 0).
-        for (o, v) in out.iter_mut().zip(m.iter()) {
-            *o = (v + 0.5) as u8;
+        // Round half up, clamped to 0..=255 (NaN to 0).
+        let mut q = [0u8; CHUNK];
+        for i in 0..CHUNK {
+            let c = (m[i] + 0.5).max(0.0).min(255.0);
+            // SAFETY: `c` is finite and in [0, 255].
+            q[i] = unsafe { c.to_int_unchecked::<i32>() } as u8;
         }
+        out.copy_from_slice(&q[..out.len()]);
     }
 }

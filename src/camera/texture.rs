@@ -19,8 +19,11 @@ const PERSISTENCE: f64 = 0.72;
 pub const CHUNK: usize = 64;
 
 pub struct GroundTexture {
-    /// `TILE x TILE`, row = east index, column = north index; 0..255 spans the albedo range.
-    texels: Box<[u8]>,
+    /// `TILE x TILE` texels, row = east index, column = north index; 0..255 spans the albedo
+    /// range. Each entry packs the texel's 2 x 2 bilinear neighbourhood (wrapping) as bytes
+    /// `t00 | t10 << 8 | t01 << 16 | t11 << 24`, so a bilinear sample is one 32-bit load
+    /// (one gather lane in the vector loop).
+    quads: Box<[u32]>,
     albedo_min: f32,
     albedo_per_code: f32,
     /// Texel size, m.
@@ -33,6 +36,23 @@ pub struct GroundTexture {
 pub fn floor_i32(x: f32) -> i32 {
     let i = x as i32;
     i - ((x < i as f32) as i32)
+}
+
+/// Clamps to `[-2^24, 2^24]` (NaN to the lower bound): beyond it every `f32` is an integer
+/// and the texture's phase is meaningless anyway (rays grazing the horizon).
+#[inline(always)]
+pub fn clamp_coord(x: f32) -> f32 {
+    x.max(-16_777_216.0).min(16_777_216.0)
+}
+
+/// Floor of a value already passed through [`clamp_coord`]; unlike `as`, the conversion
+/// vectorises (no saturation fix-up).
+#[inline(always)]
+pub fn floor_i32_finite(x: f32) -> i32 {
+    let c = clamp_coord(x);
+    // SAFETY: `c` is finite and within +-2^24, well inside i32.
+    let i = unsafe { c.to_int_unchecked::<i32>() };
+    i - ((c < i as f32) as i32)
 }
 
 impl GroundTexture {
@@ -77,12 +97,22 @@ impl GroundTexture {
         let lo = field.iter().cloned().fold(f64::INFINITY, f64::min);
         let hi = field.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
         let span = (hi - lo).max(1e-12);
-        let texels: Box<[u8]> = field
+        let texels: Vec<u8> = field
             .iter()
             .map(|v| ((v - lo) / span * 255.0).round() as u8)
             .collect();
+        let quads = (0..TILE * TILE)
+            .map(|i| {
+                let (x, y) = (i % TILE, i / TILE);
+                let (x1, y1) = ((x + 1) % TILE, (y + 1) % TILE);
+                texels[i] as u32
+                    | (texels[y * TILE + x1] as u32) << 8
+                    | (texels[y1 * TILE + x] as u32) << 16
+                    | (texels[y1 * TILE + x1] as u32) << 24
+            })
+            .collect();
         Self {
-            texels,
+            quads,
             albedo_min: albedo_min as f32,
             albedo_per_code: ((albedo_max - albedo_min) / 255.0) as f32,
             texel_m,
@@ -95,71 +125,50 @@ impl GroundTexture {
     }
 
     /// Bilinear albedo at texel coordinates `(x, y)` (texel centres at integers; wraps).
+    /// Coordinates beyond +-2^24 texels, or NaN, are clamped (rays grazing the horizon).
     #[inline(always)]
     pub fn sample(&self, x: f32, y: f32) -> f32 {
-        let ix = floor_i32(x);
-        let iy = floor_i32(y);
-        let fx = x - ix as f32;
-        let fy = y - iy as f32;
-        let x0 = (ix & MASK) as usize;
-        let x1 = ((ix + 1) & MASK) as usize;
-        let r0 = ((iy & MASK) as usize) * TILE;
-        let r1 = (((iy + 1) & MASK) as usize) * TILE;
-        let t = &self.texels;
-        let a = t[r0 + x0] as f32 + fx * (t[r0 + x1] as f32 - t[r0 + x0] as f32);
-        let b = t[r1 + x0] as f32 + fx * (t[r1 + x1] as f32 - t[r1 + x0] as f32);
+        let (x, y) = (clamp_coord(x), clamp_coord(y));
+        let ix = floor_i32_finite(x);
+        let iy = floor_i32_finite(y);
+        let q = self.quads[((iy & MASK) * TILE as i32 + (ix & MASK)) as usize];
+        self.bilinear(q, x - ix as f32, y - iy as f32)
+    }
+
+    #[inline(always)]
+    fn bilinear(&self, q: u32, fx: f32, fy: f32) -> f32 {
+        let t00 = (q & 0xff) as i32 as f32;
+        let t10 = ((q >> 8) & 0xff) as i32 as f32;
+        let t01 = ((q >> 16) & 0xff) as i32 as f32;
+        let t11 = (q >> 24) as i32 as f32;
+        let a = t00 + fx * (t10 - t00);
+        let b = t01 + fx * (t11 - t01);
         self.albedo_min + self.albedo_per_code * (a + fy * (b - a))
     }
 
-    /// [`GroundTexture::sample`] for a chunk of points, added to `acc` where `ok`, `fallback`
-    /// added elsewhere. Same arithmetic as `sample`, split into loops the compiler vectorises
-    /// (index and weight arithmetic, blending) around the scalar texel loads.
+    /// [`GroundTexture::sample`] for a chunk of points: the same arithmetic, split into loops
+    /// the compiler vectorises (index and weight arithmetic, one gathered load per point,
+    /// blending).
     #[inline(always)]
-    pub fn sample_chunk(
-        &self,
-        xs: &[f32; CHUNK],
-        ys: &[f32; CHUNK],
-        ok: &[bool; CHUNK],
-        fallback: f32,
-        acc: &mut [f32; CHUNK],
-    ) {
-        let mut i00 = [0u32; CHUNK];
-        let mut dx = [0u32; CHUNK];
-        let mut dy = [0u32; CHUNK];
+    pub fn sample_chunk(&self, xs: &[f32; CHUNK], ys: &[f32; CHUNK], out: &mut [f32; CHUNK]) {
+        let mut idx = [0u32; CHUNK];
         let mut fx = [0.0f32; CHUNK];
         let mut fy = [0.0f32; CHUNK];
         for i in 0..CHUNK {
-            let ix = floor_i32(xs[i]);
-            let iy = floor_i32(ys[i]);
-            fx[i] = xs[i] - ix as f32;
-            fy[i] = ys[i] - iy as f32;
-            let x0 = ix & MASK;
-            let y0 = iy & MASK;
-            i00[i] = (y0 * TILE as i32 + x0) as u32;
-            // Offsets to the right and lower neighbours, wrapping at the tile's edge.
-            dx[i] = (((ix + 1) & MASK) - x0) as u32;
-            dy[i] = ((((iy + 1) & MASK) - y0) * TILE as i32) as u32;
+            let (x, y) = (clamp_coord(xs[i]), clamp_coord(ys[i]));
+            let ix = floor_i32_finite(x);
+            let iy = floor_i32_finite(y);
+            fx[i] = x - ix as f32;
+            fy[i] = y - iy as f32;
+            idx[i] = ((iy & MASK) * TILE as i32 + (ix & MASK)) as u32;
         }
-        let t = &self.texels[..TILE * TILE];
-        let mut v = [[0.0f32; 4]; CHUNK];
+        let quads = &self.quads[..TILE * TILE];
+        let mut q = [0u32; CHUNK];
         for i in 0..CHUNK {
-            let a = i00[i] as usize;
-            let (x1, y1) = (dx[i].wrapping_add(i00[i]), dy[i].wrapping_add(i00[i]));
-            let xy1 = dx[i].wrapping_add(y1);
-            let m = TILE * TILE - 1;
-            v[i] = [
-                t[a & m] as f32,
-                t[x1 as usize & m] as f32,
-                t[y1 as usize & m] as f32,
-                t[xy1 as usize & m] as f32,
-            ];
+            q[i] = quads[idx[i] as usize & (TILE * TILE - 1)];
         }
         for i in 0..CHUNK {
-            let [t00, t10, t01, t11] = v[i];
-            let a = t00 + fx[i] * (t10 - t00);
-            let b = t01 + fx[i] * (t11 - t01);
-            let s = self.albedo_min + self.albedo_per_code * (a + fy[i] * (b - a));
-            acc[i] += if ok[i] { s } else { fallback };
+            out[i] = self.bilinear(q[i], fx[i], fy[i]);
         }
     }
 }
@@ -170,9 +179,11 @@ mod tests {
 
     #[test]
     fn floor_matches_std() {
-        for &x in &[-2.5f32, -2.0, -0.1, 0.0, 0.1, 0.999, 1.0, 7.5, -1e-7] {
+        for &x in &[-2.5f32, -2.0, -0.1, 0.0, 0.1, 0.999, 1.0, 7.5, -1e-7, 3e7, -1e9] {
             assert_eq!(floor_i32(x), x.floor() as i32, "{x}");
+            assert_eq!(floor_i32_finite(x), clamp_coord(x).floor() as i32, "{x}");
         }
+        assert_eq!(floor_i32_finite(f32::NAN), -16_777_216);
     }
 
     #[test]
@@ -180,17 +191,15 @@ mod tests {
         let a = GroundTexture::new(3, 0.05, 6.4, 0.2, 0.6);
         let b = GroundTexture::new(3, 0.05, 6.4, 0.2, 0.6);
         let c = GroundTexture::new(4, 0.05, 6.4, 0.2, 0.6);
-        assert!(a.texels == b.texels);
-        assert!(a.texels != c.texels);
+        assert!(a.quads == b.quads);
+        assert!(a.quads != c.quads);
         // The chunked sampler is the scalar one.
         let xs: [f32; CHUNK] = std::array::from_fn(|i| i as f32 * 37.3 - 900.0);
         let ys: [f32; CHUNK] = std::array::from_fn(|i| 5000.0 - i as f32 * 91.7);
-        let ok: [bool; CHUNK] = std::array::from_fn(|i| i % 7 != 3);
-        let mut acc = [1.0f32; CHUNK];
-        a.sample_chunk(&xs, &ys, &ok, 0.5, &mut acc);
+        let mut out = [0.0f32; CHUNK];
+        a.sample_chunk(&xs, &ys, &mut out);
         for i in 0..CHUNK {
-            let want = 1.0 + if ok[i] { a.sample(xs[i], ys[i]) } else { 0.5 };
-            assert_eq!(acc[i], want, "{i}");
+            assert_eq!(out[i], a.sample(xs[i], ys[i]), "{i}");
         }
         let lo = (0..TILE)
             .map(|i| a.sample(i as f32, (i * 7 % TILE) as f32))
