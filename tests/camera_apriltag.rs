@@ -49,7 +49,10 @@ impl Detector {
             let za = at::apriltag_detector_detect(self.td, &mut im);
             assert!(!za.is_null());
             let n = (*za).size as usize;
-            assert_eq!((*za).el_sz, std::mem::size_of::<*mut at::apriltag_detection_t>());
+            assert_eq!(
+                (*za).el_sz,
+                std::mem::size_of::<*mut at::apriltag_detection_t>()
+            );
             let ptrs = (*za).data as *const *const at::apriltag_detection_t;
             let out = (0..n)
                 .map(|i| {
@@ -180,7 +183,11 @@ fn rendered_frames_decode_in_truth_corner_order() {
         ];
         let heading = (mid[0] - c[0]).atan2(-(mid[1] - c[1]));
         let err = tagloop::frames::wrap_angle(heading - truth.heading_rad);
-        assert!(err.abs() < 0.01, "case {i}: heading {heading} vs {}", truth.heading_rad);
+        assert!(
+            err.abs() < 0.01,
+            "case {i}: heading {heading} vs {}",
+            truth.heading_rad
+        );
         eprintln!(
             "case {i}: truth centre {:?}, detected {:?}",
             truth.center, d[0].center
@@ -193,7 +200,10 @@ fn rendered_frames_decode_in_truth_corner_order() {
     // AprilTag puts pixel centres at +0.5 (its (0, 0) is the top-left pixel's corner), so its
     // corners sit half a pixel right of and below OpenCV-convention truth. Measured mean
     // (0.495, 0.505) over 16 corners; 0.05 px allows for the noise on 16 edge fits.
-    assert!((mx - 0.5).abs() < 0.05 && (my - 0.5).abs() < 0.05, "({mx}, {my})");
+    assert!(
+        (mx - 0.5).abs() < 0.05 && (my - 0.5).abs() < 0.05,
+        "({mx}, {my})"
+    );
     for (dx, dy) in &offsets {
         // Per corner, after the half-pixel shift: measured <= 0.06 px; 0.15 px is 2.5 times
         // that, still far below anything a real geometric error would produce.

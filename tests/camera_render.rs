@@ -41,10 +41,7 @@ fn pinhole(cam: &CameraParams, quad: &QuadPose, p: Vector3<f64>) -> [f64; 2] {
     let t = cam.mount.tilt_deg.map(f64::to_radians);
     let tilt: Matrix3<f64> = rot_x(t[0]) * rot_y(t[1]) * rot_z(t[2]);
     let p_c = tilt * axes;
-    [
-        k.fx * p_c.x / p_c.z + k.cx,
-        k.fy * p_c.y / p_c.z + k.cy,
-    ]
+    [k.fx * p_c.x / p_c.z + k.cx, k.fy * p_c.y / p_c.z + k.cy]
 }
 
 /// Corners of the black border in NED, AprilTag order: bottom-left, bottom-right, top-right,
@@ -72,7 +69,10 @@ fn truth_matches_independent_pinhole() {
     for cam in [camera(), tilted] {
         let r = Renderer::new(&cam, &t, 1).unwrap();
         for (quad, tp) in [
-            (QuadPose::level(0.0, 0.0, 3.0, 0.0), TargetPose::at(0.0, 0.0, 0.0)),
+            (
+                QuadPose::level(0.0, 0.0, 3.0, 0.0),
+                TargetPose::at(0.0, 0.0, 0.0),
+            ),
             (
                 QuadPose::at(Vector3::new(0.7, -0.4, -2.2), [0.1, -0.15, 1.2]),
                 TargetPose::at(0.3, 0.1, -2.0),
@@ -111,10 +111,21 @@ fn size_is_f_s_over_h_looking_down() {
     let (cam, t) = (camera(), target());
     let r = Renderer::new(&cam, &t, 1).unwrap();
     let f = r.camera().k.fx;
-    for (n, e, alt, psi) in [(0.0, 0.0, 3.0, 0.0), (0.8, -0.5, 5.0, 1.0), (-0.3, 0.2, 1.5, -2.0)] {
-        let truth = r.truth(&QuadPose::level(n, e, alt, psi), &TargetPose::at(0.0, 0.0, 0.4));
+    for (n, e, alt, psi) in [
+        (0.0, 0.0, 3.0, 0.0),
+        (0.8, -0.5, 5.0, 1.0),
+        (-0.3, 0.2, 1.5, -2.0),
+    ] {
+        let truth = r.truth(
+            &QuadPose::level(n, e, alt, psi),
+            &TargetPose::at(0.0, 0.0, 0.4),
+        );
         let expected = f * t.tag_size_m / (alt - t.plate_height_m);
-        assert!((truth.size_px - expected).abs() < 1e-9, "{} vs {expected}", truth.size_px);
+        assert!(
+            (truth.size_px - expected).abs() < 1e-9,
+            "{} vs {expected}",
+            truth.size_px
+        );
     }
 }
 
@@ -151,12 +162,19 @@ fn heading_is_target_heading_minus_yaw() {
             let truth = r.truth(&quad, &TargetPose::at(0.0, 0.0, psi_t));
             let want = wrap_angle(psi_t - psi);
             let err = wrap_angle(truth.heading_rad - want);
-            assert!(err.abs() < 1e-9, "psi {psi} psi_t {psi_t}: {}", truth.heading_rad);
+            assert!(
+                err.abs() < 1e-9,
+                "psi {psi} psi_t {psi_t}: {}",
+                truth.heading_rad
+            );
             assert!(truth.heading_rad > -PI && truth.heading_rad <= PI);
         }
     }
     // Robot facing east, quad facing north: the tag's top points to image +x (+90 deg).
-    let t = r.truth(&QuadPose::level(0.0, 0.0, 3.0, 0.0), &TargetPose::at(0.0, 0.0, PI / 2.0));
+    let t = r.truth(
+        &QuadPose::level(0.0, 0.0, 3.0, 0.0),
+        &TargetPose::at(0.0, 0.0, PI / 2.0),
+    );
     assert!((t.heading_rad - PI / 2.0).abs() < 1e-9);
     let top_mid_x = 0.5 * (t.corners[2][0] + t.corners[3][0]);
     assert!(top_mid_x > t.center[0] + 20.0);
@@ -209,7 +227,11 @@ fn centroid_matches_centre_at_subpixel_offsets() {
         eprintln!("centroid offset ({ox}, {oy}) yaw {yaw_deg}: error {err:.4} px");
         // 8-bit quantisation of ~230 edge pixels moves the centroid by ~1e-3 px; the
         // issue's bound is 0.05 px.
-        assert!(err < 0.05, "offset ({ox}, {oy}) yaw {yaw_deg}: {m:?} vs {:?}", truth.center);
+        assert!(
+            err < 0.05,
+            "offset ({ox}, {oy}) yaw {yaw_deg}: {m:?} vs {:?}",
+            truth.center
+        );
     }
 }
 
@@ -229,7 +251,9 @@ fn left_edge(r: &Renderer, dx_px: f64) -> f64 {
     let f = r.camera().k.fx;
     let z = 2.7;
     let tp = TargetPose::at(0.0, dx_px * z / f, 0.0);
-    let (img, truth) = r.render(&QuadPose::level(0.0, 0.0, 3.0, 0.0), &tp, 0).unwrap();
+    let (img, truth) = r
+        .render(&QuadPose::level(0.0, 0.0, 3.0, 0.0), &tp, 0)
+        .unwrap();
     let left = truth.corners[0][0];
     let yc = truth.center[1].round() as u32;
     let x0 = (left - 6.0).round() as u32;
@@ -327,7 +351,10 @@ fn motion_blur_widens_edges_symmetrically() {
     let f = r.camera().k.fx;
     let motion_px = 5.0 * cam.sensor.exposure_time_s * f / 2.7;
     // ceil(2.83 / 0.5) = 6 instants.
-    assert_eq!(k, (motion_px / cam.sensor.motion_blur.px_per_sample).ceil() as u32);
+    assert_eq!(
+        k,
+        (motion_px / cam.sensor.motion_blur.px_per_sample).ceil() as u32
+    );
     let profile = |q: &QuadPose| {
         let (img, truth) = r.render(q, &tp, 0).unwrap();
         let y = truth.center[1].round() as u32;
@@ -351,19 +378,37 @@ fn motion_blur_widens_edges_symmetrically() {
     // blurred edge is the mean of k such steps at the instants' positions e_i, so its
     // gradient has mean mean(e_i) and variance mean(phi_i (1 - phi_i)) + var(e_i).
     let phi = |e: f64| e - e.round() + 0.5;
-    assert!((m_still - edge).abs() < 0.02, "still edge {m_still} vs {edge}");
-    assert!((v_still - phi(edge) * (1.0 - phi(edge))).abs() < 0.01, "still var {v_still}");
+    assert!(
+        (m_still - edge).abs() < 0.02,
+        "still edge {m_still} vs {edge}"
+    );
+    assert!(
+        (v_still - phi(edge) * (1.0 - phi(edge))).abs() < 0.01,
+        "still var {v_still}"
+    );
     let e: Vec<f64> = (0..k)
         .map(|i| edge - motion_px * ((i as f64 + 0.5) / k as f64 - 0.5))
         .collect();
     let mean = e.iter().sum::<f64>() / k as f64;
-    let want = e.iter().map(|&x| phi(x) * (1.0 - phi(x)) + (x - mean).powi(2)).sum::<f64>()
+    let want = e
+        .iter()
+        .map(|&x| phi(x) * (1.0 - phi(x)) + (x - mean).powi(2))
+        .sum::<f64>()
         / k as f64;
     eprintln!("blur k {k}: var {v_still:.4} -> {v_move:.4} (want {want:.4}), centroid {m_move:.4} vs {edge:.4}");
     // 8-bit rounding of the ramp (~200 DN tall) perturbs the moments by < 0.01 px^2.
-    assert!((v_move - want).abs() < 0.02, "blurred var {v_move} vs {want}");
-    assert!(want > v_still + 0.4, "the blur is visible: {want} vs {v_still}");
-    assert!((m_move - edge).abs() < 0.02, "blurred centroid {m_move} vs {edge}");
+    assert!(
+        (v_move - want).abs() < 0.02,
+        "blurred var {v_move} vs {want}"
+    );
+    assert!(
+        want > v_still + 0.4,
+        "the blur is visible: {want} vs {v_still}"
+    );
+    assert!(
+        (m_move - edge).abs() < 0.02,
+        "blurred centroid {m_move} vs {edge}"
+    );
 }
 
 /// Extreme poses render without panicking and report the tag as not visible.

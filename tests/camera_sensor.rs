@@ -133,7 +133,10 @@ fn noise_sigma_matches_configuration() {
     for (name, cam) in [("read", read_only), ("shot", shot_only), ("both", both)] {
         let (m, e) = measured_and_expected_sigma(&cam);
         eprintln!("{name}: measured sigma {m:.4} DN, expected {e:.4} DN");
-        assert!((m / e - 1.0).abs() < 0.05, "{name}: measured {m}, expected {e}");
+        assert!(
+            (m / e - 1.0).abs() < 0.05,
+            "{name}: measured {m}, expected {e}"
+        );
     }
 }
 
@@ -178,12 +181,19 @@ fn exposure_and_gain_scale_brightness() {
         let r = Renderer::new(&c, &target(), 1).unwrap();
         let img = r.render(&q, &t, 0).unwrap().0;
         // 255 * 0.4 = 102 DN at gain 1 and full-scale exposure.
-        assert!(img.as_raw().iter().all(|&v| v == want), "gain {gain} t {t_exp}");
+        assert!(
+            img.as_raw().iter().all(|&v| v == want),
+            "gain {gain} t {t_exp}"
+        );
     }
     // Saturation clips at 255.
     let mut c = cam.clone();
     c.sensor.exposure.gain = 4.0;
-    let img = Renderer::new(&c, &target(), 1).unwrap().render(&q, &t, 0).unwrap().0;
+    let img = Renderer::new(&c, &target(), 1)
+        .unwrap()
+        .render(&q, &t, 0)
+        .unwrap()
+        .0;
     assert!(img.as_raw().iter().all(|&v| v == 255));
 }
 
@@ -208,7 +218,10 @@ fn vignetting_follows_cos4() {
         // distance; only the cos^4 factor applies. Rounding: +-0.5 DN.
         let want = 255.0 * 0.9 * cos2 * cos2;
         let got = img.get_pixel(x, y).0[0] as f64;
-        assert!((got - want).abs() <= 0.5 + 1e-3, "({x}, {y}): {got} vs {want}");
+        assert!(
+            (got - want).abs() <= 0.5 + 1e-3,
+            "({x}, {y}): {got} vs {want}"
+        );
     }
 }
 
@@ -223,10 +236,18 @@ fn parameter_files_validate_with_field_names() {
     let text = params::embedded("camera.toml").unwrap();
     let cases = [
         ("supersample = 4", "supersample = 0", "render.supersample"),
-        ("sigma_dn = 2.0", "sigma_dn = -1.0", "sensor.read_noise.sigma_dn"),
+        (
+            "sigma_dn = 2.0",
+            "sigma_dn = -1.0",
+            "sensor.read_noise.sigma_dn",
+        ),
         ("hfov_deg = 80.0", "hfov_deg = 200.0", "intrinsics.hfov_deg"),
         ("k1 = 0.0", "k1 = nan", "distortion.k1"),
-        ("max_samples = 16", "max_samples = 99", "sensor.motion_blur.max_samples"),
+        (
+            "max_samples = 16",
+            "max_samples = 99",
+            "sensor.motion_blur.max_samples",
+        ),
     ];
     for (i, (from, to, field)) in cases.iter().enumerate() {
         assert!(text.contains(from), "{from}");

@@ -158,7 +158,9 @@ mod tests {
         let k2 = frame_key(noise_key(7), 4);
         for (lag, other) in [(1u32, k), (640, k), (0, k2)] {
             let c = (0..n)
-                .map(|i| t.draw(pixel_hash(k, i)) as f64 * t.draw(pixel_hash(other, i + lag)) as f64)
+                .map(|i| {
+                    t.draw(pixel_hash(k, i)) as f64 * t.draw(pixel_hash(other, i + lag)) as f64
+                })
                 .sum::<f64>()
                 / n as f64;
             assert!(c.abs() < 0.01, "lag {lag}: correlation {c}");

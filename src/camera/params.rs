@@ -338,7 +338,12 @@ impl Validate for SensorSettings {
             self.exposure.full_scale_exposure_s,
         )?;
         params::non_negative("read_noise.sigma_dn", self.read_noise.sigma_dn)?;
-        params::in_range("shot_noise.full_well_e", self.shot_noise.full_well_e, 1.0, 1e7)?;
+        params::in_range(
+            "shot_noise.full_well_e",
+            self.shot_noise.full_well_e,
+            1.0,
+            1e7,
+        )?;
         params::in_range("vignetting.strength", self.vignetting.strength, 0.0, 1.0)?;
         params::in_range(
             "motion_blur.px_per_sample",

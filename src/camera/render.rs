@@ -39,7 +39,7 @@ use super::model::Camera;
 use super::noise::{self, GaussianTable};
 use super::params::{Antialias, CameraParams, MAX_MOTION_SAMPLES};
 use super::scene::{QuadPose, SceneError, TagBitmap, TargetParams, TargetPose};
-use super::texture::{floor_i32, GroundTexture, CHUNK};
+use super::texture::{floor_i32, floor_i32_finite, GroundTexture, CHUNK};
 use crate::frames;
 use crate::params::{FieldError, Validate};
 use image::GrayImage;
@@ -225,8 +225,6 @@ fn mul2(j1: [f32; 4], j2: [f32; 4]) -> [f32; 4] {
         j1[2] * j2[1] + j1[3] * j2[3],
     ]
 }
-
-const IDENTITY2: [f32; 4] = [1.0, 0.0, 0.0, 1.0];
 
 /// `0.0, 1.0, ..., CHUNK - 1` (pixel offsets within a chunk, without integer-to-float
 /// conversions in the vector loops).
@@ -525,8 +523,7 @@ impl Renderer {
             0.5 * (corners[2][0] + corners[3][0]),
             0.5 * (corners[2][1] + corners[3][1]),
         ];
-        let heading_rad =
-            frames::wrap_angle((mid[0] - center[0]).atan2(-(mid[1] - center[1])));
+        let heading_rad = frames::wrap_angle((mid[0] - center[0]).atan2(-(mid[1] - center[1])));
         let visible = above && proj.iter().all(|p| p.is_some_and(|p| self.cam.in_image(p)));
         FrameTruth {
             corners,
@@ -711,10 +708,7 @@ impl Renderer {
         }
         {
             let tile = self.texture.tile_m();
-            let origin = [
-                (c.x / tile).floor() * tile,
-                (c.y / tile).floor() * tile,
-            ];
+            let origin = [(c.x / tile).floor() * tile, (c.y / tile).floor() * tile];
             let (rn, re, rd) = plane(0.0, origin);
             let texel = self.texture.texel_m;
             put(&mut g.ground[0..3], &(rn / texel));
@@ -945,9 +939,8 @@ impl Renderer {
         let gr = &g.ground;
         let (ns, nt, d) = hom3(h, a, b);
         let dg = row(gr, 4, a, b);
-        let spread = |p: f32, q: f32| {
-            0.5 * ((p * jr[0] + q * jr[2]).abs() + (p * jr[1] + q * jr[3]).abs())
-        };
+        let spread =
+            |p: f32, q: f32| 0.5 * ((p * jr[0] + q * jr[2]).abs() + (p * jr[1] + q * jr[3]).abs());
         if d <= 100.0 * spread(h[6], h[7]) || dg <= 100.0 * spread(gr[12], gr[13]) {
             return self.supersample_exact(g, a, b, jr, n);
         }
@@ -1008,11 +1001,7 @@ impl Renderer {
             let oy = (iy as f32 + 0.5) * step - 0.5;
             for ix in 0..n {
                 let ox = (ix as f32 + 0.5) * step - 0.5;
-                acc += self.eval_point(
-                    g,
-                    a + jr[0] * ox + jr[1] * oy,
-                    b + jr[2] * ox + jr[3] * oy,
-                );
+                acc += self.eval_point(g, a + jr[0] * ox + jr[1] * oy, b + jr[2] * ox + jr[3] * oy);
             }
         }
         acc * step * step
@@ -1094,6 +1083,9 @@ impl Renderer {
         if g.underground {
             return 0.0;
         }
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        // Whether the pixel's footprint on the plate's plane misses the plate entirely.
+        let mut off_top = false;
         if g.top_visible {
             let (ns, nt, d) = hom3(&g.top, a, b);
             if d > 0.0 {
@@ -1109,10 +1101,10 @@ impl Renderer {
                 let j = mul2(jh, jr);
                 let hs = 0.5 * (j[0].abs() + j[1].abs());
                 let ht = 0.5 * (j[2].abs() + j[3].abs());
-                let (lo, hi) = (self.plate_lo, self.plate_hi);
                 if s - hs > lo && s + hs < hi && t - ht > lo && t + ht < hi {
                     return self.tag_pixel(s, t, j, hs, ht);
                 }
+                off_top = s + hs < lo || s - hs > hi || t + ht < lo || t - ht > hi;
             }
         }
         if !g.whole {
@@ -1124,6 +1116,30 @@ impl Renderer {
                 return self.ground_shadowed(g, a, b);
             }
         }
+        if off_top {
+            // Every ray of the pixel passes beside the plate and lands inside the footprint:
+            // it crossed a side face (all sides share one albedo).
+            let gr = &g.ground;
+            let den = row(gr, 4, a, b);
+            if den > 0.0 {
+                let inv = 1.0 / den;
+                let (s, t) = (row(gr, 2, a, b) * inv, row(gr, 3, a, b) * inv);
+                let j = mul2(
+                    [
+                        (gr[6] - s * gr[12]) * inv,
+                        (gr[7] - s * gr[13]) * inv,
+                        (gr[9] - t * gr[12]) * inv,
+                        (gr[10] - t * gr[13]) * inv,
+                    ],
+                    jr,
+                );
+                let hs = 0.5 * (j[0].abs() + j[1].abs());
+                let ht = 0.5 * (j[2].abs() + j[3].abs());
+                if s - hs > lo && s + hs < hi && t - ht > lo && t + ht < hi {
+                    return self.side;
+                }
+            }
+        }
         let n = match self.params.render.antialias {
             Antialias::None => 1,
             _ => self.params.render.supersample,
@@ -1132,17 +1148,6 @@ impl Renderer {
     }
 
     // ----- rows -----
-
-    #[inline(always)]
-    fn ray(&self, x: usize, y: usize) -> (f32, f32, [f32; 4]) {
-        match &self.rays {
-            None => (x as f32, y as f32, IDENTITY2),
-            Some(m) => {
-                let i = y * self.width() as usize + x;
-                (m.xy[i][0], m.xy[i][1], m.jac[i])
-            }
-        }
-    }
 
     fn render_rows(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
         #[cfg(target_arch = "x86_64")]
@@ -1209,26 +1214,137 @@ impl Renderer {
             while x0 < w {
                 let n = CHUNK.min(w - x0);
                 let mut albedo = [0.0f32; CHUNK];
-                let shadow = x_lo < x0 + n && x_hi > x0;
-                self.ground_chunk(f, x0, y, shadow, &mut albedo);
                 let (lo, hi) = (s_lo.max(x0), s_hi.min(x0 + n));
-                for x in lo..hi {
-                    let (a, b, jr) = self.ray(x, y);
-                    let mut acc = 0.0;
-                    for g in &f.geoms[..f.n] {
-                        acc += if g.in_bbox(x as i32, yi) {
-                            self.shade(g, a, b, jr)
-                        } else if g.underground {
-                            0.0
-                        } else {
-                            self.ground_plain(g, a, b)
-                        };
-                    }
-                    albedo[x - x0] = acc * f.inv_n;
+                if lo > x0 || hi < x0 + n {
+                    // Some lanes are not resolved by `robot_chunk`.
+                    let shadow = x_lo < x0 + n && x_hi > x0;
+                    self.ground_chunk(f, x0, y, shadow, &mut albedo);
+                }
+                if lo < hi {
+                    self.robot_chunk(f, x0, y, lo - x0, hi - x0, &mut albedo);
                 }
                 self.sensor_chunk(&f.sensor, x0, y, &albedo, &mut out[x0..x0 + n]);
                 x0 += n;
             }
+        }
+    }
+
+    /// Pixels `lo..hi` of the chunk at `(x0, y)`, which may see the robot: lanes whose
+    /// footprint lies inside one cell of the plate top are resolved in vector loops (plain
+    /// arrays, no short-circuit logic, so the compiler vectorises them), the others (cell
+    /// edges, the outline, the sides) by [`Renderer::shade`].
+    #[inline(always)]
+    fn robot_chunk(
+        &self,
+        f: &FrameSetup,
+        x0: usize,
+        y: usize,
+        lo: usize,
+        hi: usize,
+        albedo: &mut [f32; CHUNK],
+    ) {
+        let mut a = [0.0f32; CHUNK];
+        let mut b = [0.0f32; CHUNK];
+        // The ray Jacobian d(a, b)/d(u, v), row-major, per lane.
+        let mut r = [[0.0f32; CHUNK]; 4];
+        match &self.rays {
+            None => {
+                let (xf, yf) = (x0 as f32, y as f32);
+                for i in 0..CHUNK {
+                    a[i] = xf + IOTA[i];
+                    b[i] = yf;
+                    r[0][i] = 1.0;
+                    r[3][i] = 1.0;
+                }
+            }
+            Some(m) => {
+                let base = y * self.width() as usize + x0;
+                for i in lo..hi {
+                    a[i] = m.xy[base + i][0];
+                    b[i] = m.xy[base + i][1];
+                    for k in 0..4 {
+                        r[k][i] = m.jac[base + i][k];
+                    }
+                }
+            }
+        }
+        let (plo, phi) = (self.plate_lo, self.plate_hi);
+        let total = self.total;
+        let cells = &self.cells[..(total * total) as usize];
+        let mut acc = [0.0f32; CHUNK];
+        for g in &f.geoms[..f.n] {
+            let mut val = [0.0f32; CHUNK];
+            let mut flat = [false; CHUNK];
+            if g.top_visible && !g.underground {
+                let h = &g.top;
+                // The same arithmetic as `shade` and `tag_pixel`.
+                let mut s = [0.0f32; CHUNK];
+                let mut t = [0.0f32; CHUNK];
+                let mut inv = [0.0f32; CHUNK];
+                let mut front = [false; CHUNK];
+                for i in 0..CHUNK {
+                    let (ns, nt, d) = hom3(h, a[i], b[i]);
+                    front[i] = d > 0.0;
+                    inv[i] = 1.0 / d;
+                    s[i] = ns * inv[i];
+                    t[i] = nt * inv[i];
+                }
+                let mut hs = [0.0f32; CHUNK];
+                let mut ht = [0.0f32; CHUNK];
+                for i in 0..CHUNK {
+                    let j0 = (h[0] - s[i] * h[6]) * inv[i];
+                    let j1 = (h[1] - s[i] * h[7]) * inv[i];
+                    let j2 = (h[3] - t[i] * h[6]) * inv[i];
+                    let j3 = (h[4] - t[i] * h[7]) * inv[i];
+                    // mul2(jh, jr)
+                    let m0 = j0 * r[0][i] + j1 * r[2][i];
+                    let m1 = j0 * r[1][i] + j1 * r[3][i];
+                    let m2 = j2 * r[0][i] + j3 * r[2][i];
+                    let m3 = j2 * r[1][i] + j3 * r[3][i];
+                    hs[i] = 0.5 * (m0.abs() + m1.abs());
+                    ht[i] = 0.5 * (m2.abs() + m3.abs());
+                }
+                let mut idx = [0u32; CHUNK];
+                let mut inside = [false; CHUNK];
+                for i in 0..CHUNK {
+                    let interior = front[i]
+                        & (s[i] - hs[i] > plo)
+                        & (s[i] + hs[i] < phi)
+                        & (t[i] - ht[i] > plo)
+                        & (t[i] + ht[i] < phi);
+                    let ds = s[i] - floor_i32_finite(s[i] + 0.5) as f32;
+                    let dt = t[i] - floor_i32_finite(t[i] + 0.5) as f32;
+                    flat[i] = interior & (ds.abs() >= hs[i]) & (dt.abs() >= ht[i]);
+                    let (ci, cj) = (floor_i32_finite(s[i]), floor_i32_finite(t[i]));
+                    inside[i] = (ci >= 0) & (cj >= 0) & (ci < total) & (cj < total);
+                    idx[i] = if inside[i] {
+                        (cj * total + ci) as u32
+                    } else {
+                        0
+                    };
+                }
+                for i in 0..CHUNK {
+                    let c = cells[idx[i] as usize % cells.len()];
+                    val[i] = if inside[i] { c } else { self.white };
+                }
+            }
+            for i in lo..hi {
+                if !flat[i] {
+                    let x = x0 + i;
+                    val[i] = if g.in_bbox(x as i32, y as i32) {
+                        let jr = [r[0][i], r[1][i], r[2][i], r[3][i]];
+                        self.shade(g, a[i], b[i], jr)
+                    } else if g.underground {
+                        0.0
+                    } else {
+                        self.ground_plain(g, a[i], b[i])
+                    };
+                }
+                acc[i] += val[i];
+            }
+        }
+        for i in lo..hi {
+            albedo[i] = acc[i] * f.inv_n;
         }
     }
 

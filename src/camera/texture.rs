@@ -57,13 +57,7 @@ pub fn floor_i32_finite(x: f32) -> i32 {
 
 impl GroundTexture {
     /// `feature_m` is the largest period (rounded to a power of two of texels).
-    pub fn new(
-        seed: u64,
-        texel_m: f64,
-        feature_m: f64,
-        albedo_min: f64,
-        albedo_max: f64,
-    ) -> Self {
+    pub fn new(seed: u64, texel_m: f64, feature_m: f64, albedo_min: f64, albedo_max: f64) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let want = (feature_m / texel_m).clamp(MIN_PERIOD as f64, TILE as f64);
         let mut period = 1usize << want.log2().round() as u32;
@@ -179,7 +173,9 @@ mod tests {
 
     #[test]
     fn floor_matches_std() {
-        for &x in &[-2.5f32, -2.0, -0.1, 0.0, 0.1, 0.999, 1.0, 7.5, -1e-7, 3e7, -1e9] {
+        for &x in &[
+            -2.5f32, -2.0, -0.1, 0.0, 0.1, 0.999, 1.0, 7.5, -1e-7, 3e7, -1e9,
+        ] {
             assert_eq!(floor_i32(x), x.floor() as i32, "{x}");
             assert_eq!(floor_i32_finite(x), clamp_coord(x).floor() as i32, "{x}");
         }
@@ -206,6 +202,9 @@ mod tests {
             .fold(1.0, f32::min);
         assert!(lo >= 0.2 - 1e-6);
         // Wrapping: one tile over is the same texel.
-        assert_eq!(a.sample(3.25, 9.5), a.sample(3.25 + TILE as f32, 9.5 - TILE as f32));
+        assert_eq!(
+            a.sample(3.25, 9.5),
+            a.sample(3.25 + TILE as f32, 9.5 - TILE as f32)
+        );
     }
 }
