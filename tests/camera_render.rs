@@ -84,8 +84,8 @@ fn truth_matches_independent_pinhole() {
         ] {
             let truth = r.truth(&quad, &tp);
             let c = corners_ned(&t, &tp);
-            for i in 0..4 {
-                let p = pinhole(&cam, &quad, c[i]);
+            for (i, &corner) in c.iter().enumerate() {
+                let p = pinhole(&cam, &quad, corner);
                 for a in 0..2 {
                     assert!(
                         (truth.corners[i][a] - p[a]).abs() < 1e-9,
@@ -210,7 +210,7 @@ fn centroid_matches_centre_at_subpixel_offsets() {
     let f = r.camera().k.fx;
     let z = 3.0 - 0.3;
     for &(ox, oy, yaw_deg) in &[
-        (0.0, 0.0, 0.0),
+        (0.0, 0.0, 0.0f64),
         (0.25, 0.0, 0.0),
         (0.5, 0.75, 0.0),
         (0.13, 0.61, 17.0),
@@ -219,7 +219,7 @@ fn centroid_matches_centre_at_subpixel_offsets() {
         // Image +x = east, +y = south for yaw 0; shift the tag (not the camera) so the offset
         // is in image axes whatever the yaw.
         let (n, e) = (-oy * z / f, ox * z / f);
-        let tp = TargetPose::at(n, e, (yaw_deg as f64).to_radians());
+        let tp = TargetPose::at(n, e, yaw_deg.to_radians());
         let quad = QuadPose::level(0.0, 0.0, 3.0, 0.0);
         let (img, truth) = r.render(&quad, &tp, 0).unwrap();
         let m = dark_centroid(&img, truth.center, 48);

@@ -92,7 +92,7 @@ fn measured_and_expected_sigma(cam: &CameraParams) -> (f64, f64) {
     // Skip pixels that could clip at 0 or 255 (none with these scenes, checked).
     let (mut n, mut s2, mut sm) = (0.0, 0.0, 0.0);
     for ((&x, &y), &c) in a.as_raw().iter().zip(b.as_raw()).zip(m.as_raw()) {
-        if c < 20 || c > 235 {
+        if !(20..=235).contains(&c) {
             continue;
         }
         let d = x as f64 - y as f64;

@@ -1262,8 +1262,8 @@ impl Renderer {
                 for i in lo..hi {
                     a[i] = m.xy[base + i][0];
                     b[i] = m.xy[base + i][1];
-                    for k in 0..4 {
-                        r[k][i] = m.jac[base + i][k];
+                    for (k, rk) in r.iter_mut().enumerate() {
+                        rk[i] = m.jac[base + i][k];
                     }
                 }
             }
@@ -1479,6 +1479,8 @@ impl Renderer {
         // Round half up, clamped to 0..=255 (NaN to 0).
         let mut q = [0u8; CHUNK];
         for i in 0..CHUNK {
+            // max/min rather than clamp: clamp would keep NaN.
+            #[allow(clippy::manual_clamp)]
             let c = (m[i] + 0.5).max(0.0).min(255.0);
             // SAFETY: `c` is finite and in [0, 255].
             q[i] = unsafe { c.to_int_unchecked::<i32>() } as u8;

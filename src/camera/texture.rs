@@ -41,6 +41,7 @@ pub fn floor_i32(x: f32) -> i32 {
 /// Clamps to `[-2^24, 2^24]` (NaN to the lower bound): beyond it every `f32` is an integer
 /// and the texture's phase is meaningless anyway (rays grazing the horizon).
 #[inline(always)]
+#[allow(clippy::manual_clamp)] // clamp would keep NaN
 pub fn clamp_coord(x: f32) -> f32 {
     x.max(-16_777_216.0).min(16_777_216.0)
 }
