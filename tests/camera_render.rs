@@ -445,3 +445,169 @@ fn degenerate_poses_are_handled() {
         .render_into(&QuadPose::level(0.0, 0.0, 3.0, 0.0), &tp, 0, &mut wrong)
         .is_err());
 }
+
+/// Area coverage agrees with the renderer's own 16 x 16 supersampling mode.
+#[test]
+fn area_and_supersample_modes_agree() {
+    let mut fast = camera().ideal_sensor();
+    fast.render.antialias = Antialias::Area;
+    let mut brute = fast.clone();
+    brute.render.antialias = Antialias::Supersample;
+    brute.render.supersample = 16;
+    let (rf, rb) = (
+        Renderer::new(&fast, &target(), 3).unwrap(),
+        Renderer::new(&brute, &target(), 3).unwrap(),
+    );
+    for (quad, tp) in [
+        (
+            QuadPose::at(Vector3::new(-0.6, 0.5, -1.2), [0.05, -0.1, 0.4]),
+            TargetPose::at(0.0, 0.0, 0.7),
+        ),
+        (
+            QuadPose::level(0.2, -0.1, 4.0, 2.0),
+            TargetPose::at(0.0, 0.0, -1.0),
+        ),
+    ] {
+        let a = rf.render(&quad, &tp, 0).unwrap().0;
+        let b = rb.render(&quad, &tp, 0).unwrap().0;
+        let n = a.as_raw().len() as f64;
+        let diffs: Vec<f64> = a
+            .as_raw()
+            .iter()
+            .zip(b.as_raw())
+            .map(|(&x, &y)| (x as f64 - y as f64).abs())
+            .collect();
+        let mean = diffs.iter().sum::<f64>() / n;
+        let big = diffs.iter().filter(|&&d| d > 10.0).count() as f64 / n;
+        // Edge pixels differ by the 1/16 quantisation of the brute force (up to ~6 DN at
+        // axis-aligned cell edges) and by 4 x 4 versus 16 x 16 on the outline (~12 DN): a
+        // fraction of the ~1 % of pixels on edges. A misclassified region would be tens of
+        // DN over thousands of pixels.
+        assert!(mean < 0.2, "mean |diff| {mean} DN");
+        assert!(
+            big < 0.002,
+            "{:.4} % of pixels differ by > 10 DN",
+            big * 100.0
+        );
+        eprintln!("mean |diff| {mean:.4} DN, {:.4} % > 10 DN", big * 100.0);
+    }
+}
+
+/// An independent ray caster (f64, written from the scene's definition) with 16 x 16 samples
+/// per pixel, on a uniform ground without shadow, against the renderer's fast paths (vector
+/// plate lanes, analytic cell edges, side-face and ground shortcuts, linearised outline
+/// samples) on oblique low views where the robot's sides fill a large area.
+#[test]
+fn renderer_matches_independent_ray_caster() {
+    let mut cam = camera().ideal_sensor().with_resolution(160, 120);
+    cam.scene.ground_albedo_min = 0.4;
+    cam.scene.ground_albedo_max = 0.4;
+    cam.scene.shadow_strength = 0.0;
+    let t = target();
+    let r = Renderer::new(&cam, &t, 3).unwrap();
+    let k = r.camera().k;
+    let sc = &cam.scene;
+    let bm = r.bitmap().clone();
+    let cell = t.tag_size_m / bm.width_at_border as f64;
+    let c0 = bm.total_width as f64 / 2.0;
+    let half = t.plate_size_m / 2.0;
+    for (quad, tp) in [
+        // Tilted towards the robot from the south-east: two sides in view, large.
+        (
+            QuadPose::at(Vector3::new(-0.3, 0.25, -1.0), [0.35, 0.4, 0.0]),
+            TargetPose::at(0.0, 0.0, 0.7),
+        ),
+        (
+            QuadPose::at(Vector3::new(0.25, -0.4, -1.8), [-0.14, 0.07, -1.0]),
+            TargetPose::at(0.1, 0.0, 2.0),
+        ),
+    ] {
+        let img = r.render(&quad, &tp, 0).unwrap().0;
+        let [phi, theta, psi] = quad.euler_rad;
+        // Camera axes (section 5.3) to NED.
+        let r_vc = (Matrix3::new(0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+            * body_from_vehicle(phi, theta, psi))
+        .transpose();
+        let c = quad.position_ned_m;
+        let (sn, cs) = tp.heading_rad.sin_cos();
+        let (fwd, right) = (Vector3::new(cs, sn, 0.0), Vector3::new(-sn, cs, 0.0));
+        let centre = Vector3::new(tp.north_m, tp.east_m, 0.0);
+        // Robot-frame (right, forward) coordinates of a NED point.
+        let local = |p: Vector3<f64>| ((p - centre).dot(&right), (p - centre).dot(&fwd));
+        let on_plate = |(x, y): (f64, f64)| x.abs() <= half && y.abs() <= half;
+        let trace = |u: f64, v: f64| -> f64 {
+            let d = r_vc * Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0);
+            if d.z <= 0.0 {
+                return sc.sky_albedo;
+            }
+            let top = c + d * ((-t.plate_height_m - c.z) / d.z);
+            let ground = c + d * (-c.z / d.z);
+            let (lt, lg) = (local(top), local(ground));
+            if on_plate(lt) {
+                let s = (c0 + lt.0 / cell).floor() as usize;
+                let tt = (c0 - lt.1 / cell).floor() as usize;
+                let white = s >= bm.total_width || tt >= bm.total_width || bm.is_white(s, tt);
+                return if white {
+                    sc.white_albedo
+                } else {
+                    sc.black_albedo
+                };
+            }
+            // The ray between the two planes crosses the footprint square (clip the segment
+            // to the square's slabs, Liang-Barsky): a side.
+            let (mut t0, mut t1) = (0.0f64, 1.0f64);
+            for (p0, p1) in [(lt.0, lg.0), (lt.1, lg.1)] {
+                let dp = p1 - p0;
+                if dp.abs() < 1e-15 {
+                    if p0.abs() > half {
+                        t1 = -1.0;
+                    }
+                    continue;
+                }
+                let (a, b) = ((-half - p0) / dp, (half - p0) / dp);
+                t0 = t0.max(a.min(b));
+                t1 = t1.min(a.max(b));
+            }
+            if t0 <= t1 {
+                sc.side_albedo
+            } else {
+                sc.ground_albedo_min
+            }
+        };
+        let n = 16;
+        let (mut sum, mut big, mut count) = (0.0, 0, 0);
+        for y in 0..k.height {
+            for x in 0..k.width {
+                let mut acc = 0.0;
+                for j in 0..n {
+                    for i in 0..n {
+                        let ox = (i as f64 + 0.5) / n as f64 - 0.5;
+                        let oy = (j as f64 + 0.5) / n as f64 - 0.5;
+                        acc += trace(x as f64 + ox, y as f64 + oy);
+                    }
+                }
+                let want = 255.0 * acc / (n * n) as f64;
+                let d = (img.get_pixel(x, y).0[0] as f64 - want).abs();
+                sum += d;
+                count += 1;
+                if d > 10.0 {
+                    big += 1;
+                }
+            }
+        }
+        let mean = sum / count as f64;
+        let frac = big as f64 / count as f64;
+        eprintln!("mean |diff| {mean:.4} DN, {:.3} % > 10 DN", frac * 100.0);
+        // Rounding (<= 0.5 DN) plus, on edge pixels only, the caster's 1/16 quantisation and
+        // the renderer's 4 x 4 outline samples (up to ~1/8 of the white-side contrast, 22 DN).
+        // Measured: mean 0.16 / 0.06 DN; the 22 / 1 pixels above 10 DN (<= 17 DN) all lie on the
+        // plate's outline, the 4 x 4 quantisation. A misclassified region (a
+        // side drawn as ground, cells shifted) would be tens of DN over many pixels.
+        assert!(mean < 0.3, "mean |diff| {mean} DN");
+        assert!(
+            frac < 0.005,
+            "{:.3} % of pixels differ by > 10 DN",
+            frac * 100.0
+        );
+    }
+}

@@ -113,6 +113,14 @@ pub struct RenderArgs {
     #[arg(long, value_name = "N,E,HEADING", value_parser = triple, allow_hyphen_values = true,
           default_value = "0,0,0")]
     pub target: [f64; 3],
+    /// Quadrotor velocity north, east, down (m/s), for motion blur over the exposure.
+    #[arg(long, value_name = "VN,VE,VD", value_parser = triple, allow_hyphen_values = true,
+          default_value = "0,0,0")]
+    pub velocity: [f64; 3],
+    /// Body rates p, q, r (degrees/s), for motion blur over the exposure.
+    #[arg(long, value_name = "P,Q,R", value_parser = triple, allow_hyphen_values = true,
+          default_value = "0,0,0")]
+    pub rates: [f64; 3],
     #[command(flatten)]
     pub models: ModelArgs,
     /// Frame index (selects the noise field).
@@ -131,7 +139,10 @@ pub fn run(a: RenderArgs) -> anyhow::Result<ExitCode> {
     let renderer = Renderer::new(&cam, &tgt, a.models.seed)?;
     let [n, e, alt] = a.quad;
     let att = a.attitude.map(f64::to_radians);
-    let quad = QuadPose::at(nalgebra::Vector3::new(n, e, -alt), att);
+    let quad = QuadPose::at(nalgebra::Vector3::new(n, e, -alt), att).moving(
+        nalgebra::Vector3::from(a.velocity),
+        a.rates.map(f64::to_radians),
+    );
     let target = TargetPose::at(a.target[0], a.target[1], a.target[2].to_radians());
     let (img, truth) = renderer.render(&quad, &target, a.frame)?;
     img.save(&a.out)
