@@ -34,7 +34,10 @@ fn steady_state_rendering_does_not_allocate() {
     let r = Renderer::new(&cam, &target, 1).unwrap();
     let mut img = r.new_image();
     let tp = TargetPose::at(0.0, 0.0, 0.3);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
     let frame = |i: u64, img: &mut image::GrayImage| {
         let q = QuadPose::at(
             nalgebra::Vector3::new(0.01 * i as f64, 0.2, -3.0),

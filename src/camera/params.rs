@@ -187,7 +187,8 @@ impl Default for ShotNoiseSettings {
 }
 
 /// Natural vignetting, the cos^4 law: `gain = 1 - strength (1 - cos^4 theta)`, theta the
-/// angle of the pixel's ray off the optical axis.
+/// pinhole angle of the pixel off the optical axis (`tan theta = |((u - cx)/fx, (v - cy)/fy)|`,
+/// lens distortion ignored).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct VignettingSettings {

@@ -83,6 +83,10 @@ pub enum RenderError {
 /// bottom-right, `p[2]` top-right, `p[3]` top-left, where "top" is the edge facing the robot's
 /// heading and "left" is the robot's left; counter-clockwise on screen for an unmirrored view.
 /// The corners are the outer corners of the black border (size `S`).
+///
+/// The AprilTag library (3.4.5) reports coordinates with pixel centres at `+0.5` (its `(0, 0)`
+/// is the top-left pixel's corner): on rendered frames its corners sit `(+0.50, +0.50)` px
+/// from this truth (measured mean `(0.495, 0.505)`), so subtract 0.5 from its output.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FrameTruth {
     /// NaN when a corner is behind the camera (then `visible` is false).
