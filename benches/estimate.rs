@@ -3,8 +3,9 @@
 //!
 //! `cargo bench --no-default-features --bench estimate`
 
-use criterion::{black_box, criterion_group, criterion_main, BatchSize, Criterion};
+use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
+use std::time::{Duration, Instant};
 use tagloop::camera::{Camera, IntrinsicsSpec};
 use tagloop::estimate::ekf::{self, Cov, Input, Model, State};
 use tagloop::estimate::*;
@@ -35,8 +36,8 @@ fn state() -> (State, Cov) {
 
 fn input(t: f64) -> Input {
     Input {
-        gyro_radps: Vector3::new(0.01 * t.sin(), 0.02, 0.33),
-        accel_z_mps2: -9.83,
+        gyro_radps: Vector3::new(0.01 * t.sin(), 0.01 * t.cos(), 0.05 * (0.5 * t).sin()),
+        accel_z_mps2: -9.81,
         target: None,
     }
 }
@@ -70,12 +71,14 @@ fn warm_filter(t_end: f64) -> Ekf {
     f
 }
 
-fn measurement(f: &Ekf) -> CameraMeasurement {
-    let z = f.camera_model().predict(&f.estimate().x).unwrap();
+/// A frame of a quadrotor holding the state of [`state`], with +-0.3 px of alternating noise.
+fn measurement(f: &Ekf, k: u64) -> CameraMeasurement {
+    let z = f.camera_model().predict(&state().0).unwrap();
+    let n = if k % 2 == 0 { 0.3 } else { -0.3 };
     CameraMeasurement {
-        center_px: [z[0] + 0.3, z[1] - 0.2],
-        heading_rad: Some(z[2] + 0.005),
-        size_px: Some(z[3] + 0.1),
+        center_px: [z[0] + n, z[1] - n],
+        heading_rad: Some(z[2] + 0.01 * n),
+        size_px: Some(z[3] + n),
     }
 }
 
@@ -129,33 +132,39 @@ fn benches(c: &mut Criterion) {
         b.iter(|| black_box(cam.predict_with_jacobian(black_box(&x0), 1e-4, 1e-5)))
     });
 
-    let base = warm_filter(1.0);
-    let m = measurement(&base);
+    // The filter runs on: before each timed call an IMU sample advances it by 1/120 s and a
+    // fresh frame is predicted from its estimate (untimed), so the history is in its steady
+    // state (no reallocation, warm caches) as in the closed loop.
+    let timed_frames = |delay_s: f64| {
+        move |iters: u64| {
+            let mut f = warm_filter(1.0);
+            let mut t = 1.0;
+            let mut total = Duration::ZERO;
+            for k in 0..iters {
+                t += 1.0 / 120.0;
+                let u = input(t);
+                f.predict_imu(
+                    t,
+                    u.gyro_radps,
+                    Vector3::new(0.0, 0.0, u.accel_z_mps2),
+                    None,
+                )
+                .unwrap();
+                let m = measurement(&f, k);
+                let start = Instant::now();
+                let o = f.fuse_camera(t - delay_s, &m);
+                total += start.elapsed();
+                assert!(o.fused(), "{o:?}");
+            }
+            total
+        }
+    };
     c.bench_function("camera update on time (Jacobian, gates, Joseph)", |b| {
-        b.iter_batched(
-            || base.clone(),
-            |mut f| {
-                let o = f.fuse_camera(1.0, &m);
-                debug_assert!(o.fused());
-                f
-            },
-            BatchSize::SmallInput,
-        )
+        b.iter_custom(timed_frames(0.0))
     });
-
     c.bench_function(
-        "camera update 100 ms late (+ replay of 12 IMU samples)",
-        |b| {
-            b.iter_batched(
-                || base.clone(),
-                |mut f| {
-                    let o = f.fuse_camera(1.0 - 0.1, &m);
-                    debug_assert!(o.fused());
-                    f
-                },
-                BatchSize::SmallInput,
-            )
-        },
+        "camera update 100 ms late (+ re-propagation of 12 IMU samples)",
+        |b| b.iter_custom(timed_frames(0.1)),
     );
 }
 

@@ -448,7 +448,7 @@ impl Ekf {
     ) -> Result<(), Rejection> {
         let finite = t_s.is_finite()
             && gyro.iter().all(|v| v.is_finite())
-            && accel.z.is_finite()
+            && accel.iter().all(|v| v.is_finite())
             && ff.as_ref().is_none_or(TargetFeedforward::is_finite);
         if !finite {
             return Err(Rejection::NonFinite);

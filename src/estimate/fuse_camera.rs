@@ -73,6 +73,42 @@ struct Pose {
     half_right_c: Vector3<f64>,
 }
 
+/// The projected tag at one state: centre pixel, the image vector from the centre to the
+/// middle of the top edge, and `eps_s`.
+struct Projected {
+    center: [f64; 2],
+    forward: [f64; 2],
+    size: f64,
+}
+
+impl Projected {
+    fn heading(&self) -> f64 {
+        heading_from_points([0.0, 0.0], self.forward)
+    }
+
+    fn to_vector(&self) -> CameraVector {
+        CameraVector::new(self.center[0], self.center[1], self.heading(), self.size)
+    }
+
+    /// Central difference `(plus - minus) / (2 h)`; the heading difference is the signed
+    /// angle between the two forward vectors (no wrapping needed).
+    fn central_difference(plus: &Projected, minus: &Projected, h: f64) -> CameraVector {
+        let (a, b) = (minus.forward, plus.forward);
+        // Angle from a to b measured like the heading (from image -y towards +x): the
+        // heading of b minus the heading of a. In the basis (-y, +x) a vector d has
+        // coordinates (-d_y, d_x), so the 2-D cross product is a_x b_y - a_y b_x.
+        let cross = a[0] * b[1] - a[1] * b[0];
+        let dot = a[0] * b[0] + a[1] * b[1];
+        let inv = 0.5 / h;
+        CameraVector::new(
+            (plus.center[0] - minus.center[0]) * inv,
+            (plus.center[1] - minus.center[1]) * inv,
+            cross.atan2(dot) * inv,
+            (plus.size - minus.size) * inv,
+        )
+    }
+}
+
 /// The camera measurement function `c(x)` for one camera and tag.
 #[derive(Debug, Clone, Copy)]
 pub struct CameraModel {
@@ -110,7 +146,7 @@ impl CameraModel {
     }
 
     /// Exact model at one pose: project the centre and the four border corners.
-    fn eval_exact(&self, pose: &Pose, p: &Vector3<f64>) -> Option<CameraVector> {
+    fn eval_exact(&self, pose: &Pose, p: &Vector3<f64>) -> Option<Projected> {
         let cam = &self.camera;
         // Tag centre relative to the optical centre, camera coordinates:
         // R_b^c (R_v1^b (-p) - offset_b), as in Camera::point_in_camera.
@@ -121,13 +157,14 @@ impl CameraModel {
         let fr = cam.project_camera(&(t0 + a + b))?;
         let br = cam.project_camera(&(t0 - a + b))?;
         let bl = cam.project_camera(&(t0 - a - b))?;
-        let top_mid = [0.5 * (fl[0] + fr[0]), 0.5 * (fl[1] + fr[1])];
-        Some(CameraVector::new(
-            center[0],
-            center[1],
-            heading_from_points(center, top_mid),
-            size_from_corners(&[fl, fr, br, bl]),
-        ))
+        Some(Projected {
+            center,
+            forward: [
+                0.5 * (fl[0] + fr[0]) - center[0],
+                0.5 * (fl[1] + fr[1]) - center[1],
+            ],
+            size: size_from_corners(&[fl, fr, br, bl]),
+        })
     }
 
     /// Section 6.6's small-angle pixel model. Written for the target relative to the
@@ -160,6 +197,7 @@ impl CameraModel {
             CameraModelForm::Exact => {
                 let pose = self.pose(x[PHI], x[THETA], x[PSI]);
                 self.eval_exact(&pose, &Vector3::new(x[PX], x[PY], x[PZ]))
+                    .map(|pr| pr.to_vector())
             }
             CameraModelForm::SmallAngle => self.eval_small_angle(x),
         }
@@ -175,23 +213,18 @@ impl CameraModel {
         step_m: f64,
         step_rad: f64,
     ) -> Option<(CameraVector, CameraJacobian)> {
-        let z = self.predict(x)?;
         let mut jac = CameraJacobian::zeros();
-        let diff = |zp: &CameraVector, zm: &CameraVector, h: f64| {
-            let mut d = (zp - zm) / (2.0 * h);
-            d[ZHEADING] = wrap_angle(zp[ZHEADING] - zm[ZHEADING]) / (2.0 * h);
-            d
-        };
         match self.form {
             CameraModelForm::Exact => {
                 let pose = self.pose(x[PHI], x[THETA], x[PSI]);
                 let p = Vector3::new(x[PX], x[PY], x[PZ]);
+                let z = self.eval_exact(&pose, &p)?.to_vector();
                 for (k, col) in [PX, PY, PZ].into_iter().enumerate() {
                     let mut dp = Vector3::zeros();
                     dp[k] = step_m;
                     let zp = self.eval_exact(&pose, &(p + dp))?;
                     let zm = self.eval_exact(&pose, &(p - dp))?;
-                    jac.set_column(col, &diff(&zp, &zm, step_m));
+                    jac.set_column(col, &Projected::central_difference(&zp, &zm, step_m));
                 }
                 for (k, col) in [PHI, THETA, PSI].into_iter().enumerate() {
                     let mut a = [x[PHI], x[THETA], x[PSI]];
@@ -199,10 +232,12 @@ impl CameraModel {
                     let zp = self.eval_exact(&self.pose(a[0], a[1], a[2]), &p)?;
                     a[k] -= 2.0 * step_rad;
                     let zm = self.eval_exact(&self.pose(a[0], a[1], a[2]), &p)?;
-                    jac.set_column(col, &diff(&zp, &zm, step_rad));
+                    jac.set_column(col, &Projected::central_difference(&zp, &zm, step_rad));
                 }
+                Some((z, jac))
             }
             CameraModelForm::SmallAngle => {
+                let z = self.eval_small_angle(x)?;
                 for (col, h) in [
                     (PX, step_m),
                     (PY, step_m),
@@ -217,11 +252,13 @@ impl CameraModel {
                     xm[col] -= h;
                     let zp = self.eval_small_angle(&xp)?;
                     let zm = self.eval_small_angle(&xm)?;
-                    jac.set_column(col, &diff(&zp, &zm, h));
+                    let mut d = (zp - zm) / (2.0 * h);
+                    d[ZHEADING] = wrap_angle(zp[ZHEADING] - zm[ZHEADING]) / (2.0 * h);
+                    jac.set_column(col, &d);
                 }
+                Some((z, jac))
             }
         }
-        Some((z, jac))
     }
 
     /// Unit ray towards pixel `(u, v)` in vehicle-1 coordinates, and the camera offset in

@@ -10,6 +10,7 @@
 //! `psi_rel = psi - psi_t`).
 
 use crate::frames::wrap_angle;
+use std::f64::consts::PI;
 
 use super::ekf::{State, PSI};
 
@@ -17,7 +18,13 @@ use super::ekf::{State, PSI};
 pub fn heading_from_points(center: [f64; 2], top_mid: [f64; 2]) -> f64 {
     let du = top_mid[0] - center[0];
     let dv = top_mid[1] - center[1];
-    wrap_angle(du.atan2(-dv))
+    // atan2 is in [-pi, pi]; only -pi needs moving into (-pi, pi].
+    let a = du.atan2(-dv);
+    if a <= -PI {
+        a + 2.0 * PI
+    } else {
+        a
+    }
 }
 
 /// Small-angle model (level camera): `-psi_rel`.
