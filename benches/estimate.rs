@@ -2,6 +2,10 @@
 //! Jacobian, and the re-propagation of 100 ms of 120 Hz IMU after a delayed frame.
 //!
 //! `cargo bench --no-default-features --bench estimate`
+//!
+//! Each benchmark runs twice: `wall/...` with criterion's wall clock, and `cpu/...` timed with
+//! the thread's CPU clock (`CLOCK_THREAD_CPUTIME_ID`), which is what to read on a shared
+//! machine where the wall clock includes time the benchmark thread spent descheduled.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
@@ -82,6 +86,53 @@ fn measurement(f: &Ekf, k: u64) -> CameraMeasurement {
     }
 }
 
+/// CPU time consumed by the calling thread.
+fn thread_cpu() -> Duration {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes one timespec through a valid pointer.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID)");
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+}
+
+/// Which clock times a benchmark.
+#[derive(Clone, Copy)]
+enum Clock {
+    Wall,
+    Cpu,
+}
+
+impl Clock {
+    fn now(self) -> Duration {
+        match self {
+            Clock::Wall => WALL_ORIGIN.with(|o| o.elapsed()),
+            Clock::Cpu => thread_cpu(),
+        }
+    }
+    fn name(self) -> &'static str {
+        match self {
+            Clock::Wall => "wall",
+            Clock::Cpu => "cpu",
+        }
+    }
+    /// Cost of one `now()` pair, subtracted from per-call timings.
+    fn overhead(self) -> Duration {
+        let n = 2000;
+        let t0 = self.now();
+        for _ in 0..n {
+            black_box(self.now());
+        }
+        (self.now() - t0) / n
+    }
+}
+
+thread_local! {
+    static WALL_ORIGIN: Instant = Instant::now();
+}
+
 fn benches(c: &mut Criterion) {
     let params = EstimatorParams::load_default().unwrap();
     let model = Model {
@@ -91,81 +142,99 @@ fn benches(c: &mut Criterion) {
     };
     let (x0, p0) = state();
     let u = input(0.0);
-
-    c.bench_function("predict_substep (f, A, Q, Phi P Phi^T + Q h)", |b| {
-        let (mut x, mut p) = (x0, p0);
-        b.iter(|| {
-            ekf::propagate(
-                &model,
-                &params.process_noise,
-                &mut x,
-                &mut p,
-                &u,
-                1.0 / 120.0,
-            );
-            if x[PZ] < -100.0 {
-                x = x0;
-                p = p0;
-            }
-            black_box(&x);
-        })
-    });
-
-    c.bench_function("predict_imu (one 120 Hz sample, with history)", |b| {
-        let mut f = warm_filter(1.0);
-        let mut t = 1.0;
-        b.iter(|| {
-            t += 1.0 / 120.0;
-            let u = input(t);
-            f.predict_imu(
-                t,
-                u.gyro_radps,
-                Vector3::new(0.0, 0.0, u.accel_z_mps2),
-                None,
-            )
-            .unwrap();
-        })
-    });
-
     let cam = CameraModel::new(&camera(), 0.4, CameraModelForm::Exact);
-    c.bench_function("camera model + numerical Jacobian (exact)", |b| {
-        b.iter(|| black_box(cam.predict_with_jacobian(black_box(&x0), 1e-4, 1e-5)))
-    });
 
-    // The filter runs on: before each timed call an IMU sample advances it by 1/120 s and a
-    // fresh frame is predicted from its estimate (untimed), so the history is in its steady
-    // state (no reallocation, warm caches) as in the closed loop.
-    let timed_frames = |delay_s: f64| {
-        move |iters: u64| {
-            let mut f = warm_filter(1.0);
-            let mut t = 1.0;
-            let mut total = Duration::ZERO;
-            for k in 0..iters {
-                t += 1.0 / 120.0;
-                let u = input(t);
-                f.predict_imu(
-                    t,
-                    u.gyro_radps,
-                    Vector3::new(0.0, 0.0, u.accel_z_mps2),
-                    None,
-                )
-                .unwrap();
-                let m = measurement(&f, k);
-                let start = Instant::now();
-                let o = f.fuse_camera(t - delay_s, &m);
-                total += start.elapsed();
-                assert!(o.fused(), "{o:?}");
+    for clock in [Clock::Wall, Clock::Cpu] {
+        let name = |s: &str| format!("{}/{s}", clock.name());
+        c.bench_function(&name("predict_substep (f, A, Q, Phi P Phi^T + Q h)"), |b| {
+            b.iter_custom(|iters| {
+                let (mut x, mut p) = (x0, p0);
+                let t0 = clock.now();
+                for _ in 0..iters {
+                    ekf::propagate(
+                        &model,
+                        &params.process_noise,
+                        &mut x,
+                        &mut p,
+                        &u,
+                        1.0 / 120.0,
+                    );
+                    black_box(&x);
+                }
+                clock.now() - t0
+            })
+        });
+
+        c.bench_function(
+            &name("predict_imu (one 120 Hz sample, with history)"),
+            |b| {
+                b.iter_custom(|iters| {
+                    let mut f = warm_filter(1.0);
+                    let mut t = 1.0;
+                    let t0 = clock.now();
+                    for _ in 0..iters {
+                        t += 1.0 / 120.0;
+                        let u = input(t);
+                        f.predict_imu(
+                            t,
+                            u.gyro_radps,
+                            Vector3::new(0.0, 0.0, u.accel_z_mps2),
+                            None,
+                        )
+                        .unwrap();
+                    }
+                    clock.now() - t0
+                })
+            },
+        );
+
+        c.bench_function(&name("camera model + numerical Jacobian (exact)"), |b| {
+            b.iter_custom(|iters| {
+                let t0 = clock.now();
+                for _ in 0..iters {
+                    black_box(cam.predict_with_jacobian(black_box(&x0), 1e-4, 1e-5));
+                }
+                clock.now() - t0
+            })
+        });
+
+        // The filter runs on: before each timed call an IMU sample advances it by 1/120 s
+        // and a fresh frame is made (untimed), so the history is in its steady state (no
+        // reallocation, warm caches) as in the closed loop.
+        let timed_frames = |delay_s: f64| {
+            move |iters: u64| {
+                let overhead = clock.overhead();
+                let mut f = warm_filter(1.0);
+                let mut t = 1.0;
+                let mut total = Duration::ZERO;
+                for k in 0..iters {
+                    t += 1.0 / 120.0;
+                    let u = input(t);
+                    f.predict_imu(
+                        t,
+                        u.gyro_radps,
+                        Vector3::new(0.0, 0.0, u.accel_z_mps2),
+                        None,
+                    )
+                    .unwrap();
+                    let m = measurement(&f, k);
+                    let start = clock.now();
+                    let o = f.fuse_camera(t - delay_s, &m);
+                    total += (clock.now() - start).saturating_sub(overhead);
+                    assert!(o.fused(), "{o:?}");
+                }
+                total
             }
-            total
-        }
-    };
-    c.bench_function("camera update on time (Jacobian, gates, Joseph)", |b| {
-        b.iter_custom(timed_frames(0.0))
-    });
-    c.bench_function(
-        "camera update 100 ms late (+ re-propagation of 12 IMU samples)",
-        |b| b.iter_custom(timed_frames(0.1)),
-    );
+        };
+        c.bench_function(
+            &name("camera update on time (Jacobian, gates, Joseph)"),
+            |b| b.iter_custom(timed_frames(0.0)),
+        );
+        c.bench_function(
+            &name("camera update 100 ms late (+ re-propagation of 12 IMU samples)"),
+            |b| b.iter_custom(timed_frames(0.1)),
+        );
+    }
 }
 
 criterion_group!(estimate, benches);

@@ -380,11 +380,27 @@ pub fn joseph_update<const M: usize>(
 ) -> Result<(), UpdateError> {
     let pht = *p * h.transpose();
     let s = h * pht + r;
+    joseph_update_with(x, p, h, &pht, &s, innovation, r)
+}
+
+/// [`joseph_update`] with `P H^T` and `S = H P H^T + R` already computed. The product form is
+/// evaluated by associativity without forming `I - K H`: with `A = (I - K H) P = P - K (P
+/// H^T)^T`, `P+ = A (I - K H)^T + K R K^T = A - (A H^T - K R) K^T` (exactly the Joseph
+/// product, at a third of the cost).
+pub fn joseph_update_with<const M: usize>(
+    x: &mut State,
+    p: &mut Cov,
+    h: &SMatrix<f64, M, NX>,
+    pht: &SMatrix<f64, NX, M>,
+    s: &SMatrix<f64, M, M>,
+    innovation: &SVector<f64, M>,
+    r: &SMatrix<f64, M, M>,
+) -> Result<(), UpdateError> {
     let chol = s.cholesky().ok_or(UpdateError::SingularInnovation)?;
     // K = P H^T S^-1  <=>  S K^T = H P (S symmetric).
     let k = chol.solve(&pht.transpose()).transpose();
-    let ikh = Cov::identity() - k * h;
-    let mut p_new = ikh * *p * ikh.transpose() + k * r * k.transpose();
+    let a = *p - k * pht.transpose();
+    let mut p_new = a - (a * h.transpose() - k * r) * k.transpose();
     symmetrize(&mut p_new);
     let x_new = *x + k * innovation;
     if !x_new.iter().all(|v| v.is_finite()) || !p_new.iter().all(|v| v.is_finite()) {

@@ -849,7 +849,8 @@ impl Ctx {
             prm.heading_sigma_rad,
             prm.size_sigma_px,
         ];
-        let s_full = jac * c.p * jac.transpose();
+        let pht = c.p * jac.transpose();
+        let s_full = jac * pht;
         // NIS of the centre (2 dof), heading and size (1 dof each), and all present parts.
         let mut s_c = s_full.fixed_view::<2, 2>(0, 0).into_owned();
         s_c[(0, 0)] += sig[0] * sig[0];
@@ -916,14 +917,16 @@ impl Ctx {
             camera_nis,
             ..Default::default()
         };
-        if heading.is_some_and(|h| h.decision == GateDecision::Forced) {
+        let heading_forced = heading.is_some_and(|h| h.decision == GateDecision::Forced);
+        let size_forced = size.is_some_and(|s| s.decision == GateDecision::Forced);
+        if heading_forced {
             Self::reset_block(
                 &mut c.p,
                 &[PSI],
                 &[self.params.init.heading_sigma_rad.powi(2)],
             );
         }
-        if size.is_some_and(|s| s.decision == GateDecision::Forced) {
+        if size_forced {
             let var = (self.params.init.range_sigma_frac * (-c.x[PZ]).abs().max(0.1)).powi(2);
             Self::reset_block(&mut c.p, &[PZ], &[var]);
         }
@@ -938,16 +941,27 @@ impl Ctx {
         }
         // One update with the fused rows; the others get zero rows (no effect on K or P).
         let mut h = jac;
+        let (mut pht, mut s) = (pht, s_all);
         let mut r = SMatrix::<f64, NZ, NZ>::identity();
         for i in 0..NZ {
             if fused[i] {
                 r[(i, i)] = sig[i] * sig[i];
             } else {
                 h.row_mut(i).fill(0.0);
+                pht.column_mut(i).fill(0.0);
+                s.row_mut(i).fill(0.0);
+                s.column_mut(i).fill(0.0);
+                s[(i, i)] = 1.0;
                 nu[i] = 0.0;
             }
         }
-        if ekf::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
+        let result = if heading_forced || size_forced {
+            // P was reset above: recompute P H^T and S.
+            ekf::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r)
+        } else {
+            ekf::joseph_update_with(&mut c.x, &mut c.p, &h, &pht, &s, &nu, &r)
+        };
+        if result.is_err() {
             c.numerical_faults += 1;
             return FuseOutcome::Rejected(Rejection::Numerical);
         }

@@ -136,8 +136,12 @@ impl CameraModel {
 
     fn pose(&self, phi: f64, theta: f64, psi_rel: f64) -> Pose {
         let c = self.camera.camera_from_body * frames::body_from_vehicle1(phi, theta);
+        Self::pose_with_rotation(c, psi_rel, self.tag_size_m)
+    }
+
+    fn pose_with_rotation(c: Matrix3<f64>, psi_rel: f64, tag_size_m: f64) -> Pose {
         let (s, co) = psi_rel.sin_cos();
-        let h = 0.5 * self.tag_size_m;
+        let h = 0.5 * tag_size_m;
         Pose {
             camera_from_v1: c,
             half_fwd_c: c * Vector3::new(h * co, -h * s, 0.0),
@@ -226,7 +230,7 @@ impl CameraModel {
                     let zm = self.eval_exact(&pose, &(p - dp))?;
                     jac.set_column(col, &Projected::central_difference(&zp, &zm, step_m));
                 }
-                for (k, col) in [PHI, THETA, PSI].into_iter().enumerate() {
+                for (k, col) in [PHI, THETA].into_iter().enumerate() {
                     let mut a = [x[PHI], x[THETA], x[PSI]];
                     a[k] += step_rad;
                     let zp = self.eval_exact(&self.pose(a[0], a[1], a[2]), &p)?;
@@ -234,6 +238,13 @@ impl CameraModel {
                     let zm = self.eval_exact(&self.pose(a[0], a[1], a[2]), &p)?;
                     jac.set_column(col, &Projected::central_difference(&zp, &zm, step_rad));
                 }
+                // The relative heading only turns the tag: the rotation is unchanged.
+                let rot = pose.camera_from_v1;
+                let pp = Self::pose_with_rotation(rot, x[PSI] + step_rad, self.tag_size_m);
+                let pm = Self::pose_with_rotation(rot, x[PSI] - step_rad, self.tag_size_m);
+                let zp = self.eval_exact(&pp, &p)?;
+                let zm = self.eval_exact(&pm, &p)?;
+                jac.set_column(PSI, &Projected::central_difference(&zp, &zm, step_rad));
                 Some((z, jac))
             }
             CameraModelForm::SmallAngle => {
