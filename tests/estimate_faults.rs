@@ -307,3 +307,108 @@ fn nan_and_infinite_inputs_never_reach_the_state() {
         .iter()
         .all(|v| v.is_finite()));
 }
+
+#[test]
+fn persistent_offsets_are_readmitted() {
+    // From t = 3 s every frame is 4 px off in u (a camera knock: NIS ~ (4 / 0.5)^2 / 2 >> 13.8),
+    // from t = 6 s 80 px off (a gross, persistent error). The gate must not lock the
+    // filter out: after 5 gated frames the next is re-admitted (fused ungated for the small
+    // offset, re-initialising for the gross one) and the filter follows the new data.
+    let shift = |k: usize| {
+        if k >= 720 {
+            80.0
+        } else if k >= 360 {
+            4.0
+        } else {
+            0.0
+        }
+    };
+    let mut final_u_error = f64::NAN;
+    let r = run(
+        5,
+        |k, mut m, _| {
+            m.center_px[0] += shift(k);
+            Frame::Deliver(m)
+        },
+        |k, ekf, truth| {
+            if k == STEPS {
+                // Predicted centre of the filter vs the (shifted) truth centre.
+                let zf = ekf.camera_model().predict(&ekf.estimate().x).unwrap();
+                let zt = truth.cam.predict(&truth.x).unwrap();
+                final_u_error = zf[0] - (zt[0] + shift(k));
+            }
+        },
+    );
+    let c = r.ekf.status().counters;
+    println!(
+        "persistent offsets: gated {}, forced re-admissions {}",
+        c.rejected(Source::Camera, Rejection::Gate),
+        c.forced_readmissions
+    );
+    assert!(c.forced_readmissions >= 2, "{c:?}");
+    // Two offsets, each rejected for at most a few runs of 5 frames, out of 300 frames.
+    assert!(c.rejected(Source::Camera, Rejection::Gate) <= 40, "{c:?}");
+    assert!(r.ekf.estimate().valid);
+    // The filter now explains the shifted frames: its predicted centre is within a few
+    // pixel sigmas of them.
+    assert!(
+        final_u_error.abs() < 2.0,
+        "predicted u off by {final_u_error} px"
+    );
+}
+
+#[test]
+fn altimeter_offset_is_readmitted() {
+    // From t = 4 s the sonar reads 0.3 m short (it now sees the robot's plate). With the
+    // camera size disabled nothing else pins the height, so the filter must accept the new
+    // level after a run of gate rejections instead of rejecting the altimeter forever.
+    let mut p = params();
+    p.camera.size_enabled = false;
+    let h = 1.0 / IMU_HZ;
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (x0, p0) = nominal_start();
+    let mut truth = OwnModelTruth::new(&p, x0);
+    let mut ekf = Ekf::new(&p, &camera(), TAG_SIZE_M, PLATE_HEIGHT_M).unwrap();
+    let mut u = truth.control(None);
+    ekf.predict_imu(0.0, u.gyro_radps, acc(&u), None).unwrap();
+    ekf.reset_to(0.0, &x0, &p0);
+    let mut late_gated = 0;
+    for k in 1..=1200 {
+        truth.step(&mut rng, &u, h);
+        let t = k as f64 * h;
+        u = truth.control(None);
+        ekf.predict_imu(t, u.gyro_radps, acc(&u), None).unwrap();
+        if k % 4 == 0 {
+            let m = truth.camera(&mut rng, &p);
+            ekf.fuse_camera(t, &m);
+        }
+        if k % 6 == 0 {
+            let offset = if t >= 4.0 { -0.3 } else { 0.0 };
+            let o = ekf.fuse_altimeter(t, truth.altimeter(&mut rng, &p) + offset);
+            if t >= 6.0 && !o.fused() {
+                late_gated += 1;
+            }
+        }
+    }
+    let c = ekf.status().counters;
+    println!(
+        "altimeter offset: gated {}, forced {}, gated after 2 s {late_gated}",
+        c.rejected(Source::Altimeter, Rejection::Gate),
+        c.forced_readmissions
+    );
+    assert!(c.forced_readmissions >= 1);
+    // 10 rejections before the re-admission, then the new level is accepted.
+    assert!(
+        late_gated <= 2,
+        "{late_gated} readings gated after the new level settled"
+    );
+    // The estimate follows the altimeter: 0.3 m lower (p_z 0.3 m less negative) than the
+    // truth; 5 cm allows for the camera's weak pull on the height.
+    let e = ekf.estimate();
+    assert!(
+        ((e.x[PZ] - truth.x[PZ]) - 0.3).abs() < 0.05,
+        "{} vs {}",
+        e.x[PZ],
+        truth.x[PZ]
+    );
+}
