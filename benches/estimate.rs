@@ -78,7 +78,7 @@ fn warm_filter(t_end: f64) -> Ekf {
 /// A frame of a quadrotor holding the state of [`state`], with +-0.3 px of alternating noise.
 fn measurement(f: &Ekf, k: u64) -> CameraMeasurement {
     let z = f.camera_model().predict(&state().0).unwrap();
-    let n = if k % 2 == 0 { 0.3 } else { -0.3 };
+    let n = if k.is_multiple_of(2) { 0.3 } else { -0.3 };
     CameraMeasurement {
         center_px: [z[0] + n, z[1] - n],
         heading_rad: Some(z[2] + 0.01 * n),

@@ -368,9 +368,10 @@ pub enum UpdateError {
     NonFinite,
 }
 
-/// Kalman update in Joseph form, `P = (I - K H) P (I - K H)^T + K R K^T`, symmetrised
-/// (Algorithm 2, lines 11-13, in the form that stays PSD under round-off and suboptimal
-/// gains). Leaves `x` and `P` untouched on error.
+/// Kalman update in Joseph form, eq. (53) `P = (I - K H) P (I - K H)^T + K R K^T` (valid
+/// for any gain), symmetrised; Algorithm 2, lines 10-13, with `K = P H^T (R + H P H^T)^-1`.
+/// Unlike line 12's `(I - K H) P` it stays PSD under round-off and suboptimal gains. Leaves
+/// `x` and `P` untouched on error.
 pub fn joseph_update<const M: usize>(
     x: &mut State,
     p: &mut Cov,

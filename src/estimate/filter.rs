@@ -716,7 +716,7 @@ impl Ctx {
     /// longer than `max_substep_s`; a non-finite result is undone and counted.
     fn advance(&self, c: &mut Core, t_s: f64) {
         let dt = t_s - c.t_s;
-        if !(dt > 0.0) || !dt.is_finite() {
+        if !dt.is_finite() || dt <= 0.0 {
             if dt.is_finite() || c.t_s == f64::NEG_INFINITY {
                 c.t_s = c.t_s.max(t_s);
             }
@@ -783,7 +783,7 @@ impl Ctx {
         let r = SMatrix::<f64, 1, 1>::new(a.sigma_m * a.sigma_m);
         let nu = SVector::<f64, 1>::new(range_m - y);
         let s = (h * c.p * h.transpose())[(0, 0)] + r[(0, 0)];
-        if !(s > 0.0) {
+        if s.is_nan() || s <= 0.0 {
             return FuseOutcome::Rejected(Rejection::Numerical);
         }
         let nis = nu[0] * nu[0] / s;

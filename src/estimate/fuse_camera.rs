@@ -295,7 +295,7 @@ impl CameraModel {
         h_m: f64,
     ) -> Option<Vector3<f64>> {
         let (ray, off) = self.ray_v1(phi, theta, center_px);
-        if ray.z < 0.05 || !(h_m > 0.0) {
+        if ray.z < 0.05 || h_m.is_nan() || h_m <= 0.0 {
             return None;
         }
         // Tag relative to the quadrotor: off + lambda ray, with z component h.
@@ -316,7 +316,7 @@ impl CameraModel {
         center_px: [f64; 2],
         size_px: f64,
     ) -> Option<Vector3<f64>> {
-        if !(size_px > 0.0) {
+        if size_px.is_nan() || size_px <= 0.0 {
             return None;
         }
         let ray_c = self.camera.ray_camera(center_px[0], center_px[1]);
@@ -335,7 +335,7 @@ impl CameraModel {
         let (cx, cy) = d.apply(xn, yn + e);
         let (dx, dy) = d.apply(xn, yn - e);
         let det = ((ax - bx) * (cy - dy) - (cx - dx) * (ay - by)) / (4.0 * e * e);
-        if !(det > 0.05) {
+        if det.is_nan() || det <= 0.05 {
             return None;
         }
         let size_undistorted = size_px / det.sqrt();

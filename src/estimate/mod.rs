@@ -21,6 +21,25 @@
 //! # let _ = (outcome, est); Ok(()) }
 //! ```
 //!
+//! API (all times in seconds on the IMU's clock):
+//! - [`Ekf::new`]`(&params, &camera, tag_size_m, plate_height_m)`;
+//! - [`Ekf::predict_imu`]`(t, gyro, accel, target_ff)` at the IMU rate: propagates with the
+//!   previous sample (zero-order hold, `N = ceil(dt / max_substep_s)` Euler sub-steps) and
+//!   holds this one;
+//! - [`Ekf::fuse_altimeter`]`(t_capture, range)` and [`Ekf::fuse_camera`]`(t_capture, &m)`
+//!   whenever a measurement arrives, stamped with its capture (exposure) time; each returns a
+//!   [`FuseOutcome`] (initialised / updated with per-part NIS and gate decisions / rejected
+//!   with a [`Rejection`]);
+//! - [`Ekf::estimate`] (state, covariance, time, valid flag), [`Ekf::status`] (validity,
+//!   counters of every acceptance and rejection reason), [`Ekf::filtered_rates_radps`]
+//!   (eqs. 46-48).
+//!
+//! Modelling choices (documented where they are made): the velocity state is the relative
+//! velocity, so the section 7.6 feedforward enters only as the target acceleration
+//! ([`ekf`]); the altimeter measures range along body z to the ground below the plate
+//! ([`fuse_altimeter`]); `eps_s` is the square root of the exact projected quad area
+//! ([`fuse_size`]); the heading is measured between projected points ([`fuse_heading`]).
+//!
 //! Robustness (the practice of PX4 ekf2's landing-target estimator and robot_localization):
 //! Joseph-form updates and symmetrisation, variance floors and ceilings, a chi-square gate per
 //! measurement part with re-admission after a run of rejections, non-finite inputs rejected

@@ -93,9 +93,9 @@ impl OwnModelTruth {
     pub fn control(&self, target: Option<TargetFeedforward>) -> Input {
         let x = &self.x;
         let g = self.model.gravity_mps2;
-        let ax = -1.0 * x[PX] - 1.5 * x[VX];
-        let ay = -1.0 * x[PY] - 1.5 * x[VY];
-        let az = -1.0 * (x[PZ] + 3.0) - 1.5 * x[VZ];
+        let ax = -x[PX] - 1.5 * x[VX];
+        let ay = -x[PY] - 1.5 * x[VY];
+        let az = -(x[PZ] + 3.0) - 1.5 * x[VZ];
         let theta_d = (-ax / g).clamp(-0.3, 0.3);
         let phi_d = (ay / g).clamp(-0.3, 0.3);
         let w = 0.4 * (0.7 * self.t_s).sin();
