@@ -4,7 +4,7 @@
 //! (e2e p50 minus the sum of the stages' p50 processing times, paced at 30 Hz and flat-out,
 //! several runs each; JSON, CSV and PNG go to `$CARGO_TARGET_DIR/pipeline-overhead/`), then
 //! runs the criterion benchmarks (cost per frame through the threaded pipeline).
-//! `PIPELINE_OVERHEAD_RUNS` (default 3) and `PIPELINE_PACED_FRAMES` (default 150) size the
+//! `PIPELINE_WAKE_US` overrides the paced case's wake-ahead; `PIPELINE_OVERHEAD_RUNS` (default 3) and `PIPELINE_PACED_FRAMES` (default 150) size the
 //! report; `PIPELINE_SKIP_OVERHEAD=1` skips it.
 
 use criterion::{black_box, Criterion};
@@ -70,18 +70,27 @@ fn overhead_report() {
         .join("pipeline-overhead");
     let _ = std::fs::create_dir_all(&out_dir);
 
-    let mut block = PipelineConfig::new(Mode::FlatOut).with_max_frames(20_000);
-    block.overflow = Overflow::Block;
-    let cases: [(&str, PipelineConfig); 3] = [
-        (
-            "paced_30hz",
-            PipelineConfig::new(Mode::Paced { rate_hz: 30.0 }).with_max_frames(paced_frames),
-        ),
-        (
-            "flat_out_latest_wins",
-            PipelineConfig::new(Mode::FlatOut).with_max_frames(20_000),
-        ),
-        ("flat_out_block", block),
+    let mut paced =
+        PipelineConfig::new(Mode::Paced { rate_hz: 30.0 }).with_max_frames(paced_frames);
+    if let Some(us) = std::env::var("PIPELINE_WAKE_US")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        paced.wake_ahead = Some(Duration::from_micros(us));
+    }
+    let mut paced_block = paced;
+    paced_block.wake_ahead = None;
+    let flat = PipelineConfig::new(Mode::FlatOut).with_max_frames(20_000);
+    let mut flat_block = flat;
+    flat_block.overflow = Overflow::Block;
+    let mut flat_block_nowake = flat_block;
+    flat_block_nowake.wake_ahead = None;
+    let cases: [(&str, PipelineConfig); 5] = [
+        ("paced_30hz", paced),
+        ("paced_30hz_no_wake", paced_block),
+        ("flat_out_latest_wins", flat),
+        ("flat_out_block", flat_block),
+        ("flat_out_block_no_wake", flat_block_nowake),
     ];
     println!("pipeline overhead, trivial stages, {runs} runs per case (medians across runs)");
     println!(

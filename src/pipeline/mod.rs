@@ -38,7 +38,7 @@ pub use queue::{frame_queue, FrameSender, Overflow, SendOutcome};
 pub use roi::{roi_from_prediction, roi_from_prediction_with, Roi, RoiError, RoiStats};
 pub use run::{
     FailurePolicies, FailurePolicy, Mode, Pipeline, PipelineConfig, PipelineError, RunOutput,
-    RunSummary, StageFailure,
+    RunSummary, StageFailure, DEFAULT_WAKE_AHEAD,
 };
 pub use stage::{
     sink_fn, source_fn, stage_fn, CollectSink, FnSink, FnSource, FnStage, FrameMeta, FrameRequest,

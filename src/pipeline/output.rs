@@ -193,17 +193,31 @@ pub fn plot_latency_histograms_unlabelled(
     draw(path, hist, size_px, false)
 }
 
-/// Bin a histogram of nanoseconds into `BINS` bins over `[lo_us, hi_us)`; values at or past
-/// `hi_us` go into the last bin.
-fn bins_us(h: &Histogram<u64>, lo_us: f64, hi_us: f64) -> Vec<u64> {
+/// Bin a histogram of nanoseconds into `BINS` bins over `[lo_us, hi_us]`; returns the bins
+/// and the count of values above `hi_us` (not drawn, noted in the caption).
+fn bins_us(h: &Histogram<u64>, lo_us: f64, hi_us: f64) -> (Vec<u64>, u64) {
     let mut bins = vec![0u64; BINS];
+    let mut beyond = 0u64;
     let width = (hi_us - lo_us) / BINS as f64;
     for v in h.iter_recorded() {
         let us = h.median_equivalent(v.value_iterated_to()) as f64 / 1e3;
+        if us > hi_us {
+            beyond += v.count_at_value();
+            continue;
+        }
         let i = (((us - lo_us) / width).floor().max(0.0) as usize).min(BINS - 1);
         bins[i] += v.count_at_value();
     }
-    bins
+    (bins, beyond)
+}
+
+/// Microseconds with 3 significant digits for sub-10 us values, 1 decimal otherwise.
+fn fmt_us(us: f64) -> String {
+    if us < 10.0 {
+        format!("{us:.3}")
+    } else {
+        format!("{us:.1}")
+    }
 }
 
 fn draw(
@@ -223,10 +237,15 @@ fn draw(
     let colors = [RED, BLUE, GREEN, MAGENTA, BLACK];
     for ((area, (name, h)), color) in panels.iter().zip(named.iter()).zip(colors) {
         let p = Percentiles::from_ns_histogram(h);
-        // x range: up to p99.9 with 25 % headroom (the long tail is in the report's max).
+        // x range: the body of the distribution, up to 1.5 x p99 (at least 3 x p50); the
+        // tail beyond is counted in the caption and its extent is the max.
         let lo_us = 0.0;
-        let hi_us = (p.p999 * 1.25).max(p.min + 1.0).max(1.0);
-        let bins = bins_us(h, lo_us, hi_us);
+        let hi_us = (p.p99 * 1.5)
+            .max(p.p50 * 3.0)
+            .min(p.max * 1.02)
+            .max(p.min + 1e-3)
+            .max(1e-3);
+        let (bins, beyond) = bins_us(h, lo_us, hi_us);
         let ymax = bins.iter().copied().max().unwrap_or(0).max(1);
         let mut builder = ChartBuilder::on(area);
         builder.margin(6);
@@ -234,15 +253,20 @@ fn draw(
             builder
                 .caption(
                     format!(
-                        "{name}: p50 {:.1} us, p99 {:.1} us, max {:.1} us ({} frames)",
-                        p.p50,
-                        p.p99,
-                        p.max,
-                        h.len()
+                        "{name}: p50 {} us, p99 {} us, max {} us ({} frames{})",
+                        fmt_us(p.p50),
+                        fmt_us(p.p99),
+                        fmt_us(p.max),
+                        h.len(),
+                        if beyond > 0 {
+                            format!(", {beyond} beyond {} us not shown", fmt_us(hi_us))
+                        } else {
+                            String::new()
+                        }
                     ),
                     ("sans-serif", 14),
                 )
-                .x_label_area_size(22)
+                .x_label_area_size(34)
                 .y_label_area_size(48);
         }
         let mut chart = builder
@@ -250,7 +274,10 @@ fn draw(
             .map_err(|e| perr(&e))?;
         let mut mesh = chart.configure_mesh();
         if labels {
-            mesh.x_desc("latency, us").label_style(("sans-serif", 11));
+            mesh.x_desc("latency, us")
+                .y_desc("frames")
+                .label_style(("sans-serif", 11))
+                .y_label_formatter(&|v| format!("{v:.0}"));
         } else {
             mesh.x_labels(0).y_labels(0);
         }

@@ -70,6 +70,10 @@ impl FailurePolicies {
     }
 }
 
+/// Default [`PipelineConfig::wake_ahead`]: covers a thread wake-up (timer slack 50 us plus
+/// scheduling) with margin; costs at most 0.5 ms of spinning per frame and stage.
+pub const DEFAULT_WAKE_AHEAD: Duration = Duration::from_micros(250);
+
 /// Pipeline settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PipelineConfig {
@@ -83,6 +87,14 @@ pub struct PipelineConfig {
     /// After an abort, how long to wait for threads to exit before leaving the stragglers
     /// detached (a stage stuck inside `process` cannot be interrupted).
     pub shutdown_grace: Duration,
+    /// Wake-ahead (wall-clock modes only): a stage that starts a frame tells the next stage
+    /// when it expects to hand it over (its own running mean busy time; the paced source
+    /// knows the release time), and the next stage wakes this long before that and spins
+    /// (yielding) until the frame arrives or as long again after the predicted time, then
+    /// blocks. It takes the thread wake-up latency (tens of microseconds, more on a loaded
+    /// machine) off the critical path at the cost of up to twice this much spinning per
+    /// frame and stage. `None` = always block.
+    pub wake_ahead: Option<Duration>,
 }
 
 impl PipelineConfig {
@@ -94,6 +106,7 @@ impl PipelineConfig {
             max_frames: None,
             on_failure: FailurePolicies::default(),
             shutdown_grace: Duration::from_millis(500),
+            wake_ahead: Some(DEFAULT_WAKE_AHEAD),
         }
     }
 
@@ -483,6 +496,15 @@ where
         let (to_control, control_rx) = frame_queue(cap, config.overflow, shutdown_rx.clone());
         let (to_sink, sink_rx) = frame_queue(cap, config.overflow, shutdown_rx.clone());
 
+        // Wake-ahead hints (predicted hand-over time, pipeline clock ns), latest-wins.
+        let wake = if lockstep { None } else { config.wake_ahead };
+        let (prime_detect, prime_detect_rx) =
+            frame_queue::<u64>(1, Overflow::LatestWins, shutdown_rx.clone());
+        let (prime_estimate, prime_estimate_rx) =
+            frame_queue::<u64>(1, Overflow::LatestWins, shutdown_rx.clone());
+        let (prime_control, prime_control_rx) =
+            frame_queue::<u64>(1, Overflow::LatestWins, shutdown_rx.clone());
+
         let ctx = |role: Role| WorkerCtx {
             role,
             shared: shared.clone(),
@@ -490,6 +512,7 @@ where
             shutdown: shutdown_rx.clone(),
             exit: exit_tx.clone(),
             policy: config.on_failure.get(role),
+            wake,
         };
         let mut handles: Vec<(Role, thread::JoinHandle<()>)> = Vec::with_capacity(4);
         let spawned = (|| -> std::io::Result<()> {
@@ -498,28 +521,55 @@ where
             handles.push((
                 Role::Source,
                 spawn(Role::Source, move || {
-                    source_worker(source, to_detect, fb_rx, token_rx, c, mode, max)
+                    let io = SourceIo {
+                        tx: to_detect,
+                        prime_next: prime_detect,
+                        fb_rx,
+                        token_rx,
+                    };
+                    source_worker(source, io, c, mode, max)
                 })?,
             ));
             let c = ctx(Role::Detect);
             handles.push((
                 Role::Detect,
                 spawn(Role::Detect, move || {
-                    stage_worker(detect, detect_rx, to_estimate, Role::Estimate, c)
+                    let io = StageIo {
+                        rx: detect_rx,
+                        prime_rx: prime_detect_rx,
+                        tx: to_estimate,
+                        prime_next: Some(prime_estimate),
+                        next: Role::Estimate,
+                    };
+                    stage_worker(detect, io, c)
                 })?,
             ));
             let c = ctx(Role::Estimate);
             handles.push((
                 Role::Estimate,
                 spawn(Role::Estimate, move || {
-                    stage_worker(estimate, estimate_rx, to_control, Role::Control, c)
+                    let io = StageIo {
+                        rx: estimate_rx,
+                        prime_rx: prime_estimate_rx,
+                        tx: to_control,
+                        prime_next: Some(prime_control),
+                        next: Role::Control,
+                    };
+                    stage_worker(estimate, io, c)
                 })?,
             ));
             let c = ctx(Role::Control);
             handles.push((
                 Role::Control,
                 spawn(Role::Control, move || {
-                    stage_worker(control, control_rx, to_sink, Role::Sink, c)
+                    let io = StageIo {
+                        rx: control_rx,
+                        prime_rx: prime_control_rx,
+                        tx: to_sink,
+                        prime_next: None,
+                        next: Role::Sink,
+                    };
+                    stage_worker(control, io, c)
                 })?,
             ));
             Ok(())
@@ -659,6 +709,7 @@ struct WorkerCtx {
     shutdown: Receiver<()>,
     exit: Sender<Role>,
     policy: FailurePolicy,
+    wake: Option<Duration>,
 }
 
 impl WorkerCtx {
@@ -714,35 +765,151 @@ fn spawn<F: FnOnce() + Send + 'static>(
         .spawn(f)
 }
 
+struct StageIo<I, O> {
+    rx: Receiver<I>,
+    prime_rx: Receiver<u64>,
+    tx: FrameSender<O>,
+    /// Wake-ahead hint to the next stage (none for the sink).
+    prime_next: Option<FrameSender<u64>>,
+    next: Role,
+}
+
+struct SourceIo<O, Fb> {
+    tx: FrameSender<O>,
+    prime_next: FrameSender<u64>,
+    fb_rx: Receiver<Fb>,
+    token_rx: Receiver<()>,
+}
+
+/// Running mean of a duration, ns (exponential, weight 1/8 on the newest sample).
+#[derive(Default)]
+struct Ewma(Option<f64>);
+
+impl Ewma {
+    fn add(&mut self, ns: u64) {
+        let x = ns as f64;
+        self.0 = Some(match self.0 {
+            None => x,
+            Some(m) => m + (x - m) / 8.0,
+        });
+    }
+    fn ns(&self) -> u64 {
+        self.0.unwrap_or(0.0) as u64
+    }
+}
+
+enum Waited<T> {
+    Frame(T),
+    /// Input closed or shutdown.
+    Closed,
+}
+
+/// Wait for the next input frame, using wake-ahead hints when enabled.
+fn wait_input<T>(rx: &Receiver<T>, prime_rx: &mut Receiver<u64>, ctx: &WorkerCtx) -> Waited<T> {
+    loop {
+        select! {
+            recv(rx) -> m => return match m {
+                Ok(f) => Waited::Frame(f),
+                Err(_) => Waited::Closed,
+            },
+            recv(*prime_rx) -> p => match p {
+                Ok(t_pred) => {
+                    if let (Some(lead), PipelineClock::Wall(wall)) = (ctx.wake, &ctx.shared.clock) {
+                        if let Some(w) = spin_for(rx, wall, t_pred, lead, &ctx.shared.stop) {
+                            return w;
+                        }
+                    }
+                }
+                Err(_) => *prime_rx = crossbeam_channel::never(),
+            },
+            recv(ctx.shutdown) -> _ => return Waited::Closed,
+        }
+    }
+}
+
+/// Block on `rx` until `lead` before the predicted arrival `t_pred_ns`, then spin until the
+/// frame arrives or `lead` after the prediction. `None` = not arrived in the window.
+fn spin_for<T>(
+    rx: &Receiver<T>,
+    wall: &MonotonicClock,
+    t_pred_ns: u64,
+    lead: Duration,
+    stop: &AtomicBool,
+) -> Option<Waited<T>> {
+    let lead_ns = u64::try_from(lead.as_nanos()).unwrap_or(u64::MAX);
+    let wake_at = t_pred_ns.saturating_sub(lead_ns);
+    // Blocking part, in chunks so that a shutdown is seen.
+    const CHUNK_NS: u64 = 20_000_000;
+    loop {
+        let now = wall.now_ns();
+        if now >= wake_at || stop.load(Ordering::Relaxed) {
+            break;
+        }
+        match rx.recv_timeout(Duration::from_nanos((wake_at - now).min(CHUNK_NS))) {
+            Ok(f) => return Some(Waited::Frame(f)),
+            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => return Some(Waited::Closed),
+            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
+        }
+    }
+    let give_up = t_pred_ns.max(wall.now_ns()).saturating_add(lead_ns);
+    let mut spins = 0u32;
+    loop {
+        match rx.try_recv() {
+            Ok(f) => return Some(Waited::Frame(f)),
+            Err(crossbeam_channel::TryRecvError::Disconnected) => return Some(Waited::Closed),
+            Err(crossbeam_channel::TryRecvError::Empty) => {}
+        }
+        if wall.now_ns() >= give_up || stop.load(Ordering::Relaxed) {
+            return None;
+        }
+        spins = spins.wrapping_add(1);
+        if spins.is_multiple_of(32) {
+            thread::yield_now();
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
 fn stage_worker<S: Stage>(
     mut stage: S,
-    rx: Receiver<Stamped<S::In>>,
-    tx: FrameSender<Stamped<S::Out>>,
-    next: Role,
+    io: StageIo<Stamped<S::In>, Stamped<S::Out>>,
     ctx: WorkerCtx,
 ) {
     let _guard = ExitGuard {
         ctx: &ctx,
         name: stage.name(),
     };
+    let StageIo {
+        rx,
+        mut prime_rx,
+        tx,
+        prime_next,
+        next,
+    } = io;
     let role = ctx.role;
     let idx = role.stage_index().unwrap_or(0);
+    let mut busy = Ewma::default();
     loop {
-        let frame = select! {
-            recv(rx) -> m => match m {
-                Ok(f) => f,
-                Err(_) => break,
-            },
-            recv(ctx.shutdown) -> _ => break,
+        let frame = match wait_input(&rx, &mut prime_rx, &ctx) {
+            Waited::Frame(f) => f,
+            Waited::Closed => break,
         };
         if ctx.stopped() {
             break;
         }
-        match step(&mut stage, idx, frame, &ctx.shared.clock) {
-            StepOut::Out(out) => match tx.send(out) {
-                SendOutcome::Sent { dropped } => ctx.report_drops(dropped, next),
-                SendOutcome::Closed(_) => break,
-            },
+        if let (Some(p), Some(_)) = (&prime_next, ctx.wake) {
+            let _ = p.send(ctx.shared.clock.now_ns().saturating_add(busy.ns()));
+        }
+        let out = step(&mut stage, idx, frame, &ctx.shared.clock);
+        match out {
+            StepOut::Out(out) => {
+                busy.add(out.stages[idx].busy_ns());
+                match tx.send(out) {
+                    SendOutcome::Sent { dropped } => ctx.report_drops(dropped, next),
+                    SendOutcome::Closed(_) => break,
+                }
+            }
             StepOut::Filtered(meta) => {
                 let _ = ctx.events.send(Event::Fate {
                     meta,
@@ -771,9 +938,7 @@ fn stage_worker<S: Stage>(
 
 fn source_worker<Src: Source>(
     mut src: Src,
-    tx: FrameSender<Stamped<Src::Out>>,
-    fb_rx: Receiver<Stamped<Src::Feedback>>,
-    token_rx: Receiver<()>,
+    io: SourceIo<Stamped<Src::Out>, Stamped<Src::Feedback>>,
     ctx: WorkerCtx,
     mode: Mode,
     max_frames: Option<u64>,
@@ -782,8 +947,15 @@ fn source_worker<Src: Source>(
         ctx: &ctx,
         name: src.name(),
     };
+    let SourceIo {
+        tx,
+        prime_next,
+        fb_rx,
+        token_rx,
+    } = io;
     let clock = &ctx.shared.clock;
     let t0 = clock.now_ns();
+    let mut make = Ewma::default();
     let mut seq = 0u64;
     while max_frames.is_none_or(|m| seq < m) && !ctx.stopped() {
         if let Mode::Lockstep { .. } = mode {
@@ -803,6 +975,10 @@ fn source_worker<Src: Source>(
             Mode::Paced { rate_hz } => t0.saturating_add(paced_offset_ns(seq, rate_hz)),
             Mode::FlatOut => clock.now_ns(),
         };
+        if let (Mode::FlatOut, Some(_)) = (mode, ctx.wake) {
+            let _ = prime_next.send(clock.now_ns().saturating_add(make.ns()));
+        }
+        let started = clock.now_ns();
         let payload = match source_next(&mut src, FrameRequest { seq, t_ns }) {
             Ok(Some(p)) => p,
             Ok(None) => break,
@@ -811,11 +987,24 @@ fn source_worker<Src: Source>(
                 break;
             }
         };
+        make.add(clock.now_ns().saturating_sub(started));
         if let (Mode::Paced { .. }, PipelineClock::Wall(wall)) = (mode, clock) {
             if wall.now_ns() > t_ns {
                 ctx.shared.late.fetch_add(1, Ordering::Relaxed);
-            } else if !wall.sleep_until_ns(t_ns, &ctx.shared.stop) {
-                break;
+                if ctx.wake.is_some() {
+                    let _ = prime_next.send(wall.now_ns());
+                }
+            } else {
+                if let Some(lead) = ctx.wake {
+                    let lead_ns = u64::try_from(lead.as_nanos()).unwrap_or(u64::MAX);
+                    if !wall.sleep_until_ns(t_ns.saturating_sub(lead_ns), &ctx.shared.stop) {
+                        break;
+                    }
+                    let _ = prime_next.send(t_ns);
+                }
+                if !wall.sleep_until_ns(t_ns, &ctx.shared.stop) {
+                    break;
+                }
             }
         }
         let frame = Stamped {
