@@ -17,8 +17,16 @@ fn counting_source() -> impl tagloop::pipeline::Source<Out = u64, Feedback = u64
 
 #[test]
 fn slow_detector_drops_but_conserves_frames() {
+    // With and without wake-ahead hints (they change how stages wait, never the accounting).
+    for wake in [Some(tagloop::pipeline::DEFAULT_WAKE_AHEAD), None] {
+        slow_detector_case(wake);
+    }
+}
+
+fn slow_detector_case(wake: Option<Duration>) {
     // Source at 2 kHz, detector takes 2 ms: about three of four frames must be evicted.
-    let config = PipelineConfig::new(Mode::Paced { rate_hz: 2000.0 }).with_max_frames(N);
+    let mut config = PipelineConfig::new(Mode::Paced { rate_hz: 2000.0 }).with_max_frames(N);
+    config.wake_ahead = wake;
     let out = Pipeline::new(
         counting_source(),
         sleepy::<u64>("slow-detect", Duration::from_millis(2)),

@@ -20,6 +20,24 @@
 //! [`LatencyReport`] (serde; the `bench latency --json` format), a per-frame CSV
 //! ([`write_frames_csv`]) and a histogram PNG ([`plot_latency_histograms`]). [`roi`] turns a
 //! predicted tag position and covariance into the detector's next search region.
+//!
+//! ```
+//! use tagloop::pipeline::*;
+//!
+//! // Frames are numbers; "detect" doubles, "estimate" adds one, "control" negates.
+//! let source = source_fn::<u64, i64, _>("counter", |r: FrameRequest| Ok(Some(r.seq)));
+//! let detect = stage_fn("double", |f: Stamped<u64>| Ok(Some(2 * f.payload)));
+//! let estimate = stage_fn("plus-one", |f: Stamped<u64>| Ok(Some(f.payload + 1)));
+//! let control = stage_fn("negate", |f: Stamped<u64>| Ok(Some(-(f.payload as i64))));
+//! let config = PipelineConfig::new(Mode::Lockstep { period_ns: 33_333_333 }).with_max_frames(5);
+//! let out = Pipeline::new(source, detect, estimate, control, CollectSink::default(), config)
+//!     .run()?;
+//! let cmds: Vec<i64> = out.sink.items.iter().map(|c| c.payload).collect();
+//! assert_eq!(cmds, [-1, -3, -5, -7, -9]);
+//! assert!(out.summary.counters.is_conserved());
+//! println!("{}", serde_json::to_string(&out.summary.report).unwrap());
+//! # Ok::<(), PipelineError>(())
+//! ```
 
 pub mod clock;
 pub mod output;
