@@ -83,14 +83,11 @@ fn overhead_report() {
     let flat = PipelineConfig::new(Mode::FlatOut).with_max_frames(20_000);
     let mut flat_block = flat;
     flat_block.overflow = Overflow::Block;
-    let mut flat_block_nowake = flat_block;
-    flat_block_nowake.wake_ahead = None;
-    let cases: [(&str, PipelineConfig); 5] = [
+    let cases: [(&str, PipelineConfig); 4] = [
         ("paced_30hz", paced),
         ("paced_30hz_no_wake", paced_block),
         ("flat_out_latest_wins", flat),
         ("flat_out_block", flat_block),
-        ("flat_out_block_no_wake", flat_block_nowake),
     ];
     println!("pipeline overhead, trivial stages, {runs} runs per case (medians across runs)");
     println!(

@@ -87,7 +87,7 @@ pub struct PipelineConfig {
     /// After an abort, how long to wait for threads to exit before leaving the stragglers
     /// detached (a stage stuck inside `process` cannot be interrupted).
     pub shutdown_grace: Duration,
-    /// Wake-ahead (wall-clock modes only): a stage that starts a frame tells the next stage
+    /// Wake-ahead (paced mode only): a stage that starts a frame tells the next stage
     /// when it expects to hand it over (its own running mean busy time; the paced source
     /// knows the release time), and the next stage wakes this long before that and spins
     /// (yielding) until the frame arrives or as long again after the predicted time, then
@@ -497,7 +497,12 @@ where
         let (to_sink, sink_rx) = frame_queue(cap, config.overflow, shutdown_rx.clone());
 
         // Wake-ahead hints (predicted hand-over time, pipeline clock ns), latest-wins.
-        let wake = if lockstep { None } else { config.wake_ahead };
+        // Only paced runs idle between frames; flat-out stages are never idle for long, and
+        // on a 2-core machine spinning there only steals CPU from the working stages.
+        let wake = match config.mode {
+            Mode::Paced { .. } => config.wake_ahead,
+            Mode::Lockstep { .. } | Mode::FlatOut => None,
+        };
         let (prime_detect, prime_detect_rx) =
             frame_queue::<u64>(1, Overflow::LatestWins, shutdown_rx.clone());
         let (prime_estimate, prime_estimate_rx) =
@@ -955,7 +960,6 @@ fn source_worker<Src: Source>(
     } = io;
     let clock = &ctx.shared.clock;
     let t0 = clock.now_ns();
-    let mut make = Ewma::default();
     let mut seq = 0u64;
     while max_frames.is_none_or(|m| seq < m) && !ctx.stopped() {
         if let Mode::Lockstep { .. } = mode {
@@ -975,10 +979,6 @@ fn source_worker<Src: Source>(
             Mode::Paced { rate_hz } => t0.saturating_add(paced_offset_ns(seq, rate_hz)),
             Mode::FlatOut => clock.now_ns(),
         };
-        if let (Mode::FlatOut, Some(_)) = (mode, ctx.wake) {
-            let _ = prime_next.send(clock.now_ns().saturating_add(make.ns()));
-        }
-        let started = clock.now_ns();
         let payload = match source_next(&mut src, FrameRequest { seq, t_ns }) {
             Ok(Some(p)) => p,
             Ok(None) => break,
@@ -987,7 +987,6 @@ fn source_worker<Src: Source>(
                 break;
             }
         };
-        make.add(clock.now_ns().saturating_sub(started));
         if let (Mode::Paced { .. }, PipelineClock::Wall(wall)) = (mode, clock) {
             if wall.now_ns() > t_ns {
                 ctx.shared.late.fetch_add(1, Ordering::Relaxed);
