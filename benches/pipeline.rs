@@ -34,10 +34,24 @@ fn counter() -> Counter {
     source_fn("counter", next as fn(_) -> _)
 }
 
-fn run(config: PipelineConfig) -> RunSummary {
+fn busy_2ms_fn(f: Stamped<u64>) -> Result<Option<u64>, StageError> {
+    // Stands in for a detector: 2 ms of CPU work (spinning, not sleeping).
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_millis(2) {
+        std::hint::spin_loop();
+    }
+    trivial_fn(f)
+}
+
+fn run(config: PipelineConfig, busy_detect: bool) -> RunSummary {
+    let detect = if busy_detect {
+        stage_fn("busy-2ms", busy_2ms_fn as fn(_) -> _)
+    } else {
+        trivial("detect")
+    };
     let p = Pipeline::new(
         counter(),
-        trivial("detect"),
+        detect,
         trivial("estimate"),
         trivial("control"),
         NullSink::default(),
@@ -80,18 +94,23 @@ fn overhead_report() {
     }
     let mut paced_block = paced;
     paced_block.wake_ahead = None;
-    let flat = PipelineConfig::new(Mode::FlatOut).with_max_frames(20_000);
-    let mut flat_block = flat;
+    // Flat-out uses blocking queues: with latest-wins, a trivial source floods the detector
+    // queue and nearly every frame is evicted (that case measures eviction, not overhead).
+    let mut flat_block = PipelineConfig::new(Mode::FlatOut).with_max_frames(20_000);
     flat_block.overflow = Overflow::Block;
-    let cases: [(&str, PipelineConfig); 4] = [
-        ("paced_30hz", paced),
-        ("paced_30hz_no_wake", paced_block),
-        ("flat_out_latest_wins", flat),
-        ("flat_out_block", flat_block),
+    let cases: [(&str, PipelineConfig, bool); 5] = [
+        ("paced_30hz", paced, false),
+        ("paced_30hz_no_wake", paced_block, false),
+        ("paced_30hz_det2ms", paced, true),
+        ("paced_30hz_det2ms_no_wake", paced_block, true),
+        ("flat_out_block", flat_block, false),
     ];
-    println!("pipeline overhead, trivial stages, {runs} runs per case (medians across runs)");
     println!(
-        "{:<22} {:>8} {:>8} {:>10} {:>10} {:>10} {:>10} {:>10} {:>12}",
+        "pipeline overhead, trivial stages (det2ms: a 2 ms busy detector), {runs} runs per \
+         case (medians across runs)"
+    );
+    println!(
+        "{:<26} {:>7} {:>7} {:>10} {:>10} {:>10} {:>10} {:>8} {:>9}",
         "case",
         "frames",
         "dropped",
@@ -102,11 +121,11 @@ fn overhead_report() {
         "p99/p50",
         "fps"
     );
-    for (name, config) in cases {
+    for (name, config, busy_detect) in cases {
         let mut reports: Vec<LatencyReport> = Vec::new();
         let mut last = None;
         for _ in 0..runs {
-            let s = run(config);
+            let s = run(config, busy_detect);
             reports.push(s.report);
             last = Some(s);
         }
@@ -115,7 +134,7 @@ fn overhead_report() {
             r.stages.detect_us.p50 + r.stages.estimate_us.p50 + r.stages.control_us.p50
         };
         println!(
-            "{:<22} {:>8.0} {:>8.0} {:>10.2} {:>10.2} {:>10.2} {:>10.2} {:>10.2} {:>12.0}",
+            "{:<26} {:>7.0} {:>7.0} {:>10.2} {:>10.2} {:>10.2} {:>10.2} {:>8.2} {:>9.0}",
             name,
             m(&|r| r.frames as f64),
             m(&|r| r.dropped as f64),

@@ -87,13 +87,16 @@ pub struct PipelineConfig {
     /// After an abort, how long to wait for threads to exit before leaving the stragglers
     /// detached (a stage stuck inside `process` cannot be interrupted).
     pub shutdown_grace: Duration,
-    /// Wake-ahead (paced mode only): a stage that starts a frame tells the next stage
-    /// when it expects to hand it over (its own running mean busy time; the paced source
-    /// knows the release time), and the next stage wakes this long before that and spins
-    /// (yielding) until the frame arrives or as long again after the predicted time, then
-    /// blocks. It takes the thread wake-up latency (tens of microseconds, more on a loaded
-    /// machine) off the critical path at the cost of up to twice this much spinning per
-    /// frame and stage. `None` = always block.
+    /// Wake-ahead (paced mode only). Handing a frame to a thread blocked on its queue costs
+    /// the sender a wake-up system call and the receiver its scheduling latency (together
+    /// 10-40 us per hop on this VM). With wake-ahead, the source, this long before each
+    /// release time, tells every stage when its frame should arrive (release time plus the
+    /// running mean busy time of the stages before it); each stage then sleeps until this
+    /// long before its predicted arrival and spins (yielding now and then) until the frame
+    /// arrives or until `lead` plus a quarter of the upstream busy time after the
+    /// prediction, then blocks as usual. The wake-ups happen off the critical path; the
+    /// price is the spinning, about twice that window per frame and stage. `None` = always
+    /// block.
     pub wake_ahead: Option<Duration>,
 }
 
@@ -484,6 +487,7 @@ where
             stop: AtomicBool::new(false),
             produced: AtomicU64::new(0),
             late: AtomicU64::new(0),
+            busy_ewma_ns: Default::default(),
         });
         let (shutdown_tx, shutdown_rx) = bounded::<()>(0);
         let (event_tx, event_rx) = unbounded::<Event>();
@@ -496,7 +500,8 @@ where
         let (to_control, control_rx) = frame_queue(cap, config.overflow, shutdown_rx.clone());
         let (to_sink, sink_rx) = frame_queue(cap, config.overflow, shutdown_rx.clone());
 
-        // Wake-ahead hints (predicted hand-over time, pipeline clock ns), latest-wins.
+        // Wake-ahead hints from the source to each stage: (predicted arrival, late slack),
+        // pipeline clock ns; latest-wins.
         // Only paced runs idle between frames; flat-out stages are never idle for long, and
         // on a 2-core machine spinning there only steals CPU from the working stages.
         let wake = match config.mode {
@@ -504,11 +509,11 @@ where
             Mode::Lockstep { .. } | Mode::FlatOut => None,
         };
         let (prime_detect, prime_detect_rx) =
-            frame_queue::<u64>(1, Overflow::LatestWins, shutdown_rx.clone());
+            frame_queue::<Prime>(1, Overflow::LatestWins, shutdown_rx.clone());
         let (prime_estimate, prime_estimate_rx) =
-            frame_queue::<u64>(1, Overflow::LatestWins, shutdown_rx.clone());
+            frame_queue::<Prime>(1, Overflow::LatestWins, shutdown_rx.clone());
         let (prime_control, prime_control_rx) =
-            frame_queue::<u64>(1, Overflow::LatestWins, shutdown_rx.clone());
+            frame_queue::<Prime>(1, Overflow::LatestWins, shutdown_rx.clone());
 
         let ctx = |role: Role| WorkerCtx {
             role,
@@ -528,7 +533,7 @@ where
                 spawn(Role::Source, move || {
                     let io = SourceIo {
                         tx: to_detect,
-                        prime_next: prime_detect,
+                        primes: [prime_detect, prime_estimate, prime_control],
                         fb_rx,
                         token_rx,
                     };
@@ -543,7 +548,6 @@ where
                         rx: detect_rx,
                         prime_rx: prime_detect_rx,
                         tx: to_estimate,
-                        prime_next: Some(prime_estimate),
                         next: Role::Estimate,
                     };
                     stage_worker(detect, io, c)
@@ -557,7 +561,6 @@ where
                         rx: estimate_rx,
                         prime_rx: prime_estimate_rx,
                         tx: to_control,
-                        prime_next: Some(prime_control),
                         next: Role::Control,
                     };
                     stage_worker(estimate, io, c)
@@ -571,7 +574,6 @@ where
                         rx: control_rx,
                         prime_rx: prime_control_rx,
                         tx: to_sink,
-                        prime_next: None,
                         next: Role::Sink,
                     };
                     stage_worker(control, io, c)
@@ -687,6 +689,8 @@ struct Shared {
     stop: AtomicBool,
     produced: AtomicU64,
     late: AtomicU64,
+    /// Running mean busy time of detect, estimate, control (for wake-ahead), ns.
+    busy_ewma_ns: [AtomicU64; NUM_STAGES],
 }
 
 enum Event {
@@ -772,16 +776,15 @@ fn spawn<F: FnOnce() + Send + 'static>(
 
 struct StageIo<I, O> {
     rx: Receiver<I>,
-    prime_rx: Receiver<u64>,
+    prime_rx: Receiver<Prime>,
     tx: FrameSender<O>,
-    /// Wake-ahead hint to the next stage (none for the sink).
-    prime_next: Option<FrameSender<u64>>,
     next: Role,
 }
 
 struct SourceIo<O, Fb> {
     tx: FrameSender<O>,
-    prime_next: FrameSender<u64>,
+    /// Wake-ahead hints to detect, estimate, control.
+    primes: [FrameSender<Prime>; NUM_STAGES],
     fb_rx: Receiver<Fb>,
     token_rx: Receiver<()>,
 }
@@ -810,7 +813,15 @@ enum Waited<T> {
 }
 
 /// Wait for the next input frame, using wake-ahead hints when enabled.
-fn wait_input<T>(rx: &Receiver<T>, prime_rx: &mut Receiver<u64>, ctx: &WorkerCtx) -> Waited<T> {
+/// Wake-ahead hint: predicted arrival time of the next frame and how long after it to keep
+/// spinning, pipeline clock ns.
+#[derive(Debug, Clone, Copy)]
+struct Prime {
+    t_pred_ns: u64,
+    late_ns: u64,
+}
+
+fn wait_input<T>(rx: &Receiver<T>, prime_rx: &mut Receiver<Prime>, ctx: &WorkerCtx) -> Waited<T> {
     loop {
         select! {
             recv(rx) -> m => return match m {
@@ -818,9 +829,9 @@ fn wait_input<T>(rx: &Receiver<T>, prime_rx: &mut Receiver<u64>, ctx: &WorkerCtx
                 Err(_) => Waited::Closed,
             },
             recv(*prime_rx) -> p => match p {
-                Ok(t_pred) => {
+                Ok(p) => {
                     if let (Some(lead), PipelineClock::Wall(wall)) = (ctx.wake, &ctx.shared.clock) {
-                        if let Some(w) = spin_for(rx, wall, t_pred, lead, &ctx.shared.stop) {
+                        if let Some(w) = spin_for(rx, wall, p, lead, &ctx.shared.stop) {
                             return w;
                         }
                     }
@@ -832,16 +843,17 @@ fn wait_input<T>(rx: &Receiver<T>, prime_rx: &mut Receiver<u64>, ctx: &WorkerCtx
     }
 }
 
-/// Block on `rx` until `lead` before the predicted arrival `t_pred_ns`, then spin until the
-/// frame arrives or `lead` after the prediction. `None` = not arrived in the window.
+/// Block on `rx` until `lead` before the predicted arrival, then spin until the frame
+/// arrives or `late_ns` after the prediction. `None` = not arrived in the window.
 fn spin_for<T>(
     rx: &Receiver<T>,
     wall: &MonotonicClock,
-    t_pred_ns: u64,
+    prime: Prime,
     lead: Duration,
     stop: &AtomicBool,
 ) -> Option<Waited<T>> {
-    let lead_ns = u64::try_from(lead.as_nanos()).unwrap_or(u64::MAX);
+    let lead_ns = duration_ns(lead);
+    let t_pred_ns = prime.t_pred_ns;
     let wake_at = t_pred_ns.saturating_sub(lead_ns);
     // Blocking part, in chunks so that a shutdown is seen.
     const CHUNK_NS: u64 = 20_000_000;
@@ -856,7 +868,7 @@ fn spin_for<T>(
             Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
         }
     }
-    let give_up = t_pred_ns.max(wall.now_ns()).saturating_add(lead_ns);
+    let give_up = t_pred_ns.max(wall.now_ns()).saturating_add(prime.late_ns);
     let mut spins = 0u32;
     loop {
         match rx.try_recv() {
@@ -868,12 +880,19 @@ fn spin_for<T>(
             return None;
         }
         spins = spins.wrapping_add(1);
-        if spins.is_multiple_of(32) {
+        if spins.is_multiple_of(SPINS_PER_YIELD) {
             thread::yield_now();
         } else {
             std::hint::spin_loop();
         }
     }
+}
+
+/// Spin iterations between `yield_now` calls while waiting for a predicted frame.
+const SPINS_PER_YIELD: u32 = 32;
+
+fn duration_ns(d: Duration) -> u64 {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
 }
 
 fn stage_worker<S: Stage>(
@@ -889,7 +908,6 @@ fn stage_worker<S: Stage>(
         rx,
         mut prime_rx,
         tx,
-        prime_next,
         next,
     } = io;
     let role = ctx.role;
@@ -903,13 +921,11 @@ fn stage_worker<S: Stage>(
         if ctx.stopped() {
             break;
         }
-        if let (Some(p), Some(_)) = (&prime_next, ctx.wake) {
-            let _ = p.send(ctx.shared.clock.now_ns().saturating_add(busy.ns()));
-        }
         let out = step(&mut stage, idx, frame, &ctx.shared.clock);
         match out {
             StepOut::Out(out) => {
                 busy.add(out.stages[idx].busy_ns());
+                ctx.shared.busy_ewma_ns[idx].store(busy.ns(), Ordering::Relaxed);
                 match tx.send(out) {
                     SendOutcome::Sent { dropped } => ctx.report_drops(dropped, next),
                     SendOutcome::Closed(_) => break,
@@ -954,10 +970,21 @@ fn source_worker<Src: Source>(
     };
     let SourceIo {
         tx,
-        prime_next,
+        primes,
         fb_rx,
         token_rx,
     } = io;
+    // Wake-ahead: tell each stage when frame `t_release_ns` should reach it.
+    let send_primes = |t_release_ns: u64, lead_ns: u64| {
+        let mut upstream = 0u64;
+        for (i, p) in primes.iter().enumerate() {
+            let _ = p.send(Prime {
+                t_pred_ns: t_release_ns.saturating_add(upstream),
+                late_ns: lead_ns.saturating_add(upstream / 4),
+            });
+            upstream = upstream.saturating_add(ctx.shared.busy_ewma_ns[i].load(Ordering::Relaxed));
+        }
+    };
     let clock = &ctx.shared.clock;
     let t0 = clock.now_ns();
     let mut seq = 0u64;
@@ -990,16 +1017,16 @@ fn source_worker<Src: Source>(
         if let (Mode::Paced { .. }, PipelineClock::Wall(wall)) = (mode, clock) {
             if wall.now_ns() > t_ns {
                 ctx.shared.late.fetch_add(1, Ordering::Relaxed);
-                if ctx.wake.is_some() {
-                    let _ = prime_next.send(wall.now_ns());
+                if let Some(lead) = ctx.wake {
+                    send_primes(wall.now_ns(), duration_ns(lead));
                 }
             } else {
                 if let Some(lead) = ctx.wake {
-                    let lead_ns = u64::try_from(lead.as_nanos()).unwrap_or(u64::MAX);
+                    let lead_ns = duration_ns(lead);
                     if !wall.sleep_until_ns(t_ns.saturating_sub(lead_ns), &ctx.shared.stop) {
                         break;
                     }
-                    let _ = prime_next.send(t_ns);
+                    send_primes(t_ns, lead_ns);
                 }
                 if !wall.sleep_until_ns(t_ns, &ctx.shared.stop) {
                     break;
