@@ -93,8 +93,8 @@ pub struct PipelineConfig {
     /// release time, tells every stage when its frame should arrive (release time plus the
     /// running mean busy time of the stages before it); each stage then sleeps until this
     /// long before its predicted arrival and spins (yielding now and then) until the frame
-    /// arrives or until `lead` plus a quarter of the upstream busy time after the
-    /// prediction, then blocks as usual. The wake-ups happen off the critical path; the
+    /// arrives or until `lead` plus a quarter of the upstream busy time (at most 2 ms) after
+    /// the prediction, then blocks as usual. The wake-ups happen off the critical path; the
     /// price is the spinning, about twice that window per frame and stage. `None` = always
     /// block.
     pub wake_ahead: Option<Duration>,
@@ -888,6 +888,10 @@ fn spin_for<T>(
     }
 }
 
+/// Cap on the upstream-dependent part of the wake-ahead spin window: a slow or erratic
+/// upstream stage must not make the next stage spin for long.
+const MAX_EXTRA_SPIN_NS: u64 = 2_000_000;
+
 /// Spin iterations between `yield_now` calls while waiting for a predicted frame.
 const SPINS_PER_YIELD: u32 = 32;
 
@@ -980,7 +984,7 @@ fn source_worker<Src: Source>(
         for (i, p) in primes.iter().enumerate() {
             let _ = p.send(Prime {
                 t_pred_ns: t_release_ns.saturating_add(upstream),
-                late_ns: lead_ns.saturating_add(upstream / 4),
+                late_ns: lead_ns.saturating_add((upstream / 4).min(MAX_EXTRA_SPIN_NS)),
             });
             upstream = upstream.saturating_add(ctx.shared.busy_ewma_ns[i].load(Ordering::Relaxed));
         }
