@@ -14,7 +14,10 @@
 //!
 //! Modes ([`Mode`]): lockstep (one frame in flight, simulated clock, deterministic; the
 //! single-threaded [`Pipeline::run_inline`] gives identical results), paced (frames released
-//! at a camera rate in wall-clock time, spin-sleep), flat-out (throughput).
+//! at a camera rate in wall-clock time, spin-sleep), flat-out (throughput). In paced mode
+//! the source also sends wake-ahead hints ([`PipelineConfig::wake_ahead`]) so that stages
+//! are already awake and spinning when their frame arrives, which takes the thread wake-up
+//! latency (10-40 us per hop on a VM) off the critical path.
 //!
 //! Results: per-frame [`FrameRecord`]s, HDR histograms ([`LatencyHistograms`]) and the
 //! [`LatencyReport`] (serde; the `bench latency --json` format), a per-frame CSV
