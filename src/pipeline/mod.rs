@@ -14,12 +14,33 @@
 //!
 //! Modes ([`Mode`]): lockstep (one frame in flight, simulated clock, deterministic; the
 //! single-threaded [`Pipeline::run_inline`] gives identical results), paced (frames released
-//! at a camera rate in wall-clock time, spin-sleep), flat-out (throughput).
+//! at a camera rate in wall-clock time, spin-sleep), flat-out (throughput). In paced mode
+//! the source also sends wake-ahead hints ([`PipelineConfig::wake_ahead`]) so that stages
+//! are already awake and spinning when their frame arrives, which takes the thread wake-up
+//! latency (10-40 us per hop on a VM) off the critical path.
 //!
 //! Results: per-frame [`FrameRecord`]s, HDR histograms ([`LatencyHistograms`]) and the
 //! [`LatencyReport`] (serde; the `bench latency --json` format), a per-frame CSV
 //! ([`write_frames_csv`]) and a histogram PNG ([`plot_latency_histograms`]). [`roi`] turns a
 //! predicted tag position and covariance into the detector's next search region.
+//!
+//! ```
+//! use tagloop::pipeline::*;
+//!
+//! // Frames are numbers; "detect" doubles, "estimate" adds one, "control" negates.
+//! let source = source_fn::<u64, i64, _>("counter", |r: FrameRequest| Ok(Some(r.seq)));
+//! let detect = stage_fn("double", |f: Stamped<u64>| Ok(Some(2 * f.payload)));
+//! let estimate = stage_fn("plus-one", |f: Stamped<u64>| Ok(Some(f.payload + 1)));
+//! let control = stage_fn("negate", |f: Stamped<u64>| Ok(Some(-(f.payload as i64))));
+//! let config = PipelineConfig::new(Mode::Lockstep { period_ns: 33_333_333 }).with_max_frames(5);
+//! let out = Pipeline::new(source, detect, estimate, control, CollectSink::default(), config)
+//!     .run()?;
+//! let cmds: Vec<i64> = out.sink.items.iter().map(|c| c.payload).collect();
+//! assert_eq!(cmds, [-1, -3, -5, -7, -9]);
+//! assert!(out.summary.counters.is_conserved());
+//! println!("{}", serde_json::to_string(&out.summary.report).unwrap());
+//! # Ok::<(), PipelineError>(())
+//! ```
 
 pub mod clock;
 pub mod output;
@@ -38,7 +59,7 @@ pub use queue::{frame_queue, FrameSender, Overflow, SendOutcome};
 pub use roi::{roi_from_prediction, roi_from_prediction_with, Roi, RoiError, RoiStats};
 pub use run::{
     FailurePolicies, FailurePolicy, Mode, Pipeline, PipelineConfig, PipelineError, RunOutput,
-    RunSummary, StageFailure,
+    RunSummary, StageFailure, DEFAULT_WAKE_AHEAD,
 };
 pub use stage::{
     sink_fn, source_fn, stage_fn, CollectSink, FnSink, FnSource, FnStage, FrameMeta, FrameRequest,
