@@ -212,6 +212,10 @@ fn opencv_recall_and_corner_error_on_real_photos() {
         let mut c = upstream_config();
         c.opencv.corner_refinement = refine.parse().unwrap();
         c.opencv.min_margin = f64::NEG_INFINITY;
+        // The references are AprilTag's unrefined quad fit (refine_edges false), which OpenCV's
+        // CORNER_REFINE_APRILTAG reproduces: compare both in the library's own +0.5 convention
+        // (the shipped -0.43 is the correction measured against true corners).
+        c.opencv.offset_apriltag_px = -0.5;
         let mut det = detect::create("opencv", &c).unwrap();
         let (mut total, mut found, mut extra, mut bad_corners) = (0, 0, 0, 0);
         let (mut sq, mut n, mut worst) = (0.0, 0.0, 0.0f64);

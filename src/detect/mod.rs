@@ -13,14 +13,18 @@
 //! heading (crate convention) is the direction from the centre to that edge's midpoint.
 //!
 //! The AprilTag library puts the centre of the top-left pixel at (0.5, 0.5) (its quad fit adds
-//! 0.5 "for pixel center bias"): the backend subtracts the configured `offset_px` (-0.5).
-//! OpenCV's aruco corners are already in OpenCV's convention except with
-//! `CORNER_REFINE_APRILTAG`, which inherits AprilTag's shift (measured, see `models/detector.toml`).
+//! 0.5 "for pixel center bias"): the backend adds the configured `offset_px` (-0.5; measured
+//! +0.50 px on rendered frames). OpenCV's aruco corners are already in OpenCV's convention
+//! (mean shift +0.01 px measured) except with `CORNER_REFINE_APRILTAG`, which inherits the
+//! shift of AprilTag's unrefined quad fit (+0.43 px measured; on the real photos its corners
+//! equal AprilTag's raw ones). The corrections live in `models/detector.toml`; the measurement
+//! is `examples/detect_accuracy.rs` (module [`accuracy`]).
 //!
 //! Region of interest: [`Detector::detect_into`] takes an optional [`Roi`]; the backend runs on
 //! the sub-image (no copy), coordinates come back in full-frame pixels, detections cut by the
 //! ROI edge are dropped, and a miss falls back to the full frame (counted in [`DetectStats`]).
 
+pub mod accuracy;
 pub mod apriltag;
 pub mod geometry;
 #[cfg(feature = "opencv")]
@@ -606,7 +610,7 @@ impl Default for OpenCvSettings {
             min_margin: 0.0,
             offset_none_px: 0.0,
             offset_subpix_px: 0.0,
-            offset_apriltag_px: -0.5,
+            offset_apriltag_px: -0.43,
         }
     }
 }

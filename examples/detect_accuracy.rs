@@ -1,0 +1,127 @@
+//! The detectors' accuracy table against the renderer's ground truth (issue 8, "Accuracy"),
+//! plus the measured pixel-convention offsets of each backend.
+//!
+//! `cargo run --release --example detect_accuracy -- [FRAMES_PER_CONDITION] [SEED] [BARE_FRAMES]`
+
+use tagloop::camera::{CameraParams, TargetParams};
+use tagloop::detect::accuracy::{self, FrameScore, Stats, SweepSpec};
+use tagloop::detect::{self, CornerRefinement, DetectorConfig};
+use tagloop::params;
+
+fn main() -> anyhow::Result<()> {
+    let mut args = std::env::args().skip(1);
+    let frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(250);
+    let seed: u64 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(8);
+    let bare_frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(1000);
+    let camera: CameraParams = params::load_embedded("camera.toml")?;
+    let target: TargetParams = params::load_embedded("target.toml")?;
+    let base = DetectorConfig::embedded()?;
+    let spec = SweepSpec {
+        frames_per_condition: frames,
+        seed,
+        ..SweepSpec::default()
+    };
+
+    // Shipped settings, plus each backend with its offset correction zeroed (what the
+    // libraries report raw), to measure the convention offsets.
+    let mut names: Vec<String> = vec!["apriltag".into(), "apriltag raw".into()];
+    let mut dets = vec![detect::create("apriltag", &base)?, {
+        let mut c = base.clone();
+        c.apriltag.offset_px = 0.0;
+        detect::create("apriltag", &c)?
+    }];
+    if detect::is_available("opencv") {
+        for refine in [
+            CornerRefinement::None,
+            CornerRefinement::Subpix,
+            CornerRefinement::Apriltag,
+        ] {
+            let tag = format!("{refine:?}").to_lowercase();
+            let mut c = base.clone();
+            c.opencv.corner_refinement = refine;
+            names.push(format!("opencv {tag}"));
+            dets.push(detect::create("opencv", &c)?);
+            c.opencv.offset_none_px = 0.0;
+            c.opencv.offset_subpix_px = 0.0;
+            c.opencv.offset_apriltag_px = 0.0;
+            names.push(format!("opencv {tag} raw"));
+            dets.push(detect::create("opencv", &c)?);
+        }
+    }
+    let t0 = std::time::Instant::now();
+    let scores = accuracy::run_sweep(&spec, &camera, &target, &mut dets)?;
+    eprintln!(
+        "{} frames x {} detectors in {:.1} s",
+        scores[0].len(),
+        dets.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    println!(
+        "640x480, altitude 1-10 m, |roll|,|pitch| <= 20 deg, yaw and robot heading 0-360 deg, tag anywhere in the image; {frames} frames per condition, seed {seed}"
+    );
+    println!("class = tag >= 30 px and every corner >= 3 px inside the image");
+    println!("{}", accuracy::table_header());
+    for (name, s) in names.iter().zip(&scores) {
+        let class: Vec<&FrameScore> = s.iter().filter(|f| f.in_class).collect();
+        println!(
+            "{}",
+            accuracy::table_row(name, "class, all", &Stats::of(class.iter().copied()))
+        );
+        for c in &spec.conditions {
+            let st = Stats::of(class.iter().copied().filter(|f| f.condition == *c));
+            println!(
+                "{}",
+                accuracy::table_row(name, &format!("class, {}", c.label()), &st)
+            );
+        }
+        let small = Stats::of(s.iter().filter(|f| f.in_view && !f.in_class));
+        println!("{}", accuracy::table_row(name, "in view, < 30 px", &small));
+        let cut = Stats::of(
+            s.iter()
+                .filter(|f| !f.in_view && f.truth_size_px.is_finite()),
+        );
+        println!("{}", accuracy::table_row(name, "not fully in view", &cut));
+    }
+    // Cross-backend agreement after correction: per-frame centre difference vs apriltag.
+    for (i, name) in names.iter().enumerate().skip(1) {
+        if name.ends_with("raw") {
+            continue;
+        }
+        let (mut n, mut s2, mut max) = (0, 0.0, 0.0f64);
+        for (a, b) in scores[0].iter().zip(&scores[i]) {
+            if let (true, Some(ca), Some(cb)) =
+                (a.in_class, a.corner_mean_err_px, b.corner_mean_err_px)
+            {
+                let d = (ca[0] - cb[0]).hypot(ca[1] - cb[1]);
+                n += 1;
+                s2 += d * d;
+                max = max.max(d);
+            }
+        }
+        println!(
+            "{name} vs apriltag (class frames both detect: {n}): mean-corner offset difference RMS {:.3} px, max {:.3} px",
+            (s2 / n.max(1) as f64).sqrt(),
+            max
+        );
+    }
+    // Bare ground: the shipped settings of each backend (raw variants differ only by offset).
+    let mut shipped: Vec<(String, Box<dyn detect::Detector>)> = names
+        .iter()
+        .cloned()
+        .zip(dets)
+        .filter(|(n, _)| !n.ends_with("raw"))
+        .collect();
+    let mut ds: Vec<Box<dyn detect::Detector>> = Vec::new();
+    let mut ns = Vec::new();
+    for (n, d) in shipped.drain(..) {
+        ns.push(n);
+        ds.push(d);
+    }
+    let t0 = std::time::Instant::now();
+    let bare = accuracy::bare_ground_detections(bare_frames, seed + 1, &camera, &target, &mut ds)?;
+    eprintln!("bare ground in {:.1} s", t0.elapsed().as_secs_f64());
+    for (name, c) in ns.iter().zip(&bare) {
+        println!("{name}: {c} detections on {bare_frames} frames of bare ground");
+    }
+    Ok(())
+}
