@@ -90,7 +90,7 @@ fn bench_detect(c: &mut Criterion) {
         g.bench_function("apriltag_wrapper", |b| {
             b.iter(|| at.detect_into(black_box(&view), None, &mut out).unwrap())
         });
-        let roi = Roi::around(center, 0.9 * 60.0 + 12.0, w, h);
+        let roi = Roi::around(center, 1.06 * 60.0 + 8.0, w, h);
         g.bench_function("apriltag_wrapper_roi", |b| {
             b.iter(|| at.detect_into(black_box(&view), roi, &mut out).unwrap())
         });

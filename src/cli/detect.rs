@@ -22,7 +22,7 @@ pub struct DetectorOpts {
     /// Override apriltag quad_decimate.
     #[arg(long)]
     pub decimate: Option<f32>,
-    /// Override apriltag nthreads.
+    /// Override the worker threads (apriltag nthreads and opencv nthreads).
     #[arg(long)]
     pub threads: Option<u32>,
     /// Override apriltag refine_edges (true|false).
@@ -43,7 +43,8 @@ impl DetectorOpts {
             c.apriltag.quad_decimate = d;
         }
         if let Some(t) = self.threads {
-            c.apriltag.nthreads = t;
+            c.apriltag.nthreads = t.max(1);
+            c.opencv.nthreads = t;
         }
         if let Some(r) = self.refine_edges {
             c.apriltag.refine_edges = r;
@@ -240,25 +241,33 @@ pub fn run_bench(a: DetectBenchArgs) -> anyhow::Result<ExitCode> {
     let mut dets = Vec::new();
     let mut times_us = Vec::with_capacity(a.frames);
     let mut detected = 0usize;
+    // Tracking state: the last two detections' centres (constant-velocity prediction).
     let mut last: Option<(f64, [f64; 2])> = None;
+    let mut prev: Option<[f64; 2]> = None;
     // One untimed warm-up frame (thread pool, first allocations).
     det.detect_into(&GrayView::from_gray(&frames[0]), None, &mut dets)?;
     for i in 0..a.frames {
         let img = &frames[i % frames.len()];
         let view = GrayView::from_gray(img);
         let roi = if a.roi {
-            // Half-width: the rotated tag with its quiet ring plus the inter-frame motion.
-            last.and_then(|(size, c)| Roi::around(c, 0.9 * size + 12.0, w, h))
+            // Predicted centre: constant velocity from the last two detections. Half-width: the
+            // rotated tag with its plate (0.75 sqrt 2 = 1.06 tag sizes) plus a prediction margin.
+            last.and_then(|(size, c)| {
+                let p = prev.map_or(c, |q| [2.0 * c[0] - q[0], 2.0 * c[1] - q[1]]);
+                Roi::around(p, 1.06 * size + 8.0, w, h)
+            })
         } else {
             None
         };
         let t0 = Instant::now();
         det.detect_into(&view, roi, &mut dets)?;
         times_us.push(t0.elapsed().as_secs_f64() * 1e6);
-        last = dets
+        let found = dets
             .iter()
             .find(|d| !d.border)
             .map(|d| (d.size_px, d.center));
+        prev = found.and(last.map(|l| l.1));
+        last = found;
         detected += usize::from(!dets.is_empty());
     }
     let total_s: f64 = times_us.iter().sum::<f64>() * 1e-6;

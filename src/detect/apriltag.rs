@@ -189,6 +189,7 @@ impl Backend for AprilTag {
     fn detect_raw(
         &mut self,
         img: &GrayView,
+        _full_size: (u32, u32),
         out: &mut Vec<RawDetection>,
     ) -> Result<(), DetectError> {
         let (off, max_hamming) = (self.offset_px, self.max_hamming);

@@ -358,10 +358,13 @@ pub struct RawDetection {
 /// What one backend does: detect tags in a (sub-)image into a reused buffer.
 pub trait Backend: Send {
     fn name(&self) -> &'static str;
-    /// Appends the tags found in `img` to `out` (which the caller clears).
+    /// Appends the tags found in `img` to `out` (which the caller clears). `img` may be a
+    /// region of a `full_size` frame (backends whose thresholds scale with the image size
+    /// keep them at the full frame's absolute values).
     fn detect_raw(
         &mut self,
         img: &GrayView,
+        full_size: (u32, u32),
         out: &mut Vec<RawDetection>,
     ) -> Result<(), DetectError>;
 }
@@ -439,7 +442,8 @@ impl<B: Backend> TagDetector<B> {
             None => (*img, 0.0, 0.0, None),
         };
         self.raw.clear();
-        self.backend.detect_raw(&view, &mut self.raw)?;
+        self.backend
+            .detect_raw(&view, (img.width, img.height), &mut self.raw)?;
         for d in &self.raw {
             if !(d.margin >= self.min_margin) {
                 continue;
@@ -584,6 +588,9 @@ pub struct OpenCvSettings {
     pub corner_refinement: CornerRefinement,
     /// `cornerRefinementWinSize` (subpix), px.
     pub refine_win_px: u32,
+    /// OpenCV's worker threads (`cv::setNumThreads`; process-wide, set when the detector is
+    /// created; 0 = OpenCV's default).
+    pub nthreads: u32,
     /// `minMarkerDistanceRate` (OpenCV default 0.05): candidates whose corners are closer than
     /// this times the perimeter count as one. The default merges a tag with the outline of a
     /// one-cell quiet ring (1/32 of the perimeter away) and keeps the wrong one.
@@ -605,6 +612,7 @@ impl Default for OpenCvSettings {
         Self {
             corner_refinement: CornerRefinement::Subpix,
             refine_win_px: 5,
+            nthreads: 1,
             min_marker_distance_rate: 0.05,
             min_marker_perimeter_rate: 0.03,
             min_margin: 0.0,
@@ -677,6 +685,9 @@ impl Validate for DetectorConfig {
         params::finite("apriltag.min_margin", a.min_margin)?;
         params::in_range("apriltag.offset_px", a.offset_px, -2.0, 2.0)?;
         let o = &self.opencv;
+        if o.nthreads > 64 {
+            return Err(FieldError::new("opencv.nthreads", "must be in [0, 64]"));
+        }
         if o.refine_win_px == 0 || o.refine_win_px > 50 {
             return Err(FieldError::new(
                 "opencv.refine_win_px",

@@ -33,6 +33,8 @@ pub struct OpenCvAruco {
     dictionary: Ptr<aruco::Dictionary>,
     params: Ptr<aruco::DetectorParameters>,
     offset_px: f64,
+    /// `minMarkerPerimeterRate` for the full frame.
+    min_perimeter_rate: f64,
     /// Black border cells per side (`width_at_border` of the family).
     width_at_border: f64,
     corners: Vector<Vector<Point2f>>,
@@ -65,6 +67,7 @@ impl OpenCvAruco {
             dictionary,
             params,
             offset_px: 0.0,
+            min_perimeter_rate: s.min_marker_perimeter_rate,
             width_at_border: wb,
             corners: Vector::new(),
             ids: Vector::new(),
@@ -88,7 +91,14 @@ impl OpenCvAruco {
             .set_min_marker_distance_rate(s.min_marker_distance_rate);
         self.params
             .set_min_marker_perimeter_rate(s.min_marker_perimeter_rate);
+        self.min_perimeter_rate = s.min_marker_perimeter_rate;
         self.offset_px = s.offset_px();
+        let n = if s.nthreads == 0 {
+            -1
+        } else {
+            s.nthreads as i32
+        };
+        core::set_num_threads(n).map_err(cv_err)?;
         Ok(())
     }
 
@@ -145,8 +155,17 @@ impl Backend for OpenCvAruco {
     fn detect_raw(
         &mut self,
         img: &GrayView,
+        full_size: (u32, u32),
         out: &mut Vec<RawDetection>,
     ) -> Result<(), DetectError> {
+        // minMarkerPerimeterRate is relative to the input's larger side: keep the full frame's
+        // absolute minimum perimeter in a ROI (else every small noise contour of the ROI
+        // becomes a candidate and the ROI costs more than its area).
+        let scale = full_size.0.max(full_size.1) as f64 / img.width().max(img.height()) as f64;
+        let rate = (self.min_perimeter_rate * scale).min(4.0);
+        if rate != self.params.min_marker_perimeter_rate() {
+            self.params.set_min_marker_perimeter_rate(rate);
+        }
         // SAFETY: the header describes `height` rows of `stride` bytes inside the borrowed
         // buffer (checked by GrayView); aruco only reads its input image; the Mat header does
         // not outlive this call.
