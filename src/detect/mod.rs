@@ -13,14 +13,18 @@
 //! heading (crate convention) is the direction from the centre to that edge's midpoint.
 //!
 //! The AprilTag library puts the centre of the top-left pixel at (0.5, 0.5) (its quad fit adds
-//! 0.5 "for pixel center bias"): the backend subtracts the configured `offset_px` (-0.5).
-//! OpenCV's aruco corners are already in OpenCV's convention except with
-//! `CORNER_REFINE_APRILTAG`, which inherits AprilTag's shift (measured, see `models/detector.toml`).
+//! 0.5 "for pixel center bias"): the backend adds the configured `offset_px` (-0.5; measured
+//! +0.50 px on rendered frames). OpenCV's aruco corners are already in OpenCV's convention
+//! (mean shift +0.01 px measured) except with `CORNER_REFINE_APRILTAG`, which inherits the
+//! shift of AprilTag's unrefined quad fit (+0.43 px measured; on the real photos its corners
+//! equal AprilTag's raw ones). The corrections live in `models/detector.toml`; the measurement
+//! is `examples/detect_accuracy.rs` (module [`accuracy`]).
 //!
 //! Region of interest: [`Detector::detect_into`] takes an optional [`Roi`]; the backend runs on
 //! the sub-image (no copy), coordinates come back in full-frame pixels, detections cut by the
 //! ROI edge are dropped, and a miss falls back to the full frame (counted in [`DetectStats`]).
 
+pub mod accuracy;
 pub mod apriltag;
 pub mod geometry;
 #[cfg(feature = "opencv")]
@@ -354,10 +358,13 @@ pub struct RawDetection {
 /// What one backend does: detect tags in a (sub-)image into a reused buffer.
 pub trait Backend: Send {
     fn name(&self) -> &'static str;
-    /// Appends the tags found in `img` to `out` (which the caller clears).
+    /// Appends the tags found in `img` to `out` (which the caller clears). `img` may be a
+    /// region of a `full_size` frame (backends whose thresholds scale with the image size
+    /// keep them at the full frame's absolute values).
     fn detect_raw(
         &mut self,
         img: &GrayView,
+        full_size: (u32, u32),
         out: &mut Vec<RawDetection>,
     ) -> Result<(), DetectError>;
 }
@@ -435,7 +442,8 @@ impl<B: Backend> TagDetector<B> {
             None => (*img, 0.0, 0.0, None),
         };
         self.raw.clear();
-        self.backend.detect_raw(&view, &mut self.raw)?;
+        self.backend
+            .detect_raw(&view, (img.width, img.height), &mut self.raw)?;
         for d in &self.raw {
             if !(d.margin >= self.min_margin) {
                 continue;
@@ -580,6 +588,9 @@ pub struct OpenCvSettings {
     pub corner_refinement: CornerRefinement,
     /// `cornerRefinementWinSize` (subpix), px.
     pub refine_win_px: u32,
+    /// OpenCV's worker threads (`cv::setNumThreads`; process-wide, set when the detector is
+    /// created; 0 = OpenCV's default).
+    pub nthreads: u32,
     /// `minMarkerDistanceRate` (OpenCV default 0.05): candidates whose corners are closer than
     /// this times the perimeter count as one. The default merges a tag with the outline of a
     /// one-cell quiet ring (1/32 of the perimeter away) and keeps the wrong one.
@@ -601,12 +612,13 @@ impl Default for OpenCvSettings {
         Self {
             corner_refinement: CornerRefinement::Subpix,
             refine_win_px: 5,
+            nthreads: 1,
             min_marker_distance_rate: 0.05,
             min_marker_perimeter_rate: 0.03,
             min_margin: 0.0,
             offset_none_px: 0.0,
             offset_subpix_px: 0.0,
-            offset_apriltag_px: -0.5,
+            offset_apriltag_px: -0.43,
         }
     }
 }
@@ -673,6 +685,9 @@ impl Validate for DetectorConfig {
         params::finite("apriltag.min_margin", a.min_margin)?;
         params::in_range("apriltag.offset_px", a.offset_px, -2.0, 2.0)?;
         let o = &self.opencv;
+        if o.nthreads > 64 {
+            return Err(FieldError::new("opencv.nthreads", "must be in [0, 64]"));
+        }
         if o.refine_win_px == 0 || o.refine_win_px > 50 {
             return Err(FieldError::new(
                 "opencv.refine_win_px",
