@@ -1,7 +1,7 @@
 //! The detectors' accuracy table against the renderer's ground truth (issue 8, "Accuracy"),
 //! plus the measured pixel-convention offsets of each backend.
 //!
-//! `cargo run --release --example detect_accuracy -- [FRAMES_PER_CONDITION] [SEED] [BARE_FRAMES]`
+//! `cargo bench --bench detect_accuracy -- [FRAMES_PER_CONDITION] [SEED] [BARE_FRAMES]`
 
 use tagloop::camera::{CameraParams, TargetParams};
 use tagloop::detect::accuracy::{self, FrameScore, Stats, SweepSpec};
@@ -9,7 +9,8 @@ use tagloop::detect::{self, CornerRefinement, DetectorConfig};
 use tagloop::params;
 
 fn main() -> anyhow::Result<()> {
-    let mut args = std::env::args().skip(1);
+    // `cargo bench --bench detect_accuracy -- FRAMES SEED BARE` (cargo adds `--bench`: skip flags).
+    let mut args = std::env::args().skip(1).filter(|a| !a.starts_with("--"));
     let frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(250);
     let seed: u64 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(8);
     let bare_frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(1000);

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The whole test suite (after scripts/setup.sh). Benches are compiled, not timed.
+# The whole test suite (after .ci/setup.sh). Benches are compiled, not timed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo test --all-features --benches --no-run --quiet
