@@ -70,6 +70,10 @@ impl FailurePolicies {
     }
 }
 
+/// Default [`PipelineConfig::wake_ahead`]: covers a thread wake-up (timer slack 50 us plus
+/// scheduling) with margin; costs at most 0.5 ms of spinning per frame and stage.
+pub const DEFAULT_WAKE_AHEAD: Duration = Duration::from_micros(250);
+
 /// Pipeline settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PipelineConfig {
@@ -83,6 +87,17 @@ pub struct PipelineConfig {
     /// After an abort, how long to wait for threads to exit before leaving the stragglers
     /// detached (a stage stuck inside `process` cannot be interrupted).
     pub shutdown_grace: Duration,
+    /// Wake-ahead (paced mode only). Handing a frame to a thread blocked on its queue costs
+    /// the sender a wake-up system call and the receiver its scheduling latency (together
+    /// 10-40 us per hop on this VM). With wake-ahead, the source, this long before each
+    /// release time, tells every stage when its frame should arrive (release time plus the
+    /// running mean busy time of the stages before it); each stage then sleeps until this
+    /// long before its predicted arrival and spins (yielding now and then) until the frame
+    /// arrives or until `lead` plus a quarter of the upstream busy time (at most 2 ms) after
+    /// the prediction, then blocks as usual. The wake-ups happen off the critical path; the
+    /// price is the spinning, about twice that window per frame and stage. `None` = always
+    /// block.
+    pub wake_ahead: Option<Duration>,
 }
 
 impl PipelineConfig {
@@ -94,6 +109,7 @@ impl PipelineConfig {
             max_frames: None,
             on_failure: FailurePolicies::default(),
             shutdown_grace: Duration::from_millis(500),
+            wake_ahead: Some(DEFAULT_WAKE_AHEAD),
         }
     }
 
@@ -471,6 +487,7 @@ where
             stop: AtomicBool::new(false),
             produced: AtomicU64::new(0),
             late: AtomicU64::new(0),
+            busy_ewma_ns: Default::default(),
         });
         let (shutdown_tx, shutdown_rx) = bounded::<()>(0);
         let (event_tx, event_rx) = unbounded::<Event>();
@@ -483,6 +500,21 @@ where
         let (to_control, control_rx) = frame_queue(cap, config.overflow, shutdown_rx.clone());
         let (to_sink, sink_rx) = frame_queue(cap, config.overflow, shutdown_rx.clone());
 
+        // Wake-ahead hints from the source to each stage: (predicted arrival, late slack),
+        // pipeline clock ns; latest-wins.
+        // Only paced runs idle between frames; flat-out stages are never idle for long, and
+        // on a 2-core machine spinning there only steals CPU from the working stages.
+        let wake = match config.mode {
+            Mode::Paced { .. } => config.wake_ahead,
+            Mode::Lockstep { .. } | Mode::FlatOut => None,
+        };
+        let (prime_detect, prime_detect_rx) =
+            frame_queue::<Prime>(1, Overflow::LatestWins, shutdown_rx.clone());
+        let (prime_estimate, prime_estimate_rx) =
+            frame_queue::<Prime>(1, Overflow::LatestWins, shutdown_rx.clone());
+        let (prime_control, prime_control_rx) =
+            frame_queue::<Prime>(1, Overflow::LatestWins, shutdown_rx.clone());
+
         let ctx = |role: Role| WorkerCtx {
             role,
             shared: shared.clone(),
@@ -490,6 +522,7 @@ where
             shutdown: shutdown_rx.clone(),
             exit: exit_tx.clone(),
             policy: config.on_failure.get(role),
+            wake,
         };
         let mut handles: Vec<(Role, thread::JoinHandle<()>)> = Vec::with_capacity(4);
         let spawned = (|| -> std::io::Result<()> {
@@ -498,28 +531,52 @@ where
             handles.push((
                 Role::Source,
                 spawn(Role::Source, move || {
-                    source_worker(source, to_detect, fb_rx, token_rx, c, mode, max)
+                    let io = SourceIo {
+                        tx: to_detect,
+                        primes: [prime_detect, prime_estimate, prime_control],
+                        fb_rx,
+                        token_rx,
+                    };
+                    source_worker(source, io, c, mode, max)
                 })?,
             ));
             let c = ctx(Role::Detect);
             handles.push((
                 Role::Detect,
                 spawn(Role::Detect, move || {
-                    stage_worker(detect, detect_rx, to_estimate, Role::Estimate, c)
+                    let io = StageIo {
+                        rx: detect_rx,
+                        prime_rx: prime_detect_rx,
+                        tx: to_estimate,
+                        next: Role::Estimate,
+                    };
+                    stage_worker(detect, io, c)
                 })?,
             ));
             let c = ctx(Role::Estimate);
             handles.push((
                 Role::Estimate,
                 spawn(Role::Estimate, move || {
-                    stage_worker(estimate, estimate_rx, to_control, Role::Control, c)
+                    let io = StageIo {
+                        rx: estimate_rx,
+                        prime_rx: prime_estimate_rx,
+                        tx: to_control,
+                        next: Role::Control,
+                    };
+                    stage_worker(estimate, io, c)
                 })?,
             ));
             let c = ctx(Role::Control);
             handles.push((
                 Role::Control,
                 spawn(Role::Control, move || {
-                    stage_worker(control, control_rx, to_sink, Role::Sink, c)
+                    let io = StageIo {
+                        rx: control_rx,
+                        prime_rx: prime_control_rx,
+                        tx: to_sink,
+                        next: Role::Sink,
+                    };
+                    stage_worker(control, io, c)
                 })?,
             ));
             Ok(())
@@ -632,6 +689,8 @@ struct Shared {
     stop: AtomicBool,
     produced: AtomicU64,
     late: AtomicU64,
+    /// Running mean busy time of detect, estimate, control (for wake-ahead), ns.
+    busy_ewma_ns: [AtomicU64; NUM_STAGES],
 }
 
 enum Event {
@@ -659,6 +718,7 @@ struct WorkerCtx {
     shutdown: Receiver<()>,
     exit: Sender<Role>,
     policy: FailurePolicy,
+    wake: Option<Duration>,
 }
 
 impl WorkerCtx {
@@ -714,35 +774,167 @@ fn spawn<F: FnOnce() + Send + 'static>(
         .spawn(f)
 }
 
+struct StageIo<I, O> {
+    rx: Receiver<I>,
+    prime_rx: Receiver<Prime>,
+    tx: FrameSender<O>,
+    next: Role,
+}
+
+struct SourceIo<O, Fb> {
+    tx: FrameSender<O>,
+    /// Wake-ahead hints to detect, estimate, control.
+    primes: [FrameSender<Prime>; NUM_STAGES],
+    fb_rx: Receiver<Fb>,
+    token_rx: Receiver<()>,
+}
+
+/// Running mean of a duration, ns (exponential, weight 1/8 on the newest sample).
+#[derive(Default)]
+struct Ewma(Option<f64>);
+
+impl Ewma {
+    fn add(&mut self, ns: u64) {
+        let x = ns as f64;
+        self.0 = Some(match self.0 {
+            None => x,
+            Some(m) => m + (x - m) / 8.0,
+        });
+    }
+    fn ns(&self) -> u64 {
+        self.0.unwrap_or(0.0) as u64
+    }
+}
+
+enum Waited<T> {
+    Frame(T),
+    /// Input closed or shutdown.
+    Closed,
+}
+
+/// Wait for the next input frame, using wake-ahead hints when enabled.
+/// Wake-ahead hint: predicted arrival time of the next frame and how long after it to keep
+/// spinning, pipeline clock ns.
+#[derive(Debug, Clone, Copy)]
+struct Prime {
+    t_pred_ns: u64,
+    late_ns: u64,
+}
+
+fn wait_input<T>(rx: &Receiver<T>, prime_rx: &mut Receiver<Prime>, ctx: &WorkerCtx) -> Waited<T> {
+    loop {
+        select! {
+            recv(rx) -> m => return match m {
+                Ok(f) => Waited::Frame(f),
+                Err(_) => Waited::Closed,
+            },
+            recv(*prime_rx) -> p => match p {
+                Ok(p) => {
+                    if let (Some(lead), PipelineClock::Wall(wall)) = (ctx.wake, &ctx.shared.clock) {
+                        if let Some(w) = spin_for(rx, wall, p, lead, &ctx.shared.stop) {
+                            return w;
+                        }
+                    }
+                }
+                Err(_) => *prime_rx = crossbeam_channel::never(),
+            },
+            recv(ctx.shutdown) -> _ => return Waited::Closed,
+        }
+    }
+}
+
+/// Block on `rx` until `lead` before the predicted arrival, then spin until the frame
+/// arrives or `late_ns` after the prediction. `None` = not arrived in the window.
+fn spin_for<T>(
+    rx: &Receiver<T>,
+    wall: &MonotonicClock,
+    prime: Prime,
+    lead: Duration,
+    stop: &AtomicBool,
+) -> Option<Waited<T>> {
+    let lead_ns = duration_ns(lead);
+    let t_pred_ns = prime.t_pred_ns;
+    let wake_at = t_pred_ns.saturating_sub(lead_ns);
+    // Blocking part, in chunks so that a shutdown is seen.
+    const CHUNK_NS: u64 = 20_000_000;
+    loop {
+        let now = wall.now_ns();
+        if now >= wake_at || stop.load(Ordering::Relaxed) {
+            break;
+        }
+        match rx.recv_timeout(Duration::from_nanos((wake_at - now).min(CHUNK_NS))) {
+            Ok(f) => return Some(Waited::Frame(f)),
+            Err(crossbeam_channel::RecvTimeoutError::Disconnected) => return Some(Waited::Closed),
+            Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
+        }
+    }
+    let give_up = t_pred_ns.max(wall.now_ns()).saturating_add(prime.late_ns);
+    let mut spins = 0u32;
+    loop {
+        match rx.try_recv() {
+            Ok(f) => return Some(Waited::Frame(f)),
+            Err(crossbeam_channel::TryRecvError::Disconnected) => return Some(Waited::Closed),
+            Err(crossbeam_channel::TryRecvError::Empty) => {}
+        }
+        if wall.now_ns() >= give_up || stop.load(Ordering::Relaxed) {
+            return None;
+        }
+        spins = spins.wrapping_add(1);
+        if spins.is_multiple_of(SPINS_PER_YIELD) {
+            thread::yield_now();
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// Cap on the upstream-dependent part of the wake-ahead spin window: a slow or erratic
+/// upstream stage must not make the next stage spin for long.
+const MAX_EXTRA_SPIN_NS: u64 = 2_000_000;
+
+/// Spin iterations between `yield_now` calls while waiting for a predicted frame.
+const SPINS_PER_YIELD: u32 = 32;
+
+fn duration_ns(d: Duration) -> u64 {
+    u64::try_from(d.as_nanos()).unwrap_or(u64::MAX)
+}
+
 fn stage_worker<S: Stage>(
     mut stage: S,
-    rx: Receiver<Stamped<S::In>>,
-    tx: FrameSender<Stamped<S::Out>>,
-    next: Role,
+    io: StageIo<Stamped<S::In>, Stamped<S::Out>>,
     ctx: WorkerCtx,
 ) {
     let _guard = ExitGuard {
         ctx: &ctx,
         name: stage.name(),
     };
+    let StageIo {
+        rx,
+        mut prime_rx,
+        tx,
+        next,
+    } = io;
     let role = ctx.role;
     let idx = role.stage_index().unwrap_or(0);
+    let mut busy = Ewma::default();
     loop {
-        let frame = select! {
-            recv(rx) -> m => match m {
-                Ok(f) => f,
-                Err(_) => break,
-            },
-            recv(ctx.shutdown) -> _ => break,
+        let frame = match wait_input(&rx, &mut prime_rx, &ctx) {
+            Waited::Frame(f) => f,
+            Waited::Closed => break,
         };
         if ctx.stopped() {
             break;
         }
-        match step(&mut stage, idx, frame, &ctx.shared.clock) {
-            StepOut::Out(out) => match tx.send(out) {
-                SendOutcome::Sent { dropped } => ctx.report_drops(dropped, next),
-                SendOutcome::Closed(_) => break,
-            },
+        let out = step(&mut stage, idx, frame, &ctx.shared.clock);
+        match out {
+            StepOut::Out(out) => {
+                busy.add(out.stages[idx].busy_ns());
+                ctx.shared.busy_ewma_ns[idx].store(busy.ns(), Ordering::Relaxed);
+                match tx.send(out) {
+                    SendOutcome::Sent { dropped } => ctx.report_drops(dropped, next),
+                    SendOutcome::Closed(_) => break,
+                }
+            }
             StepOut::Filtered(meta) => {
                 let _ = ctx.events.send(Event::Fate {
                     meta,
@@ -771,9 +963,7 @@ fn stage_worker<S: Stage>(
 
 fn source_worker<Src: Source>(
     mut src: Src,
-    tx: FrameSender<Stamped<Src::Out>>,
-    fb_rx: Receiver<Stamped<Src::Feedback>>,
-    token_rx: Receiver<()>,
+    io: SourceIo<Stamped<Src::Out>, Stamped<Src::Feedback>>,
     ctx: WorkerCtx,
     mode: Mode,
     max_frames: Option<u64>,
@@ -781,6 +971,23 @@ fn source_worker<Src: Source>(
     let _guard = ExitGuard {
         ctx: &ctx,
         name: src.name(),
+    };
+    let SourceIo {
+        tx,
+        primes,
+        fb_rx,
+        token_rx,
+    } = io;
+    // Wake-ahead: tell each stage when frame `t_release_ns` should reach it.
+    let send_primes = |t_release_ns: u64, lead_ns: u64| {
+        let mut upstream = 0u64;
+        for (i, p) in primes.iter().enumerate() {
+            let _ = p.send(Prime {
+                t_pred_ns: t_release_ns.saturating_add(upstream),
+                late_ns: lead_ns.saturating_add((upstream / 4).min(MAX_EXTRA_SPIN_NS)),
+            });
+            upstream = upstream.saturating_add(ctx.shared.busy_ewma_ns[i].load(Ordering::Relaxed));
+        }
     };
     let clock = &ctx.shared.clock;
     let t0 = clock.now_ns();
@@ -814,8 +1021,20 @@ fn source_worker<Src: Source>(
         if let (Mode::Paced { .. }, PipelineClock::Wall(wall)) = (mode, clock) {
             if wall.now_ns() > t_ns {
                 ctx.shared.late.fetch_add(1, Ordering::Relaxed);
-            } else if !wall.sleep_until_ns(t_ns, &ctx.shared.stop) {
-                break;
+                if let Some(lead) = ctx.wake {
+                    send_primes(wall.now_ns(), duration_ns(lead));
+                }
+            } else {
+                if let Some(lead) = ctx.wake {
+                    let lead_ns = duration_ns(lead);
+                    if !wall.sleep_until_ns(t_ns.saturating_sub(lead_ns), &ctx.shared.stop) {
+                        break;
+                    }
+                    send_primes(t_ns, lead_ns);
+                }
+                if !wall.sleep_until_ns(t_ns, &ctx.shared.stop) {
+                    break;
+                }
             }
         }
         let frame = Stamped {
