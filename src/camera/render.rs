@@ -39,7 +39,7 @@ use super::model::Camera;
 use super::noise::{self, GaussianTable};
 use super::params::{Antialias, CameraParams, MAX_MOTION_SAMPLES};
 use super::scene::{QuadPose, SceneError, TagBitmap, TargetParams, TargetPose};
-use super::texture::{floor_i32, GroundTexture};
+use super::texture::{floor_i32, floor_i32_finite, GroundTexture, CHUNK};
 use crate::frames;
 use crate::params::{FieldError, Validate};
 use image::GrayImage;
@@ -197,6 +197,8 @@ pub struct Renderer {
     sky: f32,
     shadow_strength: f32,
     shadow_radius_cells: f32,
+    /// Use the AVX2 row loop when the CPU has it.
+    simd: bool,
 }
 
 #[inline(always)]
@@ -224,31 +226,33 @@ fn mul2(j1: [f32; 4], j2: [f32; 4]) -> [f32; 4] {
     ]
 }
 
-const IDENTITY2: [f32; 4] = [1.0, 0.0, 0.0, 1.0];
+/// `0.0, 1.0, ..., CHUNK - 1` (pixel offsets within a chunk, without integer-to-float
+/// conversions in the vector loops).
+const IOTA: [f32; CHUNK] = {
+    let mut a = [0.0f32; CHUNK];
+    let mut i = 0;
+    while i < CHUNK {
+        a[i] = i as f32;
+        i += 1;
+    }
+    a
+};
 
-/// Does the segment `p0 -> p1` meet the square `[lo, hi]^2`? (Liang-Barsky.)
+/// Does the segment `p0 -> p1` meet the square `[lo, hi]^2`? Separating axes: the square's
+/// two axes (bounding boxes) and the segment's normal (all four corners on one side).
 #[inline]
 fn segment_hits_square(p0: [f32; 2], p1: [f32; 2], lo: f32, hi: f32) -> bool {
-    let (mut t0, mut t1) = (0.0f32, 1.0f32);
-    for k in 0..2 {
-        let d = p1[k] - p0[k];
-        if d.abs() < 1e-12 {
-            if p0[k] < lo || p0[k] > hi {
-                return false;
-            }
-        } else {
-            let (mut ta, mut tb) = ((lo - p0[k]) / d, (hi - p0[k]) / d);
-            if ta > tb {
-                std::mem::swap(&mut ta, &mut tb);
-            }
-            t0 = t0.max(ta);
-            t1 = t1.min(tb);
-            if t0 > t1 {
-                return false;
-            }
-        }
+    if p0[0].max(p1[0]) < lo
+        || p0[0].min(p1[0]) > hi
+        || p0[1].max(p1[1]) < lo
+        || p0[1].min(p1[1]) > hi
+    {
+        return false;
     }
-    true
+    let (dx, dy) = (p1[0] - p0[0], p1[1] - p0[1]);
+    let side = |x: f32, y: f32| dx * (y - p0[1]) - dy * (x - p0[0]);
+    let c = [side(lo, lo), side(hi, lo), side(hi, hi), side(lo, hi)];
+    !(c.iter().all(|&v| v > 0.0) || c.iter().all(|&v| v < 0.0))
 }
 
 /// Convex hull (Andrew's monotone chain), counter-clockwise in a y-up sense; returns the count.
@@ -341,6 +345,7 @@ impl Renderer {
             sky: sc.sky_albedo as f32,
             shadow_strength: sc.shadow_strength as f32,
             shadow_radius_cells: (sc.shadow_radius_m / cell_m) as f32,
+            simd: true,
         })
     }
 
@@ -368,6 +373,13 @@ impl Renderer {
             }
         }
         RayMap { xy, jac }
+    }
+
+    /// Forces the portable row loop (no AVX2), for checking that both give the same image.
+    #[doc(hidden)]
+    pub fn portable(mut self) -> Self {
+        self.simd = false;
+        self
     }
 
     pub fn camera(&self) -> &Camera {
@@ -913,7 +925,76 @@ impl Renderer {
     }
 
     /// Mean of `n x n` point samples over the pixel footprint `(a, b) + jr [-1/2, 1/2]^2`.
+    ///
+    /// Across one pixel both planes' homographies are affine to ~1e-6 px, so the samples'
+    /// plate and ground coordinates come from the pixel centre's values and Jacobians, and the
+    /// ground's texture (smooth at the pixel scale, and point-sampled elsewhere too) is read
+    /// once at the centre; the shadow and the plate/side/ground classification are per
+    /// sample. Near the horizon, or from below the plate, every sample is traced in full.
     fn supersample(&self, g: &PoseGeom, a: f32, b: f32, jr: [f32; 4], n: u32) -> f32 {
+        if !g.top_visible {
+            return self.supersample_exact(g, a, b, jr, n);
+        }
+        let h = &g.top;
+        let gr = &g.ground;
+        let (ns, nt, d) = hom3(h, a, b);
+        let dg = row(gr, 4, a, b);
+        let spread =
+            |p: f32, q: f32| 0.5 * ((p * jr[0] + q * jr[2]).abs() + (p * jr[1] + q * jr[3]).abs());
+        if d <= 100.0 * spread(h[6], h[7]) || dg <= 100.0 * spread(gr[12], gr[13]) {
+            return self.supersample_exact(g, a, b, jr, n);
+        }
+        let (id, idg) = (1.0 / d, 1.0 / dg);
+        let (s0, t0) = (ns * id, nt * id);
+        let jt = mul2(
+            [
+                (h[0] - s0 * h[6]) * id,
+                (h[1] - s0 * h[7]) * id,
+                (h[3] - t0 * h[6]) * id,
+                (h[4] - t0 * h[7]) * id,
+            ],
+            jr,
+        );
+        let (sg0, tg0) = (row(gr, 2, a, b) * idg, row(gr, 3, a, b) * idg);
+        let jg = mul2(
+            [
+                (gr[6] - sg0 * gr[12]) * idg,
+                (gr[7] - sg0 * gr[13]) * idg,
+                (gr[9] - tg0 * gr[12]) * idg,
+                (gr[10] - tg0 * gr[13]) * idg,
+            ],
+            jr,
+        );
+        let tex = self
+            .texture
+            .sample(row(gr, 0, a, b) * idg, row(gr, 1, a, b) * idg);
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        let mut acc = 0.0;
+        let step = 1.0 / n as f32;
+        for iy in 0..n {
+            let oy = (iy as f32 + 0.5) * step - 0.5;
+            for ix in 0..n {
+                let ox = (ix as f32 + 0.5) * step - 0.5;
+                let s = s0 + jt[0] * ox + jt[1] * oy;
+                let t = t0 + jt[2] * ox + jt[3] * oy;
+                acc += if s >= lo && s <= hi && t >= lo && t <= hi {
+                    self.cell_albedo(floor_i32(s), floor_i32(t))
+                } else {
+                    let sg = sg0 + jg[0] * ox + jg[1] * oy;
+                    let tg = tg0 + jg[2] * ox + jg[3] * oy;
+                    if segment_hits_square([s, t], [sg, tg], lo, hi) {
+                        self.side
+                    } else {
+                        tex * (1.0 - self.shadow(sg, tg))
+                    }
+                };
+            }
+        }
+        acc * step * step
+    }
+
+    /// [`Renderer::supersample`] tracing every sample exactly.
+    fn supersample_exact(&self, g: &PoseGeom, a: f32, b: f32, jr: [f32; 4], n: u32) -> f32 {
         let mut acc = 0.0;
         let step = 1.0 / n as f32;
         for iy in 0..n {
@@ -1002,6 +1083,9 @@ impl Renderer {
         if g.underground {
             return 0.0;
         }
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        // Whether the pixel's footprint on the plate's plane misses the plate entirely.
+        let mut off_top = false;
         if g.top_visible {
             let (ns, nt, d) = hom3(&g.top, a, b);
             if d > 0.0 {
@@ -1017,10 +1101,10 @@ impl Renderer {
                 let j = mul2(jh, jr);
                 let hs = 0.5 * (j[0].abs() + j[1].abs());
                 let ht = 0.5 * (j[2].abs() + j[3].abs());
-                let (lo, hi) = (self.plate_lo, self.plate_hi);
                 if s - hs > lo && s + hs < hi && t - ht > lo && t + ht < hi {
                     return self.tag_pixel(s, t, j, hs, ht);
                 }
+                off_top = s + hs < lo || s - hs > hi || t + ht < lo || t - ht > hi;
             }
         }
         if !g.whole {
@@ -1032,6 +1116,30 @@ impl Renderer {
                 return self.ground_shadowed(g, a, b);
             }
         }
+        if off_top {
+            // Every ray of the pixel passes beside the plate and lands inside the footprint:
+            // it crossed a side face (all sides share one albedo).
+            let gr = &g.ground;
+            let den = row(gr, 4, a, b);
+            if den > 0.0 {
+                let inv = 1.0 / den;
+                let (s, t) = (row(gr, 2, a, b) * inv, row(gr, 3, a, b) * inv);
+                let j = mul2(
+                    [
+                        (gr[6] - s * gr[12]) * inv,
+                        (gr[7] - s * gr[13]) * inv,
+                        (gr[9] - t * gr[12]) * inv,
+                        (gr[10] - t * gr[13]) * inv,
+                    ],
+                    jr,
+                );
+                let hs = 0.5 * (j[0].abs() + j[1].abs());
+                let ht = 0.5 * (j[2].abs() + j[3].abs());
+                if s - hs > lo && s + hs < hi && t - ht > lo && t + ht < hi {
+                    return self.side;
+                }
+            }
+        }
         let n = match self.params.render.antialias {
             Antialias::None => 1,
             _ => self.params.render.supersample,
@@ -1041,114 +1149,340 @@ impl Renderer {
 
     // ----- rows -----
 
+    fn render_rows(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
+        #[cfg(target_arch = "x86_64")]
+        if self.simd && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { self.render_rows_avx2(f, y0, rows) };
+            return;
+        }
+        self.render_rows_portable(f, y0, rows);
+    }
+
+    /// The row loop compiled for AVX2 (8 lanes). IEEE arithmetic without contraction is the
+    /// same at any vector width, so the image is bit-identical to the portable path.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn render_rows_avx2(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
+        self.render_rows_impl(f, y0, rows);
+    }
+
+    fn render_rows_portable(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
+        self.render_rows_impl(f, y0, rows);
+    }
+
     #[inline(always)]
-    fn ray(&self, x: usize, y: usize) -> (f32, f32, [f32; 4]) {
-        match &self.rays {
-            None => (x as f32, y as f32, IDENTITY2),
-            Some(m) => {
-                let i = y * self.width() as usize + x;
-                (m.xy[i][0], m.xy[i][1], m.jac[i])
+    fn render_rows_impl(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
+        let w = self.width() as usize;
+        for (r, out) in rows.chunks_mut(w).enumerate() {
+            let y = y0 + r;
+            let yi = y as i32;
+            // Pixels x_lo..x_hi of this row may see the robot or its shadow.
+            let (x_lo, x_hi) = if yi >= f.bbox[2] && yi <= f.bbox[3] {
+                (
+                    (f.bbox[0].max(0) as usize).min(w),
+                    ((f.bbox[1] + 1).max(0) as usize).min(w),
+                )
+            } else {
+                (0, 0)
+            };
+            // Of those, pixels s_lo..s_hi are near the box's outline (or on it) and take the
+            // per-pixel path; the others are ground, with the shadow.
+            let (s_lo, s_hi) = if x_lo >= x_hi {
+                (0, 0)
+            } else if self.rays.is_some() {
+                (x_lo, x_hi)
+            } else {
+                let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                for g in &f.geoms[..f.n] {
+                    if g.in_bbox(g.bbox[0], yi) {
+                        let (a, b) = self.hull_span(g, y as f32);
+                        lo = lo.min(a);
+                        hi = hi.max(b);
+                    }
+                }
+                if lo > hi {
+                    (0, 0)
+                } else {
+                    // One pixel of slack around the exact span, for rounding.
+                    let lo = (floor_i32(lo.max(-1.0)) - 1).max(x_lo as i32) as usize;
+                    let hi = (floor_i32(hi.min(w as f32)) + 2).min(x_hi as i32).max(0) as usize;
+                    (lo.min(hi), hi)
+                }
+            };
+            let mut x0 = 0;
+            while x0 < w {
+                let n = CHUNK.min(w - x0);
+                let mut albedo = [0.0f32; CHUNK];
+                let (lo, hi) = (s_lo.max(x0), s_hi.min(x0 + n));
+                if lo > x0 || hi < x0 + n {
+                    // Some lanes are not resolved by `robot_chunk`.
+                    let shadow = x_lo < x0 + n && x_hi > x0;
+                    self.ground_chunk(f, x0, y, shadow, &mut albedo);
+                }
+                if lo < hi {
+                    self.robot_chunk(f, x0, y, lo - x0, hi - x0, &mut albedo);
+                }
+                self.sensor_chunk(&f.sensor, x0, y, &albedo, &mut out[x0..x0 + n]);
+                x0 += n;
             }
         }
     }
 
+    /// Pixels `lo..hi` of the chunk at `(x0, y)`, which may see the robot: lanes whose
+    /// footprint lies inside one cell of the plate top are resolved in vector loops (plain
+    /// arrays, no short-circuit logic, so the compiler vectorises them), the others (cell
+    /// edges, the outline, the sides) by [`Renderer::shade`].
     #[inline(always)]
-    fn sensor(&self, s: &SensorFrame, albedo: f32, x: usize, y: usize, vig_y2: f32) -> u8 {
-        let mut m = albedo * s.scale;
-        if s.vignetting > 0.0 {
-            let xn = (x as f32 - self.cam.k.cx as f32) / self.cam.k.fx as f32;
-            let c2 = 1.0 / (1.0 + xn * xn + vig_y2);
-            m *= 1.0 - s.vignetting * (1.0 - c2 * c2);
+    fn robot_chunk(
+        &self,
+        f: &FrameSetup,
+        x0: usize,
+        y: usize,
+        lo: usize,
+        hi: usize,
+        albedo: &mut [f32; CHUNK],
+    ) {
+        let mut a = [0.0f32; CHUNK];
+        let mut b = [0.0f32; CHUNK];
+        // The ray Jacobian d(a, b)/d(u, v), row-major, per lane.
+        let mut r = [[0.0f32; CHUNK]; 4];
+        match &self.rays {
+            None => {
+                let (xf, yf) = (x0 as f32, y as f32);
+                for i in 0..CHUNK {
+                    a[i] = xf + IOTA[i];
+                    b[i] = yf;
+                    r[0][i] = 1.0;
+                    r[3][i] = 1.0;
+                }
+            }
+            Some(m) => {
+                let base = y * self.width() as usize + x0;
+                for i in lo..hi {
+                    a[i] = m.xy[base + i][0];
+                    b[i] = m.xy[base + i][1];
+                    for k in 0..4 {
+                        r[k][i] = m.jac[base + i][k];
+                    }
+                }
+            }
         }
-        if s.noise {
-            let idx = (y * self.width() as usize + x) as u64;
-            let z = self.gauss.draw(noise::pixel_hash(s.key, idx));
-            let var = s.read_var + s.shot_per_dn * m.max(0.0);
-            m += z * var.sqrt();
-        }
-        // Round half up; `as` saturates to 0..=255 (and maps NaN to 0).
-        (m + 0.5) as u8
-    }
-
-    fn render_rows(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
-        let w = self.width() as usize;
-        let k = &self.cam.k;
-        for (r, out) in rows.chunks_mut(w).enumerate() {
-            let y = y0 + r;
-            let yn = (y as f32 - k.cy as f32) / k.fy as f32;
-            let vig_y2 = yn * yn;
-            let yi = y as i32;
-            let (x_lo, x_hi) = if yi >= f.bbox[2] && yi <= f.bbox[3] {
-                (f.bbox[0].max(0) as usize, (f.bbox[1] + 1).max(0) as usize)
-            } else {
-                (w, w)
-            };
-            let x_hi = x_hi.min(w);
-            let x_lo = x_lo.min(x_hi);
-            self.ground_span(f, y, 0, x_lo, out, vig_y2);
-            for x in x_lo..x_hi {
-                let (a, b, jr) = self.ray(x, y);
-                let mut acc = 0.0;
-                for g in &f.geoms[..f.n] {
-                    acc += if g.in_bbox(x as i32, yi) {
-                        self.shade(g, a, b, jr)
+        let (plo, phi) = (self.plate_lo, self.plate_hi);
+        let total = self.total;
+        let cells = &self.cells[..(total * total) as usize];
+        let mut acc = [0.0f32; CHUNK];
+        for g in &f.geoms[..f.n] {
+            let mut val = [0.0f32; CHUNK];
+            let mut flat = [false; CHUNK];
+            if g.top_visible && !g.underground {
+                let h = &g.top;
+                // The same arithmetic as `shade` and `tag_pixel`.
+                let mut s = [0.0f32; CHUNK];
+                let mut t = [0.0f32; CHUNK];
+                let mut inv = [0.0f32; CHUNK];
+                let mut front = [false; CHUNK];
+                for i in 0..CHUNK {
+                    let (ns, nt, d) = hom3(h, a[i], b[i]);
+                    front[i] = d > 0.0;
+                    inv[i] = 1.0 / d;
+                    s[i] = ns * inv[i];
+                    t[i] = nt * inv[i];
+                }
+                let mut hs = [0.0f32; CHUNK];
+                let mut ht = [0.0f32; CHUNK];
+                for i in 0..CHUNK {
+                    let j0 = (h[0] - s[i] * h[6]) * inv[i];
+                    let j1 = (h[1] - s[i] * h[7]) * inv[i];
+                    let j2 = (h[3] - t[i] * h[6]) * inv[i];
+                    let j3 = (h[4] - t[i] * h[7]) * inv[i];
+                    // mul2(jh, jr)
+                    let m0 = j0 * r[0][i] + j1 * r[2][i];
+                    let m1 = j0 * r[1][i] + j1 * r[3][i];
+                    let m2 = j2 * r[0][i] + j3 * r[2][i];
+                    let m3 = j2 * r[1][i] + j3 * r[3][i];
+                    hs[i] = 0.5 * (m0.abs() + m1.abs());
+                    ht[i] = 0.5 * (m2.abs() + m3.abs());
+                }
+                let mut idx = [0u32; CHUNK];
+                let mut inside = [false; CHUNK];
+                for i in 0..CHUNK {
+                    let interior = front[i]
+                        & (s[i] - hs[i] > plo)
+                        & (s[i] + hs[i] < phi)
+                        & (t[i] - ht[i] > plo)
+                        & (t[i] + ht[i] < phi);
+                    let ds = s[i] - floor_i32_finite(s[i] + 0.5) as f32;
+                    let dt = t[i] - floor_i32_finite(t[i] + 0.5) as f32;
+                    flat[i] = interior & (ds.abs() >= hs[i]) & (dt.abs() >= ht[i]);
+                    let (ci, cj) = (floor_i32_finite(s[i]), floor_i32_finite(t[i]));
+                    inside[i] = (ci >= 0) & (cj >= 0) & (ci < total) & (cj < total);
+                    idx[i] = if inside[i] {
+                        (cj * total + ci) as u32
+                    } else {
+                        0
+                    };
+                }
+                for i in 0..CHUNK {
+                    let c = cells[idx[i] as usize % cells.len()];
+                    val[i] = if inside[i] { c } else { self.white };
+                }
+            }
+            for i in lo..hi {
+                if !flat[i] {
+                    let x = x0 + i;
+                    val[i] = if g.in_bbox(x as i32, y as i32) {
+                        let jr = [r[0][i], r[1][i], r[2][i], r[3][i]];
+                        self.shade(g, a[i], b[i], jr)
                     } else if g.underground {
                         0.0
                     } else {
-                        self.ground_plain(g, a, b)
+                        self.ground_plain(g, a[i], b[i])
                     };
                 }
-                out[x] = self.sensor(&f.sensor, acc * f.inv_n, x, y, vig_y2);
+                acc[i] += val[i];
             }
-            self.ground_span(f, y, x_hi, w, out, vig_y2);
+        }
+        for i in lo..hi {
+            albedo[i] = acc[i] * f.inv_n;
         }
     }
 
-    /// Pixels `x0..x1` of row `y` that see only plain ground (or sky) at every instant.
+    /// The pixels `x` on row `y` (pinhole ray coordinates) within the classification margin
+    /// of the box's outline: the interval `[lo, hi]` (empty if `lo > hi`).
+    fn hull_span(&self, g: &PoseGeom, y: f32) -> (f32, f32) {
+        if g.whole {
+            return (f32::NEG_INFINITY, f32::INFINITY);
+        }
+        let (mut lo, mut hi) = (f32::NEG_INFINITY, f32::INFINITY);
+        for l in &g.hull[..g.n_hull] {
+            // l0 x + l1 y + l2 <= margin
+            let r = self.margin - l[1] * y - l[2];
+            if l[0] > 1e-6 {
+                hi = hi.min(r / l[0]);
+            } else if l[0] < -1e-6 {
+                lo = lo.max(r / l[0]);
+            } else if r < 0.0 {
+                return (f32::INFINITY, f32::NEG_INFINITY);
+            }
+        }
+        (lo, hi)
+    }
+
+    /// Ground (or sky) for the `CHUNK` pixels from `(x0, y)` (past the row's end the values
+    /// are computed for made-up rays and ignored), averaged over the instants; with the
+    /// robot's contact shadow if `shadow`.
     #[inline(always)]
-    fn ground_span(
+    fn ground_chunk(
         &self,
         f: &FrameSetup,
-        y: usize,
         x0: usize,
-        x1: usize,
-        out: &mut [u8],
-        vig_y2: f32,
+        y: usize,
+        shadow: bool,
+        albedo: &mut [f32; CHUNK],
     ) {
-        if x0 >= x1 {
-            return;
-        }
-        let geoms = &f.geoms[..f.n];
-        if geoms.iter().any(|g| g.underground) {
-            for x in x0..x1 {
-                let (a, b, _) = self.ray(x, y);
-                let mut acc = 0.0;
-                for g in geoms {
-                    if !g.underground {
-                        acc += self.ground_plain(g, a, b);
-                    }
+        let mut a = [0.0f32; CHUNK];
+        let mut b = [0.0f32; CHUNK];
+        match &self.rays {
+            None => {
+                let (xf, yf) = (x0 as f32, y as f32);
+                for i in 0..CHUNK {
+                    a[i] = xf + IOTA[i];
+                    b[i] = yf;
                 }
-                out[x] = self.sensor(&f.sensor, acc * f.inv_n, x, y, vig_y2);
             }
-            return;
-        }
-        if f.n == 1 && self.rays.is_none() {
-            // The common case, kept tight: one instant, pinhole rays.
-            let g = &geoms[0];
-            let yf = y as f32;
-            for (x, o) in out.iter_mut().enumerate().take(x1).skip(x0) {
-                let albedo = self.ground_plain(g, x as f32, yf);
-                *o = self.sensor(&f.sensor, albedo, x, y, vig_y2);
+            Some(m) => {
+                let w = self.width() as usize;
+                let row = &m.xy[y * w..(y + 1) * w];
+                for i in 0..CHUNK.min(w - x0) {
+                    a[i] = row[x0 + i][0];
+                    b[i] = row[x0 + i][1];
+                }
             }
-            return;
         }
-        for x in x0..x1 {
-            let (a, b, _) = self.ray(x, y);
-            let mut acc = 0.0;
-            for g in geoms {
-                acc += self.ground_plain(g, a, b);
+        let mut acc = [0.0f32; CHUNK];
+        for g in &f.geoms[..f.n] {
+            if g.underground {
+                continue;
             }
-            out[x] = self.sensor(&f.sensor, acc * f.inv_n, x, y, vig_y2);
+            let h = &g.ground;
+            let mut tx = [0.0f32; CHUNK];
+            let mut ty = [0.0f32; CHUNK];
+            let mut inv = [0.0f32; CHUNK];
+            for i in 0..CHUNK {
+                let den = h[12] * a[i] + h[13] * b[i] + h[14];
+                // Rays that miss the ground get inv = 0 (and the sky below).
+                inv[i] = if den > 0.0 { 1.0 / den } else { 0.0 };
+                tx[i] = (h[0] * a[i] + h[1] * b[i] + h[2]) * inv[i];
+                ty[i] = (h[3] * a[i] + h[4] * b[i] + h[5]) * inv[i];
+            }
+            let mut tex = [0.0f32; CHUNK];
+            self.texture.sample_chunk(&tx, &ty, &mut tex);
+            if shadow {
+                for i in 0..CHUNK {
+                    let s = (h[6] * a[i] + h[7] * b[i] + h[8]) * inv[i];
+                    let t = (h[9] * a[i] + h[10] * b[i] + h[11]) * inv[i];
+                    tex[i] *= 1.0 - self.shadow(s, t);
+                }
+            }
+            for i in 0..CHUNK {
+                acc[i] += if inv[i] > 0.0 { tex[i] } else { self.sky };
+            }
         }
+        for i in 0..CHUNK {
+            albedo[i] = acc[i] * f.inv_n;
+        }
+    }
+
+    /// Exposure, vignetting, noise and quantisation for up to `CHUNK` pixels from `(x0, y)`.
+    #[inline(always)]
+    fn sensor_chunk(
+        &self,
+        s: &SensorFrame,
+        x0: usize,
+        y: usize,
+        albedo: &[f32; CHUNK],
+        out: &mut [u8],
+    ) {
+        let k = &self.cam.k;
+        let mut m = [0.0f32; CHUNK];
+        if s.vignetting > 0.0 {
+            let (ifx, cx) = (1.0 / k.fx as f32, k.cx as f32);
+            let yn = (y as f32 - k.cy as f32) / k.fy as f32;
+            let yn2 = yn * yn;
+            let xf = x0 as f32 - cx;
+            for i in 0..CHUNK {
+                let xn = (xf + IOTA[i]) * ifx;
+                let c2 = 1.0 / (1.0 + xn * xn + yn2);
+                m[i] = albedo[i] * s.scale * (1.0 - s.vignetting * (1.0 - c2 * c2));
+            }
+        } else {
+            for i in 0..CHUNK {
+                m[i] = albedo[i] * s.scale;
+            }
+        }
+        if s.noise {
+            let base = (y * self.width() as usize + x0) as u32;
+            let mut hash = [0u32; CHUNK];
+            for (i, h) in hash.iter_mut().enumerate() {
+                *h = noise::pixel_hash(s.key, base.wrapping_add(i as u32));
+            }
+            let mut z = [0.0f32; CHUNK];
+            for i in 0..CHUNK {
+                z[i] = self.gauss.draw(hash[i]);
+            }
+            for i in 0..CHUNK {
+                let var = s.read_var + s.shot_per_dn * m[i].max(0.0);
+                m[i] += z[i] * var.sqrt();
+            }
+        }
+        // Round half up, clamped to 0..=255 (NaN to 0).
+        let mut q = [0u8; CHUNK];
+        for i in 0..CHUNK {
+            let c = (m[i] + 0.5).max(0.0).min(255.0);
+            // SAFETY: `c` is finite and in [0, 255].
+            q[i] = unsafe { c.to_int_unchecked::<i32>() } as u8;
+        }
+        out.copy_from_slice(&q[..out.len()]);
     }
 }
