@@ -15,8 +15,8 @@ fn centred_prediction_gives_symmetric_box() {
     assert_eq!(
         roi,
         Roi {
-            x0: 294,
-            y0: 214,
+            x: 294,
+            y: 214,
             width: 53,
             height: 53
         }
@@ -30,16 +30,16 @@ fn anisotropic_covariance_stretches_the_box() {
     let roi =
         roi_from_prediction([320.0, 240.0], [[100.0, 0.0], [0.0, 1.0]], 0.0, W, H).expect("inside");
     // 3 * 10 = 30 px in x, 3 * 1 = 3 px in y.
-    assert_eq!((roi.x0, roi.width), (290, 61));
-    assert_eq!((roi.y0, roi.height), (237, 7));
+    assert_eq!((roi.x, roi.width), (290, 61));
+    assert_eq!((roi.y, roi.height), (237, 7));
 }
 
 #[test]
 fn box_is_clamped_to_the_image() {
     let roi = roi_from_prediction([2.0, 470.0], [[25.0, 0.0], [0.0, 25.0]], 10.0, W, H)
         .expect("partly inside");
-    assert_eq!(roi.x0, 0);
-    assert_eq!(roi.y0 + roi.height, H);
+    assert_eq!(roi.x, 0);
+    assert_eq!(roi.y + roi.height, H);
     assert_eq!(roi.width, 28); // pixels 0 ..= round(2 + 15 + 10) = 27
                                // A prediction so uncertain that the box covers everything is the full frame.
     let full =
@@ -126,7 +126,7 @@ proptest! {
             }
         }
         let half_w = ROI_N_SIGMA * p[0][0].sqrt() + margin;
-        let right_edge = f64::from(roi.x0 + roi.width) - 0.5;
+        let right_edge = f64::from(roi.x + roi.width) - 0.5;
         if cx + half_w < W as f64 - 1.0 {
             prop_assert!(right_edge <= cx + half_w + 1.0, "box too wide: {roi:?}");
         }

@@ -1,6 +1,241 @@
-//! `tagloop latency`.
-pub type LatencyArgs = super::NotYet;
+//! `tagloop bench latency`: the threaded pipeline (render -> detect -> EKF -> controller)
+//! with per-stage and end-to-end latency percentiles, a histogram PNG and a per-frame CSV;
+//! `--sweep` prints a markdown table over detector x resolution x ROI.
 
-pub fn run(a: LatencyArgs) -> anyhow::Result<std::process::ExitCode> {
-    a.run("bench latency")
+use anyhow::{bail, Context};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use tagloop::pipeline::stages::{build_render_stages, StagesConfig};
+use tagloop::pipeline::{
+    plot_latency_histograms, write_frames_csv, LatencyReport, Mode, NullSink, Pipeline,
+    PipelineConfig, RunSummary,
+};
+
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModeArg {
+    /// Frames released at --rate in wall-clock time (a camera).
+    Paced,
+    /// Frames as fast as the pipeline takes them (throughput).
+    FlatOut,
+    /// One frame in flight, simulated clock (deterministic commands).
+    Lockstep,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct LatencyArgs {
+    /// Detector: apriltag or opencv.
+    #[arg(long, default_value = "apriltag")]
+    pub detector: String,
+    /// Camera resolution WxH.
+    #[arg(long, default_value = "640x480", value_parser = parse_resolution)]
+    pub resolution: (u32, u32),
+    /// Camera rate, Hz (paced release rate; lockstep period).
+    #[arg(long, default_value_t = 30.0)]
+    pub rate: f64,
+    /// Frames to run.
+    #[arg(long, default_value_t = 300)]
+    pub frames: u64,
+    /// ROI tracking: the estimator's prediction chooses the detector's search region.
+    #[arg(long)]
+    pub roi: bool,
+    #[arg(long, value_enum, default_value = "paced")]
+    pub mode: ModeArg,
+    /// `render` (the software camera on the scenario's trajectory). Recorded sequences and
+    /// image directories are not supported by this build.
+    #[arg(long, default_value = "render")]
+    pub source: String,
+    /// Scenario for models and trajectory: hover or circle (or a scenario file).
+    #[arg(long, default_value = "hover")]
+    pub scenario: String,
+    /// Render without sensor noise.
+    #[arg(long)]
+    pub no_noise: bool,
+    /// Print the report as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+    /// Directory for latency_hist.png and latency_frames.csv.
+    #[arg(long, default_value = "out/latency")]
+    pub out: PathBuf,
+    /// Sweep detector x resolution (320x240, 640x480, 1280x960) x ROI off/on at --rate and
+    /// print a markdown table (no files written).
+    #[arg(long)]
+    pub sweep: bool,
+}
+
+fn parse_resolution(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("resolution `{s}`: expected WxH, e.g. 640x480"))?;
+    let p = |v: &str| {
+        v.trim()
+            .parse::<u32>()
+            .map_err(|e| format!("resolution `{s}`: {e}"))
+    };
+    let (w, h) = (p(w)?, p(h)?);
+    if w < 16 || h < 16 || w > 8192 || h > 8192 {
+        return Err(format!("resolution `{s}`: each side must be 16..=8192"));
+    }
+    Ok((w, h))
+}
+
+/// One pipeline run with the real stages.
+pub fn run_once(
+    a: &LatencyArgs,
+    detector: &str,
+    resolution: (u32, u32),
+    roi: bool,
+) -> anyhow::Result<RunSummary> {
+    if a.source != "render" {
+        bail!(
+            "--source {}: only `render` is supported by this build (recorded-sequence and \
+             image-directory sources are not built yet)",
+            a.source
+        );
+    }
+    if !(a.rate.is_finite() && a.rate > 0.0) {
+        bail!("--rate must be positive, got {}", a.rate);
+    }
+    let cfg = StagesConfig {
+        scenario: a.scenario.clone(),
+        detector: detector.to_string(),
+        resolution: Some(resolution),
+        rate_hz: a.rate,
+        roi,
+        noise: !a.no_noise,
+    };
+    let s = build_render_stages(&cfg).context("building the pipeline stages")?;
+    let mode = match a.mode {
+        ModeArg::Paced => Mode::Paced { rate_hz: a.rate },
+        ModeArg::FlatOut => Mode::FlatOut,
+        ModeArg::Lockstep => Mode::Lockstep {
+            period_ns: (1e9 / a.rate).round().max(1.0) as u64,
+        },
+    };
+    let config = PipelineConfig::new(mode).with_max_frames(a.frames);
+    let out = Pipeline::new(
+        s.source,
+        s.detect,
+        s.estimate,
+        s.control,
+        NullSink::default(),
+        config,
+    )
+    .run()?;
+    Ok(out.summary)
+}
+
+/// `e2e p50 - detect p50`, us: what the pipeline adds on top of the detector (queues,
+/// wake-ups, the estimator and the controller).
+pub fn overhead_vs_detect_us(r: &LatencyReport) -> f64 {
+    r.e2e_us.p50 - r.stages.detect_us.p50
+}
+
+fn print_human(a: &LatencyArgs, s: &RunSummary) {
+    let r = &s.report;
+    println!(
+        "bench latency: {} {}x{} at {} Hz, {:?}, ROI {}, {} frames",
+        a.detector,
+        a.resolution.0,
+        a.resolution.1,
+        a.rate,
+        a.mode,
+        if a.roi { "on" } else { "off" },
+        r.frames
+    );
+    println!(
+        "{:<10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",
+        "us", "min", "p50", "p90", "p99", "p99.9", "max"
+    );
+    let rows = [
+        ("e2e", r.e2e_us),
+        ("detect", r.stages.detect_us),
+        ("estimate", r.stages.estimate_us),
+        ("control", r.stages.control_us),
+        ("queue", r.stages.queue_us),
+    ];
+    for (name, p) in rows {
+        println!(
+            "{name:<10} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}",
+            p.min, p.p50, p.p90, p.p99, p.p999, p.max
+        );
+    }
+    println!(
+        "frames {}  dropped {}  throughput {:.1} fps  roi hit rate {}",
+        r.frames,
+        r.dropped,
+        r.throughput_fps,
+        r.roi_hit_rate
+            .map(|h| format!("{:.1} %", 100.0 * h))
+            .unwrap_or_else(|| "-".into())
+    );
+    println!(
+        "overhead: e2e p50 - detect p50 = {:.1} us; e2e p50 - all stages p50 = {:.1} us; \
+         e2e p99/p50 = {:.2}",
+        overhead_vs_detect_us(r),
+        r.overhead_p50_us(),
+        if r.e2e_us.p50 > 0.0 {
+            r.e2e_us.p99 / r.e2e_us.p50
+        } else {
+            f64::NAN
+        }
+    );
+}
+
+fn sweep(a: &LatencyArgs) -> anyhow::Result<ExitCode> {
+    let detectors: Vec<&str> = ["apriltag", "opencv"]
+        .into_iter()
+        .filter(|d| tagloop::detect::is_available(d))
+        .collect();
+    println!(
+        "| detector | resolution | ROI | rate Hz | frames | dropped | detect p50 us | e2e p50 us \
+         | e2e p99 us | overhead us | ROI hit rate |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for d in detectors {
+        for res in [(320, 240), (640, 480), (1280, 960)] {
+            for roi in [false, true] {
+                let s = run_once(a, d, res, roi)?;
+                let r = &s.report;
+                println!(
+                    "| {d} | {}x{} | {} | {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {} |",
+                    res.0,
+                    res.1,
+                    if roi { "on" } else { "off" },
+                    a.rate,
+                    r.frames,
+                    r.dropped,
+                    r.stages.detect_us.p50,
+                    r.e2e_us.p50,
+                    r.e2e_us.p99,
+                    overhead_vs_detect_us(r),
+                    r.roi_hit_rate
+                        .map(|h| format!("{:.1} %", 100.0 * h))
+                        .unwrap_or_else(|| "-".into())
+                );
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
+    if a.sweep {
+        return sweep(&a);
+    }
+    let s = run_once(&a, &a.detector, a.resolution, a.roi)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let csv = a.out.join("latency_frames.csv");
+    write_frames_csv(&csv, &s.records)?;
+    let png = a.out.join("latency_hist.png");
+    plot_latency_histograms(&png, &s.histograms, (900, 1000))?;
+    if a.json {
+        println!("{}", serde_json::to_string(&s.report)?);
+    } else {
+        print_human(&a, &s);
+        println!("wrote {} and {}", png.display(), csv.display());
+    }
+    if !s.counters.is_conserved() {
+        bail!("frame accounting is not conserved: {:?}", s.counters);
+    }
+    Ok(ExitCode::SUCCESS)
 }

@@ -48,6 +48,7 @@ pub mod queue;
 pub mod roi;
 pub mod run;
 pub mod stage;
+pub mod stages;
 pub mod stats;
 
 pub use clock::{sleep_until, Clock, MonotonicClock, PipelineClock, SimClock};

@@ -7,7 +7,6 @@ use plotters::prelude::*;
 use serde::Serialize;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
 
 /// Errors writing CSV or PNG files; they name the file.
 #[derive(Debug, thiserror::Error)]
@@ -101,77 +100,30 @@ pub fn write_frames_csv(path: &Path, records: &[FrameRecord]) -> Result<(), Outp
     Ok(())
 }
 
-/// Where to look for a TrueType font for plot labels: `$TAGLOOP_FONT`, then common system
-/// fonts, then the first `.ttf` under `/usr/share/fonts`. No font ships with tagloop.
-fn font_candidates() -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = Vec::new();
-    if let Some(p) = std::env::var_os("TAGLOOP_FONT") {
-        v.push(PathBuf::from(p));
-    }
-    for p in [
-        "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-        "/usr/share/fonts/TTF/DejaVuSans.ttf",
-        "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-        "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-        "/System/Library/Fonts/Supplemental/Arial.ttf",
-        "C:\\Windows\\Fonts\\arial.ttf",
-    ] {
-        v.push(PathBuf::from(p));
-    }
-    let mut found = Vec::new();
-    find_ttf(Path::new("/usr/share/fonts"), 4, &mut found);
-    found.sort();
-    v.extend(found);
-    v
-}
+/// Name of the font [`plot_font`] registers: DejaVu Sans, embedded from the `dejavu` crate.
+pub const PLOT_FONT: &str = "DejaVu Sans (embedded)";
 
-fn find_ttf(dir: &Path, depth: u32, out: &mut Vec<PathBuf>) {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return;
-    };
-    for e in entries.flatten() {
-        let p = e.path();
-        if p.is_dir() && depth > 0 {
-            find_ttf(&p, depth - 1, out);
-        } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("ttf")) {
-            out.push(p);
-        }
-    }
-}
-
-/// Register a system font with plotters (once per process). Returns the font used, or
-/// `None` if none was found (plots are then drawn without text).
-pub fn plot_font() -> Option<&'static Path> {
-    static FONT: OnceLock<Option<PathBuf>> = OnceLock::new();
-    FONT.get_or_init(|| {
-        for p in font_candidates() {
-            let Ok(bytes) = std::fs::read(&p) else {
-                continue;
-            };
-            // plotters keeps fonts for the process lifetime: leak the bytes once.
-            let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-            if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
-                return Some(p);
-            }
-        }
-        None
-    })
-    .as_deref()
+/// Register the embedded plot font with plotters (once per process, via
+/// [`crate::plot::ensure_font`]) and return its name. Always `Some`: the font ships with
+/// tagloop, so labels never depend on the system's fonts.
+pub fn plot_font() -> Option<&'static str> {
+    crate::plot::ensure_font();
+    Some(PLOT_FONT)
 }
 
 /// What [`plot_latency_histograms`] drew.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PlotInfo {
     /// The font used for titles and tick labels; `None` = drawn without text.
-    pub font: Option<PathBuf>,
+    pub font: Option<&'static str>,
 }
 
 /// Number of histogram bins per panel.
 const BINS: usize = 60;
 
 /// Draw the e2e, detect, estimate, control and queue latency histograms (one panel each,
-/// microseconds on x, frame counts on y) to a PNG. Text labels need a system font (see
-/// [`plot_font`]); without one the panels are drawn unlabelled, in the fixed order above.
+/// microseconds on x, frame counts on y) to a PNG, labelled in the embedded font
+/// ([`plot_font`]).
 pub fn plot_latency_histograms(
     path: &Path,
     hist: &LatencyHistograms,
@@ -179,9 +131,7 @@ pub fn plot_latency_histograms(
 ) -> Result<PlotInfo, OutputError> {
     let font = plot_font();
     draw(path, hist, size_px, font.is_some())?;
-    Ok(PlotInfo {
-        font: font.map(Path::to_path_buf),
-    })
+    Ok(PlotInfo { font })
 }
 
 /// As [`plot_latency_histograms`] but never draws text (no font needed).

@@ -16,22 +16,18 @@ pub const ROI_N_SIGMA: f64 = 3.0;
 /// eight, `s / 8`, for tag36h11) with about 17 % to spare for size error.
 pub const ROI_SIZE_MARGIN: f64 = 1.0;
 
-/// A pixel rectangle: columns `x0 .. x0 + width`, rows `y0 .. y0 + height` (pixel indices,
-/// OpenCV convention: pixel `(i, j)` covers `[i - 0.5, i + 0.5] x [j - 0.5, j + 0.5]`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Roi {
-    pub x0: u32,
-    pub y0: u32,
-    pub width: u32,
-    pub height: u32,
-}
+/// The search rectangle is the detector's own [`crate::detect::Roi`] (columns `x .. x +
+/// width`, rows `y .. y + height`; pixel `(i, j)` covers `[i - 0.5, i + 0.5] x [j - 0.5, j +
+/// 0.5]`, OpenCV convention); this module adds [`Roi::full`], [`Roi::area`] and
+/// [`Roi::contains`].
+pub use crate::detect::Roi;
 
 impl Roi {
     /// The whole image.
     pub fn full(width: u32, height: u32) -> Self {
         Self {
-            x0: 0,
-            y0: 0,
+            x: 0,
+            y: 0,
             width,
             height,
         }
@@ -43,7 +39,7 @@ impl Roi {
 
     /// Whether the point `(u, v)` (pixels) lies in the rectangle's area.
     pub fn contains(&self, u: f64, v: f64) -> bool {
-        let (x0, y0) = (f64::from(self.x0) - 0.5, f64::from(self.y0) - 0.5);
+        let (x0, y0) = (f64::from(self.x) - 0.5, f64::from(self.y) - 0.5);
         u >= x0 && u <= x0 + f64::from(self.width) && v >= y0 && v <= y0 + f64::from(self.height)
     }
 }
@@ -144,8 +140,8 @@ pub fn roi_from_prediction_with(
     let (x0, width) = span(center_px[0], half_w, image_width).ok_or(RoiError::OutsideImage)?;
     let (y0, height) = span(center_px[1], half_h, image_height).ok_or(RoiError::OutsideImage)?;
     Ok(Roi {
-        x0,
-        y0,
+        x: x0,
+        y: y0,
         width,
         height,
     })

@@ -774,21 +774,15 @@ pub fn predicted_roi(ekf: &Ekf, model: &CameraModel) -> Option<detect::Roi> {
     let cuv = c.fixed_rows::<2>(ZU).into_owned();
     let cov = cuv * est.p * cuv.transpose();
     let k = &model.camera.k;
-    let r = crate::pipeline::roi::roi_from_prediction(
+    debug_assert!(ZV == ZU + 1);
+    crate::pipeline::roi::roi_from_prediction(
         [z[ZU], z[ZV]],
         [[cov[(0, 0)], cov[(0, 1)]], [cov[(1, 0)], cov[(1, 1)]]],
         z[ZSIZE],
         k.width,
         k.height,
     )
-    .ok()?;
-    debug_assert!(ZV == ZU + 1);
-    Some(detect::Roi {
-        x: r.x0,
-        y: r.y0,
-        width: r.width,
-        height: r.height,
-    })
+    .ok()
 }
 
 /// Builds and runs one simulation.

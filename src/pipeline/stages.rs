@@ -1,0 +1,767 @@
+//! The concrete pipeline stages: the software camera as a frame source, the tag detector
+//! (with ROI tracking), the EKF and the section 7 controller with the mixer.
+//!
+//! - [`RenderSource`]: a kinematic truth trajectory ([`Trajectory`]: hover with a slow sway,
+//!   or the quadrotor following a robot on a circle) rendered by [`Renderer`] into a reused
+//!   image pool ([`ImagePool`]); each frame also carries the noise-free IMU samples of the
+//!   frame interval, synthesised from the same trajectory, and the robot's feedforward.
+//!   Frame `k`'s truth time is `k / rate_hz` whatever the mode, so every mode sees the same
+//!   images.
+//! - [`DetectStage`]: a `Box<dyn Detector>`; with ROI tracking on, it searches the region the
+//!   estimate stage last wrote into the shared [`SharedRoi`] (full frame when there is none;
+//!   the detector itself falls back to the full frame on a miss) and reports the hit rate.
+//! - [`EstimateStage`]: [`Ekf`] predicted with the frame's IMU samples and fused with the
+//!   detection at the frame's capture time; then writes [`crate::sim::predicted_roi`] for
+//!   the next frame.
+//! - [`ControlStage`]: [`Controller::update`] on the EKF estimate (as the closed-loop sim
+//!   builds its [`ControlInput`]), then the mixer: the PWM [`Command`] is the pipeline's
+//!   output.
+//!
+//! The trajectory is open loop: commands are not fed back into the truth (the closed-loop
+//! sim in [`crate::sim`] does that); the pipeline measures the latency of the same work.
+
+use super::roi::RoiStats;
+use super::stage::{FrameRequest, Source, Stage, StageError, StageSummary, Stamped};
+use crate::camera::{FrameTruth, QuadPose, Renderer, TargetPose};
+use crate::control::{ControlInput, Controller, Feedforward, Setpoint};
+use crate::detect::{self, Detection, Detector, GrayView};
+use crate::dynamics::{Mixer, QuadModel};
+use crate::estimate::{
+    CameraMeasurement, CameraModel, CameraModelForm, Ekf, Estimate, TargetFeedforward,
+};
+use crate::sim::{Models, Scenario, SimError};
+use crossbeam_channel::{unbounded, Receiver, Sender};
+use image::GrayImage;
+use nalgebra::Vector3;
+use std::sync::{Arc, Mutex};
+
+/// The detector's next search region, written by the estimate stage, read by the detector.
+pub type SharedRoi = Arc<Mutex<Option<detect::Roi>>>;
+
+/// Errors building the stages.
+#[derive(Debug, thiserror::Error)]
+pub enum StagesError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error("detector: {0}")]
+    Detect(#[from] detect::DetectError),
+    #[error("estimator: {0}")]
+    Estimate(#[from] crate::estimate::EstimateError),
+    #[error("camera: {0}")]
+    Render(#[from] crate::camera::RenderError),
+    #[error("{0}")]
+    Config(String),
+}
+
+// ---------------------------------------------------------------------------------------
+// Truth trajectory.
+
+/// The kinematic truth the source renders.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Trajectory {
+    /// Robot at rest; the quadrotor sways `sway_m` around the point `height_m` above it with
+    /// angular frequency `omega_radps` (a circle of radius `sway_m`).
+    Hover {
+        height_m: f64,
+        sway_m: f64,
+        omega_radps: f64,
+    },
+    /// Robot on a circle of radius `radius_m` at `speed_mps` (turning left); the quadrotor
+    /// holds `height_m` above it, yaw fixed, so the tag turns in the image.
+    Circle {
+        height_m: f64,
+        radius_m: f64,
+        speed_mps: f64,
+    },
+}
+
+/// The truth at one instant.
+#[derive(Debug, Clone, Copy)]
+pub struct TruthSample {
+    pub quad: QuadPose,
+    pub target: TargetPose,
+    /// Specific force along body z (the accelerometer's `a_z = -F/m`), m/s^2.
+    pub accel_z_mps2: f64,
+    /// Robot's acceleration along its heading (`u1`) and turn rate (`u2`).
+    pub robot_u1_mps2: f64,
+    pub robot_u2_radps: f64,
+}
+
+/// One synthesised IMU sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuSample {
+    pub t_s: f64,
+    pub gyro_radps: Vector3<f64>,
+    pub accel_mps2: Vector3<f64>,
+}
+
+impl Trajectory {
+    /// By scenario name: `hover` (3 m, 0.15 m sway at 0.5 rad/s), anything else a circle of
+    /// 2 m at 0.5 m/s, 3 m up.
+    pub fn for_scenario(name: &str, height_m: f64) -> Self {
+        match name {
+            "hover" => Trajectory::Hover {
+                height_m,
+                sway_m: 0.15,
+                omega_radps: 0.5,
+            },
+            _ => Trajectory::Circle {
+                height_m,
+                radius_m: 2.0,
+                speed_mps: 0.5,
+            },
+        }
+    }
+
+    /// Positions, velocities and accelerations (NED, m) of the quadrotor and the robot, the
+    /// robot's heading, speed and turn rate.
+    fn kinematics(&self, t: f64) -> ([Vector3<f64>; 3], [Vector3<f64>; 3], f64, f64, f64) {
+        match *self {
+            Trajectory::Hover {
+                height_m,
+                sway_m: a,
+                omega_radps: w,
+            } => {
+                let (s, c) = (w * t).sin_cos();
+                let quad = [
+                    Vector3::new(a * s, a * (c - 1.0), -height_m),
+                    Vector3::new(a * w * c, -a * w * s, 0.0),
+                    Vector3::new(-a * w * w * s, -a * w * w * c, 0.0),
+                ];
+                let robot = [Vector3::zeros(); 3];
+                (quad, robot, 0.0, 0.0, 0.0)
+            }
+            Trajectory::Circle {
+                height_m,
+                radius_m: r,
+                speed_mps: v,
+            } => {
+                let w = v / r;
+                let (s, c) = (w * t).sin_cos();
+                let robot = [
+                    Vector3::new(r * s, r * (1.0 - c), 0.0),
+                    Vector3::new(v * c, v * s, 0.0),
+                    Vector3::new(-v * w * s, v * w * c, 0.0),
+                ];
+                let mut quad = robot;
+                quad[0].z = -height_m;
+                (quad, robot, w * t, v, w)
+            }
+        }
+    }
+
+    /// Attitude (yaw 0) that produces the horizontal acceleration `a` (NED) with thrust
+    /// only: eq. (16)'s translational part with `psi = 0`: `a_n = -g tan(theta)`,
+    /// `a_e = g tan(phi) / cos(theta)`.
+    fn attitude(a: &Vector3<f64>, g: f64) -> (f64, f64) {
+        let theta = (-a.x / g).atan();
+        let phi = (a.y * theta.cos() / g).atan();
+        (phi, theta)
+    }
+
+    /// The truth at `t_s`.
+    pub fn sample(&self, t_s: f64, g: f64) -> TruthSample {
+        let (q, r, heading, speed, turn) = self.kinematics(t_s);
+        let (phi, theta) = Self::attitude(&q[2], g);
+        // Body rates from the Euler-angle rates (eq. 3 inverted, psi_dot = 0), by central
+        // differences of the attitude.
+        let h = 1e-4;
+        let (p1, t1) = Self::attitude(&self.kinematics(t_s + h).0[2], g);
+        let (p0, t0) = Self::attitude(&self.kinematics(t_s - h).0[2], g);
+        let (phi_dot, theta_dot) = ((p1 - p0) / (2.0 * h), (t1 - t0) / (2.0 * h));
+        let rates = [phi_dot, phi.cos() * theta_dot, -phi.sin() * theta_dot];
+        let quad = QuadPose::at(q[0], [phi, theta, 0.0]).moving(q[1], rates);
+        let mut target = TargetPose::at(r[0].x, r[0].y, heading);
+        target.speed_mps = speed;
+        target.turn_rate_rad_s = turn;
+        TruthSample {
+            quad,
+            target,
+            accel_z_mps2: -g / (phi.cos() * theta.cos()),
+            robot_u1_mps2: 0.0,
+            robot_u2_radps: turn,
+        }
+    }
+
+    /// The IMU sample at `t_s` (noise-free: gyro = body rates, accel = `(0, 0, -F/m)`).
+    pub fn imu(&self, t_s: f64, g: f64) -> ImuSample {
+        let s = self.sample(t_s, g);
+        ImuSample {
+            t_s,
+            gyro_radps: Vector3::from(s.quad.body_rates_rad_s),
+            accel_mps2: Vector3::new(0.0, 0.0, s.accel_z_mps2),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Image pool.
+
+/// A pool of frame buffers: images come back when the frame that holds them is dropped.
+#[derive(Debug, Clone)]
+pub struct ImagePool {
+    width: u32,
+    height: u32,
+    back_tx: Sender<GrayImage>,
+    back_rx: Receiver<GrayImage>,
+}
+
+impl ImagePool {
+    pub fn new(width: u32, height: u32) -> Self {
+        let (back_tx, back_rx) = unbounded();
+        Self {
+            width,
+            height,
+            back_tx,
+            back_rx,
+        }
+    }
+
+    /// A free buffer (contents unspecified), allocating only when none is free.
+    pub fn take(&self) -> PooledImage {
+        let img = self
+            .back_rx
+            .try_recv()
+            .unwrap_or_else(|_| GrayImage::new(self.width, self.height));
+        PooledImage {
+            img: Some(img),
+            back: self.back_tx.clone(),
+        }
+    }
+
+    /// Buffers waiting for reuse.
+    pub fn free(&self) -> usize {
+        self.back_rx.len()
+    }
+}
+
+/// An image from an [`ImagePool`]; returns to the pool on drop.
+#[derive(Debug)]
+pub struct PooledImage {
+    img: Option<GrayImage>,
+    back: Sender<GrayImage>,
+}
+
+impl std::ops::Deref for PooledImage {
+    type Target = GrayImage;
+    fn deref(&self) -> &GrayImage {
+        // Invariant: `img` is `Some` until drop.
+        self.img.as_ref().expect("pooled image present until drop")
+    }
+}
+
+impl std::ops::DerefMut for PooledImage {
+    fn deref_mut(&mut self) -> &mut GrayImage {
+        self.img.as_mut().expect("pooled image present until drop")
+    }
+}
+
+impl Drop for PooledImage {
+    fn drop(&mut self) {
+        if let Some(img) = self.img.take() {
+            // The pool may be gone at shutdown; then the buffer is simply freed.
+            let _ = self.back.send(img);
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Messages.
+
+/// What the source hands the detector.
+#[derive(Debug)]
+pub struct CameraFrame {
+    /// Truth (capture) time, s.
+    pub t_s: f64,
+    pub image: PooledImage,
+    /// IMU samples since the previous frame, up to and including `t_s`.
+    pub imu: Vec<ImuSample>,
+    pub feedforward: TargetFeedforward,
+    pub truth: FrameTruth,
+}
+
+/// What the detector hands the estimator (the image has gone back to the pool).
+#[derive(Debug, Clone)]
+pub struct DetectedFrame {
+    pub t_s: f64,
+    /// The target tag, if found.
+    pub detection: Option<Detection>,
+    pub imu: Vec<ImuSample>,
+    pub feedforward: TargetFeedforward,
+    pub truth: FrameTruth,
+    /// The search region used (`None` = full frame).
+    pub roi: Option<detect::Roi>,
+}
+
+/// What the estimator hands the controller.
+#[derive(Debug, Clone, Copy)]
+pub struct EstimatedFrame {
+    pub t_s: f64,
+    pub estimate: Estimate,
+    pub initialized: bool,
+    pub rates_radps: Vector3<f64>,
+    pub feedforward: TargetFeedforward,
+    /// Whether this frame's detection was fused.
+    pub fused: bool,
+}
+
+/// The pipeline's output: the motor command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    pub t_s: f64,
+    pub pwm: [f64; 4],
+    pub saturated: bool,
+    /// The controller held its last output (non-finite input).
+    pub held: bool,
+}
+
+// ---------------------------------------------------------------------------------------
+// Source.
+
+/// The software camera on a [`Trajectory`].
+pub struct RenderSource {
+    renderer: Renderer,
+    trajectory: Trajectory,
+    pool: ImagePool,
+    rate_hz: f64,
+    imu_rate_hz: f64,
+    gravity_mps2: f64,
+    /// Index of the next IMU sample (`t = i / imu_rate_hz`).
+    next_imu: i64,
+}
+
+impl RenderSource {
+    pub fn new(
+        renderer: Renderer,
+        trajectory: Trajectory,
+        rate_hz: f64,
+        imu_rate_hz: f64,
+        gravity_mps2: f64,
+    ) -> Result<Self, StagesError> {
+        if !(rate_hz.is_finite() && rate_hz > 0.0 && imu_rate_hz.is_finite() && imu_rate_hz > 0.0) {
+            return Err(StagesError::Config(format!(
+                "camera rate {rate_hz} Hz and IMU rate {imu_rate_hz} Hz must be positive"
+            )));
+        }
+        let pool = ImagePool::new(renderer.width(), renderer.height());
+        Ok(Self {
+            renderer,
+            trajectory,
+            pool,
+            rate_hz,
+            imu_rate_hz,
+            gravity_mps2,
+            // 0.1 s of IMU before the first frame starts the filter.
+            next_imu: -(0.1 * imu_rate_hz).ceil() as i64,
+        })
+    }
+
+    pub fn pool(&self) -> &ImagePool {
+        &self.pool
+    }
+
+    /// The frame at sequence number `seq` (truth time `seq / rate_hz`).
+    pub fn frame(&mut self, seq: u64) -> Result<CameraFrame, StageError> {
+        let t_s = seq as f64 / self.rate_hz;
+        let g = self.gravity_mps2;
+        let mut imu = Vec::with_capacity((self.imu_rate_hz / self.rate_hz).ceil() as usize + 4);
+        loop {
+            let ti = self.next_imu as f64 / self.imu_rate_hz;
+            if ti > t_s + 1e-12 {
+                break;
+            }
+            imu.push(self.trajectory.imu(ti, g));
+            self.next_imu += 1;
+        }
+        let s = self.trajectory.sample(t_s, g);
+        let mut image = self.pool.take();
+        let truth = self
+            .renderer
+            .render_into(&s.quad, &s.target, seq, &mut image)
+            .map_err(StageError::new)?;
+        Ok(CameraFrame {
+            t_s,
+            image,
+            imu,
+            feedforward: TargetFeedforward {
+                speed_mps: s.target.speed_mps,
+                accel_mps2: s.robot_u1_mps2,
+                yaw_rate_radps: s.robot_u2_radps,
+            },
+            truth,
+        })
+    }
+}
+
+impl Source for RenderSource {
+    type Out = CameraFrame;
+    type Feedback = Command;
+    fn name(&self) -> &'static str {
+        "render"
+    }
+    fn next_frame(&mut self, req: FrameRequest) -> Result<Option<CameraFrame>, StageError> {
+        self.frame(req.seq).map(Some)
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Detect.
+
+/// The tag detector with ROI tracking.
+pub struct DetectStage {
+    detector: Box<dyn Detector>,
+    roi: SharedRoi,
+    use_roi: bool,
+    tag_id: u32,
+    detections: Vec<Detection>,
+    stats: RoiStats,
+}
+
+impl DetectStage {
+    pub fn new(detector: Box<dyn Detector>, tag_id: u32, roi: SharedRoi, use_roi: bool) -> Self {
+        Self {
+            detector,
+            roi,
+            use_roi,
+            tag_id,
+            detections: Vec::with_capacity(8),
+            stats: RoiStats::default(),
+        }
+    }
+
+    pub fn roi_stats(&self) -> RoiStats {
+        self.stats
+    }
+
+    /// Detect in one image (the stage's work, also usable outside a pipeline).
+    pub fn detect(
+        &mut self,
+        image: &GrayImage,
+    ) -> Result<(Option<Detection>, Option<detect::Roi>), StageError> {
+        let roi = if self.use_roi {
+            *self
+                .roi
+                .lock()
+                .map_err(|_| StageError::new("ROI lock poisoned"))?
+        } else {
+            None
+        };
+        let before = self.detector.stats();
+        self.detector
+            .detect_into(&GrayView::from_gray(image), roi, &mut self.detections)
+            .map_err(StageError::new)?;
+        let found = self
+            .detections
+            .iter()
+            .find(|d| d.id == self.tag_id && d.is_finite())
+            .cloned();
+        match roi {
+            Some(_) => {
+                // A hit: the ROI search itself found a usable tag (no full-frame fallback).
+                let fell_back = self.detector.stats().roi_fallbacks != before.roi_fallbacks;
+                self.stats.record_roi(!fell_back && found.is_some());
+            }
+            None => self.stats.record_full(),
+        }
+        Ok((found, roi))
+    }
+}
+
+impl Stage for DetectStage {
+    type In = CameraFrame;
+    type Out = DetectedFrame;
+    fn name(&self) -> &'static str {
+        self.detector.name()
+    }
+    fn process(&mut self, f: Stamped<CameraFrame>) -> Result<Option<DetectedFrame>, StageError> {
+        let CameraFrame {
+            t_s,
+            image,
+            imu,
+            feedforward,
+            truth,
+        } = f.payload;
+        let (detection, roi) = self.detect(&image)?;
+        drop(image);
+        Ok(Some(DetectedFrame {
+            t_s,
+            detection,
+            imu,
+            feedforward,
+            truth,
+            roi,
+        }))
+    }
+    fn summary(&self) -> StageSummary {
+        StageSummary {
+            roi_hit_rate: self.stats.hit_rate(),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Estimate.
+
+/// The EKF; writes the next frame's ROI.
+pub struct EstimateStage {
+    ekf: Ekf,
+    pixel_model: CameraModel,
+    roi: SharedRoi,
+    use_roi: bool,
+    /// IMU samples the filter rejected (out of order, non-finite).
+    pub imu_rejected: u64,
+}
+
+impl EstimateStage {
+    pub fn new(ekf: Ekf, pixel_model: CameraModel, roi: SharedRoi, use_roi: bool) -> Self {
+        Self {
+            ekf,
+            pixel_model,
+            roi,
+            use_roi,
+            imu_rejected: 0,
+        }
+    }
+
+    pub fn ekf(&self) -> &Ekf {
+        &self.ekf
+    }
+
+    /// Predict through the frame's IMU samples, fuse its detection at the capture time,
+    /// publish the next ROI.
+    pub fn estimate(&mut self, f: &DetectedFrame) -> Result<EstimatedFrame, StageError> {
+        for s in &f.imu {
+            let ff = Some(f.feedforward);
+            if self
+                .ekf
+                .predict_imu(s.t_s, s.gyro_radps, s.accel_mps2, ff)
+                .is_err()
+            {
+                self.imu_rejected += 1;
+            }
+        }
+        let fused = match &f.detection {
+            Some(d) => self
+                .ekf
+                .fuse_camera(f.t_s, &CameraMeasurement::from_detection(d))
+                .fused(),
+            None => false,
+        };
+        if self.use_roi {
+            let next = crate::sim::predicted_roi(&self.ekf, &self.pixel_model);
+            *self
+                .roi
+                .lock()
+                .map_err(|_| StageError::new("ROI lock poisoned"))? = next;
+        }
+        let rates = f
+            .imu
+            .last()
+            .map(|s| s.gyro_radps)
+            .unwrap_or_else(Vector3::zeros);
+        Ok(EstimatedFrame {
+            t_s: f.t_s,
+            estimate: self.ekf.estimate(),
+            initialized: self.ekf.status().initialized,
+            rates_radps: self.ekf.filtered_rates_radps().unwrap_or(rates),
+            feedforward: f.feedforward,
+            fused,
+        })
+    }
+}
+
+impl Stage for EstimateStage {
+    type In = DetectedFrame;
+    type Out = EstimatedFrame;
+    fn name(&self) -> &'static str {
+        "ekf"
+    }
+    fn process(&mut self, f: Stamped<DetectedFrame>) -> Result<Option<EstimatedFrame>, StageError> {
+        self.estimate(&f.payload).map(Some)
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Control.
+
+/// Section 7's controller and the mixer.
+pub struct ControlStage {
+    controller: Controller,
+    mixer: Mixer,
+    mass_kg: f64,
+    gravity_mps2: f64,
+    height_m: f64,
+    dt_s: f64,
+    saturated: bool,
+}
+
+impl ControlStage {
+    pub fn new(controller: Controller, model: &QuadModel, height_m: f64, dt_s: f64) -> Self {
+        Self {
+            controller,
+            mixer: model.mixer,
+            mass_kg: model.mass_kg,
+            gravity_mps2: model.gravity_mps2,
+            height_m,
+            dt_s,
+            saturated: false,
+        }
+    }
+
+    /// The command for one estimate (as the closed-loop sim does with the EKF as source).
+    pub fn control(&mut self, e: &EstimatedFrame) -> Command {
+        let est = &e.estimate;
+        let fs = self.controller.fs_pxm();
+        let (mut pos, mut vel) = (est.position_m(), est.velocity_mps());
+        if !est.valid {
+            pos.x = 0.0;
+            pos.y = 0.0;
+            if !e.initialized {
+                vel = Vector3::zeros();
+            }
+        }
+        let pz = est.position_m().z;
+        let psi_rel = est.psi_rel_rad();
+        let ff = Feedforward::from_robot(
+            e.feedforward.speed_mps,
+            e.feedforward.accel_mps2,
+            e.feedforward.yaw_rate_radps,
+            psi_rel,
+        );
+        let inp = ControlInput {
+            rel_pos_m: pos,
+            rel_vel_mps: vel,
+            phi_rad: est.roll_rad(),
+            theta_rad: est.pitch_rad(),
+            psi_rel_rad: if est.valid { psi_rel } else { 0.0 },
+            rates_radps: e.rates_radps,
+            eps_s_px: fs / -pz,
+            eps_s_rate_pxps: fs * est.velocity_mps().z / (pz * pz),
+            feedforward: Some(ff),
+        };
+        let sp = Setpoint {
+            height_m: self.height_m,
+            offset_m: [0.0, 0.0],
+        };
+        let out = if e.initialized {
+            self.controller.update(&inp, &sp, self.dt_s, self.saturated)
+        } else {
+            crate::control::ControlOutput {
+                wrench: [self.mass_kg * self.gravity_mps2, 0.0, 0.0, 0.0],
+                ..Default::default()
+            }
+        };
+        let cmd = self.mixer.pwm_for(&Controller::wrench(&out));
+        self.saturated = cmd.any_saturated();
+        Command {
+            t_s: e.t_s,
+            pwm: cmd.pwm.into(),
+            saturated: self.saturated,
+            held: out.held,
+        }
+    }
+}
+
+impl Stage for ControlStage {
+    type In = EstimatedFrame;
+    type Out = Command;
+    fn name(&self) -> &'static str {
+        "controller"
+    }
+    fn process(&mut self, f: Stamped<EstimatedFrame>) -> Result<Option<Command>, StageError> {
+        Ok(Some(self.control(&f.payload)))
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Building.
+
+/// What to build.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StagesConfig {
+    /// Scenario (models, seed, height, trajectory kind): `hover`, `circle`, or a file.
+    pub scenario: String,
+    /// `apriltag` or `opencv`.
+    pub detector: String,
+    /// Camera resolution; `None` = the camera model's.
+    pub resolution: Option<(u32, u32)>,
+    pub rate_hz: f64,
+    pub roi: bool,
+    /// Sensor noise in the rendered images.
+    pub noise: bool,
+}
+
+impl Default for StagesConfig {
+    fn default() -> Self {
+        Self {
+            scenario: "hover".into(),
+            detector: "apriltag".into(),
+            resolution: None,
+            rate_hz: 30.0,
+            roi: false,
+            noise: true,
+        }
+    }
+}
+
+/// The four stages, built from one [`StagesConfig`].
+pub struct RenderStages {
+    pub source: RenderSource,
+    pub detect: DetectStage,
+    pub estimate: EstimateStage,
+    pub control: ControlStage,
+    /// The ROI cell the detect and estimate stages share.
+    pub roi: SharedRoi,
+}
+
+/// Build the render source and the detect, estimate and control stages.
+pub fn build_render_stages(cfg: &StagesConfig) -> Result<RenderStages, StagesError> {
+    let scenario = Scenario::resolve(&cfg.scenario).map_err(SimError::from)?;
+    let mut models = Models::for_scenario(&scenario)?;
+    if let Some((w, h)) = cfg.resolution {
+        if w < 16 || h < 16 {
+            return Err(StagesError::Config(format!(
+                "resolution {w}x{h} is too small"
+            )));
+        }
+        models.camera = models.camera.with_resolution(w, h);
+    }
+    if !cfg.noise {
+        models.camera = models.camera.without_noise();
+    }
+    let renderer = Renderer::new(&models.camera, &models.target, scenario.seed)?;
+    let camera = *renderer.camera();
+    let ekf = Ekf::new(
+        &models.estimator,
+        &camera,
+        models.target.tag_size_m,
+        models.target.plate_height_m,
+    )?;
+    let pixel_model = CameraModel::new(&camera, models.target.tag_size_m, CameraModelForm::Exact);
+    let detector = detect::create(&cfg.detector, &models.detector)?;
+    let model = QuadModel::new(&models.airframe);
+    let gains = crate::control::Gains::design(&models.airframe, &models.gains);
+    let controller = Controller::new(
+        &models.airframe,
+        gains,
+        camera.k.fx,
+        models.target.tag_size_m,
+    );
+    let height = scenario.quad.height_m;
+    let trajectory = Trajectory::for_scenario(&scenario.name, height);
+    let roi: SharedRoi = Arc::new(Mutex::new(None));
+    let source = RenderSource::new(
+        renderer,
+        trajectory,
+        cfg.rate_hz,
+        models.sensors.gyro.rate_hz,
+        models.airframe.gravity_mps2,
+    )?;
+    Ok(RenderStages {
+        source,
+        detect: DetectStage::new(detector, models.target.tag_id, roi.clone(), cfg.roi),
+        estimate: EstimateStage::new(ekf, pixel_model, roi.clone(), cfg.roi),
+        control: ControlStage::new(controller, &model, height, 1.0 / cfg.rate_hz),
+        roi,
+    })
+}
