@@ -56,6 +56,9 @@ pub struct LatencyArgs {
     /// Directory for latency_hist.png and latency_frames.csv.
     #[arg(long, default_value = "out/latency")]
     pub out: PathBuf,
+    /// Paced mode: block on the queues instead of waking the stages ahead of each frame.
+    #[arg(long)]
+    pub no_wake_ahead: bool,
     /// Sweep detector x resolution (320x240, 640x480, 1280x960) x ROI off/on at --rate and
     /// print a markdown table (no files written).
     #[arg(long)]
@@ -111,7 +114,10 @@ pub fn run_once(
             period_ns: (1e9 / a.rate).round().max(1.0) as u64,
         },
     };
-    let config = PipelineConfig::new(mode).with_max_frames(a.frames);
+    let mut config = PipelineConfig::new(mode).with_max_frames(a.frames);
+    if a.no_wake_ahead {
+        config.wake_ahead = None;
+    }
     let out = Pipeline::new(
         s.source,
         s.detect,
