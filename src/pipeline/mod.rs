@@ -24,6 +24,9 @@
 //! ([`write_frames_csv`]) and a histogram PNG ([`plot_latency_histograms`]). [`roi`] turns a
 //! predicted tag position and covariance into the detector's next search region.
 //!
+//! [`stages`] holds the concrete stages (software-camera source, tag detector with ROI
+//! tracking, EKF, controller + mixer) that `tagloop bench latency` runs.
+//!
 //! ```
 //! use tagloop::pipeline::*;
 //!
