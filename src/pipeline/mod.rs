@@ -24,6 +24,9 @@
 //! ([`write_frames_csv`]) and a histogram PNG ([`plot_latency_histograms`]). [`roi`] turns a
 //! predicted tag position and covariance into the detector's next search region.
 //!
+//! [`stages`] holds the concrete stages (software-camera source, tag detector with ROI
+//! tracking, EKF, controller + mixer) that `tagloop bench latency` runs.
+//!
 //! ```
 //! use tagloop::pipeline::*;
 //!
@@ -48,6 +51,7 @@ pub mod queue;
 pub mod roi;
 pub mod run;
 pub mod stage;
+pub mod stages;
 pub mod stats;
 
 pub use clock::{sleep_until, Clock, MonotonicClock, PipelineClock, SimClock};
