@@ -1,0 +1,464 @@
+//! The sequence format: file paths, CSV headers and the plain record types shared by the
+//! writer and the reader. `datasets/README.md` is the field-by-field description; the
+//! constants here are its single source of truth in code.
+//!
+//! Conventions: world frame NED (`R` in EuRoC's names), body frame Beard's (x nose, y right,
+//! z belly; `S` in EuRoC's names for the ground truth, `B` in `T_BS`), quaternions
+//! body-to-world with the scalar first (`w, x, y, z`, EuRoC's order), timestamps integer
+//! nanoseconds, pixels in OpenCV's convention (`(0, 0)` = centre of the top-left pixel).
+
+use crate::camera::{Camera, Distortion, Intrinsics};
+use crate::frames;
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// `format_version` written to `dataset.yaml`; the reader accepts versions up to this one.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// File paths relative to the sequence root.
+pub mod paths {
+    pub const DATASET_YAML: &str = "dataset.yaml";
+    pub const CAM0_CSV: &str = "mav0/cam0/data.csv";
+    pub const CAM0_DATA: &str = "mav0/cam0/data";
+    pub const CAM0_SENSOR: &str = "mav0/cam0/sensor.yaml";
+    pub const CAM0_TAGS: &str = "mav0/cam0/tags.csv";
+    pub const IMU0_CSV: &str = "mav0/imu0/data.csv";
+    pub const IMU0_SENSOR: &str = "mav0/imu0/sensor.yaml";
+    pub const ALTIMETER0_CSV: &str = "mav0/altimeter0/data.csv";
+    pub const GROUND_TRUTH_CSV: &str = "mav0/state_groundtruth_estimate0/data.csv";
+    pub const TARGET0_CSV: &str = "mav0/target0/data.csv";
+}
+
+/// CSV header lines as written (EuRoC spelling; the ground-truth header has spaces after the
+/// commas, exactly as in the EuRoC files, the others do not).
+pub mod headers {
+    pub const CAM0: &str = "#timestamp [ns],filename";
+    pub const IMU0: &str = "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]";
+    pub const ALTIMETER0: &str = "#timestamp [ns],range [m]";
+    pub const GROUND_TRUTH: &str = "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]";
+    pub const TARGET0: &str =
+        "#timestamp [ns],p_n [m],p_e [m],p_d [m],psi [rad],v [m s^-1],u1 [m s^-2],u2 [rad s^-1]";
+    pub const TAGS: &str = "#timestamp [ns],id,c0_x,c0_y,c1_x,c1_y,c2_x,c2_y,c3_x,c3_y,center_x,center_y,size_px,heading_rad,visible";
+}
+
+/// Column names of a header line, normalised for comparison: leading `#` dropped, each name
+/// trimmed, its `[unit]` suffix removed, lower-cased. So `#timestamp [ns]`, `#timestamp` and
+/// `# Timestamp` all read as `timestamp`.
+pub fn header_names(header: &str) -> Vec<String> {
+    let h = header.trim().trim_start_matches('#');
+    h.split(',')
+        .map(|c| {
+            let name = match c.find('[') {
+                Some(i) => &c[..i],
+                None => c,
+            };
+            name.trim().to_ascii_lowercase()
+        })
+        .collect()
+}
+
+/// Seconds to integer nanoseconds (rounded to the nearest). `None` for negative, non-finite or
+/// out-of-range times.
+pub fn ns_from_s(t_s: f64) -> Option<u64> {
+    let ns = (t_s * 1e9).round();
+    (ns.is_finite() && ns >= 0.0 && ns < u64::MAX as f64).then_some(ns as u64)
+}
+
+/// Integer nanoseconds to seconds.
+pub fn s_from_ns(t_ns: u64) -> f64 {
+    t_ns as f64 * 1e-9
+}
+
+/// Formats a float so that parsing it back gives the same bits: Rust's shortest round-trip
+/// representation, in positional notation for ordinary magnitudes and in exponent notation
+/// for very small or large ones (Rust's `Display` never uses an exponent).
+pub fn fmt_f64(x: f64) -> String {
+    let a = x.abs();
+    if x == 0.0 || !x.is_finite() || (1e-5..1e15).contains(&a) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
+/// `dataset.yaml`: what a tagloop sequence records about itself. Absent from third-party
+/// (EuRoC) sequences, where the caller must supply the tag geometry.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetMeta {
+    pub format_version: u32,
+    /// Always `NED` for tagloop sequences.
+    pub world_frame: String,
+    pub tag_family: String,
+    pub tag_id: u32,
+    /// Edge of the tag's black border, m.
+    pub tag_size_m: f64,
+    /// Height of the robot's top plate (the tag plane) above the ground, m.
+    pub plate_height_m: f64,
+    pub gravity_mps2: f64,
+    /// Free text: generator, scenario, seed.
+    pub comment: String,
+}
+
+/// `mav0/cam0/sensor.yaml` (EuRoC's camera fields).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CameraSensor {
+    pub comment: String,
+    /// `T_BS`: sensor (camera) to body, row-major 4x4: `p_B = R_BS p_S + t_BS`.
+    pub t_bs: [[f64; 4]; 4],
+    pub rate_hz: f64,
+    /// `[W, H]`, pixels.
+    pub resolution: [u32; 2],
+    /// `[fu, fv, cu, cv]`, pixels (OpenCV pixel convention, as Kalibr writes them).
+    pub intrinsics: [f64; 4],
+    /// Radial-tangential `[k1, k2, p1, p2]`.
+    pub distortion_coefficients: [f64; 4],
+}
+
+impl CameraSensor {
+    /// The sensor description of a tagloop camera: `R_BS = (R_b^c)^T`, `t_BS = offset_b`.
+    pub fn from_camera(cam: &Camera, rate_hz: f64, comment: &str) -> Self {
+        let r_bs = cam.camera_from_body.transpose();
+        let mut t_bs = [[0.0; 4]; 4];
+        for (i, row) in t_bs.iter_mut().enumerate().take(3) {
+            for (j, v) in row.iter_mut().enumerate().take(3) {
+                *v = r_bs[(i, j)];
+            }
+            row[3] = cam.offset_b[i];
+        }
+        t_bs[3][3] = 1.0;
+        let d = cam.distortion;
+        Self {
+            comment: comment.to_string(),
+            t_bs,
+            rate_hz,
+            resolution: [cam.k.width, cam.k.height],
+            intrinsics: [cam.k.fx, cam.k.fy, cam.k.cx, cam.k.cy],
+            distortion_coefficients: [d.k1, d.k2, d.p1, d.p2],
+        }
+    }
+
+    /// The camera this sensor describes (inverse of [`CameraSensor::from_camera`]). The
+    /// rotation block of `T_BS` is used as given; [`CameraSensor::check`] has verified it is
+    /// a rotation.
+    pub fn camera(&self) -> Camera {
+        let r_bs = Matrix3::from_fn(|i, j| self.t_bs[i][j]);
+        let [fx, fy, cx, cy] = self.intrinsics;
+        let [k1, k2, p1, p2] = self.distortion_coefficients;
+        Camera {
+            k: Intrinsics {
+                width: self.resolution[0],
+                height: self.resolution[1],
+                fx,
+                fy,
+                cx,
+                cy,
+            },
+            distortion: Distortion { k1, k2, p1, p2 },
+            camera_from_body: r_bs.transpose(),
+            offset_b: Vector3::new(self.t_bs[0][3], self.t_bs[1][3], self.t_bs[2][3]),
+        }
+    }
+
+    /// Physical plausibility: `(field, reason)` of the first problem.
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        check_t_bs(&self.t_bs).map_err(|r| ("T_BS", r))?;
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
+            return Err(("rate_hz", format!("must be > 0, got {}", self.rate_hz)));
+        }
+        let [w, h] = self.resolution;
+        if !(1..=65_535).contains(&w) || !(1..=65_535).contains(&h) {
+            return Err(("resolution", format!("{w}x{h} out of [1, 65535]")));
+        }
+        let [fu, fv, cu, cv] = self.intrinsics;
+        if !(fu.is_finite() && fv.is_finite() && fu > 0.0 && fv > 0.0) {
+            return Err(("intrinsics", format!("fu, fv must be > 0, got {fu}, {fv}")));
+        }
+        if !(cu.is_finite() && cv.is_finite()) {
+            return Err((
+                "intrinsics",
+                format!("cu, cv must be finite, got {cu}, {cv}"),
+            ));
+        }
+        if let Some(k) = self.distortion_coefficients.iter().find(|k| !k.is_finite()) {
+            return Err((
+                "distortion_coefficients",
+                format!("must be finite, got {k}"),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// `mav0/imu0/sensor.yaml`. Noise densities are continuous-time (EuRoC / Kalibr units:
+/// `rad s^-1 Hz^-1/2`, `m s^-2 Hz^-1/2`, random walks per `s^-1/2` more); optional on read.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ImuSensor {
+    pub comment: String,
+    /// `T_BS`: IMU to body. Identity for tagloop (the IMU defines the body frame).
+    pub t_bs: [[f64; 4]; 4],
+    pub rate_hz: f64,
+    pub gyroscope_noise_density: Option<f64>,
+    pub gyroscope_random_walk: Option<f64>,
+    pub accelerometer_noise_density: Option<f64>,
+    pub accelerometer_random_walk: Option<f64>,
+}
+
+impl ImuSensor {
+    /// The description of tagloop's simulated IMU: per-sample sigma `s` at rate `f` is the
+    /// density `s / sqrt(f)` (white noise sampled at `f`: `sigma_d = sigma_c sqrt(f)`). The
+    /// biases are constant, so the random walks are 0.
+    pub fn from_params(p: &crate::sensors::SensorParams, comment: &str) -> Self {
+        let gyro = p.gyro.noise_radps.iter().cloned().fold(0.0, f64::max);
+        let accel = p.accel.noise_mps2.iter().cloned().fold(0.0, f64::max);
+        Self {
+            comment: comment.to_string(),
+            t_bs: IDENTITY4,
+            rate_hz: p.gyro.rate_hz,
+            gyroscope_noise_density: Some(gyro / p.gyro.rate_hz.sqrt()),
+            gyroscope_random_walk: Some(0.0),
+            accelerometer_noise_density: Some(accel / p.accel.rate_hz.sqrt()),
+            accelerometer_random_walk: Some(0.0),
+        }
+    }
+
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        check_t_bs(&self.t_bs).map_err(|r| ("T_BS", r))?;
+        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
+            return Err(("rate_hz", format!("must be > 0, got {}", self.rate_hz)));
+        }
+        for (name, v) in [
+            ("gyroscope_noise_density", self.gyroscope_noise_density),
+            ("gyroscope_random_walk", self.gyroscope_random_walk),
+            (
+                "accelerometer_noise_density",
+                self.accelerometer_noise_density,
+            ),
+            ("accelerometer_random_walk", self.accelerometer_random_walk),
+        ] {
+            if let Some(v) = v {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err((name, format!("must be >= 0, got {v}")));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The 4x4 identity.
+pub const IDENTITY4: [[f64; 4]; 4] = [
+    [1.0, 0.0, 0.0, 0.0],
+    [0.0, 1.0, 0.0, 0.0],
+    [0.0, 0.0, 1.0, 0.0],
+    [0.0, 0.0, 0.0, 1.0],
+];
+
+/// A homogeneous transform: finite, last row `0 0 0 1`, rotation block orthonormal with
+/// determinant +1 to 1e-4 (EuRoC's calibrations are printed to ~12 digits; 1e-4 still catches
+/// a transposed-by-row-count or garbage matrix).
+fn check_t_bs(t: &[[f64; 4]; 4]) -> Result<(), String> {
+    if t.iter().flatten().any(|v| !v.is_finite()) {
+        return Err("entries must be finite".into());
+    }
+    if t[3] != [0.0, 0.0, 0.0, 1.0] {
+        return Err(format!("last row must be [0, 0, 0, 1], got {:?}", t[3]));
+    }
+    let r = Matrix3::from_fn(|i, j| t[i][j]);
+    let e = (r * r.transpose() - Matrix3::identity()).abs().max();
+    if e > 1e-4 || (r.determinant() - 1.0).abs() > 1e-4 {
+        return Err(format!(
+            "rotation block is not a rotation (|R R^T - I| = {e:.2e}, det = {:.6})",
+            r.determinant()
+        ));
+    }
+    Ok(())
+}
+
+/// One `imu0` row.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ImuRecord {
+    pub t_ns: u64,
+    /// `w_RS_S`: body rates, body frame, rad/s.
+    pub gyro_radps: [f64; 3],
+    /// `a_RS_S`: specific force, body frame, m/s^2 (reads `-g` on z at rest, NED body).
+    pub accel_mps2: [f64; 3],
+}
+
+/// One `altimeter0` row: range along body z to the ground, m. The writer omits samples
+/// without an echo, so every row is a finite range.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AltimeterRecord {
+    pub t_ns: u64,
+    pub range_m: f64,
+}
+
+/// One `state_groundtruth_estimate0` row (EuRoC's 17 columns).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GroundTruthRecord {
+    pub t_ns: u64,
+    /// `p_RS_R`: body position in the world (NED), m.
+    pub position_m: [f64; 3],
+    /// `q_RS`: body-to-world rotation, `[w, x, y, z]`, unit norm.
+    pub q_wxyz: [f64; 4],
+    /// `v_RS_R`: velocity in the world (NED) frame, m/s.
+    pub velocity_mps: [f64; 3],
+    /// `b_w_RS_S`: gyro bias, rad/s.
+    pub gyro_bias_radps: [f64; 3],
+    /// `b_a_RS_S`: accelerometer bias, m/s^2.
+    pub accel_bias_mps2: [f64; 3],
+}
+
+impl GroundTruthRecord {
+    /// A record from Beard's Euler angles (3-2-1): `q` is the rotation `R_b^v =
+    /// (R_v^b(phi, theta, psi))^T` (section 1.2.5), body to world.
+    pub fn from_euler(
+        t_ns: u64,
+        position_ned_m: [f64; 3],
+        euler_rad: [f64; 3],
+        velocity_ned_mps: [f64; 3],
+    ) -> Self {
+        Self {
+            t_ns,
+            position_m: position_ned_m,
+            q_wxyz: quat_wxyz_from_euler(euler_rad[0], euler_rad[1], euler_rad[2]),
+            velocity_mps: velocity_ned_mps,
+            gyro_bias_radps: [0.0; 3],
+            accel_bias_mps2: [0.0; 3],
+        }
+    }
+
+    /// `[phi, theta, psi]` of the quaternion (3-2-1, psi in (-pi, pi]).
+    pub fn euler_rad(&self) -> [f64; 3] {
+        euler_from_quat_wxyz(self.q_wxyz)
+    }
+}
+
+/// Body-to-world quaternion `[w, x, y, z]` of Beard's Euler angles: the rotation whose matrix
+/// is `R_b^v = R_v^b(phi, theta, psi)^T`, i.e. yaw about z, then pitch, then roll, applied to
+/// body vectors.
+pub fn quat_wxyz_from_euler(phi: f64, theta: f64, psi: f64) -> [f64; 4] {
+    let r = frames::vehicle_from_body(phi, theta, psi);
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    let q = if q.w < 0.0 {
+        // Same rotation; a non-negative w keeps files diff-friendly.
+        UnitQuaternion::new_unchecked(-q.into_inner())
+    } else {
+        q
+    };
+    [q.w, q.i, q.j, q.k]
+}
+
+/// Beard's `[phi, theta, psi]` from a body-to-world quaternion `[w, x, y, z]` (normalised
+/// here). With `R_v^b = R^T`: `theta = -asin(R_v^b[0][2])`, `phi = atan2(R_v^b[1][2],
+/// R_v^b[2][2])`, `psi = atan2(R_v^b[0][1], R_v^b[0][0])` (section 1.2.5's matrix).
+pub fn euler_from_quat_wxyz(q: [f64; 4]) -> [f64; 3] {
+    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
+    let r_vb = q.to_rotation_matrix().into_inner().transpose();
+    let theta = -r_vb[(0, 2)].clamp(-1.0, 1.0).asin();
+    let phi = r_vb[(1, 2)].atan2(r_vb[(2, 2)]);
+    let psi = r_vb[(0, 1)].atan2(r_vb[(0, 0)]);
+    [phi, theta, frames::wrap_angle(psi)]
+}
+
+/// One `target0` row: the ground robot (section 7.6 unicycle). The position is the tag
+/// centre, on the top plate (`p_d = -plate_height_m`), NED.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TargetRecord {
+    pub t_ns: u64,
+    pub position_ned_m: [f64; 3],
+    /// Heading `psi_t`, rad.
+    pub psi_rad: f64,
+    /// Forward speed `v`, m/s.
+    pub speed_mps: f64,
+    /// Acceleration input `u1`, m/s^2.
+    pub u1_mps2: f64,
+    /// Turn-rate input `u2`, rad/s.
+    pub u2_radps: f64,
+}
+
+/// One `tags.csv` row: the renderer's analytic truth of one tag in one frame (the frame with
+/// the same timestamp in `cam0/data.csv`). Corners in the AprilTag library's order, OpenCV
+/// pixel convention; `size_px` = sqrt(area of the corner quad); `heading_rad` the image
+/// heading (crate convention). Rows with `visible = false` may carry NaN geometry (a tag
+/// behind the camera has no projection).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TagTruthRecord {
+    pub t_ns: u64,
+    pub id: u32,
+    pub corners_px: [[f64; 2]; 4],
+    pub center_px: [f64; 2],
+    pub size_px: f64,
+    pub heading_rad: f64,
+    /// The whole tag lies inside the image (a detector could see it).
+    pub visible: bool,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn header_variants_normalise_alike() {
+        assert_eq!(
+            header_names("#timestamp [ns],filename"),
+            vec!["timestamp", "filename"]
+        );
+        assert_eq!(header_names("#timestamp, p_RS_R_x [m]")[1], "p_rs_r_x");
+        assert_eq!(header_names("# Timestamp")[0], "timestamp");
+    }
+
+    #[test]
+    fn floats_round_trip_exactly() {
+        for x in [
+            0.0,
+            -0.0,
+            1.0 / 3.0,
+            1e-20,
+            -2.5e300,
+            123456.789,
+            f64::MIN_POSITIVE,
+        ] {
+            let s = fmt_f64(x);
+            assert_eq!(s.parse::<f64>().unwrap().to_bits(), x.to_bits(), "{s}");
+        }
+        assert_eq!(fmt_f64(0.25), "0.25");
+    }
+
+    #[test]
+    fn quaternion_matches_beard_rotation() {
+        let (phi, theta, psi) = (0.3, -0.2, 2.9);
+        let q = quat_wxyz_from_euler(phi, theta, psi);
+        let uq = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
+        let r = uq.to_rotation_matrix().into_inner();
+        assert!((r - frames::vehicle_from_body(phi, theta, psi)).abs().max() < 1e-12);
+        let e = euler_from_quat_wxyz(q);
+        assert!((e[0] - phi).abs() < 1e-12 && (e[1] - theta).abs() < 1e-12);
+        assert!((e[2] - psi).abs() < 1e-12);
+    }
+
+    #[test]
+    fn camera_sensor_round_trip() {
+        let k = crate::camera::IntrinsicsSpec {
+            width: 320,
+            height: 240,
+            hfov_deg: Some(80.0),
+            fx: None,
+            fy: None,
+            cx: None,
+            cy: None,
+        }
+        .resolve()
+        .unwrap();
+        let mount = crate::camera::Mount {
+            offset_m: [0.05, 0.0, 0.02],
+            tilt_deg: [2.0, -1.0, 0.5],
+        };
+        let cam = Camera::new(k, Distortion::default(), &mount);
+        let s = CameraSensor::from_camera(&cam, 30.0, "test");
+        assert!(s.check().is_ok());
+        let back = s.camera();
+        assert!((back.camera_from_body - cam.camera_from_body).abs().max() < 1e-15);
+        assert_eq!(back.offset_b, cam.offset_b);
+        assert_eq!(back.k, cam.k);
+    }
+}
