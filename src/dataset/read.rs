@@ -368,14 +368,12 @@ pub fn parse_imu_csv(bytes: &[u8], sink: &mut ProblemSink) -> Vec<(usize, ImuRec
 pub fn parse_altimeter_csv(bytes: &[u8], sink: &mut ProblemSink) -> Vec<(usize, AltimeterRecord)> {
     let l = labels(headers::ALTIMETER0);
     let rows = parse_csv_rows(bytes, headers::ALTIMETER0, sink, |f| {
+        let t_ns = parse_ts(f[0])?;
         let range_m = parse_num(l[1], f[1])?;
         if range_m < 0.0 {
             return Err(format!("range {range_m} m is negative"));
         }
-        Ok(AltimeterRecord {
-            t_ns: parse_ts(f[0])?,
-            range_m,
-        })
+        Ok(AltimeterRecord { t_ns, range_m })
     });
     keep_increasing(rows, sink, |r| r.t_ns, |t| format!("{t} ns"))
 }
@@ -388,14 +386,16 @@ pub fn parse_ground_truth_csv(
 ) -> Vec<(usize, GroundTruthRecord)> {
     let l = labels(headers::GROUND_TRUTH);
     let rows = parse_csv_rows(bytes, headers::GROUND_TRUTH, sink, |f| {
+        let t_ns = parse_ts(f[0])?;
+        let position_m = nums(&l, f, 1)?;
         let q: [f64; 4] = nums(&l, f, 4)?;
         let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
         if !((n - 1.0).abs() <= 0.01) {
             return Err(format!("quaternion norm {n} is not 1"));
         }
         Ok(GroundTruthRecord {
-            t_ns: parse_ts(f[0])?,
-            position_m: nums(&l, f, 1)?,
+            t_ns,
+            position_m,
             q_wxyz: q.map(|x| x / n),
             velocity_mps: nums(&l, f, 8)?,
             gyro_bias_radps: nums(&l, f, 11)?,
