@@ -4,7 +4,6 @@
 use image::{GrayImage, Luma};
 use std::path::{Path, PathBuf};
 use tagloop::camera::{Camera, Distortion, IntrinsicsSpec, Mount};
-use tagloop::dataset::format::ns_from_s;
 use tagloop::dataset::*;
 
 pub const W: u32 = 64;
@@ -179,7 +178,6 @@ pub fn write_sequence(dir: &Path, n_frames: usize) -> Written {
     }
     let summary = w.finish().unwrap();
     assert_eq!(summary.frames as usize, n_frames);
-    let _ = ns_from_s(0.0);
     out
 }
 
