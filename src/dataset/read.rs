@@ -390,7 +390,8 @@ pub fn parse_ground_truth_csv(
         let position_m = nums(&l, f, 1)?;
         let q: [f64; 4] = nums(&l, f, 4)?;
         let n = q.iter().map(|x| x * x).sum::<f64>().sqrt();
-        if !((n - 1.0).abs() <= 0.01) {
+        // The components are finite, so `n` is finite or +inf (overflow), never NaN.
+        if (n - 1.0).abs() > 0.01 {
             return Err(format!("quaternion norm {n} is not 1"));
         }
         Ok(GroundTruthRecord {

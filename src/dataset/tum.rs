@@ -197,8 +197,8 @@ mod tests {
         };
         let r = RelativePose::from_truth(&gt, &tg);
         let want = [0.0, -1.0, -3.0];
-        for k in 0..3 {
-            assert!((r.p_m[k] - want[k]).abs() < 1e-12, "{:?}", r.p_m);
+        for (got, want) in r.p_m.iter().zip(want) {
+            assert!((got - want).abs() < 1e-12, "{:?}", r.p_m);
         }
         assert!((r.psi_rel_rad - (std::f64::consts::FRAC_PI_2 - 0.5)).abs() < 1e-12);
         let t = r.to_tum();

@@ -77,6 +77,7 @@ fn strip_comment(s: &str) -> &str {
 
 /// Parses a document whose top level is a mapping (an empty document is an empty mapping).
 pub fn parse(text: &str) -> Result<Vec<Entry>, YamlError> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut lines = Vec::new();
     for (i, raw) in text.lines().enumerate() {
         let no = i + 1;
@@ -635,6 +636,8 @@ distortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]
         assert_eq!(parse("a: 1\na: 2\n").unwrap_err().line, 2);
         assert_eq!(parse("x: [1, 2\n").unwrap_err().line, 1);
         assert!(parse("just text\n").is_err());
+        // A UTF-8 byte-order mark is not part of the first key.
+        assert_eq!(parse("\u{feff}a: 1\n").unwrap()[0].key, "a");
     }
 
     #[test]
