@@ -333,6 +333,57 @@ impl GroundTruthRecord {
     }
 }
 
+impl ImuRecord {
+    /// From the simulator's sample; `None` if its time is negative or not finite.
+    pub fn from_sample(s: &crate::sensors::ImuSample) -> Option<Self> {
+        Some(Self {
+            t_ns: ns_from_s(s.t_s)?,
+            gyro_radps: s.gyro_radps.into(),
+            accel_mps2: s.accel_mps2.into(),
+        })
+    }
+}
+
+impl GroundTruthRecord {
+    /// From the truth state: NED position, the Euler angles as a quaternion, eq. (16)'s NED
+    /// velocity, and the sensors' true (constant) biases.
+    pub fn from_quad_state(
+        t_ns: u64,
+        s: &crate::dynamics::QuadState,
+        gyro_bias_radps: [f64; 3],
+        accel_bias_mps2: [f64; 3],
+    ) -> Self {
+        let mut r = Self::from_euler(
+            t_ns,
+            s.position_ned().into(),
+            s.euler().into(),
+            s.velocity_ned().into(),
+        );
+        r.gyro_bias_radps = gyro_bias_radps;
+        r.accel_bias_mps2 = accel_bias_mps2;
+        r
+    }
+}
+
+impl TargetRecord {
+    /// From the robot: the tag centre sits on the plate, `p_d = -plate_height_m`.
+    pub fn from_robot(
+        t_ns: u64,
+        s: &crate::dynamics::RobotState,
+        u: &crate::dynamics::RobotInput,
+        plate_height_m: f64,
+    ) -> Self {
+        Self {
+            t_ns,
+            position_ned_m: [s.north_m, s.east_m, -plate_height_m],
+            psi_rad: s.heading_rad,
+            speed_mps: s.speed_mps,
+            u1_mps2: u.u1,
+            u2_radps: u.u2,
+        }
+    }
+}
+
 /// Body-to-world quaternion `[w, x, y, z]` of Beard's Euler angles: the rotation whose matrix
 /// is `R_b^v = R_v^b(phi, theta, psi)^T`, i.e. yaw about z, then pitch, then roll, applied to
 /// body vectors.
@@ -434,6 +485,41 @@ mod tests {
         let e = euler_from_quat_wxyz(q);
         assert!((e[0] - phi).abs() < 1e-12 && (e[1] - theta).abs() < 1e-12);
         assert!((e[2] - psi).abs() < 1e-12);
+    }
+
+    #[test]
+    fn adapters_from_simulator_types() {
+        let mut q = crate::dynamics::QuadState::at_rest(Vector3::new(1.0, 2.0, -3.0), 0.7, 0.5);
+        q.x[crate::dynamics::U] = 2.0;
+        let g = GroundTruthRecord::from_quad_state(5, &q, [0.01, 0.0, 0.0], [0.0; 3]);
+        assert_eq!(g.position_m, [1.0, 2.0, -3.0]);
+        // Level, yaw 0.7: body-forward 2 m/s is (2 cos 0.7, 2 sin 0.7, 0) in NED.
+        assert!((g.velocity_mps[0] - 2.0 * 0.7f64.cos()).abs() < 1e-12);
+        assert!((g.velocity_mps[1] - 2.0 * 0.7f64.sin()).abs() < 1e-12);
+        assert!((g.euler_rad()[2] - 0.7).abs() < 1e-12);
+        assert_eq!(g.gyro_bias_radps, [0.01, 0.0, 0.0]);
+        let r = crate::dynamics::RobotState {
+            north_m: 4.0,
+            east_m: -1.0,
+            speed_mps: 1.5,
+            heading_rad: 0.2,
+        };
+        let u = crate::dynamics::RobotInput { u1: 0.1, u2: -0.3 };
+        let t = TargetRecord::from_robot(5, &r, &u, 0.3);
+        assert_eq!(t.position_ned_m, [4.0, -1.0, -0.3]);
+        assert_eq!(
+            (t.psi_rad, t.speed_mps, t.u1_mps2, t.u2_radps),
+            (0.2, 1.5, 0.1, -0.3)
+        );
+        let s = crate::sensors::ImuSample {
+            t_s: 1.5,
+            gyro_radps: Vector3::new(0.1, 0.2, 0.3),
+            accel_mps2: Vector3::new(0.0, 0.0, -9.81),
+        };
+        let i = ImuRecord::from_sample(&s).unwrap();
+        assert_eq!(i.t_ns, 1_500_000_000);
+        assert_eq!(i.gyro_radps, [0.1, 0.2, 0.3]);
+        assert!(ImuRecord::from_sample(&crate::sensors::ImuSample { t_s: -1.0, ..s }).is_none());
     }
 
     #[test]
