@@ -1,6 +1,102 @@
-//! `tagloop eval`.
-pub type EvalArgs = super::NotYet;
+//! `tagloop eval`: evaluate estimation on a recorded sequence.
 
-pub fn run(a: EvalArgs) -> anyhow::Result<std::process::ExitCode> {
-    a.run("eval")
+use anyhow::Context;
+use clap::Args;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use tagloop::dataset::eval::{evaluate, write_outputs, EvalOptions};
+use tagloop::dataset::Sequence;
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Sequence directory (EuRoC layout).
+    pub seq: PathBuf,
+    /// apriltag | opencv.
+    #[arg(long, default_value = "apriltag")]
+    pub detector: String,
+    /// Print one JSON object instead of the summary.
+    #[arg(long)]
+    pub json: bool,
+    /// Output directory for est.tum, gt.tum and the plots (default out/eval/<sequence name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Tag edge, m (default: dataset.yaml's).
+    #[arg(long)]
+    pub tag_size: Option<f64>,
+    /// Tag plane height above the ground, m (default: dataset.yaml's).
+    #[arg(long)]
+    pub plate_height: Option<f64>,
+    /// Camera latency: frames are fused at their capture time this long after it, s.
+    #[arg(long, default_value_t = 0.0)]
+    pub latency: f64,
+    /// Do not feed the recorded target motion to the filter as feedforward.
+    #[arg(long)]
+    pub no_feedforward: bool,
+}
+
+fn fmt(v: Option<f64>, scale: f64, unit: &str) -> String {
+    v.map(|v| format!("{:.4} {unit}", v * scale))
+        .unwrap_or_else(|| "n/a".into())
+}
+
+pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    let seq = Sequence::open(&a.seq).with_context(|| format!("opening {}", a.seq.display()))?;
+    let opts = EvalOptions {
+        detector: a.detector.clone(),
+        tag_size_m: a.tag_size,
+        plate_height_m: a.plate_height,
+        latency_s: a.latency,
+        feedforward: !a.no_feedforward,
+        ..Default::default()
+    };
+    let result = evaluate(&seq, &opts)?;
+    let out = a.out.clone().unwrap_or_else(|| {
+        let name = a
+            .seq
+            .canonicalize()
+            .ok()
+            .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+            .unwrap_or_else(|| "seq".into());
+        PathBuf::from("out").join("eval").join(name)
+    });
+    let files = write_outputs(&result, &out)?;
+    let r = &result.report;
+    if a.json {
+        println!("{}", serde_json::to_string(r)?);
+    } else {
+        println!("{}:", a.seq.display());
+        println!(
+            "  frames {} (read {}, skipped {}), detections {} (rate {})",
+            r.frames,
+            r.frames_read,
+            r.frames_skipped,
+            r.detections,
+            fmt(r.detection_rate, 1.0, "")
+        );
+        println!("  pixel RMS      {}", fmt(r.pixel_rms_px, 1.0, "px"));
+        println!(
+            "  position RMSE  {} (xy {}, z {})",
+            fmt(r.pos_rmse_m, 100.0, "cm"),
+            fmt(r.pos_rmse_xy_m, 100.0, "cm"),
+            fmt(r.pos_rmse_z_m, 100.0, "cm")
+        );
+        println!("  attitude RMSE  {}", fmt(r.att_rmse_rad, 1.0, "rad"));
+        println!("  NEES mean      {}", fmt(r.nees_mean, 1.0, "(9 dof)"));
+        println!("  {:.1} frames/s", r.fps);
+        for e in &r.errors {
+            println!("  problem: {e}");
+        }
+        println!(
+            "  wrote {}{} and {} plots in {}",
+            files.est_tum.display(),
+            files
+                .gt_tum
+                .as_ref()
+                .map(|p| format!(", {}", p.display()))
+                .unwrap_or_default(),
+            files.plots.len(),
+            out.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }

@@ -35,6 +35,8 @@
 pub mod decode;
 pub mod format;
 pub mod read;
+pub mod record;
+pub mod eval;
 pub mod tum;
 pub mod write;
 pub mod yaml;

@@ -185,6 +185,28 @@ pub struct SimResult {
     pub rejections: Vec<(String, String, u64)>,
 }
 
+/// Receives what the simulation produces, for recording (`tagloop record`). Every method
+/// has an empty default; the observer cannot change the run (it sees shared references
+/// only), so an observed run is bit-identical to an unobserved one. Errors are the
+/// observer's to keep (e.g. store the first and check it after each step).
+pub trait SimObserver {
+    /// An IMU sample, as the EKF receives it.
+    fn imu(&mut self, _sample: &crate::sensors::ImuSample) {}
+    /// An altimeter sample (`range_m` is `None` without an echo).
+    fn altimeter(&mut self, _sample: &crate::sensors::AltimeterSample) {}
+    /// A rendered camera frame at its capture time `t_s`: the image the detector saw
+    /// (after any blackout) and the renderer's truth. Not called for the `truth` detector,
+    /// which renders nothing.
+    fn frame(&mut self, _t_s: f64, _image: &GrayImage, _truth: &crate::camera::FrameTruth) {}
+    /// The truth state at `t_s` (called at every IMU sample, before the sample's control
+    /// update changes the command): quadrotor and robot.
+    fn truth(&mut self, _t_s: f64, _quad: &QuadState, _robot: &Robot) {}
+}
+
+/// The observer that ignores everything ([`Sim::step`]).
+struct NoObserver;
+impl SimObserver for NoObserver {}
+
 /// A camera frame's result waiting for its delivery time.
 #[derive(Debug, Clone)]
 struct Pending {
@@ -368,6 +390,21 @@ impl Sim {
         &self.gains
     }
 
+    /// The camera the renderer images with (resolved intrinsics and mount).
+    pub fn camera(&self) -> &crate::camera::Camera {
+        self.renderer.camera()
+    }
+
+    /// Whether the run has reached the scenario's duration.
+    pub fn finished(&self) -> bool {
+        self.step_index >= self.steps_total()
+    }
+
+    /// Number of truth steps in the scenario.
+    pub fn total_steps(&self) -> u64 {
+        self.steps_total()
+    }
+
     pub fn time_s(&self) -> f64 {
         self.step_index as f64 * self.scenario.dt_s
     }
@@ -439,6 +476,11 @@ impl Sim {
     /// One truth step: sensors due now, camera frames due now, deliveries due now, then the
     /// integration to the next step.
     pub fn step(&mut self) -> Result<(), SimError> {
+        self.step_observed(&mut NoObserver)
+    }
+
+    /// [`Sim::step`], reporting the step's sensor samples, frames and truth to `obs`.
+    pub fn step_observed(&mut self, obs: &mut dyn SimObserver) -> Result<(), SimError> {
         let t = self.time_s();
         let dt = self.scenario.dt_s;
         let dist = self.scenario.disturbance_at(t);
@@ -454,18 +496,21 @@ impl Sim {
             }
         }
         if let Some(a) = self.sensors.altimeter(t, &self.quad, &mut self.rng) {
+            obs.altimeter(&a);
             if let Some(r) = a.range_m {
                 self.ekf.fuse_altimeter(t, r);
             }
         }
         if t + 1e-12 >= self.next_cam_s {
             self.next_cam_s += 1.0 / self.scenario.camera.rate_hz;
-            self.capture(t)?;
+            self.capture(t, obs)?;
         }
         if let Some(imu) = self
             .sensors
             .imu(t, &self.model, &self.quad, &dist, &mut self.rng)
         {
+            obs.imu(&imu);
+            obs.truth(t, &self.quad, &self.robot);
             let ff = self
                 .scenario
                 .control
@@ -513,7 +558,7 @@ impl Sim {
 
     /// Renders (or, for the `truth` detector, projects) the frame captured at `t` and runs the
     /// detector; the result is delivered `latency_s` later.
-    fn capture(&mut self, t: f64) -> Result<(), SimError> {
+    fn capture(&mut self, t: f64, obs: &mut dyn SimObserver) -> Result<(), SimError> {
         self.frames += 1;
         let qp = quad_pose(&self.quad);
         let tp = target_pose(&self.robot);
@@ -529,6 +574,7 @@ impl Sim {
             if blackout {
                 self.image.fill(0);
             }
+            obs.frame(t, &self.image, &truth);
             if let Some(det) = self.detector.as_mut() {
                 let roi = if self.scenario.detector.roi {
                     predicted_roi(&self.ekf, &self.pixel_model)
