@@ -211,7 +211,7 @@ pub fn record(
         }
         step += 1;
         if let Some(b) = &bar {
-            if step % 250 == 0 {
+            if step.is_multiple_of(250) {
                 b.set_position(step);
                 b.set_message(format!("{:.1} s", sim.time_s()));
             }
