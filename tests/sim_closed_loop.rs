@@ -51,7 +51,10 @@ fn feedforward_beats_no_feedforward() {
     // Figure eight: the turn flips every loop, which an integrator cannot follow; the PD lag
     // is about a / omega_n^2 = (V^2/R) / kp ~ 0.4 / 4.6 ~ 9 cm, which feedforward removes.
     let (ff, no_ff) = pair("figure8", 25.0);
-    assert!(ff * 3.0 < no_ff, "figure8: feedforward {ff} vs without {no_ff}");
+    assert!(
+        ff * 3.0 < no_ff,
+        "figure8: feedforward {ff} vs without {no_ff}"
+    );
 }
 
 fn csv_bytes(res: &sim::SimResult) -> Vec<u8> {

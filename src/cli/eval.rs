@@ -32,6 +32,9 @@ pub struct EvalArgs {
     /// Do not feed the recorded target motion to the filter as feedforward.
     #[arg(long)]
     pub no_feedforward: bool,
+    /// Search the full frame every time instead of the EKF's predicted region first.
+    #[arg(long)]
+    pub no_roi: bool,
 }
 
 fn fmt(v: Option<f64>, scale: f64, unit: &str) -> String {
@@ -47,6 +50,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         plate_height_m: a.plate_height,
         latency_s: a.latency,
         feedforward: !a.no_feedforward,
+        roi: !a.no_roi,
         ..Default::default()
     };
     let result = evaluate(&seq, &opts)?;

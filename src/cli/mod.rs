@@ -52,20 +52,6 @@ pub enum BenchCommand {
     Latency(latency::LatencyArgs),
 }
 
-/// Placeholder arguments for a subcommand that a later issue fills in.
-#[derive(clap::Args, Debug)]
-pub struct NotYet {
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
-    pub rest: Vec<String>,
-}
-
-impl NotYet {
-    pub fn run(&self, name: &str) -> anyhow::Result<ExitCode> {
-        eprintln!("tagloop {name}: not built yet");
-        Ok(ExitCode::from(2))
-    }
-}
-
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Sim(a) => sim::run(a),

@@ -68,6 +68,8 @@ pub struct EvalOptions {
     pub feedforward: bool,
     /// Frames decoded ahead in parallel.
     pub decode_window: usize,
+    /// Search the EKF's predicted region first (as the sim does), the full frame on a miss.
+    pub roi: bool,
 }
 
 impl Default for EvalOptions {
@@ -79,6 +81,7 @@ impl Default for EvalOptions {
             latency_s: 0.0,
             feedforward: true,
             decode_window: 8,
+            roi: true,
         }
     }
 }
@@ -262,6 +265,11 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
     let params = EstimatorParams::load_default()?;
     let ekf = Ekf::new(&params, &camera, tag_size_m, plate_height_m)?;
     let mut detector = detect::create(&opts.detector, &DetectorConfig::embedded()?)?;
+    let pixel_model = crate::estimate::CameraModel::new(
+        &camera,
+        tag_size_m,
+        crate::estimate::CameraModelForm::Exact,
+    );
 
     let mut replay = Replay {
         seq,
@@ -290,7 +298,12 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
             }
         };
         frames_read += 1;
-        if let Err(e) = detector.detect_into(&GrayView::from_gray(&img), None, &mut dets) {
+        let roi = if opts.roi {
+            crate::sim::predicted_roi(&replay.ekf, &pixel_model)
+        } else {
+            None
+        };
+        if let Err(e) = detector.detect_into(&GrayView::from_gray(&img), roi, &mut dets) {
             errors.push(Problem {
                 file: frame.file.clone(),
                 line: None,

@@ -33,10 +33,10 @@
 //! failures.
 
 pub mod decode;
+pub mod eval;
 pub mod format;
 pub mod read;
 pub mod record;
-pub mod eval;
 pub mod tum;
 pub mod write;
 pub mod yaml;
