@@ -166,7 +166,7 @@ pub struct DetectBenchArgs {
     #[command(flatten)]
     pub opts: DetectorOpts,
     /// Frame size, WxH.
-    #[arg(long, default_value = "640x480", value_parser = parse_resolution)]
+    #[arg(long, default_value = "640x480", value_parser = super::parse_resolution)]
     pub resolution: (u32, u32),
     /// Frames to time.
     #[arg(long, default_value_t = 300)]
@@ -184,21 +184,6 @@ pub struct DetectBenchArgs {
     pub seed: u64,
     #[arg(long)]
     pub json: bool,
-}
-
-fn parse_resolution(s: &str) -> Result<(u32, u32), String> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("`{s}`: expected WxH, e.g. 640x480"))?;
-    let w: u32 = w.trim().parse().map_err(|e| format!("`{s}`: width: {e}"))?;
-    let h: u32 = h
-        .trim()
-        .parse()
-        .map_err(|e| format!("`{s}`: height: {e}"))?;
-    if !(16..=8192).contains(&w) || !(16..=8192).contains(&h) {
-        return Err(format!("`{s}`: size out of [16, 8192]"));
-    }
-    Ok((w, h))
 }
 
 /// A moving-tag sequence for timing: the tag circles the image centre (radius a quarter of the

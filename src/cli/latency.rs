@@ -27,7 +27,7 @@ pub struct LatencyArgs {
     #[arg(long, default_value = "apriltag")]
     pub detector: String,
     /// Camera resolution WxH.
-    #[arg(long, default_value = "640x480", value_parser = parse_resolution)]
+    #[arg(long, default_value = "640x480", value_parser = super::parse_resolution)]
     pub resolution: (u32, u32),
     /// Camera rate, Hz (paced release rate; lockstep period).
     #[arg(long, default_value_t = 30.0)]
@@ -63,22 +63,6 @@ pub struct LatencyArgs {
     /// print a markdown table (no files written).
     #[arg(long)]
     pub sweep: bool,
-}
-
-fn parse_resolution(s: &str) -> Result<(u32, u32), String> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("resolution `{s}`: expected WxH, e.g. 640x480"))?;
-    let p = |v: &str| {
-        v.trim()
-            .parse::<u32>()
-            .map_err(|e| format!("resolution `{s}`: {e}"))
-    };
-    let (w, h) = (p(w)?, p(h)?);
-    if w < 16 || h < 16 || w > 8192 || h > 8192 {
-        return Err(format!("resolution `{s}`: each side must be 16..=8192"));
-    }
-    Ok((w, h))
 }
 
 /// One pipeline run with the real stages.

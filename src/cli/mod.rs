@@ -52,6 +52,23 @@ pub enum BenchCommand {
     Latency(latency::LatencyArgs),
 }
 
+/// Parses `WxH` (e.g. `640x480`), each side in `[16, 8192]`; shared by every `--resolution`.
+pub fn parse_resolution(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("resolution `{s}`: expected WxH, e.g. 640x480"))?;
+    let side = |v: &str, what: &str| {
+        v.trim()
+            .parse::<u32>()
+            .map_err(|e| format!("resolution `{s}`: {what}: {e}"))
+    };
+    let (w, h) = (side(w, "width")?, side(h, "height")?);
+    if !(16..=8192).contains(&w) || !(16..=8192).contains(&h) {
+        return Err(format!("resolution `{s}`: each side must be in [16, 8192]"));
+    }
+    Ok((w, h))
+}
+
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::Sim(a) => sim::run(a),

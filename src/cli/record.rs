@@ -35,22 +35,6 @@ pub struct RecordArgs {
     pub json: bool,
 }
 
-fn parse_resolution(s: &str) -> anyhow::Result<[u32; 2]> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .with_context(|| format!("--resolution `{s}`: expected WxH, e.g. 320x240"))?;
-    let w: u32 = w
-        .trim()
-        .parse()
-        .with_context(|| format!("--resolution `{s}`: width"))?;
-    let h: u32 = h
-        .trim()
-        .parse()
-        .with_context(|| format!("--resolution `{s}`: height"))?;
-    anyhow::ensure!(w >= 16 && h >= 16, "--resolution `{s}`: at least 16x16");
-    Ok([w, h])
-}
-
 pub fn run(a: RecordArgs) -> anyhow::Result<ExitCode> {
     let mut s = Scenario::resolve(&a.scenario)?;
     if let Some(d) = a.duration {
@@ -62,7 +46,8 @@ pub fn run(a: RecordArgs) -> anyhow::Result<ExitCode> {
         s.settle_s = s.settle_s.min(d / 2.0);
     }
     if let Some(r) = &a.resolution {
-        s.camera.resolution = Some(parse_resolution(r)?);
+        let (w, h) = super::parse_resolution(r).map_err(anyhow::Error::msg)?;
+        s.camera.resolution = Some([w, h]);
     }
     if let Some(det) = &a.detector {
         anyhow::ensure!(

@@ -3,7 +3,7 @@
 use anyhow::{bail, Context};
 use clap::Args;
 use serde_json::json;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 use tagloop::camera::{CameraParams, QuadPose, Renderer, TargetParams, TargetPose};
@@ -23,21 +23,12 @@ fn triple(s: &str) -> Result<[f64; 3], String> {
 }
 
 /// Parses `WxH`.
-fn resolution(s: &str) -> Result<(u32, u32), String> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("`{s}`: expected WxH, e.g. 640x480"))?;
-    let w = w.trim().parse::<u32>().map_err(|e| format!("`{s}`: {e}"))?;
-    let h = h.trim().parse::<u32>().map_err(|e| format!("`{s}`: {e}"))?;
-    Ok((w, h))
-}
 
 /// Model files shared by both commands.
 #[derive(Args, Debug, Clone)]
 pub struct ModelArgs {
-    /// Scenario: an embedded name (`models/scenarios/NAME.toml`) or a TOML file; its optional
-    /// `[camera]` and `[target]` tables (same fields as models/camera.toml and target.toml)
-    /// replace the defaults.
+    /// Scenario (embedded name or file): its camera and target models replace the defaults
+    /// (explicit --camera / --target-model still win).
     #[arg(long, value_name = "NAME|FILE")]
     pub scenario: Option<String>,
     /// Camera model file (default: the embedded models/camera.toml).
@@ -47,7 +38,7 @@ pub struct ModelArgs {
     #[arg(long, value_name = "FILE")]
     pub target_model: Option<PathBuf>,
     /// Image size, overriding the camera file (the field of view is kept).
-    #[arg(long, value_name = "WxH", value_parser = resolution)]
+    #[arg(long, value_name = "WxH", value_parser = super::parse_resolution)]
     pub resolution: Option<(u32, u32)>,
     /// Switch off read and shot noise.
     #[arg(long)]
@@ -68,25 +59,15 @@ impl ModelArgs {
             None => params::load_embedded("target.toml")?,
         };
         if let Some(s) = &self.scenario {
-            let (text, origin) = if Path::new(s).is_file() {
-                let text = std::fs::read_to_string(s).with_context(|| format!("reading {s}"))?;
-                (text, PathBuf::from(s))
-            } else {
-                let name = format!("scenarios/{s}.toml");
-                (
-                    params::embedded(&name)?.to_string(),
-                    Path::new("<embedded>/models").join(name),
-                )
-            };
-            let doc: toml::Table = toml::from_str(&text)
-                .map_err(|e| anyhow::anyhow!("{}: {}", origin.display(), e))?;
-            if let Some(t) = doc.get("camera") {
-                let sub = origin.join("[camera]");
-                cam = params::parse(&toml::to_string(t)?, &sub)?;
+            // The scenario's camera and target models (its `[models]` files, else the
+            // embedded defaults), with its resolution and noise switches.
+            let scenario = tagloop::sim::Scenario::resolve(s)?;
+            let models = tagloop::sim::Models::for_scenario(&scenario)?;
+            if self.camera.is_none() {
+                cam = models.camera;
             }
-            if let Some(t) = doc.get("target") {
-                let sub = origin.join("[target]");
-                tgt = params::parse(&toml::to_string(t)?, &sub)?;
+            if self.target_model.is_none() {
+                tgt = models.target;
             }
         }
         if let Some((w, h)) = self.resolution {
