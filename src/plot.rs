@@ -4,6 +4,7 @@
 //! machine with no fonts installed.
 
 use image::{GrayImage, Rgb, RgbImage};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::Once;
@@ -142,32 +143,44 @@ pub fn panels(path: &Path, title: &str, x_label: &str, panels: &[Panel]) -> Resu
                 )))
                 .map_err(|e| draw_err(path, e))?;
         }
-        for s in &panel.series {
-            let color = s.color;
-            chart
-                .draw_series(LineSeries::new(
-                    s.points
-                        .iter()
-                        .copied()
-                        .filter(|p| p.0.is_finite() && p.1.is_finite()),
-                    color.stroke_width(2),
-                ))
-                .map_err(|e| draw_err(path, e))?
-                .label(s.name)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-                });
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .label_font(("sans-serif", 13))
-            .draw()
-            .map_err(|e| draw_err(path, e))?;
+        draw_series_with_legend(&mut chart, &panel.series, path)?;
     }
     root.present().map_err(|e| draw_err(path, e))?;
     Ok(())
+}
+
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Draws each series as a line (non-finite points skipped) and the legend box.
+fn draw_series_with_legend<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    series: &[Series],
+    path: &Path,
+) -> Result<(), PlotError> {
+    for s in series {
+        let color = s.color;
+        chart
+            .draw_series(LineSeries::new(
+                s.points
+                    .iter()
+                    .copied()
+                    .filter(|p| p.0.is_finite() && p.1.is_finite()),
+                color.stroke_width(2),
+            ))
+            .map_err(|e| draw_err(path, e))?
+            .label(s.name)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 13))
+        .draw()
+        .map_err(|e| draw_err(path, e))
 }
 
 /// An x-y figure with equal axis scales (a top view of tracks).
@@ -209,26 +222,7 @@ pub fn xy(
         .label_style(("sans-serif", 13))
         .draw()
         .map_err(|e| draw_err(path, e))?;
-    for s in series {
-        let color = s.color;
-        chart
-            .draw_series(LineSeries::new(
-                s.points.iter().copied(),
-                color.stroke_width(2),
-            ))
-            .map_err(|e| draw_err(path, e))?
-            .label(s.name)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
-            });
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(|e| draw_err(path, e))?;
+    draw_series_with_legend(&mut chart, series, path)?;
     root.present().map_err(|e| draw_err(path, e))?;
     Ok(())
 }

@@ -52,6 +52,52 @@ pub enum BenchCommand {
     Latency(latency::LatencyArgs),
 }
 
+/// The scenario selection and overrides shared by `sim` and `record`.
+#[derive(clap::Args, Debug)]
+pub struct ScenarioArgs {
+    /// Embedded scenario name (circle, hover, line, figure8, stop-and-go, altitude-step, lost,
+    /// gust, gyro-bias) or a scenario file.
+    #[arg(long, default_value = tagloop::sim::DEFAULT_SCENARIO)]
+    pub scenario: String,
+    /// Override the scenario's duration, s.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Override the scenario's detector: apriltag | opencv (| truth for `sim`: analytic
+    /// corners + noise, no rendering).
+    #[arg(long)]
+    pub detector: Option<String>,
+    /// Override the scenario's seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+impl ScenarioArgs {
+    /// The scenario with the overrides applied; `detectors` lists the names this command takes.
+    pub fn resolve(&self, detectors: &[&str]) -> anyhow::Result<tagloop::sim::Scenario> {
+        let mut s = tagloop::sim::Scenario::resolve(&self.scenario)?;
+        if let Some(d) = self.duration {
+            anyhow::ensure!(
+                d.is_finite() && d > 0.0,
+                "--duration must be a positive number of seconds"
+            );
+            s.duration_s = d;
+            s.settle_s = s.settle_s.min(d / 2.0);
+        }
+        if let Some(det) = &self.detector {
+            anyhow::ensure!(
+                detectors.contains(&det.as_str()),
+                "--detector must be one of {}, not `{det}`",
+                detectors.join(", ")
+            );
+            s.detector.name = det.clone();
+        }
+        if let Some(seed) = self.seed {
+            s.seed = seed;
+        }
+        Ok(s)
+    }
+}
+
 /// Parses `WxH` (e.g. `640x480`), each side in `[16, 8192]`; shared by every `--resolution`.
 pub fn parse_resolution(s: &str) -> Result<(u32, u32), String> {
     let (w, h) = s

@@ -9,25 +9,14 @@ use tagloop::sim::{self, metrics, output, Scenario, SimOptions};
 
 #[derive(Args, Debug)]
 pub struct SimArgs {
-    /// Embedded scenario name (circle, hover, line, figure8, stop-and-go, altitude-step, lost,
-    /// gust, gyro-bias) or a scenario file.
-    #[arg(long, default_value = sim::DEFAULT_SCENARIO)]
-    pub scenario: String,
-    /// Override the scenario's duration, s.
-    #[arg(long)]
-    pub duration: Option<f64>,
-    /// apriltag | opencv | truth (analytic corners + noise, no rendering).
-    #[arg(long)]
-    pub detector: Option<String>,
+    #[command(flatten)]
+    pub scenario: super::ScenarioArgs,
     /// Disable the section 7.6 feedforward (controller and estimator).
     #[arg(long)]
     pub no_feedforward: bool,
     /// Monte Carlo: run N seeds (seed, seed+1, ...) in parallel.
     #[arg(long, default_value_t = 1)]
     pub runs: usize,
-    /// Override the scenario's seed.
-    #[arg(long)]
-    pub seed: Option<u64>,
     /// Output directory (default out/<scenario>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -40,27 +29,9 @@ pub struct SimArgs {
 }
 
 fn scenario_from(a: &SimArgs) -> anyhow::Result<Scenario> {
-    let mut s = Scenario::resolve(&a.scenario)?;
-    if let Some(d) = a.duration {
-        anyhow::ensure!(
-            d.is_finite() && d > 0.0,
-            "--duration must be a positive number of seconds"
-        );
-        s.duration_s = d;
-        s.settle_s = s.settle_s.min(d / 2.0);
-    }
-    if let Some(det) = &a.detector {
-        anyhow::ensure!(
-            ["apriltag", "opencv", "truth"].contains(&det.as_str()),
-            "--detector must be apriltag, opencv or truth, not `{det}`"
-        );
-        s.detector.name = det.clone();
-    }
+    let mut s = a.scenario.resolve(&["apriltag", "opencv", "truth"])?;
     if a.no_feedforward {
         s.control.feedforward = false;
-    }
-    if let Some(seed) = a.seed {
-        s.seed = seed;
     }
     Ok(s)
 }
