@@ -29,13 +29,16 @@ impl Stage for RoiDetect {
 }
 
 fn run_small() -> RunSummary {
-    let config = PipelineConfig::new(Mode::Paced { rate_hz: 1000.0 }).with_max_frames(60);
+    // 500 Hz: a 2 ms period leaves room for the 50 us estimator even when the tests of this
+    // file share the 2 cores. Frames can still be evicted under a scheduling stall, but the
+    // last frame (seq 59, not filtered) is never evicted, so at least one command comes out.
+    let config = PipelineConfig::new(Mode::Paced { rate_hz: 500.0 }).with_max_frames(60);
     Pipeline::new(
         source_fn::<u64, u64, _>("counter", |r: FrameRequest| Ok(Some(r.seq))),
         RoiDetect,
         sleepy::<u64>("estimate", Duration::from_micros(50)),
         stage_fn("control", |f: Stamped<u64>| {
-            Ok((f.seq % 10 != 9).then_some(f.payload))
+            Ok((f.seq % 10 != 4).then_some(f.payload))
         }),
         NullSink::default(),
         config,
@@ -62,7 +65,8 @@ fn report_json_has_exactly_the_documented_keys() {
             "frames",
             "roi_hit_rate",
             "stages",
-            "throughput_fps"
+            "throughput_fps",
+            "warmup_frames"
         ]
     );
     let pct = ["max", "min", "p50", "p90", "p99", "p999"];
@@ -81,6 +85,11 @@ fn report_json_has_exactly_the_documented_keys() {
     let e = s.report.e2e_us;
     assert!(
         e.min <= e.p50 && e.p50 <= e.p90 && e.p90 <= e.p99 && e.p99 <= e.p999 && e.p999 <= e.max
+    );
+    assert!(
+        s.counters.completed >= 1,
+        "the last frame always completes: {:?}",
+        s.counters
     );
     // The estimator sleeps 50 us, so e2e is at least that (3-digit HDR rounding aside).
     assert!(e.min >= 49.9, "{e:?}");
@@ -107,7 +116,7 @@ fn csv_has_one_row_per_frame() {
         assert_eq!(r.get(0), Some(i.to_string().as_str()));
         let completed = r.get(1) == Some("completed");
         assert_eq!(completed, !r.get(e2e_col).unwrap_or("").is_empty(), "{r:?}");
-        if i % 10 == 9 {
+        if i % 10 == 4 {
             // Filtered by the controller, or dropped earlier.
             assert!(!completed);
         }
@@ -144,4 +153,32 @@ fn histogram_png_is_written_with_and_without_labels() {
     }
     let _ = std::fs::remove_dir_all(&dir);
     let _ = pass::<u64>("unused");
+}
+
+#[test]
+fn warmup_frames_are_counted_but_not_timed() {
+    let mut config = PipelineConfig::new(Mode::Paced { rate_hz: 500.0 }).with_max_frames(60);
+    config.warmup_frames = 20;
+    let s = Pipeline::new(
+        source_fn::<u64, u64, _>("counter", |r: FrameRequest| Ok(Some(r.seq))),
+        pass::<u64>("detect"),
+        pass::<u64>("estimate"),
+        pass::<u64>("control"),
+        NullSink::default(),
+        config,
+    )
+    .run()
+    .expect("run")
+    .summary;
+    assert!(s.counters.is_conserved());
+    assert_eq!(s.report.frames, 60);
+    assert_eq!(s.report.warmup_frames, 20);
+    let timed = s
+        .records
+        .iter()
+        .filter(|r| r.meta.seq >= 20 && r.e2e_ns().is_some())
+        .count() as u64;
+    assert!(timed >= 1, "the last frame always completes");
+    assert_eq!(s.histograms.e2e.len(), timed);
+    assert_eq!(s.histograms.stages[0].len(), timed);
 }

@@ -59,6 +59,14 @@ pub struct LatencyArgs {
     /// Paced mode: block on the queues instead of waking the stages ahead of each frame.
     #[arg(long)]
     pub no_wake_ahead: bool,
+    /// Paced mode: leave the threads unpinned (by default they are pinned to CPUs so that
+    /// spinning stages never share one).
+    #[arg(long)]
+    pub no_pin: bool,
+    /// Leading frames left out of the percentiles and the throughput (start-up: full-frame
+    /// search before the tracker locks on, cold caches); still counted in frames/dropped.
+    #[arg(long, default_value_t = 30)]
+    pub warmup: u64,
     /// Sweep detector x resolution (320x240, 640x480, 1280x960) x ROI off/on at --rate and
     /// print a markdown table (no files written).
     #[arg(long)]
@@ -102,6 +110,15 @@ pub fn run_once(
     if a.no_wake_ahead {
         config.wake_ahead = None;
     }
+    config.pin_threads = !a.no_pin;
+    if a.warmup >= a.frames {
+        bail!(
+            "--warmup {} must be less than --frames {}",
+            a.warmup,
+            a.frames
+        );
+    }
+    config.warmup_frames = a.warmup;
     let out = Pipeline::new(
         s.source,
         s.detect,
@@ -123,14 +140,16 @@ pub fn overhead_vs_detect_us(r: &LatencyReport) -> f64 {
 fn print_human(a: &LatencyArgs, s: &RunSummary) {
     let r = &s.report;
     println!(
-        "bench latency: {} {}x{} at {} Hz, {:?}, ROI {}, {} frames",
+        "bench latency: {} {}x{} at {} Hz, {:?}, ROI {}, {} frames ({} warm-up frames not \
+         in the percentiles)",
         a.detector,
         a.resolution.0,
         a.resolution.1,
         a.rate,
         a.mode,
         if a.roi { "on" } else { "off" },
-        r.frames
+        r.frames,
+        r.warmup_frames
     );
     println!(
         "{:<10} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}",

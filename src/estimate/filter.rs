@@ -595,6 +595,30 @@ impl Ekf {
         }
     }
 
+    /// Run a prediction step and a camera update on a scratch copy of the filter's state
+    /// (with the held IMU input and the measurement the current estimate predicts, zero
+    /// innovation) and throw the result away; the
+    /// filter does not change. A real-time estimator calls this just before a detection is
+    /// due so that the update's code and data are in the caches when it comes (on the 2-core
+    /// VM here an update after 33 ms asleep took ~10x its warm time).
+    pub fn warm_up(&self) {
+        let Some(z) = self.ctx.camera.predict(&self.core.x) else {
+            return;
+        };
+        let m = CameraMeasurement {
+            center_px: [z[ZU], z[ZV]],
+            heading_rad: Some(z[ZHEADING]),
+            size_px: Some(z[ZSIZE]),
+        };
+        let mut scratch = self.core.clone();
+        // One IMU-rate propagation step first, so the prediction code is warm too.
+        let dt_s = 1.0 / 120.0;
+        let held = Event::Imu(scratch.held);
+        let t_s = self.core.t_s + dt_s;
+        std::hint::black_box(self.ctx.apply(&mut scratch, t_s, &held));
+        std::hint::black_box(self.ctx.apply(&mut scratch, t_s, &Event::Camera(m)));
+    }
+
     /// The current estimate (at the newest event's time).
     pub fn estimate(&self) -> Estimate {
         Estimate {

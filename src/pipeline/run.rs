@@ -98,6 +98,16 @@ pub struct PipelineConfig {
     /// price is the spinning, about twice that window per frame and stage. `None` = always
     /// block.
     pub wake_ahead: Option<Duration>,
+    /// Paced mode: pin the threads to CPUs (see [`thread_cpus`]). Without it the
+    /// scheduler's wake-affine placement often puts a woken stage on its waker's CPU, where
+    /// the two spin in turn (a 47 us median source -> detect hand-off measured here instead
+    /// of 0.4 us between spinners on different CPUs).
+    pub pin_threads: bool,
+    /// The first this many frames (by sequence number) are left out of the latency
+    /// histograms and the throughput (they are still counted as produced, completed or
+    /// dropped): a tracker's first frames search the full image and caches are cold, which
+    /// is start-up, not the steady state a latency budget is about.
+    pub warmup_frames: u64,
 }
 
 impl PipelineConfig {
@@ -110,6 +120,8 @@ impl PipelineConfig {
             on_failure: FailurePolicies::default(),
             shutdown_grace: Duration::from_millis(500),
             wake_ahead: Some(DEFAULT_WAKE_AHEAD),
+            pin_threads: true,
+            warmup_frames: 0,
         }
     }
 
@@ -299,13 +311,15 @@ fn sink_consume<K: Sink>(sink: &mut K, cmd: Stamped<K::In>) -> Result<(), Failur
 struct Accounting {
     counters: Counters,
     records: Vec<FrameRecord>,
+    warmup_frames: u64,
 }
 
 impl Accounting {
-    fn new() -> Self {
+    fn new(warmup_frames: u64) -> Self {
         Self {
             counters: Counters::default(),
             records: Vec::new(),
+            warmup_frames,
         }
     }
 
@@ -320,9 +334,15 @@ impl Accounting {
 
     fn finish(mut self, summaries: [StageSummary; NUM_STAGES]) -> RunSummary {
         self.records.sort_by_key(|r| r.meta.seq);
-        let histograms = LatencyHistograms::from_records(&self.records);
+        // Records are sorted by seq, one per frame: the warm-up is a prefix.
+        let first = self
+            .records
+            .partition_point(|r| r.meta.seq < self.warmup_frames);
+        let measured = &self.records[first..];
+        let histograms = LatencyHistograms::from_records(measured);
         let roi = summaries.iter().find_map(|s| s.roi_hit_rate);
-        let report = LatencyReport::new(&self.counters, &histograms, &self.records, roi);
+        let mut report = LatencyReport::new(&self.counters, &histograms, measured, roi);
+        report.warmup_frames = first as u64;
         RunSummary {
             report,
             counters: self.counters,
@@ -397,7 +417,7 @@ where
             config,
         } = self;
         let clock = PipelineClock::Sim(SimClock::new());
-        let mut acc = Accounting::new();
+        let mut acc = Accounting::new(config.warmup_frames);
         let policies = config.on_failure;
         let mut seq = 0u64;
         let fail = |role: Role, name, seq, f: &Failure, acc: &Accounting| {
@@ -478,6 +498,9 @@ where
             config,
         } = self;
         let lockstep = matches!(config.mode, Mode::Lockstep { .. });
+        // The source waits for frames' fates in lockstep (one in flight) and paced runs
+        // (it makes the next frame once the pipeline is idle).
+        let tokens = !matches!(config.mode, Mode::FlatOut);
         let shared = Arc::new(Shared {
             clock: if lockstep {
                 PipelineClock::Sim(SimClock::new())
@@ -524,16 +547,22 @@ where
             policy: config.on_failure.get(role),
             wake,
         };
+        let cpus = match config.mode {
+            Mode::Paced { .. } if config.pin_threads => thread_cpus(),
+            _ => None,
+        };
+        let cpu = |i: usize| cpus.map(|c| c[i]);
         let mut handles: Vec<(Role, thread::JoinHandle<()>)> = Vec::with_capacity(4);
         let spawned = (|| -> std::io::Result<()> {
             let c = ctx(Role::Source);
             let (mode, max) = (config.mode, config.max_frames);
             handles.push((
                 Role::Source,
-                spawn(Role::Source, move || {
+                spawn(Role::Source, cpu(0), move || {
                     let io = SourceIo {
                         tx: to_detect,
-                        primes: [prime_detect, prime_estimate, prime_control],
+                        prime_detect,
+                        prime_estimate,
                         fb_rx,
                         token_rx,
                     };
@@ -543,12 +572,13 @@ where
             let c = ctx(Role::Detect);
             handles.push((
                 Role::Detect,
-                spawn(Role::Detect, move || {
+                spawn(Role::Detect, cpu(1), move || {
                     let io = StageIo {
                         rx: detect_rx,
                         prime_rx: prime_detect_rx,
                         tx: to_estimate,
                         next: Role::Estimate,
+                        prime_after_next: Some(prime_control),
                     };
                     stage_worker(detect, io, c)
                 })?,
@@ -556,12 +586,13 @@ where
             let c = ctx(Role::Estimate);
             handles.push((
                 Role::Estimate,
-                spawn(Role::Estimate, move || {
+                spawn(Role::Estimate, cpu(2), move || {
                     let io = StageIo {
                         rx: estimate_rx,
                         prime_rx: prime_estimate_rx,
                         tx: to_control,
                         next: Role::Control,
+                        prime_after_next: None,
                     };
                     stage_worker(estimate, io, c)
                 })?,
@@ -569,12 +600,13 @@ where
             let c = ctx(Role::Control);
             handles.push((
                 Role::Control,
-                spawn(Role::Control, move || {
+                spawn(Role::Control, cpu(3), move || {
                     let io = StageIo {
                         rx: control_rx,
                         prime_rx: prime_control_rx,
                         tx: to_sink,
                         next: Role::Sink,
+                        prime_after_next: None,
                     };
                     stage_worker(control, io, c)
                 })?,
@@ -589,7 +621,7 @@ where
             return Err(PipelineError::Spawn(e));
         }
 
-        let mut acc = Accounting::new();
+        let mut acc = Accounting::new(config.warmup_frames);
         let mut summaries = [StageSummary::default(); NUM_STAGES];
         let mut failure: Option<(Role, &'static str, Option<u64>, Failure)> = None;
         let mut out = sink_rx;
@@ -608,7 +640,7 @@ where
                         }
                         acc.record(meta, Some(sink_ns), Fate::Completed);
                         let _ = fb_tx.send(fb);
-                        if lockstep {
+                        if tokens {
                             let _ = token_tx.send(());
                         }
                     }
@@ -620,7 +652,7 @@ where
                 recv(events) -> ev => match ev {
                     Ok(Event::Fate { meta, fate }) => {
                         acc.record(meta, None, fate);
-                        if lockstep {
+                        if tokens {
                             let _ = token_tx.send(());
                         }
                     }
@@ -735,6 +767,19 @@ impl WorkerCtx {
         }
     }
 
+    /// Wake-ahead hint: the frame leaving stage `upstream` now should reach the stage
+    /// behind `p` after `upstream`'s running mean busy time.
+    fn send_prime(&self, p: &FrameSender<Prime>, upstream: usize) {
+        let (Some(lead), PipelineClock::Wall(wall)) = (self.wake, &self.shared.clock) else {
+            return;
+        };
+        let busy = self.shared.busy_ewma_ns[upstream].load(Ordering::Relaxed);
+        let _ = p.send(Prime {
+            t_pred_ns: wall.now_ns().saturating_add(busy),
+            late_ns: duration_ns(lead).saturating_add((busy / 4).min(MAX_EXTRA_SPIN_NS)),
+        });
+    }
+
     fn fail(&self, name: &'static str, seq: Option<u64>, failure: Failure) {
         let _ = self.events.send(Event::Failed {
             role: self.role,
@@ -767,11 +812,33 @@ impl Drop for ExitGuard<'_> {
 
 fn spawn<F: FnOnce() + Send + 'static>(
     role: Role,
+    cpu: Option<core_affinity::CoreId>,
     f: F,
 ) -> std::io::Result<thread::JoinHandle<()>> {
     thread::Builder::new()
         .name(format!("tagloop-{role}"))
-        .spawn(f)
+        .spawn(move || {
+            if let Some(c) = cpu {
+                // Best effort: an unpinned thread still works, only with noisier hand-offs.
+                core_affinity::set_for_current(c);
+            }
+            f()
+        })
+}
+
+/// CPUs for the source, detect, estimate and control threads when pinning, or `None` with
+/// fewer than two CPUs. With four or more each gets its own. With two, the wake-ahead
+/// chain never has more than two threads busy at once, and this layout keeps each pair on
+/// different CPUs: at a release the source (pacing) and the detector (spinning); during
+/// detection the detector and the estimator (spinning); during estimation the estimator
+/// and the controller (woken when the detector finished).
+pub fn thread_cpus() -> Option<[core_affinity::CoreId; 4]> {
+    let ids = core_affinity::get_core_ids()?;
+    match ids.len() {
+        0 | 1 => None,
+        2 | 3 => Some([ids[0], ids[1], ids[0], ids[1]]),
+        _ => Some([ids[0], ids[1], ids[2], ids[3]]),
+    }
 }
 
 struct StageIo<I, O> {
@@ -779,13 +846,17 @@ struct StageIo<I, O> {
     prime_rx: Receiver<Prime>,
     tx: FrameSender<O>,
     next: Role,
+    /// Wake-ahead hint sender of the stage after the next one (detect -> control).
+    prime_after_next: Option<FrameSender<Prime>>,
 }
 
 struct SourceIo<O, Fb> {
     tx: FrameSender<O>,
-    /// Wake-ahead hints to detect, estimate, control.
-    primes: [FrameSender<Prime>; NUM_STAGES],
+    /// Wake-ahead hints to detect (ahead of the release) and estimate (at the release).
+    prime_detect: FrameSender<Prime>,
+    prime_estimate: FrameSender<Prime>,
     fb_rx: Receiver<Fb>,
+    /// One token per frame whose fate is known (lockstep and paced runs).
     token_rx: Receiver<()>,
 }
 
@@ -821,7 +892,12 @@ struct Prime {
     late_ns: u64,
 }
 
-fn wait_input<T>(rx: &Receiver<T>, prime_rx: &mut Receiver<Prime>, ctx: &WorkerCtx) -> Waited<T> {
+fn wait_input<T>(
+    rx: &Receiver<T>,
+    prime_rx: &mut Receiver<Prime>,
+    ctx: &WorkerCtx,
+    warm: &mut dyn FnMut(),
+) -> Waited<T> {
     loop {
         select! {
             recv(rx) -> m => return match m {
@@ -831,7 +907,7 @@ fn wait_input<T>(rx: &Receiver<T>, prime_rx: &mut Receiver<Prime>, ctx: &WorkerC
             recv(*prime_rx) -> p => match p {
                 Ok(p) => {
                     if let (Some(lead), PipelineClock::Wall(wall)) = (ctx.wake, &ctx.shared.clock) {
-                        if let Some(w) = spin_for(rx, wall, p, lead, &ctx.shared.stop) {
+                        if let Some(w) = spin_for(rx, wall, p, lead, &ctx.shared.stop, warm) {
                             return w;
                         }
                     }
@@ -851,6 +927,7 @@ fn spin_for<T>(
     prime: Prime,
     lead: Duration,
     stop: &AtomicBool,
+    warm: &mut dyn FnMut(),
 ) -> Option<Waited<T>> {
     let lead_ns = duration_ns(lead);
     let t_pred_ns = prime.t_pred_ns;
@@ -868,6 +945,8 @@ fn spin_for<T>(
             Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
         }
     }
+    // A frame that came while warming is taken at once by the first `try_recv`.
+    warm();
     let give_up = t_pred_ns.max(wall.now_ns()).saturating_add(prime.late_ns);
     let mut spins = 0u32;
     loop {
@@ -913,12 +992,13 @@ fn stage_worker<S: Stage>(
         mut prime_rx,
         tx,
         next,
+        prime_after_next,
     } = io;
     let role = ctx.role;
     let idx = role.stage_index().unwrap_or(0);
     let mut busy = Ewma::default();
     loop {
-        let frame = match wait_input(&rx, &mut prime_rx, &ctx) {
+        let frame = match wait_input(&rx, &mut prime_rx, &ctx, &mut || stage.warm()) {
             Waited::Frame(f) => f,
             Waited::Closed => break,
         };
@@ -933,6 +1013,11 @@ fn stage_worker<S: Stage>(
                 match tx.send(out) {
                     SendOutcome::Sent { dropped } => ctx.report_drops(dropped, next),
                     SendOutcome::Closed(_) => break,
+                }
+                // The stage after next can start warming now: this thread's core is free
+                // and the next stage is already spinning on the other one.
+                if let Some(p) = &prime_after_next {
+                    ctx.send_prime(p, idx + 1);
                 }
             }
             StepOut::Filtered(meta) => {
@@ -974,33 +1059,54 @@ fn source_worker<Src: Source>(
     };
     let SourceIo {
         tx,
-        primes,
+        prime_detect,
+        prime_estimate,
         fb_rx,
         token_rx,
     } = io;
-    // Wake-ahead: tell each stage when frame `t_release_ns` should reach it.
-    let send_primes = |t_release_ns: u64, lead_ns: u64| {
-        let mut upstream = 0u64;
-        for (i, p) in primes.iter().enumerate() {
-            let _ = p.send(Prime {
-                t_pred_ns: t_release_ns.saturating_add(upstream),
-                late_ns: lead_ns.saturating_add((upstream / 4).min(MAX_EXTRA_SPIN_NS)),
-            });
-            upstream = upstream.saturating_add(ctx.shared.busy_ewma_ns[i].load(Ordering::Relaxed));
-        }
-    };
     let clock = &ctx.shared.clock;
     let t0 = clock.now_ns();
     let mut seq = 0u64;
+    // Frames whose fate the coordinator has confirmed (tokens), and the source's own
+    // running mean time to make a frame.
+    let mut resolved = 0u64;
+    let mut make = Ewma::default();
     while max_frames.is_none_or(|m| seq < m) && !ctx.stopped() {
-        if let Mode::Lockstep { .. } = mode {
-            if seq > 0 {
+        match (mode, clock) {
+            (Mode::Lockstep { .. }, _) if seq > 0 => {
                 // Wait until the previous frame's fate is known.
                 select! {
                     recv(token_rx) -> t => if t.is_err() { break },
                     recv(ctx.shutdown) -> _ => break,
                 }
             }
+            (Mode::Paced { rate_hz }, PipelineClock::Wall(wall)) if seq > 0 => {
+                // Make the next frame only once the previous ones are through (or when it
+                // must be started to be ready in time): a software camera's CPU time is not
+                // a robot's cost, and rendering on the 2 cores while a frame is processed
+                // would slow the stages being measured.
+                let release = t0.saturating_add(paced_offset_ns(seq, rate_hz));
+                let budget = make
+                    .ns()
+                    .saturating_mul(2)
+                    .saturating_add(PREPARE_MARGIN_NS);
+                let latest_start = release.saturating_sub(budget);
+                while resolved < seq {
+                    let now = wall.now_ns();
+                    if now >= latest_start {
+                        break;
+                    }
+                    select! {
+                        recv(token_rx) -> t => match t {
+                            Ok(()) => resolved += 1,
+                            Err(_) => break,
+                        },
+                        recv(ctx.shutdown) -> _ => break,
+                        default(Duration::from_nanos(latest_start - now)) => break,
+                    }
+                }
+            }
+            _ => {}
         }
         while let Ok(fb) = fb_rx.try_recv() {
             src.feedback(fb);
@@ -1010,6 +1116,7 @@ fn source_worker<Src: Source>(
             Mode::Paced { rate_hz } => t0.saturating_add(paced_offset_ns(seq, rate_hz)),
             Mode::FlatOut => clock.now_ns(),
         };
+        let t_make = clock.now_ns();
         let payload = match source_next(&mut src, FrameRequest { seq, t_ns }) {
             Ok(Some(p)) => p,
             Ok(None) => break,
@@ -1018,19 +1125,26 @@ fn source_worker<Src: Source>(
                 break;
             }
         };
+        make.add(clock.now_ns().saturating_sub(t_make));
         if let (Mode::Paced { .. }, PipelineClock::Wall(wall)) = (mode, clock) {
+            let lead_ns = ctx.wake.map(duration_ns);
             if wall.now_ns() > t_ns {
                 ctx.shared.late.fetch_add(1, Ordering::Relaxed);
-                if let Some(lead) = ctx.wake {
-                    send_primes(wall.now_ns(), duration_ns(lead));
+                if let Some(lead_ns) = lead_ns {
+                    let _ = prime_detect.send(Prime {
+                        t_pred_ns: wall.now_ns(),
+                        late_ns: lead_ns,
+                    });
                 }
             } else {
-                if let Some(lead) = ctx.wake {
-                    let lead_ns = duration_ns(lead);
+                if let Some(lead_ns) = lead_ns {
                     if !wall.sleep_until_ns(t_ns.saturating_sub(lead_ns), &ctx.shared.stop) {
                         break;
                     }
-                    send_primes(t_ns, lead_ns);
+                    let _ = prime_detect.send(Prime {
+                        t_pred_ns: t_ns,
+                        late_ns: lead_ns,
+                    });
                 }
                 if !wall.sleep_until_ns(t_ns, &ctx.shared.stop) {
                     break;
@@ -1049,8 +1163,14 @@ fn source_worker<Src: Source>(
             SendOutcome::Sent { dropped } => ctx.report_drops(dropped, Role::Detect),
             SendOutcome::Closed(_) => break,
         }
+        // The estimator warms up while the detector works on this frame.
+        ctx.send_prime(&prime_estimate, super::stage::DETECT);
     }
 }
+
+/// Paced mode: slack added to twice the source's mean frame-making time when deciding how
+/// late the next frame may be started (covers the release spin-sleep window).
+const PREPARE_MARGIN_NS: u64 = 2_000_000;
 
 /// Release offset of frame `seq` at `rate_hz`, ns (computed from `seq`, so no drift
 /// accumulates).

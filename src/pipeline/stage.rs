@@ -151,6 +151,12 @@ pub trait Stage: Send + 'static {
     /// `filtered`); `Err` is handled by the stage's [`super::FailurePolicy`].
     fn process(&mut self, frame: Stamped<Self::In>) -> Result<Option<Self::Out>, StageError>;
 
+    /// Called in paced runs when a wake-ahead hint says this stage's next frame is due,
+    /// before the stage spins for it: a place to bring the hot path's code and data back
+    /// into the caches (on the 2-core VM here a stage that slept 33 ms ran its first frame
+    /// ~10x slower than warm). Must not change what `process` will compute. Default: nothing.
+    fn warm(&mut self) {}
+
     /// Simulated processing time charged to the simulated clock in lockstep runs (ignored on
     /// the wall clock). Called right after `process`.
     fn sim_cost_ns(&self) -> u64 {

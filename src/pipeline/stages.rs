@@ -510,6 +510,8 @@ pub struct EstimateStage {
     use_roi: bool,
     /// IMU samples the filter rejected (out of order, non-finite).
     pub imu_rejected: u64,
+    /// Time of the newest IMU sample predicted through, s.
+    last_imu_s: f64,
 }
 
 impl EstimateStage {
@@ -520,6 +522,7 @@ impl EstimateStage {
             roi,
             use_roi,
             imu_rejected: 0,
+            last_imu_s: f64::NEG_INFINITY,
         }
     }
 
@@ -530,16 +533,39 @@ impl EstimateStage {
     /// Predict through the frame's IMU samples, fuse its detection at the capture time,
     /// publish the next ROI.
     pub fn estimate(&mut self, f: &DetectedFrame) -> Result<EstimatedFrame, StageError> {
-        for s in &f.imu {
-            let ff = Some(f.feedforward);
+        self.predict(&f.imu, f.feedforward);
+        self.update(f)
+    }
+
+    /// Predict through IMU samples; samples not newer than the last one predicted through
+    /// are skipped, so a batch may be given twice (ahead of the frame, then with it).
+    pub fn predict(&mut self, imu: &[ImuSample], feedforward: TargetFeedforward) {
+        for s in imu {
+            if s.t_s <= self.last_imu_s {
+                continue;
+            }
+            self.last_imu_s = s.t_s;
             if self
                 .ekf
-                .predict_imu(s.t_s, s.gyro_radps, s.accel_mps2, ff)
+                .predict_imu(s.t_s, s.gyro_radps, s.accel_mps2, Some(feedforward))
                 .is_err()
             {
                 self.imu_rejected += 1;
             }
         }
+    }
+
+    /// Evaluate the camera model, its Jacobian and the ROI prediction on the current
+    /// estimate without changing anything: brings the update's code and data back into the
+    /// caches before the next detection arrives (see [`crate::pipeline::Stage::warm`]).
+    pub fn warm(&self) {
+        self.ekf.warm_up();
+        std::hint::black_box(crate::sim::predicted_roi(&self.ekf, &self.pixel_model));
+        std::hint::black_box(self.ekf.estimate());
+    }
+
+    /// Fuse the frame's detection at its capture time and publish the next ROI.
+    pub fn update(&mut self, f: &DetectedFrame) -> Result<EstimatedFrame, StageError> {
         let fused = match &f.detection {
             Some(d) => self
                 .ekf
@@ -579,12 +605,16 @@ impl Stage for EstimateStage {
     fn process(&mut self, f: Stamped<DetectedFrame>) -> Result<Option<EstimatedFrame>, StageError> {
         self.estimate(&f.payload).map(Some)
     }
+    fn warm(&mut self) {
+        EstimateStage::warm(self);
+    }
 }
 
 // ---------------------------------------------------------------------------------------
 // Control.
 
 /// Section 7's controller and the mixer.
+#[derive(Clone)]
 pub struct ControlStage {
     controller: Controller,
     mixer: Mixer,
@@ -593,6 +623,8 @@ pub struct ControlStage {
     height_m: f64,
     dt_s: f64,
     saturated: bool,
+    /// The last estimate controlled on, replayed by [`ControlStage::warm`].
+    last: Option<EstimatedFrame>,
 }
 
 impl ControlStage {
@@ -605,11 +637,23 @@ impl ControlStage {
             height_m,
             dt_s,
             saturated: false,
+            last: None,
+        }
+    }
+
+    /// Run the control law once on a copy of this stage with the last estimate, discarding
+    /// the result: brings the controller's code and data back into the caches before the
+    /// next estimate arrives (see [`crate::pipeline::Stage::warm`]).
+    pub fn warm(&self) {
+        if let Some(e) = self.last {
+            let mut scratch = self.clone();
+            std::hint::black_box(scratch.control(&e));
         }
     }
 
     /// The command for one estimate (as the closed-loop sim does with the EKF as source).
     pub fn control(&mut self, e: &EstimatedFrame) -> Command {
+        self.last = Some(*e);
         let est = &e.estimate;
         let fs = self.controller.fs_pxm();
         let (mut pos, mut vel) = (est.position_m(), est.velocity_mps());
@@ -670,6 +714,9 @@ impl Stage for ControlStage {
     }
     fn process(&mut self, f: Stamped<EstimatedFrame>) -> Result<Option<Command>, StageError> {
         Ok(Some(self.control(&f.payload)))
+    }
+    fn warm(&mut self) {
+        ControlStage::warm(self);
     }
 }
 

@@ -174,7 +174,7 @@ pub struct StageLatencies {
 }
 
 /// The latency benchmark's result; serialises to exactly
-/// `frames, dropped, throughput_fps, e2e_us, stages, roi_hit_rate`.
+/// `frames, dropped, throughput_fps, e2e_us, stages, roi_hit_rate, warmup_frames`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct LatencyReport {
     /// Frames produced by the source.
@@ -189,6 +189,10 @@ pub struct LatencyReport {
     pub stages: StageLatencies,
     /// Filled by a detector with ROI tracking; `null` otherwise.
     pub roi_hit_rate: Option<f64>,
+    /// Leading frames left out of the percentiles and the throughput
+    /// ([`super::PipelineConfig::warmup_frames`]); `frames` and `dropped` include them.
+    #[serde(default)]
+    pub warmup_frames: u64,
 }
 
 /// HDR histograms (nanoseconds, 3 significant digits) over completed frames.
@@ -282,6 +286,7 @@ impl LatencyReport {
                 queue_us: Percentiles::from_ns_histogram(&hist.queue),
             },
             roi_hit_rate,
+            warmup_frames: 0,
         }
     }
 
