@@ -14,10 +14,21 @@
 //!
 //! Modes ([`Mode`]): lockstep (one frame in flight, simulated clock, deterministic; the
 //! single-threaded [`Pipeline::run_inline`] gives identical results), paced (frames released
-//! at a camera rate in wall-clock time, spin-sleep), flat-out (throughput). In paced mode
-//! the source also sends wake-ahead hints ([`PipelineConfig::wake_ahead`]) so that stages
-//! are already awake and spinning when their frame arrives, which takes the thread wake-up
-//! latency (10-40 us per hop on a VM) off the critical path.
+//! at a camera rate in wall-clock time, spin-sleep), flat-out (throughput).
+//!
+//! Paced mode is where latency is measured, and three things keep the pipeline's own cost
+//! off the critical path (each measured on this 2-core VM, see the README):
+//! - Wake-ahead ([`PipelineConfig::wake_ahead`]): handing a frame to a thread blocked on its
+//!   queue costs 20-130 us here; a stage that is already spinning takes it in ~2 us. So the
+//!   stages are woken in a chain that never keeps more than two threads busy: the detector
+//!   shortly before each release, the estimator at the release (it spins while the detector
+//!   works), the controller when the detector leaves.
+//! - Warming ([`Stage::warm`]): when woken ahead, a stage first runs its hot path on scratch
+//!   data. After 33 ms asleep the EKF update took ~10x its warm time (caches lost to the
+//!   host); warmed, it runs at close to its benchmark speed.
+//! - The source makes (renders) the next frame only once the previous ones are through, and
+//!   the threads are pinned to CPUs ([`PipelineConfig::pin_threads`], [`thread_cpus`]):
+//!   otherwise the scheduler often places a woken stage on its waker's CPU.
 //!
 //! Results: per-frame [`FrameRecord`]s, HDR histograms ([`LatencyHistograms`]) and the
 //! [`LatencyReport`] (serde; the `bench latency --json` format), a per-frame CSV
@@ -62,8 +73,8 @@ pub use output::{
 pub use queue::{frame_queue, FrameSender, Overflow, SendOutcome};
 pub use roi::{roi_from_prediction, roi_from_prediction_with, Roi, RoiError, RoiStats};
 pub use run::{
-    FailurePolicies, FailurePolicy, Mode, Pipeline, PipelineConfig, PipelineError, RunOutput,
-    RunSummary, StageFailure, DEFAULT_WAKE_AHEAD,
+    thread_cpus, FailurePolicies, FailurePolicy, Mode, Pipeline, PipelineConfig, PipelineError,
+    RunOutput, RunSummary, StageFailure, DEFAULT_WAKE_AHEAD,
 };
 pub use stage::{
     sink_fn, source_fn, stage_fn, CollectSink, FnSink, FnSource, FnStage, FrameMeta, FrameRequest,

@@ -101,7 +101,9 @@ pub struct PipelineConfig {
     /// Paced mode: pin the threads to CPUs (see [`thread_cpus`]). Without it the
     /// scheduler's wake-affine placement often puts a woken stage on its waker's CPU, where
     /// the two spin in turn (a 47 us median source -> detect hand-off measured here instead
-    /// of 0.4 us between spinners on different CPUs).
+    /// of 3 us pinned). Off by default: a pinned thread cannot move away from other work on
+    /// its CPU (other processes, the renderer's thread pool), so pin only on a machine given
+    /// to the pipeline, as `tagloop bench latency` assumes.
     pub pin_threads: bool,
     /// The first this many frames (by sequence number) are left out of the latency
     /// histograms and the throughput (they are still counted as produced, completed or
@@ -120,7 +122,7 @@ impl PipelineConfig {
             on_failure: FailurePolicies::default(),
             shutdown_grace: Duration::from_millis(500),
             wake_ahead: Some(DEFAULT_WAKE_AHEAD),
-            pin_threads: true,
+            pin_threads: false,
             warmup_frames: 0,
         }
     }
@@ -932,6 +934,11 @@ fn spin_for<T>(
     let lead_ns = duration_ns(lead);
     let t_pred_ns = prime.t_pred_ns;
     let wake_at = t_pred_ns.saturating_sub(lead_ns);
+    // Warm up at once (the hint comes well before the frame), unless the frame is already
+    // here: then it must not wait.
+    if rx.is_empty() {
+        warm();
+    }
     // Blocking part, in chunks so that a shutdown is seen.
     const CHUNK_NS: u64 = 20_000_000;
     loop {
@@ -945,8 +952,6 @@ fn spin_for<T>(
             Err(crossbeam_channel::RecvTimeoutError::Timeout) => {}
         }
     }
-    // A frame that came while warming is taken at once by the first `try_recv`.
-    warm();
     let give_up = t_pred_ns.max(wall.now_ns()).saturating_add(prime.late_ns);
     let mut spins = 0u32;
     loop {

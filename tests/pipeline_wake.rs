@@ -1,0 +1,184 @@
+//! Paced-mode scheduling: stages are warmed when woken ahead (and never otherwise), warming
+//! does not change what the real stages compute, and the source makes the next frame only
+//! once the previous one is through.
+
+mod pipeline_common;
+
+use pipeline_common::pass;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tagloop::pipeline::stages::{build_render_stages, DetectedFrame, StagesConfig};
+use tagloop::pipeline::{
+    sink_fn, source_fn, stage_fn, FrameRequest, Mode, NullSink, Pipeline, PipelineConfig, Stage,
+    StageError, Stamped,
+};
+
+/// A pass-through stage that counts its `warm` calls.
+struct Counting {
+    name: &'static str,
+    warms: Arc<AtomicU64>,
+}
+
+impl Stage for Counting {
+    type In = u64;
+    type Out = u64;
+    fn name(&self) -> &'static str {
+        self.name
+    }
+    fn process(&mut self, f: Stamped<u64>) -> Result<Option<u64>, StageError> {
+        Ok(Some(f.payload))
+    }
+    fn warm(&mut self) {
+        self.warms.fetch_add(1, Ordering::SeqCst);
+    }
+}
+
+/// Runs 40 frames at 200 Hz (or as `mode` says) with counting estimate and control stages;
+/// returns their warm counts.
+fn warm_counts(mode: Mode, wake_ahead: bool) -> (u64, u64) {
+    let (we, wc) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
+    let mut config = PipelineConfig::new(mode).with_max_frames(40);
+    if !wake_ahead {
+        config.wake_ahead = None;
+    }
+    let out = Pipeline::new(
+        source_fn::<u64, u64, _>("counter", |r: FrameRequest| Ok(Some(r.seq))),
+        // The detector takes a little time so that the estimator's hint is not stale.
+        stage_fn("detect", |f: Stamped<u64>| {
+            std::thread::sleep(Duration::from_micros(300));
+            Ok(Some(f.payload))
+        }),
+        Counting {
+            name: "estimate",
+            warms: we.clone(),
+        },
+        Counting {
+            name: "control",
+            warms: wc.clone(),
+        },
+        NullSink::default(),
+        config,
+    )
+    .run()
+    .expect("run");
+    assert!(out.summary.counters.is_conserved());
+    (we.load(Ordering::SeqCst), wc.load(Ordering::SeqCst))
+}
+
+#[test]
+fn stages_are_warmed_only_when_woken_ahead() {
+    let (e, c) = warm_counts(Mode::Paced { rate_hz: 200.0 }, true);
+    // At most one hint per frame for each. A stage whose frame is already queued when the
+    // hint is read skips warming (the frame must not wait), which a scheduling stall on a
+    // shared machine can cause for many frames, so only a quarter is required.
+    assert!(
+        (10..=40).contains(&e),
+        "estimate warmed {e} times for 40 frames"
+    );
+    assert!(
+        (10..=40).contains(&c),
+        "control warmed {c} times for 40 frames"
+    );
+    assert_eq!(warm_counts(Mode::Paced { rate_hz: 200.0 }, false), (0, 0));
+    assert_eq!(warm_counts(Mode::FlatOut, true), (0, 0));
+    assert_eq!(
+        warm_counts(
+            Mode::Lockstep {
+                period_ns: 5_000_000
+            },
+            true
+        ),
+        (0, 0)
+    );
+}
+
+#[test]
+fn warming_the_real_stages_does_not_change_their_output() {
+    let cfg = StagesConfig {
+        roi: true,
+        ..Default::default()
+    };
+    let mut a = build_render_stages(&cfg).expect("stages");
+    let mut b = build_render_stages(&cfg).expect("stages");
+    for k in 0..20u64 {
+        let frame = a.source.frame(k).expect("render");
+        let (detection, roi) = a.detect.detect(&frame.image).expect("detect");
+        let d = DetectedFrame {
+            t_s: frame.t_s,
+            detection,
+            imu: frame.imu.clone(),
+            feedforward: frame.feedforward,
+            truth: frame.truth,
+            roi,
+        };
+        b.estimate.warm();
+        b.control.warm();
+        let (ea, eb) = (
+            a.estimate.estimate(&d).expect("a"),
+            b.estimate.estimate(&d).expect("b"),
+        );
+        // Bitwise: warming works on scratch copies.
+        assert_eq!(ea.estimate.x, eb.estimate.x, "frame {k}");
+        assert_eq!(ea.estimate.p, eb.estimate.p, "frame {k}");
+        assert_eq!(a.control.control(&ea), b.control.control(&eb), "frame {k}");
+    }
+    assert!(a.estimate.ekf().status().initialized);
+}
+
+#[test]
+fn paced_source_makes_the_next_frame_once_the_previous_is_through() {
+    // The detector takes 2 ms of a 10 ms period. A source that rendered right after each
+    // release would request frame k while k-1 is still in the detector; this one waits for
+    // k-1's command (or until it must start to be ready in time).
+    let done = Arc::new(AtomicU64::new(0));
+    let seen = Arc::new(std::sync::Mutex::new(Vec::new()));
+    let (d1, d2, s1) = (done.clone(), done.clone(), seen.clone());
+    let source = source_fn::<u64, u64, _>("counter", move |r: FrameRequest| {
+        let completed = d1.load(Ordering::SeqCst);
+        s1.lock()
+            .map_err(|_| StageError::new("poisoned"))?
+            .push((r.seq, completed));
+        Ok(Some(r.seq))
+    });
+    let sink = sink_fn("count", move |_: Stamped<u64>| {
+        d2.fetch_add(1, Ordering::SeqCst);
+        Ok(())
+    });
+    let config = PipelineConfig::new(Mode::Paced { rate_hz: 100.0 }).with_max_frames(40);
+    let out = Pipeline::new(
+        source,
+        stage_fn("slow-detect", |f: Stamped<u64>| {
+            std::thread::sleep(Duration::from_millis(2));
+            Ok(Some(f.payload))
+        }),
+        pass::<u64>("estimate"),
+        pass::<u64>("control"),
+        sink,
+        config,
+    )
+    .run()
+    .expect("run");
+    // A stall of a whole period on a shared machine can drop a frame (latest-wins); the
+    // accounting must still be exact.
+    assert!(out.summary.counters.is_conserved());
+    let seen = seen.lock().expect("not poisoned").clone();
+    // For the request of frame k: how many of frames 0..k completed in the end (a frame
+    // evicted by a stall never completes, and then the source stops waiting for it).
+    let completed: Vec<bool> = out
+        .summary
+        .records
+        .iter()
+        .map(|r| r.fate == tagloop::pipeline::Fate::Completed)
+        .collect();
+    let waited = seen
+        .iter()
+        .filter(|(seq, at_request)| {
+            let before = completed[..*seq as usize].iter().filter(|&&c| c).count();
+            *seq > 0 && *at_request as usize == before
+        })
+        .count();
+    // Scheduling stalls longer than the ~6 ms of slack can make the source give up waiting;
+    // most requests still see every earlier frame through.
+    assert!(waited >= 32, "{waited} of 39 requests waited: {seen:?}");
+}
