@@ -5,10 +5,17 @@
 use anyhow::{bail, Context};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tagloop::pipeline::stages::{build_render_stages, StagesConfig};
+use tagloop::dataset::Problem;
+use tagloop::pipeline::replay::{
+    build_image_dir_stages, build_sequence_stages, classify_source, ReplayConfig, SourceKind,
+};
+use tagloop::pipeline::stages::{
+    build_render_stages, CameraFrame, Command, ControlStage, DetectStage, EstimateStage,
+    StagesConfig,
+};
 use tagloop::pipeline::{
     plot_latency_histograms, write_frames_csv, LatencyReport, Mode, NullSink, Pipeline,
-    PipelineConfig, RunSummary,
+    PipelineConfig, RunSummary, Source,
 };
 
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
@@ -26,7 +33,7 @@ pub struct LatencyArgs {
     /// Detector: apriltag or opencv.
     #[arg(long, default_value = "apriltag")]
     pub detector: String,
-    /// Camera resolution WxH.
+    /// Camera resolution WxH (`--source render` only: recorded frames keep their size).
     #[arg(long, default_value = "640x480", value_parser = super::parse_resolution)]
     pub resolution: (u32, u32),
     /// Camera rate, Hz (paced release rate; lockstep period).
@@ -40,8 +47,11 @@ pub struct LatencyArgs {
     pub roi: bool,
     #[arg(long, value_enum, default_value = "paced")]
     pub mode: ModeArg,
-    /// `render` (the software camera on the scenario's trajectory). Recorded sequences and
-    /// image directories are not supported by this build.
+    /// `render` (the software camera on the scenario's trajectory), a recorded EuRoC
+    /// sequence directory (one holding `mav0/cam0/data.csv`: its camera, tag, IMU and
+    /// timestamps), or a directory of `*.png` images (file-name order, `t = k / --rate`, no
+    /// IMU, the scenario's camera at the images' size). Recorded frames are decoded into
+    /// memory before the run (up to --frames of them) and the run ends at the last one.
     #[arg(long, default_value = "render")]
     pub source: String,
     /// Scenario for models and trajectory: hover or circle (or a scenario file).
@@ -73,32 +83,121 @@ pub struct LatencyArgs {
     pub sweep: bool,
 }
 
-/// One pipeline run with the real stages.
+/// What the source was and what it left out, for the human output (the JSON report keeps
+/// its keys; these go to stderr there).
+#[derive(Debug, Clone, Default)]
+pub struct SourceInfo {
+    /// `render`, `sequence DIR` or `images DIR`.
+    pub label: String,
+    /// Frame size actually run, px.
+    pub resolution: (u32, u32),
+    /// Frames the recording holds (preloaded, up to --frames); `None` for `render`.
+    pub available: Option<u64>,
+    /// Recorded frames skipped (missing, truncated, undecodable, wrong size), named.
+    pub skipped: Vec<Problem>,
+    /// Other notes (e.g. where the tag geometry came from).
+    pub notes: Vec<String>,
+}
+
+/// One pipeline run with the real stages, on the `--source` the arguments name.
 pub fn run_once(
     a: &LatencyArgs,
     detector: &str,
     resolution: (u32, u32),
     roi: bool,
-) -> anyhow::Result<RunSummary> {
-    if a.source != "render" {
-        bail!(
-            "--source {}: only `render` is supported by this build (recorded-sequence and \
-             image-directory sources are not built yet)",
-            a.source
-        );
-    }
+) -> anyhow::Result<(RunSummary, SourceInfo)> {
     if !(a.rate.is_finite() && a.rate > 0.0) {
         bail!("--rate must be positive, got {}", a.rate);
     }
-    let cfg = StagesConfig {
+    if a.warmup >= a.frames {
+        bail!(
+            "--warmup {} must be less than --frames {}",
+            a.warmup,
+            a.frames
+        );
+    }
+    let kind = classify_source(&a.source).with_context(|| format!("--source {}", a.source))?;
+    let replay_cfg = ReplayConfig {
         scenario: a.scenario.clone(),
         detector: detector.to_string(),
-        resolution: Some(resolution),
-        rate_hz: a.rate,
         roi,
-        noise: !a.no_noise,
+        rate_hz: a.rate,
+        max_frames: Some(usize::try_from(a.frames).unwrap_or(usize::MAX)),
     };
-    let s = build_render_stages(&cfg).context("building the pipeline stages")?;
+    match kind {
+        SourceKind::Render => {
+            let cfg = StagesConfig {
+                scenario: a.scenario.clone(),
+                detector: detector.to_string(),
+                resolution: Some(resolution),
+                rate_hz: a.rate,
+                roi,
+                noise: !a.no_noise,
+            };
+            let s = build_render_stages(&cfg).context("building the pipeline stages")?;
+            let summary = run_stages(a, s.source, s.detect, s.estimate, s.control)?;
+            let info = SourceInfo {
+                label: "render".into(),
+                resolution,
+                ..Default::default()
+            };
+            Ok((summary, info))
+        }
+        SourceKind::Sequence(dir) => {
+            let s = build_sequence_stages(&dir, &replay_cfg)
+                .with_context(|| format!("--source {}: opening the sequence", dir.display()))?;
+            let info = SourceInfo {
+                label: format!("sequence {}", dir.display()),
+                resolution: (s.camera.k.width, s.camera.k.height),
+                available: Some(s.source.len() as u64),
+                skipped: s.source.skipped().to_vec(),
+                notes: s.notes.clone(),
+            };
+            check_warmup(a, &info)?;
+            let summary = run_stages(a, s.source, s.detect, s.estimate, s.control)?;
+            Ok((summary, info))
+        }
+        SourceKind::ImageDir(dir) => {
+            let s = build_image_dir_stages(&dir, &replay_cfg).with_context(|| {
+                format!("--source {}: opening the image directory", dir.display())
+            })?;
+            let info = SourceInfo {
+                label: format!("images {}", dir.display()),
+                resolution: s.source.resolution(),
+                available: Some(s.source.len() as u64),
+                skipped: s.source.skipped().to_vec(),
+                notes: s.notes.clone(),
+            };
+            check_warmup(a, &info)?;
+            let summary = run_stages(a, s.source, s.detect, s.estimate, s.control)?;
+            Ok((summary, info))
+        }
+    }
+}
+
+/// A recording shorter than the warm-up would leave nothing to measure.
+fn check_warmup(a: &LatencyArgs, info: &SourceInfo) -> anyhow::Result<()> {
+    if let Some(n) = info.available {
+        if n <= a.warmup {
+            bail!(
+                "--source {}: {} usable frames, not more than --warmup {}; lower --warmup",
+                a.source,
+                n,
+                a.warmup
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Runs the pipeline on any camera-frame source with the mode options of `a`.
+fn run_stages<S: Source<Out = CameraFrame, Feedback = Command>>(
+    a: &LatencyArgs,
+    source: S,
+    detect: DetectStage,
+    estimate: EstimateStage,
+    control: ControlStage,
+) -> anyhow::Result<RunSummary> {
     let mode = match a.mode {
         ModeArg::Paced => Mode::Paced { rate_hz: a.rate },
         ModeArg::FlatOut => Mode::FlatOut,
@@ -111,19 +210,12 @@ pub fn run_once(
         config.wake_ahead = None;
     }
     config.pin_threads = !a.no_pin;
-    if a.warmup >= a.frames {
-        bail!(
-            "--warmup {} must be less than --frames {}",
-            a.warmup,
-            a.frames
-        );
-    }
     config.warmup_frames = a.warmup;
     let out = Pipeline::new(
-        s.source,
-        s.detect,
-        s.estimate,
-        s.control,
+        source,
+        detect,
+        estimate,
+        control,
         NullSink::default(),
         config,
     )
@@ -137,14 +229,15 @@ pub fn overhead_vs_detect_us(r: &LatencyReport) -> f64 {
     r.e2e_us.p50 - r.stages.detect_us.p50
 }
 
-fn print_human(a: &LatencyArgs, s: &RunSummary) {
+fn print_human(a: &LatencyArgs, s: &RunSummary, info: &SourceInfo) {
     let r = &s.report;
     println!(
-        "bench latency: {} {}x{} at {} Hz, {:?}, ROI {}, {} frames ({} warm-up frames not \
+        "bench latency: {}, {} {}x{} at {} Hz, {:?}, ROI {}, {} frames ({} warm-up frames not \
          in the percentiles)",
+        info.label,
         a.detector,
-        a.resolution.0,
-        a.resolution.1,
+        info.resolution.0,
+        info.resolution.1,
         a.rate,
         a.mode,
         if a.roi { "on" } else { "off" },
@@ -191,6 +284,12 @@ fn print_human(a: &LatencyArgs, s: &RunSummary) {
 }
 
 fn sweep(a: &LatencyArgs) -> anyhow::Result<ExitCode> {
+    if a.source != "render" {
+        bail!(
+            "--sweep varies the rendered resolution and needs --source render (got --source {})",
+            a.source
+        );
+    }
     let detectors: Vec<&str> = ["apriltag", "opencv"]
         .into_iter()
         .filter(|d| tagloop::detect::is_available(d))
@@ -203,7 +302,7 @@ fn sweep(a: &LatencyArgs) -> anyhow::Result<ExitCode> {
     for d in detectors {
         for res in [(320, 240), (640, 480), (1280, 960)] {
             for roi in [false, true] {
-                let s = run_once(a, d, res, roi)?;
+                let (s, _) = run_once(a, d, res, roi)?;
                 let r = &s.report;
                 println!(
                     "| {d} | {}x{} | {} | {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {} |",
@@ -227,20 +326,50 @@ fn sweep(a: &LatencyArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// What a recorded source left out: skipped frames (named), setup notes, and an early end
+/// (the recording had fewer frames than --frames; there is no looping).
+fn source_notes(a: &LatencyArgs, s: &RunSummary, info: &SourceInfo) -> Vec<String> {
+    let mut out = info.notes.clone();
+    if !info.skipped.is_empty() {
+        out.push(format!(
+            "{} recorded frames skipped (not in the run):",
+            info.skipped.len()
+        ));
+        out.extend(info.skipped.iter().map(|p| format!("  skipped: {p}")));
+    }
+    if let Some(n) = info.available {
+        if s.report.frames < a.frames {
+            out.push(format!(
+                "the recording ended after {} of the --frames {} requested ({} usable frames; \
+                 a recording is not looped)",
+                s.report.frames, a.frames, n
+            ));
+        }
+    }
+    out
+}
+
 pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
     if a.sweep {
         return sweep(&a);
     }
-    let s = run_once(&a, &a.detector, a.resolution, a.roi)?;
+    let (s, info) = run_once(&a, &a.detector, a.resolution, a.roi)?;
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let csv = a.out.join("latency_frames.csv");
     write_frames_csv(&csv, &s.records)?;
     let png = a.out.join("latency_hist.png");
     plot_latency_histograms(&png, &s.histograms, (900, 1000))?;
+    let notes = source_notes(&a, &s, &info);
     if a.json {
         println!("{}", serde_json::to_string(&s.report)?);
+        for n in &notes {
+            eprintln!("{n}");
+        }
     } else {
-        print_human(&a, &s);
+        print_human(&a, &s, &info);
+        for n in &notes {
+            println!("{n}");
+        }
         println!("wrote {} and {}", png.display(), csv.display());
     }
     if !s.counters.is_conserved() {

@@ -48,6 +48,7 @@
 pub mod clock;
 pub mod output;
 pub mod queue;
+pub mod replay;
 pub mod roi;
 pub mod run;
 pub mod stage;

@@ -778,25 +778,22 @@ pub fn build_render_stages(cfg: &StagesConfig) -> Result<RenderStages, StagesErr
     }
     let renderer = Renderer::new(&models.camera, &models.target, scenario.seed)?;
     let camera = *renderer.camera();
-    let ekf = Ekf::new(
-        &models.estimator,
-        &camera,
-        models.target.tag_size_m,
-        models.target.plate_height_m,
-    )?;
-    let pixel_model = CameraModel::new(&camera, models.target.tag_size_m, CameraModelForm::Exact);
-    let detector = detect::create(&cfg.detector, &models.detector)?;
-    let model = QuadModel::new(&models.airframe);
-    let gains = crate::control::Gains::design(&models.airframe, &models.gains);
-    let controller = Controller::new(
-        &models.airframe,
-        gains,
-        camera.k.fx,
-        models.target.tag_size_m,
-    );
+    let tag = TagGeometry {
+        id: models.target.tag_id,
+        size_m: models.target.tag_size_m,
+        plate_height_m: models.target.plate_height_m,
+    };
     let height = scenario.quad.height_m;
+    let p = build_processing_stages(
+        &models,
+        &camera,
+        tag,
+        &cfg.detector,
+        cfg.roi,
+        height,
+        1.0 / cfg.rate_hz,
+    )?;
     let trajectory = Trajectory::for_scenario(&scenario.name, height);
-    let roi: SharedRoi = Arc::new(Mutex::new(None));
     let source = RenderSource::new(
         renderer,
         trajectory,
@@ -806,9 +803,52 @@ pub fn build_render_stages(cfg: &StagesConfig) -> Result<RenderStages, StagesErr
     )?;
     Ok(RenderStages {
         source,
-        detect: DetectStage::new(detector, models.target.tag_id, roi.clone(), cfg.roi),
-        estimate: EstimateStage::new(ekf, pixel_model, roi.clone(), cfg.roi),
-        control: ControlStage::new(controller, &model, height, 1.0 / cfg.rate_hz),
-        roi,
+        detect: p.detect,
+        estimate: p.estimate,
+        control: p.control,
+        roi: p.roi,
+    })
+}
+
+/// The tracked tag: the id the detector keeps, the geometry the EKF and pixel model use.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct TagGeometry {
+    pub id: u32,
+    pub size_m: f64,
+    pub plate_height_m: f64,
+}
+
+/// Detect, estimate and control stages sharing one ROI cell.
+pub(super) struct ProcessingStages {
+    pub detect: DetectStage,
+    pub estimate: EstimateStage,
+    pub control: ControlStage,
+    pub roi: SharedRoi,
+}
+
+/// The detect, estimate and control stages for one camera and tag (every source's builder
+/// uses this): the EKF and pixel model on `camera`, the controller's focal length from it,
+/// the rest from the scenario's `models`; the controller holds `height_m` with step `dt_s`.
+pub(super) fn build_processing_stages(
+    models: &Models,
+    camera: &crate::camera::Camera,
+    tag: TagGeometry,
+    detector: &str,
+    roi: bool,
+    height_m: f64,
+    dt_s: f64,
+) -> Result<ProcessingStages, StagesError> {
+    let ekf = Ekf::new(&models.estimator, camera, tag.size_m, tag.plate_height_m)?;
+    let pixel_model = CameraModel::new(camera, tag.size_m, CameraModelForm::Exact);
+    let detector = detect::create(detector, &models.detector)?;
+    let model = QuadModel::new(&models.airframe);
+    let gains = crate::control::Gains::design(&models.airframe, &models.gains);
+    let controller = Controller::new(&models.airframe, gains, camera.k.fx, tag.size_m);
+    let cell: SharedRoi = Arc::new(Mutex::new(None));
+    Ok(ProcessingStages {
+        detect: DetectStage::new(detector, tag.id, cell.clone(), roi),
+        estimate: EstimateStage::new(ekf, pixel_model, cell.clone(), roi),
+        control: ControlStage::new(controller, &model, height_m, dt_s),
+        roi: cell,
     })
 }

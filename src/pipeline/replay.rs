@@ -1,0 +1,742 @@
+//! Recorded frames as pipeline sources: a recorded EuRoC sequence ([`SequenceSource`]) or a
+//! plain directory of PNG images ([`ImageDirSource`]), and the builders that pair each with
+//! detect, estimate and control stages set up for its camera and tag
+//! ([`build_sequence_stages`], [`build_image_dir_stages`]).
+//!
+//! Both sources decode their images **before the run**, into memory: PNG decoding is the
+//! recording's cost, not the pipeline's, and a source that decoded while the stages run
+//! would share the cores with the stages being measured. The cost is one `W x H` byte
+//! buffer per frame kept (`frames * W * H` bytes: 105 frames of 320x240 = 8 MB; 300 frames
+//! of 752x480 = 108 MB), bounded by [`ReplayConfig::max_frames`] (the CLI passes
+//! `--frames`), so only the frames the run will use are decoded. Each requested frame is
+//! copied into a pooled buffer ([`super::stages::ImagePool`]) in the source's time, before
+//! the frame's release, so the copy is not part of the end-to-end latency either.
+//!
+//! Frames the reader skips (missing, truncated or wrong-size PNGs, found at open) and
+//! frames that fail to decode are left out of the frame list and reported
+//! ([`SequenceSource::skipped`], [`ImageDirSource::skipped`]); nothing here panics on bad
+//! input. At the end of the recording the source returns `Ok(None)`: the run ends there
+//! (there is no looping), whatever `max_frames` the pipeline was given.
+//!
+//! Timing: frame `k`'s `t_s` is its recorded timestamp relative to the first good frame's
+//! (sequence) or `k / rate_hz` (image directory). IMU samples use the same origin. The
+//! pipeline still releases frames at its own mode's rate (paced `--rate`, lockstep period,
+//! flat-out); the EKF and the controller work in recorded time, so the estimate is the same
+//! whatever the release rate.
+
+use super::stage::{FrameRequest, Source, StageError};
+use super::stages::{
+    build_processing_stages, CameraFrame, Command, ControlStage, DetectStage, EstimateStage,
+    ImagePool, ImuSample, SharedRoi, StagesError, TagGeometry,
+};
+use crate::camera::{Camera, FrameTruth};
+use crate::dataset::format::paths;
+use crate::dataset::{for_each_frame_in_order, DatasetError, Problem, Sequence};
+use crate::estimate::TargetFeedforward;
+use crate::sim::{Models, Scenario, SimError};
+use image::{GrayImage, ImageFormat};
+use nalgebra::Vector3;
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+
+/// IMU history handed to the first frame, s (as [`super::stages::RenderSource`] does).
+pub const FIRST_FRAME_IMU_S: f64 = 0.1;
+/// Frames decoded ahead in parallel while preloading a sequence.
+const DECODE_WINDOW: usize = 8;
+/// Image-directory files decoded per parallel batch while preloading.
+const DIR_BATCH: usize = 32;
+
+/// Errors opening a replay source or building its stages. Every variant names the path.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error(
+        "{path}: no such directory (a source is `render`, a recorded sequence directory or \
+         a directory of PNG images)"
+    )]
+    NotFound { path: PathBuf },
+    #[error("{path}: not a directory (a source is `render`, a recorded sequence directory or a directory of PNG images)")]
+    NotADirectory { path: PathBuf },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: no *.png images in the directory")]
+    NoImages { path: PathBuf },
+    #[error("{path}: none of the {count} images is usable; first: {first}")]
+    NoUsableImages {
+        path: PathBuf,
+        count: usize,
+        first: String,
+    },
+    #[error("{path}: none of the {count} frames decodes; first: {first}")]
+    NoUsableFrames {
+        path: PathBuf,
+        count: usize,
+        first: String,
+    },
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error(transparent)]
+    Stages(#[from] StagesError),
+    #[error("{0}")]
+    Config(String),
+}
+
+impl From<SimError> for ReplayError {
+    fn from(e: SimError) -> Self {
+        ReplayError::Stages(StagesError::Sim(e))
+    }
+}
+
+/// What a `--source` argument names.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SourceKind {
+    /// `render`: the software camera.
+    Render,
+    /// A directory with `mav0/cam0/data.csv`: a recorded EuRoC sequence.
+    Sequence(PathBuf),
+    /// Any other directory: its `*.png` files.
+    ImageDir(PathBuf),
+}
+
+/// Classifies a `--source` argument: `render`, an existing directory holding
+/// `mav0/cam0/data.csv` (a sequence), any other existing directory (images); anything else
+/// is an error naming the path.
+pub fn classify_source(arg: &str) -> Result<SourceKind, ReplayError> {
+    if arg == "render" {
+        return Ok(SourceKind::Render);
+    }
+    let path = PathBuf::from(arg);
+    if !path.exists() {
+        return Err(ReplayError::NotFound { path });
+    }
+    if !path.is_dir() {
+        return Err(ReplayError::NotADirectory { path });
+    }
+    if path.join(paths::CAM0_CSV).is_file() {
+        Ok(SourceKind::Sequence(path))
+    } else {
+        Ok(SourceKind::ImageDir(path))
+    }
+}
+
+/// A frame held in memory until the pipeline asks for it.
+#[derive(Debug, Clone)]
+struct Preloaded {
+    t_s: f64,
+    image: GrayImage,
+    imu: Vec<ImuSample>,
+    feedforward: TargetFeedforward,
+    truth: FrameTruth,
+}
+
+/// Decoded frames plus the pool their copies travel in.
+#[derive(Debug)]
+struct FrameStore {
+    frames: Vec<Preloaded>,
+    pool: ImagePool,
+}
+
+impl FrameStore {
+    fn new(frames: Vec<Preloaded>, width: u32, height: u32) -> Self {
+        Self {
+            frames,
+            pool: ImagePool::new(width, height),
+        }
+    }
+
+    /// Frame `seq` as a [`CameraFrame`] (its image copied into a pooled buffer), `None`
+    /// past the end.
+    fn frame(&self, seq: u64) -> Option<CameraFrame> {
+        let f = self.frames.get(usize::try_from(seq).ok()?)?;
+        let mut image = self.pool.take();
+        image.copy_from_slice(f.image.as_raw());
+        Some(CameraFrame {
+            t_s: f.t_s,
+            image,
+            imu: f.imu.clone(),
+            feedforward: f.feedforward,
+            truth: f.truth,
+        })
+    }
+}
+
+/// Truth for a frame without any: not visible, NaN geometry (as the renderer reports a tag
+/// it cannot see).
+pub fn no_truth() -> FrameTruth {
+    FrameTruth {
+        corners: [[f64::NAN; 2]; 4],
+        center: [f64::NAN; 2],
+        size_px: f64::NAN,
+        heading_rad: f64::NAN,
+        visible: false,
+    }
+}
+
+fn zero_feedforward() -> TargetFeedforward {
+    TargetFeedforward {
+        speed_mps: 0.0,
+        accel_mps2: 0.0,
+        yaw_rate_radps: 0.0,
+    }
+}
+
+/// Seconds from `origin_ns` to `t_ns` (negative before it).
+fn rel_s(t_ns: u64, origin_ns: u64) -> f64 {
+    (i128::from(t_ns) - i128::from(origin_ns)) as f64 * 1e-9
+}
+
+// ---------------------------------------------------------------------------------------
+// Recorded sequence.
+
+/// A recorded EuRoC / ASL sequence as a frame source (`datasets/README.md`).
+///
+/// Frame `k` is the `k`-th good camera frame (listed, probed and decoded). Its `imu` holds
+/// the recorded IMU samples in `(t_{k-1}, t_k]` (frame 0: the [`FIRST_FRAME_IMU_S`] before
+/// it), so a skipped frame's samples go to the next good one and none is lost; its
+/// feedforward is `target0`'s speed, `u1` and `u2` at `t_k` (zero without `target0`); its
+/// truth is the `tags.csv` row of the tracked tag (not visible without one). Times are
+/// relative to the first good frame. The altimeter stream is not replayed (the pipeline's
+/// frames carry no altimeter).
+///
+/// Memory: every frame the run may use is decoded up front, `W * H` bytes each (see the
+/// module documentation).
+#[derive(Debug)]
+pub struct SequenceSource {
+    store: FrameStore,
+    root: PathBuf,
+    origin_ns: u64,
+    frames_listed: usize,
+    skipped: Vec<Problem>,
+    problems: Vec<Problem>,
+    truncated: bool,
+}
+
+impl SequenceSource {
+    /// Opens the sequence at `dir` and preloads up to `max_frames` good frames (all when
+    /// `None`); `tag_id` selects the truth rows.
+    pub fn open(
+        dir: impl AsRef<Path>,
+        tag_id: u32,
+        max_frames: Option<usize>,
+    ) -> Result<Self, ReplayError> {
+        let seq = Sequence::open(dir)?;
+        Self::from_sequence(&seq, tag_id, max_frames)
+    }
+
+    /// Preloads from an opened sequence (see [`SequenceSource::open`]).
+    pub fn from_sequence(
+        seq: &Sequence,
+        tag_id: u32,
+        max_frames: Option<usize>,
+    ) -> Result<Self, ReplayError> {
+        let limit = max_frames.unwrap_or(usize::MAX);
+        let mut skipped: Vec<Problem> = seq
+            .skipped_frames
+            .iter()
+            .map(|s| s.problem.clone())
+            .collect();
+        let mut good: Vec<(u64, GrayImage)> = Vec::new();
+        // Decode in order, a bounded window ahead on all cores; stop once `limit` good
+        // frames are in.
+        struct Enough;
+        let mut truncated = false;
+        let _ = for_each_frame_in_order::<Enough, _>(seq, DECODE_WINDOW, |i, img| {
+            if good.len() >= limit {
+                truncated = true;
+                return Err(Enough);
+            }
+            match img {
+                Ok(img) => good.push((seq.frames[i].t_ns, img)),
+                Err(p) => skipped.push(p),
+            }
+            Ok(())
+        });
+        if good.is_empty() {
+            let first = skipped
+                .first()
+                .map(Problem::to_string)
+                .unwrap_or_else(|| "no frames".into());
+            return Err(ReplayError::NoUsableFrames {
+                path: seq.root.join(paths::CAM0_CSV),
+                count: seq.frames_listed(),
+                first,
+            });
+        }
+        let origin_ns = good[0].0;
+        let [w, h] = seq.camera.resolution;
+        let mut imu_i = 0usize;
+        let mut prev_ns: Option<u64> = None;
+        let mut frames = Vec::with_capacity(good.len());
+        for (t_ns, image) in good {
+            // Samples in (lower, t_ns]: the previous good frame, or the first-frame history.
+            let lower = match prev_ns {
+                Some(p) => i128::from(p),
+                None => i128::from(t_ns) - (FIRST_FRAME_IMU_S * 1e9).round() as i128,
+            };
+            while imu_i < seq.imu.len() && i128::from(seq.imu[imu_i].t_ns) <= lower {
+                imu_i += 1;
+            }
+            let mut imu = Vec::new();
+            while imu_i < seq.imu.len() && seq.imu[imu_i].t_ns <= t_ns {
+                let r = &seq.imu[imu_i];
+                imu.push(ImuSample {
+                    t_s: rel_s(r.t_ns, origin_ns),
+                    gyro_radps: Vector3::from(r.gyro_radps),
+                    accel_mps2: Vector3::from(r.accel_mps2),
+                });
+                imu_i += 1;
+            }
+            prev_ns = Some(t_ns);
+            let feedforward = seq
+                .target_at(t_ns)
+                .map(|t| TargetFeedforward {
+                    speed_mps: t.speed_mps,
+                    accel_mps2: t.u1_mps2,
+                    yaw_rate_radps: t.u2_radps,
+                })
+                .unwrap_or_else(zero_feedforward);
+            let truth = seq
+                .tags_at(t_ns)
+                .iter()
+                .find(|r| r.id == tag_id)
+                .map(|r| FrameTruth {
+                    corners: r.corners_px,
+                    center: r.center_px,
+                    size_px: r.size_px,
+                    heading_rad: r.heading_rad,
+                    visible: r.visible,
+                })
+                .unwrap_or_else(no_truth);
+            frames.push(Preloaded {
+                t_s: rel_s(t_ns, origin_ns),
+                image,
+                imu,
+                feedforward,
+                truth,
+            });
+        }
+        Ok(Self {
+            store: FrameStore::new(frames, w, h),
+            root: seq.root.clone(),
+            origin_ns,
+            frames_listed: seq.frames_listed(),
+            skipped,
+            problems: seq.problems.clone(),
+            truncated,
+        })
+    }
+
+    /// Good frames preloaded (the most the run can use).
+    pub fn len(&self) -> usize {
+        self.store.frames.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.store.frames.is_empty()
+    }
+
+    /// Frames listed in `cam0/data.csv`, readable or not.
+    pub fn frames_listed(&self) -> usize {
+        self.frames_listed
+    }
+
+    /// Frames skipped, at open (missing, truncated, wrong size) and at decode, each naming
+    /// its image and why. Only frames up to the preload limit were decoded, so decode
+    /// failures after it are not listed.
+    pub fn skipped(&self) -> &[Problem] {
+        &self.skipped
+    }
+
+    /// Every problem the reader reported at open (bad CSV rows, IMU gaps, skipped frames).
+    pub fn problems(&self) -> &[Problem] {
+        &self.problems
+    }
+
+    /// Whether preloading stopped at the frame limit with good frames left unread.
+    pub fn truncated(&self) -> bool {
+        self.truncated
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// Timestamp of frame 0 (the time origin of `t_s`), ns.
+    pub fn origin_ns(&self) -> u64 {
+        self.origin_ns
+    }
+
+    /// Frame `seq`, `None` past the end of the sequence.
+    pub fn frame(&self, seq: u64) -> Option<CameraFrame> {
+        self.store.frame(seq)
+    }
+}
+
+impl Source for SequenceSource {
+    type Out = CameraFrame;
+    type Feedback = Command;
+    fn name(&self) -> &'static str {
+        "sequence"
+    }
+    fn next_frame(&mut self, req: FrameRequest) -> Result<Option<CameraFrame>, StageError> {
+        Ok(self.store.frame(req.seq))
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Image directory.
+
+/// A directory of PNG images (no EuRoC layout) as a frame source.
+///
+/// Frames are the `*.png` files (extension in any case) in file-name order, converted to
+/// 8-bit gray; frame `k` has `t_s = k / rate_hz`, no IMU samples (the EKF predicts with the
+/// input it holds), zero feedforward and no truth. Every image must have the size of the
+/// first usable one; an image of another size, or one that does not decode, is skipped
+/// and reported (as a sequence's frames are).
+///
+/// Memory: every frame the run may use is decoded up front, `W * H` bytes each (see the
+/// module documentation).
+#[derive(Debug)]
+pub struct ImageDirSource {
+    store: FrameStore,
+    root: PathBuf,
+    width: u32,
+    height: u32,
+    files: usize,
+    skipped: Vec<Problem>,
+    truncated: bool,
+}
+
+/// Decodes one PNG file to 8-bit gray; the error says why (the caller names the file).
+fn decode_png(path: &Path) -> Result<GrayImage, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read: {e}"))?;
+    image::load_from_memory_with_format(&bytes, ImageFormat::Png)
+        .map(|d| d.into_luma8())
+        .map_err(|e| format!("cannot decode PNG: {e}"))
+}
+
+impl ImageDirSource {
+    /// Lists and preloads up to `max_frames` usable images of `dir` (all when `None`).
+    pub fn open(
+        dir: impl AsRef<Path>,
+        rate_hz: f64,
+        max_frames: Option<usize>,
+    ) -> Result<Self, ReplayError> {
+        let root = dir.as_ref().to_path_buf();
+        if !(rate_hz.is_finite() && rate_hz > 0.0) {
+            return Err(ReplayError::Config(format!(
+                "{}: frame rate {rate_hz} Hz must be positive",
+                root.display()
+            )));
+        }
+        if !root.exists() {
+            return Err(ReplayError::NotFound { path: root });
+        }
+        if !root.is_dir() {
+            return Err(ReplayError::NotADirectory { path: root });
+        }
+        let io = |source| ReplayError::Io {
+            path: root.clone(),
+            source,
+        };
+        let mut names: Vec<std::ffi::OsString> = Vec::new();
+        for entry in std::fs::read_dir(&root).map_err(io)? {
+            let entry = entry.map_err(io)?;
+            let path = entry.path();
+            let is_png = path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+            if is_png && path.is_file() {
+                names.push(entry.file_name());
+            }
+        }
+        if names.is_empty() {
+            return Err(ReplayError::NoImages { path: root });
+        }
+        names.sort();
+        let limit = max_frames.unwrap_or(usize::MAX);
+        let mut size: Option<(u32, u32)> = None;
+        let mut images: Vec<GrayImage> = Vec::new();
+        let mut skipped = Vec::new();
+        let mut truncated = false;
+        'batches: for batch in names.chunks(DIR_BATCH) {
+            let decoded: Vec<Result<GrayImage, String>> = batch
+                .par_iter()
+                .map(|n| decode_png(&root.join(n)))
+                .collect();
+            for (name, r) in batch.iter().zip(decoded) {
+                if images.len() >= limit {
+                    truncated = true;
+                    break 'batches;
+                }
+                let file = name.to_string_lossy().into_owned();
+                let skip = |reason: String| Problem {
+                    file: file.clone(),
+                    line: None,
+                    reason: format!("{reason}; image skipped"),
+                };
+                match r {
+                    Err(reason) => skipped.push(skip(reason)),
+                    Ok(img) => {
+                        let dims = img.dimensions();
+                        match size {
+                            None => size = Some(dims),
+                            Some(s) if s != dims => {
+                                skipped.push(skip(format!(
+                                    "image is {}x{} but the first image is {}x{}",
+                                    dims.0, dims.1, s.0, s.1
+                                )));
+                                continue;
+                            }
+                            Some(_) => {}
+                        }
+                        images.push(img);
+                    }
+                }
+            }
+        }
+        let Some((width, height)) = size else {
+            return Err(ReplayError::NoUsableImages {
+                path: root,
+                count: names.len(),
+                first: skipped
+                    .first()
+                    .map(Problem::to_string)
+                    .unwrap_or_else(|| "no images".into()),
+            });
+        };
+        let frames = images
+            .into_iter()
+            .enumerate()
+            .map(|(k, image)| Preloaded {
+                t_s: k as f64 / rate_hz,
+                image,
+                imu: Vec::new(),
+                feedforward: zero_feedforward(),
+                truth: no_truth(),
+            })
+            .collect();
+        Ok(Self {
+            store: FrameStore::new(frames, width, height),
+            root,
+            width,
+            height,
+            files: names.len(),
+            skipped,
+            truncated,
+        })
+    }
+
+    /// Usable images preloaded (the most the run can use).
+    pub fn len(&self) -> usize {
+        self.store.frames.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.store.frames.is_empty()
+    }
+
+    /// `*.png` files in the directory.
+    pub fn files(&self) -> usize {
+        self.files
+    }
+
+    /// The images' size (the first usable image's), px.
+    pub fn resolution(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+
+    /// Images skipped (undecodable or of another size), each naming its file and why.
+    pub fn skipped(&self) -> &[Problem] {
+        &self.skipped
+    }
+
+    /// Whether preloading stopped at the frame limit with images left unread.
+    pub fn truncated(&self) -> bool {
+        self.truncated
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// Frame `seq`, `None` past the last image.
+    pub fn frame(&self, seq: u64) -> Option<CameraFrame> {
+        self.store.frame(seq)
+    }
+}
+
+impl Source for ImageDirSource {
+    type Out = CameraFrame;
+    type Feedback = Command;
+    fn name(&self) -> &'static str {
+        "image-dir"
+    }
+    fn next_frame(&mut self, req: FrameRequest) -> Result<Option<CameraFrame>, StageError> {
+        Ok(self.store.frame(req.seq))
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Building.
+
+/// What to build around a replay source.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayConfig {
+    /// Scenario for the models that do not come from the recording (airframe, gains,
+    /// estimator, detector; the camera model for image directories; the tag when a
+    /// sequence has no `dataset.yaml`) and the height setpoint: `hover`, `circle` or a file.
+    pub scenario: String,
+    /// `apriltag` or `opencv`.
+    pub detector: String,
+    pub roi: bool,
+    /// Image directories: frame rate that sets `t_s = k / rate_hz` and the controller's
+    /// step. Sequences use their recorded timestamps and `sensor.yaml` `rate_hz`.
+    pub rate_hz: f64,
+    /// Frames to preload (the run's `--frames`); `None` = all.
+    pub max_frames: Option<usize>,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self {
+            scenario: "hover".into(),
+            detector: "apriltag".into(),
+            roi: false,
+            rate_hz: 30.0,
+            max_frames: None,
+        }
+    }
+}
+
+/// A replay source with detect, estimate and control stages built for its camera and tag.
+pub struct ReplayStages<S> {
+    pub source: S,
+    pub detect: DetectStage,
+    pub estimate: EstimateStage,
+    pub control: ControlStage,
+    /// The ROI cell the detect and estimate stages share.
+    pub roi: SharedRoi,
+    /// The camera the EKF, pixel model and controller use.
+    pub camera: Camera,
+    /// The tracked tag's id.
+    pub tag_id: u32,
+    /// How the stages were set up where the recording did not say (e.g. the tag taken from
+    /// the scenario because the sequence has no `dataset.yaml`).
+    pub notes: Vec<String>,
+}
+
+/// The scenario, its models and the controller's height setpoint.
+fn scenario_models(name: &str) -> Result<(Models, f64), ReplayError> {
+    let scenario = Scenario::resolve(name).map_err(SimError::from)?;
+    let models = Models::for_scenario(&scenario)?;
+    Ok((models, scenario.quad.height_m))
+}
+
+/// The sequence at `dir` as the source; the EKF, pixel model and controller on its
+/// `sensor.yaml` camera (intrinsics, distortion, mounting), the detector and EKF on its
+/// `dataset.yaml` tag (id, size, plate height). A sequence without `dataset.yaml` takes the
+/// tag from the scenario's target model (said in [`ReplayStages::notes`]). The controller's
+/// step is `1 / rate_hz` of `sensor.yaml`.
+pub fn build_sequence_stages(
+    dir: impl AsRef<Path>,
+    cfg: &ReplayConfig,
+) -> Result<ReplayStages<SequenceSource>, ReplayError> {
+    let (models, height_m) = scenario_models(&cfg.scenario)?;
+    let seq = Sequence::open(dir)?;
+    let mut notes = Vec::new();
+    let tag = match &seq.meta {
+        Some(m) => TagGeometry {
+            id: m.tag_id,
+            size_m: m.tag_size_m,
+            plate_height_m: m.plate_height_m,
+        },
+        None => {
+            notes.push(format!(
+                "{}: no {}; tag id {}, size {} m, plate height {} m from the scenario's \
+                 target model",
+                seq.root.display(),
+                paths::DATASET_YAML,
+                models.target.tag_id,
+                models.target.tag_size_m,
+                models.target.plate_height_m
+            ));
+            TagGeometry {
+                id: models.target.tag_id,
+                size_m: models.target.tag_size_m,
+                plate_height_m: models.target.plate_height_m,
+            }
+        }
+    };
+    let camera = seq.camera.camera();
+    let source = SequenceSource::from_sequence(&seq, tag.id, cfg.max_frames)?;
+    let p = build_processing_stages(
+        &models,
+        &camera,
+        tag,
+        &cfg.detector,
+        cfg.roi,
+        height_m,
+        1.0 / seq.camera.rate_hz,
+    )?;
+    Ok(ReplayStages {
+        source,
+        detect: p.detect,
+        estimate: p.estimate,
+        control: p.control,
+        roi: p.roi,
+        camera,
+        tag_id: tag.id,
+        notes,
+    })
+}
+
+/// The PNG images of `dir` as the source; the camera is the scenario's `camera.toml` at the
+/// images' size, the tag the scenario's target model, the controller's step `1 / rate_hz`.
+pub fn build_image_dir_stages(
+    dir: impl AsRef<Path>,
+    cfg: &ReplayConfig,
+) -> Result<ReplayStages<ImageDirSource>, ReplayError> {
+    let (models, height_m) = scenario_models(&cfg.scenario)?;
+    let source = ImageDirSource::open(dir, cfg.rate_hz, cfg.max_frames)?;
+    let (w, h) = source.resolution();
+    if w < 16 || h < 16 {
+        return Err(ReplayError::Config(format!(
+            "{}: images are {w}x{h}, too small (at least 16x16)",
+            source.root().display()
+        )));
+    }
+    let camera = models.camera.with_resolution(w, h).camera().map_err(|e| {
+        ReplayError::Config(format!(
+            "camera model (camera.toml) at {w}x{h}: field `{}`: {}",
+            e.field, e.reason
+        ))
+    })?;
+    let tag = TagGeometry {
+        id: models.target.tag_id,
+        size_m: models.target.tag_size_m,
+        plate_height_m: models.target.plate_height_m,
+    };
+    let p = build_processing_stages(
+        &models,
+        &camera,
+        tag,
+        &cfg.detector,
+        cfg.roi,
+        height_m,
+        1.0 / cfg.rate_hz,
+    )?;
+    Ok(ReplayStages {
+        source,
+        detect: p.detect,
+        estimate: p.estimate,
+        control: p.control,
+        roi: p.roi,
+        camera,
+        tag_id: tag.id,
+        notes: Vec::new(),
+    })
+}
