@@ -22,6 +22,7 @@ fn cfg(roi: bool) -> ReplayConfig {
         roi,
         rate_hz: 30.0,
         max_frames: None,
+        synthetic_imu: true,
     }
 }
 
@@ -304,17 +305,40 @@ fn image_directory_runs_and_detects() {
     );
     let f3 = s.source.frame(3).expect("frame 3");
     assert!((f3.t_s - 0.1).abs() < 1e-12, "t = k / rate");
-    assert!(f3.imu.is_empty() && !f3.truth.visible);
+    assert!(!f3.truth.visible);
+    // One synthetic level-at-rest IMU sample at the frame time.
+    assert_eq!(f3.imu.len(), 1);
+    assert_eq!(f3.imu[0].t_s, f3.t_s);
+    assert_eq!(f3.imu[0].gyro_radps, nalgebra::Vector3::zeros());
+    assert!(f3.imu[0].accel_mps2.z < -9.0);
     assert_eq!(s.camera.k.width, 320);
+    assert!(s.notes[0].contains("synthetic"), "{:?}", s.notes);
 
-    let (n, det, _, _) = detect_by_hand(s, |s: &ImageDirSource, k| s.frame(k));
+    let (n, det, fused, init) = detect_by_hand(s, |s: &ImageDirSource, k| s.frame(k));
     assert_eq!(n, 30);
     assert!(det >= 27, "tag detected in {det} of {n} images");
+    // Vision only: the level-at-rest input is wrong by the recorded motion (0.5 m/s on a
+    // 2 m circle), which the process noise absorbs; most detections must still pass the gate.
+    assert!(init, "EKF initialised");
+    assert!(fused >= 20, "{fused} of {det} detections fused");
 
     let s = build_image_dir_stages(&dir, &cfg(true)).expect("image dir builds");
     let cmds = lockstep_commands(s);
     assert_eq!(cmds.len(), 30);
     assert!(cmds.iter().all(|c| c.pwm.iter().all(|p| p.is_finite())));
+}
+
+#[test]
+fn image_directory_without_imu_never_starts_the_ekf() {
+    // The EKF has no time base before its first IMU sample: every detection is rejected.
+    let dir = image_dir("images_no_imu", 10);
+    let mut c = cfg(true);
+    c.synthetic_imu = false;
+    let s = build_image_dir_stages(&dir, &c).expect("image dir builds");
+    assert!(s.source.frame(0).expect("frame").imu.is_empty());
+    let (n, det, fused, init) = detect_by_hand(s, |s: &ImageDirSource, k| s.frame(k));
+    assert_eq!((n, det), (10, 10));
+    assert_eq!((fused, init), (0, false));
 }
 
 #[test]

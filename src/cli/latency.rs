@@ -50,13 +50,18 @@ pub struct LatencyArgs {
     /// `render` (the software camera on the scenario's trajectory), a recorded EuRoC
     /// sequence directory (one holding `mav0/cam0/data.csv`: its camera, tag, IMU and
     /// timestamps), or a directory of `*.png` images (file-name order, `t = k / --rate`, no
-    /// IMU, the scenario's camera at the images' size). Recorded frames are decoded into
+    /// recorded IMU: see --no-synthetic-imu; the scenario's camera at the images' size). Recorded frames are decoded into
     /// memory before the run (up to --frames of them) and the run ends at the last one.
     #[arg(long, default_value = "render")]
     pub source: String,
     /// Scenario for models and trajectory: hover or circle (or a scenario file).
     #[arg(long, default_value = "hover")]
     pub scenario: String,
+    /// Image-directory sources: give the frames no IMU at all. By default each frame gets
+    /// one synthetic level-at-rest sample (gyro 0, accel (0, 0, -g)), without which the EKF
+    /// has no time base, rejects every detection and never predicts an ROI.
+    #[arg(long)]
+    pub no_synthetic_imu: bool,
     /// Render without sensor noise.
     #[arg(long)]
     pub no_noise: bool,
@@ -123,6 +128,7 @@ pub fn run_once(
         roi,
         rate_hz: a.rate,
         max_frames: Some(usize::try_from(a.frames).unwrap_or(usize::MAX)),
+        synthetic_imu: !a.no_synthetic_imu,
     };
     match kind {
         SourceKind::Render => {

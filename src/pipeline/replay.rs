@@ -389,11 +389,38 @@ impl Source for SequenceSource {
 // ---------------------------------------------------------------------------------------
 // Image directory.
 
+/// The IMU an image directory's frames carry (it has none of its own).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DirImu {
+    /// No samples. The EKF has no time base without an IMU sample, so it rejects every
+    /// camera update (`Rejection::NoImu`) and never initialises: the estimate stage does
+    /// almost no work and no ROI is ever predicted.
+    Empty,
+    /// One synthetic sample at each frame's time: the reading of a level body at rest
+    /// (gyro 0, specific force `(0, 0, -g)`, section 1's NED body axes). Not a measurement:
+    /// it gives the EKF a clock and a neutral input to predict with, so the camera updates
+    /// are fused and the ROI tracker runs as on a real flight.
+    LevelAtRest { gravity_mps2: f64 },
+}
+
+impl DirImu {
+    fn samples(self, t_s: f64) -> Vec<ImuSample> {
+        match self {
+            DirImu::Empty => Vec::new(),
+            DirImu::LevelAtRest { gravity_mps2 } => vec![ImuSample {
+                t_s,
+                gyro_radps: Vector3::zeros(),
+                accel_mps2: Vector3::new(0.0, 0.0, -gravity_mps2),
+            }],
+        }
+    }
+}
+
 /// A directory of PNG images (no EuRoC layout) as a frame source.
 ///
 /// Frames are the `*.png` files (extension in any case) in file-name order, converted to
-/// 8-bit gray; frame `k` has `t_s = k / rate_hz`, no IMU samples (the EKF predicts with the
-/// input it holds), zero feedforward and no truth. Every image must have the size of the
+/// 8-bit gray; frame `k` has `t_s = k / rate_hz`, the IMU samples [`DirImu`] says (none
+/// recorded), zero feedforward and no truth. Every image must have the size of the
 /// first usable one; an image of another size, or one that does not decode, is skipped
 /// and reported (as a sequence's frames are).
 ///
@@ -419,11 +446,13 @@ fn decode_png(path: &Path) -> Result<GrayImage, String> {
 }
 
 impl ImageDirSource {
-    /// Lists and preloads up to `max_frames` usable images of `dir` (all when `None`).
+    /// Lists and preloads up to `max_frames` usable images of `dir` (all when `None`); each
+    /// frame carries the IMU samples `imu` gives.
     pub fn open(
         dir: impl AsRef<Path>,
         rate_hz: f64,
         max_frames: Option<usize>,
+        imu: DirImu,
     ) -> Result<Self, ReplayError> {
         let root = dir.as_ref().to_path_buf();
         if !(rate_hz.is_finite() && rate_hz > 0.0) {
@@ -514,7 +543,7 @@ impl ImageDirSource {
             .map(|(k, image)| Preloaded {
                 t_s: k as f64 / rate_hz,
                 image,
-                imu: Vec::new(),
+                imu: imu.samples(k as f64 / rate_hz),
                 feedforward: zero_feedforward(),
                 truth: no_truth(),
             })
@@ -598,6 +627,10 @@ pub struct ReplayConfig {
     pub rate_hz: f64,
     /// Frames to preload (the run's `--frames`); `None` = all.
     pub max_frames: Option<usize>,
+    /// Image directories: give each frame a synthetic level-at-rest IMU sample
+    /// ([`DirImu::LevelAtRest`], with the scenario airframe's gravity) so the EKF runs;
+    /// `false` = no samples ([`DirImu::Empty`]: the EKF never starts).
+    pub synthetic_imu: bool,
 }
 
 impl Default for ReplayConfig {
@@ -608,6 +641,7 @@ impl Default for ReplayConfig {
             roi: false,
             rate_hz: 30.0,
             max_frames: None,
+            synthetic_imu: true,
         }
     }
 }
@@ -696,12 +730,29 @@ pub fn build_sequence_stages(
 
 /// The PNG images of `dir` as the source; the camera is the scenario's `camera.toml` at the
 /// images' size, the tag the scenario's target model, the controller's step `1 / rate_hz`.
+/// The IMU is [`ReplayConfig::synthetic_imu`]'s choice (said in [`ReplayStages::notes`]).
 pub fn build_image_dir_stages(
     dir: impl AsRef<Path>,
     cfg: &ReplayConfig,
 ) -> Result<ReplayStages<ImageDirSource>, ReplayError> {
     let (models, height_m) = scenario_models(&cfg.scenario)?;
-    let source = ImageDirSource::open(dir, cfg.rate_hz, cfg.max_frames)?;
+    let g = models.airframe.gravity_mps2;
+    let (imu, note) = if cfg.synthetic_imu {
+        (
+            DirImu::LevelAtRest { gravity_mps2: g },
+            format!(
+                "images carry no IMU: each frame gets one synthetic level-at-rest sample \
+                 (gyro 0, accel (0, 0, -{g}) m/s^2) so that the EKF runs"
+            ),
+        )
+    } else {
+        (
+            DirImu::Empty,
+            "images carry no IMU and none is synthesised: the EKF never starts (no ROI)"
+                .to_string(),
+        )
+    };
+    let source = ImageDirSource::open(dir, cfg.rate_hz, cfg.max_frames, imu)?;
     let (w, h) = source.resolution();
     if w < 16 || h < 16 {
         return Err(ReplayError::Config(format!(
@@ -737,6 +788,6 @@ pub fn build_image_dir_stages(
         roi: p.roi,
         camera,
         tag_id: tag.id,
-        notes: Vec::new(),
+        notes: vec![note],
     })
 }
