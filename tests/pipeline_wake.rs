@@ -182,3 +182,63 @@ fn paced_source_makes_the_next_frame_once_the_previous_is_through() {
     // most requests still see every earlier frame through.
     assert!(waited >= 32, "{waited} of 39 requests waited: {seen:?}");
 }
+
+/// Makes the first 6 frames through an [`ImuTap`] connected to the estimator (`tap`) or to
+/// nothing, detects and estimates those in `process` (the others are "dropped" before the
+/// estimator); returns the number of IMU samples the EKF accepted.
+fn imu_accepted(tap: bool, process: &[u64]) -> u64 {
+    use tagloop::pipeline::stages::ImuTap;
+    use tagloop::pipeline::Source;
+    let st = build_render_stages(&StagesConfig::default()).expect("stages");
+    let (mut detect, mut estimate) = (st.detect, st.estimate);
+    let mut unconnected = build_render_stages(&StagesConfig::default())
+        .expect("stages")
+        .estimate;
+    let mut source = ImuTap::new(
+        st.source,
+        if tap { &mut estimate } else { &mut unconnected },
+    );
+    for seq in 0..6u64 {
+        let f = source
+            .next_frame(FrameRequest { seq, t_ns: 0 })
+            .expect("frame")
+            .expect("not the end");
+        if !process.contains(&seq) {
+            continue;
+        }
+        let (detection, roi) = detect.detect(&f.image).expect("detect");
+        let d = DetectedFrame {
+            t_s: f.t_s,
+            detection,
+            imu: f.imu.clone(),
+            feedforward: f.feedforward,
+            truth: f.truth,
+            roi,
+        };
+        let stamped = Stamped {
+            seq,
+            capture_ns: 0,
+            stages: Default::default(),
+            payload: d,
+        };
+        estimate.process(stamped).expect("estimate");
+    }
+    estimate
+        .ekf()
+        .status()
+        .counters
+        .accepted(tagloop::estimate::Source::Imu)
+}
+
+#[test]
+fn imu_tap_delivers_the_samples_of_frames_dropped_before_the_estimator() {
+    let all = imu_accepted(false, &[0, 1, 2, 3, 4, 5]);
+    let untapped_drop = imu_accepted(false, &[0, 1, 3, 4, 5]);
+    let tapped_drop = imu_accepted(true, &[0, 1, 3, 4, 5]);
+    // 120 Hz IMU, 30 Hz camera: 4 samples per frame interval.
+    assert!(
+        untapped_drop + 4 <= all,
+        "a dropped frame takes its samples with it: {untapped_drop} vs {all}"
+    );
+    assert_eq!(tapped_drop, all, "the tap delivers them anyway");
+}

@@ -10,7 +10,7 @@ use tagloop::pipeline::replay::{
     build_image_dir_stages, build_sequence_stages, classify_source, ReplayConfig, SourceKind,
 };
 use tagloop::pipeline::stages::{
-    build_render_stages, CameraFrame, Command, ControlStage, DetectStage, EstimateStage,
+    build_render_stages, CameraFrame, Command, ControlStage, DetectStage, EstimateStage, ImuTap,
     StagesConfig,
 };
 use tagloop::pipeline::{
@@ -217,6 +217,8 @@ fn run_stages<S: Source<Out = CameraFrame, Feedback = Command>>(
     }
     config.pin_threads = !a.no_pin;
     config.warmup_frames = a.warmup;
+    let mut estimate = estimate;
+    let source = ImuTap::new(source, &mut estimate);
     let out = Pipeline::new(
         source,
         detect,

@@ -771,15 +771,17 @@ impl WorkerCtx {
 
     /// Wake-ahead hint: the frame leaving stage `upstream` now should reach the stage
     /// behind `p` after `upstream`'s running mean busy time.
-    fn send_prime(&self, p: &FrameSender<Prime>, upstream: usize) {
+    /// Whether a hint was sent (paced runs with wake-ahead).
+    fn send_prime(&self, p: &FrameSender<Prime>, upstream: usize) -> bool {
         let (Some(lead), PipelineClock::Wall(wall)) = (self.wake, &self.shared.clock) else {
-            return;
+            return false;
         };
         let busy = self.shared.busy_ewma_ns[upstream].load(Ordering::Relaxed);
         let _ = p.send(Prime {
             t_pred_ns: wall.now_ns().saturating_add(busy),
             late_ns: duration_ns(lead).saturating_add((busy / 4).min(MAX_EXTRA_SPIN_NS)),
         });
+        true
     }
 
     fn fail(&self, name: &'static str, seq: Option<u64>, failure: Failure) {
@@ -1022,7 +1024,11 @@ fn stage_worker<S: Stage>(
                 // The stage after next can start warming now: this thread's core is free
                 // and the next stage is already spinning on the other one.
                 if let Some(p) = &prime_after_next {
-                    ctx.send_prime(p, idx + 1);
+                    if ctx.send_prime(p, idx + 1) {
+                        // Pinned, the woken stage shares this CPU: let it run now rather
+                        // than after this thread has gone back to waiting.
+                        thread::yield_now();
+                    }
                 }
             }
             StepOut::Filtered(meta) => {
@@ -1169,7 +1175,7 @@ fn source_worker<Src: Source>(
             SendOutcome::Closed(_) => break,
         }
         // The estimator warms up while the detector works on this frame.
-        ctx.send_prime(&prime_estimate, super::stage::DETECT);
+        let _ = ctx.send_prime(&prime_estimate, super::stage::DETECT);
     }
 }
 

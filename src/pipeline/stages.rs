@@ -280,6 +280,61 @@ pub struct CameraFrame {
     pub truth: FrameTruth,
 }
 
+/// One frame's IMU samples, sent by [`ImuTap`] straight to the estimator.
+#[derive(Debug, Clone)]
+pub struct ImuBatch {
+    /// The frame's sequence number.
+    pub seq: u64,
+    pub feedforward: TargetFeedforward,
+    pub samples: Vec<ImuSample>,
+}
+
+/// Wraps a camera source so that each frame's IMU samples also go straight to the
+/// estimator, the way a real IMU streams beside the camera: in paced runs the estimator
+/// then predicts through them while the detector works on the frame
+/// ([`EstimateStage::warm`]), not after it; and the samples of a frame dropped before the
+/// estimator still reach it. The frames themselves are unchanged.
+pub struct ImuTap<S> {
+    inner: S,
+    tx: Sender<ImuBatch>,
+}
+
+impl<S: Source<Out = CameraFrame>> ImuTap<S> {
+    /// Tap `source` and connect it to `estimate`.
+    pub fn new(source: S, estimate: &mut EstimateStage) -> Self {
+        let (tx, rx) = unbounded();
+        estimate.set_imu_feed(rx);
+        Self { inner: source, tx }
+    }
+
+    pub fn inner(&self) -> &S {
+        &self.inner
+    }
+}
+
+impl<S: Source<Out = CameraFrame>> Source for ImuTap<S> {
+    type Out = CameraFrame;
+    type Feedback = S::Feedback;
+    fn name(&self) -> &'static str {
+        self.inner.name()
+    }
+    fn next_frame(&mut self, req: FrameRequest) -> Result<Option<CameraFrame>, StageError> {
+        let f = self.inner.next_frame(req)?;
+        if let Some(f) = &f {
+            // The estimator may have finished (shutdown); then nobody needs the samples.
+            let _ = self.tx.send(ImuBatch {
+                seq: req.seq,
+                feedforward: f.feedforward,
+                samples: f.imu.clone(),
+            });
+        }
+        Ok(f)
+    }
+    fn feedback(&mut self, cmd: Stamped<S::Feedback>) {
+        self.inner.feedback(cmd);
+    }
+}
+
 /// What the detector hands the estimator (the image has gone back to the pool).
 #[derive(Debug, Clone)]
 pub struct DetectedFrame {
@@ -512,6 +567,12 @@ pub struct EstimateStage {
     pub imu_rejected: u64,
     /// Time of the newest IMU sample predicted through, s.
     last_imu_s: f64,
+    /// IMU batches straight from the source ([`ImuTap`]), and those received but not yet
+    /// applied (oldest first).
+    imu_feed: Option<Receiver<ImuBatch>>,
+    pending_imu: std::collections::VecDeque<ImuBatch>,
+    /// Sequence number of the last frame processed.
+    last_seq: Option<u64>,
 }
 
 impl EstimateStage {
@@ -523,6 +584,9 @@ impl EstimateStage {
             use_roi,
             imu_rejected: 0,
             last_imu_s: f64::NEG_INFINITY,
+            imu_feed: None,
+            pending_imu: std::collections::VecDeque::new(),
+            last_seq: None,
         }
     }
 
@@ -555,10 +619,35 @@ impl EstimateStage {
         }
     }
 
-    /// Evaluate the camera model, its Jacobian and the ROI prediction on the current
-    /// estimate without changing anything: brings the update's code and data back into the
-    /// caches before the next detection arrives (see [`crate::pipeline::Stage::warm`]).
-    pub fn warm(&self) {
+    /// Take the batches the source has fed and predict through those of frames up to
+    /// `upto_seq`, or (`None`, ahead of a frame) through the batch of the frame after the
+    /// last one processed, so that a frame still in flight never sees IMU samples newer
+    /// than itself.
+    fn apply_fed_imu(&mut self, upto_seq: Option<u64>) {
+        if let Some(rx) = &self.imu_feed {
+            self.pending_imu.extend(rx.try_iter());
+        }
+        let limit = upto_seq.unwrap_or_else(|| self.last_seq.map_or(0, |s| s + 1));
+        while self.pending_imu.front().is_some_and(|b| b.seq <= limit) {
+            if let Some(b) = self.pending_imu.pop_front() {
+                self.predict(&b.samples, b.feedforward);
+            }
+        }
+    }
+
+    /// Have the source's IMU batches delivered straight to this stage (see [`ImuTap`]).
+    pub fn set_imu_feed(&mut self, rx: Receiver<ImuBatch>) {
+        self.imu_feed = Some(rx);
+    }
+
+    /// Ahead of the next detection (see [`crate::pipeline::Stage::warm`]): predict through
+    /// the next frame's IMU samples if the source feeds them ([`ImuTap`]), as a real-time
+    /// filter does while the detector works, then evaluate an update, the camera model, its
+    /// Jacobian and the ROI prediction on scratch copies, which brings their code and data
+    /// back into the caches. The estimate `process` will give is unchanged: it would predict
+    /// through the same samples in the same order first.
+    pub fn warm(&mut self) {
+        self.apply_fed_imu(None);
         self.ekf.warm_up();
         std::hint::black_box(crate::sim::predicted_roi(&self.ekf, &self.pixel_model));
         std::hint::black_box(self.ekf.estimate());
@@ -603,6 +692,10 @@ impl Stage for EstimateStage {
         "ekf"
     }
     fn process(&mut self, f: Stamped<DetectedFrame>) -> Result<Option<EstimatedFrame>, StageError> {
+        // Fed batches first: they include those of frames dropped upstream, whose IMU
+        // samples would otherwise be lost.
+        self.apply_fed_imu(Some(f.seq));
+        self.last_seq = Some(f.seq);
         self.estimate(&f.payload).map(Some)
     }
     fn warm(&mut self) {
