@@ -22,8 +22,6 @@ fn triple(s: &str) -> Result<[f64; 3], String> {
     }
 }
 
-/// Parses `WxH`.
-
 /// Model files shared by both commands.
 #[derive(Args, Debug, Clone)]
 pub struct ModelArgs {

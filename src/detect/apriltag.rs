@@ -51,6 +51,9 @@ impl Drop for Family {
 }
 
 /// The AprilTag detector (one C detector object, one family).
+/// A tag id and its four corners `[[x, y]; 4]`.
+pub type IdCorners = (u32, [[f64; 2]; 4]);
+
 pub struct AprilTag {
     td: NonNull<sys::apriltag_detector_t>,
     // Declared after `td` is irrelevant: Drop below destroys the detector first.
@@ -170,11 +173,8 @@ impl AprilTag {
     }
 
     /// The library's raw corners exactly as it returns them (its own pixel convention), for
-    /// regression tests against its reference output: `(id, [[x, y]; 4])`.
-    pub fn detect_library_raw(
-        &mut self,
-        img: &GrayView,
-    ) -> Result<Vec<(u32, [[f64; 2]; 4])>, DetectError> {
+    /// regression tests against its reference output.
+    pub fn detect_library_raw(&mut self, img: &GrayView) -> Result<Vec<IdCorners>, DetectError> {
         let mut out = Vec::new();
         self.run(img, |d| out.push((d.id as u32, d.p)))?;
         Ok(out)

@@ -445,7 +445,10 @@ impl<B: Backend> TagDetector<B> {
         self.backend
             .detect_raw(&view, (img.width, img.height), &mut self.raw)?;
         for d in &self.raw {
-            if !(d.margin >= self.min_margin) {
+            // Written so that a NaN margin is dropped too.
+            #[allow(clippy::neg_cmp_op_on_partial_ord)]
+            let weak = !(d.margin >= self.min_margin);
+            if weak {
                 continue;
             }
             let mut corners = d.corners;
@@ -736,11 +739,7 @@ pub const DETECTORS: &[&str] = &["apriltag", "opencv"];
 
 /// Whether the named backend is compiled into this build.
 pub fn is_available(name: &str) -> bool {
-    match name {
-        "apriltag" => true,
-        "opencv" => cfg!(feature = "opencv"),
-        _ => false,
-    }
+    name == "apriltag" || (name == "opencv" && cfg!(feature = "opencv"))
 }
 
 /// A detector by name (`apriltag` or `opencv`).

@@ -356,7 +356,7 @@ impl Sim {
             controller,
             gains,
             detector,
-            rng: ChaCha8Rng::seed_from_u64(s.seed ^ 0x7461_676c_6f6f_70),
+            rng: ChaCha8Rng::seed_from_u64(s.seed ^ 0x0074_6167_6c6f_6f70),
             cmd: MotorCommand {
                 pwm: Vector4::repeat(hover),
                 saturated: [false; 4],
@@ -434,7 +434,7 @@ impl Sim {
         while self.step_index < total {
             self.step()?;
             if let Some(b) = &bar {
-                if self.step_index % 500 == 0 {
+                if self.step_index.is_multiple_of(500) {
                     b.set_position(self.step_index);
                     b.set_message(format!("{:.1} s", self.time_s()));
                 }
@@ -515,7 +515,7 @@ impl Sim {
                 .scenario
                 .control
                 .feedforward
-                .then(|| TargetFeedforward {
+                .then_some(TargetFeedforward {
                     speed_mps: self.robot.state.speed_mps,
                     accel_mps2: self.robot.input.u1,
                     yaw_rate_radps: self.robot.input.u2,
@@ -624,7 +624,7 @@ impl Sim {
         }
         if let Some(every) = self.options.gif_every {
             if self.detector.is_some()
-                && (self.frame_index as usize) % every.max(1) == 0
+                && (self.frame_index as usize).is_multiple_of(every.max(1))
                 && self.gif.len() < self.options.gif_max_frames
             {
                 self.gif
@@ -820,7 +820,7 @@ pub fn predicted_roi(ekf: &Ekf, model: &CameraModel) -> Option<detect::Roi> {
     let cuv = c.fixed_rows::<2>(ZU).into_owned();
     let cov = cuv * est.p * cuv.transpose();
     let k = &model.camera.k;
-    debug_assert!(ZV == ZU + 1);
+    const { assert!(ZV == ZU + 1) };
     crate::pipeline::roi::roi_from_prediction(
         [z[ZU], z[ZV]],
         [[cov[(0, 0)], cov[(0, 1)]], [cov[(1, 0)], cov[(1, 1)]]],
