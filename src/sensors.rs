@@ -152,6 +152,29 @@ fn noisy<R: Rng>(rng: &mut R, sigma: f64) -> f64 {
     }
 }
 
+/// The IMU's reading `k x + beta + eta` (section 5.1) of the true body rates `omega` and
+/// specific force `f` (body frame), with `eta` drawn from `rng`.
+pub fn measure_imu<R: Rng>(
+    params: &SensorParams,
+    t_s: f64,
+    omega_radps: &Vector3<f64>,
+    f_mps2: &Vector3<f64>,
+    rng: &mut R,
+) -> ImuSample {
+    let (g, a) = (&params.gyro, &params.accel);
+    let gyro = Vector3::from_fn(|i, _| {
+        g.gain[i] * omega_radps[i] + g.bias_radps[i] + noisy(rng, g.noise_radps[i])
+    });
+    let accel = Vector3::from_fn(|i, _| {
+        a.gain[i] * f_mps2[i] + a.bias_mps2[i] + noisy(rng, a.noise_mps2[i])
+    });
+    ImuSample {
+        t_s,
+        gyro_radps: gyro,
+        accel_mps2: accel,
+    }
+}
+
 /// Samples the sensors on their own schedules.
 #[derive(Debug, Clone)]
 pub struct Sensors {
@@ -194,21 +217,8 @@ impl Sensors {
         disturbance_ned_n: &Vector3<f64>,
         rng: &mut R,
     ) -> ImuSample {
-        let g = &self.params.gyro;
-        let a = &self.params.accel;
-        let omega = s.rates();
         let f = specific_force_body(model, s, disturbance_ned_n);
-        let gyro = Vector3::from_fn(|i, _| {
-            g.gain[i] * omega[i] + g.bias_radps[i] + noisy(rng, g.noise_radps[i])
-        });
-        let accel = Vector3::from_fn(|i, _| {
-            a.gain[i] * f[i] + a.bias_mps2[i] + noisy(rng, a.noise_mps2[i])
-        });
-        ImuSample {
-            t_s,
-            gyro_radps: gyro,
-            accel_mps2: accel,
-        }
+        measure_imu(&self.params, t_s, &s.rates(), &f, rng)
     }
 
     /// The altimeter sample due at `t_s`, if one is.

@@ -242,3 +242,40 @@ fn imu_tap_delivers_the_samples_of_frames_dropped_before_the_estimator() {
     );
     assert_eq!(tapped_drop, all, "the tap delivers them anyway");
 }
+
+#[test]
+fn render_source_reads_the_imu_through_the_sensor_model() {
+    use tagloop::sensors::SensorParams;
+    let sensors = SensorParams::default_model().expect("sensors");
+    let sigma = sensors.gyro.noise_radps[0];
+    assert!(sigma > 0.0, "the default gyro is noisy");
+    let imu = |noise: bool| {
+        let cfg = StagesConfig {
+            noise,
+            ..Default::default()
+        };
+        let mut st = build_render_stages(&cfg).expect("stages");
+        let mut v = Vec::new();
+        for k in 0..60u64 {
+            v.extend(st.source.frame(k).expect("render").imu);
+        }
+        v
+    };
+    let (exact, noisy) = (imu(false), imu(true));
+    assert_eq!(exact.len(), noisy.len());
+    assert_eq!(imu(true), noisy, "seeded: the same noise every time");
+    // Gyro x error: the default model has no bias, so it is white noise of the model's
+    // sigma; over ~250 samples the sample std is within 20 % of it (chi-square, 4 sigma).
+    let err: Vec<f64> = exact
+        .iter()
+        .zip(&noisy)
+        .map(|(a, b)| b.gyro_radps.x - a.gyro_radps.x - sensors.gyro.bias_radps[0])
+        .collect();
+    let n = err.len() as f64;
+    let mean = err.iter().sum::<f64>() / n;
+    let std = (err.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+    assert!(
+        (std / sigma - 1.0).abs() < 0.2,
+        "std {std} vs sigma {sigma}"
+    );
+}

@@ -62,7 +62,7 @@ pub struct LatencyArgs {
     /// has no time base, rejects every detection and never predicts an ROI.
     #[arg(long)]
     pub no_synthetic_imu: bool,
-    /// Render without sensor noise.
+    /// Exact sensors: no image noise, and IMU samples without bias or noise.
     #[arg(long)]
     pub no_noise: bool,
     /// Print the report as one JSON object.

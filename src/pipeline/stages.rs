@@ -3,8 +3,9 @@
 //!
 //! - [`RenderSource`]: a kinematic truth trajectory ([`Trajectory`]: hover with a slow sway,
 //!   or the quadrotor following a robot on a circle) rendered by [`Renderer`] into a reused
-//!   image pool ([`ImagePool`]); each frame also carries the noise-free IMU samples of the
-//!   frame interval, synthesised from the same trajectory, and the robot's feedforward.
+//!   image pool ([`ImagePool`]); each frame also carries the IMU samples of the frame
+//!   interval, synthesised from the same trajectory and read through the sensors model's
+//!   gains, biases and seeded noise (exact with `noise` off), and the robot's feedforward.
 //!   Frame `k`'s truth time is `k / rate_hz` whatever the mode, so every mode sees the same
 //!   images.
 //! - [`DetectStage`]: a `Box<dyn Detector>`; with ROI tracking on, it searches the region the
@@ -29,10 +30,13 @@ use crate::dynamics::{Mixer, QuadModel};
 use crate::estimate::{
     CameraMeasurement, CameraModel, CameraModelForm, Ekf, Estimate, TargetFeedforward,
 };
+use crate::sensors::SensorParams;
 use crate::sim::{Models, Scenario, SimError};
 use crossbeam_channel::{unbounded, Receiver, Sender};
 use image::GrayImage;
 use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use std::sync::{Arc, Mutex};
 
 /// The detector's next search region, written by the estimate stage, read by the detector.
@@ -87,13 +91,7 @@ pub struct TruthSample {
     pub robot_u2_radps: f64,
 }
 
-/// One synthesised IMU sample.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ImuSample {
-    pub t_s: f64,
-    pub gyro_radps: Vector3<f64>,
-    pub accel_mps2: Vector3<f64>,
-}
+pub use crate::sensors::ImuSample;
 
 impl Trajectory {
     /// By scenario name: `hover` (3 m, 0.15 m sway at 0.5 rad/s), anything else a circle of
@@ -383,6 +381,8 @@ pub struct RenderSource {
     gravity_mps2: f64,
     /// Index of the next IMU sample (`t = i / imu_rate_hz`).
     next_imu: i64,
+    /// The IMU's error model and its noise generator (`None`: exact samples).
+    imu_errors: Option<(SensorParams, ChaCha8Rng)>,
 }
 
 impl RenderSource {
@@ -408,7 +408,15 @@ impl RenderSource {
             gravity_mps2,
             // 0.1 s of IMU before the first frame starts the filter.
             next_imu: -(0.1 * imu_rate_hz).ceil() as i64,
+            imu_errors: None,
         })
+    }
+
+    /// Read the IMU through `sensors`' gains, biases and seeded white noise (section 5.1)
+    /// instead of exactly.
+    pub fn with_imu_errors(mut self, sensors: SensorParams, seed: u64) -> Self {
+        self.imu_errors = Some((sensors, ChaCha8Rng::seed_from_u64(seed)));
+        self
     }
 
     pub fn pool(&self) -> &ImagePool {
@@ -425,7 +433,17 @@ impl RenderSource {
             if ti > t_s + 1e-12 {
                 break;
             }
-            imu.push(self.trajectory.imu(ti, g));
+            let exact = self.trajectory.imu(ti, g);
+            imu.push(match &mut self.imu_errors {
+                Some((params, rng)) => crate::sensors::measure_imu(
+                    params,
+                    ti,
+                    &exact.gyro_radps,
+                    &exact.accel_mps2,
+                    rng,
+                ),
+                None => exact,
+            });
             self.next_imu += 1;
         }
         let s = self.trajectory.sample(t_s, g);
@@ -827,7 +845,7 @@ pub struct StagesConfig {
     pub resolution: Option<(u32, u32)>,
     pub rate_hz: f64,
     pub roi: bool,
-    /// Sensor noise in the rendered images.
+    /// Sensor noise: in the rendered images, and the IMU read through its error model.
     pub noise: bool,
 }
 
@@ -887,13 +905,18 @@ pub fn build_render_stages(cfg: &StagesConfig) -> Result<RenderStages, StagesErr
         1.0 / cfg.rate_hz,
     )?;
     let trajectory = Trajectory::for_scenario(&scenario.name, height);
-    let source = RenderSource::new(
+    let mut source = RenderSource::new(
         renderer,
         trajectory,
         cfg.rate_hz,
         models.sensors.gyro.rate_hz,
         models.airframe.gravity_mps2,
     )?;
+    if cfg.noise {
+        // A seed of its own, derived from the scenario's, so that the IMU noise does not
+        // change with the image noise settings.
+        source = source.with_imu_errors(models.sensors.clone(), scenario.seed ^ 0x1e0_u64);
+    }
     Ok(RenderStages {
         source,
         detect: p.detect,
