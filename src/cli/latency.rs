@@ -65,6 +65,11 @@ pub struct LatencyArgs {
     /// Exact sensors: no image noise, and IMU samples without bias or noise.
     #[arg(long)]
     pub no_noise: bool,
+    /// Run this many times and report the field-by-field median (each run's report is
+    /// printed too, and with --json carries `"run": k`; the median line has
+    /// `"run": "median"`). The plot and CSV are of the last run.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub repeat: u32,
     /// Print the report as one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -237,11 +242,10 @@ pub fn overhead_vs_detect_us(r: &LatencyReport) -> f64 {
     r.e2e_us.p50 - r.stages.detect_us.p50
 }
 
-fn print_human(a: &LatencyArgs, s: &RunSummary, info: &SourceInfo) {
-    let r = &s.report;
+fn print_human(a: &LatencyArgs, r: &LatencyReport, info: &SourceInfo, what: &str) {
     println!(
-        "bench latency: {}, {} {}x{} at {} Hz, {:?}, ROI {}, {} frames ({} warm-up frames not \
-         in the percentiles)",
+        "bench latency{what}: {}, {} {}x{} at {} Hz, {:?}, ROI {}, {} frames ({} warm-up frames \
+         not in the percentiles)",
         info.label,
         a.detector,
         info.resolution.0,
@@ -361,7 +365,47 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
     if a.sweep {
         return sweep(&a);
     }
-    let (s, info) = run_once(&a, &a.detector, a.resolution, a.roi)?;
+    let repeat = a.repeat.max(1);
+    let mut reports = Vec::with_capacity(repeat as usize);
+    let mut last = None;
+    for k in 0..repeat {
+        let (s, info) = run_once(&a, &a.detector, a.resolution, a.roi)?;
+        if !s.counters.is_conserved() {
+            bail!(
+                "run {k}: frame accounting is not conserved: {:?}",
+                s.counters
+            );
+        }
+        if repeat > 1 {
+            let r = &s.report;
+            if a.json {
+                let mut v = serde_json::to_value(r)?;
+                v["run"] = k.into();
+                println!("{v}");
+            } else {
+                println!(
+                    "run {}/{repeat}: e2e p50 {:.1} us, p99 {:.1} us; detect p50 {:.1} us; \
+                     e2e p50 - detect p50 {:.1} us; dropped {}",
+                    k + 1,
+                    r.e2e_us.p50,
+                    r.e2e_us.p99,
+                    r.stages.detect_us.p50,
+                    overhead_vs_detect_us(r),
+                    r.dropped
+                );
+            }
+        }
+        reports.push(s.report);
+        last = Some((s, info));
+    }
+    let Some((s, info)) = last else {
+        bail!("--repeat must be at least 1");
+    };
+    let report = if repeat > 1 {
+        LatencyReport::median_of(&reports).unwrap_or(s.report)
+    } else {
+        s.report
+    };
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let csv = a.out.join("latency_frames.csv");
     write_frames_csv(&csv, &s.records)?;
@@ -369,19 +413,28 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
     plot_latency_histograms(&png, &s.histograms, (900, 1000))?;
     let notes = source_notes(&a, &s, &info);
     if a.json {
-        println!("{}", serde_json::to_string(&s.report)?);
+        if repeat > 1 {
+            let mut v = serde_json::to_value(report)?;
+            v["run"] = "median".into();
+            println!("{v}");
+        } else {
+            println!("{}", serde_json::to_string(&report)?);
+        }
         for n in &notes {
             eprintln!("{n}");
         }
     } else {
-        print_human(&a, &s, &info);
+        let what = if repeat > 1 {
+            format!(" (median of {repeat} runs)")
+        } else {
+            String::new()
+        };
+        print_human(&a, &report, &info, &what);
         for n in &notes {
             println!("{n}");
         }
-        println!("wrote {} and {}", png.display(), csv.display());
-    }
-    if !s.counters.is_conserved() {
-        bail!("frame accounting is not conserved: {:?}", s.counters);
+        let of = if repeat > 1 { " (last run)" } else { "" };
+        println!("wrote {} and {}{of}", png.display(), csv.display());
     }
     Ok(ExitCode::SUCCESS)
 }

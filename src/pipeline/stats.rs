@@ -290,10 +290,90 @@ impl LatencyReport {
         }
     }
 
+    /// Field-by-field median of several runs' reports (each percentile, count and rate is
+    /// the median of that field; even counts take the mean of the middle two). `None` for
+    /// no reports. The way to compare configurations on a noisy machine.
+    pub fn median_of(reports: &[LatencyReport]) -> Option<LatencyReport> {
+        if reports.is_empty() {
+            return None;
+        }
+        let med = |f: &dyn Fn(&LatencyReport) -> f64| -> f64 {
+            let mut v: Vec<f64> = reports.iter().map(f).collect();
+            v.sort_by(f64::total_cmp);
+            let n = v.len();
+            if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                0.5 * (v[n / 2 - 1] + v[n / 2])
+            }
+        };
+        let pct = |get: &dyn Fn(&LatencyReport) -> Percentiles| Percentiles {
+            min: med(&|r| get(r).min),
+            p50: med(&|r| get(r).p50),
+            p90: med(&|r| get(r).p90),
+            p99: med(&|r| get(r).p99),
+            p999: med(&|r| get(r).p999),
+            max: med(&|r| get(r).max),
+        };
+        let hits: Vec<LatencyReport> = reports
+            .iter()
+            .filter(|r| r.roi_hit_rate.is_some())
+            .copied()
+            .collect();
+        let roi_hit_rate = (!hits.is_empty()).then(|| {
+            let mut v: Vec<f64> = hits.iter().filter_map(|r| r.roi_hit_rate).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        });
+        Some(LatencyReport {
+            frames: med(&|r| r.frames as f64).round() as u64,
+            dropped: med(&|r| r.dropped as f64).round() as u64,
+            throughput_fps: med(&|r| r.throughput_fps),
+            e2e_us: pct(&|r| r.e2e_us),
+            stages: StageLatencies {
+                detect_us: pct(&|r| r.stages.detect_us),
+                estimate_us: pct(&|r| r.stages.estimate_us),
+                control_us: pct(&|r| r.stages.control_us),
+                queue_us: pct(&|r| r.stages.queue_us),
+            },
+            roi_hit_rate,
+            warmup_frames: med(&|r| r.warmup_frames as f64).round() as u64,
+        })
+    }
+
     /// Pipeline overhead estimate: e2e p50 minus the sum of the stages' p50 processing
     /// times, microseconds.
     pub fn overhead_p50_us(&self) -> f64 {
         self.e2e_us.p50
             - (self.stages.detect_us.p50 + self.stages.estimate_us.p50 + self.stages.control_us.p50)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn median_of_reports_is_fieldwise() {
+        let mk = |p50: f64, dropped: u64| {
+            let mut r = LatencyReport {
+                frames: 100,
+                dropped,
+                ..Default::default()
+            };
+            r.e2e_us.p50 = p50;
+            r.stages.detect_us.p99 = 10.0 * p50;
+            r
+        };
+        assert_eq!(LatencyReport::median_of(&[]), None);
+        let m = LatencyReport::median_of(&[mk(3.0, 0), mk(1.0, 5), mk(2.0, 1)]).expect("median");
+        assert_eq!(
+            (m.e2e_us.p50, m.stages.detect_us.p99, m.dropped),
+            (2.0, 20.0, 1)
+        );
+        assert_eq!(m.frames, 100);
+        let m = LatencyReport::median_of(&[mk(1.0, 0), mk(4.0, 2)]).expect("median");
+        assert_eq!((m.e2e_us.p50, m.dropped), (2.5, 1));
+        assert_eq!(m.roi_hit_rate, None);
     }
 }
