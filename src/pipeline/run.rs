@@ -1138,28 +1138,21 @@ fn source_worker<Src: Source>(
         };
         make.add(clock.now_ns().saturating_sub(t_make));
         if let (Mode::Paced { .. }, PipelineClock::Wall(wall)) = (mode, clock) {
-            let lead_ns = ctx.wake.map(duration_ns);
+            // A late frame goes out at once (sleeping until a past time returns at once).
             if wall.now_ns() > t_ns {
                 ctx.shared.late.fetch_add(1, Ordering::Relaxed);
-                if let Some(lead_ns) = lead_ns {
-                    let _ = prime_detect.send(Prime {
-                        t_pred_ns: wall.now_ns(),
-                        late_ns: lead_ns,
-                    });
-                }
-            } else {
-                if let Some(lead_ns) = lead_ns {
-                    if !wall.sleep_until_ns(t_ns.saturating_sub(lead_ns), &ctx.shared.stop) {
-                        break;
-                    }
-                    let _ = prime_detect.send(Prime {
-                        t_pred_ns: t_ns,
-                        late_ns: lead_ns,
-                    });
-                }
-                if !wall.sleep_until_ns(t_ns, &ctx.shared.stop) {
+            }
+            if let Some(lead_ns) = ctx.wake.map(duration_ns) {
+                if !wall.sleep_until_ns(t_ns.saturating_sub(lead_ns), &ctx.shared.stop) {
                     break;
                 }
+                let _ = prime_detect.send(Prime {
+                    t_pred_ns: t_ns.max(wall.now_ns()),
+                    late_ns: lead_ns,
+                });
+            }
+            if !wall.sleep_until_ns(t_ns, &ctx.shared.stop) {
+                break;
             }
         }
         let frame = Stamped {

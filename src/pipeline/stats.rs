@@ -291,21 +291,24 @@ impl LatencyReport {
     }
 
     /// Field-by-field median of several runs' reports (each percentile, count and rate is
-    /// the median of that field; even counts take the mean of the middle two). `None` for
+    /// the median of that field; even counts take the mean of the middle two; the ROI hit
+    /// rate over the runs that have one). `None` for
     /// no reports. The way to compare configurations on a noisy machine.
     pub fn median_of(reports: &[LatencyReport]) -> Option<LatencyReport> {
         if reports.is_empty() {
             return None;
         }
-        let med = |f: &dyn Fn(&LatencyReport) -> f64| -> f64 {
-            let mut v: Vec<f64> = reports.iter().map(f).collect();
+        fn median(mut v: Vec<f64>) -> Option<f64> {
             v.sort_by(f64::total_cmp);
             let n = v.len();
-            if n % 2 == 1 {
-                v[n / 2]
-            } else {
-                0.5 * (v[n / 2 - 1] + v[n / 2])
+            match n {
+                0 => None,
+                _ if n % 2 == 1 => Some(v[n / 2]),
+                _ => Some(0.5 * (v[n / 2 - 1] + v[n / 2])),
             }
+        }
+        let med = |f: &dyn Fn(&LatencyReport) -> f64| -> f64 {
+            median(reports.iter().map(f).collect()).unwrap_or(0.0)
         };
         let pct = |get: &dyn Fn(&LatencyReport) -> Percentiles| Percentiles {
             min: med(&|r| get(r).min),
@@ -315,16 +318,7 @@ impl LatencyReport {
             p999: med(&|r| get(r).p999),
             max: med(&|r| get(r).max),
         };
-        let hits: Vec<LatencyReport> = reports
-            .iter()
-            .filter(|r| r.roi_hit_rate.is_some())
-            .copied()
-            .collect();
-        let roi_hit_rate = (!hits.is_empty()).then(|| {
-            let mut v: Vec<f64> = hits.iter().filter_map(|r| r.roi_hit_rate).collect();
-            v.sort_by(f64::total_cmp);
-            v[v.len() / 2]
-        });
+        let roi_hit_rate = median(reports.iter().filter_map(|r| r.roi_hit_rate).collect());
         Some(LatencyReport {
             frames: med(&|r| r.frames as f64).round() as u64,
             dropped: med(&|r| r.dropped as f64).round() as u64,
