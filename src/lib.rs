@@ -43,6 +43,7 @@ pub mod detect;
 pub mod dynamics;
 pub mod estimate;
 pub mod frames;
+pub mod limits;
 pub mod params;
 pub mod pipeline;
 pub mod plot;

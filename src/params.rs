@@ -31,6 +31,8 @@ pub enum ParamError {
     },
     #[error("no embedded model named `{0}` (known: {1})")]
     UnknownEmbedded(String, String),
+    #[error(transparent)]
+    Input(#[from] crate::limits::InputError),
 }
 
 /// A field-level validation failure, before the file name is attached.
@@ -56,10 +58,8 @@ pub trait Validate {
 
 /// Reads and validates a parameter file.
 pub fn load<T: DeserializeOwned + Validate>(path: &Path) -> Result<T, ParamError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ParamError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    // Regular files only, at most `limits::MAX_TEXT_FILE_BYTES`.
+    let text = crate::limits::read_text(path)?;
     parse(&text, path)
 }
 

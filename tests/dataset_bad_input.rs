@@ -431,6 +431,7 @@ fn imu_gap_is_reported() {
         &dir,
         &ReadOptions {
             max_imu_gap_s: 0.7,
+            imu_gap_periods: f64::INFINITY,
             ..ReadOptions::default()
         },
     )

@@ -109,6 +109,12 @@ fn match_errors(refs: &[(u32, [[f64; 2]; 4])], dets: &[Detection]) -> Vec<Option
         .collect()
 }
 
+/// A photo decoded by the AprilTag library's own JPEG decoder (its Y channel), the pixels
+/// the upstream regression test feeds the detector.
+fn library_luma(path: &Path) -> image::GrayImage {
+    apriltag::decode_jpeg_luma(&std::fs::read(path).unwrap()).unwrap()
+}
+
 fn references(dir: &Path, name: &str) -> Vec<(u32, [[f64; 2]; 4])> {
     let text = std::fs::read_to_string(dir.join(format!("{name}.txt"))).unwrap();
     parse_reference(&text)
@@ -123,9 +129,9 @@ fn apriltag_matches_reference_corners_on_real_photos() {
     let mut det = detect::create("apriltag", &upstream_config()).unwrap();
     for name in PHOTOS {
         let refs = references(&dir, name);
-        // load_gray decodes baseline JPEG with the library's own decoder to luma (Y), as the
+        // The library's own JPEG decoder, to luma (Y), as the
         // upstream test does.
-        let img = detect::load_gray(&dir.join(format!("{name}.jpg"))).unwrap();
+        let img = library_luma(&dir.join(format!("{name}.jpg")));
         assert_eq!(img.dimensions(), (799, 533));
         let dets = det.detect(&GrayView::from_gray(&img), None).unwrap();
         assert_eq!(dets.len(), refs.len(), "{name}: detection count");
@@ -221,7 +227,7 @@ fn opencv_recall_and_corner_error_on_real_photos() {
         let (mut sq, mut n, mut worst) = (0.0, 0.0, 0.0f64);
         for name in PHOTOS {
             let refs = references(&dir, name);
-            let img = detect::load_gray(&dir.join(format!("{name}.jpg"))).unwrap();
+            let img = library_luma(&dir.join(format!("{name}.jpg")));
             let dets = det.detect(&GrayView::from_gray(&img), None).unwrap();
             let matches = match_refs(&refs, &dets);
             total += refs.len();

@@ -11,7 +11,7 @@ pub struct DynamicsBenchArgs {
     /// RK4 steps per repetition.
     #[arg(long, default_value_t = 2_000_000)]
     pub steps: usize,
-    /// Repetitions; the median is reported.
+    /// Repetitions, in [1, 1000]; the median is reported.
     #[arg(long, default_value_t = 5)]
     pub repeats: usize,
     #[arg(long)]
@@ -19,12 +19,14 @@ pub struct DynamicsBenchArgs {
 }
 
 pub fn run_dynamics(a: DynamicsBenchArgs) -> anyhow::Result<ExitCode> {
+    tagloop::limits::count_in_range("--steps", a.steps as u64, 1, 1_000_000_000)?;
+    tagloop::limits::count_in_range("--repeats", a.repeats as u64, 1, 1000)?;
     let af = Airframe::default_model()?;
     let m = QuadModel::new(&af);
     let wrench = Vector4::new(af.mass_kg * af.gravity_mps2, 0.001, -0.001, 0.0001);
-    let mut rates = Vec::with_capacity(a.repeats.max(1));
+    let mut rates = Vec::with_capacity(a.repeats);
     let mut checksum = 0.0;
-    for _ in 0..a.repeats.max(1) {
+    for _ in 0..a.repeats {
         let mut s = QuadState::at_rest(Vector3::new(0.0, 0.0, -3.0), 0.0, af.hover_pwm());
         let t0 = Instant::now();
         for _ in 0..a.steps {

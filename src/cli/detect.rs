@@ -174,10 +174,10 @@ pub struct DetectBenchArgs {
     /// Track the tag with a region of interest around the last detection.
     #[arg(long)]
     pub roi: bool,
-    /// Tag border edge in pixels.
+    /// Tag border edge in pixels, in [8, 0.2 x the smaller image side].
     #[arg(long, default_value_t = 60.0)]
     pub tag_px: f64,
-    /// Distinct frames rendered (one lap of the tag's circle, cycled through).
+    /// Distinct frames rendered (one lap of the tag's circle, cycled through), in [1, 10000].
     #[arg(long, default_value_t = 60)]
     pub distinct: usize,
     #[arg(long, default_value_t = 1)]
@@ -206,7 +206,9 @@ pub fn bench_frames(
             f.samples = 2;
             f.noise_sigma = 2.0;
             f.seed = seed + i as u64;
-            synth::render(&f).context("synthetic frame")
+            synth::render(&f).with_context(|| {
+                format!("rendering synthetic frame {i} ({w}x{h}, --tag-px {tag_px})")
+            })
         })
         .collect()
 }
@@ -220,6 +222,12 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 }
 
 pub fn run_bench(a: DetectBenchArgs) -> anyhow::Result<ExitCode> {
+    use tagloop::limits::{count_in_range, flag_in_range, MAX_BENCH_FRAMES, MAX_DISTINCT_FRAMES};
+    count_in_range("--frames", a.frames as u64, 1, MAX_BENCH_FRAMES)?;
+    count_in_range("--distinct", a.distinct as u64, 1, MAX_DISTINCT_FRAMES)?;
+    // The tag (with its 1.5x plate) circles at a quarter of the smaller side: it must fit.
+    let max_tag_px = (0.2 * a.resolution.0.min(a.resolution.1) as f64).floor();
+    flag_in_range("--tag-px", a.tag_px, 8.0, max_tag_px.max(8.0))?;
     let mut det = a.opts.build()?;
     let frames = bench_frames(a.resolution, a.tag_px, a.distinct, a.seed)?;
     let (w, h) = a.resolution;

@@ -17,16 +17,17 @@ pub struct EvalArgs {
     /// Print one JSON object instead of the summary.
     #[arg(long)]
     pub json: bool,
-    /// Output directory for est.tum, gt.tum and the plots (default out/eval/<sequence name>).
+    /// Output directory for est.tum, gt.tum and the plots (default out/eval/<sequence name>,
+    /// overwritten on each run); a given directory must be new or empty unless --force.
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Tag edge, m (default: dataset.yaml's).
+    /// Tag edge, m, in [0.005, 10] (default: dataset.yaml's).
     #[arg(long)]
     pub tag_size: Option<f64>,
-    /// Tag plane height above the ground, m (default: dataset.yaml's).
+    /// Tag plane height above the ground, m, in [0, 10] (default: dataset.yaml's).
     #[arg(long)]
     pub plate_height: Option<f64>,
-    /// Camera latency: frames are fused at their capture time this long after it, s.
+    /// Camera latency: frames are fused at their capture time this long after it, s, in [0, 1].
     #[arg(long, default_value_t = 0.0)]
     pub latency: f64,
     /// Do not feed the recorded target motion to the filter as feedforward.
@@ -35,6 +36,9 @@ pub struct EvalArgs {
     /// Search the full frame every time instead of the EKF's predicted region first.
     #[arg(long)]
     pub no_roi: bool,
+    /// Write into a non-empty --out directory, overwriting its files.
+    #[arg(long)]
+    pub force: bool,
 }
 
 fn fmt(v: Option<f64>, scale: f64, unit: &str) -> String {
@@ -43,6 +47,10 @@ fn fmt(v: Option<f64>, scale: f64, unit: &str) -> String {
 }
 
 pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    // Refuse a user's non-empty directory before the (long) replay.
+    if let Some(out) = &a.out {
+        tagloop::limits::prepare_output_dir(out, a.force, "--out")?;
+    }
     let seq = Sequence::open(&a.seq).with_context(|| format!("opening {}", a.seq.display()))?;
     let opts = EvalOptions {
         detector: a.detector.clone(),
@@ -89,6 +97,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         println!("  {:.1} frames/s", r.fps);
         for e in &r.errors {
             println!("  problem: {e}");
+        }
+        for (metric, why) in &r.why_null {
+            println!("  {metric} n/a: {why}");
         }
         println!(
             "  wrote {}{} and {} plots in {}",

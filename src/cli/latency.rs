@@ -36,7 +36,7 @@ pub struct LatencyArgs {
     /// Camera resolution WxH (`--source render` only: recorded frames keep their size).
     #[arg(long, default_value = "640x480", value_parser = super::parse_resolution)]
     pub resolution: (u32, u32),
-    /// Camera rate, Hz (paced release rate; lockstep period).
+    /// Camera rate, Hz, in [0.1, 1000] (paced release rate; lockstep period).
     #[arg(long, default_value_t = 30.0)]
     pub rate: f64,
     /// Frames to run.
@@ -73,9 +73,13 @@ pub struct LatencyArgs {
     /// Print the report as one JSON object.
     #[arg(long)]
     pub json: bool,
-    /// Directory for latency_hist.png and latency_frames.csv.
-    #[arg(long, default_value = "out/latency")]
-    pub out: PathBuf,
+    /// Directory for latency_hist.png and latency_frames.csv (default out/latency,
+    /// overwritten on each run); a given directory must be new or empty unless --force.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Write into a non-empty --out directory, overwriting its files.
+    #[arg(long)]
+    pub force: bool,
     /// Paced mode: block on the queues instead of waking the stages ahead of each frame.
     #[arg(long)]
     pub no_wake_ahead: bool,
@@ -116,9 +120,9 @@ pub fn run_once(
     resolution: (u32, u32),
     roi: bool,
 ) -> anyhow::Result<(RunSummary, SourceInfo)> {
-    if !(a.rate.is_finite() && a.rate > 0.0) {
-        bail!("--rate must be positive, got {}", a.rate);
-    }
+    let (lo, hi) = tagloop::limits::RATE_RANGE_HZ;
+    tagloop::limits::flag_in_range("--rate", a.rate, lo, hi)?;
+    tagloop::limits::count_in_range("--frames", a.frames, 1, tagloop::limits::MAX_BENCH_FRAMES)?;
     if a.warmup >= a.frames {
         bail!(
             "--warmup {} must be less than --frames {}",
@@ -365,6 +369,9 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
     if a.sweep {
         return sweep(&a);
     }
+    // Checked before the run, so a long run never ends in a refusal.
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out/latency"));
+    tagloop::limits::prepare_output_dir(&out, a.force || a.out.is_none(), "--out")?;
     let repeat = a.repeat.max(1);
     let mut reports = Vec::with_capacity(repeat as usize);
     let mut last = None;
@@ -406,10 +413,9 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
     } else {
         s.report
     };
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-    let csv = a.out.join("latency_frames.csv");
+    let csv = out.join("latency_frames.csv");
     write_frames_csv(&csv, &s.records)?;
-    let png = a.out.join("latency_hist.png");
+    let png = out.join("latency_hist.png");
     plot_latency_histograms(&png, &s.histograms, (900, 1000))?;
     let notes = source_notes(&a, &s, &info);
     if a.json {

@@ -76,11 +76,9 @@ impl ScenarioArgs {
     pub fn resolve(&self, detectors: &[&str]) -> anyhow::Result<tagloop::sim::Scenario> {
         let mut s = tagloop::sim::Scenario::resolve(&self.scenario)?;
         if let Some(d) = self.duration {
-            anyhow::ensure!(
-                d.is_finite() && d > 0.0,
-                "--duration must be a positive number of seconds"
-            );
-            s.duration_s = d;
+            // The scenario files' `duration_s` range.
+            s.duration_s =
+                tagloop::limits::flag_in_range("--duration", d, 0.01, tagloop::limits::MAX_DURATION_S)?;
             s.settle_s = s.settle_s.min(d / 2.0);
         }
         if let Some(det) = &self.detector {
@@ -113,6 +111,20 @@ pub fn parse_resolution(s: &str) -> Result<(u32, u32), String> {
         return Err(format!("resolution `{s}`: each side must be in [16, 8192]"));
     }
     Ok((w, h))
+}
+
+/// An error and its causes on one line, each cause once: library errors often embed their
+/// source in their own message, which `{:#}` would then print a second time.
+pub fn error_message(e: &anyhow::Error) -> String {
+    let mut msg = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !msg.contains(&c) {
+            msg.push_str(": ");
+            msg.push_str(&c);
+        }
+    }
+    msg
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {

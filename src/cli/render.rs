@@ -114,6 +114,17 @@ pub struct RenderArgs {
 }
 
 pub fn run(a: RenderArgs) -> anyhow::Result<ExitCode> {
+    let is_png = a
+        .out
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if a.out.is_dir() || !is_png {
+        bail!(
+            "--out {}: expected a file name ending in .png{}",
+            a.out.display(),
+            if a.out.is_dir() { " (this is a directory)" } else { "" }
+        );
+    }
     let (cam, tgt) = a.models.load()?;
     let renderer = Renderer::new(&cam, &tgt, a.models.seed)?;
     let [n, e, alt] = a.quad;
@@ -171,7 +182,7 @@ pub struct RenderBenchArgs {
     /// Frames to time (after 10 % warm-up frames).
     #[arg(long, default_value_t = 500)]
     pub frames: u32,
-    /// Altitude above the ground, m.
+    /// Altitude above the ground, m, in [0.1, 1000].
     #[arg(long, default_value_t = 3.0)]
     pub altitude: f64,
     /// Give the quadrotor a velocity and body rates so motion blur integrates several
@@ -190,8 +201,11 @@ pub struct RenderBenchArgs {
 }
 
 pub fn run_bench(a: RenderBenchArgs) -> anyhow::Result<ExitCode> {
-    if a.frames == 0 {
-        bail!("--frames must be at least 1");
+    use tagloop::limits::{count_in_range, flag_in_range};
+    count_in_range("--frames", a.frames as u64, 1, tagloop::limits::MAX_BENCH_FRAMES)?;
+    flag_in_range("--altitude", a.altitude, 0.1, 1000.0)?;
+    if let Some(t) = a.threads {
+        count_in_range("--threads", t as u64, 1, 1024)?;
     }
     let (mut cam, tgt) = a.models.load()?;
     if a.no_aa {

@@ -1,6 +1,5 @@
 //! `tagloop sim`: the closed-loop vision simulation.
 
-use anyhow::Context;
 use clap::Args;
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -17,7 +16,8 @@ pub struct SimArgs {
     /// Monte Carlo: run N seeds (seed, seed+1, ...) in parallel.
     #[arg(long, default_value_t = 1)]
     pub runs: usize,
-    /// Output directory (default out/<scenario>).
+    /// Output directory (default out/<scenario>, overwritten on each run). A given directory
+    /// must be new or empty unless --force.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Do not write the camera GIF.
@@ -26,6 +26,9 @@ pub struct SimArgs {
     /// Print one JSON object instead of the summary.
     #[arg(long)]
     pub json: bool,
+    /// Write into a non-empty --out directory, overwriting its files.
+    #[arg(long)]
+    pub force: bool,
 }
 
 fn scenario_from(a: &SimArgs) -> anyhow::Result<Scenario> {
@@ -38,11 +41,21 @@ fn scenario_from(a: &SimArgs) -> anyhow::Result<Scenario> {
 
 pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
     let scenario = scenario_from(&a)?;
+    let runs = tagloop::limits::count_in_range("--runs", a.runs as u64, 1, tagloop::limits::MAX_RUNS)?;
+    anyhow::ensure!(
+        scenario.seed.checked_add(runs - 1).is_some(),
+        "--seed {} with --runs {runs}: the seeds seed..seed+{} overflow a 64-bit integer; \
+         use a seed of at most {}",
+        scenario.seed,
+        runs - 1,
+        u64::MAX - (runs - 1)
+    );
     let out_dir = a
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join(&scenario.name));
-    std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
+    // The default directory is the tool's own and is reused; a given one is the user's.
+    tagloop::limits::prepare_output_dir(&out_dir, a.force || a.out.is_none(), "--out")?;
 
     if a.runs > 1 {
         let runs: Vec<metrics::Metrics> = (0..a.runs as u64)

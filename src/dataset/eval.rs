@@ -31,6 +31,7 @@ use crate::frames;
 use crate::plot::{self, Band, Panel, Series, COLORS};
 use nalgebra::{SVector, Vector3};
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use thiserror::Error;
@@ -50,6 +51,14 @@ pub enum EvalError {
     #[error("eval: {0}")]
     Invalid(String),
 }
+
+/// Smallest and largest tag edge `eval` accepts, m (a 5 mm tag to a 10 m sign).
+pub const MIN_TAG_SIZE_M: f64 = 0.005;
+pub const MAX_TAG_SIZE_M: f64 = 10.0;
+/// Highest tag plane above the ground, m.
+pub const MAX_PLATE_HEIGHT_M: f64 = 10.0;
+/// Largest camera latency, s (the scenario files' `camera.latency_s` range).
+pub const MAX_LATENCY_S: f64 = 1.0;
 
 /// Evaluation settings.
 #[derive(Debug, Clone)]
@@ -102,6 +111,9 @@ pub struct EvalReport {
     pub nees_mean: Option<f64>,
     pub fps: f64,
     pub errors: Vec<Problem>,
+    /// Why each `null` metric above has no value (metric name -> reason); empty when every
+    /// metric was computed.
+    pub why_null: BTreeMap<String, String>,
 }
 
 /// One scored filter sample (at an IMU time, after the first fix).
@@ -254,17 +266,50 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
         .or(meta.map(|m| m.plate_height_m))
         .ok_or_else(|| EvalError::Invalid("no dataset.yaml: give --plate-height".into()))?;
     let tag_id = meta.map(|m| m.tag_id).unwrap_or(0);
-    if !(opts.latency_s.is_finite() && opts.latency_s >= 0.0) {
-        return Err(EvalError::Invalid(format!(
-            "latency must be >= 0 s, got {}",
-            opts.latency_s
-        )));
+    let range = |what: &str, v: f64, lo: f64, hi: f64| {
+        if v.is_finite() && (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(EvalError::Invalid(format!("{what} must be in [{lo}, {hi}], got {v}")))
+        }
+    };
+    range(
+        "tag size (--tag-size, or dataset.yaml tag_size_m), m,",
+        tag_size_m,
+        MIN_TAG_SIZE_M,
+        MAX_TAG_SIZE_M,
+    )?;
+    range(
+        "plate height (--plate-height, or dataset.yaml plate_height_m), m,",
+        plate_height_m,
+        0.0,
+        MAX_PLATE_HEIGHT_M,
+    )?;
+    range("latency (--latency), s,", opts.latency_s, 0.0, MAX_LATENCY_S)?;
+    let mut config = DetectorConfig::embedded()?;
+    if let Some(m) = meta {
+        if !detect::FAMILIES.contains(&m.tag_family.as_str()) {
+            return Err(EvalError::Invalid(format!(
+                "{}: tag_family `{}` is not one the detectors know ({})",
+                seq.root.join(super::format::paths::DATASET_YAML).display(),
+                m.tag_family,
+                detect::FAMILIES.join(", ")
+            )));
+        }
+        config.family = m.tag_family.clone();
     }
     let latency_ns = (opts.latency_s * 1e9).round() as u64;
     let camera = seq.camera.camera();
     let params = EstimatorParams::load_default()?;
     let ekf = Ekf::new(&params, &camera, tag_size_m, plate_height_m)?;
-    let mut detector = detect::create(&opts.detector, &DetectorConfig::embedded()?)?;
+    let mut detector = detect::create(&opts.detector, &config)?;
+    let [rw, rh] = seq.camera.resolution;
+    detector.check_input(rw, rh).map_err(|e| {
+        EvalError::Invalid(format!(
+            "{}: resolution {rw}x{rh}: {e}",
+            seq.root.join(super::format::paths::CAM0_SENSOR).display()
+        ))
+    })?;
     let pixel_model = crate::estimate::CameraModel::new(
         &camera,
         tag_size_m,
@@ -284,6 +329,7 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
     let mut dets: Vec<Detection> = Vec::with_capacity(8);
     let (mut frames_read, mut decode_failures, mut detections) = (0usize, 0usize, 0usize);
     let mut pixel_err2: Vec<f64> = Vec::new();
+    let mut ids_seen: Vec<u32> = Vec::new();
 
     let wall = Instant::now();
     for_each_frame_in_order::<EvalError, _>(seq, opts.decode_window, |i, img| {
@@ -310,6 +356,11 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
                 reason: format!("detector failed: {e}"),
             });
             return Ok(());
+        }
+        for d in dets.iter() {
+            if !ids_seen.contains(&d.id) {
+                ids_seen.push(d.id);
+            }
         }
         let Some(d) = dets.iter().find(|d| d.id == tag_id && d.is_finite()) else {
             return Ok(());
@@ -345,28 +396,101 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
         .collect();
     let d = |s: &Sample, t: &[f64; 9], k: usize| s.est_x[k] - t[k];
     let nees: Vec<f64> = replay.samples.iter().filter_map(|s| s.nees).collect();
+    let mut why_null = BTreeMap::new();
+    let never = if detections > 0 {
+        None
+    } else if ids_seen.is_empty() {
+        Some(format!("tag {tag_id} never detected; no tag ids seen"))
+    } else {
+        ids_seen.sort_unstable();
+        let ids: Vec<String> = ids_seen.iter().map(u32::to_string).collect();
+        Some(format!(
+            "tag {tag_id} never detected; ids seen: {}",
+            ids.join(", ")
+        ))
+    };
+    let no_state = if replay.samples.is_empty() {
+        Some(never.clone().map_or_else(
+            || "the filter never initialised (no camera fix was accepted)".to_string(),
+            |n| format!("the filter never initialised: {n}"),
+        ))
+    } else if scored.is_empty() {
+        Some(
+            "no ground truth and target at the filter's samples (state_groundtruth_estimate0 \
+             or target0 missing or not overlapping)"
+                .to_string(),
+        )
+    } else {
+        None
+    };
+    let no_pixels = never.clone().or_else(|| {
+        Some(if seq.tags.is_none() {
+            "no cam0/tags.csv truth".to_string()
+        } else {
+            "no detected frame has a visible truth row in cam0/tags.csv".to_string()
+        })
+    });
+    let mut metric = |name: &str, v: Option<f64>, why: Option<String>| {
+        match v {
+            Some(x) if x.is_finite() => return Some(x),
+            Some(x) => why_null.insert(
+                name.to_string(),
+                format!("not finite ({x}): the estimate diverged"),
+            ),
+            None => why_null.insert(
+                name.to_string(),
+                why.unwrap_or_else(|| "no data".to_string()),
+            ),
+        };
+        None
+    };
     let report = EvalReport {
         frames: seq.frames_listed(),
         frames_read,
         frames_skipped: seq.skipped_frames.len() + decode_failures,
         detections,
-        detection_rate: (frames_read > 0).then(|| detections as f64 / frames_read as f64),
-        pixel_rms_px: rms(pixel_err2.into_iter()),
-        pos_rmse_m: rms(scored
-            .iter()
-            .map(|(s, t)| (0..3).map(|k| d(s, t, k).powi(2)).sum::<f64>().sqrt())),
-        pos_rmse_xy_m: rms(scored.iter().map(|(s, t)| d(s, t, 0).hypot(d(s, t, 1)))),
-        pos_rmse_z_m: rms(scored.iter().map(|(s, t)| d(s, t, 2))),
-        att_rmse_rad: rms(scored
-            .iter()
-            .flat_map(|(s, t)| [d(s, t, 6), frames::wrap_angle(d(s, t, 7))])),
-        nees_mean: (!nees.is_empty()).then(|| nees.iter().sum::<f64>() / nees.len() as f64),
+        detection_rate: metric(
+            "detection_rate",
+            (frames_read > 0).then(|| detections as f64 / frames_read as f64),
+            Some("no frame could be read".into()),
+        ),
+        pixel_rms_px: metric("pixel_rms_px", rms(pixel_err2.into_iter()), no_pixels),
+        pos_rmse_m: metric(
+            "pos_rmse_m",
+            rms(scored
+                .iter()
+                .map(|(s, t)| (0..3).map(|k| d(s, t, k).powi(2)).sum::<f64>().sqrt())),
+            no_state.clone(),
+        ),
+        pos_rmse_xy_m: metric(
+            "pos_rmse_xy_m",
+            rms(scored.iter().map(|(s, t)| d(s, t, 0).hypot(d(s, t, 1)))),
+            no_state.clone(),
+        ),
+        pos_rmse_z_m: metric(
+            "pos_rmse_z_m",
+            rms(scored.iter().map(|(s, t)| d(s, t, 2))),
+            no_state.clone(),
+        ),
+        att_rmse_rad: metric(
+            "att_rmse_rad",
+            rms(scored
+                .iter()
+                .flat_map(|(s, t)| [d(s, t, 6), frames::wrap_angle(d(s, t, 7))])),
+            no_state.clone(),
+        ),
+        nees_mean: metric(
+            "nees_mean",
+            (!nees.is_empty()).then(|| nees.iter().sum::<f64>() / nees.len() as f64),
+            no_state.or_else(|| Some("the covariance was singular at every sample".into())),
+        ),
         fps: if wall_s > 0.0 {
             frames_read as f64 / wall_s
         } else {
             0.0
         },
         errors,
+        why_null,
     };
     Ok(EvalResult {
         report,

@@ -166,17 +166,35 @@ impl CameraSensor {
             return Err(("rate_hz", format!("must be > 0, got {}", self.rate_hz)));
         }
         let [w, h] = self.resolution;
-        if !(1..=65_535).contains(&w) || !(1..=65_535).contains(&h) {
-            return Err(("resolution", format!("{w}x{h} out of [1, 65535]")));
+        let max = crate::limits::MAX_IMAGE_SIDE_PX;
+        if !(1..=max).contains(&w) || !(1..=max).contains(&h) {
+            return Err(("resolution", format!("{w}x{h}: each side must be in [1, {max}]")));
+        }
+        if w as u64 * h as u64 > crate::limits::MAX_IMAGE_PIXELS {
+            return Err((
+                "resolution",
+                format!(
+                    "{w}x{h} is over the {}-pixel limit (8192 x 8192)",
+                    crate::limits::MAX_IMAGE_PIXELS
+                ),
+            ));
         }
         let [fu, fv, cu, cv] = self.intrinsics;
-        if !(fu.is_finite() && fv.is_finite() && fu > 0.0 && fv > 0.0) {
-            return Err(("intrinsics", format!("fu, fv must be > 0, got {fu}, {fv}")));
-        }
-        if !(cu.is_finite() && cv.is_finite()) {
+        // Plausible pinhole: focal length from 0.05 to 100 image widths (fields of view from
+        // ~180 deg down to ~0.6 deg), principal point within one image size of the image.
+        let side = w.max(h) as f64;
+        let (f_lo, f_hi) = (0.05 * side, 100.0 * side);
+        if !(fu.is_finite() && fv.is_finite() && (f_lo..=f_hi).contains(&fu) && (f_lo..=f_hi).contains(&fv)) {
             return Err((
                 "intrinsics",
-                format!("cu, cv must be finite, got {cu}, {cv}"),
+                format!("fu, fv must be in [{f_lo}, {f_hi}] px for a {w}x{h} image (0.05 to 100 image sizes), got {fu}, {fv}"),
+            ));
+        }
+        let (wf, hf) = (w as f64, h as f64);
+        if !(cu.is_finite() && cv.is_finite() && (-wf..=2.0 * wf).contains(&cu) && (-hf..=2.0 * hf).contains(&cv)) {
+            return Err((
+                "intrinsics",
+                format!("cu, cv must lie within one image size of the {w}x{h} image ([-{w}, {}] x [-{h}, {}]), got {cu}, {cv}", 2 * w, 2 * h),
             ));
         }
         if let Some(k) = self.distortion_coefficients.iter().find(|k| !k.is_finite()) {

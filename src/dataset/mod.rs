@@ -85,4 +85,16 @@ pub enum DatasetError {
     /// Invalid writer input (or TUM poses); `file` names the stream.
     #[error("{file}: {reason}")]
     Invalid { file: String, reason: String },
+    /// Not a regular file, or over its size limit (see [`crate::limits`]).
+    #[error(transparent)]
+    Input(crate::limits::InputError),
+}
+
+impl From<crate::limits::InputError> for DatasetError {
+    fn from(e: crate::limits::InputError) -> Self {
+        match e {
+            crate::limits::InputError::NotFound { path } => Self::Missing { path },
+            other => Self::Input(other),
+        }
+    }
 }

@@ -20,6 +20,7 @@ use super::format::{
 use super::yaml::{self, Entry, Yaml};
 use super::DatasetError;
 use crate::frames::wrap_angle;
+use crate::limits;
 use image::codecs::png::PngDecoder;
 use image::{ColorType, DynamicImage, GrayImage, ImageDecoder};
 use nalgebra::{Quaternion, UnitQuaternion};
@@ -53,6 +54,10 @@ impl std::fmt::Display for Problem {
 pub struct ReadOptions {
     /// IMU gaps longer than this are reported (and listed in [`Sequence::imu_gaps`]), s.
     pub max_imu_gap_s: f64,
+    /// IMU gaps longer than this many nominal periods (the median sample interval) are
+    /// reported too: at 200 Hz a 100 ms hole already doubles the position error. The
+    /// smaller of the two thresholds applies (`f64::INFINITY` leaves only the absolute one).
+    pub imu_gap_periods: f64,
     /// Check each PNG's header and end on open (two small reads per frame) so missing,
     /// truncated and wrong-size images are skipped up front rather than at decode time.
     pub probe_images: bool,
@@ -66,6 +71,7 @@ impl Default for ReadOptions {
     fn default() -> Self {
         Self {
             max_imu_gap_s: 0.5,
+            imu_gap_periods: 5.0,
             probe_images: true,
             max_problems_per_file: 100,
             max_interp_span_s: 0.1,
@@ -351,15 +357,33 @@ pub fn parse_cam0_csv(bytes: &[u8], sink: &mut ProblemSink) -> Vec<(usize, (u64,
     keep_increasing(rows, sink, |r| r.0, |t| format!("{t} ns"))
 }
 
+/// Largest plausible IMU rate, rad/s (about 5700 deg/s, over the 2000-4000 deg/s range of
+/// MEMS gyros); a row beyond it is skipped and named.
+pub const MAX_IMU_GYRO_RADPS: f64 = 100.0;
+/// Largest plausible specific force, m/s^2 (about 200 g, over MEMS accelerometers' 16-200 g).
+pub const MAX_IMU_ACCEL_MPS2: f64 = 2000.0;
+
 /// `imu0/data.csv`.
 pub fn parse_imu_csv(bytes: &[u8], sink: &mut ProblemSink) -> Vec<(usize, ImuRecord)> {
     let l = labels(headers::IMU0);
     let rows = parse_csv_rows(bytes, headers::IMU0, sink, |f| {
-        Ok(ImuRecord {
+        let r = ImuRecord {
             t_ns: parse_ts(f[0])?,
             gyro_radps: nums(&l, f, 1)?,
             accel_mps2: nums(&l, f, 4)?,
-        })
+        };
+        let (g, a) = (MAX_IMU_GYRO_RADPS, MAX_IMU_ACCEL_MPS2);
+        for (k, v) in r.gyro_radps.iter().enumerate() {
+            if v.abs() > g {
+                return Err(format!("`{}` = {v} is beyond the plausible +-{g} rad/s", l[1 + k]));
+            }
+        }
+        for (k, v) in r.accel_mps2.iter().enumerate() {
+            if v.abs() > a {
+                return Err(format!("`{}` = {v} is beyond the plausible +-{a} m/s^2", l[4 + k]));
+            }
+        }
+        Ok(r)
     });
     keep_increasing(rows, sink, |r| r.t_ns, |t| format!("{t} ns"))
 }
@@ -542,18 +566,8 @@ impl<'a> Fields<'a> {
 }
 
 fn read_text(path: &Path) -> Result<String, DatasetError> {
-    let bytes = fs::read(path).map_err(|source| {
-        if source.kind() == std::io::ErrorKind::NotFound {
-            DatasetError::Missing {
-                path: path.to_path_buf(),
-            }
-        } else {
-            DatasetError::Io {
-                path: path.to_path_buf(),
-                source,
-            }
-        }
-    })?;
+    // Regular files only, at most `limits::MAX_TEXT_FILE_BYTES`.
+    let bytes = limits::read_capped(path, limits::MAX_TEXT_FILE_BYTES, "YAML")?;
     String::from_utf8(bytes).map_err(|_| DatasetError::Yaml {
         path: path.to_path_buf(),
         line: 0,
@@ -586,11 +600,12 @@ pub fn parse_camera_sensor(text: &str, path: &Path) -> Result<CameraSensor, Data
         let e = f.entry("resolution")?;
         let mut r = [0u32; 2];
         for (k, x) in res.iter().enumerate() {
-            if !(x.fract() == 0.0 && *x >= 1.0 && *x <= 65_535.0) {
+            let max = limits::MAX_IMAGE_SIDE_PX;
+            if !(x.fract() == 0.0 && *x >= 1.0 && *x <= max as f64) {
                 return Err(f.bad(
                     "resolution",
                     e.line,
-                    format!("element {k}: expected a positive integer, got {x}"),
+                    format!("element {k}: expected an integer in [1, {max}], got {x}"),
                 ));
             }
             r[k] = *x as u32;
@@ -684,6 +699,11 @@ const PNG_IEND: [u8; 12] = [0, 0, 0, 0, b'I', b'E', b'N', b'D', 0xAE, 0x42, 0x60
 /// Reads a PNG's size from its `IHDR` and checks that it ends with `IEND` (a file cut short
 /// by an interrupted write does not). Returns `(width, height)` or the reason it is unusable.
 pub fn probe_png(path: &Path) -> Result<(u32, u32), String> {
+    // Never open a FIFO or a device (opening a FIFO blocks).
+    limits::check_regular(path, limits::MAX_IMAGE_FILE_BYTES, "image").map_err(|e| match e {
+        limits::InputError::NotFound { .. } => "missing image".to_string(),
+        other => other.to_string(),
+    })?;
     let mut f = match fs::File::open(path) {
         Ok(f) => f,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err("missing image".into()),
@@ -719,14 +739,14 @@ pub fn probe_png(path: &Path) -> Result<(u32, u32), String> {
 /// Reads an optional CSV: `None` when the file does not exist.
 fn read_optional(root: &Path, rel: &str, problems: &mut Vec<Problem>) -> Option<Vec<u8>> {
     let path = root.join(rel);
-    match fs::read(&path) {
+    match limits::read_capped(&path, limits::MAX_CSV_FILE_BYTES, "CSV") {
         Ok(b) => Some(b),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => None,
+        Err(e) if e.is_not_found() => None,
         Err(e) => {
             problems.push(Problem {
                 file: rel.to_string(),
                 line: None,
-                reason: format!("cannot read: {e}; stream ignored"),
+                reason: format!("{e}; stream ignored"),
             });
             None
         }
@@ -734,14 +754,53 @@ fn read_optional(root: &Path, rel: &str, problems: &mut Vec<Problem>) -> Option<
 }
 
 fn read_required(root: &Path, rel: &str) -> Result<Vec<u8>, DatasetError> {
-    let path = root.join(rel);
-    fs::read(&path).map_err(|source| {
-        if source.kind() == std::io::ErrorKind::NotFound {
-            DatasetError::Missing { path }
-        } else {
-            DatasetError::Io { path, source }
-        }
-    })
+    Ok(limits::read_capped(
+        &root.join(rel),
+        limits::MAX_CSV_FILE_BYTES,
+        "CSV",
+    )?)
+}
+
+/// Rotates IMU samples from the sensor frame S into the body frame B with `imu0`'s `T_BS`
+/// (`w_B = R_BS w_S`, `a_B = R_BS a_S`), so the rest of tagloop sees body-frame rates and
+/// specific force. A translation (lever arm) would add rotational terms to the specific
+/// force that the replay does not model, so it is refused.
+fn imu_to_body(
+    sensor: &ImuSensor,
+    path: &Path,
+    imu: &mut [ImuRecord],
+) -> Result<(), DatasetError> {
+    let t = &sensor.t_bs;
+    let lever_m = [t[0][3], t[1][3], t[2][3]];
+    if lever_m.iter().any(|v| v.abs() > 1e-9) {
+        return Err(DatasetError::Field {
+            path: path.to_path_buf(),
+            field: "T_BS".into(),
+            reason: format!(
+                "translation {lever_m:?} m: an IMU offset from the body origin (lever arm) is \
+                 not supported; only a rotation is applied"
+            ),
+        });
+    }
+    let r = nalgebra::Matrix3::from_fn(|i, j| t[i][j]);
+    if r == nalgebra::Matrix3::identity() {
+        return Ok(());
+    }
+    for s in imu.iter_mut() {
+        s.gyro_radps = (r * nalgebra::Vector3::from(s.gyro_radps)).into();
+        s.accel_mps2 = (r * nalgebra::Vector3::from(s.accel_mps2)).into();
+    }
+    Ok(())
+}
+
+/// Median interval between consecutive IMU samples, ns (`None` with fewer than two).
+fn median_interval_ns(rows: &[(usize, ImuRecord)]) -> Option<f64> {
+    let mut dts: Vec<u64> = rows.windows(2).map(|w| w[1].1.t_ns - w[0].1.t_ns).collect();
+    if dts.is_empty() {
+        return None;
+    }
+    let mid = dts.len() / 2;
+    Some(*dts.select_nth_unstable(mid).1 as f64)
 }
 
 fn strip_lines<T>(rows: Vec<(usize, T)>) -> Vec<T> {
@@ -852,7 +911,19 @@ impl Sequence {
             });
         }
         let mut imu_gaps = Vec::new();
-        let gap_ns = (opts.max_imu_gap_s * 1e9).max(0.0);
+        let abs_gap_ns = (opts.max_imu_gap_s * 1e9).max(0.0);
+        let period_ns = median_interval_ns(&imu_rows);
+        let rel_gap_ns = period_ns.map_or(f64::INFINITY, |p| opts.imu_gap_periods * p);
+        let gap_ns = abs_gap_ns.min(rel_gap_ns);
+        let limit = if rel_gap_ns < abs_gap_ns {
+            format!(
+                "over {} times the median IMU period of {:.4} s",
+                opts.imu_gap_periods,
+                period_ns.unwrap_or(0.0) * 1e-9
+            )
+        } else {
+            format!("over {} s", opts.max_imu_gap_s)
+        };
         for w in imu_rows.windows(2) {
             let (a, b) = (&w[0].1, &w[1].1);
             let dt = b.t_ns - a.t_ns;
@@ -860,11 +931,10 @@ impl Sequence {
                 sink.push(
                     Some(w[1].0),
                     format!(
-                        "IMU gap of {:.3} s from {} ns to {} ns (over {} s; the filter coasts)",
+                        "IMU gap of {:.3} s from {} ns to {} ns ({limit}; the filter coasts)",
                         s_from_ns(dt),
                         a.t_ns,
                         b.t_ns,
-                        opts.max_imu_gap_s
                     ),
                 );
                 imu_gaps.push(ImuGap {
@@ -873,10 +943,11 @@ impl Sequence {
                 });
             }
         }
-        let imu = strip_lines(imu_rows);
+        let mut imu = strip_lines(imu_rows);
+        imu_to_body(&imu_sensor, &imu_path, &mut imu)?;
         let (first_imu, last_imu) = (imu[0].t_ns, imu[imu.len() - 1].t_ns);
         let (first_frame, last_frame) = (frames[0].t_ns, frames[frames.len() - 1].t_ns);
-        if first_frame < first_imu && (first_imu - first_frame) as f64 > gap_ns {
+        if first_frame < first_imu && (first_imu - first_frame) as f64 > abs_gap_ns {
             sink.push(
                 None,
                 format!(
@@ -892,7 +963,7 @@ impl Sequence {
                 },
             );
         }
-        if last_frame > last_imu && (last_frame - last_imu) as f64 > gap_ns {
+        if last_frame > last_imu && (last_frame - last_imu) as f64 > abs_gap_ns {
             sink.push(
                 None,
                 format!(
@@ -992,13 +1063,15 @@ impl Sequence {
             line: None,
             reason: format!("{reason} (frame {} ns); frame skipped", frame.t_ns),
         };
-        let bytes = fs::read(self.root.join(&frame.file)).map_err(|e| {
-            fail(if e.kind() == std::io::ErrorKind::NotFound {
-                "missing image".to_string()
-            } else {
-                format!("cannot read: {e}")
-            })
-        })?;
+        let path = self.root.join(&frame.file);
+        let bytes = limits::read_capped(&path, limits::MAX_IMAGE_FILE_BYTES, "image").map_err(
+            |e| {
+                fail(match e {
+                    limits::InputError::NotFound { .. } => "missing image".to_string(),
+                    other => other.to_string(),
+                })
+            },
+        )?;
         let dec = PngDecoder::new(Cursor::new(&bytes[..]))
             .map_err(|e| fail(format!("cannot decode PNG: {e}")))?;
         let (w, h) = dec.dimensions();

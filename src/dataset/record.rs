@@ -27,6 +27,10 @@ pub enum RecordError {
     Invalid(String),
 }
 
+/// Fewest camera frames a recording may hold (`eval` needs frames to fuse and IMU samples
+/// between them; a shorter run would write a sequence nothing can use).
+pub const MIN_RECORD_FRAMES: u32 = 10;
+
 /// Recording settings beyond the scenario.
 #[derive(Debug, Clone, Default)]
 pub struct RecordOptions {
@@ -156,6 +160,17 @@ pub fn record(
         return Err(RecordError::Invalid(
             "the `truth` detector renders no images; record with apriltag or opencv".into(),
         ));
+    }
+    let frames = scenario.duration_s * scenario.camera.rate_hz;
+    if !(frames >= MIN_RECORD_FRAMES as f64) {
+        return Err(RecordError::Invalid(format!(
+            "duration {} s (--duration or the scenario's duration_s) holds {frames:.2} frames at \
+             camera.rate_hz {} Hz; a sequence needs at least {MIN_RECORD_FRAMES} frames, so at \
+             least {} s",
+            scenario.duration_s,
+            scenario.camera.rate_hz,
+            MIN_RECORD_FRAMES as f64 / scenario.camera.rate_hz
+        )));
     }
     let models = Models::for_scenario(&scenario)?;
     let mut sim = Sim::new(scenario, models, SimOptions::default())?;

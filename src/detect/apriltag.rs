@@ -63,6 +63,56 @@ pub struct AprilTag {
     /// Copy of the frame when the library would otherwise modify the caller's pixels.
     scratch: Vec<u8>,
     copy_input: bool,
+    /// `quad_decimate` as the library applies it (for the input size check).
+    decimate: f32,
+}
+
+/// Smallest side, px, of the image the library's quad detection runs on (after
+/// decimation). Measured: the library segfaults in `gradient_clusters` on images 1-4 px
+/// tall after decimation (and a 1 px wide one yields garbage); 8 leaves a margin and is far
+/// below any image that can hold a tag.
+pub const MIN_DECIMATED_SIDE_PX: u32 = 8;
+
+/// The size of the image the library's quad detection sees after `quad_decimate`
+/// (`image_u8_decimate`: 1.5 keeps 2 of every 3 pixels, other factors are truncated to an
+/// integer `f` and keep `1 + (n - 1) / f`).
+pub fn decimated_size(width: u32, height: u32, decimate: f32) -> (u32, u32) {
+    if decimate <= 1.0 {
+        (width, height)
+    } else if decimate == 1.5 {
+        (width / 3 * 2, height / 3 * 2)
+    } else {
+        let f = (decimate as u32).max(1);
+        (1 + width.saturating_sub(1) / f, 1 + height.saturating_sub(1) / f)
+    }
+}
+
+/// Whether the C library can take a `width x height` image at decimation `decimate`:
+/// at least [`MIN_DECIMATED_SIDE_PX`] per side after decimation and at most
+/// [`crate::limits::MAX_IMAGE_SIDE_PX`] (the library asserts `< 32768`).
+pub fn check_size(width: u32, height: u32, decimate: f32) -> Result<(), DetectError> {
+    super::check_max_side("apriltag", width, height)?;
+    let (dw, dh) = decimated_size(width, height, decimate);
+    if dw < MIN_DECIMATED_SIDE_PX || dh < MIN_DECIMATED_SIDE_PX {
+        // The smallest original side that decimates to the minimum.
+        let min_side = (1..=64 * MIN_DECIMATED_SIDE_PX)
+            .find(|&n| {
+                let (a, _) = decimated_size(n, n, decimate);
+                a >= MIN_DECIMATED_SIDE_PX
+            })
+            .unwrap_or(MIN_DECIMATED_SIDE_PX);
+        return Err(DetectError::ImageTooSmall {
+            backend: "apriltag",
+            width,
+            height,
+            min_width: min_side,
+            min_height: min_side,
+            why: format!(
+                "{dw}x{dh} after quad_decimate {decimate}; the library needs >= {MIN_DECIMATED_SIDE_PX} px per side"
+            ),
+        });
+    }
+    Ok(())
 }
 
 // SAFETY: the detector and family are owned exclusively by this value and only used through
@@ -88,6 +138,7 @@ impl AprilTag {
             offset_px: s.offset_px,
             scratch: Vec::new(),
             copy_input: false,
+            decimate: 1.0,
         };
         // SAFETY: `td` and the family are valid; the detector keeps a pointer to the family,
         // which `me` owns and frees only after the detector (see Drop).
@@ -110,6 +161,7 @@ impl AprilTag {
         let td = unsafe { self.td.as_mut() };
         td.nthreads = s.nthreads.max(1) as i32;
         td.quad_decimate = s.quad_decimate.max(1.0);
+        self.decimate = td.quad_decimate;
         td.quad_sigma = s.quad_sigma;
         td.refine_edges = s.refine_edges;
         td.decode_sharpening = s.decode_sharpening;
@@ -129,6 +181,8 @@ impl AprilTag {
         mut f: F,
     ) -> Result<(), DetectError> {
         let (w, h, stride) = (img.width(), img.height(), img.stride());
+        // Every image reaches the library through here: refuse what would crash it.
+        check_size(w, h, self.decimate)?;
         let buf: *mut u8 = if self.copy_input {
             let row = w as usize;
             self.scratch.resize(row * h as usize, 0);
@@ -186,6 +240,10 @@ impl Backend for AprilTag {
         "apriltag"
     }
 
+    fn check_input(&self, width: u32, height: u32) -> Result<(), DetectError> {
+        check_size(width, height, self.decimate)
+    }
+
     fn detect_raw(
         &mut self,
         img: &GrayView,
@@ -193,6 +251,7 @@ impl Backend for AprilTag {
         out: &mut Vec<RawDetection>,
     ) -> Result<(), DetectError> {
         let (off, max_hamming) = (self.offset_px, self.max_hamming);
+        // `run` checks the size again (also for `detect_library_raw`).
         self.run(img, |d| {
             if d.id < 0 || d.hamming < 0 || d.hamming as u32 > max_hamming {
                 return;
@@ -350,7 +409,12 @@ fn baseline_for_pjpeg(bytes: &[u8]) -> Option<Vec<u8>> {
 /// channel, exactly the pixels the library's own regression test feeds the detector. `None`
 /// when the file is not a plain baseline YCbCr/grey JPEG or the decoder rejects it (the
 /// caller then uses another decoder).
+///
+/// Not for users' files: on damaged entropy data the C decoder prints to stdout (a truncated
+/// file is declined here, see [`super::jpeg_is_complete`], but not every damage can be seen
+/// before decoding). [`super::load_gray`] decodes with the `image` crate instead.
 pub fn decode_jpeg_luma(bytes: &[u8]) -> Option<image::GrayImage> {
+    super::jpeg_is_complete(bytes).ok()?;
     let mut buf = baseline_for_pjpeg(bytes)?;
     let mut err = 0i32;
     // SAFETY: `buf` is live for the call; the result is checked and freed below.

@@ -31,6 +31,7 @@ pub mod geometry;
 pub mod opencv;
 pub mod synth;
 
+use crate::limits;
 use crate::params::{self, FieldError, ParamError, Validate};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -174,28 +175,130 @@ pub enum DetectError {
     Image { path: String, message: String },
     #[error(transparent)]
     Params(#[from] ParamError),
+    #[error(transparent)]
+    Input(#[from] limits::InputError),
+    /// The image is smaller than the backend can search (the AprilTag C library crashes on
+    /// images only a few pixels tall after decimation).
+    #[error("{backend}: image {width}x{height} is too small: needs at least {min_width}x{min_height} px ({why}); image skipped")]
+    ImageTooSmall {
+        backend: &'static str,
+        width: u32,
+        height: u32,
+        min_width: u32,
+        min_height: u32,
+        why: String,
+    },
+    /// The image is larger than the backend accepts.
+    #[error("{backend}: image {width}x{height} is too large: each side must be at most {max_side} px; image skipped")]
+    ImageTooLarge {
+        backend: &'static str,
+        width: u32,
+        height: u32,
+        max_side: u32,
+    },
 }
 
-/// Reads an image file as 8-bit grey. Baseline JPEGs are decoded by the AprilTag library's own
-/// decoder to their luma channel (what its regression test feeds the detector); everything
-/// else (PNG, GIF, progressive JPEG) by the `image` crate, converted to luma with the JPEG
-/// (Rec. 601) weights `Y = 0.299 R + 0.587 G + 0.114 B`, rounded.
+/// Reads an image file as 8-bit grey with the `image` crate (PNG, JPEG, GIF; colour converted
+/// to luma with the JPEG (Rec. 601) weights `Y = 0.299 R + 0.587 G + 0.114 B`, rounded).
+///
+/// Only regular files of at most [`limits::MAX_IMAGE_FILE_BYTES`] are read, images of at
+/// most [`limits::MAX_IMAGE_PIXELS`] decoded, and a JPEG must be complete (end with its EOI
+/// marker): a truncated one is an error rather than an image padded with guessed pixels. No C
+/// decoder sees a user's file (the AprilTag library's JPEG decoder prints to stdout on damaged
+/// input; [`apriltag::decode_jpeg_luma`] stays for reproducing the library's own tests).
 pub fn load_gray(path: &Path) -> Result<image::GrayImage, DetectError> {
-    let err = |message: String| DetectError::Image {
+    let bytes = limits::read_capped(path, limits::MAX_IMAGE_FILE_BYTES, "image")?;
+    decode_gray(&bytes).map_err(|message| DetectError::Image {
         path: path.display().to_string(),
         message,
-    };
-    let bytes = std::fs::read(path).map_err(|e| err(format!("cannot read: {e}")))?;
+    })
+}
+
+/// Decodes image bytes to 8-bit grey (see [`load_gray`]); the error says why.
+pub fn decode_gray(bytes: &[u8]) -> Result<image::GrayImage, String> {
     if bytes.starts_with(&[0xFF, 0xD8]) {
-        if let Some(img) = apriltag::decode_jpeg_luma(&bytes) {
-            return Ok(img);
-        }
+        jpeg_is_complete(bytes)?;
     }
-    let img = image::load_from_memory(&bytes).map_err(|e| err(format!("not an image: {e}")))?;
+    let reader = || {
+        let mut r = image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| format!("not an image: {e}"))?;
+        // The pixel count is checked below; sides are the detector's business (it names its
+        // own limit). Decoding may hold an RGBA copy besides the grey result.
+        let mut lim = image::Limits::default();
+        lim.max_alloc = Some(5 * limits::MAX_IMAGE_PIXELS);
+        r.limits(lim);
+        Ok::<_, String>(r)
+    };
+    let (w, h) = reader()?
+        .into_dimensions()
+        .map_err(|e| format!("not an image: {e}"))?;
+    if w as u64 * h as u64 > limits::MAX_IMAGE_PIXELS {
+        return Err(format!(
+            "image {w}x{h} has {} pixels, over the limit of {} ({})",
+            w as u64 * h as u64,
+            limits::MAX_IMAGE_PIXELS,
+            "8192 x 8192"
+        ));
+    }
+    let img = reader()?
+        .decode()
+        .map_err(|e| format!("not an image: {e}"))?;
     Ok(match img {
         image::DynamicImage::ImageLuma8(g) => g,
         other => luma601(&other.to_rgb8()),
     })
+}
+
+/// Checks that a JPEG's segments and scans are all present and it ends with the EOI marker
+/// (`FF D9`); a file cut short fails with the reason.
+pub fn jpeg_is_complete(bytes: &[u8]) -> Result<(), String> {
+    let short = |what: &str| {
+        Err(format!(
+            "truncated JPEG ({} bytes): {what} (file cut short?)",
+            bytes.len()
+        ))
+    };
+    let mut i = 2;
+    loop {
+        // Markers: 0xFF, optional fill bytes 0xFF, the code.
+        while i < bytes.len() && bytes[i] == 0xFF && bytes.get(i + 1) == Some(&0xFF) {
+            i += 1;
+        }
+        if i + 1 >= bytes.len() {
+            return short("no end-of-image marker");
+        }
+        if bytes[i] != 0xFF {
+            return Err(format!("damaged JPEG: no marker at byte {i}"));
+        }
+        let code = bytes[i + 1];
+        i += 2;
+        match code {
+            0xD9 => return Ok(()),
+            0x01 | 0xD0..=0xD7 => continue,
+            _ => {}
+        }
+        if i + 2 > bytes.len() {
+            return short("segment header cut");
+        }
+        let len = u16::from_be_bytes([bytes[i], bytes[i + 1]]) as usize;
+        if len < 2 || i + len > bytes.len() {
+            return short("segment cut");
+        }
+        i += len;
+        if code == 0xDA {
+            // Entropy-coded data up to the next marker that is neither stuffing nor RSTn.
+            loop {
+                if i + 1 >= bytes.len() {
+                    return short("scan data cut before the end-of-image marker");
+                }
+                if bytes[i] == 0xFF && !matches!(bytes[i + 1], 0x00 | 0xD0..=0xD7 | 0xFF) {
+                    break;
+                }
+                i += 1;
+            }
+        }
+    }
 }
 
 /// Rec. 601 luma of an RGB image, `Y = round(0.299 R + 0.587 G + 0.114 B)`.
@@ -367,6 +470,26 @@ pub trait Backend: Send {
         full_size: (u32, u32),
         out: &mut Vec<RawDetection>,
     ) -> Result<(), DetectError>;
+
+    /// Whether a `width x height` image may be given to [`Backend::detect_raw`]; checked
+    /// before every call, so no image the backend cannot take reaches its library. The
+    /// default allows any size up to [`limits::MAX_IMAGE_SIDE_PX`] per side.
+    fn check_input(&self, width: u32, height: u32) -> Result<(), DetectError> {
+        check_max_side(self.name(), width, height)
+    }
+}
+
+/// Each side at most [`limits::MAX_IMAGE_SIDE_PX`] (the AprilTag library asserts `< 32768`).
+pub fn check_max_side(backend: &'static str, width: u32, height: u32) -> Result<(), DetectError> {
+    if width > limits::MAX_IMAGE_SIDE_PX || height > limits::MAX_IMAGE_SIDE_PX {
+        return Err(DetectError::ImageTooLarge {
+            backend,
+            width,
+            height,
+            max_side: limits::MAX_IMAGE_SIDE_PX,
+        });
+    }
+    Ok(())
 }
 
 /// Counters a detector keeps over its lifetime.
@@ -401,6 +524,10 @@ pub trait Detector: Send {
     }
 
     fn stats(&self) -> DetectStats;
+
+    /// Whether a `width x height` frame can be searched (see [`Backend::check_input`]);
+    /// lets a caller refuse a whole sequence up front instead of skipping every frame.
+    fn check_input(&self, width: u32, height: u32) -> Result<(), DetectError>;
 }
 
 /// The common front end over a [`Backend`]: ROI handling, convention checks, border flags.
@@ -441,6 +568,14 @@ impl<B: Backend> TagDetector<B> {
             },
             None => (*img, 0.0, 0.0, None),
         };
+        // A region too small for the backend is searched as the whole frame instead.
+        let (view, ox, oy, r) =
+            if r.is_some() && self.backend.check_input(view.width, view.height).is_err() {
+                (*img, 0.0, 0.0, None)
+            } else {
+                (view, ox, oy, r)
+            };
+        self.backend.check_input(view.width, view.height)?;
         self.raw.clear();
         self.backend
             .detect_raw(&view, (img.width, img.height), &mut self.raw)?;
@@ -519,6 +654,10 @@ impl<B: Backend> Detector for TagDetector<B> {
     fn stats(&self) -> DetectStats {
         self.stats
     }
+
+    fn check_input(&self, width: u32, height: u32) -> Result<(), DetectError> {
+        self.backend.check_input(width, height)
+    }
 }
 
 // ----- settings (models/detector.toml) -----
@@ -546,18 +685,10 @@ pub struct AprilTagSettings {
 }
 
 impl Default for AprilTagSettings {
+    /// The shipped `models/detector.toml`'s `[apriltag]` table (see [`DetectorConfig`]'s
+    /// `Default`).
     fn default() -> Self {
-        Self {
-            quad_decimate: 2.0,
-            quad_sigma: 0.0,
-            nthreads: 1,
-            refine_edges: true,
-            decode_sharpening: 0.25,
-            bits_corrected: 2,
-            max_hamming: 2,
-            min_margin: 0.0,
-            offset_px: -0.5,
-        }
+        DetectorConfig::default().apriltag
     }
 }
 
@@ -611,18 +742,9 @@ pub struct OpenCvSettings {
 }
 
 impl Default for OpenCvSettings {
+    /// The shipped `models/detector.toml`'s `[opencv]` table.
     fn default() -> Self {
-        Self {
-            corner_refinement: CornerRefinement::Subpix,
-            refine_win_px: 5,
-            nthreads: 1,
-            min_marker_distance_rate: 0.05,
-            min_marker_perimeter_rate: 0.03,
-            min_margin: 0.0,
-            offset_none_px: 0.0,
-            offset_subpix_px: 0.0,
-            offset_apriltag_px: -0.43,
-        }
+        DetectorConfig::default().opencv
     }
 }
 
@@ -650,12 +772,14 @@ pub struct DetectorConfig {
 }
 
 impl Default for DetectorConfig {
+    /// The shipped `models/detector.toml`: the one source of the detector defaults, so a
+    /// library user gets exactly what the CLI runs (the `min_margin` 20 that rejects the
+    /// margin-1.9 false positive, OpenCV's `min_marker_distance_rate` 0.01). The embedded
+    /// text is part of the binary and a unit test pins that it parses and validates.
     fn default() -> Self {
-        Self {
-            family: "tag36h11".into(),
-            border_px: 1.5,
-            apriltag: AprilTagSettings::default(),
-            opencv: OpenCvSettings::default(),
+        match Self::embedded() {
+            Ok(c) => c,
+            Err(e) => unreachable!("the embedded models/detector.toml is invalid: {e}"),
         }
     }
 }
@@ -839,5 +963,41 @@ mod tests {
     fn embedded_config_loads() {
         let c = DetectorConfig::embedded().unwrap();
         assert_eq!(c.family, "tag36h11");
+    }
+
+    #[test]
+    fn defaults_are_the_shipped_toml() {
+        let c = DetectorConfig::embedded().unwrap();
+        assert_eq!(DetectorConfig::default(), c);
+        assert_eq!(AprilTagSettings::default(), c.apriltag);
+        assert_eq!(OpenCvSettings::default(), c.opencv);
+        assert_eq!(AprilTagSettings::default().min_margin, 20.0);
+    }
+
+    #[test]
+    fn jpeg_completeness() {
+        // SOI, a DQT-like segment, SOS header, entropy data with stuffing, EOI.
+        let mut j = vec![0xFF, 0xD8, 0xFF, 0xDB, 0x00, 0x04, 1, 2];
+        j.extend_from_slice(&[0xFF, 0xDA, 0x00, 0x03, 0, 0x12, 0xFF, 0x00, 0x34, 0xFF, 0xD0, 7]);
+        let complete = [j.clone(), vec![0xFF, 0xD9]].concat();
+        assert_eq!(jpeg_is_complete(&complete), Ok(()));
+        for cut in 3..complete.len() - 1 {
+            let e = jpeg_is_complete(&complete[..cut]).unwrap_err();
+            assert!(e.contains("truncated JPEG"), "cut at {cut}: {e}");
+        }
+    }
+
+    #[test]
+    fn apriltag_refuses_images_it_would_crash_on() {
+        use super::apriltag::{check_size, decimated_size};
+        assert_eq!(decimated_size(640, 480, 2.0), (320, 240));
+        assert_eq!(decimated_size(15, 15, 2.0), (8, 8));
+        assert_eq!(decimated_size(12, 12, 1.5), (8, 8));
+        assert!(check_size(15, 15, 2.0).is_ok());
+        let e = check_size(100, 1, 2.0).unwrap_err().to_string();
+        assert!(e.contains("too small") && e.contains("100x1"), "{e}");
+        assert!(check_size(14, 100, 2.0).is_err());
+        let e = check_size(32_768, 40, 1.0).unwrap_err().to_string();
+        assert!(e.contains("too large") && e.contains("32767"), "{e}");
     }
 }

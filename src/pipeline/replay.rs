@@ -439,7 +439,8 @@ pub struct ImageDirSource {
 
 /// Decodes one PNG file to 8-bit gray; the error says why (the caller names the file).
 fn decode_png(path: &Path) -> Result<GrayImage, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("cannot read: {e}"))?;
+    let bytes = crate::limits::read_capped(path, crate::limits::MAX_IMAGE_FILE_BYTES, "image")
+        .map_err(|e| e.to_string())?;
     image::load_from_memory_with_format(&bytes, ImageFormat::Png)
         .map(|d| d.into_luma8())
         .map_err(|e| format!("cannot decode PNG: {e}"))
@@ -663,6 +664,14 @@ pub struct ReplayStages<S> {
     pub notes: Vec<String>,
 }
 
+/// Refuses a recording whose frames the detector cannot search (too small after decimation,
+/// too large), before any frame reaches it.
+fn check_frames(detect: &DetectStage, root: &Path, w: u32, h: u32) -> Result<(), ReplayError> {
+    detect.check_frame_size(w, h).map_err(|e| {
+        ReplayError::Config(format!("{}: frames are {w}x{h}: {e}", root.display()))
+    })
+}
+
 /// The scenario, its models and the controller's height setpoint.
 fn scenario_models(name: &str) -> Result<(Models, f64), ReplayError> {
     let scenario = Scenario::resolve(name).map_err(SimError::from)?;
@@ -716,6 +725,8 @@ pub fn build_sequence_stages(
         height_m,
         1.0 / seq.camera.rate_hz,
     )?;
+    let [w, h] = seq.camera.resolution;
+    check_frames(&p.detect, &seq.root, w, h)?;
     Ok(ReplayStages {
         source,
         detect: p.detect,
@@ -780,6 +791,7 @@ pub fn build_image_dir_stages(
         height_m,
         1.0 / cfg.rate_hz,
     )?;
+    check_frames(&p.detect, source.root(), w, h)?;
     Ok(ReplayStages {
         source,
         detect: p.detect,

@@ -393,9 +393,16 @@ impl RenderSource {
         imu_rate_hz: f64,
         gravity_mps2: f64,
     ) -> Result<Self, StagesError> {
-        if !(rate_hz.is_finite() && rate_hz > 0.0 && imu_rate_hz.is_finite() && imu_rate_hz > 0.0) {
+        let (lo, hi) = crate::limits::RATE_RANGE_HZ;
+        // Each frame holds imu_rate / rate IMU samples: a tiny rate would allocate terabytes.
+        if !(rate_hz.is_finite()
+            && (lo..=hi).contains(&rate_hz)
+            && imu_rate_hz.is_finite()
+            && imu_rate_hz > 0.0
+            && imu_rate_hz <= 1e5)
+        {
             return Err(StagesError::Config(format!(
-                "camera rate {rate_hz} Hz and IMU rate {imu_rate_hz} Hz must be positive"
+                "camera rate {rate_hz} Hz must be in [{lo}, {hi}] Hz and IMU rate {imu_rate_hz} Hz in (0, 100000]"
             )));
         }
         let pool = ImagePool::new(renderer.width(), renderer.height());
@@ -491,6 +498,12 @@ pub struct DetectStage {
 }
 
 impl DetectStage {
+    /// Whether the detector can search `width x height` frames (see
+    /// [`Detector::check_input`]); sources check their frame size once, up front.
+    pub fn check_frame_size(&self, width: u32, height: u32) -> Result<(), crate::detect::DetectError> {
+        self.detector.check_input(width, height)
+    }
+
     pub fn new(detector: Box<dyn Detector>, tag_id: u32, roi: SharedRoi, use_roi: bool) -> Self {
         Self {
             detector,

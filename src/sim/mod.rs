@@ -203,6 +203,24 @@ pub trait SimObserver {
     fn truth(&mut self, _t_s: f64, _quad: &QuadState, _robot: &Robot) {}
 }
 
+/// Stops a run whose truth has left any physical range (e.g. a gust of 1e300 N): the
+/// metrics of such a run would be meaningless numbers. Limits:
+/// [`crate::limits::MAX_TRUTH_POSITION_M`] and [`crate::limits::MAX_TRUTH_SPEED_MPS`].
+pub fn check_truth_bounds(q: &crate::dynamics::QuadState, t_s: f64) -> Result<(), SimError> {
+    let (p, v) = (q.position_ned().norm(), q.velocity_body().norm());
+    let (pmax, vmax) = (
+        crate::limits::MAX_TRUTH_POSITION_M,
+        crate::limits::MAX_TRUTH_SPEED_MPS,
+    );
+    if p.is_finite() && v.is_finite() && p <= pmax && v <= vmax {
+        return Ok(());
+    }
+    Err(SimError::Scenario(format!(
+        "truth out of bounds at t = {t_s:.3} s: |position| {p:.3e} m (limit {pmax:e}), \
+         |velocity| {v:.3e} m/s (limit {vmax:e}); check the scenario's disturbances and models"
+    )))
+}
+
 /// The observer that ignores everything ([`Sim::step`]).
 struct NoObserver;
 impl SimObserver for NoObserver {}
@@ -552,6 +570,7 @@ impl Sim {
                 "truth state became non-finite at t = {t:.3} s"
             )));
         }
+        check_truth_bounds(&self.quad, t)?;
         self.step_index += 1;
         Ok(())
     }

@@ -229,18 +229,30 @@ impl Validate for Scenario {
         if let Some(t) = self.tail_s {
             params::positive("tail_s", t)?;
         }
-        params::all_finite("quad.start_ned_m", &self.quad.start_ned_m)?;
+        for (i, x) in self.quad.start_ned_m.iter().enumerate() {
+            let m = crate::limits::MAX_START_POSITION_M;
+            params::in_range(&format!("quad.start_ned_m[{i}]"), *x, -m, m)?;
+        }
         params::finite("quad.yaw_deg", self.quad.yaw_deg)?;
         params::in_range("quad.height_m", self.quad.height_m, 0.3, 50.0)?;
         if let Some([t, h]) = self.quad.height_step {
             params::non_negative("quad.height_step[0]", t)?;
             params::in_range("quad.height_step[1]", h, 0.3, 50.0)?;
         }
-        params::all_finite("robot.start_ne_m", &self.robot.start_ne_m)?;
+        for (i, x) in self.robot.start_ne_m.iter().enumerate() {
+            let m = crate::limits::MAX_START_POSITION_M;
+            params::in_range(&format!("robot.start_ne_m[{i}]"), *x, -m, m)?;
+        }
         params::finite("robot.heading_deg", self.robot.heading_deg)?;
         params::nested("robot.trajectory", self.robot.trajectory.validate())?;
         params::in_range("camera.rate_hz", self.camera.rate_hz, 0.1, 1000.0)?;
         params::in_range("camera.latency_s", self.camera.latency_s, 0.0, 1.0)?;
+        if let Some(r) = self.camera.resolution {
+            // The CLI's `--resolution` range (`parse_resolution`).
+            for (i, side) in r.iter().enumerate() {
+                params::in_range(&format!("camera.resolution[{i}]"), *side as f64, 16.0, 8192.0)?;
+            }
+        }
         for (i, w) in self.camera.blackout_s.iter().enumerate() {
             params::all_finite(&format!("camera.blackout_s[{i}]"), w)?;
             if w[1] <= w[0] {
@@ -279,7 +291,10 @@ impl Scenario {
     /// An embedded scenario by name, or a scenario file by path.
     pub fn resolve(name_or_path: &str) -> Result<Self, ParamError> {
         let path = Path::new(name_or_path);
-        if path.is_file() {
+        // A name with a path separator or a `.toml` ending is a file, never an embedded name.
+        let looks_like_file = name_or_path.contains(std::path::MAIN_SEPARATOR)
+            || name_or_path.ends_with(".toml");
+        if path.exists() || looks_like_file {
             let mut s: Scenario = params::load(path)?;
             s.base_dir = path.parent().map(Path::to_path_buf);
             return Ok(s);
