@@ -68,9 +68,11 @@ pub struct AprilTag {
 }
 
 /// Smallest side, px, of the image the library's quad detection runs on (after
-/// decimation). Measured: the library segfaults in `gradient_clusters` on images 1-4 px
-/// tall after decimation (and a 1 px wide one yields garbage); 8 leaves a margin and is far
-/// below any image that can hold a tag.
+/// decimation). Measured with the guard lowered to 1 (`detect --decimate 1|2` on black PNGs
+/// of 1-100 x 1-8 px after decimation): the library segfaults in `gradient_clusters` on every
+/// image 1 or 2 px tall after decimation, whatever its width (so 1-4 px tall at the default
+/// `quad_decimate` 2), and runs on 3 px; width 1 runs. 8 per side leaves a margin for other
+/// settings (blur, thread split) and is far below any image that can hold a tag.
 pub const MIN_DECIMATED_SIDE_PX: u32 = 8;
 
 /// The size of the image the library's quad detection sees after `quad_decimate`
