@@ -166,7 +166,7 @@ pub fn record(
         return Err(RecordError::Invalid(format!(
             "duration {} s (--duration or the scenario's duration_s) holds {frames:.2} frames at \
              camera.rate_hz {} Hz; a sequence needs at least {MIN_RECORD_FRAMES} frames, so at \
-             least {} s",
+             least {:.3} s",
             scenario.duration_s,
             scenario.camera.rate_hz,
             MIN_RECORD_FRAMES as f64 / scenario.camera.rate_hz
