@@ -208,12 +208,7 @@ pub fn flag_in_range(flag: &str, value: f64, lo: f64, hi: f64) -> Result<f64, Ra
     if value.is_finite() && (lo..=hi).contains(&value) {
         Ok(value)
     } else {
-        Err(RangeError {
-            flag: flag.into(),
-            value: value.to_string(),
-            lo: lo.to_string(),
-            hi: hi.to_string(),
-        })
+        Err(RangeError::new(flag, value, lo, hi))
     }
 }
 
@@ -222,12 +217,18 @@ pub fn count_in_range(flag: &str, value: u64, lo: u64, hi: u64) -> Result<u64, R
     if (lo..=hi).contains(&value) {
         Ok(value)
     } else {
-        Err(RangeError {
+        Err(RangeError::new(flag, value, lo, hi))
+    }
+}
+
+impl RangeError {
+    fn new<T: std::fmt::Display>(flag: &str, value: T, lo: T, hi: T) -> Self {
+        Self {
             flag: flag.into(),
             value: value.to_string(),
             lo: lo.to_string(),
             hi: hi.to_string(),
-        })
+        }
     }
 }
 
@@ -249,12 +250,26 @@ mod tests {
         std::fs::write(&f, b"hello").unwrap();
         assert_eq!(read_capped(&f, 5, "test").unwrap(), b"hello");
         let e = read_capped(&f, 4, "test").unwrap_err();
-        assert!(matches!(e, InputError::TooLarge { size: 5, cap: 4, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                InputError::TooLarge {
+                    size: 5,
+                    cap: 4,
+                    ..
+                }
+            ),
+            "{e}"
+        );
         let e = read_capped(&d, 100, "test").unwrap_err().to_string();
         assert!(e.contains("a directory"), "{e}");
-        let e = read_capped(Path::new("/dev/zero"), 100, "test").unwrap_err().to_string();
+        let e = read_capped(Path::new("/dev/zero"), 100, "test")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("character device"), "{e}");
-        assert!(read_capped(&d.join("nope"), 1, "test").unwrap_err().is_not_found());
+        assert!(read_capped(&d.join("nope"), 1, "test")
+            .unwrap_err()
+            .is_not_found());
     }
 
     #[test]
@@ -266,7 +281,9 @@ mod tests {
         // Empty existing directory: fine.
         prepare_output_dir(&fresh, false, "--out").unwrap();
         std::fs::write(fresh.join("log.csv"), b"x").unwrap();
-        let e = prepare_output_dir(&fresh, false, "--out").unwrap_err().to_string();
+        let e = prepare_output_dir(&fresh, false, "--out")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("--out") && e.contains("--force"), "{e}");
         prepare_output_dir(&fresh, true, "--out").unwrap();
         let e = prepare_output_dir(&fresh.join("log.csv"), true, "--out")
@@ -278,7 +295,9 @@ mod tests {
     #[test]
     fn ranges_name_the_flag_and_limits() {
         assert_eq!(flag_in_range("--rate", 30.0, 0.1, 1000.0), Ok(30.0));
-        let e = flag_in_range("--rate", 1e-9, 0.1, 1000.0).unwrap_err().to_string();
+        let e = flag_in_range("--rate", 1e-9, 0.1, 1000.0)
+            .unwrap_err()
+            .to_string();
         assert_eq!(e, "--rate must be in [0.1, 1000], got 0.000000001");
         assert!(flag_in_range("--rate", f64::NAN, 0.1, 1000.0).is_err());
         assert!(count_in_range("--runs", 0, 1, MAX_RUNS).is_err());

@@ -4,9 +4,12 @@
 //! nothing but JSON objects on stdout. Bounded: a fixed seed and a fixed number of cases
 //! per input kind (about 20 s in total on two loaded cores).
 
+mod dataset_common;
 mod hostile_common;
 
-use hostile_common::{copy_dir, jpeg_bytes, sample, scenario_text, scratch, tagloop, Run};
+use dataset_common::copy_dir;
+
+use hostile_common::{jpeg_bytes, sample, scenario_text, scratch, tagloop, Run};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
@@ -18,7 +21,11 @@ const SEED: u64 = 13;
 const TIMEOUT: Duration = Duration::from_secs(30);
 
 fn check(r: &Run, json: bool) {
-    assert!(r.signal.is_none(), "killed by signal {:?}: {r:#?}", r.signal);
+    assert!(
+        r.signal.is_none(),
+        "killed by signal {:?}: {r:#?}",
+        r.signal
+    );
     assert!(!r.timed_out, "hung (> {TIMEOUT:?}): {r:#?}");
     assert!(matches!(r.code, Some(0) | Some(1) | Some(2)), "{r:#?}");
     if json {
@@ -96,7 +103,11 @@ fn detect_survives_random_and_mutated_images() {
         args.extend(["--json", "--detector", detector, "--decimate", decimate]);
         let r = tagloop(&args, &d, TIMEOUT);
         check(&r, true);
-        assert_eq!(r.json_lines().len(), names.len(), "one line per file: {r:#?}");
+        assert_eq!(
+            r.json_lines().len(),
+            names.len(),
+            "one line per file: {r:#?}"
+        );
     }
 }
 
@@ -121,18 +132,56 @@ fn flags_with_random_values_fail_cleanly() {
     let mut rng = ChaCha8Rng::seed_from_u64(SEED + 1);
     // (command, flag) pairs; the other flags keep every run short.
     let cases: &[(&[&str], &str)] = &[
-        (&["sim", "--detector", "truth", "--no-video", "--duration", "0.5"], "--runs"),
-        (&["sim", "--detector", "truth", "--no-video", "--duration", "0.5"], "--seed"),
+        (
+            &[
+                "sim",
+                "--detector",
+                "truth",
+                "--no-video",
+                "--duration",
+                "0.5",
+            ],
+            "--runs",
+        ),
+        (
+            &[
+                "sim",
+                "--detector",
+                "truth",
+                "--no-video",
+                "--duration",
+                "0.5",
+            ],
+            "--seed",
+        ),
         (&["sim", "--detector", "truth", "--no-video"], "--duration"),
-        (&["bench", "latency", "--frames", "40", "--mode", "flat-out"], "--rate"),
-        (&["bench", "latency", "--rate", "100", "--mode", "flat-out"], "--frames"),
-        (&["bench", "detect", "--frames", "3", "--distinct", "2"], "--tag-px"),
+        (
+            &["bench", "latency", "--frames", "40", "--mode", "flat-out"],
+            "--rate",
+        ),
+        (
+            &["bench", "latency", "--rate", "100", "--mode", "flat-out"],
+            "--frames",
+        ),
+        (
+            &["bench", "detect", "--frames", "3", "--distinct", "2"],
+            "--tag-px",
+        ),
         (&["bench", "detect", "--frames", "3"], "--distinct"),
         (&["bench", "detect", "--distinct", "2"], "--frames"),
-        (&["bench", "detect", "--frames", "3", "--distinct", "2"], "--decimate"),
+        (
+            &["bench", "detect", "--frames", "3", "--distinct", "2"],
+            "--decimate",
+        ),
         (&["bench", "dynamics", "--steps", "1000"], "--repeats"),
-        (&["bench", "render", "--frames", "2", "--resolution", "64x48"], "--altitude"),
-        (&["record", "--duration", "0.5", "--resolution", "64x48"], "--seed"),
+        (
+            &["bench", "render", "--frames", "2", "--resolution", "64x48"],
+            "--altitude",
+        ),
+        (
+            &["record", "--duration", "0.5", "--resolution", "64x48"],
+            "--seed",
+        ),
     ];
     for (i, (base, flag)) in cases.iter().enumerate() {
         for k in 0..2 {
@@ -183,8 +232,17 @@ fn scenario_toml_mutations_fail_cleanly() {
         let out = format!("o{k}");
         let r = tagloop(
             &[
-                "sim", "--scenario", &name, "--detector", "truth", "--duration", "0.5",
-                "--no-video", "--json", "--out", &out,
+                "sim",
+                "--scenario",
+                &name,
+                "--detector",
+                "truth",
+                "--duration",
+                "0.5",
+                "--no-video",
+                "--json",
+                "--out",
+                &out,
             ],
             &d,
             TIMEOUT,

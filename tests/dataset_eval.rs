@@ -1,6 +1,9 @@
 //! `tagloop eval` on the shipped sample, a fresh record -> eval round trip, and damaged
 //! copies of the sample (a deleted PNG, an IMU gap).
 
+mod dataset_common;
+
+use dataset_common::copy_dir;
 use std::path::{Path, PathBuf};
 use tagloop::dataset::eval::{evaluate, write_outputs, EvalOptions};
 use tagloop::dataset::record::{record, RecordOptions};
@@ -19,19 +22,6 @@ fn fresh_dir(name: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(d.parent().unwrap()).unwrap();
     d
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let dst = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &dst);
-        } else {
-            std::fs::copy(e.path(), dst).unwrap();
-        }
-    }
 }
 
 /// RMS of the translation differences of two TUM files with the same stamps (what
@@ -100,6 +90,7 @@ fn sample_metrics_are_physical() {
         "nees_mean",
         "fps",
         "errors",
+        "why_null",
     ];
     want.sort();
     assert_eq!(keys, want);

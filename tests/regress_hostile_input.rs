@@ -2,9 +2,12 @@
 //! numbering). The crash and hang cases run the built binary with a timeout, since a
 //! segfault or an abort in a C library would kill the test process itself.
 
+mod dataset_common;
 mod hostile_common;
 
-use hostile_common::{copy_dir, jpeg_bytes, png, sample, scenario_text, scratch, tagloop, Run};
+use dataset_common::copy_dir;
+
+use hostile_common::{jpeg_bytes, png, sample, scenario_text, scratch, set_line, tagloop, Run};
 use std::path::Path;
 use std::time::Duration;
 use tagloop::dataset::eval::{evaluate, EvalOptions};
@@ -49,11 +52,18 @@ fn case01_tiny_images_are_named_skips_and_later_images_still_run() {
         let lines = r.json_lines();
         assert_eq!(lines.len(), tiny.len() + 2, "one line per image: {r:#?}");
         assert_eq!(lines[0]["width"], 64);
-        assert_eq!(lines.last().unwrap()["height"], 48, "the image after them ran");
+        assert_eq!(
+            lines.last().unwrap()["height"],
+            48,
+            "the image after them ran"
+        );
         if detector == "apriltag" {
             for l in &lines[1..=tiny.len()] {
                 let e = l["error"].as_str().unwrap_or_else(|| panic!("{l}"));
-                assert!(e.contains("too small") && e.contains("image skipped"), "{e}");
+                assert!(
+                    e.contains("too small") && e.contains("image skipped"),
+                    "{e}"
+                );
             }
         }
     }
@@ -70,28 +80,17 @@ fn case01_tiny_sequence_frames_are_refused_by_eval_and_latency() {
     copy_dir(&sample(), &seq);
     // Rewrite the sequence to 4x4 images (the cam0 resolution and every frame).
     let cam = seq.join("mav0/cam0/sensor.yaml");
-    let text = std::fs::read_to_string(&cam).unwrap();
-    let text = text
-        .lines()
-        .map(|l| {
-            if l.starts_with("resolution:") {
-                "resolution: [4, 4]".to_string()
-            } else if l.starts_with("intrinsics:") {
-                "intrinsics: [4, 4, 1.5, 1.5]".to_string()
-            } else {
-                l.to_string()
-            }
-        })
-        .collect::<Vec<_>>()
-        .join("\n");
-    std::fs::write(&cam, text + "\n").unwrap();
+    set_line(&cam, "resolution:", "resolution: [4, 4]");
+    set_line(&cam, "intrinsics:", "intrinsics: [4, 4, 1.5, 1.5]");
     for e in std::fs::read_dir(seq.join("mav0/cam0/data")).unwrap() {
         png(4, 4, &e.unwrap().path());
     }
     let r = run(&["eval", "seq", "--json", "--out", "ev"], &d);
     r.assert_error("too small");
     let r = run(
-        &["bench", "latency", "--source", "seq", "--frames", "40", "--json"],
+        &[
+            "bench", "latency", "--source", "seq", "--frames", "40", "--json",
+        ],
         &d,
     );
     r.assert_error("too small");
@@ -103,7 +102,10 @@ fn case02_images_wider_than_the_library_takes_are_refused() {
     png(100_000, 1, &d.join("wide.png"));
     png(70_000, 40, &d.join("wide40.png"));
     png(32, 32, &d.join("ok.png"));
-    let r = run(&["detect", "wide.png", "wide40.png", "ok.png", "--json"], &d);
+    let r = run(
+        &["detect", "wide.png", "wide40.png", "ok.png", "--json"],
+        &d,
+    );
     let lines = r.json_lines();
     assert_eq!(lines.len(), 3);
     for l in &lines[..2] {
@@ -117,7 +119,10 @@ fn case02_images_wider_than_the_library_takes_are_refused() {
 fn case03_absurd_latency_rate_is_refused_before_allocating() {
     let d = dir("case03");
     for rate in ["1e-9", "0", "nan", "1e9"] {
-        let r = run(&["bench", "latency", &format!("--rate={rate}"), "--json"], &d);
+        let r = run(
+            &["bench", "latency", &format!("--rate={rate}"), "--json"],
+            &d,
+        );
         r.assert_error("--rate must be in [0.1, 1000]");
         assert!(r.stdout.is_empty());
     }
@@ -132,13 +137,13 @@ fn case04_fifo_device_and_directory_are_not_read() {
         .unwrap();
     assert!(st.success());
     std::fs::create_dir(d.join("adir")).unwrap();
-    let r = run(
-        &["detect", "fifo.png", "/dev/zero", "adir", "--json"],
-        &d,
-    );
+    let r = run(&["detect", "fifo.png", "/dev/zero", "adir", "--json"], &d);
     let lines = r.json_lines();
     assert_eq!(lines.len(), 3);
-    for (l, kind) in lines.iter().zip(["a FIFO", "a character device", "a directory"]) {
+    for (l, kind) in lines
+        .iter()
+        .zip(["a FIFO", "a character device", "a directory"])
+    {
         let e = l["error"].as_str().unwrap();
         assert!(e.contains(kind) && e.contains("only regular files"), "{e}");
     }
@@ -159,17 +164,30 @@ fn case05_flags_and_scenario_values_beyond_their_limits() {
     run(&["sim", "--runs", "18446744073709551615"], &d)
         .assert_error("--runs must be in [1, 100000]");
     run(
-        &["bench", "detect", "--frames", "5", "--distinct", "1000000000"],
+        &[
+            "bench",
+            "detect",
+            "--frames",
+            "5",
+            "--distinct",
+            "1000000000",
+        ],
         &d,
     )
     .assert_error("--distinct must be in [1, 10000]");
     run(&["bench", "detect", "--frames", "0"], &d).assert_error("--frames must be in");
     let base = scenario_text("hover");
-    let far = base.replace("start_ned_m = [0.3, -0.2, -3.3]", "start_ned_m = [1e307, 0, -3]");
+    let far = base.replace(
+        "start_ned_m = [0.3, -0.2, -3.3]",
+        "start_ned_m = [1e307, 0, -3]",
+    );
     std::fs::write(d.join("far.toml"), far).unwrap();
     let r = run(&["sim", "--scenario", "far.toml", "--json"], &d);
     r.assert_error("far.toml: field `quad.start_ned_m[0]`: must be in [-10000, 10000]");
-    let big = base.replace("latency_s = 0.030", "latency_s = 0.030\nresolution = [16384, 16384]");
+    let big = base.replace(
+        "latency_s = 0.030",
+        "latency_s = 0.030\nresolution = [16384, 16384]",
+    );
     std::fs::write(d.join("big.toml"), big).unwrap();
     let r = run(&["sim", "--scenario", "big.toml", "--json"], &d);
     r.assert_error("big.toml: field `camera.resolution[0]`: must be in [16, 8192]");
@@ -182,7 +200,10 @@ fn case06_truncated_jpeg_is_an_error_and_stdout_stays_json() {
     std::fs::write(d.join("full.jpg"), &j).unwrap();
     std::fs::write(d.join("cut.jpg"), &j[..j.len() / 2]).unwrap();
     std::fs::write(d.join("cut_end.jpg"), &j[..j.len() - 2]).unwrap();
-    let r = run(&["detect", "full.jpg", "cut.jpg", "cut_end.jpg", "--json"], &d);
+    let r = run(
+        &["detect", "full.jpg", "cut.jpg", "cut_end.jpg", "--json"],
+        &d,
+    );
     let lines = r.json_lines();
     assert_eq!(lines.len(), 3, "only JSON on stdout: {r:#?}");
     assert_eq!(lines[0]["width"], 160);
@@ -197,7 +218,10 @@ fn case06_truncated_jpeg_is_an_error_and_stdout_stays_json() {
         std::fs::write(d.join("photo_cut.jpg"), &bytes[..40_000]).unwrap();
         let r = run(&["detect", "photo_cut.jpg", "--json"], &d);
         let lines = r.json_lines();
-        assert!(lines[0]["error"].as_str().unwrap().contains("truncated JPEG"));
+        assert!(lines[0]["error"]
+            .as_str()
+            .unwrap()
+            .contains("truncated JPEG"));
         assert!(!r.stdout.contains("hallucinating") && !r.stdout.contains("pjepg"));
     }
 }
@@ -268,7 +292,11 @@ fn case08_imu_t_bs_rotation_is_applied() {
                 if line.starts_with('#') {
                     return line;
                 }
-                let v: Vec<f64> = line.split(',').skip(1).map(|x| x.parse().unwrap()).collect();
+                let v: Vec<f64> = line
+                    .split(',')
+                    .skip(1)
+                    .map(|x| x.parse().unwrap())
+                    .collect();
                 let t = line.split(',').next().unwrap();
                 // R_BS = [[0,-1,0],[1,0,0],[0,0,1]]; R_BS^T v = (v_y, -v_x, v_z).
                 format!(
@@ -323,7 +351,11 @@ fn sample_with_meta(name: &str, from: &str, to: &str) -> std::path::PathBuf {
 
 #[test]
 fn case09_unknown_family_refused_and_unseen_tag_explained() {
-    let d = sample_with_meta("case09_family", "tag_family: tag36h11", "tag_family: tag99h99");
+    let d = sample_with_meta(
+        "case09_family",
+        "tag_family: tag36h11",
+        "tag_family: tag99h99",
+    );
     let e = evaluate(&Sequence::open(&d).unwrap(), &EvalOptions::default())
         .unwrap_err()
         .to_string();
@@ -347,11 +379,12 @@ fn case10_implausible_intrinsics_tag_size_and_latency_are_refused() {
     let d = dir("case10").join("seq");
     copy_dir(&sample(), &d);
     let cam = d.join("mav0/cam0/sensor.yaml");
-    let text = std::fs::read_to_string(&cam).unwrap();
-    let line = text.lines().find(|l| l.starts_with("intrinsics:")).unwrap();
-    std::fs::write(&cam, text.replace(line, "intrinsics: [1e300, 1e300, 160, 120]")).unwrap();
+    set_line(&cam, "intrinsics:", "intrinsics: [1e300, 1e300, 160, 120]");
     let e = Sequence::open(&d).unwrap_err().to_string();
-    assert!(e.contains("intrinsics") && e.contains("fu, fv must be in"), "{e}");
+    assert!(
+        e.contains("intrinsics") && e.contains("fu, fv must be in"),
+        "{e}"
+    );
 
     let seq = Sequence::open(sample()).unwrap();
     let opts = |f: &dyn Fn(&mut EvalOptions)| {
@@ -384,9 +417,13 @@ fn case11_record_too_short_is_an_error() {
 fn case12_runs_seed_repeats_and_absurd_truth() {
     let d = dir("case12");
     run(&["sim", "--runs", "0"], &d).assert_error("--runs must be in [1, 100000], got 0");
-    run(&["sim", "--seed", "18446744073709551615", "--runs", "2"], &d)
-        .assert_error("overflow");
-    run(&["bench", "dynamics", "--repeats", "0"], &d).assert_error("--repeats must be in [1, 1000]");
+    run(
+        &["sim", "--seed", "18446744073709551615", "--runs", "2"],
+        &d,
+    )
+    .assert_error("overflow");
+    run(&["bench", "dynamics", "--repeats", "0"], &d)
+        .assert_error("--repeats must be in [1, 1000]");
 
     // A 1e300 N gust: the run stops with a named error instead of reporting 2e300 m.
     let mut s = tagloop::sim::Scenario::resolve("hover").unwrap();
@@ -401,7 +438,10 @@ fn case12_runs_seed_repeats_and_absurd_truth() {
         Ok(_) => panic!("a 1e300 N gust finished"),
         Err(e) => e.to_string(),
     };
-    assert!(e.contains("truth out of bounds") || e.contains("non-finite"), "{e}");
+    assert!(
+        e.contains("truth out of bounds") || e.contains("non-finite"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -414,14 +454,29 @@ fn case13_writers_refuse_non_empty_directories_without_force() {
     let seq = seq.to_str().unwrap();
     for args in [
         vec!["eval", seq, "--out", "mine"],
-        vec!["sim", "--detector", "truth", "--duration", "1", "--out", "mine"],
+        vec![
+            "sim",
+            "--detector",
+            "truth",
+            "--duration",
+            "1",
+            "--out",
+            "mine",
+        ],
         vec!["bench", "latency", "--frames", "40", "--out", "mine"],
     ] {
         let r = run(&args, &d);
         r.assert_error("--out");
-        assert!(r.stderr.contains("not empty") && r.stderr.contains("--force"), "{r:#?}");
+        assert!(
+            r.stderr.contains("not empty") && r.stderr.contains("--force"),
+            "{r:#?}"
+        );
         assert_eq!(std::fs::read(out.join("notes.txt")).unwrap(), b"keep me");
-        assert_eq!(std::fs::read_dir(&out).unwrap().count(), 1, "nothing written");
+        assert_eq!(
+            std::fs::read_dir(&out).unwrap().count(),
+            1,
+            "nothing written"
+        );
     }
     // With --force the command runs and writes there.
     let r = run(&["eval", seq, "--out", "mine", "--force", "--json"], &d);
@@ -465,17 +520,19 @@ fn case14_errors_name_the_input_and_print_once() {
     // sensor.yaml resolution beyond u32: the limit is named.
     let s = dir("case14_seq").join("seq");
     copy_dir(&sample(), &s);
-    let cam = s.join("mav0/cam0/sensor.yaml");
-    let text = std::fs::read_to_string(&cam).unwrap();
-    let line = text.lines().find(|l| l.starts_with("resolution:")).unwrap();
-    std::fs::write(&cam, text.replace(line, "resolution: [4294967295, 240]")).unwrap();
+    set_line(
+        &s.join("mav0/cam0/sensor.yaml"),
+        "resolution:",
+        "resolution: [4294967295, 240]",
+    );
     let e = Sequence::open(&s).unwrap_err().to_string();
     assert!(e.contains("resolution") && e.contains("[1, 32767]"), "{e}");
 }
 
 /// A copy of the hover scenario with `line` added to its `[camera]` table; returns the name.
 fn base_scenario_with(d: &Path, name: &str, line: &str) -> String {
-    let text = scenario_text("hover").replace("latency_s = 0.030", &format!("latency_s = 0.030\n{line}"));
+    let text =
+        scenario_text("hover").replace("latency_s = 0.030", &format!("latency_s = 0.030\n{line}"));
     std::fs::write(d.join(name), text).unwrap();
     name.to_string()
 }
@@ -494,5 +551,9 @@ fn case15_defaults_equal_the_shipped_model_files() {
     assert_eq!(cam.scene, Default::default(), "[scene]");
     assert_eq!(cam.sensor, Default::default(), "[sensor]");
     let est = tagloop::estimate::EstimatorParams::load_default().unwrap();
-    assert_eq!(tagloop::estimate::EstimatorParams::default(), est, "estimator.toml");
+    assert_eq!(
+        tagloop::estimate::EstimatorParams::default(),
+        est,
+        "estimator.toml"
+    );
 }

@@ -370,7 +370,10 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
         return sweep(&a);
     }
     // Checked before the run, so a long run never ends in a refusal.
-    let out = a.out.clone().unwrap_or_else(|| PathBuf::from("out/latency"));
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("out/latency"));
     tagloop::limits::prepare_output_dir(&out, a.force || a.out.is_none(), "--out")?;
     let repeat = a.repeat.max(1);
     let mut reports = Vec::with_capacity(repeat as usize);

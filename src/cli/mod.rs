@@ -77,8 +77,12 @@ impl ScenarioArgs {
         let mut s = tagloop::sim::Scenario::resolve(&self.scenario)?;
         if let Some(d) = self.duration {
             // The scenario files' `duration_s` range.
-            s.duration_s =
-                tagloop::limits::flag_in_range("--duration", d, 0.01, tagloop::limits::MAX_DURATION_S)?;
+            s.duration_s = tagloop::limits::flag_in_range(
+                "--duration",
+                d,
+                0.01,
+                tagloop::limits::MAX_DURATION_S,
+            )?;
             s.settle_s = s.settle_s.min(d / 2.0);
         }
         if let Some(det) = &self.detector {

@@ -114,6 +114,7 @@ pub struct RenderArgs {
 }
 
 pub fn run(a: RenderArgs) -> anyhow::Result<ExitCode> {
+    let (cam, tgt) = a.models.load()?;
     let is_png = a
         .out
         .extension()
@@ -122,10 +123,13 @@ pub fn run(a: RenderArgs) -> anyhow::Result<ExitCode> {
         bail!(
             "--out {}: expected a file name ending in .png{}",
             a.out.display(),
-            if a.out.is_dir() { " (this is a directory)" } else { "" }
+            if a.out.is_dir() {
+                " (this is a directory)"
+            } else {
+                ""
+            }
         );
     }
-    let (cam, tgt) = a.models.load()?;
     let renderer = Renderer::new(&cam, &tgt, a.models.seed)?;
     let [n, e, alt] = a.quad;
     let att = a.attitude.map(f64::to_radians);
@@ -202,7 +206,12 @@ pub struct RenderBenchArgs {
 
 pub fn run_bench(a: RenderBenchArgs) -> anyhow::Result<ExitCode> {
     use tagloop::limits::{count_in_range, flag_in_range};
-    count_in_range("--frames", a.frames as u64, 1, tagloop::limits::MAX_BENCH_FRAMES)?;
+    count_in_range(
+        "--frames",
+        a.frames as u64,
+        1,
+        tagloop::limits::MAX_BENCH_FRAMES,
+    )?;
     flag_in_range("--altitude", a.altitude, 0.1, 1000.0)?;
     if let Some(t) = a.threads {
         count_in_range("--threads", t as u64, 1, 1024)?;

@@ -41,7 +41,8 @@ fn scenario_from(a: &SimArgs) -> anyhow::Result<Scenario> {
 
 pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
     let scenario = scenario_from(&a)?;
-    let runs = tagloop::limits::count_in_range("--runs", a.runs as u64, 1, tagloop::limits::MAX_RUNS)?;
+    let runs =
+        tagloop::limits::count_in_range("--runs", a.runs as u64, 1, tagloop::limits::MAX_RUNS)?;
     anyhow::ensure!(
         scenario.seed.checked_add(runs - 1).is_some(),
         "--seed {} with --runs {runs}: the seeds seed..seed+{} overflow a 64-bit integer; \

@@ -267,11 +267,7 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
         .ok_or_else(|| EvalError::Invalid("no dataset.yaml: give --plate-height".into()))?;
     let tag_id = meta.map(|m| m.tag_id).unwrap_or(0);
     let range = |what: &str, v: f64, lo: f64, hi: f64| {
-        if v.is_finite() && (lo..=hi).contains(&v) {
-            Ok(v)
-        } else {
-            Err(EvalError::Invalid(format!("{what} must be in [{lo}, {hi}], got {v}")))
-        }
+        crate::limits::flag_in_range(what, v, lo, hi).map_err(|e| EvalError::Invalid(e.to_string()))
     };
     range(
         "tag size (--tag-size, or dataset.yaml tag_size_m), m,",
@@ -285,7 +281,12 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
         0.0,
         MAX_PLATE_HEIGHT_M,
     )?;
-    range("latency (--latency), s,", opts.latency_s, 0.0, MAX_LATENCY_S)?;
+    range(
+        "latency (--latency), s,",
+        opts.latency_s,
+        0.0,
+        MAX_LATENCY_S,
+    )?;
     let mut config = DetectorConfig::embedded()?;
     if let Some(m) = meta {
         if !detect::FAMILIES.contains(&m.tag_family.as_str()) {

@@ -168,7 +168,10 @@ impl CameraSensor {
         let [w, h] = self.resolution;
         let max = crate::limits::MAX_IMAGE_SIDE_PX;
         if !(1..=max).contains(&w) || !(1..=max).contains(&h) {
-            return Err(("resolution", format!("{w}x{h}: each side must be in [1, {max}]")));
+            return Err((
+                "resolution",
+                format!("{w}x{h}: each side must be in [1, {max}]"),
+            ));
         }
         if w as u64 * h as u64 > crate::limits::MAX_IMAGE_PIXELS {
             return Err((
@@ -184,14 +187,22 @@ impl CameraSensor {
         // ~180 deg down to ~0.6 deg), principal point within one image size of the image.
         let side = w.max(h) as f64;
         let (f_lo, f_hi) = (0.05 * side, 100.0 * side);
-        if !(fu.is_finite() && fv.is_finite() && (f_lo..=f_hi).contains(&fu) && (f_lo..=f_hi).contains(&fv)) {
+        if !(fu.is_finite()
+            && fv.is_finite()
+            && (f_lo..=f_hi).contains(&fu)
+            && (f_lo..=f_hi).contains(&fv))
+        {
             return Err((
                 "intrinsics",
                 format!("fu, fv must be in [{f_lo}, {f_hi}] px for a {w}x{h} image (0.05 to 100 image sizes), got {fu}, {fv}"),
             ));
         }
         let (wf, hf) = (w as f64, h as f64);
-        if !(cu.is_finite() && cv.is_finite() && (-wf..=2.0 * wf).contains(&cu) && (-hf..=2.0 * hf).contains(&cv)) {
+        if !(cu.is_finite()
+            && cv.is_finite()
+            && (-wf..=2.0 * wf).contains(&cu)
+            && (-hf..=2.0 * hf).contains(&cv))
+        {
             return Err((
                 "intrinsics",
                 format!("cu, cv must lie within one image size of the {w}x{h} image ([-{w}, {}] x [-{h}, {}]), got {cu}, {cv}", 2 * w, 2 * h),

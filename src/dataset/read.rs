@@ -375,12 +375,18 @@ pub fn parse_imu_csv(bytes: &[u8], sink: &mut ProblemSink) -> Vec<(usize, ImuRec
         let (g, a) = (MAX_IMU_GYRO_RADPS, MAX_IMU_ACCEL_MPS2);
         for (k, v) in r.gyro_radps.iter().enumerate() {
             if v.abs() > g {
-                return Err(format!("`{}` = {v} is beyond the plausible +-{g} rad/s", l[1 + k]));
+                return Err(format!(
+                    "`{}` = {v} is beyond the plausible +-{g} rad/s",
+                    l[1 + k]
+                ));
             }
         }
         for (k, v) in r.accel_mps2.iter().enumerate() {
             if v.abs() > a {
-                return Err(format!("`{}` = {v} is beyond the plausible +-{a} m/s^2", l[4 + k]));
+                return Err(format!(
+                    "`{}` = {v} is beyond the plausible +-{a} m/s^2",
+                    l[4 + k]
+                ));
             }
         }
         Ok(r)
@@ -765,11 +771,7 @@ fn read_required(root: &Path, rel: &str) -> Result<Vec<u8>, DatasetError> {
 /// (`w_B = R_BS w_S`, `a_B = R_BS a_S`), so the rest of tagloop sees body-frame rates and
 /// specific force. A translation (lever arm) would add rotational terms to the specific
 /// force that the replay does not model, so it is refused.
-fn imu_to_body(
-    sensor: &ImuSensor,
-    path: &Path,
-    imu: &mut [ImuRecord],
-) -> Result<(), DatasetError> {
+fn imu_to_body(sensor: &ImuSensor, path: &Path, imu: &mut [ImuRecord]) -> Result<(), DatasetError> {
     let t = &sensor.t_bs;
     let lever_m = [t[0][3], t[1][3], t[2][3]];
     if lever_m.iter().any(|v| v.abs() > 1e-9) {
@@ -1064,14 +1066,13 @@ impl Sequence {
             reason: format!("{reason} (frame {} ns); frame skipped", frame.t_ns),
         };
         let path = self.root.join(&frame.file);
-        let bytes = limits::read_capped(&path, limits::MAX_IMAGE_FILE_BYTES, "image").map_err(
-            |e| {
+        let bytes =
+            limits::read_capped(&path, limits::MAX_IMAGE_FILE_BYTES, "image").map_err(|e| {
                 fail(match e {
                     limits::InputError::NotFound { .. } => "missing image".to_string(),
                     other => other.to_string(),
                 })
-            },
-        )?;
+            })?;
         let dec = PngDecoder::new(Cursor::new(&bytes[..]))
             .map_err(|e| fail(format!("cannot decode PNG: {e}")))?;
         let (w, h) = dec.dimensions();

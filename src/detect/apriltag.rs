@@ -85,7 +85,10 @@ pub fn decimated_size(width: u32, height: u32, decimate: f32) -> (u32, u32) {
         (width / 3 * 2, height / 3 * 2)
     } else {
         let f = (decimate as u32).max(1);
-        (1 + width.saturating_sub(1) / f, 1 + height.saturating_sub(1) / f)
+        (
+            1 + width.saturating_sub(1) / f,
+            1 + height.saturating_sub(1) / f,
+        )
     }
 }
 

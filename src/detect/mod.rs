@@ -978,7 +978,9 @@ mod tests {
     fn jpeg_completeness() {
         // SOI, a DQT-like segment, SOS header, entropy data with stuffing, EOI.
         let mut j = vec![0xFF, 0xD8, 0xFF, 0xDB, 0x00, 0x04, 1, 2];
-        j.extend_from_slice(&[0xFF, 0xDA, 0x00, 0x03, 0, 0x12, 0xFF, 0x00, 0x34, 0xFF, 0xD0, 7]);
+        j.extend_from_slice(&[
+            0xFF, 0xDA, 0x00, 0x03, 0, 0x12, 0xFF, 0x00, 0x34, 0xFF, 0xD0, 7,
+        ]);
         let complete = [j.clone(), vec![0xFF, 0xD9]].concat();
         assert_eq!(jpeg_is_complete(&complete), Ok(()));
         for cut in 3..complete.len() - 1 {

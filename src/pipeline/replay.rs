@@ -667,9 +667,9 @@ pub struct ReplayStages<S> {
 /// Refuses a recording whose frames the detector cannot search (too small after decimation,
 /// too large), before any frame reaches it.
 fn check_frames(detect: &DetectStage, root: &Path, w: u32, h: u32) -> Result<(), ReplayError> {
-    detect.check_frame_size(w, h).map_err(|e| {
-        ReplayError::Config(format!("{}: frames are {w}x{h}: {e}", root.display()))
-    })
+    detect
+        .check_frame_size(w, h)
+        .map_err(|e| ReplayError::Config(format!("{}: frames are {w}x{h}: {e}", root.display())))
 }
 
 /// The scenario, its models and the controller's height setpoint.

@@ -500,7 +500,11 @@ pub struct DetectStage {
 impl DetectStage {
     /// Whether the detector can search `width x height` frames (see
     /// [`Detector::check_input`]); sources check their frame size once, up front.
-    pub fn check_frame_size(&self, width: u32, height: u32) -> Result<(), crate::detect::DetectError> {
+    pub fn check_frame_size(
+        &self,
+        width: u32,
+        height: u32,
+    ) -> Result<(), crate::detect::DetectError> {
         self.detector.check_input(width, height)
     }
 

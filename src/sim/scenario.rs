@@ -250,7 +250,12 @@ impl Validate for Scenario {
         if let Some(r) = self.camera.resolution {
             // The CLI's `--resolution` range (`parse_resolution`).
             for (i, side) in r.iter().enumerate() {
-                params::in_range(&format!("camera.resolution[{i}]"), *side as f64, 16.0, 8192.0)?;
+                params::in_range(
+                    &format!("camera.resolution[{i}]"),
+                    *side as f64,
+                    16.0,
+                    8192.0,
+                )?;
             }
         }
         for (i, w) in self.camera.blackout_s.iter().enumerate() {
@@ -292,8 +297,8 @@ impl Scenario {
     pub fn resolve(name_or_path: &str) -> Result<Self, ParamError> {
         let path = Path::new(name_or_path);
         // A name with a path separator or a `.toml` ending is a file, never an embedded name.
-        let looks_like_file = name_or_path.contains(std::path::MAIN_SEPARATOR)
-            || name_or_path.ends_with(".toml");
+        let looks_like_file =
+            name_or_path.contains(std::path::MAIN_SEPARATOR) || name_or_path.ends_with(".toml");
         if path.exists() || looks_like_file {
             let mut s: Scenario = params::load(path)?;
             s.base_dir = path.parent().map(Path::to_path_buf);

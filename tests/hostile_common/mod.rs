@@ -116,7 +116,11 @@ pub fn png(w: u32, h: u32, path: &Path) {
 pub fn jpeg_bytes(w: u32, h: u32) -> Vec<u8> {
     let img = image::GrayImage::from_fn(w, h, |x, y| {
         let inside = (w / 4..3 * w / 4).contains(&x) && (h / 4..3 * h / 4).contains(&y);
-        image::Luma([if inside { 20 } else { ((x * 7 + y * 3) % 200 + 40) as u8 }])
+        image::Luma([if inside {
+            20
+        } else {
+            ((x * 7 + y * 3) % 200 + 40) as u8
+        }])
     });
     let mut out = Vec::new();
     image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 90)
@@ -130,18 +134,14 @@ pub fn sample() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/sample")
 }
 
-/// Copies a directory tree.
-pub fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let dst = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &dst);
-        } else {
-            std::fs::copy(e.path(), dst).unwrap();
-        }
-    }
+/// Replaces the line of `path` that starts with `prefix` by `line`.
+pub fn set_line(path: &Path, prefix: &str, line: &str) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let old = text
+        .lines()
+        .find(|l| l.starts_with(prefix))
+        .unwrap_or_else(|| panic!("{}: no line `{prefix}`", path.display()));
+    std::fs::write(path, text.replacen(old, line, 1)).unwrap();
 }
 
 /// A shipped scenario file's text.
