@@ -164,8 +164,8 @@ proptest! {
         yaml_parsers(&text);
     }
 
-    /// Valid IMU rows with arbitrary finite values (and arbitrary increasing timestamps) come
-    /// back bit-exact, whatever the line endings.
+    /// Valid IMU rows with arbitrary finite values within the plausible ranges (and
+    /// arbitrary increasing timestamps) come back bit-exact, whatever the line endings.
     #[test]
     fn valid_imu_rows_round_trip(
         steps in prop::collection::vec(1u64..10_000_000_000, 1..30),
@@ -177,7 +177,14 @@ proptest! {
         let mut want = Vec::new();
         for (k, dt) in steps.iter().enumerate() {
             t += dt;
-            let v = values[k];
+            // Scaled by powers of two (exact) into +-100, within both plausibility limits.
+            let v = values[k].map(|x| {
+                let mut x = x;
+                while x.abs() > read::MAX_IMU_GYRO_RADPS {
+                    x *= 0.5f64.powi(64);
+                }
+                x
+            });
             let fields: Vec<String> = v.iter().map(|x| fmt_f64(*x)).collect();
             text.push_str(&format!("{t},{}{}", fields.join(","), if crlf { "\r\n" } else { "\n" }));
             want.push(ImuRecord { t_ns: t, gyro_radps: [v[0], v[1], v[2]], accel_mps2: [v[3], v[4], v[5]] });

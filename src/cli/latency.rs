@@ -375,6 +375,7 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("out/latency"));
     tagloop::limits::prepare_output_dir(&out, a.force || a.out.is_none(), "--out")?;
+    tagloop::limits::count_in_range("--repeat", a.repeat as u64, 1, 1000)?;
     let repeat = a.repeat.max(1);
     let mut reports = Vec::with_capacity(repeat as usize);
     let mut last = None;

@@ -183,29 +183,26 @@ impl CameraSensor {
             ));
         }
         let [fu, fv, cu, cv] = self.intrinsics;
-        // Plausible pinhole: focal length from 0.05 to 100 image widths (fields of view from
-        // ~180 deg down to ~0.6 deg), principal point within one image size of the image.
+        // Plausible pinhole: focal length and principal point offset within 0.05 to 100
+        // image sizes (fields of view from ~180 deg down to ~0.6 deg); catches a garbage
+        // calibration (1e300) and one given in metres or for another camera's units.
         let side = w.max(h) as f64;
         let (f_lo, f_hi) = (0.05 * side, 100.0 * side);
-        if !(fu.is_finite()
-            && fv.is_finite()
-            && (f_lo..=f_hi).contains(&fu)
-            && (f_lo..=f_hi).contains(&fv))
-        {
+        let f_ok = |f: f64| f.is_finite() && (f_lo..=f_hi).contains(&f);
+        if !(f_ok(fu) && f_ok(fv)) {
             return Err((
                 "intrinsics",
-                format!("fu, fv must be in [{f_lo}, {f_hi}] px for a {w}x{h} image (0.05 to 100 image sizes), got {fu}, {fv}"),
+                format!(
+                    "fu, fv must be in [{f_lo}, {f_hi}] px for a {w}x{h} image (0.05 to 100 \
+                     image sizes), got {fu}, {fv}"
+                ),
             ));
         }
-        let (wf, hf) = (w as f64, h as f64);
-        if !(cu.is_finite()
-            && cv.is_finite()
-            && (-wf..=2.0 * wf).contains(&cu)
-            && (-hf..=2.0 * hf).contains(&cv))
-        {
+        let c_ok = |c: f64| c.is_finite() && c.abs() <= f_hi;
+        if !(c_ok(cu) && c_ok(cv)) {
             return Err((
                 "intrinsics",
-                format!("cu, cv must lie within one image size of the {w}x{h} image ([-{w}, {}] x [-{h}, {}]), got {cu}, {cv}", 2 * w, 2 * h),
+                format!("cu, cv must be within +-{f_hi} px (100 image sizes), got {cu}, {cv}"),
             ));
         }
         if let Some(k) = self.distortion_coefficients.iter().find(|k| !k.is_finite()) {
