@@ -566,10 +566,12 @@ fn shipped_parameters_are_derived_from_sensors_toml() {
             .unwrap()
     };
     let s = SensorNoise {
-        gyro_noise_radps: f("gyro", "noise_radps"),
-        gyro_rate_hz: f("gyro", "rate_hz"),
-        accel_noise_mps2: f("accel", "noise_mps2"),
-        accel_rate_hz: f("accel", "rate_hz"),
+        gyro_noise_density: f("gyro", "noise_density_radps_per_sqrt_hz"),
+        gyro_bias_random_walk: f("gyro", "bias_random_walk_radps2_per_sqrt_hz"),
+        gyro_turn_on_bias_sigma: f("gyro", "turn_on_bias_sigma_radps"),
+        accel_noise_density: f("accel", "noise_density_mps2_per_sqrt_hz"),
+        accel_bias_random_walk: f("accel", "bias_random_walk_mps3_per_sqrt_hz"),
+        accel_turn_on_bias_sigma: f("accel", "turn_on_bias_sigma_mps2"),
         altimeter_noise_m: f("altimeter", "noise_m"),
         altimeter_min_range_m: f("altimeter", "min_range_m"),
         altimeter_max_range_m: f("altimeter", "max_range_m"),

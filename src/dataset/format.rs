@@ -204,20 +204,18 @@ pub struct ImuSensor {
 }
 
 impl ImuSensor {
-    /// The description of tagloop's simulated IMU: per-sample sigma `s` at rate `f` is the
-    /// density `s / sqrt(f)` (white noise sampled at `f`: `sigma_d = sigma_c sqrt(f)`). The
-    /// biases are constant, so the random walks are 0.
+    /// The description of tagloop's simulated IMU: its noise and bias random-walk densities
+    /// (the largest axis), in the same units as `models/sensors.toml`.
     pub fn from_params(p: &crate::sensors::SensorParams, comment: &str) -> Self {
-        let gyro = p.gyro.noise_radps.iter().cloned().fold(0.0, f64::max);
-        let accel = p.accel.noise_mps2.iter().cloned().fold(0.0, f64::max);
+        let max = |v: &[f64; 3]| v.iter().cloned().fold(0.0, f64::max);
         Self {
             comment: comment.to_string(),
             t_bs: IDENTITY4,
             rate_hz: p.gyro.rate_hz,
-            gyroscope_noise_density: Some(gyro / p.gyro.rate_hz.sqrt()),
-            gyroscope_random_walk: Some(0.0),
-            accelerometer_noise_density: Some(accel / p.accel.rate_hz.sqrt()),
-            accelerometer_random_walk: Some(0.0),
+            gyroscope_noise_density: Some(max(&p.gyro.noise_density_radps_per_sqrt_hz)),
+            gyroscope_random_walk: Some(max(&p.gyro.bias_random_walk_radps2_per_sqrt_hz)),
+            accelerometer_noise_density: Some(max(&p.accel.noise_density_mps2_per_sqrt_hz)),
+            accelerometer_random_walk: Some(max(&p.accel.bias_random_walk_mps3_per_sqrt_hz)),
         }
     }
 

@@ -105,6 +105,37 @@ impl Input {
     }
 }
 
+/// One IMU sample as the filter holds it: the full gyro and accelerometer vectors (the 9-state
+/// model of section 6.6 reads only `a_z`, the bias-aware model all three axes).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuInput {
+    /// Gyro `(p, q, r)` as measured (bias included), rad/s.
+    pub gyro_radps: Vector3<f64>,
+    /// Accelerometer specific force, body axes, as measured, m/s^2.
+    pub accel_mps2: Vector3<f64>,
+    pub target: Option<TargetFeedforward>,
+}
+
+impl ImuInput {
+    /// Hover: zero rates, specific force `(0, 0, -g)`.
+    pub fn hover(g: f64) -> Self {
+        Self {
+            gyro_radps: Vector3::zeros(),
+            accel_mps2: Vector3::new(0.0, 0.0, -g),
+            target: None,
+        }
+    }
+
+    /// The 9-state model's input (section 6.6): gyro and `a_z` only.
+    pub fn beard9(&self) -> Input {
+        Input {
+            gyro_radps: self.gyro_radps,
+            accel_z_mps2: self.accel_mps2.z,
+            target: self.target,
+        }
+    }
+}
+
 /// The propagation model's configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Model {
@@ -331,10 +362,10 @@ pub fn propagate(m: &Model, n: &ProcessNoise, x: &mut State, p: &mut Cov, u: &In
     x[PSI] = wrap_angle(x[PSI]);
 }
 
-/// `P = (P + P^T) / 2`.
-pub fn symmetrize(p: &mut Cov) {
-    for i in 0..NX {
-        for j in (i + 1)..NX {
+/// `P = (P + P^T) / 2` (any state dimension).
+pub fn symmetrize<const N: usize>(p: &mut SMatrix<f64, N, N>) {
+    for i in 0..N {
+        for j in (i + 1)..N {
             let v = 0.5 * (p[(i, j)] + p[(j, i)]);
             p[(i, j)] = v;
             p[(j, i)] = v;
@@ -344,12 +375,16 @@ pub fn symmetrize(p: &mut Cov) {
 
 /// Variance floor and ceiling: a diagonal below the floor is raised to it; one above the
 /// ceiling is brought down by scaling its row and column (a congruence, so `P` stays PSD).
-pub fn limit_variances(p: &mut Cov, floor: &[f64; NX], ceiling: &[f64; NX]) {
-    for i in 0..NX {
+pub fn limit_variances<const N: usize>(
+    p: &mut SMatrix<f64, N, N>,
+    floor: &[f64; N],
+    ceiling: &[f64; N],
+) {
+    for i in 0..N {
         let d = p[(i, i)];
         if d > ceiling[i] {
             let s = (ceiling[i] / d).sqrt();
-            for j in 0..NX {
+            for j in 0..N {
                 p[(i, j)] *= s;
                 p[(j, i)] *= s;
             }
@@ -372,10 +407,10 @@ pub enum UpdateError {
 /// for any gain), symmetrised; Algorithm 2, lines 10-13, with `K = P H^T (R + H P H^T)^-1`.
 /// Unlike line 12's `(I - K H) P` it stays PSD under round-off and suboptimal gains. Leaves
 /// `x` and `P` untouched on error.
-pub fn joseph_update<const M: usize>(
-    x: &mut State,
-    p: &mut Cov,
-    h: &SMatrix<f64, M, NX>,
+pub fn joseph_update<const N: usize, const M: usize>(
+    x: &mut SVector<f64, N>,
+    p: &mut SMatrix<f64, N, N>,
+    h: &SMatrix<f64, M, N>,
     innovation: &SVector<f64, M>,
     r: &SMatrix<f64, M, M>,
 ) -> Result<(), UpdateError> {
@@ -388,11 +423,11 @@ pub fn joseph_update<const M: usize>(
 /// evaluated by associativity without forming `I - K H`: with `A = (I - K H) P = P - K (P
 /// H^T)^T`, `P+ = A (I - K H)^T + K R K^T = A - (A H^T - K R) K^T` (exactly the Joseph
 /// product, at a third of the cost).
-pub fn joseph_update_with<const M: usize>(
-    x: &mut State,
-    p: &mut Cov,
-    h: &SMatrix<f64, M, NX>,
-    pht: &SMatrix<f64, NX, M>,
+pub fn joseph_update_with<const N: usize, const M: usize>(
+    x: &mut SVector<f64, N>,
+    p: &mut SMatrix<f64, N, N>,
+    h: &SMatrix<f64, M, N>,
+    pht: &SMatrix<f64, N, M>,
     s: &SMatrix<f64, M, M>,
     innovation: &SVector<f64, M>,
     r: &SMatrix<f64, M, M>,
@@ -413,15 +448,57 @@ pub fn joseph_update_with<const M: usize>(
     Ok(())
 }
 
+/// Largest state dimension of the filters ([`crate::estimate::imu_bias::NXB`]).
+pub const NX_MAX: usize = 15;
+
+/// A filter's whole state and covariance (dimension `dim`, 9 or 15; entries beyond `dim` are
+/// zero), for the NEES over every state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FullState {
+    pub dim: usize,
+    pub x: SVector<f64, NX_MAX>,
+    pub p: SMatrix<f64, NX_MAX, NX_MAX>,
+}
+
+impl FullState {
+    /// NEES of the whole state against `truth` (the first `dim` entries are used: navigation
+    /// states, then gyro and accelerometer biases).
+    pub fn nees(&self, truth: &SVector<f64, NX_MAX>) -> Option<f64> {
+        match self.dim {
+            NX => nees::<NX>(
+                &truth.fixed_rows::<NX>(0).into_owned(),
+                &self.x.fixed_rows::<NX>(0).into_owned(),
+                &self.p.fixed_view::<NX, NX>(0, 0).into_owned(),
+            ),
+            NX_MAX => nees(truth, &self.x, &self.p),
+            _ => None,
+        }
+    }
+}
+
+/// Estimated IMU biases with their standard deviations.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuBiasEstimate {
+    pub gyro_radps: Vector3<f64>,
+    pub gyro_sigma_radps: Vector3<f64>,
+    pub accel_mps2: Vector3<f64>,
+    pub accel_sigma_mps2: Vector3<f64>,
+}
+
 /// The filter's output: state, covariance, time and validity.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Estimate {
     /// Time of the estimate (the newest event fused or predicted to), s.
     pub t_s: f64,
+    /// The nine navigation states and their covariance (every filter has them).
     pub x: State,
     pub p: Cov,
     /// The filter has a fix on the tag and it is not older than the lost timeout.
     pub valid: bool,
+    /// The IMU biases, for a filter that estimates them.
+    pub imu_bias: Option<ImuBiasEstimate>,
+    /// Every state, for consistency checks.
+    pub full: FullState,
 }
 
 impl Estimate {
@@ -454,8 +531,13 @@ impl Estimate {
 }
 
 /// Normalised estimation error squared `e^T P^-1 e`, `e = x_true - x_hat` with the heading
-/// error wrapped; `None` if `P` is not positive definite.
-pub fn nees(x_true: &State, est: &State, p: &Cov) -> Option<f64> {
+/// error wrapped; `None` if `P` is not positive definite. Any state layout whose first nine
+/// entries are the navigation states of [`State`].
+pub fn nees<const N: usize>(
+    x_true: &SVector<f64, N>,
+    est: &SVector<f64, N>,
+    p: &SMatrix<f64, N, N>,
+) -> Option<f64> {
     let mut e = x_true - est;
     e[PSI] = wrap_angle(e[PSI]);
     let chol = p.cholesky()?;

@@ -11,15 +11,16 @@ use nalgebra::{SMatrix, SVector, Vector3};
 use thiserror::Error;
 
 use super::ekf::{
-    self, Cov, Estimate, Input, Model, State, TargetFeedforward, NX, PHI, PSI, PX, PY, PZ, THETA,
-    VX, VY, VZ,
+    self, Cov, Estimate, ImuBiasEstimate, ImuInput, Model, State, TargetFeedforward, NX, PHI,
+    PSI, PX, PY, PZ, THETA, VX, VY, VZ,
 };
-use super::fuse_altimeter;
+use super::fuse_altimeter::{self, Plate, Surface};
+use super::imu_bias::{self, BAX, BGX, NXB};
 use super::fuse_camera::{CameraMeasurement, CameraModel, NZ, ZHEADING, ZSIZE, ZU, ZV};
 use super::fuse_heading;
 use super::history::History;
 use super::lpf::Lpf3;
-use super::params::EstimatorParams;
+use super::params::{EstimatorParams, FilterModel};
 use crate::camera::Camera;
 use crate::params::Validate;
 
@@ -310,13 +311,87 @@ const RUN_CENTER: usize = 1;
 const RUN_HEADING: usize = 2;
 const RUN_SIZE: usize = 3;
 
+/// The state layout of a filter: its propagation model, initial covariance and variance
+/// limits. The measurement updates are written once, generic over the layout: the navigation
+/// states are the first nine of every layout ([`NX`], same indices), and the measurement
+/// Jacobians get zero columns for the rest.
+pub trait Layout<const N: usize>: std::fmt::Debug + Clone + Copy + Send + Sync + 'static {
+    /// Which filter this is.
+    const MODEL: FilterModel;
+    /// One Euler sub-step of the state and covariance with the held input.
+    fn propagate(
+        model: &Model,
+        prm: &EstimatorParams,
+        x: &mut SVector<f64, N>,
+        p: &mut SMatrix<f64, N, N>,
+        u: &ImuInput,
+        h: f64,
+    );
+    /// Variances of the non-navigation states at start-up, and their floor and ceiling.
+    fn extra_variances(prm: &EstimatorParams) -> ([f64; N], [f64; N], [f64; N]);
+}
+
+/// Beard's 9-state filter (section 6.6): [`ekf::propagate`] with `a_z` only.
+#[derive(Debug, Clone, Copy)]
+pub struct Beard9;
+
+impl Layout<NX> for Beard9 {
+    const MODEL: FilterModel = FilterModel::Beard9;
+    fn propagate(
+        model: &Model,
+        prm: &EstimatorParams,
+        x: &mut State,
+        p: &mut Cov,
+        u: &ImuInput,
+        h: f64,
+    ) {
+        ekf::propagate(model, &prm.process_noise, x, p, &u.beard9(), h);
+    }
+    fn extra_variances(_: &EstimatorParams) -> ([f64; NX], [f64; NX], [f64; NX]) {
+        ([0.0; NX], [0.0; NX], [0.0; NX])
+    }
+}
+
+/// The bias-aware 15-state filter ([`imu_bias`]).
+#[derive(Debug, Clone, Copy)]
+pub struct ImuBias15;
+
+impl Layout<NXB> for ImuBias15 {
+    const MODEL: FilterModel = FilterModel::ImuBias;
+    fn propagate(
+        model: &Model,
+        prm: &EstimatorParams,
+        x: &mut imu_bias::StateB,
+        p: &mut imu_bias::CovB,
+        u: &ImuInput,
+        h: f64,
+    ) {
+        imu_bias::propagate(model, &prm.process_noise, &prm.imu_bias, x, p, u, h);
+    }
+    fn extra_variances(prm: &EstimatorParams) -> ([f64; NXB], [f64; NXB], [f64; NXB]) {
+        let b = &prm.imu_bias;
+        let (mut init, mut floor, mut ceil) = ([0.0; NXB], [0.0; NXB], [0.0; NXB]);
+        for k in 0..3 {
+            init[BGX + k] = b.gyro_bias_sigma_radps.powi(2);
+            init[BAX + k] = b.accel_bias_sigma_mps2.powi(2);
+            // Floors far below any reachable variance (they only guard round-off); ceilings at
+            // 10x the turn-on spread, so a long coast cannot inflate the bias beyond belief.
+            floor[BGX + k] = 1e-14;
+            floor[BAX + k] = 1e-12;
+            ceil[BGX + k] = 100.0 * init[BGX + k];
+            ceil[BAX + k] = 100.0 * init[BAX + k];
+        }
+        (init, floor, ceil)
+    }
+}
+
 /// Everything the history snapshots: the part of the filter that events change.
 #[derive(Debug, Clone)]
-struct Core {
+struct Core<const N: usize> {
     t_s: f64,
-    x: State,
-    p: Cov,
-    held: Input,
+    x: SVector<f64, N>,
+    p: SMatrix<f64, N, N>,
+    held: ImuInput,
     initialized: bool,
     last_fix_s: f64,
     frames_since_init: u32,
@@ -327,7 +402,7 @@ struct Core {
 
 #[derive(Debug, Clone, Copy)]
 enum Event {
-    Imu(Input),
+    Imu(ImuInput),
     Altimeter(f64),
     Camera(CameraMeasurement),
     /// Marks a state set by [`Ekf::reset_to`].
@@ -336,20 +411,25 @@ enum Event {
 
 /// Read-only configuration shared by all event applications.
 #[derive(Debug, Clone)]
-struct Ctx {
+struct Ctx<const N: usize, L> {
     params: EstimatorParams,
     model: Model,
     camera: CameraModel,
     plate_height_m: f64,
+    /// The plate's footprint for the two-surface altimeter model (`None`: ground only).
+    plate: Option<Plate>,
+    floor: [f64; N],
+    ceiling: [f64; N],
+    layout: std::marker::PhantomData<L>,
 }
 
 /// The continuous-discrete EKF of section 6.6 with the robustness machinery described in
-/// the module docs of [`crate::estimate`].
+/// the module docs of [`crate::estimate`], for one state layout `L` of dimension `N`.
 #[derive(Debug, Clone)]
-pub struct Ekf {
-    ctx: Ctx,
-    core: Core,
-    history: History<Core, Event>,
+pub struct Filter<const N: usize, L: Layout<N>> {
+    ctx: Ctx<N, L>,
+    core: Core<N>,
+    history: History<Core<N>, Event>,
     counters: Counters,
     rates: Lpf3,
     last_imu_s: Option<f64>,
@@ -357,7 +437,7 @@ pub struct Ekf {
     last_cam_s: Option<f64>,
 }
 
-impl Ekf {
+impl<const N: usize, L: Layout<N>> Filter<N, L> {
     /// A filter for `camera` and a tag of border edge `tag_size_m` on a plate
     /// `plate_height_m` above the ground (the altimeter model's offset; 0 if the sonar sees
     /// the plate). The filter starts level (`phi = theta = 0` with the configured
@@ -384,11 +464,21 @@ impl Ekf {
             frame_rotation: params.prediction.frame_rotation,
             gravity_mps2: params.prediction.gravity_mps2,
         };
+        let (_, extra_floor, extra_ceiling) = L::extra_variances(params);
+        let cv = &params.covariance;
+        let floor = std::array::from_fn(|i| if i < NX { cv.variance_floor[i] } else { extra_floor[i] });
+        let ceiling =
+            std::array::from_fn(|i| if i < NX { cv.variance_ceiling[i] } else { extra_ceiling[i] });
         let ctx = Ctx {
             params: params.clone(),
             model,
-            camera: CameraModel::new(camera, tag_size_m, params.camera.model),
+            camera: CameraModel::new(camera, tag_size_m, params.camera.model)
+                .with_center_model(params.camera.center_model),
             plate_height_m,
+            plate: None,
+            floor,
+            ceiling,
+            layout: std::marker::PhantomData,
         };
         let core = ctx.initial_core();
         Ok(Self {
@@ -420,9 +510,9 @@ impl Ekf {
             return Err(e);
         }
         self.rates.update(t_s, &gyro_radps);
-        let input = Input {
+        let input = ImuInput {
             gyro_radps,
-            accel_z_mps2: accel_mps2.z,
+            accel_mps2,
             target: target_ff,
         };
         if self.last_imu_s.is_none() {
@@ -602,7 +692,7 @@ impl Ekf {
     /// due so that the update's code and data are in the caches when it comes (on the 2-core
     /// VM here an update after 33 ms asleep took ~10x its warm time).
     pub fn warm_up(&self) {
-        let Some(z) = self.ctx.camera.predict(&self.core.x) else {
+        let Some(z) = self.ctx.camera.predict(&nav(&self.core.x)) else {
             return;
         };
         let m = CameraMeasurement {
@@ -621,11 +711,37 @@ impl Ekf {
 
     /// The current estimate (at the newest event's time).
     pub fn estimate(&self) -> Estimate {
+        let (x, p) = (&self.core.x, &self.core.p);
+        let mut full = ekf::FullState {
+            dim: N,
+            x: SVector::zeros(),
+            p: SMatrix::zeros(),
+        };
+        full.x.fixed_rows_mut::<N>(0).copy_from(x);
+        full.p.fixed_view_mut::<N, N>(0, 0).copy_from(p);
+        let imu_bias = (N >= NXB).then(|| {
+            let v = |i: usize| Vector3::new(x[i], x[i + 1], x[i + 2]);
+            let s = |i: usize| {
+                Vector3::new(
+                    p[(i, i)].max(0.0).sqrt(),
+                    p[(i + 1, i + 1)].max(0.0).sqrt(),
+                    p[(i + 2, i + 2)].max(0.0).sqrt(),
+                )
+            };
+            ImuBiasEstimate {
+                gyro_radps: v(BGX),
+                gyro_sigma_radps: s(BGX),
+                accel_mps2: v(BAX),
+                accel_sigma_mps2: s(BAX),
+            }
+        });
         Estimate {
             t_s: self.core.t_s,
-            x: self.core.x,
-            p: self.core.p,
+            x: nav(x),
+            p: p.fixed_view::<NX, NX>(0, 0).into_owned(),
             valid: self.ctx.valid(&self.core),
+            imu_bias,
+            full,
         }
     }
 
@@ -645,9 +761,17 @@ impl Ekf {
         }
     }
 
-    /// Low-pass filtered body rates `(p_hat, q_hat, r_hat)`, eqs. (46)-(48).
+    /// Low-pass filtered body rates `(p_hat, q_hat, r_hat)`, eqs. (46)-(48), minus the
+    /// estimated gyro bias for a filter that has one (the low-pass is linear and the bias
+    /// slow, so filtering then subtracting equals subtracting then filtering).
     pub fn filtered_rates_radps(&self) -> Option<Vector3<f64>> {
-        self.rates.output()
+        let w = self.rates.output()?;
+        if N >= NXB {
+            let x = &self.core.x;
+            Some(w - Vector3::new(x[BGX], x[BGX + 1], x[BGX + 2]))
+        } else {
+            Some(w)
+        }
     }
 
     /// The measurement model in use.
@@ -667,10 +791,13 @@ impl Ekf {
     /// (for tests and for hand-over from another estimator). The held IMU input is kept
     /// (hover if there is none yet); the history restarts at `t_s`.
     pub fn reset_to(&mut self, t_s: f64, x: &State, p: &Cov) {
+        let (init, _, _) = L::extra_variances(&self.ctx.params);
         let c = &mut self.core;
         c.t_s = t_s;
-        c.x = *x;
-        c.p = *p;
+        c.x = SVector::zeros();
+        c.x.fixed_rows_mut::<NX>(0).copy_from(x);
+        c.p = SMatrix::from_diagonal(&SVector::from(init));
+        c.p.fixed_view_mut::<NX, NX>(0, 0).copy_from(p);
         ekf::symmetrize(&mut c.p);
         c.initialized = true;
         c.last_fix_s = t_s;
@@ -686,11 +813,149 @@ impl Ekf {
     }
 }
 
-impl Ctx {
-    fn initial_core(&self) -> Core {
+/// The estimator: Beard's 9-state filter or the bias-aware 15-state filter, as
+/// `model` in the parameters selects; both are [`Filter`] over their [`Layout`].
+#[derive(Debug, Clone)]
+pub enum Ekf {
+    Beard9(Filter<NX, Beard9>),
+    ImuBias(Filter<NXB, ImuBias15>),
+}
+
+macro_rules! each {
+    ($self:expr, $f:ident => $body:expr) => {
+        match $self {
+            Ekf::Beard9($f) => $body,
+            Ekf::ImuBias($f) => $body,
+        }
+    };
+}
+
+impl Ekf {
+    /// A filter for `camera` and a tag of border edge `tag_size_m` on a plate
+    /// `plate_height_m` above the ground (see [`Filter::new`]); `params.model` chooses the
+    /// state layout.
+    pub fn new(
+        params: &EstimatorParams,
+        camera: &Camera,
+        tag_size_m: f64,
+        plate_height_m: f64,
+    ) -> Result<Self, EstimateError> {
+        Ok(match params.model {
+            FilterModel::Beard9 => {
+                Ekf::Beard9(Filter::new(params, camera, tag_size_m, plate_height_m)?)
+            }
+            FilterModel::ImuBias => {
+                Ekf::ImuBias(Filter::new(params, camera, tag_size_m, plate_height_m)?)
+            }
+        })
+    }
+
+    /// The robot's top plate (square, edge `plate_size_m`, centred on the tag) for the
+    /// two-surface altimeter model (`altimeter.plate_echo`).
+    pub fn with_plate(mut self, plate_size_m: f64) -> Result<Self, EstimateError> {
+        if !(plate_size_m.is_finite() && plate_size_m > 0.0) {
+            return Err(EstimateError::Geometry("plate_size_m", plate_size_m));
+        }
+        let plate = Plate {
+            size_m: plate_size_m,
+        };
+        each!(&mut self, f => f.ctx.plate = Some(plate));
+        Ok(self)
+    }
+
+    /// Which filter runs.
+    pub fn filter_model(&self) -> FilterModel {
+        match self {
+            Ekf::Beard9(_) => FilterModel::Beard9,
+            Ekf::ImuBias(_) => FilterModel::ImuBias,
+        }
+    }
+
+    /// State dimension (9 or 15).
+    pub fn state_dim(&self) -> usize {
+        match self {
+            Ekf::Beard9(_) => NX,
+            Ekf::ImuBias(_) => NXB,
+        }
+    }
+
+    /// See [`Filter::predict_imu`].
+    pub fn predict_imu(
+        &mut self,
+        t_s: f64,
+        gyro_radps: Vector3<f64>,
+        accel_mps2: Vector3<f64>,
+        target_ff: Option<TargetFeedforward>,
+    ) -> Result<(), Rejection> {
+        each!(self, f => f.predict_imu(t_s, gyro_radps, accel_mps2, target_ff))
+    }
+
+    /// See [`Filter::fuse_altimeter`].
+    pub fn fuse_altimeter(&mut self, t_capture_s: f64, range_m: f64) -> FuseOutcome {
+        each!(self, f => f.fuse_altimeter(t_capture_s, range_m))
+    }
+
+    /// See [`Filter::fuse_camera`].
+    pub fn fuse_camera(&mut self, t_capture_s: f64, m: &CameraMeasurement) -> FuseOutcome {
+        each!(self, f => f.fuse_camera(t_capture_s, m))
+    }
+
+    /// See [`Filter::warm_up`].
+    pub fn warm_up(&self) {
+        each!(self, f => f.warm_up())
+    }
+
+    /// See [`Filter::estimate`].
+    pub fn estimate(&self) -> Estimate {
+        each!(self, f => f.estimate())
+    }
+
+    /// See [`Filter::status`].
+    pub fn status(&self) -> Status {
+        each!(self, f => f.status())
+    }
+
+    /// See [`Filter::filtered_rates_radps`].
+    pub fn filtered_rates_radps(&self) -> Option<Vector3<f64>> {
+        each!(self, f => f.filtered_rates_radps())
+    }
+
+    pub fn camera_model(&self) -> &CameraModel {
+        each!(self, f => f.camera_model())
+    }
+
+    pub fn model(&self) -> &Model {
+        each!(self, f => f.model())
+    }
+
+    pub fn params(&self) -> &EstimatorParams {
+        each!(self, f => f.params())
+    }
+
+    /// See [`Filter::reset_to`] (the bias states, if any, restart at zero with their prior).
+    pub fn reset_to(&mut self, t_s: f64, x: &State, p: &Cov) {
+        each!(self, f => f.reset_to(t_s, x, p))
+    }
+}
+
+/// The navigation part (first nine states) of any layout's state.
+fn nav<const N: usize>(x: &SVector<f64, N>) -> State {
+    x.fixed_rows::<NX>(0).into_owned()
+}
+
+/// A navigation-state Jacobian with zero columns for the remaining states.
+fn embed<const M: usize, const N: usize>(h: &SMatrix<f64, M, NX>) -> SMatrix<f64, M, N> {
+    let mut out = SMatrix::<f64, M, N>::zeros();
+    out.fixed_view_mut::<M, NX>(0, 0).copy_from(h);
+    out
+}
+
+impl<const N: usize, L: Layout<N>> Ctx<N, L> {
+    fn initial_core(&self) -> Core<N> {
         let prm = &self.params;
         let ceil = &prm.covariance.variance_ceiling;
-        let mut p = Cov::zeros();
+        let (init, _, _) = L::extra_variances(prm);
+        let mut p = SMatrix::<f64, N, N>::from_diagonal(&SVector::from(init));
         for i in [PX, PY, PZ, VX, VY, VZ] {
             p[(i, i)] = ceil[i];
         }
@@ -699,9 +964,9 @@ impl Ctx {
         p[(PSI, PSI)] = (std::f64::consts::PI.powi(2)).min(ceil[PSI]);
         Core {
             t_s: f64::NEG_INFINITY,
-            x: State::zeros(),
+            x: SVector::zeros(),
             p,
-            held: Input::hover(prm.prediction.gravity_mps2),
+            held: ImuInput::hover(prm.prediction.gravity_mps2),
             initialized: false,
             last_fix_s: f64::NEG_INFINITY,
             frames_since_init: 0,
@@ -711,19 +976,18 @@ impl Ctx {
         }
     }
 
-    fn valid(&self, c: &Core) -> bool {
+    fn valid(&self, c: &Core<N>) -> bool {
         c.initialized
             && c.frames_since_init >= self.params.camera.frames_to_valid
             && c.t_s - c.last_fix_s <= self.params.timing.lost_timeout_s
     }
 
-    fn limit(&self, p: &mut Cov) {
-        let cv = &self.params.covariance;
-        ekf::limit_variances(p, &cv.variance_floor, &cv.variance_ceiling);
+    fn limit(&self, p: &mut SMatrix<f64, N, N>) {
+        ekf::limit_variances(p, &self.floor, &self.ceiling);
     }
 
     /// Advances `c` to `t_s` and applies `event`.
-    fn apply(&self, c: &mut Core, t_s: f64, event: &Event) -> FuseOutcome {
+    fn apply(&self, c: &mut Core<N>, t_s: f64, event: &Event) -> FuseOutcome {
         self.advance(c, t_s);
         match event {
             Event::Imu(u) => {
@@ -738,7 +1002,7 @@ impl Ctx {
 
     /// Propagates with the held input from `c.t_s` to `t_s` in equal Euler sub-steps no
     /// longer than `max_substep_s`; a non-finite result is undone and counted.
-    fn advance(&self, c: &mut Core, t_s: f64) {
+    fn advance(&self, c: &mut Core<N>, t_s: f64) {
         let dt = t_s - c.t_s;
         if !dt.is_finite() || dt <= 0.0 {
             if dt.is_finite() || c.t_s == f64::NEG_INFINITY {
@@ -750,14 +1014,7 @@ impl Ctx {
         let h = dt / n as f64;
         let (x0, p0) = (c.x, c.p);
         for _ in 0..n {
-            ekf::propagate(
-                &self.model,
-                &self.params.process_noise,
-                &mut c.x,
-                &mut c.p,
-                &c.held,
-                h,
-            );
+            L::propagate(&self.model, &self.params, &mut c.x, &mut c.p, &c.held, h);
             self.limit(&mut c.p);
         }
         if !c.x.iter().all(|v| v.is_finite()) || !c.p.iter().all(|v| v.is_finite()) {
@@ -769,9 +1026,9 @@ impl Ctx {
     }
 
     /// Zeroes the rows and columns of `idx` in `P` and sets their variances.
-    fn reset_block(p: &mut Cov, idx: &[usize], var: &[f64]) {
+    fn reset_block(p: &mut SMatrix<f64, N, N>, idx: &[usize], var: &[f64]) {
         for (&i, &v) in idx.iter().zip(var) {
-            for j in 0..NX {
+            for j in 0..N {
                 p[(i, j)] = 0.0;
                 p[(j, i)] = 0.0;
             }
@@ -792,25 +1049,75 @@ impl Ctx {
         }
     }
 
-    fn fuse_altimeter(&self, c: &mut Core, t_s: f64, range_m: f64) -> FuseOutcome {
+    /// Which surface the sonar sees at the state `x` (see [`fuse_altimeter`]).
+    fn surfaces(&self, c: &Core<N>) -> [Option<Surface>; 2] {
+        let a = &self.params.altimeter;
+        let Some(plate) = self.plate.filter(|_| a.plate_echo) else {
+            return [Some(Surface::Ground), None];
+        };
+        let p = &c.p;
+        let h = (-c.x[PZ]).max(0.0);
+        // Uncertainty of the beam's hit point: position and tilt (a tilt error delta moves it
+        // by h delta).
+        let sigma = (p[(PX, PX)].max(p[(PY, PY)])
+            + h * h * p[(PHI, PHI)].max(p[(THETA, THETA)]))
+        .max(0.0)
+        .sqrt();
+        match fuse_altimeter::coverage(
+            &nav(&c.x),
+            &plate,
+            a.beam_half_angle_deg.to_radians(),
+            a.footprint_sigmas * sigma,
+        ) {
+            Some(Surface::Plate) => [Some(Surface::Plate), None],
+            Some(Surface::Ground) => [Some(Surface::Ground), None],
+            None => [Some(Surface::Plate), Some(Surface::Ground)],
+        }
+    }
+
+    fn fuse_altimeter(&self, c: &mut Core<N>, t_s: f64, range_m: f64) -> FuseOutcome {
         c.last_alt = Some((t_s, range_m));
         if !c.initialized {
             return FuseOutcome::Rejected(Rejection::NoFix);
         }
         let a = &self.params.altimeter;
-        let (Some(y), Some(h)) = (
-            fuse_altimeter::predict(&c.x, self.plate_height_m),
-            fuse_altimeter::jacobian(&c.x, self.plate_height_m),
-        ) else {
+        let r = SMatrix::<f64, 1, 1>::new(a.sigma_m * a.sigma_m);
+        let x9 = nav(&c.x);
+        // Each candidate surface: its innovation, Jacobian and NIS; the smallest NIS inside the
+        // gate wins (else the smallest, which the gate then rejects or re-admits).
+        let mut best: Option<(f64, SVector<f64, 1>, SMatrix<f64, 1, N>)> = None;
+        let mut best_in_gate = false;
+        for surface in self.surfaces(c).into_iter().flatten() {
+            let offset = match surface {
+                Surface::Ground => self.plate_height_m,
+                Surface::Plate => 0.0,
+            };
+            let (Some(y), Some(h9)) = (
+                fuse_altimeter::predict(&x9, offset),
+                fuse_altimeter::jacobian(&x9, offset),
+            ) else {
+                return FuseOutcome::Rejected(Rejection::Geometry);
+            };
+            let h: SMatrix<f64, 1, N> = embed(&h9);
+            let nu = SVector::<f64, 1>::new(range_m - y);
+            let s = (h * c.p * h.transpose())[(0, 0)] + r[(0, 0)];
+            if s.is_nan() || s <= 0.0 {
+                return FuseOutcome::Rejected(Rejection::Numerical);
+            }
+            let nis = nu[0] * nu[0] / s;
+            let in_gate = nis <= a.gate_chi2;
+            let better = match &best {
+                None => true,
+                Some((b, _, _)) => (in_gate && !best_in_gate) || (in_gate == best_in_gate && nis < *b),
+            };
+            if better {
+                best = Some((nis, nu, h));
+                best_in_gate = in_gate;
+            }
+        }
+        let Some((nis, nu, h)) = best else {
             return FuseOutcome::Rejected(Rejection::Geometry);
         };
-        let r = SMatrix::<f64, 1, 1>::new(a.sigma_m * a.sigma_m);
-        let nu = SVector::<f64, 1>::new(range_m - y);
-        let s = (h * c.p * h.transpose())[(0, 0)] + r[(0, 0)];
-        if s.is_nan() || s <= 0.0 {
-            return FuseOutcome::Rejected(Rejection::Numerical);
-        }
-        let nis = nu[0] * nu[0] / s;
         let decision = self.gate(
             nis,
             a.gate_chi2,
@@ -841,7 +1148,7 @@ impl Ctx {
         FuseOutcome::Updated(report)
     }
 
-    fn fuse_camera(&self, c: &mut Core, t_s: f64, m: &CameraMeasurement) -> FuseOutcome {
+    fn fuse_camera(&self, c: &mut Core<N>, t_s: f64, m: &CameraMeasurement) -> FuseOutcome {
         let prm = &self.params.camera;
         if !c.initialized {
             return self.initialize(c, t_s, m, InitKind::First);
@@ -849,12 +1156,13 @@ impl Ctx {
         if t_s - c.last_fix_s > self.params.timing.lost_timeout_s {
             return self.initialize(c, t_s, m, InitKind::Reacquired);
         }
-        let Some((z, jac)) =
+        let Some((z, jac9)) =
             self.camera
-                .predict_with_jacobian(&c.x, prm.jacobian_step_m, prm.jacobian_step_rad)
+                .predict_with_jacobian(&nav(&c.x), prm.jacobian_step_m, prm.jacobian_step_rad)
         else {
             return FuseOutcome::Rejected(Rejection::Geometry);
         };
+        let jac: SMatrix<f64, NZ, N> = embed(&jac9);
         let use_heading = prm.heading_enabled && m.heading_rad.is_some();
         let use_size = prm.size_enabled && m.size_px.is_some();
         let present = [true, true, use_heading, use_size];
@@ -867,12 +1175,18 @@ impl Ctx {
         if let Some(s) = m.size_px.filter(|_| use_size) {
             nu[ZSIZE] = s - z[ZSIZE];
         }
-        let sig = [
-            prm.pixel_sigma_px,
-            prm.pixel_sigma_px,
-            prm.heading_sigma_rad,
-            prm.size_sigma_px,
-        ];
+        let sig = match &prm.noise_by_size {
+            Some(law) => {
+                let [c, h, s] = law.sigmas(m.size_px.unwrap_or(z[ZSIZE]));
+                [c, c, h, s]
+            }
+            None => [
+                prm.pixel_sigma_px,
+                prm.pixel_sigma_px,
+                prm.heading_sigma_rad,
+                prm.size_sigma_px,
+            ],
+        };
         let pht = c.p * jac.transpose();
         let s_full = jac * pht;
         // NIS of the centre (2 dof), heading and size (1 dof each), and all present parts.
@@ -1002,7 +1316,7 @@ impl Ctx {
     /// the current height estimate; the heading from the image heading.
     fn initialize(
         &self,
-        c: &mut Core,
+        c: &mut Core<N>,
         t_s: f64,
         m: &CameraMeasurement,
         kind: InitKind,
@@ -1042,7 +1356,7 @@ impl Ctx {
         let sh = prm.init.heading_sigma_rad.powi(2);
         if let Some(h) = m.heading_rad.filter(|_| prm.camera.heading_enabled) {
             if kind == InitKind::First || c.p[(PSI, PSI)] > sh {
-                c.x[PSI] = cam.psi_rel_from_heading(&c.x, h);
+                c.x[PSI] = cam.psi_rel_from_heading(&nav(&c.x), h);
                 Self::reset_block(&mut c.p, &[PSI], &[sh]);
             }
         }

@@ -18,7 +18,7 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use super::ekf::{State, NX, PHI, PSI, PX, PY, PZ, THETA};
 use super::fuse_heading::{self, heading_from_points};
 use super::fuse_size::{self, size_from_corners};
-use super::params::CameraModelForm;
+use super::params::{CameraModelForm, CenterModel};
 use crate::camera::Camera;
 use crate::detect::Detection;
 use crate::frames::{self, wrap_angle};
@@ -115,6 +115,8 @@ pub struct CameraModel {
     pub camera: Camera,
     pub tag_size_m: f64,
     pub form: CameraModelForm,
+    /// Which image point is predicted as the centre (exact model only).
+    pub center_model: CenterModel,
     /// Camera optical centre offset in camera coordinates, `R_b^c offset_b`.
     offset_c: Vector3<f64>,
 }
@@ -125,8 +127,15 @@ impl CameraModel {
             camera: *camera,
             tag_size_m,
             form,
+            center_model: CenterModel::Projected,
             offset_c: camera.camera_from_body * camera.offset_b,
         }
+    }
+
+    /// The same model predicting the centre as `c` says.
+    pub fn with_center_model(mut self, c: CenterModel) -> Self {
+        self.center_model = c;
+        self
     }
 
     /// Mean focal length `sqrt(fx fy)`, px.
@@ -161,6 +170,12 @@ impl CameraModel {
         let fr = cam.project_camera(&(t0 + a + b))?;
         let br = cam.project_camera(&(t0 - a + b))?;
         let bl = cam.project_camera(&(t0 - a - b))?;
+        // The detectors report the homography's image of the centre, the intersection of the
+        // diagonals of the (distorted) corners.
+        let center = match self.center_model {
+            CenterModel::Projected => center,
+            CenterModel::Diagonals => crate::detect::diagonal_intersection(&[fl, fr, br, bl])?,
+        };
         Some(Projected {
             center,
             forward: [

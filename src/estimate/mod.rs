@@ -56,17 +56,21 @@ pub mod fuse_camera;
 pub mod fuse_heading;
 pub mod fuse_size;
 pub mod history;
+pub mod imu_bias;
 pub mod lpf;
 pub mod params;
 
 pub use ekf::{
-    Cov, Estimate, Input, Model, State, TargetFeedforward, NX, PHI, PSI, PX, PY, PZ, THETA, VX, VY,
-    VZ,
+    Cov, Estimate, FullState, ImuBiasEstimate, ImuInput, Input, Model, State, TargetFeedforward,
+    NX, NX_MAX, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ,
 };
 pub use filter::{
-    Counters, Ekf, EstimateError, FuseOutcome, GateDecision, InitKind, PartReport, Rejection,
-    Source, Status, UpdateReport,
+    Beard9, Counters, Ekf, EstimateError, Filter, FuseOutcome, GateDecision, ImuBias15, InitKind,
+    Layout, PartReport, Rejection, Source, Status, UpdateReport,
 };
+pub use imu_bias::{BAX, BAY, BAZ, BGX, BGY, BGZ, NXB};
 pub use fuse_camera::{CameraMeasurement, CameraModel};
 pub use lpf::{Lpf, Lpf3};
-pub use params::{CameraModelForm, EstimatorParams, ModelForm, SensorNoise};
+pub use params::{
+    CameraModelForm, CenterModel, EstimatorParams, FilterModel, ModelForm, NoiseBySize, SensorNoise,
+};

@@ -15,6 +15,141 @@ use serde::{Deserialize, Serialize};
 
 use super::ekf::NX;
 
+/// Which filter runs (`model = ...` at the top of `models/estimator.toml`).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum FilterModel {
+    /// Beard's 9-state filter of section 6.6, the seed's algorithm (the default of a file
+    /// without the key, so older parameter files keep their meaning).
+    #[default]
+    Beard9,
+    /// 15 states: the nine of section 6.6 plus gyro and accelerometer biases, propagated
+    /// with the full specific force ([`super::imu_bias`]).
+    ImuBias,
+}
+
+/// Which image point the camera model predicts as the tag centre.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CenterModel {
+    /// The projection of the tag's centre (the seed's model).
+    #[default]
+    Projected,
+    /// The intersection of the diagonals of the projected corners, which is what the
+    /// detectors report (the homography's image of the centre); differs from the projected
+    /// centre under lens distortion.
+    Diagonals,
+}
+
+/// Process noise and priors of the bias states (model `imu_bias`), from the IMU's datasheet
+/// figures.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ImuBiasParams {
+    /// Initial gyro-bias standard deviation per axis (the turn-on bias spread), rad/s.
+    pub gyro_bias_sigma_radps: f64,
+    /// Initial accelerometer-bias standard deviation per axis, m/s^2.
+    pub accel_bias_sigma_mps2: f64,
+    /// Gyro bias random walk PSD, (rad/s)^2 / s (the random-walk density squared).
+    pub gyro_bias_rw_psd_rad2_per_s3: f64,
+    /// Accelerometer bias random walk PSD, (m/s^2)^2 / s.
+    pub accel_bias_rw_psd_m2_per_s5: f64,
+    /// White-noise PSD of the horizontal accelerometer axes, (m/s^2)^2 s (the noise density
+    /// squared).
+    pub accel_xy_psd_m2_per_s3: f64,
+}
+
+impl Default for ImuBiasParams {
+    fn default() -> Self {
+        EstimatorParams::default().imu_bias
+    }
+}
+
+/// Detector accuracy as a function of the tag's pixel size: a table interpolated linearly in
+/// `size_px` (clamped at the ends), measured with `cargo bench --bench detect_accuracy`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseBySize {
+    /// Tag size `eps_s`, px (increasing).
+    pub size_px: Vec<f64>,
+    /// Centre standard deviation per image axis, px.
+    pub center_sigma_px: Vec<f64>,
+    /// `eps_s` standard deviation as a fraction of `eps_s`.
+    pub size_sigma_frac: Vec<f64>,
+    /// Image-heading standard deviation, rad.
+    pub heading_sigma_rad: Vec<f64>,
+    /// Errors that are not the detector's (capture-time jitter, motion during the exposure,
+    /// model mismatch) added in quadrature to the centre, px.
+    pub center_floor_px: f64,
+    /// ... to the size, px.
+    pub size_floor_px: f64,
+    /// ... to the heading, rad.
+    pub heading_floor_rad: f64,
+}
+
+impl NoiseBySize {
+    fn interp(&self, col: &[f64], s: f64) -> f64 {
+        let x = &self.size_px;
+        let n = x.len();
+        if s <= x[0] || n == 1 {
+            return col[0];
+        }
+        if s >= x[n - 1] {
+            return col[n - 1];
+        }
+        let k = x.partition_point(|v| *v <= s).clamp(1, n - 1);
+        let t = (s - x[k - 1]) / (x[k] - x[k - 1]);
+        col[k - 1] + t * (col[k] - col[k - 1])
+    }
+
+    /// `(centre px, heading rad, size px)` standard deviations for a tag of `size_px`.
+    pub fn sigmas(&self, size_px: f64) -> [f64; 3] {
+        let s = if size_px.is_finite() { size_px } else { 0.0 };
+        [
+            self.interp(&self.center_sigma_px, s).hypot(self.center_floor_px),
+            self.interp(&self.heading_sigma_rad, s)
+                .hypot(self.heading_floor_rad),
+            (self.interp(&self.size_sigma_frac, s) * s).hypot(self.size_floor_px),
+        ]
+    }
+}
+
+impl Validate for NoiseBySize {
+    fn validate(&self) -> Result<(), FieldError> {
+        let n = self.size_px.len();
+        if n == 0 {
+            return Err(FieldError::new("size_px", "needs at least one entry"));
+        }
+        for (name, col) in [
+            ("center_sigma_px", &self.center_sigma_px),
+            ("size_sigma_frac", &self.size_sigma_frac),
+            ("heading_sigma_rad", &self.heading_sigma_rad),
+        ] {
+            if col.len() != n {
+                return Err(FieldError::new(
+                    name,
+                    format!("has {} entries, size_px has {n}", col.len()),
+                ));
+            }
+            for (i, v) in col.iter().enumerate() {
+                params::positive(&format!("{name}[{i}]"), *v)?;
+            }
+        }
+        for i in 0..n {
+            params::positive(&format!("size_px[{i}]"), self.size_px[i])?;
+            if i > 0 && self.size_px[i] <= self.size_px[i - 1] {
+                return Err(FieldError::new(
+                    format!("size_px[{i}]"),
+                    "must increase",
+                ));
+            }
+        }
+        params::non_negative("center_floor_px", self.center_floor_px)?;
+        params::non_negative("size_floor_px", self.size_floor_px)?;
+        params::non_negative("heading_floor_rad", self.heading_floor_rad)
+    }
+}
+
 /// Which form of `f(x, u)` (section 6.6) the prediction uses.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
@@ -110,6 +245,22 @@ pub struct AltimeterFusion {
     /// Valid range window of the sensor, m.
     pub min_range_m: f64,
     pub max_range_m: f64,
+    /// The sonar also returns the robot's top plate: predict the range to the plate while
+    /// the beam is on it, to the ground otherwise (needs the plate size, see
+    /// [`super::Ekf::with_plate`]); off = range to the ground only (the seed's model).
+    #[serde(default)]
+    pub plate_echo: bool,
+    /// Sonar beam half-angle, deg (the footprint's radius is `range tan(half_angle)`).
+    #[serde(default)]
+    pub beam_half_angle_deg: f64,
+    /// The surface is ambiguous while the beam edge is within this many standard deviations
+    /// of the plate edge; then the hypothesis with the smaller NIS inside its gate wins.
+    #[serde(default = "three")]
+    pub footprint_sigmas: f64,
+}
+
+fn three() -> f64 {
+    3.0
 }
 
 /// Camera update (eqs. 55-57 and the pixel size).
@@ -142,6 +293,13 @@ pub struct CameraFusion {
     pub jacobian_step_rad: f64,
     /// Camera frames fused since (re)initialisation before the estimate is flagged valid.
     pub frames_to_valid: u32,
+    /// The image point predicted as the centre.
+    #[serde(default)]
+    pub center_model: CenterModel,
+    /// Noise from the detector's measured accuracy by tag size; when absent the constant
+    /// `pixel_sigma_px`, `heading_sigma_rad` and `size_sigma_px` are used.
+    #[serde(default)]
+    pub noise_by_size: Option<NoiseBySize>,
 }
 
 /// Time handling: history for delayed fusion, admissible delays, target-lost timeout.
@@ -182,6 +340,9 @@ pub struct LpfParams {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct EstimatorParams {
+    /// Which filter: `beard9` (section 6.6) or `imu_bias` (15 states).
+    #[serde(default)]
+    pub model: FilterModel,
     pub prediction: PredictionParams,
     pub process_noise: ProcessNoise,
     pub init: InitParams,
@@ -190,27 +351,42 @@ pub struct EstimatorParams {
     pub timing: TimingParams,
     pub covariance: CovarianceLimits,
     pub lpf: LpfParams,
+    /// Bias-state noise and priors (used by `imu_bias`).
+    #[serde(default)]
+    pub imu_bias: ImuBiasParams,
 }
 
-/// The sensor noise figures the defaults derive from (the numbers of `models/sensors.toml`).
+/// The sensor noise figures the defaults derive from (the numbers of `models/sensors.toml`,
+/// in datasheet units).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorNoise {
-    pub gyro_noise_radps: f64,
-    pub gyro_rate_hz: f64,
-    pub accel_noise_mps2: f64,
-    pub accel_rate_hz: f64,
+    /// Gyro white-noise density, rad/s/sqrt(Hz).
+    pub gyro_noise_density: f64,
+    /// Gyro bias random-walk density, rad/s^2/sqrt(Hz).
+    pub gyro_bias_random_walk: f64,
+    /// Gyro turn-on bias standard deviation, rad/s.
+    pub gyro_turn_on_bias_sigma: f64,
+    /// Accelerometer white-noise density, m/s^2/sqrt(Hz).
+    pub accel_noise_density: f64,
+    /// Accelerometer bias random-walk density, m/s^3/sqrt(Hz).
+    pub accel_bias_random_walk: f64,
+    /// Accelerometer turn-on bias standard deviation, m/s^2.
+    pub accel_turn_on_bias_sigma: f64,
     pub altimeter_noise_m: f64,
     pub altimeter_min_range_m: f64,
     pub altimeter_max_range_m: f64,
 }
 
 impl SensorNoise {
-    /// The figures of the shipped `models/sensors.toml`.
+    /// The figures of the shipped `models/sensors.toml` (ADIS16448 as modelled by RotorS and
+    /// PX4's SITL, see that file).
     pub const SHIPPED: SensorNoise = SensorNoise {
-        gyro_noise_radps: 0.005,
-        gyro_rate_hz: 120.0,
-        accel_noise_mps2: 0.03,
-        accel_rate_hz: 120.0,
+        gyro_noise_density: 3.3936957677667e-4,
+        gyro_bias_random_walk: 3.8785094488762875e-5,
+        gyro_turn_on_bias_sigma: 8.726646259971648e-3,
+        accel_noise_density: 4.0e-3,
+        accel_bias_random_walk: 6.0e-3,
+        accel_turn_on_bias_sigma: 0.196,
         altimeter_noise_m: 0.01,
         altimeter_min_range_m: 0.2,
         altimeter_max_range_m: 7.0,
@@ -226,6 +402,7 @@ impl EstimatorParams {
     /// remaining entries are engineering choices documented in `models/estimator.toml`.
     pub fn from_sensor_noise(s: &SensorNoise) -> Self {
         Self {
+            model: FilterModel::ImuBias,
             prediction: PredictionParams {
                 model: ModelForm::Full,
                 frame_rotation: true,
@@ -233,8 +410,8 @@ impl EstimatorParams {
                 gravity_mps2: 9.81,
             },
             process_noise: ProcessNoise {
-                gyro_psd_rad2_per_s: s.gyro_noise_radps.powi(2) / s.gyro_rate_hz,
-                accel_z_psd_m2_per_s3: s.accel_noise_mps2.powi(2) / s.accel_rate_hz,
+                gyro_psd_rad2_per_s: s.gyro_noise_density.powi(2),
+                accel_z_psd_m2_per_s3: s.accel_noise_density.powi(2),
                 accel_xy_psd_m2_per_s3: 0.01,
                 accel_vz_psd_m2_per_s3: 0.01,
                 target_accel_psd_m2_per_s3: 0.25,
@@ -257,6 +434,9 @@ impl EstimatorParams {
                 max_consecutive_rejections: 10,
                 min_range_m: s.altimeter_min_range_m,
                 max_range_m: s.altimeter_max_range_m,
+                plate_echo: true,
+                beam_half_angle_deg: 10.0,
+                footprint_sigmas: 3.0,
             },
             camera: CameraFusion {
                 enabled: true,
@@ -274,6 +454,8 @@ impl EstimatorParams {
                 jacobian_step_m: 1e-4,
                 jacobian_step_rad: 1e-5,
                 frames_to_valid: 2,
+                center_model: CenterModel::Diagonals,
+                noise_by_size: Some(NoiseBySize::measured()),
             },
             timing: TimingParams {
                 history_s: 0.3,
@@ -288,12 +470,34 @@ impl EstimatorParams {
             lpf: LpfParams {
                 gyro_cutoff_hz: 20.0,
             },
+            imu_bias: ImuBiasParams {
+                gyro_bias_sigma_radps: s.gyro_turn_on_bias_sigma,
+                accel_bias_sigma_mps2: s.accel_turn_on_bias_sigma,
+                gyro_bias_rw_psd_rad2_per_s3: s.gyro_bias_random_walk.powi(2),
+                accel_bias_rw_psd_m2_per_s5: s.accel_bias_random_walk.powi(2),
+                accel_xy_psd_m2_per_s3: s.accel_noise_density.powi(2),
+            },
         }
     }
 
     /// The shipped `models/estimator.toml`.
     pub fn load_default() -> Result<Self, params::ParamError> {
         params::load_embedded("estimator.toml")
+    }
+}
+
+impl NoiseBySize {
+    /// The shipped table (see `models/estimator.toml` for the measurement).
+    pub fn measured() -> Self {
+        Self {
+            size_px: vec![30.0, 60.0, 120.0],
+            center_sigma_px: vec![0.03, 0.02, 0.02],
+            size_sigma_frac: vec![0.0005, 0.0003, 0.0003],
+            heading_sigma_rad: vec![0.002, 0.001, 0.001],
+            center_floor_px: 0.05,
+            size_floor_px: 0.05,
+            heading_floor_rad: 0.002,
+        }
     }
 }
 
@@ -353,6 +557,8 @@ impl Validate for AltimeterFusion {
         params::positive("gate_chi2", self.gate_chi2)?;
         params::non_negative("min_range_m", self.min_range_m)?;
         params::positive("max_range_m", self.max_range_m)?;
+        params::in_range("beam_half_angle_deg", self.beam_half_angle_deg, 0.0, 60.0)?;
+        params::in_range("footprint_sigmas", self.footprint_sigmas, 0.0, 10.0)?;
         if self.max_range_m <= self.min_range_m {
             return Err(FieldError::new(
                 "max_range_m",
@@ -379,6 +585,9 @@ impl Validate for CameraFusion {
         params::in_range("jacobian_step_rad", self.jacobian_step_rad, 1e-10, 1e-2)?;
         if self.frames_to_valid == 0 {
             return Err(FieldError::new("frames_to_valid", "must be >= 1"));
+        }
+        if let Some(n) = &self.noise_by_size {
+            params::nested("noise_by_size", n.validate())?;
         }
         Ok(())
     }
@@ -418,6 +627,22 @@ impl Validate for CovarianceLimits {
     }
 }
 
+impl Validate for ImuBiasParams {
+    fn validate(&self) -> Result<(), FieldError> {
+        params::positive("gyro_bias_sigma_radps", self.gyro_bias_sigma_radps)?;
+        params::positive("accel_bias_sigma_mps2", self.accel_bias_sigma_mps2)?;
+        params::non_negative(
+            "gyro_bias_rw_psd_rad2_per_s3",
+            self.gyro_bias_rw_psd_rad2_per_s3,
+        )?;
+        params::non_negative(
+            "accel_bias_rw_psd_m2_per_s5",
+            self.accel_bias_rw_psd_m2_per_s5,
+        )?;
+        params::non_negative("accel_xy_psd_m2_per_s3", self.accel_xy_psd_m2_per_s3)
+    }
+}
+
 impl Validate for LpfParams {
     fn validate(&self) -> Result<(), FieldError> {
         params::in_range("gyro_cutoff_hz", self.gyro_cutoff_hz, 1e-3, 1e4)
@@ -433,6 +658,14 @@ impl Validate for EstimatorParams {
         params::nested("camera", self.camera.validate())?;
         params::nested("timing", self.timing.validate())?;
         params::nested("covariance", self.covariance.validate())?;
-        params::nested("lpf", self.lpf.validate())
+        params::nested("lpf", self.lpf.validate())?;
+        params::nested("imu_bias", self.imu_bias.validate())?;
+        if self.model == FilterModel::ImuBias && self.prediction.model != ModelForm::Full {
+            return Err(FieldError::new(
+                "prediction.model",
+                "model = \"imu_bias\" needs the full propagation model (\"full\")",
+            ));
+        }
+        Ok(())
     }
 }

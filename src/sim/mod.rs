@@ -155,7 +155,7 @@ pub struct LogRow {
     pub est_sigma: [f64; 9],
     pub est_valid: bool,
     pub est_initialized: bool,
-    /// NEES of the 9-state estimate against truth (NaN before the first fix).
+    /// NEES of the filter's whole state (9 or 15) against truth (NaN before the first fix).
     pub nees: f64,
     /// Latest camera measurement (NaN when none): centre u, v (px), size (px), heading (rad).
     pub meas: [f64; 4],
@@ -183,6 +183,35 @@ pub struct SimResult {
     pub render_us: Vec<f64>,
     /// Estimator rejection counters, `(source, reason, count)`.
     pub rejections: Vec<(String, String, u64)>,
+    /// The estimator's consistency record (NEES over every state, NIS per measurement type,
+    /// bias estimates against the true biases).
+    pub consistency: Consistency,
+}
+
+/// Per-sample consistency data of a run, beside the log (one entry per IMU sample after the
+/// first fix for the bias rows; one per update for the NIS lists).
+#[derive(Debug, Clone, Default)]
+pub struct Consistency {
+    /// State dimension of the filter (9 or 15).
+    pub state_dim: usize,
+    /// `(t_s, bias)` rows: estimated gyro / accelerometer bias and their sigma, and the truth.
+    pub bias: Vec<BiasRow>,
+    /// Centre NIS (2 dof) of every camera update.
+    pub nis_camera: Vec<f64>,
+    /// NIS (1 dof) of every altimeter update.
+    pub nis_altimeter: Vec<f64>,
+}
+
+/// Estimated and true IMU biases at one time.
+#[derive(Debug, Clone, Copy, Serialize, PartialEq)]
+pub struct BiasRow {
+    pub t_s: f64,
+    pub gyro_est_radps: [f64; 3],
+    pub gyro_sigma_radps: [f64; 3],
+    pub gyro_true_radps: [f64; 3],
+    pub accel_est_mps2: [f64; 3],
+    pub accel_sigma_mps2: [f64; 3],
+    pub accel_true_mps2: [f64; 3],
 }
 
 /// Receives what the simulation produces, for recording (`tagloop record`). Every method
@@ -201,6 +230,8 @@ pub trait SimObserver {
     /// The truth state at `t_s` (called at every IMU sample, before the sample's control
     /// update changes the command): quadrotor and robot.
     fn truth(&mut self, _t_s: f64, _quad: &QuadState, _robot: &Robot) {}
+    /// The IMU's true biases and gains at `t_s` (called just before [`SimObserver::truth`]).
+    fn imu_errors(&mut self, _t_s: f64, _errors: &crate::sensors::ImuErrors) {}
 }
 
 /// The observer that ignores everything ([`Sim::step`]).
@@ -235,6 +266,21 @@ pub fn truth_relative(q: &QuadState, r: &RobotState, plate_height_m: f64) -> SVe
         q.x[crate::dynamics::THETA],
         wrap_angle(psi - r.heading_rad),
     ])
+}
+
+/// The truth of every state of a filter (the nine relative states, then the IMU's gyro and
+/// accelerometer biases), in the layout of [`crate::estimate::FullState`].
+pub fn truth_full(
+    rel: &SVector<f64, 9>,
+    e: &crate::sensors::ImuErrors,
+) -> SVector<f64, { crate::estimate::NX_MAX }> {
+    let mut t = SVector::<f64, { crate::estimate::NX_MAX }>::zeros();
+    t.fixed_rows_mut::<9>(0).copy_from(rel);
+    t.fixed_rows_mut::<3>(crate::estimate::BGX)
+        .copy_from(&e.gyro_bias_radps);
+    t.fixed_rows_mut::<3>(crate::estimate::BAX)
+        .copy_from(&e.accel_bias_mps2);
+    t
 }
 
 fn quad_pose(q: &QuadState) -> QuadPose {
@@ -289,6 +335,7 @@ pub struct Sim {
     last_meas: [f64; 4],
     last_truth_center: [f64; 2],
     last_center_nis: f64,
+    consistency: Consistency,
     raw: RawState,
     last_rates: Vector3<f64>,
     step_index: u64,
@@ -329,7 +376,8 @@ impl Sim {
             &camera,
             models.target.tag_size_m,
             models.target.plate_height_m,
-        )?;
+        )?
+        .with_plate(models.target.plate_size_m)?;
         let gains = Gains::design(&models.airframe, &models.gains);
         let controller = Controller::new(
             &models.airframe,
@@ -351,7 +399,11 @@ impl Sim {
             model,
             quad,
             robot,
-            sensors: Sensors::new(models.sensors.clone()),
+            sensors: Sensors::seeded(models.sensors.clone(), s.seed),
+            consistency: Consistency {
+                state_dim: ekf.state_dim(),
+                ..Default::default()
+            },
             ekf,
             controller,
             gains,
@@ -469,6 +521,7 @@ impl Sim {
             detect_us: self.detect_us,
             render_us: self.render_us,
             rejections,
+            consistency: self.consistency,
             scenario: self.scenario,
         })
     }
@@ -495,10 +548,23 @@ impl Sim {
                 self.deliver(p);
             }
         }
-        if let Some(a) = self.sensors.altimeter(t, &self.quad, &mut self.rng) {
+        let plate = crate::sensors::PlateGeometry {
+            north_m: self.robot.state.north_m,
+            east_m: self.robot.state.east_m,
+            heading_rad: self.robot.state.heading_rad,
+            height_m: self.models.target.plate_height_m,
+            size_m: self.models.target.plate_size_m,
+        };
+        if let Some(a) = self
+            .sensors
+            .altimeter(t, &self.quad, Some(&plate), &mut self.rng)
+        {
             obs.altimeter(&a);
             if let Some(r) = a.range_m {
-                self.ekf.fuse_altimeter(t, r);
+                let out = self.ekf.fuse_altimeter(t, r);
+                if let Some(p) = out.report().and_then(|r| r.altimeter) {
+                    self.consistency.nis_altimeter.push(p.nis);
+                }
             }
         }
         if t + 1e-12 >= self.next_cam_s {
@@ -510,6 +576,7 @@ impl Sim {
             .imu(t, &self.model, &self.quad, &dist, &mut self.rng)
         {
             obs.imu(&imu);
+            obs.imu_errors(t, &self.sensors.imu_errors());
             obs.truth(t, &self.quad, &self.robot);
             let ff = self
                 .scenario
@@ -653,6 +720,9 @@ impl Sim {
             .and_then(|r| r.center)
             .map(|c| c.nis)
             .unwrap_or(f64::NAN);
+        if self.last_center_nis.is_finite() {
+            self.consistency.nis_camera.push(self.last_center_nis);
+        }
         self.update_raw(p.capture_s, &d);
     }
 
@@ -775,11 +845,25 @@ impl Sim {
 
         let est_x: [f64; 9] = std::array::from_fn(|i| est.x[i]);
         let est_sigma: [f64; 9] = std::array::from_fn(|i| est.sigma(i));
+        let errors = self.sensors.imu_errors();
         let nees = if status.initialized {
-            crate::estimate::ekf::nees(&truth, &est.x, &est.p).unwrap_or(f64::NAN)
+            est.full
+                .nees(&truth_full(&truth, &errors))
+                .unwrap_or(f64::NAN)
         } else {
             f64::NAN
         };
+        if let (true, Some(b)) = (status.initialized, est.imu_bias) {
+            self.consistency.bias.push(BiasRow {
+                t_s: t,
+                gyro_est_radps: b.gyro_radps.into(),
+                gyro_sigma_radps: b.gyro_sigma_radps.into(),
+                gyro_true_radps: errors.gyro_bias_radps.into(),
+                accel_est_mps2: b.accel_mps2.into(),
+                accel_sigma_mps2: b.accel_sigma_mps2.into(),
+                accel_true_mps2: errors.accel_bias_mps2.into(),
+            });
+        }
         if status.initialized && !est_x.iter().all(|v| v.is_finite()) {
             self.nan_events += 1;
         }
