@@ -578,7 +578,7 @@ fn shipped_parameters_are_derived_from_sensors_toml() {
     };
     assert_eq!(s, SensorNoise::SHIPPED);
     let derived = serde_json::to_value(EstimatorParams::from_sensor_noise(&s)).unwrap();
-    let shipped = serde_json::to_value(params()).unwrap();
+    let shipped = serde_json::to_value(EstimatorParams::load_default().unwrap()).unwrap();
     json_close(&derived, &shipped, "estimator");
     let also = serde_json::to_value(EstimatorParams::default()).unwrap();
     json_close(&also, &shipped, "default");

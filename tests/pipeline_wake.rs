@@ -247,7 +247,7 @@ fn imu_tap_delivers_the_samples_of_frames_dropped_before_the_estimator() {
 fn render_source_reads_the_imu_through_the_sensor_model() {
     use tagloop::sensors::SensorParams;
     let sensors = SensorParams::default_model().expect("sensors");
-    let sigma = sensors.gyro.noise_radps[0];
+    let sigma = sensors.gyro.noise_sigma_radps(0);
     assert!(sigma > 0.0, "the default gyro is noisy");
     let imu = |noise: bool| {
         let cfg = StagesConfig {

@@ -45,24 +45,56 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
 
     if a.runs > 1 {
-        let runs: Vec<metrics::Metrics> = (0..a.runs as u64)
+        let results: Vec<(metrics::Metrics, Vec<(f64, f64)>)> = (0..a.runs as u64)
             .into_par_iter()
             .map(|i| {
                 let mut s = scenario.clone();
                 s.seed = scenario.seed + i;
-                sim::run(s, SimOptions::default()).map(|r| r.metrics)
+                sim::run(s, SimOptions::default())
+                    .map(|r| (r.metrics.clone(), metrics::settled_nees(&r.scenario, &r.log)))
             })
             .collect::<Result<_, _>>()?;
+        let times: Vec<f64> = results
+            .first()
+            .map(|(_, n)| n.iter().map(|p| p.0).collect())
+            .unwrap_or_default();
+        let (runs, nees): (Vec<metrics::Metrics>, Vec<Vec<f64>>) = results
+            .into_iter()
+            .map(|(m, n)| (m, n.into_iter().map(|p| p.1).collect()))
+            .unzip();
         let (mean, p95) = metrics::summarize(&runs);
+        // Monte Carlo consistency: the run-averaged NEES at every step against the N-run
+        // chi-square bounds.
+        let dof = runs.first().map_or(0, |m| m.state_dim);
+        let mc = metrics::nees_over_runs(&nees, dof);
+        let avg = tagloop::estimate::consistency::average_over_runs(&nees);
+        if let Some(c) = &mc {
+            let pts: Vec<(f64, f64)> = times.iter().copied().zip(avg.iter().copied()).collect();
+            output::write_consistency_plot(
+                &out_dir.join("nees_mc.png"),
+                &format!("{}: NEES averaged over {} runs ({dof} states)", scenario.name, runs.len()),
+                &pts,
+                c.bounds,
+                &[],
+            )?;
+        }
         let mut w = csv::Writer::from_path(out_dir.join("runs.csv"))?;
-        for m in &runs {
-            w.serialize(m)?;
+        for (i, m) in runs.iter().enumerate() {
+            let row = metrics::flat_row(m);
+            if i == 0 {
+                w.write_record(row.iter().map(|(k, _)| k))?;
+            }
+            w.write_record(row.iter().map(|(_, v)| v))?;
         }
         w.flush()?;
         if a.json {
             println!(
                 "{}",
-                serde_json::json!({"runs": runs, "mean": mean, "p95": p95})
+                serde_json::json!({"runs": runs, "mean": mean, "p95": p95, "consistency": mc.map(|c| serde_json::json!({
+                    "nees_mean": c.mean, "nees_bounds": c.bounds, "nees_fraction_inside": c.fraction_inside,
+                    "nees_mean_inside": c.mean_inside, "dof": c.dof, "runs": c.runs,
+                    "nis_camera_mean": mean.get("nis_camera_mean"), "nis_altimeter_mean": mean.get("nis_altimeter_mean"),
+                }))})
             );
         } else {
             println!(
@@ -86,6 +118,18 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
                     "  {key:<22} mean {:>10.4}   p95 {:>10.4}",
                     mean[key].as_f64().unwrap_or(f64::NAN),
                     p95[key].as_f64().unwrap_or(f64::NAN)
+                );
+            }
+            if let Some(c) = &mc {
+                println!(
+                    "  NEES ({} states) averaged over {} runs: time mean {:.2}, 95 % bounds [{:.2}, {:.2}] ({}), {:.0} % of steps inside",
+                    c.dof,
+                    c.runs,
+                    c.mean,
+                    c.bounds[0],
+                    c.bounds[1],
+                    if c.mean_inside { "inside" } else { "OUTSIDE" },
+                    100.0 * c.fraction_inside
                 );
             }
             println!("per-run metrics: {}", out_dir.join("runs.csv").display());

@@ -49,6 +49,7 @@
 //! reacquisition. Every rejection is returned as a [`Rejection`] and counted in
 //! [`Status::counters`].
 
+pub mod consistency;
 pub mod ekf;
 pub mod filter;
 pub mod fuse_altimeter;

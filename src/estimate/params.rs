@@ -494,7 +494,7 @@ impl NoiseBySize {
             center_sigma_px: vec![0.03, 0.02, 0.02],
             size_sigma_frac: vec![0.0005, 0.0003, 0.0003],
             heading_sigma_rad: vec![0.002, 0.001, 0.001],
-            center_floor_px: 0.05,
+            center_floor_px: 0.15,
             size_floor_px: 0.05,
             heading_floor_rad: 0.002,
         }

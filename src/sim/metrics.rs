@@ -26,6 +26,20 @@ pub struct Metrics {
     pub est_pos_rms_z_m: f64,
     pub est_att_rms_rad: f64,
     pub nees_mean: f64,
+    /// State dimension of the filter (the NEES's degrees of freedom).
+    pub state_dim: usize,
+    /// Two-sided 95 % chi-square bounds of one NEES sample, and the fraction of the settled
+    /// samples inside them.
+    pub nees_bounds: [f64; 2],
+    pub nees_fraction_inside: f64,
+    /// Mean centre NIS (2 dof) and altimeter NIS (1 dof) over all updates.
+    pub nis_camera_mean: f64,
+    pub nis_altimeter_mean: f64,
+    /// Final bias estimates and the true biases at the end (None for `beard9`).
+    pub gyro_bias_est: Option<[f64; 3]>,
+    pub gyro_bias_true: Option<[f64; 3]>,
+    pub accel_bias_est: Option<[f64; 3]>,
+    pub accel_bias_true: Option<[f64; 3]>,
     pub nan: u64,
     pub saturation_fraction: f64,
     /// Fraction of ROI searches that found the tag inside the ROI (None without ROI).
@@ -108,12 +122,83 @@ pub fn compute(
         } else {
             nees.iter().sum::<f64>() / nees.len() as f64
         },
+        state_dim: 0,
+        nees_bounds: [f64::NAN; 2],
+        nees_fraction_inside: f64::NAN,
+        nis_camera_mean: f64::NAN,
+        nis_altimeter_mean: f64::NAN,
+        gyro_bias_est: None,
+        gyro_bias_true: None,
+        accel_bias_est: None,
+        accel_bias_true: None,
         nan,
         saturation_fraction: sat,
         roi_hit_rate: None,
         wall_s,
         real_time_factor: s.duration_s / wall_s.max(1e-9),
     }
+}
+
+/// Fills the consistency figures of `m` from a run's log and consistency record.
+pub fn add_consistency(m: &mut Metrics, s: &Scenario, log: &[LogRow], c: &super::Consistency) {
+    use crate::estimate::consistency::{finite_mean, BoundCheck};
+    m.state_dim = c.state_dim;
+    let nees: Vec<f64> = log
+        .iter()
+        .filter(|r| r.t_s >= s.settle_s)
+        .map(|r| r.nees)
+        .collect();
+    if let Some(b) = BoundCheck::of(&nees, c.state_dim, 1) {
+        m.nees_bounds = b.bounds;
+        m.nees_fraction_inside = b.fraction_inside;
+    }
+    m.nis_camera_mean = finite_mean(&c.nis_camera);
+    m.nis_altimeter_mean = finite_mean(&c.nis_altimeter);
+    if let Some(b) = c.bias.last() {
+        m.gyro_bias_est = Some(b.gyro_est_radps);
+        m.gyro_bias_true = Some(b.gyro_true_radps);
+        m.accel_bias_est = Some(b.accel_est_mps2);
+        m.accel_bias_true = Some(b.accel_true_mps2);
+    }
+}
+
+/// Monte Carlo NEES: the per-step average over runs of the settled NEES series (runs aligned
+/// by step), checked against the `runs`-run bounds.
+pub fn nees_over_runs(
+    logs: &[Vec<f64>],
+    dof: usize,
+) -> Option<crate::estimate::consistency::BoundCheck> {
+    let avg = crate::estimate::consistency::average_over_runs(logs);
+    crate::estimate::consistency::BoundCheck::of(&avg, dof, logs.len())
+}
+
+/// The settled NEES series of a run, `(t_s, nees)` for every log row after `settle_s`.
+pub fn settled_nees(s: &Scenario, log: &[LogRow]) -> Vec<(f64, f64)> {
+    log.iter()
+        .filter(|r| r.t_s >= s.settle_s)
+        .map(|r| (r.t_s, r.nees))
+        .collect()
+}
+
+/// The metrics as flat `(column, value)` pairs for a CSV row: arrays become `key_0`,
+/// `key_1`, ...; a missing value is empty.
+pub fn flat_row(m: &Metrics) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    if let Ok(serde_json::Value::Object(map)) = serde_json::to_value(m) {
+        for (k, v) in map {
+            match v {
+                serde_json::Value::Array(a) => {
+                    for (i, x) in a.iter().enumerate() {
+                        out.push((format!("{k}_{i}"), x.to_string()));
+                    }
+                }
+                serde_json::Value::Null => out.push((k, String::new())),
+                serde_json::Value::String(s) => out.push((k, s)),
+                other => out.push((k, other.to_string())),
+            }
+        }
+    }
+    out
 }
 
 /// Mean and 95th percentile of each numeric metric over Monte Carlo runs.

@@ -506,6 +506,7 @@ impl Sim {
         );
         metrics.roi_hit_rate =
             (self.roi_frames > 0).then(|| self.roi_hits as f64 / self.roi_frames as f64);
+        metrics::add_consistency(&mut metrics, &self.scenario, &self.log, &self.consistency);
         let status = self.ekf.status();
         let rejections = status
             .counters

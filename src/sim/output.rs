@@ -340,6 +340,21 @@ pub fn write_plots(dir: &Path, res: &SimResult) -> anyhow::Result<Vec<PathBuf>> 
         ],
     )?;
     out.push(p);
+    let p = dir.join("nees.png");
+    let bounds = res.metrics.nees_bounds;
+    let nees: Vec<(f64, f64)> = log
+        .iter()
+        .filter(|r| r.nees.is_finite())
+        .map(|r| (r.t_s, r.nees))
+        .collect();
+    write_consistency_plot(
+        &p,
+        &format!("{name}: NEES ({} states), one run", res.metrics.state_dim),
+        &nees,
+        bounds,
+        &res.consistency.bias,
+    )?;
+    out.push(p);
     Ok(out)
 }
 
@@ -390,4 +405,105 @@ pub fn summary(res: &SimResult) -> String {
         );
     }
     s
+}
+
+/// NEES against time with its two-sided 95 % chi-square bounds (values clipped at 5x the upper
+/// bound so the bounds stay readable), and, for a bias-aware filter, the gyro and accelerometer
+/// bias estimates (+-3 sigma) against the true biases.
+pub fn write_consistency_plot(
+    path: &Path,
+    title: &str,
+    nees: &[(f64, f64)],
+    bounds: [f64; 2],
+    bias: &[super::BiasRow],
+) -> anyhow::Result<()> {
+    let (t0, t1) = (
+        nees.first().map_or(0.0, |p| p.0),
+        nees.last().map_or(1.0, |p| p.0),
+    );
+    let clip = if bounds[1].is_finite() {
+        5.0 * bounds[1]
+    } else {
+        f64::INFINITY
+    };
+    let mut panels = vec![Panel {
+        y_label: "NEES",
+        series: vec![
+            Series {
+                name: "NEES",
+                points: nees.iter().map(|&(t, v)| (t, v.min(clip))).collect(),
+                color: COLORS[0],
+            },
+            Series {
+                name: "95 % lower bound",
+                points: vec![(t0, bounds[0]), (t1, bounds[0])],
+                color: COLORS[1],
+            },
+            Series {
+                name: "95 % upper bound",
+                points: vec![(t0, bounds[1]), (t1, bounds[1])],
+                color: COLORS[1],
+            },
+        ],
+        bands: vec![],
+    }];
+    let labels_g = ["b_gx [rad/s]", "b_gy [rad/s]", "b_gz [rad/s]"];
+    let labels_a = ["b_ax [m/s^2]", "b_ay [m/s^2]", "b_az [m/s^2]"];
+    if !bias.is_empty() {
+        for k in 0..3 {
+            panels.push(Panel {
+                y_label: labels_g[k],
+                series: vec![
+                    Series {
+                        name: "true",
+                        points: bias.iter().map(|b| (b.t_s, b.gyro_true_radps[k])).collect(),
+                        color: COLORS[1],
+                    },
+                    Series {
+                        name: "estimate",
+                        points: bias.iter().map(|b| (b.t_s, b.gyro_est_radps[k])).collect(),
+                        color: COLORS[0],
+                    },
+                ],
+                bands: vec![Band {
+                    points: bias
+                        .iter()
+                        .map(|b| {
+                            let (m, s) = (b.gyro_est_radps[k], 3.0 * b.gyro_sigma_radps[k]);
+                            (b.t_s, m - s, m + s)
+                        })
+                        .collect(),
+                    color: COLORS[0],
+                }],
+            });
+        }
+        panels.push(Panel {
+            y_label: labels_a[2],
+            series: vec![
+                Series {
+                    name: "true",
+                    points: bias.iter().map(|b| (b.t_s, b.accel_true_mps2[2])).collect(),
+                    color: COLORS[1],
+                },
+                Series {
+                    name: "estimate",
+                    points: bias.iter().map(|b| (b.t_s, b.accel_est_mps2[2])).collect(),
+                    color: COLORS[0],
+                },
+            ],
+            bands: vec![Band {
+                points: bias
+                    .iter()
+                    .map(|b| {
+                        let (m, s) = (b.accel_est_mps2[2], 3.0 * b.accel_sigma_mps2[2]);
+                        (b.t_s, m - s, m + s)
+                    })
+                    .collect(),
+                color: COLORS[0],
+            }],
+        });
+        let _ = (labels_a[0], labels_a[1]);
+    }
+    plot::panels(path, title, "t [s]", &panels)?;
+    Ok(())
 }
