@@ -26,6 +26,9 @@ pub struct EvalArgs {
     /// Tag plane height above the ground, m (default: dataset.yaml's).
     #[arg(long)]
     pub plate_height: Option<f64>,
+    /// Edge of the robot's top plate the sonar sees, m (default models/target.toml's).
+    #[arg(long)]
+    pub plate_size: Option<f64>,
     /// Camera latency: frames are fused at their capture time this long after it, s.
     #[arg(long, default_value_t = 0.0)]
     pub latency: f64,
@@ -48,6 +51,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         detector: a.detector.clone(),
         tag_size_m: a.tag_size,
         plate_height_m: a.plate_height,
+        plate_size_m: a.plate_size,
         latency_s: a.latency,
         feedforward: !a.no_feedforward,
         roi: !a.no_roi,
@@ -85,7 +89,20 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
             fmt(r.pos_rmse_z_m, 100.0, "cm")
         );
         println!("  attitude RMSE  {}", fmt(r.att_rmse_rad, 1.0, "rad"));
-        println!("  NEES mean      {}", fmt(r.nees_mean, 1.0, "(9 dof)"));
+        println!(
+            "  NEES mean      {} (95 % bounds of one sample {})",
+            fmt(r.nees_mean, 1.0, &format!("({} dof)", r.state_dim)),
+            r.nees_bounds
+                .map(|b| format!("[{:.2}, {:.2}]", b[0], b[1]))
+                .unwrap_or_else(|| "n/a".into())
+        );
+        if let (Some(g), Some(t)) = (r.gyro_bias_est, r.gyro_bias_true) {
+            println!(
+                "  gyro bias      est [{:.4}, {:.4}, {:.4}] true [{:.4}, {:.4}, {:.4}] rad/s; within 10 % after {}",
+                g[0], g[1], g[2], t[0], t[1], t[2],
+                r.gyro_bias_10pct_s.map(|s| format!("{s:.1} s")).unwrap_or_else(|| "never".into())
+            );
+        }
         println!("  {:.1} frames/s", r.fps);
         for e in &r.errors {
             println!("  problem: {e}");

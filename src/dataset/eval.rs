@@ -70,6 +70,11 @@ pub struct EvalOptions {
     pub decode_window: usize,
     /// Search the EKF's predicted region first (as the sim does), the full frame on a miss.
     pub roi: bool,
+    /// Edge of the robot's top plate (the sonar's second surface), m; default
+    /// `models/target.toml`'s.
+    pub plate_size_m: Option<f64>,
+    /// Estimator parameters; default the shipped `models/estimator.toml`.
+    pub estimator: Option<EstimatorParams>,
 }
 
 impl Default for EvalOptions {
@@ -82,6 +87,8 @@ impl Default for EvalOptions {
             feedforward: true,
             decode_window: 8,
             roi: true,
+            plate_size_m: None,
+            estimator: None,
         }
     }
 }
@@ -99,7 +106,24 @@ pub struct EvalReport {
     pub pos_rmse_xy_m: Option<f64>,
     pub pos_rmse_z_m: Option<f64>,
     pub att_rmse_rad: Option<f64>,
+    /// Mean NEES over every state of the filter (`state_dim`: 9 for `beard9`, 15 with the
+    /// bias states; the truth biases are the ground truth's `b_w` / `b_a` columns).
     pub nees_mean: Option<f64>,
+    pub state_dim: usize,
+    /// Two-sided 95 % chi-square bounds of one NEES sample, and the fraction inside.
+    pub nees_bounds: Option<[f64; 2]>,
+    pub nees_fraction_inside: Option<f64>,
+    /// Mean centre NIS (2 dof) and altimeter NIS (1 dof).
+    pub nis_camera_mean: Option<f64>,
+    pub nis_altimeter_mean: Option<f64>,
+    /// Final gyro / accelerometer bias estimate (None for `beard9`), and the truth then.
+    pub gyro_bias_est: Option<[f64; 3]>,
+    pub accel_bias_est: Option<[f64; 3]>,
+    pub gyro_bias_true: Option<[f64; 3]>,
+    pub accel_bias_true: Option<[f64; 3]>,
+    /// Time from the first fix until the gyro-bias estimate is within 10 % of the truth's
+    /// magnitude (and stays there), s.
+    pub gyro_bias_10pct_s: Option<f64>,
     pub fps: f64,
     pub errors: Vec<Problem>,
 }
@@ -114,6 +138,9 @@ pub struct Sample {
     /// exist at this time.
     pub truth_x: Option<[f64; 9]>,
     pub nees: Option<f64>,
+    /// Estimated and true gyro bias (bias-aware filter with ground truth), rad/s.
+    pub gyro_bias: Option<([f64; 3], [f64; 3])>,
+    pub accel_bias: Option<([f64; 3], [f64; 3])>,
 }
 
 /// NIS of one fused camera frame.
@@ -164,6 +191,7 @@ struct Replay<'a> {
     alt_i: usize,
     feedforward: bool,
     samples: Vec<Sample>,
+    nis_altimeter: Vec<f64>,
 }
 
 impl Replay<'_> {
@@ -192,7 +220,10 @@ impl Replay<'_> {
                     return;
                 }
                 self.alt_i += 1;
-                self.ekf.fuse_altimeter(s_from_ns(r.t_ns), r.range_m);
+                let out = self.ekf.fuse_altimeter(s_from_ns(r.t_ns), r.range_m);
+                if let Some(p) = out.report().and_then(|r| r.altimeter) {
+                    self.nis_altimeter.push(p.nis);
+                }
             }
         }
     }
@@ -219,17 +250,59 @@ impl Replay<'_> {
         }
         let est = self.ekf.estimate();
         let truth_x = truth_state(self.seq, r.t_ns);
-        let nees = truth_x.and_then(|t| {
-            crate::estimate::ekf::nees(&SVector::<f64, 9>::from(t), &est.x, &est.p)
+        let gt = self.seq.ground_truth_at(r.t_ns);
+        let errors = gt.as_ref().map(|g| crate::sensors::ImuErrors {
+            gyro_bias_radps: Vector3::from(g.gyro_bias_radps),
+            accel_bias_mps2: Vector3::from(g.accel_bias_mps2),
+            gyro_gain: Vector3::repeat(1.0),
+            accel_gain: Vector3::repeat(1.0),
+        });
+        let nees = truth_x.zip(errors).and_then(|(t, e)| {
+            est.full
+                .nees(&crate::sim::truth_full(&SVector::<f64, 9>::from(t), &e))
                 .filter(|v| v.is_finite())
         });
+        let (gyro_bias, accel_bias) = match (est.imu_bias, gt) {
+            (Some(b), Some(g)) => (
+                Some((b.gyro_radps.into(), g.gyro_bias_radps)),
+                Some((b.accel_mps2.into(), g.accel_bias_mps2)),
+            ),
+            _ => (None, None),
+        };
         self.samples.push(Sample {
             t_ns: r.t_ns,
             est_x: std::array::from_fn(|i| est.x[i]),
             est_sigma: std::array::from_fn(|i| est.sigma(i)),
             truth_x,
             nees,
+            gyro_bias,
+            accel_bias,
         });
+    }
+}
+
+/// Seconds from the first sample (the first fix) until the gyro-bias error is within `frac` of
+/// the true bias's magnitude for good; `None` if it never settles or there is no bias truth.
+pub fn gyro_bias_settling_s(samples: &[Sample], frac: f64) -> Option<f64> {
+    let with: Vec<(u64, f64, f64)> = samples
+        .iter()
+        .filter_map(|s| {
+            s.gyro_bias.map(|(e, t)| {
+                let err = (0..3).map(|i| (e[i] - t[i]).powi(2)).sum::<f64>().sqrt();
+                let mag = (0..3).map(|i| t[i] * t[i]).sum::<f64>().sqrt();
+                (s.t_ns, err, mag)
+            })
+        })
+        .collect();
+    let t0 = with.first()?.0;
+    if with.iter().all(|w| w.2 == 0.0) {
+        return None;
+    }
+    let last_bad = with.iter().rposition(|w| w.1 > frac * w.2);
+    match last_bad {
+        None => Some(0.0),
+        Some(i) if i + 1 < with.len() => Some(s_from_ns(with[i + 1].0 - t0)),
+        Some(_) => None,
     }
 }
 
@@ -262,8 +335,17 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
     }
     let latency_ns = (opts.latency_s * 1e9).round() as u64;
     let camera = seq.camera.camera();
-    let params = EstimatorParams::load_default()?;
-    let ekf = Ekf::new(&params, &camera, tag_size_m, plate_height_m)?;
+    let params = match &opts.estimator {
+        Some(p) => p.clone(),
+        None => EstimatorParams::load_default()?,
+    };
+    let plate_size_m = match opts.plate_size_m {
+        Some(s) => s,
+        None => crate::params::load_embedded::<crate::camera::TargetParams>("target.toml")?
+            .plate_size_m,
+    };
+    let ekf = Ekf::new(&params, &camera, tag_size_m, plate_height_m)?.with_plate(plate_size_m)?;
+    let state_dim = ekf.state_dim();
     let mut detector = detect::create(&opts.detector, &DetectorConfig::embedded()?)?;
     let pixel_model = crate::estimate::CameraModel::new(
         &camera,
@@ -278,6 +360,7 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
         alt_i: 0,
         feedforward: opts.feedforward,
         samples: Vec::with_capacity(seq.imu.len()),
+        nis_altimeter: Vec::new(),
     };
     let mut errors = seq.problems.clone();
     let mut innovations = Vec::new();
@@ -345,6 +428,10 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
         .collect();
     let d = |s: &Sample, t: &[f64; 9], k: usize| s.est_x[k] - t[k];
     let nees: Vec<f64> = replay.samples.iter().filter_map(|s| s.nees).collect();
+    let nees_check = crate::estimate::consistency::BoundCheck::of(&nees, state_dim, 1);
+    let nis_c: Vec<f64> = innovations.iter().filter_map(|i| i.center_nis).collect();
+    let last_bias = replay.samples.iter().rev().find_map(|s| s.gyro_bias.zip(s.accel_bias));
+    let nonempty_mean = |v: &[f64]| (!v.is_empty()).then(|| crate::estimate::consistency::finite_mean(v));
     let report = EvalReport {
         frames: seq.frames_listed(),
         frames_read,
@@ -361,6 +448,16 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
             .iter()
             .flat_map(|(s, t)| [d(s, t, 6), frames::wrap_angle(d(s, t, 7))])),
         nees_mean: (!nees.is_empty()).then(|| nees.iter().sum::<f64>() / nees.len() as f64),
+        state_dim,
+        nees_bounds: nees_check.map(|c| c.bounds),
+        nees_fraction_inside: nees_check.map(|c| c.fraction_inside),
+        nis_camera_mean: nonempty_mean(&nis_c),
+        nis_altimeter_mean: nonempty_mean(&replay.nis_altimeter),
+        gyro_bias_est: last_bias.map(|(g, _)| g.0),
+        accel_bias_est: last_bias.map(|(_, a)| a.0),
+        gyro_bias_true: last_bias.map(|(g, _)| g.1),
+        accel_bias_true: last_bias.map(|(_, a)| a.1),
+        gyro_bias_10pct_s: gyro_bias_settling_s(&replay.samples, 0.1),
         fps: if wall_s > 0.0 {
             frames_read as f64 / wall_s
         } else {

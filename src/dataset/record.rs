@@ -125,6 +125,11 @@ impl SimObserver for Recorder {
         }
     }
 
+    fn imu_errors(&mut self, _t_s: f64, e: &crate::sensors::ImuErrors) {
+        self.gyro_bias_radps = e.gyro_bias_radps.into();
+        self.accel_bias_mps2 = e.accel_bias_mps2.into();
+    }
+
     fn truth(&mut self, t_s: f64, quad: &QuadState, robot: &Robot) {
         if self.error.is_some() {
             return;
