@@ -120,7 +120,10 @@ impl SensorParams {
     /// A copy with every noise sigma and bias set to zero (for truth-input debugging).
     pub fn noiseless(&self) -> Self {
         let mut s = self.clone();
-        for g in [&mut s.gyro.noise_density_radps_per_sqrt_hz, &mut s.gyro.bias_radps] {
+        for g in [
+            &mut s.gyro.noise_density_radps_per_sqrt_hz,
+            &mut s.gyro.bias_radps,
+        ] {
             *g = [0.0; 3];
         }
         s.gyro.turn_on_bias_sigma_radps = [0.0; 3];
@@ -164,7 +167,10 @@ impl Validate for SensorParams {
             &g.gain,
             &g.bias_radps,
             &[
-                ("noise_density_radps_per_sqrt_hz", &g.noise_density_radps_per_sqrt_hz),
+                (
+                    "noise_density_radps_per_sqrt_hz",
+                    &g.noise_density_radps_per_sqrt_hz,
+                ),
                 ("turn_on_bias_sigma_radps", &g.turn_on_bias_sigma_radps),
                 (
                     "bias_random_walk_radps2_per_sqrt_hz",
@@ -181,7 +187,10 @@ impl Validate for SensorParams {
             &a.gain,
             &a.bias_mps2,
             &[
-                ("noise_density_mps2_per_sqrt_hz", &a.noise_density_mps2_per_sqrt_hz),
+                (
+                    "noise_density_mps2_per_sqrt_hz",
+                    &a.noise_density_mps2_per_sqrt_hz,
+                ),
                 ("turn_on_bias_sigma_mps2", &a.turn_on_bias_sigma_mps2),
                 (
                     "bias_random_walk_mps3_per_sqrt_hz",
@@ -196,9 +205,24 @@ impl Validate for SensorParams {
         params::non_negative("altimeter.noise_m", a.noise_m)?;
         params::non_negative("altimeter.min_range_m", a.min_range_m)?;
         params::positive("altimeter.max_range_m", a.max_range_m)?;
-        params::in_range("altimeter.beam_half_angle_deg", a.beam_half_angle_deg, 0.0, 60.0)?;
-        params::in_range("altimeter.outlier_probability", a.outlier_probability, 0.0, 1.0)?;
-        params::in_range("altimeter.dropout_probability", a.dropout_probability, 0.0, 1.0)?;
+        params::in_range(
+            "altimeter.beam_half_angle_deg",
+            a.beam_half_angle_deg,
+            0.0,
+            60.0,
+        )?;
+        params::in_range(
+            "altimeter.outlier_probability",
+            a.outlier_probability,
+            0.0,
+            1.0,
+        )?;
+        params::in_range(
+            "altimeter.dropout_probability",
+            a.dropout_probability,
+            0.0,
+            1.0,
+        )?;
         if a.max_range_m <= a.min_range_m {
             return Err(FieldError::new(
                 "altimeter.max_range_m",
@@ -274,8 +298,8 @@ pub fn true_range_m(s: &QuadState, plate: Option<&PlateGeometry>, half_angle_rad
     let Some(pl) = plate else {
         return ground;
     };
-    let r = frames::vehicle_from_body(s.x[PHI], s.x[THETA], s.x[crate::dynamics::PSI])
-        * Vector3::z();
+    let r =
+        frames::vehicle_from_body(s.x[PHI], s.x[THETA], s.x[crate::dynamics::PSI]) * Vector3::z();
     let depth = h - pl.height_m;
     if depth <= 0.0 || r.z < 0.1 {
         return ground;
@@ -331,7 +355,14 @@ pub fn measure_imu<R: Rng>(
     f_mps2: &Vector3<f64>,
     rng: &mut R,
 ) -> ImuSample {
-    measure_imu_with(params, &ImuErrors::fixed(params), t_s, omega_radps, f_mps2, rng)
+    measure_imu_with(
+        params,
+        &ImuErrors::fixed(params),
+        t_s,
+        omega_radps,
+        f_mps2,
+        rng,
+    )
 }
 
 /// [`measure_imu`] with explicit gains and biases.
@@ -403,8 +434,7 @@ impl Sensors {
         let gyro_drift = Vector3::from_fn(|i, _| draw(g.turn_on_bias_sigma_radps[i]));
         let accel_drift = Vector3::from_fn(|i, _| draw(a.turn_on_bias_sigma_mps2[i]));
         let gyro_gain = Vector3::from_fn(|i, _| g.gain[i] * (1.0 + draw(g.scale_factor_sigma[i])));
-        let accel_gain =
-            Vector3::from_fn(|i, _| a.gain[i] * (1.0 + draw(a.scale_factor_sigma[i])));
+        let accel_gain = Vector3::from_fn(|i, _| a.gain[i] * (1.0 + draw(a.scale_factor_sigma[i])));
         Self {
             next_imu_s: 0.0,
             next_alt_s: 0.0,
@@ -586,7 +616,10 @@ mod tests {
         );
         let high = QuadState::at_rest(Vector3::new(0.0, 0.0, -30.0), 0.0, 0.5);
         assert_eq!(
-            sensors.altimeter(0.05, &high, None, &mut rng).unwrap().range_m,
+            sensors
+                .altimeter(0.05, &high, None, &mut rng)
+                .unwrap()
+                .range_m,
             None
         );
     }

@@ -50,8 +50,12 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
             .map(|i| {
                 let mut s = scenario.clone();
                 s.seed = scenario.seed + i;
-                sim::run(s, SimOptions::default())
-                    .map(|r| (r.metrics.clone(), metrics::settled_nees(&r.scenario, &r.log)))
+                sim::run(s, SimOptions::default()).map(|r| {
+                    (
+                        r.metrics.clone(),
+                        metrics::settled_nees(&r.scenario, &r.log),
+                    )
+                })
             })
             .collect::<Result<_, _>>()?;
         let times: Vec<f64> = results
@@ -72,7 +76,11 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
             let pts: Vec<(f64, f64)> = times.iter().copied().zip(avg.iter().copied()).collect();
             output::write_consistency_plot(
                 &out_dir.join("nees_mc.png"),
-                &format!("{}: NEES averaged over {} runs ({dof} states)", scenario.name, runs.len()),
+                &format!(
+                    "{}: NEES averaged over {} runs ({dof} states)",
+                    scenario.name,
+                    runs.len()
+                ),
                 &pts,
                 c.bounds,
                 &[],

@@ -341,8 +341,9 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
     };
     let plate_size_m = match opts.plate_size_m {
         Some(s) => s,
-        None => crate::params::load_embedded::<crate::camera::TargetParams>("target.toml")?
-            .plate_size_m,
+        None => {
+            crate::params::load_embedded::<crate::camera::TargetParams>("target.toml")?.plate_size_m
+        }
     };
     let ekf = Ekf::new(&params, &camera, tag_size_m, plate_height_m)?.with_plate(plate_size_m)?;
     let state_dim = ekf.state_dim();
@@ -430,8 +431,13 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
     let nees: Vec<f64> = replay.samples.iter().filter_map(|s| s.nees).collect();
     let nees_check = crate::estimate::consistency::BoundCheck::of(&nees, state_dim, 1);
     let nis_c: Vec<f64> = innovations.iter().filter_map(|i| i.center_nis).collect();
-    let last_bias = replay.samples.iter().rev().find_map(|s| s.gyro_bias.zip(s.accel_bias));
-    let nonempty_mean = |v: &[f64]| (!v.is_empty()).then(|| crate::estimate::consistency::finite_mean(v));
+    let last_bias = replay
+        .samples
+        .iter()
+        .rev()
+        .find_map(|s| s.gyro_bias.zip(s.accel_bias));
+    let nonempty_mean =
+        |v: &[f64]| (!v.is_empty()).then(|| crate::estimate::consistency::finite_mean(v));
     let report = EvalReport {
         frames: seq.frames_listed(),
         frames_read,

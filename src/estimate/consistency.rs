@@ -250,7 +250,12 @@ mod tests {
 
     #[test]
     fn normal_quantile_is_accurate() {
-        for (p, z) in [(0.975, 1.959963985), (0.5, 0.0), (0.001, -3.090232306), (0.9, 1.281551566)] {
+        for (p, z) in [
+            (0.975, 1.959963985),
+            (0.5, 0.0),
+            (0.001, -3.090232306),
+            (0.9, 1.281551566),
+        ] {
             assert!((normal_quantile(p) - z).abs() < 1e-8, "{p}");
         }
     }
@@ -260,7 +265,10 @@ mod tests {
     fn bounds_and_check() {
         let [lo, hi] = nees_bounds(15, 50, 0.95);
         // chi2_750(0.025, 0.975) / 50 from the table above.
-        assert!((lo - 13.52005).abs() < 2e-3 && (hi - 16.55571).abs() < 2e-3, "{lo} {hi}");
+        assert!(
+            (lo - 13.52005).abs() < 2e-3 && (hi - 16.55571).abs() < 2e-3,
+            "{lo} {hi}"
+        );
         let c = BoundCheck::of(&[15.0, 14.0, 16.0, 30.0, f64::NAN], 15, 50).unwrap();
         assert_eq!(c.samples, 4);
         assert!((c.fraction_inside - 0.75).abs() < 1e-12);

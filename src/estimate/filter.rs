@@ -11,14 +11,14 @@ use nalgebra::{SMatrix, SVector, Vector3};
 use thiserror::Error;
 
 use super::ekf::{
-    self, Cov, Estimate, ImuBiasEstimate, ImuInput, Model, State, TargetFeedforward, NX, PHI,
-    PSI, PX, PY, PZ, THETA, VX, VY, VZ,
+    self, Cov, Estimate, ImuBiasEstimate, ImuInput, Model, State, TargetFeedforward, NX, PHI, PSI,
+    PX, PY, PZ, THETA, VX, VY, VZ,
 };
 use super::fuse_altimeter::{self, Plate, Surface};
-use super::imu_bias::{self, BAX, BGX, NXB};
 use super::fuse_camera::{CameraMeasurement, CameraModel, NZ, ZHEADING, ZSIZE, ZU, ZV};
 use super::fuse_heading;
 use super::history::History;
+use super::imu_bias::{self, BAX, BGX, NXB};
 use super::lpf::Lpf3;
 use super::params::{EstimatorParams, FilterModel};
 use crate::camera::Camera;
@@ -466,9 +466,20 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         };
         let (_, extra_floor, extra_ceiling) = L::extra_variances(params);
         let cv = &params.covariance;
-        let floor = std::array::from_fn(|i| if i < NX { cv.variance_floor[i] } else { extra_floor[i] });
-        let ceiling =
-            std::array::from_fn(|i| if i < NX { cv.variance_ceiling[i] } else { extra_ceiling[i] });
+        let floor = std::array::from_fn(|i| {
+            if i < NX {
+                cv.variance_floor[i]
+            } else {
+                extra_floor[i]
+            }
+        });
+        let ceiling = std::array::from_fn(|i| {
+            if i < NX {
+                cv.variance_ceiling[i]
+            } else {
+                extra_ceiling[i]
+            }
+        });
         let ctx = Ctx {
             params: params.clone(),
             model,
@@ -1059,10 +1070,9 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         let h = (-c.x[PZ]).max(0.0);
         // Uncertainty of the beam's hit point: position and tilt (a tilt error delta moves it
         // by h delta).
-        let sigma = (p[(PX, PX)].max(p[(PY, PY)])
-            + h * h * p[(PHI, PHI)].max(p[(THETA, THETA)]))
-        .max(0.0)
-        .sqrt();
+        let sigma = (p[(PX, PX)].max(p[(PY, PY)]) + h * h * p[(PHI, PHI)].max(p[(THETA, THETA)]))
+            .max(0.0)
+            .sqrt();
         match fuse_altimeter::coverage(
             &nav(&c.x),
             &plate,
@@ -1108,7 +1118,9 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             let in_gate = nis <= a.gate_chi2;
             let better = match &best {
                 None => true,
-                Some((b, _, _)) => (in_gate && !best_in_gate) || (in_gate == best_in_gate && nis < *b),
+                Some((b, _, _)) => {
+                    (in_gate && !best_in_gate) || (in_gate == best_in_gate && nis < *b)
+                }
             };
             if better {
                 best = Some((nis, nu, h));
@@ -1156,10 +1168,11 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         if t_s - c.last_fix_s > self.params.timing.lost_timeout_s {
             return self.initialize(c, t_s, m, InitKind::Reacquired);
         }
-        let Some((z, jac9)) =
-            self.camera
-                .predict_with_jacobian(&nav(&c.x), prm.jacobian_step_m, prm.jacobian_step_rad)
-        else {
+        let Some((z, jac9)) = self.camera.predict_with_jacobian(
+            &nav(&c.x),
+            prm.jacobian_step_m,
+            prm.jacobian_step_rad,
+        ) else {
             return FuseOutcome::Rejected(Rejection::Geometry);
         };
         let jac: SMatrix<f64, NZ, N> = embed(&jac9);

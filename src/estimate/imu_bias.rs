@@ -35,9 +35,7 @@
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
-use super::ekf::{
-    self, ImuInput, Input, Model, State, NX, PHI, PSI, THETA, VX, VY, VZ,
-};
+use super::ekf::{self, ImuInput, Input, Model, State, NX, PHI, PSI, THETA, VX, VY, VZ};
 use super::params::{ImuBiasParams, ProcessNoise};
 use crate::frames::{self, wrap_angle};
 
@@ -169,8 +167,8 @@ pub fn process_noise(
     let r = v1_from_body(x[PHI], x[THETA]);
     for i in 0..3 {
         for j in 0..3 {
-            q[(VX + i, VX + j)] += b.accel_xy_psd_m2_per_s3
-                * (r[(i, 0)] * r[(j, 0)] + r[(i, 1)] * r[(j, 1)]);
+            q[(VX + i, VX + j)] +=
+                b.accel_xy_psd_m2_per_s3 * (r[(i, 0)] * r[(j, 0)] + r[(i, 1)] * r[(j, 1)]);
         }
     }
     for k in 0..3 {
@@ -244,8 +242,7 @@ mod tests {
 
     fn state() -> StateB {
         StateB::from_column_slice(&[
-            0.3, -0.2, -3.0, 0.4, -0.1, 0.05, 0.12, -0.09, 0.7, 0.01, -0.02, 0.005, 0.1, -0.05,
-            0.2,
+            0.3, -0.2, -3.0, 0.4, -0.1, 0.05, 0.12, -0.09, 0.7, 0.01, -0.02, 0.005, 0.1, -0.05, 0.2,
         ])
     }
 

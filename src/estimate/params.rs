@@ -106,7 +106,8 @@ impl NoiseBySize {
     pub fn sigmas(&self, size_px: f64) -> [f64; 3] {
         let s = if size_px.is_finite() { size_px } else { 0.0 };
         [
-            self.interp(&self.center_sigma_px, s).hypot(self.center_floor_px),
+            self.interp(&self.center_sigma_px, s)
+                .hypot(self.center_floor_px),
             self.interp(&self.heading_sigma_rad, s)
                 .hypot(self.heading_floor_rad),
             (self.interp(&self.size_sigma_frac, s) * s).hypot(self.size_floor_px),
@@ -138,10 +139,7 @@ impl Validate for NoiseBySize {
         for i in 0..n {
             params::positive(&format!("size_px[{i}]"), self.size_px[i])?;
             if i > 0 && self.size_px[i] <= self.size_px[i - 1] {
-                return Err(FieldError::new(
-                    format!("size_px[{i}]"),
-                    "must increase",
-                ));
+                return Err(FieldError::new(format!("size_px[{i}]"), "must increase"));
             }
         }
         params::non_negative("center_floor_px", self.center_floor_px)?;

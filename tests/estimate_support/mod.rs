@@ -37,8 +37,10 @@ pub fn camera() -> Camera {
 /// synthetic truths of these tests have no IMU biases and a sonar that sees the ground. The
 /// bias-aware filter has its own tests (`tests/estimate_imu_bias.rs`).
 pub fn params() -> EstimatorParams {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/estimator_beard9.toml");
-    let p: EstimatorParams = tagloop::params::load(&path).expect("tests/golden/estimator_beard9.toml");
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/estimator_beard9.toml");
+    let p: EstimatorParams =
+        tagloop::params::load(&path).expect("tests/golden/estimator_beard9.toml");
     assert_eq!(p.model, FilterModel::Beard9);
     p
 }
