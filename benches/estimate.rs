@@ -12,6 +12,7 @@ use nalgebra::Vector3;
 use std::time::{Duration, Instant};
 use tagloop::camera::{Camera, IntrinsicsSpec};
 use tagloop::estimate::ekf::{self, Cov, Input, Model, State};
+use tagloop::estimate::imu_bias;
 use tagloop::estimate::*;
 
 fn camera() -> Camera {
@@ -46,9 +47,10 @@ fn input(t: f64) -> Input {
     }
 }
 
-/// A filter with a fix and 0.5 s of history at 120 Hz, ending at `t_end`.
-fn warm_filter(t_end: f64) -> Ekf {
-    let p = EstimatorParams::load_default().unwrap();
+/// A filter (`model`) with a fix and 0.5 s of history at 120 Hz, ending at `t_end`.
+fn warm_filter(t_end: f64, model: FilterModel) -> Ekf {
+    let mut p = EstimatorParams::load_default().unwrap();
+    p.model = model;
     let mut f = Ekf::new(&p, &camera(), 0.4, 0.3).unwrap();
     let (x, cov) = state();
     let t0 = t_end - 0.5;
@@ -165,14 +167,76 @@ fn benches(c: &mut Criterion) {
             })
         });
 
-        c.bench_function(
-            &name("predict_imu (one 120 Hz sample, with history)"),
-            |b| {
-                b.iter_custom(|iters| {
-                    let mut f = warm_filter(1.0);
+        let xb = {
+            let mut x = imu_bias::StateB::zeros();
+            x.fixed_rows_mut::<9>(0).copy_from(&x0);
+            x
+        };
+        let pb = {
+            let mut p = imu_bias::CovB::identity() * 1e-4;
+            p.fixed_view_mut::<9, 9>(0, 0).copy_from(&p0);
+            p
+        };
+        let ub = ImuInput {
+            gyro_radps: u.gyro_radps,
+            accel_mps2: Vector3::new(0.1, -0.05, u.accel_z_mps2),
+            target: None,
+        };
+        c.bench_function(&name("predict_substep imu_bias (15 states)"), |b| {
+            b.iter_custom(|iters| {
+                let (mut x, mut p) = (xb, pb);
+                let t0 = clock.now();
+                for _ in 0..iters {
+                    imu_bias::propagate(
+                        &model,
+                        &params.process_noise,
+                        &params.imu_bias,
+                        &mut x,
+                        &mut p,
+                        &ub,
+                        1.0 / 120.0,
+                    );
+                    black_box(&x);
+                }
+                clock.now() - t0
+            })
+        });
+
+        for fm in [FilterModel::Beard9, FilterModel::ImuBias] {
+            let name = |s: &str| format!("{}/{:?}/{s}", clock.name(), fm);
+            c.bench_function(
+                &name("predict_imu (one 120 Hz sample, with history)"),
+                |b| {
+                    b.iter_custom(|iters| {
+                        let mut f = warm_filter(1.0, fm);
+                        let mut t = 1.0;
+                        let t0 = clock.now();
+                        for _ in 0..iters {
+                            t += 1.0 / 120.0;
+                            let u = input(t);
+                            f.predict_imu(
+                                t,
+                                u.gyro_radps,
+                                Vector3::new(0.0, 0.0, u.accel_z_mps2),
+                                None,
+                            )
+                            .unwrap();
+                        }
+                        clock.now() - t0
+                    })
+                },
+            );
+
+            // The filter runs on: before each timed call an IMU sample advances it by 1/120 s
+            // and a fresh frame is made (untimed), so the history is in its steady state (no
+            // reallocation, warm caches) as in the closed loop.
+            let timed_frames = |delay_s: f64| {
+                move |iters: u64| {
+                    let overhead = clock.overhead();
+                    let mut f = warm_filter(1.0, fm);
                     let mut t = 1.0;
-                    let t0 = clock.now();
-                    for _ in 0..iters {
+                    let mut total = Duration::ZERO;
+                    for k in 0..iters {
                         t += 1.0 / 120.0;
                         let u = input(t);
                         f.predict_imu(
@@ -182,12 +246,24 @@ fn benches(c: &mut Criterion) {
                             None,
                         )
                         .unwrap();
+                        let m = measurement(&f, k);
+                        let start = clock.now();
+                        let o = f.fuse_camera(t - delay_s, &m);
+                        total += (clock.now() - start).saturating_sub(overhead);
+                        assert!(o.fused(), "{o:?}");
                     }
-                    clock.now() - t0
-                })
-            },
-        );
-
+                    total
+                }
+            };
+            c.bench_function(
+                &name("camera update on time (Jacobian, gates, Joseph)"),
+                |b| b.iter_custom(timed_frames(0.0)),
+            );
+            c.bench_function(
+                &name("camera update 100 ms late (+ re-propagation of 12 IMU samples)"),
+                |b| b.iter_custom(timed_frames(0.1)),
+            );
+        }
         c.bench_function(&name("camera model + numerical Jacobian (exact)"), |b| {
             b.iter_custom(|iters| {
                 let t0 = clock.now();
@@ -197,43 +273,6 @@ fn benches(c: &mut Criterion) {
                 clock.now() - t0
             })
         });
-
-        // The filter runs on: before each timed call an IMU sample advances it by 1/120 s
-        // and a fresh frame is made (untimed), so the history is in its steady state (no
-        // reallocation, warm caches) as in the closed loop.
-        let timed_frames = |delay_s: f64| {
-            move |iters: u64| {
-                let overhead = clock.overhead();
-                let mut f = warm_filter(1.0);
-                let mut t = 1.0;
-                let mut total = Duration::ZERO;
-                for k in 0..iters {
-                    t += 1.0 / 120.0;
-                    let u = input(t);
-                    f.predict_imu(
-                        t,
-                        u.gyro_radps,
-                        Vector3::new(0.0, 0.0, u.accel_z_mps2),
-                        None,
-                    )
-                    .unwrap();
-                    let m = measurement(&f, k);
-                    let start = clock.now();
-                    let o = f.fuse_camera(t - delay_s, &m);
-                    total += (clock.now() - start).saturating_sub(overhead);
-                    assert!(o.fused(), "{o:?}");
-                }
-                total
-            }
-        };
-        c.bench_function(
-            &name("camera update on time (Jacobian, gates, Joseph)"),
-            |b| b.iter_custom(timed_frames(0.0)),
-        );
-        c.bench_function(
-            &name("camera update 100 ms late (+ re-propagation of 12 IMU samples)"),
-            |b| b.iter_custom(timed_frames(0.1)),
-        );
     }
 }
 
