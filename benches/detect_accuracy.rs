@@ -83,6 +83,35 @@ fn main() -> anyhow::Result<()> {
         );
         println!("{}", accuracy::table_row(name, "not fully in view", &cut));
     }
+    // The estimator's noise table (models/estimator.toml, [camera.noise_by_size]): accuracy of
+    // the shipped backends by tag size, all conditions pooled. Centre sigma per axis = centre
+    // RMS / sqrt(2) (the RMS is of the 2-D error).
+    println!("by tag size (class frames; for [camera.noise_by_size]):");
+    println!("| detector | size px | frames | centre sigma/axis px | size sigma frac | heading sigma rad |");
+    println!("|---|---|---|---|---|---|");
+    for (name, s) in names.iter().zip(&scores) {
+        if name.ends_with("raw") {
+            continue;
+        }
+        for (lo, hi) in [(30.0, 45.0), (45.0, 75.0), (75.0, 150.0), (150.0, 1e9)] {
+            let st = Stats::of(
+                s.iter()
+                    .filter(|f| f.in_class && f.truth_size_px >= lo && f.truth_size_px < hi),
+            );
+            println!(
+                "| {name} | {lo:.0}-{} | {} | {:.4} | {:.5} | {:.5} |",
+                if hi > 1e8 {
+                    "".to_string()
+                } else {
+                    format!("{hi:.0}")
+                },
+                st.detected,
+                st.center_rms_px / std::f64::consts::SQRT_2,
+                st.size_rel_rms,
+                st.heading_rms_deg.to_radians()
+            );
+        }
+    }
     // Cross-backend agreement after correction: per-frame centre difference vs apriltag.
     for (i, name) in names.iter().enumerate().skip(1) {
         if name.ends_with("raw") {

@@ -103,37 +103,64 @@ fn full_form(m: &Model) -> Model {
     }
 }
 
-/// Analytic `A = df/dx` (15 x 15). The navigation block is [`ekf::jacobian_a`] at the
-/// corrected input plus the derivatives of the horizontal specific-force terms; the bias
-/// columns are `-G` of the gyro columns ([`ekf::jacobian_g`]) and `-R_b^v1` on the velocity
-/// rows.
-pub fn jacobian_a(m: &Model, x: &StateB, u: &ImuInput) -> CovB {
+const NB: usize = NXB - NX;
+
+/// The non-zero blocks of `A` and `Q`: `A_nn` (navigation rows and columns), `A_nb`
+/// (navigation rows, bias columns) and the navigation block of `Q` (the bias rows of `A` are
+/// zero and the bias block of `Q` is the constant random-walk diagonal).
+struct Blocks {
+    a_nn: SMatrix<f64, NX, NX>,
+    a_nb: SMatrix<f64, NX, NB>,
+    q_nn: SMatrix<f64, NX, NX>,
+}
+
+fn blocks(m: &Model, n: &ProcessNoise, b: &ImuBiasParams, x: &StateB, u: &ImuInput) -> Blocks {
     let m = full_form(m);
     let (u9, axy) = corrected(x, u);
     let x9 = nav(x);
-    let a9 = ekf::jacobian_a(&m, &x9, &u9);
+    let mut a_nn = ekf::jacobian_a(&m, &x9, &u9);
     let g9 = ekf::jacobian_g(&m, &x9, &u9);
-    let mut a = CovB::zeros();
-    a.fixed_view_mut::<NX, NX>(0, 0).copy_from(&a9);
     let (sp, cp) = x[PHI].sin_cos();
     let (st, ct) = x[THETA].sin_cos();
     let (ax, ay) = (axy[0], axy[1]);
-    a[(VX, PHI)] += st * cp * ay;
-    a[(VX, THETA)] += -st * ax + ct * sp * ay;
-    a[(VY, PHI)] += -sp * ay;
-    a[(VZ, PHI)] += ct * cp * ay;
-    a[(VZ, THETA)] += -ct * ax - st * sp * ay;
+    // Derivatives of R_b^v1 (a_x, a_y, 0) with respect to phi and theta.
+    a_nn[(VX, PHI)] += st * cp * ay;
+    a_nn[(VX, THETA)] += -st * ax + ct * sp * ay;
+    a_nn[(VY, PHI)] += -sp * ay;
+    a_nn[(VZ, PHI)] += ct * cp * ay;
+    a_nn[(VZ, THETA)] += -ct * ax - st * sp * ay;
+    let mut a_nb = SMatrix::<f64, NX, NB>::zeros();
     for k in 0..3 {
         for i in 0..NX {
-            a[(i, BGX + k)] = -g9[(i, k)];
+            a_nb[(i, k)] = -g9[(i, k)];
         }
     }
     let r = v1_from_body(x[PHI], x[THETA]);
     for i in 0..3 {
         for k in 0..3 {
-            a[(VX + i, BAX + k)] = -r[(i, k)];
+            a_nb[(VX + i, 3 + k)] = -r[(i, k)];
         }
     }
+    let mut q_nn = ekf::process_noise(&m, n, &x9, &u9);
+    for i in 0..3 {
+        for j in 0..3 {
+            q_nn[(VX + i, VX + j)] +=
+                b.accel_xy_psd_m2_per_s3 * (r[(i, 0)] * r[(j, 0)] + r[(i, 1)] * r[(j, 1)]);
+        }
+    }
+    Blocks { a_nn, a_nb, q_nn }
+}
+
+/// Analytic `A = df/dx` (15 x 15). The navigation block is [`ekf::jacobian_a`] at the
+/// corrected input plus the derivatives of the horizontal specific-force terms; the bias
+/// columns are `-G` of the gyro columns ([`ekf::jacobian_g`]) and `-R_b^v1` on the velocity
+/// rows; the bias rows are zero.
+pub fn jacobian_a(m: &Model, x: &StateB, u: &ImuInput) -> CovB {
+    let n = crate::estimate::EstimatorParams::default();
+    let bl = blocks(m, &n.process_noise, &n.imu_bias, x, u);
+    let mut a = CovB::zeros();
+    a.fixed_view_mut::<NX, NX>(0, 0).copy_from(&bl.a_nn);
+    a.fixed_view_mut::<NX, NB>(0, NX).copy_from(&bl.a_nb);
     a
 }
 
@@ -160,17 +187,9 @@ pub fn process_noise(
     x: &StateB,
     u: &ImuInput,
 ) -> CovB {
-    let (u9, _) = corrected(x, u);
-    let q9 = ekf::process_noise(&full_form(m), n, &nav(x), &u9);
+    let bl = blocks(m, n, b, x, u);
     let mut q = CovB::zeros();
-    q.fixed_view_mut::<NX, NX>(0, 0).copy_from(&q9);
-    let r = v1_from_body(x[PHI], x[THETA]);
-    for i in 0..3 {
-        for j in 0..3 {
-            q[(VX + i, VX + j)] +=
-                b.accel_xy_psd_m2_per_s3 * (r[(i, 0)] * r[(j, 0)] + r[(i, 1)] * r[(j, 1)]);
-        }
-    }
+    q.fixed_view_mut::<NX, NX>(0, 0).copy_from(&bl.q_nn);
     for k in 0..3 {
         q[(BGX + k, BGX + k)] = b.gyro_bias_rw_psd_rad2_per_s3;
         q[(BAX + k, BAX + k)] = b.accel_bias_rw_psd_m2_per_s5;
@@ -180,8 +199,9 @@ pub fn process_noise(
 
 /// One Euler sub-step (Algorithm 2, lines 5-7) exploiting the block structure: the bias rows
 /// of `A` are zero, so with `Phi = [[F, B], [0, I]]` (`F = I + A_nn h`, `B = A_nb h`)
-/// `Phi P Phi^T` is formed from 9 x 9 and 9 x 6 products (about 2.2x the 9-state cost, not
-/// the 4.6x of a dense 15 x 15 product).
+/// `Phi P Phi^T + Q h` is formed from 9 x 9 and 9 x 6 products only:
+/// `P_nn' = (F P_nn + B P_bn) F^T + (F P_nb + B P_bb) B^T + Q_nn h`,
+/// `P_nb' = F P_nb + B P_bb`, `P_bb' = P_bb + Q_bb h`.
 pub fn propagate(
     m: &Model,
     n: &ProcessNoise,
@@ -191,23 +211,24 @@ pub fn propagate(
     u: &ImuInput,
     h: f64,
 ) {
-    let a = jacobian_a(m, x, u);
-    let q = process_noise(m, n, b, x, u);
+    let bl = blocks(m, n, b, x, u);
     let dx = f(m, x, u);
-    const NB: usize = NXB - NX;
-    let fm = SMatrix::<f64, NX, NX>::identity() + a.fixed_view::<NX, NX>(0, 0) * h;
-    let bm = a.fixed_view::<NX, NB>(0, NX) * h;
+    let fm = SMatrix::<f64, NX, NX>::identity() + bl.a_nn * h;
+    let bm = bl.a_nb * h;
     let pnn = p.fixed_view::<NX, NX>(0, 0).into_owned();
     let pnb = p.fixed_view::<NX, NB>(0, NX).into_owned();
     let pbb = p.fixed_view::<NB, NB>(NX, NX).into_owned();
-    let m1 = fm * pnn + bm * pnb.transpose();
     let m2 = fm * pnb + bm * pbb;
-    let new_nn = m1 * fm.transpose() + m2 * bm.transpose();
+    let m1 = fm * pnn + bm * pnb.transpose();
+    let mut new_nn = m1 * fm.transpose() + m2 * bm.transpose() + bl.q_nn * h;
+    ekf::symmetrize(&mut new_nn);
     p.fixed_view_mut::<NX, NX>(0, 0).copy_from(&new_nn);
     p.fixed_view_mut::<NX, NB>(0, NX).copy_from(&m2);
     p.fixed_view_mut::<NB, NX>(NX, 0).copy_from(&m2.transpose());
-    *p += q * h;
-    ekf::symmetrize(p);
+    for k in 0..3 {
+        p[(BGX + k, BGX + k)] += b.gyro_bias_rw_psd_rad2_per_s3 * h;
+        p[(BAX + k, BAX + k)] += b.accel_bias_rw_psd_m2_per_s5 * h;
+    }
     *x += dx * h;
     x[PSI] = wrap_angle(x[PSI]);
 }
@@ -310,7 +331,8 @@ mod tests {
         let phi = CovB::identity() + jacobian_a(&m, &x, &u) * h;
         let dense = phi * p * phi.transpose() + process_noise(&m, &n, &b, &x, &u) * h;
         propagate(&m, &n, &b, &mut x, &mut p, &u, h);
+        // The same sums in a different order: equal to round-off (entries are ~1e-3).
         let err = (p - dense).abs().max();
-        assert!(err < 1e-15, "max difference {err:e}");
+        assert!(err < 1e-16, "max difference {err:e}");
     }
 }

@@ -1,11 +1,16 @@
 //! State estimation (Beard 2008, section 6): low-pass filters for the body rates and the
 //! continuous-discrete EKF of section 6.6 with the camera's pixel measurement model.
 //!
-//! Consumes IMU samples (gyro, accelerometer `a_z = -F/m`), altimeter ranges, camera tag
-//! measurements (centre pixel, image heading, pixel size, stamped with the exposure time)
-//! and, optionally, the target robot's communicated `V_t, u1, u2`; produces the 9-state
-//! relative estimate `x = (p, v, phi, theta, psi_rel)` with its covariance (see [`ekf`] for
-//! the state definition and the model).
+//! Consumes IMU samples (gyro, accelerometer), altimeter ranges, camera tag measurements
+//! (centre pixel, image heading, pixel size, stamped with the exposure time) and, optionally,
+//! the target robot's communicated `V_t, u1, u2`; produces the relative estimate
+//! `x = (p, v, phi, theta, psi_rel)` with its covariance (see [`ekf`] for the state definition
+//! and the model) and, with the default `model = "imu_bias"`, the gyro and accelerometer
+//! biases ([`imu_bias`]: 15 states, full specific force; the formulation and why are in its
+//! module docs). `model = "beard9"` runs section 6.6's 9-state filter exactly as the seed did
+//! (`tests/estimate_beard9_golden.rs`). Both are one [`Filter`] generic over its [`Layout`]:
+//! every measurement update exists once. [`consistency`] has the chi-square bounds of the
+//! NEES / NIS reports.
 //!
 //! Use:
 //! ```no_run
@@ -36,8 +41,10 @@
 //!
 //! Modelling choices (documented where they are made): the velocity state is the relative
 //! velocity, so the section 7.6 feedforward enters only as the target acceleration
-//! ([`ekf`]); the altimeter measures range along body z to the ground below the plate
-//! ([`fuse_altimeter`]); `eps_s` is the square root of the exact projected quad area
+//! ([`ekf`]); the altimeter measures range along body z to the plate while it is under the
+//! beam and to the ground otherwise ([`fuse_altimeter`]); the centre is predicted as the
+//! detectors compute it, the diagonals' intersection of the projected corners, and its noise
+//! follows the detector's measured accuracy by tag size ([`params::NoiseBySize`]); `eps_s` is the square root of the exact projected quad area
 //! ([`fuse_size`]); the heading is measured between projected points ([`fuse_heading`]).
 //!
 //! Robustness (the practice of PX4 ekf2's landing-target estimator and robot_localization):
