@@ -399,8 +399,10 @@ fn case10_implausible_intrinsics_tag_size_and_latency_are_refused() {
     let e = opts(&|o| o.plate_height_m = Some(-1.0));
     assert!(e.contains("--plate-height") && e.contains("[0, 10]"), "{e}");
     // 0 is a valid plate height (the tag on the ground).
-    let mut o = EvalOptions::default();
-    o.plate_height_m = Some(0.0);
+    let o = EvalOptions {
+        plate_height_m: Some(0.0),
+        ..Default::default()
+    };
     assert!(evaluate(&seq, &o).is_ok());
 }
 

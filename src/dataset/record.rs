@@ -162,7 +162,8 @@ pub fn record(
         ));
     }
     let frames = scenario.duration_s * scenario.camera.rate_hz;
-    if !(frames >= MIN_RECORD_FRAMES as f64) {
+    // Written so that a NaN count is refused too.
+    if frames.is_nan() || frames < MIN_RECORD_FRAMES as f64 {
         return Err(RecordError::Invalid(format!(
             "duration {} s (--duration or the scenario's duration_s) holds {frames:.2} frames at \
              camera.rate_hz {} Hz; a sequence needs at least {MIN_RECORD_FRAMES} frames, so at \
