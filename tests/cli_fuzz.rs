@@ -131,29 +131,17 @@ fn flags_with_random_values_fail_cleanly() {
     let d = scratch("cli_fuzz", "flags");
     let mut rng = ChaCha8Rng::seed_from_u64(SEED + 1);
     // (command, flag) pairs; the other flags keep every run short.
+    const SHORT_SIM: &[&str] = &[
+        "sim",
+        "--detector",
+        "truth",
+        "--no-video",
+        "--duration",
+        "0.5",
+    ];
     let cases: &[(&[&str], &str)] = &[
-        (
-            &[
-                "sim",
-                "--detector",
-                "truth",
-                "--no-video",
-                "--duration",
-                "0.5",
-            ],
-            "--runs",
-        ),
-        (
-            &[
-                "sim",
-                "--detector",
-                "truth",
-                "--no-video",
-                "--duration",
-                "0.5",
-            ],
-            "--seed",
-        ),
+        (SHORT_SIM, "--runs"),
+        (SHORT_SIM, "--seed"),
         (&["sim", "--detector", "truth", "--no-video"], "--duration"),
         (
             &["bench", "latency", "--frames", "40", "--mode", "flat-out"],
@@ -187,11 +175,10 @@ fn flags_with_random_values_fail_cleanly() {
         for k in 0..2 {
             let out = format!("out{i}_{k}");
             let value = number(&mut rng);
+            // `--flag=value`, so that a negative value is not taken for a flag.
+            let flag_value = format!("{flag}={value}");
             let mut args: Vec<&str> = base.to_vec();
-            args.extend(["--json", flag]);
-            let flag_value = format!("--{}={value}", flag.trim_start_matches("--"));
-            args.pop();
-            args.push(&flag_value);
+            args.extend(["--json", &flag_value]);
             // Writers get a fresh directory each; `bench detect`/`dynamics` take no --out.
             if matches!(base[0], "sim" | "record") || base[1] == "latency" {
                 args.extend(["--out", &out]);
