@@ -153,6 +153,12 @@ pub enum OutputError {
     NotADirectory { flag: String, path: PathBuf },
     #[error("{flag} {path}: directory is not empty (its files would be overwritten); choose another directory or pass --force")]
     NotEmpty { flag: String, path: PathBuf },
+    #[error("{flag} {path}: is a directory, expected a file name")]
+    IsADirectory { flag: String, path: PathBuf },
+    #[error(
+        "{flag} {path}: file exists (it would be overwritten); choose another name or pass --force"
+    )]
+    FileExists { flag: String, path: PathBuf },
     #[error("{flag} {path}: cannot create: {source}")]
     Io {
         flag: String,
@@ -190,6 +196,22 @@ pub fn prepare_output_dir(dir: &Path, force: bool, flag: &str) -> Result<(), Out
             std::fs::create_dir_all(dir).map_err(io)
         }
         Err(e) => Err(io(e)),
+    }
+}
+
+/// Checks that an output file may be written: refuses an existing directory, and an existing
+/// file unless `force`. `flag` names the option in errors (`--out`, `--mcap`).
+pub fn prepare_output_file(path: &Path, force: bool, flag: &str) -> Result<(), OutputError> {
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_dir() => Err(OutputError::IsADirectory {
+            flag: flag.to_string(),
+            path: path.to_path_buf(),
+        }),
+        Ok(_) if !force => Err(OutputError::FileExists {
+            flag: flag.to_string(),
+            path: path.to_path_buf(),
+        }),
+        _ => Ok(()),
     }
 }
 

@@ -484,6 +484,17 @@ fn case13_writers_refuse_non_empty_directories_without_force() {
     let r = run(&["eval", seq, "--out", "mine", "--force", "--json"], &d);
     assert_eq!(r.code, Some(0), "{r:#?}");
     assert!(out.join("est.tum").exists());
+    // A single output file (render --out) is not overwritten without --force either.
+    std::fs::write(d.join("keep.png"), b"not a render").unwrap();
+    let r = run(&["render", "--quad", "0,0,3", "--out", "keep.png"], &d);
+    r.assert_error("--out keep.png: file exists");
+    assert_eq!(std::fs::read(d.join("keep.png")).unwrap(), b"not a render");
+    let r = run(
+        &["render", "--quad", "0,0,3", "--out", "keep.png", "--force"],
+        &d,
+    );
+    assert_eq!(r.code, Some(0), "{r:#?}");
+    assert_ne!(std::fs::read(d.join("keep.png")).unwrap(), b"not a render");
 }
 
 #[test]

@@ -108,6 +108,9 @@ pub struct RenderArgs {
     /// Output PNG.
     #[arg(long, value_name = "FRAME.png")]
     pub out: PathBuf,
+    /// Overwrite `--out` when it exists.
+    #[arg(long)]
+    pub force: bool,
     /// Print the camera and the frame's ground truth as one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -130,6 +133,7 @@ pub fn run(a: RenderArgs) -> anyhow::Result<ExitCode> {
             }
         );
     }
+    tagloop::limits::prepare_output_file(&a.out, a.force, "--out")?;
     let renderer = Renderer::new(&cam, &tgt, a.models.seed)?;
     let [n, e, alt] = a.quad;
     let att = a.attitude.map(f64::to_radians);
