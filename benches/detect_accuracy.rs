@@ -1,7 +1,11 @@
 //! The detectors' accuracy table against the renderer's ground truth (issue 8, "Accuracy"),
 //! plus the measured pixel-convention offsets of each backend.
 //!
-//! `cargo bench --bench detect_accuracy -- [FRAMES_PER_CONDITION] [SEED] [BARE_FRAMES]`
+//! `cargo bench --bench detect_accuracy -- [FRAMES_PER_CONDITION] [SEED] [BARE_FRAMES] [SWEEP]`
+//!
+//! `SWEEP` is `wide` (default, issue 16: tags 15-200+ px from altitudes 0.9-13 m drawn
+//! log-uniformly, roll and pitch up to 60 deg, with a table per tag-size class) or `narrow`
+//! (issue 8's sweep: altitude 1-10 m, tilt up to 20 deg).
 
 use tagloop::camera::{CameraParams, TargetParams};
 use tagloop::detect::accuracy::{self, FrameScore, Stats, SweepSpec};
@@ -14,13 +18,30 @@ fn main() -> anyhow::Result<()> {
     let frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(250);
     let seed: u64 = args.next().map(|s| s.parse()).transpose()?.unwrap_or(8);
     let bare_frames: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(1000);
+    let wide = match args.next().as_deref() {
+        None | Some("wide") => true,
+        Some("narrow") => false,
+        Some(other) => anyhow::bail!("SWEEP `{other}`: expected `wide` or `narrow`"),
+    };
     let camera: CameraParams = params::load_embedded("camera.toml")?;
     let target: TargetParams = params::load_embedded("target.toml")?;
     let base = DetectorConfig::embedded()?;
-    let spec = SweepSpec {
-        frames_per_condition: frames,
-        seed,
-        ..SweepSpec::default()
+    let spec = if wide {
+        SweepSpec {
+            frames_per_condition: frames,
+            seed,
+            altitude_m: (0.9, 13.0),
+            altitude_log_uniform: true,
+            max_tilt_rad: 60f64.to_radians(),
+            min_size_px: 20.0,
+            ..SweepSpec::default()
+        }
+    } else {
+        SweepSpec {
+            frames_per_condition: frames,
+            seed,
+            ..SweepSpec::default()
+        }
     };
 
     // Shipped settings, plus each backend with its offset correction zeroed (what the
@@ -36,17 +57,19 @@ fn main() -> anyhow::Result<()> {
             CornerRefinement::None,
             CornerRefinement::Subpix,
             CornerRefinement::Apriltag,
+            CornerRefinement::Edges,
         ] {
             let tag = format!("{refine:?}").to_lowercase();
             let mut c = base.clone();
             c.opencv.corner_refinement = refine;
             names.push(format!("opencv {tag}"));
             dets.push(detect::create("opencv", &c)?);
-            c.opencv.offset_none_px = 0.0;
-            c.opencv.offset_subpix_px = 0.0;
-            c.opencv.offset_apriltag_px = 0.0;
-            names.push(format!("opencv {tag} raw"));
-            dets.push(detect::create("opencv", &c)?);
+            if c.opencv.offset_px() != 0.0 {
+                // The raw variant only where a correction is configured (else identical).
+                c.opencv.offset_apriltag_px = 0.0;
+                names.push(format!("opencv {tag} raw"));
+                dets.push(detect::create("opencv", &c)?);
+            }
         }
     }
     let t0 = std::time::Instant::now();
@@ -58,9 +81,16 @@ fn main() -> anyhow::Result<()> {
         t0.elapsed().as_secs_f64()
     );
     println!(
-        "640x480, altitude 1-10 m, |roll|,|pitch| <= 20 deg, yaw and robot heading 0-360 deg, tag anywhere in the image; {frames} frames per condition, seed {seed}"
+        "640x480, altitude {}-{} m{}, |roll|,|pitch| <= {:.0} deg, yaw and robot heading 0-360 deg, tag anywhere in the image; {frames} frames per condition, seed {seed}",
+        spec.altitude_m.0,
+        spec.altitude_m.1,
+        if spec.altitude_log_uniform { " (log-uniform)" } else { "" },
+        spec.max_tilt_rad.to_degrees()
     );
-    println!("class = tag >= 30 px and every corner >= 3 px inside the image");
+    println!(
+        "class = tag >= {:.0} px and every corner >= {:.0} px inside the image",
+        spec.min_size_px, spec.edge_margin_px
+    );
     println!("{}", accuracy::table_header());
     for (name, s) in names.iter().zip(&scores) {
         let class: Vec<&FrameScore> = s.iter().filter(|f| f.in_class).collect();
@@ -76,12 +106,36 @@ fn main() -> anyhow::Result<()> {
             );
         }
         let small = Stats::of(s.iter().filter(|f| f.in_view && !f.in_class));
-        println!("{}", accuracy::table_row(name, "in view, < 30 px", &small));
+        println!(
+            "{}",
+            accuracy::table_row(
+                name,
+                &format!("in view, < {:.0} px", spec.min_size_px),
+                &small
+            )
+        );
         let cut = Stats::of(
             s.iter()
                 .filter(|f| !f.in_view && f.truth_size_px.is_finite()),
         );
         println!("{}", accuracy::table_row(name, "not fully in view", &cut));
+    }
+    // Per tag-size class (fully in view, every condition).
+    println!("\nper tag-size class (tag fully in view, all conditions):");
+    println!("{}", accuracy::table_header());
+    for (name, s) in names.iter().zip(&scores) {
+        if name.ends_with("raw") {
+            continue;
+        }
+        for class in accuracy::SIZE_CLASSES_PX {
+            let st = Stats::of(accuracy::in_size_class(s, class));
+            if st.frames > 0 {
+                println!(
+                    "{}",
+                    accuracy::table_row(name, &accuracy::size_class_label(class), &st)
+                );
+            }
+        }
     }
     // Cross-backend agreement after correction: per-frame centre difference vs apriltag.
     for (i, name) in names.iter().enumerate().skip(1) {

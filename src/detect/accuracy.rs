@@ -65,6 +65,9 @@ pub struct SweepSpec {
     pub seed: u64,
     /// Altitude above the ground, m.
     pub altitude_m: (f64, f64),
+    /// Draw the altitude log-uniformly (about as many frames per tag-size octave) instead of
+    /// uniformly.
+    pub altitude_log_uniform: bool,
     /// Largest |roll| and |pitch|, rad.
     pub max_tilt_rad: f64,
     /// Horizontal speed (m/s) and body rate (rad/s) bounds for the blurred frames.
@@ -83,6 +86,7 @@ impl Default for SweepSpec {
             frames_per_condition: 100,
             seed: 8,
             altitude_m: (1.0, 10.0),
+            altitude_log_uniform: false,
             max_tilt_rad: 20f64.to_radians(),
             max_speed_mps: 3.0,
             max_rate_rad_s: 1.0,
@@ -242,7 +246,12 @@ fn draw_pose(
     blur: bool,
 ) -> Option<(QuadPose, TargetPose)> {
     let k = r.camera().k;
-    let alt = rng.gen_range(spec.altitude_m.0..=spec.altitude_m.1);
+    let alt = if spec.altitude_log_uniform {
+        rng.gen_range(spec.altitude_m.0.ln()..=spec.altitude_m.1.ln())
+            .exp()
+    } else {
+        rng.gen_range(spec.altitude_m.0..=spec.altitude_m.1)
+    };
     let t = spec.max_tilt_rad;
     let (phi, theta) = (rng.gen_range(-t..=t), rng.gen_range(-t..=t));
     let psi = rng.gen_range(-PI..PI);
@@ -359,6 +368,35 @@ pub fn bare_ground_detections(
         }
     }
     Ok(counts)
+}
+
+/// Tag-size classes (truth `eps_s`, px; lower bound inclusive) the extended bench reports.
+pub const SIZE_CLASSES_PX: [(f64, f64); 6] = [
+    (15.0, 20.0),
+    (20.0, 30.0),
+    (30.0, 50.0),
+    (50.0, 100.0),
+    (100.0, 200.0),
+    (200.0, f64::INFINITY),
+];
+
+/// Label of a size class, e.g. `20-30 px`.
+pub fn size_class_label((lo, hi): (f64, f64)) -> String {
+    if hi.is_finite() {
+        format!("{lo:.0}-{hi:.0} px")
+    } else {
+        format!(">= {lo:.0} px")
+    }
+}
+
+/// Frames fully in view whose tag size falls in `class`.
+pub fn in_size_class<'a>(
+    scores: &'a [FrameScore],
+    (lo, hi): (f64, f64),
+) -> impl Iterator<Item = &'a FrameScore> {
+    scores
+        .iter()
+        .filter(move |f| f.in_view && f.truth_size_px >= lo && f.truth_size_px < hi)
 }
 
 /// One line of the accuracy table.

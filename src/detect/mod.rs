@@ -29,6 +29,7 @@ pub mod apriltag;
 pub mod geometry;
 #[cfg(feature = "opencv")]
 pub mod opencv;
+pub mod refine;
 pub mod synth;
 
 use crate::params::{self, FieldError, ParamError, Validate};
@@ -367,6 +368,12 @@ pub trait Backend: Send {
         full_size: (u32, u32),
         out: &mut Vec<RawDetection>,
     ) -> Result<(), DetectError>;
+
+    /// Detections so far whose sub-pixel corner refinement failed (they kept unrefined
+    /// corners).
+    fn refine_fallbacks(&self) -> u64 {
+        0
+    }
 }
 
 /// Counters a detector keeps over its lifetime.
@@ -377,6 +384,10 @@ pub struct DetectStats {
     pub roi_frames: u64,
     /// ROI frames where the ROI held no usable tag and the full frame was searched.
     pub roi_fallbacks: u64,
+    /// Detections whose corner refinement failed and that kept unrefined corners.
+    pub refine_fallbacks: u64,
+    /// Detections dropped because a better one of the same id was in the same image.
+    pub duplicates_dropped: u64,
 }
 
 /// A tag detector.
@@ -485,8 +496,35 @@ impl<B: Backend> TagDetector<B> {
             }
             out.push(det);
         }
+        self.stats.duplicates_dropped += keep_best_per_tag(out) as u64;
         Ok(())
     }
+}
+
+/// Keeps one detection per tag: of detections with the same id whose centres are closer than
+/// half the larger one's size (the same physical tag: a tag and a second quad on its outline
+/// or quiet ring can both decode), the one with the largest margin stays. Distinct tags with
+/// the same id cannot overlap so closely and are all kept (the NASA photos show 47 tags, all
+/// id 0). Returns how many were dropped; order is kept.
+pub fn keep_best_per_tag(dets: &mut Vec<Detection>) -> usize {
+    let n = dets.len();
+    let mut i = 0;
+    while i < dets.len() {
+        let d = &dets[i];
+        // Ties go to the earlier one.
+        let better = dets.iter().enumerate().any(|(j, o)| {
+            let same_tag = o.id == d.id
+                && (o.center[0] - d.center[0]).hypot(o.center[1] - d.center[1])
+                    < 0.5 * o.size_px.max(d.size_px);
+            j != i && same_tag && (o.margin > d.margin || (o.margin == d.margin && j < i))
+        });
+        if better {
+            dets.remove(i);
+        } else {
+            i += 1;
+        }
+    }
+    n - dets.len()
 }
 
 impl<B: Backend> Detector for TagDetector<B> {
@@ -517,7 +555,10 @@ impl<B: Backend> Detector for TagDetector<B> {
     }
 
     fn stats(&self) -> DetectStats {
-        self.stats
+        DetectStats {
+            refine_fallbacks: self.backend.refine_fallbacks(),
+            ..self.stats
+        }
     }
 }
 
@@ -566,8 +607,11 @@ impl Default for AprilTagSettings {
 #[serde(rename_all = "lowercase")]
 pub enum CornerRefinement {
     None,
+    /// `cornerSubPix` per detection, window from the tag's cell size.
     Subpix,
     Apriltag,
+    /// Lines fitted to the border's edges and intersected (`detect::refine`).
+    Edges,
 }
 
 impl std::str::FromStr for CornerRefinement {
@@ -577,8 +621,9 @@ impl std::str::FromStr for CornerRefinement {
             "none" => Ok(Self::None),
             "subpix" => Ok(Self::Subpix),
             "apriltag" => Ok(Self::Apriltag),
+            "edges" => Ok(Self::Edges),
             other => Err(format!(
-                "unknown corner refinement `{other}` (none|subpix|apriltag)"
+                "unknown corner refinement `{other}` (none|subpix|apriltag|edges)"
             )),
         }
     }
@@ -589,8 +634,11 @@ impl std::str::FromStr for CornerRefinement {
 #[serde(deny_unknown_fields)]
 pub struct OpenCvSettings {
     pub corner_refinement: CornerRefinement,
-    /// `cornerRefinementWinSize` (subpix), px.
+    /// Largest `cornerSubPix` half-window (subpix), px.
     pub refine_win_px: u32,
+    /// `cornerSubPix` half-window per detection as a fraction of the tag's cell size in the
+    /// image (subpix).
+    pub refine_win_cells: f64,
     /// OpenCV's worker threads (`cv::setNumThreads`; process-wide, set when the detector is
     /// created; 0 = OpenCV's default).
     pub nthreads: u32,
@@ -608,6 +656,7 @@ pub struct OpenCvSettings {
     pub offset_none_px: f64,
     pub offset_subpix_px: f64,
     pub offset_apriltag_px: f64,
+    pub offset_edges_px: f64,
 }
 
 impl Default for OpenCvSettings {
@@ -615,6 +664,7 @@ impl Default for OpenCvSettings {
         Self {
             corner_refinement: CornerRefinement::Subpix,
             refine_win_px: 5,
+            refine_win_cells: 0.4,
             nthreads: 1,
             min_marker_distance_rate: 0.05,
             min_marker_perimeter_rate: 0.03,
@@ -622,6 +672,7 @@ impl Default for OpenCvSettings {
             offset_none_px: 0.0,
             offset_subpix_px: 0.0,
             offset_apriltag_px: -0.43,
+            offset_edges_px: 0.0,
         }
     }
 }
@@ -633,6 +684,7 @@ impl OpenCvSettings {
             CornerRefinement::None => self.offset_none_px,
             CornerRefinement::Subpix => self.offset_subpix_px,
             CornerRefinement::Apriltag => self.offset_apriltag_px,
+            CornerRefinement::Edges => self.offset_edges_px,
         }
     }
 }
@@ -712,7 +764,9 @@ impl Validate for DetectorConfig {
         params::finite("opencv.min_margin", o.min_margin)?;
         params::in_range("opencv.offset_none_px", o.offset_none_px, -2.0, 2.0)?;
         params::in_range("opencv.offset_subpix_px", o.offset_subpix_px, -2.0, 2.0)?;
-        params::in_range("opencv.offset_apriltag_px", o.offset_apriltag_px, -2.0, 2.0)
+        params::in_range("opencv.refine_win_cells", o.refine_win_cells, 0.05, 2.0)?;
+        params::in_range("opencv.offset_apriltag_px", o.offset_apriltag_px, -2.0, 2.0)?;
+        params::in_range("opencv.offset_edges_px", o.offset_edges_px, -2.0, 2.0)
     }
 }
 

@@ -15,11 +15,12 @@
 //! quiet ring just outside the black border minus that of the black border cells, sampled at
 //! twelve points through the quad's homography.
 
+use super::refine::{self, bilinear, EdgeRefineParams};
 use super::synth::{self, TAG_CORNERS};
 use super::{Backend, CornerRefinement, DetectError, GrayView, OpenCvSettings, RawDetection};
 use opencv::core::{self, Mat, Point2f, Ptr, Vector};
 use opencv::prelude::*;
-use opencv::{aruco, Error as CvError};
+use opencv::{aruco, imgproc, Error as CvError};
 
 fn cv_err(e: CvError) -> DetectError {
     DetectError::Backend {
@@ -40,6 +41,15 @@ pub struct OpenCvAruco {
     corners: Vector<Vector<Point2f>>,
     ids: Vector<i32>,
     rejected: Vector<Vector<Point2f>>,
+    /// Refinement done here per detection (aruco itself runs `CORNER_REFINE_NONE` then).
+    refine: CornerRefinement,
+    edge_params: EdgeRefineParams,
+    /// `cornerSubPix` half-window: this fraction of the tag's cell size, at most `win_max_px`.
+    win_cells: f64,
+    win_max_px: f64,
+    /// Detections whose refinement failed and which kept their unrefined (contour) corners.
+    refine_fallbacks: u64,
+    subpix_buf: Vector<Point2f>,
 }
 
 // SAFETY: the OpenCV objects are owned exclusively by this value and used only through
@@ -72,21 +82,43 @@ impl OpenCvAruco {
             corners: Vector::new(),
             ids: Vector::new(),
             rejected: Vector::new(),
+            refine: s.corner_refinement,
+            edge_params: EdgeRefineParams {
+                width_at_border: wb,
+                ..EdgeRefineParams::default()
+            },
+            win_cells: s.refine_win_cells,
+            win_max_px: s.refine_win_px as f64,
+            refine_fallbacks: 0,
+            subpix_buf: Vector::with_capacity(4),
         };
         me.configure(s)?;
         Ok(me)
     }
 
+    /// aruco's parameters, for settings `models/detector.toml` does not carry (experiments).
+    pub fn aruco_params_mut(&mut self) -> &mut Ptr<aruco::DetectorParameters> {
+        &mut self.params
+    }
+
+    /// The `edges` refinement's parameters (experiments).
+    pub fn edge_params_mut(&mut self) -> &mut EdgeRefineParams {
+        &mut self.edge_params
+    }
+
     /// Applies the refinement settings.
     pub fn configure(&mut self, s: &OpenCvSettings) -> Result<(), DetectError> {
+        // `subpix` and `edges` refine here, per detection, from aruco's contour corners:
+        // aruco's own CORNER_REFINE_SUBPIX uses one window for every tag (too large for small
+        // tags, whose corners it then drags onto the data cells or leaves on integers).
         let method = match s.corner_refinement {
-            CornerRefinement::None => aruco::CornerRefineMethod::CORNER_REFINE_NONE,
-            CornerRefinement::Subpix => aruco::CornerRefineMethod::CORNER_REFINE_SUBPIX,
             CornerRefinement::Apriltag => aruco::CornerRefineMethod::CORNER_REFINE_APRILTAG,
+            _ => aruco::CornerRefineMethod::CORNER_REFINE_NONE,
         };
         self.params.set_corner_refinement_method(method as i32);
-        self.params
-            .set_corner_refinement_win_size(s.refine_win_px as i32);
+        self.refine = s.corner_refinement;
+        self.win_cells = s.refine_win_cells;
+        self.win_max_px = s.refine_win_px as f64;
         self.params
             .set_min_marker_distance_rate(s.min_marker_distance_rate);
         self.params
@@ -100,6 +132,45 @@ impl OpenCvAruco {
         };
         core::set_num_threads(n).map_err(cv_err)?;
         Ok(())
+    }
+
+    /// `cornerSubPix` on one detection's corners with a half-window of `win_cells` of its cell
+    /// size (at least 1 px, at most `win_max_px`). Returns `false`, keeping the start corners,
+    /// when a corner did not move (the iteration stalled on its integer start) or moved further
+    /// than half a cell (it slid onto a data cell's corner).
+    fn subpix(&mut self, mat: &Mat, corners: &mut [[f64; 2]; 4]) -> Result<bool, DetectError> {
+        let cell = refine::cell_px(corners, self.width_at_border);
+        let half = (self.win_cells * cell).round().clamp(1.0, self.win_max_px.max(1.0)) as i32;
+        self.subpix_buf.clear();
+        for c in corners.iter() {
+            self.subpix_buf.push(Point2f::new(c[0] as f32, c[1] as f32));
+        }
+        let criteria = core::TermCriteria::new(
+            core::TermCriteria_Type::COUNT as i32 + core::TermCriteria_Type::EPS as i32,
+            30,
+            0.01,
+        )
+        .map_err(cv_err)?;
+        imgproc::corner_sub_pix(
+            mat,
+            &mut self.subpix_buf,
+            core::Size::new(half, half),
+            core::Size::new(-1, -1),
+            criteria,
+        )
+        .map_err(cv_err)?;
+        let mut refined = *corners;
+        for (r, q) in refined.iter_mut().zip(self.subpix_buf.iter()) {
+            *r = [q.x as f64, q.y as f64];
+        }
+        let ok = refined.iter().zip(corners.iter()).all(|(r, s)| {
+            let d = (r[0] - s[0]).hypot(r[1] - s[1]);
+            d.is_finite() && d > 1e-3 && d <= 0.5 * cell.max(2.0)
+        });
+        if ok {
+            *corners = refined;
+        }
+        Ok(ok)
     }
 
     /// Border contrast of a quad (AprilTag order, view pixels): outside ring minus black border.
@@ -137,19 +208,15 @@ impl OpenCvAruco {
     }
 }
 
-/// Bilinear sample at `p` (OpenCV convention); `None` outside the pixel centres' hull.
-fn bilinear(img: &GrayView, p: [f64; 2]) -> Option<f64> {
-    let (x0, y0) = (p[0].floor(), p[1].floor());
-    let (fx, fy) = (p[0] - x0, p[1] - y0);
-    let (x, y) = (x0 as i64, y0 as i64);
-    let g = |dx: i64, dy: i64| img.get(x + dx, y + dy).map(f64::from);
-    let (a, b, c, d) = (g(0, 0)?, g(1, 0)?, g(0, 1)?, g(1, 1)?);
-    Some((a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy)
-}
-
 impl Backend for OpenCvAruco {
     fn name(&self) -> &'static str {
         "opencv"
+    }
+
+    /// Detections whose refinement failed: they keep aruco's contour corners, which sit on
+    /// integer pixels.
+    fn refine_fallbacks(&self) -> u64 {
+        self.refine_fallbacks
     }
 
     fn detect_raw(
@@ -189,20 +256,41 @@ impl Backend for OpenCvAruco {
         )
         .map_err(cv_err)?;
         let off = self.offset_px;
-        for (quad, id) in self.corners.iter().zip(self.ids.iter()) {
+        for i in 0..self.corners.len() {
+            let (Ok(quad), Ok(id)) = (self.corners.get(i), self.ids.get(i)) else {
+                continue;
+            };
             if quad.len() != 4 || id < 0 {
                 continue;
             }
             let p = |i: usize| -> [f64; 2] {
                 let q = quad.get(i).unwrap_or_default();
-                [q.x as f64 + off, q.y as f64 + off]
+                [q.x as f64, q.y as f64]
             };
             // aruco lists its corners clockwise as displayed from its marker's top-left; its
             // DICT_APRILTAG_* codes are the AprilTag library's tag turned by 180 degrees, so
             // aruco's corner 0 is the AprilTag tag's bottom-right (measured on synthetic
             // frames and on the real photos' reference corners): AprilTag order BL, BR, TR,
             // TL = aruco 1, 0, 3, 2.
-            let corners = [p(1), p(0), p(3), p(2)];
+            let mut corners = [p(1), p(0), p(3), p(2)];
+            match self.refine {
+                CornerRefinement::Edges => {
+                    match refine::refine_quad(img, &corners, &self.edge_params) {
+                        Ok(q) => corners = q,
+                        Err(_) => self.refine_fallbacks += 1,
+                    }
+                }
+                CornerRefinement::Subpix => {
+                    if !self.subpix(&mat, &mut corners)? {
+                        self.refine_fallbacks += 1;
+                    }
+                }
+                CornerRefinement::None | CornerRefinement::Apriltag => {}
+            }
+            for c in &mut corners {
+                c[0] += off;
+                c[1] += off;
+            }
             let margin = self.contrast(img, &corners);
             out.push(RawDetection {
                 id: id as u32,
