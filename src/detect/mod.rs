@@ -657,6 +657,9 @@ pub struct OpenCvSettings {
     pub offset_subpix_px: f64,
     pub offset_apriltag_px: f64,
     pub offset_edges_px: f64,
+    /// Decode aruco's rejected candidates a second time from edge-refined corners (small
+    /// tags whose contour corners put aruco's sampling grid off the cells).
+    pub rescue_rejected: bool,
 }
 
 impl Default for OpenCvSettings {
@@ -673,6 +676,7 @@ impl Default for OpenCvSettings {
             offset_subpix_px: 0.0,
             offset_apriltag_px: -0.43,
             offset_edges_px: 0.0,
+            rescue_rejected: true,
         }
     }
 }

@@ -50,6 +50,13 @@ pub struct OpenCvAruco {
     /// Detections whose refinement failed and which kept their unrefined (contour) corners.
     refine_fallbacks: u64,
     subpix_buf: Vector<Point2f>,
+    /// Decode aruco's rejected candidates again from edge-refined corners.
+    rescue: bool,
+    rescued: u64,
+    /// Offset applied to rescued (edge-refined) corners.
+    offset_edges_px: f64,
+    /// Rejected candidates of the current frame (reused).
+    rejected_quads: Vec<[[f64; 2]; 4]>,
 }
 
 // SAFETY: the OpenCV objects are owned exclusively by this value and used only through
@@ -91,6 +98,10 @@ impl OpenCvAruco {
             win_max_px: s.refine_win_px as f64,
             refine_fallbacks: 0,
             subpix_buf: Vector::with_capacity(4),
+            rescue: s.rescue_rejected,
+            rescued: 0,
+            offset_edges_px: s.offset_edges_px,
+            rejected_quads: Vec::new(),
         };
         me.configure(s)?;
         Ok(me)
@@ -117,6 +128,7 @@ impl OpenCvAruco {
         };
         self.params.set_corner_refinement_method(method as i32);
         self.refine = s.corner_refinement;
+        self.rescue = s.rescue_rejected;
         self.win_cells = s.refine_win_cells;
         self.win_max_px = s.refine_win_px as f64;
         self.params
@@ -125,6 +137,7 @@ impl OpenCvAruco {
             .set_min_marker_perimeter_rate(s.min_marker_perimeter_rate);
         self.min_perimeter_rate = s.min_marker_perimeter_rate;
         self.offset_px = s.offset_px();
+        self.offset_edges_px = s.offset_edges_px;
         let n = if s.nthreads == 0 {
             -1
         } else {
@@ -171,6 +184,101 @@ impl OpenCvAruco {
             *corners = refined;
         }
         Ok(ok)
+    }
+
+    /// Second chance for a candidate aruco rejected (`quad` in aruco's order, clockwise as
+    /// displayed from its marker's top-left): aruco decodes from the integer contour corners,
+    /// which on tags of 2-3 px cells put the sampling grid a third of a cell off; here the
+    /// corners are refined first ([`refine::refine_quad`]), then the cells are sampled at their
+    /// centres through the quad's homography and identified with aruco's own dictionary and
+    /// error-correction rate. Returns the tag's id and its corners in aruco's order (rotated to
+    /// the marker's top-left), or `None`.
+    fn rescue_candidate(
+        &mut self,
+        img: &GrayView,
+        quad: [[f64; 2]; 4],
+    ) -> Result<Option<(u32, [[f64; 2]; 4])>, DetectError> {
+        let mut q = quad;
+        // aruco's candidates are clockwise as displayed (positive shoelace area, y down);
+        // mirrored bits would never decode, so make sure.
+        if super::quad_area(&q) < 0.0 {
+            q.swap(1, 3);
+        }
+        let Ok(q) = refine::refine_quad(img, &q, &self.edge_params) else {
+            return Ok(None);
+        };
+        const UNIT: [[f64; 2]; 4] = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+        let Some(h) = synth::homography(&UNIT, &q) else {
+            return Ok(None);
+        };
+        let n = self.width_at_border as i32;
+        // Grey level at the centre of cell (row, col) of the marker with its white ring
+        // (rows and columns -1 and n are the quiet zone): mean of four points +-0.2 cell.
+        let cell = |r: i32, c: i32| -> Option<f64> {
+            let mut v = 0.0;
+            for (dy, dx) in [(-0.2, -0.2), (-0.2, 0.2), (0.2, -0.2), (0.2, 0.2)] {
+                let u = (c as f64 + 0.5 + dx) / n as f64;
+                let w = (r as f64 + 0.5 + dy) / n as f64;
+                v += 0.25 * bilinear(img, synth::apply(&h, [u, w])?)?;
+            }
+            Some(v)
+        };
+        let (mut black, mut nb, mut white, mut nw) = (0.0, 0.0, 0.0, 0.0);
+        let mut border = Vec::with_capacity(4 * n as usize);
+        for r in -1..=n {
+            for c in -1..=n {
+                let ring = r == -1 || c == -1 || r == n || c == n;
+                let edge = r == 0 || c == 0 || r == n - 1 || c == n - 1;
+                if ring {
+                    let Some(v) = cell(r, c) else { return Ok(None) };
+                    white += v;
+                    nw += 1.0;
+                } else if edge {
+                    let Some(v) = cell(r, c) else { return Ok(None) };
+                    black += v;
+                    nb += 1.0;
+                    border.push(v);
+                }
+            }
+        }
+        let (black, white) = (black / nb, white / nw);
+        // A printed tag's border and quiet zone differ by far more than 30 grey levels (the
+        // photos: 100-200); texture that happens to form a quad rarely does.
+        if white - black < 30.0 {
+            return Ok(None);
+        }
+        let thr = 0.5 * (black + white);
+        // At most one border cell may read white (aruco allows 35 %: too lax for candidates
+        // it already rejected).
+        if border.iter().filter(|&&v| v > thr).count() > 1 {
+            return Ok(None);
+        }
+        let inner = n - 2;
+        let mut bits = [0u8; 64];
+        for r in 0..inner {
+            for c in 0..inner {
+                let Some(v) = cell(r + 1, c + 1) else {
+                    return Ok(None);
+                };
+                bits[(r * inner + c) as usize] = u8::from(v > thr);
+            }
+        }
+        let mat = Mat::new_rows_cols_with_data(inner, inner, &bits[..(inner * inner) as usize])
+            .map_err(cv_err)?;
+        let (mut idx, mut rot) = (-1, 0);
+        let rate = self.params.error_correction_rate();
+        if !self
+            .dictionary
+            .identify(&mat, &mut idx, &mut rot, rate)
+            .map_err(cv_err)?
+            || idx < 0
+        {
+            return Ok(None);
+        }
+        // aruco's own correction: corner k = 4 - rotation becomes the first.
+        let k = (4 - rot.rem_euclid(4)) as usize;
+        let rotated = [q[k % 4], q[(k + 1) % 4], q[(k + 2) % 4], q[(k + 3) % 4]];
+        Ok(Some((idx as u32, rotated)))
     }
 
     /// Border contrast of a quad (AprilTag order, view pixels): outside ring minus black border.
@@ -298,6 +406,39 @@ impl Backend for OpenCvAruco {
                 center: None,
                 margin,
             });
+        }
+        if self.rescue {
+            let mut quads = std::mem::take(&mut self.rejected_quads);
+            quads.clear();
+            for quad in self.rejected.iter() {
+                if quad.len() == 4 {
+                    let p = |i: usize| {
+                        let q = quad.get(i).unwrap_or_default();
+                        [q.x as f64, q.y as f64]
+                    };
+                    quads.push([p(0), p(1), p(2), p(3)]);
+                }
+            }
+            for quad in &quads {
+                if let Some((id, q)) = self.rescue_candidate(img, *quad)? {
+                    self.rescued += 1;
+                    // Same reordering as above; the refined corners are kept whatever the
+                    // refinement mode (they are what decoded).
+                    let mut corners = [q[1], q[0], q[3], q[2]];
+                    for c in &mut corners {
+                        c[0] += self.offset_edges_px;
+                        c[1] += self.offset_edges_px;
+                    }
+                    let margin = self.contrast(img, &corners);
+                    out.push(RawDetection {
+                        id,
+                        corners,
+                        center: None,
+                        margin,
+                    });
+                }
+            }
+            self.rejected_quads = quads;
         }
         Ok(())
     }
