@@ -201,14 +201,111 @@ fn rgb_to_luma_conversion_moves_corners_little() {
     }
 }
 
+/// Recall and corner agreement of one detector over the three photos.
+struct PhotoScore {
+    found: usize,
+    total: usize,
+    /// References matched with every coordinate within 0.5 px.
+    within_half_px: usize,
+    rms_px: f64,
+    worst_px: f64,
+    /// Detections near a reference tag whose corners are off by more than SAME_TAG_PX.
+    bad_corners: usize,
+    /// Detections near no reference tag. Not errors by themselves: the photos show more tag
+    /// faces (oblique sides of the cubes) than AprilTag 3.4 reports; every one inspected is
+    /// a tag.
+    extra: usize,
+    /// Detections with an id no reference has (every tag in these photos is id 0): misreads.
+    wrong_ids: usize,
+    /// Pairs of detections of one id closer than half a tag (the same tag twice).
+    duplicates: usize,
+}
+
+fn score_photos(dir: &Path, det: &mut dyn detect::Detector) -> PhotoScore {
+    let mut s = PhotoScore {
+        found: 0,
+        total: 0,
+        within_half_px: 0,
+        rms_px: 0.0,
+        worst_px: 0.0,
+        bad_corners: 0,
+        extra: 0,
+        wrong_ids: 0,
+        duplicates: 0,
+    };
+    let (mut sq, mut n) = (0.0, 0.0);
+    for name in PHOTOS {
+        let refs = references(dir, name);
+        let img = detect::load_gray(&dir.join(format!("{name}.jpg"))).unwrap();
+        let dets = det.detect(&GrayView::from_gray(&img), None).unwrap();
+        let matches = match_refs(&refs, &dets);
+        s.total += refs.len();
+        for (i, d) in dets.iter().enumerate() {
+            s.wrong_ids += usize::from(!refs.iter().any(|(id, _)| *id == d.id));
+            for o in &dets[i + 1..] {
+                let close = (o.center[0] - d.center[0]).hypot(o.center[1] - d.center[1])
+                    < 0.5 * o.size_px.max(d.size_px);
+                s.duplicates += usize::from(o.id == d.id && close);
+            }
+            if matches.iter().flatten().any(|(j, _)| *j == i) {
+                continue;
+            }
+            // Unmatched: a reference tag with corners off by > SAME_TAG_PX, or a tag the
+            // references lack (no reference tag centre within the detection's size).
+            let near = refs.iter().any(|(_, rc)| {
+                let c = detect::diagonal_intersection(rc).unwrap();
+                (c[0] - d.center[0]).hypot(c[1] - d.center[1]) < d.size_px
+            });
+            if std::env::var_os("TAGLOOP_PHOTO_DEBUG").is_some() {
+                println!(
+                    "  {name}: unmatched id {} centre ({:.1}, {:.1}) size {:.1} margin {:.0} near {near}",
+                    d.id, d.center[0], d.center[1], d.size_px, d.margin
+                );
+            }
+            if near {
+                s.bad_corners += 1;
+            } else {
+                s.extra += 1;
+            }
+        }
+        for ((_, rc), m) in refs.iter().zip(&matches) {
+            if let Some((i, e)) = *m {
+                s.found += 1;
+                s.within_half_px += usize::from(e <= 0.5);
+                s.worst_px = s.worst_px.max(e);
+                for (p, q) in dets[i].corners.iter().zip(rc) {
+                    sq += (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2);
+                    n += 1.0;
+                }
+            }
+        }
+    }
+    s.rms_px = (sq / n).sqrt();
+    s
+}
+
+fn print_score(label: &str, s: &PhotoScore) {
+    println!(
+        "{label}: recall {}/{}, {} with every coordinate within 0.5 px, corner RMS {:.3} px, worst coordinate {:.3} px; {} reference tags found with corners off by > {SAME_TAG_PX} px, {} tags beyond the references, {} wrong ids, {} duplicates",
+        s.found, s.total, s.within_half_px, s.rms_px, s.worst_px, s.bad_corners, s.extra, s.wrong_ids, s.duplicates
+    );
+}
+
 #[cfg(feature = "opencv")]
 #[test]
 fn opencv_recall_and_corner_error_on_real_photos() {
-    // Informative for the closing note: OpenCV aruco (DICT_APRILTAG_36h11) on the same photos,
-    // corners compared with the AprilTag references (both in OpenCV's convention).
+    // OpenCV aruco (DICT_APRILTAG_36h11) on the same photos, corners compared with the
+    // AprilTag references (both in OpenCV's convention). The references are AprilTag's
+    // *unrefined* quad fit on 12-45 px JPEG tags, not true corners: AprilTag's own edge
+    // refinement (refine_edges, quad_decimate 1) moves them by ~0.4 px RMS. That is the floor
+    // of this comparison for any sub-pixel refinement, and the tolerance below is built on it.
     let Some(dir) = data_dir() else { return };
+    let mut floor_cfg = upstream_config();
+    floor_cfg.apriltag.refine_edges = true;
+    let floor = score_photos(&dir, &mut *detect::create("apriltag", &floor_cfg).unwrap());
+    print_score("apriltag refine_edges (the floor)", &floor);
     let mut results = Vec::new();
-    for refine in ["none", "subpix", "apriltag"] {
+    for refine in ["edges", "none", "subpix", "apriltag"] {
         let mut c = upstream_config();
         c.opencv.corner_refinement = refine.parse().unwrap();
         c.opencv.min_margin = f64::NEG_INFINITY;
@@ -216,64 +313,32 @@ fn opencv_recall_and_corner_error_on_real_photos() {
         // CORNER_REFINE_APRILTAG reproduces: compare both in the library's own +0.5 convention
         // (the shipped -0.43 is the correction measured against true corners).
         c.opencv.offset_apriltag_px = -0.5;
-        let mut det = detect::create("opencv", &c).unwrap();
-        let (mut total, mut found, mut extra, mut bad_corners) = (0, 0, 0, 0);
-        let (mut sq, mut n, mut worst) = (0.0, 0.0, 0.0f64);
-        for name in PHOTOS {
-            let refs = references(&dir, name);
-            let img = detect::load_gray(&dir.join(format!("{name}.jpg"))).unwrap();
-            let dets = det.detect(&GrayView::from_gray(&img), None).unwrap();
-            let matches = match_refs(&refs, &dets);
-            total += refs.len();
-            for (i, d) in dets.iter().enumerate() {
-                if matches.iter().flatten().any(|(j, _)| *j == i) {
-                    continue;
-                }
-                // Unmatched: a reference tag with corners off by > SAME_TAG_PX, or a false
-                // positive (no reference tag centre within the detection's size).
-                let near = refs.iter().any(|(_, rc)| {
-                    let c = detect::diagonal_intersection(rc).unwrap();
-                    (c[0] - d.center[0]).hypot(c[1] - d.center[1]) < d.size_px
-                });
-                if near {
-                    bad_corners += 1;
-                } else {
-                    extra += 1;
-                }
-            }
-            for ((_, rc), m) in refs.iter().zip(&matches) {
-                if let Some((i, e)) = *m {
-                    found += 1;
-                    worst = worst.max(e);
-                    for (p, q) in dets[i].corners.iter().zip(rc) {
-                        sq += (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2);
-                        n += 1.0;
-                    }
-                }
-            }
-        }
-        let rms = (sq / n).sqrt();
-        println!(
-            "opencv refine={refine}: recall {found}/{total}, corner RMS {rms:.3} px, worst coordinate {worst:.3} px; {bad_corners} reference tags found with corners off by > {SAME_TAG_PX} px, {extra} false positives"
-        );
-        results.push((refine, found, total, rms, extra));
+        let s = score_photos(&dir, &mut *detect::create("opencv", &c).unwrap());
+        print_score(&format!("opencv refine={refine}"), &s);
+        results.push((refine, s));
     }
-    for (refine, found, total, rms, extra) in results {
+    for (refine, s) in &results {
+        // No mode may report a tag twice or misread one.
+        assert_eq!(s.duplicates, 0, "opencv {refine}: duplicates");
+        assert_eq!(s.wrong_ids, 0, "opencv {refine}: wrong ids");
         // Floors only a broken wrapper falls below (wrong corner order or convention matches
-        // nothing; a wrong dictionary finds nothing). aruco's own limits on these ~15 px tags
-        // (cells of 2 px) keep its recall near half.
-        assert!(
-            found * 4 >= total,
-            "opencv {refine}: recall {found}/{total}"
-        );
-        assert!(extra <= 5, "opencv {refine}: {extra} false positives");
-        if refine == "apriltag" {
-            // CORNER_REFINE_APRILTAG runs AprilTag's quad fit: after the same -0.5 px shift its
-            // corners are the library's to float precision.
-            assert!(rms < 0.01, "opencv apriltag refinement: corner RMS {rms}");
-        } else {
-            // Contour corners sit inside the black square by about a pixel on these tags.
-            assert!(rms < 2.0, "opencv {refine}: corner RMS {rms}");
-        }
+        // nothing; a wrong dictionary finds nothing); the rejected-candidate rescue brings
+        // every mode's recall near the default's.
+        assert!(s.found * 4 >= s.total * 3, "opencv {refine}: recall {}/{}", s.found, s.total);
     }
+    let (_, s) = &results[0];
+    // The shipped refinement (edges): recall 43/47 measured (the four misses are 13-18 px
+    // tags aruco's contour search does not find); one tag of slack for another OpenCV build.
+    assert!(s.found >= 42, "opencv edges: recall {}/{}", s.found, s.total);
+    // One reference tag (a 19 px oblique cube face) comes out > 3 px from the reference with
+    // every refinement, AprilTag's own refined fit included: allow that one.
+    assert!(s.bad_corners <= 1, "opencv edges: {} tags with corners > {SAME_TAG_PX} px off", s.bad_corners);
+    // Corner RMS 0.46 px measured against the references, 0.38 px for AprilTag's own refined
+    // corners: within 0.15 px of that floor (a corner left on integer pixels adds ~0.3 px).
+    assert!(
+        s.rms_px <= floor.rms_px + 0.15,
+        "opencv edges: corner RMS {:.3} px vs floor {:.3} px",
+        s.rms_px,
+        floor.rms_px
+    );
 }

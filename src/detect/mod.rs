@@ -665,7 +665,7 @@ pub struct OpenCvSettings {
 impl Default for OpenCvSettings {
     fn default() -> Self {
         Self {
-            corner_refinement: CornerRefinement::Subpix,
+            corner_refinement: CornerRefinement::Edges,
             refine_win_px: 5,
             refine_win_cells: 0.4,
             nthreads: 1,

@@ -22,9 +22,12 @@ use super::GrayView;
 pub struct EdgeRefineParams {
     /// Black border cells per side of the family (`width_at_border`, 8 for tag36h11).
     pub width_at_border: f64,
-    /// Half-length of the normal search as a fraction of the cell size, and its bounds in px.
+    /// Half-length of the normal search as a fraction of the cell size, and its bounds in px:
+    /// `search_first_max_px` for the first pass (the start may be a few px off on a blurred
+    /// tag), `search_max_px` for the passes re-centred on fitted lines.
     pub search_cells: f64,
     pub search_min_px: f64,
+    pub search_first_max_px: f64,
     pub search_max_px: f64,
     /// Passes (each re-centres the search on the previous pass's lines).
     pub passes: u32,
@@ -40,6 +43,7 @@ impl Default for EdgeRefineParams {
             width_at_border: 8.0,
             search_cells: 0.7,
             search_min_px: 1.0,
+            search_first_max_px: 8.0,
             search_max_px: 3.0,
             passes: 2,
             sample_step_px: 1.0,
@@ -225,12 +229,13 @@ pub fn refine_quad(
     if !cell.is_finite() || cell <= 0.0 {
         return Err(RefineFailure::Degenerate);
     }
+    let first = (p.search_cells * cell).clamp(p.search_min_px, p.search_first_max_px);
+    let mut q = pass(img, quad, first, p)?;
     let range = (p.search_cells * cell).clamp(p.search_min_px, p.search_max_px);
-    let mut q = *quad;
-    for _ in 0..p.passes.max(1) {
+    for _ in 1..p.passes.max(1) {
         q = pass(img, &q, range, p)?;
     }
-    let limit = 0.5 * cell + range;
+    let limit = 0.5 * cell + first;
     for (r, s) in q.iter().zip(quad) {
         if (r[0] - s[0]).hypot(r[1] - s[1]) > limit {
             return Err(RefineFailure::Jumped);
