@@ -28,7 +28,7 @@ pub struct DetectorOpts {
     /// Override apriltag refine_edges (true|false).
     #[arg(long)]
     pub refine_edges: Option<bool>,
-    /// Override opencv corner refinement: none | subpix | apriltag.
+    /// Override opencv corner refinement: none | subpix | apriltag | edges.
     #[arg(long)]
     pub refine: Option<CornerRefinement>,
 }

@@ -22,6 +22,9 @@ use opencv::core::{self, Mat, Point2f, Ptr, Vector};
 use opencv::prelude::*;
 use opencv::{aruco, imgproc, Error as CvError};
 
+/// Least border-to-ring contrast (grey levels) of a rescued candidate.
+const RESCUE_MIN_CONTRAST: f64 = 30.0;
+
 fn cv_err(e: CvError) -> DetectError {
     DetectError::Backend {
         backend: "opencv",
@@ -204,6 +207,11 @@ impl OpenCvAruco {
         if super::quad_area(&q) < 0.0 {
             q.swap(1, 3);
         }
+        // Cheap screen before the refinement: a tag's dark border against its light ring
+        // shows even through corners a pixel off (the photos' tags: 40-200 grey levels).
+        if self.contrast(img, &[q[1], q[0], q[3], q[2]]) < RESCUE_MIN_CONTRAST / 2.0 {
+            return Ok(None);
+        }
         let Ok(q) = refine::refine_quad(img, &q, &self.edge_params) else {
             return Ok(None);
         };
@@ -244,7 +252,7 @@ impl OpenCvAruco {
         let (black, white) = (black / nb, white / nw);
         // A printed tag's border and quiet zone differ by far more than 30 grey levels (the
         // photos: 100-200); texture that happens to form a quad rarely does.
-        if white - black < 30.0 {
+        if white - black < RESCUE_MIN_CONTRAST {
             return Ok(None);
         }
         let thr = 0.5 * (black + white);
@@ -419,7 +427,21 @@ impl Backend for OpenCvAruco {
                     quads.push([p(0), p(1), p(2), p(3)]);
                 }
             }
+            let accepted = out.len();
             for quad in &quads {
+                // Skip candidates on a tag already found (its outline, its inner contour):
+                // the costly part of the rescue is the refinement, and most candidates are
+                // those.
+                let c = super::diagonal_intersection(quad).unwrap_or(quad[0]);
+                let size = super::quad_area(quad).abs().sqrt();
+                let on_found = out[..accepted].iter().any(|d| {
+                    let m = super::diagonal_intersection(&d.corners).unwrap_or(d.corners[0]);
+                    let ds = super::quad_area(&d.corners).abs().sqrt();
+                    (m[0] - c[0]).hypot(m[1] - c[1]) < 0.5 * ds.max(size)
+                });
+                if on_found {
+                    continue;
+                }
                 if let Some((id, q)) = self.rescue_candidate(img, *quad)? {
                     self.rescued += 1;
                     // Same reordering as above; the refined corners are kept whatever the
