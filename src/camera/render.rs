@@ -73,6 +73,24 @@ pub enum RenderError {
     },
     #[error("pose is not finite")]
     NonFinitePose,
+    #[error(
+        "render window {}x{} at ({}, {}) does not lie inside the {width}x{height} image",
+        .window.width, .window.height, .window.x, .window.y
+    )]
+    Window {
+        window: Window,
+        width: u32,
+        height: u32,
+    },
+}
+
+/// A rectangle of the image: columns `x..x + width`, rows `y..y + height` (full-frame pixels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Window {
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
 }
 
 /// The analytic ground truth of a frame, at the frame time (the middle of the exposure), in
@@ -455,11 +473,76 @@ impl Renderer {
         if !quad.is_finite() || !target.is_finite() {
             return Err(RenderError::NonFinitePose);
         }
-        let setup = self.setup(quad, target, frame);
-        out.par_chunks_mut(w * ROWS_PER_TASK)
-            .enumerate()
-            .for_each(|(i, chunk)| self.render_rows(&setup, i * ROWS_PER_TASK, chunk));
+        let full = Window {
+            x: 0,
+            y: 0,
+            width: self.width(),
+            height: self.height(),
+        };
+        self.render_window_unchecked(quad, target, frame, full, out);
         Ok(self.truth(quad, target))
+    }
+
+    /// Renders only the pixels of `window` into `out` (row-major, `window.width` bytes per
+    /// row) and returns the frame's ground truth. Every pixel is bit-identical to the same
+    /// pixel of [`Renderer::render_into`]: a pixel's value depends on the frame, its own
+    /// full-frame coordinates (rays, vignetting, the noise hash) and the frame-global setup
+    /// (exposure instants, outline, shadow box), never on which neighbours are rendered with
+    /// it; where the full render's row loop makes a decision per 64-pixel chunk (the contact
+    /// shadow), the window applies the decision of the full frame's chunk that holds the
+    /// pixel.
+    pub fn render_window_into(
+        &self,
+        quad: &QuadPose,
+        target: &TargetPose,
+        frame: u64,
+        window: Window,
+        out: &mut [u8],
+    ) -> Result<FrameTruth, RenderError> {
+        let inside = window.width > 0
+            && window.height > 0
+            && window.x.checked_add(window.width).is_some_and(|x1| x1 <= self.width())
+            && window.y.checked_add(window.height).is_some_and(|y1| y1 <= self.height());
+        if !inside {
+            return Err(RenderError::Window {
+                window,
+                width: self.width(),
+                height: self.height(),
+            });
+        }
+        let need = window.width as usize * window.height as usize;
+        if out.len() != need {
+            return Err(RenderError::ImageSize {
+                want_w: window.width,
+                want_h: window.height,
+                got_w: out.len() as u32,
+                got_h: 1,
+            });
+        }
+        if !quad.is_finite() || !target.is_finite() {
+            return Err(RenderError::NonFinitePose);
+        }
+        self.render_window_unchecked(quad, target, frame, window, out);
+        Ok(self.truth(quad, target))
+    }
+
+    /// The row loop over `window` (checked by the callers), rows split over rayon.
+    fn render_window_unchecked(
+        &self,
+        quad: &QuadPose,
+        target: &TargetPose,
+        frame: u64,
+        window: Window,
+        out: &mut [u8],
+    ) {
+        let setup = self.setup(quad, target, frame);
+        let (x0, x1) = (window.x as usize, (window.x + window.width) as usize);
+        let y0 = window.y as usize;
+        out.par_chunks_mut(window.width as usize * ROWS_PER_TASK)
+            .enumerate()
+            .for_each(|(i, chunk)| {
+                self.render_rows(&setup, y0 + i * ROWS_PER_TASK, x0, x1, chunk)
+            });
     }
 
     /// Renders into a new image (allocates).
@@ -1153,32 +1236,40 @@ impl Renderer {
 
     // ----- rows -----
 
-    fn render_rows(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
+    /// Rows from `y0` of the columns `xa..xb` into `rows` (`xb - xa` bytes per row).
+    fn render_rows(&self, f: &FrameSetup, y0: usize, xa: usize, xb: usize, rows: &mut [u8]) {
         #[cfg(target_arch = "x86_64")]
         if self.simd && std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked just above).
-            unsafe { self.render_rows_avx2(f, y0, rows) };
+            unsafe { self.render_rows_avx2(f, y0, xa, xb, rows) };
             return;
         }
-        self.render_rows_portable(f, y0, rows);
+        self.render_rows_portable(f, y0, xa, xb, rows);
     }
 
     /// The row loop compiled for AVX2 (8 lanes). IEEE arithmetic without contraction is the
     /// same at any vector width, so the image is bit-identical to the portable path.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn render_rows_avx2(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
-        self.render_rows_impl(f, y0, rows);
+    fn render_rows_avx2(&self, f: &FrameSetup, y0: usize, xa: usize, xb: usize, rows: &mut [u8]) {
+        self.render_rows_impl(f, y0, xa, xb, rows);
     }
 
-    fn render_rows_portable(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
-        self.render_rows_impl(f, y0, rows);
+    fn render_rows_portable(
+        &self,
+        f: &FrameSetup,
+        y0: usize,
+        xa: usize,
+        xb: usize,
+        rows: &mut [u8],
+    ) {
+        self.render_rows_impl(f, y0, xa, xb, rows);
     }
 
     #[inline(always)]
-    fn render_rows_impl(&self, f: &FrameSetup, y0: usize, rows: &mut [u8]) {
+    fn render_rows_impl(&self, f: &FrameSetup, y0: usize, xa: usize, xb: usize, rows: &mut [u8]) {
         let w = self.width() as usize;
-        for (r, out) in rows.chunks_mut(w).enumerate() {
+        for (r, out) in rows.chunks_mut(xb - xa).enumerate() {
             let y = y0 + r;
             let yi = y as i32;
             // Pixels x_lo..x_hi of this row may see the robot or its shadow.
@@ -1214,20 +1305,19 @@ impl Renderer {
                     (lo.min(hi), hi)
                 }
             };
-            let mut x0 = 0;
-            while x0 < w {
-                let n = CHUNK.min(w - x0);
+            let mut x0 = xa;
+            while x0 < xb {
+                let n = CHUNK.min(xb - x0);
                 let mut albedo = [0.0f32; CHUNK];
                 let (lo, hi) = (s_lo.max(x0), s_hi.min(x0 + n));
                 if lo > x0 || hi < x0 + n {
                     // Some lanes are not resolved by `robot_chunk`.
-                    let shadow = x_lo < x0 + n && x_hi > x0;
-                    self.ground_chunk(f, x0, y, shadow, &mut albedo);
+                    self.ground_chunk(f, x0, n, y, (x_lo, x_hi), &mut albedo);
                 }
                 if lo < hi {
                     self.robot_chunk(f, x0, y, lo - x0, hi - x0, &mut albedo);
                 }
-                self.sensor_chunk(&f.sensor, x0, y, &albedo, &mut out[x0..x0 + n]);
+                self.sensor_chunk(&f.sensor, x0, y, &albedo, &mut out[x0 - xa..x0 - xa + n]);
                 x0 += n;
             }
         }
@@ -1373,18 +1463,28 @@ impl Renderer {
         (lo, hi)
     }
 
-    /// Ground (or sky) for the `CHUNK` pixels from `(x0, y)` (past the row's end the values
+    /// Ground (or sky) for the `CHUNK` pixels from `(x0, y)` (past the first `n` the values
     /// are computed for made-up rays and ignored), averaged over the instants; with the
-    /// robot's contact shadow if `shadow`.
+    /// robot's contact shadow on the pixels whose full-frame chunk (the `CHUNK` pixels from a
+    /// multiple of `CHUNK`) overlaps the row's robot span `x_lo..x_hi`. That is the full
+    /// render's decision, taken per pixel so that a window starting anywhere repeats it.
     #[inline(always)]
     fn ground_chunk(
         &self,
         f: &FrameSetup,
         x0: usize,
+        n: usize,
         y: usize,
-        shadow: bool,
+        (x_lo, x_hi): (usize, usize),
         albedo: &mut [f32; CHUNK],
     ) {
+        let w = self.width() as usize;
+        let mut shade = [false; CHUNK];
+        for (i, sh) in shade.iter_mut().enumerate() {
+            let start = (x0 + i) / CHUNK * CHUNK;
+            *sh = x_lo < (start + CHUNK).min(w) && x_hi > start;
+        }
+        let shadow = shade[..n].iter().any(|&v| v);
         let mut a = [0.0f32; CHUNK];
         let mut b = [0.0f32; CHUNK];
         match &self.rays {
@@ -1396,9 +1496,8 @@ impl Renderer {
                 }
             }
             Some(m) => {
-                let w = self.width() as usize;
                 let row = &m.xy[y * w..(y + 1) * w];
-                for i in 0..CHUNK.min(w - x0) {
+                for i in 0..n {
                     a[i] = row[x0 + i][0];
                     b[i] = row[x0 + i][1];
                 }
@@ -1426,7 +1525,8 @@ impl Renderer {
                 for i in 0..CHUNK {
                     let s = (h[6] * a[i] + h[7] * b[i] + h[8]) * inv[i];
                     let t = (h[9] * a[i] + h[10] * b[i] + h[11]) * inv[i];
-                    tex[i] *= 1.0 - self.shadow(s, t);
+                    let dark = tex[i] * (1.0 - self.shadow(s, t));
+                    tex[i] = if shade[i] { dark } else { tex[i] };
                 }
             }
             for i in 0..CHUNK {
@@ -1454,9 +1554,15 @@ impl Renderer {
             let (ifx, cx) = (1.0 / k.fx as f32, k.cx as f32);
             let yn = (y as f32 - k.cy as f32) / k.fy as f32;
             let yn2 = yn * yn;
-            let xf = x0 as f32 - cx;
+            // `(chunk start - cx) + offset in the chunk`, with the full frame's chunks, so that
+            // a window rounds as the full render does.
+            let mut xf = [0.0f32; CHUNK];
+            for (i, v) in xf.iter_mut().enumerate() {
+                let x = x0 + i;
+                *v = (x / CHUNK * CHUNK) as f32 - cx + (x % CHUNK) as f32;
+            }
             for i in 0..CHUNK {
-                let xn = (xf + IOTA[i]) * ifx;
+                let xn = xf[i] * ifx;
                 let c2 = 1.0 / (1.0 + xn * xn + yn2);
                 m[i] = albedo[i] * s.scale * (1.0 - s.vignetting * (1.0 - c2 * c2));
             }

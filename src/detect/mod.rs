@@ -300,6 +300,47 @@ impl<'a> GrayView<'a> {
     }
 }
 
+/// The pixels of one region of a frame held alone (e.g. rendered alone): `view` is exactly
+/// the region `roi` of a `full_size` frame, so detections come back in full-frame pixels
+/// without the rest of the frame existing.
+#[derive(Debug, Clone, Copy)]
+pub struct WindowView<'a> {
+    view: GrayView<'a>,
+    roi: Roi,
+    full_size: (u32, u32),
+}
+
+impl<'a> WindowView<'a> {
+    /// `view` holds the pixels of `roi`, which must lie inside a `full_size` frame and have
+    /// the view's size.
+    pub fn new(view: GrayView<'a>, roi: Roi, full_size: (u32, u32)) -> Result<Self, DetectError> {
+        if (view.width, view.height) != (roi.width, roi.height)
+            || roi.clamp(full_size.0, full_size.1) != Some(roi)
+        {
+            return Err(DetectError::BadImage(format!(
+                "window {}x{} at ({}, {}) with {}x{} pixels does not fit a {}x{} frame",
+                roi.width,
+                roi.height,
+                roi.x,
+                roi.y,
+                view.width,
+                view.height,
+                full_size.0,
+                full_size.1
+            )));
+        }
+        Ok(Self {
+            view,
+            roi,
+            full_size,
+        })
+    }
+
+    pub fn roi(&self) -> Roi {
+        self.roi
+    }
+}
+
 /// A rectangle of pixels: columns `x..x + width`, rows `y..y + height`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Roi {
@@ -400,6 +441,23 @@ pub trait Detector: Send {
         Ok(out)
     }
 
+    /// The ROI search of [`Detector::detect_into`] on a window that holds only the ROI's
+    /// pixels (counted as a frame with an ROI). When it leaves `out` empty the caller owes the
+    /// full-frame search, [`Detector::detect_fallback`]; together they give what
+    /// `detect_into(full_frame, Some(window.roi()))` gives, counters included.
+    fn detect_window(
+        &mut self,
+        win: &WindowView,
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DetectError>;
+
+    /// The full-frame search after an ROI search that found nothing (counted as a fallback).
+    fn detect_fallback(
+        &mut self,
+        img: &GrayView,
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DetectError>;
+
     fn stats(&self) -> DetectStats;
 }
 
@@ -434,16 +492,28 @@ impl<B: Backend> TagDetector<B> {
         roi: Option<Roi>,
         out: &mut Vec<Detection>,
     ) -> Result<(), DetectError> {
-        let (view, ox, oy, r) = match roi.and_then(|r| r.clamp(img.width, img.height)) {
+        let (view, r) = match roi.and_then(|r| r.clamp(img.width, img.height)) {
             Some(r) => match img.crop(r) {
-                Some(v) => (v, r.x as f64, r.y as f64, Some(r)),
-                None => (*img, 0.0, 0.0, None),
+                Some(v) => (v, Some(r)),
+                None => (*img, None),
             },
-            None => (*img, 0.0, 0.0, None),
+            None => (*img, None),
         };
+        self.run_view(&view, r, (img.width, img.height), out)
+    }
+
+    /// Runs the backend on `view`, which holds the region `r` of a `full_size` frame (the
+    /// whole frame when `None`), and appends accepted detections in full-frame pixels.
+    fn run_view(
+        &mut self,
+        view: &GrayView,
+        r: Option<Roi>,
+        full_size: (u32, u32),
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DetectError> {
+        let (ox, oy) = r.map_or((0.0, 0.0), |r| (r.x as f64, r.y as f64));
         self.raw.clear();
-        self.backend
-            .detect_raw(&view, (img.width, img.height), &mut self.raw)?;
+        self.backend.detect_raw(view, full_size, &mut self.raw)?;
         for d in &self.raw {
             // Written so that a NaN margin is dropped too.
             #[allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -462,7 +532,7 @@ impl<B: Backend> TagDetector<B> {
                 corners,
                 center,
                 d.margin,
-                (img.width, img.height),
+                full_size,
                 self.border_px,
             );
             if !det.is_finite() {
@@ -507,13 +577,33 @@ impl<B: Backend> Detector for TagDetector<B> {
                 self.stats.roi_frames += 1;
                 self.run(img, Some(r), out)?;
                 if out.is_empty() {
-                    self.stats.roi_fallbacks += 1;
-                    self.run(img, None, out)?;
+                    self.detect_fallback(img, out)?;
                 }
             }
             None => self.run(img, None, out)?,
         }
         Ok(())
+    }
+
+    fn detect_window(
+        &mut self,
+        win: &WindowView,
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DetectError> {
+        out.clear();
+        self.stats.frames += 1;
+        self.stats.roi_frames += 1;
+        self.run_view(&win.view, Some(win.roi), win.full_size, out)
+    }
+
+    fn detect_fallback(
+        &mut self,
+        img: &GrayView,
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DetectError> {
+        out.clear();
+        self.stats.roi_fallbacks += 1;
+        self.run(img, None, out)
     }
 
     fn stats(&self) -> DetectStats {

@@ -7,9 +7,13 @@
 //! metrics and (optionally) camera frames with the detection drawn on them. Deterministic:
 //! the same scenario and seed give the same log bit for bit, whatever the thread count.
 
+pub mod batch;
 pub mod metrics;
 pub mod output;
+#[cfg(feature = "parquet")]
+pub mod results;
 pub mod scenario;
+pub mod sweep;
 
 pub use metrics::Metrics;
 pub use scenario::{InputSource, Scenario, DEFAULT_SCENARIO, EMBEDDED_SCENARIOS};
@@ -201,11 +205,21 @@ pub trait SimObserver {
     /// The truth state at `t_s` (called at every IMU sample, before the sample's control
     /// update changes the command): quadrotor and robot.
     fn truth(&mut self, _t_s: f64, _quad: &QuadState, _robot: &Robot) {}
+    /// Whether [`SimObserver::frame`] wants whole frames. When it does not, a frame whose
+    /// tag the tracker's ROI predicts is rendered inside the ROI only (the frame callback is
+    /// then skipped); the run's figures are the same either way.
+    fn wants_frames(&self) -> bool {
+        true
+    }
 }
 
 /// The observer that ignores everything ([`Sim::step`]).
 struct NoObserver;
-impl SimObserver for NoObserver {}
+impl SimObserver for NoObserver {
+    fn wants_frames(&self) -> bool {
+        false
+    }
+}
 
 /// A camera frame's result waiting for its delivery time.
 #[derive(Debug, Clone)]
@@ -285,6 +299,8 @@ pub struct Sim {
     frame_index: u64,
     pending: VecDeque<Pending>,
     image: GrayImage,
+    /// The ROI's pixels when only the ROI is rendered.
+    window: Vec<u8>,
     detections: Vec<Detection>,
     last_meas: [f64; 4],
     last_truth_center: [f64; 2],
@@ -365,6 +381,7 @@ impl Sim {
             frame_index: 0,
             pending: VecDeque::new(),
             image,
+            window: Vec::new(),
             renderer,
             detections: Vec::with_capacity(8),
             last_meas: [f64::NAN; 4],
@@ -565,36 +582,17 @@ impl Sim {
         let blackout = self.scenario.in_blackout(t);
         let tag_id = self.models.target.tag_id;
         let mut found: Option<Detection> = None;
+        let gif_due = self.options.gif_every.is_some_and(|every| {
+            (self.frame_index as usize).is_multiple_of(every.max(1))
+                && self.gif.len() < self.options.gif_max_frames
+        });
         let truth = if self.detector.is_some() {
-            let t0 = Instant::now();
-            let truth = self
-                .renderer
-                .render_into(&qp, &tp, self.frame_index, &mut self.image)?;
-            self.render_us.push(t0.elapsed().as_secs_f64() * 1e6);
-            if blackout {
-                self.image.fill(0);
-            }
-            obs.frame(t, &self.image, &truth);
-            if let Some(det) = self.detector.as_mut() {
-                let roi = if self.scenario.detector.roi {
-                    predicted_roi(&self.ekf, &self.pixel_model)
-                } else {
-                    None
-                };
-                let before = det.stats();
-                let t0 = Instant::now();
-                det.detect_into(&GrayView::from_gray(&self.image), roi, &mut self.detections)?;
-                if roi.is_some() {
-                    self.roi_frames += 1;
-                    self.roi_hits += u64::from(det.stats().roi_fallbacks == before.roi_fallbacks);
-                }
-                self.detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
-                found = self
-                    .detections
-                    .iter()
-                    .find(|d| d.id == tag_id && d.is_finite())
-                    .cloned();
-            }
+            let truth = self.render_and_detect(t, &qp, &tp, blackout, gif_due, obs)?;
+            found = self
+                .detections
+                .iter()
+                .find(|d| d.id == tag_id && d.is_finite())
+                .cloned();
             truth
         } else {
             let truth = self.renderer.truth(&qp, &tp);
@@ -622,14 +620,9 @@ impl Sim {
         if found.is_some() {
             self.detected += 1;
         }
-        if let Some(every) = self.options.gif_every {
-            if self.detector.is_some()
-                && (self.frame_index as usize).is_multiple_of(every.max(1))
-                && self.gif.len() < self.options.gif_max_frames
-            {
-                self.gif
-                    .push(output::overlay(&self.image, found.as_ref(), &truth, t));
-            }
+        if gif_due && self.detector.is_some() {
+            self.gif
+                .push(output::overlay(&self.image, found.as_ref(), &truth, t));
         }
         self.frame_index += 1;
         self.pending.push_back(Pending {
@@ -638,6 +631,110 @@ impl Sim {
             detection: found,
         });
         Ok(())
+    }
+
+    /// Renders the frame into `self.image`, or a black one during a blackout (the tag's
+    /// truth either way).
+    fn render_full(
+        &mut self,
+        qp: &QuadPose,
+        tp: &TargetPose,
+        blackout: bool,
+    ) -> Result<crate::camera::FrameTruth, SimError> {
+        let t0 = Instant::now();
+        let truth = if blackout {
+            if !qp.is_finite() || !tp.is_finite() {
+                return Err(crate::camera::RenderError::NonFinitePose.into());
+            }
+            self.image.fill(0);
+            self.renderer.truth(qp, tp)
+        } else {
+            self.renderer
+                .render_into(qp, tp, self.frame_index, &mut self.image)?
+        };
+        self.render_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        Ok(truth)
+    }
+
+    /// The detector's view of the frame captured at `t`, into `self.detections`. With a
+    /// predicted ROI and nobody asking for the whole frame (observer, GIF), only the ROI is
+    /// rendered (bit-identical to the same pixels of the full frame) and searched; the full
+    /// frame is rendered when that search misses, for the detector's full-frame fallback.
+    fn render_and_detect(
+        &mut self,
+        t: f64,
+        qp: &QuadPose,
+        tp: &TargetPose,
+        blackout: bool,
+        gif_due: bool,
+        obs: &mut dyn SimObserver,
+    ) -> Result<crate::camera::FrameTruth, SimError> {
+        let roi = if self.scenario.detector.roi {
+            predicted_roi(&self.ekf, &self.pixel_model)
+        } else {
+            None
+        };
+        let full_size = (self.renderer.width(), self.renderer.height());
+        let window = roi
+            .and_then(|r| r.clamp(full_size.0, full_size.1))
+            .filter(|_| !gif_due && !obs.wants_frames());
+        let Some(win) = window else {
+            let truth = self.render_full(qp, tp, blackout)?;
+            obs.frame(t, &self.image, &truth);
+            if let Some(det) = self.detector.as_mut() {
+                let before = det.stats();
+                let t0 = Instant::now();
+                det.detect_into(&GrayView::from_gray(&self.image), roi, &mut self.detections)?;
+                if roi.is_some() {
+                    self.roi_frames += 1;
+                    self.roi_hits += u64::from(det.stats().roi_fallbacks == before.roi_fallbacks);
+                }
+                self.detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
+            }
+            return Ok(truth);
+        };
+        let t0 = Instant::now();
+        self.window
+            .resize(win.width as usize * win.height as usize, 0);
+        let truth = if blackout {
+            self.window.fill(0);
+            self.renderer.truth(qp, tp)
+        } else {
+            let w = crate::camera::Window {
+                x: win.x,
+                y: win.y,
+                width: win.width,
+                height: win.height,
+            };
+            self.renderer
+                .render_window_into(qp, tp, self.frame_index, w, &mut self.window)?
+        };
+        let mut render_us = t0.elapsed().as_secs_f64() * 1e6;
+        let Some(det) = self.detector.as_mut() else {
+            return Ok(truth);
+        };
+        let t0 = Instant::now();
+        let view = GrayView::new(&self.window, win.width, win.height, win.width)?;
+        det.detect_window(
+            &detect::WindowView::new(view, win, full_size)?,
+            &mut self.detections,
+        )?;
+        self.roi_frames += 1;
+        let mut detect_us = t0.elapsed().as_secs_f64() * 1e6;
+        if self.detections.is_empty() {
+            self.render_full(qp, tp, blackout)?;
+            render_us += self.render_us.pop().unwrap_or(0.0);
+            let t1 = Instant::now();
+            if let Some(det) = self.detector.as_mut() {
+                det.detect_fallback(&GrayView::from_gray(&self.image), &mut self.detections)?;
+            }
+            detect_us += t1.elapsed().as_secs_f64() * 1e6;
+        } else {
+            self.roi_hits += 1;
+        }
+        self.render_us.push(render_us);
+        self.detect_us.push(detect_us);
+        Ok(truth)
     }
 
     fn deliver(&mut self, p: Pending) {

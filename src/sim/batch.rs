@@ -1,0 +1,278 @@
+//! Batches of closed-loop runs (Monte Carlo): the one function that `sim --runs` and `mc`
+//! call, the per-run seed, and the split of a batch into shards.
+//!
+//! Consumes a list of [`RunSpec`] (scenario and models of each run, already overridden by
+//! any sweep); produces one [`RunOutcome`] per run, in index order. Runs go over rayon's
+//! pool; each run is single-run deterministic, so the outcomes do not depend on the thread
+//! count, and since run `j`'s seed and sweep values are functions of `j` alone, not on how
+//! a batch is split into shards either.
+
+use super::{Metrics, Models, Scenario, SimError, SimOptions};
+use rayon::prelude::*;
+use thiserror::Error;
+
+/// One run of a batch.
+#[derive(Debug, Clone)]
+pub struct RunSpec {
+    /// Index of the run in the whole batch (0-based, shard-independent).
+    pub index: u64,
+    pub scenario: Scenario,
+    pub models: Models,
+    /// Swept parameters and their values for this run (empty without a sweep).
+    pub values: Vec<(String, f64)>,
+}
+
+/// What one run of a batch produced.
+#[derive(Debug, Clone)]
+pub struct RunOutcome {
+    pub index: u64,
+    pub values: Vec<(String, f64)>,
+    pub metrics: Metrics,
+    /// Estimator rejection counters, `(source, reason, count)`.
+    pub rejections: Vec<(String, String, u64)>,
+}
+
+/// SplitMix64's finaliser: a bijective 64-bit mix (Steele, Lea, Flood 2014).
+fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// The seed of run `index` of a batch whose scenario seed is `base`:
+/// `mix64(mix64(base) ^ mix64(index + golden))`. A pure function of `(base, index)`, so a run
+/// has the same seed whichever shard runs it; neighbouring indices give unrelated seeds.
+pub fn run_seed(base: u64, index: u64) -> u64 {
+    mix64(mix64(base) ^ mix64(index.wrapping_add(0x9e37_79b9_7f4a_7c15)))
+}
+
+/// Runs every spec (in parallel over rayon's pool) and returns the outcomes in the specs'
+/// order. `on_done` is called once per finished run (from worker threads), e.g. to advance
+/// a progress bar. The first failing run's error is returned.
+pub fn run_batch(
+    specs: Vec<RunSpec>,
+    on_done: &(dyn Fn() + Sync),
+) -> Result<Vec<RunOutcome>, SimError> {
+    specs
+        .into_par_iter()
+        .map(|spec| {
+            let res =
+                super::Sim::new(spec.scenario, spec.models, SimOptions::default())?.run()?;
+            on_done();
+            Ok(RunOutcome {
+                index: spec.index,
+                values: spec.values,
+                metrics: res.metrics,
+                rejections: res.rejections,
+            })
+        })
+        .collect()
+}
+
+/// Which share of a batch this process runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    /// 0-based.
+    pub index: u32,
+    pub count: u32,
+}
+
+#[derive(Debug, Error, PartialEq)]
+pub enum ShardError {
+    #[error("{source_name}: `{value}` is not a shard `I/K` with 0 <= I < K")]
+    Malformed { source_name: String, value: String },
+    #[error("{source_name}: shard index {index} is not below the shard count {count}")]
+    OutOfRange {
+        source_name: String,
+        index: u64,
+        count: u64,
+    },
+    #[error(
+        "{index_var} is set but the shard count is not: pass --shard-count K (or set \
+         TAGLOOP_SHARD_COUNT)"
+    )]
+    NoCount { index_var: String },
+}
+
+impl Shard {
+    pub const WHOLE: Shard = Shard { index: 0, count: 1 };
+
+    /// Parses `I/K` (`source_name` names the flag or variable in errors).
+    pub fn parse(value: &str, source_name: &str) -> Result<Self, ShardError> {
+        let bad = || ShardError::Malformed {
+            source_name: source_name.into(),
+            value: value.into(),
+        };
+        let (i, k) = value.split_once('/').ok_or_else(bad)?;
+        let i: u64 = i.trim().parse().map_err(|_| bad())?;
+        let k: u64 = k.trim().parse().map_err(|_| bad())?;
+        Self::checked(i, k, source_name)
+    }
+
+    fn checked(index: u64, count: u64, source_name: &str) -> Result<Self, ShardError> {
+        if count == 0 || index >= count || count > u32::MAX as u64 {
+            return Err(ShardError::OutOfRange {
+                source_name: source_name.into(),
+                index,
+                count,
+            });
+        }
+        Ok(Self {
+            index: index as u32,
+            count: count as u32,
+        })
+    }
+
+    /// The shard from an explicit `--shard I/K`, else from a batch engine's environment:
+    /// Slurm job arrays (`SLURM_ARRAY_TASK_ID` minus `SLURM_ARRAY_TASK_MIN` when set, of
+    /// `SLURM_ARRAY_TASK_COUNT`), Kubernetes Indexed Jobs (`JOB_COMPLETION_INDEX`) or
+    /// HyperQueue arrays (`HQ_TASK_ID`), whose count comes from `count` (`--shard-count`) or
+    /// `TAGLOOP_SHARD_COUNT`; else the whole batch. `env` looks a variable up (the process
+    /// environment in the binary, a map in tests).
+    pub fn resolve(
+        flag: Option<&str>,
+        count: Option<u32>,
+        env: &dyn Fn(&str) -> Option<String>,
+    ) -> Result<Self, ShardError> {
+        if let Some(v) = flag {
+            return Self::parse(v, "--shard");
+        }
+        let num = |name: &str| -> Result<Option<u64>, ShardError> {
+            match env(name) {
+                None => Ok(None),
+                Some(v) => v
+                    .trim()
+                    .parse::<u64>()
+                    .map(Some)
+                    .map_err(|_| ShardError::Malformed {
+                        source_name: name.into(),
+                        value: v,
+                    }),
+            }
+        };
+        let given_count = match count {
+            Some(k) => Some(k as u64),
+            None => num("TAGLOOP_SHARD_COUNT")?,
+        };
+        if let Some(id) = num("SLURM_ARRAY_TASK_ID")? {
+            let min = num("SLURM_ARRAY_TASK_MIN")?.unwrap_or(0);
+            let index = id.checked_sub(min).ok_or(ShardError::OutOfRange {
+                source_name: "SLURM_ARRAY_TASK_ID".into(),
+                index: id,
+                count: min,
+            })?;
+            let k = match given_count {
+                Some(k) => k,
+                None => num("SLURM_ARRAY_TASK_COUNT")?.ok_or(ShardError::NoCount {
+                    index_var: "SLURM_ARRAY_TASK_ID (without SLURM_ARRAY_TASK_COUNT)".into(),
+                })?,
+            };
+            return Self::checked(index, k, "SLURM_ARRAY_TASK_ID");
+        }
+        for var in ["JOB_COMPLETION_INDEX", "HQ_TASK_ID"] {
+            if let Some(index) = num(var)? {
+                let k = given_count.ok_or(ShardError::NoCount {
+                    index_var: var.into(),
+                })?;
+                return Self::checked(index, k, var);
+            }
+        }
+        match given_count {
+            Some(_) => Err(ShardError::NoCount {
+                index_var: "--shard-count without a shard index (--shard, SLURM_ARRAY_TASK_ID, \
+                            JOB_COMPLETION_INDEX or HQ_TASK_ID)"
+                    .into(),
+            }),
+            None => Ok(Self::WHOLE),
+        }
+    }
+
+    /// The run indices `start..end` of this shard of `runs`: contiguous, balanced to one run,
+    /// and together the shards cover `0..runs` once.
+    pub fn range(&self, runs: u64) -> std::ops::Range<u64> {
+        let at = |i: u64| (i as u128 * runs as u128 / self.count as u128) as u64;
+        at(self.index as u64)..at(self.index as u64 + 1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashMap;
+
+    fn env_of(pairs: &[(&str, &str)]) -> impl Fn(&str) -> Option<String> {
+        let m: HashMap<String, String> = pairs
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect();
+        move |k| m.get(k).cloned()
+    }
+
+    #[test]
+    fn shards_cover_every_run_once() {
+        for runs in [0u64, 1, 7, 100, 101] {
+            for count in 1..=9u32 {
+                let mut seen = vec![0u32; runs as usize];
+                for index in 0..count {
+                    for j in (Shard { index, count }).range(runs) {
+                        seen[j as usize] += 1;
+                    }
+                }
+                assert!(seen.iter().all(|&n| n == 1), "runs {runs} count {count}");
+            }
+        }
+    }
+
+    #[test]
+    fn seeds_depend_on_base_and_index_only() {
+        assert_eq!(run_seed(7, 3), run_seed(7, 3));
+        assert_ne!(run_seed(7, 3), run_seed(7, 4));
+        assert_ne!(run_seed(7, 3), run_seed(8, 3));
+        // Not the naive base + index: run 1 of seed 7 differs from run 0 of seed 8.
+        assert_ne!(run_seed(7, 1), run_seed(8, 0));
+    }
+
+    #[test]
+    fn shard_from_flag_and_engines() {
+        let none = env_of(&[]);
+        assert_eq!(Shard::resolve(None, None, &none).unwrap(), Shard::WHOLE);
+        assert_eq!(
+            Shard::resolve(Some("2/4"), None, &none).unwrap(),
+            Shard { index: 2, count: 4 }
+        );
+        assert!(matches!(
+            Shard::resolve(Some("4/4"), None, &none),
+            Err(ShardError::OutOfRange { .. })
+        ));
+        assert!(matches!(
+            Shard::resolve(Some("x"), None, &none),
+            Err(ShardError::Malformed { .. })
+        ));
+        let slurm = env_of(&[
+            ("SLURM_ARRAY_TASK_ID", "11"),
+            ("SLURM_ARRAY_TASK_MIN", "10"),
+            ("SLURM_ARRAY_TASK_COUNT", "3"),
+        ]);
+        assert_eq!(
+            Shard::resolve(None, None, &slurm).unwrap(),
+            Shard { index: 1, count: 3 }
+        );
+        let k8s = env_of(&[("JOB_COMPLETION_INDEX", "5")]);
+        assert_eq!(
+            Shard::resolve(None, Some(8), &k8s).unwrap(),
+            Shard { index: 5, count: 8 }
+        );
+        assert!(matches!(
+            Shard::resolve(None, None, &k8s),
+            Err(ShardError::NoCount { .. })
+        ));
+        let hq = env_of(&[("HQ_TASK_ID", "0"), ("TAGLOOP_SHARD_COUNT", "2")]);
+        assert_eq!(
+            Shard::resolve(None, None, &hq).unwrap(),
+            Shard { index: 0, count: 2 }
+        );
+        let bad = env_of(&[("HQ_TASK_ID", "one"), ("TAGLOOP_SHARD_COUNT", "2")]);
+        let e = Shard::resolve(None, None, &bad).unwrap_err();
+        assert!(e.to_string().contains("HQ_TASK_ID"), "{e}");
+    }
+}
