@@ -8,6 +8,7 @@ mod bench;
 mod detect;
 mod eval;
 mod latency;
+mod mc;
 mod record;
 mod render;
 mod sim;
@@ -35,6 +36,8 @@ pub enum Command {
     Record(record::RecordArgs),
     /// Evaluate estimation on a recorded sequence.
     Eval(eval::EvalArgs),
+    /// Sharded Monte Carlo batch with Parquet results (`mc merge DIR` to combine shards).
+    Mc(mc::McArgs),
     /// Benchmarks: dynamics, render, detect, latency.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -122,6 +125,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Detect(a) => detect::run(a),
         Command::Record(a) => record::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Mc(a) => mc::run(a),
         Command::Bench(BenchCommand::Dynamics(a)) => bench::run_dynamics(a),
         Command::Bench(BenchCommand::Render(a)) => render::run_bench(a),
         Command::Bench(BenchCommand::Detect(a)) => detect::run_bench(a),

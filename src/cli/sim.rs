@@ -2,10 +2,9 @@
 
 use anyhow::Context;
 use clap::Args;
-use rayon::prelude::*;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tagloop::sim::{self, metrics, output, Scenario, SimOptions};
+use tagloop::sim::{self, batch, metrics, output, Scenario, SimOptions};
 
 #[derive(Args, Debug)]
 pub struct SimArgs {
@@ -45,14 +44,32 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
 
     if a.runs > 1 {
-        let runs: Vec<metrics::Metrics> = (0..a.runs as u64)
-            .into_par_iter()
+        // Seeds seed, seed+1, ... (`tagloop mc` hashes them instead, for sharding).
+        let models = sim::Models::for_scenario(&scenario)?;
+        let specs = (0..a.runs as u64)
             .map(|i| {
                 let mut s = scenario.clone();
                 s.seed = scenario.seed + i;
-                sim::run(s, SimOptions::default()).map(|r| r.metrics)
+                batch::RunSpec {
+                    index: i,
+                    scenario: s,
+                    models: models.clone(),
+                    values: Vec::new(),
+                }
             })
-            .collect::<Result<_, _>>()?;
+            .collect();
+        let bar = super::mc::batch_bar(a.runs as u64, a.json);
+        let runs: Vec<metrics::Metrics> = batch::run_batch(specs, &|| {
+            if let Some(b) = &bar {
+                b.inc(1);
+            }
+        })?
+        .into_iter()
+        .map(|o| o.metrics)
+        .collect();
+        if let Some(b) = bar {
+            b.finish_and_clear();
+        }
         let (mean, p95) = metrics::summarize(&runs);
         let mut w = csv::Writer::from_path(out_dir.join("runs.csv"))?;
         for m in &runs {

@@ -1,0 +1,339 @@
+//! `tagloop mc`: sharded Monte Carlo batches with Parquet results, and `tagloop mc merge`.
+
+#[cfg(feature = "parquet")]
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+#[cfg(feature = "parquet")]
+use tagloop::sim::{
+    batch::{self, RunSpec, Shard},
+    sweep::Sweep,
+    Models,
+};
+
+#[derive(Args, Debug)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct McArgs {
+    #[command(subcommand)]
+    pub command: Option<McCommand>,
+    /// Embedded scenario name or scenario file.
+    #[arg(required = true)]
+    pub scenario: Option<String>,
+    /// Runs in the whole batch (all shards together); run j has seed hash(scenario seed, j).
+    #[arg(long, required = true)]
+    pub runs: Option<u64>,
+    /// Parameter sweep file (grid or seeded random sampling, see docs/mc/README.md).
+    #[arg(long)]
+    pub sweep: Option<PathBuf>,
+    /// Directory for the Parquet part (`part-IIIII-of-KKKKK.parquet`).
+    #[arg(long, required = true)]
+    pub out: Option<PathBuf>,
+    /// This process's shard `I/K` (0-based). Without it: SLURM_ARRAY_TASK_ID /
+    /// SLURM_ARRAY_TASK_COUNT, JOB_COMPLETION_INDEX or HQ_TASK_ID (with --shard-count or
+    /// TAGLOOP_SHARD_COUNT), else the whole batch.
+    #[arg(long)]
+    pub shard: Option<String>,
+    /// Shard count for Kubernetes Indexed Jobs and HyperQueue arrays.
+    #[arg(long)]
+    pub shard_count: Option<u32>,
+    /// Override the scenario's duration, s.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Override the scenario's detector: apriltag | opencv | truth.
+    #[arg(long)]
+    pub detector: Option<String>,
+    /// Override the scenario's base seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Replace an existing part file of this shard.
+    #[arg(long)]
+    pub force: bool,
+    /// Print one JSON object for the shard instead of the summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum McCommand {
+    /// Concatenate a directory of parts; report missing and duplicate runs; summarize.
+    Merge(MergeArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct MergeArgs {
+    /// Directory holding `part-*.parquet`.
+    pub dir: PathBuf,
+    /// Merged file (default DIR/merged.parquet).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Replace an existing merged file.
+    #[arg(long)]
+    pub force: bool,
+    /// Print one JSON object instead of the summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// A progress bar on a terminal (stderr), nothing in batch jobs or with `--json`.
+pub fn batch_bar(len: u64, quiet: bool) -> Option<indicatif::ProgressBar> {
+    if quiet || !std::io::stderr().is_terminal() {
+        return None;
+    }
+    let b = indicatif::ProgressBar::new(len);
+    b.set_style(
+        indicatif::ProgressStyle::with_template("runs [{bar:40}] {pos}/{len} eta {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    Some(b)
+}
+
+#[cfg(not(feature = "parquet"))]
+pub fn run(_: McArgs) -> anyhow::Result<ExitCode> {
+    anyhow::bail!("`tagloop mc` needs the `parquet` cargo feature (this build has it off)")
+}
+
+#[cfg(feature = "parquet")]
+pub fn run(a: McArgs) -> anyhow::Result<ExitCode> {
+    if let Some(McCommand::Merge(m)) = a.command {
+        return merge(m);
+    }
+    let (Some(name), Some(runs), Some(out)) = (a.scenario.clone(), a.runs, a.out.clone()) else {
+        anyhow::bail!("mc needs SCENARIO, --runs and --out");
+    };
+    anyhow::ensure!(
+        (1..=10_000_000).contains(&runs),
+        "--runs must be in [1, 10000000], not {runs}"
+    );
+    let scenario = super::ScenarioArgs {
+        scenario: name,
+        duration: a.duration,
+        detector: a.detector.clone(),
+        seed: a.seed,
+    }
+    .resolve(&["apriltag", "opencv", "truth"])?;
+    let models = Models::for_scenario(&scenario)?;
+    let sweep = a.sweep.as_deref().map(Sweep::load).transpose()?;
+    let shard = Shard::resolve(a.shard.as_deref(), a.shard_count, &|k| std::env::var(k).ok())?;
+    let range = shard.range(runs);
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let part = out.join(results::part_name(shard.index, shard.count));
+    anyhow::ensure!(
+        a.force || !part.exists(),
+        "{} exists (pass --force to replace it)",
+        part.display()
+    );
+    let mut specs = Vec::with_capacity((range.end - range.start) as usize);
+    for j in range.clone() {
+        let mut s = scenario.clone();
+        s.seed = batch::run_seed(scenario.seed, j);
+        let mut m = models.clone();
+        let values = match &sweep {
+            Some(sw) => {
+                let v = sw.point(j);
+                sw.apply(j, &v, &mut s, &mut m)?;
+                v
+            }
+            None => Vec::new(),
+        };
+        specs.push(RunSpec {
+            index: j,
+            scenario: s,
+            models: m,
+            values,
+        });
+    }
+    let bar = batch_bar(specs.len() as u64, a.json);
+    let wall = std::time::Instant::now();
+    let outcomes = batch::run_batch(specs, &|| {
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    })?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let wall_s = wall.elapsed().as_secs_f64();
+    let names = sweep.as_ref().map(Sweep::names).unwrap_or_default();
+    let config_hash = results::fnv1a_hex(&[
+        &format!("{scenario:?}"),
+        &format!("{models:?}"),
+        sweep.as_ref().map_or("", |s| s.text()),
+    ]);
+    results::write(
+        &part,
+        &scenario,
+        &names,
+        &outcomes,
+        results::PartMeta {
+            scenario: scenario.name.clone(),
+            config_hash: config_hash.clone(),
+            runs_total: runs,
+            shard_index: shard.index,
+            shard_count: shard.count,
+            run_start: range.start,
+            run_end: range.end,
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            git_rev: env!("TAGLOOP_GIT_REV").to_string(),
+        },
+    )?;
+    let n = outcomes.len();
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "scenario": scenario.name,
+                "shard": format!("{}/{}", shard.index, shard.count),
+                "run_start": range.start,
+                "run_end": range.end,
+                "runs": n,
+                "runs_total": runs,
+                "part": part.display().to_string(),
+                "config_hash": config_hash,
+                "wall_s": wall_s,
+                "runs_per_s": n as f64 / wall_s.max(1e-9),
+            })
+        );
+    } else {
+        println!(
+            "mc {}: shard {}/{} ran runs {}..{} of {runs} in {wall_s:.1} s -> {}",
+            scenario.name,
+            shard.index,
+            shard.count,
+            range.start,
+            range.end,
+            part.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(feature = "parquet")]
+fn merge(a: MergeArgs) -> anyhow::Result<ExitCode> {
+    let out = a.out.clone().unwrap_or_else(|| a.dir.join("merged.parquet"));
+    anyhow::ensure!(
+        a.force || !out.exists(),
+        "{} exists (pass --force to replace it)",
+        out.display()
+    );
+    let m = results::merge(&a.dir, &out)?;
+    let complete = m.missing.is_empty() && m.duplicates.is_empty();
+    if a.json {
+        println!("{}", results::merge_json(&m, &out));
+    } else {
+        print!("{}", results::merge_text(&m, &out, &a.dir));
+    }
+    // Incomplete or duplicated batches are written but reported with a failing status.
+    Ok(if complete {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
+}
+
+#[cfg(feature = "parquet")]
+mod results {
+    pub use tagloop::sim::results::*;
+    use tagloop::sim::batch::RunOutcome;
+    use tagloop::sim::Scenario;
+
+    pub fn write(
+        path: &std::path::Path,
+        scenario: &Scenario,
+        names: &[String],
+        outcomes: &[RunOutcome],
+        meta: PartMeta,
+    ) -> anyhow::Result<()> {
+        let t = Table::from_outcomes(scenario, names, outcomes);
+        Ok(write_table(path, &t, &meta)?)
+    }
+
+    /// Merges `dir` into `out` (written even when runs are missing, so that what exists can
+    /// be studied; the report says what is missing).
+    pub fn merge(dir: &std::path::Path, out: &std::path::Path) -> anyhow::Result<Merged> {
+        let m = merge_dir(dir)?;
+        let first = &m.parts[0].1;
+        let meta = PartMeta {
+            shard_index: 0,
+            shard_count: 1,
+            run_start: 0,
+            run_end: m.runs_total,
+            ..first.clone()
+        };
+        write_table(out, &m.table, &meta)?;
+        Ok(m)
+    }
+
+    pub fn merge_json(m: &Merged, out: &std::path::Path) -> serde_json::Value {
+        serde_json::json!({
+            "out": out.display().to_string(),
+            "scenario": m.parts[0].1.scenario,
+            "config_hash": m.parts[0].1.config_hash,
+            "parts": m.parts.len(),
+            "runs_total": m.runs_total,
+            "runs": m.table.rows(),
+            "missing": m.missing,
+            "duplicates": m.duplicates,
+            "missing_shards": m.missing_shards,
+            "summary": summarize(&m.table),
+            "nees": nees_stats(&m.table),
+        })
+    }
+
+    pub fn merge_text(m: &Merged, out: &std::path::Path, dir: &std::path::Path) -> String {
+        use std::fmt::Write;
+        let mut s = String::new();
+        let p0 = &m.parts[0].1;
+        let _ = writeln!(
+            s,
+            "{}: {} parts of {} ({} runs of {}; config {}, tagloop {} {})",
+            dir.display(),
+            m.parts.len(),
+            p0.shard_count,
+            m.table.rows(),
+            m.runs_total,
+            p0.config_hash,
+            p0.version,
+            p0.git_rev
+        );
+        let list = |v: &[u64]| {
+            let shown: Vec<String> = v.iter().take(20).map(u64::to_string).collect();
+            let more = if v.len() > 20 { format!(" ... ({} in all)", v.len()) } else { String::new() };
+            format!("{}{more}", shown.join(", "))
+        };
+        if !m.missing.is_empty() {
+            let _ = writeln!(s, "  MISSING runs: {}", list(&m.missing));
+            let shards: Vec<String> = m.missing_shards.iter().map(|i| i.to_string()).collect();
+            if !shards.is_empty() {
+                let _ = writeln!(s, "  missing shards (of {}): {}", p0.shard_count, shards.join(", "));
+            }
+        }
+        if !m.duplicates.is_empty() {
+            let _ = writeln!(s, "  DUPLICATE runs: {}", list(&m.duplicates));
+        }
+        let _ = writeln!(
+            s,
+            "  {:<24} {:>11} {:>11} {:>11} {:>11} {:>6}",
+            "metric", "mean", "p50", "p95", "max", "n"
+        );
+        for (k, st) in summarize(&m.table) {
+            let _ = writeln!(
+                s,
+                "  {k:<24} {:>11.5} {:>11.5} {:>11.5} {:>11.5} {:>6}",
+                st.mean, st.p50, st.p95, st.max, st.n
+            );
+        }
+        if let Some(n) = nees_stats(&m.table) {
+            let _ = writeln!(
+                s,
+                "  NEES (9 states, per-run time mean): mean {:.2} ({:.2} x dof), p50 {:.2}, p95 {:.2}, max {:.2}; {} of {} runs above 2 x dof",
+                n.mean, n.mean_over_dof, n.p50, n.p95, n.max, n.runs_above_2x_dof, n.runs
+            );
+        }
+        let _ = writeln!(s, "  wrote {}", out.display());
+        s
+    }
+}
+
