@@ -1,7 +1,8 @@
 //! Rendering throughput (issue 3): one frame at 320x240, 640x480 and 1280x960 with the
 //! default camera model (area anti-aliasing, read + shot noise, vignetting, exposure), the
 //! quadrotor hovering 3 m up, slightly off the robot and tilted. Also: a moving quadrotor
-//! (motion blur integrates several instants) and anti-aliasing/noise off at 640x480.
+//! (motion blur integrates several instants) and anti-aliasing/noise off at 640x480; and a
+//! 128x128 window around the tag (`render_window_into`, what the sim renders with an ROI).
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use std::hint::black_box;
@@ -58,6 +59,26 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+    // The sim's ROI path: only a 128x128 window around the tag (the detector's search box).
+    let r = setup(&base);
+    let truth = r.truth(&quad, &target);
+    let win = tagloop::camera::Window {
+        x: (truth.center[0] - 64.0).max(0.0) as u32,
+        y: (truth.center[1] - 64.0).max(0.0) as u32,
+        width: 128,
+        height: 128,
+    };
+    let mut buf = vec![0u8; 128 * 128];
+    let mut frame = 0u64;
+    g.bench_function("640x480_window_128", |b| {
+        b.iter(|| {
+            frame += 1;
+            black_box(
+                r.render_window_into(&quad, &target, frame, win, &mut buf)
+                    .unwrap(),
+            )
+        })
+    });
     g.finish();
 }
 

@@ -176,7 +176,10 @@ fn window_outside_the_image_is_an_error() {
         },
     ] {
         let e = r.render_window_into(&quad, &tp, 0, win, &mut buf);
-        assert!(matches!(e, Err(RenderError::Window { .. })), "{win:?}: {e:?}");
+        assert!(
+            matches!(e, Err(RenderError::Window { .. })),
+            "{win:?}: {e:?}"
+        );
     }
     let e = r.render_window_into(
         &quad,

@@ -33,15 +33,24 @@ fn sweep_file(dir: &Path) -> PathBuf {
 /// `tagloop mc hover` for 1.5 s per run, with the sweep, into `out`.
 fn mc(out: &Path, sweep: &Path, extra: &[&str]) -> Command {
     let mut c = Command::new(BIN);
-    c.args(["mc", "hover", "--runs", RUNS, "--duration", "1.5", "--json", "--out"])
-        .arg(out)
-        .arg("--sweep")
-        .arg(sweep)
-        .args(extra)
-        .env_remove("SLURM_ARRAY_TASK_ID")
-        .env_remove("JOB_COMPLETION_INDEX")
-        .env_remove("HQ_TASK_ID")
-        .env_remove("TAGLOOP_SHARD_COUNT");
+    c.args([
+        "mc",
+        "hover",
+        "--runs",
+        RUNS,
+        "--duration",
+        "1.5",
+        "--json",
+        "--out",
+    ])
+    .arg(out)
+    .arg("--sweep")
+    .arg(sweep)
+    .args(extra)
+    .env_remove("SLURM_ARRAY_TASK_ID")
+    .env_remove("JOB_COMPLETION_INDEX")
+    .env_remove("HQ_TASK_ID")
+    .env_remove("TAGLOOP_SHARD_COUNT");
     c
 }
 
@@ -64,9 +73,7 @@ fn deterministic(t: &Table) -> Vec<(String, Column)> {
         .map(|(n, c)| {
             // Compare floats by their bits (NaN-safe, and exact).
             let c = match c {
-                Column::F64(v) => {
-                    Column::U64(v.iter().map(|x| x.map(f64::to_bits)).collect())
-                }
+                Column::F64(v) => Column::U64(v.iter().map(|x| x.map(f64::to_bits)).collect()),
                 other => other.clone(),
             };
             (n.clone(), c)
@@ -94,7 +101,8 @@ fn four_shards_merge_to_the_unsharded_batch() {
                     .env("SLURM_ARRAY_TASK_COUNT", "4");
             }
             2 => {
-                c.env("JOB_COMPLETION_INDEX", "2").args(["--shard-count", "4"]);
+                c.env("JOB_COMPLETION_INDEX", "2")
+                    .args(["--shard-count", "4"]);
             }
             _ => {
                 c.env("HQ_TASK_ID", "3").env("TAGLOOP_SHARD_COUNT", "4");
@@ -124,7 +132,10 @@ fn four_shards_merge_to_the_unsharded_batch() {
     assert_eq!(report["runs"], 8);
     assert_eq!(report["missing"], serde_json::json!([]));
     assert_eq!(report["duplicates"], serde_json::json!([]));
-    assert!(report["summary"]["tracking_rms_m"]["p95"].is_f64(), "{report}");
+    assert!(
+        report["summary"]["tracking_rms_m"]["p95"].is_f64(),
+        "{report}"
+    );
     assert!(report["nees"]["mean"].is_f64(), "{report}");
 
     let (merged, meta) = read_table(&sharded.join("merged.parquet")).unwrap();
@@ -192,8 +203,7 @@ fn parts_are_read_by_independent_readers() {
     let part = out.join("part-00001-of-00003.parquet");
 
     // arrow's own reader: schema and metadata.
-    let b = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&part).unwrap())
-        .unwrap();
+    let b = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&part).unwrap()).unwrap();
     let schema = b.schema().clone();
     let want = [
         ("run_index", DataType::UInt64, false),

@@ -461,26 +461,13 @@ impl Renderer {
         frame: u64,
         out: &mut [u8],
     ) -> Result<FrameTruth, RenderError> {
-        let (w, h) = (self.width() as usize, self.height() as usize);
-        if out.len() != w * h {
-            return Err(RenderError::ImageSize {
-                want_w: self.width(),
-                want_h: self.height(),
-                got_w: out.len() as u32,
-                got_h: 1,
-            });
-        }
-        if !quad.is_finite() || !target.is_finite() {
-            return Err(RenderError::NonFinitePose);
-        }
         let full = Window {
             x: 0,
             y: 0,
             width: self.width(),
             height: self.height(),
         };
-        self.render_window_unchecked(quad, target, frame, full, out);
-        Ok(self.truth(quad, target))
+        self.render_window_into(quad, target, frame, full, out)
     }
 
     /// Renders only the pixels of `window` into `out` (row-major, `window.width` bytes per
@@ -501,8 +488,14 @@ impl Renderer {
     ) -> Result<FrameTruth, RenderError> {
         let inside = window.width > 0
             && window.height > 0
-            && window.x.checked_add(window.width).is_some_and(|x1| x1 <= self.width())
-            && window.y.checked_add(window.height).is_some_and(|y1| y1 <= self.height());
+            && window
+                .x
+                .checked_add(window.width)
+                .is_some_and(|x1| x1 <= self.width())
+            && window
+                .y
+                .checked_add(window.height)
+                .is_some_and(|y1| y1 <= self.height());
         if !inside {
             return Err(RenderError::Window {
                 window,
@@ -522,27 +515,13 @@ impl Renderer {
         if !quad.is_finite() || !target.is_finite() {
             return Err(RenderError::NonFinitePose);
         }
-        self.render_window_unchecked(quad, target, frame, window, out);
-        Ok(self.truth(quad, target))
-    }
-
-    /// The row loop over `window` (checked by the callers), rows split over rayon.
-    fn render_window_unchecked(
-        &self,
-        quad: &QuadPose,
-        target: &TargetPose,
-        frame: u64,
-        window: Window,
-        out: &mut [u8],
-    ) {
         let setup = self.setup(quad, target, frame);
         let (x0, x1) = (window.x as usize, (window.x + window.width) as usize);
         let y0 = window.y as usize;
         out.par_chunks_mut(window.width as usize * ROWS_PER_TASK)
             .enumerate()
-            .for_each(|(i, chunk)| {
-                self.render_rows(&setup, y0 + i * ROWS_PER_TASK, x0, x1, chunk)
-            });
+            .for_each(|(i, chunk)| self.render_rows(&setup, y0 + i * ROWS_PER_TASK, x0, x1, chunk));
+        Ok(self.truth(quad, target))
     }
 
     /// Renders into a new image (allocates).

@@ -116,7 +116,9 @@ pub fn run(a: McArgs) -> anyhow::Result<ExitCode> {
     .resolve(&["apriltag", "opencv", "truth"])?;
     let models = Models::for_scenario(&scenario)?;
     let sweep = a.sweep.as_deref().map(Sweep::load).transpose()?;
-    let shard = Shard::resolve(a.shard.as_deref(), a.shard_count, &|k| std::env::var(k).ok())?;
+    let shard = Shard::resolve(a.shard.as_deref(), a.shard_count, &|k| {
+        std::env::var(k).ok()
+    })?;
     let range = shard.range(runs);
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let part = out.join(results::part_name(shard.index, shard.count));
@@ -212,7 +214,10 @@ pub fn run(a: McArgs) -> anyhow::Result<ExitCode> {
 
 #[cfg(feature = "parquet")]
 fn merge(a: MergeArgs) -> anyhow::Result<ExitCode> {
-    let out = a.out.clone().unwrap_or_else(|| a.dir.join("merged.parquet"));
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| a.dir.join("merged.parquet"));
     anyhow::ensure!(
         a.force || !out.exists(),
         "{} exists (pass --force to replace it)",
@@ -235,8 +240,8 @@ fn merge(a: MergeArgs) -> anyhow::Result<ExitCode> {
 
 #[cfg(feature = "parquet")]
 mod results {
-    pub use tagloop::sim::results::*;
     use tagloop::sim::batch::RunOutcome;
+    pub use tagloop::sim::results::*;
     use tagloop::sim::Scenario;
 
     pub fn write(
@@ -300,14 +305,23 @@ mod results {
         );
         let list = |v: &[u64]| {
             let shown: Vec<String> = v.iter().take(20).map(u64::to_string).collect();
-            let more = if v.len() > 20 { format!(" ... ({} in all)", v.len()) } else { String::new() };
+            let more = if v.len() > 20 {
+                format!(" ... ({} in all)", v.len())
+            } else {
+                String::new()
+            };
             format!("{}{more}", shown.join(", "))
         };
         if !m.missing.is_empty() {
             let _ = writeln!(s, "  MISSING runs: {}", list(&m.missing));
             let shards: Vec<String> = m.missing_shards.iter().map(|i| i.to_string()).collect();
             if !shards.is_empty() {
-                let _ = writeln!(s, "  missing shards (of {}): {}", p0.shard_count, shards.join(", "));
+                let _ = writeln!(
+                    s,
+                    "  missing shards (of {}): {}",
+                    p0.shard_count,
+                    shards.join(", ")
+                );
             }
         }
         if !m.duplicates.is_empty() {
@@ -336,4 +350,3 @@ mod results {
         s
     }
 }
-

@@ -527,14 +527,8 @@ impl<B: Backend> TagDetector<B> {
                 c[1] += oy;
             }
             let center = d.center.map(|c| [c[0] + ox, c[1] + oy]);
-            let det = Detection::from_corners(
-                d.id,
-                corners,
-                center,
-                d.margin,
-                full_size,
-                self.border_px,
-            );
+            let det =
+                Detection::from_corners(d.id, corners, center, d.margin, full_size, self.border_px);
             if !det.is_finite() {
                 continue;
             }

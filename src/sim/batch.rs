@@ -56,8 +56,7 @@ pub fn run_batch(
     specs
         .into_par_iter()
         .map(|spec| {
-            let res =
-                super::Sim::new(spec.scenario, spec.models, SimOptions::default())?.run()?;
+            let res = super::Sim::new(spec.scenario, spec.models, SimOptions::default())?.run()?;
             on_done();
             Ok(RunOutcome {
                 index: spec.index,

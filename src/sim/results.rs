@@ -17,8 +17,8 @@ use arrow_array::{
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ArrowWriter;
-use parquet::file::properties::WriterProperties;
 use parquet::file::metadata::KeyValue;
+use parquet::file::properties::WriterProperties;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -216,9 +216,7 @@ impl Column {
                     .map(|s| s.map(str::to_string))
                     .collect(),
             ),
-            DataType::Boolean => {
-                Column::Bool(any.downcast_ref::<BooleanArray>()?.iter().collect())
-            }
+            DataType::Boolean => Column::Bool(any.downcast_ref::<BooleanArray>()?.iter().collect()),
             _ => return None,
         })
     }
@@ -349,7 +347,8 @@ pub fn write_table(path: &Path, table: &Table, meta: &PartMeta) -> Result<(), Re
     // Written to a temporary name and renamed, so a killed shard leaves no half part.
     let tmp = path.with_extension("parquet.tmp");
     let file = std::fs::File::create(&tmp).map_err(|e| file_err(&tmp, e))?;
-    let mut w = ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(|e| file_err(path, e))?;
+    let mut w =
+        ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(|e| file_err(path, e))?;
     w.write(&batch).map_err(|e| file_err(path, e))?;
     w.close().map_err(|e| file_err(path, e))?;
     std::fs::rename(&tmp, path).map_err(|e| file_err(path, e))
@@ -377,7 +376,10 @@ pub fn read_table(path: &Path) -> Result<(Table, PartMeta), ResultsError> {
             other => {
                 return Err(file_err(
                     path,
-                    format!("column `{}` has type {other}, not a results column", f.name()),
+                    format!(
+                        "column `{}` has type {other}, not a results column",
+                        f.name()
+                    ),
                 ))
             }
         };
@@ -478,7 +480,9 @@ pub fn merge_dir(dir: &Path) -> Result<Merged, ResultsError> {
         }
         parts.push((p.clone(), meta));
     }
-    let table = table.map(|t| t.sorted()).unwrap_or(Table { columns: vec![] });
+    let table = table
+        .map(|t| t.sorted())
+        .unwrap_or(Table { columns: vec![] });
     let runs_total = parts[0].1.runs_total;
     let shard_count = parts[0].1.shard_count;
     let mut count = vec![0u32; runs_total as usize];
@@ -499,9 +503,10 @@ pub fn merge_dir(dir: &Path) -> Result<Merged, ResultsError> {
         }
     }
     duplicates.sort_unstable();
-    let missing = (0..runs_total).filter(|&j| count[j as usize] == 0).collect();
-    let have: std::collections::BTreeSet<u32> =
-        parts.iter().map(|(_, m)| m.shard_index).collect();
+    let missing = (0..runs_total)
+        .filter(|&j| count[j as usize] == 0)
+        .collect();
+    let have: std::collections::BTreeSet<u32> = parts.iter().map(|(_, m)| m.shard_index).collect();
     let missing_shards = (0..shard_count).filter(|i| !have.contains(i)).collect();
     Ok(Merged {
         table,
@@ -638,14 +643,20 @@ mod tests {
         assert_eq!(back, t);
         assert_eq!(meta2, meta);
         // NaN metrics (an empty log) are stored as null.
-        assert_eq!(back.column("tracking_rms_m"), Some(&Column::F64(vec![None, None])));
+        assert_eq!(
+            back.column("tracking_rms_m"),
+            Some(&Column::F64(vec![None, None]))
+        );
         let merged = merge_dir(&dir).unwrap();
         assert_eq!(merged.table.run_indices(), vec![1, 3]);
         assert_eq!(merged.missing, vec![0, 2]);
         assert!(merged.duplicates.is_empty());
         let s = summarize(&merged.table);
         assert_eq!(s["frames"].mean, 10.0);
-        assert!(!s.contains_key("tracking_rms_m"), "no finite values, no statistic");
+        assert!(
+            !s.contains_key("tracking_rms_m"),
+            "no finite values, no statistic"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

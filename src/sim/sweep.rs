@@ -18,7 +18,7 @@
 
 use super::batch::run_seed;
 use super::{Models, Scenario};
-use crate::params::{FieldError, Validate};
+use crate::params::{FieldError, ParamError, Validate};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Deserialize;
@@ -28,38 +28,58 @@ use thiserror::Error;
 
 /// Parameters a sweep can vary, with what they set.
 pub const PARAMETERS: &[(&str, &str)] = &[
-    ("latency_s", "scenario camera.latency_s (capture-to-delivery latency), s"),
+    (
+        "latency_s",
+        "scenario camera.latency_s (capture-to-delivery latency), s",
+    ),
     ("camera_rate_hz", "scenario camera.rate_hz"),
-    ("resolution_width_px", "camera resolution width (height keeps the aspect, FOV kept), px"),
+    (
+        "resolution_width_px",
+        "camera resolution width (height keeps the aspect, FOV kept), px",
+    ),
     ("tag_size_m", "target tag_size_m (black border side), m"),
-    ("wind_north_n", "constant wind force along north over the whole run, N"),
-    ("wind_east_n", "constant wind force along east over the whole run, N"),
-    ("wind_down_n", "constant wind force along down over the whole run, N"),
-    ("read_noise_dn", "camera sensor.read_noise.sigma_dn (switched on), DN"),
-    ("gyro_noise_radps", "sensors gyro.noise_radps, all three axes, rad/s"),
-    ("accel_noise_mps2", "sensors accel.noise_mps2, all three axes, m/s^2"),
-    ("gains.zeta", "gains design.zeta (damping ratio of every loop)"),
-    ("gains.bandwidth_separation", "gains design.bandwidth_separation"),
+    (
+        "wind_north_n",
+        "constant wind force along north over the whole run, N",
+    ),
+    (
+        "wind_east_n",
+        "constant wind force along east over the whole run, N",
+    ),
+    (
+        "wind_down_n",
+        "constant wind force along down over the whole run, N",
+    ),
+    (
+        "read_noise_dn",
+        "camera sensor.read_noise.sigma_dn (switched on), DN",
+    ),
+    (
+        "gyro_noise_radps",
+        "sensors gyro.noise_radps, all three axes, rad/s",
+    ),
+    (
+        "accel_noise_mps2",
+        "sensors accel.noise_mps2, all three axes, m/s^2",
+    ),
+    (
+        "gains.zeta",
+        "gains design.zeta (damping ratio of every loop)",
+    ),
+    (
+        "gains.bandwidth_separation",
+        "gains design.bandwidth_separation",
+    ),
     ("gains.ki_ratio", "gains design.ki_ratio"),
     ("gains.max_tilt_deg", "gains design.max_tilt_deg"),
 ];
 
+/// What is wrong with a sweep: the file itself (a [`ParamError`] naming the file and field),
+/// or a value that the models refuse for a run.
 #[derive(Debug, Error)]
 pub enum SweepError {
-    #[error("{path}: cannot read: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    #[error("{path}: {message}")]
-    Parse { path: PathBuf, message: String },
-    #[error("{path}: field `{field}`: {reason}")]
-    Field {
-        path: PathBuf,
-        field: String,
-        reason: String,
-    },
+    #[error(transparent)]
+    File(#[from] ParamError),
     #[error(
         "{path}: run {run}: `{param}` = {value} is rejected by the models: field `{field}`: {reason}"
     )]
@@ -118,7 +138,7 @@ pub struct Sweep {
 
 impl Sweep {
     pub fn load(path: &Path) -> Result<Self, SweepError> {
-        let text = std::fs::read_to_string(path).map_err(|source| SweepError::Io {
+        let text = std::fs::read_to_string(path).map_err(|source| ParamError::Io {
             path: path.to_path_buf(),
             source,
         })?;
@@ -127,14 +147,16 @@ impl Sweep {
 
     /// Parses and validates sweep text (`path` names it in errors).
     pub fn parse(text: &str, path: &Path) -> Result<Self, SweepError> {
-        let file: SweepFile = toml::from_str(text).map_err(|e| SweepError::Parse {
+        let file: SweepFile = toml::from_str(text).map_err(|e| ParamError::Parse {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
-        let field = |field: String, reason: String| SweepError::Field {
-            path: path.to_path_buf(),
-            field,
-            reason,
+        let field = |field: String, reason: String| {
+            SweepError::File(ParamError::Field {
+                path: path.to_path_buf(),
+                field,
+                reason,
+            })
         };
         if file.params.is_empty() {
             return Err(field("params".into(), "names no parameter".into()));
@@ -158,7 +180,10 @@ impl Sweep {
                         return Err(field(at(".values"), "is empty".into()));
                     }
                     if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-                        return Err(field(format!("{}[{i}]", at(".values")), "not finite".into()));
+                        return Err(field(
+                            format!("{}[{i}]", at(".values")),
+                            "not finite".into(),
+                        ));
                     }
                     Axis::Values(v.clone())
                 }
@@ -188,7 +213,10 @@ impl Sweep {
                                 .collect(),
                         ),
                         (Sampling::Random, Some(_)) => {
-                            return Err(field(at(".steps"), "random sampling takes no steps".into()))
+                            return Err(field(
+                                at(".steps"),
+                                "random sampling takes no steps".into(),
+                            ))
                         }
                         (Sampling::Random, None) => Axis::Range { min, max },
                     }
@@ -329,7 +357,9 @@ fn apply_one(name: &str, v: f64, s: &mut Scenario, m: &mut Models) -> Result<(),
         "resolution_width_px" => {
             let w = whole("resolution_width_px", v, 16.0, 8192.0)?;
             let k = &m.camera.intrinsics;
-            let h = (w as f64 * k.height as f64 / k.width as f64).round().max(16.0) as u32;
+            let h = (w as f64 * k.height as f64 / k.width as f64)
+                .round()
+                .max(16.0) as u32;
             m.camera = m.camera.with_resolution(w, h);
             s.camera.resolution = Some([w, h]);
         }
@@ -380,8 +410,9 @@ mod tests {
 
     #[test]
     fn random_draws_are_per_run_and_in_range() {
-        let s = parse("sampling = \"random\"\nseed = 3\n[params.tag_size_m]\nmin = 0.2\nmax = 0.3\n")
-            .unwrap();
+        let s =
+            parse("sampling = \"random\"\nseed = 3\n[params.tag_size_m]\nmin = 0.2\nmax = 0.3\n")
+                .unwrap();
         let a = s.point(17);
         assert_eq!(a, s.point(17));
         assert_ne!(a, s.point(18));
@@ -394,10 +425,15 @@ mod tests {
     #[test]
     fn errors_name_the_field() {
         let e = parse("sampling = \"grid\"\n[params.latency]\nvalues = [1.0]\n").unwrap_err();
-        assert!(e.to_string().contains("params.latency") && e.to_string().contains("known"), "{e}");
-        let e = parse("sampling = \"grid\"\n[params.latency_s]\nmin = 0.0\nmax = 1.0\n").unwrap_err();
+        assert!(
+            e.to_string().contains("params.latency") && e.to_string().contains("known"),
+            "{e}"
+        );
+        let e =
+            parse("sampling = \"grid\"\n[params.latency_s]\nmin = 0.0\nmax = 1.0\n").unwrap_err();
         assert!(e.to_string().contains("params.latency_s.steps"), "{e}");
-        let e = parse("sampling = \"random\"\n[params.latency_s]\nmin = 2.0\nmax = 1.0\n").unwrap_err();
+        let e =
+            parse("sampling = \"random\"\n[params.latency_s]\nmin = 2.0\nmax = 1.0\n").unwrap_err();
         assert!(e.to_string().contains("min <= max"), "{e}");
         let e = parse("sampling = \"grid\"\n[params]\n").unwrap_err();
         assert!(e.to_string().contains("names no parameter"), "{e}");
@@ -413,8 +449,12 @@ mod tests {
         let vals = s.point(0);
         let e = s.apply(0, &vals, &mut sc, &mut m).unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("latency_s") && msg.contains("camera.latency_s"), "{msg}");
-        let s = parse("sampling = \"grid\"\n[params.resolution_width_px]\nvalues = [320.5]\n").unwrap();
+        assert!(
+            msg.contains("latency_s") && msg.contains("camera.latency_s"),
+            "{msg}"
+        );
+        let s =
+            parse("sampling = \"grid\"\n[params.resolution_width_px]\nvalues = [320.5]\n").unwrap();
         let e = s.apply(0, &s.point(0), &mut sc, &mut m).unwrap_err();
         assert!(e.to_string().contains("whole number"), "{e}");
     }
@@ -436,11 +476,17 @@ mod tests {
                 "gains.max_tilt_deg" => 20.0,
                 _ => 0.01,
             };
-            let s = parse(&format!("sampling = \"grid\"\n[params.\"{name}\"]\nvalues = [{v:?}]\n"))
-                .unwrap();
+            let s = parse(&format!(
+                "sampling = \"grid\"\n[params.\"{name}\"]\nvalues = [{v:?}]\n"
+            ))
+            .unwrap();
             s.apply(0, &s.point(0), &mut sc, &mut m)
                 .unwrap_or_else(|e| panic!("{name}: {e}"));
-            assert_ne!(before, (format!("{sc:?}"), format!("{m:?}")), "{name} changed nothing");
+            assert_ne!(
+                before,
+                (format!("{sc:?}"), format!("{m:?}")),
+                "{name} changed nothing"
+            );
         }
     }
 }
