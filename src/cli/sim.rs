@@ -1,10 +1,9 @@
 //! `tagloop sim`: the closed-loop vision simulation.
 
 use clap::Args;
-use rayon::prelude::*;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tagloop::sim::{self, metrics, output, Scenario, SimOptions};
+use tagloop::sim::{self, batch, metrics, output, Scenario, SimOptions};
 
 #[derive(Args, Debug)]
 pub struct SimArgs {
@@ -59,27 +58,37 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
     tagloop::limits::prepare_output_dir(&out_dir, a.force || a.out.is_none(), "--out")?;
 
     if a.runs > 1 {
-        let results: Vec<(metrics::Metrics, Vec<(f64, f64)>)> = (0..a.runs as u64)
-            .into_par_iter()
+        // Seeds seed, seed+1, ... (`tagloop mc` hashes them instead, for sharding).
+        let models = sim::Models::for_scenario(&scenario)?;
+        let specs = (0..a.runs as u64)
             .map(|i| {
                 let mut s = scenario.clone();
                 s.seed = scenario.seed + i;
-                sim::run(s, SimOptions::default()).map(|r| {
-                    (
-                        r.metrics.clone(),
-                        metrics::settled_nees(&r.scenario, &r.log),
-                    )
-                })
+                batch::RunSpec {
+                    index: i,
+                    scenario: s,
+                    models: models.clone(),
+                    values: Vec::new(),
+                }
             })
-            .collect::<Result<_, _>>()?;
-        let times: Vec<f64> = results
+            .collect();
+        let bar = super::mc::batch_bar(a.runs as u64, a.json);
+        let outcomes = batch::run_batch(specs, &|| {
+            if let Some(b) = &bar {
+                b.inc(1);
+            }
+        })?;
+        let times: Vec<f64> = outcomes
             .first()
-            .map(|(_, n)| n.iter().map(|p| p.0).collect())
+            .map(|o| o.settled_nees.iter().map(|p| p.0).collect())
             .unwrap_or_default();
-        let (runs, nees): (Vec<metrics::Metrics>, Vec<Vec<f64>>) = results
+        let (runs, nees): (Vec<metrics::Metrics>, Vec<Vec<f64>>) = outcomes
             .into_iter()
-            .map(|(m, n)| (m, n.into_iter().map(|p| p.1).collect()))
+            .map(|o| (o.metrics, o.settled_nees.into_iter().map(|p| p.1).collect()))
             .unzip();
+        if let Some(b) = bar {
+            b.finish_and_clear();
+        }
         let (mean, p95) = metrics::summarize(&runs);
         // Monte Carlo consistency: the run-averaged NEES at every step against the N-run
         // chi-square bounds.
