@@ -10,7 +10,8 @@
 //! [`camera`] (software downward camera) -> [`detect`] (AprilTag / OpenCV) -> [`estimate`]
 //! (LPF + continuous-discrete EKF) -> [`control`] (section 7 PID loops) -> back to
 //! [`dynamics`]. [`sim`] closes the loop; [`pipeline`] runs the stages on threads;
-//! [`dataset`] records and replays image sequences.
+//! [`dataset`] records and replays image sequences; [`viz`] writes a run as MCAP (Foxglove
+//! schemas) and [`rosbag`] reads and writes ROS 2 bags (frames converted by [`rep103`]).
 //!
 //! ## Conventions (stated once; tests pin them against the renderer)
 //! - **Inertial frame**: NED, ground plane at `p_d = 0`, gravity `+g` along `d`.
@@ -46,5 +47,10 @@ pub mod frames;
 pub mod params;
 pub mod pipeline;
 pub mod plot;
+pub mod rep103;
+#[cfg(feature = "mcap")]
+pub mod rosbag;
 pub mod sensors;
 pub mod sim;
+#[cfg(feature = "mcap")]
+pub mod viz;
