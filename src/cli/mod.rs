@@ -8,6 +8,7 @@ mod bench;
 mod detect;
 mod eval;
 mod latency;
+mod mcap;
 mod record;
 mod render;
 mod sim;

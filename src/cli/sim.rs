@@ -26,6 +26,8 @@ pub struct SimArgs {
     /// Print one JSON object instead of the summary.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub mcap: super::mcap::McapArgs,
 }
 
 fn scenario_from(a: &SimArgs) -> anyhow::Result<Scenario> {
@@ -45,6 +47,7 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
 
     if a.runs > 1 {
+        anyhow::ensure!(a.mcap.mcap.is_none(), "--mcap writes one run: not with --runs");
         let runs: Vec<metrics::Metrics> = (0..a.runs as u64)
             .into_par_iter()
             .map(|i| {
@@ -100,7 +103,7 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
         gif_max_frames: 200,
         progress: !a.json,
     };
-    let res = sim::run(scenario, options)?;
+    let (res, mcap) = super::mcap::run_sim(scenario, options, &a.mcap, "sim")?;
     if !a.json {
         eprintln!(
             "gains (successive loop closure, section 7.2):\n{}",
@@ -117,6 +120,7 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
     if a.json {
         let mut v = serde_json::to_value(&res.metrics)?;
         v["out"] = serde_json::json!(out_dir.display().to_string());
+        v["mcap"] = serde_json::json!(mcap.as_ref().map(|p| p.display().to_string()));
         v["rejections"] = serde_json::json!(res
             .rejections
             .iter()
@@ -131,6 +135,9 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
             plots.len(),
             if video { ", camera.gif" } else { "" }
         );
+        if let Some(p) = &mcap {
+            println!("  wrote {} (open it in Foxglove, or `rerun {}`)", p.display(), p.display());
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

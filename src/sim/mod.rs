@@ -201,11 +201,73 @@ pub trait SimObserver {
     /// The truth state at `t_s` (called at every IMU sample, before the sample's control
     /// update changes the command): quadrotor and robot.
     fn truth(&mut self, _t_s: f64, _quad: &QuadState, _robot: &Robot) {}
+    /// What the detector made of the frame captured at `t_s` (called after `frame`, and
+    /// also for the `truth` detector).
+    fn detection(&mut self, _report: &FrameReport<'_>) {}
+    /// A log row, at every control update (the IMU rate), as it is appended to the log.
+    fn log(&mut self, _row: &LogRow) {}
+}
+
+/// One frame's detection result, for observers (viewers, `eval --mcap`).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameReport<'a> {
+    /// Capture time, s.
+    pub t_s: f64,
+    /// The tracked tag, if detected.
+    pub detection: Option<&'a Detection>,
+    /// The search window the detector was given (`None`: the full frame).
+    pub roi: Option<detect::Roi>,
+    /// The EKF's predicted measurement before this frame was fused (`(u, v, heading,
+    /// size)`, indices [`ZU`], [`ZV`], [`crate::estimate::fuse_camera::ZHEADING`], [`ZSIZE`]);
+    /// `None` while the estimate is not valid.
+    pub predicted: Option<[f64; 4]>,
+    /// The renderer's true tag centre, px (NaN when not visible).
+    pub truth_center_px: [f64; 2],
+}
+
+/// The EKF's predicted camera measurement, while its estimate is valid.
+pub fn predicted_measurement(ekf: &Ekf, model: &CameraModel) -> Option<[f64; 4]> {
+    let est = ekf.estimate();
+    if !est.valid {
+        return None;
+    }
+    model
+        .predict(&est.x)
+        .map(|z| std::array::from_fn(|i| z[i]))
 }
 
 /// The observer that ignores everything ([`Sim::step`]).
-struct NoObserver;
+pub struct NoObserver;
 impl SimObserver for NoObserver {}
+
+/// Forwards everything to two observers (e.g. `record --mcap`).
+pub struct Tee<'a>(pub &'a mut dyn SimObserver, pub &'a mut dyn SimObserver);
+impl SimObserver for Tee<'_> {
+    fn imu(&mut self, s: &crate::sensors::ImuSample) {
+        self.0.imu(s);
+        self.1.imu(s);
+    }
+    fn altimeter(&mut self, s: &crate::sensors::AltimeterSample) {
+        self.0.altimeter(s);
+        self.1.altimeter(s);
+    }
+    fn frame(&mut self, t_s: f64, image: &GrayImage, truth: &crate::camera::FrameTruth) {
+        self.0.frame(t_s, image, truth);
+        self.1.frame(t_s, image, truth);
+    }
+    fn truth(&mut self, t_s: f64, quad: &QuadState, robot: &Robot) {
+        self.0.truth(t_s, quad, robot);
+        self.1.truth(t_s, quad, robot);
+    }
+    fn detection(&mut self, r: &FrameReport<'_>) {
+        self.0.detection(r);
+        self.1.detection(r);
+    }
+    fn log(&mut self, row: &LogRow) {
+        self.0.log(row);
+        self.1.log(row);
+    }
+}
 
 /// A camera frame's result waiting for its delivery time.
 #[derive(Debug, Clone)]
@@ -414,7 +476,12 @@ impl Sim {
     }
 
     /// Runs to the end of the scenario.
-    pub fn run(mut self) -> Result<SimResult, SimError> {
+    pub fn run(self) -> Result<SimResult, SimError> {
+        self.run_observed(&mut NoObserver)
+    }
+
+    /// [`Sim::run`], reporting everything to `obs`.
+    pub fn run_observed(mut self, obs: &mut dyn SimObserver) -> Result<SimResult, SimError> {
         let total = self.steps_total();
         let bar = if self.options.progress {
             let b = indicatif::ProgressBar::new(total);
@@ -432,7 +499,7 @@ impl Sim {
         };
         let wall = Instant::now();
         while self.step_index < total {
-            self.step()?;
+            self.step_observed(obs)?;
             if let Some(b) = &bar {
                 if self.step_index.is_multiple_of(500) {
                     b.set_position(self.step_index);
@@ -534,6 +601,9 @@ impl Sim {
             }
             self.last_rates = self.ekf.filtered_rates_radps().unwrap_or(imu.gyro_radps);
             self.control(t, 1.0 / self.models.sensors.gyro.rate_hz);
+            if let Some(row) = self.log.last() {
+                obs.log(row);
+            }
         }
 
         // Integrate truth to t + dt.
@@ -565,6 +635,7 @@ impl Sim {
         let blackout = self.scenario.in_blackout(t);
         let tag_id = self.models.target.tag_id;
         let mut found: Option<Detection> = None;
+        let mut frame_roi = None;
         let truth = if self.detector.is_some() {
             let t0 = Instant::now();
             let truth = self
@@ -581,6 +652,7 @@ impl Sim {
                 } else {
                     None
                 };
+                frame_roi = roi;
                 let before = det.stats();
                 let t0 = Instant::now();
                 det.detect_into(&GrayView::from_gray(&self.image), roi, &mut self.detections)?;
@@ -619,6 +691,13 @@ impl Sim {
             truth
         };
         self.last_truth_center = truth.center;
+        obs.detection(&FrameReport {
+            t_s: t,
+            detection: found.as_ref(),
+            roi: frame_roi,
+            predicted: predicted_measurement(&self.ekf, &self.pixel_model),
+            truth_center_px: truth.center,
+        });
         if found.is_some() {
             self.detected += 1;
         }

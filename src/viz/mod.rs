@@ -1,1 +1,710 @@
-//! MCAP run files.
+//! A run as one MCAP file that Foxglove and Rerun open (`--mcap FILE.mcap` on `sim`,
+//! `record`, `eval` and `bench latency`).
+//!
+//! Consumes what a run produces (camera frames, detections, the EKF, truth, commands; the
+//! sim reports them through [`SimObserver`]); produces, stamped on the run's clock (sim time,
+//! or the recording's stamps):
+//!
+//! | topic | schema | what |
+//! |---|---|---|
+//! | `/camera/image` | `foxglove.RawImage` (protobuf), `mono8` | every frame the detector saw |
+//! | `/camera/calibration` | `foxglove.CameraCalibration`, `plumb_bob` | with every frame |
+//! | `/camera/detections` | `foxglove.ImageAnnotations` | tag quad (green), centre (red), heading arrow (yellow), ROI box (blue), EKF-predicted tag (magenta), true centre (cyan) |
+//! | `/tf` | `foxglove.FrameTransforms` | `world` (ENU) -> `quad` (truth, FLU), `quad_estimate`, `robot` (tag centre); `quad` -> `camera` (optical) |
+//! | `/estimate/state`, `/truth/state`, `/control/command`, `/nis`, `/latency` | JSON schema | named fields with units in the names |
+//!
+//! The viewers work in REP-103 frames, so `/tf` is ENU / FLU (converted by
+//! [`crate::rep103`]); the JSON topics keep tagloop's conventions (NED, FRD, the relative
+//! state of `src/lib.rs`). Annotation pixels are shifted by half a pixel: Foxglove's origin
+//! is the top-left corner of the top-left pixel, tagloop's (OpenCV's) its centre. The
+//! run's configuration is an MCAP metadata record named `tagloop`.
+
+use crate::camera::{Camera, FrameTruth};
+use crate::estimate::ekf::{PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
+use crate::estimate::fuse_camera::{ZHEADING, ZSIZE, ZU, ZV};
+use crate::rep103;
+use crate::sim::{FrameReport, LogRow, SimObserver};
+use foxglove::messages as fg;
+use foxglove::Encode;
+use image::GrayImage;
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum VizError {
+    #[error("{path}: exists; pass --force to overwrite it")]
+    Exists { path: PathBuf },
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: MCAP: {source}")]
+    Mcap {
+        path: PathBuf,
+        #[source]
+        source: ::mcap::McapError,
+    },
+    #[error("encoding {topic}: {reason}")]
+    Encode { topic: String, reason: String },
+}
+
+/// A JSON field value (`NaN` is written as `null`).
+#[derive(Debug, Clone, Copy)]
+pub enum Field {
+    Num(f64),
+    Bool(bool),
+}
+
+/// The MCAP file of one run.
+pub struct McapRun {
+    w: ::mcap::Writer<BufWriter<File>>,
+    path: PathBuf,
+    channels: HashMap<String, u16>,
+    seq: HashMap<u16, u32>,
+    buf: Vec<u8>,
+    /// The first error; the run goes on and [`McapRun::finish`] reports it.
+    error: Option<VizError>,
+}
+
+fn ts(t_ns: u64) -> fg::Timestamp {
+    fg::Timestamp::new(
+        (t_ns / 1_000_000_000) as u32,
+        (t_ns % 1_000_000_000) as u32,
+    )
+}
+
+/// Seconds of run time to a stamp; negative or non-finite times stamp 0.
+pub fn ns(t_s: f64) -> u64 {
+    crate::dataset::format::ns_from_s(t_s).unwrap_or(0)
+}
+
+fn json_schema(title: &str, fields: &[(&str, Field)]) -> String {
+    let props: Vec<String> = fields
+        .iter()
+        .map(|(k, v)| {
+            let ty = match v {
+                Field::Num(_) => "[\"number\", \"null\"]",
+                Field::Bool(_) => "\"boolean\"",
+            };
+            format!("\"{k}\": {{\"type\": {ty}}}")
+        })
+        .collect();
+    format!(
+        "{{\"title\": \"{title}\", \"type\": \"object\", \"properties\": {{{}}}}}",
+        props.join(", ")
+    )
+}
+
+fn json_message(fields: &[(&str, Field)]) -> String {
+    let parts: Vec<String> = fields
+        .iter()
+        .map(|(k, v)| match v {
+            Field::Num(x) if x.is_finite() => format!("\"{k}\":{x:?}"),
+            Field::Num(_) => format!("\"{k}\":null"),
+            Field::Bool(b) => format!("\"{k}\":{b}"),
+        })
+        .collect();
+    format!("{{{}}}", parts.join(","))
+}
+
+impl McapRun {
+    /// Creates `path`; an existing file is only replaced with `force`.
+    pub fn create(path: &Path, force: bool) -> Result<Self, VizError> {
+        if path.exists() && !force {
+            return Err(VizError::Exists {
+                path: path.to_path_buf(),
+            });
+        }
+        let file = File::create(path).map_err(|source| VizError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        // LZ4 chunks: several times faster than zstd on noisy camera frames, for a file
+        // about as large (sensor noise barely compresses), so writing keeps up with the sim.
+        let w = ::mcap::WriteOptions::new()
+            .profile("")
+            .library(concat!("tagloop ", env!("CARGO_PKG_VERSION")))
+            .compression(Some(::mcap::Compression::Lz4))
+            .create(BufWriter::with_capacity(1 << 20, file))
+            .map_err(|source| VizError::Mcap {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        Ok(Self {
+            w,
+            path: path.to_path_buf(),
+            channels: HashMap::new(),
+            seq: HashMap::new(),
+            buf: Vec::with_capacity(1 << 16),
+            error: None,
+        })
+    }
+
+    fn keep(&mut self, r: Result<(), VizError>) {
+        if let (Err(e), None) = (r, &self.error) {
+            self.error = Some(e);
+        }
+    }
+
+    fn mcap_err(&self) -> impl Fn(::mcap::McapError) -> VizError + '_ {
+        |source| VizError::Mcap {
+            path: self.path.clone(),
+            source,
+        }
+    }
+
+    fn channel(
+        &mut self,
+        topic: &str,
+        schema: (&str, &str, &[u8]),
+        message_encoding: &str,
+    ) -> Result<u16, VizError> {
+        if let Some(&c) = self.channels.get(topic) {
+            return Ok(c);
+        }
+        let path = self.path.clone();
+        let e = move |source| VizError::Mcap {
+            path: path.clone(),
+            source,
+        };
+        let sid = self.w.add_schema(schema.0, schema.1, schema.2).map_err(&e)?;
+        let c = self
+            .w
+            .add_channel(sid, topic, message_encoding, &BTreeMap::new())
+            .map_err(&e)?;
+        self.channels.insert(topic.to_string(), c);
+        Ok(c)
+    }
+
+    fn put(&mut self, channel: u16, t_ns: u64) -> Result<(), VizError> {
+        let n = self.seq.entry(channel).or_default();
+        *n += 1;
+        let header = ::mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: *n,
+            log_time: t_ns,
+            publish_time: t_ns,
+        };
+        let r = self.w.write_to_known_channel(&header, &self.buf);
+        r.map_err(self.mcap_err())
+    }
+
+    /// One Foxglove well-known message (protobuf).
+    pub fn write<T: Encode>(&mut self, topic: &str, t_ns: u64, msg: &T) {
+        let r = (|| {
+            let schema = T::get_schema().ok_or_else(|| VizError::Encode {
+                topic: topic.into(),
+                reason: "no schema".into(),
+            })?;
+            let c = self.channel(
+                topic,
+                (&schema.name, &schema.encoding, &schema.data),
+                &T::get_message_encoding(),
+            )?;
+            self.buf.clear();
+            msg.encode(&mut self.buf).map_err(|e| VizError::Encode {
+                topic: topic.into(),
+                reason: e.to_string(),
+            })?;
+            self.put(c, t_ns)
+        })();
+        self.keep(r);
+    }
+
+    /// One JSON message; the schema (written with the first message) lists the same fields.
+    pub fn write_json(&mut self, topic: &str, title: &str, t_ns: u64, fields: &[(&str, Field)]) {
+        let r = (|| {
+            let c = match self.channels.get(topic) {
+                Some(&c) => c,
+                None => {
+                    let schema = json_schema(title, fields);
+                    self.channel(topic, (title, "jsonschema", schema.as_bytes()), "json")?
+                }
+            };
+            self.buf.clear();
+            self.buf.extend_from_slice(json_message(fields).as_bytes());
+            self.put(c, t_ns)
+        })();
+        self.keep(r);
+    }
+
+    /// The run's configuration (an MCAP metadata record).
+    pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) {
+        let r = self
+            .w
+            .write_metadata(&::mcap::records::Metadata {
+                name: name.to_string(),
+                metadata: entries,
+            })
+            .map_err(self.mcap_err());
+        self.keep(r);
+    }
+
+    /// A gray frame on `/camera/image` and the calibration on `/camera/calibration`.
+    pub fn camera_frame(&mut self, t_ns: u64, image: &GrayImage, camera: &Camera) {
+        let (w, h) = image.dimensions();
+        self.write(
+            "/camera/image",
+            t_ns,
+            &fg::RawImage {
+                timestamp: Some(ts(t_ns)),
+                frame_id: "camera".into(),
+                width: w,
+                height: h,
+                encoding: "mono8".into(),
+                step: w,
+                data: image.as_raw().clone().into(),
+            },
+        );
+        let k = &camera.k;
+        let d = &camera.distortion;
+        self.write(
+            "/camera/calibration",
+            t_ns,
+            &fg::CameraCalibration {
+                timestamp: Some(ts(t_ns)),
+                frame_id: "camera".into(),
+                width: k.width,
+                height: k.height,
+                distortion_model: "plumb_bob".into(),
+                d: vec![d.k1, d.k2, d.p1, d.p2, 0.0],
+                k: vec![k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
+                r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                p: vec![
+                    k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+                ],
+            },
+        );
+    }
+
+    /// The detection overlay on `/camera/detections`.
+    pub fn detections(&mut self, t_ns: u64, r: &FrameReport<'_>) {
+        self.write("/camera/detections", t_ns, &annotations(t_ns, r));
+    }
+
+    /// Writes the index and closes the file; reports the first error of the run.
+    pub fn finish(mut self) -> Result<PathBuf, VizError> {
+        if let Some(e) = self.error.take() {
+            return Err(e);
+        }
+        self.w.finish().map_err(self.mcap_err())?;
+        Ok(self.path)
+    }
+}
+
+fn color(r: f64, g: f64, b: f64) -> Option<fg::Color> {
+    Some(fg::Color { r, g, b, a: 1.0 })
+}
+
+/// Foxglove pixel coordinates of a tagloop (OpenCV-convention) pixel.
+fn px(p: [f64; 2]) -> fg::Point2 {
+    fg::Point2 {
+        x: p[0] + 0.5,
+        y: p[1] + 0.5,
+    }
+}
+
+fn polyline(t_ns: u64, kind: fg::points_annotation::Type, pts: Vec<fg::Point2>, c: Option<fg::Color>, thickness: f64) -> fg::PointsAnnotation {
+    fg::PointsAnnotation {
+        timestamp: Some(ts(t_ns)),
+        r#type: kind as i32,
+        points: pts,
+        outline_color: c,
+        outline_colors: vec![],
+        fill_color: None,
+        thickness,
+        metadata: vec![],
+    }
+}
+
+fn circle(t_ns: u64, p: [f64; 2], diameter: f64, c: Option<fg::Color>) -> fg::CircleAnnotation {
+    fg::CircleAnnotation {
+        timestamp: Some(ts(t_ns)),
+        position: Some(px(p)),
+        diameter,
+        thickness: 2.0,
+        fill_color: None,
+        outline_color: c,
+        metadata: vec![],
+    }
+}
+
+/// The tip of a heading arrow of length `len` from `c` (crate heading convention: from image
+/// -y towards +x).
+fn heading_tip(c: [f64; 2], heading_rad: f64, len: f64) -> [f64; 2] {
+    let (s, co) = heading_rad.sin_cos();
+    [c[0] + len * s, c[1] - len * co]
+}
+
+/// The overlay of one frame.
+pub fn annotations(t_ns: u64, r: &FrameReport<'_>) -> fg::ImageAnnotations {
+    use fg::points_annotation::Type;
+    let mut points = Vec::new();
+    let mut circles = Vec::new();
+    let mut texts = Vec::new();
+    if let Some(d) = r.detection {
+        points.push(polyline(
+            t_ns,
+            Type::LineLoop,
+            d.corners.iter().map(|&c| px(c)).collect(),
+            color(0.0, 0.86, 0.0),
+            2.0,
+        ));
+        circles.push(circle(t_ns, d.center, 6.0, color(0.9, 0.0, 0.0)));
+        let tip = heading_tip(d.center, d.heading_rad, 0.5 * d.size_px);
+        let back = 0.15 * d.size_px;
+        let l = heading_tip(tip, d.heading_rad + 2.6, back);
+        let rr = heading_tip(tip, d.heading_rad - 2.6, back);
+        points.push(polyline(
+            t_ns,
+            Type::LineList,
+            vec![px(d.center), px(tip), px(tip), px(l), px(tip), px(rr)],
+            color(1.0, 0.78, 0.0),
+            2.0,
+        ));
+        texts.push(fg::TextAnnotation {
+            timestamp: Some(ts(t_ns)),
+            position: Some(px([d.corners[0][0], d.corners[0][1] + 14.0])),
+            text: format!("id {} size {:.1} px", d.id, d.size_px),
+            font_size: 12.0,
+            text_color: color(0.0, 0.86, 0.0),
+            background_color: Some(fg::Color {
+                r: 0.0,
+                g: 0.0,
+                b: 0.0,
+                a: 0.5,
+            }),
+            metadata: vec![],
+        });
+    }
+    if let Some(roi) = r.roi {
+        let (x0, y0) = (roi.x as f64, roi.y as f64);
+        let (x1, y1) = (x0 + roi.width as f64, y0 + roi.height as f64);
+        // ROI bounds are pixel edges already: no half-pixel shift.
+        let p = |x: f64, y: f64| fg::Point2 { x, y };
+        points.push(polyline(
+            t_ns,
+            Type::LineLoop,
+            vec![p(x0, y0), p(x1, y0), p(x1, y1), p(x0, y1)],
+            color(0.2, 0.4, 1.0),
+            1.0,
+        ));
+    }
+    if let Some(z) = r.predicted {
+        let c = [z[ZU], z[ZV]];
+        if c.iter().all(|v| v.is_finite()) && z[ZSIZE].is_finite() {
+            // The predicted tag: a square of the predicted size turned by the predicted heading.
+            let half = 0.5 * z[ZSIZE];
+            let (s, co) = z[ZHEADING].sin_cos();
+            let corner = |a: f64, b: f64| px([c[0] + a * co - b * s, c[1] + a * s + b * co]);
+            points.push(polyline(
+                t_ns,
+                Type::LineLoop,
+                vec![
+                    corner(-half, -half),
+                    corner(half, -half),
+                    corner(half, half),
+                    corner(-half, half),
+                ],
+                color(0.9, 0.0, 0.9),
+                1.0,
+            ));
+            circles.push(circle(t_ns, c, 4.0, color(0.9, 0.0, 0.9)));
+        }
+    }
+    if r.truth_center_px.iter().all(|v| v.is_finite()) {
+        circles.push(circle(t_ns, r.truth_center_px, 3.0, color(0.0, 0.9, 0.9)));
+    }
+    fg::ImageAnnotations {
+        timestamp: Some(ts(t_ns)),
+        circles,
+        points,
+        texts,
+        metadata: vec![],
+    }
+}
+
+/// A pose in the viewers' frames: ENU position, FLU-to-ENU rotation.
+fn transform(
+    t_ns: u64,
+    parent: &str,
+    child: &str,
+    p_enu: [f64; 3],
+    q_wxyz: [f64; 4],
+) -> fg::FrameTransform {
+    fg::FrameTransform {
+        timestamp: Some(ts(t_ns)),
+        parent_frame_id: parent.into(),
+        child_frame_id: child.into(),
+        translation: Some(fg::Vector3 {
+            x: p_enu[0],
+            y: p_enu[1],
+            z: p_enu[2],
+        }),
+        rotation: Some(fg::Quaternion {
+            x: q_wxyz[1],
+            y: q_wxyz[2],
+            z: q_wxyz[3],
+            w: q_wxyz[0],
+        }),
+    }
+}
+
+/// The JSON fields of the 9-state relative estimate, through the estimator's index constants.
+pub fn state_fields(x: &[f64; 9], prefix: &'static [&'static str; 9]) -> [(&'static str, Field); 9] {
+    let idx = [PX, PY, PZ, VX, VY, VZ, PHI, THETA, PSI];
+    std::array::from_fn(|k| (prefix[k], Field::Num(x[idx[k]])))
+}
+
+const STATE_NAMES: [&str; 9] = [
+    "p_x_m",
+    "p_y_m",
+    "p_z_m",
+    "v_x_mps",
+    "v_y_mps",
+    "v_z_mps",
+    "phi_rad",
+    "theta_rad",
+    "psi_rel_rad",
+];
+const SIGMA_NAMES: [&str; 9] = [
+    "sigma_p_x_m",
+    "sigma_p_y_m",
+    "sigma_p_z_m",
+    "sigma_v_x_mps",
+    "sigma_v_y_mps",
+    "sigma_v_z_mps",
+    "sigma_phi_rad",
+    "sigma_theta_rad",
+    "sigma_psi_rel_rad",
+];
+
+/// `/estimate/state` and `/nis` of one estimate (shared by the sim and eval).
+pub fn write_estimate(
+    run: &mut McapRun,
+    t_ns: u64,
+    est_x: &[f64; 9],
+    est_sigma: &[f64; 9],
+    flags: &[(&'static str, Field)],
+) {
+    let mut f: Vec<(&str, Field)> = state_fields(est_x, &STATE_NAMES).to_vec();
+    f.extend(state_fields(est_sigma, &SIGMA_NAMES));
+    f.push(("height_above_tag_m", Field::Num(-est_x[PZ])));
+    f.extend_from_slice(flags);
+    run.write_json("/estimate/state", "tagloop.EstimateState", t_ns, &f);
+}
+
+/// `/truth/state` (relative state, plus any absolute fields).
+pub fn write_truth(run: &mut McapRun, t_ns: u64, truth_x: &[f64; 9], extra: &[(&'static str, Field)]) {
+    let mut f: Vec<(&str, Field)> = state_fields(truth_x, &STATE_NAMES).to_vec();
+    f.push(("height_above_tag_m", Field::Num(-truth_x[PZ])));
+    f.extend_from_slice(extra);
+    run.write_json("/truth/state", "tagloop.TruthState", t_ns, &f);
+}
+
+/// The run's configuration as metadata entries: every top-level key of `config`'s JSON.
+pub fn config_entries(config: &impl serde::Serialize) -> BTreeMap<String, String> {
+    let mut out = BTreeMap::new();
+    match serde_json::to_value(config) {
+        Ok(serde_json::Value::Object(m)) => {
+            for (k, v) in m {
+                let s = match v {
+                    serde_json::Value::String(s) => s,
+                    v => v.to_string(),
+                };
+                out.insert(k, s);
+            }
+        }
+        Ok(v) => {
+            out.insert("config".into(), v.to_string());
+        }
+        Err(e) => {
+            out.insert("config_error".into(), e.to_string());
+        }
+    }
+    out
+}
+
+/// Writes a simulation as it runs ([`crate::sim::Sim::run_observed`]; `record --mcap`
+/// tees it with the recorder).
+pub struct SimMcap {
+    pub run: McapRun,
+    camera: Camera,
+    plate_height_m: f64,
+}
+
+impl SimMcap {
+    pub fn new(run: McapRun, camera: Camera, plate_height_m: f64) -> Self {
+        Self {
+            run,
+            camera,
+            plate_height_m,
+        }
+    }
+}
+
+impl SimObserver for SimMcap {
+    fn frame(&mut self, t_s: f64, image: &GrayImage, _truth: &FrameTruth) {
+        self.run.camera_frame(ns(t_s), image, &self.camera);
+    }
+
+    fn detection(&mut self, r: &FrameReport<'_>) {
+        self.run.detections(ns(r.t_s), r);
+    }
+
+    fn log(&mut self, row: &LogRow) {
+        let t_ns = ns(row.t_s);
+        let [phi, theta, psi] = row.quad_euler_rad;
+        let q_quad = rep103::q_enu_flu_from_q_ned_frd(
+            crate::dataset::format::quat_wxyz_from_euler(phi, theta, psi),
+        );
+        let tag_ned = [row.robot_ne_m[0], row.robot_ne_m[1], -self.plate_height_m];
+        // The estimate placed on the true tag: p_quad = p_tag + R_v^v1(psi_est)^T p.
+        let psi_est = row.est_x[PSI] + row.robot_heading_rad;
+        let p_rel = nalgebra::Vector3::new(row.est_x[PX], row.est_x[PY], row.est_x[PZ]);
+        let p_est = nalgebra::Vector3::from(tag_ned)
+            + crate::frames::vehicle1_from_vehicle(psi_est).transpose() * p_rel;
+        let q_est = rep103::q_enu_flu_from_q_ned_frd(crate::dataset::format::quat_wxyz_from_euler(
+            row.est_x[PHI],
+            row.est_x[THETA],
+            psi_est,
+        ));
+        let r_flu_c = rep103::flu_from_camera(&self.camera.camera_from_body);
+        let off = self.camera.offset_b;
+        let mut transforms = vec![
+            transform(
+                t_ns,
+                "world",
+                "quad",
+                rep103::enu_from_ned_vec(row.quad_ned_m),
+                q_quad,
+            ),
+            transform(
+                t_ns,
+                "world",
+                "robot",
+                rep103::enu_from_ned_vec(tag_ned),
+                rep103::q_enu_level_from_yaw_ned(row.robot_heading_rad),
+            ),
+            transform(
+                t_ns,
+                "quad",
+                "camera",
+                rep103::flu_from_frd_vec([off.x, off.y, off.z]),
+                rep103::quat_wxyz_of(&r_flu_c),
+            ),
+        ];
+        if row.est_initialized && p_est.iter().all(|v| v.is_finite()) {
+            transforms.push(transform(
+                t_ns,
+                "world",
+                "quad_estimate",
+                rep103::enu_from_ned_vec([p_est.x, p_est.y, p_est.z]),
+                q_est,
+            ));
+        }
+        self.run
+            .write("/tf", t_ns, &fg::FrameTransforms { transforms });
+        write_estimate(
+            &mut self.run,
+            t_ns,
+            &row.est_x,
+            &row.est_sigma,
+            &[
+                ("valid", Field::Bool(row.est_valid)),
+                ("initialized", Field::Bool(row.est_initialized)),
+            ],
+        );
+        write_truth(
+            &mut self.run,
+            t_ns,
+            &row.truth_x,
+            &[
+                ("quad_n_m", Field::Num(row.quad_ned_m[0])),
+                ("quad_e_m", Field::Num(row.quad_ned_m[1])),
+                ("quad_d_m", Field::Num(row.quad_ned_m[2])),
+                ("quad_phi_rad", Field::Num(phi)),
+                ("quad_theta_rad", Field::Num(theta)),
+                ("quad_psi_rad", Field::Num(psi)),
+                ("robot_n_m", Field::Num(row.robot_ne_m[0])),
+                ("robot_e_m", Field::Num(row.robot_ne_m[1])),
+                ("robot_heading_rad", Field::Num(row.robot_heading_rad)),
+            ],
+        );
+        let c = &row.control;
+        self.run.write_json(
+            "/control/command",
+            "tagloop.ControlCommand",
+            t_ns,
+            &[
+                ("thrust_n", Field::Num(c.wrench[0])),
+                ("tau_phi_nm", Field::Num(c.wrench[1])),
+                ("tau_theta_nm", Field::Num(c.wrench[2])),
+                ("tau_psi_nm", Field::Num(c.wrench[3])),
+                ("u_x_mps2", Field::Num(c.u_xyz[0])),
+                ("u_y_mps2", Field::Num(c.u_xyz[1])),
+                ("u_z_mps2", Field::Num(c.u_xyz[2])),
+                ("phi_c_rad", Field::Num(c.phi_c_rad)),
+                ("theta_c_rad", Field::Num(c.theta_c_rad)),
+                ("pwm_front", Field::Num(row.pwm[0])),
+                ("pwm_right", Field::Num(row.pwm[1])),
+                ("pwm_back", Field::Num(row.pwm[2])),
+                ("pwm_left", Field::Num(row.pwm[3])),
+                ("saturated", Field::Bool(row.saturated)),
+                ("height_setpoint_m", Field::Num(row.height_setpoint_m)),
+            ],
+        );
+        self.run.write_json(
+            "/nis",
+            "tagloop.Nis",
+            t_ns,
+            &[
+                ("center_nis_2dof", Field::Num(row.center_nis)),
+                ("nees_9dof", Field::Num(row.nees)),
+            ],
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn json_schema_and_message_name_the_same_fields() {
+        let f = [("p_x_m", Field::Num(1.5)), ("nan_m", Field::Num(f64::NAN)), ("ok", Field::Bool(true))];
+        let m: serde_json::Value = serde_json::from_str(&json_message(&f)).unwrap();
+        assert_eq!(m["p_x_m"], 1.5);
+        assert!(m["nan_m"].is_null(), "NaN is null, not an invalid token");
+        assert_eq!(m["ok"], true);
+        let s: serde_json::Value = serde_json::from_str(&json_schema("T", &f)).unwrap();
+        let props = s["properties"].as_object().unwrap();
+        assert_eq!(props.len(), 3);
+        assert_eq!(s["properties"]["ok"]["type"], "boolean");
+    }
+
+    #[test]
+    fn heading_arrow_points_up_the_image_at_zero() {
+        let tip = heading_tip([10.0, 10.0], 0.0, 5.0);
+        assert!((tip[0] - 10.0).abs() < 1e-12 && (tip[1] - 5.0).abs() < 1e-12);
+        let tip = heading_tip([10.0, 10.0], std::f64::consts::FRAC_PI_2, 5.0);
+        assert!((tip[0] - 15.0).abs() < 1e-12 && (tip[1] - 10.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn refuses_to_overwrite_without_force() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("run.mcap");
+        std::fs::write(&p, b"keep me").unwrap();
+        assert!(matches!(McapRun::create(&p, false), Err(VizError::Exists { .. })));
+        assert_eq!(std::fs::read(&p).unwrap(), b"keep me");
+        let run = McapRun::create(&p, true).unwrap();
+        run.finish().unwrap();
+        assert_ne!(std::fs::read(&p).unwrap(), b"keep me");
+    }
+}
