@@ -4,12 +4,12 @@ use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tagloop::dataset::eval::{evaluate, write_outputs, EvalOptions};
+use tagloop::dataset::eval::{write_outputs, EvalOptions, EvalResult};
 use tagloop::dataset::Sequence;
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// Sequence directory (EuRoC layout).
+    /// Sequence directory (EuRoC layout), or a ROS 2 bag (`.mcap` file; see the topic flags).
     pub seq: PathBuf,
     /// apriltag | opencv.
     #[arg(long, default_value = "apriltag")]
@@ -35,6 +35,20 @@ pub struct EvalArgs {
     /// Search the full frame every time instead of the EKF's predicted region first.
     #[arg(long)]
     pub no_roi: bool,
+    /// Id of the tracked tag (default: dataset.yaml's, or the bag's tagloop metadata).
+    #[arg(long)]
+    pub tag_id: Option<u32>,
+    #[command(flatten)]
+    pub topics: super::bag::TopicArgs,
+    #[command(flatten)]
+    pub mcap: super::mcap::McapArgs,
+}
+
+/// A ROS 2 bag rather than a EuRoC directory.
+fn is_bag(p: &std::path::Path) -> bool {
+    p.is_file()
+        && p.extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
 }
 
 fn fmt(v: Option<f64>, scale: f64, unit: &str) -> String {
@@ -43,7 +57,6 @@ fn fmt(v: Option<f64>, scale: f64, unit: &str) -> String {
 }
 
 pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
-    let seq = Sequence::open(&a.seq).with_context(|| format!("opening {}", a.seq.display()))?;
     let opts = EvalOptions {
         detector: a.detector.clone(),
         tag_size_m: a.tag_size,
@@ -51,9 +64,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         latency_s: a.latency,
         feedforward: !a.no_feedforward,
         roi: !a.no_roi,
+        tag_id: a.tag_id,
         ..Default::default()
     };
-    let result = evaluate(&seq, &opts)?;
+    let (result, bag_notes, mcap) = evaluate_any(&a, &opts)?;
     let out = a.out.clone().unwrap_or_else(|| {
         let name = a
             .seq
@@ -66,7 +80,12 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let files = write_outputs(&result, &out)?;
     let r = &result.report;
     if a.json {
-        println!("{}", serde_json::to_string(r)?);
+        let mut v = serde_json::to_value(r)?;
+        if let Some(n) = &bag_notes {
+            v["bag"] = n.clone();
+        }
+        v["mcap"] = serde_json::json!(mcap.as_ref().map(|p| p.display().to_string()));
+        println!("{v}");
     } else {
         println!("{}:", a.seq.display());
         println!(
@@ -87,8 +106,24 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         println!("  attitude RMSE  {}", fmt(r.att_rmse_rad, 1.0, "rad"));
         println!("  NEES mean      {}", fmt(r.nees_mean, 1.0, "(9 dof)"));
         println!("  {:.1} frames/s", r.fps);
+        if let Some(n) = &bag_notes {
+            println!("  bag: camera mount {}", n["camera_mount"]);
+            if let Some(u) = n["unknown_topics"].as_array() {
+                for t in u {
+                    println!(
+                        "  ignored topic {} ({}, {} messages)",
+                        t["topic"].as_str().unwrap_or("?"),
+                        t["schema"].as_str().unwrap_or("?"),
+                        t["messages"]
+                    );
+                }
+            }
+        }
         for e in &r.errors {
             println!("  problem: {e}");
+        }
+        if let Some(p) = &mcap {
+            println!("  wrote {}", p.display());
         }
         println!(
             "  wrote {}{} and {} plots in {}",
@@ -103,4 +138,65 @@ pub fn run(a: EvalArgs) -> anyhow::Result<ExitCode> {
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Evaluates a EuRoC directory or a ROS 2 bag, writing --mcap when asked; returns the result,
+/// the bag's import notes (JSON) and the MCAP written.
+#[cfg(feature = "mcap")]
+fn evaluate_any(
+    a: &EvalArgs,
+    opts: &EvalOptions,
+) -> anyhow::Result<(EvalResult, Option<serde_json::Value>, Option<PathBuf>)> {
+    use tagloop::dataset::eval::evaluate_observed;
+    let mut obs = tagloop::viz::EvalMcap::new(a.mcap.open()?);
+    if let Some(r) = obs.run.as_mut() {
+        let mut meta = std::collections::BTreeMap::new();
+        meta.insert("command".to_string(), "eval".to_string());
+        meta.insert("source".to_string(), a.seq.display().to_string());
+        meta.insert("detector".to_string(), opts.detector.clone());
+        meta.insert("latency_s".to_string(), format!("{}", opts.latency_s));
+        meta.insert("feedforward".to_string(), opts.feedforward.to_string());
+        meta.insert("roi".to_string(), opts.roi.to_string());
+        r.metadata("tagloop", meta);
+    }
+    let (result, notes) = if is_bag(&a.seq) {
+        let iopts = super::bag::import_options(
+            &a.topics,
+            &super::bag::TagArgs {
+                tag_id: a.tag_id,
+                tag_size: a.tag_size,
+                plate_height: a.plate_height,
+            },
+        );
+        let (res, summary) =
+            tagloop::rosbag::import::evaluate_bag(&a.seq, &iopts, opts, &mut obs)?;
+        (res, Some(serde_json::to_value(&summary)?))
+    } else {
+        let seq =
+            Sequence::open(&a.seq).with_context(|| format!("opening {}", a.seq.display()))?;
+        (evaluate_observed(&seq, opts, &mut obs)?, None)
+    };
+    let path = match obs.run {
+        Some(mut run) => {
+            tagloop::viz::write_eval_result(&mut run, &result);
+            Some(run.finish()?)
+        }
+        None => None,
+    };
+    Ok((result, notes, path))
+}
+
+#[cfg(not(feature = "mcap"))]
+fn evaluate_any(
+    a: &EvalArgs,
+    opts: &EvalOptions,
+) -> anyhow::Result<(EvalResult, Option<serde_json::Value>, Option<PathBuf>)> {
+    a.mcap.open()?;
+    anyhow::ensure!(
+        !is_bag(&a.seq),
+        "{}: reading ROS 2 bags needs tagloop built with the `mcap` feature",
+        a.seq.display()
+    );
+    let seq = Sequence::open(&a.seq).with_context(|| format!("opening {}", a.seq.display()))?;
+    Ok((tagloop::dataset::eval::evaluate(&seq, opts)?, None, None))
 }

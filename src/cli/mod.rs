@@ -4,6 +4,7 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod bag;
 mod bench;
 mod detect;
 mod eval;
@@ -34,8 +35,12 @@ pub enum Command {
     Detect(detect::DetectArgs),
     /// Record an image sequence (EuRoC layout).
     Record(record::RecordArgs),
-    /// Evaluate estimation on a recorded sequence.
+    /// Evaluate estimation on a recorded sequence (EuRoC directory or ROS 2 bag .mcap).
     Eval(eval::EvalArgs),
+    /// Export a sequence as a ROS 2 bag (MCAP, CDR).
+    Export(bag::ExportArgs),
+    /// Import a ROS 2 bag (MCAP, CDR) as a EuRoC sequence.
+    Import(bag::ImportArgs),
     /// Benchmarks: dynamics, render, detect, latency.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -123,6 +128,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Detect(a) => detect::run(a),
         Command::Record(a) => record::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Export(a) => bag::run_export(a),
+        Command::Import(a) => bag::run_import(a),
         Command::Bench(BenchCommand::Dynamics(a)) => bench::run_dynamics(a),
         Command::Bench(BenchCommand::Render(a)) => render::run_bench(a),
         Command::Bench(BenchCommand::Detect(a)) => detect::run_bench(a),

@@ -70,7 +70,20 @@ pub struct EvalOptions {
     pub decode_window: usize,
     /// Search the EKF's predicted region first (as the sim does), the full frame on a miss.
     pub roi: bool,
+    /// Id of the tracked tag; default `dataset.yaml`'s (else 0).
+    pub tag_id: Option<u32>,
 }
+
+/// Sees every decoded frame with what the detector made of it (`eval --mcap`).
+pub trait EvalObserver {
+    /// Called once, with the opened sequence, before the first frame.
+    fn start(&mut self, _seq: &Sequence) {}
+    fn frame(&mut self, _t_ns: u64, _image: &image::GrayImage, _report: &crate::sim::FrameReport<'_>) {}
+}
+
+/// The observer that ignores everything.
+pub struct NoEvalObserver;
+impl EvalObserver for NoEvalObserver {}
 
 impl Default for EvalOptions {
     fn default() -> Self {
@@ -82,6 +95,7 @@ impl Default for EvalOptions {
             feedforward: true,
             decode_window: 8,
             roi: true,
+            tag_id: None,
         }
     }
 }
@@ -244,6 +258,15 @@ fn rms(v: impl Iterator<Item = f64>) -> Option<f64> {
 
 /// Replays `seq` (already opened) and scores it.
 pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalError> {
+    evaluate_observed(seq, opts, &mut NoEvalObserver)
+}
+
+/// [`evaluate`], showing every decoded frame and its detection to `obs`.
+pub fn evaluate_observed(
+    seq: &Sequence,
+    opts: &EvalOptions,
+    obs: &mut dyn EvalObserver,
+) -> Result<EvalResult, EvalError> {
     let meta = seq.meta.as_ref();
     let tag_size_m = opts
         .tag_size_m
@@ -253,7 +276,7 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
         .plate_height_m
         .or(meta.map(|m| m.plate_height_m))
         .ok_or_else(|| EvalError::Invalid("no dataset.yaml: give --plate-height".into()))?;
-    let tag_id = meta.map(|m| m.tag_id).unwrap_or(0);
+    let tag_id = opts.tag_id.or(meta.map(|m| m.tag_id)).unwrap_or(0);
     if !(opts.latency_s.is_finite() && opts.latency_s >= 0.0) {
         return Err(EvalError::Invalid(format!(
             "latency must be >= 0 s, got {}",
@@ -285,6 +308,7 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
     let (mut frames_read, mut decode_failures, mut detections) = (0usize, 0usize, 0usize);
     let mut pixel_err2: Vec<f64> = Vec::new();
 
+    obs.start(seq);
     let wall = Instant::now();
     for_each_frame_in_order::<EvalError, _>(seq, opts.decode_window, |i, img| {
         let frame = &seq.frames[i];
@@ -311,7 +335,25 @@ pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalEr
             });
             return Ok(());
         }
-        let Some(d) = dets.iter().find(|d| d.id == tag_id && d.is_finite()) else {
+        let found = dets.iter().find(|d| d.id == tag_id && d.is_finite());
+        let truth_center_px = seq
+            .tags_at(frame.t_ns)
+            .iter()
+            .find(|t| t.id == tag_id && t.visible)
+            .map(|t| t.center_px)
+            .unwrap_or([f64::NAN; 2]);
+        obs.frame(
+            frame.t_ns,
+            &img,
+            &crate::sim::FrameReport {
+                t_s: s_from_ns(frame.t_ns),
+                detection: found,
+                roi,
+                predicted: crate::sim::predicted_measurement(&replay.ekf, &pixel_model),
+                truth_center_px,
+            },
+        );
+        let Some(d) = found else {
             return Ok(());
         };
         detections += 1;

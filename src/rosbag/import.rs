@@ -16,7 +16,7 @@
 use super::msgs::{self, CameraInfo, CompressedImage, Image, Imu, Odometry, Range, TfMessage};
 use super::read::{scan, RawMessage};
 use super::{BagError, Topics, BODY_FRAME, METADATA_NAME, TF_STATIC};
-use crate::dataset::eval::{evaluate, EvalOptions, EvalResult};
+use crate::dataset::eval::{evaluate_observed, EvalObserver, EvalOptions, EvalResult};
 use crate::dataset::format::{CameraSensor, DatasetMeta, ImuSensor, FORMAT_VERSION, IDENTITY4};
 use crate::dataset::{
     AltimeterRecord, GroundTruthRecord, ImuRecord, Problem, Sequence, SequenceWriter,
@@ -659,11 +659,13 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
 }
 
 /// `tagloop eval BAG.mcap`: the bag imported into a temporary sequence, evaluated by the
-/// one [`evaluate`]; the import's problems lead the report's `errors`.
+/// one [`crate::dataset::eval::evaluate`] (observed by `obs`); the import's problems lead
+/// the report's `errors`.
 pub fn evaluate_bag(
     bag: &Path,
     import_opts: &ImportOptions,
     eval_opts: &EvalOptions,
+    obs: &mut dyn EvalObserver,
 ) -> Result<(EvalResult, ImportSummary), BagError> {
     let dir = tempfile::Builder::new()
         .prefix("tagloop-bag-")
@@ -675,7 +677,7 @@ pub fn evaluate_bag(
     let seq_dir = dir.path().join("seq");
     let summary = import(bag, &seq_dir, import_opts)?;
     let seq = Sequence::open(&seq_dir)?;
-    let mut result = evaluate(&seq, eval_opts)?;
+    let mut result = evaluate_observed(&seq, eval_opts, obs)?;
     let mut errors = summary.problems.clone();
     errors.append(&mut result.report.errors);
     result.report.errors = errors;

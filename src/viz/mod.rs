@@ -671,6 +671,59 @@ impl SimObserver for SimMcap {
     }
 }
 
+/// Writes an evaluation's frames as they are decoded (`eval --mcap`; nothing when `run` is
+/// `None`); the estimate, truth and NIS follow with [`write_eval_result`].
+pub struct EvalMcap {
+    pub run: Option<McapRun>,
+    camera: Option<Camera>,
+}
+
+impl EvalMcap {
+    pub fn new(run: Option<McapRun>) -> Self {
+        Self { run, camera: None }
+    }
+}
+
+impl crate::dataset::eval::EvalObserver for EvalMcap {
+    fn start(&mut self, seq: &crate::dataset::Sequence) {
+        self.camera = Some(seq.camera.camera());
+    }
+    fn frame(&mut self, t_ns: u64, image: &GrayImage, r: &FrameReport<'_>) {
+        if let (Some(run), Some(cam)) = (self.run.as_mut(), self.camera.as_ref()) {
+            run.camera_frame(t_ns, image, cam);
+            run.detections(t_ns, r);
+        }
+    }
+}
+
+/// `/estimate/state`, `/truth/state` and `/nis` of an evaluation, on the recording's clock.
+pub fn write_eval_result(run: &mut McapRun, r: &crate::dataset::eval::EvalResult) {
+    for s in &r.samples {
+        write_estimate(run, s.t_ns, &s.est_x, &s.est_sigma, &[]);
+        if let Some(t) = &s.truth_x {
+            write_truth(run, s.t_ns, t, &[]);
+        }
+        run.write_json(
+            "/nis",
+            "tagloop.Nis",
+            s.t_ns,
+            &[("nees_9dof", Field::Num(s.nees.unwrap_or(f64::NAN)))],
+        );
+    }
+    for i in &r.innovations {
+        run.write_json(
+            "/camera/nis",
+            "tagloop.CameraNis",
+            i.t_ns,
+            &[
+                ("center_nis_2dof", Field::Num(i.center_nis.unwrap_or(f64::NAN))),
+                ("camera_nis", Field::Num(i.camera_nis.map(|c| c.0).unwrap_or(f64::NAN))),
+                ("camera_nis_dof", Field::Num(i.camera_nis.map(|c| c.1 as f64).unwrap_or(f64::NAN))),
+            ],
+        );
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
