@@ -643,10 +643,15 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
     if let Some(e) = write_err {
         return Err(e);
     }
+    let first_frame_problem = frame_problems.first().map(|p| p.reason.clone());
     problems.extend(frame_problems);
     let written = w.finish()?;
     if written.frames == 0 {
-        return Err(invalid(format!("no image on `{}` could be decoded", t.image)));
+        return Err(invalid(format!(
+            "no image on `{}` could be decoded (first: {})",
+            t.image,
+            first_frame_problem.unwrap_or_default()
+        )));
     }
     Ok(ImportSummary {
         written,
