@@ -60,14 +60,40 @@ pub enum Field {
     Bool(bool),
 }
 
-/// The MCAP file of one run.
+/// What the writer thread is asked to do (ids are assigned by the sending side).
+enum Job {
+    Schema {
+        id: u16,
+        name: String,
+        encoding: String,
+        data: Vec<u8>,
+    },
+    Channel {
+        id: u16,
+        schema_id: u16,
+        topic: String,
+        encoding: String,
+    },
+    Message {
+        channel: u16,
+        sequence: u32,
+        t_ns: u64,
+        data: Vec<u8>,
+    },
+    Metadata(::mcap::records::Metadata),
+}
+
+/// The MCAP file of one run. Messages are encoded on the caller's thread and written (and
+/// flushed to disk) by a writer thread behind a bounded queue, so the run pays for the
+/// encoding only; a slow disk blocks the run rather than filling memory.
 pub struct McapRun {
-    w: ::mcap::Writer<BufWriter<File>>,
+    tx: Option<crossbeam_channel::Sender<Job>>,
+    thread: Option<std::thread::JoinHandle<Result<(), VizError>>>,
     path: PathBuf,
     channels: HashMap<String, u16>,
+    next_id: u16,
     seq: HashMap<u16, u32>,
-    buf: Vec<u8>,
-    /// The first error; the run goes on and [`McapRun::finish`] reports it.
+    /// The first error on this side; the run goes on and [`McapRun::finish`] reports it.
     error: Option<VizError>,
 }
 
@@ -112,6 +138,63 @@ fn json_message(fields: &[(&str, Field)]) -> String {
     format!("{{{}}}", parts.join(","))
 }
 
+/// The writer thread: applies the jobs in order; after an error it drains the queue (so the
+/// run never blocks on it) and reports that error.
+fn writer_loop(
+    mut w: ::mcap::Writer<BufWriter<File>>,
+    rx: crossbeam_channel::Receiver<Job>,
+    path: PathBuf,
+) -> Result<(), VizError> {
+    let e = |source| VizError::Mcap {
+        path: path.clone(),
+        source,
+    };
+    let mut first: Option<VizError> = None;
+    for job in rx {
+        if first.is_some() {
+            continue;
+        }
+        let r = match job {
+            Job::Schema {
+                id,
+                name,
+                encoding,
+                data,
+            } => w.add_schema_with_id(id, &name, &encoding, &data).map(|_| ()),
+            Job::Channel {
+                id,
+                schema_id,
+                topic,
+                encoding,
+            } => w
+                .add_channel_with_id(id, schema_id, &topic, &encoding, &BTreeMap::new())
+                .map(|_| ()),
+            Job::Message {
+                channel,
+                sequence,
+                t_ns,
+                data,
+            } => w.write_to_known_channel(
+                &::mcap::records::MessageHeader {
+                    channel_id: channel,
+                    sequence,
+                    log_time: t_ns,
+                    publish_time: t_ns,
+                },
+                &data,
+            ),
+            Job::Metadata(m) => w.write_metadata(&m),
+        };
+        if let Err(err) = r {
+            first = Some(e(err));
+        }
+    }
+    if let Some(err) = first {
+        return Err(err);
+    }
+    w.finish().map(|_| ()).map_err(e)
+}
+
 impl McapRun {
     /// Creates `path`; an existing file is only replaced with `force`.
     pub fn create(path: &Path, force: bool) -> Result<Self, VizError> {
@@ -124,23 +207,33 @@ impl McapRun {
             path: path.to_path_buf(),
             source,
         })?;
-        // LZ4 chunks: several times faster than zstd on noisy camera frames, for a file
-        // about as large (sensor noise barely compresses), so writing keeps up with the sim.
+        // Uncompressed chunks: sensor noise leaves camera frames nearly incompressible (LZ4
+        // saved < 2 % on a sim run), so compression would only cost time.
         let w = ::mcap::WriteOptions::new()
             .profile("")
             .library(concat!("tagloop ", env!("CARGO_PKG_VERSION")))
-            .compression(Some(::mcap::Compression::Lz4))
+            .compression(None)
             .create(BufWriter::with_capacity(1 << 20, file))
             .map_err(|source| VizError::Mcap {
                 path: path.to_path_buf(),
                 source,
             })?;
+        let (tx, rx) = crossbeam_channel::bounded(256);
+        let p = path.to_path_buf();
+        let thread = std::thread::Builder::new()
+            .name("mcap-writer".into())
+            .spawn(move || writer_loop(w, rx, p))
+            .map_err(|source| VizError::Io {
+                path: path.to_path_buf(),
+                source,
+            })?;
         Ok(Self {
-            w,
+            tx: Some(tx),
+            thread: Some(thread),
             path: path.to_path_buf(),
             channels: HashMap::new(),
+            next_id: 1,
             seq: HashMap::new(),
-            buf: Vec::with_capacity(1 << 16),
             error: None,
         })
     }
@@ -151,10 +244,14 @@ impl McapRun {
         }
     }
 
-    fn mcap_err(&self) -> impl Fn(::mcap::McapError) -> VizError + '_ {
-        |source| VizError::Mcap {
+    fn send(&mut self, job: Job) -> Result<(), VizError> {
+        let gone = || VizError::Io {
             path: self.path.clone(),
-            source,
+            source: std::io::Error::other("the MCAP writer thread stopped"),
+        };
+        match &self.tx {
+            Some(tx) => tx.send(job).map_err(|_| gone()),
+            None => Err(gone()),
         }
     }
 
@@ -167,31 +264,38 @@ impl McapRun {
         if let Some(&c) = self.channels.get(topic) {
             return Ok(c);
         }
-        let path = self.path.clone();
-        let e = move |source| VizError::Mcap {
-            path: path.clone(),
-            source,
-        };
-        let sid = self.w.add_schema(schema.0, schema.1, schema.2).map_err(&e)?;
-        let c = self
-            .w
-            .add_channel(sid, topic, message_encoding, &BTreeMap::new())
-            .map_err(&e)?;
-        self.channels.insert(topic.to_string(), c);
-        Ok(c)
+        // One schema per channel: ids are shared.
+        let id = self.next_id;
+        self.next_id = self.next_id.checked_add(1).ok_or_else(|| VizError::Encode {
+            topic: topic.into(),
+            reason: "too many channels".into(),
+        })?;
+        self.send(Job::Schema {
+            id,
+            name: schema.0.into(),
+            encoding: schema.1.into(),
+            data: schema.2.to_vec(),
+        })?;
+        self.send(Job::Channel {
+            id,
+            schema_id: id,
+            topic: topic.into(),
+            encoding: message_encoding.into(),
+        })?;
+        self.channels.insert(topic.to_string(), id);
+        Ok(id)
     }
 
-    fn put(&mut self, channel: u16, t_ns: u64) -> Result<(), VizError> {
+    fn put(&mut self, channel: u16, t_ns: u64, data: Vec<u8>) -> Result<(), VizError> {
         let n = self.seq.entry(channel).or_default();
         *n += 1;
-        let header = ::mcap::records::MessageHeader {
-            channel_id: channel,
-            sequence: *n,
-            log_time: t_ns,
-            publish_time: t_ns,
-        };
-        let r = self.w.write_to_known_channel(&header, &self.buf);
-        r.map_err(self.mcap_err())
+        let sequence = *n;
+        self.send(Job::Message {
+            channel,
+            sequence,
+            t_ns,
+            data,
+        })
     }
 
     /// One Foxglove well-known message (protobuf).
@@ -206,12 +310,12 @@ impl McapRun {
                 (&schema.name, &schema.encoding, &schema.data),
                 &T::get_message_encoding(),
             )?;
-            self.buf.clear();
-            msg.encode(&mut self.buf).map_err(|e| VizError::Encode {
+            let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(256));
+            msg.encode(&mut buf).map_err(|e| VizError::Encode {
                 topic: topic.into(),
                 reason: e.to_string(),
             })?;
-            self.put(c, t_ns)
+            self.put(c, t_ns, buf)
         })();
         self.keep(r);
     }
@@ -226,22 +330,17 @@ impl McapRun {
                     self.channel(topic, (title, "jsonschema", schema.as_bytes()), "json")?
                 }
             };
-            self.buf.clear();
-            self.buf.extend_from_slice(json_message(fields).as_bytes());
-            self.put(c, t_ns)
+            self.put(c, t_ns, json_message(fields).into_bytes())
         })();
         self.keep(r);
     }
 
     /// The run's configuration (an MCAP metadata record).
     pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) {
-        let r = self
-            .w
-            .write_metadata(&::mcap::records::Metadata {
-                name: name.to_string(),
-                metadata: entries,
-            })
-            .map_err(self.mcap_err());
+        let r = self.send(Job::Metadata(::mcap::records::Metadata {
+            name: name.to_string(),
+            metadata: entries,
+        }));
         self.keep(r);
     }
 
@@ -289,11 +388,30 @@ impl McapRun {
 
     /// Writes the index and closes the file; reports the first error of the run.
     pub fn finish(mut self) -> Result<PathBuf, VizError> {
+        self.tx = None;
+        let written = match self.thread.take().map(|t| t.join()) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(VizError::Io {
+                path: self.path.clone(),
+                source: std::io::Error::other("the MCAP writer thread panicked"),
+            }),
+            None => Ok(()),
+        };
         if let Some(e) = self.error.take() {
             return Err(e);
         }
-        self.w.finish().map_err(self.mcap_err())?;
-        Ok(self.path)
+        written?;
+        Ok(self.path.clone())
+    }
+}
+
+impl Drop for McapRun {
+    fn drop(&mut self) {
+        // Closing the queue lets the writer finish the file; wait so it is complete.
+        self.tx = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 
