@@ -319,12 +319,9 @@ fn sim_mcap(path: &Path) -> tagloop::sim::SimResult {
     use tagloop::sim::{Models, Sim, SimOptions};
     let s = short_scenario();
     let models = Models::for_scenario(&s).unwrap();
-    let mut run = tagloop::viz::McapRun::create(path, false).unwrap();
-    run.metadata("tagloop", tagloop::viz::config_entries(&s));
+    let run = tagloop::viz::McapRun::create(path, false).unwrap();
     let sim = Sim::new(s, models, SimOptions::default()).unwrap();
-    let cam = *sim.camera();
-    let plate = sim.models.target.plate_height_m;
-    let mut obs = tagloop::viz::SimMcap::new(run, cam, plate);
+    let mut obs = tagloop::viz::SimMcap::new(run);
     let res = sim.run_observed(&mut obs).unwrap();
     obs.run.finish().unwrap();
     res

@@ -176,13 +176,7 @@ fn evaluate_any(
             Sequence::open(&a.seq).with_context(|| format!("opening {}", a.seq.display()))?;
         (evaluate_observed(&seq, opts, &mut obs)?, None)
     };
-    let path = match obs.run {
-        Some(mut run) => {
-            tagloop::viz::write_eval_result(&mut run, &result);
-            Some(run.finish()?)
-        }
-        None => None,
-    };
+    let path = obs.finish(&result)?;
     Ok((result, notes, path))
 }
 

@@ -45,14 +45,13 @@ pub fn run_sim(
     #[cfg(feature = "mcap")]
     if let Some(mut run) = args.open()? {
         use tagloop::sim::{Models, Sim};
+        run.metadata(
+            "command",
+            std::collections::BTreeMap::from([("command".to_string(), command.to_string())]),
+        );
         let models = Models::for_scenario(&scenario)?;
-        let mut meta = tagloop::viz::config_entries(&scenario);
-        meta.insert("command".into(), command.into());
-        run.metadata("tagloop", meta);
         let sim = Sim::new(scenario, models, options)?;
-        let camera = *sim.camera();
-        let plate = sim.models.target.plate_height_m;
-        let mut obs = tagloop::viz::SimMcap::new(run, camera, plate);
+        let mut obs = tagloop::viz::SimMcap::new(run);
         let res = sim.run_observed(&mut obs)?;
         let path = obs.run.finish()?;
         return Ok((res, Some(path)));
@@ -62,4 +61,29 @@ pub fn run_sim(
         let _ = (args.open()?, command);
     }
     Ok((tagloop::sim::run(scenario, options)?, None))
+}
+
+/// `record`, writing the run to --mcap as well when given.
+pub fn run_record(
+    scenario: tagloop::sim::Scenario,
+    out: &std::path::Path,
+    opts: &tagloop::dataset::record::RecordOptions,
+    args: &McapArgs,
+) -> anyhow::Result<(tagloop::dataset::record::RecordSummary, Option<PathBuf>)> {
+    use tagloop::dataset::record::{record, record_observed};
+    #[cfg(feature = "mcap")]
+    if let Some(mut run) = args.open()? {
+        run.metadata(
+            "command",
+            std::collections::BTreeMap::from([("command".to_string(), "record".to_string())]),
+        );
+        let mut obs = tagloop::viz::SimMcap::new(run);
+        let s = record_observed(scenario, out, opts, &mut obs)?;
+        return Ok((s, Some(obs.run.finish()?)));
+    }
+    #[cfg(not(feature = "mcap"))]
+    {
+        let _ = (args.open()?, record_observed);
+    }
+    Ok((record(scenario, out, opts)?, None))
 }

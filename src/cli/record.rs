@@ -4,7 +4,7 @@ use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tagloop::dataset::record::{record, RecordOptions};
+use tagloop::dataset::record::RecordOptions;
 
 #[derive(Args, Debug)]
 pub struct RecordArgs {
@@ -22,6 +22,8 @@ pub struct RecordArgs {
     /// Print one JSON object instead of the summary.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub mcap: super::mcap::McapArgs,
 }
 
 pub fn run(a: RecordArgs) -> anyhow::Result<ExitCode> {
@@ -35,10 +37,12 @@ pub fn run(a: RecordArgs) -> anyhow::Result<ExitCode> {
         s.camera.noise = false;
     }
     let opts = RecordOptions { progress: !a.json };
-    let summary =
-        record(s, &a.out, &opts).with_context(|| format!("recording {}", a.out.display()))?;
+    let (summary, mcap) = super::mcap::run_record(s, &a.out, &opts, &a.mcap)
+        .with_context(|| format!("recording {}", a.out.display()))?;
     if a.json {
-        println!("{}", serde_json::to_string(&summary)?);
+        let mut v = serde_json::to_value(&summary)?;
+        v["mcap"] = serde_json::json!(mcap.as_ref().map(|p| p.display().to_string()));
+        println!("{v}");
     } else {
         let w = &summary.written;
         println!(
@@ -56,6 +60,9 @@ pub fn run(a: RecordArgs) -> anyhow::Result<ExitCode> {
             w.target,
             w.tags
         );
+        if let Some(p) = &mcap {
+            println!("wrote {}", p.display());
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

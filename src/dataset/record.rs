@@ -152,6 +152,16 @@ pub fn record(
     out: &Path,
     opts: &RecordOptions,
 ) -> Result<RecordSummary, RecordError> {
+    record_observed(scenario, out, opts, &mut crate::sim::NoObserver)
+}
+
+/// [`record`], also showing the run to `extra` (e.g. `record --mcap`).
+pub fn record_observed(
+    scenario: Scenario,
+    out: &Path,
+    opts: &RecordOptions,
+    extra: &mut dyn SimObserver,
+) -> Result<RecordSummary, RecordError> {
     if scenario.detector.name == "truth" {
         return Err(RecordError::Invalid(
             "the `truth` detector renders no images; record with apriltag or opencv".into(),
@@ -204,8 +214,9 @@ pub fn record(
         b
     });
     let mut step = 0u64;
+    extra.start(&sim);
     while !sim.finished() {
-        sim.step_observed(&mut rec)?;
+        sim.step_observed(&mut crate::sim::Tee(&mut rec, extra))?;
         if let Some(e) = rec.error.take() {
             return Err(e.into());
         }

@@ -190,6 +190,8 @@ pub struct SimResult {
 /// only), so an observed run is bit-identical to an unobserved one. Errors are the
 /// observer's to keep (e.g. store the first and check it after each step).
 pub trait SimObserver {
+    /// Called once before the first step (by [`Sim::run_observed`] and `record`).
+    fn start(&mut self, _sim: &Sim) {}
     /// An IMU sample, as the EKF receives it.
     fn imu(&mut self, _sample: &crate::sensors::ImuSample) {}
     /// An altimeter sample (`range_m` is `None` without an echo).
@@ -243,6 +245,10 @@ impl SimObserver for NoObserver {}
 /// Forwards everything to two observers (e.g. `record --mcap`).
 pub struct Tee<'a>(pub &'a mut dyn SimObserver, pub &'a mut dyn SimObserver);
 impl SimObserver for Tee<'_> {
+    fn start(&mut self, sim: &Sim) {
+        self.0.start(sim);
+        self.1.start(sim);
+    }
     fn imu(&mut self, s: &crate::sensors::ImuSample) {
         self.0.imu(s);
         self.1.imu(s);
@@ -497,6 +503,7 @@ impl Sim {
         } else {
             None
         };
+        obs.start(&self);
         let wall = Instant::now();
         while self.step_index < total {
             self.step_observed(obs)?;

@@ -648,66 +648,45 @@ pub fn config_entries(config: &impl serde::Serialize) -> BTreeMap<String, String
     out
 }
 
-/// Writes a simulation as it runs ([`crate::sim::Sim::run_observed`]; `record --mcap`
-/// tees it with the recorder).
-pub struct SimMcap {
-    pub run: McapRun,
-    camera: Camera,
-    plate_height_m: f64,
+/// The poses `/tf` shows (tagloop conventions in, viewer frames out).
+struct Poses {
+    quad_ned_m: [f64; 3],
+    quad_euler_rad: [f64; 3],
+    /// The tag centre, NED.
+    tag_ned_m: [f64; 3],
+    robot_heading_rad: f64,
+    /// The relative estimate (crate convention).
+    est_x: [f64; 9],
+    est_initialized: bool,
 }
 
-impl SimMcap {
-    pub fn new(run: McapRun, camera: Camera, plate_height_m: f64) -> Self {
-        Self {
-            run,
-            camera,
-            plate_height_m,
-        }
-    }
-}
-
-impl SimObserver for SimMcap {
-    fn frame(&mut self, t_s: f64, image: &GrayImage, _truth: &FrameTruth) {
-        self.run.camera_frame(ns(t_s), image, &self.camera);
-    }
-
-    fn detection(&mut self, r: &FrameReport<'_>) {
-        self.run.detections(ns(r.t_s), r);
-    }
-
-    fn log(&mut self, row: &LogRow) {
-        let t_ns = ns(row.t_s);
-        let [phi, theta, psi] = row.quad_euler_rad;
+impl Poses {
+    /// `world` (ENU) -> `quad` (truth, FLU), `robot` (tag centre), `quad_estimate` (the
+    /// estimate placed on the true tag: `p_quad = p_tag + R_v^v1(psi_est)^T p`, with
+    /// `psi_est = psi_rel + psi_t`); `quad` -> `camera` (optical frame).
+    fn transforms(&self, t_ns: u64, camera: &Camera) -> fg::FrameTransforms {
+        let [phi, theta, psi] = self.quad_euler_rad;
         let q_quad = rep103::q_enu_flu_from_q_ned_frd(
             crate::dataset::format::quat_wxyz_from_euler(phi, theta, psi),
         );
-        let tag_ned = [row.robot_ne_m[0], row.robot_ne_m[1], -self.plate_height_m];
-        // The estimate placed on the true tag: p_quad = p_tag + R_v^v1(psi_est)^T p.
-        let psi_est = row.est_x[PSI] + row.robot_heading_rad;
-        let p_rel = nalgebra::Vector3::new(row.est_x[PX], row.est_x[PY], row.est_x[PZ]);
-        let p_est = nalgebra::Vector3::from(tag_ned)
+        let x = &self.est_x;
+        let psi_est = x[PSI] + self.robot_heading_rad;
+        let p_rel = nalgebra::Vector3::new(x[PX], x[PY], x[PZ]);
+        let p_est = nalgebra::Vector3::from(self.tag_ned_m)
             + crate::frames::vehicle1_from_vehicle(psi_est).transpose() * p_rel;
-        let q_est = rep103::q_enu_flu_from_q_ned_frd(crate::dataset::format::quat_wxyz_from_euler(
-            row.est_x[PHI],
-            row.est_x[THETA],
-            psi_est,
-        ));
-        let r_flu_c = rep103::flu_from_camera(&self.camera.camera_from_body);
-        let off = self.camera.offset_b;
+        let q_est = rep103::q_enu_flu_from_q_ned_frd(
+            crate::dataset::format::quat_wxyz_from_euler(x[PHI], x[THETA], psi_est),
+        );
+        let r_flu_c = rep103::flu_from_camera(&camera.camera_from_body);
+        let off = camera.offset_b;
         let mut transforms = vec![
-            transform(
-                t_ns,
-                "world",
-                "quad",
-                rep103::enu_from_ned_vec(row.quad_ned_m),
-                q_quad,
-            ),
+            transform(t_ns, "world", "quad", rep103::enu_from_ned_vec(self.quad_ned_m), q_quad),
             transform(
                 t_ns,
                 "world",
                 "robot",
-                rep103::enu_from_ned_vec(tag_ned),
-                rep103::q_enu_level_from_yaw_ned(row.robot_heading_rad),
+                rep103::enu_from_ned_vec(self.tag_ned_m),
+                rep103::q_enu_level_from_yaw_ned(self.robot_heading_rad),
             ),
             transform(
                 t_ns,
@@ -717,7 +696,7 @@ impl SimObserver for SimMcap {
                 rep103::quat_wxyz_of(&r_flu_c),
             ),
         ];
-        if row.est_initialized && p_est.iter().all(|v| v.is_finite()) {
+        if self.est_initialized && p_est.iter().all(|v| v.is_finite()) {
             transforms.push(transform(
                 t_ns,
                 "world",
@@ -726,8 +705,66 @@ impl SimObserver for SimMcap {
                 q_est,
             ));
         }
-        self.run
-            .write("/tf", t_ns, &fg::FrameTransforms { transforms });
+        fg::FrameTransforms { transforms }
+    }
+}
+
+/// Writes a simulation as it runs ([`crate::sim::Sim::run_observed`]; `record --mcap`
+/// tees it with the recorder). The camera and the tag plate come from the sim at `start`.
+pub struct SimMcap {
+    pub run: McapRun,
+    /// From [`SimObserver::start`]; nothing camera-related is written before it.
+    camera: Option<Camera>,
+    plate_height_m: f64,
+}
+
+impl SimMcap {
+    pub fn new(run: McapRun) -> Self {
+        Self {
+            run,
+            camera: None,
+            plate_height_m: 0.0,
+        }
+    }
+}
+
+impl SimObserver for SimMcap {
+    fn start(&mut self, sim: &crate::sim::Sim) {
+        self.camera = Some(*sim.camera());
+        self.plate_height_m = sim.models.target.plate_height_m;
+        let mut meta = config_entries(&sim.scenario);
+        meta.insert("plate_height_m".into(), format!("{:?}", self.plate_height_m));
+        meta.insert("tag_size_m".into(), format!("{:?}", sim.models.target.tag_size_m));
+        meta.insert("tag_id".into(), sim.models.target.tag_id.to_string());
+        self.run.metadata("tagloop", meta);
+    }
+
+    fn frame(&mut self, t_s: f64, image: &GrayImage, _truth: &FrameTruth) {
+        if let Some(cam) = &self.camera {
+            self.run.camera_frame(ns(t_s), image, cam);
+        }
+    }
+
+    fn detection(&mut self, r: &FrameReport<'_>) {
+        self.run.detections(ns(r.t_s), r);
+    }
+
+    fn log(&mut self, row: &LogRow) {
+        let t_ns = ns(row.t_s);
+        let [phi, theta, psi] = row.quad_euler_rad;
+        let Some(camera) = self.camera else {
+            return;
+        };
+        let poses = Poses {
+            quad_ned_m: row.quad_ned_m,
+            quad_euler_rad: row.quad_euler_rad,
+            tag_ned_m: [row.robot_ne_m[0], row.robot_ne_m[1], -self.plate_height_m],
+            robot_heading_rad: row.robot_heading_rad,
+            est_x: row.est_x,
+            est_initialized: row.est_initialized,
+        };
+        let transforms = poses.transforms(t_ns, &camera);
+        self.run.write("/tf", t_ns, &transforms);
         write_estimate(
             &mut self.run,
             t_ns,
@@ -789,56 +826,92 @@ impl SimObserver for SimMcap {
     }
 }
 
-/// Writes an evaluation's frames as they are decoded (`eval --mcap`; nothing when `run` is
-/// `None`); the estimate, truth and NIS follow with [`write_eval_result`].
+/// Writes an evaluation (`eval --mcap`; nothing when `run` is `None`): the frames and
+/// detections as they are decoded, then [`EvalMcap::finish`] adds the estimate, the truth,
+/// the NIS and `/tf` on the recording's clock.
 pub struct EvalMcap {
     pub run: Option<McapRun>,
+    /// The sequence under evaluation (its camera, ground truth and target), from `start`.
+    seq: Option<crate::dataset::Sequence>,
     camera: Option<Camera>,
 }
 
 impl EvalMcap {
     pub fn new(run: Option<McapRun>) -> Self {
-        Self { run, camera: None }
+        Self {
+            run,
+            seq: None,
+            camera: None,
+        }
+    }
+
+    /// Writes the result's streams and closes the file; `None` without `--mcap`.
+    pub fn finish(
+        mut self,
+        r: &crate::dataset::eval::EvalResult,
+    ) -> Result<Option<PathBuf>, VizError> {
+        let Some(mut run) = self.run.take() else {
+            return Ok(None);
+        };
+        for s in &r.samples {
+            write_estimate(&mut run, s.t_ns, &s.est_x, &s.est_sigma, &[]);
+            if let Some(t) = &s.truth_x {
+                write_truth(&mut run, s.t_ns, t, &[]);
+            }
+            run.write_json(
+                "/nis",
+                "tagloop.Nis",
+                s.t_ns,
+                &[("nees_9dof", Field::Num(s.nees.unwrap_or(f64::NAN)))],
+            );
+            if let (Some(seq), Some(cam)) = (&self.seq, &self.camera) {
+                let gt = seq.ground_truth_at(s.t_ns);
+                let tg = seq.target_at(s.t_ns);
+                if let (Some(gt), Some(tg)) = (gt, tg) {
+                    let e = gt.euler_rad();
+                    let pose = Poses {
+                        quad_ned_m: gt.position_m,
+                        quad_euler_rad: e,
+                        tag_ned_m: tg.position_ned_m,
+                        robot_heading_rad: tg.psi_rad,
+                        est_x: s.est_x,
+                        est_initialized: true,
+                    };
+                    run.write("/tf", s.t_ns, &pose.transforms(s.t_ns, cam));
+                }
+            }
+        }
+        for i in &r.innovations {
+            run.write_json(
+                "/camera/nis",
+                "tagloop.CameraNis",
+                i.t_ns,
+                &[
+                    ("center_nis_2dof", Field::Num(i.center_nis.unwrap_or(f64::NAN))),
+                    ("camera_nis", Field::Num(i.camera_nis.map(|c| c.0).unwrap_or(f64::NAN))),
+                    (
+                        "camera_nis_dof",
+                        Field::Num(i.camera_nis.map(|c| c.1 as f64).unwrap_or(f64::NAN)),
+                    ),
+                ],
+            );
+        }
+        run.finish().map(Some)
     }
 }
 
 impl crate::dataset::eval::EvalObserver for EvalMcap {
     fn start(&mut self, seq: &crate::dataset::Sequence) {
-        self.camera = Some(seq.camera.camera());
+        if self.run.is_some() {
+            self.camera = Some(seq.camera.camera());
+            self.seq = Some(seq.clone());
+        }
     }
     fn frame(&mut self, t_ns: u64, image: &GrayImage, r: &FrameReport<'_>) {
         if let (Some(run), Some(cam)) = (self.run.as_mut(), self.camera.as_ref()) {
             run.camera_frame(t_ns, image, cam);
             run.detections(t_ns, r);
         }
-    }
-}
-
-/// `/estimate/state`, `/truth/state` and `/nis` of an evaluation, on the recording's clock.
-pub fn write_eval_result(run: &mut McapRun, r: &crate::dataset::eval::EvalResult) {
-    for s in &r.samples {
-        write_estimate(run, s.t_ns, &s.est_x, &s.est_sigma, &[]);
-        if let Some(t) = &s.truth_x {
-            write_truth(run, s.t_ns, t, &[]);
-        }
-        run.write_json(
-            "/nis",
-            "tagloop.Nis",
-            s.t_ns,
-            &[("nees_9dof", Field::Num(s.nees.unwrap_or(f64::NAN)))],
-        );
-    }
-    for i in &r.innovations {
-        run.write_json(
-            "/camera/nis",
-            "tagloop.CameraNis",
-            i.t_ns,
-            &[
-                ("center_nis_2dof", Field::Num(i.center_nis.unwrap_or(f64::NAN))),
-                ("camera_nis", Field::Num(i.camera_nis.map(|c| c.0).unwrap_or(f64::NAN))),
-                ("camera_nis_dof", Field::Num(i.camera_nis.map(|c| c.1 as f64).unwrap_or(f64::NAN))),
-            ],
-        );
     }
 }
 
