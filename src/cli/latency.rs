@@ -91,6 +91,9 @@ pub struct LatencyArgs {
     /// print a markdown table (no files written).
     #[arg(long)]
     pub sweep: bool,
+    /// Per-frame stage latencies as `/latency` (last run).
+    #[command(flatten)]
+    pub mcap: super::mcap::McapArgs,
 }
 
 /// What the source was and what it left out, for the human output (the JSON report keeps
@@ -363,8 +366,11 @@ fn source_notes(a: &LatencyArgs, s: &RunSummary, info: &SourceInfo) -> Vec<Strin
 
 pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
     if a.sweep {
+        anyhow::ensure!(a.mcap.mcap.is_none(), "--mcap is not written by --sweep");
         return sweep(&a);
     }
+    // Opened (and an existing file refused) before the runs.
+    let mut mcap = a.mcap.open()?;
     let repeat = a.repeat.max(1);
     let mut reports = Vec::with_capacity(repeat as usize);
     let mut last = None;
@@ -409,6 +415,21 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let csv = a.out.join("latency_frames.csv");
     write_frames_csv(&csv, &s.records)?;
+    #[cfg(feature = "mcap")]
+    let mcap_path = match mcap.take() {
+        Some(mut run) => {
+            let mut meta = tagloop::viz::config_entries(&report);
+            meta.insert("command".into(), "bench latency".into());
+            meta.insert("detector".into(), a.detector.clone());
+            meta.insert("source".into(), a.source.clone());
+            run.metadata("tagloop", meta);
+            tagloop::viz::write_latency(&mut run, &s.records);
+            Some(run.finish()?)
+        }
+        None => None,
+    };
+    #[cfg(not(feature = "mcap"))]
+    let mcap_path: Option<PathBuf> = mcap.take().map(|n| match n {});
     let png = a.out.join("latency_hist.png");
     plot_latency_histograms(&png, &s.histograms, (900, 1000))?;
     let notes = source_notes(&a, &s, &info);
@@ -435,6 +456,9 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
         }
         let of = if repeat > 1 { " (last run)" } else { "" };
         println!("wrote {} and {}{of}", png.display(), csv.display());
+        if let Some(p) = &mcap_path {
+            println!("wrote {}{of}", p.display());
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

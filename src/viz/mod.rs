@@ -915,6 +915,38 @@ impl crate::dataset::eval::EvalObserver for EvalMcap {
     }
 }
 
+/// `bench latency --mcap`: one `/latency` message per frame, stamped with its capture time
+/// on the pipeline clock (stage busy times, queueing and end to end, us; `null` where the
+/// frame never got).
+pub fn write_latency(run: &mut McapRun, records: &[crate::pipeline::stats::FrameRecord]) {
+    use crate::pipeline::stage::{CONTROL, DETECT, ESTIMATE};
+    for r in records {
+        let n = r.stages_reached();
+        let busy = |i: usize| {
+            Field::Num(if i < n {
+                r.meta.stages[i].busy_ns() as f64 / 1e3
+            } else {
+                f64::NAN
+            })
+        };
+        let us = |v: Option<u64>| Field::Num(v.map(|x| x as f64 / 1e3).unwrap_or(f64::NAN));
+        run.write_json(
+            "/latency",
+            "tagloop.FrameLatency",
+            r.meta.capture_ns,
+            &[
+                ("seq", Field::Num(r.meta.seq as f64)),
+                ("completed", Field::Bool(r.e2e_ns().is_some())),
+                ("detect_us", busy(DETECT)),
+                ("estimate_us", busy(ESTIMATE)),
+                ("control_us", busy(CONTROL)),
+                ("queue_us", us(r.queue_ns())),
+                ("e2e_us", us(r.e2e_ns())),
+            ],
+        );
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
