@@ -75,8 +75,16 @@ fn euroc_to_bag_to_eval_matches_eval_on_the_folder() {
     .unwrap();
     let euroc = euroc_report();
     assert_same_metrics(&euroc, &res.report);
-    assert!(summary.camera_mount.starts_with("tf_static"), "{}", summary.camera_mount);
-    assert!(summary.unknown_topics.is_empty(), "{:?}", summary.unknown_topics);
+    assert!(
+        summary.camera_mount.starts_with("tf_static"),
+        "{}",
+        summary.camera_mount
+    );
+    assert!(
+        summary.unknown_topics.is_empty(),
+        "{:?}",
+        summary.unknown_topics
+    );
     // tags.csv has no ROS message: the pixel error cannot be computed from a bag.
     assert!(euroc.pixel_rms_px.is_some() && res.report.pixel_rms_px.is_none());
     // Import keeps every stream (the sample: 105 frames, 420 IMU, 70 altimeter samples).
@@ -197,8 +205,9 @@ fn bag_in_ros_frames_evaluates_like_its_euroc_twin() {
             "/camera/image_raw" => {
                 let m = msgs::Image::decode(&data).unwrap();
                 let img = image::GrayImage::from_raw(m.width, m.height, m.data).unwrap();
-                let enc = tagloop::rosbag::export::image_message(&img, m.header, ImageEncoding::Png)
-                    .unwrap();
+                let enc =
+                    tagloop::rosbag::export::image_message(&img, m.header, ImageEncoding::Png)
+                        .unwrap();
                 out.push((topic, msgs::COMPRESSED_IMAGE.to_string(), t, enc));
             }
             _ => out.push((topic, ty, t, data)),
@@ -213,7 +222,12 @@ fn bag_in_ros_frames_evaluates_like_its_euroc_twin() {
     out.push(tf);
     out.insert(
         3,
-        ("/diagnostics".into(), "diagnostic_msgs/msg/DiagnosticArray".into(), 5, vec![0, 1, 0, 0]),
+        (
+            "/diagnostics".into(),
+            "diagnostic_msgs/msg/DiagnosticArray".into(),
+            5,
+            vec![0, 1, 0, 0],
+        ),
     );
     let bag = dir.path().join("ros_frames.mcap");
     write_bag(&bag, &out, None);
@@ -221,7 +235,10 @@ fn bag_in_ros_frames_evaluates_like_its_euroc_twin() {
     let (res, summary) =
         evaluate_bag(&bag, &flags(), &EvalOptions::default(), &mut NoEvalObserver).unwrap();
     assert_same_metrics(&euroc_report(), &res.report);
-    assert_eq!(summary.camera_mount, "tf_static base_link <- camera_optical_frame");
+    assert_eq!(
+        summary.camera_mount,
+        "tf_static base_link <- camera_optical_frame"
+    );
     assert_eq!(summary.unknown_topics.len(), 1);
     assert_eq!(summary.unknown_topics[0].topic, "/diagnostics");
     assert!(
@@ -257,12 +274,18 @@ fn damaged_chunk_is_named_and_skipped() {
     let s = import(&damaged, &seq_dir, &flags()).unwrap();
     assert_eq!(s.chunks_skipped, 1, "{:?}", s.problems);
     assert!(
-        s.problems.iter().any(|p| p.reason.contains("chunk") && p.reason.contains("skipped")),
+        s.problems
+            .iter()
+            .any(|p| p.reason.contains("chunk") && p.reason.contains("skipped")),
         "{:?}",
         s.problems
     );
     let n = Sequence::open(sample_dir()).unwrap().frames.len() as u64;
-    assert!(s.written.frames < n && s.written.frames > n / 2, "{}", s.written.frames);
+    assert!(
+        s.written.frames < n && s.written.frames > n / 2,
+        "{}",
+        s.written.frames
+    );
     // The imported sequence is a valid EuRoC sequence the reader accepts.
     let seq = Sequence::open(&seq_dir).unwrap();
     assert_eq!(seq.frames.len() as u64, s.written.frames);
@@ -274,7 +297,12 @@ fn damaged_chunk_is_named_and_skipped() {
     // Not an MCAP file at all: an error naming it.
     let junk = dir.path().join("junk.mcap");
     std::fs::write(&junk, b"not a bag").unwrap();
-    let e = import(&junk, &dir.path().join("seq_junk"), &ImportOptions::default()).unwrap_err();
+    let e = import(
+        &junk,
+        &dir.path().join("seq_junk"),
+        &ImportOptions::default(),
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("junk.mcap"), "{e}");
 }
 
@@ -351,13 +379,22 @@ fn sim_mcap_is_complete_and_does_not_change_the_run() {
         *l = m.log_time_ns;
     });
     assert!(s.problems.is_empty(), "{:?}", s.problems);
-    assert!(s.metadata.iter().any(|(n, m)| n == "tagloop" && m.contains_key("seed")));
+    assert!(s
+        .metadata
+        .iter()
+        .any(|(n, m)| n == "tagloop" && m.contains_key("seed")));
     let n = |t: &str| counts.get(t).map(|c| c.1).unwrap_or(0);
     let frames = plain.metrics.frames as usize;
     assert_eq!(n("/camera/image"), frames);
     assert_eq!(n("/camera/calibration"), frames);
     assert_eq!(n("/camera/detections"), frames);
-    for t in ["/tf", "/estimate/state", "/truth/state", "/control/command", "/nis"] {
+    for t in [
+        "/tf",
+        "/estimate/state",
+        "/truth/state",
+        "/control/command",
+        "/nis",
+    ] {
         assert_eq!(n(t), plain.log.len(), "{t}");
     }
     assert_eq!(counts["/camera/image"].0, "foxglove.RawImage");

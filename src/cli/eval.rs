@@ -168,12 +168,10 @@ fn evaluate_any(
                 plate_height: a.plate_height,
             },
         );
-        let (res, summary) =
-            tagloop::rosbag::import::evaluate_bag(&a.seq, &iopts, opts, &mut obs)?;
+        let (res, summary) = tagloop::rosbag::import::evaluate_bag(&a.seq, &iopts, opts, &mut obs)?;
         (res, Some(serde_json::to_value(&summary)?))
     } else {
-        let seq =
-            Sequence::open(&a.seq).with_context(|| format!("opening {}", a.seq.display()))?;
+        let seq = Sequence::open(&a.seq).with_context(|| format!("opening {}", a.seq.display()))?;
         (evaluate_observed(&seq, opts, &mut obs)?, None)
     };
     let path = obs.finish(&result)?;

@@ -47,7 +47,10 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
     std::fs::create_dir_all(&out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
 
     if a.runs > 1 {
-        anyhow::ensure!(a.mcap.mcap.is_none(), "--mcap writes one run: not with --runs");
+        anyhow::ensure!(
+            a.mcap.mcap.is_none(),
+            "--mcap writes one run: not with --runs"
+        );
         let runs: Vec<metrics::Metrics> = (0..a.runs as u64)
             .into_par_iter()
             .map(|i| {
@@ -136,7 +139,11 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
             if video { ", camera.gif" } else { "" }
         );
         if let Some(p) = &mcap {
-            println!("  wrote {} (open it in Foxglove, or `rerun {}`)", p.display(), p.display());
+            println!(
+                "  wrote {} (open it in Foxglove, or `rerun {}`)",
+                p.display(),
+                p.display()
+            );
         }
     }
     Ok(ExitCode::SUCCESS)

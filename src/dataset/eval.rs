@@ -78,7 +78,13 @@ pub struct EvalOptions {
 pub trait EvalObserver {
     /// Called once, with the opened sequence, before the first frame.
     fn start(&mut self, _seq: &Sequence) {}
-    fn frame(&mut self, _t_ns: u64, _image: &image::GrayImage, _report: &crate::sim::FrameReport<'_>) {}
+    fn frame(
+        &mut self,
+        _t_ns: u64,
+        _image: &image::GrayImage,
+        _report: &crate::sim::FrameReport<'_>,
+    ) {
+    }
 }
 
 /// The observer that ignores everything.

@@ -201,7 +201,10 @@ impl<'a> CdrReader<'a> {
         if n.saturating_mul(elem) > left {
             return Err(self.fail(
                 field,
-                format!("length {n} needs {} bytes, {left} left", n.saturating_mul(elem)),
+                format!(
+                    "length {n} needs {} bytes, {left} left",
+                    n.saturating_mul(elem)
+                ),
             ));
         }
         Ok(n)

@@ -127,15 +127,12 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
         _ => msgs::IMAGE,
     };
     let channel = |w: &mut ::mcap::Writer<BufWriter<std::fs::File>>,
-                       topic: &str,
-                       ty: &str|
+                   topic: &str,
+                   ty: &str|
      -> Result<u16, BagError> {
         let def = msgs::definition(ty).unwrap_or_default();
         let schema = w.add_schema(ty, "ros2msg", def.as_bytes())?;
-        let meta = BTreeMap::from([(
-            "offered_qos_profiles".to_string(),
-            qos(topic == TF_STATIC),
-        )]);
+        let meta = BTreeMap::from([("offered_qos_profiles".to_string(), qos(topic == TF_STATIC))]);
         Ok(w.add_channel(schema, topic, "cdr", &meta)?)
     };
     let c_tf = channel(&mut w, TF_STATIC, msgs::TF_MESSAGE)?;
@@ -163,7 +160,10 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
         md.insert("tag_id".to_string(), m.tag_id.to_string());
         md.insert("tag_family".to_string(), m.tag_family.clone());
         md.insert("tag_size_m".to_string(), format!("{:?}", m.tag_size_m));
-        md.insert("plate_height_m".to_string(), format!("{:?}", m.plate_height_m));
+        md.insert(
+            "plate_height_m".to_string(),
+            format!("{:?}", m.plate_height_m),
+        );
         md.insert("gravity_mps2".to_string(), format!("{:?}", m.gravity_mps2));
         md.insert("source".to_string(), seq.root.display().to_string());
         w.write_metadata(&::mcap::records::Metadata {
@@ -237,11 +237,31 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
 
     // Merge every stream by stamp.
     let mut events: Vec<(u64, Kind, usize)> = Vec::new();
-    events.extend(seq.imu.iter().enumerate().map(|(i, r)| (r.t_ns, Kind::Imu, i)));
+    events.extend(
+        seq.imu
+            .iter()
+            .enumerate()
+            .map(|(i, r)| (r.t_ns, Kind::Imu, i)),
+    );
     for (kind, v) in [
-        (Kind::Range, seq.altimeter.as_ref().map(|v| v.iter().map(|r| r.t_ns).collect::<Vec<_>>())),
-        (Kind::Truth, seq.ground_truth.as_ref().map(|v| v.iter().map(|r| r.t_ns).collect())),
-        (Kind::Target, seq.target.as_ref().map(|v| v.iter().map(|r| r.t_ns).collect())),
+        (
+            Kind::Range,
+            seq.altimeter
+                .as_ref()
+                .map(|v| v.iter().map(|r| r.t_ns).collect::<Vec<_>>()),
+        ),
+        (
+            Kind::Truth,
+            seq.ground_truth
+                .as_ref()
+                .map(|v| v.iter().map(|r| r.t_ns).collect()),
+        ),
+        (
+            Kind::Target,
+            seq.target
+                .as_ref()
+                .map(|v| v.iter().map(|r| r.t_ns).collect()),
+        ),
     ] {
         if let Some(ts) = v {
             events.extend(ts.into_iter().enumerate().map(|(i, t)| (t, kind, i)));
@@ -334,7 +354,9 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
                     d: vec![dist.k1, dist.k2, dist.p1, dist.p2, 0.0],
                     k: [k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
                     r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                    p: [k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+                    p: [
+                        k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+                    ],
                     binning_x: 0,
                     binning_y: 0,
                 };
@@ -397,8 +419,16 @@ pub fn image_message(
     Ok(match enc {
         ImageEncoding::Mono8 => raw("mono8", 1, img.as_raw().clone()),
         ImageEncoding::Rgb8 | ImageEncoding::Bgr8 => {
-            let name = if enc == ImageEncoding::Rgb8 { "rgb8" } else { "bgr8" };
-            raw(name, 3, img.as_raw().iter().flat_map(|&v| [v, v, v]).collect())
+            let name = if enc == ImageEncoding::Rgb8 {
+                "rgb8"
+            } else {
+                "bgr8"
+            };
+            raw(
+                name,
+                3,
+                img.as_raw().iter().flat_map(|&v| [v, v, v]).collect(),
+            )
         }
         ImageEncoding::Png => compressed(image::ImageFormat::Png, "png")?,
         ImageEncoding::Jpeg => compressed(image::ImageFormat::Jpeg, "jpeg")?,

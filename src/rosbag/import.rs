@@ -19,8 +19,8 @@ use super::{BagError, Topics, BODY_FRAME, METADATA_NAME, TF_STATIC};
 use crate::dataset::eval::{evaluate_observed, EvalObserver, EvalOptions, EvalResult};
 use crate::dataset::format::{CameraSensor, DatasetMeta, ImuSensor, FORMAT_VERSION, IDENTITY4};
 use crate::dataset::{
-    AltimeterRecord, GroundTruthRecord, ImuRecord, Problem, Sequence, SequenceWriter,
-    TargetRecord, WriteSummary,
+    AltimeterRecord, GroundTruthRecord, ImuRecord, Problem, Sequence, SequenceWriter, TargetRecord,
+    WriteSummary,
 };
 use crate::rep103;
 use image::GrayImage;
@@ -209,7 +209,12 @@ fn luma(r: u8, g: u8, b: u8) -> u8 {
 }
 
 /// The first pass: every non-image stream, and the stamps of the images.
-fn collect(buf: &[u8], file: &str, topics: &Topics, problems: &mut Vec<Problem>) -> (Streams, super::read::ScanSummary) {
+fn collect(
+    buf: &[u8],
+    file: &str,
+    topics: &Topics,
+    problems: &mut Vec<Problem>,
+) -> (Streams, super::read::ScanSummary) {
     let mut s = Streams::default();
     let mut bad: HashMap<String, usize> = HashMap::new();
     let mut first_bad: HashMap<String, String> = HashMap::new();
@@ -240,7 +245,10 @@ fn collect(buf: &[u8], file: &str, topics: &Topics, problems: &mut Vec<Problem>)
                 .or_insert(format!("log time {} ns: {reason}", m.log_time_ns));
         };
         if c.message_encoding != "cdr" {
-            fail(format!("message encoding `{}` is not cdr", c.message_encoding));
+            fail(format!(
+                "message encoding `{}` is not cdr",
+                c.message_encoding
+            ));
             return;
         }
         let ty = c.schema_name.as_str();
@@ -282,16 +290,32 @@ fn collect(buf: &[u8], file: &str, topics: &Topics, problems: &mut Vec<Problem>)
                 s.camera_info.get_or_insert(ci);
             } else if topic == topics.imu {
                 let v = Imu::decode(m.data).map_err(|e| e.to_string())?;
-                s.imu.push(Stamped { t_ns: v.header.stamp_ns, log_ns, v });
+                s.imu.push(Stamped {
+                    t_ns: v.header.stamp_ns,
+                    log_ns,
+                    v,
+                });
             } else if topic == topics.range {
                 let v = Range::decode(m.data).map_err(|e| e.to_string())?;
-                s.range.push(Stamped { t_ns: v.header.stamp_ns, log_ns, v });
+                s.range.push(Stamped {
+                    t_ns: v.header.stamp_ns,
+                    log_ns,
+                    v,
+                });
             } else if topic == topics.truth {
                 let v = Odometry::decode(m.data).map_err(|e| e.to_string())?;
-                s.truth.push(Stamped { t_ns: v.header.stamp_ns, log_ns, v });
+                s.truth.push(Stamped {
+                    t_ns: v.header.stamp_ns,
+                    log_ns,
+                    v,
+                });
             } else if topic == topics.target {
                 let v = Odometry::decode(m.data).map_err(|e| e.to_string())?;
-                s.target.push(Stamped { t_ns: v.header.stamp_ns, log_ns, v });
+                s.target.push(Stamped {
+                    t_ns: v.header.stamp_ns,
+                    log_ns,
+                    v,
+                });
             } else {
                 let v = TfMessage::decode(m.data).map_err(|e| e.to_string())?;
                 s.tf_static.extend(v.transforms);
@@ -339,7 +363,14 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
             reason: scan_summary.problems[0].reason.clone(),
         });
     }
-    let used = [&t.image, &t.camera_info, &t.imu, &t.range, &t.truth, &t.target];
+    let used = [
+        &t.image,
+        &t.camera_info,
+        &t.imu,
+        &t.range,
+        &t.truth,
+        &t.target,
+    ];
     let unknown_topics: Vec<UnknownTopic> = s
         .counts
         .iter()
@@ -363,7 +394,10 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
         )));
     }
     if s.imu.is_empty() {
-        return Err(invalid(format!("no readable sensor_msgs/Imu on `{}`", t.imu)));
+        return Err(invalid(format!(
+            "no readable sensor_msgs/Imu on `{}`",
+            t.imu
+        )));
     }
 
     // Tag geometry: flags, else tagloop's metadata record.
@@ -408,8 +442,7 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
             t.camera_info
         ))
     })?;
-    if ci.distortion_model != "plumb_bob" && !(ci.distortion_model.is_empty() && ci.d.is_empty())
-    {
+    if ci.distortion_model != "plumb_bob" && !(ci.distortion_model.is_empty() && ci.d.is_empty()) {
         return Err(invalid(format!(
             "{}: distortion model `{}` is not supported (plumb_bob)",
             t.camera_info, ci.distortion_model
@@ -543,7 +576,10 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
         let [x, y, z, qw] = o.orientation_xyzw;
         // The acceleration input is the speed's rate of change (forward difference, the last
         // sample holds the previous one): Odometry carries no acceleration.
-        let next = s.target.get(i + 1).or(i.checked_sub(1).and_then(|k| s.target.get(k)));
+        let next = s
+            .target
+            .get(i + 1)
+            .or(i.checked_sub(1).and_then(|k| s.target.get(k)));
         let u1 = match next {
             Some(n) if n.t_ns != m.t_ns => {
                 let (a, b) = if n.t_ns > m.t_ns { (m, n) } else { (n, m) };
@@ -560,7 +596,9 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
             // FLU yaw rate is about up; NED's about down.
             u2_radps: -o.angular[2],
         };
-        if finite(&rec.position_ned_m) && finite(&[rec.psi_rad, rec.speed_mps, rec.u1_mps2, rec.u2_radps]) {
+        if finite(&rec.position_ned_m)
+            && finite(&[rec.psi_rad, rec.speed_mps, rec.u1_mps2, rec.u2_radps])
+        {
             w.write_target(&rec)?;
         }
     }
@@ -575,9 +613,9 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
     let image_topic = t.image.clone();
     let [rw, rh] = camera.resolution;
     let flush = |pending: &mut BTreeMap<u64, Option<GrayImage>>,
-                     next: &mut usize,
-                     w: &mut SequenceWriter,
-                     err: &mut Option<BagError>| {
+                 next: &mut usize,
+                 w: &mut SequenceWriter,
+                 err: &mut Option<BagError>| {
         while let Some(&t_ns) = order.get(*next) {
             let Some(img) = pending.remove(&t_ns) else {
                 return;
@@ -710,7 +748,12 @@ mod tests {
         let s = std::f64::consts::FRAC_1_SQRT_2;
         // base_link -> camera_link: 10 cm forward; camera_link -> optical: 90 deg about z.
         let tfs = [
-            tf("base_link", "camera_link", [0.1, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]),
+            tf(
+                "base_link",
+                "camera_link",
+                [0.1, 0.0, 0.0],
+                [1.0, 0.0, 0.0, 0.0],
+            ),
             tf("camera_link", "optical", [0.0, 0.0, 0.0], [s, 0.0, 0.0, s]),
         ];
         let (r, t) = static_transform(&tfs, "base_link", "optical").unwrap();

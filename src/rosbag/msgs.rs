@@ -93,7 +93,10 @@ fn full_name(name: &str) -> String {
 
 fn text_of(name: &str) -> Option<&'static str> {
     let full = full_name(name);
-    DEFINITIONS.iter().find(|(n, _)| *n == full).map(|(_, t)| *t)
+    DEFINITIONS
+        .iter()
+        .find(|(n, _)| *n == full)
+        .map(|(_, t)| *t)
 }
 
 /// The non-primitive field types of a `.msg` text, as spelled (a bare `Type` gets the
@@ -486,10 +489,7 @@ mod tests {
         let sep = "=".repeat(80);
         // Top level first, then sorted dependencies, each exactly once.
         assert!(d.starts_with("std_msgs/Header header\n"));
-        let order: Vec<&str> = d
-            .lines()
-            .filter_map(|l| l.strip_prefix("MSG: "))
-            .collect();
+        let order: Vec<&str> = d.lines().filter_map(|l| l.strip_prefix("MSG: ")).collect();
         assert_eq!(
             order,
             [
@@ -505,7 +505,9 @@ mod tests {
             ]
         );
         assert_eq!(d.matches(&sep).count(), order.len());
-        assert!(d.contains(&format!("\n{sep}\nMSG: std_msgs/Header\nbuiltin_interfaces")));
+        assert!(d.contains(&format!(
+            "\n{sep}\nMSG: std_msgs/Header\nbuiltin_interfaces"
+        )));
         // Every type this module encodes has a complete definition.
         for t in [IMAGE, COMPRESSED_IMAGE, CAMERA_INFO, IMU, RANGE, TF_MESSAGE] {
             let d = definition(t).unwrap();

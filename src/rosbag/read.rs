@@ -85,19 +85,26 @@ pub fn scan(buf: &[u8], file: &str, mut f: impl FnMut(RawMessage<'_>)) -> ScanSu
     };
     let mut ch = Channels::default();
     let mut unknown_channels: HashMap<u16, usize> = HashMap::new();
-    let mut dispatch = |ch: &Channels, id: u16, log: u64, publish: u64, data: &[u8], n: &mut usize| {
-        match ch.channels.get(&id) {
-            Some(c) => {
-                *n += 1;
-                f(RawMessage {
-                    channel: c,
-                    log_time_ns: log,
-                    publish_time_ns: publish,
-                    data,
-                })
-            }
-            None => *unknown_channels.entry(id).or_default() += 1,
+    // Schema, channel and message records, in or out of a chunk; `false` for other records.
+    let mut basic = |ch: &mut Channels, rec: &Record<'_>, n: &mut usize| -> bool {
+        match rec {
+            Record::Schema { header, .. } => ch.schema(header.id, &header.name, &header.encoding),
+            Record::Channel(c) => ch.channel(c),
+            Record::Message { header, data } => match ch.channels.get(&header.channel_id) {
+                Some(c) => {
+                    *n += 1;
+                    f(RawMessage {
+                        channel: c,
+                        log_time_ns: header.log_time,
+                        publish_time_ns: header.publish_time,
+                        data,
+                    })
+                }
+                None => *unknown_channels.entry(header.channel_id).or_default() += 1,
+            },
+            _ => return false,
         }
+        true
     };
     for rec in reader {
         let rec = match rec {
@@ -110,17 +117,10 @@ pub fn scan(buf: &[u8], file: &str, mut f: impl FnMut(RawMessage<'_>)) -> ScanSu
                 break;
             }
         };
+        if basic(&mut ch, &rec, &mut out.messages) {
+            continue;
+        }
         match rec {
-            Record::Schema { header, .. } => ch.schema(header.id, &header.name, &header.encoding),
-            Record::Channel(c) => ch.channel(&c),
-            Record::Message { header, data } => dispatch(
-                &ch,
-                header.channel_id,
-                header.log_time,
-                header.publish_time,
-                &data[..],
-                &mut out.messages,
-            ),
             Record::Metadata(m) => out.metadata.push((m.name, m.metadata)),
             Record::Chunk { header, data } => {
                 out.chunks += 1;
@@ -156,22 +156,8 @@ pub fn scan(buf: &[u8], file: &str, mut f: impl FnMut(RawMessage<'_>)) -> ScanSu
                     )));
                     continue;
                 }
-                for r in records {
-                    match r {
-                        Record::Schema { header, .. } => {
-                            ch.schema(header.id, &header.name, &header.encoding)
-                        }
-                        Record::Channel(c) => ch.channel(&c),
-                        Record::Message { header, data } => dispatch(
-                            &ch,
-                            header.channel_id,
-                            header.log_time,
-                            header.publish_time,
-                            &data[..],
-                            &mut out.messages,
-                        ),
-                        _ => {}
-                    }
+                for r in &records {
+                    basic(&mut ch, r, &mut out.messages);
                 }
             }
             Record::DataEnd(_) => break,

@@ -233,9 +233,7 @@ pub fn predicted_measurement(ekf: &Ekf, model: &CameraModel) -> Option<[f64; 4]>
     if !est.valid {
         return None;
     }
-    model
-        .predict(&est.x)
-        .map(|z| std::array::from_fn(|i| z[i]))
+    model.predict(&est.x).map(|z| std::array::from_fn(|i| z[i]))
 }
 
 /// The observer that ignores everything ([`Sim::step`]).

@@ -98,10 +98,7 @@ pub struct McapRun {
 }
 
 fn ts(t_ns: u64) -> fg::Timestamp {
-    fg::Timestamp::new(
-        (t_ns / 1_000_000_000) as u32,
-        (t_ns % 1_000_000_000) as u32,
-    )
+    fg::Timestamp::new((t_ns / 1_000_000_000) as u32, (t_ns % 1_000_000_000) as u32)
 }
 
 /// Seconds of run time to a stamp; negative or non-finite times stamp 0.
@@ -160,7 +157,9 @@ fn writer_loop(
                 name,
                 encoding,
                 data,
-            } => w.add_schema_with_id(id, &name, &encoding, &data).map(|_| ()),
+            } => w
+                .add_schema_with_id(id, &name, &encoding, &data)
+                .map(|_| ()),
             Job::Channel {
                 id,
                 schema_id,
@@ -266,10 +265,13 @@ impl McapRun {
         }
         // One schema per channel: ids are shared.
         let id = self.next_id;
-        self.next_id = self.next_id.checked_add(1).ok_or_else(|| VizError::Encode {
-            topic: topic.into(),
-            reason: "too many channels".into(),
-        })?;
+        self.next_id = self
+            .next_id
+            .checked_add(1)
+            .ok_or_else(|| VizError::Encode {
+                topic: topic.into(),
+                reason: "too many channels".into(),
+            })?;
         self.send(Job::Schema {
             id,
             name: schema.0.into(),
@@ -427,7 +429,13 @@ fn px(p: [f64; 2]) -> fg::Point2 {
     }
 }
 
-fn polyline(t_ns: u64, kind: fg::points_annotation::Type, pts: Vec<fg::Point2>, c: Option<fg::Color>, thickness: f64) -> fg::PointsAnnotation {
+fn polyline(
+    t_ns: u64,
+    kind: fg::points_annotation::Type,
+    pts: Vec<fg::Point2>,
+    c: Option<fg::Color>,
+    thickness: f64,
+) -> fg::PointsAnnotation {
     fg::PointsAnnotation {
         timestamp: Some(ts(t_ns)),
         r#type: kind as i32,
@@ -574,7 +582,10 @@ fn transform(
 }
 
 /// The JSON fields of the 9-state relative estimate, through the estimator's index constants.
-pub fn state_fields(x: &[f64; 9], prefix: &'static [&'static str; 9]) -> [(&'static str, Field); 9] {
+pub fn state_fields(
+    x: &[f64; 9],
+    prefix: &'static [&'static str; 9],
+) -> [(&'static str, Field); 9] {
     let idx = [PX, PY, PZ, VX, VY, VZ, PHI, THETA, PSI];
     std::array::from_fn(|k| (prefix[k], Field::Num(x[idx[k]])))
 }
@@ -618,7 +629,12 @@ pub fn write_estimate(
 }
 
 /// `/truth/state` (relative state, plus any absolute fields).
-pub fn write_truth(run: &mut McapRun, t_ns: u64, truth_x: &[f64; 9], extra: &[(&'static str, Field)]) {
+pub fn write_truth(
+    run: &mut McapRun,
+    t_ns: u64,
+    truth_x: &[f64; 9],
+    extra: &[(&'static str, Field)],
+) {
     let mut f: Vec<(&str, Field)> = state_fields(truth_x, &STATE_NAMES).to_vec();
     f.push(("height_above_tag_m", Field::Num(-truth_x[PZ])));
     f.extend_from_slice(extra);
@@ -674,13 +690,19 @@ impl Poses {
         let p_rel = nalgebra::Vector3::new(x[PX], x[PY], x[PZ]);
         let p_est = nalgebra::Vector3::from(self.tag_ned_m)
             + crate::frames::vehicle1_from_vehicle(psi_est).transpose() * p_rel;
-        let q_est = rep103::q_enu_flu_from_q_ned_frd(
-            crate::dataset::format::quat_wxyz_from_euler(x[PHI], x[THETA], psi_est),
-        );
+        let q_est = rep103::q_enu_flu_from_q_ned_frd(crate::dataset::format::quat_wxyz_from_euler(
+            x[PHI], x[THETA], psi_est,
+        ));
         let r_flu_c = rep103::flu_from_camera(&camera.camera_from_body);
         let off = camera.offset_b;
         let mut transforms = vec![
-            transform(t_ns, "world", "quad", rep103::enu_from_ned_vec(self.quad_ned_m), q_quad),
+            transform(
+                t_ns,
+                "world",
+                "quad",
+                rep103::enu_from_ned_vec(self.quad_ned_m),
+                q_quad,
+            ),
             transform(
                 t_ns,
                 "world",
@@ -733,8 +755,14 @@ impl SimObserver for SimMcap {
         self.camera = Some(*sim.camera());
         self.plate_height_m = sim.models.target.plate_height_m;
         let mut meta = config_entries(&sim.scenario);
-        meta.insert("plate_height_m".into(), format!("{:?}", self.plate_height_m));
-        meta.insert("tag_size_m".into(), format!("{:?}", sim.models.target.tag_size_m));
+        meta.insert(
+            "plate_height_m".into(),
+            format!("{:?}", self.plate_height_m),
+        );
+        meta.insert(
+            "tag_size_m".into(),
+            format!("{:?}", sim.models.target.tag_size_m),
+        );
         meta.insert("tag_id".into(), sim.models.target.tag_id.to_string());
         self.run.metadata("tagloop", meta);
     }
@@ -887,8 +915,14 @@ impl EvalMcap {
                 "tagloop.CameraNis",
                 i.t_ns,
                 &[
-                    ("center_nis_2dof", Field::Num(i.center_nis.unwrap_or(f64::NAN))),
-                    ("camera_nis", Field::Num(i.camera_nis.map(|c| c.0).unwrap_or(f64::NAN))),
+                    (
+                        "center_nis_2dof",
+                        Field::Num(i.center_nis.unwrap_or(f64::NAN)),
+                    ),
+                    (
+                        "camera_nis",
+                        Field::Num(i.camera_nis.map(|c| c.0).unwrap_or(f64::NAN)),
+                    ),
                     (
                         "camera_nis_dof",
                         Field::Num(i.camera_nis.map(|c| c.1 as f64).unwrap_or(f64::NAN)),
@@ -953,7 +987,11 @@ mod tests {
 
     #[test]
     fn json_schema_and_message_name_the_same_fields() {
-        let f = [("p_x_m", Field::Num(1.5)), ("nan_m", Field::Num(f64::NAN)), ("ok", Field::Bool(true))];
+        let f = [
+            ("p_x_m", Field::Num(1.5)),
+            ("nan_m", Field::Num(f64::NAN)),
+            ("ok", Field::Bool(true)),
+        ];
         let m: serde_json::Value = serde_json::from_str(&json_message(&f)).unwrap();
         assert_eq!(m["p_x_m"], 1.5);
         assert!(m["nan_m"].is_null(), "NaN is null, not an invalid token");
@@ -977,7 +1015,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("run.mcap");
         std::fs::write(&p, b"keep me").unwrap();
-        assert!(matches!(McapRun::create(&p, false), Err(VizError::Exists { .. })));
+        assert!(matches!(
+            McapRun::create(&p, false),
+            Err(VizError::Exists { .. })
+        ));
         assert_eq!(std::fs::read(&p).unwrap(), b"keep me");
         let run = McapRun::create(&p, true).unwrap();
         run.finish().unwrap();
