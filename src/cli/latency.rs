@@ -95,6 +95,9 @@ pub struct LatencyArgs {
     /// print a markdown table (no files written).
     #[arg(long)]
     pub sweep: bool,
+    /// Per-frame stage latencies as `/latency` (last run).
+    #[command(flatten)]
+    pub mcap: super::mcap::McapArgs,
 }
 
 /// What the source was and what it left out, for the human output (the JSON report keeps
@@ -365,8 +368,9 @@ fn source_notes(a: &LatencyArgs, s: &RunSummary, info: &SourceInfo) -> Vec<Strin
     out
 }
 
-pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
+pub fn run(mut a: LatencyArgs) -> anyhow::Result<ExitCode> {
     if a.sweep {
+        anyhow::ensure!(a.mcap.mcap.is_none(), "--mcap is not written by --sweep");
         return sweep(&a);
     }
     // Checked before the run, so a long run never ends in a refusal.
@@ -376,6 +380,9 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
         .unwrap_or_else(|| PathBuf::from("out/latency"));
     tagloop::limits::prepare_output_dir(&out, a.force || a.out.is_none(), "--out")?;
     tagloop::limits::count_in_range("--repeat", a.repeat as u64, 1, 1000)?;
+    a.mcap.force = a.force;
+    // Opened (and an existing file refused) before the runs.
+    let mut mcap = a.mcap.open()?;
     let repeat = a.repeat.max(1);
     let mut reports = Vec::with_capacity(repeat as usize);
     let mut last = None;
@@ -419,6 +426,21 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
     };
     let csv = out.join("latency_frames.csv");
     write_frames_csv(&csv, &s.records)?;
+    #[cfg(feature = "mcap")]
+    let mcap_path = match mcap.take() {
+        Some(mut run) => {
+            let mut meta = tagloop::viz::config_entries(&report);
+            meta.insert("command".into(), "bench latency".into());
+            meta.insert("detector".into(), a.detector.clone());
+            meta.insert("source".into(), a.source.clone());
+            run.metadata("tagloop", meta);
+            tagloop::viz::write_latency(&mut run, &s.records);
+            Some(run.finish()?)
+        }
+        None => None,
+    };
+    #[cfg(not(feature = "mcap"))]
+    let mcap_path: Option<PathBuf> = mcap.take().map(|n| match n {});
     let png = out.join("latency_hist.png");
     plot_latency_histograms(&png, &s.histograms, (900, 1000))?;
     let notes = source_notes(&a, &s, &info);
@@ -445,6 +467,9 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<ExitCode> {
         }
         let of = if repeat > 1 { " (last run)" } else { "" };
         println!("wrote {} and {}{of}", png.display(), csv.display());
+        if let Some(p) = &mcap_path {
+            println!("wrote {}{of}", p.display());
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -4,11 +4,13 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+mod bag;
 mod bench;
 mod detect;
 mod eval;
 mod latency;
 mod mc;
+mod mcap;
 mod record;
 mod render;
 mod sim;
@@ -34,10 +36,14 @@ pub enum Command {
     Detect(detect::DetectArgs),
     /// Record an image sequence (EuRoC layout).
     Record(record::RecordArgs),
-    /// Evaluate estimation on a recorded sequence.
+    /// Evaluate estimation on a recorded sequence (EuRoC directory or ROS 2 bag .mcap).
     Eval(eval::EvalArgs),
     /// Sharded Monte Carlo batch with Parquet results (`mc merge DIR` to combine shards).
     Mc(mc::McArgs),
+    /// Export a sequence as a ROS 2 bag (MCAP, CDR).
+    Export(bag::ExportArgs),
+    /// Import a ROS 2 bag (MCAP, CDR) as a EuRoC sequence.
+    Import(bag::ImportArgs),
     /// Benchmarks: dynamics, render, detect, latency.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -142,6 +148,8 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Record(a) => record::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Mc(a) => mc::run(a),
+        Command::Export(a) => bag::run_export(a),
+        Command::Import(a) => bag::run_import(a),
         Command::Bench(BenchCommand::Dynamics(a)) => bench::run_dynamics(a),
         Command::Bench(BenchCommand::Render(a)) => render::run_bench(a),
         Command::Bench(BenchCommand::Detect(a)) => detect::run_bench(a),

@@ -4,7 +4,7 @@ use anyhow::Context;
 use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tagloop::dataset::record::{record, RecordOptions};
+use tagloop::dataset::record::RecordOptions;
 
 #[derive(Args, Debug)]
 pub struct RecordArgs {
@@ -22,9 +22,15 @@ pub struct RecordArgs {
     /// Print one JSON object instead of the summary.
     #[arg(long)]
     pub json: bool,
+    #[command(flatten)]
+    pub mcap: super::mcap::McapArgs,
+    /// Overwrite an existing --mcap file (the sequence directory must still be new or empty).
+    #[arg(long)]
+    pub force: bool,
 }
 
-pub fn run(a: RecordArgs) -> anyhow::Result<ExitCode> {
+pub fn run(mut a: RecordArgs) -> anyhow::Result<ExitCode> {
+    a.mcap.force = a.force;
     // `record` needs rendered frames, so not the `truth` detector.
     let mut s = a.scenario.resolve(&["apriltag", "opencv"])?;
     if let Some(r) = &a.resolution {
@@ -35,10 +41,12 @@ pub fn run(a: RecordArgs) -> anyhow::Result<ExitCode> {
         s.camera.noise = false;
     }
     let opts = RecordOptions { progress: !a.json };
-    let summary =
-        record(s, &a.out, &opts).with_context(|| format!("recording {}", a.out.display()))?;
+    let (summary, mcap) = super::mcap::run_record(s, &a.out, &opts, &a.mcap)
+        .with_context(|| format!("recording {}", a.out.display()))?;
     if a.json {
-        println!("{}", serde_json::to_string(&summary)?);
+        let mut v = serde_json::to_value(&summary)?;
+        v["mcap"] = serde_json::json!(mcap.as_ref().map(|p| p.display().to_string()));
+        println!("{v}");
     } else {
         let w = &summary.written;
         println!(
@@ -56,6 +64,9 @@ pub fn run(a: RecordArgs) -> anyhow::Result<ExitCode> {
             w.target,
             w.tags
         );
+        if let Some(p) = &mcap {
+            println!("wrote {}", p.display());
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

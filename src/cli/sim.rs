@@ -25,9 +25,11 @@ pub struct SimArgs {
     /// Print one JSON object instead of the summary.
     #[arg(long)]
     pub json: bool,
-    /// Write into a non-empty --out directory, overwriting its files.
+    /// Write into a non-empty --out directory and over an existing --mcap file.
     #[arg(long)]
     pub force: bool,
+    #[command(flatten)]
+    pub mcap: super::mcap::McapArgs,
 }
 
 fn scenario_from(a: &SimArgs) -> anyhow::Result<Scenario> {
@@ -38,7 +40,8 @@ fn scenario_from(a: &SimArgs) -> anyhow::Result<Scenario> {
     Ok(s)
 }
 
-pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
+pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
+    a.mcap.force = a.force;
     let scenario = scenario_from(&a)?;
     let runs =
         tagloop::limits::count_in_range("--runs", a.runs as u64, 1, tagloop::limits::MAX_RUNS)?;
@@ -58,6 +61,10 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
     tagloop::limits::prepare_output_dir(&out_dir, a.force || a.out.is_none(), "--out")?;
 
     if a.runs > 1 {
+        anyhow::ensure!(
+            a.mcap.mcap.is_none(),
+            "--mcap writes one run: not with --runs"
+        );
         // Seeds seed, seed+1, ... (`tagloop mc` hashes them instead, for sharding).
         let models = sim::Models::for_scenario(&scenario)?;
         let specs = (0..a.runs as u64)
@@ -175,7 +182,7 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
         gif_max_frames: 200,
         progress: !a.json,
     };
-    let res = sim::run(scenario, options)?;
+    let (res, mcap) = super::mcap::run_sim(scenario, options, &a.mcap, "sim")?;
     if !a.json {
         eprintln!(
             "gains (successive loop closure, section 7.2):\n{}",
@@ -192,6 +199,7 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
     if a.json {
         let mut v = serde_json::to_value(&res.metrics)?;
         v["out"] = serde_json::json!(out_dir.display().to_string());
+        v["mcap"] = serde_json::json!(mcap.as_ref().map(|p| p.display().to_string()));
         v["rejections"] = serde_json::json!(res
             .rejections
             .iter()
@@ -206,6 +214,13 @@ pub fn run(a: SimArgs) -> anyhow::Result<ExitCode> {
             plots.len(),
             if video { ", camera.gif" } else { "" }
         );
+        if let Some(p) = &mcap {
+            println!(
+                "  wrote {} (open it in Foxglove, or `rerun {}`)",
+                p.display(),
+                p.display()
+            );
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

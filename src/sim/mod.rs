@@ -223,6 +223,8 @@ pub struct BiasRow {
 /// only), so an observed run is bit-identical to an unobserved one. Errors are the
 /// observer's to keep (e.g. store the first and check it after each step).
 pub trait SimObserver {
+    /// Called once before the first step (by [`Sim::run_observed`] and `record`).
+    fn start(&mut self, _sim: &Sim) {}
     /// An IMU sample, as the EKF receives it.
     fn imu(&mut self, _sample: &crate::sensors::ImuSample) {}
     /// An altimeter sample (`range_m` is `None` without an echo).
@@ -242,6 +244,11 @@ pub trait SimObserver {
     fn wants_frames(&self) -> bool {
         true
     }
+    /// What the detector made of the frame captured at `t_s` (called after `frame`, and
+    /// also for the `truth` detector).
+    fn detection(&mut self, _report: &FrameReport<'_>) {}
+    /// A log row, at every control update (the IMU rate), as it is appended to the log.
+    fn log(&mut self, _row: &LogRow) {}
 }
 
 /// Stops a run whose truth has left any physical range (e.g. a gust of 1e300 N): the
@@ -262,11 +269,77 @@ pub fn check_truth_bounds(q: &crate::dynamics::QuadState, t_s: f64) -> Result<()
     )))
 }
 
+/// One frame's detection result, for observers (viewers, `eval --mcap`).
+#[derive(Debug, Clone, Copy)]
+pub struct FrameReport<'a> {
+    /// Capture time, s.
+    pub t_s: f64,
+    /// The tracked tag, if detected.
+    pub detection: Option<&'a Detection>,
+    /// The search window the detector was given (`None`: the full frame).
+    pub roi: Option<detect::Roi>,
+    /// The EKF's predicted measurement before this frame was fused (`(u, v, heading,
+    /// size)`, indices [`ZU`], [`ZV`], [`crate::estimate::fuse_camera::ZHEADING`], [`ZSIZE`]);
+    /// `None` while the estimate is not valid.
+    pub predicted: Option<[f64; 4]>,
+    /// The renderer's true tag centre, px (NaN when not visible).
+    pub truth_center_px: [f64; 2],
+}
+
+/// The EKF's predicted camera measurement, while its estimate is valid.
+pub fn predicted_measurement(ekf: &Ekf, model: &CameraModel) -> Option<[f64; 4]> {
+    let est = ekf.estimate();
+    if !est.valid {
+        return None;
+    }
+    model.predict(&est.x).map(|z| std::array::from_fn(|i| z[i]))
+}
+
 /// The observer that ignores everything ([`Sim::step`]).
-struct NoObserver;
+pub struct NoObserver;
 impl SimObserver for NoObserver {
     fn wants_frames(&self) -> bool {
         false
+    }
+}
+
+/// Forwards everything to two observers (e.g. `record --mcap`).
+pub struct Tee<'a>(pub &'a mut dyn SimObserver, pub &'a mut dyn SimObserver);
+impl SimObserver for Tee<'_> {
+    fn start(&mut self, sim: &Sim) {
+        self.0.start(sim);
+        self.1.start(sim);
+    }
+    fn imu(&mut self, s: &crate::sensors::ImuSample) {
+        self.0.imu(s);
+        self.1.imu(s);
+    }
+    fn altimeter(&mut self, s: &crate::sensors::AltimeterSample) {
+        self.0.altimeter(s);
+        self.1.altimeter(s);
+    }
+    fn frame(&mut self, t_s: f64, image: &GrayImage, truth: &crate::camera::FrameTruth) {
+        self.0.frame(t_s, image, truth);
+        self.1.frame(t_s, image, truth);
+    }
+    fn truth(&mut self, t_s: f64, quad: &QuadState, robot: &Robot) {
+        self.0.truth(t_s, quad, robot);
+        self.1.truth(t_s, quad, robot);
+    }
+    fn detection(&mut self, r: &FrameReport<'_>) {
+        self.0.detection(r);
+        self.1.detection(r);
+    }
+    fn log(&mut self, row: &LogRow) {
+        self.0.log(row);
+        self.1.log(row);
+    }
+    fn imu_errors(&mut self, t_s: f64, e: &crate::sensors::ImuErrors) {
+        self.0.imu_errors(t_s, e);
+        self.1.imu_errors(t_s, e);
+    }
+    fn wants_frames(&self) -> bool {
+        self.0.wants_frames() || self.1.wants_frames()
     }
 }
 
@@ -501,7 +574,12 @@ impl Sim {
     }
 
     /// Runs to the end of the scenario.
-    pub fn run(mut self) -> Result<SimResult, SimError> {
+    pub fn run(self) -> Result<SimResult, SimError> {
+        self.run_observed(&mut NoObserver)
+    }
+
+    /// [`Sim::run`], reporting everything to `obs`.
+    pub fn run_observed(mut self, obs: &mut dyn SimObserver) -> Result<SimResult, SimError> {
         let total = self.steps_total();
         let bar = if self.options.progress {
             let b = indicatif::ProgressBar::new(total);
@@ -517,9 +595,10 @@ impl Sim {
         } else {
             None
         };
+        obs.start(&self);
         let wall = Instant::now();
         while self.step_index < total {
-            self.step()?;
+            self.step_observed(obs)?;
             if let Some(b) = &bar {
                 if self.step_index.is_multiple_of(500) {
                     b.set_position(self.step_index);
@@ -637,6 +716,9 @@ impl Sim {
             }
             self.last_rates = self.ekf.filtered_rates_radps().unwrap_or(imu.gyro_radps);
             self.control(t, 1.0 / self.models.sensors.gyro.rate_hz);
+            if let Some(row) = self.log.last() {
+                obs.log(row);
+            }
         }
 
         // Integrate truth to t + dt.
@@ -673,8 +755,10 @@ impl Sim {
             (self.frame_index as usize).is_multiple_of(every.max(1))
                 && self.gif.len() < self.options.gif_max_frames
         });
+        let mut frame_roi = None;
         let truth = if self.detector.is_some() {
-            let truth = self.render_and_detect(t, &qp, &tp, blackout, gif_due, obs)?;
+            let (truth, roi) = self.render_and_detect(t, &qp, &tp, blackout, gif_due, obs)?;
+            frame_roi = roi;
             found = self
                 .detections
                 .iter()
@@ -704,6 +788,13 @@ impl Sim {
             truth
         };
         self.last_truth_center = truth.center;
+        obs.detection(&FrameReport {
+            t_s: t,
+            detection: found.as_ref(),
+            roi: frame_roi,
+            predicted: predicted_measurement(&self.ekf, &self.pixel_model),
+            truth_center_px: truth.center,
+        });
         if found.is_some() {
             self.detected += 1;
         }
@@ -755,7 +846,7 @@ impl Sim {
         blackout: bool,
         gif_due: bool,
         obs: &mut dyn SimObserver,
-    ) -> Result<crate::camera::FrameTruth, SimError> {
+    ) -> Result<(crate::camera::FrameTruth, Option<detect::Roi>), SimError> {
         let roi = if self.scenario.detector.roi {
             predicted_roi(&self.ekf, &self.pixel_model)
         } else {
@@ -778,7 +869,7 @@ impl Sim {
                 }
                 self.detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
             }
-            return Ok(truth);
+            return Ok((truth, roi));
         };
         let t0 = Instant::now();
         self.window
@@ -798,7 +889,7 @@ impl Sim {
         };
         let mut render_us = t0.elapsed().as_secs_f64() * 1e6;
         let Some(det) = self.detector.as_mut() else {
-            return Ok(truth);
+            return Ok((truth, roi));
         };
         let t0 = Instant::now();
         let view = GrayView::new(&self.window, win.width, win.height, win.width)?;
@@ -821,7 +912,7 @@ impl Sim {
         }
         self.render_us.push(render_us);
         self.detect_us.push(detect_us);
-        Ok(truth)
+        Ok((truth, roi))
     }
 
     fn deliver(&mut self, p: Pending) {
