@@ -64,17 +64,21 @@ fn warm_filter(t_end: f64, model: FilterModel) -> Ekf {
     .unwrap();
     f.reset_to(t0, &x, &cov);
     for k in 1..=60 {
-        let t = t0 + k as f64 / 120.0;
-        let u = input(t);
-        f.predict_imu(
-            t,
-            u.gyro_radps,
-            Vector3::new(0.0, 0.0, u.accel_z_mps2),
-            None,
-        )
-        .unwrap();
+        imu_step(&mut f, t0 + k as f64 / 120.0);
     }
     f
+}
+
+/// One 120 Hz IMU sample of [`input`] at `t`.
+fn imu_step(f: &mut Ekf, t: f64) {
+    let u = input(t);
+    f.predict_imu(
+        t,
+        u.gyro_radps,
+        Vector3::new(0.0, 0.0, u.accel_z_mps2),
+        None,
+    )
+    .unwrap();
 }
 
 /// A frame of a quadrotor holding the state of [`state`], with +-0.3 px of alternating noise.
@@ -213,14 +217,7 @@ fn benches(c: &mut Criterion) {
                         let t0 = clock.now();
                         for _ in 0..iters {
                             t += 1.0 / 120.0;
-                            let u = input(t);
-                            f.predict_imu(
-                                t,
-                                u.gyro_radps,
-                                Vector3::new(0.0, 0.0, u.accel_z_mps2),
-                                None,
-                            )
-                            .unwrap();
+                            imu_step(&mut f, t);
                         }
                         clock.now() - t0
                     })
@@ -238,14 +235,7 @@ fn benches(c: &mut Criterion) {
                     let mut total = Duration::ZERO;
                     for k in 0..iters {
                         t += 1.0 / 120.0;
-                        let u = input(t);
-                        f.predict_imu(
-                            t,
-                            u.gyro_radps,
-                            Vector3::new(0.0, 0.0, u.accel_z_mps2),
-                            None,
-                        )
-                        .unwrap();
+                        imu_step(&mut f, t);
                         let m = measurement(&f, k);
                         let start = clock.now();
                         let o = f.fuse_camera(t - delay_s, &m);

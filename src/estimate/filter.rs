@@ -504,9 +504,9 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         })
     }
 
-    /// Prediction input: gyro `(p, q, r)` and accelerometer (only `a_z = -F/m` is used; the
-    /// drag-free model makes `a_x = a_y = 0`) sampled at `t_s`, and the target's
-    /// communicated motion if any. The filter propagates with the previous sample up to
+    /// Prediction input: gyro `(p, q, r)` and accelerometer sampled at `t_s` (the 9-state
+    /// layout uses only `a_z = -F/m`, as section 6.6's drag-free model; the bias-aware layout
+    /// the full specific force), and the target's communicated motion if any. The filter propagates with the previous sample up to
     /// `t_s` and then holds this one. Samples must have increasing times.
     pub fn predict_imu(
         &mut self,
