@@ -8,6 +8,18 @@ use tagloop::dataset::tum::parse_tum;
 use tagloop::dataset::Sequence;
 use tagloop::sim::Scenario;
 
+/// `datasets/sample` was recorded with the seed's bias-free IMU and a sonar that sees the
+/// ground only: the filter that matches those sensors is the seed's (`beard9`, the golden
+/// parameters). The bias-aware default keeps a turn-on accelerometer-bias prior of 20 mg,
+/// which at 3 m is a 6 cm tilt/offset ambiguity in a 3.5 s sequence (README, issue 12).
+fn sample_options() -> EvalOptions {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/estimator_beard9.toml");
+    EvalOptions {
+        estimator: Some(tagloop::params::load(&path).expect("golden estimator")),
+        ..Default::default()
+    }
+}
+
 fn sample() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/sample")
 }
@@ -54,7 +66,7 @@ fn tum_rmse(dir: &Path) -> f64 {
 #[test]
 fn sample_metrics_are_physical() {
     let seq = Sequence::open(sample()).unwrap();
-    let r = evaluate(&seq, &EvalOptions::default()).unwrap();
+    let r = evaluate(&seq, &sample_options()).unwrap();
     let m = &r.report;
     assert!(m.errors.is_empty(), "{:?}", m.errors);
     assert_eq!(m.frames, 105); // 3.5 s at 30 Hz
@@ -98,6 +110,16 @@ fn sample_metrics_are_physical() {
         "pos_rmse_z_m",
         "att_rmse_rad",
         "nees_mean",
+        "state_dim",
+        "nees_bounds",
+        "nees_fraction_inside",
+        "nis_camera_mean",
+        "nis_altimeter_mean",
+        "gyro_bias_est",
+        "accel_bias_est",
+        "gyro_bias_true",
+        "accel_bias_true",
+        "gyro_bias_10pct_s",
         "fps",
         "errors",
     ];
@@ -143,7 +165,7 @@ fn deleted_png_is_reported_and_the_rest_evaluated() {
     let victim = seq0.frames[50].file.clone();
     std::fs::remove_file(dir.join(&victim)).unwrap();
     let seq = Sequence::open(&dir).unwrap();
-    let r = evaluate(&seq, &EvalOptions::default()).unwrap();
+    let r = evaluate(&seq, &sample_options()).unwrap();
     let m = &r.report;
     assert_eq!(m.frames, 105);
     assert_eq!(m.frames_skipped, 1);

@@ -1060,11 +1060,16 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         }
     }
 
-    /// Which surface the sonar sees at the state `x` (see [`fuse_altimeter`]).
-    fn surfaces(&self, c: &Core<N>) -> [Option<Surface>; 2] {
+    /// The surfaces the sonar may see at the state `x` (see [`fuse_altimeter`]), and whether
+    /// the first is certain from the geometry (the beam footprint, with its uncertainty, is
+    /// wholly on or wholly off the plate). With the plate echo on, the other surface is
+    /// always the second candidate: a reading that fails the expected surface's gate but fits
+    /// the other one is taken as the other (a plate that does not echo, or a recording whose
+    /// sonar sees only the ground).
+    fn surfaces(&self, c: &Core<N>) -> ([Option<Surface>; 2], bool) {
         let a = &self.params.altimeter;
         let Some(plate) = self.plate.filter(|_| a.plate_echo) else {
-            return [Some(Surface::Ground), None];
+            return ([Some(Surface::Ground), None], true);
         };
         let p = &c.p;
         let h = (-c.x[PZ]).max(0.0);
@@ -1079,9 +1084,9 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             a.beam_half_angle_deg.to_radians(),
             a.footprint_sigmas * sigma,
         ) {
-            Some(Surface::Plate) => [Some(Surface::Plate), None],
-            Some(Surface::Ground) => [Some(Surface::Ground), None],
-            None => [Some(Surface::Plate), Some(Surface::Ground)],
+            Some(Surface::Plate) => ([Some(Surface::Plate), Some(Surface::Ground)], true),
+            Some(Surface::Ground) => ([Some(Surface::Ground), Some(Surface::Plate)], true),
+            None => ([Some(Surface::Plate), Some(Surface::Ground)], false),
         }
     }
 
@@ -1093,11 +1098,15 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         let a = &self.params.altimeter;
         let r = SMatrix::<f64, 1, 1>::new(a.sigma_m * a.sigma_m);
         let x9 = nav(&c.x);
-        // Each candidate surface: its innovation, Jacobian and NIS; the smallest NIS inside the
-        // gate wins (else the smallest, which the gate then rejects or re-admits).
+        // Each candidate surface: its innovation, Jacobian and NIS. Where the geometry is
+        // certain the expected surface wins unless only the other one is inside its gate;
+        // where it is ambiguous the smallest NIS inside its gate wins. With no candidate in
+        // its gate, the expected (certain) or smallest-NIS (ambiguous) one goes to the gate,
+        // which rejects or re-admits it.
+        let (candidates, certain) = self.surfaces(c);
         let mut best: Option<(f64, SVector<f64, 1>, SMatrix<f64, 1, N>)> = None;
         let mut best_in_gate = false;
-        for surface in self.surfaces(c).into_iter().flatten() {
+        for surface in candidates.into_iter().flatten() {
             let offset = match surface {
                 Surface::Ground => self.plate_height_m,
                 Surface::Plate => 0.0,
