@@ -488,10 +488,10 @@ impl NoiseBySize {
     /// The shipped table (see `models/estimator.toml` for the measurement).
     pub fn measured() -> Self {
         Self {
-            size_px: vec![30.0, 60.0, 120.0],
-            center_sigma_px: vec![0.03, 0.02, 0.02],
-            size_sigma_frac: vec![0.0005, 0.0003, 0.0003],
-            heading_sigma_rad: vec![0.002, 0.001, 0.001],
+            size_px: vec![37.5, 60.0, 112.5],
+            center_sigma_px: vec![0.0175, 0.0161, 0.0116],
+            size_sigma_frac: vec![0.0004, 0.00014, 0.00014],
+            heading_sigma_rad: vec![0.00037, 0.00043, 0.00023],
             center_floor_px: 0.15,
             size_floor_px: 0.05,
             heading_floor_rad: 0.002,
