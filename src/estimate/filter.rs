@@ -1128,7 +1128,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             let better = match &best {
                 None => true,
                 Some((b, _, _)) => {
-                    (in_gate && !best_in_gate) || (in_gate == best_in_gate && nis < *b)
+                    (in_gate && !best_in_gate) || (!certain && in_gate == best_in_gate && nis < *b)
                 }
             };
             if better {
