@@ -5,9 +5,17 @@
 
 use tagloop::sim::{self, output, Scenario, SimOptions};
 
+/// An embedded scenario on the seed's bias-free sensors with Beard's 9-state filter
+/// (`tests/golden/`): these tests are about the control and vision loop, and their bounds
+/// were derived for it. The default ADIS16448 model's 20 mg accelerometer turn-on bias alone
+/// is a 6 cm tilt/offset ambiguity at 3 m (README, "Estimation with IMU biases"), which the
+/// bias-aware filter's tests cover (`tests/estimate_imu_bias.rs`).
 fn scenario(name: &str, duration_s: f64) -> Scenario {
     let mut s = Scenario::resolve(name).expect("embedded scenario");
     s.duration_s = duration_s;
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden");
+    s.models.sensors = Some(dir.join("sensors_seed.toml"));
+    s.models.estimator = Some(dir.join("estimator_beard9.toml"));
     s
 }
 
