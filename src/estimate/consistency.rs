@@ -11,67 +11,14 @@
 //! argument as an exact sum of logarithms), and inverted by bisection to a relative 1e-12; the
 //! unit tests pin the results to 1e-6 against independently computed values. (The
 //! Wilson-Hilferty cube-root approximation is 16 % off at the 2.5 % point for 3 degrees of
-//! freedom, too coarse for the small dimensions here.) The normal quantile is Acklam's
-//! rational approximation (relative error below 1.2e-9).
+//! freedom, too coarse for the small dimensions here.)
 
 use serde::Serialize;
-
-/// Standard normal quantile `Phi^-1(p)`, `0 < p < 1` (Acklam's rational approximation with
-/// a tail branch); NaN outside `(0, 1)`.
-pub fn normal_quantile(p: f64) -> f64 {
-    if !(p > 0.0 && p < 1.0) {
-        return f64::NAN;
-    }
-    const A: [f64; 6] = [
-        -3.969683028665376e1,
-        2.209460984245205e2,
-        -2.759285104469687e2,
-        1.383577518672690e2,
-        -3.066479806614716e1,
-        2.506628277459239,
-    ];
-    const B: [f64; 5] = [
-        -5.447609879822406e1,
-        1.615858368580409e2,
-        -1.556989798598866e2,
-        6.680131188771972e1,
-        -1.328068155288572e1,
-    ];
-    const C: [f64; 6] = [
-        -7.784894002430293e-3,
-        -3.223964580411365e-1,
-        -2.400758277161838,
-        -2.549732539343734,
-        4.374664141464968,
-        2.938163982698783,
-    ];
-    const D: [f64; 4] = [
-        7.784695709041462e-3,
-        3.224671290700398e-1,
-        2.445134137142996,
-        3.754408661907416,
-    ];
-    let tail = |q: f64| {
-        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
-            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
-    };
-    const P_LOW: f64 = 0.02425;
-    if p < P_LOW {
-        tail((-2.0 * p.ln()).sqrt())
-    } else if p > 1.0 - P_LOW {
-        -tail((-2.0 * (1.0 - p).ln()).sqrt())
-    } else {
-        let q = p - 0.5;
-        let r = q * q;
-        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
-            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
-    }
-}
 
 /// `ln Gamma(n / 2)` for `n >= 1`: a sum of logarithms from `Gamma(1) = 1` or
 /// `Gamma(1/2) = sqrt(pi)`.
 fn ln_gamma_half(n: usize) -> f64 {
-    let (mut v, mut a) = if n % 2 == 0 {
+    let (mut v, mut a) = if n.is_multiple_of(2) {
         (0.0, 1.0)
     } else {
         (0.5 * std::f64::consts::PI.ln(), 0.5)
@@ -246,18 +193,6 @@ mod tests {
         assert!((chi2_cdf(1, 0.454936423) - 0.5).abs() < 1e-8);
         assert!(chi2_quantile(0, 0.5).is_nan());
         assert!(chi2_quantile(3, 1.0).is_nan());
-    }
-
-    #[test]
-    fn normal_quantile_is_accurate() {
-        for (p, z) in [
-            (0.975, 1.959963985),
-            (0.5, 0.0),
-            (0.001, -3.090232306),
-            (0.9, 1.281551566),
-        ] {
-            assert!((normal_quantile(p) - z).abs() < 1e-8, "{p}");
-        }
     }
 
     /// The 50-run, 15-state bounds, and a sample mean check.

@@ -826,6 +826,9 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
 
 /// The estimator: Beard's 9-state filter or the bias-aware 15-state filter, as
 /// `model` in the parameters selects; both are [`Filter`] over their [`Layout`].
+// One filter per estimator, created once and moved rarely: the 15-state variant's inline
+// size (its covariance) is not worth a heap indirection on every call.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Ekf {
     Beard9(Filter<NX, Beard9>),

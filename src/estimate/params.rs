@@ -380,7 +380,7 @@ impl SensorNoise {
     /// PX4's SITL, see that file).
     pub const SHIPPED: SensorNoise = SensorNoise {
         gyro_noise_density: 3.3936957677667e-4,
-        gyro_bias_random_walk: 3.8785094488762875e-5,
+        gyro_bias_random_walk: 3.878509448876288e-5,
         gyro_turn_on_bias_sigma: 8.726646259971648e-3,
         accel_noise_density: 4.0e-3,
         accel_bias_random_walk: 6.0e-3,

@@ -450,9 +450,9 @@ pub fn write_consistency_plot(
     let labels_g = ["b_gx [rad/s]", "b_gy [rad/s]", "b_gz [rad/s]"];
     let labels_a = ["b_ax [m/s^2]", "b_ay [m/s^2]", "b_az [m/s^2]"];
     if !bias.is_empty() {
-        for k in 0..3 {
+        for (k, label) in labels_g.iter().enumerate() {
             panels.push(Panel {
-                y_label: labels_g[k],
+                y_label: label,
                 series: vec![
                     Series {
                         name: "true",
