@@ -504,9 +504,9 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         })
     }
 
-    /// Prediction input: gyro `(p, q, r)` and accelerometer (only `a_z = -F/m` is used; the
-    /// drag-free model makes `a_x = a_y = 0`) sampled at `t_s`, and the target's
-    /// communicated motion if any. The filter propagates with the previous sample up to
+    /// Prediction input: gyro `(p, q, r)` and accelerometer sampled at `t_s` (the 9-state
+    /// layout uses only `a_z = -F/m`, as section 6.6's drag-free model; the bias-aware layout
+    /// the full specific force), and the target's communicated motion if any. The filter propagates with the previous sample up to
     /// `t_s` and then holds this one. Samples must have increasing times.
     pub fn predict_imu(
         &mut self,
@@ -826,6 +826,9 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
 
 /// The estimator: Beard's 9-state filter or the bias-aware 15-state filter, as
 /// `model` in the parameters selects; both are [`Filter`] over their [`Layout`].
+// One filter per estimator, created once and moved rarely: the 15-state variant's inline
+// size (its covariance) is not worth a heap indirection on every call.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Ekf {
     Beard9(Filter<NX, Beard9>),
@@ -1060,11 +1063,16 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         }
     }
 
-    /// Which surface the sonar sees at the state `x` (see [`fuse_altimeter`]).
-    fn surfaces(&self, c: &Core<N>) -> [Option<Surface>; 2] {
+    /// The surfaces the sonar may see at the state `x` (see [`fuse_altimeter`]), and whether
+    /// the first is certain from the geometry (the beam footprint, with its uncertainty, is
+    /// wholly on or wholly off the plate). With the plate echo on, the other surface is
+    /// always the second candidate: a reading that fails the expected surface's gate but fits
+    /// the other one is taken as the other (a plate that does not echo, or a recording whose
+    /// sonar sees only the ground).
+    fn surfaces(&self, c: &Core<N>) -> ([Option<Surface>; 2], bool) {
         let a = &self.params.altimeter;
         let Some(plate) = self.plate.filter(|_| a.plate_echo) else {
-            return [Some(Surface::Ground), None];
+            return ([Some(Surface::Ground), None], true);
         };
         let p = &c.p;
         let h = (-c.x[PZ]).max(0.0);
@@ -1079,9 +1087,9 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             a.beam_half_angle_deg.to_radians(),
             a.footprint_sigmas * sigma,
         ) {
-            Some(Surface::Plate) => [Some(Surface::Plate), None],
-            Some(Surface::Ground) => [Some(Surface::Ground), None],
-            None => [Some(Surface::Plate), Some(Surface::Ground)],
+            Some(Surface::Plate) => ([Some(Surface::Plate), Some(Surface::Ground)], true),
+            Some(Surface::Ground) => ([Some(Surface::Ground), Some(Surface::Plate)], true),
+            None => ([Some(Surface::Plate), Some(Surface::Ground)], false),
         }
     }
 
@@ -1093,11 +1101,15 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         let a = &self.params.altimeter;
         let r = SMatrix::<f64, 1, 1>::new(a.sigma_m * a.sigma_m);
         let x9 = nav(&c.x);
-        // Each candidate surface: its innovation, Jacobian and NIS; the smallest NIS inside the
-        // gate wins (else the smallest, which the gate then rejects or re-admits).
+        // Each candidate surface: its innovation, Jacobian and NIS. Where the geometry is
+        // certain the expected surface wins unless only the other one is inside its gate;
+        // where it is ambiguous the smallest NIS inside its gate wins. With no candidate in
+        // its gate, the expected (certain) or smallest-NIS (ambiguous) one goes to the gate,
+        // which rejects or re-admits it.
+        let (candidates, certain) = self.surfaces(c);
         let mut best: Option<(f64, SVector<f64, 1>, SMatrix<f64, 1, N>)> = None;
         let mut best_in_gate = false;
-        for surface in self.surfaces(c).into_iter().flatten() {
+        for surface in candidates.into_iter().flatten() {
             let offset = match surface {
                 Surface::Ground => self.plate_height_m,
                 Surface::Plate => 0.0,
@@ -1119,7 +1131,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             let better = match &best {
                 None => true,
                 Some((b, _, _)) => {
-                    (in_gate && !best_in_gate) || (in_gate == best_in_gate && nis < *b)
+                    (in_gate && !best_in_gate) || (!certain && in_gate == best_in_gate && nis < *b)
                 }
             };
             if better {
