@@ -28,7 +28,13 @@ fn oblique_quad(
     })
 }
 
-fn render(quad: [[f64; 2]; 4], plate_scale: f64, noise: f64, blur: f32, seed: u64) -> image::GrayImage {
+fn render(
+    quad: [[f64; 2]; 4],
+    plate_scale: f64,
+    noise: f64,
+    blur: f32,
+    seed: u64,
+) -> image::GrayImage {
     let mut f = synth::SynthFrame::square(640, 480, [0.0, 0.0], 1.0, 0.0);
     f.corners = Some(quad);
     f.plate_scale = plate_scale;
@@ -113,7 +119,10 @@ fn small_oblique_tags_get_subpixel_corners() {
         n += 1.0;
     }
     let (c, k, e) = ((c2 / n).sqrt(), (k2 / n).sqrt(), (e2 / n).sqrt());
-    println!("12 frames: centre RMS {c:.3} px, corner RMS {k:.3} px, eps_s RMS {:.3} %", 100.0 * e);
+    println!(
+        "12 frames: centre RMS {c:.3} px, corner RMS {k:.3} px, eps_s RMS {:.3} %",
+        100.0 * e
+    );
     assert!(c <= 0.15, "centre RMS {c:.3} px");
     assert!(k <= 0.3, "corner RMS {k:.3} px");
     assert!(e <= 0.005, "eps_s RMS {:.3} %", 100.0 * e);
@@ -128,9 +137,15 @@ fn one_detection_per_tag_with_a_one_cell_quiet_zone() {
     // headings are the case the old settings lost or doubled.
     let cfg = DetectorConfig::embedded().unwrap();
     let mut det = detect::create("opencv", &cfg).unwrap();
-    for (i, &(size, hdg)) in [(30.0, 0.0), (45.0, 1.5), (60.0, -2.0), (90.0, 45.0), (120.0, 91.0)]
-        .iter()
-        .enumerate()
+    for (i, &(size, hdg)) in [
+        (30.0, 0.0),
+        (45.0, 1.5),
+        (60.0, -2.0),
+        (90.0, 45.0),
+        (120.0, 91.0),
+    ]
+    .iter()
+    .enumerate()
     {
         let truth = oblique_quad([320.2, 240.7], size, f64::to_radians(hdg), 0.0, 400.0);
         let img = render(truth, 1.25, 0.0, 0.0, 7 + i as u64);
@@ -153,11 +168,20 @@ fn refinement_failure_is_counted_not_silent() {
     let mut det = detect::create("opencv", &cfg).unwrap();
     let mut found = 0;
     for i in 0..4 {
-        let truth = oblique_quad([300.0 + 0.25 * i as f64, 200.0], 80.0, 0.3 * i as f64, 0.0, 400.0);
+        let truth = oblique_quad(
+            [300.0 + 0.25 * i as f64, 200.0],
+            80.0,
+            0.3 * i as f64,
+            0.0,
+            400.0,
+        );
         let img = render(truth, 1.5, 0.0, 2.5, 40 + i);
         found += det.detect(&GrayView::from_gray(&img), None).unwrap().len();
     }
     assert!(found > 0);
-    println!("{found} detections, {} refinement fallbacks", det.stats().refine_fallbacks);
+    println!(
+        "{found} detections, {} refinement fallbacks",
+        det.stats().refine_fallbacks
+    );
     assert!(det.stats().refine_fallbacks > 0);
 }

@@ -324,15 +324,29 @@ fn opencv_recall_and_corner_error_on_real_photos() {
         // Floors only a broken wrapper falls below (wrong corner order or convention matches
         // nothing; a wrong dictionary finds nothing); the rejected-candidate rescue brings
         // every mode's recall near the default's.
-        assert!(s.found * 4 >= s.total * 3, "opencv {refine}: recall {}/{}", s.found, s.total);
+        assert!(
+            s.found * 4 >= s.total * 3,
+            "opencv {refine}: recall {}/{}",
+            s.found,
+            s.total
+        );
     }
     let (_, s) = &results[0];
     // The shipped refinement (edges): recall 43/47 measured (the four misses are 13-18 px
     // tags aruco's contour search does not find); one tag of slack for another OpenCV build.
-    assert!(s.found >= 42, "opencv edges: recall {}/{}", s.found, s.total);
+    assert!(
+        s.found >= 42,
+        "opencv edges: recall {}/{}",
+        s.found,
+        s.total
+    );
     // One reference tag (a 19 px oblique cube face) comes out > 3 px from the reference with
     // every refinement, AprilTag's own refined fit included: allow that one.
-    assert!(s.bad_corners <= 1, "opencv edges: {} tags with corners > {SAME_TAG_PX} px off", s.bad_corners);
+    assert!(
+        s.bad_corners <= 1,
+        "opencv edges: {} tags with corners > {SAME_TAG_PX} px off",
+        s.bad_corners
+    );
     // Corner RMS 0.46 px measured against the references, 0.38 px for AprilTag's own refined
     // corners: within 0.15 px of that floor (a corner left on integer pixels adds ~0.3 px).
     assert!(

@@ -894,6 +894,31 @@ mod tests {
     }
 
     #[test]
+    fn one_detection_per_tag_keeps_the_best_margin() {
+        let det = |id, cx, half, margin| {
+            Detection::from_corners(id, square(cx, 50.0, half), None, margin, (640, 480), 1.5)
+        };
+        let mut d = vec![
+            det(3, 100.0, 10.0, 40.0),
+            // The same tag's quiet-ring outline: same centre, larger, weaker.
+            det(3, 100.4, 12.5, 25.0),
+            // Another tag with the same id far away: kept.
+            det(3, 300.0, 10.0, 10.0),
+            // A different id at the same place: kept.
+            det(4, 100.0, 10.0, 5.0),
+            // The same tag again, stronger: wins over the first.
+            det(3, 99.8, 10.0, 60.0),
+        ];
+        assert_eq!(keep_best_per_tag(&mut d), 2);
+        let kept: Vec<(u32, f64)> = d.iter().map(|x| (x.id, x.margin)).collect();
+        assert_eq!(kept, vec![(3, 10.0), (4, 5.0), (3, 60.0)]);
+        // Equal margins: the first stays.
+        let mut d = vec![det(1, 50.0, 10.0, 7.0), det(1, 50.5, 10.0, 7.0)];
+        assert_eq!(keep_best_per_tag(&mut d), 1);
+        assert_eq!(d[0].center[0], 50.0);
+    }
+
+    #[test]
     fn embedded_config_loads() {
         let c = DetectorConfig::embedded().unwrap();
         assert_eq!(c.family, "tag36h11");

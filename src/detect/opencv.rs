@@ -7,13 +7,28 @@
 //! dictionaries is the AprilTag tag's bottom-right; they are reordered into the AprilTag
 //! library's order (bottom-left, bottom-right, top-right, top-left).
 //!
-//! aruco's contour-based candidate search (refinement `none`/`subpix`) needs a quiet zone wider
-//! than the tag image's one-cell white ring: with exactly one cell it drops near-axis-aligned
-//! tags (its too-close-candidates filter keeps the plate's outline); 1.4 cells suffice.
-//! `CORNER_REFINE_APRILTAG` uses AprilTag's quad search and has no such limit. aruco has no
-//! decision margin; its stand-in here is the border contrast: the mean grey level of the
-//! quiet ring just outside the black border minus that of the black border cells, sampled at
-//! twelve points through the quad's homography.
+//! Corner refinement (issue 16): aruco runs with `CORNER_REFINE_NONE` (integer contour corners)
+//! except for `apriltag`, and the corners are refined here per detection: `edges` (default)
+//! fits lines to the border's four edges ([`super::refine`]); `subpix` runs `cornerSubPix` with
+//! a half-window of `refine_win_cells` of the tag's cell size. A refinement that fails (weak
+//! edge, a corner that stalls on its start or jumps) keeps the contour corners and is counted
+//! ([`super::DetectStats::refine_fallbacks`]). aruco's fixed `cornerRefinementWinSize` was the
+//! cause of corners 1-1.5 px off on 30-60 px tags: the window covered a whole cell.
+//!
+//! Rescue: aruco decodes candidates from their integer contour corners, which on tags with
+//! 2-3 px cells puts its sampling grid a third of a cell off, so it rejects most tags under
+//! ~25 px on real photos. Rejected candidates (not on a found tag, with a dark border against
+//! a light ring) are refined and decoded again with aruco's own dictionary and error
+//! correction (`rescue_rejected`).
+//!
+//! aruco's contour-based candidate search needs a quiet zone wider than the tag image's
+//! one-cell white ring to keep near-axis-aligned tags with the default
+//! `min_marker_distance_rate` (its too-close-candidates filter keeps the plate's outline); the
+//! shipped 0.01 keeps both quads, and the detector keeps one detection per tag (the better
+//! margin, [`super::keep_best_per_tag`]). aruco has no decision margin; its stand-in here is
+//! the border contrast: the mean grey level of the quiet ring just outside the black border
+//! minus that of the black border cells, sampled at twelve points through the quad's
+//! homography.
 
 use super::refine::{self, bilinear, EdgeRefineParams};
 use super::synth::{self, TAG_CORNERS};
@@ -156,7 +171,9 @@ impl OpenCvAruco {
     /// than half a cell (it slid onto a data cell's corner).
     fn subpix(&mut self, mat: &Mat, corners: &mut [[f64; 2]; 4]) -> Result<bool, DetectError> {
         let cell = refine::cell_px(corners, self.width_at_border);
-        let half = (self.win_cells * cell).round().clamp(1.0, self.win_max_px.max(1.0)) as i32;
+        let half = (self.win_cells * cell)
+            .round()
+            .clamp(1.0, self.win_max_px.max(1.0)) as i32;
         self.subpix_buf.clear();
         for c in corners.iter() {
             self.subpix_buf.push(Point2f::new(c[0] as f32, c[1] as f32));

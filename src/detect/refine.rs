@@ -200,7 +200,9 @@ fn pass(
     range: f64,
     p: &EdgeRefineParams,
 ) -> Result<[[f64; 2]; 4], RefineFailure> {
-    let m = quad.iter().fold([0.0; 2], |s, p| [s[0] + 0.25 * p[0], s[1] + 0.25 * p[1]]);
+    let m = quad
+        .iter()
+        .fold([0.0; 2], |s, p| [s[0] + 0.25 * p[0], s[1] + 0.25 * p[1]]);
     let mut lines = [Line {
         p: [0.0; 2],
         d: [0.0; 2],
@@ -263,7 +265,12 @@ mod tests {
         // A 24 px tag (3 px cells) foreshortened by ~50 degrees, start corners rounded to
         // integers (what aruco's contour gives): the fit must land within 0.1 px RMS (area-
         // sampled edges: the step centroid is exact up to bilinear interpolation).
-        let truth = [[300.3, 262.1], [322.9, 258.4], [318.2, 243.9], [299.1, 246.2]];
+        let truth = [
+            [300.3, 262.1],
+            [322.9, 258.4],
+            [318.2, 243.9],
+            [299.1, 246.2],
+        ];
         let f = SynthFrame {
             corners: Some(truth),
             background: Background::Flat(128),
@@ -274,7 +281,11 @@ mod tests {
         let start = truth.map(|p| [p[0].round(), p[1].round()]);
         let q = refine_quad(&view, &start, &EdgeRefineParams::default()).unwrap();
         let e = rms(&q, &truth);
-        assert!(e < 0.1, "corner RMS {e:.3} px (start {:.3})", rms(&start, &truth));
+        assert!(
+            e < 0.1,
+            "corner RMS {e:.3} px (start {:.3})",
+            rms(&start, &truth)
+        );
     }
 
     #[test]
