@@ -390,10 +390,10 @@ pub fn size_class_label((lo, hi): (f64, f64)) -> String {
 }
 
 /// Frames fully in view whose tag size falls in `class`.
-pub fn in_size_class<'a>(
-    scores: &'a [FrameScore],
+pub fn in_size_class(
+    scores: &[FrameScore],
     (lo, hi): (f64, f64),
-) -> impl Iterator<Item = &'a FrameScore> {
+) -> impl Iterator<Item = &FrameScore> {
     scores
         .iter()
         .filter(move |f| f.in_view && f.truth_size_px >= lo && f.truth_size_px < hi)

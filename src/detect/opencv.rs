@@ -37,6 +37,9 @@ use opencv::core::{self, Mat, Point2f, Ptr, Vector};
 use opencv::prelude::*;
 use opencv::{aruco, imgproc, Error as CvError};
 
+/// A tag id with its corners.
+type IdQuad = (u32, [[f64; 2]; 4]);
+
 /// Least border-to-ring contrast (grey levels) of a rescued candidate.
 const RESCUE_MIN_CONTRAST: f64 = 30.0;
 
@@ -217,7 +220,7 @@ impl OpenCvAruco {
         &mut self,
         img: &GrayView,
         quad: [[f64; 2]; 4],
-    ) -> Result<Option<(u32, [[f64; 2]; 4])>, DetectError> {
+    ) -> Result<Option<IdQuad>, DetectError> {
         let mut q = quad;
         // aruco's candidates are clockwise as displayed (positive shoelace area, y down);
         // mirrored bits would never decode, so make sure.
