@@ -342,8 +342,8 @@ mod results {
         if let Some(n) = nees_stats(&m.table) {
             let _ = writeln!(
                 s,
-                "  NEES (9 states, per-run time mean): mean {:.2} ({:.2} x dof), p50 {:.2}, p95 {:.2}, max {:.2}; {} of {} runs above 2 x dof",
-                n.mean, n.mean_over_dof, n.p50, n.p95, n.max, n.runs_above_2x_dof, n.runs
+                "  NEES ({} states, per-run time mean): mean {:.2} ({:.2} x dof), p50 {:.2}, p95 {:.2}, max {:.2}; {} of {} runs above 2 x dof",
+                n.dof, n.mean, n.mean_over_dof, n.p50, n.p95, n.max, n.runs_above_2x_dof, n.runs
             );
         }
         let _ = writeln!(s, "  wrote {}", out.display());

@@ -381,12 +381,13 @@ pub fn summary(res: &SimResult) -> String {
         m.heading_rms_rad.to_degrees()
     );
     s += &format!(
-        "  estimate: position RMS {:.3} m ({:.3} horizontal, {:.3} vertical), roll/pitch RMS {:.2} deg, mean NEES {:.1} (9 states)\n",
+        "  estimate: position RMS {:.3} m ({:.3} horizontal, {:.3} vertical), roll/pitch RMS {:.2} deg, mean NEES {:.1} ({} states)\n",
         m.est_pos_rms_m,
         m.est_pos_rms_xy_m,
         m.est_pos_rms_z_m,
         m.est_att_rms_rad.to_degrees(),
-        m.nees_mean
+        m.nees_mean,
+        m.state_dim
     );
     s += &format!(
         "  saturation {:.2}% of control updates, NaN events {}\n",

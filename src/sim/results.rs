@@ -565,7 +565,7 @@ pub fn summarize(table: &Table) -> BTreeMap<String, Stat> {
     out
 }
 
-/// Number of estimated states (the EKF's 9), the degrees of freedom of the NEES.
+/// State dimension assumed for a table without a `state_dim` column (the seed's 9-state EKF).
 pub const NEES_DOF: f64 = 9.0;
 
 /// NEES over runs: each run's time-averaged NEES (`nees_mean`), its distribution over the
@@ -577,6 +577,8 @@ pub struct NeesStats {
     pub p50: f64,
     pub p95: f64,
     pub max: f64,
+    /// State dimension the NEES is over (the first run's `state_dim`).
+    pub dof: f64,
     pub mean_over_dof: f64,
     /// Runs whose `nees_mean` is more than twice the state dimension.
     pub runs_above_2x_dof: usize,
@@ -585,17 +587,29 @@ pub struct NeesStats {
 pub fn nees_stats(table: &Table) -> Option<NeesStats> {
     let s = summarize(table).remove("nees_mean")?;
     let col = table.column("nees_mean")?;
+    // Each run's own state dimension (9 for `beard9`, 15 with the bias states); a table
+    // without the column (older parts) is the seed's 9-state filter.
+    let dims = table.column("state_dim");
+    let dof_at = |i: usize| {
+        dims.and_then(|d| d.f64_at(i))
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .unwrap_or(NEES_DOF)
+    };
     let above = (0..col.len())
-        .filter_map(|i| col.f64_at(i))
-        .filter(|v| v.is_finite() && *v > 2.0 * NEES_DOF)
+        .filter(|&i| {
+            col.f64_at(i)
+                .is_some_and(|v| v.is_finite() && v > 2.0 * dof_at(i))
+        })
         .count();
+    let dof = if col.len() > 0 { dof_at(0) } else { NEES_DOF };
     Some(NeesStats {
         runs: s.n,
         mean: s.mean,
         p50: s.p50,
         p95: s.p95,
         max: s.max,
-        mean_over_dof: s.mean / NEES_DOF,
+        dof,
+        mean_over_dof: s.mean / dof,
         runs_above_2x_dof: above,
     })
 }
@@ -603,6 +617,30 @@ pub fn nees_stats(table: &Table) -> Option<NeesStats> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn nees_stats_use_the_runs_state_dimension() {
+        let sc = Scenario::resolve("hover").unwrap();
+        let run = |index: u64, nees: f64, dim: usize| {
+            let mut m = super::super::metrics::compute(&sc, &[], 10, 9, 0, 2.0);
+            m.nees_mean = nees;
+            m.state_dim = dim;
+            RunOutcome {
+                index,
+                values: vec![],
+                metrics: m,
+                rejections: vec![],
+                settled_nees: vec![],
+            }
+        };
+        // 15 states: 20 is consistent-ish, 40 is above 2 x dof = 30; with 9 states both
+        // would be above 18, so a hard-coded 9 fails this.
+        let t = Table::from_outcomes(&sc, &[], &[run(0, 20.0, 15), run(1, 40.0, 15)]);
+        let n = nees_stats(&t).unwrap();
+        assert_eq!(n.dof, 15.0);
+        assert_eq!(n.runs_above_2x_dof, 1);
+        assert!((n.mean_over_dof - 2.0).abs() < 1e-12, "{n:?}");
+    }
 
     #[test]
     fn table_round_trips_through_parquet() {
