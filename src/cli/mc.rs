@@ -38,15 +38,8 @@ pub struct McArgs {
     /// Shard count for Kubernetes Indexed Jobs and HyperQueue arrays.
     #[arg(long)]
     pub shard_count: Option<u32>,
-    /// Override the scenario's duration, s.
-    #[arg(long)]
-    pub duration: Option<f64>,
-    /// Override the scenario's detector: apriltag | opencv | truth.
-    #[arg(long)]
-    pub detector: Option<String>,
-    /// Override the scenario's base seed.
-    #[arg(long)]
-    pub seed: Option<u64>,
+    #[command(flatten)]
+    pub overrides: super::ScenarioOverrides,
     /// Replace an existing part file of this shard.
     #[arg(long)]
     pub force: bool,
@@ -107,13 +100,7 @@ pub fn run(a: McArgs) -> anyhow::Result<ExitCode> {
         (1..=10_000_000).contains(&runs),
         "--runs must be in [1, 10000000], not {runs}"
     );
-    let scenario = super::ScenarioArgs {
-        scenario: name,
-        duration: a.duration,
-        detector: a.detector.clone(),
-        seed: a.seed,
-    }
-    .resolve(&["apriltag", "opencv", "truth"])?;
+    let scenario = a.overrides.apply(&name, &["apriltag", "opencv", "truth"])?;
     let models = Models::for_scenario(&scenario)?;
     let sweep = a.sweep.as_deref().map(Sweep::load).transpose()?;
     let shard = Shard::resolve(a.shard.as_deref(), a.shard_count, &|k| {

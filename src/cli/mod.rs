@@ -68,22 +68,37 @@ pub struct ScenarioArgs {
     /// gust, gyro-bias) or a scenario file.
     #[arg(long, default_value = tagloop::sim::DEFAULT_SCENARIO)]
     pub scenario: String,
-    /// Override the scenario's duration, s.
-    #[arg(long)]
-    pub duration: Option<f64>,
-    /// Override the scenario's detector: apriltag | opencv (| truth for `sim`: analytic
-    /// corners + noise, no rendering).
-    #[arg(long)]
-    pub detector: Option<String>,
-    /// Override the scenario's seed.
-    #[arg(long)]
-    pub seed: Option<u64>,
+    #[command(flatten)]
+    pub overrides: ScenarioOverrides,
 }
 
 impl ScenarioArgs {
     /// The scenario with the overrides applied; `detectors` lists the names this command takes.
     pub fn resolve(&self, detectors: &[&str]) -> anyhow::Result<tagloop::sim::Scenario> {
-        let mut s = tagloop::sim::Scenario::resolve(&self.scenario)?;
+        self.overrides.apply(&self.scenario, detectors)
+    }
+}
+
+/// Per-run overrides of a scenario's duration, detector and seed (`sim`, `record`, `mc`).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct ScenarioOverrides {
+    /// Override the scenario's duration, s.
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Override the scenario's detector: apriltag | opencv (| truth for `sim` and `mc`:
+    /// analytic corners + noise, no rendering).
+    #[arg(long)]
+    pub detector: Option<String>,
+    /// Override the scenario's seed (for `mc`, the base seed of the batch).
+    #[arg(long)]
+    pub seed: Option<u64>,
+}
+
+impl ScenarioOverrides {
+    /// Scenario `name` (embedded or a file) with the overrides applied; `detectors` lists the
+    /// names the command takes.
+    pub fn apply(&self, name: &str, detectors: &[&str]) -> anyhow::Result<tagloop::sim::Scenario> {
+        let mut s = tagloop::sim::Scenario::resolve(name)?;
         if let Some(d) = self.duration {
             // The scenario files' `duration_s` range.
             s.duration_s = tagloop::limits::flag_in_range(
