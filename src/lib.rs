@@ -38,6 +38,7 @@
 //!   `[0, 1]`, thrust linear in PWM (`F = k1 delta`, section 3's simplification).
 
 pub mod camera;
+pub mod chain;
 pub mod control;
 pub mod dataset;
 pub mod detect;
@@ -45,12 +46,15 @@ pub mod dynamics;
 pub mod estimate;
 pub mod frames;
 pub mod limits;
+pub mod models;
 pub mod params;
 pub mod pipeline;
+pub mod pixels;
 pub mod plot;
 pub mod rep103;
 #[cfg(feature = "mcap")]
 pub mod rosbag;
+pub mod scenario;
 pub mod sensors;
 pub mod sim;
 #[cfg(feature = "mcap")]

@@ -199,10 +199,7 @@ impl Camera {
     /// Whether a pixel lies inside the image (pixel centres span `[0, W-1] x [0, H-1]`; the
     /// image area spans half a pixel beyond).
     pub fn in_image(&self, px: [f64; 2]) -> bool {
-        px[0] >= -0.5
-            && px[1] >= -0.5
-            && px[0] <= self.k.width as f64 - 0.5
-            && px[1] <= self.k.height as f64 - 0.5
+        crate::pixels::in_image(px, (self.k.width, self.k.height), 0.0)
     }
 }
 

@@ -9,11 +9,15 @@
 
 pub mod gains;
 pub mod pid;
+pub mod vision;
+
+pub use vision::{RelativeFix, VisionController};
 
 pub use gains::{DesignParams, GainOverrides, Gains, GainsFile, LoopDesign};
 pub use pid::{Pid, PidGains};
 
 use crate::dynamics::Airframe;
+use crate::estimate::TargetFeedforward;
 use nalgebra::{Vector2, Vector3, Vector4};
 use serde::Serialize;
 
@@ -51,11 +55,23 @@ impl Feedforward {
     /// rotated into the vehicle-1 frame by `R(psi - psi_t)` (the frame's own rotation is
     /// neglected, as in eqs. 35-37).
     pub fn from_robot(speed_mps: f64, u1: f64, u2: f64, psi_rel_rad: f64) -> Self {
-        let along = Vector2::new(u1, speed_mps * u2);
-        let (s, c) = psi_rel_rad.sin_cos();
+        Self::from_target(
+            &TargetFeedforward {
+                speed_mps,
+                accel_mps2: u1,
+                yaw_rate_radps: u2,
+            },
+            psi_rel_rad,
+        )
+    }
+
+    /// From the target's communicated motion (the one feedforward type, shared with the
+    /// filter): its acceleration rotated into the vehicle-1 frame by
+    /// [`TargetFeedforward::accel_v1`], and its turn rate.
+    pub fn from_target(t: &TargetFeedforward, psi_rel_rad: f64) -> Self {
         Self {
-            accel_v1_mps2: Vector2::new(c * along.x + s * along.y, -s * along.x + c * along.y),
-            turn_rate_radps: u2,
+            accel_v1_mps2: Vector2::from(t.accel_v1(psi_rel_rad).0),
+            turn_rate_radps: t.yaw_rate_radps,
         }
     }
 }

@@ -16,7 +16,7 @@
 //!   `tags.csv` centre, over detected frames whose truth row is visible.
 //! - `pos_rmse_*`, `att_rmse_rad`, `nees_mean`: at every IMU sample after the filter's first
 //!   fix at which ground truth and target exist, against the relative state computed like
-//!   [`crate::sim::truth_relative`] (attitude: roll and pitch, as the simulator's metrics).
+//!   [`crate::chain::relative_truth`] (attitude: roll and pitch, as the simulator's metrics).
 //!   `est.tum` / `gt.tum` hold exactly these samples, so `evo_ape tum gt.tum est.tum`
 //!   reproduces `pos_rmse_m`.
 //! - `fps` = frames read / wall time of the replay (decoding, detection and filtering).
@@ -25,8 +25,11 @@ use super::format::s_from_ns;
 use super::read::Problem;
 use super::tum::{write_tum, RelativePose, TumPose};
 use super::{for_each_frame_in_order, DatasetError, Sequence};
-use crate::detect::{self, DetectError, Detection, DetectorConfig, GrayView};
-use crate::estimate::{CameraMeasurement, Ekf, EstimateError, EstimatorParams, TargetFeedforward};
+use crate::chain::{self, FrameReport};
+use crate::detect::{self, DetectError, DetectorConfig, GrayView, Tracker};
+use crate::estimate::{
+    Ekf, EstimateError, EstimatorParams, TargetFeedforward, PHI, PSI, PX, PY, PZ, THETA,
+};
 use crate::frames;
 use crate::plot::{self, Band, Panel, Series, COLORS};
 use nalgebra::{SVector, Vector3};
@@ -92,13 +95,7 @@ pub struct EvalOptions {
 pub trait EvalObserver {
     /// Called once, with the opened sequence, before the first frame.
     fn start(&mut self, _seq: &Sequence) {}
-    fn frame(
-        &mut self,
-        _t_ns: u64,
-        _image: &image::GrayImage,
-        _report: &crate::sim::FrameReport<'_>,
-    ) {
-    }
+    fn frame(&mut self, _t_ns: u64, _image: &image::GrayImage, _report: &FrameReport<'_>) {}
 }
 
 /// The observer that ignores everything.
@@ -193,26 +190,19 @@ pub struct EvalResult {
     pub innovations: Vec<Innovation>,
 }
 
-/// The truth relative state at `t_ns` (as [`crate::sim::truth_relative`]).
+/// The truth relative state at `t_ns` (as [`crate::chain::sim_truth`]).
 pub fn truth_state(seq: &Sequence, t_ns: u64) -> Option<[f64; 9]> {
     let gt = seq.ground_truth_at(t_ns)?;
     let tg = seq.target_at(t_ns)?;
-    let rel = RelativePose::from_truth(&gt, &tg);
-    let psi = gt.euler_rad()[2];
-    let (sh, ch) = tg.psi_rad.sin_cos();
-    let v_robot = Vector3::new(tg.speed_mps * ch, tg.speed_mps * sh, 0.0);
-    let v = frames::vehicle1_from_vehicle(psi) * (Vector3::from(gt.velocity_mps) - v_robot);
-    Some([
-        rel.p_m[0],
-        rel.p_m[1],
-        rel.p_m[2],
-        v.x,
-        v.y,
-        v.z,
-        rel.phi_rad,
-        rel.theta_rad,
-        rel.psi_rel_rad,
-    ])
+    let x = chain::relative_truth(
+        Vector3::from(gt.position_m),
+        Vector3::from(gt.velocity_mps),
+        gt.euler_rad(),
+        Vector3::from(tg.position_ned_m),
+        tg.speed_mps,
+        tg.psi_rad,
+    );
+    Some(x.into())
 }
 
 /// The merged IMU / altimeter replay.
@@ -291,7 +281,7 @@ impl Replay<'_> {
         });
         let nees = truth_x.zip(errors).and_then(|(t, e)| {
             est.full
-                .nees(&crate::sim::truth_full(&SVector::<f64, 9>::from(t), &e))
+                .nees(&chain::truth_full(&SVector::<f64, 9>::from(t), &e))
                 .filter(|v| v.is_finite())
         });
         let (gyro_bias, accel_bias) = match (est.imu_bias, gt) {
@@ -415,7 +405,7 @@ pub fn evaluate_observed(
     };
     let ekf = Ekf::new(&params, &camera, tag_size_m, plate_height_m)?.with_plate(plate_size_m)?;
     let state_dim = ekf.state_dim();
-    let mut detector = detect::create(&opts.detector, &config)?;
+    let detector = detect::create(&opts.detector, &config)?;
     let [rw, rh] = seq.camera.resolution;
     detector.check_input(rw, rh).map_err(|e| {
         EvalError::Invalid(format!(
@@ -423,11 +413,7 @@ pub fn evaluate_observed(
             seq.root.join(super::format::paths::CAM0_SENSOR).display()
         ))
     })?;
-    let pixel_model = crate::estimate::CameraModel::new(
-        &camera,
-        tag_size_m,
-        crate::estimate::CameraModelForm::Exact,
-    );
+    let mut tracker = Tracker::new(detector, tag_id, opts.roi);
 
     let mut replay = Replay {
         seq,
@@ -440,10 +426,8 @@ pub fn evaluate_observed(
     };
     let mut errors = seq.problems.clone();
     let mut innovations = Vec::new();
-    let mut dets: Vec<Detection> = Vec::with_capacity(8);
     let (mut frames_read, mut decode_failures, mut detections) = (0usize, 0usize, 0usize);
     let mut pixel_err2: Vec<f64> = Vec::new();
-    let mut ids_seen: Vec<u32> = Vec::new();
 
     obs.start(seq);
     let wall = Instant::now();
@@ -459,25 +443,19 @@ pub fn evaluate_observed(
             }
         };
         frames_read += 1;
-        let roi = if opts.roi {
-            crate::sim::predicted_roi(&replay.ekf, &pixel_model)
-        } else {
-            None
-        };
-        if let Err(e) = detector.detect_into(&GrayView::from_gray(&img), roi, &mut dets) {
-            errors.push(Problem {
-                file: frame.file.clone(),
-                line: None,
-                reason: format!("detector failed: {e}"),
-            });
-            return Ok(());
-        }
-        for d in dets.iter() {
-            if !ids_seen.contains(&d.id) {
-                ids_seen.push(d.id);
+        let roi = tracker.roi(|| replay.ekf.predicted_roi());
+        let found = match tracker.track(&GrayView::from_gray(&img), roi) {
+            Ok(found) => found,
+            Err(e) => {
+                errors.push(Problem {
+                    file: frame.file.clone(),
+                    line: None,
+                    reason: format!("detector failed: {e}"),
+                });
+                return Ok(());
             }
-        }
-        let found = dets.iter().find(|d| d.id == tag_id && d.is_finite());
+        };
+        let found = found.as_ref();
         let truth_center_px = seq
             .tags_at(frame.t_ns)
             .iter()
@@ -487,11 +465,11 @@ pub fn evaluate_observed(
         obs.frame(
             frame.t_ns,
             &img,
-            &crate::sim::FrameReport {
+            &FrameReport {
                 t_s: s_from_ns(frame.t_ns),
                 detection: found,
                 roi,
-                predicted: crate::sim::predicted_measurement(&replay.ekf, &pixel_model),
+                predicted: replay.ekf.predicted_measurement(),
                 truth_center_px,
             },
         );
@@ -507,9 +485,7 @@ pub fn evaluate_observed(
             let e = (d.center[0] - t.center_px[0]).hypot(d.center[1] - t.center_px[1]);
             pixel_err2.push(e);
         }
-        let out = replay
-            .ekf
-            .fuse_camera(s_from_ns(frame.t_ns), &CameraMeasurement::from_detection(d));
+        let out = chain::fuse_detection(&mut replay.ekf, s_from_ns(frame.t_ns), d);
         if let Some(r) = out.report() {
             innovations.push(Innovation {
                 t_ns: frame.t_ns,
@@ -541,11 +517,15 @@ pub fn evaluate_observed(
     let mut why_null = BTreeMap::new();
     let never = if detections > 0 {
         None
-    } else if ids_seen.is_empty() {
+    } else if tracker.stats().ids_seen.is_empty() {
         Some(format!("tag {tag_id} never detected; no tag ids seen"))
     } else {
-        ids_seen.sort_unstable();
-        let ids: Vec<String> = ids_seen.iter().map(u32::to_string).collect();
+        let ids: Vec<String> = tracker
+            .stats()
+            .ids_seen
+            .iter()
+            .map(u32::to_string)
+            .collect();
         Some(format!(
             "tag {tag_id} never detected; ids seen: {}",
             ids.join(", ")
@@ -601,24 +581,24 @@ pub fn evaluate_observed(
             "pos_rmse_m",
             rms(scored
                 .iter()
-                .map(|(s, t)| (0..3).map(|k| d(s, t, k).powi(2)).sum::<f64>().sqrt())),
+                .map(|(s, t)| (PX..=PZ).map(|k| d(s, t, k).powi(2)).sum::<f64>().sqrt())),
             no_state.clone(),
         ),
         pos_rmse_xy_m: metric(
             "pos_rmse_xy_m",
-            rms(scored.iter().map(|(s, t)| d(s, t, 0).hypot(d(s, t, 1)))),
+            rms(scored.iter().map(|(s, t)| d(s, t, PX).hypot(d(s, t, PY)))),
             no_state.clone(),
         ),
         pos_rmse_z_m: metric(
             "pos_rmse_z_m",
-            rms(scored.iter().map(|(s, t)| d(s, t, 2))),
+            rms(scored.iter().map(|(s, t)| d(s, t, PZ))),
             no_state.clone(),
         ),
         att_rmse_rad: metric(
             "att_rmse_rad",
             rms(scored
                 .iter()
-                .flat_map(|(s, t)| [d(s, t, 6), frames::wrap_angle(d(s, t, 7))])),
+                .flat_map(|(s, t)| [d(s, t, PHI), frames::wrap_angle(d(s, t, THETA))])),
             no_state.clone(),
         ),
         state_dim,
@@ -658,10 +638,10 @@ pub fn evaluate_observed(
 fn pose(t_ns: u64, x: &[f64; 9]) -> TumPose {
     RelativePose {
         t_ns,
-        p_m: [x[0], x[1], x[2]],
-        phi_rad: x[6],
-        theta_rad: x[7],
-        psi_rel_rad: x[8],
+        p_m: [x[PX], x[PY], x[PZ]],
+        phi_rad: x[PHI],
+        theta_rad: x[THETA],
+        psi_rel_rad: x[PSI],
     }
     .to_tum()
 }

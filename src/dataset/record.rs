@@ -188,7 +188,7 @@ pub fn record_observed(
             MIN_RECORD_FRAMES as f64 / scenario.camera.rate_hz
         )));
     }
-    let models = Models::for_scenario(&scenario)?;
+    let models = Models::for_scenario(&scenario).map_err(SimError::from)?;
     let mut sim = Sim::new(scenario, models, SimOptions::default())?;
     let s = &sim.scenario;
     let m = &sim.models;

@@ -187,12 +187,10 @@ pub fn score(
 ) -> FrameScore {
     let m = spec.edge_margin_px;
     let in_view = truth.visible
-        && truth.corners.iter().all(|c| {
-            c[0] >= -0.5 + m
-                && c[1] >= -0.5 + m
-                && c[0] <= w as f64 - 0.5 - m
-                && c[1] <= h as f64 - 0.5 - m
-        });
+        && truth
+            .corners
+            .iter()
+            .all(|c| crate::pixels::in_image(*c, (w, h), m));
     let in_class = in_view && truth.size_px >= spec.min_size_px;
     // The detection of our tag: right id, centre within half the tag's size.
     let gate = (0.5 * truth.size_px).max(3.0);

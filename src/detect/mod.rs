@@ -30,7 +30,12 @@ pub mod geometry;
 #[cfg(feature = "opencv")]
 pub mod opencv;
 pub mod refine;
+pub mod roi;
 pub mod synth;
+pub mod track;
+
+pub use roi::{Roi, RoiStats};
+pub use track::{TrackStats, Tracker, TruthDetector, WindowOutcome};
 
 use crate::limits;
 use crate::params::{self, FieldError, ParamError, Validate};
@@ -55,14 +60,11 @@ pub struct Detection {
     pub border: bool,
 }
 
-/// Index of the bottom-left corner (tag coordinates (-1, +1)) in [`Detection::corners`].
-pub const CORNER_BOTTOM_LEFT: usize = 0;
-/// Index of the bottom-right corner (tag coordinates (+1, +1)).
-pub const CORNER_BOTTOM_RIGHT: usize = 1;
-/// Index of the top-right corner (tag coordinates (+1, -1)).
-pub const CORNER_TOP_RIGHT: usize = 2;
-/// Index of the top-left corner (tag coordinates (-1, -1)).
-pub const CORNER_TOP_LEFT: usize = 3;
+use crate::pixels::{self as px, quad_mean};
+pub use crate::pixels::{
+    diagonal_intersection, heading_from_corners, quad_area, CORNER_BOTTOM_LEFT,
+    CORNER_BOTTOM_RIGHT, CORNER_TOP_LEFT, CORNER_TOP_RIGHT,
+};
 
 impl Detection {
     /// Builds a detection from corners (AprilTag order, OpenCV convention, full-frame pixels),
@@ -83,7 +85,7 @@ impl Detection {
             id,
             corners,
             center,
-            size_px: quad_area(&corners).abs().sqrt(),
+            size_px: px::size_px(&corners),
             heading_rad: heading_from_corners(&corners, center),
             margin,
             border: near_edge(&corners, image_size, border_px),
@@ -99,57 +101,10 @@ impl Detection {
     }
 }
 
-/// Signed shoelace area of a quad, px^2 (its sign depends on the corner winding).
-pub fn quad_area(c: &[[f64; 2]; 4]) -> f64 {
-    let mut a = 0.0;
-    for i in 0..4 {
-        let j = (i + 1) % 4;
-        a += c[i][0] * c[j][1] - c[j][0] * c[i][1];
-    }
-    0.5 * a
-}
-
-fn quad_mean(c: &[[f64; 2]; 4]) -> [f64; 2] {
-    let mut m = [0.0; 2];
-    for p in c {
-        m[0] += 0.25 * p[0];
-        m[1] += 0.25 * p[1];
-    }
-    m
-}
-
-/// Intersection of the quad's diagonals (0-2 and 1-3): the image of the tag centre under any
-/// homography. `None` for a degenerate quad.
-pub fn diagonal_intersection(c: &[[f64; 2]; 4]) -> Option<[f64; 2]> {
-    let (p, r) = (c[0], [c[2][0] - c[0][0], c[2][1] - c[0][1]]);
-    let (q, s) = (c[1], [c[3][0] - c[1][0], c[3][1] - c[1][1]]);
-    let denom = r[0] * s[1] - r[1] * s[0];
-    if denom.abs() < 1e-12 {
-        return None;
-    }
-    let t = ((q[0] - p[0]) * s[1] - (q[1] - p[1]) * s[0]) / denom;
-    let x = [p[0] + t * r[0], p[1] + t * r[1]];
-    x.iter().all(|v| v.is_finite()).then_some(x)
-}
-
-/// Image heading: angle from image -y towards image +x of the vector from `center` to the
-/// midpoint of the tag's top edge (`corners[2]`-`corners[3]`), wrapped to (-pi, pi].
-pub fn heading_from_corners(c: &[[f64; 2]; 4], center: [f64; 2]) -> f64 {
-    let mx = 0.5 * (c[CORNER_TOP_RIGHT][0] + c[CORNER_TOP_LEFT][0]) - center[0];
-    let my = 0.5 * (c[CORNER_TOP_RIGHT][1] + c[CORNER_TOP_LEFT][1]) - center[1];
-    crate::frames::wrap_angle(mx.atan2(-my))
-}
-
-/// Whether a corner lies within `border_px` of the image area's edge (the area spans half a
-/// pixel beyond the outer pixel centres: `[-0.5, W - 0.5]`).
-fn near_edge(c: &[[f64; 2]; 4], (w, h): (u32, u32), border_px: f64) -> bool {
-    let (xmax, ymax) = (w as f64 - 0.5, h as f64 - 0.5);
-    c.iter().any(|p| {
-        p[0] < -0.5 + border_px
-            || p[1] < -0.5 + border_px
-            || p[0] > xmax - border_px
-            || p[1] > ymax - border_px
-    })
+/// Whether a corner lies within `border_px` of the image area's edge (see
+/// [`crate::pixels::in_image`]).
+fn near_edge(c: &[[f64; 2]; 4], size: (u32, u32), border_px: f64) -> bool {
+    c.iter().any(|p| !px::in_image(*p, size, border_px))
 }
 
 /// Errors of the detectors.
@@ -445,50 +400,6 @@ impl<'a> WindowView<'a> {
     }
 }
 
-/// A rectangle of pixels: columns `x..x + width`, rows `y..y + height`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Roi {
-    pub x: u32,
-    pub y: u32,
-    pub width: u32,
-    pub height: u32,
-}
-
-impl Roi {
-    /// The square of half-side `half_px` around a predicted centre (OpenCV convention),
-    /// clamped to a `width x height` image; `None` when nothing is left or the input is NaN.
-    pub fn around(center: [f64; 2], half_px: f64, width: u32, height: u32) -> Option<Roi> {
-        if !(center[0].is_finite() && center[1].is_finite() && half_px.is_finite()) {
-            return None;
-        }
-        let x0 = (center[0] - half_px).floor().max(0.0);
-        let y0 = (center[1] - half_px).floor().max(0.0);
-        let x1 = (center[0] + half_px).ceil().min(width as f64 - 1.0);
-        let y1 = (center[1] + half_px).ceil().min(height as f64 - 1.0);
-        if x1 < x0 || y1 < y0 {
-            return None;
-        }
-        Some(Roi {
-            x: x0 as u32,
-            y: y0 as u32,
-            width: (x1 - x0) as u32 + 1,
-            height: (y1 - y0) as u32 + 1,
-        })
-    }
-
-    /// Intersection with a `width x height` image; `None` when empty.
-    pub fn clamp(&self, width: u32, height: u32) -> Option<Roi> {
-        let x1 = self.x.saturating_add(self.width).min(width);
-        let y1 = self.y.saturating_add(self.height).min(height);
-        (x1 > self.x && y1 > self.y).then(|| Roi {
-            x: self.x,
-            y: self.y,
-            width: x1 - self.x,
-            height: y1 - self.y,
-        })
-    }
-}
-
 /// A detection as a backend reports it, before the common post-processing: coordinates in
 /// OpenCV's convention relative to the view the backend was given.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -597,6 +508,21 @@ pub trait Detector: Send {
     /// Whether a `width x height` frame can be searched (see [`Backend::check_input`]);
     /// lets a caller refuse a whole sequence up front instead of skipping every frame.
     fn check_input(&self, width: u32, height: u32) -> Result<(), DetectError>;
+
+    /// Whether the detector reads the image's pixels (the `truth` detector,
+    /// [`track::TruthDetector`], does not: a caller need not render for it).
+    fn needs_image(&self) -> bool {
+        true
+    }
+
+    /// The true corners of the tracked tag in the next frame (`None`: not visible), for a
+    /// detector that reports the truth; pixel detectors ignore it.
+    fn observe_truth(
+        &mut self,
+        _corners: Option<&crate::pixels::Quad>,
+        _rng: &mut dyn rand::RngCore,
+    ) {
+    }
 }
 
 /// The common front end over a [`Backend`]: ROI handling, convention checks, border flags.
@@ -826,9 +752,11 @@ impl Default for AprilTagSettings {
     }
 }
 
-/// OpenCV aruco corner refinement.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+/// OpenCV aruco corner refinement (the same spellings in `models/detector.toml` and on the
+/// command line).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
+#[value(rename_all = "lowercase")]
 pub enum CornerRefinement {
     None,
     /// `cornerSubPix` per detection, window from the tag's cell size.
@@ -1008,6 +936,55 @@ impl DetectorConfig {
 
 /// Detector names [`create`] knows (whether or not built in).
 pub const DETECTORS: &[&str] = &["apriltag", "opencv"];
+
+/// The detectors by name, with the spellings scenario files (`detector.name`), the command
+/// line (`--detector`) and JSON output use: `apriltag`, `opencv`, `truth`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+#[value(rename_all = "lowercase")]
+pub enum DetectorKind {
+    /// The AprilTag 3.4.5 C library.
+    Apriltag,
+    /// OpenCV aruco (cargo feature `opencv`).
+    Opencv,
+    /// The renderer's projected corners plus Gaussian noise ([`track::TruthDetector`]); no
+    /// rendering. Only where a renderer's truth exists (`sim`, `mc`).
+    Truth,
+}
+
+impl DetectorKind {
+    /// Every kind, in the order messages list them.
+    pub const ALL: [DetectorKind; 3] = [Self::Apriltag, Self::Opencv, Self::Truth];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Apriltag => "apriltag",
+            Self::Opencv => "opencv",
+            Self::Truth => "truth",
+        }
+    }
+
+    /// Whether the detector reads pixels (every kind but `truth`).
+    pub fn reads_pixels(self) -> bool {
+        self != Self::Truth
+    }
+}
+
+impl std::fmt::Display for DetectorKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for DetectorKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| format!("unknown detector `{s}` (apriltag|opencv|truth)"))
+    }
+}
 
 /// Whether the named backend is compiled into this build.
 pub fn is_available(name: &str) -> bool {

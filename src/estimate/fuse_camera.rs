@@ -20,7 +20,6 @@ use super::fuse_heading::{self, heading_from_points};
 use super::fuse_size::{self, size_from_corners};
 use super::params::{CameraModelForm, CenterModel};
 use crate::camera::Camera;
-use crate::detect::Detection;
 use crate::frames::{self, wrap_angle};
 
 /// Dimension of the full camera measurement.
@@ -34,7 +33,8 @@ pub const ZSIZE: usize = 3;
 pub type CameraVector = SVector<f64, NZ>;
 pub type CameraJacobian = SMatrix<f64, NZ, NX>;
 
-/// One camera frame's tag measurement, stamped with its exposure time by the caller.
+/// One camera frame's tag measurement, stamped with its exposure time by the caller (a
+/// detection becomes one in the stage layer, [`crate::chain::camera_measurement`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CameraMeasurement {
     /// Tag centre, OpenCV pixel convention.
@@ -46,16 +46,6 @@ pub struct CameraMeasurement {
 }
 
 impl CameraMeasurement {
-    /// From a detector output. A tag touching the image border has unreliable corners, so its
-    /// size and heading are dropped and only the centre is used.
-    pub fn from_detection(d: &Detection) -> Self {
-        Self {
-            center_px: d.center,
-            heading_rad: (!d.border).then_some(d.heading_rad),
-            size_px: (!d.border).then_some(d.size_px),
-        }
-    }
-
     /// Every provided number is finite.
     pub fn is_finite(&self) -> bool {
         self.center_px.iter().all(|v| v.is_finite())
@@ -174,7 +164,7 @@ impl CameraModel {
         // diagonals of the (distorted) corners.
         let center = match self.center_model {
             CenterModel::Projected => center,
-            CenterModel::Diagonals => crate::detect::diagonal_intersection(&[fl, fr, br, bl])?,
+            CenterModel::Diagonals => crate::pixels::diagonal_intersection(&[fl, fr, br, bl])?,
         };
         Some(Projected {
             center,

@@ -10,22 +10,12 @@
 //! `psi_rel = psi - psi_t`).
 
 use crate::frames::wrap_angle;
-use std::f64::consts::PI;
 
 use super::ekf::{State, PSI};
 
-/// Heading of the image vector from `center` to `top_mid`, rad in (-pi, pi].
-pub fn heading_from_points(center: [f64; 2], top_mid: [f64; 2]) -> f64 {
-    let du = top_mid[0] - center[0];
-    let dv = top_mid[1] - center[1];
-    // atan2 is in [-pi, pi]; only -pi needs moving into (-pi, pi].
-    let a = du.atan2(-dv);
-    if a <= -PI {
-        a + 2.0 * PI
-    } else {
-        a
-    }
-}
+/// Heading of the image vector from `center` to `top_mid`, rad in (-pi, pi] (the crate's
+/// convention, written once in [`crate::pixels`]).
+pub use crate::pixels::heading_from_points;
 
 /// Small-angle model (level camera): `-psi_rel`.
 pub fn predict_small_angle(x: &State) -> f64 {

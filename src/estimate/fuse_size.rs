@@ -8,14 +8,10 @@
 
 use super::ekf::{State, PZ};
 
-/// Square root of the area of a quad given by its corners in cyclic order, px.
+/// Square root of the area of a quad given by its corners in cyclic order, px (the crate's
+/// `eps_s`, written once in [`crate::pixels`]).
 pub fn size_from_corners(c: &[[f64; 2]; 4]) -> f64 {
-    let mut twice_area = 0.0;
-    for i in 0..4 {
-        let j = (i + 1) % 4;
-        twice_area += c[i][0] * c[j][1] - c[j][0] * c[i][1];
-    }
-    (0.5 * twice_area.abs()).sqrt()
+    crate::pixels::size_px(c)
 }
 
 /// Small-angle model `eps_s = f S / (-p_z)`; `None` unless the quadrotor is above the tag.

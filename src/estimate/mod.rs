@@ -67,6 +67,7 @@ pub mod history;
 pub mod imu_bias;
 pub mod lpf;
 pub mod params;
+mod predict_pixels;
 
 pub use ekf::{
     Cov, Estimate, FullState, ImuBiasEstimate, ImuInput, Input, Model, State, TargetFeedforward,

@@ -60,7 +60,8 @@ pub mod clock;
 pub mod output;
 pub mod queue;
 pub mod replay;
-pub mod roi;
+/// ROI tracking lives with the detector ([`crate::detect::roi`]); re-exported here.
+pub use crate::detect::roi;
 pub mod run;
 pub mod stage;
 pub mod stages;

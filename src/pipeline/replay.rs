@@ -33,7 +33,8 @@ use crate::camera::{Camera, FrameTruth};
 use crate::dataset::format::paths;
 use crate::dataset::{for_each_frame_in_order, DatasetError, Problem, Sequence};
 use crate::estimate::TargetFeedforward;
-use crate::sim::{Models, Scenario, SimError};
+use crate::models::Models;
+use crate::scenario::Scenario;
 use image::{GrayImage, ImageFormat};
 use nalgebra::Vector3;
 use rayon::prelude::*;
@@ -84,9 +85,9 @@ pub enum ReplayError {
     Config(String),
 }
 
-impl From<SimError> for ReplayError {
-    fn from(e: SimError) -> Self {
-        ReplayError::Stages(StagesError::Sim(e))
+impl From<crate::params::ParamError> for ReplayError {
+    fn from(e: crate::params::ParamError) -> Self {
+        ReplayError::Stages(StagesError::Params(e))
     }
 }
 
@@ -674,7 +675,7 @@ fn check_frames(detect: &DetectStage, root: &Path, w: u32, h: u32) -> Result<(),
 
 /// The scenario, its models and the controller's height setpoint.
 fn scenario_models(name: &str) -> Result<(Models, f64), ReplayError> {
-    let scenario = Scenario::resolve(name).map_err(SimError::from)?;
+    let scenario = Scenario::resolve(name)?;
     let models = Models::for_scenario(&scenario)?;
     Ok((models, scenario.quad.height_m))
 }

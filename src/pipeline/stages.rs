@@ -8,15 +8,17 @@
 //!   gains, biases and seeded noise (exact with `noise` off), and the robot's feedforward.
 //!   Frame `k`'s truth time is `k / rate_hz` whatever the mode, so every mode sees the same
 //!   images.
-//! - [`DetectStage`]: a `Box<dyn Detector>`; with ROI tracking on, it searches the region the
-//!   estimate stage last wrote into the shared [`SharedRoi`] (full frame when there is none;
-//!   the detector itself falls back to the full frame on a miss) and reports the hit rate.
+//! - [`DetectStage`]: the [`Tracker`] (the sim's and eval's too); with ROI tracking on, it
+//!   searches the region the estimate stage last wrote into the shared [`SharedRoi`] (full
+//!   frame when there is none; the detector itself falls back to the full frame on a miss)
+//!   and reports the hit rate.
 //! - [`EstimateStage`]: [`Ekf`] predicted with the frame's IMU samples and fused with the
-//!   detection at the frame's capture time; then writes [`crate::sim::predicted_roi`] for
-//!   the next frame.
-//! - [`ControlStage`]: [`Controller::update`] on the EKF estimate (as the closed-loop sim
-//!   builds its [`ControlInput`]), then the mixer: the PWM [`Command`] is the pipeline's
-//!   output.
+//!   detection at the frame's capture time; then writes [`Ekf::predicted_roi`] for the next
+//!   frame.
+//! - [`ControlStage`]: the [`VisionController`] on [`ControlInput::from_estimate`] (as the
+//!   closed-loop sim with the EKF as source): the PWM [`Command`] is the pipeline's output.
+//!
+//! The stage objects are the sim's; these are thin adapters that move them onto threads.
 //!
 //! The trajectory is open loop: commands are not fed back into the truth (the closed-loop
 //! sim in [`crate::sim`] does that); the pipeline measures the latency of the same work.
@@ -24,14 +26,14 @@
 use super::roi::RoiStats;
 use super::stage::{FrameRequest, Source, Stage, StageError, StageSummary, Stamped};
 use crate::camera::{FrameTruth, QuadPose, Renderer, TargetPose};
-use crate::control::{ControlInput, Controller, Feedforward, Setpoint};
-use crate::detect::{self, Detection, Detector, GrayView};
-use crate::dynamics::{Mixer, QuadModel};
-use crate::estimate::{
-    CameraMeasurement, CameraModel, CameraModelForm, Ekf, Estimate, TargetFeedforward,
-};
+use crate::chain;
+use crate::control::{ControlInput, Controller, Setpoint, VisionController};
+use crate::detect::{self, Detection, Detector, GrayView, Tracker};
+use crate::dynamics::QuadModel;
+use crate::estimate::{Ekf, Estimate, TargetFeedforward};
+use crate::models::Models;
+use crate::scenario::Scenario;
 use crate::sensors::SensorParams;
-use crate::sim::{Models, Scenario, SimError};
 use crossbeam_channel::{unbounded, Receiver, Sender};
 use image::GrayImage;
 use nalgebra::Vector3;
@@ -46,7 +48,7 @@ pub type SharedRoi = Arc<Mutex<Option<detect::Roi>>>;
 #[derive(Debug, thiserror::Error)]
 pub enum StagesError {
     #[error(transparent)]
-    Sim(#[from] SimError),
+    Params(#[from] crate::params::ParamError),
     #[error("detector: {0}")]
     Detect(#[from] detect::DetectError),
     #[error("estimator: {0}")]
@@ -489,12 +491,8 @@ impl Source for RenderSource {
 
 /// The tag detector with ROI tracking.
 pub struct DetectStage {
-    detector: Box<dyn Detector>,
+    tracker: Tracker,
     roi: SharedRoi,
-    use_roi: bool,
-    tag_id: u32,
-    detections: Vec<Detection>,
-    stats: RoiStats,
 }
 
 impl DetectStage {
@@ -505,22 +503,18 @@ impl DetectStage {
         width: u32,
         height: u32,
     ) -> Result<(), crate::detect::DetectError> {
-        self.detector.check_input(width, height)
+        self.tracker.detector().check_input(width, height)
     }
 
     pub fn new(detector: Box<dyn Detector>, tag_id: u32, roi: SharedRoi, use_roi: bool) -> Self {
         Self {
-            detector,
+            tracker: Tracker::new(detector, tag_id, use_roi),
             roi,
-            use_roi,
-            tag_id,
-            detections: Vec::with_capacity(8),
-            stats: RoiStats::default(),
         }
     }
 
     pub fn roi_stats(&self) -> RoiStats {
-        self.stats
+        self.tracker.stats().roi
     }
 
     /// Detect in one image (the stage's work, also usable outside a pipeline).
@@ -528,31 +522,22 @@ impl DetectStage {
         &mut self,
         image: &GrayImage,
     ) -> Result<(Option<Detection>, Option<detect::Roi>), StageError> {
-        let roi = if self.use_roi {
-            *self
-                .roi
-                .lock()
-                .map_err(|_| StageError::new("ROI lock poisoned"))?
-        } else {
-            None
-        };
-        let before = self.detector.stats();
-        self.detector
-            .detect_into(&GrayView::from_gray(image), roi, &mut self.detections)
-            .map_err(StageError::new)?;
-        let found = self
-            .detections
-            .iter()
-            .find(|d| d.id == self.tag_id && d.is_finite())
-            .cloned();
-        match roi {
-            Some(_) => {
-                // A hit: the ROI search itself found a usable tag (no full-frame fallback).
-                let fell_back = self.detector.stats().roi_fallbacks != before.roi_fallbacks;
-                self.stats.record_roi(!fell_back && found.is_some());
+        let cell = &self.roi;
+        let mut poisoned = false;
+        let roi = self.tracker.roi(|| match cell.lock() {
+            Ok(r) => *r,
+            Err(_) => {
+                poisoned = true;
+                None
             }
-            None => self.stats.record_full(),
+        });
+        if poisoned {
+            return Err(StageError::new("ROI lock poisoned"));
         }
+        let found = self
+            .tracker
+            .track(&GrayView::from_gray(image), roi)
+            .map_err(StageError::new)?;
         Ok((found, roi))
     }
 }
@@ -561,7 +546,7 @@ impl Stage for DetectStage {
     type In = CameraFrame;
     type Out = DetectedFrame;
     fn name(&self) -> &'static str {
-        self.detector.name()
+        self.tracker.detector().name()
     }
     fn process(&mut self, f: Stamped<CameraFrame>) -> Result<Option<DetectedFrame>, StageError> {
         let CameraFrame {
@@ -584,7 +569,7 @@ impl Stage for DetectStage {
     }
     fn summary(&self) -> StageSummary {
         StageSummary {
-            roi_hit_rate: self.stats.hit_rate(),
+            roi_hit_rate: self.tracker.stats().roi.hit_rate(),
         }
     }
 }
@@ -595,7 +580,6 @@ impl Stage for DetectStage {
 /// The EKF; writes the next frame's ROI.
 pub struct EstimateStage {
     ekf: Ekf,
-    pixel_model: CameraModel,
     roi: SharedRoi,
     use_roi: bool,
     /// IMU samples the filter rejected (out of order, non-finite).
@@ -611,10 +595,9 @@ pub struct EstimateStage {
 }
 
 impl EstimateStage {
-    pub fn new(ekf: Ekf, pixel_model: CameraModel, roi: SharedRoi, use_roi: bool) -> Self {
+    pub fn new(ekf: Ekf, roi: SharedRoi, use_roi: bool) -> Self {
         Self {
             ekf,
-            pixel_model,
             roi,
             use_roi,
             imu_rejected: 0,
@@ -684,21 +667,18 @@ impl EstimateStage {
     pub fn warm(&mut self) {
         self.apply_fed_imu(None);
         self.ekf.warm_up();
-        std::hint::black_box(crate::sim::predicted_roi(&self.ekf, &self.pixel_model));
+        std::hint::black_box(self.ekf.predicted_roi());
         std::hint::black_box(self.ekf.estimate());
     }
 
     /// Fuse the frame's detection at its capture time and publish the next ROI.
     pub fn update(&mut self, f: &DetectedFrame) -> Result<EstimatedFrame, StageError> {
         let fused = match &f.detection {
-            Some(d) => self
-                .ekf
-                .fuse_camera(f.t_s, &CameraMeasurement::from_detection(d))
-                .fused(),
+            Some(d) => chain::fuse_detection(&mut self.ekf, f.t_s, d).fused(),
             None => false,
         };
         if self.use_roi {
-            let next = crate::sim::predicted_roi(&self.ekf, &self.pixel_model);
+            let next = self.ekf.predicted_roi();
             *self
                 .roi
                 .lock()
@@ -744,13 +724,9 @@ impl Stage for EstimateStage {
 /// Section 7's controller and the mixer.
 #[derive(Clone)]
 pub struct ControlStage {
-    controller: Controller,
-    mixer: Mixer,
-    mass_kg: f64,
-    gravity_mps2: f64,
+    controller: VisionController,
     height_m: f64,
     dt_s: f64,
-    saturated: bool,
     /// The last estimate controlled on, replayed by [`ControlStage::warm`].
     last: Option<EstimatedFrame>,
 }
@@ -758,13 +734,9 @@ pub struct ControlStage {
 impl ControlStage {
     pub fn new(controller: Controller, model: &QuadModel, height_m: f64, dt_s: f64) -> Self {
         Self {
-            controller,
-            mixer: model.mixer,
-            mass_kg: model.mass_kg,
-            gravity_mps2: model.gravity_mps2,
+            controller: VisionController::new(controller, model, 0.0),
             height_m,
             dt_s,
-            saturated: false,
             last: None,
         }
     }
@@ -782,53 +754,24 @@ impl ControlStage {
     /// The command for one estimate (as the closed-loop sim does with the EKF as source).
     pub fn control(&mut self, e: &EstimatedFrame) -> Command {
         self.last = Some(*e);
-        let est = &e.estimate;
-        let fs = self.controller.fs_pxm();
-        let (mut pos, mut vel) = (est.position_m(), est.velocity_mps());
-        if !est.valid {
-            pos.x = 0.0;
-            pos.y = 0.0;
-            if !e.initialized {
-                vel = Vector3::zeros();
-            }
-        }
-        let pz = est.position_m().z;
-        let psi_rel = est.psi_rel_rad();
-        let ff = Feedforward::from_robot(
-            e.feedforward.speed_mps,
-            e.feedforward.accel_mps2,
-            e.feedforward.yaw_rate_radps,
-            psi_rel,
+        let inp = ControlInput::from_estimate(
+            &e.estimate,
+            e.initialized,
+            e.rates_radps,
+            self.controller.fs_pxm(),
+            Some(e.feedforward),
         );
-        let inp = ControlInput {
-            rel_pos_m: pos,
-            rel_vel_mps: vel,
-            phi_rad: est.roll_rad(),
-            theta_rad: est.pitch_rad(),
-            psi_rel_rad: if est.valid { psi_rel } else { 0.0 },
-            rates_radps: e.rates_radps,
-            eps_s_px: fs / -pz,
-            eps_s_rate_pxps: fs * est.velocity_mps().z / (pz * pz),
-            feedforward: Some(ff),
-        };
         let sp = Setpoint {
             height_m: self.height_m,
             offset_m: [0.0, 0.0],
         };
-        let out = if e.initialized {
-            self.controller.update(&inp, &sp, self.dt_s, self.saturated)
-        } else {
-            crate::control::ControlOutput {
-                wrench: [self.mass_kg * self.gravity_mps2, 0.0, 0.0, 0.0],
-                ..Default::default()
-            }
-        };
-        let cmd = self.mixer.pwm_for(&Controller::wrench(&out));
-        self.saturated = cmd.any_saturated();
+        let (out, cmd) = self
+            .controller
+            .update(e.initialized.then_some(&inp), &sp, self.dt_s);
         Command {
             t_s: e.t_s,
             pwm: cmd.pwm.into(),
-            saturated: self.saturated,
+            saturated: cmd.any_saturated(),
             held: out.held,
         }
     }
@@ -891,7 +834,7 @@ pub struct RenderStages {
 
 /// Build the render source and the detect, estimate and control stages.
 pub fn build_render_stages(cfg: &StagesConfig) -> Result<RenderStages, StagesError> {
-    let scenario = Scenario::resolve(&cfg.scenario).map_err(SimError::from)?;
+    let scenario = Scenario::resolve(&cfg.scenario)?;
     let mut models = Models::for_scenario(&scenario)?;
     if let Some((w, h)) = cfg.resolution {
         if w < 16 || h < 16 {
@@ -972,7 +915,6 @@ pub(super) fn build_processing_stages(
     dt_s: f64,
 ) -> Result<ProcessingStages, StagesError> {
     let ekf = Ekf::new(&models.estimator, camera, tag.size_m, tag.plate_height_m)?;
-    let pixel_model = CameraModel::new(camera, tag.size_m, CameraModelForm::Exact);
     let detector = detect::create(detector, &models.detector)?;
     let model = QuadModel::new(&models.airframe);
     let gains = crate::control::Gains::design(&models.airframe, &models.gains);
@@ -980,7 +922,7 @@ pub(super) fn build_processing_stages(
     let cell: SharedRoi = Arc::new(Mutex::new(None));
     Ok(ProcessingStages {
         detect: DetectStage::new(detector, tag.id, cell.clone(), roi),
-        estimate: EstimateStage::new(ekf, pixel_model, cell.clone(), roi),
+        estimate: EstimateStage::new(ekf, cell.clone(), roi),
         control: ControlStage::new(controller, &model, height_m, dt_s),
         roi: cell,
     })

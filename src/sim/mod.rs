@@ -12,30 +12,32 @@ pub mod metrics;
 pub mod output;
 #[cfg(feature = "parquet")]
 pub mod results;
-pub mod scenario;
 pub mod sweep;
 
+pub use crate::models::Models;
+/// Scenarios are crate-level configuration ([`crate::scenario`]); re-exported here.
+pub use crate::scenario;
 pub use metrics::Metrics;
 pub use scenario::{InputSource, Scenario, DEFAULT_SCENARIO, EMBEDDED_SCENARIOS};
 
-use crate::camera::{CameraParams, QuadPose, Renderer, TargetParams, TargetPose};
+pub use crate::chain::{sim_truth as truth_relative, truth_full, FrameReport};
+
+use crate::camera::{QuadPose, Renderer, TargetPose};
+use crate::chain;
 use crate::control::{
-    ControlInput, ControlOutput, Controller, Feedforward, Gains, GainsFile, Setpoint,
+    ControlInput, ControlOutput, Controller, Gains, RelativeFix, Setpoint, VisionController,
 };
-use crate::detect::{self, Detection, Detector, DetectorConfig, GrayView};
-use crate::dynamics::{Airframe, MotorCommand, QuadModel, QuadState, Robot, RobotState};
-use crate::estimate::fuse_camera::{ZSIZE, ZU, ZV};
-use crate::estimate::{
-    CameraMeasurement, CameraModel, CameraModelForm, Ekf, EstimatorParams, TargetFeedforward,
-};
-use crate::frames::{self, wrap_angle};
-use crate::params::{self, ParamError};
-use crate::sensors::{SensorParams, Sensors};
+use crate::detect::{self, Detection, Detector, GrayView, Tracker, TruthDetector, WindowOutcome};
+use crate::dynamics::{QuadModel, QuadState, Robot, RobotState};
+use crate::estimate::{self as est_idx, Ekf, TargetFeedforward};
+use crate::frames;
+use crate::params::ParamError;
+use crate::pixels;
+use crate::sensors::Sensors;
 use image::{GrayImage, RgbImage};
-use nalgebra::{SVector, Vector3, Vector4};
-use rand::{Rng, SeedableRng};
+use nalgebra::Vector3;
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 use serde::Serialize;
 use std::collections::VecDeque;
 use std::time::Instant;
@@ -53,74 +55,6 @@ pub enum SimError {
     Estimate(#[from] crate::estimate::EstimateError),
     #[error("scenario: {0}")]
     Scenario(String),
-}
-
-/// Every model a run needs.
-#[derive(Debug, Clone)]
-pub struct Models {
-    pub airframe: Airframe,
-    pub sensors: SensorParams,
-    pub camera: CameraParams,
-    pub target: TargetParams,
-    pub gains: GainsFile,
-    pub estimator: EstimatorParams,
-    pub detector: DetectorConfig,
-}
-
-impl Models {
-    /// The embedded defaults, replaced by any file the scenario names.
-    pub fn for_scenario(s: &Scenario) -> Result<Self, SimError> {
-        let m = &s.models;
-        let airframe = match s.model_path(&m.airframe) {
-            Some(p) => params::load(&p)?,
-            None => Airframe::default_model()?,
-        };
-        let mut sensors: SensorParams = match s.model_path(&m.sensors) {
-            Some(p) => params::load(&p)?,
-            None => SensorParams::default_model()?,
-        };
-        if let Some(b) = s.disturbances.gyro_bias_radps {
-            sensors.gyro.bias_radps = b;
-        }
-        if let Some(b) = s.disturbances.accel_bias_mps2 {
-            sensors.accel.bias_mps2 = b;
-        }
-        let mut camera: CameraParams = match s.model_path(&m.camera) {
-            Some(p) => params::load(&p)?,
-            None => params::load_embedded("camera.toml")?,
-        };
-        if let Some([w, h]) = s.camera.resolution {
-            camera = camera.with_resolution(w, h);
-        }
-        if !s.camera.noise {
-            camera = camera.without_noise();
-        }
-        let target: TargetParams = match s.model_path(&m.target) {
-            Some(p) => params::load(&p)?,
-            None => params::load_embedded("target.toml")?,
-        };
-        let gains = match s.model_path(&m.gains) {
-            Some(p) => params::load(&p)?,
-            None => GainsFile::default_model()?,
-        };
-        let estimator = match s.model_path(&m.estimator) {
-            Some(p) => params::load(&p)?,
-            None => EstimatorParams::load_default()?,
-        };
-        let detector = match s.model_path(&m.detector) {
-            Some(p) => DetectorConfig::load(&p)?,
-            None => DetectorConfig::embedded()?,
-        };
-        Ok(Self {
-            airframe,
-            sensors,
-            camera,
-            target,
-            gains,
-            estimator,
-            detector,
-        })
-    }
 }
 
 /// Run options that are not part of the scenario.
@@ -269,32 +203,6 @@ pub fn check_truth_bounds(q: &crate::dynamics::QuadState, t_s: f64) -> Result<()
     )))
 }
 
-/// One frame's detection result, for observers (viewers, `eval --mcap`).
-#[derive(Debug, Clone, Copy)]
-pub struct FrameReport<'a> {
-    /// Capture time, s.
-    pub t_s: f64,
-    /// The tracked tag, if detected.
-    pub detection: Option<&'a Detection>,
-    /// The search window the detector was given (`None`: the full frame).
-    pub roi: Option<detect::Roi>,
-    /// The EKF's predicted measurement before this frame was fused (`(u, v, heading,
-    /// size)`, indices [`ZU`], [`ZV`], [`crate::estimate::fuse_camera::ZHEADING`], [`ZSIZE`]);
-    /// `None` while the estimate is not valid.
-    pub predicted: Option<[f64; 4]>,
-    /// The renderer's true tag centre, px (NaN when not visible).
-    pub truth_center_px: [f64; 2],
-}
-
-/// The EKF's predicted camera measurement, while its estimate is valid.
-pub fn predicted_measurement(ekf: &Ekf, model: &CameraModel) -> Option<[f64; 4]> {
-    let est = ekf.estimate();
-    if !est.valid {
-        return None;
-    }
-    model.predict(&est.x).map(|z| std::array::from_fn(|i| z[i]))
-}
-
 /// The observer that ignores everything ([`Sim::step`]).
 pub struct NoObserver;
 impl SimObserver for NoObserver {
@@ -351,43 +259,6 @@ struct Pending {
     detection: Option<Detection>,
 }
 
-/// The truth relative state in the EKF's layout (crate convention).
-pub fn truth_relative(q: &QuadState, r: &RobotState, plate_height_m: f64) -> SVector<f64, 9> {
-    let psi = q.x[crate::dynamics::PSI];
-    let rz = frames::vehicle1_from_vehicle(psi);
-    let tag = Vector3::new(r.north_m, r.east_m, -plate_height_m);
-    let p = rz * (q.position_ned() - tag);
-    let (sh, ch) = r.heading_rad.sin_cos();
-    let v_robot = Vector3::new(r.speed_mps * ch, r.speed_mps * sh, 0.0);
-    let v = rz * (q.velocity_ned() - v_robot);
-    SVector::<f64, 9>::from_column_slice(&[
-        p.x,
-        p.y,
-        p.z,
-        v.x,
-        v.y,
-        v.z,
-        q.x[crate::dynamics::PHI],
-        q.x[crate::dynamics::THETA],
-        wrap_angle(psi - r.heading_rad),
-    ])
-}
-
-/// The truth of every state of a filter (the nine relative states, then the IMU's gyro and
-/// accelerometer biases), in the layout of [`crate::estimate::FullState`].
-pub fn truth_full(
-    rel: &SVector<f64, 9>,
-    e: &crate::sensors::ImuErrors,
-) -> SVector<f64, { crate::estimate::NX_MAX }> {
-    let mut t = SVector::<f64, { crate::estimate::NX_MAX }>::zeros();
-    t.fixed_rows_mut::<9>(0).copy_from(rel);
-    t.fixed_rows_mut::<3>(crate::estimate::BGX)
-        .copy_from(&e.gyro_bias_radps);
-    t.fixed_rows_mut::<3>(crate::estimate::BAX)
-        .copy_from(&e.accel_bias_mps2);
-    t
-}
-
 fn quad_pose(q: &QuadState) -> QuadPose {
     let e = q.euler();
     let w = q.rates();
@@ -413,46 +284,56 @@ struct RawState {
     heading: f64,
 }
 
-/// One closed-loop simulation.
-pub struct Sim {
-    pub scenario: Scenario,
-    pub models: Models,
+/// The truth: quadrotor and robot dynamics, the IMU and altimeter, and the run's random
+/// source (sensors, truth-detector noise).
+struct Plant {
     model: QuadModel,
     quad: QuadState,
     robot: Robot,
     sensors: Sensors,
-    ekf: Ekf,
-    controller: Controller,
-    gains: Gains,
-    renderer: Renderer,
-    detector: Option<Box<dyn Detector>>,
-    /// Exact pixel model, for the ROI prediction.
-    pixel_model: CameraModel,
-    roi_frames: u64,
-    roi_hits: u64,
     rng: ChaCha8Rng,
-    cmd: MotorCommand,
-    next_cam_s: f64,
-    frame_index: u64,
-    pending: VecDeque<Pending>,
+    step_index: u64,
+}
+
+/// The software camera: the renderer, its frame buffers, the frame clock and the frames in
+/// flight to the estimator.
+struct CameraStage {
+    renderer: Renderer,
     image: GrayImage,
     /// The ROI's pixels when only the ROI is rendered.
     window: Vec<u8>,
-    detections: Vec<Detection>,
-    last_meas: [f64; 4],
-    last_truth_center: [f64; 2],
-    last_center_nis: f64,
-    consistency: Consistency,
-    raw: RawState,
-    last_rates: Vector3<f64>,
-    step_index: u64,
-    // Statistics.
+    next_cam_s: f64,
+    frame_index: u64,
     frames: u64,
-    detected: u64,
-    nan_events: u64,
-    detect_us: Vec<f64>,
+    pending: VecDeque<Pending>,
+    last_truth_center: [f64; 2],
     render_us: Vec<f64>,
     gif: Vec<RgbImage>,
+}
+
+/// The estimator and what the log records of its updates.
+struct Fusion {
+    ekf: Ekf,
+    consistency: Consistency,
+    last_meas: [f64; 4],
+    last_center_nis: f64,
+    raw: RawState,
+    last_rates: Vector3<f64>,
+}
+
+/// One closed-loop simulation, its fields grouped by stage: plant (truth and sensors) ->
+/// camera (render) -> tracker (track) -> fusion (fuse) -> command -> plant.
+pub struct Sim {
+    pub scenario: Scenario,
+    pub models: Models,
+    plant: Plant,
+    camera: CameraStage,
+    tracker: Tracker,
+    detect_us: Vec<f64>,
+    fusion: Fusion,
+    command: VisionController,
+    gains: Gains,
+    nan_events: u64,
     log: Vec<LogRow>,
     options: SimOptions,
 }
@@ -488,57 +369,58 @@ impl Sim {
         let gains = Gains::design(&models.airframe, &models.gains);
         let controller = Controller::new(
             &models.airframe,
-            gains,
+            gains.clone(),
             camera.k.fx,
             models.target.tag_size_m,
         );
-        let detector = match s.detector.name.as_str() {
-            "truth" => None,
-            name => Some(detect::create(name, &models.detector)?),
+        let tag_id = models.target.tag_id;
+        let detector: Box<dyn Detector> = match s.detector.name.as_str() {
+            "truth" => Box::new(TruthDetector::new(
+                tag_id,
+                s.detector.truth_noise_px,
+                (camera.k.width, camera.k.height),
+                models.detector.border_px,
+            )),
+            name => detect::create(name, &models.detector)?,
         };
         let image = renderer.new_image();
-        let pixel_model =
-            CameraModel::new(&camera, models.target.tag_size_m, CameraModelForm::Exact);
         Ok(Self {
-            pixel_model,
-            roi_frames: 0,
-            roi_hits: 0,
-            model,
-            quad,
-            robot,
-            sensors: Sensors::seeded(models.sensors.clone(), s.seed),
-            consistency: Consistency {
-                state_dim: ekf.state_dim(),
-                ..Default::default()
+            plant: Plant {
+                sensors: Sensors::seeded(models.sensors.clone(), s.seed),
+                rng: ChaCha8Rng::seed_from_u64(s.seed ^ 0x0074_6167_6c6f_6f70),
+                model,
+                quad,
+                robot,
+                step_index: 0,
             },
-            ekf,
-            controller,
-            gains,
-            detector,
-            rng: ChaCha8Rng::seed_from_u64(s.seed ^ 0x0074_6167_6c6f_6f70),
-            cmd: MotorCommand {
-                pwm: Vector4::repeat(hover),
-                saturated: [false; 4],
+            camera: CameraStage {
+                renderer,
+                image,
+                window: Vec::new(),
+                next_cam_s: 0.0,
+                frame_index: 0,
+                frames: 0,
+                pending: VecDeque::new(),
+                last_truth_center: [f64::NAN; 2],
+                render_us: Vec::new(),
+                gif: Vec::new(),
             },
-            next_cam_s: 0.0,
-            frame_index: 0,
-            pending: VecDeque::new(),
-            image,
-            window: Vec::new(),
-            renderer,
-            detections: Vec::with_capacity(8),
-            last_meas: [f64::NAN; 4],
-            last_truth_center: [f64::NAN; 2],
-            last_center_nis: f64::NAN,
-            raw: RawState::default(),
-            last_rates: Vector3::zeros(),
-            step_index: 0,
-            frames: 0,
-            detected: 0,
-            nan_events: 0,
+            tracker: Tracker::new(detector, tag_id, s.detector.roi),
             detect_us: Vec::new(),
-            render_us: Vec::new(),
-            gif: Vec::new(),
+            fusion: Fusion {
+                consistency: Consistency {
+                    state_dim: ekf.state_dim(),
+                    ..Default::default()
+                },
+                ekf,
+                last_meas: [f64::NAN; 4],
+                last_center_nis: f64::NAN,
+                raw: RawState::default(),
+                last_rates: Vector3::zeros(),
+            },
+            command: VisionController::new(controller, &model, hover),
+            gains,
+            nan_events: 0,
             log: Vec::new(),
             options,
             scenario,
@@ -552,12 +434,12 @@ impl Sim {
 
     /// The camera the renderer images with (resolved intrinsics and mount).
     pub fn camera(&self) -> &crate::camera::Camera {
-        self.renderer.camera()
+        self.camera.renderer.camera()
     }
 
     /// Whether the run has reached the scenario's duration.
     pub fn finished(&self) -> bool {
-        self.step_index >= self.steps_total()
+        self.plant.step_index >= self.steps_total()
     }
 
     /// Number of truth steps in the scenario.
@@ -566,7 +448,7 @@ impl Sim {
     }
 
     pub fn time_s(&self) -> f64 {
-        self.step_index as f64 * self.scenario.dt_s
+        self.plant.step_index as f64 * self.scenario.dt_s
     }
 
     fn steps_total(&self) -> u64 {
@@ -597,11 +479,11 @@ impl Sim {
         };
         obs.start(&self);
         let wall = Instant::now();
-        while self.step_index < total {
+        while self.plant.step_index < total {
             self.step_observed(obs)?;
             if let Some(b) = &bar {
-                if self.step_index.is_multiple_of(500) {
-                    b.set_position(self.step_index);
+                if self.plant.step_index.is_multiple_of(500) {
+                    b.set_position(self.plant.step_index);
                     b.set_message(format!("{:.1} s", self.time_s()));
                 }
             }
@@ -610,18 +492,23 @@ impl Sim {
             b.finish_and_clear();
         }
         let wall_s = wall.elapsed().as_secs_f64();
+        let track = self.tracker.stats();
         let mut metrics = metrics::compute(
             &self.scenario,
             &self.log,
-            self.frames,
-            self.detected,
+            self.camera.frames,
+            track.detected,
             self.nan_events,
             wall_s,
         );
-        metrics.roi_hit_rate =
-            (self.roi_frames > 0).then(|| self.roi_hits as f64 / self.roi_frames as f64);
-        metrics::add_consistency(&mut metrics, &self.scenario, &self.log, &self.consistency);
-        let status = self.ekf.status();
+        metrics.roi_hit_rate = track.roi.hit_rate();
+        metrics::add_consistency(
+            &mut metrics,
+            &self.scenario,
+            &self.log,
+            &self.fusion.consistency,
+        );
+        let status = self.fusion.ekf.status();
         let rejections = status
             .counters
             .rejection_table()
@@ -631,12 +518,12 @@ impl Sim {
         Ok(SimResult {
             metrics,
             log: self.log,
-            gif: self.gif,
+            gif: self.camera.gif,
             gains: self.gains,
             detect_us: self.detect_us,
-            render_us: self.render_us,
+            render_us: self.camera.render_us,
             rejections,
-            consistency: self.consistency,
+            consistency: self.fusion.consistency,
             scenario: self.scenario,
         })
     }
@@ -647,236 +534,245 @@ impl Sim {
         self.step_observed(&mut NoObserver)
     }
 
-    /// [`Sim::step`], reporting the step's sensor samples, frames and truth to `obs`.
+    /// [`Sim::step`], reporting the step's sensor samples, frames and truth to `obs`. One
+    /// step reads as the chain: fuse what has arrived (camera results whose latency has
+    /// passed, the altimeter), render and track a frame when one is due, predict with the
+    /// IMU and command, integrate the truth.
     pub fn step_observed(&mut self, obs: &mut dyn SimObserver) -> Result<(), SimError> {
         let t = self.time_s();
-        let dt = self.scenario.dt_s;
+        self.fuse_arrived(t, obs);
+        if t + 1e-12 >= self.camera.next_cam_s {
+            self.camera.next_cam_s += 1.0 / self.scenario.camera.rate_hz;
+            let detection = self.render_and_track(t, obs)?;
+            self.camera.pending.push_back(Pending {
+                arrival_s: t + self.scenario.camera.latency_s,
+                capture_s: t,
+                detection,
+            });
+        }
         let dist = self.scenario.disturbance_at(t);
-
-        // Camera frames whose detection has arrived are fused at their capture time.
-        while self
-            .pending
-            .front()
-            .is_some_and(|p| p.arrival_s <= t + 1e-12)
-        {
-            if let Some(p) = self.pending.pop_front() {
-                self.deliver(p);
-            }
-        }
-        let plate = crate::sensors::PlateGeometry {
-            north_m: self.robot.state.north_m,
-            east_m: self.robot.state.east_m,
-            heading_rad: self.robot.state.heading_rad,
-            height_m: self.models.target.plate_height_m,
-            size_m: self.models.target.plate_size_m,
-        };
-        if let Some(a) = self
-            .sensors
-            .altimeter(t, &self.quad, Some(&plate), &mut self.rng)
-        {
-            obs.altimeter(&a);
-            if let Some(r) = a.range_m {
-                let out = self.ekf.fuse_altimeter(t, r);
-                if let Some(p) = out.report().and_then(|r| r.altimeter) {
-                    self.consistency.nis_altimeter.push(p.nis);
-                }
-            }
-        }
-        if t + 1e-12 >= self.next_cam_s {
-            self.next_cam_s += 1.0 / self.scenario.camera.rate_hz;
-            self.capture(t, obs)?;
-        }
-        if let Some(imu) = self
-            .sensors
-            .imu(t, &self.model, &self.quad, &dist, &mut self.rng)
-        {
+        if let Some(imu) = self.plant.sensors.imu(
+            t,
+            &self.plant.model,
+            &self.plant.quad,
+            &dist,
+            &mut self.plant.rng,
+        ) {
             obs.imu(&imu);
-            obs.imu_errors(t, &self.sensors.imu_errors());
-            obs.truth(t, &self.quad, &self.robot);
-            let ff = self
-                .scenario
-                .control
-                .feedforward
-                .then_some(TargetFeedforward {
-                    speed_mps: self.robot.state.speed_mps,
-                    accel_mps2: self.robot.input.u1,
-                    yaw_rate_radps: self.robot.input.u2,
-                });
-            if self
-                .ekf
-                .predict_imu(t, imu.gyro_radps, imu.accel_mps2, ff)
-                .is_err()
-            {
-                self.nan_events += u64::from(
-                    !imu.gyro_radps
-                        .iter()
-                        .chain(imu.accel_mps2.iter())
-                        .all(|v| v.is_finite()),
-                );
-            }
-            self.last_rates = self.ekf.filtered_rates_radps().unwrap_or(imu.gyro_radps);
-            self.control(t, 1.0 / self.models.sensors.gyro.rate_hz);
+            obs.imu_errors(t, &self.plant.sensors.imu_errors());
+            obs.truth(t, &self.plant.quad, &self.plant.robot);
+            self.fuse_imu(t, &imu);
+            self.command(t, 1.0 / self.models.sensors.gyro.rate_hz);
             if let Some(row) = self.log.last() {
                 obs.log(row);
             }
         }
+        self.integrate(t, dist)
+    }
 
-        // Integrate truth to t + dt.
-        self.robot.step(t, dt);
-        self.quad = self.model.rk4_step(
-            &self.quad,
+    /// The robot's communicated motion (section 7.6), when the scenario feeds it forward.
+    fn target_feedforward(&self) -> Option<TargetFeedforward> {
+        let r = &self.plant.robot;
+        self.scenario
+            .control
+            .feedforward
+            .then_some(TargetFeedforward {
+                speed_mps: r.state.speed_mps,
+                accel_mps2: r.input.u1,
+                yaw_rate_radps: r.input.u2,
+            })
+    }
+
+    /// Camera frames whose detection has arrived are fused at their capture time; then the
+    /// altimeter's sample, if one is due.
+    fn fuse_arrived(&mut self, t: f64, obs: &mut dyn SimObserver) {
+        while self
+            .camera
+            .pending
+            .front()
+            .is_some_and(|p| p.arrival_s <= t + 1e-12)
+        {
+            if let Some(p) = self.camera.pending.pop_front() {
+                self.deliver(p);
+            }
+        }
+        let robot = &self.plant.robot.state;
+        let plate = crate::sensors::PlateGeometry {
+            north_m: robot.north_m,
+            east_m: robot.east_m,
+            heading_rad: robot.heading_rad,
+            height_m: self.models.target.plate_height_m,
+            size_m: self.models.target.plate_size_m,
+        };
+        if let Some(a) =
+            self.plant
+                .sensors
+                .altimeter(t, &self.plant.quad, Some(&plate), &mut self.plant.rng)
+        {
+            obs.altimeter(&a);
+            if let Some(r) = a.range_m {
+                let out = self.fusion.ekf.fuse_altimeter(t, r);
+                if let Some(p) = out.report().and_then(|r| r.altimeter) {
+                    self.fusion.consistency.nis_altimeter.push(p.nis);
+                }
+            }
+        }
+    }
+
+    /// The IMU sample: the filter's prediction and the filtered rates for the controller.
+    fn fuse_imu(&mut self, t: f64, imu: &crate::sensors::ImuSample) {
+        let ff = self.target_feedforward();
+        if self
+            .fusion
+            .ekf
+            .predict_imu(t, imu.gyro_radps, imu.accel_mps2, ff)
+            .is_err()
+        {
+            self.nan_events += u64::from(
+                !imu.gyro_radps
+                    .iter()
+                    .chain(imu.accel_mps2.iter())
+                    .all(|v| v.is_finite()),
+            );
+        }
+        self.fusion.last_rates = self
+            .fusion
+            .ekf
+            .filtered_rates_radps()
+            .unwrap_or(imu.gyro_radps);
+    }
+
+    /// Integrates the truth to `t + dt` under the last command.
+    fn integrate(&mut self, t: f64, dist: Vector3<f64>) -> Result<(), SimError> {
+        let dt = self.scenario.dt_s;
+        let p = &mut self.plant;
+        p.robot.step(t, dt);
+        p.quad = p.model.rk4_step(
+            &p.quad,
             &crate::dynamics::StepInput {
-                pwm_cmd: self.cmd.pwm,
+                pwm_cmd: self.command.command().pwm,
                 disturbance_ned_n: dist,
             },
             dt,
         );
-        if !self.quad.is_finite() {
+        if !p.quad.is_finite() {
             self.nan_events += 1;
             return Err(SimError::Scenario(format!(
                 "truth state became non-finite at t = {t:.3} s"
             )));
         }
-        check_truth_bounds(&self.quad, t)?;
-        self.step_index += 1;
+        check_truth_bounds(&p.quad, t)?;
+        p.step_index += 1;
         Ok(())
     }
 
-    /// Renders (or, for the `truth` detector, projects) the frame captured at `t` and runs the
-    /// detector; the result is delivered `latency_s` later.
-    fn capture(&mut self, t: f64, obs: &mut dyn SimObserver) -> Result<(), SimError> {
-        self.frames += 1;
-        let qp = quad_pose(&self.quad);
-        let tp = target_pose(&self.robot);
+    /// Renders (or, for the `truth` detector, projects) the frame captured at `t` and tracks
+    /// the tag in it; the result is delivered `latency_s` later.
+    fn render_and_track(
+        &mut self,
+        t: f64,
+        obs: &mut dyn SimObserver,
+    ) -> Result<Option<Detection>, SimError> {
+        self.camera.frames += 1;
+        let qp = quad_pose(&self.plant.quad);
+        let tp = target_pose(&self.plant.robot);
         let blackout = self.scenario.in_blackout(t);
-        let tag_id = self.models.target.tag_id;
-        let mut found: Option<Detection> = None;
         let gif_due = self.options.gif_every.is_some_and(|every| {
-            (self.frame_index as usize).is_multiple_of(every.max(1))
-                && self.gif.len() < self.options.gif_max_frames
+            (self.camera.frame_index as usize).is_multiple_of(every.max(1))
+                && self.camera.gif.len() < self.options.gif_max_frames
         });
-        let mut frame_roi = None;
-        let truth = if self.detector.is_some() {
-            let (truth, roi) = self.render_and_detect(t, &qp, &tp, blackout, gif_due, obs)?;
-            frame_roi = roi;
-            found = self
-                .detections
-                .iter()
-                .find(|d| d.id == tag_id && d.is_finite())
-                .cloned();
-            truth
+        let roi = self.tracker.roi(|| self.fusion.ekf.predicted_roi());
+        let (truth, found) = if self.tracker.needs_image() {
+            self.render_and_detect(t, &qp, &tp, blackout, roi, gif_due, obs)?
         } else {
-            let truth = self.renderer.truth(&qp, &tp);
-            if truth.visible && !blackout {
-                let sigma = self.scenario.detector.truth_noise_px;
-                let mut c = truth.corners;
-                for corner in c.iter_mut() {
-                    for v in corner.iter_mut() {
-                        *v += sigma * self.rng.sample::<f64, _>(StandardNormal);
-                    }
-                }
-                let k = self.renderer.camera().k;
-                found = Some(Detection::from_corners(
-                    tag_id,
-                    c,
-                    None,
-                    f64::INFINITY,
-                    (k.width, k.height),
-                    self.models.detector.border_px,
-                ));
-            }
-            truth
+            let truth = self.camera.renderer.truth(&qp, &tp);
+            let shown = (truth.visible && !blackout).then_some(&truth.corners);
+            self.tracker.observe_truth(shown, &mut self.plant.rng);
+            let found = self
+                .tracker
+                .track(&GrayView::from_gray(&self.camera.image), None)?;
+            (truth, found)
         };
-        self.last_truth_center = truth.center;
+        self.camera.last_truth_center = truth.center;
         obs.detection(&FrameReport {
             t_s: t,
             detection: found.as_ref(),
-            roi: frame_roi,
-            predicted: predicted_measurement(&self.ekf, &self.pixel_model),
+            roi,
+            predicted: self.fusion.ekf.predicted_measurement(),
             truth_center_px: truth.center,
         });
-        if found.is_some() {
-            self.detected += 1;
+        if gif_due && self.tracker.needs_image() {
+            self.camera.gif.push(output::overlay(
+                &self.camera.image,
+                found.as_ref(),
+                &truth,
+                t,
+            ));
         }
-        if gif_due && self.detector.is_some() {
-            self.gif
-                .push(output::overlay(&self.image, found.as_ref(), &truth, t));
-        }
-        self.frame_index += 1;
-        self.pending.push_back(Pending {
-            arrival_s: t + self.scenario.camera.latency_s,
-            capture_s: t,
-            detection: found,
-        });
-        Ok(())
+        self.camera.frame_index += 1;
+        Ok(found)
     }
 
-    /// Renders the frame into `self.image`, or a black one during a blackout (the tag's
-    /// truth either way).
+    /// Renders the frame into `self.camera.image`, or a black one during a blackout (the
+    /// tag's truth either way).
     fn render_full(
         &mut self,
         qp: &QuadPose,
         tp: &TargetPose,
         blackout: bool,
     ) -> Result<crate::camera::FrameTruth, SimError> {
+        let c = &mut self.camera;
         let t0 = Instant::now();
         let truth = if blackout {
             if !qp.is_finite() || !tp.is_finite() {
                 return Err(crate::camera::RenderError::NonFinitePose.into());
             }
-            self.image.fill(0);
-            self.renderer.truth(qp, tp)
+            c.image.fill(0);
+            c.renderer.truth(qp, tp)
         } else {
-            self.renderer
-                .render_into(qp, tp, self.frame_index, &mut self.image)?
+            c.renderer
+                .render_into(qp, tp, c.frame_index, &mut c.image)?
         };
-        self.render_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        c.render_us.push(t0.elapsed().as_secs_f64() * 1e6);
         Ok(truth)
     }
 
-    /// The detector's view of the frame captured at `t`, into `self.detections`. With a
-    /// predicted ROI and nobody asking for the whole frame (observer, GIF), only the ROI is
-    /// rendered (bit-identical to the same pixels of the full frame) and searched; the full
-    /// frame is rendered when that search misses, for the detector's full-frame fallback.
+    /// The tracker's view of the frame captured at `t`. With an ROI and nobody asking for the
+    /// whole frame (observer, GIF), only the ROI is rendered (bit-identical to the same
+    /// pixels of the full frame) and searched; the full frame is rendered when that search
+    /// misses, for the tracker's full-frame fallback.
+    #[allow(clippy::too_many_arguments)]
     fn render_and_detect(
         &mut self,
         t: f64,
         qp: &QuadPose,
         tp: &TargetPose,
         blackout: bool,
+        roi: Option<detect::Roi>,
         gif_due: bool,
         obs: &mut dyn SimObserver,
-    ) -> Result<(crate::camera::FrameTruth, Option<detect::Roi>), SimError> {
-        let roi = if self.scenario.detector.roi {
-            predicted_roi(&self.ekf, &self.pixel_model)
-        } else {
-            None
-        };
-        let full_size = (self.renderer.width(), self.renderer.height());
+    ) -> Result<(crate::camera::FrameTruth, Option<Detection>), SimError> {
+        let renderer = &self.camera.renderer;
+        let full_size = (renderer.width(), renderer.height());
         let window = roi
             .and_then(|r| r.clamp(full_size.0, full_size.1))
             .filter(|_| !gif_due && !obs.wants_frames());
         let Some(win) = window else {
             let truth = self.render_full(qp, tp, blackout)?;
-            obs.frame(t, &self.image, &truth);
-            if let Some(det) = self.detector.as_mut() {
-                let before = det.stats();
-                let t0 = Instant::now();
-                det.detect_into(&GrayView::from_gray(&self.image), roi, &mut self.detections)?;
-                if roi.is_some() {
-                    self.roi_frames += 1;
-                    self.roi_hits += u64::from(det.stats().roi_fallbacks == before.roi_fallbacks);
-                }
-                self.detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
-            }
-            return Ok((truth, roi));
+            obs.frame(t, &self.camera.image, &truth);
+            let t0 = Instant::now();
+            let found = self
+                .tracker
+                .track(&GrayView::from_gray(&self.camera.image), roi)?;
+            self.detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
+            return Ok((truth, found));
         };
+        let c = &mut self.camera;
         let t0 = Instant::now();
-        self.window
-            .resize(win.width as usize * win.height as usize, 0);
+        c.window.resize(win.width as usize * win.height as usize, 0);
         let truth = if blackout {
-            self.window.fill(0);
-            self.renderer.truth(qp, tp)
+            c.window.fill(0);
+            c.renderer.truth(qp, tp)
         } else {
             let w = crate::camera::Window {
                 x: win.x,
@@ -884,185 +780,174 @@ impl Sim {
                 width: win.width,
                 height: win.height,
             };
-            self.renderer
-                .render_window_into(qp, tp, self.frame_index, w, &mut self.window)?
+            c.renderer
+                .render_window_into(qp, tp, c.frame_index, w, &mut c.window)?
         };
         let mut render_us = t0.elapsed().as_secs_f64() * 1e6;
-        let Some(det) = self.detector.as_mut() else {
-            return Ok((truth, roi));
-        };
         let t0 = Instant::now();
-        let view = GrayView::new(&self.window, win.width, win.height, win.width)?;
-        det.detect_window(
-            &detect::WindowView::new(view, win, full_size)?,
-            &mut self.detections,
-        )?;
-        self.roi_frames += 1;
+        let view = GrayView::new(&c.window, win.width, win.height, win.width)?;
+        let outcome = self
+            .tracker
+            .track_window(&detect::WindowView::new(view, win, full_size)?)?;
         let mut detect_us = t0.elapsed().as_secs_f64() * 1e6;
-        if self.detections.is_empty() {
-            self.render_full(qp, tp, blackout)?;
-            render_us += self.render_us.pop().unwrap_or(0.0);
-            let t1 = Instant::now();
-            if let Some(det) = self.detector.as_mut() {
-                det.detect_fallback(&GrayView::from_gray(&self.image), &mut self.detections)?;
+        let found = match outcome {
+            WindowOutcome::Done(found) => found,
+            WindowOutcome::NeedFullFrame => {
+                self.render_full(qp, tp, blackout)?;
+                render_us += self.camera.render_us.pop().unwrap_or(0.0);
+                let t1 = Instant::now();
+                let found = self
+                    .tracker
+                    .track_fallback(&GrayView::from_gray(&self.camera.image))?;
+                detect_us += t1.elapsed().as_secs_f64() * 1e6;
+                found
             }
-            detect_us += t1.elapsed().as_secs_f64() * 1e6;
-        } else {
-            self.roi_hits += 1;
-        }
-        self.render_us.push(render_us);
+        };
+        self.camera.render_us.push(render_us);
         self.detect_us.push(detect_us);
-        Ok((truth, roi))
+        Ok((truth, found))
     }
 
+    /// Fuses an arrived frame's detection at its capture time.
     fn deliver(&mut self, p: Pending) {
         let Some(d) = p.detection else {
             return;
         };
-        self.last_meas = [d.center[0], d.center[1], d.size_px, d.heading_rad];
-        let outcome = self
-            .ekf
-            .fuse_camera(p.capture_s, &CameraMeasurement::from_detection(&d));
-        self.last_center_nis = outcome
+        let f = &mut self.fusion;
+        f.last_meas = [d.center[0], d.center[1], d.size_px, d.heading_rad];
+        let outcome = chain::fuse_detection(&mut f.ekf, p.capture_s, &d);
+        f.last_center_nis = outcome
             .report()
             .and_then(|r| r.center)
             .map(|c| c.nis)
             .unwrap_or(f64::NAN);
-        if self.last_center_nis.is_finite() {
-            self.consistency.nis_camera.push(self.last_center_nis);
+        if f.last_center_nis.is_finite() {
+            f.consistency.nis_camera.push(f.last_center_nis);
         }
         self.update_raw(p.capture_s, &d);
     }
 
     /// Raw relative position from one detection: the ray through the centre, rotated to the
-    /// vehicle-1 frame with the current attitude estimate, scaled by the height `f S / eps_s`.
+    /// vehicle-1 frame with the current attitude estimate, scaled by Fig. 18's height
+    /// `f S / eps_s`.
     fn update_raw(&mut self, t: f64, d: &Detection) {
-        let cam = self.renderer.camera();
-        let est = self.ekf.estimate();
+        let cam = self.camera.renderer.camera();
+        let est = self.fusion.ekf.estimate();
         let (phi, theta) = (est.roll_rad(), est.pitch_rad());
         let ray_c = cam.ray_camera(d.center[0], d.center[1]);
         let ray_v1 = frames::body_from_vehicle1(phi, theta).transpose()
             * (cam.camera_from_body.transpose() * ray_c);
-        let fs = self.controller.fs_pxm();
         let eps = d.size_px;
         if !(eps > 0.0 && ray_v1.z > 1e-3 && eps.is_finite()) {
             return;
         }
-        let h = fs / eps;
+        let h = pixels::height_from_size(self.command.fs_pxm(), eps);
         let p = -ray_v1 * (h / ray_v1.z);
+        let raw = &mut self.fusion.raw;
         // First-order low-pass on the finite differences (20 rad/s) keeps the derivative usable.
-        if let Some((t0, p0, e0)) = self.raw.last {
+        if let Some((t0, p0, e0)) = raw.last {
             let dt = (t - t0).max(1e-3);
             let a = 1.0 - (-20.0 * dt).exp();
-            self.raw.vel += ((p - p0) / dt - self.raw.vel) * a;
-            self.raw.eps_rate += ((eps - e0) / dt - self.raw.eps_rate) * a;
+            raw.vel += ((p - p0) / dt - raw.vel) * a;
+            raw.eps_rate += ((eps - e0) / dt - raw.eps_rate) * a;
         }
-        self.raw.last = Some((t, p, eps));
-        self.raw.pos = Some(p);
-        self.raw.eps = Some(eps);
-        self.raw.heading = d.heading_rad;
+        raw.last = Some((t, p, eps));
+        raw.pos = Some(p);
+        raw.eps = Some(eps);
+        raw.heading = d.heading_rad;
     }
 
-    fn control(&mut self, t: f64, dt: f64) {
-        let s = &self.scenario;
-        let plate = self.models.target.plate_height_m;
-        let truth = truth_relative(&self.quad, &self.robot.state, plate);
-        let est = self.ekf.estimate();
-        let status = self.ekf.status();
-        let fs = self.controller.fs_pxm();
-        let c = &s.control;
+    /// The control input from each loop's configured source (EKF, raw detector, truth).
+    fn control_input(
+        &self,
+        truth: &nalgebra::SVector<f64, { est_idx::NX }>,
+    ) -> (ControlInput, bool) {
+        let c = &self.scenario.control;
+        let est = self.fusion.ekf.estimate();
+        let initialized = self.fusion.ekf.status().initialized;
+        let fs = self.command.fs_pxm();
+        let ekf = RelativeFix::from_estimate(&est, initialized, fs);
+        let pz = truth[est_idx::PZ];
+        let from_truth = RelativeFix {
+            pos_m: truth.fixed_rows::<3>(est_idx::PX).into_owned(),
+            vel_mps: truth.fixed_rows::<3>(est_idx::VX).into_owned(),
+            phi_rad: truth[est_idx::PHI],
+            theta_rad: truth[est_idx::THETA],
+            psi_rel_rad: truth[est_idx::PSI],
+            eps_s_px: pixels::size_from_height(fs, -pz),
+            eps_s_rate_pxps: pixels::size_rate(fs, pz, truth[est_idx::VZ]),
+            have_fix: true,
+            no_velocity: false,
+        };
+        let r = &self.fusion.raw;
+        let raw = RelativeFix {
+            pos_m: r.pos.unwrap_or_default(),
+            vel_mps: r.vel,
+            psi_rel_rad: -r.heading,
+            eps_s_px: r.eps.unwrap_or(f64::NAN),
+            eps_s_rate_pxps: r.eps_rate,
+            have_fix: r.pos.is_some(),
+            no_velocity: false,
+            ..ekf
+        };
+        let pick = |src: InputSource| match src {
+            InputSource::Truth => &from_truth,
+            InputSource::Raw => &raw,
+            InputSource::Ekf => &ekf,
+        };
+        let (att, pos, alt, head) = (
+            // The raw path has no attitude of its own: the EKF's.
+            match c.attitude_source {
+                InputSource::Truth => &from_truth,
+                _ => &ekf,
+            },
+            pick(c.position_source),
+            pick(c.altitude_source),
+            pick(c.heading_source),
+        );
+        let fix = RelativeFix {
+            pos_m: pos.pos_m,
+            vel_mps: pos.vel_mps,
+            phi_rad: att.phi_rad,
+            theta_rad: att.theta_rad,
+            psi_rel_rad: head.psi_rel_rad,
+            eps_s_px: alt.eps_s_px,
+            eps_s_rate_pxps: alt.eps_s_rate_pxps,
+            have_fix: pos.have_fix,
+            no_velocity: pos.no_velocity,
+        };
+        let inp = ControlInput::from_fix(&fix, self.fusion.last_rates, self.target_feedforward());
+        (inp, initialized || c.position_source != InputSource::Ekf)
+    }
 
-        let (phi, theta) = match c.attitude_source {
-            InputSource::Truth => (truth[6], truth[7]),
-            _ => (est.roll_rad(), est.pitch_rad()),
-        };
-        // Relative position and velocity.
-        let (mut pos, mut vel) = match c.position_source {
-            InputSource::Truth => (
-                truth.fixed_rows::<3>(0).into_owned(),
-                truth.fixed_rows::<3>(3).into_owned(),
-            ),
-            InputSource::Raw => (self.raw.pos.unwrap_or_default(), self.raw.vel),
-            InputSource::Ekf => (est.position_m(), est.velocity_mps()),
-        };
-        let have_fix = match c.position_source {
-            InputSource::Truth => true,
-            InputSource::Raw => self.raw.pos.is_some(),
-            InputSource::Ekf => est.valid,
-        };
-        if !have_fix {
-            // No usable fix: hold position (no horizontal error), keep damping the velocity
-            // the estimator still predicts from the IMU.
-            pos.x = 0.0;
-            pos.y = 0.0;
-            if !status.initialized && c.position_source == InputSource::Ekf {
-                vel = Vector3::zeros();
-            }
-        }
-        let (eps, eps_rate) = match c.altitude_source {
-            InputSource::Truth => (fs / -truth[2], fs * truth[5] / (truth[2] * truth[2])),
-            InputSource::Raw => (self.raw.eps.unwrap_or(f64::NAN), self.raw.eps_rate),
-            InputSource::Ekf => {
-                let pz = est.position_m().z;
-                (fs / -pz, fs * est.velocity_mps().z / (pz * pz))
-            }
-        };
-        let psi_rel = match c.heading_source {
-            InputSource::Truth => truth[8],
-            InputSource::Raw => -self.raw.heading,
-            InputSource::Ekf => est.psi_rel_rad(),
-        };
-        let feedforward = c.feedforward.then(|| {
-            Feedforward::from_robot(
-                self.robot.state.speed_mps,
-                self.robot.input.u1,
-                self.robot.input.u2,
-                psi_rel,
-            )
-        });
-        let inp = ControlInput {
-            rel_pos_m: pos,
-            rel_vel_mps: vel,
-            phi_rad: phi,
-            theta_rad: theta,
-            psi_rel_rad: if have_fix { psi_rel } else { 0.0 },
-            rates_radps: self.last_rates,
-            eps_s_px: eps,
-            eps_s_rate_pxps: eps_rate,
-            feedforward,
-        };
+    /// The controller and mixer at an IMU sample, and the log row.
+    fn command(&mut self, t: f64, dt: f64) {
+        let plate = self.models.target.plate_height_m;
+        let truth = chain::sim_truth(&self.plant.quad, &self.plant.robot.state, plate);
+        let (inp, ready) = self.control_input(&truth);
         let sp = Setpoint {
-            height_m: s.height_setpoint(t),
+            height_m: self.scenario.height_setpoint(t),
             offset_m: [0.0, 0.0],
         };
-        let initialized = status.initialized || c.position_source != InputSource::Ekf;
-        let out = if initialized {
-            self.controller
-                .update(&inp, &sp, dt, self.cmd.any_saturated())
-        } else {
-            // Before the first fix: level, hover thrust.
-            ControlOutput {
-                wrench: [self.model.mass_kg * self.model.gravity_mps2, 0.0, 0.0, 0.0],
-                ..Default::default()
-            }
-        };
+        // Before the first fix: level, hover thrust.
+        let (out, cmd): (ControlOutput, _) = self.command.update(ready.then_some(&inp), &sp, dt);
         if out.held {
             self.nan_events += 1;
         }
-        self.cmd = self.model.mixer.pwm_for(&Controller::wrench(&out));
-
+        let est = self.fusion.ekf.estimate();
+        let initialized = self.fusion.ekf.status().initialized;
         let est_x: [f64; 9] = std::array::from_fn(|i| est.x[i]);
         let est_sigma: [f64; 9] = std::array::from_fn(|i| est.sigma(i));
-        let errors = self.sensors.imu_errors();
-        let nees = if status.initialized {
+        let errors = self.plant.sensors.imu_errors();
+        let nees = if initialized {
             est.full
                 .nees(&truth_full(&truth, &errors))
                 .unwrap_or(f64::NAN)
         } else {
             f64::NAN
         };
-        if let (true, Some(b)) = (status.initialized, est.imu_bias) {
-            self.consistency.bias.push(BiasRow {
+        if let (true, Some(b)) = (initialized, est.imu_bias) {
+            self.fusion.consistency.bias.push(BiasRow {
                 t_s: t,
                 gyro_est_radps: b.gyro_radps.into(),
                 gyro_sigma_radps: b.gyro_sigma_radps.into(),
@@ -1072,55 +957,33 @@ impl Sim {
                 accel_true_mps2: errors.accel_bias_mps2.into(),
             });
         }
-        if status.initialized && !est_x.iter().all(|v| v.is_finite()) {
+        if initialized && !est_x.iter().all(|v| v.is_finite()) {
             self.nan_events += 1;
         }
-        let e = self.quad.euler();
+        let (q, r) = (&self.plant.quad, &self.plant.robot.state);
+        let e = q.euler();
         self.log.push(LogRow {
             t_s: t,
-            quad_ned_m: self.quad.position_ned().into(),
+            quad_ned_m: q.position_ned().into(),
             quad_euler_rad: [e.x, e.y, e.z],
-            robot_ne_m: [self.robot.state.north_m, self.robot.state.east_m],
-            robot_heading_rad: self.robot.state.heading_rad,
+            robot_ne_m: [r.north_m, r.east_m],
+            robot_heading_rad: r.heading_rad,
             truth_x: std::array::from_fn(|i| truth[i]),
             est_x,
             est_sigma,
             est_valid: est.valid,
-            est_initialized: status.initialized,
+            est_initialized: initialized,
             nees,
-            meas: self.last_meas,
-            meas_truth_center: self.last_truth_center,
-            center_nis: self.last_center_nis,
+            meas: self.fusion.last_meas,
+            meas_truth_center: self.camera.last_truth_center,
+            center_nis: self.fusion.last_center_nis,
             control: out,
-            pwm: self.cmd.pwm.into(),
-            saturated: self.cmd.any_saturated(),
+            pwm: cmd.pwm.into(),
+            saturated: cmd.any_saturated(),
             height_setpoint_m: sp.height_m,
         });
-        self.last_center_nis = f64::NAN;
+        self.fusion.last_center_nis = f64::NAN;
     }
-}
-
-/// The detector's search window for the next frame: the EKF's predicted tag centre with its
-/// covariance `C P C^T` (C = the exact pixel model's Jacobian), a 3-sigma box grown by the
-/// predicted tag size. `None` (search the full frame) while the estimate is not valid.
-pub fn predicted_roi(ekf: &Ekf, model: &CameraModel) -> Option<detect::Roi> {
-    let est = ekf.estimate();
-    if !est.valid {
-        return None;
-    }
-    let (z, c) = model.predict_with_jacobian(&est.x, 1e-4, 1e-5)?;
-    let cuv = c.fixed_rows::<2>(ZU).into_owned();
-    let cov = cuv * est.p * cuv.transpose();
-    let k = &model.camera.k;
-    const { assert!(ZV == ZU + 1) };
-    crate::pipeline::roi::roi_from_prediction(
-        [z[ZU], z[ZV]],
-        [[cov[(0, 0)], cov[(0, 1)]], [cov[(1, 0)], cov[(1, 1)]]],
-        z[ZSIZE],
-        k.width,
-        k.height,
-    )
-    .ok()
 }
 
 /// Builds and runs one simulation.

@@ -27,7 +27,7 @@ pub fn overlay(
         img.clone()
     };
     let mut rgb = plot::to_rgb(&small);
-    let s = |p: [f64; 2]| [(p[0] + 0.5) * scale - 0.5, (p[1] + 0.5) * scale - 0.5];
+    let s = |p: [f64; 2]| crate::pixels::rescale_px(p, scale);
     if let Some(d) = det {
         let green = Rgb([0, 220, 0]);
         for i in 0..4 {

@@ -16,13 +16,49 @@ pub const ROI_N_SIGMA: f64 = 3.0;
 /// eight, `s / 8`, for tag36h11) with about 17 % to spare for size error.
 pub const ROI_SIZE_MARGIN: f64 = 1.0;
 
-/// The search rectangle is the detector's own [`crate::detect::Roi`] (columns `x .. x +
-/// width`, rows `y .. y + height`; pixel `(i, j)` covers `[i - 0.5, i + 0.5] x [j - 0.5, j +
-/// 0.5]`, OpenCV convention); this module adds [`Roi::full`], [`Roi::area`] and
-/// [`Roi::contains`].
-pub use crate::detect::Roi;
+/// A rectangle of pixels: columns `x..x + width`, rows `y..y + height`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Roi {
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+}
 
 impl Roi {
+    /// The square of half-side `half_px` around a predicted centre (OpenCV convention),
+    /// clamped to a `width x height` image; `None` when nothing is left or the input is NaN.
+    pub fn around(center: [f64; 2], half_px: f64, width: u32, height: u32) -> Option<Roi> {
+        if !(center[0].is_finite() && center[1].is_finite() && half_px.is_finite()) {
+            return None;
+        }
+        let x0 = (center[0] - half_px).floor().max(0.0);
+        let y0 = (center[1] - half_px).floor().max(0.0);
+        let x1 = (center[0] + half_px).ceil().min(width as f64 - 1.0);
+        let y1 = (center[1] + half_px).ceil().min(height as f64 - 1.0);
+        if x1 < x0 || y1 < y0 {
+            return None;
+        }
+        Some(Roi {
+            x: x0 as u32,
+            y: y0 as u32,
+            width: (x1 - x0) as u32 + 1,
+            height: (y1 - y0) as u32 + 1,
+        })
+    }
+
+    /// Intersection with a `width x height` image; `None` when empty.
+    pub fn clamp(&self, width: u32, height: u32) -> Option<Roi> {
+        let x1 = self.x.saturating_add(self.width).min(width);
+        let y1 = self.y.saturating_add(self.height).min(height);
+        (x1 > self.x && y1 > self.y).then(|| Roi {
+            x: self.x,
+            y: self.y,
+            width: x1 - self.x,
+            height: y1 - self.y,
+        })
+    }
+
     /// The whole image.
     pub fn full(width: u32, height: u32) -> Self {
         Self {

@@ -12,26 +12,23 @@ use std::path::{Path, PathBuf};
 
 /// The scenarios compiled into the binary.
 pub const EMBEDDED_SCENARIOS: &[(&str, &str)] = &[
-    ("circle", include_str!("../../models/scenarios/circle.toml")),
-    ("hover", include_str!("../../models/scenarios/hover.toml")),
-    ("line", include_str!("../../models/scenarios/line.toml")),
-    (
-        "figure8",
-        include_str!("../../models/scenarios/figure8.toml"),
-    ),
+    ("circle", include_str!("../models/scenarios/circle.toml")),
+    ("hover", include_str!("../models/scenarios/hover.toml")),
+    ("line", include_str!("../models/scenarios/line.toml")),
+    ("figure8", include_str!("../models/scenarios/figure8.toml")),
     (
         "stop-and-go",
-        include_str!("../../models/scenarios/stop-and-go.toml"),
+        include_str!("../models/scenarios/stop-and-go.toml"),
     ),
     (
         "altitude-step",
-        include_str!("../../models/scenarios/altitude-step.toml"),
+        include_str!("../models/scenarios/altitude-step.toml"),
     ),
-    ("lost", include_str!("../../models/scenarios/lost.toml")),
-    ("gust", include_str!("../../models/scenarios/gust.toml")),
+    ("lost", include_str!("../models/scenarios/lost.toml")),
+    ("gust", include_str!("../models/scenarios/gust.toml")),
     (
         "gyro-bias",
-        include_str!("../../models/scenarios/gyro-bias.toml"),
+        include_str!("../models/scenarios/gyro-bias.toml"),
     ),
 ];
 

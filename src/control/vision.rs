@@ -1,0 +1,153 @@
+//! The command stage: section 7's controller, the mixer and the motors' saturation state,
+//! one implementation that the closed-loop sim and the pipeline's control stage both run.
+//!
+//! Consumes a [`ControlInput`] (built from the filter's estimate by
+//! [`ControlInput::from_estimate`], or from other sources by the sim) and the set point;
+//! produces the controller's [`ControlOutput`] and the PWM [`MotorCommand`]. Before the first
+//! fix it commands level hover thrust.
+
+use super::{ControlInput, ControlOutput, Controller, Feedforward, Setpoint};
+use crate::dynamics::{MotorCommand, QuadModel};
+use crate::estimate::{Estimate, TargetFeedforward};
+use crate::pixels;
+use nalgebra::{Vector3, Vector4};
+
+/// The relative state a [`ControlInput`] is built from (crate convention, vehicle-1 frame).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RelativeFix {
+    pub pos_m: Vector3<f64>,
+    pub vel_mps: Vector3<f64>,
+    pub phi_rad: f64,
+    pub theta_rad: f64,
+    pub psi_rel_rad: f64,
+    /// `eps_s` and its rate, px and px/s.
+    pub eps_s_px: f64,
+    pub eps_s_rate_pxps: f64,
+    /// The position is a fix (else the horizontal error and the heading are held at zero).
+    pub have_fix: bool,
+    /// No estimate yet: the velocity is not known either (held at zero).
+    pub no_velocity: bool,
+}
+
+impl ControlInput {
+    /// The input from a relative state: without a fix the horizontal position error and the
+    /// relative heading are zero (hold position, keep damping the velocity the estimator
+    /// still predicts from the IMU); the section 7.6 feedforward is the target's motion
+    /// rotated by the relative heading.
+    pub fn from_fix(
+        f: &RelativeFix,
+        rates_radps: Vector3<f64>,
+        target: Option<TargetFeedforward>,
+    ) -> Self {
+        let (mut pos, mut vel) = (f.pos_m, f.vel_mps);
+        if !f.have_fix {
+            pos.x = 0.0;
+            pos.y = 0.0;
+            if f.no_velocity {
+                vel = Vector3::zeros();
+            }
+        }
+        Self {
+            rel_pos_m: pos,
+            rel_vel_mps: vel,
+            phi_rad: f.phi_rad,
+            theta_rad: f.theta_rad,
+            psi_rel_rad: if f.have_fix { f.psi_rel_rad } else { 0.0 },
+            rates_radps,
+            eps_s_px: f.eps_s_px,
+            eps_s_rate_pxps: f.eps_s_rate_pxps,
+            feedforward: target.map(|t| Feedforward::from_target(&t, f.psi_rel_rad)),
+        }
+    }
+
+    /// The input from the filter's estimate: the Fig. 18 terms `eps_s = f S / -p_z` and its
+    /// rate from the relative position and velocity, a fix while the estimate is valid.
+    pub fn from_estimate(
+        est: &Estimate,
+        initialized: bool,
+        rates_radps: Vector3<f64>,
+        fs_pxm: f64,
+        target: Option<TargetFeedforward>,
+    ) -> Self {
+        Self::from_fix(
+            &RelativeFix::from_estimate(est, initialized, fs_pxm),
+            rates_radps,
+            target,
+        )
+    }
+}
+
+impl RelativeFix {
+    /// Every term from the filter's estimate.
+    pub fn from_estimate(est: &Estimate, initialized: bool, fs_pxm: f64) -> Self {
+        let (pos, vel) = (est.position_m(), est.velocity_mps());
+        Self {
+            pos_m: pos,
+            vel_mps: vel,
+            phi_rad: est.roll_rad(),
+            theta_rad: est.pitch_rad(),
+            psi_rel_rad: est.psi_rel_rad(),
+            eps_s_px: pixels::size_from_height(fs_pxm, -pos.z),
+            eps_s_rate_pxps: pixels::size_rate(fs_pxm, pos.z, vel.z),
+            have_fix: est.valid,
+            no_velocity: !initialized,
+        }
+    }
+}
+
+/// The controller, the mixer and the saturation the next update sees.
+#[derive(Debug, Clone)]
+pub struct VisionController {
+    controller: Controller,
+    model: QuadModel,
+    cmd: MotorCommand,
+}
+
+impl VisionController {
+    /// `controller` on `model`'s mixer, starting from the PWM `initial_pwm` on every motor.
+    pub fn new(controller: Controller, model: &QuadModel, initial_pwm: f64) -> Self {
+        Self {
+            controller,
+            model: *model,
+            cmd: MotorCommand {
+                pwm: Vector4::repeat(initial_pwm),
+                saturated: [false; 4],
+            },
+        }
+    }
+
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+
+    /// `f S` (focal length times tag edge), px m.
+    pub fn fs_pxm(&self) -> f64 {
+        self.controller.fs_pxm()
+    }
+
+    /// The last command.
+    pub fn command(&self) -> &MotorCommand {
+        &self.cmd
+    }
+
+    /// One update: the controller on `inp` (`None` before the first fix: level, hover
+    /// thrust), then the mixer. No integrator winds while the previous command saturated.
+    pub fn update(
+        &mut self,
+        inp: Option<&ControlInput>,
+        sp: &Setpoint,
+        dt_s: f64,
+    ) -> (ControlOutput, MotorCommand) {
+        let out = match inp {
+            Some(inp) => self
+                .controller
+                .update(inp, sp, dt_s, self.cmd.any_saturated()),
+            None => ControlOutput {
+                wrench: [self.model.mass_kg * self.model.gravity_mps2, 0.0, 0.0, 0.0],
+                ..Default::default()
+            },
+        };
+        self.cmd = self.model.mixer.pwm_for(&Controller::wrench(&out));
+        (out, self.cmd)
+    }
+}

@@ -1,0 +1,81 @@
+//! Every model a run needs, loaded once: the airframe, sensors, camera, target, gains,
+//! estimator and detector parameters (`models/*.toml`, embedded defaults replaced by the
+//! files a scenario names). Crate-level so that the sim, the pipeline, `record` and the CLI
+//! build their stages from the same set without importing each other.
+
+use crate::camera::{CameraParams, TargetParams};
+use crate::control::GainsFile;
+use crate::detect::DetectorConfig;
+use crate::dynamics::Airframe;
+use crate::estimate::EstimatorParams;
+use crate::params::{self, ParamError};
+use crate::scenario::Scenario;
+use crate::sensors::SensorParams;
+
+/// Every model a run needs.
+#[derive(Debug, Clone)]
+pub struct Models {
+    pub airframe: Airframe,
+    pub sensors: SensorParams,
+    pub camera: CameraParams,
+    pub target: TargetParams,
+    pub gains: GainsFile,
+    pub estimator: EstimatorParams,
+    pub detector: DetectorConfig,
+}
+
+impl Models {
+    /// The embedded defaults, replaced by any file the scenario names.
+    pub fn for_scenario(s: &Scenario) -> Result<Self, ParamError> {
+        let m = &s.models;
+        let airframe = match s.model_path(&m.airframe) {
+            Some(p) => params::load(&p)?,
+            None => Airframe::default_model()?,
+        };
+        let mut sensors: SensorParams = match s.model_path(&m.sensors) {
+            Some(p) => params::load(&p)?,
+            None => SensorParams::default_model()?,
+        };
+        if let Some(b) = s.disturbances.gyro_bias_radps {
+            sensors.gyro.bias_radps = b;
+        }
+        if let Some(b) = s.disturbances.accel_bias_mps2 {
+            sensors.accel.bias_mps2 = b;
+        }
+        let mut camera: CameraParams = match s.model_path(&m.camera) {
+            Some(p) => params::load(&p)?,
+            None => params::load_embedded("camera.toml")?,
+        };
+        if let Some([w, h]) = s.camera.resolution {
+            camera = camera.with_resolution(w, h);
+        }
+        if !s.camera.noise {
+            camera = camera.without_noise();
+        }
+        let target: TargetParams = match s.model_path(&m.target) {
+            Some(p) => params::load(&p)?,
+            None => params::load_embedded("target.toml")?,
+        };
+        let gains = match s.model_path(&m.gains) {
+            Some(p) => params::load(&p)?,
+            None => GainsFile::default_model()?,
+        };
+        let estimator = match s.model_path(&m.estimator) {
+            Some(p) => params::load(&p)?,
+            None => EstimatorParams::load_default()?,
+        };
+        let detector = match s.model_path(&m.detector) {
+            Some(p) => DetectorConfig::load(&p)?,
+            None => DetectorConfig::embedded()?,
+        };
+        Ok(Self {
+            airframe,
+            sensors,
+            camera,
+            target,
+            gains,
+            estimator,
+            detector,
+        })
+    }
+}

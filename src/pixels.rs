@@ -1,0 +1,170 @@
+//! Image-side conventions, written once (see the crate docs): the tag quad's corner order,
+//! its pixel size `eps_s` (shoelace area), the image heading, the image area, rescaling pixel
+//! coordinates, and Fig. 18's similar triangles between pixel size and height.
+//!
+//! Consumes pixel coordinates in OpenCV's convention (`(0, 0)` = centre of the top-left
+//! pixel); produces the derived quantities every stage (renderer, detectors, estimator,
+//! controller, sim, eval) uses. Nothing here depends on another module of the crate but
+//! [`crate::frames`].
+
+/// Index of the bottom-left corner (tag coordinates (-1, +1)) in a tag quad (the AprilTag
+/// library's order: bottom-left, bottom-right, top-right, top-left for an upright tag).
+pub const CORNER_BOTTOM_LEFT: usize = 0;
+/// Index of the bottom-right corner (tag coordinates (+1, +1)).
+pub const CORNER_BOTTOM_RIGHT: usize = 1;
+/// Index of the top-right corner (tag coordinates (+1, -1)).
+pub const CORNER_TOP_RIGHT: usize = 2;
+/// Index of the top-left corner (tag coordinates (-1, -1)).
+pub const CORNER_TOP_LEFT: usize = 3;
+
+/// A tag quad: four corners, pixels.
+pub type Quad = [[f64; 2]; 4];
+
+/// Signed shoelace area of a quad, px^2 (its sign depends on the corner winding).
+pub fn quad_area(c: &Quad) -> f64 {
+    let mut a = 0.0;
+    for i in 0..4 {
+        let j = (i + 1) % 4;
+        a += c[i][0] * c[j][1] - c[j][0] * c[i][1];
+    }
+    0.5 * a
+}
+
+/// Pixel size `eps_s`: the square root of the quad's area (AprilTag's size convention; the
+/// crate docs), px.
+pub fn size_px(c: &Quad) -> f64 {
+    quad_area(c).abs().sqrt()
+}
+
+/// Mean of the four corners.
+pub fn quad_mean(c: &Quad) -> [f64; 2] {
+    let mut m = [0.0; 2];
+    for p in c {
+        m[0] += 0.25 * p[0];
+        m[1] += 0.25 * p[1];
+    }
+    m
+}
+
+/// Intersection of the quad's diagonals (0-2 and 1-3): the image of the tag centre under any
+/// homography. `None` for a degenerate quad.
+pub fn diagonal_intersection(c: &Quad) -> Option<[f64; 2]> {
+    let (p, r) = (c[0], [c[2][0] - c[0][0], c[2][1] - c[0][1]]);
+    let (q, s) = (c[1], [c[3][0] - c[1][0], c[3][1] - c[1][1]]);
+    let denom = r[0] * s[1] - r[1] * s[0];
+    if denom.abs() < 1e-12 {
+        return None;
+    }
+    let t = ((q[0] - p[0]) * s[1] - (q[1] - p[1]) * s[0]) / denom;
+    let x = [p[0] + t * r[0], p[1] + t * r[1]];
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// Midpoint of the tag's top edge (`corners[TOP_RIGHT]`-`corners[TOP_LEFT]`), which faces
+/// the robot's heading.
+pub fn top_edge_midpoint(c: &Quad) -> [f64; 2] {
+    [
+        0.5 * (c[CORNER_TOP_RIGHT][0] + c[CORNER_TOP_LEFT][0]),
+        0.5 * (c[CORNER_TOP_RIGHT][1] + c[CORNER_TOP_LEFT][1]),
+    ]
+}
+
+/// Image heading of the vector from `center` to `toward`: the angle from image `-y` (body
+/// forward) towards image `+x` (body right), in (-pi, pi].
+pub fn heading_from_points(center: [f64; 2], toward: [f64; 2]) -> f64 {
+    let du = toward[0] - center[0];
+    let dv = toward[1] - center[1];
+    crate::frames::wrap_angle(du.atan2(-dv))
+}
+
+/// Image heading of a tag quad: centre to the middle of its top edge.
+pub fn heading_from_corners(c: &Quad, center: [f64; 2]) -> f64 {
+    heading_from_points(center, top_edge_midpoint(c))
+}
+
+/// Whether `p` lies inside the area of a `width x height` image, shrunk by `margin_px` on
+/// every side. The area spans half a pixel beyond the outer pixel centres: `[-0.5, W - 0.5]
+/// x [-0.5, H - 0.5]`.
+pub fn in_image(p: [f64; 2], (width, height): (u32, u32), margin_px: f64) -> bool {
+    p[0] >= -0.5 + margin_px
+        && p[1] >= -0.5 + margin_px
+        && p[0] <= width as f64 - 0.5 - margin_px
+        && p[1] <= height as f64 - 0.5 - margin_px
+}
+
+/// A pixel coordinate in an image scaled by `scale` (pixel edges, not centres, scale: the
+/// top-left corner of the area stays at `-0.5`).
+pub fn rescale_px(p: [f64; 2], scale: f64) -> [f64; 2] {
+    [(p[0] + 0.5) * scale - 0.5, (p[1] + 0.5) * scale - 0.5]
+}
+
+/// Fig. 18, similar triangles: the height above the tag `h = f S / eps_s` (looking straight
+/// down) for `fs_pxm = f S` (focal length, px, times tag edge, m).
+pub fn height_from_size(fs_pxm: f64, eps_s_px: f64) -> f64 {
+    fs_pxm / eps_s_px
+}
+
+/// Fig. 18 the other way: the pixel size `eps_s = f S / h` at height `h` above the tag.
+pub fn size_from_height(fs_pxm: f64, height_m: f64) -> f64 {
+    fs_pxm / height_m
+}
+
+/// The rate of Fig. 18's `eps_s = f S / (-p_z)`: `d eps_s / dt = f S p_z' / p_z^2`, px/s.
+pub fn size_rate(fs_pxm: f64, p_z_m: f64, p_z_rate_mps: f64) -> f64 {
+    fs_pxm * p_z_rate_mps / (p_z_m * p_z_m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(cx: f64, cy: f64, half: f64) -> Quad {
+        [
+            [cx - half, cy + half],
+            [cx + half, cy + half],
+            [cx + half, cy - half],
+            [cx - half, cy - half],
+        ]
+    }
+
+    #[test]
+    fn upright_square() {
+        let q = square(10.0, 20.0, 4.0);
+        assert_eq!(size_px(&q), 8.0);
+        assert_eq!(diagonal_intersection(&q), Some([10.0, 20.0]));
+        assert_eq!(top_edge_midpoint(&q), [10.0, 16.0]);
+        // The top edge faces image -y: heading 0.
+        assert_eq!(heading_from_corners(&q, [10.0, 20.0]), 0.0);
+        // Facing image +x (body right): +pi/2; facing +y: pi, never -pi.
+        assert_eq!(
+            heading_from_points([0.0, 0.0], [1.0, 0.0]),
+            std::f64::consts::FRAC_PI_2
+        );
+        assert_eq!(
+            heading_from_points([0.0, 0.0], [0.0, 1.0]),
+            std::f64::consts::PI
+        );
+        assert_eq!(
+            heading_from_points([0.0, 0.0], [-0.0, 1.0]),
+            std::f64::consts::PI
+        );
+    }
+
+    #[test]
+    fn image_area_and_rescale() {
+        assert!(in_image([-0.5, -0.5], (4, 3), 0.0));
+        assert!(in_image([3.5, 2.5], (4, 3), 0.0));
+        assert!(!in_image([3.51, 1.0], (4, 3), 0.0));
+        assert!(!in_image([0.0, 0.0], (4, 3), 1.0));
+        // Half size: the area's corner stays, pixel 1's centre goes to 0.25.
+        assert_eq!(rescale_px([-0.5, 1.0], 0.5), [-0.5, 0.25]);
+    }
+
+    #[test]
+    fn fig18_round_trip() {
+        let fs = 381.4 * 0.4;
+        assert_eq!(height_from_size(fs, size_from_height(fs, 2.0)), 2.0);
+        // Climbing (p_z' < 0 above the tag) shrinks the tag.
+        assert!(size_rate(fs, -3.0, -1.0) < 0.0);
+    }
+}
