@@ -80,7 +80,7 @@ pub struct CameraSetup {
 #[serde(deny_unknown_fields)]
 pub struct DetectorSetup {
     /// `apriltag`, `opencv`, or `truth` (analytic corners plus Gaussian noise, no rendering).
-    pub name: String,
+    pub name: crate::detect::DetectorKind,
     /// Corner noise of the `truth` detector, px.
     #[serde(default = "truth_noise")]
     pub truth_noise_px: f64,
@@ -263,12 +263,6 @@ impl Validate for Scenario {
                     "end must follow start",
                 ));
             }
-        }
-        if !["apriltag", "opencv", "truth"].contains(&self.detector.name.as_str()) {
-            return Err(FieldError::new(
-                "detector.name",
-                format!("`{}` is not apriltag, opencv or truth", self.detector.name),
-            ));
         }
         params::non_negative("detector.truth_noise_px", self.detector.truth_noise_px)?;
         for (i, g) in self.disturbances.gusts.iter().enumerate() {

@@ -110,7 +110,7 @@ fn golden_text(label: &str, res: &SimResult) -> String {
 fn scenario(name: &str, detector: Option<&str>, duration_s: Option<f64>) -> Scenario {
     let mut s = Scenario::resolve(name).expect("embedded scenario");
     if let Some(d) = detector {
-        s.detector.name = d.into();
+        s.detector.name = d.parse().expect("detector name");
     }
     if let Some(d) = duration_s {
         s.duration_s = d;

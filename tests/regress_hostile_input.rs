@@ -430,7 +430,7 @@ fn case12_runs_seed_repeats_and_absurd_truth() {
     // A 1e300 N gust: the run stops with a named error instead of reporting 2e300 m.
     let mut s = tagloop::sim::Scenario::resolve("hover").unwrap();
     s.duration_s = 2.0;
-    s.detector.name = "truth".into();
+    s.detector.name = tagloop::detect::DetectorKind::Truth;
     s.disturbances.gusts.push(tagloop::sim::scenario::Gust {
         start_s: 0.5,
         duration_s: 0.5,

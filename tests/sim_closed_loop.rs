@@ -42,7 +42,7 @@ fn hover_converges_through_the_rendered_apriltag_loop() {
 fn feedforward_beats_no_feedforward() {
     fn pair(name: &str, duration_s: f64) -> (f64, f64) {
         let mut with = scenario(name, duration_s);
-        with.detector.name = "truth".into();
+        with.detector.name = tagloop::detect::DetectorKind::Truth;
         let mut without = with.clone();
         without.control.feedforward = false;
         let a = sim::run(with, SimOptions::default()).expect("run with feedforward");
@@ -99,7 +99,7 @@ fn same_seed_gives_identical_logs() {
 #[test]
 fn camera_blackout_coasts_without_diverging() {
     let mut s = scenario("hover", 9.0);
-    s.detector.name = "truth".into();
+    s.detector.name = tagloop::detect::DetectorKind::Truth;
     s.camera.blackout_s = vec![[4.0, 6.0]];
     let res = sim::run(s, SimOptions::default()).expect("run");
     assert_eq!(res.metrics.nan, 0);

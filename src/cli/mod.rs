@@ -88,7 +88,7 @@ pub struct ScenarioOverrides {
     /// Override the scenario's detector: apriltag | opencv (| truth for `sim` and `mc`:
     /// analytic corners + noise, no rendering).
     #[arg(long)]
-    pub detector: Option<String>,
+    pub detector: Option<tagloop::detect::DetectorKind>,
     /// Override the scenario's seed (for `mc`, the base seed of the batch).
     #[arg(long)]
     pub seed: Option<u64>,
@@ -109,13 +109,13 @@ impl ScenarioOverrides {
             )?;
             s.settle_s = s.settle_s.min(d / 2.0);
         }
-        if let Some(det) = &self.detector {
+        if let Some(det) = self.detector {
             anyhow::ensure!(
-                detectors.contains(&det.as_str()),
+                detectors.contains(&det.name()),
                 "--detector must be one of {}, not `{det}`",
                 detectors.join(", ")
             );
-            s.detector.name = det.clone();
+            s.detector.name = det;
         }
         if let Some(seed) = self.seed {
             s.seed = seed;

@@ -175,7 +175,7 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     }
 
-    let video = !a.no_video && scenario.detector.name != "truth";
+    let video = !a.no_video && scenario.detector.name != tagloop::detect::DetectorKind::Truth;
     let gif_every = (scenario.camera.rate_hz / 10.0).round().max(1.0) as usize;
     let options = SimOptions {
         gif_every: video.then_some(gif_every),

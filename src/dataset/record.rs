@@ -171,7 +171,7 @@ pub fn record_observed(
     opts: &RecordOptions,
     extra: &mut dyn SimObserver,
 ) -> Result<RecordSummary, RecordError> {
-    if scenario.detector.name == "truth" {
+    if scenario.detector.name == crate::detect::DetectorKind::Truth {
         return Err(RecordError::Invalid(
             "the `truth` detector renders no images; record with apriltag or opencv".into(),
         ));

@@ -27,7 +27,9 @@ use crate::chain;
 use crate::control::{
     ControlInput, ControlOutput, Controller, Gains, RelativeFix, Setpoint, VisionController,
 };
-use crate::detect::{self, Detection, Detector, GrayView, Tracker, TruthDetector, WindowOutcome};
+use crate::detect::{
+    self, Detection, Detector, DetectorKind, GrayView, Tracker, TruthDetector, WindowOutcome,
+};
 use crate::dynamics::{QuadModel, QuadState, Robot, RobotState};
 use crate::estimate::{self as est_idx, Ekf, TargetFeedforward};
 use crate::frames;
@@ -374,14 +376,14 @@ impl Sim {
             models.target.tag_size_m,
         );
         let tag_id = models.target.tag_id;
-        let detector: Box<dyn Detector> = match s.detector.name.as_str() {
-            "truth" => Box::new(TruthDetector::new(
+        let detector: Box<dyn Detector> = match s.detector.name {
+            DetectorKind::Truth => Box::new(TruthDetector::new(
                 tag_id,
                 s.detector.truth_noise_px,
                 (camera.k.width, camera.k.height),
                 models.detector.border_px,
             )),
-            name => detect::create(name, &models.detector)?,
+            kind => detect::create(kind.name(), &models.detector)?,
         };
         let image = renderer.new_image();
         Ok(Self {

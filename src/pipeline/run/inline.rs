@@ -2,15 +2,7 @@
 
 use super::*;
 
-impl<Src, D, E, C, K> Pipeline<Src, D, E, C, K>
-where
-    Src: Source<Feedback = <C as Stage>::Out>,
-    D: Stage<In = <Src as Source>::Out>,
-    E: Stage<In = <D as Stage>::Out>,
-    C: Stage<In = <E as Stage>::Out>,
-    <C as Stage>::Out: Clone,
-    K: Sink<In = <C as Stage>::Out>,
-{
+impl_pipeline! {
     /// Single-threaded reference: the lockstep semantics (simulated clock, one frame at a
     /// time, feedback before the next frame) on the calling thread. The threaded lockstep
     /// run gives identical outputs and stamps. Requires [`Mode::Lockstep`].

@@ -260,15 +260,26 @@ pub(super) fn stage_error(
     }))
 }
 
-impl<Src, D, E, C, K> Pipeline<Src, D, E, C, K>
-where
-    Src: Source<Feedback = <C as Stage>::Out>,
-    D: Stage<In = <Src as Source>::Out>,
-    E: Stage<In = <D as Stage>::Out>,
-    C: Stage<In = <E as Stage>::Out>,
-    <C as Stage>::Out: Clone,
-    K: Sink<In = <C as Stage>::Out>,
-{
+/// `impl Pipeline` with the chain's bounds (source -> detect -> estimate -> control ->
+/// sink, commands fed back to the source), written once for every file of the runner.
+macro_rules! impl_pipeline {
+    ($($item:item)*) => {
+        impl<Src, D, E, C, K> Pipeline<Src, D, E, C, K>
+        where
+            Src: Source<Feedback = <C as Stage>::Out>,
+            D: Stage<In = <Src as Source>::Out>,
+            E: Stage<In = <D as Stage>::Out>,
+            C: Stage<In = <E as Stage>::Out>,
+            <C as Stage>::Out: Clone,
+            K: Sink<In = <C as Stage>::Out>,
+        {
+            $($item)*
+        }
+    };
+}
+use impl_pipeline;
+
+impl_pipeline! {
     pub fn new(
         source: Src,
         detect: D,

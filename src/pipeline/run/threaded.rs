@@ -3,15 +3,7 @@
 
 use super::*;
 
-impl<Src, D, E, C, K> Pipeline<Src, D, E, C, K>
-where
-    Src: Source<Feedback = <C as Stage>::Out>,
-    D: Stage<In = <Src as Source>::Out>,
-    E: Stage<In = <D as Stage>::Out>,
-    C: Stage<In = <E as Stage>::Out>,
-    <C as Stage>::Out: Clone,
-    K: Sink<In = <C as Stage>::Out>,
-{
+impl_pipeline! {
     /// Run on threads (one per source and stage; the sink runs on the calling thread) in
     /// the configured [`Mode`]. Returns when the source ends (or `max_frames` is reached)
     /// and every frame has reached its fate, or, after a failure under
