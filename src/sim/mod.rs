@@ -371,7 +371,7 @@ impl Sim {
         let gains = Gains::design(&models.airframe, &models.gains);
         let controller = Controller::new(
             &models.airframe,
-            gains.clone(),
+            gains,
             camera.k.fx,
             models.target.tag_size_m,
         );
