@@ -8,6 +8,7 @@
 //! chooses (EKF, raw detector, truth); produces the wrench `(F, tau_phi, tau_theta, tau_psi)`.
 
 pub mod gains;
+pub mod landing;
 pub mod pid;
 
 pub use gains::{DesignParams, GainOverrides, Gains, GainsFile, LoopDesign};

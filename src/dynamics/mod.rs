@@ -5,6 +5,7 @@
 //! trajectory profile; produces the truth state of both vehicles at the integration rate.
 
 pub mod airframe;
+pub mod contact;
 pub mod quad;
 pub mod robot;
 
