@@ -1,0 +1,344 @@
+//! The row loops: chunks of `CHUNK` pixels resolved in plain-array loops the compiler
+//! vectorises (ground, plate interior), the remaining pixels near the robot by
+//! [`Renderer::shade`]; AVX2 and portable builds of the same code.
+
+use super::geometry::{hom3, FrameSetup, PoseGeom};
+use super::Renderer;
+use crate::camera::texture::{floor_i32, floor_i32_finite, CHUNK};
+
+/// `0.0, 1.0, ..., CHUNK - 1` (pixel offsets within a chunk, without integer-to-float
+/// conversions in the vector loops).
+const IOTA: [f32; CHUNK] = {
+    let mut a = [0.0f32; CHUNK];
+    let mut i = 0;
+    while i < CHUNK {
+        a[i] = i as f32;
+        i += 1;
+    }
+    a
+};
+
+impl Renderer {
+    /// Rows from `y0` of the columns `xa..xb` into `rows` (`xb - xa` bytes per row).
+    pub(super) fn render_rows(
+        &self,
+        f: &FrameSetup,
+        y0: usize,
+        xa: usize,
+        xb: usize,
+        rows: &mut [u8],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if self.simd && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            unsafe { self.render_rows_avx2(f, y0, xa, xb, rows) };
+            return;
+        }
+        self.render_rows_portable(f, y0, xa, xb, rows);
+    }
+
+    /// The row loop compiled for AVX2 (8 lanes). IEEE arithmetic without contraction is the
+    /// same at any vector width, so the image is bit-identical to the portable path.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    pub(super) fn render_rows_avx2(
+        &self,
+        f: &FrameSetup,
+        y0: usize,
+        xa: usize,
+        xb: usize,
+        rows: &mut [u8],
+    ) {
+        self.render_rows_impl(f, y0, xa, xb, rows);
+    }
+
+    pub(super) fn render_rows_portable(
+        &self,
+        f: &FrameSetup,
+        y0: usize,
+        xa: usize,
+        xb: usize,
+        rows: &mut [u8],
+    ) {
+        self.render_rows_impl(f, y0, xa, xb, rows);
+    }
+
+    #[inline(always)]
+    pub(super) fn render_rows_impl(
+        &self,
+        f: &FrameSetup,
+        y0: usize,
+        xa: usize,
+        xb: usize,
+        rows: &mut [u8],
+    ) {
+        let w = self.width() as usize;
+        for (r, out) in rows.chunks_mut(xb - xa).enumerate() {
+            let y = y0 + r;
+            let yi = y as i32;
+            // Pixels x_lo..x_hi of this row may see the robot or its shadow.
+            let (x_lo, x_hi) = if yi >= f.bbox[2] && yi <= f.bbox[3] {
+                (
+                    (f.bbox[0].max(0) as usize).min(w),
+                    ((f.bbox[1] + 1).max(0) as usize).min(w),
+                )
+            } else {
+                (0, 0)
+            };
+            // Of those, pixels s_lo..s_hi are near the box's outline (or on it) and take the
+            // per-pixel path; the others are ground, with the shadow.
+            let (s_lo, s_hi) = if x_lo >= x_hi {
+                (0, 0)
+            } else if self.rays.is_some() {
+                (x_lo, x_hi)
+            } else {
+                let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                for g in &f.geoms[..f.n] {
+                    if g.in_bbox(g.bbox[0], yi) {
+                        let (a, b) = self.hull_span(g, y as f32);
+                        lo = lo.min(a);
+                        hi = hi.max(b);
+                    }
+                }
+                if lo > hi {
+                    (0, 0)
+                } else {
+                    // One pixel of slack around the exact span, for rounding.
+                    let lo = (floor_i32(lo.max(-1.0)) - 1).max(x_lo as i32) as usize;
+                    let hi = (floor_i32(hi.min(w as f32)) + 2).min(x_hi as i32).max(0) as usize;
+                    (lo.min(hi), hi)
+                }
+            };
+            let mut x0 = xa;
+            while x0 < xb {
+                let n = CHUNK.min(xb - x0);
+                let mut albedo = [0.0f32; CHUNK];
+                let (lo, hi) = (s_lo.max(x0), s_hi.min(x0 + n));
+                if lo > x0 || hi < x0 + n {
+                    // Some lanes are not resolved by `robot_chunk`.
+                    self.ground_chunk(f, x0, n, y, (x_lo, x_hi), &mut albedo);
+                }
+                if lo < hi {
+                    self.robot_chunk(f, x0, y, lo - x0, hi - x0, &mut albedo);
+                }
+                self.sensor_chunk(&f.sensor, x0, y, &albedo, &mut out[x0 - xa..x0 - xa + n]);
+                x0 += n;
+            }
+        }
+    }
+
+    /// Pixels `lo..hi` of the chunk at `(x0, y)`, which may see the robot: lanes whose
+    /// footprint lies inside one cell of the plate top are resolved in vector loops (plain
+    /// arrays, no short-circuit logic, so the compiler vectorises them), the others (cell
+    /// edges, the outline, the sides) by [`Renderer::shade`].
+    #[inline(always)]
+    pub(super) fn robot_chunk(
+        &self,
+        f: &FrameSetup,
+        x0: usize,
+        y: usize,
+        lo: usize,
+        hi: usize,
+        albedo: &mut [f32; CHUNK],
+    ) {
+        let mut a = [0.0f32; CHUNK];
+        let mut b = [0.0f32; CHUNK];
+        // The ray Jacobian d(a, b)/d(u, v), row-major, per lane.
+        let mut r = [[0.0f32; CHUNK]; 4];
+        match &self.rays {
+            None => {
+                let (xf, yf) = (x0 as f32, y as f32);
+                for i in 0..CHUNK {
+                    a[i] = xf + IOTA[i];
+                    b[i] = yf;
+                    r[0][i] = 1.0;
+                    r[3][i] = 1.0;
+                }
+            }
+            Some(m) => {
+                let base = y * self.width() as usize + x0;
+                for i in lo..hi {
+                    a[i] = m.xy[base + i][0];
+                    b[i] = m.xy[base + i][1];
+                    for (k, rk) in r.iter_mut().enumerate() {
+                        rk[i] = m.jac[base + i][k];
+                    }
+                }
+            }
+        }
+        let (plo, phi) = (self.plate_lo, self.plate_hi);
+        let total = self.total;
+        let cells = &self.cells[..(total * total) as usize];
+        let mut acc = [0.0f32; CHUNK];
+        for g in &f.geoms[..f.n] {
+            let mut val = [0.0f32; CHUNK];
+            let mut flat = [false; CHUNK];
+            if g.top_visible && !g.underground {
+                let h = &g.top;
+                // The same arithmetic as `shade` and `tag_pixel`.
+                let mut s = [0.0f32; CHUNK];
+                let mut t = [0.0f32; CHUNK];
+                let mut inv = [0.0f32; CHUNK];
+                let mut front = [false; CHUNK];
+                for i in 0..CHUNK {
+                    let (ns, nt, d) = hom3(h, a[i], b[i]);
+                    front[i] = d > 0.0;
+                    inv[i] = 1.0 / d;
+                    s[i] = ns * inv[i];
+                    t[i] = nt * inv[i];
+                }
+                let mut hs = [0.0f32; CHUNK];
+                let mut ht = [0.0f32; CHUNK];
+                for i in 0..CHUNK {
+                    let j0 = (h[0] - s[i] * h[6]) * inv[i];
+                    let j1 = (h[1] - s[i] * h[7]) * inv[i];
+                    let j2 = (h[3] - t[i] * h[6]) * inv[i];
+                    let j3 = (h[4] - t[i] * h[7]) * inv[i];
+                    // mul2(jh, jr)
+                    let m0 = j0 * r[0][i] + j1 * r[2][i];
+                    let m1 = j0 * r[1][i] + j1 * r[3][i];
+                    let m2 = j2 * r[0][i] + j3 * r[2][i];
+                    let m3 = j2 * r[1][i] + j3 * r[3][i];
+                    hs[i] = 0.5 * (m0.abs() + m1.abs());
+                    ht[i] = 0.5 * (m2.abs() + m3.abs());
+                }
+                let mut idx = [0u32; CHUNK];
+                let mut inside = [false; CHUNK];
+                for i in 0..CHUNK {
+                    let interior = front[i]
+                        & (s[i] - hs[i] > plo)
+                        & (s[i] + hs[i] < phi)
+                        & (t[i] - ht[i] > plo)
+                        & (t[i] + ht[i] < phi);
+                    let ds = s[i] - floor_i32_finite(s[i] + 0.5) as f32;
+                    let dt = t[i] - floor_i32_finite(t[i] + 0.5) as f32;
+                    flat[i] = interior & (ds.abs() >= hs[i]) & (dt.abs() >= ht[i]);
+                    let (ci, cj) = (floor_i32_finite(s[i]), floor_i32_finite(t[i]));
+                    inside[i] = (ci >= 0) & (cj >= 0) & (ci < total) & (cj < total);
+                    idx[i] = if inside[i] {
+                        (cj * total + ci) as u32
+                    } else {
+                        0
+                    };
+                }
+                for i in 0..CHUNK {
+                    let c = cells[idx[i] as usize % cells.len()];
+                    val[i] = if inside[i] { c } else { self.white };
+                }
+            }
+            for i in lo..hi {
+                if !flat[i] {
+                    let x = x0 + i;
+                    val[i] = if g.in_bbox(x as i32, y as i32) {
+                        let jr = [r[0][i], r[1][i], r[2][i], r[3][i]];
+                        self.shade(g, a[i], b[i], jr)
+                    } else if g.underground {
+                        0.0
+                    } else {
+                        self.ground_plain(g, a[i], b[i])
+                    };
+                }
+                acc[i] += val[i];
+            }
+        }
+        for i in lo..hi {
+            albedo[i] = acc[i] * f.inv_n;
+        }
+    }
+
+    /// The pixels `x` on row `y` (pinhole ray coordinates) within the classification margin
+    /// of the box's outline: the interval `[lo, hi]` (empty if `lo > hi`).
+    pub(super) fn hull_span(&self, g: &PoseGeom, y: f32) -> (f32, f32) {
+        if g.whole {
+            return (f32::NEG_INFINITY, f32::INFINITY);
+        }
+        let (mut lo, mut hi) = (f32::NEG_INFINITY, f32::INFINITY);
+        for l in &g.hull[..g.n_hull] {
+            // l0 x + l1 y + l2 <= margin
+            let r = self.margin - l[1] * y - l[2];
+            if l[0] > 1e-6 {
+                hi = hi.min(r / l[0]);
+            } else if l[0] < -1e-6 {
+                lo = lo.max(r / l[0]);
+            } else if r < 0.0 {
+                return (f32::INFINITY, f32::NEG_INFINITY);
+            }
+        }
+        (lo, hi)
+    }
+
+    /// Ground (or sky) for the `CHUNK` pixels from `(x0, y)` (past the first `n` the values
+    /// are computed for made-up rays and ignored), averaged over the instants; with the
+    /// robot's contact shadow on the pixels whose full-frame chunk (the `CHUNK` pixels from a
+    /// multiple of `CHUNK`) overlaps the row's robot span `x_lo..x_hi`. That is the full
+    /// render's decision, taken per pixel so that a window starting anywhere repeats it.
+    #[inline(always)]
+    pub(super) fn ground_chunk(
+        &self,
+        f: &FrameSetup,
+        x0: usize,
+        n: usize,
+        y: usize,
+        (x_lo, x_hi): (usize, usize),
+        albedo: &mut [f32; CHUNK],
+    ) {
+        let w = self.width() as usize;
+        let mut shade = [false; CHUNK];
+        for (i, sh) in shade.iter_mut().enumerate() {
+            let start = (x0 + i) / CHUNK * CHUNK;
+            *sh = x_lo < (start + CHUNK).min(w) && x_hi > start;
+        }
+        let shadow = shade[..n].iter().any(|&v| v);
+        let mut a = [0.0f32; CHUNK];
+        let mut b = [0.0f32; CHUNK];
+        match &self.rays {
+            None => {
+                let (xf, yf) = (x0 as f32, y as f32);
+                for i in 0..CHUNK {
+                    a[i] = xf + IOTA[i];
+                    b[i] = yf;
+                }
+            }
+            Some(m) => {
+                let row = &m.xy[y * w..(y + 1) * w];
+                for i in 0..n {
+                    a[i] = row[x0 + i][0];
+                    b[i] = row[x0 + i][1];
+                }
+            }
+        }
+        let mut acc = [0.0f32; CHUNK];
+        for g in &f.geoms[..f.n] {
+            if g.underground {
+                continue;
+            }
+            let h = &g.ground;
+            let mut tx = [0.0f32; CHUNK];
+            let mut ty = [0.0f32; CHUNK];
+            let mut inv = [0.0f32; CHUNK];
+            for i in 0..CHUNK {
+                let den = h[12] * a[i] + h[13] * b[i] + h[14];
+                // Rays that miss the ground get inv = 0 (and the sky below).
+                inv[i] = if den > 0.0 { 1.0 / den } else { 0.0 };
+                tx[i] = (h[0] * a[i] + h[1] * b[i] + h[2]) * inv[i];
+                ty[i] = (h[3] * a[i] + h[4] * b[i] + h[5]) * inv[i];
+            }
+            let mut tex = [0.0f32; CHUNK];
+            self.texture.sample_chunk(&tx, &ty, &mut tex);
+            if shadow {
+                for i in 0..CHUNK {
+                    let s = (h[6] * a[i] + h[7] * b[i] + h[8]) * inv[i];
+                    let t = (h[9] * a[i] + h[10] * b[i] + h[11]) * inv[i];
+                    let dark = tex[i] * (1.0 - self.shadow(s, t));
+                    tex[i] = if shade[i] { dark } else { tex[i] };
+                }
+            }
+            for i in 0..CHUNK {
+                acc[i] += if inv[i] > 0.0 { tex[i] } else { self.sky };
+            }
+        }
+        for i in 0..CHUNK {
+            albedo[i] = acc[i] * f.inv_n;
+        }
+    }
+}

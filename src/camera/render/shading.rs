@@ -1,0 +1,326 @@
+//! Per-pixel shading near the robot: exact-area coverage of the tag's cell edges, the
+//! supersampled silhouette (plate outline, sides, contact shadow) and the ground.
+
+use super::geometry::{hom3, mul2, row, segment_hits_square, PoseGeom};
+use super::{Renderer, FINE_SUPERSAMPLE};
+use crate::camera::coverage;
+use crate::camera::params::Antialias;
+use crate::camera::texture::floor_i32;
+
+impl Renderer {
+    #[inline(always)]
+    pub(super) fn cell_albedo(&self, i: i32, j: i32) -> f32 {
+        if i >= 0 && j >= 0 && i < self.total && j < self.total {
+            self.cells[(j * self.total + i) as usize]
+        } else {
+            self.white
+        }
+    }
+
+    /// Ground without the robot's shadow (pixels far from the robot).
+    #[inline(always)]
+    pub(super) fn ground_plain(&self, g: &PoseGeom, a: f32, b: f32) -> f32 {
+        let gr = &g.ground;
+        let den = row(gr, 4, a, b);
+        if den <= 0.0 {
+            return self.sky;
+        }
+        let inv = 1.0 / den;
+        self.texture
+            .sample(row(gr, 0, a, b) * inv, row(gr, 1, a, b) * inv)
+    }
+
+    /// Ground with the contact shadow (pixels near the robot, off the box).
+    #[inline]
+    pub(super) fn ground_shadowed(&self, g: &PoseGeom, a: f32, b: f32) -> f32 {
+        let gr = &g.ground;
+        let den = row(gr, 4, a, b);
+        if den <= 0.0 {
+            return self.sky;
+        }
+        let inv = 1.0 / den;
+        let tex = self
+            .texture
+            .sample(row(gr, 0, a, b) * inv, row(gr, 1, a, b) * inv);
+        let (s, t) = (row(gr, 2, a, b) * inv, row(gr, 3, a, b) * inv);
+        tex * (1.0 - self.shadow(s, t))
+    }
+
+    /// Contact-shadow darkening at ground cell coordinates `(s, t)`: `strength (1 - d/R)^2`
+    /// at distance `d` from the footprint, zero beyond `R` (smooth at `R`).
+    #[inline(always)]
+    pub(super) fn shadow(&self, s: f32, t: f32) -> f32 {
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        let dx = (lo - s).max(s - hi).max(0.0);
+        let dy = (lo - t).max(t - hi).max(0.0);
+        let d = (dx * dx + dy * dy).sqrt();
+        let r = self.shadow_radius_cells;
+        if d >= r {
+            0.0
+        } else {
+            let f = 1.0 - d / r;
+            self.shadow_strength * f * f
+        }
+    }
+
+    /// The scene's reflectance along one ray (a point sample).
+    pub(super) fn eval_point(&self, g: &PoseGeom, a: f32, b: f32) -> f32 {
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        let mut start = g.cam_cell;
+        if g.top_visible {
+            let (ns, nt, d) = hom3(&g.top, a, b);
+            if d <= 0.0 {
+                return self.sky;
+            }
+            let (s, t) = (ns / d, nt / d);
+            if s >= lo && s <= hi && t >= lo && t <= hi {
+                return self.cell_albedo(floor_i32(s), floor_i32(t));
+            }
+            start = [s, t];
+        }
+        let gr = &g.ground;
+        let den = row(gr, 4, a, b);
+        if den <= 0.0 {
+            return self.sky;
+        }
+        let inv = 1.0 / den;
+        let (s, t) = (row(gr, 2, a, b) * inv, row(gr, 3, a, b) * inv);
+        if segment_hits_square(start, [s, t], lo, hi) {
+            return self.side;
+        }
+        let tex = self
+            .texture
+            .sample(row(gr, 0, a, b) * inv, row(gr, 1, a, b) * inv);
+        tex * (1.0 - self.shadow(s, t))
+    }
+
+    /// Mean of `n x n` point samples over the pixel footprint `(a, b) + jr [-1/2, 1/2]^2`.
+    ///
+    /// Across one pixel both planes' homographies are affine to ~1e-6 px, so the samples'
+    /// plate and ground coordinates come from the pixel centre's values and Jacobians, and the
+    /// ground's texture (smooth at the pixel scale, and point-sampled elsewhere too) is read
+    /// once at the centre; the shadow and the plate/side/ground classification are per
+    /// sample. Near the horizon, or from below the plate, every sample is traced in full.
+    pub(super) fn supersample(&self, g: &PoseGeom, a: f32, b: f32, jr: [f32; 4], n: u32) -> f32 {
+        if !g.top_visible {
+            return self.supersample_exact(g, a, b, jr, n);
+        }
+        let h = &g.top;
+        let gr = &g.ground;
+        let (ns, nt, d) = hom3(h, a, b);
+        let dg = row(gr, 4, a, b);
+        let spread =
+            |p: f32, q: f32| 0.5 * ((p * jr[0] + q * jr[2]).abs() + (p * jr[1] + q * jr[3]).abs());
+        if d <= 100.0 * spread(h[6], h[7]) || dg <= 100.0 * spread(gr[12], gr[13]) {
+            return self.supersample_exact(g, a, b, jr, n);
+        }
+        let (id, idg) = (1.0 / d, 1.0 / dg);
+        let (s0, t0) = (ns * id, nt * id);
+        let jt = mul2(
+            [
+                (h[0] - s0 * h[6]) * id,
+                (h[1] - s0 * h[7]) * id,
+                (h[3] - t0 * h[6]) * id,
+                (h[4] - t0 * h[7]) * id,
+            ],
+            jr,
+        );
+        let (sg0, tg0) = (row(gr, 2, a, b) * idg, row(gr, 3, a, b) * idg);
+        let jg = mul2(
+            [
+                (gr[6] - sg0 * gr[12]) * idg,
+                (gr[7] - sg0 * gr[13]) * idg,
+                (gr[9] - tg0 * gr[12]) * idg,
+                (gr[10] - tg0 * gr[13]) * idg,
+            ],
+            jr,
+        );
+        let tex = self
+            .texture
+            .sample(row(gr, 0, a, b) * idg, row(gr, 1, a, b) * idg);
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        let mut acc = 0.0;
+        let step = 1.0 / n as f32;
+        for iy in 0..n {
+            let oy = (iy as f32 + 0.5) * step - 0.5;
+            for ix in 0..n {
+                let ox = (ix as f32 + 0.5) * step - 0.5;
+                let s = s0 + jt[0] * ox + jt[1] * oy;
+                let t = t0 + jt[2] * ox + jt[3] * oy;
+                acc += if s >= lo && s <= hi && t >= lo && t <= hi {
+                    self.cell_albedo(floor_i32(s), floor_i32(t))
+                } else {
+                    let sg = sg0 + jg[0] * ox + jg[1] * oy;
+                    let tg = tg0 + jg[2] * ox + jg[3] * oy;
+                    if segment_hits_square([s, t], [sg, tg], lo, hi) {
+                        self.side
+                    } else {
+                        tex * (1.0 - self.shadow(sg, tg))
+                    }
+                };
+            }
+        }
+        acc * step * step
+    }
+
+    /// [`Renderer::supersample`] tracing every sample exactly.
+    pub(super) fn supersample_exact(
+        &self,
+        g: &PoseGeom,
+        a: f32,
+        b: f32,
+        jr: [f32; 4],
+        n: u32,
+    ) -> f32 {
+        let mut acc = 0.0;
+        let step = 1.0 / n as f32;
+        for iy in 0..n {
+            let oy = (iy as f32 + 0.5) * step - 0.5;
+            for ix in 0..n {
+                let ox = (ix as f32 + 0.5) * step - 0.5;
+                acc += self.eval_point(g, a + jr[0] * ox + jr[1] * oy, b + jr[2] * ox + jr[3] * oy);
+            }
+        }
+        acc * step * step
+    }
+
+    /// Tag cells under a pixel whose footprint lies on the plate: `(s, t)` the centre in cell
+    /// coordinates, `j` the footprint's Jacobian (cells per pixel), `hs, ht` its half extents.
+    #[inline]
+    pub(super) fn tag_pixel(&self, s: f32, t: f32, j: [f32; 4], hs: f32, ht: f32) -> f32 {
+        let vi = floor_i32(s + 0.5);
+        let vj = floor_i32(t + 0.5);
+        let ds = s - vi as f32;
+        let dt = t - vj as f32;
+        let cross_s = ds.abs() < hs;
+        let cross_t = dt.abs() < ht;
+        if !cross_s && !cross_t {
+            return self.cell_albedo(floor_i32(s), floor_i32(t));
+        }
+        let mode = self.params.render.antialias;
+        if mode == Antialias::None {
+            return self.cell_albedo(floor_i32(s), floor_i32(t));
+        }
+        if mode == Antialias::Supersample || hs > 0.5 || ht > 0.5 {
+            let n = if hs > 0.5 || ht > 0.5 {
+                self.params.render.supersample.max(FINE_SUPERSAMPLE)
+            } else {
+                self.params.render.supersample
+            };
+            let mut acc = 0.0;
+            let step = 1.0 / n as f32;
+            for iy in 0..n {
+                let oy = (iy as f32 + 0.5) * step - 0.5;
+                for ix in 0..n {
+                    let ox = (ix as f32 + 0.5) * step - 0.5;
+                    let (ss, tt) = (s + j[0] * ox + j[1] * oy, t + j[2] * ox + j[3] * oy);
+                    acc += self.cell_albedo(floor_i32(ss), floor_i32(tt));
+                }
+            }
+            return acc * step * step;
+        }
+        // Exact areas around the vertex (vi, vj): m = below the line, p = above.
+        let c_mm = self.cell_albedo(vi - 1, vj - 1);
+        let c_pm = self.cell_albedo(vi, vj - 1);
+        let c_mp = self.cell_albedo(vi - 1, vj);
+        let c_pp = self.cell_albedo(vi, vj);
+        let ls = [j[0], j[1], ds];
+        let lt = [j[2], j[3], dt];
+        let fs = if cross_s {
+            coverage::half_plane(ls[0], ls[1], ls[2])
+        } else if ds < 0.0 {
+            1.0
+        } else {
+            0.0
+        };
+        let ft = if cross_t {
+            coverage::half_plane(lt[0], lt[1], lt[2])
+        } else if dt < 0.0 {
+            1.0
+        } else {
+            0.0
+        };
+        if c_mm == c_mp && c_pm == c_pp {
+            return fs * c_mm + (1.0 - fs) * c_pp;
+        }
+        if c_mm == c_pm && c_mp == c_pp {
+            return ft * c_mm + (1.0 - ft) * c_pp;
+        }
+        let q = if cross_s && cross_t {
+            coverage::quadrant(ls, lt)
+        } else {
+            fs * ft
+        };
+        q * c_mm + (fs - q) * c_mp + (ft - q) * c_pm + (1.0 - fs - ft + q) * c_pp
+    }
+
+    /// Reflectance of a pixel near the robot at one instant.
+    #[inline]
+    pub(super) fn shade(&self, g: &PoseGeom, a: f32, b: f32, jr: [f32; 4]) -> f32 {
+        if g.underground {
+            return 0.0;
+        }
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        // Whether the pixel's footprint on the plate's plane misses the plate entirely.
+        let mut off_top = false;
+        if g.top_visible {
+            let (ns, nt, d) = hom3(&g.top, a, b);
+            if d > 0.0 {
+                let inv = 1.0 / d;
+                let (s, t) = (ns * inv, nt * inv);
+                let h = &g.top;
+                let jh = [
+                    (h[0] - s * h[6]) * inv,
+                    (h[1] - s * h[7]) * inv,
+                    (h[3] - t * h[6]) * inv,
+                    (h[4] - t * h[7]) * inv,
+                ];
+                let j = mul2(jh, jr);
+                let hs = 0.5 * (j[0].abs() + j[1].abs());
+                let ht = 0.5 * (j[2].abs() + j[3].abs());
+                if s - hs > lo && s + hs < hi && t - ht > lo && t + ht < hi {
+                    return self.tag_pixel(s, t, j, hs, ht);
+                }
+                off_top = s + hs < lo || s - hs > hi || t + ht < lo || t - ht > hi;
+            }
+        }
+        if !g.whole {
+            let mut dist = f32::MIN;
+            for l in &g.hull[..g.n_hull] {
+                dist = dist.max(l[0] * a + l[1] * b + l[2]);
+            }
+            if dist > self.margin {
+                return self.ground_shadowed(g, a, b);
+            }
+        }
+        if off_top {
+            // Every ray of the pixel passes beside the plate and lands inside the footprint:
+            // it crossed a side face (all sides share one albedo).
+            let gr = &g.ground;
+            let den = row(gr, 4, a, b);
+            if den > 0.0 {
+                let inv = 1.0 / den;
+                let (s, t) = (row(gr, 2, a, b) * inv, row(gr, 3, a, b) * inv);
+                let j = mul2(
+                    [
+                        (gr[6] - s * gr[12]) * inv,
+                        (gr[7] - s * gr[13]) * inv,
+                        (gr[9] - t * gr[12]) * inv,
+                        (gr[10] - t * gr[13]) * inv,
+                    ],
+                    jr,
+                );
+                let hs = 0.5 * (j[0].abs() + j[1].abs());
+                let ht = 0.5 * (j[2].abs() + j[3].abs());
+                if s - hs > lo && s + hs < hi && t - ht > lo && t + ht < hi {
+                    return self.side;
+                }
+            }
+        }
+        let n = match self.params.render.antialias {
+            Antialias::None => 1,
+            _ => self.params.render.supersample,
+        };
+        self.supersample(g, a, b, jr, n)
+    }
+}
