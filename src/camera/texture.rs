@@ -77,13 +77,22 @@ impl GroundTexture {
                     (cell, (cell + 1) % n, w)
                 })
                 .collect();
-            for y in 0..TILE {
-                let (y0, y1, wy) = weights[y];
-                for x in 0..TILE {
+            // The x interpolation of every lattice row, once (it does not depend on y).
+            let mut along_x = vec![0.0f64; n * TILE];
+            for (yl, out) in along_x.chunks_exact_mut(TILE).enumerate() {
+                for (x, v) in out.iter_mut().enumerate() {
                     let (x0, x1, wx) = weights[x];
-                    let a = lattice[y0 * n + x0] * (1.0 - wx) + lattice[y0 * n + x1] * wx;
-                    let b = lattice[y1 * n + x0] * (1.0 - wx) + lattice[y1 * n + x1] * wx;
-                    field[y * TILE + x] += amplitude * (a * (1.0 - wy) + b * wy);
+                    *v = lattice[yl * n + x0] * (1.0 - wx) + lattice[yl * n + x1] * wx;
+                }
+            }
+            for (y, out) in field.chunks_exact_mut(TILE).enumerate() {
+                let (y0, y1, wy) = weights[y];
+                let (ra, rb) = (
+                    &along_x[y0 * TILE..(y0 + 1) * TILE],
+                    &along_x[y1 * TILE..(y1 + 1) * TILE],
+                );
+                for x in 0..TILE {
+                    out[x] += amplitude * (ra[x] * (1.0 - wy) + rb[x] * wy);
                 }
             }
             amplitude *= PERSISTENCE;

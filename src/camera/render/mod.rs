@@ -112,7 +112,7 @@ pub struct Renderer {
     target: TargetParams,
     cam: Camera,
     bitmap: TagBitmap,
-    /// Albedo of each bitmap cell.
+    /// Albedo of each bitmap cell (row-major, `total` per row), padded to a power of two.
     cells: Vec<f32>,
     total: i32,
     cell_m: f64,
@@ -145,7 +145,7 @@ impl Renderer {
         let cam = params.camera().map_err(RenderError::Params)?;
         let bitmap = TagBitmap::for_target(target)?;
         let sc = &params.scene;
-        let cells = bitmap
+        let mut cells: Vec<f32> = bitmap
             .white
             .iter()
             .map(|&w| {
@@ -156,6 +156,9 @@ impl Renderer {
                 }
             })
             .collect();
+        // Padded to a power of two so the vector loops bound their (in-range) indices with a
+        // mask rather than an integer division per lane; the padding is never read.
+        cells.resize(cells.len().next_power_of_two(), sc.white_albedo as f32);
         let cell_m = target.tag_size_m / bitmap.width_at_border as f64;
         let total = bitmap.total_width as i32;
         let half_plate = 0.5 * target.plate_size_m / cell_m;

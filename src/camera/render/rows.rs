@@ -168,7 +168,8 @@ impl Renderer {
         }
         let (plo, phi) = (self.plate_lo, self.plate_hi);
         let total = self.total;
-        let cells = &self.cells[..(total * total) as usize];
+        let cells = &self.cells[..];
+        let mask = cells.len() - 1;
         let mut acc = [0.0f32; CHUNK];
         for g in &f.geoms[..f.n] {
             let mut val = [0.0f32; CHUNK];
@@ -222,7 +223,7 @@ impl Renderer {
                     };
                 }
                 for i in 0..CHUNK {
-                    let c = cells[idx[i] as usize % cells.len()];
+                    let c = cells[idx[i] as usize & mask];
                     val[i] = if inside[i] { c } else { self.white };
                 }
             }
