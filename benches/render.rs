@@ -72,18 +72,30 @@ fn bench(c: &mut Criterion) {
         width: 128,
         height: 128,
     };
-    let mut buf = vec![0u8; 128 * 128];
+    bench_window(&mut g, "640x480_window_128", &r, &quad, &target, win);
+    g.finish();
+}
+
+/// One benchmark of `render_window_into` (a new noise field every frame).
+fn bench_window(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    r: &Renderer,
+    quad: &QuadPose,
+    target: &TargetPose,
+    win: tagloop::camera::Window,
+) {
+    let mut buf = vec![0u8; (win.width * win.height) as usize];
     let mut frame = 0u64;
-    g.bench_function("640x480_window_128", |b| {
+    g.bench_function(name, |b| {
         b.iter(|| {
             frame += 1;
             black_box(
-                r.render_window_into(&quad, &target, frame, win, &mut buf)
+                r.render_window_into(quad, target, frame, win, &mut buf)
                     .unwrap(),
             )
         })
     });
-    g.finish();
 }
 
 /// The window around the plate (its outline plus a 2 px rim), so nearly every pixel takes
@@ -113,18 +125,8 @@ fn bench_shade(c: &mut Criterion) {
     let mut g = c.benchmark_group("shade");
     for (name, quad) in [("plate_window", still), ("plate_window_moving", moving)] {
         let win = plate_window(&r, &quad, &target);
-        let mut buf = vec![0u8; (win.width * win.height) as usize];
-        let mut frame = 0u64;
         g.throughput(Throughput::Elements((win.width * win.height) as u64));
-        g.bench_function(name, |b| {
-            b.iter(|| {
-                frame += 1;
-                black_box(
-                    r.render_window_into(&quad, &target, frame, win, &mut buf)
-                        .unwrap(),
-                )
-            })
-        });
+        bench_window(&mut g, name, &r, &quad, &target, win);
     }
     g.finish();
 }
