@@ -174,11 +174,17 @@ impl Renderer {
         for g in &f.geoms[..f.n] {
             let mut val = [0.0f32; CHUNK];
             let mut flat = [false; CHUNK];
+            // Footprint inside the plate top: `shade` would go straight to `tag_pixel` with
+            // these `s, t, j, hs, ht`, so the lane calls it directly.
+            let mut interior = [false; CHUNK];
+            let mut s = [0.0f32; CHUNK];
+            let mut t = [0.0f32; CHUNK];
+            let mut hs = [0.0f32; CHUNK];
+            let mut ht = [0.0f32; CHUNK];
+            let mut jm = [[0.0f32; CHUNK]; 4];
             if g.top_visible && !g.underground {
                 let h = &g.top;
                 // The same arithmetic as `shade` and `tag_pixel`.
-                let mut s = [0.0f32; CHUNK];
-                let mut t = [0.0f32; CHUNK];
                 let mut inv = [0.0f32; CHUNK];
                 let mut front = [false; CHUNK];
                 for i in 0..CHUNK {
@@ -188,8 +194,6 @@ impl Renderer {
                     s[i] = ns * inv[i];
                     t[i] = nt * inv[i];
                 }
-                let mut hs = [0.0f32; CHUNK];
-                let mut ht = [0.0f32; CHUNK];
                 for i in 0..CHUNK {
                     let j0 = (h[0] - s[i] * h[6]) * inv[i];
                     let j1 = (h[1] - s[i] * h[7]) * inv[i];
@@ -202,18 +206,22 @@ impl Renderer {
                     let m3 = j2 * r[1][i] + j3 * r[3][i];
                     hs[i] = 0.5 * (m0.abs() + m1.abs());
                     ht[i] = 0.5 * (m2.abs() + m3.abs());
+                    jm[0][i] = m0;
+                    jm[1][i] = m1;
+                    jm[2][i] = m2;
+                    jm[3][i] = m3;
                 }
                 let mut idx = [0u32; CHUNK];
                 let mut inside = [false; CHUNK];
                 for i in 0..CHUNK {
-                    let interior = front[i]
+                    interior[i] = front[i]
                         & (s[i] - hs[i] > plo)
                         & (s[i] + hs[i] < phi)
                         & (t[i] - ht[i] > plo)
                         & (t[i] + ht[i] < phi);
                     let ds = s[i] - floor_i32_finite(s[i] + 0.5) as f32;
                     let dt = t[i] - floor_i32_finite(t[i] + 0.5) as f32;
-                    flat[i] = interior & (ds.abs() >= hs[i]) & (dt.abs() >= ht[i]);
+                    flat[i] = interior[i] & (ds.abs() >= hs[i]) & (dt.abs() >= ht[i]);
                     let (ci, cj) = (floor_i32_finite(s[i]), floor_i32_finite(t[i]));
                     inside[i] = (ci >= 0) & (cj >= 0) & (ci < total) & (cj < total);
                     idx[i] = if inside[i] {
@@ -231,8 +239,13 @@ impl Renderer {
                 if !flat[i] {
                     let x = x0 + i;
                     val[i] = if g.in_bbox(x as i32, y as i32) {
-                        let jr = [r[0][i], r[1][i], r[2][i], r[3][i]];
-                        self.shade(g, a[i], b[i], jr)
+                        if interior[i] {
+                            let j = [jm[0][i], jm[1][i], jm[2][i], jm[3][i]];
+                            self.tag_pixel(s[i], t[i], j, hs[i], ht[i])
+                        } else {
+                            let jr = [r[0][i], r[1][i], r[2][i], r[3][i]];
+                            self.shade(g, a[i], b[i], jr)
+                        }
                     } else if g.underground {
                         0.0
                     } else {
