@@ -349,9 +349,9 @@ fn sim_mcap(path: &Path) -> tagloop::sim::SimResult {
     let models = Models::for_scenario(&s).unwrap();
     let run = tagloop::viz::McapRun::create(path, false).unwrap();
     let sim = Sim::new(s, models, SimOptions::default()).unwrap();
-    let mut obs = tagloop::viz::SimMcap::new(run);
+    let mut obs = tagloop::viz::SimMcap::new(run).unwrap();
     let res = sim.run_observed(&mut obs).unwrap();
-    obs.run.finish().unwrap();
+    obs.finish().unwrap();
     res
 }
 

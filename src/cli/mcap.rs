@@ -35,13 +35,19 @@ impl McapArgs {
     }
 }
 
-/// Runs the simulation, writing it to --mcap when given; returns the file written.
+/// What --mcap wrote (the file, and how long the run waited for the writer).
+#[cfg(feature = "mcap")]
+pub type Written = tagloop::viz::McapWritten;
+#[cfg(not(feature = "mcap"))]
+pub type Written = std::convert::Infallible;
+
+/// Runs the simulation, writing it to --mcap when given; returns what was written.
 pub fn run_sim(
     scenario: tagloop::sim::Scenario,
     options: tagloop::sim::SimOptions,
     args: &McapArgs,
     command: &str,
-) -> anyhow::Result<(tagloop::sim::SimResult, Option<PathBuf>)> {
+) -> anyhow::Result<(tagloop::sim::SimResult, Option<Written>)> {
     #[cfg(feature = "mcap")]
     if let Some(mut run) = args.open()? {
         use tagloop::sim::{Models, Sim};
@@ -51,10 +57,9 @@ pub fn run_sim(
         );
         let models = Models::for_scenario(&scenario)?;
         let sim = Sim::new(scenario, models, options)?;
-        let mut obs = tagloop::viz::SimMcap::new(run);
+        let mut obs = tagloop::viz::SimMcap::new(run)?;
         let res = sim.run_observed(&mut obs)?;
-        let path = obs.run.finish()?;
-        return Ok((res, Some(path)));
+        return Ok((res, Some(obs.finish()?)));
     }
     #[cfg(not(feature = "mcap"))]
     {
@@ -69,7 +74,7 @@ pub fn run_record(
     out: &std::path::Path,
     opts: &tagloop::dataset::record::RecordOptions,
     args: &McapArgs,
-) -> anyhow::Result<(tagloop::dataset::record::RecordSummary, Option<PathBuf>)> {
+) -> anyhow::Result<(tagloop::dataset::record::RecordSummary, Option<Written>)> {
     use tagloop::dataset::record::{record, record_observed};
     #[cfg(feature = "mcap")]
     if let Some(mut run) = args.open()? {
@@ -77,13 +82,46 @@ pub fn run_record(
             "command",
             std::collections::BTreeMap::from([("command".to_string(), "record".to_string())]),
         );
-        let mut obs = tagloop::viz::SimMcap::new(run);
+        let mut obs = tagloop::viz::SimMcap::new(run)?;
         let s = record_observed(scenario, out, opts, &mut obs)?;
-        return Ok((s, Some(obs.run.finish()?)));
+        return Ok((s, Some(obs.finish()?)));
     }
     #[cfg(not(feature = "mcap"))]
     {
         let _ = (args.open()?, record_observed);
     }
     Ok((record(scenario, out, opts)?, None))
+}
+
+/// The `--json` keys of what --mcap wrote: `mcap` (the file, or null), and with a file
+/// `mcap_frames`, `mcap_queue_wait_s` (the run blocked on the writer's full queue) and
+/// `mcap_drain_s` (the run's end waited for the file).
+pub fn add_json(v: &mut serde_json::Value, written: Option<&Written>) {
+    v["mcap"] = serde_json::Value::Null;
+    #[cfg(feature = "mcap")]
+    if let Some(w) = written {
+        v["mcap"] = serde_json::json!(w.path.display().to_string());
+        v["mcap_frames"] = serde_json::json!(w.frames);
+        v["mcap_queue_wait_s"] = serde_json::json!(w.queue_wait_s);
+        v["mcap_drain_s"] = serde_json::json!(w.drain_s);
+    }
+    #[cfg(not(feature = "mcap"))]
+    let _ = written;
+}
+
+/// One line on what --mcap wrote and what it cost the run.
+pub fn describe(written: &Written) -> String {
+    #[cfg(feature = "mcap")]
+    {
+        let w = written;
+        format!(
+            "{} ({} frames; waited {:.2} s on the writer's full queue, {:.2} s for the file at the end)",
+            w.path.display(),
+            w.frames,
+            w.queue_wait_s,
+            w.drain_s
+        )
+    }
+    #[cfg(not(feature = "mcap"))]
+    match *written {}
 }

@@ -45,7 +45,7 @@ pub fn run(mut a: RecordArgs) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("recording {}", a.out.display()))?;
     if a.json {
         let mut v = serde_json::to_value(&summary)?;
-        v["mcap"] = serde_json::json!(mcap.as_ref().map(|p| p.display().to_string()));
+        super::mcap::add_json(&mut v, mcap.as_ref());
         println!("{v}");
     } else {
         let w = &summary.written;
@@ -64,8 +64,8 @@ pub fn run(mut a: RecordArgs) -> anyhow::Result<ExitCode> {
             w.target,
             w.tags
         );
-        if let Some(p) = &mcap {
-            println!("wrote {}", p.display());
+        if let Some(w) = &mcap {
+            println!("wrote {}", super::mcap::describe(w));
         }
     }
     Ok(ExitCode::SUCCESS)

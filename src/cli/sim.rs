@@ -199,7 +199,7 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
     if a.json {
         let mut v = serde_json::to_value(&res.metrics)?;
         v["out"] = serde_json::json!(out_dir.display().to_string());
-        v["mcap"] = serde_json::json!(mcap.as_ref().map(|p| p.display().to_string()));
+        super::mcap::add_json(&mut v, mcap.as_ref());
         v["rejections"] = serde_json::json!(res
             .rejections
             .iter()
@@ -214,11 +214,10 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
             plots.len(),
             if video { ", camera.gif" } else { "" }
         );
-        if let Some(p) = &mcap {
+        if let Some(w) = &mcap {
             println!(
-                "  wrote {} (open it in Foxglove, or `rerun {}`)",
-                p.display(),
-                p.display()
+                "  wrote {} (open it in Foxglove, or `rerun` it)",
+                super::mcap::describe(w)
             );
         }
     }

@@ -244,6 +244,11 @@ pub trait SimObserver {
     fn wants_frames(&self) -> bool {
         true
     }
+    /// The scene of every frame the detector is given (not for the `truth` detector), before
+    /// it is rendered. With [`Sim::renderer`] an observer can render the whole frame itself,
+    /// bit-identical to the sim's (the renderer is deterministic), e.g. on another thread
+    /// while the sim renders the ROI only (`wants_frames` false).
+    fn scene(&mut self, _scene: &FrameScene) {}
     /// What the detector made of the frame captured at `t_s` (called after `frame`, and
     /// also for the `truth` detector).
     fn detection(&mut self, _report: &FrameReport<'_>) {}
@@ -267,6 +272,20 @@ pub fn check_truth_bounds(q: &crate::dynamics::QuadState, t_s: f64) -> Result<()
         "truth out of bounds at t = {t_s:.3} s: |position| {p:.3e} m (limit {pmax:e}), \
          |velocity| {v:.3e} m/s (limit {vmax:e}); check the scenario's disturbances and models"
     )))
+}
+
+/// What a frame shows, for observers that render it themselves ([`SimObserver::scene`]):
+/// [`Renderer::render_into`] with these poses and `frame_index` gives the frame the
+/// detector saw; during a blackout that frame is black.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameScene {
+    /// Capture time, s.
+    pub t_s: f64,
+    /// The frame's index (selects its noise field).
+    pub frame_index: u64,
+    pub quad: QuadPose,
+    pub target: TargetPose,
+    pub blackout: bool,
 }
 
 /// One frame's detection result, for observers (viewers, `eval --mcap`).
@@ -325,6 +344,10 @@ impl SimObserver for Tee<'_> {
     fn truth(&mut self, t_s: f64, quad: &QuadState, robot: &Robot) {
         self.0.truth(t_s, quad, robot);
         self.1.truth(t_s, quad, robot);
+    }
+    fn scene(&mut self, s: &FrameScene) {
+        self.0.scene(s);
+        self.1.scene(s);
     }
     fn detection(&mut self, r: &FrameReport<'_>) {
         self.0.detection(r);
@@ -424,7 +447,7 @@ pub struct Sim {
     ekf: Ekf,
     controller: Controller,
     gains: Gains,
-    renderer: Renderer,
+    renderer: std::sync::Arc<Renderer>,
     detector: Option<Box<dyn Detector>>,
     /// Exact pixel model, for the ROI prediction.
     pixel_model: CameraModel,
@@ -476,7 +499,7 @@ impl Sim {
                 heading_rad: s.robot.heading_deg.to_radians(),
             },
         );
-        let renderer = Renderer::new(&models.camera, &models.target, s.seed)?;
+        let renderer = std::sync::Arc::new(Renderer::new(&models.camera, &models.target, s.seed)?);
         let camera = *renderer.camera();
         let ekf = Ekf::new(
             &models.estimator,
@@ -553,6 +576,11 @@ impl Sim {
     /// The camera the renderer images with (resolved intrinsics and mount).
     pub fn camera(&self) -> &crate::camera::Camera {
         self.renderer.camera()
+    }
+
+    /// The renderer (shared: observers render whole frames with it, [`FrameScene`]).
+    pub fn renderer(&self) -> &std::sync::Arc<Renderer> {
+        &self.renderer
     }
 
     /// Whether the run has reached the scenario's duration.
@@ -757,6 +785,13 @@ impl Sim {
         });
         let mut frame_roi = None;
         let truth = if self.detector.is_some() {
+            obs.scene(&FrameScene {
+                t_s: t,
+                frame_index: self.frame_index,
+                quad: qp,
+                target: tp,
+                blackout,
+            });
             let (truth, roi) = self.render_and_detect(t, &qp, &tp, blackout, gif_due, obs)?;
             frame_roi = roi;
             found = self

@@ -19,11 +19,11 @@
 //! is the top-left corner of the top-left pixel, tagloop's (OpenCV's) its centre. The
 //! run's configuration is an MCAP metadata record named `tagloop`.
 
-use crate::camera::{Camera, FrameTruth};
+use crate::camera::Camera;
 use crate::estimate::ekf::{PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
 use crate::estimate::fuse_camera::{ZHEADING, ZSIZE, ZU, ZV};
 use crate::rep103;
-use crate::sim::{FrameReport, LogRow, SimObserver};
+use crate::sim::FrameReport;
 use foxglove::messages as fg;
 use foxglove::Encode;
 use image::GrayImage;
@@ -32,6 +32,9 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
+
+pub mod sim;
+pub use sim::{McapWritten, SimMcap};
 
 #[derive(Debug, Error)]
 pub enum VizError {
@@ -303,23 +306,38 @@ impl McapRun {
     /// One Foxglove well-known message (protobuf).
     pub fn write<T: Encode>(&mut self, topic: &str, t_ns: u64, msg: &T) {
         let r = (|| {
-            let schema = T::get_schema().ok_or_else(|| VizError::Encode {
-                topic: topic.into(),
-                reason: "no schema".into(),
-            })?;
-            let c = self.channel(
-                topic,
-                (&schema.name, &schema.encoding, &schema.data),
-                &T::get_message_encoding(),
-            )?;
             let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(256));
             msg.encode(&mut buf).map_err(|e| VizError::Encode {
                 topic: topic.into(),
                 reason: e.to_string(),
             })?;
-            self.put(c, t_ns, buf)
+            self.put_encoded::<T>(topic, t_ns, buf)
         })();
         self.keep(r);
+    }
+
+    /// An already encoded message of type `T` on `topic`.
+    fn put_encoded<T: Encode>(
+        &mut self,
+        topic: &str,
+        t_ns: u64,
+        data: Vec<u8>,
+    ) -> Result<(), VizError> {
+        let c = match self.channels.get(topic) {
+            Some(&c) => c,
+            None => {
+                let schema = T::get_schema().ok_or_else(|| VizError::Encode {
+                    topic: topic.into(),
+                    reason: "no schema".into(),
+                })?;
+                self.channel(
+                    topic,
+                    (&schema.name, &schema.encoding, &schema.data),
+                    &T::get_message_encoding(),
+                )?
+            }
+        };
+        self.put(c, t_ns, data)
     }
 
     /// One JSON message; the schema (written with the first message) lists the same fields.
@@ -348,20 +366,29 @@ impl McapRun {
 
     /// A gray frame on `/camera/image` and the calibration on `/camera/calibration`.
     pub fn camera_frame(&mut self, t_ns: u64, image: &GrayImage, camera: &Camera) {
-        let (w, h) = image.dimensions();
-        self.write(
-            "/camera/image",
-            t_ns,
-            &fg::RawImage {
-                timestamp: Some(ts(t_ns)),
-                frame_id: "camera".into(),
-                width: w,
-                height: h,
-                encoding: "mono8".into(),
-                step: w,
-                data: image.as_raw().clone().into(),
-            },
-        );
+        self.camera_frame_with(t_ns, image.dimensions(), camera, |px| {
+            let src = image
+                .as_raw()
+                .get(..px.len())
+                .ok_or("image buffer too short")?;
+            px.copy_from_slice(src);
+            Ok(())
+        });
+    }
+
+    /// [`McapRun::camera_frame`] for a `width x height` frame that `fill` writes (row-major,
+    /// one byte per pixel) straight into the message; a `fill` error skips the frame and is
+    /// reported by [`McapRun::finish`].
+    pub fn camera_frame_with(
+        &mut self,
+        t_ns: u64,
+        (w, h): (u32, u32),
+        camera: &Camera,
+        fill: impl FnOnce(&mut [u8]) -> Result<(), String>,
+    ) {
+        let r = raw_image_message(t_ns, w, h, fill)
+            .and_then(|buf| self.put_encoded::<fg::RawImage>("/camera/image", t_ns, buf));
+        self.keep(r);
         let k = &camera.k;
         let d = &camera.distortion;
         self.write(
@@ -386,6 +413,11 @@ impl McapRun {
     /// The detection overlay on `/camera/detections`.
     pub fn detections(&mut self, t_ns: u64, r: &FrameReport<'_>) {
         self.write("/camera/detections", t_ns, &annotations(t_ns, r));
+    }
+
+    /// The file being written.
+    pub fn path(&self) -> &Path {
+        &self.path
     }
 
     /// Writes the index and closes the file; reports the first error of the run.
@@ -415,6 +447,57 @@ impl Drop for McapRun {
             let _ = t.join();
         }
     }
+}
+
+/// `RawImage.data`: field 6, length-delimited.
+const RAW_IMAGE_DATA_KEY: u8 = (6 << 3) | 2;
+
+/// An encoded `foxglove.RawImage` (mono8) whose pixels `fill` writes in place: the fields
+/// before `data` (tags 1-5), `data`, then `frame_id` (tag 7), i.e. prost's tag order, so
+/// the bytes equal the plain encoding of the same message without a copy of the pixels.
+fn raw_image_message(
+    t_ns: u64,
+    w: u32,
+    h: u32,
+    fill: impl FnOnce(&mut [u8]) -> Result<(), String>,
+) -> Result<Vec<u8>, VizError> {
+    let err = |reason: String| VizError::Encode {
+        topic: "/camera/image".into(),
+        reason,
+    };
+    let n = w as usize * h as usize;
+    let head = fg::RawImage {
+        timestamp: Some(ts(t_ns)),
+        frame_id: String::new(),
+        width: w,
+        height: h,
+        encoding: "mono8".into(),
+        step: w,
+        data: Default::default(),
+    };
+    let tail = fg::RawImage {
+        timestamp: None,
+        frame_id: "camera".into(),
+        width: 0,
+        height: 0,
+        encoding: String::new(),
+        step: 0,
+        data: Default::default(),
+    };
+    let mut buf = Vec::with_capacity(n + 64);
+    head.encode(&mut buf).map_err(|e| err(e.to_string()))?;
+    buf.push(RAW_IMAGE_DATA_KEY);
+    let mut len = n as u64;
+    while len >= 0x80 {
+        buf.push((len as u8) | 0x80);
+        len >>= 7;
+    }
+    buf.push(len as u8);
+    let start = buf.len();
+    buf.resize(start + n, 0);
+    fill(&mut buf[start..]).map_err(|e| err(format!("frame at {t_ns} ns not written: {e}")))?;
+    tail.encode(&mut buf).map_err(|e| err(e.to_string()))?;
+    Ok(buf)
 }
 
 fn color(r: f64, g: f64, b: f64) -> Option<fg::Color> {
@@ -728,129 +811,6 @@ impl Poses {
             ));
         }
         fg::FrameTransforms { transforms }
-    }
-}
-
-/// Writes a simulation as it runs ([`crate::sim::Sim::run_observed`]; `record --mcap`
-/// tees it with the recorder). The camera and the tag plate come from the sim at `start`.
-pub struct SimMcap {
-    pub run: McapRun,
-    /// From [`SimObserver::start`]; nothing camera-related is written before it.
-    camera: Option<Camera>,
-    plate_height_m: f64,
-}
-
-impl SimMcap {
-    pub fn new(run: McapRun) -> Self {
-        Self {
-            run,
-            camera: None,
-            plate_height_m: 0.0,
-        }
-    }
-}
-
-impl SimObserver for SimMcap {
-    fn start(&mut self, sim: &crate::sim::Sim) {
-        self.camera = Some(*sim.camera());
-        self.plate_height_m = sim.models.target.plate_height_m;
-        let mut meta = config_entries(&sim.scenario);
-        meta.insert(
-            "plate_height_m".into(),
-            format!("{:?}", self.plate_height_m),
-        );
-        meta.insert(
-            "tag_size_m".into(),
-            format!("{:?}", sim.models.target.tag_size_m),
-        );
-        meta.insert("tag_id".into(), sim.models.target.tag_id.to_string());
-        self.run.metadata("tagloop", meta);
-    }
-
-    fn frame(&mut self, t_s: f64, image: &GrayImage, _truth: &FrameTruth) {
-        if let Some(cam) = &self.camera {
-            self.run.camera_frame(ns(t_s), image, cam);
-        }
-    }
-
-    fn detection(&mut self, r: &FrameReport<'_>) {
-        self.run.detections(ns(r.t_s), r);
-    }
-
-    fn log(&mut self, row: &LogRow) {
-        let t_ns = ns(row.t_s);
-        let [phi, theta, psi] = row.quad_euler_rad;
-        let Some(camera) = self.camera else {
-            return;
-        };
-        let poses = Poses {
-            quad_ned_m: row.quad_ned_m,
-            quad_euler_rad: row.quad_euler_rad,
-            tag_ned_m: [row.robot_ne_m[0], row.robot_ne_m[1], -self.plate_height_m],
-            robot_heading_rad: row.robot_heading_rad,
-            est_x: row.est_x,
-            est_initialized: row.est_initialized,
-        };
-        let transforms = poses.transforms(t_ns, &camera);
-        self.run.write("/tf", t_ns, &transforms);
-        write_estimate(
-            &mut self.run,
-            t_ns,
-            &row.est_x,
-            &row.est_sigma,
-            &[
-                ("valid", Field::Bool(row.est_valid)),
-                ("initialized", Field::Bool(row.est_initialized)),
-            ],
-        );
-        write_truth(
-            &mut self.run,
-            t_ns,
-            &row.truth_x,
-            &[
-                ("quad_n_m", Field::Num(row.quad_ned_m[0])),
-                ("quad_e_m", Field::Num(row.quad_ned_m[1])),
-                ("quad_d_m", Field::Num(row.quad_ned_m[2])),
-                ("quad_phi_rad", Field::Num(phi)),
-                ("quad_theta_rad", Field::Num(theta)),
-                ("quad_psi_rad", Field::Num(psi)),
-                ("robot_n_m", Field::Num(row.robot_ne_m[0])),
-                ("robot_e_m", Field::Num(row.robot_ne_m[1])),
-                ("robot_heading_rad", Field::Num(row.robot_heading_rad)),
-            ],
-        );
-        let c = &row.control;
-        self.run.write_json(
-            "/control/command",
-            "tagloop.ControlCommand",
-            t_ns,
-            &[
-                ("thrust_n", Field::Num(c.wrench[0])),
-                ("tau_phi_nm", Field::Num(c.wrench[1])),
-                ("tau_theta_nm", Field::Num(c.wrench[2])),
-                ("tau_psi_nm", Field::Num(c.wrench[3])),
-                ("u_x_mps2", Field::Num(c.u_xyz[0])),
-                ("u_y_mps2", Field::Num(c.u_xyz[1])),
-                ("u_z_mps2", Field::Num(c.u_xyz[2])),
-                ("phi_c_rad", Field::Num(c.phi_c_rad)),
-                ("theta_c_rad", Field::Num(c.theta_c_rad)),
-                ("pwm_front", Field::Num(row.pwm[0])),
-                ("pwm_right", Field::Num(row.pwm[1])),
-                ("pwm_back", Field::Num(row.pwm[2])),
-                ("pwm_left", Field::Num(row.pwm[3])),
-                ("saturated", Field::Bool(row.saturated)),
-                ("height_setpoint_m", Field::Num(row.height_setpoint_m)),
-            ],
-        );
-        self.run.write_json(
-            "/nis",
-            "tagloop.Nis",
-            t_ns,
-            &[
-                ("center_nis_2dof", Field::Num(row.center_nis)),
-                ("nees_9dof", Field::Num(row.nees)),
-            ],
-        );
     }
 }
 
