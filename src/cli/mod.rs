@@ -44,7 +44,7 @@ pub enum Command {
     Export(bag::ExportArgs),
     /// Import a ROS 2 bag (MCAP, CDR) as a EuRoC sequence.
     Import(bag::ImportArgs),
-    /// Benchmarks: dynamics, render, detect, latency.
+    /// Benchmarks: dynamics, render, detect, latency, mcap.
     #[command(subcommand)]
     Bench(BenchCommand),
 }
@@ -59,6 +59,8 @@ pub enum BenchCommand {
     Detect(detect::DetectBenchArgs),
     /// Detector-to-controller latency through the threaded pipeline.
     Latency(latency::LatencyArgs),
+    /// What `--mcap` costs a sim run (with and without, interleaved).
+    Mcap(mcap::McapBenchArgs),
 }
 
 /// The scenario selection and overrides shared by `sim` and `record`.
@@ -169,5 +171,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Bench(BenchCommand::Render(a)) => render::run_bench(a),
         Command::Bench(BenchCommand::Detect(a)) => detect::run_bench(a),
         Command::Bench(BenchCommand::Latency(a)) => latency::run(a),
+        Command::Bench(BenchCommand::Mcap(a)) => mcap::run_bench(a),
     }
 }

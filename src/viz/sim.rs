@@ -90,8 +90,9 @@ struct Encoder {
     camera: Option<Camera>,
     renderer: Option<Arc<Renderer>>,
     plate_height_m: f64,
-    /// A one-thread pool for the full-frame renders: the renderer splits a frame over rayon,
-    /// and in the global pool those tasks would queue ahead of the sim's own ROI renders.
+    /// A pool of its own for the full-frame renders: the renderer splits a frame over rayon,
+    /// and in the global pool those tasks would queue ahead of the sim's own ROI renders
+    /// (here they only share the cores, as the OS schedules them).
     pool: Option<rayon::ThreadPool>,
     frames: u64,
 }
@@ -234,9 +235,10 @@ impl SimMcap {
         let path = run.path().to_path_buf();
         let (tx, rx) = crossbeam_channel::bounded::<Event>(QUEUE_RECORDS);
         // Without a pool (it cannot be built) the renders use rayon's global pool instead.
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
         let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(1)
-            .thread_name(|_| "mcap-render".into())
+            .num_threads(threads)
+            .thread_name(|i| format!("mcap-render-{i}"))
             .build()
             .ok();
         let mut enc = Encoder {
