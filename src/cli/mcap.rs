@@ -143,8 +143,10 @@ pub struct McapBenchArgs {
 }
 
 /// The budget of issue 14: writing may slow `sim --no-video` by at most 20 %.
+#[cfg(feature = "mcap")]
 pub const MCAP_BUDGET_RATIO: f64 = 1.2;
 
+#[cfg(feature = "mcap")]
 fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);
@@ -156,6 +158,7 @@ fn median(v: &[f64]) -> f64 {
 }
 
 /// The 1-minute load average (Linux), to read the figures against.
+#[cfg(feature = "mcap")]
 fn load_1m() -> Option<f64> {
     std::fs::read_to_string("/proc/loadavg")
         .ok()?
