@@ -23,8 +23,8 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// Records the sim may be ahead of the encoder by (a record is at most a [`LogRow`], ~0.6
-/// kB, so the queue holds under 1 MB: about 5 s of sim time at the default rates).
+/// Records the sim may be ahead of the encoder by (a record is at most a [`LogRow`], 488
+/// bytes, so the queue holds 0.5 MB: about 5 s of sim time at the default rates).
 pub const QUEUE_RECORDS: usize = 1024;
 
 /// A [`FrameReport`] that owns its detection, to cross threads.
@@ -58,7 +58,9 @@ impl Report {
     }
 }
 
-/// What the sim thread sends the encoder.
+/// What the sim thread sends the encoder. Log rows, the most frequent record (one per IMU
+/// sample), stay inline: no allocation per row, and the queue is 1024 slots of ~0.5 kB.
+#[allow(clippy::large_enum_variant)]
 enum Event {
     Start {
         meta: BTreeMap<String, String>,
