@@ -5,6 +5,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use tagloop::sim::{self, batch, metrics, output, Scenario, SimOptions};
 
+mod latency_sweep;
+
 #[derive(Args, Debug)]
 pub struct SimArgs {
     #[command(flatten)]
@@ -30,12 +32,36 @@ pub struct SimArgs {
     pub force: bool,
     #[command(flatten)]
     pub mcap: super::mcap::McapArgs,
+    /// Fuse camera frames at their arrival time instead of their capture time (turns the
+    /// EKF's delayed-measurement fusion off; scenario `camera.delayed_fusion = false`).
+    #[arg(long)]
+    pub no_delayed_fusion: bool,
+    /// Latency budget: added detector-to-controller latencies in ms (e.g.
+    /// 0,10,20,50,100,150,200), each run over --sweep-runs seeds with and without delayed
+    /// fusion; prints a table (one JSON object per latency and fusion with --json) and
+    /// writes latency_budget.png and latency_sweep.csv into --out.
+    #[arg(long, value_name = "MS,MS,...")]
+    pub latency_sweep: Option<String>,
+    /// Seeds (seed, seed+1, ...) per latency and fusion mode of --latency-sweep.
+    #[arg(long, default_value_t = 4)]
+    pub sweep_runs: usize,
+    /// Close the loop through the detect, estimate and control threads: each stage's
+    /// measured wall-clock time becomes sim time before its result (and the command) moves
+    /// on; --json adds `latency_us` of the frames that closed the loop.
+    #[arg(long)]
+    pub threaded: bool,
+    /// With --threaded: the stages take zero sim time (the single-threaded run, bit for bit).
+    #[arg(long, requires = "threaded")]
+    pub lockstep: bool,
 }
 
 fn scenario_from(a: &SimArgs) -> anyhow::Result<Scenario> {
     let mut s = a.scenario.resolve(&["apriltag", "opencv", "truth"])?;
     if a.no_feedforward {
         s.control.feedforward = false;
+    }
+    if a.no_delayed_fusion {
+        s.camera.delayed_fusion = false;
     }
     Ok(s)
 }
@@ -59,6 +85,9 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         .unwrap_or_else(|| PathBuf::from("out").join(&scenario.name));
     // The default directory is the tool's own and is reused; a given one is the user's.
     tagloop::limits::prepare_output_dir(&out_dir, a.force || a.out.is_none(), "--out")?;
+    if let Some(list) = &a.latency_sweep {
+        return latency_sweep::run(&a, list, &scenario, &out_dir);
+    }
 
     if a.runs > 1 {
         anyhow::ensure!(
@@ -182,7 +211,23 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         gif_max_frames: 200,
         progress: !a.json,
     };
-    let (res, mcap) = super::mcap::run_sim(scenario, options, &a.mcap, "sim")?;
+    let (res, mcap, threaded) = if a.threaded {
+        anyhow::ensure!(
+            a.mcap.mcap.is_none(),
+            "--mcap records the single-threaded run: not with --threaded"
+        );
+        let timing = if a.lockstep {
+            sim::threaded::Timing::Lockstep
+        } else {
+            sim::threaded::Timing::Measured
+        };
+        let models = sim::Models::for_scenario(&scenario)?;
+        let (res, report) = sim::threaded::run(scenario, models, options, timing)?;
+        (res, None, Some(report))
+    } else {
+        let (res, mcap) = super::mcap::run_sim(scenario, options, &a.mcap, "sim")?;
+        (res, mcap, None)
+    };
     if !a.json {
         eprintln!(
             "gains (successive loop closure, section 7.2):\n{}",
@@ -205,9 +250,27 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
             .iter()
             .map(|(s, r, n)| serde_json::json!({"source": s, "reason": r, "count": n}))
             .collect::<Vec<_>>());
+        if let Some(t) = &threaded {
+            v["latency_us"] = serde_json::to_value(t.latency_us)?;
+            v["threaded"] = serde_json::to_value(t)?;
+        }
         println!("{v}");
     } else {
         print!("{}", output::summary(&res));
+        if let Some(t) = &threaded {
+            println!(
+                "  threaded ({:?}): {} frames closed the loop; detect -> estimate -> control \
+                 p50 {:.0} us, p99 {:.0} us, max {:.0} us; capture to command p50 {:.1} ms \
+                 (sensor latency {:.0} ms)",
+                t.timing,
+                t.frames_closed,
+                t.latency_us.p50,
+                t.latency_us.p99,
+                t.latency_us.max,
+                t.capture_to_command_ms.p50,
+                t.sensor_latency_ms
+            );
+        }
         println!(
             "  wrote {} (log.csv, {} plots{})",
             out_dir.display(),

@@ -8,15 +8,18 @@
 //! the same scenario and seed give the same log bit for bit, whatever the thread count.
 
 pub mod batch;
+pub mod latency_sweep;
 pub mod metrics;
 pub mod output;
 #[cfg(feature = "parquet")]
 pub mod results;
 pub mod scenario;
 pub mod sweep;
+pub mod threaded;
 
 pub use metrics::Metrics;
 pub use scenario::{InputSource, Scenario, DEFAULT_SCENARIO, EMBEDDED_SCENARIOS};
+pub use threaded::{StageExec, StageJob};
 
 use crate::camera::{CameraParams, QuadPose, Renderer, TargetParams, TargetPose};
 use crate::control::{
@@ -351,6 +354,18 @@ struct Pending {
     detection: Option<Detection>,
 }
 
+impl Pending {
+    /// The time a frame is fused at: its capture time with delayed-measurement fusion, else
+    /// its arrival (the filter then takes an old frame for a current one).
+    fn fusion_stamp_s(&self, delayed_fusion: bool) -> f64 {
+        if delayed_fusion {
+            self.capture_s
+        } else {
+            self.arrival_s
+        }
+    }
+}
+
 /// The truth relative state in the EKF's layout (crate convention).
 pub fn truth_relative(q: &QuadState, r: &RobotState, plate_height_m: f64) -> SVector<f64, 9> {
     let psi = q.x[crate::dynamics::PSI];
@@ -455,6 +470,17 @@ pub struct Sim {
     gif: Vec<RgbImage>,
     log: Vec<LogRow>,
     options: SimOptions,
+    /// Where the detect / estimate / control work runs and what sim time it takes
+    /// ([`threaded`]); `None`: inline, in zero sim time.
+    exec: Option<Box<dyn StageExec>>,
+    /// Sim time the current frame's detection is ready, s.
+    detect_done_s: f64,
+    /// Sim time the current IMU sample's latest stage (prediction, then control) finished, s.
+    imu_path_done_s: f64,
+    /// The command the plant flies (the latest one whose computation has finished).
+    plant_cmd: MotorCommand,
+    /// Commands still being computed, with the sim time each reaches the plant.
+    cmd_queue: VecDeque<(f64, MotorCommand)>,
 }
 
 impl Sim {
@@ -541,9 +567,24 @@ impl Sim {
             gif: Vec::new(),
             log: Vec::new(),
             options,
+            exec: None,
+            detect_done_s: 0.0,
+            imu_path_done_s: 0.0,
+            plant_cmd: MotorCommand {
+                pwm: Vector4::repeat(hover),
+                saturated: [false; 4],
+            },
+            cmd_queue: VecDeque::new(),
             scenario,
             models,
         })
+    }
+
+    /// Runs the detect / estimate / control work through `exec` (e.g. on their own threads,
+    /// [`threaded::ThreadedExec`]) instead of inline.
+    pub fn with_stage_exec(mut self, exec: Box<dyn StageExec>) -> Self {
+        self.exec = Some(exec);
+        self
     }
 
     pub fn gains(&self) -> &Gains {
@@ -652,6 +693,11 @@ impl Sim {
         let t = self.time_s();
         let dt = self.scenario.dt_s;
         let dist = self.scenario.disturbance_at(t);
+        while self.cmd_queue.front().is_some_and(|c| c.0 <= t + 1e-12) {
+            if let Some((_, c)) = self.cmd_queue.pop_front() {
+                self.plant_cmd = c;
+            }
+        }
 
         // Camera frames whose detection has arrived are fused at their capture time.
         while self
@@ -660,7 +706,7 @@ impl Sim {
             .is_some_and(|p| p.arrival_s <= t + 1e-12)
         {
             if let Some(p) = self.pending.pop_front() {
-                self.deliver(p);
+                self.deliver(t, p);
             }
         }
         let plate = crate::sensors::PlateGeometry {
@@ -676,7 +722,11 @@ impl Sim {
         {
             obs.altimeter(&a);
             if let Some(r) = a.range_m {
-                let out = self.ekf.fuse_altimeter(t, r);
+                let ekf = &mut self.ekf;
+                let (out, _) =
+                    threaded::exec_stage(&mut self.exec, StageJob::FuseAltimeter, t, || {
+                        ekf.fuse_altimeter(t, r)
+                    });
                 if let Some(p) = out.report().and_then(|r| r.altimeter) {
                     self.consistency.nis_altimeter.push(p.nis);
                 }
@@ -702,11 +752,13 @@ impl Sim {
                     accel_mps2: self.robot.input.u1,
                     yaw_rate_radps: self.robot.input.u2,
                 });
-            if self
-                .ekf
-                .predict_imu(t, imu.gyro_radps, imu.accel_mps2, ff)
-                .is_err()
-            {
+            let ekf = &mut self.ekf;
+            let (predicted, done_s) =
+                threaded::exec_stage(&mut self.exec, StageJob::Predict, t, || {
+                    ekf.predict_imu(t, imu.gyro_radps, imu.accel_mps2, ff)
+                });
+            self.imu_path_done_s = done_s;
+            if predicted.is_err() {
                 self.nan_events += u64::from(
                     !imu.gyro_radps
                         .iter()
@@ -726,7 +778,7 @@ impl Sim {
         self.quad = self.model.rk4_step(
             &self.quad,
             &crate::dynamics::StepInput {
-                pwm_cmd: self.cmd.pwm,
+                pwm_cmd: self.plant_cmd.pwm,
                 disturbance_ned_n: dist,
             },
             dt,
@@ -756,6 +808,8 @@ impl Sim {
                 && self.gif.len() < self.options.gif_max_frames
         });
         let mut frame_roi = None;
+        // The frame reaches the detector after exposure and transfer.
+        self.detect_done_s = t + self.scenario.camera.latency_s;
         let truth = if self.detector.is_some() {
             let (truth, roi) = self.render_and_detect(t, &qp, &tp, blackout, gif_due, obs)?;
             frame_roi = roi;
@@ -804,7 +858,7 @@ impl Sim {
         }
         self.frame_index += 1;
         self.pending.push_back(Pending {
-            arrival_s: t + self.scenario.camera.latency_s,
+            arrival_s: self.detect_done_s,
             capture_s: t,
             detection: found,
         });
@@ -862,7 +916,15 @@ impl Sim {
             if let Some(det) = self.detector.as_mut() {
                 let before = det.stats();
                 let t0 = Instant::now();
-                det.detect_into(&GrayView::from_gray(&self.image), roi, &mut self.detections)?;
+                let (image, out) = (&self.image, &mut self.detections);
+                let (r, done_s) = threaded::exec_stage(
+                    &mut self.exec,
+                    StageJob::Detect { capture_s: t },
+                    self.detect_done_s,
+                    || det.detect_into(&GrayView::from_gray(image), roi, out),
+                );
+                self.detect_done_s = done_s;
+                r?;
                 if roi.is_some() {
                     self.roi_frames += 1;
                     self.roi_hits += u64::from(det.stats().roi_fallbacks == before.roi_fallbacks);
@@ -893,10 +955,16 @@ impl Sim {
         };
         let t0 = Instant::now();
         let view = GrayView::new(&self.window, win.width, win.height, win.width)?;
-        det.detect_window(
-            &detect::WindowView::new(view, win, full_size)?,
-            &mut self.detections,
-        )?;
+        let window_view = detect::WindowView::new(view, win, full_size)?;
+        let out = &mut self.detections;
+        let (r, done_s) = threaded::exec_stage(
+            &mut self.exec,
+            StageJob::Detect { capture_s: t },
+            self.detect_done_s,
+            || det.detect_window(&window_view, out),
+        );
+        self.detect_done_s = done_s;
+        r?;
         self.roi_frames += 1;
         let mut detect_us = t0.elapsed().as_secs_f64() * 1e6;
         if self.detections.is_empty() {
@@ -904,7 +972,15 @@ impl Sim {
             render_us += self.render_us.pop().unwrap_or(0.0);
             let t1 = Instant::now();
             if let Some(det) = self.detector.as_mut() {
-                det.detect_fallback(&GrayView::from_gray(&self.image), &mut self.detections)?;
+                let (image, out) = (&self.image, &mut self.detections);
+                let (r, done_s) = threaded::exec_stage(
+                    &mut self.exec,
+                    StageJob::Detect { capture_s: t },
+                    self.detect_done_s,
+                    || det.detect_fallback(&GrayView::from_gray(image), out),
+                );
+                self.detect_done_s = done_s;
+                r?;
             }
             detect_us += t1.elapsed().as_secs_f64() * 1e6;
         } else {
@@ -915,14 +991,21 @@ impl Sim {
         Ok((truth, roi))
     }
 
-    fn deliver(&mut self, p: Pending) {
+    fn deliver(&mut self, t: f64, p: Pending) {
+        let stamp_s = p.fusion_stamp_s(self.scenario.camera.delayed_fusion);
         let Some(d) = p.detection else {
             return;
         };
         self.last_meas = [d.center[0], d.center[1], d.size_px, d.heading_rad];
-        let outcome = self
-            .ekf
-            .fuse_camera(p.capture_s, &CameraMeasurement::from_detection(&d));
+        let (ekf, meas) = (&mut self.ekf, CameraMeasurement::from_detection(&d));
+        let (outcome, _) = threaded::exec_stage(
+            &mut self.exec,
+            StageJob::FuseCamera {
+                capture_s: p.capture_s,
+            },
+            t,
+            || ekf.fuse_camera(stamp_s, &meas),
+        );
         self.last_center_nis = outcome
             .report()
             .and_then(|r| r.center)
@@ -931,7 +1014,7 @@ impl Sim {
         if self.last_center_nis.is_finite() {
             self.consistency.nis_camera.push(self.last_center_nis);
         }
-        self.update_raw(p.capture_s, &d);
+        self.update_raw(stamp_s, &d);
     }
 
     /// Raw relative position from one detection: the ray through the centre, rotated to the
@@ -1037,8 +1120,15 @@ impl Sim {
         };
         let initialized = status.initialized || c.position_source != InputSource::Ekf;
         let out = if initialized {
-            self.controller
-                .update(&inp, &sp, dt, self.cmd.any_saturated())
+            let (controller, saturated) = (&mut self.controller, self.cmd.any_saturated());
+            let (out, done_s) = threaded::exec_stage(
+                &mut self.exec,
+                StageJob::Control,
+                self.imu_path_done_s,
+                || controller.update(&inp, &sp, dt, saturated),
+            );
+            self.imu_path_done_s = done_s;
+            out
         } else {
             // Before the first fix: level, hover thrust.
             ControlOutput {
@@ -1050,6 +1140,12 @@ impl Sim {
             self.nan_events += 1;
         }
         self.cmd = self.model.mixer.pwm_for(&Controller::wrench(&out));
+        // The plant flies the command once its computation has finished (at once inline).
+        if self.imu_path_done_s <= t {
+            self.plant_cmd = self.cmd;
+        } else {
+            self.cmd_queue.push_back((self.imu_path_done_s, self.cmd));
+        }
 
         let est_x: [f64; 9] = std::array::from_fn(|i| est.x[i]);
         let est_sigma: [f64; 9] = std::array::from_fn(|i| est.sigma(i));

@@ -77,6 +77,12 @@ pub struct CameraSetup {
     /// Time windows `[start_s, end_s]` in which the camera sees nothing (a black frame).
     #[serde(default)]
     pub blackout_s: Vec<[f64; 2]>,
+    /// Delayed-measurement fusion (default): each frame is stamped with its capture time, so
+    /// the EKF fuses it in the past through its history and replays the later IMU samples.
+    /// `false` stamps a frame with its arrival time, as a pipeline that ignores its latency
+    /// does (the latency sweep's "without" case).
+    #[serde(default = "yes")]
+    pub delayed_fusion: bool,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
