@@ -10,7 +10,7 @@ fn scenario() -> Scenario {
     let mut s = Scenario::resolve("circle").expect("embedded scenario");
     s.duration_s = 6.0;
     s.settle_s = 3.0;
-    s.detector.name = "truth".into();
+    s.detector.name = tagloop::detect::DetectorKind::Truth;
     s
 }
 

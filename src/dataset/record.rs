@@ -171,7 +171,7 @@ pub fn record_observed(
     opts: &RecordOptions,
     extra: &mut dyn SimObserver,
 ) -> Result<RecordSummary, RecordError> {
-    if scenario.detector.name == "truth" {
+    if scenario.detector.name == crate::detect::DetectorKind::Truth {
         return Err(RecordError::Invalid(
             "the `truth` detector renders no images; record with apriltag or opencv".into(),
         ));
@@ -188,7 +188,7 @@ pub fn record_observed(
             MIN_RECORD_FRAMES as f64 / scenario.camera.rate_hz
         )));
     }
-    let models = Models::for_scenario(&scenario)?;
+    let models = Models::for_scenario(&scenario).map_err(SimError::from)?;
     let mut sim = Sim::new(scenario, models, SimOptions::default())?;
     let s = &sim.scenario;
     let m = &sim.models;

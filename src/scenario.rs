@@ -12,26 +12,23 @@ use std::path::{Path, PathBuf};
 
 /// The scenarios compiled into the binary.
 pub const EMBEDDED_SCENARIOS: &[(&str, &str)] = &[
-    ("circle", include_str!("../../models/scenarios/circle.toml")),
-    ("hover", include_str!("../../models/scenarios/hover.toml")),
-    ("line", include_str!("../../models/scenarios/line.toml")),
-    (
-        "figure8",
-        include_str!("../../models/scenarios/figure8.toml"),
-    ),
+    ("circle", include_str!("../models/scenarios/circle.toml")),
+    ("hover", include_str!("../models/scenarios/hover.toml")),
+    ("line", include_str!("../models/scenarios/line.toml")),
+    ("figure8", include_str!("../models/scenarios/figure8.toml")),
     (
         "stop-and-go",
-        include_str!("../../models/scenarios/stop-and-go.toml"),
+        include_str!("../models/scenarios/stop-and-go.toml"),
     ),
     (
         "altitude-step",
-        include_str!("../../models/scenarios/altitude-step.toml"),
+        include_str!("../models/scenarios/altitude-step.toml"),
     ),
-    ("lost", include_str!("../../models/scenarios/lost.toml")),
-    ("gust", include_str!("../../models/scenarios/gust.toml")),
+    ("lost", include_str!("../models/scenarios/lost.toml")),
+    ("gust", include_str!("../models/scenarios/gust.toml")),
     (
         "gyro-bias",
-        include_str!("../../models/scenarios/gyro-bias.toml"),
+        include_str!("../models/scenarios/gyro-bias.toml"),
     ),
 ];
 
@@ -89,7 +86,7 @@ pub struct CameraSetup {
 #[serde(deny_unknown_fields)]
 pub struct DetectorSetup {
     /// `apriltag`, `opencv`, or `truth` (analytic corners plus Gaussian noise, no rendering).
-    pub name: String,
+    pub name: crate::detect::DetectorKind,
     /// Corner noise of the `truth` detector, px.
     #[serde(default = "truth_noise")]
     pub truth_noise_px: f64,
@@ -272,12 +269,6 @@ impl Validate for Scenario {
                     "end must follow start",
                 ));
             }
-        }
-        if !["apriltag", "opencv", "truth"].contains(&self.detector.name.as_str()) {
-            return Err(FieldError::new(
-                "detector.name",
-                format!("`{}` is not apriltag, opencv or truth", self.detector.name),
-            ));
         }
         params::non_negative("detector.truth_noise_px", self.detector.truth_noise_px)?;
         for (i, g) in self.disturbances.gusts.iter().enumerate() {
