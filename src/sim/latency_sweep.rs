@@ -328,7 +328,12 @@ pub fn write_plot(
         points
             .iter()
             .filter(|p| p.fusion == fusion)
-            .map(|p| (p.latency_ms, get(p).unwrap_or(f64::NAN)))
+            // A point with a diverged run is a lost tag, not an error level: left out (the
+            // table and the JSON keep it), else it would flatten every other point.
+            .map(|p| {
+                let v = get(p).filter(|_| p.diverged == 0);
+                (p.latency_ms, v.unwrap_or(f64::NAN))
+            })
             .collect()
     };
     let color = |f: Fusion, i: usize| COLORS[(f as usize) * 2 + i];
@@ -367,9 +372,14 @@ pub fn write_plot(
         });
     }
     let runs = points.first().map_or(0, |p| p.runs);
+    let left_out = points.iter().filter(|p| p.diverged > 0).count();
     plot::panels(
         path,
-        &format!("{scenario}: latency budget ({runs} seeds per point)"),
+        &format!(
+            "{scenario}: latency budget ({runs} seeds per point; {left_out} of {} points with a \
+             diverged run left out)",
+            points.len()
+        ),
         "added detector-to-controller latency, ms",
         &[
             Panel {
