@@ -150,7 +150,10 @@ fn figures(s: &Scenario, log: &[LogRow], stale: u64, lost_beyond_m: f64) -> RunF
             );
         }
     }
-    f.diverged = f.tracking_m.iter().any(|e| !(e.abs() <= lost_beyond_m));
+    f.diverged = f
+        .tracking_m
+        .iter()
+        .any(|e| e.is_nan() || e.abs() > lost_beyond_m);
     f
 }
 

@@ -181,7 +181,7 @@ impl StageExec for ThreadedExec {
     fn run(&mut self, what: StageJob, ready_s: f64, job: &mut (dyn FnMut() + Send)) -> f64 {
         let th = what.thread() as usize;
         let t0 = Instant::now();
-        self.pools[th].install(|| job());
+        self.pools[th].install(job);
         let wall_s = t0.elapsed().as_secs_f64();
         let done_s = match self.timing {
             Timing::Lockstep => ready_s,
