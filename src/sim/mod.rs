@@ -8,17 +8,20 @@
 //! the same scenario and seed give the same log bit for bit, whatever the thread count.
 
 pub mod batch;
+pub mod latency_sweep;
 pub mod metrics;
 pub mod output;
 #[cfg(feature = "parquet")]
 pub mod results;
 pub mod sweep;
+pub mod threaded;
 
 pub use crate::models::Models;
 /// Scenarios are crate-level configuration ([`crate::scenario`]); re-exported here.
 pub use crate::scenario;
 pub use metrics::Metrics;
 pub use scenario::{InputSource, Scenario, DEFAULT_SCENARIO, EMBEDDED_SCENARIOS};
+pub use threaded::{StageExec, StageJob};
 
 pub use crate::chain::{sim_truth as truth_relative, truth_full, FrameReport};
 
@@ -30,7 +33,7 @@ use crate::control::{
 use crate::detect::{
     self, Detection, Detector, DetectorKind, GrayView, Tracker, TruthDetector, WindowOutcome,
 };
-use crate::dynamics::{QuadModel, QuadState, Robot, RobotState};
+use crate::dynamics::{MotorCommand, QuadModel, QuadState, Robot, RobotState};
 use crate::estimate::{self as est_idx, Ekf, TargetFeedforward};
 use crate::frames;
 use crate::params::ParamError;
@@ -284,6 +287,18 @@ struct Pending {
     detection: Option<Detection>,
 }
 
+impl Pending {
+    /// The time a frame is fused at: its capture time with delayed-measurement fusion, else
+    /// its arrival (the filter then takes an old frame for a current one).
+    fn fusion_stamp_s(&self, delayed_fusion: bool) -> f64 {
+        if delayed_fusion {
+            self.capture_s
+        } else {
+            self.arrival_s
+        }
+    }
+}
+
 fn quad_pose(q: &QuadState) -> QuadPose {
     let e = q.euler();
     let w = q.rates();
@@ -362,6 +377,17 @@ pub struct Sim {
     nan_events: u64,
     log: Vec<LogRow>,
     options: SimOptions,
+    /// Where the detect / estimate / control work runs and what sim time it takes
+    /// ([`threaded`]); `None`: inline, in zero sim time.
+    exec: Option<Box<dyn StageExec>>,
+    /// Sim time the current frame's detection is ready, s.
+    detect_done_s: f64,
+    /// Sim time the current IMU sample's latest stage (prediction, then control) finished, s.
+    imu_path_done_s: f64,
+    /// The command the plant flies (the latest one whose computation has finished).
+    plant_cmd: MotorCommand,
+    /// Commands still being computed, with the sim time each reaches the plant.
+    cmd_queue: VecDeque<(f64, MotorCommand)>,
 }
 
 impl Sim {
@@ -444,14 +470,26 @@ impl Sim {
                 raw: RawState::default(),
                 last_rates: Vector3::zeros(),
             },
+            plant_cmd: *VisionController::new(controller.clone(), &model, hover).command(),
             command: VisionController::new(controller, &model, hover),
             gains,
             nan_events: 0,
             log: Vec::new(),
             options,
+            exec: None,
+            detect_done_s: 0.0,
+            imu_path_done_s: 0.0,
+            cmd_queue: VecDeque::new(),
             scenario,
             models,
         })
+    }
+
+    /// Runs the detect / estimate / control work through `exec` (e.g. on their own threads,
+    /// [`threaded::ThreadedExec`]) instead of inline.
+    pub fn with_stage_exec(mut self, exec: Box<dyn StageExec>) -> Self {
+        self.exec = Some(exec);
+        self
     }
 
     pub fn gains(&self) -> &Gains {
@@ -571,12 +609,19 @@ impl Sim {
     /// IMU and command, integrate the truth.
     pub fn step_observed(&mut self, obs: &mut dyn SimObserver) -> Result<(), SimError> {
         let t = self.time_s();
+        while self.cmd_queue.front().is_some_and(|c| c.0 <= t + 1e-12) {
+            if let Some((_, c)) = self.cmd_queue.pop_front() {
+                self.plant_cmd = c;
+            }
+        }
         self.fuse_arrived(t, obs);
         if t + 1e-12 >= self.camera.next_cam_s {
             self.camera.next_cam_s += 1.0 / self.scenario.camera.rate_hz;
+            // The frame reaches the detector after exposure and transfer.
+            self.detect_done_s = t + self.scenario.camera.latency_s;
             let detection = self.render_and_track(t, obs)?;
             self.camera.pending.push_back(Pending {
-                arrival_s: t + self.scenario.camera.latency_s,
+                arrival_s: self.detect_done_s,
                 capture_s: t,
                 detection,
             });
@@ -624,7 +669,7 @@ impl Sim {
             .is_some_and(|p| p.arrival_s <= t + 1e-12)
         {
             if let Some(p) = self.camera.pending.pop_front() {
-                self.deliver(p);
+                self.deliver(t, p);
             }
         }
         let robot = &self.plant.robot.state;
@@ -642,7 +687,11 @@ impl Sim {
         {
             obs.altimeter(&a);
             if let Some(r) = a.range_m {
-                let out = self.fusion.ekf.fuse_altimeter(t, r);
+                let ekf = &mut self.fusion.ekf;
+                let (out, _) =
+                    threaded::exec_stage(&mut self.exec, StageJob::FuseAltimeter, t, || {
+                        ekf.fuse_altimeter(t, r)
+                    });
                 if let Some(p) = out.report().and_then(|r| r.altimeter) {
                     self.fusion.consistency.nis_altimeter.push(p.nis);
                 }
@@ -653,12 +702,13 @@ impl Sim {
     /// The IMU sample: the filter's prediction and the filtered rates for the controller.
     fn fuse_imu(&mut self, t: f64, imu: &crate::sensors::ImuSample) {
         let ff = self.target_feedforward();
-        if self
-            .fusion
-            .ekf
-            .predict_imu(t, imu.gyro_radps, imu.accel_mps2, ff)
-            .is_err()
-        {
+        let ekf = &mut self.fusion.ekf;
+        let (predicted, done_s) =
+            threaded::exec_stage(&mut self.exec, StageJob::Predict, t, || {
+                ekf.predict_imu(t, imu.gyro_radps, imu.accel_mps2, ff)
+            });
+        self.imu_path_done_s = done_s;
+        if predicted.is_err() {
             self.nan_events += u64::from(
                 !imu.gyro_radps
                     .iter()
@@ -681,7 +731,7 @@ impl Sim {
         p.quad = p.model.rk4_step(
             &p.quad,
             &crate::dynamics::StepInput {
-                pwm_cmd: self.command.command().pwm,
+                pwm_cmd: self.plant_cmd.pwm,
                 disturbance_ned_n: dist,
             },
             dt,
@@ -799,9 +849,15 @@ impl Sim {
             let truth = self.render_full(qp, tp, blackout)?;
             obs.frame(t, &self.camera.image, &truth);
             let t0 = Instant::now();
-            let found = self
-                .tracker
-                .track(&GrayView::from_gray(&self.camera.image), roi)?;
+            let (tracker, image) = (&mut self.tracker, &self.camera.image);
+            let (found, done_s) = threaded::exec_stage(
+                &mut self.exec,
+                StageJob::Detect { capture_s: t },
+                self.detect_done_s,
+                || tracker.track(&GrayView::from_gray(image), roi),
+            );
+            self.detect_done_s = done_s;
+            let found = found?;
             self.detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
             return Ok((truth, found));
         };
@@ -824,9 +880,16 @@ impl Sim {
         let mut render_us = t0.elapsed().as_secs_f64() * 1e6;
         let t0 = Instant::now();
         let view = GrayView::new(&c.window, win.width, win.height, win.width)?;
-        let outcome = self
-            .tracker
-            .track_window(&detect::WindowView::new(view, win, full_size)?)?;
+        let window_view = detect::WindowView::new(view, win, full_size)?;
+        let tracker = &mut self.tracker;
+        let (outcome, done_s) = threaded::exec_stage(
+            &mut self.exec,
+            StageJob::Detect { capture_s: t },
+            self.detect_done_s,
+            || tracker.track_window(&window_view),
+        );
+        self.detect_done_s = done_s;
+        let outcome = outcome?;
         let mut detect_us = t0.elapsed().as_secs_f64() * 1e6;
         let found = match outcome {
             WindowOutcome::Done(found) => found,
@@ -834,9 +897,15 @@ impl Sim {
                 self.render_full(qp, tp, blackout)?;
                 render_us += self.camera.render_us.pop().unwrap_or(0.0);
                 let t1 = Instant::now();
-                let found = self
-                    .tracker
-                    .track_fallback(&GrayView::from_gray(&self.camera.image))?;
+                let (tracker, image) = (&mut self.tracker, &self.camera.image);
+                let (found, done_s) = threaded::exec_stage(
+                    &mut self.exec,
+                    StageJob::Detect { capture_s: t },
+                    self.detect_done_s,
+                    || tracker.track_fallback(&GrayView::from_gray(image)),
+                );
+                self.detect_done_s = done_s;
+                let found = found?;
                 detect_us += t1.elapsed().as_secs_f64() * 1e6;
                 found
             }
@@ -846,14 +915,24 @@ impl Sim {
         Ok((truth, found))
     }
 
-    /// Fuses an arrived frame's detection at its capture time.
-    fn deliver(&mut self, p: Pending) {
+    /// Fuses an arrived frame's detection (at step `t`) at its capture time, or at its
+    /// arrival without delayed fusion.
+    fn deliver(&mut self, t: f64, p: Pending) {
+        let stamp_s = p.fusion_stamp_s(self.scenario.camera.delayed_fusion);
         let Some(d) = p.detection else {
             return;
         };
         let f = &mut self.fusion;
         f.last_meas = [d.center[0], d.center[1], d.size_px, d.heading_rad];
-        let outcome = chain::fuse_detection(&mut f.ekf, p.capture_s, &d);
+        let ekf = &mut f.ekf;
+        let (outcome, _) = threaded::exec_stage(
+            &mut self.exec,
+            StageJob::FuseCamera {
+                capture_s: p.capture_s,
+            },
+            t,
+            || chain::fuse_detection(ekf, stamp_s, &d),
+        );
         f.last_center_nis = outcome
             .report()
             .and_then(|r| r.center)
@@ -862,7 +941,7 @@ impl Sim {
         if f.last_center_nis.is_finite() {
             f.consistency.nis_camera.push(f.last_center_nis);
         }
-        self.update_raw(p.capture_s, &d);
+        self.update_raw(stamp_s, &d);
     }
 
     /// Raw relative position from one detection: the ray through the centre, rotated to the
@@ -968,7 +1047,19 @@ impl Sim {
             offset_m: [0.0, 0.0],
         };
         // Before the first fix: level, hover thrust.
-        let (out, cmd): (ControlOutput, _) = self.command.update(ready.then_some(&inp), &sp, dt);
+        let vision = &mut self.command;
+        let ((out, cmd), done_s): ((ControlOutput, _), _) = threaded::exec_stage(
+            &mut self.exec,
+            StageJob::Control,
+            self.imu_path_done_s,
+            || vision.update(ready.then_some(&inp), &sp, dt),
+        );
+        // The plant flies the command once its computation has finished (at once inline).
+        if done_s <= t {
+            self.plant_cmd = cmd;
+        } else {
+            self.cmd_queue.push_back((done_s, cmd));
+        }
         if out.held {
             self.nan_events += 1;
         }
