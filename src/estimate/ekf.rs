@@ -474,6 +474,23 @@ impl FullState {
             _ => None,
         }
     }
+
+    /// The NEES's diagnosis by state: `e_i^2 / P_ii` for each of the first `dim` states (the
+    /// rest zero), with the heading error wrapped. A consistent filter averages 1 in every
+    /// entry; an entry far above 1 names the state whose covariance claims too much, one far
+    /// below the state it is too pessimistic about. (The full NEES also weighs the
+    /// correlations, so it is not the sum of these.)
+    pub fn normalized_errors_sq(&self, truth: &SVector<f64, NX_MAX>) -> [f64; NX_MAX] {
+        let mut e = truth - self.x;
+        e[PSI] = wrap_angle(e[PSI]);
+        std::array::from_fn(|i| {
+            if i < self.dim {
+                e[i] * e[i] / self.p[(i, i)]
+            } else {
+                0.0
+            }
+        })
+    }
 }
 
 /// Estimated IMU biases with their standard deviations.

@@ -1,6 +1,8 @@
-//! The estimator object: prediction from the IMU, rate-independent measurement updates with
-//! gating, delayed fusion through the history, initialisation, target-lost handling, and
-//! counters of every rejection.
+//! The estimator object: prediction from the IMU, the event machinery (delayed fusion
+//! through the history, time checks, counting) and the two state layouts. The measurement
+//! updates live beside their models, one file per measurement as in PX4's ekf2
+//! ([`super::fuse_altimeter`], [`super::fuse_camera`]), the initialisation in
+//! [`super::init`], and the report types in [`super::report`].
 //!
 //! Timing convention: an IMU sample at `t_k` is held (zero-order hold) until the next sample;
 //! the filter propagates with the held input to whatever time the next event carries (an IMU
@@ -8,308 +10,28 @@
 //! at its own time, on time or late alike.
 
 use nalgebra::{SMatrix, SVector, Vector3};
-use thiserror::Error;
 
 use super::ekf::{
-    self, Cov, Estimate, ImuBiasEstimate, ImuInput, Model, State, TargetFeedforward, NX, PHI, PSI,
-    PX, PY, PZ, THETA, VX, VY, VZ,
+    self, Cov, Estimate, ImuBiasEstimate, ImuInput, Model, State, TargetFeedforward, NX,
 };
-use super::fuse_altimeter::{self, Plate, Surface};
-use super::fuse_camera::{CameraMeasurement, CameraModel, NZ, ZHEADING, ZSIZE, ZU, ZV};
-use super::fuse_heading;
+use super::fuse_altimeter::Plate;
+use super::fuse_camera::{CameraMeasurement, CameraModel, ZHEADING, ZSIZE, ZU, ZV};
 use super::history::History;
 use super::imu_bias::{self, BAX, BGX, NXB};
 use super::lpf::Lpf3;
 use super::params::{EstimatorParams, FilterModel};
+pub use super::report::{
+    Counters, EstimateError, FuseOutcome, GateDecision, InitKind, PartReport, Rejection, Source,
+    Status, UpdateReport,
+};
 use crate::camera::Camera;
 use crate::params::Validate;
 
-/// Why a sample or measurement was not (fully) used. Every occurrence is counted in
-/// [`Counters`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Rejection {
-    /// A NaN or infinite time or value.
-    NonFinite,
-    /// A finite but impossible value (non-positive pixel size).
-    Invalid,
-    /// Altimeter reading outside the sensor's range window.
-    OutOfRange,
-    /// Failed the chi-square innovation gate.
-    Gate,
-    /// Stamped at or before the previous sample of the same sensor.
-    OutOfOrder,
-    /// Older than the admissible delay / the history.
-    Stale,
-    /// Stamped later than the newest IMU sample by more than the tolerance.
-    Future,
-    /// No IMU sample yet: the filter has no time base.
-    NoImu,
-    /// Altimeter before the first camera fix (kept for the initial height, not fused).
-    NoFix,
-    /// Cannot initialise: no size, no recent altimeter reading and no previous height.
-    NoRange,
-    /// The predicted tag is behind the camera / the quadrotor is inverted.
-    Geometry,
-    /// Innovation covariance not positive definite or a non-finite update.
-    Numerical,
-    /// This measurement type is disabled in the parameters.
-    Disabled,
-}
-
-impl Rejection {
-    pub const ALL: [Rejection; 13] = [
-        Rejection::NonFinite,
-        Rejection::Invalid,
-        Rejection::OutOfRange,
-        Rejection::Gate,
-        Rejection::OutOfOrder,
-        Rejection::Stale,
-        Rejection::Future,
-        Rejection::NoImu,
-        Rejection::NoFix,
-        Rejection::NoRange,
-        Rejection::Geometry,
-        Rejection::Numerical,
-        Rejection::Disabled,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Rejection::NonFinite => "non_finite",
-            Rejection::Invalid => "invalid",
-            Rejection::OutOfRange => "out_of_range",
-            Rejection::Gate => "gate",
-            Rejection::OutOfOrder => "out_of_order",
-            Rejection::Stale => "stale",
-            Rejection::Future => "future",
-            Rejection::NoImu => "no_imu",
-            Rejection::NoFix => "no_fix",
-            Rejection::NoRange => "no_range",
-            Rejection::Geometry => "geometry",
-            Rejection::Numerical => "numerical",
-            Rejection::Disabled => "disabled",
-        }
-    }
-
-    fn index(self) -> usize {
-        Rejection::ALL
-            .iter()
-            .position(|r| *r == self)
-            .unwrap_or_default()
-    }
-}
-
-/// What a counter refers to: the IMU, the altimeter, a camera frame as a whole (and its
-/// centre pixel), or the frame's heading / size parts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum Source {
-    Imu,
-    Altimeter,
-    Camera,
-    Heading,
-    Size,
-}
-
-impl Source {
-    pub const ALL: [Source; 5] = [
-        Source::Imu,
-        Source::Altimeter,
-        Source::Camera,
-        Source::Heading,
-        Source::Size,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Source::Imu => "imu",
-            Source::Altimeter => "altimeter",
-            Source::Camera => "camera",
-            Source::Heading => "heading",
-            Source::Size => "size",
-        }
-    }
-}
-
-/// Counts of accepted and rejected inputs, by source and reason. Each delivered sample is
-/// counted once, by the outcome of its first processing (a replay after a delayed
-/// measurement can change a later decision but is not re-counted).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Counters {
-    accepted: [u64; 5],
-    rejected: [[u64; 13]; 5],
-    /// First initialisations from a camera frame.
-    pub initializations: u64,
-    /// Re-initialisations after the target was lost.
-    pub reacquisitions: u64,
-    /// Measurements re-admitted after a run of gate rejections.
-    pub forced_readmissions: u64,
-    /// Events inserted in the past (fused at their capture time).
-    pub delayed_events: u64,
-    /// Later events re-applied after a delayed insertion.
-    pub replayed_events: u64,
-}
-
-impl Counters {
-    pub fn accepted(&self, s: Source) -> u64 {
-        self.accepted[s as usize]
-    }
-
-    pub fn rejected(&self, s: Source, r: Rejection) -> u64 {
-        self.rejected[s as usize][r.index()]
-    }
-
-    /// Rejections for a reason over all sources.
-    pub fn total_rejected(&self, r: Rejection) -> u64 {
-        Source::ALL.iter().map(|s| self.rejected(*s, r)).sum()
-    }
-
-    /// All rejections of a source.
-    pub fn rejected_from(&self, s: Source) -> u64 {
-        self.rejected[s as usize].iter().sum()
-    }
-
-    fn reject(&mut self, s: Source, r: Rejection) {
-        self.rejected[s as usize][r.index()] += 1;
-    }
-
-    /// `(source, reason, count)` for every non-zero rejection count.
-    pub fn rejection_table(&self) -> Vec<(Source, Rejection, u64)> {
-        let mut v = Vec::new();
-        for s in Source::ALL {
-            for r in Rejection::ALL {
-                let n = self.rejected(s, r);
-                if n > 0 {
-                    v.push((s, r, n));
-                }
-            }
-        }
-        v
-    }
-}
-
-/// The gate decision for one measurement part.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum GateDecision {
-    /// Passed the gate and fused.
-    Accepted,
-    /// Failed the gate after a run of rejections: re-admitted (see [`Ekf::fuse_camera`]).
-    Forced,
-    /// Failed the gate: not fused.
-    Gated,
-}
-
-/// Innovation statistics of one measurement part.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PartReport {
-    /// Normalised innovation squared with the *predicted* covariance, `nu^T S^-1 nu`.
-    pub nis: f64,
-    pub dof: usize,
-    pub decision: GateDecision,
-}
-
-impl PartReport {
-    pub fn fused(&self) -> bool {
-        self.decision != GateDecision::Gated
-    }
-}
-
-/// Per-part results of an update.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct UpdateReport {
-    pub altimeter: Option<PartReport>,
-    pub center: Option<PartReport>,
-    pub heading: Option<PartReport>,
-    pub size: Option<PartReport>,
-    /// Joint NIS of all parts present in the frame (fused or not), and its dimension.
-    pub camera_nis: Option<(f64, usize)>,
-}
-
-impl UpdateReport {
-    fn parts(&self) -> [Option<PartReport>; 4] {
-        [self.altimeter, self.center, self.heading, self.size]
-    }
-
-    /// At least one part was fused.
-    pub fn any_fused(&self) -> bool {
-        self.parts().iter().flatten().any(PartReport::fused)
-    }
-}
-
-/// How the filter was (re)initialised from a camera frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum InitKind {
-    /// The first fix.
-    First,
-    /// The target had been lost for longer than the timeout.
-    Reacquired,
-    /// The centre failed the gate too many times in a row.
-    Forced,
-}
-
-/// Result of a measurement.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum FuseOutcome {
-    /// The frame (re)initialised the relative position (it is not fused a second time).
-    Initialized(InitKind),
-    /// An update ran; see the parts for gate decisions and NIS.
-    Updated(UpdateReport),
-    /// Nothing was used.
-    Rejected(Rejection),
-}
-
-impl FuseOutcome {
-    /// The reason nothing was fused: the rejection, or `Gate` if every part was gated.
-    pub fn rejection(&self) -> Option<Rejection> {
-        match self {
-            FuseOutcome::Rejected(r) => Some(*r),
-            FuseOutcome::Updated(u) if !u.any_fused() => Some(Rejection::Gate),
-            _ => None,
-        }
-    }
-
-    /// The measurement changed the estimate.
-    pub fn fused(&self) -> bool {
-        self.rejection().is_none()
-    }
-
-    pub fn report(&self) -> Option<&UpdateReport> {
-        match self {
-            FuseOutcome::Updated(u) => Some(u),
-            _ => None,
-        }
-    }
-}
-
-/// Filter health.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Status {
-    /// See [`Estimate::valid`].
-    pub valid: bool,
-    /// A camera frame has initialised the relative position at least once.
-    pub initialized: bool,
-    /// Time of the estimate, s (NaN before the first IMU sample).
-    pub time_s: f64,
-    /// Capture time of the last fused tag centre (or initialisation), s.
-    pub last_fix_s: Option<f64>,
-    /// Predictions or updates that produced non-finite numbers and were undone.
-    pub numerical_faults: u64,
-    pub counters: Counters,
-}
-
-/// Construction errors.
-#[derive(Debug, Error)]
-pub enum EstimateError {
-    #[error("estimator parameters: field `{field}`: {reason}")]
-    Params { field: String, reason: String },
-    #[error("{0} must be finite and > 0, got {1}")]
-    Geometry(&'static str, f64),
-}
-
 // Indices of the gate-rejection run counters.
-const RUN_ALT: usize = 0;
-const RUN_CENTER: usize = 1;
-const RUN_HEADING: usize = 2;
-const RUN_SIZE: usize = 3;
+pub(super) const RUN_ALT: usize = 0;
+pub(super) const RUN_CENTER: usize = 1;
+pub(super) const RUN_HEADING: usize = 2;
+pub(super) const RUN_SIZE: usize = 3;
 
 /// The state layout of a filter: its propagation model, initial covariance and variance
 /// limits. The measurement updates are written once, generic over the layout: the navigation
@@ -387,21 +109,25 @@ impl Layout<NXB> for ImuBias15 {
 
 /// Everything the history snapshots: the part of the filter that events change.
 #[derive(Debug, Clone)]
-struct Core<const N: usize> {
-    t_s: f64,
-    x: SVector<f64, N>,
-    p: SMatrix<f64, N, N>,
-    held: ImuInput,
-    initialized: bool,
-    last_fix_s: f64,
-    frames_since_init: u32,
-    gate_runs: [u32; 4],
-    last_alt: Option<(f64, f64)>,
-    numerical_faults: u64,
+pub(super) struct Core<const N: usize> {
+    pub(super) t_s: f64,
+    pub(super) x: SVector<f64, N>,
+    pub(super) p: SMatrix<f64, N, N>,
+    pub(super) held: ImuInput,
+    pub(super) initialized: bool,
+    pub(super) last_fix_s: f64,
+    pub(super) frames_since_init: u32,
+    pub(super) gate_runs: [u32; 4],
+    pub(super) last_alt: Option<(f64, f64)>,
+    pub(super) numerical_faults: u64,
+    /// The specific-force window ([`super::fuse_accel`]): time integral of the held
+    /// `(a_x, a_y)` and the time it spans.
+    pub(super) sf_sum: [f64; 2],
+    pub(super) sf_window_s: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
-enum Event {
+pub(super) enum Event {
     Imu(ImuInput),
     Altimeter(f64),
     Camera(CameraMeasurement),
@@ -411,16 +137,16 @@ enum Event {
 
 /// Read-only configuration shared by all event applications.
 #[derive(Debug, Clone)]
-struct Ctx<const N: usize, L> {
-    params: EstimatorParams,
-    model: Model,
-    camera: CameraModel,
-    plate_height_m: f64,
+pub(super) struct Ctx<const N: usize, L> {
+    pub(super) params: EstimatorParams,
+    pub(super) model: Model,
+    pub(super) camera: CameraModel,
+    pub(super) plate_height_m: f64,
     /// The plate's footprint for the two-surface altimeter model (`None`: ground only).
-    plate: Option<Plate>,
-    floor: [f64; N],
-    ceiling: [f64; N],
-    layout: std::marker::PhantomData<L>,
+    pub(super) plate: Option<Plate>,
+    pub(super) floor: [f64; N],
+    pub(super) ceiling: [f64; N],
+    pub(super) layout: std::marker::PhantomData<L>,
 }
 
 /// The continuous-discrete EKF of section 6.6 with the robustness machinery described in
@@ -432,6 +158,8 @@ pub struct Filter<const N: usize, L: Layout<N>> {
     history: History<Core<N>, Event>,
     counters: Counters,
     rates: Lpf3,
+    /// Low-passed accelerometer, for [`Filter::external_accel_v1_mps2`].
+    accel: Lpf3,
     last_imu_s: Option<f64>,
     last_alt_s: Option<f64>,
     last_cam_s: Option<f64>,
@@ -494,6 +222,7 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         let core = ctx.initial_core();
         Ok(Self {
             rates: Lpf3::new(params.lpf.gyro_cutoff_hz),
+            accel: Lpf3::new(params.lpf.accel_cutoff_hz),
             ctx,
             core,
             history: History::new(),
@@ -521,6 +250,7 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
             return Err(e);
         }
         self.rates.update(t_s, &gyro_radps);
+        self.accel.update(t_s, &accel_mps2);
         let input = ImuInput {
             gyro_radps,
             accel_mps2,
@@ -531,7 +261,10 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
             self.core.held = input;
             self.history.push(t_s, Event::Imu(input), self.core.clone());
         } else {
-            self.insert(t_s, Event::Imu(input));
+            let out = self.insert(t_s, Event::Imu(input));
+            if out.report().is_some_and(|r| r.specific_force.is_some()) {
+                self.count(Source::SpecificForce, &out);
+            }
         }
         self.last_imu_s = Some(t_s);
         self.history
@@ -680,6 +413,7 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
                     (Source::Camera, u.center),
                     (Source::Heading, u.heading),
                     (Source::Size, u.size),
+                    (Source::SpecificForce, u.specific_force),
                 ] {
                     if let Some(pr) = part {
                         match pr.decision {
@@ -783,6 +517,26 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         } else {
             Some(w)
         }
+    }
+
+    /// The external (non-thrust) acceleration acting on the quadrotor, resolved in the
+    /// vehicle-1 frame, m/s^2: the low-passed horizontal specific force minus the estimated
+    /// accelerometer bias, rotated by the estimated roll and pitch, `R_b^v1 (a_x - b_a,x,
+    /// a_y - b_a,y, 0)` (the thrust acts along body z, see [`super::fuse_accel`]). A gust's
+    /// force per unit mass, which a controller can cancel. `None` for a filter without an
+    /// accelerometer bias (`beard9`) or before the first IMU sample.
+    pub fn external_accel_v1_mps2(&self) -> Option<nalgebra::Vector2<f64>> {
+        if N < NXB {
+            return None;
+        }
+        let a = self.accel.output()?;
+        let x = &self.core.x;
+        let (ax, ay) = (a.x - x[BAX], a.y - x[BAX + 1]);
+        let r = crate::frames::body_from_vehicle1(x[ekf::PHI], x[ekf::THETA]).transpose();
+        Some(nalgebra::Vector2::new(
+            r[(0, 0)] * ax + r[(0, 1)] * ay,
+            r[(1, 0)] * ax + r[(1, 1)] * ay,
+        ))
     }
 
     /// The measurement model in use.
@@ -934,6 +688,11 @@ impl Ekf {
         each!(self, f => f.filtered_rates_radps())
     }
 
+    /// See [`Filter::external_accel_v1_mps2`].
+    pub fn external_accel_v1_mps2(&self) -> Option<nalgebra::Vector2<f64>> {
+        each!(self, f => f.external_accel_v1_mps2())
+    }
+
     pub fn camera_model(&self) -> &CameraModel {
         each!(self, f => f.camera_model())
     }
@@ -953,60 +712,47 @@ impl Ekf {
 }
 
 /// The navigation part (first nine states) of any layout's state.
-fn nav<const N: usize>(x: &SVector<f64, N>) -> State {
+pub(super) fn nav<const N: usize>(x: &SVector<f64, N>) -> State {
     x.fixed_rows::<NX>(0).into_owned()
 }
 
 /// A navigation-state Jacobian with zero columns for the remaining states.
-fn embed<const M: usize, const N: usize>(h: &SMatrix<f64, M, NX>) -> SMatrix<f64, M, N> {
+pub(super) fn embed<const M: usize, const N: usize>(h: &SMatrix<f64, M, NX>) -> SMatrix<f64, M, N> {
     let mut out = SMatrix::<f64, M, N>::zeros();
     out.fixed_view_mut::<M, NX>(0, 0).copy_from(h);
     out
 }
 
 impl<const N: usize, L: Layout<N>> Ctx<N, L> {
-    fn initial_core(&self) -> Core<N> {
-        let prm = &self.params;
-        let ceil = &prm.covariance.variance_ceiling;
-        let (init, _, _) = L::extra_variances(prm);
-        let mut p = SMatrix::<f64, N, N>::from_diagonal(&SVector::from(init));
-        for i in [PX, PY, PZ, VX, VY, VZ] {
-            p[(i, i)] = ceil[i];
-        }
-        p[(PHI, PHI)] = prm.init.attitude_sigma_rad.powi(2);
-        p[(THETA, THETA)] = prm.init.attitude_sigma_rad.powi(2);
-        p[(PSI, PSI)] = (std::f64::consts::PI.powi(2)).min(ceil[PSI]);
-        Core {
-            t_s: f64::NEG_INFINITY,
-            x: SVector::zeros(),
-            p,
-            held: ImuInput::hover(prm.prediction.gravity_mps2),
-            initialized: false,
-            last_fix_s: f64::NEG_INFINITY,
-            frames_since_init: 0,
-            gate_runs: [0; 4],
-            last_alt: None,
-            numerical_faults: 0,
-        }
-    }
-
-    fn valid(&self, c: &Core<N>) -> bool {
+    pub(super) fn valid(&self, c: &Core<N>) -> bool {
         c.initialized
             && c.frames_since_init >= self.params.camera.frames_to_valid
             && c.t_s - c.last_fix_s <= self.params.timing.lost_timeout_s
     }
 
-    fn limit(&self, p: &mut SMatrix<f64, N, N>) {
+    pub(super) fn limit(&self, p: &mut SMatrix<f64, N, N>) {
         ekf::limit_variances(p, &self.floor, &self.ceiling);
     }
 
     /// Advances `c` to `t_s` and applies `event`.
-    fn apply(&self, c: &mut Core<N>, t_s: f64, event: &Event) -> FuseOutcome {
+    pub(super) fn apply(&self, c: &mut Core<N>, t_s: f64, event: &Event) -> FuseOutcome {
+        let (t0, held) = (c.t_s, c.held);
         self.advance(c, t_s);
+        let sf = self.fuses_specific_force();
+        if sf {
+            self.accumulate_specific_force(c, &held, c.t_s - t0);
+        }
         match event {
             Event::Imu(u) => {
                 c.held = *u;
-                FuseOutcome::Updated(UpdateReport::default())
+                FuseOutcome::Updated(UpdateReport {
+                    specific_force: if sf {
+                        self.fuse_specific_force(c)
+                    } else {
+                        None
+                    },
+                    ..Default::default()
+                })
             }
             Event::Reset => FuseOutcome::Updated(UpdateReport::default()),
             Event::Altimeter(r) => self.fuse_altimeter(c, t_s, *r),
@@ -1040,7 +786,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
     }
 
     /// Zeroes the rows and columns of `idx` in `P` and sets their variances.
-    fn reset_block(p: &mut SMatrix<f64, N, N>, idx: &[usize], var: &[f64]) {
+    pub(super) fn reset_block(p: &mut SMatrix<f64, N, N>, idx: &[usize], var: &[f64]) {
         for (&i, &v) in idx.iter().zip(var) {
             for j in 0..N {
                 p[(i, j)] = 0.0;
@@ -1050,7 +796,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         }
     }
 
-    fn gate(&self, nis: f64, gate: f64, run: &mut u32, max_run: u32) -> GateDecision {
+    pub(super) fn gate(&self, nis: f64, gate: f64, run: &mut u32, max_run: u32) -> GateDecision {
         if nis <= gate {
             *run = 0;
             GateDecision::Accepted
@@ -1061,337 +807,5 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             *run += 1;
             GateDecision::Gated
         }
-    }
-
-    /// The surfaces the sonar may see at the state `x` (see [`fuse_altimeter`]), and whether
-    /// the first is certain from the geometry (the beam footprint, with its uncertainty, is
-    /// wholly on or wholly off the plate). With the plate echo on, the other surface is
-    /// always the second candidate: a reading that fails the expected surface's gate but fits
-    /// the other one is taken as the other (a plate that does not echo, or a recording whose
-    /// sonar sees only the ground).
-    fn surfaces(&self, c: &Core<N>) -> ([Option<Surface>; 2], bool) {
-        let a = &self.params.altimeter;
-        let Some(plate) = self.plate.filter(|_| a.plate_echo) else {
-            return ([Some(Surface::Ground), None], true);
-        };
-        let p = &c.p;
-        let h = (-c.x[PZ]).max(0.0);
-        // Uncertainty of the beam's hit point: position and tilt (a tilt error delta moves it
-        // by h delta).
-        let sigma = (p[(PX, PX)].max(p[(PY, PY)]) + h * h * p[(PHI, PHI)].max(p[(THETA, THETA)]))
-            .max(0.0)
-            .sqrt();
-        match fuse_altimeter::coverage(
-            &nav(&c.x),
-            &plate,
-            a.beam_half_angle_deg.to_radians(),
-            a.footprint_sigmas * sigma,
-        ) {
-            Some(Surface::Plate) => ([Some(Surface::Plate), Some(Surface::Ground)], true),
-            Some(Surface::Ground) => ([Some(Surface::Ground), Some(Surface::Plate)], true),
-            None => ([Some(Surface::Plate), Some(Surface::Ground)], false),
-        }
-    }
-
-    fn fuse_altimeter(&self, c: &mut Core<N>, t_s: f64, range_m: f64) -> FuseOutcome {
-        c.last_alt = Some((t_s, range_m));
-        if !c.initialized {
-            return FuseOutcome::Rejected(Rejection::NoFix);
-        }
-        let a = &self.params.altimeter;
-        let r = SMatrix::<f64, 1, 1>::new(a.sigma_m * a.sigma_m);
-        let x9 = nav(&c.x);
-        // Each candidate surface: its innovation, Jacobian and NIS. Where the geometry is
-        // certain the expected surface wins unless only the other one is inside its gate;
-        // where it is ambiguous the smallest NIS inside its gate wins. With no candidate in
-        // its gate, the expected (certain) or smallest-NIS (ambiguous) one goes to the gate,
-        // which rejects or re-admits it.
-        let (candidates, certain) = self.surfaces(c);
-        let mut best: Option<(f64, SVector<f64, 1>, SMatrix<f64, 1, N>)> = None;
-        let mut best_in_gate = false;
-        for surface in candidates.into_iter().flatten() {
-            let offset = match surface {
-                Surface::Ground => self.plate_height_m,
-                Surface::Plate => 0.0,
-            };
-            let (Some(y), Some(h9)) = (
-                fuse_altimeter::predict(&x9, offset),
-                fuse_altimeter::jacobian(&x9, offset),
-            ) else {
-                return FuseOutcome::Rejected(Rejection::Geometry);
-            };
-            let h: SMatrix<f64, 1, N> = embed(&h9);
-            let nu = SVector::<f64, 1>::new(range_m - y);
-            let s = (h * c.p * h.transpose())[(0, 0)] + r[(0, 0)];
-            if s.is_nan() || s <= 0.0 {
-                return FuseOutcome::Rejected(Rejection::Numerical);
-            }
-            let nis = nu[0] * nu[0] / s;
-            let in_gate = nis <= a.gate_chi2;
-            let better = match &best {
-                None => true,
-                Some((b, _, _)) => {
-                    (in_gate && !best_in_gate) || (!certain && in_gate == best_in_gate && nis < *b)
-                }
-            };
-            if better {
-                best = Some((nis, nu, h));
-                best_in_gate = in_gate;
-            }
-        }
-        let Some((nis, nu, h)) = best else {
-            return FuseOutcome::Rejected(Rejection::Geometry);
-        };
-        let decision = self.gate(
-            nis,
-            a.gate_chi2,
-            &mut c.gate_runs[RUN_ALT],
-            a.max_consecutive_rejections,
-        );
-        let report = UpdateReport {
-            altimeter: Some(PartReport {
-                nis,
-                dof: 1,
-                decision,
-            }),
-            ..Default::default()
-        };
-        match decision {
-            GateDecision::Gated => return FuseOutcome::Updated(report),
-            GateDecision::Forced => {
-                let var = (self.params.init.range_sigma_frac * (-c.x[PZ]).abs().max(0.1)).powi(2);
-                Self::reset_block(&mut c.p, &[PZ], &[var]);
-            }
-            GateDecision::Accepted => {}
-        }
-        if ekf::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
-            c.numerical_faults += 1;
-            return FuseOutcome::Rejected(Rejection::Numerical);
-        }
-        self.limit(&mut c.p);
-        FuseOutcome::Updated(report)
-    }
-
-    fn fuse_camera(&self, c: &mut Core<N>, t_s: f64, m: &CameraMeasurement) -> FuseOutcome {
-        let prm = &self.params.camera;
-        if !c.initialized {
-            return self.initialize(c, t_s, m, InitKind::First);
-        }
-        if t_s - c.last_fix_s > self.params.timing.lost_timeout_s {
-            return self.initialize(c, t_s, m, InitKind::Reacquired);
-        }
-        let Some((z, jac9)) = self.camera.predict_with_jacobian(
-            &nav(&c.x),
-            prm.jacobian_step_m,
-            prm.jacobian_step_rad,
-        ) else {
-            return FuseOutcome::Rejected(Rejection::Geometry);
-        };
-        let jac: SMatrix<f64, NZ, N> = embed(&jac9);
-        let use_heading = prm.heading_enabled && m.heading_rad.is_some();
-        let use_size = prm.size_enabled && m.size_px.is_some();
-        let present = [true, true, use_heading, use_size];
-        let mut nu = SVector::<f64, NZ>::zeros();
-        nu[ZU] = m.center_px[0] - z[ZU];
-        nu[ZV] = m.center_px[1] - z[ZV];
-        if let Some(h) = m.heading_rad.filter(|_| use_heading) {
-            nu[ZHEADING] = fuse_heading::innovation(h, z[ZHEADING]);
-        }
-        if let Some(s) = m.size_px.filter(|_| use_size) {
-            nu[ZSIZE] = s - z[ZSIZE];
-        }
-        let sig = match &prm.noise_by_size {
-            Some(law) => {
-                let [c, h, s] = law.sigmas(m.size_px.unwrap_or(z[ZSIZE]));
-                [c, c, h, s]
-            }
-            None => [
-                prm.pixel_sigma_px,
-                prm.pixel_sigma_px,
-                prm.heading_sigma_rad,
-                prm.size_sigma_px,
-            ],
-        };
-        let pht = c.p * jac.transpose();
-        let s_full = jac * pht;
-        // NIS of the centre (2 dof), heading and size (1 dof each), and all present parts.
-        let mut s_c = s_full.fixed_view::<2, 2>(0, 0).into_owned();
-        s_c[(0, 0)] += sig[0] * sig[0];
-        s_c[(1, 1)] += sig[1] * sig[1];
-        let nu_c = nu.fixed_rows::<2>(0).into_owned();
-        let Some(nis_c) = s_c.cholesky().map(|ch| nu_c.dot(&ch.solve(&nu_c))) else {
-            return FuseOutcome::Rejected(Rejection::Numerical);
-        };
-        let nis_1 = |i: usize| nu[i] * nu[i] / (s_full[(i, i)] + sig[i] * sig[i]);
-        let mut s_all = s_full;
-        for i in 0..NZ {
-            s_all[(i, i)] += sig[i] * sig[i];
-        }
-        let (mut s_mask, mut nu_mask) = (s_all, nu);
-        for i in 0..NZ {
-            if !present[i] {
-                for j in 0..NZ {
-                    s_mask[(i, j)] = 0.0;
-                    s_mask[(j, i)] = 0.0;
-                }
-                s_mask[(i, i)] = 1.0;
-                nu_mask[i] = 0.0;
-            }
-        }
-        let dof = present.iter().filter(|p| **p).count();
-        let camera_nis = s_mask
-            .cholesky()
-            .map(|ch| (nu_mask.dot(&ch.solve(&nu_mask)), dof));
-
-        let max_run = prm.max_consecutive_rejections;
-        let center = PartReport {
-            nis: nis_c,
-            dof: 2,
-            decision: self.gate(
-                nis_c,
-                prm.center_gate_chi2,
-                &mut c.gate_runs[RUN_CENTER],
-                max_run,
-            ),
-        };
-        if center.decision == GateDecision::Forced && nis_c > prm.forced_reinit_nis {
-            return self.initialize(c, t_s, m, InitKind::Forced);
-        }
-        let part = |i: usize, gate: f64, run: &mut u32| {
-            let nis = nis_1(i);
-            PartReport {
-                nis,
-                dof: 1,
-                decision: self.gate(nis, gate, run, max_run),
-            }
-        };
-        let heading = use_heading.then(|| {
-            part(
-                ZHEADING,
-                prm.heading_gate_chi2,
-                &mut c.gate_runs[RUN_HEADING],
-            )
-        });
-        let size = use_size.then(|| part(ZSIZE, prm.size_gate_chi2, &mut c.gate_runs[RUN_SIZE]));
-        let report = UpdateReport {
-            center: Some(center),
-            heading,
-            size,
-            camera_nis,
-            ..Default::default()
-        };
-        let heading_forced = heading.is_some_and(|h| h.decision == GateDecision::Forced);
-        let size_forced = size.is_some_and(|s| s.decision == GateDecision::Forced);
-        if heading_forced {
-            Self::reset_block(
-                &mut c.p,
-                &[PSI],
-                &[self.params.init.heading_sigma_rad.powi(2)],
-            );
-        }
-        if size_forced {
-            let var = (self.params.init.range_sigma_frac * (-c.x[PZ]).abs().max(0.1)).powi(2);
-            Self::reset_block(&mut c.p, &[PZ], &[var]);
-        }
-        let fused = [
-            center.fused(),
-            center.fused(),
-            heading.is_some_and(|h| h.fused()),
-            size.is_some_and(|s| s.fused()),
-        ];
-        if !fused.iter().any(|f| *f) {
-            return FuseOutcome::Updated(report);
-        }
-        // One update with the fused rows; the others get zero rows (no effect on K or P).
-        let mut h = jac;
-        let (mut pht, mut s) = (pht, s_all);
-        let mut r = SMatrix::<f64, NZ, NZ>::identity();
-        for i in 0..NZ {
-            if fused[i] {
-                r[(i, i)] = sig[i] * sig[i];
-            } else {
-                h.row_mut(i).fill(0.0);
-                pht.column_mut(i).fill(0.0);
-                s.row_mut(i).fill(0.0);
-                s.column_mut(i).fill(0.0);
-                s[(i, i)] = 1.0;
-                nu[i] = 0.0;
-            }
-        }
-        let result = if heading_forced || size_forced {
-            // P was reset above: recompute P H^T and S.
-            ekf::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r)
-        } else {
-            ekf::joseph_update_with(&mut c.x, &mut c.p, &h, &pht, &s, &nu, &r)
-        };
-        if result.is_err() {
-            c.numerical_faults += 1;
-            return FuseOutcome::Rejected(Rejection::Numerical);
-        }
-        self.limit(&mut c.p);
-        if center.fused() {
-            c.last_fix_s = t_s;
-            c.frames_since_init = c.frames_since_init.saturating_add(1);
-        }
-        FuseOutcome::Updated(report)
-    }
-
-    /// (Re)initialises the relative position from a frame: the range along the centre ray
-    /// from the pixel size, else from a recent altimeter reading, else (reacquisition) from
-    /// the current height estimate; the heading from the image heading.
-    fn initialize(
-        &self,
-        c: &mut Core<N>,
-        t_s: f64,
-        m: &CameraMeasurement,
-        kind: InitKind,
-    ) -> FuseOutcome {
-        let prm = &self.params;
-        let (phi, theta) = (c.x[PHI], c.x[THETA]);
-        let cam = &self.camera;
-        let recent_alt = c
-            .last_alt
-            .filter(|(ta, _)| (t_s - ta).abs() <= prm.init.altimeter_max_age_s);
-        let p = if let Some(s) = m.size_px.filter(|_| prm.camera.size_enabled) {
-            cam.position_from_size(phi, theta, m.center_px, s)
-        } else if let Some((_, r)) = recent_alt {
-            let h = r * phi.cos() * theta.cos() - self.plate_height_m;
-            cam.position_from_height(phi, theta, m.center_px, h)
-        } else if c.initialized {
-            cam.position_from_height(phi, theta, m.center_px, -c.x[PZ])
-        } else {
-            return FuseOutcome::Rejected(Rejection::NoRange);
-        };
-        let Some(p) = p.filter(|p| p.iter().all(|v| v.is_finite())) else {
-            return FuseOutcome::Rejected(Rejection::Geometry);
-        };
-        c.x[PX] = p.x;
-        c.x[PY] = p.y;
-        c.x[PZ] = p.z;
-        let sp = prm.init.position_sigma_m.powi(2);
-        let sz = (prm.init.range_sigma_frac * p.z.abs()).powi(2);
-        Self::reset_block(&mut c.p, &[PX, PY, PZ], &[sp, sp, sz]);
-        if kind == InitKind::First {
-            let sv = prm.init.velocity_sigma_mps.powi(2);
-            c.x[VX] = 0.0;
-            c.x[VY] = 0.0;
-            c.x[VZ] = 0.0;
-            Self::reset_block(&mut c.p, &[VX, VY, VZ], &[sv, sv, sv]);
-        }
-        let sh = prm.init.heading_sigma_rad.powi(2);
-        if let Some(h) = m.heading_rad.filter(|_| prm.camera.heading_enabled) {
-            if kind == InitKind::First || c.p[(PSI, PSI)] > sh {
-                c.x[PSI] = cam.psi_rel_from_heading(&nav(&c.x), h);
-                Self::reset_block(&mut c.p, &[PSI], &[sh]);
-            }
-        }
-        self.limit(&mut c.p);
-        c.initialized = true;
-        c.last_fix_s = t_s;
-        c.frames_since_init = 1;
-        c.gate_runs[RUN_CENTER] = 0;
-        c.gate_runs[RUN_HEADING] = 0;
-        c.gate_runs[RUN_SIZE] = 0;
-        FuseOutcome::Initialized(kind)
     }
 }

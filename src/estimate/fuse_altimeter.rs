@@ -14,9 +14,11 @@
 //! the predicted beam footprint and its uncertainty; where it cannot, the filter tries both
 //! and keeps the one with the smaller NIS inside its gate.
 
-use nalgebra::SMatrix;
+use nalgebra::{SMatrix, SVector};
 
-use super::ekf::{State, NX, PHI, PSI, PX, PY, PZ, THETA};
+use super::ekf::{self, State, NX, PHI, PSI, PX, PY, PZ, THETA};
+use super::filter::{embed, nav, Core, Ctx, Layout, RUN_ALT};
+use super::report::{FuseOutcome, GateDecision, PartReport, Rejection, UpdateReport};
 
 /// The robot's top plate: a square of edge `size_m` centred on the tag, aligned with it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,4 +81,114 @@ pub fn jacobian(x: &State, plate_height_m: f64) -> Option<SMatrix<f64, 1, NX>> {
     h[PHI] = y * x[PHI].tan();
     h[THETA] = y * x[THETA].tan();
     Some(h)
+}
+
+// ----- fusion (the filter's altimeter update) -----
+
+impl<const N: usize, L: Layout<N>> Ctx<N, L> {
+    /// The surfaces the sonar may see at the state `x` (see [`fuse_altimeter`]), and whether
+    /// the first is certain from the geometry (the beam footprint, with its uncertainty, is
+    /// wholly on or wholly off the plate). With the plate echo on, the other surface is
+    /// always the second candidate: a reading that fails the expected surface's gate but fits
+    /// the other one is taken as the other (a plate that does not echo, or a recording whose
+    /// sonar sees only the ground).
+    fn surfaces(&self, c: &Core<N>) -> ([Option<Surface>; 2], bool) {
+        let a = &self.params.altimeter;
+        let Some(plate) = self.plate.filter(|_| a.plate_echo) else {
+            return ([Some(Surface::Ground), None], true);
+        };
+        let p = &c.p;
+        let h = (-c.x[PZ]).max(0.0);
+        // Uncertainty of the beam's hit point: position and tilt (a tilt error delta moves it
+        // by h delta).
+        let sigma = (p[(PX, PX)].max(p[(PY, PY)]) + h * h * p[(PHI, PHI)].max(p[(THETA, THETA)]))
+            .max(0.0)
+            .sqrt();
+        match coverage(
+            &nav(&c.x),
+            &plate,
+            a.beam_half_angle_deg.to_radians(),
+            a.footprint_sigmas * sigma,
+        ) {
+            Some(Surface::Plate) => ([Some(Surface::Plate), Some(Surface::Ground)], true),
+            Some(Surface::Ground) => ([Some(Surface::Ground), Some(Surface::Plate)], true),
+            None => ([Some(Surface::Plate), Some(Surface::Ground)], false),
+        }
+    }
+
+    pub(super) fn fuse_altimeter(&self, c: &mut Core<N>, t_s: f64, range_m: f64) -> FuseOutcome {
+        c.last_alt = Some((t_s, range_m));
+        if !c.initialized {
+            return FuseOutcome::Rejected(Rejection::NoFix);
+        }
+        let a = &self.params.altimeter;
+        let r = SMatrix::<f64, 1, 1>::new(a.sigma_m * a.sigma_m);
+        let x9 = nav(&c.x);
+        // Each candidate surface: its innovation, Jacobian and NIS. Where the geometry is
+        // certain the expected surface wins unless only the other one is inside its gate;
+        // where it is ambiguous the smallest NIS inside its gate wins. With no candidate in
+        // its gate, the expected (certain) or smallest-NIS (ambiguous) one goes to the gate,
+        // which rejects or re-admits it.
+        let (candidates, certain) = self.surfaces(c);
+        let mut best: Option<(f64, SVector<f64, 1>, SMatrix<f64, 1, N>)> = None;
+        let mut best_in_gate = false;
+        for surface in candidates.into_iter().flatten() {
+            let offset = match surface {
+                Surface::Ground => self.plate_height_m,
+                Surface::Plate => 0.0,
+            };
+            let (Some(y), Some(h9)) = (predict(&x9, offset), jacobian(&x9, offset)) else {
+                return FuseOutcome::Rejected(Rejection::Geometry);
+            };
+            let h: SMatrix<f64, 1, N> = embed(&h9);
+            let nu = SVector::<f64, 1>::new(range_m - y);
+            let s = (h * c.p * h.transpose())[(0, 0)] + r[(0, 0)];
+            if s.is_nan() || s <= 0.0 {
+                return FuseOutcome::Rejected(Rejection::Numerical);
+            }
+            let nis = nu[0] * nu[0] / s;
+            let in_gate = nis <= a.gate_chi2;
+            let better = match &best {
+                None => true,
+                Some((b, _, _)) => {
+                    (in_gate && !best_in_gate) || (!certain && in_gate == best_in_gate && nis < *b)
+                }
+            };
+            if better {
+                best = Some((nis, nu, h));
+                best_in_gate = in_gate;
+            }
+        }
+        let Some((nis, nu, h)) = best else {
+            return FuseOutcome::Rejected(Rejection::Geometry);
+        };
+        let decision = self.gate(
+            nis,
+            a.gate_chi2,
+            &mut c.gate_runs[RUN_ALT],
+            a.max_consecutive_rejections,
+        );
+        let report = UpdateReport {
+            altimeter: Some(PartReport {
+                nis,
+                dof: 1,
+                decision,
+            }),
+            ..Default::default()
+        };
+        match decision {
+            GateDecision::Gated => return FuseOutcome::Updated(report),
+            GateDecision::Forced => {
+                let var = (self.params.init.range_sigma_frac * (-c.x[PZ]).abs().max(0.1)).powi(2);
+                Self::reset_block(&mut c.p, &[PZ], &[var]);
+            }
+            GateDecision::Accepted => {}
+        }
+        if ekf::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
+            c.numerical_faults += 1;
+            return FuseOutcome::Rejected(Rejection::Numerical);
+        }
+        self.limit(&mut c.p);
+        FuseOutcome::Updated(report)
+    }
 }

@@ -15,10 +15,12 @@
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
-use super::ekf::{State, NX, PHI, PSI, PX, PY, PZ, THETA};
+use super::ekf::{self, State, NX, PHI, PSI, PX, PY, PZ, THETA};
+use super::filter::{embed, nav, Core, Ctx, Layout, RUN_CENTER, RUN_HEADING, RUN_SIZE};
 use super::fuse_heading::{self, heading_from_points};
 use super::fuse_size::{self, size_from_corners};
 use super::params::{CameraModelForm, CenterModel};
+use super::report::{FuseOutcome, GateDecision, InitKind, PartReport, Rejection, UpdateReport};
 use crate::camera::Camera;
 use crate::detect::Detection;
 use crate::frames::{self, wrap_angle};
@@ -385,5 +387,178 @@ impl CameraModel {
             }
         }
         xs[PSI]
+    }
+}
+
+// ----- fusion (the filter's camera update: centre, heading and size together) -----
+
+impl<const N: usize, L: Layout<N>> Ctx<N, L> {
+    pub(super) fn fuse_camera(
+        &self,
+        c: &mut Core<N>,
+        t_s: f64,
+        m: &CameraMeasurement,
+    ) -> FuseOutcome {
+        let prm = &self.params.camera;
+        if !c.initialized {
+            return self.initialize(c, t_s, m, InitKind::First);
+        }
+        if t_s - c.last_fix_s > self.params.timing.lost_timeout_s {
+            return self.initialize(c, t_s, m, InitKind::Reacquired);
+        }
+        let Some((z, jac9)) = self.camera.predict_with_jacobian(
+            &nav(&c.x),
+            prm.jacobian_step_m,
+            prm.jacobian_step_rad,
+        ) else {
+            return FuseOutcome::Rejected(Rejection::Geometry);
+        };
+        let jac: SMatrix<f64, NZ, N> = embed(&jac9);
+        let use_heading = prm.heading_enabled && m.heading_rad.is_some();
+        let use_size = prm.size_enabled && m.size_px.is_some();
+        let present = [true, true, use_heading, use_size];
+        let mut nu = SVector::<f64, NZ>::zeros();
+        nu[ZU] = m.center_px[0] - z[ZU];
+        nu[ZV] = m.center_px[1] - z[ZV];
+        if let Some(h) = m.heading_rad.filter(|_| use_heading) {
+            nu[ZHEADING] = fuse_heading::innovation(h, z[ZHEADING]);
+        }
+        if let Some(s) = m.size_px.filter(|_| use_size) {
+            nu[ZSIZE] = s - z[ZSIZE];
+        }
+        let sig = match &prm.noise_by_size {
+            Some(law) => {
+                let [c, h, s] = law.sigmas(m.size_px.unwrap_or(z[ZSIZE]));
+                [c, c, h, s]
+            }
+            None => [
+                prm.pixel_sigma_px,
+                prm.pixel_sigma_px,
+                prm.heading_sigma_rad,
+                prm.size_sigma_px,
+            ],
+        };
+        let pht = c.p * jac.transpose();
+        let s_full = jac * pht;
+        // NIS of the centre (2 dof), heading and size (1 dof each), and all present parts.
+        let mut s_c = s_full.fixed_view::<2, 2>(0, 0).into_owned();
+        s_c[(0, 0)] += sig[0] * sig[0];
+        s_c[(1, 1)] += sig[1] * sig[1];
+        let nu_c = nu.fixed_rows::<2>(0).into_owned();
+        let Some(nis_c) = s_c.cholesky().map(|ch| nu_c.dot(&ch.solve(&nu_c))) else {
+            return FuseOutcome::Rejected(Rejection::Numerical);
+        };
+        let nis_1 = |i: usize| nu[i] * nu[i] / (s_full[(i, i)] + sig[i] * sig[i]);
+        let mut s_all = s_full;
+        for i in 0..NZ {
+            s_all[(i, i)] += sig[i] * sig[i];
+        }
+        let (mut s_mask, mut nu_mask) = (s_all, nu);
+        for i in 0..NZ {
+            if !present[i] {
+                for j in 0..NZ {
+                    s_mask[(i, j)] = 0.0;
+                    s_mask[(j, i)] = 0.0;
+                }
+                s_mask[(i, i)] = 1.0;
+                nu_mask[i] = 0.0;
+            }
+        }
+        let dof = present.iter().filter(|p| **p).count();
+        let camera_nis = s_mask
+            .cholesky()
+            .map(|ch| (nu_mask.dot(&ch.solve(&nu_mask)), dof));
+
+        let max_run = prm.max_consecutive_rejections;
+        let center = PartReport {
+            nis: nis_c,
+            dof: 2,
+            decision: self.gate(
+                nis_c,
+                prm.center_gate_chi2,
+                &mut c.gate_runs[RUN_CENTER],
+                max_run,
+            ),
+        };
+        if center.decision == GateDecision::Forced && nis_c > prm.forced_reinit_nis {
+            return self.initialize(c, t_s, m, InitKind::Forced);
+        }
+        let part = |i: usize, gate: f64, run: &mut u32| {
+            let nis = nis_1(i);
+            PartReport {
+                nis,
+                dof: 1,
+                decision: self.gate(nis, gate, run, max_run),
+            }
+        };
+        let heading = use_heading.then(|| {
+            part(
+                ZHEADING,
+                prm.heading_gate_chi2,
+                &mut c.gate_runs[RUN_HEADING],
+            )
+        });
+        let size = use_size.then(|| part(ZSIZE, prm.size_gate_chi2, &mut c.gate_runs[RUN_SIZE]));
+        let report = UpdateReport {
+            center: Some(center),
+            heading,
+            size,
+            camera_nis,
+            ..Default::default()
+        };
+        let heading_forced = heading.is_some_and(|h| h.decision == GateDecision::Forced);
+        let size_forced = size.is_some_and(|s| s.decision == GateDecision::Forced);
+        if heading_forced {
+            Self::reset_block(
+                &mut c.p,
+                &[PSI],
+                &[self.params.init.heading_sigma_rad.powi(2)],
+            );
+        }
+        if size_forced {
+            let var = (self.params.init.range_sigma_frac * (-c.x[PZ]).abs().max(0.1)).powi(2);
+            Self::reset_block(&mut c.p, &[PZ], &[var]);
+        }
+        let fused = [
+            center.fused(),
+            center.fused(),
+            heading.is_some_and(|h| h.fused()),
+            size.is_some_and(|s| s.fused()),
+        ];
+        if !fused.iter().any(|f| *f) {
+            return FuseOutcome::Updated(report);
+        }
+        // One update with the fused rows; the others get zero rows (no effect on K or P).
+        let mut h = jac;
+        let (mut pht, mut s) = (pht, s_all);
+        let mut r = SMatrix::<f64, NZ, NZ>::identity();
+        for i in 0..NZ {
+            if fused[i] {
+                r[(i, i)] = sig[i] * sig[i];
+            } else {
+                h.row_mut(i).fill(0.0);
+                pht.column_mut(i).fill(0.0);
+                s.row_mut(i).fill(0.0);
+                s.column_mut(i).fill(0.0);
+                s[(i, i)] = 1.0;
+                nu[i] = 0.0;
+            }
+        }
+        let result = if heading_forced || size_forced {
+            // P was reset above: recompute P H^T and S.
+            ekf::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r)
+        } else {
+            ekf::joseph_update_with(&mut c.x, &mut c.p, &h, &pht, &s, &nu, &r)
+        };
+        if result.is_err() {
+            c.numerical_faults += 1;
+            return FuseOutcome::Rejected(Rejection::Numerical);
+        }
+        self.limit(&mut c.p);
+        if center.fused() {
+            c.last_fix_s = t_s;
+            c.frames_since_init = c.frames_since_init.saturating_add(1);
+        }
+        FuseOutcome::Updated(report)
     }
 }

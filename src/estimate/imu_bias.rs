@@ -141,7 +141,19 @@ fn blocks(m: &Model, n: &ProcessNoise, b: &ImuBiasParams, x: &StateB, u: &ImuInp
             a_nb[(VX + i, 3 + k)] = -r[(i, k)];
         }
     }
-    let mut q_nn = ekf::process_noise(&m, n, &x9, &u9);
+    let mut q_nn = match b.unmodelled_accel_psd_m2_per_s3 {
+        Some(q) => ekf::process_noise(
+            &m,
+            &ProcessNoise {
+                accel_xy_psd_m2_per_s3: q,
+                accel_vz_psd_m2_per_s3: q,
+                ..n.clone()
+            },
+            &x9,
+            &u9,
+        ),
+        None => ekf::process_noise(&m, n, &x9, &u9),
+    };
     for i in 0..3 {
         for j in 0..3 {
             q_nn[(VX + i, VX + j)] +=

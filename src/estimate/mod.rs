@@ -59,14 +59,17 @@
 pub mod consistency;
 pub mod ekf;
 pub mod filter;
+pub mod fuse_accel;
 pub mod fuse_altimeter;
 pub mod fuse_camera;
 pub mod fuse_heading;
 pub mod fuse_size;
 pub mod history;
 pub mod imu_bias;
+mod init;
 pub mod lpf;
 pub mod params;
+pub mod report;
 
 pub use ekf::{
     Cov, Estimate, FullState, ImuBiasEstimate, ImuInput, Input, Model, State, TargetFeedforward,

@@ -57,6 +57,12 @@ pub struct ImuBiasParams {
     /// White-noise PSD of the horizontal accelerometer axes, (m/s^2)^2 s (the noise density
     /// squared).
     pub accel_xy_psd_m2_per_s3: f64,
+    /// Unmodelled acceleration of the quadrotor on every velocity axis, (m/s^2)^2 / s. It
+    /// replaces `process_noise.accel_xy_psd_m2_per_s3` and `accel_vz_psd_m2_per_s3` (the
+    /// 9-state filter's allowance for the specific force it does not read): this filter
+    /// integrates the measured specific force on all three axes. Absent: those two are used.
+    #[serde(default)]
+    pub unmodelled_accel_psd_m2_per_s3: Option<f64>,
 }
 
 impl Default for ImuBiasParams {
@@ -261,6 +267,46 @@ fn three() -> f64 {
     3.0
 }
 
+/// The horizontal specific force as an observation of the accelerometer bias (model
+/// `imu_bias`, [`super::fuse_accel`]). The rotors' thrust acts along body z (section 5.2: the
+/// accelerometer of this drag-free airframe reads `(0, 0, -F/m)` at any attitude), so the
+/// x/y axes read their bias plus whatever external force acts (a gust, wind, rotor drag).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SpecificForceFusion {
+    pub enabled: bool,
+    /// The x/y samples are averaged over this window and fused once per window, s.
+    pub window_s: f64,
+    /// Standard deviation of the unmodelled horizontal specific force in one window's mean
+    /// (rotor drag, vibration, thrust misalignment), m/s^2, added in quadrature to the
+    /// accelerometer's own white noise over the window.
+    pub external_sigma_mps2: f64,
+    /// Chi-square gate on the 2-dof NIS. A larger external force (a gust, steady wind) fails
+    /// it and is never re-admitted: it is a real force, which the propagation already takes
+    /// from the accelerometer, not a bias.
+    pub gate_chi2: f64,
+}
+
+impl SpecificForceFusion {
+    /// Off: parameter files written before the observation existed keep their meaning.
+    pub fn off() -> Self {
+        Self {
+            enabled: false,
+            window_s: 0.1,
+            external_sigma_mps2: 0.005,
+            gate_chi2: CHI2_999_DOF2,
+        }
+    }
+}
+
+impl Validate for SpecificForceFusion {
+    fn validate(&self) -> Result<(), FieldError> {
+        params::in_range("window_s", self.window_s, 1e-3, 10.0)?;
+        params::non_negative("external_sigma_mps2", self.external_sigma_mps2)?;
+        params::in_range("gate_chi2", self.gate_chi2, 0.1, 1e6)
+    }
+}
+
 /// Camera update (eqs. 55-57 and the pixel size).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -332,6 +378,14 @@ pub struct CovarianceLimits {
 pub struct LpfParams {
     /// Cut-off frequency `a / (2 pi)`, Hz.
     pub gyro_cutoff_hz: f64,
+    /// Cut-off of the accelerometer low-pass behind the external-acceleration estimate
+    /// ([`super::Ekf::external_accel_v1_mps2`]), Hz.
+    #[serde(default = "five")]
+    pub accel_cutoff_hz: f64,
+}
+
+fn five() -> f64 {
+    5.0
 }
 
 /// Everything the estimator reads from `models/estimator.toml`.
@@ -352,6 +406,9 @@ pub struct EstimatorParams {
     /// Bias-state noise and priors (used by `imu_bias`).
     #[serde(default)]
     pub imu_bias: ImuBiasParams,
+    /// The horizontal specific force as an accelerometer-bias observation (`imu_bias`).
+    #[serde(default = "SpecificForceFusion::off")]
+    pub specific_force: SpecificForceFusion,
 }
 
 /// The sensor noise figures the defaults derive from (the numbers of `models/sensors.toml`,
@@ -390,6 +447,10 @@ impl SensorNoise {
         altimeter_max_range_m: 7.0,
     };
 }
+
+/// The bias-aware filter's unmodelled acceleration PSD, (m/s^2)^2 / s (see
+/// `models/estimator.toml`).
+pub const UNMODELLED_ACCEL_PSD: f64 = 1e-2;
 
 /// Chi-square 99.9% quantiles used as the default gates.
 pub const CHI2_999_DOF1: f64 = 10.828;
@@ -467,6 +528,7 @@ impl EstimatorParams {
             },
             lpf: LpfParams {
                 gyro_cutoff_hz: 20.0,
+                accel_cutoff_hz: 5.0,
             },
             imu_bias: ImuBiasParams {
                 gyro_bias_sigma_radps: s.gyro_turn_on_bias_sigma,
@@ -474,6 +536,11 @@ impl EstimatorParams {
                 gyro_bias_rw_psd_rad2_per_s3: s.gyro_bias_random_walk.powi(2),
                 accel_bias_rw_psd_m2_per_s5: s.accel_bias_random_walk.powi(2),
                 accel_xy_psd_m2_per_s3: s.accel_noise_density.powi(2),
+                unmodelled_accel_psd_m2_per_s3: Some(UNMODELLED_ACCEL_PSD),
+            },
+            specific_force: SpecificForceFusion {
+                enabled: true,
+                ..SpecificForceFusion::off()
             },
         }
     }
@@ -637,13 +704,17 @@ impl Validate for ImuBiasParams {
             "accel_bias_rw_psd_m2_per_s5",
             self.accel_bias_rw_psd_m2_per_s5,
         )?;
+        if let Some(q) = self.unmodelled_accel_psd_m2_per_s3 {
+            params::non_negative("unmodelled_accel_psd_m2_per_s3", q)?;
+        }
         params::non_negative("accel_xy_psd_m2_per_s3", self.accel_xy_psd_m2_per_s3)
     }
 }
 
 impl Validate for LpfParams {
     fn validate(&self) -> Result<(), FieldError> {
-        params::in_range("gyro_cutoff_hz", self.gyro_cutoff_hz, 1e-3, 1e4)
+        params::in_range("gyro_cutoff_hz", self.gyro_cutoff_hz, 1e-3, 1e4)?;
+        params::in_range("accel_cutoff_hz", self.accel_cutoff_hz, 1e-3, 1e4)
     }
 }
 
@@ -658,6 +729,7 @@ impl Validate for EstimatorParams {
         params::nested("covariance", self.covariance.validate())?;
         params::nested("lpf", self.lpf.validate())?;
         params::nested("imu_bias", self.imu_bias.validate())?;
+        params::nested("specific_force", self.specific_force.validate())?;
         if self.model == FilterModel::ImuBias && self.prediction.model != ModelForm::Full {
             return Err(FieldError::new(
                 "prediction.model",

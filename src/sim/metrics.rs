@@ -35,6 +35,12 @@ pub struct Metrics {
     /// Mean centre NIS (2 dof) and altimeter NIS (1 dof) over all updates.
     pub nis_camera_mean: f64,
     pub nis_altimeter_mean: f64,
+    /// Mean NIS (1 dof each) of the camera's heading and size parts.
+    pub nis_heading_mean: f64,
+    pub nis_size_mean: f64,
+    /// Time mean of `e_i^2 / P_ii` per state after the settling time (1 for a consistent
+    /// state; empty before a fix).
+    pub nees_by_state: Vec<f64>,
     /// Final bias estimates and the true biases at the end (None for `beard9`).
     pub gyro_bias_est: Option<[f64; 3]>,
     pub gyro_bias_true: Option<[f64; 3]>,
@@ -127,6 +133,9 @@ pub fn compute(
         nees_fraction_inside: f64::NAN,
         nis_camera_mean: f64::NAN,
         nis_altimeter_mean: f64::NAN,
+        nis_heading_mean: f64::NAN,
+        nis_size_mean: f64::NAN,
+        nees_by_state: Vec::new(),
         gyro_bias_est: None,
         gyro_bias_true: None,
         accel_bias_est: None,
@@ -154,6 +163,12 @@ pub fn add_consistency(m: &mut Metrics, s: &Scenario, log: &[LogRow], c: &super:
     }
     m.nis_camera_mean = finite_mean(&c.nis_camera);
     m.nis_altimeter_mean = finite_mean(&c.nis_altimeter);
+    m.nis_heading_mean = finite_mean(&c.nis_heading);
+    m.nis_size_mean = finite_mean(&c.nis_size);
+    if c.nees_by_state_n > 0 {
+        let n = c.nees_by_state_n as f64;
+        m.nees_by_state = c.nees_by_state_sum.iter().map(|s| s / n).collect();
+    }
     if let Some(b) = c.bias.last() {
         m.gyro_bias_est = Some(b.gyro_est_radps);
         m.gyro_bias_true = Some(b.gyro_true_radps);

@@ -204,6 +204,13 @@ pub struct Consistency {
     pub nis_camera: Vec<f64>,
     /// NIS (1 dof) of every altimeter update.
     pub nis_altimeter: Vec<f64>,
+    /// NIS (1 dof each) of the heading and size parts of every camera update.
+    pub nis_heading: Vec<f64>,
+    pub nis_size: Vec<f64>,
+    /// Per-state `e_i^2 / P_ii` summed over the settled steps, and their count (the NEES's
+    /// diagnosis by state, [`crate::estimate::FullState::normalized_errors_sq`]).
+    pub nees_by_state_sum: Vec<f64>,
+    pub nees_by_state_n: u64,
 }
 
 /// Estimated and true IMU biases at one time.
@@ -931,6 +938,11 @@ impl Sim {
         if self.last_center_nis.is_finite() {
             self.consistency.nis_camera.push(self.last_center_nis);
         }
+        if let Some(r) = outcome.report() {
+            let c = &mut self.consistency;
+            c.nis_heading.extend(r.heading.map(|h| h.nis));
+            c.nis_size.extend(r.size.map(|h| h.nis));
+        }
         self.update_raw(p.capture_s, &d);
     }
 
@@ -1020,6 +1032,19 @@ impl Sim {
                 psi_rel,
             )
         });
+        // The estimated external acceleration (a gust's force, measured by the
+        // accelerometer) is cancelled like a target acceleration: u = m'' - a_ext + PID.
+        let external = (c.position_source == InputSource::Ekf && have_fix)
+            .then(|| self.ekf.external_accel_v1_mps2())
+            .flatten();
+        let feedforward = match (feedforward, external) {
+            (ff, Some(a)) => {
+                let mut ff = ff.unwrap_or_default();
+                ff.accel_v1_mps2 -= a;
+                Some(ff)
+            }
+            (ff, None) => ff,
+        };
         let inp = ControlInput {
             rel_pos_m: pos,
             rel_vel_mps: vel,
@@ -1061,6 +1086,15 @@ impl Sim {
         } else {
             f64::NAN
         };
+        if nees.is_finite() && t >= self.scenario.settle_s {
+            let by_state = est.full.normalized_errors_sq(&truth_full(&truth, &errors));
+            let c = &mut self.consistency;
+            c.nees_by_state_sum.resize(c.state_dim, 0.0);
+            for (sum, v) in c.nees_by_state_sum.iter_mut().zip(by_state) {
+                *sum += v;
+            }
+            c.nees_by_state_n += 1;
+        }
         if let (true, Some(b)) = (status.initialized, est.imu_bias) {
             self.consistency.bias.push(BiasRow {
                 t_s: t,

@@ -1,0 +1,298 @@
+//! What the estimator reports: the outcome of every sample and measurement (accepted, gated,
+//! rejected and why), per-part innovation statistics, the counters of every decision, the
+//! filter's health and its construction errors. The types are shared by both state layouts.
+
+use thiserror::Error;
+
+/// Why a sample or measurement was not (fully) used. Every occurrence is counted in
+/// [`Counters`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Rejection {
+    /// A NaN or infinite time or value.
+    NonFinite,
+    /// A finite but impossible value (non-positive pixel size).
+    Invalid,
+    /// Altimeter reading outside the sensor's range window.
+    OutOfRange,
+    /// Failed the chi-square innovation gate.
+    Gate,
+    /// Stamped at or before the previous sample of the same sensor.
+    OutOfOrder,
+    /// Older than the admissible delay / the history.
+    Stale,
+    /// Stamped later than the newest IMU sample by more than the tolerance.
+    Future,
+    /// No IMU sample yet: the filter has no time base.
+    NoImu,
+    /// Altimeter before the first camera fix (kept for the initial height, not fused).
+    NoFix,
+    /// Cannot initialise: no size, no recent altimeter reading and no previous height.
+    NoRange,
+    /// The predicted tag is behind the camera / the quadrotor is inverted.
+    Geometry,
+    /// Innovation covariance not positive definite or a non-finite update.
+    Numerical,
+    /// This measurement type is disabled in the parameters.
+    Disabled,
+}
+
+impl Rejection {
+    pub const ALL: [Rejection; 13] = [
+        Rejection::NonFinite,
+        Rejection::Invalid,
+        Rejection::OutOfRange,
+        Rejection::Gate,
+        Rejection::OutOfOrder,
+        Rejection::Stale,
+        Rejection::Future,
+        Rejection::NoImu,
+        Rejection::NoFix,
+        Rejection::NoRange,
+        Rejection::Geometry,
+        Rejection::Numerical,
+        Rejection::Disabled,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Rejection::NonFinite => "non_finite",
+            Rejection::Invalid => "invalid",
+            Rejection::OutOfRange => "out_of_range",
+            Rejection::Gate => "gate",
+            Rejection::OutOfOrder => "out_of_order",
+            Rejection::Stale => "stale",
+            Rejection::Future => "future",
+            Rejection::NoImu => "no_imu",
+            Rejection::NoFix => "no_fix",
+            Rejection::NoRange => "no_range",
+            Rejection::Geometry => "geometry",
+            Rejection::Numerical => "numerical",
+            Rejection::Disabled => "disabled",
+        }
+    }
+
+    fn index(self) -> usize {
+        Rejection::ALL
+            .iter()
+            .position(|r| *r == self)
+            .unwrap_or_default()
+    }
+}
+
+/// What a counter refers to: the IMU, the altimeter, a camera frame as a whole (and its
+/// centre pixel), or the frame's heading / size parts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Source {
+    Imu,
+    Altimeter,
+    Camera,
+    Heading,
+    Size,
+    /// The horizontal specific force as an accelerometer-bias observation.
+    SpecificForce,
+}
+
+impl Source {
+    pub const ALL: [Source; 6] = [
+        Source::Imu,
+        Source::Altimeter,
+        Source::Camera,
+        Source::Heading,
+        Source::Size,
+        Source::SpecificForce,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Source::Imu => "imu",
+            Source::Altimeter => "altimeter",
+            Source::Camera => "camera",
+            Source::Heading => "heading",
+            Source::Size => "size",
+            Source::SpecificForce => "specific_force",
+        }
+    }
+}
+
+/// Counts of accepted and rejected inputs, by source and reason. Each delivered sample is
+/// counted once, by the outcome of its first processing (a replay after a delayed
+/// measurement can change a later decision but is not re-counted).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Counters {
+    pub(super) accepted: [u64; 6],
+    rejected: [[u64; 13]; 6],
+    /// First initialisations from a camera frame.
+    pub initializations: u64,
+    /// Re-initialisations after the target was lost.
+    pub reacquisitions: u64,
+    /// Measurements re-admitted after a run of gate rejections.
+    pub forced_readmissions: u64,
+    /// Events inserted in the past (fused at their capture time).
+    pub delayed_events: u64,
+    /// Later events re-applied after a delayed insertion.
+    pub replayed_events: u64,
+}
+
+impl Counters {
+    pub fn accepted(&self, s: Source) -> u64 {
+        self.accepted[s as usize]
+    }
+
+    pub fn rejected(&self, s: Source, r: Rejection) -> u64 {
+        self.rejected[s as usize][r.index()]
+    }
+
+    /// Rejections for a reason over all sources.
+    pub fn total_rejected(&self, r: Rejection) -> u64 {
+        Source::ALL.iter().map(|s| self.rejected(*s, r)).sum()
+    }
+
+    /// All rejections of a source.
+    pub fn rejected_from(&self, s: Source) -> u64 {
+        self.rejected[s as usize].iter().sum()
+    }
+
+    pub(super) fn reject(&mut self, s: Source, r: Rejection) {
+        self.rejected[s as usize][r.index()] += 1;
+    }
+
+    /// `(source, reason, count)` for every non-zero rejection count.
+    pub fn rejection_table(&self) -> Vec<(Source, Rejection, u64)> {
+        let mut v = Vec::new();
+        for s in Source::ALL {
+            for r in Rejection::ALL {
+                let n = self.rejected(s, r);
+                if n > 0 {
+                    v.push((s, r, n));
+                }
+            }
+        }
+        v
+    }
+}
+
+/// The gate decision for one measurement part.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GateDecision {
+    /// Passed the gate and fused.
+    Accepted,
+    /// Failed the gate after a run of rejections: re-admitted (see [`Ekf::fuse_camera`]).
+    Forced,
+    /// Failed the gate: not fused.
+    Gated,
+}
+
+/// Innovation statistics of one measurement part.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PartReport {
+    /// Normalised innovation squared with the *predicted* covariance, `nu^T S^-1 nu`.
+    pub nis: f64,
+    pub dof: usize,
+    pub decision: GateDecision,
+}
+
+impl PartReport {
+    pub fn fused(&self) -> bool {
+        self.decision != GateDecision::Gated
+    }
+}
+
+/// Per-part results of an update.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct UpdateReport {
+    pub altimeter: Option<PartReport>,
+    pub center: Option<PartReport>,
+    pub heading: Option<PartReport>,
+    pub size: Option<PartReport>,
+    /// The specific-force window fused with an IMU sample ([`super::fuse_accel`]).
+    pub specific_force: Option<PartReport>,
+    /// Joint NIS of all parts present in the frame (fused or not), and its dimension.
+    pub camera_nis: Option<(f64, usize)>,
+}
+
+impl UpdateReport {
+    fn parts(&self) -> [Option<PartReport>; 5] {
+        [
+            self.altimeter,
+            self.center,
+            self.heading,
+            self.size,
+            self.specific_force,
+        ]
+    }
+
+    /// At least one part was fused.
+    pub fn any_fused(&self) -> bool {
+        self.parts().iter().flatten().any(PartReport::fused)
+    }
+}
+
+/// How the filter was (re)initialised from a camera frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InitKind {
+    /// The first fix.
+    First,
+    /// The target had been lost for longer than the timeout.
+    Reacquired,
+    /// The centre failed the gate too many times in a row.
+    Forced,
+}
+
+/// Result of a measurement.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FuseOutcome {
+    /// The frame (re)initialised the relative position (it is not fused a second time).
+    Initialized(InitKind),
+    /// An update ran; see the parts for gate decisions and NIS.
+    Updated(UpdateReport),
+    /// Nothing was used.
+    Rejected(Rejection),
+}
+
+impl FuseOutcome {
+    /// The reason nothing was fused: the rejection, or `Gate` if every part was gated.
+    pub fn rejection(&self) -> Option<Rejection> {
+        match self {
+            FuseOutcome::Rejected(r) => Some(*r),
+            FuseOutcome::Updated(u) if !u.any_fused() => Some(Rejection::Gate),
+            _ => None,
+        }
+    }
+
+    /// The measurement changed the estimate.
+    pub fn fused(&self) -> bool {
+        self.rejection().is_none()
+    }
+
+    pub fn report(&self) -> Option<&UpdateReport> {
+        match self {
+            FuseOutcome::Updated(u) => Some(u),
+            _ => None,
+        }
+    }
+}
+
+/// Filter health.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Status {
+    /// See [`Estimate::valid`].
+    pub valid: bool,
+    /// A camera frame has initialised the relative position at least once.
+    pub initialized: bool,
+    /// Time of the estimate, s (NaN before the first IMU sample).
+    pub time_s: f64,
+    /// Capture time of the last fused tag centre (or initialisation), s.
+    pub last_fix_s: Option<f64>,
+    /// Predictions or updates that produced non-finite numbers and were undone.
+    pub numerical_faults: u64,
+    pub counters: Counters,
+}
+
+/// Construction errors.
+#[derive(Debug, Error)]
+pub enum EstimateError {
+    #[error("estimator parameters: field `{field}`: {reason}")]
+    Params { field: String, reason: String },
+    #[error("{0} must be finite and > 0, got {1}")]
+    Geometry(&'static str, f64),
+}
