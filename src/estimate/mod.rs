@@ -45,7 +45,15 @@
 //! beam and to the ground otherwise ([`fuse_altimeter`]); the centre is predicted as the
 //! detectors compute it, the diagonals' intersection of the projected corners, and its noise
 //! follows the detector's measured accuracy by tag size ([`params::NoiseBySize`]); `eps_s` is the square root of the exact projected quad area
-//! ([`fuse_size`]); the heading is measured between projected points ([`fuse_heading`]).
+//! ([`fuse_size`]); the heading is measured between projected points ([`fuse_heading`]);
+//! the bias-aware filter also fuses the horizontal specific force as an observation of the
+//! accelerometer's x/y bias (the thrust acts along body z, [`fuse_accel`]) and reports the
+//! external acceleration (a gust's force per unit mass, [`Ekf::external_accel_v1_mps2`]).
+//!
+//! Files (as PX4's ekf2 splits its filter): [`filter`] the estimator object, its event
+//! machinery and the two state layouts; one fusion per measurement beside its model
+//! ([`fuse_altimeter`], [`fuse_camera`] with its heading and size parts, [`fuse_accel`]);
+//! the initialisation in `init.rs`; the report types in [`report`].
 //!
 //! Robustness (the practice of PX4 ekf2's landing-target estimator and robot_localization):
 //! Joseph-form updates and symmetrisation, variance floors and ceilings, a chi-square gate per
