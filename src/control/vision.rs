@@ -60,6 +60,15 @@ impl ControlInput {
         }
     }
 
+    /// Cancels an estimated external acceleration (vehicle-1 frame, m/s^2; a gust's force as
+    /// the accelerometer measures it) the way a target acceleration is fed forward:
+    /// `u = m'' - a_ext + PID`.
+    pub fn cancel_external_accel(&mut self, a_v1_mps2: nalgebra::Vector2<f64>) {
+        let mut ff = self.feedforward.unwrap_or_default();
+        ff.accel_v1_mps2 -= a_v1_mps2;
+        self.feedforward = Some(ff);
+    }
+
     /// The input from the filter's estimate: the Fig. 18 terms `eps_s = f S / -p_z` and its
     /// rate from the relative position and velocity, a fix while the estimate is valid.
     pub fn from_estimate(

@@ -143,6 +143,13 @@ pub struct Consistency {
     pub nis_camera: Vec<f64>,
     /// NIS (1 dof) of every altimeter update.
     pub nis_altimeter: Vec<f64>,
+    /// NIS (1 dof each) of the heading and size parts of every camera update.
+    pub nis_heading: Vec<f64>,
+    pub nis_size: Vec<f64>,
+    /// Per-state `e_i^2 / P_ii` summed over the settled steps, and their count (the NEES's
+    /// diagnosis by state, [`crate::estimate::FullState::normalized_errors_sq`]).
+    pub nees_by_state_sum: Vec<f64>,
+    pub nees_by_state_n: u64,
 }
 
 /// Estimated and true IMU biases at one time.
@@ -941,6 +948,11 @@ impl Sim {
         if f.last_center_nis.is_finite() {
             f.consistency.nis_camera.push(f.last_center_nis);
         }
+        if let Some(r) = outcome.report() {
+            let c = &mut f.consistency;
+            c.nis_heading.extend(r.heading.map(|h| h.nis));
+            c.nis_size.extend(r.size.map(|h| h.nis));
+        }
         self.update_raw(stamp_s, &d);
     }
 
@@ -1033,7 +1045,15 @@ impl Sim {
             have_fix: pos.have_fix,
             no_velocity: pos.no_velocity,
         };
-        let inp = ControlInput::from_fix(&fix, self.fusion.last_rates, self.target_feedforward());
+        let mut inp =
+            ControlInput::from_fix(&fix, self.fusion.last_rates, self.target_feedforward());
+        // The estimated external acceleration (a gust's force, measured by the accelerometer)
+        // is cancelled like a target acceleration: u = m'' - a_ext + PID.
+        if c.position_source == InputSource::Ekf && fix.have_fix {
+            if let Some(a) = self.fusion.ekf.external_accel_v1_mps2() {
+                inp.cancel_external_accel(a);
+            }
+        }
         (inp, initialized || c.position_source != InputSource::Ekf)
     }
 
@@ -1075,6 +1095,15 @@ impl Sim {
         } else {
             f64::NAN
         };
+        if nees.is_finite() && t >= self.scenario.settle_s {
+            let by_state = est.full.normalized_errors_sq(&truth_full(&truth, &errors));
+            let c = &mut self.fusion.consistency;
+            c.nees_by_state_sum.resize(c.state_dim, 0.0);
+            for (sum, v) in c.nees_by_state_sum.iter_mut().zip(by_state) {
+                *sum += v;
+            }
+            c.nees_by_state_n += 1;
+        }
         if let (true, Some(b)) = (initialized, est.imu_bias) {
             self.fusion.consistency.bias.push(BiasRow {
                 t_s: t,
