@@ -93,9 +93,24 @@ fn replay(name: &str, opts: EvalOptions) {
         all.0
     );
     let mut names = vec![
-        "t_ns", "roi_x", "roi_y", "roi_w", "roi_h", "det_u_px", "det_v_px", "det_size_px",
-        "det_heading_rad", "pred_u_px", "pred_v_px", "pred_heading_rad", "pred_size_px",
-        "truth_u_px", "truth_v_px", "center_nis", "camera_nis", "camera_nis_dim",
+        "t_ns",
+        "roi_x",
+        "roi_y",
+        "roi_w",
+        "roi_h",
+        "det_u_px",
+        "det_v_px",
+        "det_size_px",
+        "det_heading_rad",
+        "pred_u_px",
+        "pred_v_px",
+        "pred_heading_rad",
+        "pred_size_px",
+        "truth_u_px",
+        "truth_v_px",
+        "center_nis",
+        "camera_nis",
+        "camera_nis_dim",
     ]
     .into_iter()
     .map(String::from)

@@ -143,19 +143,24 @@ pub fn contact(
     plate: &Plate,
 ) -> Option<Touchdown> {
     let feet = gear.feet_ned_m(q);
-    let mut touched: Option<Surface> = None;
-    let mut on_plate = 0;
+    let (mut on_plate, mut plate_hit, mut ground_hit) = (0, false, false);
     for f in &feet {
         let (surface, d) = surface_below(f.x, f.y, robot, plate);
-        if surface == Surface::Plate {
-            on_plate += 1;
-        }
-        // A plate contact wins over a ground contact in the same step: the plate is higher.
-        if f.z >= d && touched != Some(Surface::Plate) {
-            touched = Some(surface);
+        let reached = f.z >= d;
+        match surface {
+            Surface::Plate => {
+                on_plate += 1;
+                plate_hit |= reached;
+            }
+            Surface::Ground => ground_hit |= reached,
         }
     }
-    let surface = touched?;
+    // A plate contact wins over a ground contact in the same step: the plate is higher.
+    let surface = match (plate_hit, ground_hit) {
+        (true, _) => Surface::Plate,
+        (false, true) => Surface::Ground,
+        (false, false) => return None,
+    };
     let p = q.position_ned();
     let o = offset_in_robot_frame(p.x, p.y, robot);
     // The plate moves with the robot; the ground does not.
