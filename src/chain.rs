@@ -14,6 +14,26 @@ use crate::estimate::{self, CameraMeasurement, Ekf, FuseOutcome, NX, NX_MAX};
 use crate::frames;
 use nalgebra::{SVector, Vector3};
 
+/// Errors building or running the chain's stage objects: shared by the closed-loop sim
+/// (re-exported as `sim::SimError`) and the pipeline's stages (`pipeline::StagesError`).
+#[derive(Debug, thiserror::Error)]
+pub enum ChainError {
+    #[error(transparent)]
+    Params(#[from] crate::params::ParamError),
+    #[error("camera: {0}")]
+    Render(#[from] crate::camera::RenderError),
+    #[error("detector: {0}")]
+    Detect(#[from] crate::detect::DetectError),
+    #[error("estimator: {0}")]
+    Estimate(#[from] crate::estimate::EstimateError),
+    /// The scenario or the run cannot go on (truth out of bounds, bad option for it).
+    #[error("scenario: {0}")]
+    Scenario(String),
+    /// A bad stage configuration (the message names the setting).
+    #[error("{0}")]
+    Config(String),
+}
+
 /// A detection as the filter's camera measurement. A tag touching the image border has
 /// unreliable corners, so its size and heading are dropped and only the centre is used.
 pub fn camera_measurement(d: &Detection) -> CameraMeasurement {

@@ -18,7 +18,7 @@ const SAMPLE_FRAMES: usize = 105;
 fn cfg(roi: bool) -> ReplayConfig {
     ReplayConfig {
         scenario: "circle".into(),
-        detector: "apriltag".into(),
+        detector: tagloop::detect::DetectorKind::Apriltag,
         roi,
         rate_hz: 30.0,
         max_frames: None,

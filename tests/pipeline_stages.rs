@@ -15,7 +15,7 @@ const RATE_HZ: f64 = 30.0;
 fn config(roi: bool) -> StagesConfig {
     StagesConfig {
         scenario: "hover".into(),
-        detector: "apriltag".into(),
+        detector: tagloop::detect::DetectorKind::Apriltag,
         resolution: Some((320, 240)),
         rate_hz: RATE_HZ,
         roi,

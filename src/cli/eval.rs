@@ -11,9 +11,9 @@ use tagloop::dataset::Sequence;
 pub struct EvalArgs {
     /// Sequence directory (EuRoC layout), or a ROS 2 bag (`.mcap` file; see the topic flags).
     pub seq: PathBuf,
-    /// apriltag | opencv.
-    #[arg(long, default_value = "apriltag")]
-    pub detector: String,
+    /// apriltag | opencv (`truth` needs a renderer and is refused).
+    #[arg(long, value_enum, default_value_t = tagloop::detect::DetectorKind::Apriltag)]
+    pub detector: tagloop::detect::DetectorKind,
     /// Print one JSON object instead of the summary.
     #[arg(long)]
     pub json: bool,
@@ -70,7 +70,7 @@ pub fn run(mut a: EvalArgs) -> anyhow::Result<ExitCode> {
         tagloop::limits::prepare_output_dir(out, a.force, "--out")?;
     }
     let opts = EvalOptions {
-        detector: a.detector.clone(),
+        detector: a.detector,
         tag_size_m: a.tag_size,
         plate_height_m: a.plate_height,
         plate_size_m: a.plate_size,
@@ -182,7 +182,7 @@ fn evaluate_any(
         let mut meta = std::collections::BTreeMap::new();
         meta.insert("command".to_string(), "eval".to_string());
         meta.insert("source".to_string(), a.seq.display().to_string());
-        meta.insert("detector".to_string(), opts.detector.clone());
+        meta.insert("detector".to_string(), opts.detector.to_string());
         meta.insert("latency_s".to_string(), format!("{}", opts.latency_s));
         meta.insert("feedforward".to_string(), opts.feedforward.to_string());
         meta.insert("roi".to_string(), opts.roi.to_string());

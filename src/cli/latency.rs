@@ -6,6 +6,7 @@ use anyhow::{bail, Context};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use tagloop::dataset::Problem;
+use tagloop::detect::DetectorKind;
 use tagloop::pipeline::replay::{
     build_image_dir_stages, build_sequence_stages, classify_source, ReplayConfig, SourceKind,
 };
@@ -30,9 +31,9 @@ pub enum ModeArg {
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct LatencyArgs {
-    /// Detector: apriltag or opencv.
-    #[arg(long, default_value = "apriltag")]
-    pub detector: String,
+    /// Detector: apriltag or opencv (`truth` reads no pixels and is refused).
+    #[arg(long, value_enum, default_value_t = DetectorKind::Apriltag)]
+    pub detector: DetectorKind,
     /// Camera resolution WxH (`--source render` only: recorded frames keep their size).
     #[arg(long, default_value = "640x480", value_parser = super::parse_resolution)]
     pub resolution: (u32, u32),
@@ -119,10 +120,16 @@ pub struct SourceInfo {
 /// One pipeline run with the real stages, on the `--source` the arguments name.
 pub fn run_once(
     a: &LatencyArgs,
-    detector: &str,
+    detector: DetectorKind,
     resolution: (u32, u32),
     roi: bool,
 ) -> anyhow::Result<(RunSummary, SourceInfo)> {
+    if !detector.reads_pixels() {
+        bail!(
+            "--detector {detector}: the pipeline's detect stage reads pixels (apriltag or \
+             opencv); `truth` needs the renderer's truth, which only `sim` runs with"
+        );
+    }
     let (lo, hi) = tagloop::limits::RATE_RANGE_HZ;
     tagloop::limits::flag_in_range("--rate", a.rate, lo, hi)?;
     tagloop::limits::count_in_range("--frames", a.frames, 1, tagloop::limits::MAX_BENCH_FRAMES)?;
@@ -136,7 +143,7 @@ pub fn run_once(
     let kind = classify_source(&a.source).with_context(|| format!("--source {}", a.source))?;
     let replay_cfg = ReplayConfig {
         scenario: a.scenario.clone(),
-        detector: detector.to_string(),
+        detector,
         roi,
         rate_hz: a.rate,
         max_frames: Some(usize::try_from(a.frames).unwrap_or(usize::MAX)),
@@ -146,7 +153,7 @@ pub fn run_once(
         SourceKind::Render => {
             let cfg = StagesConfig {
                 scenario: a.scenario.clone(),
-                detector: detector.to_string(),
+                detector,
                 resolution: Some(resolution),
                 rate_hz: a.rate,
                 roi,
@@ -309,9 +316,9 @@ fn sweep(a: &LatencyArgs) -> anyhow::Result<ExitCode> {
             a.source
         );
     }
-    let detectors: Vec<&str> = ["apriltag", "opencv"]
+    let detectors: Vec<DetectorKind> = [DetectorKind::Apriltag, DetectorKind::Opencv]
         .into_iter()
-        .filter(|d| tagloop::detect::is_available(d))
+        .filter(|d| tagloop::detect::is_available(d.name()))
         .collect();
     println!(
         "| detector | resolution | ROI | rate Hz | frames | dropped | detect p50 us | e2e p50 us \
@@ -387,7 +394,7 @@ pub fn run(mut a: LatencyArgs) -> anyhow::Result<ExitCode> {
     let mut reports = Vec::with_capacity(repeat as usize);
     let mut last = None;
     for k in 0..repeat {
-        let (s, info) = run_once(&a, &a.detector, a.resolution, a.roi)?;
+        let (s, info) = run_once(&a, a.detector, a.resolution, a.roi)?;
         if !s.counters.is_conserved() {
             bail!(
                 "run {k}: frame accounting is not conserved: {:?}",
@@ -431,7 +438,7 @@ pub fn run(mut a: LatencyArgs) -> anyhow::Result<ExitCode> {
         Some(mut run) => {
             let mut meta = tagloop::viz::config_entries(&report);
             meta.insert("command".into(), "bench latency".into());
-            meta.insert("detector".into(), a.detector.clone());
+            meta.insert("detector".into(), a.detector.to_string());
             meta.insert("source".into(), a.source.clone());
             run.metadata("tagloop", meta);
             tagloop::viz::write_latency(&mut run, &s.records);

@@ -47,25 +47,44 @@ pub fn run_sim(
     options: tagloop::sim::SimOptions,
     args: &McapArgs,
     command: &str,
+    run_with: SimRunner<'_>,
 ) -> anyhow::Result<(tagloop::sim::SimResult, Option<Written>)> {
+    let models = tagloop::sim::Models::for_scenario(&scenario)?;
     #[cfg(feature = "mcap")]
     if let Some(mut run) = args.open()? {
-        use tagloop::sim::{Models, Sim};
         run.metadata(
             "command",
             std::collections::BTreeMap::from([("command".to_string(), command.to_string())]),
         );
-        let models = Models::for_scenario(&scenario)?;
-        let sim = Sim::new(scenario, models, options)?;
         let mut obs = tagloop::viz::SimMcap::new(run)?;
-        let res = sim.run_observed(&mut obs)?;
+        let res = run_with(scenario, models, options, &mut obs)?;
         return Ok((res, Some(obs.finish()?)));
     }
     #[cfg(not(feature = "mcap"))]
     {
         let _ = (args.open()?, command);
     }
-    Ok((tagloop::sim::run(scenario, options)?, None))
+    let res = run_with(scenario, models, options, &mut tagloop::sim::NoObserver)?;
+    Ok((res, None))
+}
+
+/// How [`run_sim`] runs the observed simulation: [`inline_sim`], or the threaded loop.
+pub type SimRunner<'a> =
+    &'a mut dyn FnMut(
+        tagloop::sim::Scenario,
+        tagloop::sim::Models,
+        tagloop::sim::SimOptions,
+        &mut dyn tagloop::sim::SimObserver,
+    ) -> Result<tagloop::sim::SimResult, tagloop::sim::SimError>;
+
+/// The single-threaded [`tagloop::sim::Sim`], for [`run_sim`].
+pub fn inline_sim(
+    scenario: tagloop::sim::Scenario,
+    models: tagloop::sim::Models,
+    options: tagloop::sim::SimOptions,
+    obs: &mut dyn tagloop::sim::SimObserver,
+) -> Result<tagloop::sim::SimResult, tagloop::sim::SimError> {
+    tagloop::sim::Sim::new(scenario, models, options)?.run_observed(obs)
 }
 
 /// `record`, writing the run to --mcap as well when given.

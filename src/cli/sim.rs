@@ -89,6 +89,11 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         return latency_sweep::run(&a, list, &scenario, &out_dir);
     }
 
+    let timing = a.threaded.then_some(if a.lockstep {
+        sim::threaded::Timing::Lockstep
+    } else {
+        sim::threaded::Timing::Measured
+    });
     if a.runs > 1 {
         anyhow::ensure!(
             a.mcap.mcap.is_none(),
@@ -109,11 +114,22 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
             })
             .collect();
         let bar = super::mc::batch_bar(a.runs as u64, a.json);
-        let outcomes = batch::run_batch(specs, &|| {
+        let tick = || {
             if let Some(b) = &bar {
                 b.inc(1);
             }
-        })?;
+        };
+        // --threaded: one run at a time, so that no run's measured stage times carry another's
+        // load.
+        let mut threaded = Vec::new();
+        let outcomes = match timing {
+            None => batch::run_batch(specs, &tick)?,
+            Some(t) => batch::run_batch_serial(specs, &tick, &mut |s, m| {
+                let (res, report) = sim::threaded::run(s, m, SimOptions::default(), t)?;
+                threaded.push(report);
+                Ok(res)
+            })?,
+        };
         let times: Vec<f64> = outcomes
             .first()
             .map(|o| o.settled_nees.iter().map(|p| p.0).collect())
@@ -155,14 +171,16 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         }
         w.flush()?;
         if a.json {
-            println!(
-                "{}",
-                serde_json::json!({"runs": runs, "mean": mean, "p95": p95, "consistency": mc.map(|c| serde_json::json!({
-                    "nees_mean": c.mean, "nees_bounds": c.bounds, "nees_fraction_inside": c.fraction_inside,
-                    "nees_mean_inside": c.mean_inside, "dof": c.dof, "runs": c.runs,
-                    "nis_camera_mean": mean.get("nis_camera_mean"), "nis_altimeter_mean": mean.get("nis_altimeter_mean"),
-                }))})
-            );
+            let mut v = serde_json::json!({"runs": runs, "mean": mean, "p95": p95, "consistency": mc.map(|c| serde_json::json!({
+                "nees_mean": c.mean, "nees_bounds": c.bounds, "nees_fraction_inside": c.fraction_inside,
+                "nees_mean_inside": c.mean_inside, "dof": c.dof, "runs": c.runs,
+                "nis_camera_mean": mean.get("nis_camera_mean"), "nis_altimeter_mean": mean.get("nis_altimeter_mean"),
+            }))});
+            if timing.is_some() {
+                // Per run, in seed order (`latency_us` as a single `--threaded` run has it).
+                v["threaded"] = serde_json::to_value(&threaded)?;
+            }
+            println!("{v}");
         } else {
             println!(
                 "{} runs of {} (seeds {}..{}):",
@@ -199,6 +217,9 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
                     100.0 * c.fraction_inside
                 );
             }
+            for (i, t) in threaded.iter().enumerate() {
+                println!("  run {i}: {}", threaded_line(t));
+            }
             println!("per-run metrics: {}", out_dir.join("runs.csv").display());
         }
         return Ok(ExitCode::SUCCESS);
@@ -211,23 +232,16 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         gif_max_frames: 200,
         progress: !a.json,
     };
-    let (res, mcap, threaded) = if a.threaded {
-        anyhow::ensure!(
-            a.mcap.mcap.is_none(),
-            "--mcap records the single-threaded run: not with --threaded"
-        );
-        let timing = if a.lockstep {
-            sim::threaded::Timing::Lockstep
-        } else {
-            sim::threaded::Timing::Measured
-        };
-        let models = sim::Models::for_scenario(&scenario)?;
-        let (res, report) = sim::threaded::run(scenario, models, options, timing)?;
-        (res, None, Some(report))
-    } else {
-        let (res, mcap) = super::mcap::run_sim(scenario, options, &a.mcap, "sim")?;
-        (res, mcap, None)
-    };
+    let mut threaded = None;
+    let (res, mcap) =
+        super::mcap::run_sim(scenario, options, &a.mcap, "sim", &mut |s, m, o, obs| {
+            let Some(t) = timing else {
+                return super::mcap::inline_sim(s, m, o, obs);
+            };
+            let (res, report) = sim::threaded::run_observed(s, m, o, t, obs)?;
+            threaded = Some(report);
+            Ok(res)
+        })?;
     if !a.json {
         eprintln!(
             "gains (successive loop closure, section 7.2):\n{}",
@@ -258,18 +272,7 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
     } else {
         print!("{}", output::summary(&res));
         if let Some(t) = &threaded {
-            println!(
-                "  threaded ({:?}): {} frames closed the loop; detect -> estimate -> control \
-                 p50 {:.0} us, p99 {:.0} us, max {:.0} us; capture to command p50 {:.1} ms \
-                 (sensor latency {:.0} ms)",
-                t.timing,
-                t.frames_closed,
-                t.latency_us.p50,
-                t.latency_us.p99,
-                t.latency_us.max,
-                t.capture_to_command_ms.p50,
-                t.sensor_latency_ms
-            );
+            println!("  {}", threaded_line(t));
         }
         println!(
             "  wrote {} (log.csv, {} plots{})",
@@ -285,4 +288,19 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// One line of a threaded run's measured latency, for the summary.
+fn threaded_line(t: &sim::threaded::ThreadedReport) -> String {
+    format!(
+        "threaded ({:?}): {} frames closed the loop; detect -> estimate -> control p50 {:.0} us, \
+         p99 {:.0} us, max {:.0} us; capture to command p50 {:.1} ms (sensor latency {:.0} ms)",
+        t.timing,
+        t.frames_closed,
+        t.latency_us.p50,
+        t.latency_us.p99,
+        t.latency_us.max,
+        t.capture_to_command_ms.p50,
+        t.sensor_latency_ms
+    )
 }

@@ -69,6 +69,20 @@ impl ControlInput {
         self.feedforward = Some(ff);
     }
 
+    /// The filter's estimated external acceleration ([`crate::estimate::Ekf::external_accel_v1_mps2`])
+    /// cancelled as [`Self::cancel_external_accel`] does, while the position is a fix: the one
+    /// rule of the sim (with the EKF as position source) and the pipeline's control stage.
+    /// `None` (`beard9`, no IMU sample yet) leaves the input as it is.
+    pub fn cancel_estimated_external_accel(
+        &mut self,
+        have_fix: bool,
+        a_v1_mps2: Option<nalgebra::Vector2<f64>>,
+    ) {
+        if let (true, Some(a)) = (have_fix, a_v1_mps2) {
+            self.cancel_external_accel(a);
+        }
+    }
+
     /// The input from the filter's estimate: the Fig. 18 terms `eps_s = f S / -p_z` and its
     /// rate from the relative position and velocity, a fix while the estimate is valid.
     pub fn from_estimate(

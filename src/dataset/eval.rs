@@ -26,7 +26,7 @@ use super::read::Problem;
 use super::tum::{write_tum, RelativePose, TumPose};
 use super::{for_each_frame_in_order, DatasetError, Sequence};
 use crate::chain::{self, FrameReport};
-use crate::detect::{self, DetectError, DetectorConfig, GrayView, Tracker};
+use crate::detect::{self, DetectError, DetectorConfig, DetectorKind, GrayView, Tracker};
 use crate::estimate::{
     Ekf, EstimateError, EstimatorParams, TargetFeedforward, PHI, PSI, PX, PY, PZ, THETA,
 };
@@ -66,8 +66,9 @@ pub const MAX_LATENCY_S: f64 = 1.0;
 /// Evaluation settings.
 #[derive(Debug, Clone)]
 pub struct EvalOptions {
-    /// `apriltag` or `opencv`.
-    pub detector: String,
+    /// A detector that reads pixels (`apriltag` or `opencv`; `truth` is refused: a recording
+    /// has no renderer truth to perturb).
+    pub detector: DetectorKind,
     /// Tag edge, m; default `dataset.yaml`'s.
     pub tag_size_m: Option<f64>,
     /// Tag plane height above ground, m; default `dataset.yaml`'s.
@@ -105,7 +106,7 @@ impl EvalObserver for NoEvalObserver {}
 impl Default for EvalOptions {
     fn default() -> Self {
         Self {
-            detector: "apriltag".into(),
+            detector: DetectorKind::Apriltag,
             tag_size_m: None,
             plate_height_m: None,
             latency_s: 0.0,
@@ -194,15 +195,7 @@ pub struct EvalResult {
 pub fn truth_state(seq: &Sequence, t_ns: u64) -> Option<[f64; 9]> {
     let gt = seq.ground_truth_at(t_ns)?;
     let tg = seq.target_at(t_ns)?;
-    let x = chain::relative_truth(
-        Vector3::from(gt.position_m),
-        Vector3::from(gt.velocity_mps),
-        gt.euler_rad(),
-        Vector3::from(tg.position_ned_m),
-        tg.speed_mps,
-        tg.psi_rad,
-    );
-    Some(x.into())
+    Some(super::tum::relative_truth(&gt, &tg).into())
 }
 
 /// The merged IMU / altimeter replay.
@@ -405,7 +398,14 @@ pub fn evaluate_observed(
     };
     let ekf = Ekf::new(&params, &camera, tag_size_m, plate_height_m)?.with_plate(plate_size_m)?;
     let state_dim = ekf.state_dim();
-    let detector = detect::create(&opts.detector, &config)?;
+    if !opts.detector.reads_pixels() {
+        return Err(EvalError::Invalid(format!(
+            "--detector {}: eval replays recorded images, which the `truth` detector cannot \
+             read (it perturbs a renderer's projected corners); use apriltag or opencv",
+            opts.detector
+        )));
+    }
+    let detector = detect::create(opts.detector.name(), &config)?;
     let [rw, rh] = seq.camera.resolution;
     detector.check_input(rw, rh).map_err(|e| {
         EvalError::Invalid(format!(

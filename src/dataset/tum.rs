@@ -21,7 +21,7 @@
 use super::format::{fmt_f64, quat_wxyz_from_euler, GroundTruthRecord, TargetRecord};
 use super::write::write_atomic;
 use super::DatasetError;
-use crate::frames;
+use crate::estimate as est_idx;
 use nalgebra::Vector3;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -48,17 +48,16 @@ pub struct RelativePose {
 }
 
 impl RelativePose {
-    /// The true relative pose from ground truth and the target state at the same time.
+    /// The true relative pose from ground truth and the target state at the same time (the
+    /// pose part of [`relative_truth`]).
     pub fn from_truth(gt: &GroundTruthRecord, target: &TargetRecord) -> Self {
-        let [phi, theta, psi] = gt.euler_rad();
-        let d = Vector3::from(gt.position_m) - Vector3::from(target.position_ned_m);
-        let p = frames::vehicle1_from_vehicle(psi) * d;
+        let x = relative_truth(gt, target);
         Self {
             t_ns: gt.t_ns,
-            p_m: [p.x, p.y, p.z],
-            phi_rad: phi,
-            theta_rad: theta,
-            psi_rel_rad: frames::wrap_angle(psi - target.psi_rad),
+            p_m: [x[est_idx::PX], x[est_idx::PY], x[est_idx::PZ]],
+            phi_rad: x[est_idx::PHI],
+            theta_rad: x[est_idx::THETA],
+            psi_rel_rad: x[est_idx::PSI],
         }
     }
 
@@ -70,6 +69,22 @@ impl RelativePose {
             q_xyzw: [x, y, z, w],
         }
     }
+}
+
+/// The truth relative state (filter layout, [`crate::chain::relative_truth`]) from a ground
+/// truth record and the target record at the same time.
+pub fn relative_truth(
+    gt: &GroundTruthRecord,
+    target: &TargetRecord,
+) -> nalgebra::SVector<f64, { est_idx::NX }> {
+    crate::chain::relative_truth(
+        Vector3::from(gt.position_m),
+        Vector3::from(gt.velocity_mps),
+        gt.euler_rad(),
+        Vector3::from(target.position_ned_m),
+        target.speed_mps,
+        target.psi_rad,
+    )
 }
 
 /// Exact decimal seconds of a nanosecond timestamp.

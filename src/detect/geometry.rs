@@ -93,6 +93,31 @@ pub fn height_from_size_exact(
     Some(h0 * (cos_beta / cos_alpha).powf(1.5))
 }
 
+/// Smallest downward component (vehicle-1 `z`) of a unit ray that is cut with the tag plane:
+/// a ray closer to the horizon (89.94 deg from vertical) would put the tag a thousand heights
+/// away, which no detection in the camera's field of view means.
+pub const MIN_RAY_DOWN: f64 = 1e-3;
+
+/// The camera's optical centre relative to the vehicle's centre and the unit ray through
+/// `pixel`, both in vehicle-1 (`R_b^v1 offset_b`, `R_b^v1 R_c^b r_c`). `None` for a
+/// non-finite pixel or a ray that does not point down towards the tag plane
+/// ([`MIN_RAY_DOWN`]).
+fn camera_ray_v1(
+    camera: &Camera,
+    pixel: [f64; 2],
+    phi_rad: f64,
+    theta_rad: f64,
+) -> Option<(Vector3<f64>, Vector3<f64>)> {
+    if !pixel.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let v1_from_body = frames::body_from_vehicle1(phi_rad, theta_rad).transpose();
+    let ray_v1 = v1_from_body
+        * (camera.camera_from_body.transpose() * camera.ray_camera(pixel[0], pixel[1]));
+    // `>` so that a NaN attitude is refused too.
+    (ray_v1.z > MIN_RAY_DOWN).then(|| (v1_from_body * camera.offset_b, ray_v1))
+}
+
 /// Exact inverse of the camera model: the quadrotor's position relative to the tag,
 /// `p = (p_x, p_y, p_z)` in vehicle-1 (crate convention), from the tag centre's pixel, the
 /// roll and pitch, and the height of the vehicle's centre above the tag `-p_z` (m). The ray
@@ -106,23 +131,27 @@ pub fn relative_position_from_pixel(
     theta_rad: f64,
     height_m: f64,
 ) -> Option<Vector3<f64>> {
-    if !(pixel.iter().all(|v| v.is_finite()) && height_m.is_finite()) {
-        return None;
-    }
-    let v1_from_body = frames::body_from_vehicle1(phi_rad, theta_rad).transpose();
-    let ray_v1 =
-        v1_from_body * camera.camera_from_body.transpose() * camera.ray_camera(pixel[0], pixel[1]);
-    let cam_v1 = v1_from_body * camera.offset_b;
-    if ray_v1.z <= 1e-9 {
-        return None;
-    }
-    let t = (height_m - cam_v1.z) / ray_v1.z;
-    if t <= 0.0 {
+    let (cam_v1, _) = camera_ray_v1(camera, pixel, phi_rad, theta_rad)?;
+    relative_position_from_camera_height(camera, pixel, phi_rad, theta_rad, height_m - cam_v1.z)
+}
+
+/// As [`relative_position_from_pixel`], from the height of the camera's optical centre above
+/// the tag plane (m) — what the tag's size gives (Fig. 18, [`crate::pixels::height_from_size`]).
+/// The result is still the vehicle's centre relative to the tag: the mount offset is added.
+pub fn relative_position_from_camera_height(
+    camera: &Camera,
+    pixel: [f64; 2],
+    phi_rad: f64,
+    theta_rad: f64,
+    camera_height_m: f64,
+) -> Option<Vector3<f64>> {
+    let (cam_v1, ray_v1) = camera_ray_v1(camera, pixel, phi_rad, theta_rad)?;
+    let t = camera_height_m / ray_v1.z;
+    if !(t > 0.0 && t.is_finite()) {
         return None;
     }
     // The tag relative to the quadrotor, then negated.
-    let tag_rel = cam_v1 + ray_v1 * t;
-    Some(-tag_rel)
+    Some(-(cam_v1 + ray_v1 * t))
 }
 
 /// The camera model forwards: pixel of the tag centre for the quadrotor at `p` relative to

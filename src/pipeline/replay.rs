@@ -24,14 +24,14 @@
 //! flat-out); the EKF and the controller work in recorded time, so the estimate is the same
 //! whatever the release rate.
 
-use super::stage::{FrameRequest, Source, StageError};
 use super::stages::{
-    build_processing_stages, CameraFrame, Command, ControlStage, DetectStage, EstimateStage,
-    ImagePool, ImuSample, SharedRoi, StagesError, TagGeometry,
+    camera_frame_source, processing_stages, CameraFrame, ControlStage, DetectStage, EstimateStage,
+    ImagePool, ImuSample, ProcessingStages, SharedRoi, StagesError, TagGeometry,
 };
 use crate::camera::{Camera, FrameTruth};
 use crate::dataset::format::paths;
 use crate::dataset::{for_each_frame_in_order, DatasetError, Problem, Sequence};
+use crate::detect::DetectorKind;
 use crate::estimate::TargetFeedforward;
 use crate::models::Models;
 use crate::scenario::Scenario;
@@ -125,7 +125,7 @@ pub fn classify_source(arg: &str) -> Result<SourceKind, ReplayError> {
 
 /// A frame held in memory until the pipeline asks for it.
 #[derive(Debug, Clone)]
-struct Preloaded {
+struct PreloadedFrame {
     t_s: f64,
     image: GrayImage,
     imu: Vec<ImuSample>,
@@ -133,24 +133,63 @@ struct Preloaded {
     truth: FrameTruth,
 }
 
-/// Decoded frames plus the pool their copies travel in.
+/// Decoded frames plus the pool their copies travel in, and what preloading them skipped:
+/// the part a recorded sequence and an image directory share (both sources deref to it).
 #[derive(Debug)]
-struct FrameStore {
-    frames: Vec<Preloaded>,
+pub struct Preloaded {
+    frames: Vec<PreloadedFrame>,
     pool: ImagePool,
+    root: PathBuf,
+    skipped: Vec<Problem>,
+    truncated: bool,
 }
 
-impl FrameStore {
-    fn new(frames: Vec<Preloaded>, width: u32, height: u32) -> Self {
+impl Preloaded {
+    fn new(
+        frames: Vec<PreloadedFrame>,
+        (width, height): (u32, u32),
+        root: PathBuf,
+        skipped: Vec<Problem>,
+        truncated: bool,
+    ) -> Self {
         Self {
             frames,
             pool: ImagePool::new(width, height),
+            root,
+            skipped,
+            truncated,
         }
+    }
+
+    /// Good frames preloaded (the most the run can use).
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    /// Frames skipped (missing, truncated, of another size, undecodable), each naming its
+    /// image and why. Only frames up to the preload limit were decoded, so decode failures
+    /// after it are not listed.
+    pub fn skipped(&self) -> &[Problem] {
+        &self.skipped
+    }
+
+    /// Whether preloading stopped at the frame limit with good frames left unread.
+    pub fn truncated(&self) -> bool {
+        self.truncated
+    }
+
+    /// The sequence or image directory the frames came from.
+    pub fn root(&self) -> &Path {
+        &self.root
     }
 
     /// Frame `seq` as a [`CameraFrame`] (its image copied into a pooled buffer), `None`
     /// past the end.
-    fn frame(&self, seq: u64) -> Option<CameraFrame> {
+    pub fn frame(&self, seq: u64) -> Option<CameraFrame> {
         let f = self.frames.get(usize::try_from(seq).ok()?)?;
         let mut image = self.pool.take();
         image.copy_from_slice(f.image.as_raw());
@@ -162,6 +201,20 @@ impl FrameStore {
             truth: f.truth,
         })
     }
+}
+
+/// A source over [`Preloaded`] frames: derefs to them (`len`, `skipped`, `frame`, ...) and
+/// hands them out as a [`Source`].
+macro_rules! preloaded_source {
+    ($ty:ty, $name:literal) => {
+        impl std::ops::Deref for $ty {
+            type Target = Preloaded;
+            fn deref(&self) -> &Preloaded {
+                &self.store
+            }
+        }
+        camera_frame_source!($ty, $name, |s, seq| Ok(s.store.frame(seq)));
+    };
 }
 
 /// Truth for a frame without any: not visible, NaN geometry (as the renderer reports a tag
@@ -206,13 +259,10 @@ fn rel_s(t_ns: u64, origin_ns: u64) -> f64 {
 /// module documentation).
 #[derive(Debug)]
 pub struct SequenceSource {
-    store: FrameStore,
-    root: PathBuf,
+    store: Preloaded,
     origin_ns: u64,
     frames_listed: usize,
-    skipped: Vec<Problem>,
     problems: Vec<Problem>,
-    truncated: bool,
 }
 
 impl SequenceSource {
@@ -311,7 +361,7 @@ impl SequenceSource {
                     visible: r.visible,
                 })
                 .unwrap_or_else(no_truth);
-            frames.push(Preloaded {
+            frames.push(PreloadedFrame {
                 t_s: rel_s(t_ns, origin_ns),
                 image,
                 imu,
@@ -320,23 +370,11 @@ impl SequenceSource {
             });
         }
         Ok(Self {
-            store: FrameStore::new(frames, w, h),
-            root: seq.root.clone(),
+            store: Preloaded::new(frames, (w, h), seq.root.clone(), skipped, truncated),
             origin_ns,
             frames_listed: seq.frames_listed(),
-            skipped,
             problems: seq.problems.clone(),
-            truncated,
         })
-    }
-
-    /// Good frames preloaded (the most the run can use).
-    pub fn len(&self) -> usize {
-        self.store.frames.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.store.frames.is_empty()
     }
 
     /// Frames listed in `cam0/data.csv`, readable or not.
@@ -344,48 +382,18 @@ impl SequenceSource {
         self.frames_listed
     }
 
-    /// Frames skipped, at open (missing, truncated, wrong size) and at decode, each naming
-    /// its image and why. Only frames up to the preload limit were decoded, so decode
-    /// failures after it are not listed.
-    pub fn skipped(&self) -> &[Problem] {
-        &self.skipped
-    }
-
     /// Every problem the reader reported at open (bad CSV rows, IMU gaps, skipped frames).
     pub fn problems(&self) -> &[Problem] {
         &self.problems
-    }
-
-    /// Whether preloading stopped at the frame limit with good frames left unread.
-    pub fn truncated(&self) -> bool {
-        self.truncated
-    }
-
-    pub fn root(&self) -> &Path {
-        &self.root
     }
 
     /// Timestamp of frame 0 (the time origin of `t_s`), ns.
     pub fn origin_ns(&self) -> u64 {
         self.origin_ns
     }
-
-    /// Frame `seq`, `None` past the end of the sequence.
-    pub fn frame(&self, seq: u64) -> Option<CameraFrame> {
-        self.store.frame(seq)
-    }
 }
 
-impl Source for SequenceSource {
-    type Out = CameraFrame;
-    type Feedback = Command;
-    fn name(&self) -> &'static str {
-        "sequence"
-    }
-    fn next_frame(&mut self, req: FrameRequest) -> Result<Option<CameraFrame>, StageError> {
-        Ok(self.store.frame(req.seq))
-    }
-}
+preloaded_source!(SequenceSource, "sequence");
 
 // ---------------------------------------------------------------------------------------
 // Image directory.
@@ -429,13 +437,10 @@ impl DirImu {
 /// module documentation).
 #[derive(Debug)]
 pub struct ImageDirSource {
-    store: FrameStore,
-    root: PathBuf,
+    store: Preloaded,
     width: u32,
     height: u32,
     files: usize,
-    skipped: Vec<Problem>,
-    truncated: bool,
 }
 
 /// Decodes one PNG file to 8-bit gray; the error says why (the caller names the file).
@@ -542,7 +547,7 @@ impl ImageDirSource {
         let frames = images
             .into_iter()
             .enumerate()
-            .map(|(k, image)| Preloaded {
+            .map(|(k, image)| PreloadedFrame {
                 t_s: k as f64 / rate_hz,
                 image,
                 imu: imu.samples(k as f64 / rate_hz),
@@ -551,23 +556,11 @@ impl ImageDirSource {
             })
             .collect();
         Ok(Self {
-            store: FrameStore::new(frames, width, height),
-            root,
+            store: Preloaded::new(frames, (width, height), root, skipped, truncated),
             width,
             height,
             files: names.len(),
-            skipped,
-            truncated,
         })
-    }
-
-    /// Usable images preloaded (the most the run can use).
-    pub fn len(&self) -> usize {
-        self.store.frames.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.store.frames.is_empty()
     }
 
     /// `*.png` files in the directory.
@@ -579,37 +572,9 @@ impl ImageDirSource {
     pub fn resolution(&self) -> (u32, u32) {
         (self.width, self.height)
     }
-
-    /// Images skipped (undecodable or of another size), each naming its file and why.
-    pub fn skipped(&self) -> &[Problem] {
-        &self.skipped
-    }
-
-    /// Whether preloading stopped at the frame limit with images left unread.
-    pub fn truncated(&self) -> bool {
-        self.truncated
-    }
-
-    pub fn root(&self) -> &Path {
-        &self.root
-    }
-
-    /// Frame `seq`, `None` past the last image.
-    pub fn frame(&self, seq: u64) -> Option<CameraFrame> {
-        self.store.frame(seq)
-    }
 }
 
-impl Source for ImageDirSource {
-    type Out = CameraFrame;
-    type Feedback = Command;
-    fn name(&self) -> &'static str {
-        "image-dir"
-    }
-    fn next_frame(&mut self, req: FrameRequest) -> Result<Option<CameraFrame>, StageError> {
-        Ok(self.store.frame(req.seq))
-    }
-}
+preloaded_source!(ImageDirSource, "image-dir");
 
 // ---------------------------------------------------------------------------------------
 // Building.
@@ -621,8 +586,8 @@ pub struct ReplayConfig {
     /// estimator, detector; the camera model for image directories; the tag when a
     /// sequence has no `dataset.yaml`) and the height setpoint: `hover`, `circle` or a file.
     pub scenario: String,
-    /// `apriltag` or `opencv`.
-    pub detector: String,
+    /// A detector that reads pixels (`apriltag` or `opencv`; `truth` is refused).
+    pub detector: DetectorKind,
     pub roi: bool,
     /// Image directories: frame rate that sets `t_s = k / rate_hz` and the controller's
     /// step. Sequences use their recorded timestamps and `sensor.yaml` `rate_hz`.
@@ -639,7 +604,7 @@ impl Default for ReplayConfig {
     fn default() -> Self {
         Self {
             scenario: "hover".into(),
-            detector: "apriltag".into(),
+            detector: DetectorKind::Apriltag,
             roi: false,
             rate_hz: 30.0,
             max_frames: None,
@@ -663,6 +628,27 @@ pub struct ReplayStages<S> {
     /// How the stages were set up where the recording did not say (e.g. the tag taken from
     /// the scenario because the sequence has no `dataset.yaml`).
     pub notes: Vec<String>,
+}
+
+impl<S> ReplayStages<S> {
+    fn new(
+        source: S,
+        p: ProcessingStages,
+        camera: Camera,
+        tag_id: u32,
+        notes: Vec<String>,
+    ) -> Self {
+        Self {
+            source,
+            detect: p.detect,
+            estimate: p.estimate,
+            control: p.control,
+            roi: p.roi,
+            camera,
+            tag_id,
+            notes,
+        }
+    }
 }
 
 /// Refuses a recording whose frames the detector cannot search (too small after decimation,
@@ -708,36 +694,16 @@ pub fn build_sequence_stages(
                 models.target.tag_size_m,
                 models.target.plate_height_m
             ));
-            TagGeometry {
-                id: models.target.tag_id,
-                size_m: models.target.tag_size_m,
-                plate_height_m: models.target.plate_height_m,
-            }
+            TagGeometry::of_target(&models.target)
         }
     };
     let camera = seq.camera.camera();
     let source = SequenceSource::from_sequence(&seq, tag.id, cfg.max_frames)?;
-    let p = build_processing_stages(
-        &models,
-        &camera,
-        tag,
-        &cfg.detector,
-        cfg.roi,
-        height_m,
-        1.0 / seq.camera.rate_hz,
-    )?;
+    let dt_s = 1.0 / seq.camera.rate_hz;
+    let p = processing_stages(&models, &camera, tag, cfg.detector, cfg.roi, height_m, dt_s)?;
     let [w, h] = seq.camera.resolution;
     check_frames(&p.detect, &seq.root, w, h)?;
-    Ok(ReplayStages {
-        source,
-        detect: p.detect,
-        estimate: p.estimate,
-        control: p.control,
-        roi: p.roi,
-        camera,
-        tag_id: tag.id,
-        notes,
-    })
+    Ok(ReplayStages::new(source, p, camera, tag.id, notes))
 }
 
 /// The PNG images of `dir` as the source; the camera is the scenario's `camera.toml` at the
@@ -778,29 +744,9 @@ pub fn build_image_dir_stages(
             e.field, e.reason
         ))
     })?;
-    let tag = TagGeometry {
-        id: models.target.tag_id,
-        size_m: models.target.tag_size_m,
-        plate_height_m: models.target.plate_height_m,
-    };
-    let p = build_processing_stages(
-        &models,
-        &camera,
-        tag,
-        &cfg.detector,
-        cfg.roi,
-        height_m,
-        1.0 / cfg.rate_hz,
-    )?;
+    let tag = TagGeometry::of_target(&models.target);
+    let dt_s = 1.0 / cfg.rate_hz;
+    let p = processing_stages(&models, &camera, tag, cfg.detector, cfg.roi, height_m, dt_s)?;
     check_frames(&p.detect, source.root(), w, h)?;
-    Ok(ReplayStages {
-        source,
-        detect: p.detect,
-        estimate: p.estimate,
-        control: p.control,
-        roi: p.roi,
-        camera,
-        tag_id: tag.id,
-        notes: vec![note],
-    })
+    Ok(ReplayStages::new(source, p, camera, tag.id, vec![note]))
 }

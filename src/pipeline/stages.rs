@@ -27,8 +27,8 @@ use super::roi::RoiStats;
 use super::stage::{FrameRequest, Source, Stage, StageError, StageSummary, Stamped};
 use crate::camera::{FrameTruth, QuadPose, Renderer, TargetPose};
 use crate::chain;
-use crate::control::{ControlInput, Controller, Setpoint, VisionController};
-use crate::detect::{self, Detection, Detector, GrayView, Tracker};
+use crate::control::{ControlInput, Controller, RelativeFix, Setpoint, VisionController};
+use crate::detect::{self, Detection, Detector, DetectorKind, GrayView, Tracker};
 use crate::dynamics::QuadModel;
 use crate::estimate::{Ekf, Estimate, TargetFeedforward};
 use crate::models::Models;
@@ -45,19 +45,7 @@ use std::sync::{Arc, Mutex};
 pub type SharedRoi = Arc<Mutex<Option<detect::Roi>>>;
 
 /// Errors building the stages.
-#[derive(Debug, thiserror::Error)]
-pub enum StagesError {
-    #[error(transparent)]
-    Params(#[from] crate::params::ParamError),
-    #[error("detector: {0}")]
-    Detect(#[from] detect::DetectError),
-    #[error("estimator: {0}")]
-    Estimate(#[from] crate::estimate::EstimateError),
-    #[error("camera: {0}")]
-    Render(#[from] crate::camera::RenderError),
-    #[error("{0}")]
-    Config(String),
-}
+pub use crate::chain::ChainError as StagesError;
 
 // ---------------------------------------------------------------------------------------
 // Truth trajectory.
@@ -358,6 +346,9 @@ pub struct EstimatedFrame {
     pub feedforward: TargetFeedforward,
     /// Whether this frame's detection was fused.
     pub fused: bool,
+    /// The filter's estimated external acceleration (vehicle-1, m/s^2), which the control
+    /// stage cancels as the sim's controller does; `None` for `beard9`.
+    pub external_accel_v1_mps2: Option<nalgebra::Vector2<f64>>,
 }
 
 /// The pipeline's output: the motor command.
@@ -475,16 +466,30 @@ impl RenderSource {
     }
 }
 
-impl Source for RenderSource {
-    type Out = CameraFrame;
-    type Feedback = Command;
-    fn name(&self) -> &'static str {
-        "render"
-    }
-    fn next_frame(&mut self, req: FrameRequest) -> Result<Option<CameraFrame>, StageError> {
-        self.frame(req.seq).map(Some)
-    }
+/// The [`Source`] impl of a camera-frame source (the renderer, a recorded sequence, an image
+/// directory), written once: `camera_frame_source!(Type, "name", |source, seq| next)` with
+/// `next: Result<Option<CameraFrame>, StageError>` the frame `seq`.
+macro_rules! camera_frame_source {
+    ($ty:ty, $name:literal, |$src:ident, $seq:ident| $next:expr) => {
+        impl $crate::pipeline::Source for $ty {
+            type Out = $crate::pipeline::stages::CameraFrame;
+            type Feedback = $crate::pipeline::stages::Command;
+            fn name(&self) -> &'static str {
+                $name
+            }
+            fn next_frame(
+                &mut self,
+                req: $crate::pipeline::FrameRequest,
+            ) -> Result<Option<Self::Out>, $crate::pipeline::StageError> {
+                let ($src, $seq) = (self, req.seq);
+                $next
+            }
+        }
+    };
 }
+pub(crate) use camera_frame_source;
+
+camera_frame_source!(RenderSource, "render", |s, seq| s.frame(seq).map(Some));
 
 // ---------------------------------------------------------------------------------------
 // Detect.
@@ -696,6 +701,7 @@ impl EstimateStage {
             rates_radps: self.ekf.filtered_rates_radps().unwrap_or(rates),
             feedforward: f.feedforward,
             fused,
+            external_accel_v1_mps2: self.ekf.external_accel_v1_mps2(),
         })
     }
 }
@@ -754,13 +760,8 @@ impl ControlStage {
     /// The command for one estimate (as the closed-loop sim does with the EKF as source).
     pub fn control(&mut self, e: &EstimatedFrame) -> Command {
         self.last = Some(*e);
-        let inp = ControlInput::from_estimate(
-            &e.estimate,
-            e.initialized,
-            e.rates_radps,
-            self.controller.fs_pxm(),
-            Some(e.feedforward),
-        );
+        let fix = RelativeFix::from_estimate(&e.estimate, e.initialized, self.controller.fs_pxm());
+        let mut inp = ControlInput::from_fix(&fix, e.rates_radps, Some(e.feedforward));
         let sp = Setpoint {
             height_m: self.height_m,
             offset_m: [0.0, 0.0],
@@ -799,8 +800,8 @@ impl Stage for ControlStage {
 pub struct StagesConfig {
     /// Scenario (models, seed, height, trajectory kind): `hover`, `circle`, or a file.
     pub scenario: String,
-    /// `apriltag` or `opencv`.
-    pub detector: String,
+    /// A detector that reads pixels (`apriltag` or `opencv`; `truth` is refused).
+    pub detector: DetectorKind,
     /// Camera resolution; `None` = the camera model's.
     pub resolution: Option<(u32, u32)>,
     pub rate_hz: f64,
@@ -813,7 +814,7 @@ impl Default for StagesConfig {
     fn default() -> Self {
         Self {
             scenario: "hover".into(),
-            detector: "apriltag".into(),
+            detector: DetectorKind::Apriltag,
             resolution: None,
             rate_hz: 30.0,
             roi: false,
@@ -849,21 +850,10 @@ pub fn build_render_stages(cfg: &StagesConfig) -> Result<RenderStages, StagesErr
     }
     let renderer = Renderer::new(&models.camera, &models.target, scenario.seed)?;
     let camera = *renderer.camera();
-    let tag = TagGeometry {
-        id: models.target.tag_id,
-        size_m: models.target.tag_size_m,
-        plate_height_m: models.target.plate_height_m,
-    };
+    let tag = TagGeometry::of_target(&models.target);
     let height = scenario.quad.height_m;
-    let p = build_processing_stages(
-        &models,
-        &camera,
-        tag,
-        &cfg.detector,
-        cfg.roi,
-        height,
-        1.0 / cfg.rate_hz,
-    )?;
+    let dt_s = 1.0 / cfg.rate_hz;
+    let p = processing_stages(&models, &camera, tag, cfg.detector, cfg.roi, height, dt_s)?;
     let trajectory = Trajectory::for_scenario(&scenario.name, height);
     let mut source = RenderSource::new(
         renderer,
@@ -894,6 +884,17 @@ pub(super) struct TagGeometry {
     pub plate_height_m: f64,
 }
 
+impl TagGeometry {
+    /// The tag of a target model (`models/target.toml`).
+    pub fn of_target(t: &crate::camera::TargetParams) -> Self {
+        Self {
+            id: t.tag_id,
+            size_m: t.tag_size_m,
+            plate_height_m: t.plate_height_m,
+        }
+    }
+}
+
 /// Detect, estimate and control stages sharing one ROI cell.
 pub(super) struct ProcessingStages {
     pub detect: DetectStage,
@@ -905,17 +906,23 @@ pub(super) struct ProcessingStages {
 /// The detect, estimate and control stages for one camera and tag (every source's builder
 /// uses this): the EKF and pixel model on `camera`, the controller's focal length from it,
 /// the rest from the scenario's `models`; the controller holds `height_m` with step `dt_s`.
-pub(super) fn build_processing_stages(
+pub(super) fn processing_stages(
     models: &Models,
     camera: &crate::camera::Camera,
     tag: TagGeometry,
-    detector: &str,
+    detector: DetectorKind,
     roi: bool,
     height_m: f64,
     dt_s: f64,
 ) -> Result<ProcessingStages, StagesError> {
     let ekf = Ekf::new(&models.estimator, camera, tag.size_m, tag.plate_height_m)?;
-    let detector = detect::create(detector, &models.detector)?;
+    if !detector.reads_pixels() {
+        return Err(StagesError::Config(format!(
+            "detector `{detector}` reads no pixels (it needs the renderer's truth, which only \
+             `sim` has): the pipeline's detect stage takes apriltag or opencv"
+        )));
+    }
+    let detector = detect::create(detector.name(), &models.detector)?;
     let model = QuadModel::new(&models.airframe);
     let gains = crate::control::Gains::design(&models.airframe, &models.gains);
     let controller = Controller::new(&models.airframe, gains, camera.k.fx, tag.size_m);

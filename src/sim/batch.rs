@@ -7,7 +7,7 @@
 //! count, and since run `j`'s seed and sweep values are functions of `j` alone, not on how
 //! a batch is split into shards either.
 
-use super::{Metrics, Models, Scenario, SimError, SimOptions};
+use super::{Metrics, Models, Scenario, SimError, SimOptions, SimResult};
 use rayon::prelude::*;
 use thiserror::Error;
 
@@ -61,15 +61,40 @@ pub fn run_batch(
         .map(|spec| {
             let res = super::Sim::new(spec.scenario, spec.models, SimOptions::default())?.run()?;
             on_done();
-            Ok(RunOutcome {
-                index: spec.index,
-                values: spec.values,
-                settled_nees: super::metrics::settled_nees(&res.scenario, &res.log),
-                metrics: res.metrics,
-                rejections: res.rejections,
-            })
+            Ok(RunOutcome::new(spec.index, spec.values, res))
         })
         .collect()
+}
+
+/// Runs every spec one after the other with `run` (a run that must have the machine to
+/// itself, e.g. `sim --threaded`, whose measured stage times would otherwise include the
+/// other runs' load) and returns the outcomes in the specs' order.
+pub fn run_batch_serial(
+    specs: Vec<RunSpec>,
+    on_done: &dyn Fn(),
+    run: &mut dyn FnMut(Scenario, Models) -> Result<SimResult, SimError>,
+) -> Result<Vec<RunOutcome>, SimError> {
+    specs
+        .into_iter()
+        .map(|spec| {
+            let res = run(spec.scenario, spec.models)?;
+            on_done();
+            Ok(RunOutcome::new(spec.index, spec.values, res))
+        })
+        .collect()
+}
+
+impl RunOutcome {
+    /// What the batch keeps of a finished run.
+    pub fn new(index: u64, values: Vec<(String, f64)>, res: SimResult) -> Self {
+        Self {
+            index,
+            values,
+            settled_nees: super::metrics::settled_nees(&res.scenario, &res.log),
+            metrics: res.metrics,
+            rejections: res.rejections,
+        }
+    }
 }
 
 /// Which share of a batch this process runs.

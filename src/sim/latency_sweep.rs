@@ -13,6 +13,7 @@
 //! depend on the thread count.
 
 use super::{LogRow, Models, Scenario, Sim, SimError, SimOptions};
+use crate::estimate as est_idx;
 use crate::plot::{self, Panel, Series, COLORS};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -140,7 +141,8 @@ fn figures(s: &Scenario, log: &[LogRow], stale: u64, lost_beyond_m: f64) -> RunF
         ..Default::default()
     };
     for r in settled {
-        f.tracking_m.push(r.truth_x[0].hypot(r.truth_x[1]));
+        f.tracking_m
+            .push(r.truth_x[est_idx::PX].hypot(r.truth_x[est_idx::PY]));
         if r.est_initialized {
             f.est_pos_err_m.push(
                 (0..3)

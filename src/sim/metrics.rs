@@ -1,6 +1,7 @@
 //! Run metrics, with the JSON keys `tagloop sim --json` promises.
 
 use super::{LogRow, Scenario};
+use crate::estimate as est_idx;
 use serde::Serialize;
 
 /// Figures of one run. Tracking = horizontal distance between quadrotor and tag (truth);
@@ -77,7 +78,7 @@ pub fn compute(
 ) -> Metrics {
     let settled: Vec<&LogRow> = log.iter().filter(|r| r.t_s >= s.settle_s).collect();
     let tail = s.tail_s.unwrap_or(5.0);
-    let horiz = |r: &LogRow| r.truth_x[0].hypot(r.truth_x[1]);
+    let horiz = |r: &LogRow| r.truth_x[est_idx::PX].hypot(r.truth_x[est_idx::PY]);
     let est: Vec<&&LogRow> = settled.iter().filter(|r| r.est_initialized).collect();
     let nees: Vec<f64> = settled
         .iter()
@@ -106,23 +107,31 @@ pub fn compute(
             .iter()
             .filter(|r| r.t_s >= s.duration_s - tail)
             .map(horiz)),
-        altitude_rms_m: rms(settled.iter().map(|r| -r.truth_x[2] - r.height_setpoint_m)),
+        altitude_rms_m: rms(settled
+            .iter()
+            .map(|r| -r.truth_x[est_idx::PZ] - r.height_setpoint_m)),
         heading_rms_rad: rms(settled
             .iter()
-            .map(|r| crate::frames::wrap_angle(r.truth_x[8]))),
+            .map(|r| crate::frames::wrap_angle(r.truth_x[est_idx::PSI]))),
         est_pos_rms_m: rms(est.iter().map(|r| {
-            (0..3)
+            (est_idx::PX..=est_idx::PZ)
                 .map(|i| (r.est_x[i] - r.truth_x[i]).powi(2))
                 .sum::<f64>()
                 .sqrt()
         })),
-        est_pos_rms_xy_m: rms(est
+        est_pos_rms_xy_m: rms(est.iter().map(|r| {
+            (r.est_x[est_idx::PX] - r.truth_x[est_idx::PX])
+                .hypot(r.est_x[est_idx::PY] - r.truth_x[est_idx::PY])
+        })),
+        est_pos_rms_z_m: rms(est
             .iter()
-            .map(|r| (r.est_x[0] - r.truth_x[0]).hypot(r.est_x[1] - r.truth_x[1]))),
-        est_pos_rms_z_m: rms(est.iter().map(|r| r.est_x[2] - r.truth_x[2])),
-        est_att_rms_rad: rms(est
-            .iter()
-            .flat_map(|r| [r.est_x[6] - r.truth_x[6], r.est_x[7] - r.truth_x[7]])),
+            .map(|r| r.est_x[est_idx::PZ] - r.truth_x[est_idx::PZ])),
+        est_att_rms_rad: rms(est.iter().flat_map(|r| {
+            [
+                r.est_x[est_idx::PHI] - r.truth_x[est_idx::PHI],
+                r.est_x[est_idx::THETA] - r.truth_x[est_idx::THETA],
+            ]
+        })),
         nees_mean: if nees.is_empty() {
             f64::NAN
         } else {

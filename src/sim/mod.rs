@@ -35,8 +35,6 @@ use crate::detect::{
 };
 use crate::dynamics::{MotorCommand, QuadModel, QuadState, Robot, RobotState};
 use crate::estimate::{self as est_idx, Ekf, TargetFeedforward};
-use crate::frames;
-use crate::params::ParamError;
 use crate::pixels;
 use crate::sensors::Sensors;
 use image::{GrayImage, RgbImage};
@@ -46,21 +44,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::collections::VecDeque;
 use std::time::Instant;
-use thiserror::Error;
 
-#[derive(Debug, Error)]
-pub enum SimError {
-    #[error(transparent)]
-    Params(#[from] ParamError),
-    #[error("camera: {0}")]
-    Render(#[from] crate::camera::RenderError),
-    #[error("detector: {0}")]
-    Detect(#[from] detect::DetectError),
-    #[error("estimator: {0}")]
-    Estimate(#[from] crate::estimate::EstimateError),
-    #[error("scenario: {0}")]
-    Scenario(String),
-}
+pub use crate::chain::ChainError as SimError;
 
 /// Run options that are not part of the scenario.
 #[derive(Debug, Clone)]
@@ -963,15 +948,17 @@ impl Sim {
         let cam = self.camera.renderer.camera();
         let est = self.fusion.ekf.estimate();
         let (phi, theta) = (est.roll_rad(), est.pitch_rad());
-        let ray_c = cam.ray_camera(d.center[0], d.center[1]);
-        let ray_v1 = frames::body_from_vehicle1(phi, theta).transpose()
-            * (cam.camera_from_body.transpose() * ray_c);
         let eps = d.size_px;
-        if !(eps > 0.0 && ray_v1.z > 1e-3 && eps.is_finite()) {
+        if !(eps > 0.0 && eps.is_finite()) {
             return;
         }
+        // Fig. 18 gives the camera's height; the ray starts at the camera (mount offset).
         let h = pixels::height_from_size(self.command.fs_pxm(), eps);
-        let p = -ray_v1 * (h / ray_v1.z);
+        let Some(p) =
+            detect::geometry::relative_position_from_camera_height(cam, d.center, phi, theta, h)
+        else {
+            return;
+        };
         let raw = &mut self.fusion.raw;
         // First-order low-pass on the finite differences (20 rad/s) keeps the derivative usable.
         if let Some((t0, p0, e0)) = raw.last {
@@ -1049,10 +1036,9 @@ impl Sim {
             ControlInput::from_fix(&fix, self.fusion.last_rates, self.target_feedforward());
         // The estimated external acceleration (a gust's force, measured by the accelerometer)
         // is cancelled like a target acceleration: u = m'' - a_ext + PID.
-        if c.position_source == InputSource::Ekf && fix.have_fix {
-            if let Some(a) = self.fusion.ekf.external_accel_v1_mps2() {
-                inp.cancel_external_accel(a);
-            }
+        if c.position_source == InputSource::Ekf {
+            let a = self.fusion.ekf.external_accel_v1_mps2();
+            inp.cancel_estimated_external_accel(fix.have_fix, a);
         }
         (inp, initialized || c.position_source != InputSource::Ekf)
     }

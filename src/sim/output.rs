@@ -3,6 +3,7 @@
 use super::{LogRow, SimResult};
 use crate::camera::FrameTruth;
 use crate::detect::Detection;
+use crate::estimate as est_idx;
 use crate::plot::{self, Band, Panel, Series, COLORS};
 use image::{imageops, GrayImage, Rgb, RgbImage};
 use std::path::{Path, PathBuf};
@@ -218,14 +219,14 @@ pub fn write_plots(dir: &Path, res: &SimResult) -> anyhow::Result<Vec<PathBuf>> 
             Panel {
                 y_label: "horizontal [m]",
                 series: vec![series("|p_xy| truth", log, 0, |r| {
-                    r.truth_x[0].hypot(r.truth_x[1])
+                    r.truth_x[est_idx::PX].hypot(r.truth_x[est_idx::PY])
                 })],
                 bands: vec![],
             },
             Panel {
                 y_label: "height error [m]",
                 series: vec![series("-p_z - h_d", log, 2, |r| {
-                    -r.truth_x[2] - r.height_setpoint_m
+                    -r.truth_x[est_idx::PZ] - r.height_setpoint_m
                 })],
                 bands: vec![],
             },

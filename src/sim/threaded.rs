@@ -25,7 +25,7 @@
 //! [`Timing::Lockstep`] every job takes zero sim time and the run is bit for bit the inline
 //! [`Sim`] (`tests/sim_threaded.rs`).
 
-use super::{Models, Scenario, Sim, SimError, SimOptions, SimResult};
+use super::{Models, NoObserver, Scenario, Sim, SimError, SimObserver, SimOptions, SimResult};
 use crate::pipeline::Percentiles;
 use hdrhistogram::Histogram;
 use serde::Serialize;
@@ -299,10 +299,22 @@ pub fn run(
     options: SimOptions,
     timing: Timing,
 ) -> Result<(SimResult, ThreadedReport), SimError> {
+    run_observed(scenario, models, options, timing, &mut NoObserver)
+}
+
+/// [`run`] with an observer (`sim --threaded --mcap`). The observer is called on the plant's
+/// thread, as in [`Sim::run_observed`], and sees the same run.
+pub fn run_observed(
+    scenario: Scenario,
+    models: Models,
+    options: SimOptions,
+    timing: Timing,
+    obs: &mut dyn SimObserver,
+) -> Result<(SimResult, ThreadedReport), SimError> {
     let (exec, record) = ThreadedExec::new(timing)?;
     let res = Sim::new(scenario, models, options)?
         .with_stage_exec(Box::new(exec))
-        .run()?;
+        .run_observed(obs)?;
     let r = record.lock().unwrap_or_else(|e| e.into_inner());
     let report = ThreadedReport::from_record(&r, timing, &res.scenario);
     Ok((res, report))

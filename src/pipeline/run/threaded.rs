@@ -91,48 +91,14 @@ impl_pipeline! {
                     source_worker(source, io, c, mode, max)
                 })?,
             ));
-            let c = ctx(Role::Detect);
-            handles.push((
-                Role::Detect,
-                spawn(Role::Detect, cpu(1), move || {
-                    let io = StageIo {
-                        rx: detect_rx,
-                        prime_rx: prime_detect_rx,
-                        tx: to_estimate,
-                        next: Role::Estimate,
-                        prime_after_next: Some(prime_control),
-                    };
-                    stage_worker(detect, io, c)
-                })?,
-            ));
-            let c = ctx(Role::Estimate);
-            handles.push((
-                Role::Estimate,
-                spawn(Role::Estimate, cpu(2), move || {
-                    let io = StageIo {
-                        rx: estimate_rx,
-                        prime_rx: prime_estimate_rx,
-                        tx: to_control,
-                        next: Role::Control,
-                        prime_after_next: None,
-                    };
-                    stage_worker(estimate, io, c)
-                })?,
-            ));
-            let c = ctx(Role::Control);
-            handles.push((
-                Role::Control,
-                spawn(Role::Control, cpu(3), move || {
-                    let io = StageIo {
-                        rx: control_rx,
-                        prime_rx: prime_control_rx,
-                        tx: to_sink,
-                        next: Role::Sink,
-                        prime_after_next: None,
-                    };
-                    stage_worker(control, io, c)
-                })?,
-            ));
+            // detect -> estimate -> control -> sink; detect also primes control (wake-ahead).
+            let io = StageIo::new(detect_rx, prime_detect_rx, to_estimate, Role::Estimate);
+            let io = io.priming(prime_control);
+            handles.push(spawn_stage(Role::Detect, cpu(1), detect, ctx(Role::Detect), io)?);
+            let io = StageIo::new(estimate_rx, prime_estimate_rx, to_control, Role::Control);
+            handles.push(spawn_stage(Role::Estimate, cpu(2), estimate, ctx(Role::Estimate), io)?);
+            let io = StageIo::new(control_rx, prime_control_rx, to_sink, Role::Sink);
+            handles.push(spawn_stage(Role::Control, cpu(3), control, ctx(Role::Control), io)?);
             Ok(())
         })();
         drop(event_tx);
@@ -334,6 +300,20 @@ impl Drop for ExitGuard<'_> {
     }
 }
 
+/// Spawn one stage's worker thread (see [`stage_worker`]), named and pinned as [`spawn`].
+fn spawn_stage<S: Stage>(
+    role: Role,
+    cpu: Option<core_affinity::CoreId>,
+    stage: S,
+    ctx: WorkerCtx,
+    io: StageIo<Stamped<S::In>, Stamped<S::Out>>,
+) -> std::io::Result<(Role, thread::JoinHandle<()>)> {
+    Ok((
+        role,
+        spawn(role, cpu, move || stage_worker(stage, io, ctx))?,
+    ))
+}
+
 pub(super) fn spawn<F: FnOnce() + Send + 'static>(
     role: Role,
     cpu: Option<core_affinity::CoreId>,
@@ -372,6 +352,31 @@ pub(super) struct StageIo<I, O> {
     pub(super) next: Role,
     /// Wake-ahead hint sender of the stage after the next one (detect -> control).
     pub(super) prime_after_next: Option<FrameSender<Prime>>,
+}
+
+impl<I, O> StageIo<I, O> {
+    pub(super) fn new(
+        rx: Receiver<I>,
+        prime_rx: Receiver<Prime>,
+        tx: FrameSender<O>,
+        next: Role,
+    ) -> Self {
+        Self {
+            rx,
+            prime_rx,
+            tx,
+            next,
+            prime_after_next: None,
+        }
+    }
+
+    /// Also forward wake-ahead hints to the stage after the next one.
+    pub(super) fn priming(self, prime_after_next: FrameSender<Prime>) -> Self {
+        Self {
+            prime_after_next: Some(prime_after_next),
+            ..self
+        }
+    }
 }
 
 pub(super) struct SourceIo<O, Fb> {
