@@ -762,6 +762,7 @@ impl ControlStage {
         self.last = Some(*e);
         let fix = RelativeFix::from_estimate(&e.estimate, e.initialized, self.controller.fs_pxm());
         let mut inp = ControlInput::from_fix(&fix, e.rates_radps, Some(e.feedforward));
+        inp.cancel_estimated_external_accel(fix.have_fix, e.external_accel_v1_mps2);
         let sp = Setpoint {
             height_m: self.height_m,
             offset_m: [0.0, 0.0],
