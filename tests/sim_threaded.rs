@@ -121,3 +121,103 @@ fn measured_run_reports_the_latency_of_the_frames_that_closed_the_loop() {
         r.capture_to_command_ms
     );
 }
+
+fn tagloop_json(args: &[&str]) -> serde_json::Value {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tagloop"))
+        .args(args)
+        .output()
+        .expect("run tagloop");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "tagloop {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_str(stdout.lines().last().expect("a JSON line")).expect("JSON")
+}
+
+fn out_dir(name: &str) -> String {
+    let d = std::path::Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("sim_threaded")
+        .join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    d.display().to_string()
+}
+
+/// `sim --threaded --runs N` goes through the same aggregation as `sim --runs N`: in lockstep
+/// every run is the inline run, so the per-run metrics agree with the parallel batch's, and
+/// each run carries its own latency report.
+#[test]
+fn threaded_runs_aggregate_like_the_inline_batch() {
+    let common = [
+        "sim",
+        "--scenario",
+        "circle",
+        "--duration",
+        "1.0",
+        "--runs",
+        "2",
+    ];
+    let inline_dir = out_dir("runs-inline");
+    let mut a: Vec<&str> = common.to_vec();
+    a.extend(["--no-video", "--json", "--out", &inline_dir]);
+    let inline = tagloop_json(&a);
+    let threaded_dir = out_dir("runs-threaded");
+    let mut b: Vec<&str> = common.to_vec();
+    b.extend([
+        "--threaded",
+        "--lockstep",
+        "--no-video",
+        "--json",
+        "--out",
+        &threaded_dir,
+    ]);
+    let threaded = tagloop_json(&b);
+    let runs = |v: &serde_json::Value| v["runs"].as_array().expect("runs").clone();
+    assert_eq!(runs(&threaded).len(), 2);
+    for (i, (x, y)) in runs(&inline).iter().zip(runs(&threaded).iter()).enumerate() {
+        for key in [
+            "tracking_rms_m",
+            "est_pos_rms_m",
+            "nees_mean",
+            "detection_rate",
+        ] {
+            assert_eq!(x[key], y[key], "run {i}: {key}");
+        }
+    }
+    let reports = threaded["threaded"].as_array().expect("threaded reports");
+    assert_eq!(reports.len(), 2);
+    for r in reports {
+        assert!(r["frames_closed"].as_u64().unwrap() > 0, "{r}");
+        assert!(r["latency_us"]["p50"].as_f64().unwrap() > 0.0, "{r}");
+    }
+    assert!(inline.get("threaded").is_none());
+}
+
+/// `sim --threaded --mcap` records the threaded run with the single-threaded run's observer.
+#[cfg(feature = "mcap")]
+#[test]
+fn threaded_run_writes_the_mcap() {
+    let dir = out_dir("mcap");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = format!("{dir}/run.mcap");
+    let out = format!("{dir}/out");
+    let v = tagloop_json(&[
+        "sim",
+        "--scenario",
+        "circle",
+        "--duration",
+        "1.0",
+        "--threaded",
+        "--no-video",
+        "--json",
+        "--out",
+        &out,
+        "--mcap",
+        &file,
+    ]);
+    assert_eq!(v["mcap"].as_str(), Some(file.as_str()), "{v}");
+    assert!(v["mcap_frames"].as_u64().unwrap() > 0, "{v}");
+    assert!(v["latency_us"]["p50"].as_f64().unwrap() > 0.0, "{v}");
+    assert!(std::fs::metadata(&file).unwrap().len() > 0);
+}

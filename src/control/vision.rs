@@ -69,6 +69,33 @@ impl ControlInput {
         self.feedforward = Some(ff);
     }
 
+    /// The names of the terms that are not finite (empty when all are): what a held
+    /// controller output ([`ControlOutput::held`]) was given, for the run's report.
+    pub fn non_finite_terms(&self) -> Vec<&'static str> {
+        let ff = self.feedforward.unwrap_or_default();
+        let terms: [(&'static str, bool); 9] = [
+            ("rel_pos_m", self.rel_pos_m.iter().all(|v| v.is_finite())),
+            (
+                "rel_vel_mps",
+                self.rel_vel_mps.iter().all(|v| v.is_finite()),
+            ),
+            ("phi_rad", self.phi_rad.is_finite()),
+            ("theta_rad", self.theta_rad.is_finite()),
+            ("psi_rel_rad", self.psi_rel_rad.is_finite()),
+            (
+                "rates_radps",
+                self.rates_radps.iter().all(|v| v.is_finite()),
+            ),
+            ("eps_s_px", self.eps_s_px.is_finite()),
+            ("eps_s_rate_pxps", self.eps_s_rate_pxps.is_finite()),
+            (
+                "feedforward",
+                ff.accel_v1_mps2.iter().all(|v| v.is_finite()) && ff.turn_rate_radps.is_finite(),
+            ),
+        ];
+        terms.iter().filter(|t| !t.1).map(|t| t.0).collect()
+    }
+
     /// The filter's estimated external acceleration ([`crate::estimate::Ekf::external_accel_v1_mps2`])
     /// cancelled as [`Self::cancel_external_accel`] does, while the position is a fix: the one
     /// rule of the sim (with the EKF as position source) and the pipeline's control stage.
@@ -172,5 +199,52 @@ impl VisionController {
         };
         self.cmd = self.model.mixer.pwm_for(&Controller::wrench(&out));
         (out, self.cmd)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector2;
+
+    fn input(have_fix: bool) -> (RelativeFix, ControlInput) {
+        let fix = RelativeFix {
+            pos_m: Vector3::new(0.2, -0.1, -3.0),
+            vel_mps: Vector3::zeros(),
+            phi_rad: 0.0,
+            theta_rad: 0.0,
+            psi_rel_rad: 0.0,
+            eps_s_px: 50.0,
+            eps_s_rate_pxps: 0.0,
+            have_fix,
+            no_velocity: false,
+        };
+        let target = TargetFeedforward {
+            speed_mps: 1.0,
+            accel_mps2: 0.5,
+            yaw_rate_radps: 0.0,
+        };
+        (
+            fix,
+            ControlInput::from_fix(&fix, Vector3::zeros(), Some(target)),
+        )
+    }
+
+    #[test]
+    fn estimated_external_accel_is_cancelled_only_with_a_fix() {
+        let a = Vector2::new(0.3, -0.2);
+        let (fix, mut inp) = input(true);
+        let before = inp.feedforward.unwrap().accel_v1_mps2;
+        inp.cancel_estimated_external_accel(fix.have_fix, Some(a));
+        assert_eq!(inp.feedforward.unwrap().accel_v1_mps2, before - a);
+        // No fix, or no estimate (beard9): the input is left as it is.
+        let (fix, mut inp) = input(false);
+        let unchanged = inp;
+        inp.cancel_estimated_external_accel(fix.have_fix, Some(a));
+        assert_eq!(inp, unchanged);
+        let (fix, mut inp) = input(true);
+        let unchanged = inp;
+        inp.cancel_estimated_external_accel(fix.have_fix, None);
+        assert_eq!(inp, unchanged);
     }
 }

@@ -273,6 +273,33 @@ mod tests {
     }
 
     #[test]
+    fn camera_height_inverse_starts_the_ray_at_the_mount_offset() {
+        // Camera 10 cm ahead, 5 cm left and 8 cm below the vehicle's centre (body FRD).
+        let mut c = cam();
+        c.offset_b = Vector3::new(0.1, -0.05, 0.08);
+        let (phi, theta) = (0.08, -0.12);
+        let p = Vector3::new(0.4, -0.3, -3.0);
+        let pix = pixel_from_relative_position(&c, &p, phi, theta).unwrap();
+        let v1_from_body = frames::body_from_vehicle1(phi, theta).transpose();
+        let cam_v1 = v1_from_body * c.offset_b;
+        // What the tag's size gives: the camera's height above the tag plane.
+        let camera_height_m = -p.z - cam_v1.z;
+        let back = relative_position_from_camera_height(&c, pix, phi, theta, camera_height_m);
+        assert!((back.unwrap() - p).norm() < 1e-9, "{back:?} vs {p}");
+        // The ray from the vehicle's centre instead (the offset ignored) is off by about the
+        // offset itself: far more than the 1e-9 above.
+        let ray_v1 = v1_from_body * (c.camera_from_body.transpose() * c.ray_camera(pix[0], pix[1]));
+        let ignored = -ray_v1 * (camera_height_m / ray_v1.z);
+        assert!((ignored - p).norm() > 0.05, "{ignored} vs {p}");
+        // A ray that cannot reach the plane, a non-finite pixel or height: no position.
+        assert!(
+            relative_position_from_camera_height(&c, [f64::NAN, 1.0], phi, theta, 3.0).is_none()
+        );
+        assert!(relative_position_from_camera_height(&c, pix, phi, theta, f64::NAN).is_none());
+        assert!(relative_position_from_camera_height(&c, pix, phi, theta, -1.0).is_none());
+    }
+
+    #[test]
     fn fig18_straight_down() {
         assert_eq!(height_from_size(400.0, 0.5, 50.0), Some(4.0));
         assert!(height_from_size(400.0, 0.5, 0.0).is_none());

@@ -48,11 +48,76 @@ pub struct Metrics {
     pub accel_bias_est: Option<[f64; 3]>,
     pub accel_bias_true: Option<[f64; 3]>,
     pub nan: u64,
+    /// [`Self::nan`] by cause, and the first event.
+    #[serde(flatten)]
+    pub nan_causes: NanCauses,
     pub saturation_fraction: f64,
     /// Fraction of ROI searches that found the tag inside the ROI (None without ROI).
     pub roi_hit_rate: Option<f64>,
     pub wall_s: f64,
     pub real_time_factor: f64,
+}
+
+/// Where a run met non-finite values, by cause ([`Metrics::nan`] is their total), and the
+/// first one's time and what it was: no NaN goes uncounted or unexplained.
+#[derive(Debug, Clone, Default, Serialize, PartialEq)]
+pub struct NanCauses {
+    /// IMU samples with a non-finite reading (the filter refused them).
+    pub nan_imu: u64,
+    /// Non-finite truth state (the run ends with an error).
+    pub nan_truth: u64,
+    /// Controller updates that held the previous output on a non-finite input.
+    pub nan_control_input: u64,
+    /// Control updates at which the filter's state was non-finite after its first fix.
+    pub nan_estimate: u64,
+    pub nan_first_t_s: Option<f64>,
+    /// The first event: its cause and, where known, the terms that were not finite.
+    pub nan_first_cause: Option<String>,
+}
+
+/// The kinds of [`NanCauses`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NanCause {
+    Imu,
+    Truth,
+    ControlInput,
+    Estimate,
+}
+
+impl NanCauses {
+    /// Counts one event at `t_s`; `detail` (the non-finite terms) is kept for the first.
+    pub fn record(&mut self, cause: NanCause, t_s: f64, detail: impl FnOnce() -> String) {
+        let (n, name) = match cause {
+            NanCause::Imu => (&mut self.nan_imu, "IMU sample"),
+            NanCause::Truth => (&mut self.nan_truth, "truth state"),
+            NanCause::ControlInput => (&mut self.nan_control_input, "controller input"),
+            NanCause::Estimate => (&mut self.nan_estimate, "estimator state"),
+        };
+        *n += 1;
+        if self.nan_first_t_s.is_none() {
+            self.nan_first_t_s = Some(t_s);
+            let d = detail();
+            self.nan_first_cause = Some(if d.is_empty() {
+                name.to_string()
+            } else {
+                format!("{name}: {d}")
+            });
+        }
+    }
+
+    pub fn total(&self) -> u64 {
+        self.nan_imu + self.nan_truth + self.nan_control_input + self.nan_estimate
+    }
+}
+
+/// The names of the non-finite entries of a filter state (`p_x`, ..., `b_az`).
+pub fn non_finite_states(x: &[f64]) -> String {
+    x.iter()
+        .zip(crate::estimate::imu_bias::STATE_NAMES)
+        .filter(|(v, _)| !v.is_finite())
+        .map(|(_, n)| n)
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 fn rms(v: impl Iterator<Item = f64>) -> f64 {
@@ -150,6 +215,7 @@ pub fn compute(
         accel_bias_est: None,
         accel_bias_true: None,
         nan,
+        nan_causes: NanCauses::default(),
         saturation_fraction: sat,
         roi_hit_rate: None,
         wall_s,
@@ -254,4 +320,41 @@ pub fn summarize(runs: &[Metrics]) -> (serde_json::Value, serde_json::Value) {
         serde_json::Value::Object(mean),
         serde_json::Value::Object(p95),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nan_events_are_counted_by_cause_and_the_first_is_named() {
+        let mut c = NanCauses::default();
+        c.record(NanCause::ControlInput, 2.5, || "eps_s_px".into());
+        c.record(NanCause::Estimate, 3.0, || {
+            unreachable!("only the first event's detail is built")
+        });
+        c.record(NanCause::ControlInput, 3.1, String::new);
+        assert_eq!((c.nan_control_input, c.nan_estimate, c.total()), (2, 1, 3));
+        assert_eq!(c.nan_first_t_s, Some(2.5));
+        assert_eq!(
+            c.nan_first_cause.as_deref(),
+            Some("controller input: eps_s_px")
+        );
+        assert_eq!(
+            non_finite_states(&[0.0, f64::NAN, 1.0, f64::INFINITY]),
+            "p_y, v_x"
+        );
+        // `runs.csv` has one header for every run: the same columns with and without events.
+        let s = Scenario::resolve("hover").expect("embedded scenario");
+        let mut m = compute(&s, &[], 0, 0, 0, 1.0);
+        let keys = |m: &Metrics| flat_row(m).into_iter().map(|(k, _)| k).collect::<Vec<_>>();
+        let without = keys(&m);
+        m.nan = c.total();
+        m.nan_causes = c;
+        assert_eq!(keys(&m), without);
+        assert!(
+            without.iter().any(|k| k == "nan_first_cause"),
+            "{without:?}"
+        );
+    }
 }

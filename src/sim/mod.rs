@@ -366,7 +366,7 @@ pub struct Sim {
     fusion: Fusion,
     command: VisionController,
     gains: Gains,
-    nan_events: u64,
+    nan: metrics::NanCauses,
     log: Vec<LogRow>,
     options: SimOptions,
     /// Where the detect / estimate / control work runs and what sim time it takes
@@ -465,7 +465,7 @@ impl Sim {
             plant_cmd: *VisionController::new(controller.clone(), &model, hover).command(),
             command: VisionController::new(controller, &model, hover),
             gains,
-            nan_events: 0,
+            nan: metrics::NanCauses::default(),
             log: Vec::new(),
             options,
             exec: None,
@@ -559,10 +559,11 @@ impl Sim {
             &self.log,
             self.camera.frames,
             track.detected,
-            self.nan_events,
+            self.nan.total(),
             wall_s,
         );
         metrics.roi_hit_rate = track.roi.hit_rate();
+        metrics.nan_causes = self.nan.clone();
         metrics::add_consistency(
             &mut metrics,
             &self.scenario,
@@ -700,13 +701,10 @@ impl Sim {
                 ekf.predict_imu(t, imu.gyro_radps, imu.accel_mps2, ff)
             });
         self.imu_path_done_s = done_s;
-        if predicted.is_err() {
-            self.nan_events += u64::from(
-                !imu.gyro_radps
-                    .iter()
-                    .chain(imu.accel_mps2.iter())
-                    .all(|v| v.is_finite()),
-            );
+        let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
+        if predicted.is_err() && !(finite(&imu.gyro_radps) && finite(&imu.accel_mps2)) {
+            let what = || format!("gyro {:?} accel {:?}", imu.gyro_radps, imu.accel_mps2);
+            self.nan.record(metrics::NanCause::Imu, t, what);
         }
         self.fusion.last_rates = self
             .fusion
@@ -729,7 +727,7 @@ impl Sim {
             dt,
         );
         if !p.quad.is_finite() {
-            self.nan_events += 1;
+            self.nan.record(metrics::NanCause::Truth, t, String::new);
             return Err(SimError::Scenario(format!(
                 "truth state became non-finite at t = {t:.3} s"
             )));
@@ -1067,7 +1065,8 @@ impl Sim {
             self.cmd_queue.push_back((done_s, cmd));
         }
         if out.held {
-            self.nan_events += 1;
+            let what = || inp.non_finite_terms().join(", ");
+            self.nan.record(metrics::NanCause::ControlInput, t, what);
         }
         let est = self.fusion.ekf.estimate();
         let initialized = self.fusion.ekf.status().initialized;
@@ -1102,7 +1101,8 @@ impl Sim {
             });
         }
         if initialized && !est_x.iter().all(|v| v.is_finite()) {
-            self.nan_events += 1;
+            let what = || metrics::non_finite_states(&est_x);
+            self.nan.record(metrics::NanCause::Estimate, t, what);
         }
         let (q, r) = (&self.plant.quad, &self.plant.robot.state);
         let e = q.euler();

@@ -395,6 +395,14 @@ pub fn summary(res: &SimResult) -> String {
         100.0 * m.saturation_fraction,
         m.nan
     );
+    if let (Some(t), Some(cause)) = (m.nan_causes.nan_first_t_s, &m.nan_causes.nan_first_cause) {
+        let c = &m.nan_causes;
+        s += &format!(
+            "  NaN: {} IMU, {} truth, {} controller input, {} estimator; first at t = {t:.3} s: \
+             {cause}\n",
+            c.nan_imu, c.nan_truth, c.nan_control_input, c.nan_estimate
+        );
+    }
     if !res.detect_us.is_empty() {
         let mut d = res.detect_us.clone();
         d.sort_by(f64::total_cmp);
