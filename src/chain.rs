@@ -29,6 +29,39 @@ pub fn fuse_detection(ekf: &mut Ekf, t_capture_s: f64, d: &Detection) -> FuseOut
     ekf.fuse_camera(t_capture_s, &camera_measurement(d))
 }
 
+/// A plate tag's geometry for the filter's measurement model.
+pub fn tag_geometry(t: &crate::camera::PlateTag) -> estimate::TagGeometry {
+    estimate::TagGeometry {
+        size_m: t.size_m,
+        offset_m: t.offset_m,
+    }
+}
+
+/// Fuses the tracked tag `d` and the plate's other tags seen in the same frame as one
+/// measurement set ([`Ekf::fuse_camera_set`]), `d` first, each with its tag's size and offset;
+/// a detection without a [`crate::camera::PlateTag`] is the filter's own (main) tag.
+pub fn fuse_detections(
+    ekf: &mut Ekf,
+    t_capture_s: f64,
+    d: &Detection,
+    others: &[Detection],
+) -> FuseOutcome {
+    let main = estimate::TagGeometry {
+        size_m: ekf.camera_model().tag_size_m,
+        offset_m: [0.0, 0.0],
+    };
+    let items: Vec<_> = std::iter::once(d)
+        .chain(others.iter())
+        .map(|x| {
+            (
+                camera_measurement(x),
+                x.tag.as_ref().map_or(main, tag_geometry),
+            )
+        })
+        .collect();
+    ekf.fuse_camera_set(t_capture_s, &estimate::CameraSet::new(&items))
+}
+
 /// One frame's detection result, for observers (viewers, `eval --mcap`, `record`).
 #[derive(Debug, Clone, Copy)]
 pub struct FrameReport<'a> {

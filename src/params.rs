@@ -83,6 +83,10 @@ pub const EMBEDDED: &[(&str, &str)] = &[
     ("sensors.toml", include_str!("../models/sensors.toml")),
     ("camera.toml", include_str!("../models/camera.toml")),
     ("target.toml", include_str!("../models/target.toml")),
+    (
+        "target-landing.toml",
+        include_str!("../models/target-landing.toml"),
+    ),
     ("gains.toml", include_str!("../models/gains.toml")),
     ("estimator.toml", include_str!("../models/estimator.toml")),
 ];

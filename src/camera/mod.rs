@@ -16,5 +16,5 @@ mod texture;
 
 pub use model::{Camera, Distortion, Intrinsics, IntrinsicsSpec, Mount};
 pub use params::{Antialias, CameraParams};
-pub use render::{FrameTruth, RenderError, Renderer, Window};
-pub use scene::{QuadPose, TagBitmap, TagFamily, TargetParams, TargetPose};
+pub use render::{FrameTruth, RenderError, Renderer, TagTruth, Window};
+pub use scene::{PlateTag, QuadPose, TagBitmap, TagFamily, TagGrid, TargetParams, TargetPose};

@@ -9,6 +9,15 @@
 //! tag's top edge, which faces the robot's heading `psi_t`; column 0 is the robot's left. The
 //! tag is printed face up, so a camera looking down sees it unmirrored. The white plate
 //! (`plate_size_m`) extends the quiet zone beyond the bitmap.
+//!
+//! ## Several tags on one plate
+//! `extra_tags` adds further tags of the same family (id, edge, centre offset in the plate
+//! frame: forward along `psi_t`, right), drawn over the main tag in list order, each with its
+//! own white ring. A landing pad nests a small tag in the main tag's centre
+//! (`models/target-landing.toml`): the renderer draws all of them on one cell grid whose
+//! cell is the main tag's cell divided by an integer `k` ([`TargetParams::grid`]), so every
+//! tag edge is still a grid line with exact-area coverage. [`TargetParams::tags`] lists the
+//! plate's tags, main tag first.
 
 use crate::params::{self, FieldError, Validate};
 use nalgebra::Vector3;
@@ -41,6 +50,143 @@ pub struct TargetParams {
     pub plate_height_m: f64,
     /// Edge of the square white plate (the robot's footprint), m.
     pub plate_size_m: f64,
+    /// Further tags on the plate (same family), drawn over the main tag in this order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub extra_tags: Vec<PlateTag>,
+}
+
+/// One tag on the plate: its id, the edge of its black border and the offset of its centre
+/// from the plate centre in the plate frame (`[forward, right]`, forward = the robot's heading
+/// `psi_t`, the tag's top edge), m. Tags are not rotated against the plate.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PlateTag {
+    pub id: u32,
+    pub size_m: f64,
+    #[serde(default)]
+    pub offset_m: [f64; 2],
+}
+
+impl PlateTag {
+    /// `offset_m` is exactly zero (the main tag's geometry).
+    pub fn is_centred(&self) -> bool {
+        self.offset_m == [0.0, 0.0]
+    }
+}
+
+/// The renderer's cell grid for a plate (see [`TargetParams::grid`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TagGrid {
+    /// Grid cells per main-tag cell.
+    pub refine: usize,
+    /// Grid cells per side (the grid is centred on the plate centre).
+    pub total: usize,
+    /// Grid cell edge, m.
+    pub cell_m: f64,
+    /// Per tag (main first): its bitmap's first grid column and row, and grid cells per bitmap
+    /// cell.
+    pub placements: Vec<TagPlacement>,
+}
+
+/// Where a tag's bitmap lies on the [`TagGrid`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TagPlacement {
+    pub tag: PlateTag,
+    pub col0: usize,
+    pub row0: usize,
+    /// Grid cells per bitmap cell.
+    pub scale: usize,
+}
+
+/// Largest grid refinement tried, and the largest grid side.
+const MAX_REFINE: usize = 64;
+const MAX_GRID: usize = 1024;
+
+impl TargetParams {
+    /// The plate's tags, the main tag (`tag_id`, `tag_size_m`, centred) first.
+    pub fn tags(&self) -> Vec<PlateTag> {
+        let mut v = Vec::with_capacity(1 + self.extra_tags.len());
+        v.push(PlateTag {
+            id: self.tag_id,
+            size_m: self.tag_size_m,
+            offset_m: [0.0, 0.0],
+        });
+        v.extend_from_slice(&self.extra_tags);
+        v
+    }
+
+    /// The tag with this id, if the plate carries it.
+    pub fn tag(&self, id: u32) -> Option<PlateTag> {
+        self.tags().into_iter().find(|t| t.id == id)
+    }
+
+    /// The one cell grid all tags are drawn on: the smallest refinement `k` (grid cell =
+    /// main cell `tag_size_m / 8` divided by `k`) on which every extra tag's cell is a whole
+    /// number of grid cells and its bitmap starts on a grid line; the grid is centred on the
+    /// plate and covers every bitmap. Without extra tags it is the main bitmap itself (`k = 1`,
+    /// 10 x 10), so single-tag renders do not change.
+    pub fn grid(&self) -> Result<TagGrid, FieldError> {
+        const CELLS: f64 = 10.0; // bitmap cells per side (tag36h11 and the black square)
+        const BORDER: f64 = 8.0;
+        let main_cell = self.tag_size_m / BORDER;
+        let near_int = |v: f64| (v - v.round()).abs() < 1e-6 * v.abs().max(1.0);
+        'k: for k in 1..=MAX_REFINE {
+            let cell_m = main_cell / k as f64;
+            // Half extents in grid cells from the plate centre; main bitmap first.
+            let mut spans = vec![(-(5 * k as i64), -(5 * k as i64), k)];
+            for t in &self.extra_tags {
+                let n = t.size_m / BORDER / cell_m;
+                if !near_int(n) || n.round() < 1.0 {
+                    continue 'k;
+                }
+                let n = n.round() as usize;
+                let half = 0.5 * CELLS * n as f64;
+                let c0 = t.offset_m[1] / cell_m - half;
+                let r0 = -t.offset_m[0] / cell_m - half;
+                if !near_int(c0) || !near_int(r0) {
+                    continue 'k;
+                }
+                spans.push((c0.round() as i64, r0.round() as i64, n));
+            }
+            let half = spans
+                .iter()
+                .map(|&(c, r, n)| {
+                    let e = 10 * n as i64;
+                    c.abs().max((c + e).abs()).max(r.abs()).max((r + e).abs())
+                })
+                .max()
+                .unwrap_or(5);
+            let total = 2 * half as usize;
+            if total > MAX_GRID {
+                break;
+            }
+            let tags = self.tags();
+            let placements = spans
+                .iter()
+                .zip(tags)
+                .map(|(&(c, r, n), tag)| TagPlacement {
+                    tag,
+                    col0: (c + half) as usize,
+                    row0: (r + half) as usize,
+                    scale: n,
+                })
+                .collect();
+            return Ok(TagGrid {
+                refine: k,
+                total,
+                cell_m,
+                placements,
+            });
+        }
+        Err(FieldError::new(
+            "extra_tags",
+            format!(
+                "every extra tag's size_m / 8 and its bitmap corner (offset_m -+ 0.625 size_m) \
+                 must lie on a common grid of tag_size_m / (8 k) = {main_cell} m / k for an \
+                 integer k <= {MAX_REFINE} with at most {MAX_GRID} cells per side"
+            ),
+        ))
+    }
 }
 
 impl Validate for TargetParams {
@@ -57,6 +203,39 @@ impl Validate for TargetParams {
                     self.tag_id
                 ),
             ));
+        }
+        for (i, t) in self.extra_tags.iter().enumerate() {
+            let f = |name: &str| format!("extra_tags[{i}].{name}");
+            params::in_range(&f("size_m"), t.size_m, 1e-3, 100.0)?;
+            params::finite(&f("offset_m[0]"), t.offset_m[0])?;
+            params::finite(&f("offset_m[1]"), t.offset_m[1])?;
+            if self.tag_family == TagFamily::Tag36h11 && t.id >= TAG36H11_NCODES {
+                return Err(FieldError::new(
+                    f("id"),
+                    format!("tag36h11 has ids 0..{}, got {}", TAG36H11_NCODES - 1, t.id),
+                ));
+            }
+            if t.id == self.tag_id || self.extra_tags[..i].iter().any(|o| o.id == t.id) {
+                return Err(FieldError::new(
+                    f("id"),
+                    format!("id {} is already on the plate (ids must differ)", t.id),
+                ));
+            }
+            // Its white ring must lie on the plate.
+            let reach = t.offset_m[0].abs().max(t.offset_m[1].abs()) + 0.625 * t.size_m;
+            if reach > 0.5 * self.plate_size_m * (1.0 + 1e-12) {
+                return Err(FieldError::new(
+                    f("offset_m"),
+                    format!(
+                        "the tag with its white ring reaches {reach} m from the plate centre, \
+                         beyond the plate's half edge {}",
+                        0.5 * self.plate_size_m
+                    ),
+                ));
+            }
+        }
+        if !self.extra_tags.is_empty() {
+            self.grid()?;
         }
         // The bitmap's white ring must fit on the plate: 10 cells of S / 8.
         let min_plate = self.tag_size_m * 10.0 / 8.0;
@@ -105,6 +284,29 @@ impl TagBitmap {
             TagFamily::Tag36h11 => Self::tag36h11(t.tag_id),
             TagFamily::BlackSquare => Ok(Self::black_square()),
         }
+    }
+
+    /// Every tag of the plate drawn on its [`TagGrid`] (row-major, `grid.total` per row,
+    /// `true` = white): the main bitmap, each cell `refine x refine` grid cells, then each
+    /// extra tag (its own bitmap, white ring included) over it.
+    pub fn composite(t: &TargetParams, grid: &TagGrid) -> Result<Vec<bool>, SceneError> {
+        let n = grid.total;
+        let mut white = vec![true; n * n];
+        for p in &grid.placements {
+            let b = match t.tag_family {
+                TagFamily::Tag36h11 => Self::tag36h11(p.tag.id)?,
+                TagFamily::BlackSquare => Self::black_square(),
+            };
+            for y in 0..b.total_width * p.scale {
+                for x in 0..b.total_width * p.scale {
+                    let (gx, gy) = (p.col0 + x, p.row0 + y);
+                    if gx < n && gy < n {
+                        white[gy * n + gx] = b.is_white(x / p.scale, y / p.scale);
+                    }
+                }
+            }
+        }
+        Ok(white)
     }
 
     /// Cell at column `x`, row `y`.
@@ -344,5 +546,33 @@ impl TargetPose {
         ]
         .iter()
         .all(|v| v.is_finite())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// tag36h11 ids whose 4 centre data cells (bitmap cells 4..6 x 4..6) are black.
+    fn centre_black_ids() -> Vec<u32> {
+        (0..TAG36H11_NCODES)
+            .filter(|&id| {
+                let b = TagBitmap::tag36h11(id).unwrap();
+                (4..6).all(|y| (4..6).all(|x| !b.is_white(x, y)))
+            })
+            .collect()
+    }
+
+    /// A nested centre tag needs a main tag whose 4 centre bits are black: 31 of the 587
+    /// codes (about 1/19, near the 1/16 of random bits), the landing pad's id 48 the first.
+    #[test]
+    fn codes_with_black_centre_cells() {
+        let ids = centre_black_ids();
+        assert_eq!(ids.len(), 31);
+        assert_eq!(ids[0], 48);
+        assert!(
+            !ids.contains(&0),
+            "the single-tag default id 0 has a white centre bit"
+        );
     }
 }

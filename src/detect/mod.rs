@@ -35,7 +35,7 @@ pub mod synth;
 pub mod track;
 
 pub use roi::{Roi, RoiStats};
-pub use track::{TrackStats, Tracker, TruthDetector, WindowOutcome};
+pub use track::{TagSwitch, TrackStats, Tracker, TruthDetector, WindowOutcome};
 
 use crate::limits;
 use crate::params::{self, FieldError, ParamError, Validate};
@@ -58,6 +58,10 @@ pub struct Detection {
     pub margin: f64,
     /// The tag touches the image border: corners and size are unreliable.
     pub border: bool,
+    /// Which of the plate's tags this is (id, size, offset), set by a [`Tracker`] that knows
+    /// the plate ([`Tracker::with_plate`]); `None`: the plate's only (main) tag.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tag: Option<crate::camera::PlateTag>,
 }
 
 use crate::pixels::{self as px, quad_mean};
@@ -89,6 +93,7 @@ impl Detection {
             heading_rad: heading_from_corners(&corners, center),
             margin,
             border: near_edge(&corners, image_size, border_px),
+            tag: None,
         }
     }
 
@@ -513,6 +518,17 @@ pub trait Detector: Send {
     /// [`track::TruthDetector`], does not: a caller need not render for it).
     fn needs_image(&self) -> bool {
         true
+    }
+
+    /// The true corners of every visible tag of the plate in the next frame (`(id,
+    /// corners)`), for a detector that reports the truth; pixel detectors ignore it. The
+    /// default passes the first on to [`Detector::observe_truth`].
+    fn observe_truth_tags(
+        &mut self,
+        tags: &[(u32, crate::pixels::Quad)],
+        rng: &mut dyn rand::RngCore,
+    ) {
+        self.observe_truth(tags.first().map(|t| &t.1), rng);
     }
 
     /// The true corners of the tracked tag in the next frame (`None`: not visible), for a

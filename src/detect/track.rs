@@ -7,14 +7,21 @@
 //! the tracked tag's [`Detection`] (`None` when it is not found) and keeps the counters:
 //! frames, detections, ROI searches and hits, every tag id seen.
 //!
+//! A tracker that knows the plate's tags ([`Tracker::with_plate`], e.g. a small tag nested
+//! in the centre of the big one for the last metre of a landing) follows one of them, chosen
+//! by apparent size with hysteresis ([`TagSwitch`]), and reports the other plate tags it saw
+//! in the same frame ([`Tracker::companions`]) so that the filter fuses them as one set.
+//!
 //! The `truth` detector ([`TruthDetector`]) is a [`Detector`] too: it reports the renderer's
 //! projected corners with Gaussian pixel noise instead of searching pixels, so a run without
 //! rendering goes through the same stage.
 
 use super::{DetectError, DetectStats, Detection, Detector, GrayView, Roi, RoiStats, WindowView};
+use crate::camera::PlateTag;
 use crate::pixels::Quad;
 use rand::Rng;
 use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
 
 /// Counters of a [`Tracker`].
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -39,13 +46,116 @@ pub enum WindowOutcome {
     NeedFullFrame,
 }
 
-/// A detector following one tag.
+/// When a plate-aware tracker changes tag. Sizes are *main-tag-equivalent* `eps_s`: a tag's
+/// pixel size times `main size / its size`, i.e. the pixel size the plate's largest tag has
+/// (or would have) at the same height, so one pair of numbers serves any set of tags.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TagSwitch {
+    /// Hand over to the next smaller tag (when it is detected) once the active tag's
+    /// equivalent `eps_s` exceeds this, px, or the active tag touches the border or is lost.
+    pub down_above_px: f64,
+    /// Hand back to the next larger tag (when it is detected clear of the border and below
+    /// `down_above_px`) once the active tag's equivalent `eps_s` falls below this, px, or the
+    /// active tag is lost.
+    pub up_below_px: f64,
+}
+
+impl TagSwitch {
+    /// For the 640 x 480, f ~ 378 px camera and `models/target-landing.toml` (0.4 m tag with
+    /// a 0.4/7 m one nested): the big tag is left at 200 px (0.76 m above the plate, where it
+    /// spans 42 % of the image height, so a 0.2 m offset already reaches the border; the
+    /// small tag is 29 px there, ~3.6 px per cell), and taken back below 140 px (1.08 m; the
+    /// small tag 20 px). The 60 px band is ~30 % of the height: a descent at 0.3 m/s takes
+    /// ~1 s to cross it, far beyond the pixel noise of `eps_s` (< 1 px).
+    pub const LANDING: Self = Self {
+        down_above_px: 200.0,
+        up_below_px: 140.0,
+    };
+
+    pub fn validate(&self) -> Result<(), crate::params::FieldError> {
+        crate::params::positive("up_below_px", self.up_below_px)?;
+        crate::params::positive("down_above_px", self.down_above_px)?;
+        if self.up_below_px >= self.down_above_px {
+            return Err(crate::params::FieldError::new(
+                "up_below_px",
+                format!(
+                    "must be < down_above_px = {} (the hysteresis band), got {}",
+                    self.down_above_px, self.up_below_px
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The plate's tags as a [`Tracker`] follows them: largest first, the active one's index.
+#[derive(Debug, Clone)]
+struct Plate {
+    tags: Vec<PlateTag>,
+    switch: TagSwitch,
+    active: usize,
+    /// Equivalent size of the active tag in the last frame it was seen, px.
+    last_equiv_px: f64,
+    companions: Vec<Detection>,
+    switches: u64,
+}
+
+impl Plate {
+    fn equiv_px(&self, d: &Detection, i: usize) -> f64 {
+        d.size_px * self.tags[0].size_m / self.tags[i].size_m
+    }
+
+    fn find<'a>(&self, dets: &'a [Detection], i: usize) -> Option<&'a Detection> {
+        select(dets, self.tags[i].id)
+    }
+
+    /// The hysteresis: returns the new active index.
+    fn choose(&self, dets: &[Detection]) -> usize {
+        let sw = &self.switch;
+        let n = self.tags.len();
+        let mut a = self.active;
+        // Too big (or cut by the border, or lost): down to a smaller tag that is seen.
+        while a + 1 < n {
+            let leave = self
+                .find(dets, a)
+                .is_none_or(|d| d.border || self.equiv_px(d, a) > sw.down_above_px);
+            if leave && self.find(dets, a + 1).is_some() {
+                a += 1;
+            } else {
+                break;
+            }
+        }
+        if a != self.active {
+            return a;
+        }
+        // Small enough (or lost): back up to a larger tag seen whole and not too big.
+        while a > 0 {
+            let leave = self
+                .find(dets, a)
+                .is_none_or(|d| self.equiv_px(d, a) < sw.up_below_px);
+            let larger_ok = self
+                .find(dets, a - 1)
+                .is_some_and(|d| !d.border && self.equiv_px(d, a - 1) <= sw.down_above_px);
+            if leave && larger_ok {
+                a -= 1;
+            } else {
+                break;
+            }
+        }
+        a
+    }
+}
+
+/// A detector following one tag (or, with [`Tracker::with_plate`], one of the plate's tags
+/// at a time).
 pub struct Tracker {
     detector: Box<dyn Detector>,
     tag_id: u32,
     use_roi: bool,
     detections: Vec<Detection>,
     stats: TrackStats,
+    plate: Option<Plate>,
 }
 
 impl Tracker {
@@ -58,7 +168,73 @@ impl Tracker {
             use_roi,
             detections: Vec::with_capacity(8),
             stats: TrackStats::default(),
+            plate: None,
         }
+    }
+
+    /// Follows the plate's `tags` (any order; at least one), switching between them by
+    /// apparent size as `switch` says; starts on the largest. Each returned detection
+    /// carries its [`PlateTag`].
+    pub fn with_plate(mut self, tags: &[PlateTag], switch: TagSwitch) -> Self {
+        let mut tags = tags.to_vec();
+        // Stable: equal sizes keep the plate's order.
+        tags.sort_by(|a, b| b.size_m.total_cmp(&a.size_m));
+        if let Some(t) = tags.first() {
+            self.tag_id = t.id;
+            self.plate = Some(Plate {
+                tags,
+                switch,
+                active: 0,
+                last_equiv_px: f64::NAN,
+                companions: Vec::with_capacity(4),
+                switches: 0,
+            });
+        }
+        self
+    }
+
+    /// The tag followed now (`None` without [`Tracker::with_plate`]).
+    pub fn active_tag(&self) -> Option<PlateTag> {
+        self.plate.as_ref().map(|p| p.tags[p.active])
+    }
+
+    /// The other plate tags found in the last frame (with their [`PlateTag`]), to fuse with
+    /// the tracked one as one measurement set; empty without [`Tracker::with_plate`].
+    pub fn companions(&self) -> &[Detection] {
+        self.plate.as_ref().map_or(&[], |p| &p.companions[..])
+    }
+
+    /// How many times the followed tag changed.
+    pub fn tag_switches(&self) -> u64 {
+        self.plate.as_ref().map_or(0, |p| p.switches)
+    }
+
+    /// The search window for a plate-aware tracker: the window `predicted` gives for the
+    /// active tag, joined, while the active tag is small enough to hand back (equivalent size
+    /// below `down_above_px`), with the next larger tag's, so that the switch back can see it.
+    /// Without a plate, [`Tracker::roi`] with the main tag.
+    pub fn plate_roi(&self, predicted: impl Fn(&PlateTag) -> Option<Roi>) -> Option<Roi> {
+        let Some(p) = &self.plate else {
+            return self.roi(|| None);
+        };
+        self.roi(|| {
+            let own = predicted(&p.tags[p.active])?;
+            let back = p.active > 0 && !(p.last_equiv_px > p.switch.down_above_px);
+            if !back {
+                return Some(own);
+            }
+            match predicted(&p.tags[p.active - 1]) {
+                Some(r) => Some(union(own, r)),
+                // The larger tag cannot be predicted inside the image: search everything.
+                None => None,
+            }
+        })
+    }
+
+    /// The `truth` detector's corners of every visible plate tag for the next frame;
+    /// ignored by a pixel detector.
+    pub fn observe_truth_tags(&mut self, tags: &[(u32, Quad)], rng: &mut dyn rand::RngCore) {
+        self.detector.observe_truth_tags(tags, rng);
     }
 
     pub fn detector(&self) -> &dyn Detector {
@@ -154,9 +330,49 @@ impl Tracker {
                 self.stats.ids_seen.insert(i, d.id);
             }
         }
-        let found = select(&self.detections, self.tag_id).cloned();
+        let found = match &mut self.plate {
+            None => select(&self.detections, self.tag_id).cloned(),
+            Some(p) => {
+                let a = p.choose(&self.detections);
+                if a != p.active {
+                    p.switches += 1;
+                    p.active = a;
+                }
+                self.tag_id = p.tags[a].id;
+                p.companions.clear();
+                for (i, t) in p.tags.iter().enumerate() {
+                    if let Some(d) = select(&self.detections, t.id).filter(|_| i != a) {
+                        p.companions.push(Detection {
+                            tag: Some(*t),
+                            ..d.clone()
+                        });
+                    }
+                }
+                let found = select(&self.detections, p.tags[a].id).map(|d| Detection {
+                    tag: Some(p.tags[a]),
+                    ..d.clone()
+                });
+                if let Some(d) = &found {
+                    p.last_equiv_px = p.equiv_px(d, a);
+                }
+                found
+            }
+        };
         self.stats.detected += u64::from(found.is_some());
         found
+    }
+}
+
+/// The smallest window holding both.
+fn union(a: Roi, b: Roi) -> Roi {
+    let (x0, y0) = (a.x.min(b.x), a.y.min(b.y));
+    let x1 = (a.x + a.width).max(b.x + b.width);
+    let y1 = (a.y + a.height).max(b.y + b.height);
+    Roi {
+        x: x0,
+        y: y0,
+        width: x1 - x0,
+        height: y1 - y0,
     }
 }
 
@@ -172,7 +388,7 @@ pub struct TruthDetector {
     sigma_px: f64,
     image_size: (u32, u32),
     border_px: f64,
-    next: Option<Quad>,
+    next: Vec<(u32, Quad)>,
     stats: DetectStats,
 }
 
@@ -184,7 +400,7 @@ impl TruthDetector {
             sigma_px,
             image_size,
             border_px,
-            next: None,
+            next: Vec::with_capacity(4),
             stats: DetectStats::default(),
         }
     }
@@ -192,9 +408,9 @@ impl TruthDetector {
     fn emit(&mut self, out: &mut Vec<Detection>) {
         out.clear();
         self.stats.frames += 1;
-        if let Some(c) = self.next.take() {
+        for (id, c) in self.next.drain(..) {
             out.push(Detection::from_corners(
-                self.tag_id,
+                id,
                 c,
                 None,
                 f64::INFINITY,
@@ -202,6 +418,16 @@ impl TruthDetector {
                 self.border_px,
             ));
         }
+    }
+
+    fn noisy(&self, c: &Quad, rng: &mut dyn rand::RngCore) -> Quad {
+        let mut c = *c;
+        for corner in c.iter_mut() {
+            for v in corner.iter_mut() {
+                *v += self.sigma_px * rng.sample::<f64, _>(StandardNormal);
+            }
+        }
+        c
     }
 }
 
@@ -215,15 +441,19 @@ impl Detector for TruthDetector {
     }
 
     fn observe_truth(&mut self, corners: Option<&Quad>, rng: &mut dyn rand::RngCore) {
-        self.next = corners.map(|c| {
-            let mut c = *c;
-            for corner in c.iter_mut() {
-                for v in corner.iter_mut() {
-                    *v += self.sigma_px * rng.sample::<f64, _>(StandardNormal);
-                }
-            }
-            c
-        });
+        self.next.clear();
+        if let Some(c) = corners {
+            let c = self.noisy(c, rng);
+            self.next.push((self.tag_id, c));
+        }
+    }
+
+    fn observe_truth_tags(&mut self, tags: &[(u32, Quad)], rng: &mut dyn rand::RngCore) {
+        self.next.clear();
+        for (id, c) in tags {
+            let c = self.noisy(c, rng);
+            self.next.push((*id, c));
+        }
     }
 
     fn detect_into(

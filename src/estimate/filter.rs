@@ -15,7 +15,7 @@ use super::ekf::{
     self, Cov, Estimate, ImuBiasEstimate, ImuInput, Model, State, TargetFeedforward, NX,
 };
 use super::fuse_altimeter::Plate;
-use super::fuse_camera::{CameraMeasurement, CameraModel, ZHEADING, ZSIZE, ZU, ZV};
+use super::fuse_camera::{CameraMeasurement, CameraModel, CameraSet, ZHEADING, ZSIZE, ZU, ZV};
 use super::history::History;
 use super::imu_bias::{self, BAX, BGX, NXB};
 use super::lpf::Lpf3;
@@ -131,6 +131,8 @@ pub(super) enum Event {
     Imu(ImuInput),
     Altimeter(f64),
     Camera(CameraMeasurement),
+    /// Several tags of one frame.
+    CameraSet(CameraSet),
     /// Marks a state set by [`Ekf::reset_to`].
     Reset,
 }
@@ -350,6 +352,32 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
     /// after resetting the variance of the state they observe.
     pub fn fuse_camera(&mut self, t_capture_s: f64, m: &CameraMeasurement) -> FuseOutcome {
         let out = self.fuse_camera_inner(t_capture_s, m);
+        self.count(Source::Camera, &out);
+        out
+    }
+
+    /// One frame's measurements of several of the plate's tags, each with its tag's size and
+    /// offset ([`CameraSet`]), fused in turn at `t_capture_s` as [`Filter::fuse_camera`] does
+    /// (delayed fusion included); counted as one camera frame.
+    pub fn fuse_camera_set(&mut self, t_capture_s: f64, set: &CameraSet) -> FuseOutcome {
+        let items = set.items();
+        let out = if items.is_empty() {
+            FuseOutcome::Rejected(Rejection::Invalid)
+        } else if !t_capture_s.is_finite() || !set.is_finite() {
+            FuseOutcome::Rejected(Rejection::NonFinite)
+        } else if items
+            .iter()
+            .any(|(m, g)| m.size_px.is_some_and(|s| s <= 0.0) || g.size_m <= 0.0)
+        {
+            FuseOutcome::Rejected(Rejection::Invalid)
+        } else if !self.ctx.params.camera.enabled {
+            FuseOutcome::Rejected(Rejection::Disabled)
+        } else if let Err(r) = self.check_time(t_capture_s, self.last_cam_s) {
+            FuseOutcome::Rejected(r)
+        } else {
+            self.last_cam_s = Some(t_capture_s);
+            self.insert(t_capture_s, Event::CameraSet(*set))
+        };
         self.count(Source::Camera, &out);
         out
     }
@@ -668,6 +696,11 @@ impl Ekf {
         each!(self, f => f.fuse_camera(t_capture_s, m))
     }
 
+    /// See [`Filter::fuse_camera_set`].
+    pub fn fuse_camera_set(&mut self, t_capture_s: f64, set: &CameraSet) -> FuseOutcome {
+        each!(self, f => f.fuse_camera_set(t_capture_s, set))
+    }
+
     /// See [`Filter::warm_up`].
     pub fn warm_up(&self) {
         each!(self, f => f.warm_up())
@@ -757,6 +790,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             Event::Reset => FuseOutcome::Updated(UpdateReport::default()),
             Event::Altimeter(r) => self.fuse_altimeter(c, t_s, *r),
             Event::Camera(m) => self.fuse_camera(c, t_s, m),
+            Event::CameraSet(set) => self.fuse_camera_set(c, t_s, set),
         }
     }
 

@@ -10,6 +10,13 @@
 //! `-p + (S/2)(+-fwd +- right)` with `fwd = (cos psi_rel, -sin psi_rel, 0)` and
 //! `right = (sin psi_rel, cos psi_rel, 0)` in vehicle-1 (see [`super::fuse_heading`]).
 //!
+//!
+//! A tag need not sit at the plate centre (the relative frame's origin): a tag of edge
+//! `size_m` with centre offset `(o_f, o_r)` in the plate frame (forward along the robot's
+//! heading, right) has its centre at `-p + o_f fwd + o_r right` (the offset turns with the
+//! relative heading) and its corners at that point `+- (size_m/2)(fwd, right)`
+//! ([`CameraModel::with_tag`]); a zero offset takes exactly the centred path.
+//!
 //! Measurement vector `z = (u, v, heading, eps_s)`: OpenCV pixels of the centre (so
 //! `eps_x = u - cx`, `eps_y = v - cy`), radians, pixels.
 
@@ -56,6 +63,57 @@ impl CameraMeasurement {
     }
 }
 
+/// The geometry of the tag a measurement is of: its border edge and its centre's offset
+/// from the plate centre (`[forward, right]`, plate frame), m.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TagGeometry {
+    pub size_m: f64,
+    pub offset_m: [f64; 2],
+}
+
+/// Most tags one frame's measurement set holds (it is stored by value in the filter's
+/// history of events, so it is kept small).
+pub const MAX_SET: usize = 3;
+
+/// One frame's measurements of several tags of the plate (fused by
+/// [`crate::estimate::Ekf::fuse_camera_set`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CameraSet {
+    n: usize,
+    items: [(CameraMeasurement, TagGeometry); MAX_SET],
+}
+
+impl CameraSet {
+    /// The first [`MAX_SET`] of `items` (the first is fused first and may initialise).
+    pub fn new(items: &[(CameraMeasurement, TagGeometry)]) -> Self {
+        let empty = CameraMeasurement {
+            center_px: [f64::NAN; 2],
+            heading_rad: None,
+            size_px: None,
+        };
+        let mut out = [(
+            empty,
+            TagGeometry {
+                size_m: f64::NAN,
+                offset_m: [0.0; 2],
+            },
+        ); MAX_SET];
+        let n = items.len().min(MAX_SET);
+        out[..n].copy_from_slice(&items[..n]);
+        Self { n, items: out }
+    }
+
+    pub fn items(&self) -> &[(CameraMeasurement, TagGeometry)] {
+        &self.items[..self.n]
+    }
+
+    pub fn is_finite(&self) -> bool {
+        self.items().iter().all(|(m, g)| {
+            m.is_finite() && g.size_m.is_finite() && g.offset_m.iter().all(|v| v.is_finite())
+        })
+    }
+}
+
 /// Rotation and tag axes for one attitude / relative heading.
 struct Pose {
     /// `R_b^c R_v1^b`: vehicle-1 to camera.
@@ -63,6 +121,8 @@ struct Pose {
     /// `(S/2) fwd` and `(S/2) right` in camera coordinates.
     half_fwd_c: Vector3<f64>,
     half_right_c: Vector3<f64>,
+    /// The tag centre's offset from the plate centre, camera coordinates (`None`: centred).
+    offset_c: Option<Vector3<f64>>,
 }
 
 /// The projected tag at one state: centre pixel, the image vector from the centre to the
@@ -106,6 +166,8 @@ impl Projected {
 pub struct CameraModel {
     pub camera: Camera,
     pub tag_size_m: f64,
+    /// The tag centre's offset from the plate centre, plate frame `[forward, right]`, m.
+    pub tag_offset_m: [f64; 2],
     pub form: CameraModelForm,
     /// Which image point is predicted as the centre (exact model only).
     pub center_model: CenterModel,
@@ -118,6 +180,7 @@ impl CameraModel {
         Self {
             camera: *camera,
             tag_size_m,
+            tag_offset_m: [0.0, 0.0],
             form,
             center_model: CenterModel::Projected,
             offset_c: camera.camera_from_body * camera.offset_b,
@@ -130,6 +193,14 @@ impl CameraModel {
         self
     }
 
+    /// The same model for a tag of edge `size_m` whose centre sits `offset_m` (`[forward,
+    /// right]`, plate frame) from the plate centre.
+    pub fn with_tag(mut self, size_m: f64, offset_m: [f64; 2]) -> Self {
+        self.tag_size_m = size_m;
+        self.tag_offset_m = offset_m;
+        self
+    }
+
     /// Mean focal length `sqrt(fx fy)`, px.
     pub fn focal_px(&self) -> f64 {
         (self.camera.k.fx * self.camera.k.fy).sqrt()
@@ -137,16 +208,20 @@ impl CameraModel {
 
     fn pose(&self, phi: f64, theta: f64, psi_rel: f64) -> Pose {
         let c = self.camera.camera_from_body * frames::body_from_vehicle1(phi, theta);
-        Self::pose_with_rotation(c, psi_rel, self.tag_size_m)
+        self.pose_with_rotation(c, psi_rel)
     }
 
-    fn pose_with_rotation(c: Matrix3<f64>, psi_rel: f64, tag_size_m: f64) -> Pose {
+    fn pose_with_rotation(&self, c: Matrix3<f64>, psi_rel: f64) -> Pose {
         let (s, co) = psi_rel.sin_cos();
-        let h = 0.5 * tag_size_m;
+        let h = 0.5 * self.tag_size_m;
+        let [of, or] = self.tag_offset_m;
+        let offset_c = (self.tag_offset_m != [0.0, 0.0])
+            .then(|| c * Vector3::new(of * co + or * s, -of * s + or * co, 0.0));
         Pose {
             camera_from_v1: c,
             half_fwd_c: c * Vector3::new(h * co, -h * s, 0.0),
             half_right_c: c * Vector3::new(h * s, h * co, 0.0),
+            offset_c,
         }
     }
 
@@ -155,7 +230,10 @@ impl CameraModel {
         let cam = &self.camera;
         // Tag centre relative to the optical centre, camera coordinates:
         // R_b^c (R_v1^b (-p) - offset_b), as in Camera::point_in_camera.
-        let t0 = -(pose.camera_from_v1 * p) - self.offset_c;
+        let mut t0 = -(pose.camera_from_v1 * p) - self.offset_c;
+        if let Some(o) = pose.offset_c {
+            t0 += o;
+        }
         let (a, b) = (pose.half_fwd_c, pose.half_right_c);
         let center = cam.project_camera(&t0)?;
         let fl = cam.project_camera(&(t0 + a - b))?;
@@ -168,12 +246,11 @@ impl CameraModel {
             CenterModel::Projected => center,
             CenterModel::Diagonals => crate::pixels::diagonal_intersection(&[fl, fr, br, bl])?,
         };
+        // The shared convention's top-edge midpoint, on the quad in AprilTag order.
+        let mid = crate::pixels::top_edge_midpoint(&[bl, br, fr, fl]);
         Some(Projected {
             center,
-            forward: [
-                0.5 * (fl[0] + fr[0]) - center[0],
-                0.5 * (fl[1] + fr[1]) - center[1],
-            ],
+            forward: [mid[0] - center[0], mid[1] - center[1]],
             size: size_from_corners(&[fl, fr, br, bl]),
         })
     }
@@ -185,7 +262,18 @@ impl CameraModel {
     /// p_z)`; heading `-psi_rel`; size `f S / (-p_z)`. Ignores mounting, tilt and distortion.
     fn eval_small_angle(&self, x: &State) -> Option<CameraVector> {
         let k = &self.camera.k;
-        let (px, py, pz) = (x[PX], x[PY], x[PZ]);
+        // An offset tag: the quadrotor relative to the tag centre.
+        let [of, or] = self.tag_offset_m;
+        let (sn, cs) = x[PSI].sin_cos();
+        let (px, py, pz) = if self.tag_offset_m == [0.0, 0.0] {
+            (x[PX], x[PY], x[PZ])
+        } else {
+            (
+                x[PX] - (of * cs + or * sn),
+                x[PY] - (-of * sn + or * cs),
+                x[PZ],
+            )
+        };
         let (phi, theta) = (x[PHI], x[THETA]);
         let den = theta * px - phi * py + pz;
         if den > -1e-9 {
@@ -247,8 +335,8 @@ impl CameraModel {
                 }
                 // The relative heading only turns the tag: the rotation is unchanged.
                 let rot = pose.camera_from_v1;
-                let pp = Self::pose_with_rotation(rot, x[PSI] + step_rad, self.tag_size_m);
-                let pm = Self::pose_with_rotation(rot, x[PSI] - step_rad, self.tag_size_m);
+                let pp = self.pose_with_rotation(rot, x[PSI] + step_rad);
+                let pm = self.pose_with_rotation(rot, x[PSI] - step_rad);
                 let zp = self.eval_exact(&pp, &p)?;
                 let zm = self.eval_exact(&pm, &p)?;
                 jac.set_column(PSI, &Projected::central_difference(&zp, &zm, step_rad));
@@ -389,18 +477,67 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         t_s: f64,
         m: &CameraMeasurement,
     ) -> FuseOutcome {
+        self.fuse_camera_with(c, t_s, m, &self.camera)
+    }
+
+    /// A frame's measurement set: each tag's measurement fused in turn with its own geometry
+    /// (sequential updates; the tags' pixel errors are independent, so this equals one
+    /// stacked update of the linearised model, and it keeps each tag's chi-square gates).
+    /// Only the first may (re)initialise the filter; the outcome is the first's.
+    pub(super) fn fuse_camera_set(
+        &self,
+        c: &mut Core<N>,
+        t_s: f64,
+        set: &CameraSet,
+    ) -> FuseOutcome {
+        let mut first = None;
+        for (m, tag) in set.items() {
+            let model = self.camera.with_tag(tag.size_m, tag.offset_m);
+            if first.is_some() && !c.initialized {
+                break;
+            }
+            let out = if first.is_some() {
+                self.update_only(c, t_s, m, &model)
+            } else {
+                self.fuse_camera_with(c, t_s, m, &model)
+            };
+            first.get_or_insert(out);
+        }
+        first.unwrap_or(FuseOutcome::Rejected(Rejection::Invalid))
+    }
+
+    /// A further tag of a frame already fused: the update, never a reacquisition (which
+    /// the first tag's outcome decides).
+    fn update_only(
+        &self,
+        c: &mut Core<N>,
+        t_s: f64,
+        m: &CameraMeasurement,
+        model: &CameraModel,
+    ) -> FuseOutcome {
+        if t_s - c.last_fix_s > self.params.timing.lost_timeout_s {
+            return FuseOutcome::Rejected(Rejection::Invalid);
+        }
+        self.fuse_camera_with(c, t_s, m, model)
+    }
+
+    pub(super) fn fuse_camera_with(
+        &self,
+        c: &mut Core<N>,
+        t_s: f64,
+        m: &CameraMeasurement,
+        model: &CameraModel,
+    ) -> FuseOutcome {
         let prm = &self.params.camera;
         if !c.initialized {
-            return self.initialize(c, t_s, m, InitKind::First);
+            return self.initialize_with(c, t_s, m, InitKind::First, model);
         }
         if t_s - c.last_fix_s > self.params.timing.lost_timeout_s {
-            return self.initialize(c, t_s, m, InitKind::Reacquired);
+            return self.initialize_with(c, t_s, m, InitKind::Reacquired, model);
         }
-        let Some((z, jac9)) = self.camera.predict_with_jacobian(
-            &nav(&c.x),
-            prm.jacobian_step_m,
-            prm.jacobian_step_rad,
-        ) else {
+        let Some((z, jac9)) =
+            model.predict_with_jacobian(&nav(&c.x), prm.jacobian_step_m, prm.jacobian_step_rad)
+        else {
             return FuseOutcome::Rejected(Rejection::Geometry);
         };
         let jac: SMatrix<f64, NZ, N> = embed(&jac9);
@@ -471,7 +608,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             ),
         };
         if center.decision == GateDecision::Forced && nis_c > prm.forced_reinit_nis {
-            return self.initialize(c, t_s, m, InitKind::Forced);
+            return self.initialize_with(c, t_s, m, InitKind::Forced, model);
         }
         let part = |i: usize, gate: f64, run: &mut u32| {
             let nis = nis_1(i);

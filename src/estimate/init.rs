@@ -7,7 +7,7 @@ use nalgebra::{SMatrix, SVector};
 
 use super::ekf::{ImuInput, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
 use super::filter::{nav, Core, Ctx, Layout, RUN_CENTER, RUN_HEADING, RUN_SIZE};
-use super::fuse_camera::CameraMeasurement;
+use super::fuse_camera::{CameraMeasurement, CameraModel};
 use super::report::{FuseOutcome, InitKind, Rejection};
 
 impl<const N: usize, L: Layout<N>> Ctx<N, L> {
@@ -41,16 +41,18 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
     /// (Re)initialises the relative position from a frame: the range along the centre ray
     /// from the pixel size, else from a recent altimeter reading, else (reacquisition) from
     /// the current height estimate; the heading from the image heading.
-    pub(super) fn initialize(
+    /// The frame is of the tag `cam` models (its size; an offset tag's position is moved to
+    /// the plate centre with the initialised relative heading).
+    pub(super) fn initialize_with(
         &self,
         c: &mut Core<N>,
         t_s: f64,
         m: &CameraMeasurement,
         kind: InitKind,
+        cam: &CameraModel,
     ) -> FuseOutcome {
         let prm = &self.params;
         let (phi, theta) = (c.x[PHI], c.x[THETA]);
-        let cam = &self.camera;
         let recent_alt = c
             .last_alt
             .filter(|(ta, _)| (t_s - ta).abs() <= prm.init.altimeter_max_age_s);
@@ -86,6 +88,13 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
                 c.x[PSI] = cam.psi_rel_from_heading(&nav(&c.x), h);
                 Self::reset_block(&mut c.p, &[PSI], &[sh]);
             }
+        }
+        if cam.tag_offset_m != [0.0, 0.0] {
+            // p was found relative to the tag centre; the state is relative to the plate's.
+            let [of, or] = cam.tag_offset_m;
+            let (sn, cs) = c.x[PSI].sin_cos();
+            c.x[PX] += of * cs + or * sn;
+            c.x[PY] += -of * sn + or * cs;
         }
         self.limit(&mut c.p);
         c.initialized = true;

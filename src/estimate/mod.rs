@@ -88,7 +88,7 @@ pub use filter::{
     Beard9, Counters, Ekf, EstimateError, Filter, FuseOutcome, GateDecision, ImuBias15, InitKind,
     Layout, PartReport, Rejection, Source, Status, UpdateReport,
 };
-pub use fuse_camera::{CameraMeasurement, CameraModel};
+pub use fuse_camera::{CameraMeasurement, CameraModel, CameraSet, TagGeometry};
 pub use imu_bias::{BAX, BAY, BAZ, BGX, BGY, BGZ, NXB};
 pub use lpf::{Lpf, Lpf3};
 pub use params::{

@@ -5,7 +5,7 @@
 //! Consumes the filter's estimate and its camera; produces `(u, v, heading, size)` and a
 //! [`crate::detect::Roi`] by [`crate::detect::roi::roi_from_prediction`]'s 3-sigma policy.
 
-use super::fuse_camera::{ZSIZE, ZU, ZV};
+use super::fuse_camera::{TagGeometry, ZSIZE, ZU, ZV};
 use super::params::CameraModelForm;
 use super::{CameraModel, Ekf};
 
@@ -20,24 +20,39 @@ impl Ekf {
     /// The predicted camera measurement `(u, v, heading, size)` (indices [`ZU`], [`ZV`],
     /// [`super::fuse_camera::ZHEADING`], [`ZSIZE`]) while the estimate is valid.
     pub fn predicted_measurement(&self) -> Option<[f64; 4]> {
+        self.predicted_measurement_of(self.exact_pixel_model())
+    }
+
+    /// [`Ekf::predicted_measurement`] of one of the plate's tags (its size and offset).
+    pub fn predicted_measurement_for(&self, tag: &TagGeometry) -> Option<[f64; 4]> {
+        self.predicted_measurement_of(self.exact_pixel_model().with_tag(tag.size_m, tag.offset_m))
+    }
+
+    fn predicted_measurement_of(&self, model: CameraModel) -> Option<[f64; 4]> {
         let est = self.estimate();
         if !est.valid {
             return None;
         }
-        self.exact_pixel_model()
-            .predict(&est.x)
-            .map(|z| std::array::from_fn(|i| z[i]))
+        model.predict(&est.x).map(|z| std::array::from_fn(|i| z[i]))
     }
 
     /// The detector's search window for the next frame: the predicted tag centre with its
     /// covariance `C P C^T` (C = the exact pixel model's Jacobian), a 3-sigma box grown by the
     /// predicted tag size. `None` (search the full frame) while the estimate is not valid.
     pub fn predicted_roi(&self) -> Option<crate::detect::Roi> {
+        self.predicted_roi_of(self.exact_pixel_model())
+    }
+
+    /// [`Ekf::predicted_roi`] around one of the plate's tags (its size and offset).
+    pub fn predicted_roi_for(&self, tag: &TagGeometry) -> Option<crate::detect::Roi> {
+        self.predicted_roi_of(self.exact_pixel_model().with_tag(tag.size_m, tag.offset_m))
+    }
+
+    fn predicted_roi_of(&self, model: CameraModel) -> Option<crate::detect::Roi> {
         let est = self.estimate();
         if !est.valid {
             return None;
         }
-        let model = self.exact_pixel_model();
         let (z, c) = model.predict_with_jacobian(&est.x, 1e-4, 1e-5)?;
         let cuv = c.fixed_rows::<2>(ZU).into_owned();
         let cov = cuv * est.p * cuv.transpose();

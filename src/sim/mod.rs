@@ -292,6 +292,8 @@ struct Pending {
     arrival_s: f64,
     capture_s: f64,
     detection: Option<Detection>,
+    /// The plate's other tags seen in the same frame (fused with `detection` as one set).
+    companions: Vec<Detection>,
 }
 
 impl Pending {
@@ -464,7 +466,14 @@ impl Sim {
                 render_us: Vec::new(),
                 gif: Vec::new(),
             },
-            tracker: Tracker::new(detector, tag_id, s.detector.roi),
+            tracker: {
+                let t = Tracker::new(detector, tag_id, s.detector.roi);
+                if models.target.extra_tags.is_empty() {
+                    t
+                } else {
+                    t.with_plate(&models.target.tags(), detect::TagSwitch::LANDING)
+                }
+            },
             detect_us: Vec::new(),
             fusion: Fusion {
                 consistency: Consistency {
@@ -631,6 +640,7 @@ impl Sim {
                 arrival_s: self.detect_done_s,
                 capture_s: t,
                 detection,
+                companions: self.tracker.companions().to_vec(),
             });
         }
         let dist = self.scenario.disturbance_at(t);
@@ -769,7 +779,13 @@ impl Sim {
             (self.camera.frame_index as usize).is_multiple_of(every.max(1))
                 && self.camera.gif.len() < self.options.gif_max_frames
         });
-        let roi = self.tracker.roi(|| self.fusion.ekf.predicted_roi());
+        let roi = if self.tracker.active_tag().is_some() {
+            let ekf = &self.fusion.ekf;
+            self.tracker
+                .plate_roi(|t| ekf.predicted_roi_for(&chain::tag_geometry(t)))
+        } else {
+            self.tracker.roi(|| self.fusion.ekf.predicted_roi())
+        };
         let (truth, found) = if self.tracker.needs_image() {
             obs.scene(&FrameScene {
                 t_s: t,
@@ -781,8 +797,20 @@ impl Sim {
             self.render_and_detect(t, &qp, &tp, blackout, roi, gif_due, obs)?
         } else {
             let truth = self.camera.renderer.truth(&qp, &tp);
-            let shown = (truth.visible && !blackout).then_some(&truth.corners);
-            self.tracker.observe_truth(shown, &mut self.plant.rng);
+            if self.tracker.active_tag().is_some() {
+                let shown: Vec<_> = self
+                    .camera
+                    .renderer
+                    .tag_truths(&qp, &tp)
+                    .into_iter()
+                    .filter(|t| t.truth.visible && !blackout)
+                    .map(|t| (t.tag.id, t.truth.corners))
+                    .collect();
+                self.tracker.observe_truth_tags(&shown, &mut self.plant.rng);
+            } else {
+                let shown = (truth.visible && !blackout).then_some(&truth.corners);
+                self.tracker.observe_truth(shown, &mut self.plant.rng);
+            }
             let found = self
                 .tracker
                 .track(&GrayView::from_gray(&self.camera.image), None)?;
@@ -797,9 +825,10 @@ impl Sim {
             truth_center_px: truth.center,
         });
         if gif_due && self.tracker.needs_image() {
-            self.camera.gif.push(output::overlay(
+            self.camera.gif.push(output::overlay_tags(
                 &self.camera.image,
                 found.as_ref(),
+                self.tracker.companions(),
                 &truth,
                 t,
             ));
@@ -929,6 +958,7 @@ impl Sim {
         let Some(d) = p.detection else {
             return;
         };
+        let companions = p.companions;
         let f = &mut self.fusion;
         f.last_meas = [d.center[0], d.center[1], d.size_px, d.heading_rad];
         let ekf = &mut f.ekf;
@@ -938,7 +968,13 @@ impl Sim {
                 capture_s: p.capture_s,
             },
             t,
-            || chain::fuse_detection(ekf, stamp_s, &d),
+            || {
+                if companions.is_empty() {
+                    chain::fuse_detection(ekf, stamp_s, &d)
+                } else {
+                    chain::fuse_detections(ekf, stamp_s, &d, &companions)
+                }
+            },
         );
         f.last_center_nis = outcome
             .report()
@@ -966,7 +1002,10 @@ impl Sim {
         let ray_c = cam.ray_camera(d.center[0], d.center[1]);
         let ray_v1 = frames::body_from_vehicle1(phi, theta).transpose()
             * (cam.camera_from_body.transpose() * ray_c);
-        let eps = d.size_px;
+        // Another plate tag's size as the main tag's at the same height (Fig. 18's f S).
+        let eps = d.tag.map_or(d.size_px, |tag| {
+            d.size_px * self.models.target.tag_size_m / tag.size_m
+        });
         if !(eps > 0.0 && ray_v1.z > 1e-3 && eps.is_finite()) {
             return;
         }

@@ -9,9 +9,16 @@ use std::path::{Path, PathBuf};
 
 /// Draws the detection (green quad, red centre) and the truth centre (blue cross) on a
 /// half-size copy of the frame for the GIF.
-pub fn overlay(
+pub fn overlay(img: &GrayImage, det: Option<&Detection>, truth: &FrameTruth, t_s: f64) -> RgbImage {
+    overlay_tags(img, det, &[], truth, t_s)
+}
+
+/// [`overlay`] with the plate's other detected tags (`others`) outlined in grey, so that the
+/// tracked (green) tag shows which one is active when the plate carries several.
+pub fn overlay_tags(
     img: &GrayImage,
     det: Option<&Detection>,
+    others: &[Detection],
     truth: &FrameTruth,
     _t_s: f64,
 ) -> RgbImage {
@@ -28,6 +35,12 @@ pub fn overlay(
     };
     let mut rgb = plot::to_rgb(&small);
     let s = |p: [f64; 2]| crate::pixels::rescale_px(p, scale);
+    for d in others {
+        let grey = Rgb([150, 150, 150]);
+        for i in 0..4 {
+            plot::draw_line(&mut rgb, s(d.corners[i]), s(d.corners[(i + 1) % 4]), grey);
+        }
+    }
     if let Some(d) = det {
         let green = Rgb([0, 220, 0]);
         for i in 0..4 {

@@ -165,7 +165,6 @@ impl Renderer {
         self.cam.project_body(&p_b)
     }
 
-    /// The tag's corners in AprilTag order, as NED points.
     /// Number of exposure instants the renderer integrates for this motion.
     pub fn exposure_samples(&self, quad: &QuadPose, target: &TargetPose) -> u32 {
         let mb = &self.params.sensor.motion_blur;

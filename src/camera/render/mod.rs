@@ -48,12 +48,12 @@ mod sensor;
 mod shading;
 mod truth;
 
-pub use truth::FrameTruth;
+pub use truth::{FrameTruth, TagTruth};
 
 use super::model::Camera;
 use super::noise::{self, GaussianTable};
 use super::params::CameraParams;
-use super::scene::{QuadPose, SceneError, TagBitmap, TargetParams, TargetPose};
+use super::scene::{QuadPose, SceneError, TagBitmap, TagPlacement, TargetParams, TargetPose};
 use super::texture::GroundTexture;
 use crate::params::{FieldError, Validate};
 use geometry::RayMap;
@@ -112,7 +112,11 @@ pub struct Renderer {
     target: TargetParams,
     cam: Camera,
     bitmap: TagBitmap,
-    /// Albedo of each bitmap cell (row-major, `total` per row), padded to a power of two.
+    /// Where each of the plate's tags (main first) lies on the cell grid.
+    placements: Vec<TagPlacement>,
+    /// Albedo of each grid cell (row-major, `total` per row), padded to a power of two. The
+    /// grid is the main bitmap, refined when the plate carries extra tags
+    /// ([`TargetParams::grid`]).
     cells: Vec<f32>,
     total: i32,
     cell_m: f64,
@@ -144,9 +148,20 @@ impl Renderer {
         target.validate().map_err(RenderError::Params)?;
         let cam = params.camera().map_err(RenderError::Params)?;
         let bitmap = TagBitmap::for_target(target)?;
+        let grid = target.grid().map_err(RenderError::Params)?;
+        let composite;
+        let (white, total, cell_m) = if target.extra_tags.is_empty() {
+            (
+                &bitmap.white,
+                bitmap.total_width as i32,
+                target.tag_size_m / bitmap.width_at_border as f64,
+            )
+        } else {
+            composite = TagBitmap::composite(target, &grid)?;
+            (&composite, grid.total as i32, grid.cell_m)
+        };
         let sc = &params.scene;
-        let mut cells: Vec<f32> = bitmap
-            .white
+        let mut cells: Vec<f32> = white
             .iter()
             .map(|&w| {
                 if w {
@@ -159,8 +174,6 @@ impl Renderer {
         // Padded to a power of two so the vector loops bound their (in-range) indices with a
         // mask rather than an integer division per lane; the padding is never read.
         cells.resize(cells.len().next_power_of_two(), sc.white_albedo as f32);
-        let cell_m = target.tag_size_m / bitmap.width_at_border as f64;
-        let total = bitmap.total_width as i32;
         let half_plate = 0.5 * target.plate_size_m / cell_m;
         let c0 = total as f64 / 2.0;
         let texture = GroundTexture::new(
@@ -186,6 +199,7 @@ impl Renderer {
             target: target.clone(),
             cam,
             bitmap,
+            placements: grid.placements,
             cells,
             total,
             cell_m,

@@ -1,8 +1,9 @@
 //! The analytic ground truth of a frame (tag corners, centre, size, heading), no rendering.
 
 use super::Renderer;
-use crate::camera::scene::{QuadPose, TargetPose};
+use crate::camera::scene::{PlateTag, QuadPose, TagPlacement, TargetPose};
 use crate::frames;
+use crate::pixels;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
@@ -36,23 +37,57 @@ pub struct FrameTruth {
     pub visible: bool,
 }
 
+/// One of the plate's tags and its ground truth in a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TagTruth {
+    pub tag: PlateTag,
+    pub truth: FrameTruth,
+}
+
 impl Renderer {
-    /// The tag's corners in AprilTag order, as NED points.
+    /// The main tag's corners in AprilTag order, as NED points.
     pub fn tag_corners_ned(&self, target: &TargetPose) -> [Vector3<f64>; 4] {
-        let b = self.bitmap.border_start() as f64;
-        let e = b + self.bitmap.width_at_border as f64;
-        let z = -self.target.plate_height_m;
-        // Bottom-left, bottom-right, top-right, top-left (row 0 = top = robot forward).
-        [(b, e), (e, e), (e, b), (b, b)].map(|(s, t)| self.plate_point(target, s, t, z))
+        self.corners_ned_of(target, &self.placements[0])
     }
 
-    /// The analytic ground truth at the frame time (no rendering).
-    pub fn truth(&self, quad: &QuadPose, target: &TargetPose) -> FrameTruth {
-        let c0 = self.total as f64 / 2.0;
+    /// The border's first and last grid lines (columns, rows) of a placed tag.
+    fn border_lines(&self, p: &TagPlacement) -> ([f64; 2], [f64; 2]) {
+        let b = (p.scale * self.bitmap.border_start()) as f64;
+        let w = (p.scale * self.bitmap.width_at_border) as f64;
+        let (s0, t0) = (p.col0 as f64 + b, p.row0 as f64 + b);
+        ([s0, s0 + w], [t0, t0 + w])
+    }
+
+    fn corners_ned_of(&self, target: &TargetPose, p: &TagPlacement) -> [Vector3<f64>; 4] {
+        let ([b, e], [bt, et]) = self.border_lines(p);
         let z = -self.target.plate_height_m;
-        let corners_ned = self.tag_corners_ned(target);
+        // Bottom-left, bottom-right, top-right, top-left (row 0 = top = robot forward).
+        [(b, et), (e, et), (e, bt), (b, bt)].map(|(s, t)| self.plate_point(target, s, t, z))
+    }
+
+    /// The analytic ground truth of the main tag at the frame time (no rendering).
+    pub fn truth(&self, quad: &QuadPose, target: &TargetPose) -> FrameTruth {
+        self.truth_of(quad, target, &self.placements[0])
+    }
+
+    /// The ground truth of every tag on the plate (main first), at the frame time.
+    pub fn tag_truths(&self, quad: &QuadPose, target: &TargetPose) -> Vec<TagTruth> {
+        self.placements
+            .iter()
+            .map(|p| TagTruth {
+                tag: p.tag,
+                truth: self.truth_of(quad, target, p),
+            })
+            .collect()
+    }
+
+    fn truth_of(&self, quad: &QuadPose, target: &TargetPose, tag: &TagPlacement) -> FrameTruth {
+        let ([b, e], [bt, et]) = self.border_lines(tag);
+        let (cs, ct) = (0.5 * (b + e), 0.5 * (bt + et));
+        let z = -self.target.plate_height_m;
+        let corners_ned = self.corners_ned_of(target, tag);
         let proj = corners_ned.map(|p| self.project_ned(quad, &p));
-        let center = self.project_ned(quad, &self.plate_point(target, c0, c0, z));
+        let center = self.project_ned(quad, &self.plate_point(target, cs, ct, z));
         let [phi, theta, psi] = quad.euler_rad;
         let optical_centre = quad.position_ned_m
             + frames::body_from_vehicle(phi, theta, psi).transpose() * self.cam.offset_b;
@@ -60,17 +95,8 @@ impl Renderer {
         let nan = [f64::NAN; 2];
         let corners = proj.map(|p| p.unwrap_or(nan));
         let center = center.unwrap_or(nan);
-        let mut area2 = 0.0;
-        for i in 0..4 {
-            let (a, b) = (corners[i], corners[(i + 1) % 4]);
-            area2 += a[0] * b[1] - a[1] * b[0];
-        }
-        let size_px = (0.5 * area2.abs()).sqrt();
-        let mid = [
-            0.5 * (corners[2][0] + corners[3][0]),
-            0.5 * (corners[2][1] + corners[3][1]),
-        ];
-        let heading_rad = frames::wrap_angle((mid[0] - center[0]).atan2(-(mid[1] - center[1])));
+        let size_px = pixels::size_px(&corners);
+        let heading_rad = pixels::heading_from_corners(&corners, center);
         let visible = above && proj.iter().all(|p| p.is_some_and(|p| self.cam.in_image(p)));
         FrameTruth {
             corners,
