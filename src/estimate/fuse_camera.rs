@@ -483,7 +483,8 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
     /// A frame's measurement set: each tag's measurement fused in turn with its own geometry
     /// (sequential updates; the tags' pixel errors are independent, so this equals one
     /// stacked update of the linearised model, and it keeps each tag's chi-square gates).
-    /// Only the first may (re)initialise the filter; the outcome is the first's.
+    /// Only the first may initialise or reacquire (a later one can still force a re-admission
+    /// like any frame); the outcome reported is the first's.
     pub(super) fn fuse_camera_set(
         &self,
         c: &mut Core<N>,
@@ -496,29 +497,14 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             if first.is_some() && !c.initialized {
                 break;
             }
-            let out = if first.is_some() {
-                self.update_only(c, t_s, m, &model)
-            } else {
-                self.fuse_camera_with(c, t_s, m, &model)
-            };
+            // A further tag updates only: whether the frame reacquires is the first's call.
+            if first.is_some() && t_s - c.last_fix_s > self.params.timing.lost_timeout_s {
+                break;
+            }
+            let out = self.fuse_camera_with(c, t_s, m, &model);
             first.get_or_insert(out);
         }
         first.unwrap_or(FuseOutcome::Rejected(Rejection::Invalid))
-    }
-
-    /// A further tag of a frame already fused: the update, never a reacquisition (which
-    /// the first tag's outcome decides).
-    fn update_only(
-        &self,
-        c: &mut Core<N>,
-        t_s: f64,
-        m: &CameraMeasurement,
-        model: &CameraModel,
-    ) -> FuseOutcome {
-        if t_s - c.last_fix_s > self.params.timing.lost_timeout_s {
-            return FuseOutcome::Rejected(Rejection::Invalid);
-        }
-        self.fuse_camera_with(c, t_s, m, model)
     }
 
     pub(super) fn fuse_camera_with(

@@ -517,6 +517,16 @@ impl Sim {
         self.camera.renderer.camera()
     }
 
+    /// The tracking stage (its active plate tag, switches and counters).
+    pub fn tracker(&self) -> &Tracker {
+        &self.tracker
+    }
+
+    /// The filter.
+    pub fn ekf(&self) -> &Ekf {
+        &self.fusion.ekf
+    }
+
     /// The renderer (shared: observers render whole frames with it, [`FrameScene`]).
     pub fn renderer(&self) -> &std::sync::Arc<Renderer> {
         &self.camera.renderer
