@@ -24,9 +24,13 @@ pub fn camera_measurement(d: &Detection) -> CameraMeasurement {
     }
 }
 
-/// Fuses a detection of the frame captured at `t_capture_s`.
+/// Fuses a detection of the frame captured at `t_capture_s` (one of the plate's tags, when
+/// it names one, with that tag's size and offset).
 pub fn fuse_detection(ekf: &mut Ekf, t_capture_s: f64, d: &Detection) -> FuseOutcome {
-    ekf.fuse_camera(t_capture_s, &camera_measurement(d))
+    match d.tag {
+        None => ekf.fuse_camera(t_capture_s, &camera_measurement(d)),
+        Some(_) => fuse_detections(ekf, t_capture_s, d, &[]),
+    }
 }
 
 /// A plate tag's geometry for the filter's measurement model.

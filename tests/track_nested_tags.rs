@@ -154,28 +154,31 @@ fn descent_switches_tags_without_a_jump() {
     assert!(e.z.abs() < 0.02, "vertical error {e:?}");
 }
 
-/// The sim's render -> track -> fuse path with the landing pad: hovering 0.7 m above the
-/// plate (big tag ~216 px, above the 200 px hand-over), the sim tracks the nested tag, sees
-/// both, fuses them without re-initialising, and the estimate stays on the truth.
-#[test]
-fn sim_tracks_the_nested_tag_on_the_landing_pad() {
+fn hover_low(target: &str, height_m: f64) -> tagloop::sim::Sim {
     use tagloop::sim::{Models, Scenario, Sim, SimOptions};
     let mut s = Scenario::resolve("hover").unwrap();
     s.duration_s = 3.0;
     s.settle_s = 1.0;
-    s.quad.start_ned_m = [0.03, -0.02, -1.0];
-    s.quad.height_m = 0.7;
-    s.models.target =
-        Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/target-landing.toml"));
+    s.quad.start_ned_m = [0.03, -0.02, -(0.3 + height_m)];
+    s.quad.height_m = height_m;
+    s.models.target = Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(target));
     let models = Models::for_scenario(&s).unwrap();
-    assert_eq!(models.target.extra_tags.len(), 1);
-    let mut sim = Sim::new(s, models, SimOptions::default()).unwrap();
+    Sim::new(s, models, SimOptions::default()).unwrap()
+}
+
+/// The sim's render -> track -> fuse path with the landing pad: hovering 0.7 m above the
+/// plate (big tag ~216 px, above the 200 px hand-over), the sim tracks the nested tag (its
+/// ROI holds only the nested tag, so most frames fuse it alone with its own size), sees
+/// both, never re-initialises, and the estimate stays on the truth.
+#[test]
+fn sim_tracks_the_nested_tag_on_the_landing_pad() {
+    let mut sim = hover_low("models/target-landing.toml", 0.7);
     while !sim.finished() {
         sim.step().unwrap();
     }
     let tr = sim.tracker();
     assert_eq!(tr.active_tag().map(|t| t.id), Some(1), "on the nested tag");
-    assert!(tr.tag_switches() >= 1);
+    assert_eq!(tr.tag_switches(), 1, "one hand-over");
     assert_eq!(tr.stats().ids_seen, vec![1, 48], "both tags seen");
     let st = sim.ekf().status();
     assert_eq!(st.counters.initializations, 1);
@@ -191,7 +194,8 @@ fn sim_tracks_the_nested_tag_on_the_landing_pad() {
         "detection rate {}",
         m.detection_rate
     );
-    // At 0.7 m the small tag's centre noise is ~0.3 px = 0.6 mm; 2 cm is the filter's
-    // settling from the 0.3 m start offset after the 1 s settle window.
+    // Measured 1.3 cm: the filter's settling after initialisation dominates this short run
+    // (3 s, 1 s settle; the nested tag's centre noise is ~0.3 px = 0.6 mm at 0.7 m); a tag
+    // fused with the wrong size would put the height off by a factor 7, metres.
     assert!(m.est_pos_rms_m < 0.02, "estimate rms {} m", m.est_pos_rms_m);
 }
