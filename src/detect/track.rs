@@ -546,4 +546,163 @@ mod tests {
         assert_eq!(t.stats().ids_seen, vec![3]);
         assert_eq!(t.stats().detected, 0);
     }
+
+    fn square_at(c: [f64; 2], side: f64) -> Quad {
+        let h = 0.5 * side;
+        [
+            [c[0] - h, c[1] + h],
+            [c[0] + h, c[1] + h],
+            [c[0] + h, c[1] - h],
+            [c[0] - h, c[1] - h],
+        ]
+    }
+
+    /// The landing pad's two tags seen concentrically with the big one at `big_px` (the small
+    /// one 1/7 of it); tags larger than the 480 px image are cut off (not shown).
+    fn show(t: &mut Tracker, big_px: f64, rng: &mut rand_chacha::ChaCha8Rng) -> Option<Detection> {
+        let c = [320.0, 240.0];
+        let mut tags = Vec::new();
+        if big_px < 470.0 {
+            tags.push((48, square_at(c, big_px)));
+        }
+        tags.push((1, square_at(c, big_px / 7.0)));
+        t.observe_truth_tags(&tags, rng);
+        let img = image::GrayImage::new(1, 1);
+        t.track(&GrayView::from_gray(&img), None).unwrap()
+    }
+
+    fn pad() -> [PlateTag; 2] {
+        [
+            PlateTag {
+                id: 1,
+                size_m: 0.4 / 7.0,
+                offset_m: [0.0, 0.0],
+            },
+            PlateTag {
+                id: 48,
+                size_m: 0.4,
+                offset_m: [0.0, 0.0],
+            },
+        ]
+    }
+
+    #[test]
+    fn plate_tracker_switches_by_size_with_hysteresis() {
+        let mut t = Tracker::new(
+            Box::new(TruthDetector::new(48, 0.0, (640, 480), 1.5)),
+            48,
+            true,
+        )
+        .with_plate(&pad(), TagSwitch::LANDING);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        // Starts on the largest tag whatever the order given.
+        assert_eq!(t.active_tag().unwrap().id, 48);
+        let d = show(&mut t, 150.0, &mut rng).unwrap();
+        assert_eq!((d.id, d.tag.unwrap().id), (48, 48));
+        assert_eq!(t.companions().len(), 1);
+        assert_eq!(t.companions()[0].tag.unwrap().id, 1);
+        // Descending: stays on the big tag up to 200 px, then hands over once.
+        for px in [180.0, 199.0, 201.0, 230.0, 300.0, 600.0] {
+            let d = show(&mut t, px, &mut rng).unwrap();
+            assert_eq!(d.id, if px <= 200.0 { 48 } else { 1 }, "{px} px");
+        }
+        assert_eq!(t.tag_switches(), 1);
+        // Climbing back: the band 140..200 keeps the small tag; below 140 back to the big.
+        for px in [300.0, 199.0, 160.0, 141.0] {
+            assert_eq!(show(&mut t, px, &mut rng).unwrap().id, 1, "{px} px");
+        }
+        assert_eq!(show(&mut t, 139.0, &mut rng).unwrap().id, 48);
+        assert_eq!(t.tag_switches(), 2);
+        // Losing the active tag with the other in view switches at once.
+        t.observe_truth_tags(&[(1, square_at([320.0, 240.0], 20.0))], &mut rng);
+        let img = image::GrayImage::new(1, 1);
+        let d = t.track(&GrayView::from_gray(&img), None).unwrap().unwrap();
+        assert_eq!(d.id, 1);
+        assert!(t.companions().is_empty());
+    }
+
+    #[test]
+    fn plate_roi_joins_the_larger_tag_while_a_switch_back_is_possible() {
+        let mut t = Tracker::new(
+            Box::new(TruthDetector::new(48, 0.0, (640, 480), 1.5)),
+            48,
+            true,
+        )
+        .with_plate(&pad(), TagSwitch::LANDING);
+        let small = Roi {
+            x: 300,
+            y: 220,
+            width: 40,
+            height: 40,
+        };
+        let big = Roi {
+            x: 100,
+            y: 50,
+            width: 300,
+            height: 300,
+        };
+        let pred = |tag: &PlateTag| Some(if tag.id == 1 { small } else { big });
+        // The truth detector reads no pixels: no ROI at all.
+        assert_eq!(t.plate_roi(pred), None);
+        // A pixel detector: exercise the policy with the plate state directly.
+        let p = t.plate.as_mut().unwrap();
+        p.active = 1;
+        p.last_equiv_px = 250.0;
+        t.use_roi = true;
+        struct Pixels;
+        impl Detector for Pixels {
+            fn name(&self) -> &'static str {
+                "pixels"
+            }
+            fn detect_into(
+                &mut self,
+                _: &GrayView,
+                _: Option<Roi>,
+                _: &mut Vec<Detection>,
+            ) -> Result<(), DetectError> {
+                Ok(())
+            }
+            fn detect_window(
+                &mut self,
+                _: &WindowView,
+                _: &mut Vec<Detection>,
+            ) -> Result<(), DetectError> {
+                Ok(())
+            }
+            fn detect_fallback(
+                &mut self,
+                _: &GrayView,
+                _: &mut Vec<Detection>,
+            ) -> Result<(), DetectError> {
+                Ok(())
+            }
+            fn stats(&self) -> DetectStats {
+                DetectStats::default()
+            }
+            fn check_input(&self, _: u32, _: u32) -> Result<(), DetectError> {
+                Ok(())
+            }
+        }
+        t.detector = Box::new(Pixels);
+        // Too big to hand back: the small tag's window only.
+        assert_eq!(t.plate_roi(pred), Some(small));
+        // Inside the band: joined with the big tag's window.
+        t.plate.as_mut().unwrap().last_equiv_px = 180.0;
+        assert_eq!(t.plate_roi(pred), Some(big));
+        let off = Roi {
+            x: 500,
+            y: 400,
+            width: 20,
+            height: 30,
+        };
+        assert_eq!(
+            t.plate_roi(|tag: &PlateTag| Some(if tag.id == 1 { off } else { big })),
+            Some(Roi {
+                x: 100,
+                y: 50,
+                width: 420,
+                height: 380
+            })
+        );
+    }
 }
