@@ -150,7 +150,7 @@ fn sweep(backend: &str, max_hamming: u32) -> Vec<(f64, bool, bool)> {
 #[test]
 fn both_tags_decode_from_3m_to_015m_apriltag() {
     for (h, big, _) in sweep("apriltag", 0) {
-        if h <= 2.0 && h >= 0.6 {
+        if (0.6..=2.0).contains(&h) {
             assert!(big, "h {h}: big tag needs corrected bits");
         }
     }

@@ -212,22 +212,21 @@ impl Tracker {
     /// The search window for a plate-aware tracker: the window `predicted` gives for the
     /// active tag, joined, while the active tag is small enough to hand back (equivalent size
     /// below `down_above_px`), with the next larger tag's, so that the switch back can see it.
-    /// Without a plate, [`Tracker::roi`] with the main tag.
+    /// Without a plate: `None` (use [`Tracker::roi`]).
     pub fn plate_roi(&self, predicted: impl Fn(&PlateTag) -> Option<Roi>) -> Option<Roi> {
         let Some(p) = &self.plate else {
             return self.roi(|| None);
         };
         self.roi(|| {
             let own = predicted(&p.tags[p.active])?;
-            let back = p.active > 0 && !(p.last_equiv_px > p.switch.down_above_px);
+            // Not seen yet (NaN) counts as small enough.
+            let back = p.active > 0
+                && (p.last_equiv_px.is_nan() || p.last_equiv_px <= p.switch.down_above_px);
             if !back {
                 return Some(own);
             }
-            match predicted(&p.tags[p.active - 1]) {
-                Some(r) => Some(union(own, r)),
-                // The larger tag cannot be predicted inside the image: search everything.
-                None => None,
-            }
+            // The larger tag not predictable inside the image: search everything (`None`).
+            predicted(&p.tags[p.active - 1]).map(|r| union(own, r))
         })
     }
 
