@@ -12,6 +12,7 @@ pub mod landing;
 pub mod pid;
 pub mod vision;
 
+pub use landing::AltitudeCommand;
 pub use vision::{RelativeFix, VisionController};
 
 pub use gains::{DesignParams, GainOverrides, Gains, GainsFile, LoopDesign};
@@ -146,15 +147,36 @@ impl Controller {
         self.fs_pxm
     }
 
+    /// The vertical acceleration `u_z` for the altitude command: a height hold on the eq. (72)
+    /// loop, or a descent rate.
+    fn altitude(
+        &mut self,
+        inp: &ControlInput,
+        cmd: AltitudeCommand,
+        dt: f64,
+        hold: bool,
+    ) -> Option<f64> {
+        match cmd {
+            AltitudeCommand::Height(h_m) => self.altitude_hold(inp, h_m, dt, hold),
+            AltitudeCommand::DescentRate(v_mps) => self.descent_rate(inp, v_mps),
+        }
+    }
+
     /// Eq. (72): vision altitude hold on `eps_s`, gains absorbed into `fS`. The PID acts in
     /// `eps_s` space (`u_s`, eq. 70); `u_z = (fS/eps^2) u_s - 2 w eps_dot / eps` with
     /// `w = fS eps_dot / eps^2` (eq. 69), clamped to the vertical acceleration limit.
-    fn altitude(&mut self, inp: &ControlInput, sp: &Setpoint, dt: f64, hold: bool) -> Option<f64> {
+    fn altitude_hold(
+        &mut self,
+        inp: &ControlInput,
+        height_m: f64,
+        dt: f64,
+        hold: bool,
+    ) -> Option<f64> {
         let eps = inp.eps_s_px;
         if !(eps.is_finite() && eps > 0.0) {
             return None;
         }
-        let eps_d = self.fs_pxm / sp.height_m;
+        let eps_d = self.fs_pxm / height_m;
         let eps_dot = inp.eps_s_rate_pxps;
         let k = self.fs_pxm / (eps * eps);
         let w = k * eps_dot;
@@ -170,6 +192,29 @@ impl Controller {
         Some((k * u_s - 2.0 * w * eps_dot / eps).clamp(-lim, lim))
     }
 
+    /// Descent at `v_mps` (positive down) in the same `eps_s` loop: the set point is the
+    /// size rate `eps_dot_d = eps^2 v / (fS)` (eq. 69 solved for `eps_dot`) and its derivative
+    /// `eps_ddot_d = 2 eps_dot_d eps_dot / eps` (eq. 69 differentiated at constant `v`); the
+    /// loop is the eq. (72) PID's derivative part on the rate error, `u_s = eps_ddot_d +
+    /// k_ds (eps_dot_d - eps_dot) + k_is int` (the integral held, so the hover trim it learnt
+    /// stays), and eq. (70) turns `u_s` into `u_z`. In metres this is
+    /// `u_z = (k_ds + 2 eps_dot / eps) (v - w) + (fS/eps^2) k_is int`.
+    fn descent_rate(&mut self, inp: &ControlInput, v_mps: f64) -> Option<f64> {
+        let eps = inp.eps_s_px;
+        let eps_dot = inp.eps_s_rate_pxps;
+        if !(eps.is_finite() && eps > 0.0 && eps_dot.is_finite() && v_mps.is_finite()) {
+            return None;
+        }
+        let k = self.fs_pxm / (eps * eps);
+        let eps_dot_d = v_mps / k;
+        let eps_ddot_d = 2.0 * eps_dot_d * eps_dot / eps;
+        let g = self.alt.gains;
+        let u_s = eps_ddot_d + g.kd * (eps_dot_d - eps_dot) + g.ki * self.alt.integral();
+        let w = k * eps_dot;
+        let lim = self.gains.uz_limit_mps2;
+        Some((k * u_s - 2.0 * w * eps_dot / eps).clamp(-lim, lim))
+    }
+
     /// One update of every loop. `motors_saturated` is the mixer's report from the previous
     /// command: while it is set, no integrator winds.
     pub fn update(
@@ -179,7 +224,27 @@ impl Controller {
         dt_s: f64,
         motors_saturated: bool,
     ) -> ControlOutput {
-        match self.update_inner(inp, sp, dt_s, motors_saturated) {
+        self.update_with(
+            inp,
+            sp,
+            AltitudeCommand::Height(sp.height_m),
+            dt_s,
+            motors_saturated,
+        )
+    }
+
+    /// [`Controller::update`] with the altitude loop on `alt` instead of the set point's
+    /// height (the landing supervisor's command; `sp.offset_m` still sets the horizontal
+    /// loops).
+    pub fn update_with(
+        &mut self,
+        inp: &ControlInput,
+        sp: &Setpoint,
+        alt: AltitudeCommand,
+        dt_s: f64,
+        motors_saturated: bool,
+    ) -> ControlOutput {
+        match self.update_inner(inp, sp, alt, dt_s, motors_saturated) {
             Some(out) => {
                 self.last = out;
                 out
@@ -195,6 +260,7 @@ impl Controller {
         &mut self,
         inp: &ControlInput,
         sp: &Setpoint,
+        alt: AltitudeCommand,
         dt: f64,
         hold: bool,
     ) -> Option<ControlOutput> {
@@ -207,7 +273,7 @@ impl Controller {
             .clamp(-a_lim, a_lim);
         let u_y = (self.y.update(ey, inp.rel_vel_mps.y, dt, hold)? + ff.accel_v1_mps2.y)
             .clamp(-a_lim, a_lim);
-        let u_z = self.altitude(inp, sp, dt, hold)?;
+        let u_z = self.altitude(inp, alt, dt, hold)?;
         let (phi, theta) = (inp.phi_rad, inp.theta_rad);
         if !(phi.is_finite() && theta.is_finite()) {
             return None;
@@ -329,6 +395,43 @@ mod tests {
         bad.rel_pos_m.x = f64::NAN;
         let out = c.update(&bad, &sp, 0.01, false);
         assert!(out.held && out.wrench == good.wrench);
+    }
+
+    #[test]
+    fn descent_rate_mode_tracks_the_rate_in_eps_space() {
+        let (af, mut c) = ctl();
+        let sp = Setpoint {
+            height_m: 3.0,
+            offset_m: [0.0; 2],
+        };
+        let hover = af.mass_kg * af.gravity_mps2;
+        // Descending at 0.2 m/s at 1 m: eps grows at eps^2 v / fS (eq. 69).
+        let mut inp = hover_input(&c, 1.0);
+        let fs = c.fs_pxm();
+        let at_rate = |inp: &mut ControlInput, w: f64| {
+            inp.eps_s_rate_pxps = inp.eps_s_px * inp.eps_s_px * w / fs;
+        };
+        at_rate(&mut inp, 0.2);
+        let cmd = AltitudeCommand::DescentRate(0.2);
+        let out = c.update_with(&inp, &sp, cmd, 0.01, false);
+        assert!(
+            out.u_xyz[2].abs() < 1e-9,
+            "on the rate: u_z {}",
+            out.u_xyz[2]
+        );
+        assert!((out.wrench[0] - hover).abs() < 1e-6);
+        // Too slow (hovering): accelerate down, thrust below hover; too fast: brake.
+        at_rate(&mut inp, 0.0);
+        let out = c.update_with(&inp, &sp, cmd, 0.01, false);
+        assert!(out.u_xyz[2] > 0.0 && out.wrench[0] < hover);
+        let kd = c.gains.altitude.gains.kd;
+        assert!(
+            (out.u_xyz[2] - kd * 0.2).abs() < 1e-9,
+            "u_z = k_d (v - w) at w = 0"
+        );
+        at_rate(&mut inp, 0.5);
+        let out = c.update_with(&inp, &sp, cmd, 0.01, false);
+        assert!(out.u_xyz[2] < 0.0 && out.wrench[0] > hover);
     }
 
     #[test]

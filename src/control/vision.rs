@@ -4,8 +4,12 @@
 //! Consumes a [`ControlInput`] (built from the filter's estimate by
 //! [`ControlInput::from_estimate`], or from other sources by the sim) and the set point;
 //! produces the controller's [`ControlOutput`] and the PWM [`MotorCommand`]. Before the first
-//! fix it commands level hover thrust.
+//! fix it commands level hover thrust. With a [`Landing`] supervisor attached
+//! ([`VisionController::with_landing`]) the supervisor chooses the altitude command at every
+//! update ([`VisionController::update_landing`]): the one place a landing is commanded, for
+//! the sim and any other caller of the command stage.
 
+use super::landing::{AltitudeCommand, Landing, LandingInput};
 use super::{ControlInput, ControlOutput, Controller, Feedforward, Setpoint};
 use crate::dynamics::{MotorCommand, QuadModel};
 use crate::estimate::{Estimate, TargetFeedforward};
@@ -110,6 +114,7 @@ pub struct VisionController {
     controller: Controller,
     model: QuadModel,
     cmd: MotorCommand,
+    landing: Option<Landing>,
 }
 
 impl VisionController {
@@ -122,7 +127,20 @@ impl VisionController {
                 pwm: Vector4::repeat(initial_pwm),
                 saturated: [false; 4],
             },
+            landing: None,
         }
+    }
+
+    /// Lands: every [`VisionController::update_landing`] asks `landing` for the altitude
+    /// command.
+    pub fn with_landing(mut self, landing: Landing) -> Self {
+        self.landing = Some(landing);
+        self
+    }
+
+    /// The landing supervisor, when landing.
+    pub fn landing(&self) -> Option<&Landing> {
+        self.landing.as_ref()
     }
 
     pub fn controller(&self) -> &Controller {
@@ -156,7 +174,46 @@ impl VisionController {
                 ..Default::default()
             },
         };
+        self.mix(out)
+    }
+
+    /// The mixer on the controller's wrench; the command is kept for the next update's
+    /// saturation flag.
+    fn mix(&mut self, out: ControlOutput) -> (ControlOutput, MotorCommand) {
         self.cmd = self.model.mixer.pwm_for(&Controller::wrench(&out));
         (out, self.cmd)
+    }
+
+    /// [`VisionController::update`] with the landing supervisor (if any) choosing the altitude
+    /// command from the input's relative state and `last_fix_s` (capture time of the last
+    /// fused tag fix) at time `t_s`. Without an input (no estimate yet) the supervisor waits
+    /// and the command is level hover thrust. Returns the altitude command used as well.
+    pub fn update_landing(
+        &mut self,
+        t_s: f64,
+        last_fix_s: Option<f64>,
+        inp: Option<&ControlInput>,
+        sp: &Setpoint,
+        dt_s: f64,
+    ) -> (ControlOutput, MotorCommand, AltitudeCommand) {
+        let hold = AltitudeCommand::Height(sp.height_m);
+        let (Some(inp), Some(landing)) = (inp, self.landing.as_mut()) else {
+            let (out, cmd) = self.update(inp, sp, dt_s);
+            return (out, cmd, hold);
+        };
+        let alt = landing.update(
+            &LandingInput {
+                t_s,
+                last_fix_s,
+                rel_pos_m: inp.rel_pos_m,
+                rel_vel_mps: inp.rel_vel_mps,
+            },
+            dt_s,
+        );
+        let out = self
+            .controller
+            .update_with(inp, sp, alt, dt_s, self.cmd.any_saturated());
+        let (out, cmd) = self.mix(out);
+        (out, cmd, alt)
     }
 }
