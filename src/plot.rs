@@ -191,9 +191,21 @@ pub fn xy(
     y_label: &str,
     series: &[Series],
 ) -> Result<(), PlotError> {
+    xy_points(path, title, x_label, y_label, series, &[])
+}
+
+/// [`xy`] with scattered points besides the lines (e.g. touchdown points on a plate).
+pub fn xy_points(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+    points: &[Series],
+) -> Result<(), PlotError> {
     ensure_font();
     let mut r: Option<(f64, f64, f64, f64)> = None;
-    for s in series {
+    for s in series.iter().chain(points) {
         for &(x, y) in &s.points {
             if x.is_finite() && y.is_finite() {
                 r = Some(match r {
@@ -204,7 +216,7 @@ pub fn xy(
         }
     }
     let (x0, x1, y0, y1) = r.unwrap_or((-1.0, 1.0, -1.0, 1.0));
-    let half = ((x1 - x0).max(y1 - y0) / 2.0 * 1.1).max(0.5);
+    let half = ((x1 - x0).max(y1 - y0) / 2.0 * 1.1).max(if points.is_empty() { 0.5 } else { 1e-3 });
     let (cx, cy) = ((x0 + x1) / 2.0, (y0 + y1) / 2.0);
     let root = BitMapBackend::new(path, (800, 800)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
@@ -222,6 +234,19 @@ pub fn xy(
         .label_style(("sans-serif", 13))
         .draw()
         .map_err(|e| draw_err(path, e))?;
+    for s in points {
+        let color = s.color;
+        chart
+            .draw_series(
+                s.points
+                    .iter()
+                    .filter(|p| p.0.is_finite() && p.1.is_finite())
+                    .map(|&p| Circle::new(p, 3, color.filled())),
+            )
+            .map_err(|e| draw_err(path, e))?
+            .label(s.name)
+            .legend(move |(x, y)| Circle::new((x + 9, y), 3, color.filled()));
+    }
     draw_series_with_legend(&mut chart, series, path)?;
     root.present().map_err(|e| draw_err(path, e))?;
     Ok(())

@@ -5,6 +5,8 @@
 //! optional disturbances (wind gusts, sensor biases, camera blackouts). Model files default to
 //! the embedded `models/*.toml`; a scenario can point at others (paths relative to itself).
 
+use crate::control::landing::LandingParams;
+use crate::dynamics::contact::{LandingGear, TouchdownLimits};
 use crate::dynamics::Profile;
 use crate::params::{self, FieldError, ParamError, Validate};
 use serde::{Deserialize, Serialize};
@@ -25,6 +27,11 @@ pub const EMBEDDED_SCENARIOS: &[(&str, &str)] = &[
         include_str!("../models/scenarios/altitude-step.toml"),
     ),
     ("lost", include_str!("../models/scenarios/lost.toml")),
+    ("land", include_str!("../models/scenarios/land.toml")),
+    (
+        "land-moving",
+        include_str!("../models/scenarios/land-moving.toml"),
+    ),
     ("gust", include_str!("../models/scenarios/gust.toml")),
     (
         "gyro-bias",
@@ -159,6 +166,73 @@ pub struct Disturbances {
     pub accel_bias_mps2: Option<[f64; 3]>,
 }
 
+/// `[landing]`: land on the robot's plate instead of holding the set point. The run starts at
+/// `quad.height_m`, settles, descends under the supervisor and ends at first contact.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LandingSetup {
+    /// `[landing.supervisor]`: when to descend, how fast, when to abort.
+    pub supervisor: LandingParams,
+    /// `[landing.touchdown]`: the limits a touchdown must respect to count as landed.
+    pub touchdown: TouchdownLimits,
+    /// `[landing.gear]`: where the feet are.
+    pub gear: LandingGear,
+}
+
+impl Validate for LandingSetup {
+    fn validate(&self) -> Result<(), FieldError> {
+        let p = &self.supervisor;
+        let f = |n: &str| format!("landing.supervisor.{n}");
+        params::non_negative(&f("settle_radius_m"), p.settle_radius_m)?;
+        params::non_negative(&f("settle_speed_mps"), p.settle_speed_mps)?;
+        params::non_negative(&f("settle_time_s"), p.settle_time_s)?;
+        params::positive(&f("descent_time_constant_s"), p.descent_time_constant_s)?;
+        params::in_range(
+            &f("max_descent_rate_mps"),
+            p.max_descent_rate_mps,
+            1e-3,
+            5.0,
+        )?;
+        params::in_range(&f("final_height_m"), p.final_height_m, 0.0, 50.0)?;
+        params::in_range(
+            &f("final_descent_rate_mps"),
+            p.final_descent_rate_mps,
+            1e-3,
+            5.0,
+        )?;
+        params::in_range(&f("commit_height_m"), p.commit_height_m, 0.0, 50.0)?;
+        params::positive(&f("abort_radius_m"), p.abort_radius_m)?;
+        params::positive(&f("lost_timeout_s"), p.lost_timeout_s)?;
+        params::in_range(&f("max_attempts"), p.max_attempts as f64, 1.0, 100.0)?;
+        params::in_range(&f("climb_height_m"), p.climb_height_m, 0.3, 50.0)?;
+        params::in_range(&f("climb_rate_mps"), p.climb_rate_mps, 1e-3, 5.0)?;
+        let t = &self.touchdown;
+        params::non_negative("landing.touchdown.max_vz_mps", t.max_vz_mps)?;
+        params::non_negative("landing.touchdown.max_vh_mps", t.max_vh_mps)?;
+        params::in_range("landing.touchdown.max_tilt_rad", t.max_tilt_rad, 0.0, 1.5)?;
+        let g = &self.gear;
+        params::in_range("landing.gear.feet_below_cg_m", g.feet_below_cg_m, 0.0, 2.0)?;
+        params::in_range(
+            "landing.gear.feet_half_span_m",
+            g.feet_half_span_m,
+            0.0,
+            2.0,
+        )?;
+        if p.final_height_m <= g.feet_below_cg_m {
+            return Err(FieldError::new(
+                "landing.supervisor.final_height_m",
+                format!(
+                    "must be above the feet's depth below the centre of mass \
+                     (landing.gear.feet_below_cg_m = {} m), or the descent never reaches the \
+                     plate",
+                    g.feet_below_cg_m
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Optional model files (paths relative to the scenario file).
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
@@ -200,6 +274,9 @@ pub struct Scenario {
     pub disturbances: Disturbances,
     #[serde(default)]
     pub models: ModelFiles,
+    /// Land on the robot ([`LandingSetup`]); absent: hold the set point for `duration_s`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub landing: Option<LandingSetup>,
     /// Directory model paths are relative to (set on load, not read from the file).
     #[serde(skip)]
     pub base_dir: Option<PathBuf>,
@@ -284,6 +361,9 @@ impl Validate for Scenario {
         }
         if let Some(b) = &self.disturbances.accel_bias_mps2 {
             params::all_finite("disturbances.accel_bias_mps2", b)?;
+        }
+        if let Some(l) = &self.landing {
+            l.validate()?;
         }
         Ok(())
     }

@@ -154,15 +154,22 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
             w.write_record(row.iter().map(|(_, v)| v))?;
         }
         w.flush()?;
+        let landing = landing_envelope(&scenario, &runs, &out_dir)?;
         if a.json {
-            println!(
-                "{}",
-                serde_json::json!({"runs": runs, "mean": mean, "p95": p95, "consistency": mc.map(|c| serde_json::json!({
-                    "nees_mean": c.mean, "nees_bounds": c.bounds, "nees_fraction_inside": c.fraction_inside,
-                    "nees_mean_inside": c.mean_inside, "dof": c.dof, "runs": c.runs,
-                    "nis_camera_mean": mean.get("nis_camera_mean"), "nis_altimeter_mean": mean.get("nis_altimeter_mean"),
-                }))})
-            );
+            let mut v = serde_json::json!({"runs": runs, "mean": mean, "p95": p95, "consistency": mc.map(|c| serde_json::json!({
+                "nees_mean": c.mean, "nees_bounds": c.bounds, "nees_fraction_inside": c.fraction_inside,
+                "nees_mean_inside": c.mean_inside, "dof": c.dof, "runs": c.runs,
+                "nis_camera_mean": mean.get("nis_camera_mean"), "nis_altimeter_mean": mean.get("nis_altimeter_mean"),
+            }))});
+            if let Some(l) = &landing {
+                // The envelope's keys at the top level (landed_rate, touchdown_error_p95_m...).
+                if let (Some(obj), serde_json::Value::Object(l)) =
+                    (v.as_object_mut(), serde_json::to_value(l)?)
+                {
+                    obj.extend(l.into_iter().filter(|(k, _)| k != "runs"));
+                }
+            }
+            println!("{v}");
         } else {
             println!(
                 "{} runs of {} (seeds {}..{}):",
@@ -186,6 +193,9 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
                     mean[key].as_f64().unwrap_or(f64::NAN),
                     p95[key].as_f64().unwrap_or(f64::NAN)
                 );
+            }
+            if let Some(l) = &landing {
+                print!("{}", l.text());
             }
             if let Some(c) = &mc {
                 println!(
@@ -285,4 +295,37 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The landing envelope of a landing scenario's runs, and `touchdown.png` of every run's
+/// touchdown point on the plate.
+fn landing_envelope(
+    scenario: &Scenario,
+    runs: &[metrics::Metrics],
+    out_dir: &std::path::Path,
+) -> anyhow::Result<Option<sim::landing::LandingSummary>> {
+    let (Some(setup), Some(summary)) = (
+        scenario.landing,
+        sim::landing::LandingSummary::of(runs.iter().filter_map(|m| m.landing.as_ref())),
+    ) else {
+        return Ok(None);
+    };
+    let models = sim::Models::for_scenario(scenario)?;
+    let points: Vec<_> = runs.iter().filter_map(|m| m.landing.as_ref()).collect();
+    sim::landing::write_touchdown_plot(
+        &out_dir.join("touchdown.png"),
+        &format!(
+            "{}: {} touchdowns, {:.0} % landed (robot frame)",
+            scenario.name,
+            summary.touchdowns,
+            100.0 * summary.landed_rate
+        ),
+        &tagloop::dynamics::contact::Plate {
+            height_m: models.target.plate_height_m,
+            size_m: models.target.plate_size_m,
+        },
+        setup.gear.feet_half_span_m,
+        &points,
+    )?;
+    Ok(Some(summary))
 }

@@ -52,6 +52,9 @@ pub struct Metrics {
     pub roi_hit_rate: Option<f64>,
     pub wall_s: f64,
     pub real_time_factor: f64,
+    /// A landing scenario's figures (its keys flattened into this object).
+    #[serde(flatten)]
+    pub landing: Option<super::landing::LandingMetrics>,
 }
 
 fn rms(v: impl Iterator<Item = f64>) -> f64 {
@@ -106,7 +109,11 @@ pub fn compute(
             .iter()
             .filter(|r| r.t_s >= s.duration_s - tail)
             .map(horiz)),
-        altitude_rms_m: rms(settled.iter().map(|r| -r.truth_x[2] - r.height_setpoint_m)),
+        // No height set point during a landing's constant-rate segment (NaN): skipped.
+        altitude_rms_m: rms(settled
+            .iter()
+            .map(|r| -r.truth_x[2] - r.height_setpoint_m)
+            .filter(|e| e.is_finite())),
         heading_rms_rad: rms(settled
             .iter()
             .map(|r| crate::frames::wrap_angle(r.truth_x[8]))),
@@ -145,6 +152,10 @@ pub fn compute(
         roi_hit_rate: None,
         wall_s,
         real_time_factor: s.duration_s / wall_s.max(1e-9),
+        landing: s
+            .landing
+            .as_ref()
+            .map(|_| super::landing::LandingMetrics::not_run()),
     }
 }
 

@@ -8,6 +8,7 @@
 //! the same scenario and seed give the same log bit for bit, whatever the thread count.
 
 pub mod batch;
+pub mod landing;
 pub mod latency_sweep;
 pub mod metrics;
 pub mod output;
@@ -28,7 +29,8 @@ pub use crate::chain::{sim_truth as truth_relative, truth_full, FrameReport};
 use crate::camera::{QuadPose, Renderer, TargetPose};
 use crate::chain;
 use crate::control::{
-    ControlInput, ControlOutput, Controller, Gains, RelativeFix, Setpoint, VisionController,
+    AltitudeCommand, ControlInput, ControlOutput, Controller, Gains, RelativeFix, Setpoint,
+    VisionController,
 };
 use crate::detect::{
     self, Detection, Detector, DetectorKind, GrayView, Tracker, TruthDetector, WindowOutcome,
@@ -129,6 +131,8 @@ pub struct SimResult {
     /// The estimator's consistency record (NEES over every state, NIS per measurement type,
     /// bias estimates against the true biases).
     pub consistency: Consistency,
+    /// A landing run's record: touchdown, supervisor phases, plate.
+    pub landing: Option<landing::LandingRun>,
 }
 
 /// Per-sample consistency data of a run, beside the log (one entry per IMU sample after the
@@ -395,6 +399,8 @@ pub struct Sim {
     plant_cmd: MotorCommand,
     /// Commands still being computed, with the sim time each reaches the plant.
     cmd_queue: VecDeque<(f64, MotorCommand)>,
+    /// A landing scenario's touchdown check and record ([`landing`]).
+    landing: Option<landing::LandingRun>,
 }
 
 impl Sim {
@@ -478,7 +484,21 @@ impl Sim {
                 last_rates: Vector3::zeros(),
             },
             plant_cmd: *VisionController::new(controller.clone(), &model, hover).command(),
-            command: VisionController::new(controller, &model, hover),
+            command: match &s.landing {
+                Some(l) => VisionController::new(controller, &model, hover).with_landing(
+                    crate::control::landing::Landing::new(l.supervisor, s.quad.height_m),
+                ),
+                None => VisionController::new(controller, &model, hover),
+            },
+            landing: s.landing.map(|l| {
+                landing::LandingRun::new(
+                    l,
+                    crate::dynamics::contact::Plate {
+                        height_m: models.target.plate_height_m,
+                        size_m: models.target.plate_size_m,
+                    },
+                )
+            }),
             gains,
             nan_events: 0,
             log: Vec::new(),
@@ -513,9 +533,21 @@ impl Sim {
         &self.camera.renderer
     }
 
-    /// Whether the run has reached the scenario's duration.
+    /// Whether the run has reached the scenario's duration, or a landing has touched down.
     pub fn finished(&self) -> bool {
-        self.plant.step_index >= self.steps_total()
+        self.plant.step_index >= self.steps_total() || self.touched_down()
+    }
+
+    /// A landing run's feet have touched the plate or the ground (the run ends there).
+    pub fn touched_down(&self) -> bool {
+        self.landing
+            .as_ref()
+            .is_some_and(|l| l.touchdown().is_some())
+    }
+
+    /// A landing run's record (touchdown, phases), if the scenario lands.
+    pub fn landing(&self) -> Option<&landing::LandingRun> {
+        self.landing.as_ref()
     }
 
     /// Number of truth steps in the scenario.
@@ -555,7 +587,7 @@ impl Sim {
         };
         obs.start(&self);
         let wall = Instant::now();
-        while self.plant.step_index < total {
+        while self.plant.step_index < total && !self.touched_down() {
             self.step_observed(obs)?;
             if let Some(b) = &bar {
                 if self.plant.step_index.is_multiple_of(500) {
@@ -569,8 +601,16 @@ impl Sim {
         }
         let wall_s = wall.elapsed().as_secs_f64();
         let track = self.tracker.stats();
+        // A landing ends at touchdown: its figures cover the simulated time.
+        let ran = match self.landing {
+            Some(_) => Scenario {
+                duration_s: self.time_s(),
+                ..self.scenario.clone()
+            },
+            None => self.scenario.clone(),
+        };
         let mut metrics = metrics::compute(
-            &self.scenario,
+            &ran,
             &self.log,
             self.camera.frames,
             track.detected,
@@ -578,6 +618,15 @@ impl Sim {
             wall_s,
         );
         metrics.roi_hit_rate = track.roi.hit_rate();
+        if let Some(l) = &self.landing {
+            let c = &self.fusion.ekf.status().counters;
+            let attempts = self.command.landing().map_or(0, |s| s.attempts());
+            metrics.landing = Some(l.report(
+                attempts,
+                c.reacquisitions + c.forced_readmissions,
+                self.time_s(),
+            ));
+        }
         metrics::add_consistency(
             &mut metrics,
             &self.scenario,
@@ -600,6 +649,7 @@ impl Sim {
             render_us: self.camera.render_us,
             rejections,
             consistency: self.fusion.consistency,
+            landing: self.landing,
             scenario: self.scenario,
         })
     }
@@ -751,6 +801,9 @@ impl Sim {
         }
         check_truth_bounds(&p.quad, t)?;
         p.step_index += 1;
+        if let Some(l) = &mut self.landing {
+            l.check(t + dt, &p.quad, &p.robot.state);
+        }
         Ok(())
     }
 
@@ -1066,14 +1119,22 @@ impl Sim {
             height_m: self.scenario.height_setpoint(t),
             offset_m: [0.0, 0.0],
         };
-        // Before the first fix: level, hover thrust.
+        let last_fix_s = match self.landing {
+            Some(_) => self.fusion.ekf.status().last_fix_s,
+            None => None,
+        };
+        // Before the first fix: level, hover thrust. A landing's supervisor chooses the
+        // altitude command.
         let vision = &mut self.command;
-        let ((out, cmd), done_s): ((ControlOutput, _), _) = threaded::exec_stage(
+        let ((out, cmd, alt), done_s): ((ControlOutput, _, _), _) = threaded::exec_stage(
             &mut self.exec,
             StageJob::Control,
             self.imu_path_done_s,
-            || vision.update(ready.then_some(&inp), &sp, dt),
+            || vision.update_landing(t, last_fix_s, ready.then_some(&inp), &sp, dt),
         );
+        if let (Some(l), Some(s)) = (&mut self.landing, self.command.landing()) {
+            l.note_phase(t, s.phase());
+        }
         // The plant flies the command once its computation has finished (at once inline).
         if done_s <= t {
             self.plant_cmd = cmd;
@@ -1138,7 +1199,10 @@ impl Sim {
             control: out,
             pwm: cmd.pwm.into(),
             saturated: cmd.any_saturated(),
-            height_setpoint_m: sp.height_m,
+            height_setpoint_m: match alt {
+                AltitudeCommand::Height(h) => h,
+                AltitudeCommand::DescentRate(_) => f64::NAN,
+            },
         });
         self.fusion.last_center_nis = f64::NAN;
     }

@@ -355,6 +355,22 @@ pub fn write_plots(dir: &Path, res: &SimResult) -> anyhow::Result<Vec<PathBuf>> 
         &res.consistency.bias,
     )?;
     out.push(p);
+    if let (Some(l), Some(m)) = (&res.landing, &res.metrics.landing) {
+        let p = dir.join("descent.png");
+        super::landing::write_descent_plot(&p, name, log, l.phases())?;
+        out.push(p);
+        let p = dir.join("touchdown.png");
+        super::landing::write_touchdown_plot(
+            &p,
+            &format!("{name}: touchdown on the plate (robot frame)"),
+            &l.plate(),
+            res.scenario
+                .landing
+                .map_or(0.0, |s| s.gear.feet_half_span_m),
+            &[m],
+        )?;
+        out.push(p);
+    }
     Ok(out)
 }
 
@@ -394,6 +410,9 @@ pub fn summary(res: &SimResult) -> String {
         100.0 * m.saturation_fraction,
         m.nan
     );
+    if let Some(l) = &m.landing {
+        s += &super::landing::summary_line(l);
+    }
     if !res.detect_us.is_empty() {
         let mut d = res.detect_us.clone();
         d.sort_by(f64::total_cmp);
