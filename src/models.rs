@@ -53,7 +53,7 @@ impl Models {
             camera = camera.without_noise();
         }
         let target: TargetParams = match s.model_path(&m.target) {
-            Some(p) => params::load(&p)?,
+            Some(p) => load_or_embedded(s, &p)?,
             None => params::load_embedded("target.toml")?,
         };
         let gains = match s.model_path(&m.gains) {
@@ -77,5 +77,21 @@ impl Models {
             estimator,
             detector,
         })
+    }
+}
+
+/// A scenario's model file; an embedded scenario (no directory) names the embedded models by
+/// their path relative to `models/scenarios/` (e.g. `../target-landing.toml`), so a path that
+/// is not a file falls back to the embedded model of that name.
+fn load_or_embedded<T: serde::de::DeserializeOwned + crate::params::Validate>(
+    s: &Scenario,
+    p: &std::path::Path,
+) -> Result<T, ParamError> {
+    let name = p.file_name().and_then(|n| n.to_str());
+    match name {
+        Some(n) if s.base_dir.is_none() && !p.exists() && params::embedded(n).is_ok() => {
+            params::load_embedded(n)
+        }
+        _ => params::load(p),
     }
 }

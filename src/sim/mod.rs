@@ -1022,7 +1022,8 @@ impl Sim {
             },
             t,
             || {
-                if companions.is_empty() {
+                // A lone detection of another plate tag still needs its size and offset.
+                if companions.is_empty() && d.tag.is_none() {
                     chain::fuse_detection(ekf, stamp_s, &d)
                 } else {
                     chain::fuse_detections(ekf, stamp_s, &d, &companions)
