@@ -373,6 +373,8 @@ struct Fusion {
     last_center_nis: f64,
     raw: RawState,
     last_rates: Vector3<f64>,
+    /// Re-initialisations from a camera frame after the first (reacquired or forced).
+    reinits: u64,
 }
 
 /// One closed-loop simulation, its fields grouped by stage: plant (truth and sensors) ->
@@ -491,6 +493,7 @@ impl Sim {
                 last_center_nis: f64::NAN,
                 raw: RawState::default(),
                 last_rates: Vector3::zeros(),
+                reinits: 0,
             },
             plant_cmd: *VisionController::new(controller.clone(), &model, hover).command(),
             command: match &s.landing {
@@ -628,13 +631,8 @@ impl Sim {
         );
         metrics.roi_hit_rate = track.roi.hit_rate();
         if let Some(l) = &self.landing {
-            let c = &self.fusion.ekf.status().counters;
             let attempts = self.command.landing().map_or(0, |s| s.attempts());
-            metrics.landing = Some(l.report(
-                attempts,
-                c.reacquisitions + c.forced_readmissions,
-                self.time_s(),
-            ));
+            metrics.landing = Some(l.report(attempts, self.fusion.reinits, self.time_s()));
         }
         metrics::add_consistency(
             &mut metrics,
@@ -1030,6 +1028,9 @@ impl Sim {
                 }
             },
         );
+        if let crate::estimate::FuseOutcome::Initialized(k) = outcome {
+            f.reinits += u64::from(k != crate::estimate::InitKind::First);
+        }
         f.last_center_nis = outcome
             .report()
             .and_then(|r| r.center)
