@@ -449,6 +449,31 @@ mod tests {
     }
 
     #[test]
+    fn landing_table_is_checked_field_by_field() {
+        let land = Scenario::resolve("land").expect("land");
+        assert!(land.landing.is_some());
+        assert!(Scenario::resolve("hover").expect("hover").landing.is_none());
+        let text = EMBEDDED_SCENARIOS
+            .iter()
+            .find(|(n, _)| *n == "land")
+            .map(|(_, t)| *t)
+            .expect("land");
+        let bad = text.replace("final_height_m = 0.25", "final_height_m = 0.1");
+        let err = params::parse::<Scenario>(&bad, Path::new("land.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("landing.supervisor.final_height_m") && err.contains("feet_below_cg_m"),
+            "{err}"
+        );
+        let bad = text.replace("max_attempts = 3", "max_attempts = 0");
+        let err = params::parse::<Scenario>(&bad, Path::new("land.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("landing.supervisor.max_attempts"), "{err}");
+    }
+
+    #[test]
     fn bad_scenario_names_the_field() {
         let text = EMBEDDED_SCENARIOS[0]
             .1
