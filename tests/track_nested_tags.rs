@@ -153,3 +153,49 @@ fn descent_switches_tags_without_a_jump() {
     assert!(e.x.hypot(e.y) < 0.01, "horizontal error {e:?}");
     assert!(e.z.abs() < 0.02, "vertical error {e:?}");
 }
+
+fn hover_low(target: &str, height_m: f64) -> tagloop::sim::Sim {
+    use tagloop::sim::{Models, Scenario, Sim, SimOptions};
+    let mut s = Scenario::resolve("hover").unwrap();
+    s.duration_s = 3.0;
+    s.settle_s = 1.0;
+    s.quad.start_ned_m = [0.03, -0.02, -(0.3 + height_m)];
+    s.quad.height_m = height_m;
+    s.models.target = Some(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(target));
+    let models = Models::for_scenario(&s).unwrap();
+    Sim::new(s, models, SimOptions::default()).unwrap()
+}
+
+/// The sim's render -> track -> fuse path with the landing pad: hovering 0.7 m above the
+/// plate (big tag ~216 px, above the 200 px hand-over), the sim tracks the nested tag (its
+/// ROI holds only the nested tag, so most frames fuse it alone with its own size), sees
+/// both, never re-initialises, and the estimate stays on the truth.
+#[test]
+fn sim_tracks_the_nested_tag_on_the_landing_pad() {
+    let mut sim = hover_low("models/target-landing.toml", 0.7);
+    while !sim.finished() {
+        sim.step().unwrap();
+    }
+    let tr = sim.tracker();
+    assert_eq!(tr.active_tag().map(|t| t.id), Some(1), "on the nested tag");
+    assert_eq!(tr.tag_switches(), 1, "one hand-over");
+    assert_eq!(tr.stats().ids_seen, vec![1, 48], "both tags seen");
+    let st = sim.ekf().status();
+    assert_eq!(st.counters.initializations, 1);
+    assert_eq!(st.counters.reacquisitions, 0);
+    let r = sim.run().unwrap();
+    let m = &r.metrics;
+    println!(
+        "frames {} detections {} est_pos_rms {:.4} m roi_hit {:?}",
+        m.frames, m.detections, m.est_pos_rms_m, m.roi_hit_rate
+    );
+    assert!(
+        m.detection_rate > 0.95,
+        "detection rate {}",
+        m.detection_rate
+    );
+    // Measured 1.3 cm: the filter's settling after initialisation dominates this short run
+    // (3 s, 1 s settle; the nested tag's centre noise is ~0.3 px = 0.6 mm at 0.7 m); a tag
+    // fused with the wrong size would put the height off by a factor 7, metres.
+    assert!(m.est_pos_rms_m < 0.02, "estimate rms {} m", m.est_pos_rms_m);
+}

@@ -540,6 +540,16 @@ impl Sim {
         self.camera.renderer.camera()
     }
 
+    /// The tracking stage (its active plate tag, switches and counters).
+    pub fn tracker(&self) -> &Tracker {
+        &self.tracker
+    }
+
+    /// The filter.
+    pub fn ekf(&self) -> &Ekf {
+        &self.fusion.ekf
+    }
+
     /// The renderer (shared: observers render whole frames with it, [`FrameScene`]).
     pub fn renderer(&self) -> &std::sync::Arc<Renderer> {
         &self.camera.renderer
@@ -1020,8 +1030,7 @@ impl Sim {
             },
             t,
             || {
-                // A lone detection of another plate tag still needs its size and offset.
-                if companions.is_empty() && d.tag.is_none() {
+                if companions.is_empty() {
                     chain::fuse_detection(ekf, stamp_s, &d)
                 } else {
                     chain::fuse_detections(ekf, stamp_s, &d, &companions)
