@@ -56,6 +56,9 @@ pub struct Metrics {
     pub roi_hit_rate: Option<f64>,
     pub wall_s: f64,
     pub real_time_factor: f64,
+    /// A landing scenario's figures (its keys flattened into this object).
+    #[serde(flatten)]
+    pub landing: Option<super::landing::LandingMetrics>,
 }
 
 /// Where a run met non-finite values, by cause ([`Metrics::nan`] is their total), and the
@@ -172,9 +175,11 @@ pub fn compute(
             .iter()
             .filter(|r| r.t_s >= s.duration_s - tail)
             .map(horiz)),
+        // No height set point during a landing's constant-rate segment (NaN): skipped.
         altitude_rms_m: rms(settled
             .iter()
-            .map(|r| -r.truth_x[est_idx::PZ] - r.height_setpoint_m)),
+            .map(|r| -r.truth_x[est_idx::PZ] - r.height_setpoint_m)
+            .filter(|e| e.is_finite())),
         heading_rms_rad: rms(settled
             .iter()
             .map(|r| crate::frames::wrap_angle(r.truth_x[est_idx::PSI]))),
@@ -220,6 +225,10 @@ pub fn compute(
         roi_hit_rate: None,
         wall_s,
         real_time_factor: s.duration_s / wall_s.max(1e-9),
+        landing: s
+            .landing
+            .as_ref()
+            .map(|_| super::landing::LandingMetrics::not_run()),
     }
 }
 
