@@ -19,7 +19,7 @@ use super::fuse_camera::{CameraMeasurement, CameraModel, ZHEADING, ZSIZE, ZU, ZV
 use super::history::History;
 use super::imu_bias::{self, BAX, BGX, NXB};
 use super::lpf::Lpf3;
-use super::params::{EstimatorParams, FilterModel};
+use super::params::{EstimatorParams, FilterModel, ImuInputForm};
 pub use super::report::{
     Counters, EstimateError, FuseOutcome, GateDecision, InitKind, PartReport, Rejection, Source,
     Status, UpdateReport,
@@ -114,6 +114,8 @@ pub(super) struct Core<const N: usize> {
     pub(super) x: SVector<f64, N>,
     pub(super) p: SMatrix<f64, N, N>,
     pub(super) held: ImuInput,
+    /// Time of the held sample.
+    pub(super) held_t_s: f64,
     pub(super) initialized: bool,
     pub(super) last_fix_s: f64,
     pub(super) frames_since_init: u32,
@@ -259,6 +261,7 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         if self.last_imu_s.is_none() {
             self.core.t_s = t_s;
             self.core.held = input;
+            self.core.held_t_s = t_s;
             self.history.push(t_s, Event::Imu(input), self.core.clone());
         } else {
             let out = self.insert(t_s, Event::Imu(input));
@@ -711,6 +714,22 @@ impl Ekf {
     }
 }
 
+/// The gyro and accelerometer linearly interpolated at `t_s` between the sample `a` (at
+/// `ta_s`) and `b` (at `tb_s`); the target feedforward is `a`'s (as with the hold). Falls back to `a` when the
+/// interval is degenerate (the first sample, or equal times).
+fn interpolate(a: &ImuInput, ta_s: f64, b: &ImuInput, tb_s: f64, t_s: f64) -> ImuInput {
+    let span = tb_s - ta_s;
+    if !(span.is_finite() && span > 0.0) {
+        return *a;
+    }
+    let w = ((t_s - ta_s) / span).clamp(0.0, 1.0);
+    ImuInput {
+        gyro_radps: a.gyro_radps + (b.gyro_radps - a.gyro_radps) * w,
+        accel_mps2: a.accel_mps2 + (b.accel_mps2 - a.accel_mps2) * w,
+        target: a.target,
+    }
+}
+
 /// The navigation part (first nine states) of any layout's state.
 pub(super) fn nav<const N: usize>(x: &SVector<f64, N>) -> State {
     x.fixed_rows::<NX>(0).into_owned()
@@ -736,15 +755,24 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
 
     /// Advances `c` to `t_s` and applies `event`.
     pub(super) fn apply(&self, c: &mut Core<N>, t_s: f64, event: &Event) -> FuseOutcome {
-        let (t0, held) = (c.t_s, c.held);
-        self.advance(c, t_s);
+        let t0 = c.t_s;
+        // The input from the last event to this one: the held sample, or with `linear` and
+        // a new IMU sample the interpolation at the interval's midpoint.
+        let input = match event {
+            Event::Imu(u) if self.params.prediction.imu_input == ImuInputForm::Linear => {
+                interpolate(&c.held, c.held_t_s, u, t_s, 0.5 * (t0 + t_s))
+            }
+            _ => c.held,
+        };
+        self.advance(c, t_s, &input);
         let sf = self.fuses_specific_force();
         if sf {
-            self.accumulate_specific_force(c, &held, c.t_s - t0);
+            self.accumulate_specific_force(c, &input, c.t_s - t0);
         }
         match event {
             Event::Imu(u) => {
                 c.held = *u;
+                c.held_t_s = t_s;
                 FuseOutcome::Updated(UpdateReport {
                     specific_force: if sf {
                         self.fuse_specific_force(c)
@@ -760,9 +788,9 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         }
     }
 
-    /// Propagates with the held input from `c.t_s` to `t_s` in equal Euler sub-steps no
-    /// longer than `max_substep_s`; a non-finite result is undone and counted.
-    fn advance(&self, c: &mut Core<N>, t_s: f64) {
+    /// Propagates with `input` from `c.t_s` to `t_s` in equal Euler sub-steps no longer
+    /// than `max_substep_s`; a non-finite result is undone and counted.
+    fn advance(&self, c: &mut Core<N>, t_s: f64, input: &ImuInput) {
         let dt = t_s - c.t_s;
         if !dt.is_finite() || dt <= 0.0 {
             if dt.is_finite() || c.t_s == f64::NEG_INFINITY {
@@ -774,7 +802,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         let h = dt / n as f64;
         let (x0, p0) = (c.x, c.p);
         for _ in 0..n {
-            L::propagate(&self.model, &self.params, &mut c.x, &mut c.p, &c.held, h);
+            L::propagate(&self.model, &self.params, &mut c.x, &mut c.p, input, h);
             self.limit(&mut c.p);
         }
         if !c.x.iter().all(|v| v.is_finite()) || !c.p.iter().all(|v| v.is_finite()) {

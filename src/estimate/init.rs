@@ -27,6 +27,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             x: SVector::zeros(),
             p,
             held: ImuInput::hover(prm.prediction.gravity_mps2),
+            held_t_s: f64::NEG_INFINITY,
             initialized: false,
             last_fix_s: f64::NEG_INFINITY,
             frames_since_init: 0,

@@ -189,6 +189,25 @@ pub struct PredictionParams {
     pub max_substep_s: f64,
     /// Gravity, m/s^2.
     pub gravity_mps2: f64,
+    /// How the IMU samples drive the propagation between them (absent: `hold`, the seed's).
+    #[serde(default)]
+    pub imu_input: ImuInputForm,
+}
+
+/// The IMU input between two samples.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum ImuInputForm {
+    /// Zero-order hold: a sample drives the interval after it (Algorithm 2 as printed). The
+    /// attitude then lags the truth by half a sample period (`omega_dot h / 2` per unit
+    /// time): 4 ms at 120 Hz, which a camera with sub-0.1 px accuracy sees.
+    #[default]
+    Hold,
+    /// Linear interpolation: once the next sample has arrived, the interval between two
+    /// samples is propagated with the interpolated input at each sub-interval's midpoint
+    /// (the trapezoidal rule); up to a measurement inside the newest interval the last
+    /// sample is held (an error quadratic in that fraction, not accumulated).
+    Linear,
 }
 
 /// Continuous-time process noise: power spectral densities of the white noises driving the
@@ -467,6 +486,7 @@ impl EstimatorParams {
                 frame_rotation: true,
                 max_substep_s: 0.01,
                 gravity_mps2: 9.81,
+                imu_input: ImuInputForm::Linear,
             },
             process_noise: ProcessNoise {
                 gyro_psd_rad2_per_s: s.gyro_noise_density.powi(2),
