@@ -146,7 +146,7 @@ fn blocks(m: &Model, n: &ProcessNoise, b: &ImuBiasParams, x: &StateB, u: &ImuInp
             &m,
             &ProcessNoise {
                 accel_xy_psd_m2_per_s3: q,
-                accel_vz_psd_m2_per_s3: q,
+                accel_vz_psd_m2_per_s3: b.unmodelled_accel_vz_psd_m2_per_s3.unwrap_or(q),
                 ..n.clone()
             },
             &x9,

@@ -63,6 +63,11 @@ pub struct ImuBiasParams {
     /// integrates the measured specific force on all three axes. Absent: those two are used.
     #[serde(default)]
     pub unmodelled_accel_psd_m2_per_s3: Option<f64>,
+    /// The vertical axis' unmodelled acceleration, (m/s^2)^2 / s, where it differs from the
+    /// horizontal one (the thrust changes faster than the IMU samples it in a climb).
+    /// Absent: `unmodelled_accel_psd_m2_per_s3` on all three axes.
+    #[serde(default)]
+    pub unmodelled_accel_vz_psd_m2_per_s3: Option<f64>,
 }
 
 impl Default for ImuBiasParams {
@@ -469,7 +474,9 @@ impl SensorNoise {
 
 /// The bias-aware filter's unmodelled acceleration PSD, (m/s^2)^2 / s (see
 /// `models/estimator.toml`).
-pub const UNMODELLED_ACCEL_PSD: f64 = 1e-2;
+pub const UNMODELLED_ACCEL_PSD: f64 = 1e-5;
+/// Its vertical counterpart (see `models/estimator.toml`).
+pub const UNMODELLED_ACCEL_VZ_PSD: f64 = 3e-5;
 
 /// Chi-square 99.9% quantiles used as the default gates.
 pub const CHI2_999_DOF1: f64 = 10.828;
@@ -495,8 +502,8 @@ impl EstimatorParams {
                 accel_vz_psd_m2_per_s3: 0.01,
                 target_accel_psd_m2_per_s3: 0.25,
                 target_yaw_rate_psd_rad2_per_s: 0.05,
-                target_accel_psd_ff_m2_per_s3: 0.01,
-                target_yaw_rate_psd_ff_rad2_per_s: 0.001,
+                target_accel_psd_ff_m2_per_s3: 1e-4,
+                target_yaw_rate_psd_ff_rad2_per_s: 1e-6,
             },
             init: InitParams {
                 attitude_sigma_rad: 0.035,
@@ -557,6 +564,7 @@ impl EstimatorParams {
                 accel_bias_rw_psd_m2_per_s5: s.accel_bias_random_walk.powi(2),
                 accel_xy_psd_m2_per_s3: s.accel_noise_density.powi(2),
                 unmodelled_accel_psd_m2_per_s3: Some(UNMODELLED_ACCEL_PSD),
+                unmodelled_accel_vz_psd_m2_per_s3: Some(UNMODELLED_ACCEL_VZ_PSD),
             },
             specific_force: SpecificForceFusion {
                 enabled: true,
@@ -579,9 +587,9 @@ impl NoiseBySize {
             center_sigma_px: vec![0.0175, 0.0161, 0.0116],
             size_sigma_frac: vec![0.0004, 0.00014, 0.00014],
             heading_sigma_rad: vec![0.00037, 0.00043, 0.00023],
-            center_floor_px: 0.15,
-            size_floor_px: 0.05,
-            heading_floor_rad: 0.002,
+            center_floor_px: 0.03,
+            size_floor_px: 0.04,
+            heading_floor_rad: 0.0007,
         }
     }
 }
@@ -726,6 +734,9 @@ impl Validate for ImuBiasParams {
         )?;
         if let Some(q) = self.unmodelled_accel_psd_m2_per_s3 {
             params::non_negative("unmodelled_accel_psd_m2_per_s3", q)?;
+        }
+        if let Some(q) = self.unmodelled_accel_vz_psd_m2_per_s3 {
+            params::non_negative("unmodelled_accel_vz_psd_m2_per_s3", q)?;
         }
         params::non_negative("accel_xy_psd_m2_per_s3", self.accel_xy_psd_m2_per_s3)
     }
