@@ -714,9 +714,9 @@ impl Ekf {
     }
 }
 
-/// The gyro and accelerometer linearly interpolated at `t_s` between the sample `a` (at
-/// `ta_s`) and `b` (at `tb_s`); the target feedforward is `a`'s (as with the hold). Falls back to `a` when the
-/// interval is degenerate (the first sample, or equal times).
+/// The gyro, accelerometer and target feedforward linearly interpolated at `t_s` between the
+/// sample `a` (at `ta_s`) and `b` (at `tb_s`); the feedforward is `a`'s unless both have one.
+/// Falls back to `a` when the interval is degenerate (the first sample, or equal times).
 fn interpolate(a: &ImuInput, ta_s: f64, b: &ImuInput, tb_s: f64, t_s: f64) -> ImuInput {
     let span = tb_s - ta_s;
     if !(span.is_finite() && span > 0.0) {
@@ -726,7 +726,14 @@ fn interpolate(a: &ImuInput, ta_s: f64, b: &ImuInput, tb_s: f64, t_s: f64) -> Im
     ImuInput {
         gyro_radps: a.gyro_radps + (b.gyro_radps - a.gyro_radps) * w,
         accel_mps2: a.accel_mps2 + (b.accel_mps2 - a.accel_mps2) * w,
-        target: a.target,
+        target: match (a.target, b.target) {
+            (Some(fa), Some(fb)) => Some(TargetFeedforward {
+                speed_mps: fa.speed_mps + (fb.speed_mps - fa.speed_mps) * w,
+                accel_mps2: fa.accel_mps2 + (fb.accel_mps2 - fa.accel_mps2) * w,
+                yaw_rate_radps: fa.yaw_rate_radps + (fb.yaw_rate_radps - fa.yaw_rate_radps) * w,
+            }),
+            _ => a.target,
+        },
     }
 }
 
