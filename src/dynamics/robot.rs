@@ -129,6 +129,70 @@ impl Profile {
     }
 }
 
+impl Profile {
+    /// The same profile driven at cruise speed `v_mps` (a sweep's `robot_speed_mps`): the
+    /// speed of `line`, `circle`, `figure8` and `stop_and_go` is replaced (the circle keeps its
+    /// radius, so the yaw rate scales with the speed); a `scripted` table keeps its times and
+    /// has every row's `u1` and its initial speed scaled so that the speed it settles at is
+    /// `v_mps`. A robot that stands still, or a table that never settles (its last row
+    /// accelerates) or settles at rest, has no cruise speed to scale.
+    pub fn with_cruise_speed(&self, v_mps: f64) -> Result<Profile, FieldError> {
+        const FIELD: &str = "robot_speed_mps";
+        if !v_mps.is_finite() {
+            return Err(FieldError::new(
+                FIELD,
+                format!("must be finite, got {v_mps}"),
+            ));
+        }
+        let mut p = self.clone();
+        match &mut p {
+            Profile::Stationary => {
+                return Err(FieldError::new(
+                    FIELD,
+                    "the scenario's robot is stationary: it has no speed to set",
+                ))
+            }
+            Profile::Line { speed_mps }
+            | Profile::Circle { speed_mps, .. }
+            | Profile::Figure8 { speed_mps, .. }
+            | Profile::StopAndGo { speed_mps, .. } => *speed_mps = v_mps,
+            Profile::Scripted {
+                initial_speed_mps,
+                table,
+            } => {
+                if table.last().is_some_and(|r| r[1] != 0.0) {
+                    return Err(FieldError::new(
+                        FIELD,
+                        "the scripted table's last row accelerates (u1 != 0): the robot never \
+                         settles at a speed that could be scaled",
+                    ));
+                }
+                let cruise = *initial_speed_mps
+                    + table
+                        .windows(2)
+                        .map(|w| w[0][1] * (w[1][0] - w[0][0]))
+                        .sum::<f64>();
+                if !(cruise.abs() > 1e-9) {
+                    return Err(FieldError::new(
+                        FIELD,
+                        format!(
+                            "the scripted table settles at {cruise} m/s: there is no cruise \
+                             speed to scale"
+                        ),
+                    ));
+                }
+                let k = v_mps / cruise;
+                *initial_speed_mps *= k;
+                for r in table.iter_mut() {
+                    r[1] *= k;
+                }
+            }
+        }
+        p.validate()?;
+        Ok(p)
+    }
+}
+
 impl Validate for Profile {
     fn validate(&self) -> Result<(), FieldError> {
         match self {
@@ -246,6 +310,38 @@ impl Robot {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn cruise_speed_scales_every_profile_or_says_why_not() {
+        let line = Profile::Line { speed_mps: 1.0 };
+        assert_eq!(
+            line.with_cruise_speed(2.5).unwrap(),
+            Profile::Line { speed_mps: 2.5 }
+        );
+        // land-moving's table: 0.5 m/s^2 for 2 s, then hold: settles at 1 m/s.
+        let ramp = Profile::Scripted {
+            initial_speed_mps: 0.0,
+            table: vec![[0.0, 0.5, 0.0], [2.0, 0.0, 0.0]],
+        };
+        let fast = ramp.with_cruise_speed(2.0).unwrap();
+        let mut s = RobotState::default();
+        let dt = 1e-3;
+        for k in 0..5000 {
+            let u = fast.input(k as f64 * dt, &s);
+            s.speed_mps += u.u1 * dt;
+        }
+        // Euler over piecewise-constant rows is exact up to the row edge's one step (0.5 mm/s
+        // per m/s^2 of u1 at dt = 1 ms).
+        assert!((s.speed_mps - 2.0).abs() < 2e-3, "{}", s.speed_mps);
+        assert!(Profile::Stationary.with_cruise_speed(1.0).is_err());
+        let never = Profile::Scripted {
+            initial_speed_mps: 0.0,
+            table: vec![[0.0, 0.5, 0.0]],
+        };
+        let e = never.with_cruise_speed(1.0).unwrap_err();
+        assert_eq!(e.field, "robot_speed_mps");
+        assert!(line.with_cruise_speed(f64::NAN).is_err());
+    }
     use super::*;
     use std::f64::consts::PI;
 

@@ -399,11 +399,11 @@ pub fn write_descent_plot(
     };
     let phase_text: Vec<String> = phases
         .iter()
-        .map(|(t, p)| format!("{} {t:.1} s", phase_name(*p)))
+        .map(|(t, p)| format!("{} from {t:.1} s", phase_name(*p)))
         .collect();
     plot::panels(
         path,
-        &format!("{name}: descent ({})", phase_text.join(", ")),
+        &format!("{name}: descent (phases: {})", phase_text.join(", ")),
         "t [s]",
         &[
             Panel {

@@ -39,6 +39,10 @@ pub const PARAMETERS: &[(&str, &str)] = &[
     ),
     ("tag_size_m", "target tag_size_m (black border side), m"),
     (
+        "robot_speed_mps",
+        "robot cruise speed: the trajectory's speed_mps, or a scripted table's u1 rows scaled to settle at it, m/s",
+    ),
+    (
         "wind_north_n",
         "constant wind force along north over the whole run, N",
     ),
@@ -364,6 +368,7 @@ fn apply_one(name: &str, v: f64, s: &mut Scenario, m: &mut Models) -> Result<(),
             s.camera.resolution = Some([w, h]);
         }
         "tag_size_m" => m.target.tag_size_m = v,
+        "robot_speed_mps" => s.robot.trajectory = s.robot.trajectory.with_cruise_speed(v)?,
         "wind_north_n" => wind(s, 0),
         "wind_east_n" => wind(s, 1),
         "wind_down_n" => wind(s, 2),
@@ -466,7 +471,13 @@ mod tests {
     #[test]
     fn every_parameter_applies() {
         for (name, _) in PARAMETERS {
-            let mut sc = Scenario::resolve("hover").unwrap();
+            // Hover's robot stands still, which `robot_speed_mps` refuses (its own test).
+            let base = if *name == "robot_speed_mps" {
+                "land-moving"
+            } else {
+                "hover"
+            };
+            let mut sc = Scenario::resolve(base).unwrap();
             let mut m = Models::for_scenario(&sc).unwrap();
             let before = (format!("{sc:?}"), format!("{m:?}"));
             let v = match *name {
@@ -474,6 +485,7 @@ mod tests {
                 "camera_rate_hz" => 20.0,
                 "latency_s" => 0.05,
                 "tag_size_m" => 0.2,
+                "robot_speed_mps" => 1.5,
                 "gains.zeta" => 0.8,
                 "gains.bandwidth_separation" => 6.0,
                 "gains.ki_ratio" => 0.05,
