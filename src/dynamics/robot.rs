@@ -172,7 +172,7 @@ impl Profile {
                         .windows(2)
                         .map(|w| w[0][1] * (w[1][0] - w[0][0]))
                         .sum::<f64>();
-                if !(cruise.abs() > 1e-9) {
+                if cruise.is_nan() || cruise.abs() <= 1e-9 {
                     return Err(FieldError::new(
                         FIELD,
                         format!(
