@@ -47,10 +47,7 @@ pub fn camera_measurement(d: &Detection) -> CameraMeasurement {
 /// Fuses a detection of the frame captured at `t_capture_s` (one of the plate's tags, when
 /// it names one, with that tag's size and offset).
 pub fn fuse_detection(ekf: &mut Ekf, t_capture_s: f64, d: &Detection) -> FuseOutcome {
-    match d.tag {
-        None => ekf.fuse_camera(t_capture_s, &camera_measurement(d)),
-        Some(_) => fuse_detections(ekf, t_capture_s, d, &[]),
-    }
+    fuse_detections(ekf, t_capture_s, d, &[])
 }
 
 /// A plate tag's geometry for the filter's measurement model.
@@ -63,13 +60,17 @@ pub fn tag_geometry(t: &crate::camera::PlateTag) -> estimate::TagGeometry {
 
 /// Fuses the tracked tag `d` and the plate's other tags seen in the same frame as one
 /// measurement set ([`Ekf::fuse_camera_set`]), `d` first, each with its tag's size and offset;
-/// a detection without a [`crate::camera::PlateTag`] is the filter's own (main) tag.
+/// a detection without a [`crate::camera::PlateTag`] is the filter's own (main) tag. The main
+/// tag seen alone takes the single-tag update ([`Ekf::fuse_camera`]).
 pub fn fuse_detections(
     ekf: &mut Ekf,
     t_capture_s: f64,
     d: &Detection,
     others: &[Detection],
 ) -> FuseOutcome {
+    if d.tag.is_none() && others.is_empty() {
+        return ekf.fuse_camera(t_capture_s, &camera_measurement(d));
+    }
     let main = estimate::TagGeometry {
         size_m: ekf.camera_model().tag_size_m,
         offset_m: [0.0, 0.0],

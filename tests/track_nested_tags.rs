@@ -75,7 +75,10 @@ fn descent_switches_tags_without_a_jump() {
         }
         let (q, rel, h) = truth_at(t);
         frames += 1;
-        let roi = tracker.plate_roi(|tag| ekf.predicted_roi_for(&chain::tag_geometry(tag)));
+        let roi = tracker.plate_roi(|tag| {
+            let tag = tag.expect("the pad tracker asks for plate tags only");
+            ekf.predicted_roi_for(&chain::tag_geometry(tag))
+        });
         r.render_into(&q, &robot, frames as u64, &mut img).unwrap();
         let before = ekf.estimate();
         let Some(d) = tracker.track(&GrayView::from_gray(&img), roi).unwrap() else {

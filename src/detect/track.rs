@@ -209,16 +209,17 @@ impl Tracker {
         self.plate.as_ref().map_or(0, |p| p.switches)
     }
 
-    /// The search window for a plate-aware tracker: the window `predicted` gives for the
-    /// active tag, joined, while the active tag is small enough to hand back (equivalent size
-    /// below `down_above_px`), with the next larger tag's, so that the switch back can see it.
-    /// Without a plate: `None` (use [`Tracker::roi`]).
-    pub fn plate_roi(&self, predicted: impl Fn(&PlateTag) -> Option<Roi>) -> Option<Roi> {
+    /// The search window: `predicted(tag)` is the window around one tag (`None`: the
+    /// filter's main tag). Without a plate it is [`Tracker::roi`] of the main tag's window;
+    /// with one, the active tag's window, joined, while the active tag is small enough to
+    /// hand back (equivalent size below `down_above_px`), with the next larger tag's, so that
+    /// the switch back can see it.
+    pub fn plate_roi(&self, predicted: impl Fn(Option<&PlateTag>) -> Option<Roi>) -> Option<Roi> {
         let Some(p) = &self.plate else {
-            return self.roi(|| None);
+            return self.roi(|| predicted(None));
         };
         self.roi(|| {
-            let own = predicted(&p.tags[p.active])?;
+            let own = predicted(Some(&p.tags[p.active]))?;
             // Not seen yet (NaN) counts as small enough.
             let back = p.active > 0
                 && (p.last_equiv_px.is_nan() || p.last_equiv_px <= p.switch.down_above_px);
@@ -226,7 +227,7 @@ impl Tracker {
                 return Some(own);
             }
             // The larger tag not predictable inside the image: search everything (`None`).
-            predicted(&p.tags[p.active - 1]).map(|r| union(own, r))
+            predicted(Some(&p.tags[p.active - 1])).map(|r| union(own, r))
         })
     }
 
@@ -640,7 +641,10 @@ mod tests {
             width: 300,
             height: 300,
         };
-        let pred = |tag: &PlateTag| Some(if tag.id == 1 { small } else { big });
+        let pred = |tag: Option<&PlateTag>| {
+            let tag = tag.expect("a plate tracker asks for plate tags only");
+            Some(if tag.id == 1 { small } else { big })
+        };
         // The truth detector reads no pixels: no ROI at all.
         assert_eq!(t.plate_roi(pred), None);
         // A pixel detector: exercise the policy with the plate state directly.
@@ -695,7 +699,10 @@ mod tests {
             height: 30,
         };
         assert_eq!(
-            t.plate_roi(|tag: &PlateTag| Some(if tag.id == 1 { off } else { big })),
+            t.plate_roi(|tag: Option<&PlateTag>| {
+                let tag = tag.expect("a plate tracker asks for plate tags only");
+                Some(if tag.id == 1 { off } else { big })
+            }),
             Some(Roi {
                 x: 100,
                 y: 50,

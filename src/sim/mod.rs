@@ -823,13 +823,11 @@ impl Sim {
             (self.camera.frame_index as usize).is_multiple_of(every.max(1))
                 && self.camera.gif.len() < self.options.gif_max_frames
         });
-        let roi = if self.tracker.active_tag().is_some() {
-            let ekf = &self.fusion.ekf;
-            self.tracker
-                .plate_roi(|t| ekf.predicted_roi_for(&chain::tag_geometry(t)))
-        } else {
-            self.tracker.roi(|| self.fusion.ekf.predicted_roi())
-        };
+        let ekf = &self.fusion.ekf;
+        let roi = self.tracker.plate_roi(|tag| match tag {
+            None => ekf.predicted_roi(),
+            Some(t) => ekf.predicted_roi_for(&chain::tag_geometry(t)),
+        });
         let (truth, found) = if self.tracker.needs_image() {
             obs.scene(&FrameScene {
                 t_s: t,
@@ -1012,13 +1010,7 @@ impl Sim {
                 capture_s: p.capture_s,
             },
             t,
-            || {
-                if companions.is_empty() {
-                    chain::fuse_detection(ekf, stamp_s, &d)
-                } else {
-                    chain::fuse_detections(ekf, stamp_s, &d, &companions)
-                }
-            },
+            || chain::fuse_detections(ekf, stamp_s, &d, &companions),
         );
         if let crate::estimate::FuseOutcome::Initialized(k) = outcome {
             f.reinits += u64::from(k != crate::estimate::InitKind::First);
