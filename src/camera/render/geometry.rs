@@ -113,6 +113,22 @@ pub(super) fn segment_hits_square(p0: [f32; 2], p1: [f32; 2], lo: f32, hi: f32) 
     !(c.iter().all(|&v| v > 0.0) || c.iter().all(|&v| v < 0.0))
 }
 
+/// [`segment_hits_square`] without short-circuit logic (the same comparisons, combined
+/// with `&` and `|`), for vectorised loops.
+#[inline(always)]
+pub(super) fn segment_hits_square_lane(p0: [f32; 2], p1: [f32; 2], lo: f32, hi: f32) -> bool {
+    let apart = (p0[0].max(p1[0]) < lo)
+        | (p0[0].min(p1[0]) > hi)
+        | (p0[1].max(p1[1]) < lo)
+        | (p0[1].min(p1[1]) > hi);
+    let (dx, dy) = (p1[0] - p0[0], p1[1] - p0[1]);
+    let side = |x: f32, y: f32| dx * (y - p0[1]) - dy * (x - p0[0]);
+    let c = [side(lo, lo), side(hi, lo), side(hi, hi), side(lo, hi)];
+    let above = (c[0] > 0.0) & (c[1] > 0.0) & (c[2] > 0.0) & (c[3] > 0.0);
+    let below = (c[0] < 0.0) & (c[1] < 0.0) & (c[2] < 0.0) & (c[3] < 0.0);
+    !apart & !(above | below)
+}
+
 /// Convex hull (Andrew's monotone chain), counter-clockwise in a y-up sense; returns the count.
 pub(super) fn convex_hull(pts: &mut [[f64; 2]], out: &mut [[f64; 2]; 2 * MAX_HULL]) -> usize {
     pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));

@@ -29,7 +29,7 @@
 //!   at evenly spaced instants, with `K` chosen from the image motion so that consecutive
 //!   instants differ by at most `px_per_sample` pixels.
 //!
-//! Work is split over rows with rayon; every pixel is a pure function of the pose, the seed,
+//! Work is split over blocks of rows shared by the calling thread and rayon's; every pixel is a pure function of the pose, the seed,
 //! the frame index and its coordinates, so the image does not depend on the thread count.
 //! After [`Renderer::new`], rendering allocates nothing (the per-frame state lives on the
 //! stack).
@@ -56,14 +56,18 @@ use super::params::CameraParams;
 use super::scene::{QuadPose, SceneError, TagBitmap, TagPlacement, TargetParams, TargetPose};
 use super::texture::GroundTexture;
 use crate::params::{FieldError, Validate};
+use geometry::FrameSetup;
 use geometry::RayMap;
 use image::GrayImage;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use thiserror::Error;
 
-/// Rows per rayon task.
-const ROWS_PER_TASK: usize = 8;
+/// Rows each thread claims at a time.
+const ROWS_PER_TASK: usize = 4;
+/// Windows with fewer pixels are rendered on the calling thread alone (waking a helper costs
+/// more than it saves).
+const MIN_SHARED_PIXELS: usize = 4096;
 /// Classification margin around the box's outline, px (> sqrt(2)/2, half a pixel diagonal).
 const MARGIN_PX: f32 = 0.75;
 /// Samples per axis when tag cells are smaller than a pixel (footprint > 1 cell).
@@ -95,6 +99,16 @@ pub enum RenderError {
         height: u32,
     },
 }
+
+/// The output buffer shared by the threads of [`Renderer::render_shared`], each writing
+/// the rows it claimed.
+struct SharedRows {
+    ptr: *mut u8,
+    len: usize,
+}
+
+// SAFETY: the threads write disjoint row blocks (see `render_shared`).
+unsafe impl Sync for SharedRows {}
 
 /// A rectangle of the image: columns `x..x + width`, rows `y..y + height` (full-frame pixels).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -133,6 +147,8 @@ pub struct Renderer {
     sky: f32,
     shadow_strength: f32,
     shadow_radius_cells: f32,
+    /// The outline's supersampling grid ([`Renderer::supersample`]).
+    outline: shading::SampleGrid,
     /// Use the AVX2 row loop when the CPU has it.
     simd: bool,
 }
@@ -215,6 +231,10 @@ impl Renderer {
             sky: sc.sky_albedo as f32,
             shadow_strength: sc.shadow_strength as f32,
             shadow_radius_cells: (sc.shadow_radius_m / cell_m) as f32,
+            outline: shading::SampleGrid::new(match params.render.antialias {
+                super::params::Antialias::None => 1,
+                _ => params.render.supersample,
+            }),
             simd: true,
         })
     }
@@ -364,12 +384,59 @@ impl Renderer {
             return Err(RenderError::NonFinitePose);
         }
         let setup = self.setup(quad, target, frame);
-        let (x0, x1) = (window.x as usize, (window.x + window.width) as usize);
-        let y0 = window.y as usize;
-        out.par_chunks_mut(window.width as usize * ROWS_PER_TASK)
-            .enumerate()
-            .for_each(|(i, chunk)| self.render_rows(&setup, y0 + i * ROWS_PER_TASK, x0, x1, chunk));
+        self.render_shared(&setup, window, out);
         Ok(self.truth(quad, target))
+    }
+
+    /// Renders `window` into `out` (its size checked by the caller) on the calling thread
+    /// and `rayon::current_num_threads() - 1` helpers, which claim blocks of
+    /// [`ROWS_PER_TASK`] rows from a shared counter until none are left. The calling thread
+    /// works too (a small window costs about as much as waking the pool's threads, so it
+    /// must not wait idle for them), and a helper that starts late finds less or nothing
+    /// left. Every pixel is a pure function of the frame, so the split does not change the
+    /// image.
+    fn render_shared(&self, setup: &FrameSetup, window: Window, out: &mut [u8]) {
+        let (x0, x1) = (window.x as usize, (window.x + window.width) as usize);
+        let (y0, width) = (window.y as usize, window.width as usize);
+        let height = window.height as usize;
+        let blocks = height.div_ceil(ROWS_PER_TASK);
+        let next = AtomicUsize::new(0);
+        let rows = SharedRows {
+            ptr: out.as_mut_ptr(),
+            len: out.len(),
+        };
+        // Captured whole (a closure would otherwise capture the bare pointer field).
+        let rows = &rows;
+        let work = || loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            if i >= blocks {
+                break;
+            }
+            let r0 = i * ROWS_PER_TASK;
+            let r1 = (r0 + ROWS_PER_TASK).min(height);
+            debug_assert!(r1 * width <= rows.len);
+            // SAFETY: block `i` is claimed by exactly one thread (`fetch_add`), so the row
+            // ranges handed out are disjoint; they lie inside `out` (r1 <= height and
+            // out.len() == width * height, checked by the caller), which is borrowed
+            // mutably for the whole call and outlives the scope below.
+            let block = unsafe {
+                std::slice::from_raw_parts_mut(rows.ptr.add(r0 * width), (r1 - r0) * width)
+            };
+            self.render_rows(setup, y0 + r0, x0, x1, block);
+        };
+        let helpers = rayon::current_num_threads()
+            .saturating_sub(1)
+            .min(blocks.saturating_sub(1));
+        if helpers == 0 || width * height < MIN_SHARED_PIXELS {
+            work();
+            return;
+        }
+        rayon::in_place_scope(|s| {
+            for _ in 0..helpers {
+                s.spawn(|_| work());
+            }
+            work();
+        });
     }
 
     /// Renders into a new image (allocates).

@@ -1,11 +1,40 @@
 //! Per-pixel shading near the robot: exact-area coverage of the tag's cell edges, the
 //! supersampled silhouette (plate outline, sides, contact shadow) and the ground.
 
-use super::geometry::{hom3, mul2, row, segment_hits_square, PoseGeom};
+use super::geometry::{hom3, mul2, row, segment_hits_square, segment_hits_square_lane, PoseGeom};
 use super::{Renderer, FINE_SUPERSAMPLE};
 use crate::camera::coverage;
 use crate::camera::params::Antialias;
-use crate::camera::texture::floor_i32;
+use crate::camera::texture::{floor_i32, floor_i32_finite};
+
+/// Samples evaluated together by [`Renderer::supersample`] (two AVX2 vectors).
+const SAMPLE_LANES: usize = 16;
+
+/// The point samples of an `n x n` supersampled pixel: offsets from the pixel centre in
+/// pixel units, in summation order (row by row), in blocks of [`SAMPLE_LANES`]; the last
+/// block is padded with the centre (computed, never summed).
+pub(super) struct SampleGrid {
+    n: u32,
+    /// `[x offsets, y offsets]` per block.
+    blocks: Vec<[[f32; SAMPLE_LANES]; 2]>,
+}
+
+impl SampleGrid {
+    pub(super) fn new(n: u32) -> Self {
+        let count = (n * n) as usize;
+        let mut blocks = vec![[[0.0f32; SAMPLE_LANES]; 2]; count.div_ceil(SAMPLE_LANES)];
+        let step = 1.0 / n as f32;
+        for k in 0..count {
+            let (iy, ix) = (k as u32 / n, k as u32 % n);
+            // The same expressions as the scalar loops (`supersample_exact`).
+            let oy = (iy as f32 + 0.5) * step - 0.5;
+            let ox = (ix as f32 + 0.5) * step - 0.5;
+            blocks[k / SAMPLE_LANES][0][k % SAMPLE_LANES] = ox;
+            blocks[k / SAMPLE_LANES][1][k % SAMPLE_LANES] = oy;
+        }
+        Self { n, blocks }
+    }
+}
 
 impl Renderer {
     #[inline(always)]
@@ -63,6 +92,24 @@ impl Renderer {
         }
     }
 
+    /// [`Renderer::shadow`] as a select rather than a branch (the same arithmetic), for
+    /// vectorised loops.
+    #[inline(always)]
+    pub(super) fn shadow_lane(&self, s: f32, t: f32) -> f32 {
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        let dx = (lo - s).max(s - hi).max(0.0);
+        let dy = (lo - t).max(t - hi).max(0.0);
+        let d = (dx * dx + dy * dy).sqrt();
+        let r = self.shadow_radius_cells;
+        let f = 1.0 - d / r;
+        let dark = self.shadow_strength * f * f;
+        if d >= r {
+            0.0
+        } else {
+            dark
+        }
+    }
+
     /// The scene's reflectance along one ray (a point sample).
     pub(super) fn eval_point(&self, g: &PoseGeom, a: f32, b: f32) -> f32 {
         let (lo, hi) = (self.plate_lo, self.plate_hi);
@@ -94,14 +141,21 @@ impl Renderer {
         tex * (1.0 - self.shadow(s, t))
     }
 
-    /// Mean of `n x n` point samples over the pixel footprint `(a, b) + jr [-1/2, 1/2]^2`.
+    /// Mean of the `n x n` point samples of [`Renderer::outline`] over the pixel footprint
+    /// `(a, b) + jr [-1/2, 1/2]^2`.
     ///
     /// Across one pixel both planes' homographies are affine to ~1e-6 px, so the samples'
     /// plate and ground coordinates come from the pixel centre's values and Jacobians, and the
     /// ground's texture (smooth at the pixel scale, and point-sampled elsewhere too) is read
     /// once at the centre; the shadow and the plate/side/ground classification are per
     /// sample. Near the horizon, or from below the plate, every sample is traced in full.
-    pub(super) fn supersample(&self, g: &PoseGeom, a: f32, b: f32, jr: [f32; 4], n: u32) -> f32 {
+    ///
+    /// The samples are evaluated [`SAMPLE_LANES`] at a time without branches (the compiler
+    /// vectorises the block; IEEE arithmetic is the same in every lane) and summed one by one
+    /// in row order, so the mean is bit-identical to a scalar loop over the samples.
+    #[inline(always)]
+    pub(super) fn supersample(&self, g: &PoseGeom, a: f32, b: f32, jr: [f32; 4]) -> f32 {
+        let n = self.outline.n;
         if !g.top_visible {
             return self.supersample_exact(g, a, b, jr, n);
         }
@@ -139,27 +193,58 @@ impl Renderer {
             .texture
             .sample(row(gr, 0, a, b) * idg, row(gr, 1, a, b) * idg);
         let (lo, hi) = (self.plate_lo, self.plate_hi);
+        let total = self.total;
+        let cells = &self.cells[..];
+        let mask = cells.len() - 1;
+        let count = (n * n) as usize;
         let mut acc = 0.0;
-        let step = 1.0 / n as f32;
-        for iy in 0..n {
-            let oy = (iy as f32 + 0.5) * step - 0.5;
-            for ix in 0..n {
-                let ox = (ix as f32 + 0.5) * step - 0.5;
-                let s = s0 + jt[0] * ox + jt[1] * oy;
-                let t = t0 + jt[2] * ox + jt[3] * oy;
-                acc += if s >= lo && s <= hi && t >= lo && t <= hi {
-                    self.cell_albedo(floor_i32(s), floor_i32(t))
+        for (k, [ox, oy]) in self.outline.blocks.iter().enumerate() {
+            // Plain-array loops without short-circuit logic, as in the row loops.
+            let mut s = [0.0f32; SAMPLE_LANES];
+            let mut t = [0.0f32; SAMPLE_LANES];
+            let mut sg = [0.0f32; SAMPLE_LANES];
+            let mut tg = [0.0f32; SAMPLE_LANES];
+            for l in 0..SAMPLE_LANES {
+                s[l] = s0 + jt[0] * ox[l] + jt[1] * oy[l];
+                t[l] = t0 + jt[2] * ox[l] + jt[3] * oy[l];
+                sg[l] = sg0 + jg[0] * ox[l] + jg[1] * oy[l];
+                tg[l] = tg0 + jg[2] * ox[l] + jg[3] * oy[l];
+            }
+            // `cell_albedo(floor_i32(s), floor_i32(t))` on the top (s, t are finite there,
+            // so the vectorisable floor agrees).
+            let mut idx = [0u32; SAMPLE_LANES];
+            let mut inside = [false; SAMPLE_LANES];
+            for l in 0..SAMPLE_LANES {
+                let (ci, cj) = (floor_i32_finite(s[l]), floor_i32_finite(t[l]));
+                inside[l] = (ci >= 0) & (cj >= 0) & (ci < total) & (cj < total);
+                idx[l] = if inside[l] {
+                    (cj * total + ci) as u32
                 } else {
-                    let sg = sg0 + jg[0] * ox + jg[1] * oy;
-                    let tg = tg0 + jg[2] * ox + jg[3] * oy;
-                    if segment_hits_square([s, t], [sg, tg], lo, hi) {
-                        self.side
-                    } else {
-                        tex * (1.0 - self.shadow(sg, tg))
-                    }
+                    0
                 };
             }
+            let mut cell = [0.0f32; SAMPLE_LANES];
+            for l in 0..SAMPLE_LANES {
+                let c = cells[idx[l] as usize & mask];
+                cell[l] = if inside[l] { c } else { self.white };
+            }
+            let mut ground = [0.0f32; SAMPLE_LANES];
+            for l in 0..SAMPLE_LANES {
+                ground[l] = tex * (1.0 - self.shadow_lane(sg[l], tg[l]));
+            }
+            let mut v = [0.0f32; SAMPLE_LANES];
+            for l in 0..SAMPLE_LANES {
+                let on_top = (s[l] >= lo) & (s[l] <= hi) & (t[l] >= lo) & (t[l] <= hi);
+                let side = segment_hits_square_lane([s[l], t[l]], [sg[l], tg[l]], lo, hi);
+                let off = if side { self.side } else { ground[l] };
+                v[l] = if on_top { cell[l] } else { off };
+            }
+            let m = SAMPLE_LANES.min(count - k * SAMPLE_LANES);
+            for &x in &v[..m] {
+                acc += x;
+            }
         }
+        let step = 1.0 / n as f32;
         acc * step * step
     }
 
@@ -255,7 +340,7 @@ impl Renderer {
     }
 
     /// Reflectance of a pixel near the robot at one instant.
-    #[inline]
+    #[inline(always)]
     pub(super) fn shade(&self, g: &PoseGeom, a: f32, b: f32, jr: [f32; 4]) -> f32 {
         if g.underground {
             return 0.0;
@@ -317,10 +402,6 @@ impl Renderer {
                 }
             }
         }
-        let n = match self.params.render.antialias {
-            Antialias::None => 1,
-            _ => self.params.render.supersample,
-        };
-        self.supersample(g, a, b, jr, n)
+        self.supersample(g, a, b, jr)
     }
 }
