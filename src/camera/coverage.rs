@@ -10,28 +10,31 @@
 ///
 /// `alpha x + beta y` with `x, y` uniform on `[-1/2, 1/2]` has a trapezoidal density (the
 /// convolution of two boxes of widths `|alpha|`, `|beta|`); the area is its CDF at `-gamma`.
-#[inline]
+///
+/// Written as selects rather than branches (every case is computed, then chosen in the
+/// order of the cases), so that it vectorises; the chosen case's arithmetic is the same.
+#[inline(always)]
 pub fn half_plane(alpha: f32, beta: f32, gamma: f32) -> f32 {
     let (a, b) = (alpha.abs(), beta.abs());
     let (p, q) = if a >= b { (a, b) } else { (b, a) };
     let z = -gamma;
     let outer = 0.5 * (p + q);
     let inner = 0.5 * (p - q);
+    // Axis-aligned edge: a linear ramp across the pixel.
+    let ramp = (z / p + 0.5).clamp(0.0, 1.0);
+    let d_lo = z + outer;
+    let low = d_lo * d_lo / (2.0 * p * q);
+    let mid = q / (2.0 * p) + (z + inner) / p;
+    let d_hi = outer - z;
+    let high = 1.0 - d_hi * d_hi / (2.0 * p * q);
+    let v = if z <= inner { mid } else { high };
+    let v = if z < -inner { low } else { v };
+    let v = if q <= 1e-7 * p { ramp } else { v };
+    let v = if z >= outer { 1.0 } else { v };
     if z <= -outer {
         0.0
-    } else if z >= outer {
-        1.0
-    } else if q <= 1e-7 * p {
-        // Axis-aligned edge: a linear ramp across the pixel.
-        (z / p + 0.5).clamp(0.0, 1.0)
-    } else if z < -inner {
-        let d = z + outer;
-        d * d / (2.0 * p * q)
-    } else if z <= inner {
-        q / (2.0 * p) + (z + inner) / p
     } else {
-        let d = outer - z;
-        1.0 - d * d / (2.0 * p * q)
+        v
     }
 }
 

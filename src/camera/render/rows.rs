@@ -235,8 +235,27 @@ impl Renderer {
                     val[i] = if inside[i] { c } else { self.white };
                 }
             }
+            // Cell-edge lanes, compacted and resolved a vector at a time.
+            let mut edges = [0u8; CHUNK];
+            let mut n_edges = 0;
             for i in lo..hi {
-                if !flat[i] {
+                edges[n_edges] = i as u8;
+                let edge = interior[i] & !flat[i] & g.in_bbox((x0 + i) as i32, y as i32);
+                n_edges += edge as usize;
+            }
+            let mut done = [false; CHUNK];
+            self.tag_edges(
+                &edges[..n_edges],
+                &s,
+                &t,
+                &jm,
+                &hs,
+                &ht,
+                &mut val,
+                &mut done,
+            );
+            for i in lo..hi {
+                if !flat[i] & !done[i] {
                     let x = x0 + i;
                     val[i] = if g.in_bbox(x as i32, y as i32) {
                         if interior[i] {

@@ -5,7 +5,10 @@ use super::geometry::{hom3, mul2, row, segment_hits_square, segment_hits_square_
 use super::{Renderer, FINE_SUPERSAMPLE};
 use crate::camera::coverage;
 use crate::camera::params::Antialias;
-use crate::camera::texture::{floor_i32, floor_i32_finite};
+use crate::camera::texture::{floor_i32, floor_i32_finite, CHUNK};
+
+/// Cell-edge pixels evaluated together by [`Renderer::tag_edges`] (one AVX2 vector).
+const EDGE_LANES: usize = 8;
 
 /// Samples evaluated together by [`Renderer::supersample`] (two AVX2 vectors).
 const SAMPLE_LANES: usize = 16;
@@ -337,6 +340,111 @@ impl Renderer {
             fs * ft
         };
         q * c_mm + (fs - q) * c_mp + (ft - q) * c_pm + (1.0 - fs - ft + q) * c_pp
+    }
+
+    /// [`Renderer::tag_pixel`] for the chunk lanes `lanes` (cell-edge pixels: footprint on
+    /// the plate, not inside one cell), [`EDGE_LANES`] at a time without branches: the
+    /// exact-area case of one edge, or of two edges where one grid line separates equal
+    /// cells. Sets `val` and `done` for those lanes; the others (two edges crossing at a
+    /// vertex with four distinct cell pairs, footprints wider than a cell, other
+    /// antialiasing modes) are left to the scalar path. The arithmetic of each lane is the
+    /// scalar path's, so the values are bit-identical.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub(super) fn tag_edges(
+        &self,
+        lanes: &[u8],
+        s: &[f32; CHUNK],
+        t: &[f32; CHUNK],
+        jm: &[[f32; CHUNK]; 4],
+        hs: &[f32; CHUNK],
+        ht: &[f32; CHUNK],
+        val: &mut [f32; CHUNK],
+        done: &mut [bool; CHUNK],
+    ) {
+        if self.params.render.antialias != Antialias::Area {
+            return;
+        }
+        let total = self.total;
+        let cells = &self.cells[..];
+        let mask = cells.len() - 1;
+        let cell = |i: i32, j: i32| {
+            let inside = (i >= 0) & (j >= 0) & (i < total) & (j < total);
+            let idx = if inside { (j * total + i) as u32 } else { 0 };
+            let c = cells[idx as usize & mask];
+            if inside {
+                c
+            } else {
+                self.white
+            }
+        };
+        for blk in lanes.chunks(EDGE_LANES) {
+            let mut bs = [0.0f32; EDGE_LANES];
+            let mut bt = [0.0f32; EDGE_LANES];
+            let mut bhs = [0.0f32; EDGE_LANES];
+            let mut bht = [0.0f32; EDGE_LANES];
+            let mut bj = [[0.0f32; EDGE_LANES]; 4];
+            for (k, &i) in blk.iter().enumerate() {
+                let i = i as usize;
+                bs[k] = s[i];
+                bt[k] = t[i];
+                bhs[k] = hs[i];
+                bht[k] = ht[i];
+                for (c, bc) in bj.iter_mut().enumerate() {
+                    bc[k] = jm[c][i];
+                }
+            }
+            // Plain-array loops without short-circuit logic, as in the row loops.
+            let mut ds = [0.0f32; EDGE_LANES];
+            let mut dt = [0.0f32; EDGE_LANES];
+            // Cells (vi - 1, vj - 1), (vi, vj - 1), (vi - 1, vj), (vi, vj) around the vertex.
+            let mut c = [[0.0f32; EDGE_LANES]; 4];
+            for k in 0..EDGE_LANES {
+                // The plate interior is finite and small, so the vectorisable floor agrees
+                // with `floor_i32`.
+                let vi = floor_i32_finite(bs[k] + 0.5);
+                let vj = floor_i32_finite(bt[k] + 0.5);
+                ds[k] = bs[k] - vi as f32;
+                dt[k] = bt[k] - vj as f32;
+                c[0][k] = cell(vi - 1, vj - 1);
+                c[1][k] = cell(vi, vj - 1);
+                c[2][k] = cell(vi - 1, vj);
+                c[3][k] = cell(vi, vj);
+            }
+            let mut fs = [0.0f32; EDGE_LANES];
+            let mut ft = [0.0f32; EDGE_LANES];
+            for k in 0..EDGE_LANES {
+                fs[k] = coverage::half_plane(bj[0][k], bj[1][k], ds[k]);
+                ft[k] = coverage::half_plane(bj[2][k], bj[3][k], dt[k]);
+            }
+            let mut out = [0.0f32; EDGE_LANES];
+            let mut scalar = [false; EDGE_LANES];
+            for k in 0..EDGE_LANES {
+                let cross_s = ds[k].abs() < bhs[k];
+                let cross_t = dt[k].abs() < bht[k];
+                let fs_side = if ds[k] < 0.0 { 1.0 } else { 0.0 };
+                let fs = if cross_s { fs[k] } else { fs_side };
+                let ft_side = if dt[k] < 0.0 { 1.0 } else { 0.0 };
+                let ft = if cross_t { ft[k] } else { ft_side };
+                let [c_mm, c_pm, c_mp, c_pp] = [c[0][k], c[1][k], c[2][k], c[3][k]];
+                let along_s = (c_mm == c_mp) & (c_pm == c_pp);
+                let along_t = (c_mm == c_pm) & (c_mp == c_pp);
+                let v_s = fs * c_mm + (1.0 - fs) * c_pp;
+                let v_t = ft * c_mm + (1.0 - ft) * c_pp;
+                let q = fs * ft;
+                let v_q = q * c_mm + (fs - q) * c_mp + (ft - q) * c_pm + (1.0 - fs - ft + q) * c_pp;
+                let v = if along_t { v_t } else { v_q };
+                out[k] = if along_s { v_s } else { v };
+                scalar[k] =
+                    (bhs[k] > 0.5) | (bht[k] > 0.5) | (cross_s & cross_t & !along_s & !along_t);
+            }
+            for (k, &i) in blk.iter().enumerate() {
+                if !scalar[k] {
+                    val[i as usize] = out[k];
+                    done[i as usize] = true;
+                }
+            }
+        }
     }
 
     /// Reflectance of a pixel near the robot at one instant.
