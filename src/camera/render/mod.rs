@@ -100,6 +100,18 @@ pub enum RenderError {
     },
 }
 
+/// Runs `work` on `k` of rayon's threads through nested `rayon::join` (stack jobs: nothing
+/// is allocated). On a pool thread the caller runs the first `work` itself and the rest is
+/// stolen by idle threads, or run by the caller afterwards (then finding nothing left);
+/// from outside the pool the whole call is injected and the caller waits.
+fn spread<F: Fn() + Sync>(k: usize, work: &F) {
+    if k <= 1 {
+        work();
+    } else {
+        rayon::join(work, || spread(k - 1, work));
+    }
+}
+
 /// The output buffer shared by the threads of [`Renderer::render_shared`], each writing
 /// the rows it claimed.
 struct SharedRows {
@@ -388,13 +400,13 @@ impl Renderer {
         Ok(self.truth(quad, target))
     }
 
-    /// Renders `window` into `out` (its size checked by the caller) on the calling thread
-    /// and `rayon::current_num_threads() - 1` helpers, which claim blocks of
-    /// [`ROWS_PER_TASK`] rows from a shared counter until none are left. The calling thread
-    /// works too (a small window costs about as much as waking the pool's threads, so it
-    /// must not wait idle for them), and a helper that starts late finds less or nothing
-    /// left. Every pixel is a pure function of the frame, so the split does not change the
-    /// image.
+    /// Renders `window` into `out` (its size checked by the caller) on up to
+    /// `rayon::current_num_threads()` threads ([`spread`]), which claim blocks of
+    /// [`ROWS_PER_TASK`] rows from a shared counter until none are left: one task per
+    /// thread rather than one per block, so a small window (the sim's ROI) costs few
+    /// wake-ups and steals, and a thread that starts late finds less or nothing left. Small
+    /// windows stay on the calling thread. Every pixel is a pure function of the frame, so
+    /// the split does not change the image.
     fn render_shared(&self, setup: &FrameSetup, window: Window, out: &mut [u8]) {
         let (x0, x1) = (window.x as usize, (window.x + window.width) as usize);
         let (y0, width) = (window.y as usize, window.width as usize);
@@ -424,19 +436,12 @@ impl Renderer {
             };
             self.render_rows(setup, y0 + r0, x0, x1, block);
         };
-        let helpers = rayon::current_num_threads()
-            .saturating_sub(1)
-            .min(blocks.saturating_sub(1));
-        if helpers == 0 || width * height < MIN_SHARED_PIXELS {
+        let threads = rayon::current_num_threads().min(blocks);
+        if threads <= 1 || width * height < MIN_SHARED_PIXELS {
             work();
             return;
         }
-        rayon::in_place_scope(|s| {
-            for _ in 0..helpers {
-                s.spawn(|_| work());
-            }
-            work();
-        });
+        spread(threads, &work);
     }
 
     /// Renders into a new image (allocates).
