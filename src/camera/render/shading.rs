@@ -79,26 +79,10 @@ impl Renderer {
     }
 
     /// Contact-shadow darkening at ground cell coordinates `(s, t)`: `strength (1 - d/R)^2`
-    /// at distance `d` from the footprint, zero beyond `R` (smooth at `R`).
+    /// at distance `d` from the footprint, zero beyond `R` (smooth at `R`). Both cases are
+    /// computed and one selected, so that it vectorises in the row and sample loops.
     #[inline(always)]
     pub(super) fn shadow(&self, s: f32, t: f32) -> f32 {
-        let (lo, hi) = (self.plate_lo, self.plate_hi);
-        let dx = (lo - s).max(s - hi).max(0.0);
-        let dy = (lo - t).max(t - hi).max(0.0);
-        let d = (dx * dx + dy * dy).sqrt();
-        let r = self.shadow_radius_cells;
-        if d >= r {
-            0.0
-        } else {
-            let f = 1.0 - d / r;
-            self.shadow_strength * f * f
-        }
-    }
-
-    /// [`Renderer::shadow`] as a select rather than a branch (the same arithmetic), for
-    /// vectorised loops.
-    #[inline(always)]
-    pub(super) fn shadow_lane(&self, s: f32, t: f32) -> f32 {
         let (lo, hi) = (self.plate_lo, self.plate_hi);
         let dx = (lo - s).max(s - hi).max(0.0);
         let dy = (lo - t).max(t - hi).max(0.0);
@@ -233,7 +217,7 @@ impl Renderer {
             }
             let mut ground = [0.0f32; SAMPLE_LANES];
             for l in 0..SAMPLE_LANES {
-                ground[l] = tex * (1.0 - self.shadow_lane(sg[l], tg[l]));
+                ground[l] = tex * (1.0 - self.shadow(sg[l], tg[l]));
             }
             let mut v = [0.0f32; SAMPLE_LANES];
             for l in 0..SAMPLE_LANES {
