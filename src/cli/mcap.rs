@@ -13,13 +13,121 @@ pub struct McapArgs {
     pub force: bool,
 }
 
+/// What `/camera/image` shows (`--mcap-frames`).
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FramesArg {
+    /// The detector's view: the pixels the sim rendered for the detector (the ROI window, or
+    /// the whole frame when it rendered one), black elsewhere. Cheap.
+    Detector,
+    /// Every frame rendered in full for the file (about 3x the sim's own CPU time).
+    Full,
+}
+
+/// `sim`'s options for the frames of --mcap (`record` and `eval` write full frames anyway).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct McapFramesArgs {
+    /// What --mcap's `/camera/image` shows: `detector` (default; the pixels the detector
+    /// read, black elsewhere, so the overlay lines up) or `full` (every frame rendered in
+    /// full for the file: about 3x the sim's own CPU time).
+    #[arg(long, value_enum, value_name = "MODE")]
+    pub mcap_frames: Option<FramesArg>,
+    /// With `--mcap-frames detector`: also one full frame on `/camera/image_full` every
+    /// SECONDS of sim time, in [0, 3600]; 0 writes none (default 1).
+    #[arg(long, value_name = "SECONDS")]
+    pub mcap_full_every: Option<f64>,
+}
+
+/// Longest `--mcap-full-every`, s.
+pub const MAX_FULL_EVERY_S: f64 = 3600.0;
+
+impl McapFramesArgs {
+    /// The checked frame options; `have_mcap`: whether the command writes an MCAP file
+    /// (the flags need one; `flag` names it in the error).
+    pub fn resolve(&self, have_mcap: bool, flag: &str) -> anyhow::Result<FramesChoice> {
+        let given = if self.mcap_frames.is_some() {
+            Some("--mcap-frames")
+        } else if self.mcap_full_every.is_some() {
+            Some("--mcap-full-every")
+        } else {
+            None
+        };
+        if let (Some(g), false) = (given, have_mcap) {
+            anyhow::bail!("{g} sets what {flag} writes: give {flag} FILE.mcap as well");
+        }
+        let mode = self.mcap_frames.unwrap_or(FramesArg::Detector);
+        let every = match (mode, self.mcap_full_every) {
+            (FramesArg::Full, Some(_)) => anyhow::bail!(
+                "--mcap-full-every is for --mcap-frames detector (`full` writes every frame in full)"
+            ),
+            (_, Some(s)) => {
+                tagloop::limits::flag_in_range("--mcap-full-every", s, 0.0, MAX_FULL_EVERY_S)?;
+                (s > 0.0).then_some(s)
+            }
+            (FramesArg::Full, None) => None,
+            (FramesArg::Detector, None) => default_full_every_s(),
+        };
+        Ok(FramesChoice {
+            mode,
+            full_every_s: every,
+        })
+    }
+}
+
+/// Default `--mcap-full-every`, s (the library's, measured against the budget).
+#[cfg(feature = "mcap")]
+fn default_full_every_s() -> Option<f64> {
+    tagloop::viz::sim::DEFAULT_FULL_EVERY_S
+}
+#[cfg(not(feature = "mcap"))]
+fn default_full_every_s() -> Option<f64> {
+    None
+}
+
+/// The checked `--mcap-frames` / `--mcap-full-every`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FramesChoice {
+    pub mode: FramesArg,
+    pub full_every_s: Option<f64>,
+}
+
+impl FramesChoice {
+    pub fn name(&self) -> &'static str {
+        match self.mode {
+            FramesArg::Detector => "detector",
+            FramesArg::Full => "full",
+        }
+    }
+
+    #[cfg(feature = "mcap")]
+    pub fn options(&self) -> tagloop::viz::FrameOptions {
+        use tagloop::viz::{FrameMode, FrameOptions};
+        FrameOptions {
+            mode: match self.mode {
+                FramesArg::Detector => FrameMode::Detector,
+                FramesArg::Full => FrameMode::Full,
+            },
+            full_every_s: self.full_every_s,
+        }
+    }
+}
+
 #[cfg(feature = "mcap")]
 impl McapArgs {
     /// The opened file, if --mcap was given (checked before the run starts).
     pub fn open(&self) -> anyhow::Result<Option<tagloop::viz::McapRun>> {
+        self.open_with(None)
+    }
+
+    /// [`McapArgs::open`] with chunks compressed by `compression`.
+    pub fn open_with(
+        &self,
+        compression: Option<tagloop::viz::Compression>,
+    ) -> anyhow::Result<Option<tagloop::viz::McapRun>> {
         self.mcap
             .as_ref()
-            .map(|p| tagloop::viz::McapRun::create(p, self.force).map_err(Into::into))
+            .map(|p| {
+                tagloop::viz::McapRun::create_with(p, self.force, compression).map_err(Into::into)
+            })
             .transpose()
     }
 }
@@ -41,28 +149,30 @@ pub type Written = tagloop::viz::McapWritten;
 #[cfg(not(feature = "mcap"))]
 pub type Written = std::convert::Infallible;
 
-/// Runs the simulation, writing it to --mcap when given; returns what was written.
+/// Runs the simulation, writing it to --mcap when given (its frames as `frames` says);
+/// returns what was written.
 pub fn run_sim(
     scenario: tagloop::sim::Scenario,
     options: tagloop::sim::SimOptions,
     args: &McapArgs,
+    frames: FramesChoice,
     command: &str,
     run_with: SimRunner<'_>,
 ) -> anyhow::Result<(tagloop::sim::SimResult, Option<Written>)> {
     let models = tagloop::sim::Models::for_scenario(&scenario)?;
     #[cfg(feature = "mcap")]
-    if let Some(mut run) = args.open()? {
+    if let Some(mut run) = args.open_with(frames.options().mode.compression())? {
         run.metadata(
             "command",
             std::collections::BTreeMap::from([("command".to_string(), command.to_string())]),
         );
-        let mut obs = tagloop::viz::SimMcap::new(run)?;
+        let mut obs = tagloop::viz::SimMcap::with_frames(run, frames.options())?;
         let res = run_with(scenario, models, options, &mut obs)?;
         return Ok((res, Some(obs.finish()?)));
     }
     #[cfg(not(feature = "mcap"))]
     {
-        let _ = (args.open()?, command);
+        let _ = (args.open()?, command, frames);
     }
     let res = run_with(scenario, models, options, &mut tagloop::sim::NoObserver)?;
     Ok((res, None))
@@ -101,7 +211,9 @@ pub fn run_record(
             "command",
             std::collections::BTreeMap::from([("command".to_string(), "record".to_string())]),
         );
-        let mut obs = tagloop::viz::SimMcap::new(run)?;
+        // The recorder has the sim render every frame in full: that is the detector's view.
+        let mut obs =
+            tagloop::viz::SimMcap::with_frames(run, tagloop::viz::FrameOptions::detector_only())?;
         let s = record_observed(scenario, out, opts, &mut obs)?;
         return Ok((s, Some(obs.finish()?)));
     }
@@ -121,6 +233,8 @@ pub fn add_json(v: &mut serde_json::Value, written: Option<&Written>) {
     if let Some(w) = written {
         v["mcap"] = serde_json::json!(w.path.display().to_string());
         v["mcap_frames"] = serde_json::json!(w.frames);
+        v["mcap_frame_mode"] = serde_json::json!(w.frame_mode.name());
+        v["mcap_full_frames"] = serde_json::json!(w.full_frames);
         v["mcap_queue_wait_s"] = serde_json::json!(w.queue_wait_s);
         v["mcap_drain_s"] = serde_json::json!(w.drain_s);
     }
@@ -133,10 +247,15 @@ pub fn describe(written: &Written) -> String {
     #[cfg(feature = "mcap")]
     {
         let w = written;
+        let full = match w.full_frames {
+            0 => String::new(),
+            n => format!(", {n} full on /camera/image_full"),
+        };
         format!(
-            "{} ({} frames; waited {:.2} s on the writer's full queue, {:.2} s for the file at the end)",
+            "{} ({} frames, {} view{full}; waited {:.2} s on the writer's full queue, {:.2} s for the file at the end)",
             w.path.display(),
             w.frames,
+            w.frame_mode.name(),
             w.queue_wait_s,
             w.drain_s
         )
@@ -154,11 +273,27 @@ pub struct McapBenchArgs {
     #[arg(long, default_value_t = 5)]
     pub runs: usize,
     /// Directory for the MCAP files (each is deleted after its run; default: the system's
-    /// temporary directory). A 30 s 640x480 run writes ~290 MB.
+    /// temporary directory). A 30 s 640x480 run writes ~290 MB with `--mcap-frames full`.
     #[arg(long)]
     pub dir: Option<PathBuf>,
+    /// The frames to write, as `sim --mcap-frames` / `--mcap-full-every`.
+    #[command(flatten)]
+    pub frames: McapFramesArgs,
+    /// Chunk compression to measure instead of the mode's own (`detector`: lz4, `full`:
+    /// none).
+    #[arg(long, value_enum, value_name = "CODEC")]
+    pub compression: Option<CompressionArg>,
     #[arg(long)]
     pub json: bool,
+}
+
+/// `bench mcap --compression`.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CompressionArg {
+    None,
+    Lz4,
+    /// zstd level 1.
+    Zstd,
 }
 
 /// The budget of issue 14: writing may slow `sim --no-video` by at most 20 %.
@@ -174,6 +309,18 @@ fn median(v: &[f64]) -> f64 {
         n if n % 2 == 1 => s[n / 2],
         n => 0.5 * (s[n / 2 - 1] + s[n / 2]),
     }
+}
+
+/// The process's CPU time (user + system, every thread, finished ones too), s; Linux
+/// `/proc/self/stat` in USER_HZ ticks (100 per second on Linux).
+#[cfg(feature = "mcap")]
+fn cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name (which may hold spaces) in parentheses.
+    let rest = stat.get(stat.rfind(')')? + 2..)?;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let (u, s): (f64, f64) = (f.get(11)?.parse().ok()?, f.get(12)?.parse().ok()?);
+    Some((u + s) / 100.0)
 }
 
 /// The 1-minute load average (Linux), to read the figures against.
@@ -201,6 +348,19 @@ pub fn run_bench(a: McapBenchArgs) -> anyhow::Result<std::process::ExitCode> {
     use tagloop::sim::{Models, Sim, SimOptions};
     tagloop::limits::count_in_range("--runs", a.runs as u64, 1, 100)?;
     let scenario = a.scenario.resolve(&["apriltag", "opencv"])?;
+    let choice = a.frames.resolve(true, "bench mcap")?;
+    let frames_opt = choice.options();
+    let compression = match a.compression {
+        None => frames_opt.mode.compression(),
+        Some(CompressionArg::None) => None,
+        Some(CompressionArg::Lz4) => Some(tagloop::viz::Compression::Lz4),
+        Some(CompressionArg::Zstd) => Some(tagloop::viz::Compression::Zstd),
+    };
+    let codec = match compression {
+        None => "none",
+        Some(tagloop::viz::Compression::Lz4) => "lz4",
+        Some(tagloop::viz::Compression::Zstd) => "zstd-1",
+    };
     let dir = match &a.dir {
         Some(d) => tempfile::tempdir_in(d),
         None => tempfile::tempdir(),
@@ -209,19 +369,24 @@ pub fn run_bench(a: McapBenchArgs) -> anyhow::Result<std::process::ExitCode> {
     let file = dir.path().join("bench.mcap");
     let load_start = load_1m();
     let (mut plain, mut with) = (Vec::new(), Vec::new());
+    let (mut plain_cpu, mut with_cpu) = (Vec::new(), Vec::new());
     let (mut wait, mut drain) = (Vec::new(), Vec::new());
-    let (mut bytes, mut frames) = (0u64, 0u64);
+    let (mut bytes, mut frames, mut full_frames) = (0u64, 0u64, 0u64);
+    let cpu = || cpu_s().unwrap_or(f64::NAN);
     for i in 0..a.runs {
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), cpu());
         let res = tagloop::sim::run(scenario.clone(), SimOptions::default())?;
         plain.push(t0.elapsed().as_secs_f64());
-        let t0 = Instant::now();
+        plain_cpu.push(cpu() - c0);
+        let (t0, c0) = (Instant::now(), cpu());
         let models = Models::for_scenario(&scenario)?;
         let sim = Sim::new(scenario.clone(), models, SimOptions::default())?;
-        let mut obs = tagloop::viz::SimMcap::new(tagloop::viz::McapRun::create(&file, true)?)?;
+        let run = tagloop::viz::McapRun::create_with(&file, true, compression)?;
+        let mut obs = tagloop::viz::SimMcap::with_frames(run, frames_opt)?;
         let res_mcap = sim.run_observed(&mut obs)?;
         let w = obs.finish()?;
         with.push(t0.elapsed().as_secs_f64());
+        with_cpu.push(cpu() - c0);
         anyhow::ensure!(
             res.metrics.frames == res_mcap.metrics.frames && w.frames == res.metrics.frames,
             "run {i}: the observed run differs from the plain one"
@@ -229,25 +394,33 @@ pub fn run_bench(a: McapBenchArgs) -> anyhow::Result<std::process::ExitCode> {
         wait.push(w.queue_wait_s);
         drain.push(w.drain_s);
         frames = w.frames;
+        full_frames = w.full_frames;
         bytes = std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0);
         std::fs::remove_file(&file).ok();
         if !a.json {
             eprintln!(
-                "run {}: {:.2} s without, {:.2} s with --mcap (waited {:.2} s + {:.2} s)",
+                "run {}: {:.2} s without, {:.2} s with --mcap (CPU {:.2} s / {:.2} s; waited \
+                 {:.2} s + {:.2} s)",
                 i + 1,
                 plain[i],
                 with[i],
+                plain_cpu[i],
+                with_cpu[i],
                 w.queue_wait_s,
                 w.drain_s
             );
         }
     }
     let (p, m) = (median(&plain), median(&with));
+    let (pc, mc) = (median(&plain_cpu), median(&with_cpu));
     let ratio = m / p;
     let v = serde_json::json!({
         "scenario": scenario.name, "duration_s": scenario.duration_s, "runs": a.runs,
-        "frames": frames, "mcap_bytes": bytes,
+        "frames": choice.name(), "full_every_s": choice.full_every_s, "compression": codec,
+        "frames_written": frames, "full_frames_written": full_frames, "mcap_bytes": bytes,
         "plain_median_s": p, "mcap_median_s": m, "ratio": ratio,
+        "plain_cpu_median_s": pc, "mcap_cpu_median_s": mc, "cpu_ratio": mc / pc,
+        "plain_cpu_s": plain_cpu, "mcap_cpu_s": with_cpu,
         "budget_ratio": MCAP_BUDGET_RATIO, "met": ratio <= MCAP_BUDGET_RATIO,
         "queue_wait_median_s": median(&wait), "drain_median_s": median(&drain),
         "plain_s": plain, "mcap_s": with,
@@ -258,12 +431,15 @@ pub fn run_bench(a: McapBenchArgs) -> anyhow::Result<std::process::ExitCode> {
         println!("{v}");
     } else {
         println!(
-            "{} ({} s, {} frames, {:.0} MB): median {:.2} s without, {:.2} s with --mcap: {:.2}x \
-             (budget {:.1}x: {}); the sim waited {:.2} s on the queue and {:.2} s at the end \
-             (medians of {}; load {} -> {})",
+            "{} ({} s, {} frames, {} view, {} full, {codec}, {:.1} MB): median {:.2} s without, \
+             {:.2} s with --mcap: {:.2}x (budget {:.1}x: {}); CPU {:.2} s / {:.2} s ({:.2}x); \
+             the sim waited {:.2} s on the queue and {:.2} s at the end (medians of {}; load {} \
+             -> {})",
             scenario.name,
             scenario.duration_s,
             frames,
+            choice.name(),
+            full_frames,
             bytes as f64 / 1e6,
             p,
             m,
@@ -274,6 +450,9 @@ pub fn run_bench(a: McapBenchArgs) -> anyhow::Result<std::process::ExitCode> {
             } else {
                 "NOT met"
             },
+            pc,
+            mc,
+            mc / pc,
             median(&wait),
             median(&drain),
             a.runs,

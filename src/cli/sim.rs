@@ -32,6 +32,8 @@ pub struct SimArgs {
     pub force: bool,
     #[command(flatten)]
     pub mcap: super::mcap::McapArgs,
+    #[command(flatten)]
+    pub mcap_frames: super::mcap::McapFramesArgs,
     /// Fuse camera frames at their arrival time instead of their capture time (turns the
     /// EKF's delayed-measurement fusion off; scenario `camera.delayed_fusion = false`).
     #[arg(long)]
@@ -69,6 +71,7 @@ fn scenario_from(a: &SimArgs) -> anyhow::Result<Scenario> {
 pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
     a.mcap.force = a.force;
     let scenario = scenario_from(&a)?;
+    let frames = a.mcap_frames.resolve(a.mcap.mcap.is_some(), "--mcap")?;
     let runs =
         tagloop::limits::count_in_range("--runs", a.runs as u64, 1, tagloop::limits::MAX_RUNS)?;
     anyhow::ensure!(
@@ -245,15 +248,21 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         progress: !a.json,
     };
     let mut threaded = None;
-    let (res, mcap) =
-        super::mcap::run_sim(scenario, options, &a.mcap, "sim", &mut |s, m, o, obs| {
+    let (res, mcap) = super::mcap::run_sim(
+        scenario,
+        options,
+        &a.mcap,
+        frames,
+        "sim",
+        &mut |s, m, o, obs| {
             let Some(t) = timing else {
                 return super::mcap::inline_sim(s, m, o, obs);
             };
             let (res, report) = sim::threaded::run_observed(s, m, o, t, obs)?;
             threaded = Some(report);
             Ok(res)
-        })?;
+        },
+    )?;
     if !a.json {
         eprintln!(
             "gains (successive loop closure, section 7.2):\n{}",

@@ -184,6 +184,11 @@ pub trait SimObserver {
     /// bit-identical to the sim's (the renderer is deterministic), e.g. on another thread
     /// while the sim renders the ROI only (`wants_frames` false).
     fn scene(&mut self, _scene: &FrameScene) {}
+    /// The pixels the detector was given for the frame captured at `t_s` (after `scene` and
+    /// `frame`, before `detection`; not for the `truth` detector): the ROI window when only
+    /// that was rendered, else the whole frame (which also covers a window search that
+    /// missed and fell back to it).
+    fn detector_view(&mut self, _t_s: f64, _view: &DetectorView<'_>) {}
     /// What the detector made of the frame captured at `t_s` (called after `frame`, and
     /// also for the `truth` detector).
     fn detection(&mut self, _report: &FrameReport<'_>) {}
@@ -223,6 +228,16 @@ pub struct FrameScene {
     pub blackout: bool,
 }
 
+/// The pixels one frame's detector read ([`SimObserver::detector_view`]).
+#[derive(Debug, Clone, Copy)]
+pub enum DetectorView<'a> {
+    /// The whole frame (black during a blackout).
+    Full(&'a GrayImage),
+    /// Only the window `roi` (inside the frame) was rendered: its pixels, row-major,
+    /// `roi.width` bytes a row; the same values as those pixels of the full frame.
+    Window { roi: detect::Roi, pixels: &'a [u8] },
+}
+
 /// The observer that ignores everything ([`Sim::step`]).
 pub struct NoObserver;
 impl SimObserver for NoObserver {
@@ -257,6 +272,10 @@ impl SimObserver for Tee<'_> {
     fn scene(&mut self, s: &FrameScene) {
         self.0.scene(s);
         self.1.scene(s);
+    }
+    fn detector_view(&mut self, t_s: f64, v: &DetectorView<'_>) {
+        self.0.detector_view(t_s, v);
+        self.1.detector_view(t_s, v);
     }
     fn detection(&mut self, r: &FrameReport<'_>) {
         self.0.detection(r);
@@ -926,6 +945,7 @@ impl Sim {
         let Some(win) = window else {
             let truth = self.render_full(qp, tp, blackout)?;
             obs.frame(t, &self.camera.image, &truth);
+            obs.detector_view(t, &DetectorView::Full(&self.camera.image));
             let t0 = Instant::now();
             let (tracker, image) = (&mut self.tracker, &self.camera.image);
             let (found, done_s) = threaded::exec_stage(
@@ -970,10 +990,15 @@ impl Sim {
         let outcome = outcome?;
         let mut detect_us = t0.elapsed().as_secs_f64() * 1e6;
         let found = match outcome {
-            WindowOutcome::Done(found) => found,
+            WindowOutcome::Done(found) => {
+                let pixels = &self.camera.window;
+                obs.detector_view(t, &DetectorView::Window { roi: win, pixels });
+                found
+            }
             WindowOutcome::NeedFullFrame => {
                 self.render_full(qp, tp, blackout)?;
                 render_us += self.camera.render_us.pop().unwrap_or(0.0);
+                obs.detector_view(t, &DetectorView::Full(&self.camera.image));
                 let t1 = Instant::now();
                 let (tracker, image) = (&mut self.tracker, &self.camera.image);
                 let (found, done_s) = threaded::exec_stage(

@@ -34,7 +34,10 @@ use std::path::{Path, PathBuf};
 use thiserror::Error;
 
 pub mod sim;
-pub use sim::{McapWritten, SimMcap};
+pub use sim::{FrameMode, FrameOptions, McapWritten, SimMcap};
+
+/// The chunk compression of a run file ([`McapRun::create_with`]).
+pub use ::mcap::Compression;
 
 #[derive(Debug, Error)]
 pub enum VizError {
@@ -76,6 +79,7 @@ enum Job {
         schema_id: u16,
         topic: String,
         encoding: String,
+        metadata: BTreeMap<String, String>,
     },
     Message {
         channel: u16,
@@ -96,6 +100,8 @@ pub struct McapRun {
     channels: HashMap<String, u16>,
     next_id: u16,
     seq: HashMap<u16, u32>,
+    /// Channel metadata of topics not yet written ([`McapRun::topic_metadata`]).
+    topic_meta: HashMap<String, BTreeMap<String, String>>,
     /// The first error on this side; the run goes on and [`McapRun::finish`] reports it.
     error: Option<VizError>,
 }
@@ -168,8 +174,9 @@ fn writer_loop(
                 schema_id,
                 topic,
                 encoding,
+                metadata,
             } => w
-                .add_channel_with_id(id, schema_id, &topic, &encoding, &BTreeMap::new())
+                .add_channel_with_id(id, schema_id, &topic, &encoding, &metadata)
                 .map(|_| ()),
             Job::Message {
                 channel,
@@ -198,8 +205,20 @@ fn writer_loop(
 }
 
 impl McapRun {
-    /// Creates `path`; an existing file is only replaced with `force`.
+    /// Creates `path` with uncompressed chunks; an existing file is only replaced with
+    /// `force`.
     pub fn create(path: &Path, force: bool) -> Result<Self, VizError> {
+        Self::create_with(path, force, None)
+    }
+
+    /// [`McapRun::create`] with chunks compressed by `compression` at its fastest level
+    /// (zstd level 1, one thread: the writer thread is one of the run's threads; LZ4's
+    /// default fast mode).
+    pub fn create_with(
+        path: &Path,
+        force: bool,
+        compression: Option<Compression>,
+    ) -> Result<Self, VizError> {
         if path.exists() && !force {
             return Err(VizError::Exists {
                 path: path.to_path_buf(),
@@ -209,12 +228,16 @@ impl McapRun {
             path: path.to_path_buf(),
             source,
         })?;
-        // Uncompressed chunks: sensor noise leaves camera frames nearly incompressible (LZ4
-        // saved < 2 % on a sim run), so compression would only cost time.
+        let level = match compression {
+            Some(Compression::Zstd) => 1,
+            _ => 0,
+        };
         let w = ::mcap::WriteOptions::new()
             .profile("")
             .library(concat!("tagloop ", env!("CARGO_PKG_VERSION")))
-            .compression(None)
+            .compression(compression)
+            .compression_level(level)
+            .compression_threads(0)
             .create(BufWriter::with_capacity(1 << 20, file))
             .map_err(|source| VizError::Mcap {
                 path: path.to_path_buf(),
@@ -236,6 +259,7 @@ impl McapRun {
             channels: HashMap::new(),
             next_id: 1,
             seq: HashMap::new(),
+            topic_meta: HashMap::new(),
             error: None,
         })
     }
@@ -281,11 +305,13 @@ impl McapRun {
             encoding: schema.1.into(),
             data: schema.2.to_vec(),
         })?;
+        let metadata = self.topic_meta.remove(topic).unwrap_or_default();
         self.send(Job::Channel {
             id,
             schema_id: id,
             topic: topic.into(),
             encoding: message_encoding.into(),
+            metadata,
         })?;
         self.channels.insert(topic.to_string(), id);
         Ok(id)
@@ -355,6 +381,12 @@ impl McapRun {
         self.keep(r);
     }
 
+    /// Channel metadata for `topic` (e.g. what its images show), written with the channel:
+    /// call it before the topic's first message.
+    pub fn topic_metadata(&mut self, topic: &str, entries: BTreeMap<String, String>) {
+        self.topic_meta.insert(topic.to_string(), entries);
+    }
+
     /// The run's configuration (an MCAP metadata record).
     pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) {
         let r = self.send(Job::Metadata(::mcap::records::Metadata {
@@ -377,18 +409,35 @@ impl McapRun {
     }
 
     /// [`McapRun::camera_frame`] for a `width x height` frame that `fill` writes (row-major,
-    /// one byte per pixel) straight into the message; a `fill` error skips the frame and is
-    /// reported by [`McapRun::finish`].
+    /// one byte per pixel, the slice zeroed before) straight into the message; a `fill`
+    /// error skips the frame and is reported by [`McapRun::finish`].
     pub fn camera_frame_with(
         &mut self,
         t_ns: u64,
-        (w, h): (u32, u32),
+        size: (u32, u32),
         camera: &Camera,
         fill: impl FnOnce(&mut [u8]) -> Result<(), String>,
     ) {
-        let r = raw_image_message(t_ns, w, h, fill)
-            .and_then(|buf| self.put_encoded::<fg::RawImage>("/camera/image", t_ns, buf));
+        self.image_with("/camera/image", t_ns, size, fill);
+        self.calibration(t_ns, camera);
+    }
+
+    /// A mono8 `foxglove.RawImage` on `topic` (frame `camera`) that `fill` writes as in
+    /// [`McapRun::camera_frame_with`], without the calibration.
+    pub fn image_with(
+        &mut self,
+        topic: &str,
+        t_ns: u64,
+        (w, h): (u32, u32),
+        fill: impl FnOnce(&mut [u8]) -> Result<(), String>,
+    ) {
+        let r = raw_image_message(topic, t_ns, w, h, fill)
+            .and_then(|buf| self.put_encoded::<fg::RawImage>(topic, t_ns, buf));
         self.keep(r);
+    }
+
+    /// The camera's calibration on `/camera/calibration`.
+    fn calibration(&mut self, t_ns: u64, camera: &Camera) {
         let k = &camera.k;
         let d = &camera.distortion;
         self.write(
@@ -456,13 +505,14 @@ const RAW_IMAGE_DATA_KEY: u8 = (6 << 3) | 2;
 /// before `data` (tags 1-5), `data`, then `frame_id` (tag 7), i.e. prost's tag order, so
 /// the bytes equal the plain encoding of the same message without a copy of the pixels.
 fn raw_image_message(
+    topic: &str,
     t_ns: u64,
     w: u32,
     h: u32,
     fill: impl FnOnce(&mut [u8]) -> Result<(), String>,
 ) -> Result<Vec<u8>, VizError> {
     let err = |reason: String| VizError::Encode {
-        topic: "/camera/image".into(),
+        topic: topic.into(),
         reason,
     };
     let n = w as usize * h as usize;

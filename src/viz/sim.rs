@@ -1,22 +1,29 @@
 //! `sim --mcap` and `record --mcap`: the run's MCAP file, written off the simulation's thread.
 //!
-//! Consumes what the sim reports through [`SimObserver`] (each frame's scene, the detector's
-//! result, the log rows); produces the topics of [`crate::viz`]. The sim thread only copies
-//! those small records into a bounded queue; an encoder thread renders each full
-//! `/camera/image` frame from its [`FrameScene`] with the sim's own (shared, deterministic)
-//! renderer, so the frame is bit-identical to the one the sim would render, encodes every
-//! message and hands it to the file writer thread of [`McapRun`]. The sim therefore keeps
-//! rendering only the detector's ROI (`wants_frames` is false).
+//! Consumes what the sim reports through [`SimObserver`] (each frame's scene, the pixels the
+//! detector read, its result, the log rows); produces the topics of [`crate::viz`]. The sim
+//! thread only copies those records into a bounded queue; an encoder thread encodes every
+//! message and hands it to the file writer thread of [`McapRun`]. The sim keeps rendering
+//! only the detector's ROI (`wants_frames` is false). `/camera/image` is, by [`FrameMode`]:
 //!
-//! Backpressure, never loss: when the queue is full the sim blocks until the encoder has
-//! caught up, and [`McapWritten`] reports how long it waited (and how long the run's end
-//! waited for the file to be complete).
+//! - `detector` (default): the detector's view, the pixels the sim rendered for the detector
+//!   (the ROI window, or the whole frame when it rendered one), 0 elsewhere; nothing is
+//!   rendered for the file, and the mostly black frames compress well. With
+//!   [`FrameOptions::full_every_s`] a full frame goes to `/camera/image_full` at that
+//!   interval of sim time (the sim's own when it rendered one, else the encoder renders it);
+//! - `full`: every frame rendered in full by the encoder from its [`FrameScene`] with the
+//!   sim's own (shared, deterministic) renderer, so it is bit-identical to the frame the sim
+//!   would render; about 3x the sim's own CPU time.
+//!
+//! Backpressure, never loss: when the queue (or the pool of pixel buffers) is full the sim
+//! blocks until the encoder has caught up, and [`McapWritten`] reports how long it waited
+//! (and how long the run's end waited for the file to be complete).
 
 use super::{config_entries, ns, write_estimate, write_truth, Field, McapRun, Poses, VizError};
 use crate::camera::{Camera, FrameTruth, Renderer};
 use crate::detect::{Detection, Roi};
-use crate::sim::{FrameReport, FrameScene, LogRow, SimObserver};
-use crossbeam_channel::{Sender, TrySendError};
+use crate::sim::{DetectorView, FrameReport, FrameScene, LogRow, SimObserver};
+use crossbeam_channel::{Receiver, Sender, TrySendError};
 use image::GrayImage;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -26,6 +33,123 @@ use std::time::{Duration, Instant};
 /// Records the sim may be ahead of the encoder by (a record is at most a [`LogRow`], 488
 /// bytes, so the queue holds 0.5 MB: about 5 s of sim time at the default rates).
 pub const QUEUE_RECORDS: usize = 1024;
+
+/// Pixel buffers (the detector's views) in flight to the encoder at most: 32 full 640x480
+/// frames are 10 MB; ROI windows are a few kB each.
+pub const PIXEL_BUFFERS: usize = 32;
+
+/// The topic of the occasional full frames of the `detector` mode.
+pub const FULL_FRAME_TOPIC: &str = "/camera/image_full";
+
+/// Default interval of `/camera/image_full` in the `detector` mode, s of sim time (issue
+/// 14's budget, measured: README "Viewing a run").
+pub const DEFAULT_FULL_EVERY_S: Option<f64> = Some(1.0);
+
+/// What `/camera/image` carries (`--mcap-frames`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrameMode {
+    /// The detector's view: the pixels the sim rendered for the detector, 0 elsewhere.
+    #[default]
+    Detector,
+    /// Every frame rendered in full (by the encoder thread).
+    Full,
+}
+
+impl FrameMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            FrameMode::Detector => "detector",
+            FrameMode::Full => "full",
+        }
+    }
+
+    /// The chunk compression that suits the mode's frames (measured: README): the detector's
+    /// mostly black frames shrink ~100x with LZ4 at little CPU; full frames carry sensor
+    /// noise, which no fast codec compresses much.
+    pub fn compression(self) -> Option<super::Compression> {
+        match self {
+            FrameMode::Detector => Some(super::Compression::Lz4),
+            FrameMode::Full => None,
+        }
+    }
+}
+
+/// How a run writes its camera frames.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameOptions {
+    pub mode: FrameMode,
+    /// `detector` mode: also a full frame on [`FULL_FRAME_TOPIC`] every this many seconds of
+    /// sim time, from the first frame on (`None`: none; ignored by `full`).
+    pub full_every_s: Option<f64>,
+}
+
+impl Default for FrameOptions {
+    fn default() -> Self {
+        Self {
+            mode: FrameMode::Detector,
+            full_every_s: DEFAULT_FULL_EVERY_S,
+        }
+    }
+}
+
+impl FrameOptions {
+    /// The detector's view alone (e.g. `record --mcap`, whose sim renders every frame in
+    /// full already).
+    pub fn detector_only() -> Self {
+        Self {
+            mode: FrameMode::Detector,
+            full_every_s: None,
+        }
+    }
+
+    /// The interval of full frames actually written (`detector` mode with a positive one).
+    fn full_interval_s(&self) -> Option<f64> {
+        match self.mode {
+            FrameMode::Detector => self.full_every_s.filter(|s| *s > 0.0 && s.is_finite()),
+            FrameMode::Full => None,
+        }
+    }
+}
+
+/// Writes the detector's view into a zeroed `frame` of `width` px a row: the window `roi`'s
+/// `pixels` (row-major, `roi.width` a row) at its place, or with `roi` `None` the whole
+/// frame's `pixels`.
+pub fn paste_view(
+    frame: &mut [u8],
+    width: u32,
+    roi: Option<Roi>,
+    pixels: &[u8],
+) -> Result<(), String> {
+    let Some(r) = roi else {
+        if pixels.len() != frame.len() {
+            return Err(format!(
+                "full view of {} px for a frame of {} px",
+                pixels.len(),
+                frame.len()
+            ));
+        }
+        frame.copy_from_slice(pixels);
+        return Ok(());
+    };
+    let (w, rw) = (width as usize, r.width as usize);
+    let rows = frame.len() / w.max(1);
+    let fits = r.x as usize + rw <= w && r.y as usize + r.height as usize <= rows;
+    if !fits || pixels.len() != rw * r.height as usize {
+        return Err(format!(
+            "window {r:?} with {} px does not fit a {w}x{rows} frame",
+            pixels.len()
+        ));
+    }
+    if rw == 0 {
+        return Ok(());
+    }
+    for (k, src) in pixels.chunks_exact(rw).enumerate() {
+        let at = (r.y as usize + k) * w + r.x as usize;
+        frame[at..at + rw].copy_from_slice(src);
+    }
+    Ok(())
+}
 
 /// A [`FrameReport`] that owns its detection, to cross threads.
 struct Report {
@@ -68,7 +192,16 @@ enum Event {
         renderer: Arc<Renderer>,
         plate_height_m: f64,
     },
+    /// A frame to render in full: on `/camera/image` (`full` mode) or [`FULL_FRAME_TOPIC`].
     Scene(FrameScene),
+    /// The detector's view of a frame (`roi` `None`: the whole frame); with `also_full` it
+    /// is the whole frame and also goes to [`FULL_FRAME_TOPIC`].
+    View {
+        t_s: f64,
+        roi: Option<Roi>,
+        pixels: Vec<u8>,
+        also_full: bool,
+    },
     Detection(Report),
     Log(LogRow),
 }
@@ -79,6 +212,10 @@ pub struct McapWritten {
     pub path: PathBuf,
     /// `/camera/image` frames written.
     pub frames: u64,
+    /// What they show (`detector` or `full`).
+    pub frame_mode: FrameMode,
+    /// Full frames written on [`FULL_FRAME_TOPIC`] (`detector` mode).
+    pub full_frames: u64,
     /// Time the sim spent blocked on a full queue (the encoder was behind), s.
     pub queue_wait_s: f64,
     /// Time the end of the run waited for the encoder and the file (the queue's backlog, the
@@ -96,7 +233,11 @@ struct Encoder {
     /// and in the global pool those tasks would queue ahead of the sim's own ROI renders
     /// (here they only share the cores, as the OS schedules them).
     pool: Option<rayon::ThreadPool>,
+    mode: FrameMode,
     frames: u64,
+    full_frames: u64,
+    /// Hands the views' buffers back to the sim thread.
+    recycle: Sender<Vec<u8>>,
 }
 
 impl Encoder {
@@ -114,19 +255,48 @@ impl Encoder {
                 self.plate_height_m = plate_height_m;
             }
             Event::Scene(s) => self.frame(&s),
+            Event::View {
+                t_s,
+                roi,
+                pixels,
+                also_full,
+            } => {
+                self.view(t_s, roi, &pixels, also_full);
+                // The sim thread may have gone (its pool is full): then the buffer is freed.
+                let _ = self.recycle.send(pixels);
+            }
             Event::Detection(r) => self.run.detections(ns(r.t_s), &r.view()),
             Event::Log(row) => self.log(&row),
         }
     }
 
-    /// Renders the frame straight into its `/camera/image` message (no intermediate image).
+    /// The detector's view on `/camera/image` (and the whole frame on [`FULL_FRAME_TOPIC`]).
+    fn view(&mut self, t_s: f64, roi: Option<Roi>, pixels: &[u8], also_full: bool) {
+        let (Some(cam), Some(renderer)) = (self.camera, self.renderer.as_ref()) else {
+            return;
+        };
+        let size = (renderer.width(), renderer.height());
+        let t_ns = ns(t_s);
+        self.run
+            .camera_frame_with(t_ns, size, &cam, |px| paste_view(px, size.0, roi, pixels));
+        self.frames += 1;
+        if also_full {
+            self.run.image_with(FULL_FRAME_TOPIC, t_ns, size, |px| {
+                paste_view(px, size.0, None, pixels)
+            });
+            self.full_frames += 1;
+        }
+    }
+
+    /// Renders the frame straight into its message (no intermediate image): `/camera/image`
+    /// in `full` mode, else [`FULL_FRAME_TOPIC`].
     fn frame(&mut self, s: &FrameScene) {
         let (Some(cam), Some(renderer)) = (self.camera, self.renderer.as_ref()) else {
             return;
         };
         let pool = self.pool.as_ref();
         let size = (renderer.width(), renderer.height());
-        self.run.camera_frame_with(ns(s.t_s), size, &cam, |px| {
+        let fill = |px: &mut [u8]| {
             if s.blackout {
                 px.fill(0);
                 return Ok(());
@@ -139,8 +309,17 @@ impl Encoder {
             }
             .map(|_| ())
             .map_err(|e| e.to_string())
-        });
-        self.frames += 1;
+        };
+        match self.mode {
+            FrameMode::Full => {
+                self.run.camera_frame_with(ns(s.t_s), size, &cam, fill);
+                self.frames += 1;
+            }
+            FrameMode::Detector => {
+                self.run.image_with(FULL_FRAME_TOPIC, ns(s.t_s), size, fill);
+                self.full_frames += 1;
+            }
+        }
     }
 
     fn log(&mut self, row: &LogRow) {
@@ -224,32 +403,75 @@ impl Encoder {
 /// it with the recorder). Call [`SimMcap::finish`] after the run.
 pub struct SimMcap {
     tx: Option<Sender<Event>>,
-    thread: Option<std::thread::JoinHandle<(Result<PathBuf, VizError>, u64)>>,
+    thread: Option<std::thread::JoinHandle<(Result<PathBuf, VizError>, u64, u64)>>,
     path: PathBuf,
+    frames: FrameOptions,
+    /// The views' buffers the encoder is done with, and how many exist.
+    recycled: Receiver<Vec<u8>>,
+    buffers: usize,
+    /// Sim time of the next full frame ([`FrameOptions::full_every_s`]).
+    next_full_s: f64,
+    /// The current frame's scene, while its full frame is due and it is not known yet
+    /// whether the sim rendered the whole frame itself.
+    due: Option<FrameScene>,
     queue_wait: Duration,
     /// Set when the encoder thread is gone (it panicked); reported by `finish`.
     lost: bool,
 }
 
 impl SimMcap {
-    /// Starts the encoder thread on `run`.
+    /// Starts the encoder thread on `run`, with the default [`FrameOptions`].
     pub fn new(run: McapRun) -> Result<Self, VizError> {
+        Self::with_frames(run, FrameOptions::default())
+    }
+
+    /// Starts the encoder thread on `run`, writing the frames as `frames` says.
+    pub fn with_frames(mut run: McapRun, frames: FrameOptions) -> Result<Self, VizError> {
         let path = run.path().to_path_buf();
         let (tx, rx) = crossbeam_channel::bounded::<Event>(QUEUE_RECORDS);
-        // Without a pool (it cannot be built) the renders use rayon's global pool instead.
+        let (recycle, recycled) = crossbeam_channel::bounded(PIXEL_BUFFERS);
+        let view = match frames.mode {
+            FrameMode::Detector => {
+                "detector: the pixels the detector read (its ROI window, or the whole frame \
+                 when the sim rendered one), 0 elsewhere"
+            }
+            FrameMode::Full => "full: every frame rendered in full",
+        };
+        run.topic_metadata(
+            "/camera/image",
+            BTreeMap::from([("tagloop.view".to_string(), view.to_string())]),
+        );
+        run.topic_metadata(
+            FULL_FRAME_TOPIC,
+            BTreeMap::from([(
+                "tagloop.view".to_string(),
+                format!(
+                    "full: one full frame every {:?} s of sim time",
+                    frames.full_interval_s().unwrap_or(0.0)
+                ),
+            )]),
+        );
+        // Full renders only: without a pool (it cannot be built) they use rayon's global one.
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .thread_name(|i| format!("mcap-render-{i}"))
-            .build()
-            .ok();
+        let pool = (frames.mode == FrameMode::Full || frames.full_interval_s().is_some())
+            .then(|| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .thread_name(|i| format!("mcap-render-{i}"))
+                    .build()
+                    .ok()
+            })
+            .flatten();
         let mut enc = Encoder {
             run,
             camera: None,
             renderer: None,
             plate_height_m: 0.0,
             pool,
+            mode: frames.mode,
             frames: 0,
+            full_frames: 0,
+            recycle,
         };
         let thread = std::thread::Builder::new()
             .name("mcap-encoder".into())
@@ -257,8 +479,8 @@ impl SimMcap {
                 for ev in rx {
                     enc.apply(ev);
                 }
-                let frames = enc.frames;
-                (enc.run.finish(), frames)
+                let (frames, full) = (enc.frames, enc.full_frames);
+                (enc.run.finish(), frames, full)
             })
             .map_err(|source| VizError::Io {
                 path: path.clone(),
@@ -268,9 +490,33 @@ impl SimMcap {
             tx: Some(tx),
             thread: Some(thread),
             path,
+            frames,
+            recycled,
+            buffers: 0,
+            next_full_s: 0.0,
+            due: None,
             queue_wait: Duration::ZERO,
             lost: false,
         })
+    }
+
+    /// An empty pixel buffer: one the encoder is done with, a new one while fewer than
+    /// [`PIXEL_BUFFERS`] exist, else (the encoder is behind) the next one it returns.
+    fn buffer(&mut self) -> Option<Vec<u8>> {
+        if let Ok(b) = self.recycled.try_recv() {
+            return Some(b);
+        }
+        if self.buffers < PIXEL_BUFFERS {
+            self.buffers += 1;
+            return Some(Vec::new());
+        }
+        let t0 = Instant::now();
+        let b = self.recycled.recv();
+        self.queue_wait += t0.elapsed();
+        if b.is_err() {
+            self.lost = true;
+        }
+        b.ok()
     }
 
     /// Queues `ev`; waits (and counts the wait) while the queue is full.
@@ -304,7 +550,7 @@ impl SimMcap {
             path: self.path.clone(),
             source: std::io::Error::other("the MCAP encoder thread panicked"),
         };
-        let (written, frames) = match joined {
+        let (written, frames, full_frames) = match joined {
             Some(Ok(r)) => r,
             _ => return Err(gone()),
         };
@@ -314,6 +560,8 @@ impl SimMcap {
         Ok(McapWritten {
             path: written?,
             frames,
+            frame_mode: self.frames.mode,
+            full_frames,
             queue_wait_s: self.queue_wait.as_secs_f64(),
             drain_s,
         })
@@ -340,6 +588,13 @@ impl SimObserver for SimMcap {
         );
         meta.insert("tag_size_m".into(), format!("{:?}", target.tag_size_m));
         meta.insert("tag_id".into(), target.tag_id.to_string());
+        meta.insert("mcap_frames".into(), self.frames.mode.name().into());
+        meta.insert(
+            "mcap_full_every_s".into(),
+            self.frames
+                .full_interval_s()
+                .map_or("none".into(), |s| format!("{s:?}")),
+        );
         self.send(Event::Start {
             meta,
             camera: *sim.camera(),
@@ -348,7 +603,7 @@ impl SimObserver for SimMcap {
         });
     }
 
-    /// The encoder renders whole frames itself, from [`SimObserver::scene`].
+    /// The sim renders the ROI only: the encoder renders what else it writes in full.
     fn wants_frames(&self) -> bool {
         false
     }
@@ -356,7 +611,46 @@ impl SimObserver for SimMcap {
     fn frame(&mut self, _t_s: f64, _image: &GrayImage, _truth: &FrameTruth) {}
 
     fn scene(&mut self, scene: &FrameScene) {
-        self.send(Event::Scene(*scene));
+        if self.frames.mode == FrameMode::Full {
+            self.send(Event::Scene(*scene));
+            return;
+        }
+        let Some(every) = self.frames.full_interval_s() else {
+            return;
+        };
+        // 1 ns of slack: frame times are sums of 1 / rate.
+        if scene.t_s + 1e-9 >= self.next_full_s {
+            while self.next_full_s <= scene.t_s + 1e-9 {
+                self.next_full_s += every;
+            }
+            self.due = Some(*scene);
+        }
+    }
+
+    fn detector_view(&mut self, t_s: f64, view: &DetectorView<'_>) {
+        if self.frames.mode == FrameMode::Full {
+            return;
+        }
+        let due = self.due.take();
+        let (roi, src) = match *view {
+            DetectorView::Full(image) => (None, image.as_raw().as_slice()),
+            DetectorView::Window { roi, pixels } => (Some(roi), pixels),
+        };
+        // A due full frame the sim did not render is rendered by the encoder.
+        if let (Some(s), Some(_)) = (due, roi) {
+            self.send(Event::Scene(s));
+        }
+        let Some(mut pixels) = self.buffer() else {
+            return;
+        };
+        pixels.clear();
+        pixels.extend_from_slice(src);
+        self.send(Event::View {
+            t_s,
+            roi,
+            pixels,
+            also_full: due.is_some() && roi.is_none(),
+        });
     }
 
     fn detection(&mut self, r: &FrameReport<'_>) {
