@@ -37,6 +37,11 @@ RUN_TOPICS = {
     "/nis": ("tagloop.Nis", "jsonschema", "json"),
 }
 
+# Written only by some runs (`sim --mcap-full-every`), checked when present.
+OPTIONAL_RUN_TOPICS = {
+    "/camera/image_full": ("foxglove.RawImage", "protobuf", "protobuf"),
+}
+
 ROS2_TYPES = {
     "/camera/image_raw": ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"),
     "/camera/camera_info": ("sensor_msgs/msg/CameraInfo",),
@@ -52,22 +57,63 @@ def stamp_ns(h):
     return h.stamp.sec * 1_000_000_000 + h.stamp.nanosec
 
 
+def roi_box(annotations, width, height):
+    """The ROI box of a frame's overlay (the blue line loop, pixel edges), clamped to the
+    image as the sim clamps its window; None without one."""
+    for p in annotations.points:
+        c = p.outline_color
+        if p.type == 2 and len(p.points) == 4 and (c.r, c.g, c.b) == (0.2, 0.4, 1.0):
+            xs = [q.x for q in p.points]
+            ys = [q.y for q in p.points]
+            x0, y0 = int(min(xs)), int(min(ys))
+            x1, y1 = min(int(max(xs)), width), min(int(max(ys)), height)
+            return (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else None
+    return None
+
+
+def check_detector_view(image, full, box):
+    """A detector-view frame against the full frame of the same time: the whole frame, or
+    the full frame's pixels inside the ROI box and 0 outside. Returns "whole" or "window"."""
+    w, h = image.width, image.height
+    img, ref = bytes(image.data), bytes(full.data)
+    check(len(img) == len(ref) == w * h, "detector view and full frame sizes")
+    if img == ref:
+        return "whole"
+    check(box is not None, f"a detector view at {image.timestamp.seconds} s that is neither the whole frame nor a window")
+    x0, y0, x1, y1 = box
+    for y in range(h):
+        row, want = img[y * w:(y + 1) * w], ref[y * w:(y + 1) * w]
+        if y0 <= y < y1:
+            check(row[x0:x1] == want[x0:x1], f"window row {y} differs from the full frame")
+            check(not any(row[:x0]) and not any(row[x1:]), f"row {y}: pixels outside the window")
+        else:
+            check(not any(row), f"row {y}: pixels outside the window")
+    return "window"
+
+
 def check_run(path, required):
     from mcap_protobuf.decoder import DecoderFactory
 
     counts = defaultdict(int)
     last = {}
     frames = set()
+    views = defaultdict(int)
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         check("tagloop" in meta, f"no `tagloop` metadata record (have {list(meta)})")
         check("seed" in meta["tagloop"], "configuration metadata lacks the seed")
+        mode = meta["tagloop"].get("mcap_frames")
+        check(mode in ("detector", "full"), f"mcap_frames metadata {mode!r}")
+        channels = {c.topic: c for c in reader.get_summary().channels.values()}
+        view = channels["/camera/image"].metadata.get("tagloop.view", "")
+        check(view.startswith(mode), f"/camera/image channel metadata {view!r} for mode {mode}")
         props = {}
         for schema, channel, message in reader.iter_messages():
             t = channel.topic
-            if t in RUN_TOPICS:
-                name, senc, menc = RUN_TOPICS[t]
+            known = RUN_TOPICS.get(t) or OPTIONAL_RUN_TOPICS.get(t)
+            if known:
+                name, senc, menc = known
                 check(schema.name == name, f"{t}: schema {schema.name}, expected {name}")
                 check(schema.encoding == senc, f"{t}: schema encoding {schema.encoding}")
                 check(channel.message_encoding == menc, f"{t}: message encoding {channel.message_encoding}")
@@ -79,21 +125,28 @@ def check_run(path, required):
                     props[t] = set(json.loads(schema.data)["properties"])
                 obj = json.loads(message.data)
                 check(set(obj) == props[t], f"{t}: fields {sorted(obj)} differ from the schema's")
-        # Decode the protobuf topics with the descriptors the file carries.
+        # Decode the protobuf topics with the descriptors the file carries; the full frames first (a few), to compare the detector's views at their stamps.
+        fulls = {m.log_time: p for _, _, m, p in reader.iter_decoded_messages(topics=["/camera/image_full"])}
+        images, boxes = {}, {}
         for schema, channel, message, proto in reader.iter_decoded_messages(
-            topics=["/camera/image", "/camera/detections", "/tf", "/camera/calibration"]
+            topics=["/camera/image", "/camera/image_full", "/camera/detections", "/tf", "/camera/calibration"]
         ):
             t = channel.topic
             stamp = proto.timestamp.seconds * 1_000_000_000 + proto.timestamp.nanos if t != "/tf" else None
-            if t == "/camera/image":
-                check(proto.encoding == "mono8", f"image encoding {proto.encoding}")
-                check(len(proto.data) == proto.step * proto.height, "image data size")
-                check(stamp == message.log_time, "image timestamp != log time")
-                frames.add(message.log_time)
+            if t in ("/camera/image", "/camera/image_full"):
+                check(proto.encoding == "mono8", f"{t}: image encoding {proto.encoding}")
+                check(len(proto.data) == proto.step * proto.height, f"{t}: image data size")
+                check(stamp == message.log_time, f"{t}: image timestamp != log time")
+                if t == "/camera/image":
+                    frames.add(message.log_time)
+                    if message.log_time in fulls:
+                        images[message.log_time] = proto
+            elif t == "/camera/detections" and message.log_time in fulls:
+                boxes[message.log_time] = proto
             elif t == "/camera/calibration":
                 check(proto.distortion_model == "plumb_bob", "calibration model")
                 check(len(proto.K) == 9 and proto.K[0] > 0, "calibration K")
-            elif t == "/camera/detections":
+            if t == "/camera/detections":
                 check(stamp == message.log_time, "annotation timestamp != log time")
             elif t == "/tf":
                 names = {(tf.parent_frame_id, tf.child_frame_id) for tf in proto.transforms}
@@ -105,7 +158,13 @@ def check_run(path, required):
     for t in required:
         check(counts.get(t, 0) > 0, f"no message on {t} (topics: {dict(counts)})")
     check(counts["/camera/image"] == counts["/camera/detections"], "one overlay per frame")
-    return {"topics": dict(counts), "frames": len(frames)}
+    # The detector's view against the full frames (written at the same stamps).
+    for t_ns, full in fulls.items():
+        check(t_ns in frames, f"full frame at {t_ns} ns without a /camera/image frame")
+        if mode == "detector":
+            box = roi_box(boxes[t_ns], full.width, full.height) if t_ns in boxes else None
+            views[check_detector_view(images[t_ns], full, box)] += 1
+    return {"topics": dict(counts), "frames": len(frames), "mode": mode, "views_checked": dict(views)}
 
 
 def check_ros2(path, required):

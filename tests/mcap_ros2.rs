@@ -343,13 +343,21 @@ fn short_scenario() -> tagloop::sim::Scenario {
     s
 }
 
+/// A short sim written as `sim --mcap` writes it (the detector's view, zstd chunks), with a
+/// full frame every 0.25 s (4 in the run: the first one acquires, the others are windows).
 fn sim_mcap(path: &Path) -> tagloop::sim::SimResult {
     use tagloop::sim::{Models, Sim, SimOptions};
+    use tagloop::viz::{FrameMode, FrameOptions};
     let s = short_scenario();
     let models = Models::for_scenario(&s).unwrap();
-    let run = tagloop::viz::McapRun::create(path, false).unwrap();
+    let run =
+        tagloop::viz::McapRun::create_with(path, false, FrameMode::Detector.compression()).unwrap();
     let sim = Sim::new(s, models, SimOptions::default()).unwrap();
-    let mut obs = tagloop::viz::SimMcap::new(run).unwrap();
+    let frames = FrameOptions {
+        mode: FrameMode::Detector,
+        full_every_s: Some(0.25),
+    };
+    let mut obs = tagloop::viz::SimMcap::with_frames(run, frames).unwrap();
     let res = sim.run_observed(&mut obs).unwrap();
     obs.finish().unwrap();
     res
@@ -388,6 +396,7 @@ fn sim_mcap_is_complete_and_does_not_change_the_run() {
     assert_eq!(n("/camera/image"), frames);
     assert_eq!(n("/camera/calibration"), frames);
     assert_eq!(n("/camera/detections"), frames);
+    assert_eq!(n("/camera/image_full"), 4);
     for t in [
         "/tf",
         "/estimate/state",
@@ -437,6 +446,11 @@ fn independent_python_reader_accepts_the_files() {
             assert_eq!(v["topics"]["/camera/image_raw"], 105);
         } else {
             assert!(v["frames"].as_u64().unwrap() > 20);
+            // The detector's view checked against the full frames: the acquisition's whole
+            // frame and the tracking windows.
+            assert_eq!(v["mode"], "detector");
+            assert_eq!(v["views_checked"]["whole"], 1, "{v}");
+            assert_eq!(v["views_checked"]["window"], 3, "{v}");
         }
     }
 }

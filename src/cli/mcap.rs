@@ -279,8 +279,8 @@ pub struct McapBenchArgs {
     /// The frames to write, as `sim --mcap-frames` / `--mcap-full-every`.
     #[command(flatten)]
     pub frames: McapFramesArgs,
-    /// Chunk compression to measure instead of the mode's own (`detector`: lz4, `full`:
-    /// none).
+    /// Chunk compression to measure instead of the mode's own (`detector`: zstd level 1,
+    /// `full`: none).
     #[arg(long, value_enum, value_name = "CODEC")]
     pub compression: Option<CompressionArg>,
     #[arg(long)]

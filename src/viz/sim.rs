@@ -65,11 +65,12 @@ impl FrameMode {
     }
 
     /// The chunk compression that suits the mode's frames (measured: README): the detector's
-    /// mostly black frames shrink ~100x with LZ4 at little CPU; full frames carry sensor
-    /// noise, which no fast codec compresses much.
+    /// mostly black frames shrink 24x with zstd level 1 (16x with LZ4) for no more CPU than
+    /// writing them uncompressed; full frames carry sensor noise, which no fast codec
+    /// compresses much.
     pub fn compression(self) -> Option<super::Compression> {
         match self {
-            FrameMode::Detector => Some(super::Compression::Lz4),
+            FrameMode::Detector => Some(super::Compression::Zstd),
             FrameMode::Full => None,
         }
     }
