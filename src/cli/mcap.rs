@@ -33,7 +33,7 @@ pub struct McapFramesArgs {
     pub mcap_frames: Option<FramesArg>,
     /// With `--mcap-frames detector`: also one full frame on `/camera/image_full` every
     /// SECONDS of sim time, in [0, 3600]; 0 writes none (default 1).
-    #[arg(long, value_name = "SECONDS")]
+    #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
     pub mcap_full_every: Option<f64>,
 }
 
