@@ -315,7 +315,19 @@ fn median(v: &[f64]) -> f64 {
 /// `/proc/self/stat` in USER_HZ ticks (100 per second on Linux).
 #[cfg(feature = "mcap")]
 fn cpu_s() -> Option<f64> {
-    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    stat_cpu_s("/proc/self/stat")
+}
+
+/// The calling thread's CPU time (the sim's own thread: what the writer costs it), s.
+#[cfg(feature = "mcap")]
+fn thread_cpu_s() -> Option<f64> {
+    stat_cpu_s("/proc/thread-self/stat")
+}
+
+/// utime + stime of a `/proc` stat file, s.
+#[cfg(feature = "mcap")]
+fn stat_cpu_s(path: &str) -> Option<f64> {
+    let stat = std::fs::read_to_string(path).ok()?;
     // Fields after the command name (which may hold spaces) in parentheses.
     let rest = stat.get(stat.rfind(')')? + 2..)?;
     let f: Vec<&str> = rest.split_whitespace().collect();
@@ -341,7 +353,9 @@ pub fn run_bench(_a: McapBenchArgs) -> anyhow::Result<std::process::ExitCode> {
 
 /// Runs the scenario `--runs` times without and with the MCAP writer, interleaved (so a
 /// change in the machine's load hits both), in this process, and reports the median wall
-/// times, their ratio against [`MCAP_BUDGET_RATIO`] and how long the sim waited.
+/// times, their ratio against [`MCAP_BUDGET_RATIO`], the CPU times (the process's, and the
+/// sim thread's own: on a machine with a free core the writer's threads cost the run only
+/// what they add to the sim thread) and how long the sim waited.
 #[cfg(feature = "mcap")]
 pub fn run_bench(a: McapBenchArgs) -> anyhow::Result<std::process::ExitCode> {
     use std::time::Instant;
@@ -372,13 +386,16 @@ pub fn run_bench(a: McapBenchArgs) -> anyhow::Result<std::process::ExitCode> {
     let (mut plain_cpu, mut with_cpu) = (Vec::new(), Vec::new());
     let (mut wait, mut drain) = (Vec::new(), Vec::new());
     let (mut bytes, mut frames, mut full_frames) = (0u64, 0u64, 0u64);
+    let (mut plain_thread, mut with_thread) = (Vec::new(), Vec::new());
     let cpu = || cpu_s().unwrap_or(f64::NAN);
+    let thread_cpu = || thread_cpu_s().unwrap_or(f64::NAN);
     for i in 0..a.runs {
-        let (t0, c0) = (Instant::now(), cpu());
+        let (t0, c0, h0) = (Instant::now(), cpu(), thread_cpu());
         let res = tagloop::sim::run(scenario.clone(), SimOptions::default())?;
         plain.push(t0.elapsed().as_secs_f64());
         plain_cpu.push(cpu() - c0);
-        let (t0, c0) = (Instant::now(), cpu());
+        plain_thread.push(thread_cpu() - h0);
+        let (t0, c0, h0) = (Instant::now(), cpu(), thread_cpu());
         let models = Models::for_scenario(&scenario)?;
         let sim = Sim::new(scenario.clone(), models, SimOptions::default())?;
         let run = tagloop::viz::McapRun::create_with(&file, true, compression)?;
@@ -387,6 +404,7 @@ pub fn run_bench(a: McapBenchArgs) -> anyhow::Result<std::process::ExitCode> {
         let w = obs.finish()?;
         with.push(t0.elapsed().as_secs_f64());
         with_cpu.push(cpu() - c0);
+        with_thread.push(thread_cpu() - h0);
         anyhow::ensure!(
             res.metrics.frames == res_mcap.metrics.frames && w.frames == res.metrics.frames,
             "run {i}: the observed run differs from the plain one"
@@ -421,6 +439,8 @@ pub fn run_bench(a: McapBenchArgs) -> anyhow::Result<std::process::ExitCode> {
         "plain_median_s": p, "mcap_median_s": m, "ratio": ratio,
         "plain_cpu_median_s": pc, "mcap_cpu_median_s": mc, "cpu_ratio": mc / pc,
         "plain_cpu_s": plain_cpu, "mcap_cpu_s": with_cpu,
+        "plain_sim_thread_cpu_median_s": median(&plain_thread),
+        "mcap_sim_thread_cpu_median_s": median(&with_thread),
         "budget_ratio": MCAP_BUDGET_RATIO, "met": ratio <= MCAP_BUDGET_RATIO,
         "queue_wait_median_s": median(&wait), "drain_median_s": median(&drain),
         "plain_s": plain, "mcap_s": with,

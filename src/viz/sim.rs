@@ -400,11 +400,15 @@ impl Encoder {
     }
 }
 
+/// What the encoder thread ends with: the closed file (or the run's first error), the
+/// `/camera/image` frames and the full frames written.
+type EncoderEnd = (Result<PathBuf, VizError>, u64, u64);
+
 /// Writes a simulation as it runs ([`crate::sim::Sim::run_observed`]; `record --mcap` tees
 /// it with the recorder). Call [`SimMcap::finish`] after the run.
 pub struct SimMcap {
     tx: Option<Sender<Event>>,
-    thread: Option<std::thread::JoinHandle<(Result<PathBuf, VizError>, u64, u64)>>,
+    thread: Option<std::thread::JoinHandle<EncoderEnd>>,
     path: PathBuf,
     frames: FrameOptions,
     /// The views' buffers the encoder is done with, and how many exist.
