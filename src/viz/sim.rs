@@ -457,7 +457,12 @@ impl SimMcap {
             )]),
         );
         // Full renders only: without a pool (it cannot be built) they use rayon's global one.
-        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        // The `detector` mode's occasional full frame takes one thread, not every core at
+        // once (a burst on every core would stall the sim's own renders meanwhile).
+        let threads = match frames.mode {
+            FrameMode::Full => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            FrameMode::Detector => 1,
+        };
         let pool = (frames.mode == FrameMode::Full || frames.full_interval_s().is_some())
             .then(|| {
                 rayon::ThreadPoolBuilder::new()
