@@ -7,7 +7,8 @@
 //!
 //! | topic | schema | what |
 //! |---|---|---|
-//! | `/camera/image` | `foxglove.RawImage` (protobuf), `mono8` | every frame the detector saw |
+//! | `/camera/image` | `foxglove.RawImage` (protobuf), `mono8` | every frame: in a sim the detector's view by default ([`sim::FrameMode`]) |
+//! | `/camera/image_full` | `foxglove.RawImage`, `mono8` | a sim's occasional whole frame ([`sim::FrameOptions`]) |
 //! | `/camera/calibration` | `foxglove.CameraCalibration`, `plumb_bob` | with every frame |
 //! | `/camera/detections` | `foxglove.ImageAnnotations` | tag quad (green), centre (red), heading arrow (yellow), ROI box (blue), EKF-predicted tag (magenta), true centre (cyan) |
 //! | `/tf` | `foxglove.FrameTransforms` | `world` (ENU) -> `quad` (truth, FLU), `quad_estimate`, `robot` (tag centre); `quad` -> `camera` (optical) |

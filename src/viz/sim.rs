@@ -671,3 +671,68 @@ impl SimObserver for SimMcap {
         self.send(Event::Log(*row));
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paste_view_places_the_window_and_leaves_the_rest_black() {
+        let mut frame = vec![0u8; 6 * 4];
+        let roi = Roi {
+            x: 2,
+            y: 1,
+            width: 3,
+            height: 2,
+        };
+        paste_view(&mut frame, 6, Some(roi), &[1, 2, 3, 4, 5, 6]).unwrap();
+        #[rustfmt::skip]
+        let want = [
+            0, 0, 0, 0, 0, 0,
+            0, 0, 1, 2, 3, 0,
+            0, 0, 4, 5, 6, 0,
+            0, 0, 0, 0, 0, 0,
+        ];
+        assert_eq!(frame, want);
+        let whole: Vec<u8> = (0..24).collect();
+        paste_view(&mut frame, 6, None, &whole).unwrap();
+        assert_eq!(frame, whole);
+    }
+
+    #[test]
+    fn paste_view_refuses_a_window_that_does_not_fit() {
+        let mut frame = vec![0u8; 6 * 4];
+        let off = Roi {
+            x: 4,
+            y: 0,
+            width: 3,
+            height: 1,
+        };
+        assert!(paste_view(&mut frame, 6, Some(off), &[1, 2, 3]).is_err());
+        let short = Roi {
+            x: 0,
+            y: 0,
+            width: 3,
+            height: 2,
+        };
+        assert!(paste_view(&mut frame, 6, Some(short), &[1, 2, 3]).is_err());
+        assert!(paste_view(&mut frame, 6, None, &[0; 23]).is_err());
+        assert!(frame.iter().all(|&v| v == 0), "nothing written on an error");
+    }
+
+    #[test]
+    fn full_frames_only_in_the_detector_mode_with_a_positive_interval() {
+        let every = |mode, s| {
+            FrameOptions {
+                mode,
+                full_every_s: s,
+            }
+            .full_interval_s()
+        };
+        assert_eq!(every(FrameMode::Detector, Some(0.5)), Some(0.5));
+        assert_eq!(every(FrameMode::Detector, Some(0.0)), None);
+        assert_eq!(every(FrameMode::Detector, Some(f64::NAN)), None);
+        assert_eq!(every(FrameMode::Detector, None), None);
+        assert_eq!(every(FrameMode::Full, Some(1.0)), None);
+    }
+}
