@@ -91,6 +91,7 @@ pub struct FramesChoice {
 }
 
 impl FramesChoice {
+    #[cfg(feature = "mcap")]
     pub fn name(&self) -> &'static str {
         match self.mode {
             FramesArg::Detector => "detector",
