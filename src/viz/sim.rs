@@ -13,7 +13,7 @@
 //!   interval of sim time (the sim's own when it rendered one, else the encoder renders it);
 //! - `full`: every frame rendered in full by the encoder from its [`FrameScene`] with the
 //!   sim's own (shared, deterministic) renderer, so it is bit-identical to the frame the sim
-//!   would render; about 3x the sim's own CPU time.
+//!   would render; about 5x the sim's own CPU time.
 //!
 //! Backpressure, never loss: when the queue (or the pool of pixel buffers) is full the sim
 //! blocks until the encoder has caught up, and [`McapWritten`] reports how long it waited
