@@ -144,13 +144,56 @@ pub struct Model {
     pub gravity_mps2: f64,
 }
 
+/// What `f`, `A` and `G` share at one linearisation point `(x, u)`, computed once per
+/// sub-step: the Euler angles' sines and cosines, the vehicle-1 yaw rate of eq. (18) with its
+/// partials, and the target's acceleration in vehicle-1 with its `psi_rel` derivative.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Point {
+    /// `sin phi, cos phi, sin theta, cos theta`.
+    pub sp: f64,
+    pub cp: f64,
+    pub st: f64,
+    pub ct: f64,
+    /// `psi_dot` and its partials with respect to `(phi, theta)` and the gyro `(q, r)`.
+    pub psi_dot: f64,
+    pub dpsi: [f64; 2],
+    pub dpsi_dqr: [f64; 2],
+    /// `m_ddot^v1` and its `psi_rel` derivative ([`TargetFeedforward::accel_v1`]).
+    pub target_accel: Option<([f64; 2], [f64; 2])>,
+}
+
+impl Point {
+    pub fn new(m: &Model, x: &State, u: &Input) -> Self {
+        let (sp, cp) = x[PHI].sin_cos();
+        let (st, ct) = x[THETA].sin_cos();
+        let (q, r) = (u.gyro_radps.y, u.gyro_radps.z);
+        let (psi_dot, dpsi, dpsi_dqr) = yaw_rate(m, sp, cp, st, ct, q, r);
+        Self {
+            sp,
+            cp,
+            st,
+            ct,
+            psi_dot,
+            dpsi,
+            dpsi_dqr,
+            target_accel: u.target.map(|t| t.accel_v1(x[PSI])),
+        }
+    }
+}
+
 /// Yaw rate of the vehicle-1 frame and its partials with respect to `(phi, theta)` and the
 /// gyro `(q, r)`: eq. (18), last row (small-angle form: `r`).
-fn yaw_rate(m: &Model, phi: f64, theta: f64, q: f64, r: f64) -> (f64, [f64; 2], [f64; 2]) {
+fn yaw_rate(
+    m: &Model,
+    sp: f64,
+    cp: f64,
+    st: f64,
+    ct: f64,
+    q: f64,
+    r: f64,
+) -> (f64, [f64; 2], [f64; 2]) {
     match m.form {
         ModelForm::Full => {
-            let (sp, cp) = phi.sin_cos();
-            let (st, ct) = theta.sin_cos();
             let a = q * sp + r * cp;
             (
                 a / ct,
@@ -165,18 +208,23 @@ fn yaw_rate(m: &Model, phi: f64, theta: f64, q: f64, r: f64) -> (f64, [f64; 2], 
 /// `f(x, u)` of section 6.6 (full or small-angle), with the feedforward and frame-rotation
 /// terms described in the module docs.
 pub fn f(m: &Model, x: &State, u: &Input) -> State {
-    let (phi, theta, psi) = (x[PHI], x[THETA], x[PSI]);
-    let (p, q, r) = (u.gyro_radps.x, u.gyro_radps.y, u.gyro_radps.z);
+    f_at(m, x, u, &Point::new(m, x, u))
+}
+
+/// [`f`] with the shared trigonometry of `pt` (`Point::new(m, x, u)`).
+pub fn f_at(m: &Model, x: &State, u: &Input, pt: &Point) -> State {
+    let (phi, theta) = (x[PHI], x[THETA]);
+    let p = u.gyro_radps.x;
+    let (q, r) = (u.gyro_radps.y, u.gyro_radps.z);
     let az = u.accel_z_mps2;
     let mut d = State::zeros();
     d[PX] = x[VX];
     d[PY] = x[VY];
     d[PZ] = x[VZ];
-    let (psi_dot, _, _) = yaw_rate(m, phi, theta, q, r);
+    let psi_dot = pt.psi_dot;
     match m.form {
         ModelForm::Full => {
-            let (sp, cp) = phi.sin_cos();
-            let (st, ct) = theta.sin_cos();
+            let (sp, cp, st, ct) = (pt.sp, pt.cp, pt.st, pt.ct);
             let tt = st / ct;
             // Eqs. (35)-(37) with a_z = -F/m.
             d[VX] = cp * st * az;
@@ -201,8 +249,7 @@ pub fn f(m: &Model, x: &State, u: &Input) -> State {
         d[VX] += psi_dot * x[VY];
         d[VY] -= psi_dot * x[VX];
     }
-    if let Some(t) = &u.target {
-        let (acc, _) = t.accel_v1(psi);
+    if let (Some(t), Some((acc, _))) = (&u.target, &pt.target_accel) {
         d[VX] -= acc[0];
         d[VY] -= acc[1];
         d[PSI] -= t.yaw_rate_radps;
@@ -213,18 +260,21 @@ pub fn f(m: &Model, x: &State, u: &Input) -> State {
 /// Analytic `A = df/dx` (section 6.6, with errata items 2 and 3: the psi column is present
 /// and the last row's theta entry is `+(q s_phi + r c_phi) s_theta / c_theta^2`).
 pub fn jacobian_a(m: &Model, x: &State, u: &Input) -> Cov {
-    let (phi, theta, psi) = (x[PHI], x[THETA], x[PSI]);
+    jacobian_a_at(m, x, u, &Point::new(m, x, u))
+}
+
+/// [`jacobian_a`] with the shared trigonometry of `pt`.
+pub fn jacobian_a_at(m: &Model, x: &State, u: &Input, pt: &Point) -> Cov {
     let (q, r) = (u.gyro_radps.y, u.gyro_radps.z);
     let az = u.accel_z_mps2;
     let mut a = Cov::zeros();
     a[(PX, VX)] = 1.0;
     a[(PY, VY)] = 1.0;
     a[(PZ, VZ)] = 1.0;
-    let (psi_dot, dpsi, _) = yaw_rate(m, phi, theta, q, r);
+    let (psi_dot, dpsi) = (pt.psi_dot, pt.dpsi);
     match m.form {
         ModelForm::Full => {
-            let (sp, cp) = phi.sin_cos();
-            let (st, ct) = theta.sin_cos();
+            let (sp, cp, st, ct) = (pt.sp, pt.cp, pt.st, pt.ct);
             let tt = st / ct;
             a[(VX, PHI)] = -sp * st * az;
             a[(VX, THETA)] = cp * ct * az;
@@ -254,8 +304,7 @@ pub fn jacobian_a(m: &Model, x: &State, u: &Input) -> Cov {
             a[(VY, col)] -= x[VX] * dpsi[k];
         }
     }
-    if let Some(t) = &u.target {
-        let (_, dacc) = t.accel_v1(psi);
+    if let (Some(_), Some((_, dacc))) = (&u.target, &pt.target_accel) {
         a[(VX, PSI)] -= dacc[0];
         a[(VY, PSI)] -= dacc[1];
     }
@@ -278,14 +327,17 @@ pub fn jacobian_a_numerical(m: &Model, x: &State, u: &Input, h: f64) -> Cov {
 
 /// `G = df/du` for the noisy inputs `(p, q, r, a_z)`.
 pub fn jacobian_g(m: &Model, x: &State, u: &Input) -> SMatrix<f64, NX, NU> {
+    jacobian_g_at(m, x, &Point::new(m, x, u))
+}
+
+/// [`jacobian_g`] with the shared trigonometry of `pt`.
+pub fn jacobian_g_at(m: &Model, x: &State, pt: &Point) -> SMatrix<f64, NX, NU> {
     let (phi, theta) = (x[PHI], x[THETA]);
-    let (q, r) = (u.gyro_radps.y, u.gyro_radps.z);
     let mut g = SMatrix::<f64, NX, NU>::zeros();
-    let (_, _, dpsi_dqr) = yaw_rate(m, phi, theta, q, r);
+    let dpsi_dqr = pt.dpsi_dqr;
     match m.form {
         ModelForm::Full => {
-            let (sp, cp) = phi.sin_cos();
-            let (st, ct) = theta.sin_cos();
+            let (sp, cp, st, ct) = (pt.sp, pt.cp, pt.st, pt.ct);
             let tt = st / ct;
             g[(PHI, 0)] = 1.0;
             g[(PHI, 1)] = sp * tt;
@@ -317,19 +369,78 @@ pub fn jacobian_g(m: &Model, x: &State, u: &Input) -> SMatrix<f64, NX, NU> {
     g
 }
 
+/// `M S^T` for a sparse `S` (`NX x K`) whose row `j` is non-zero in the columns `nz[j]`
+/// only: column `j` of the result is the sum of `M`'s columns `k in nz[j]` weighted by
+/// `S_jk`, added in ascending `k` as the dense product adds every `k`, so the result equals
+/// the dense one to the bit (the skipped terms are exact zeros; only the sign of an entry
+/// that is exactly zero could differ). `S M' = (M'^T S^T)^T` gives the left products.
+#[inline(always)]
+pub fn mul_sparse_t<const R: usize, const K: usize>(
+    m: &SMatrix<f64, R, K>,
+    s: &SMatrix<f64, NX, K>,
+    nz: &[&[usize]; NX],
+) -> SMatrix<f64, R, NX> {
+    let mut out = SMatrix::<f64, R, NX>::zeros();
+    for (j, cols) in nz.iter().enumerate() {
+        for &k in cols.iter() {
+            let w = s[(j, k)];
+            for i in 0..R {
+                out[(i, j)] += m[(i, k)] * w;
+            }
+        }
+    }
+    out
+}
+
+/// Columns of `G` that can be non-zero, row by row (either form, with frame rotation): the
+/// gyro through the Euler kinematics and the frame-rotation terms, `a_z` on the velocity rows.
+const G_NZ: [&[usize]; NX] = [
+    &[1, 2],
+    &[1, 2],
+    &[],
+    &[1, 2, 3],
+    &[1, 2, 3],
+    &[3],
+    &[0, 1, 2],
+    &[1, 2],
+    &[1, 2],
+];
+
 /// Continuous-time process noise `Q = G Q_u G^T + Q_add` (section 6.5.1's `G Q G^T`): gyro
 /// and accelerometer noise through `G`, plus the unmodelled specific force and the target's
 /// random walk (smaller when feedforward is communicated) added on the velocity and heading.
 pub fn process_noise(m: &Model, n: &ProcessNoise, x: &State, u: &Input) -> Cov {
     let g = jacobian_g(m, x, u);
-    let qu = SVector::<f64, NU>::new(
+    process_noise_from_g(
+        n,
+        &g,
+        u.target.is_some(),
+        n.accel_xy_psd_m2_per_s3,
+        n.accel_vz_psd_m2_per_s3,
+    )
+}
+
+/// [`process_noise`] from `G` already computed, with the unmodelled-acceleration PSDs
+/// (horizontal, vertical) given separately (the bias-aware filter has its own).
+/// `G Q_u G^T` with diagonal `Q_u` is `sum_k G_ik q_k G_jk`, summed over `k` in the order a
+/// dense `G Q_u G^T` sums it and skipping `G`'s zeros ([`mul_sparse_t`]), so the result is
+/// the same to the bit.
+pub fn process_noise_from_g(
+    n: &ProcessNoise,
+    g: &SMatrix<f64, NX, NU>,
+    target: bool,
+    accel_xy_psd_m2_per_s3: f64,
+    accel_vz_psd_m2_per_s3: f64,
+) -> Cov {
+    let qu = [
         n.gyro_psd_rad2_per_s,
         n.gyro_psd_rad2_per_s,
         n.gyro_psd_rad2_per_s,
         n.accel_z_psd_m2_per_s3,
-    );
-    let mut q = g * SMatrix::<f64, NU, NU>::from_diagonal(&qu) * g.transpose();
-    let (acc, yaw) = if u.target.is_some() {
+    ];
+    let gq = SMatrix::<f64, NX, NU>::from_fn(|i, k| g[(i, k)] * qu[k]);
+    let mut q = mul_sparse_t(&gq, g, &G_NZ);
+    let (acc, yaw) = if target {
         (
             n.target_accel_psd_ff_m2_per_s3,
             n.target_yaw_rate_psd_ff_rad2_per_s,
@@ -340,9 +451,9 @@ pub fn process_noise(m: &Model, n: &ProcessNoise, x: &State, u: &Input) -> Cov {
             n.target_yaw_rate_psd_rad2_per_s,
         )
     };
-    q[(VX, VX)] += n.accel_xy_psd_m2_per_s3 + acc;
-    q[(VY, VY)] += n.accel_xy_psd_m2_per_s3 + acc;
-    q[(VZ, VZ)] += n.accel_vz_psd_m2_per_s3;
+    q[(VX, VX)] += accel_xy_psd_m2_per_s3 + acc;
+    q[(VY, VY)] += accel_xy_psd_m2_per_s3 + acc;
+    q[(VZ, VZ)] += accel_vz_psd_m2_per_s3;
     q[(PSI, PSI)] += yaw;
     q
 }
@@ -352,9 +463,17 @@ pub fn process_noise(m: &Model, n: &ProcessNoise, x: &State, u: &Input) -> Cov {
 /// the `h^2 A P A^T` term that keeps `P` positive semi-definite (and makes `P` the exact
 /// covariance of the Euler-discretised error dynamics). `psi_rel` is wrapped to (-pi, pi].
 pub fn propagate(m: &Model, n: &ProcessNoise, x: &mut State, p: &mut Cov, u: &Input, h: f64) {
-    let a = jacobian_a(m, x, u);
-    let q = process_noise(m, n, x, u);
-    let dx = f(m, x, u);
+    let pt = Point::new(m, x, u);
+    let a = jacobian_a_at(m, x, u, &pt);
+    let g = jacobian_g_at(m, x, &pt);
+    let q = process_noise_from_g(
+        n,
+        &g,
+        u.target.is_some(),
+        n.accel_xy_psd_m2_per_s3,
+        n.accel_vz_psd_m2_per_s3,
+    );
+    let dx = f_at(m, x, u, &pt);
     let phi = Cov::identity() + a * h;
     *p = phi * *p * phi.transpose() + q * h;
     symmetrize(p);
@@ -559,4 +678,97 @@ pub fn nees<const N: usize>(
     e[PSI] = wrap_angle(e[PSI]);
     let chol = p.cholesky()?;
     Some(e.dot(&chol.solve(&e)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn models() -> Vec<Model> {
+        let mut out = Vec::new();
+        for form in [ModelForm::Full, ModelForm::SmallAngle] {
+            for frame_rotation in [false, true] {
+                out.push(Model {
+                    form,
+                    frame_rotation,
+                    gravity_mps2: 9.81,
+                });
+            }
+        }
+        out
+    }
+
+    /// Points spread over the envelope (a fixed lattice of angles, rates and positions).
+    fn points() -> Vec<(State, Input)> {
+        let mut out = Vec::new();
+        for k in 0..40 {
+            let s = |a: f64| (a * (k as f64 + 1.0)).sin();
+            let x = State::from_column_slice(&[
+                s(1.1),
+                s(1.7),
+                -3.0 + s(0.3),
+                s(2.3),
+                s(0.7),
+                0.2 * s(1.3),
+                0.4 * s(0.9),
+                0.4 * s(1.9),
+                3.0 * s(0.5),
+            ]);
+            let u = Input {
+                gyro_radps: Vector3::new(s(2.9), s(3.1), s(0.4)),
+                accel_z_mps2: -9.81 + s(1.5),
+                target: (k % 2 == 0).then_some(TargetFeedforward {
+                    speed_mps: 1.0 + s(0.2),
+                    accel_mps2: s(2.1),
+                    yaw_rate_radps: s(1.2),
+                }),
+            };
+            out.push((x, u));
+        }
+        out
+    }
+
+    /// Every entry of `G` outside [`G_NZ`] is exactly zero, and the sparse `G Q_u G^T`
+    /// equals the dense product bit for bit (`==` only identifies +0 and -0).
+    #[test]
+    fn process_noise_equals_the_dense_product() {
+        let n = crate::estimate::EstimatorParams::default().process_noise;
+        for m in models() {
+            for (x, u) in points() {
+                let g = jacobian_g(&m, &x, &u);
+                for (i, cols) in G_NZ.iter().enumerate() {
+                    for j in 0..NU {
+                        if !cols.contains(&j) {
+                            assert_eq!(g[(i, j)], 0.0, "G ({i}, {j}) {m:?}");
+                        }
+                    }
+                }
+                let qu = SVector::<f64, NU>::new(
+                    n.gyro_psd_rad2_per_s,
+                    n.gyro_psd_rad2_per_s,
+                    n.gyro_psd_rad2_per_s,
+                    n.accel_z_psd_m2_per_s3,
+                );
+                let dense = g * SMatrix::<f64, NU, NU>::from_diagonal(&qu) * g.transpose();
+                let sparse = process_noise(&m, &n, &x, &u);
+                let (acc, yaw) = if u.target.is_some() {
+                    (
+                        n.target_accel_psd_ff_m2_per_s3,
+                        n.target_yaw_rate_psd_ff_rad2_per_s,
+                    )
+                } else {
+                    (
+                        n.target_accel_psd_m2_per_s3,
+                        n.target_yaw_rate_psd_rad2_per_s,
+                    )
+                };
+                let mut d = dense;
+                d[(VX, VX)] += n.accel_xy_psd_m2_per_s3 + acc;
+                d[(VY, VY)] += n.accel_xy_psd_m2_per_s3 + acc;
+                d[(VZ, VZ)] += n.accel_vz_psd_m2_per_s3;
+                d[(PSI, PSI)] += yaw;
+                assert_eq!(sparse, d, "{m:?}");
+            }
+        }
+    }
 }

@@ -35,9 +35,11 @@
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
-use super::ekf::{self, ImuInput, Input, Model, State, NX, PHI, PSI, THETA, VX, VY, VZ};
+use super::ekf::{
+    self, ImuInput, Input, Model, State, NX, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ,
+};
 use super::params::{ImuBiasParams, ProcessNoise};
-use crate::frames::{self, wrap_angle};
+use crate::frames::wrap_angle;
 
 /// Number of states of the bias-aware filter.
 pub const NXB: usize = 15;
@@ -73,20 +75,54 @@ fn corrected(x: &StateB, u: &ImuInput) -> (Input, [f64; 2]) {
     )
 }
 
-/// `R_b^v1(phi, theta)`, body to vehicle-1 (errata item 4: `R_v1^b = R_phi R_theta`).
-fn v1_from_body(phi: f64, theta: f64) -> Matrix3<f64> {
-    frames::body_from_vehicle1(phi, theta).transpose()
+/// `R_b^v1(phi, theta)`, body to vehicle-1 (errata item 4: `R_v1^b = R_phi R_theta`),
+/// written out from the shared sines and cosines: every entry of `R_phi R_theta` is a single
+/// product, so this equals `frames::body_from_vehicle1(phi, theta)^T` to the bit.
+fn v1_from_body(pt: &ekf::Point) -> Matrix3<f64> {
+    let (sp, cp, st, ct) = (pt.sp, pt.cp, pt.st, pt.ct);
+    Matrix3::new(ct, sp * st, cp * st, 0.0, cp, -sp, -st, sp * ct, cp * ct)
+}
+
+/// The linearisation point of the bias-aware model, shared by `f`, `A` and `Q` of one
+/// sub-step: the full-form model, the bias-corrected inputs, the navigation state, the
+/// trigonometry ([`ekf::Point`]) and `R_b^v1`.
+struct Lin {
+    m: Model,
+    u9: Input,
+    axy: [f64; 2],
+    x9: State,
+    pt: ekf::Point,
+    r: Matrix3<f64>,
+}
+
+fn lin(m: &Model, x: &StateB, u: &ImuInput) -> Lin {
+    let m = full_form(m);
+    let (u9, axy) = corrected(x, u);
+    let x9 = nav(x);
+    let pt = ekf::Point::new(&m, &x9, &u9);
+    let r = v1_from_body(&pt);
+    Lin {
+        m,
+        u9,
+        axy,
+        x9,
+        pt,
+        r,
+    }
 }
 
 /// `f(x, u)`: section 6.6's model (frame rotation and feedforward as configured) with the
 /// bias-corrected inputs, plus the horizontal specific force `R_b^v1 (a_x, a_y, 0)`.
 pub fn f(m: &Model, x: &StateB, u: &ImuInput) -> StateB {
-    let (u9, axy) = corrected(x, u);
-    let d9 = ekf::f(&full_form(m), &nav(x), &u9);
+    f_lin(&lin(m, x, u))
+}
+
+fn f_lin(l: &Lin) -> StateB {
+    let d9 = ekf::f_at(&l.m, &l.x9, &l.u9, &l.pt);
     let mut d = StateB::zeros();
     d.fixed_rows_mut::<NX>(0).copy_from(&d9);
-    let (sp, cp) = x[PHI].sin_cos();
-    let (st, ct) = x[THETA].sin_cos();
+    let (sp, cp, st, ct) = (l.pt.sp, l.pt.cp, l.pt.st, l.pt.ct);
+    let axy = l.axy;
     // R_b^v1 (a_x, a_y, 0) = (ct a_x + st sp a_y, cp a_y, -st a_x + ct sp a_y).
     d[VX] += ct * axy[0] + st * sp * axy[1];
     d[VY] += cp * axy[1];
@@ -114,15 +150,43 @@ struct Blocks {
     q_nn: SMatrix<f64, NX, NX>,
 }
 
-fn blocks(m: &Model, n: &ProcessNoise, b: &ImuBiasParams, x: &StateB, u: &ImuInput) -> Blocks {
-    let m = full_form(m);
-    let (u9, axy) = corrected(x, u);
-    let x9 = nav(x);
-    let mut a_nn = ekf::jacobian_a(&m, &x9, &u9);
-    let g9 = ekf::jacobian_g(&m, &x9, &u9);
-    let (sp, cp) = x[PHI].sin_cos();
-    let (st, ct) = x[THETA].sin_cos();
-    let (ax, ay) = (axy[0], axy[1]);
+/// Columns of `A_nn` (and `Phi_nn = I + A_nn h`) that can be non-zero, row by row, ascending:
+/// [`ekf::jacobian_a`]'s entries for the full form with frame rotation and feedforward, the
+/// diagonal, and the specific-force terms of [`blocks`]. Every other entry is exactly zero
+/// (`analytic_structure_is_the_declared_one` checks it).
+const A_NN_NZ: [&[usize]; NX] = [
+    &[PX, PY, VX, PHI, THETA],
+    &[PX, PY, VY, PHI, THETA],
+    &[PZ, VZ],
+    &[VX, VY, PHI, THETA, PSI],
+    &[VX, VY, PHI, THETA, PSI],
+    &[VZ, PHI, THETA],
+    &[PHI, THETA],
+    &[PHI, THETA],
+    &[PHI, THETA, PSI],
+];
+
+/// Columns of `A_nb` that can be non-zero (0-2 gyro bias, 3-5 accelerometer bias): `-G`'s
+/// gyro columns (attitude rows, and the frame-rotation terms on `p_x, p_y, v_x, v_y`) and
+/// `-R_b^v1` on the velocity rows (`R_b^v1`'s (1, 0) entry is zero).
+const A_NB_NZ: [&[usize]; NX] = [
+    &[1, 2],
+    &[1, 2],
+    &[],
+    &[1, 2, 3, 4, 5],
+    &[1, 2, 4, 5],
+    &[3, 4, 5],
+    &[0, 1, 2],
+    &[1, 2],
+    &[1, 2],
+];
+
+fn blocks(n: &ProcessNoise, b: &ImuBiasParams, l: &Lin) -> Blocks {
+    let (m, x9, u9) = (&l.m, &l.x9, &l.u9);
+    let mut a_nn = ekf::jacobian_a_at(m, x9, u9, &l.pt);
+    let g9 = ekf::jacobian_g_at(m, x9, &l.pt);
+    let (sp, cp, st, ct) = (l.pt.sp, l.pt.cp, l.pt.st, l.pt.ct);
+    let (ax, ay) = (l.axy[0], l.axy[1]);
     // Derivatives of R_b^v1 (a_x, a_y, 0) with respect to phi and theta.
     a_nn[(VX, PHI)] += st * cp * ay;
     a_nn[(VX, THETA)] += -st * ax + ct * sp * ay;
@@ -135,25 +199,18 @@ fn blocks(m: &Model, n: &ProcessNoise, b: &ImuBiasParams, x: &StateB, u: &ImuInp
             a_nb[(i, k)] = -g9[(i, k)];
         }
     }
-    let r = v1_from_body(x[PHI], x[THETA]);
+    let r = &l.r;
     for i in 0..3 {
         for k in 0..3 {
             a_nb[(VX + i, 3 + k)] = -r[(i, k)];
         }
     }
-    let mut q_nn = match b.unmodelled_accel_psd_m2_per_s3 {
-        Some(q) => ekf::process_noise(
-            &m,
-            &ProcessNoise {
-                accel_xy_psd_m2_per_s3: q,
-                accel_vz_psd_m2_per_s3: b.unmodelled_accel_vz_psd_m2_per_s3.unwrap_or(q),
-                ..n.clone()
-            },
-            &x9,
-            &u9,
-        ),
-        None => ekf::process_noise(&m, n, &x9, &u9),
+    // The bias-aware filter's own unmodelled acceleration replaces the 9-state allowance.
+    let (acc_xy, acc_vz) = match b.unmodelled_accel_psd_m2_per_s3 {
+        Some(q) => (q, b.unmodelled_accel_vz_psd_m2_per_s3.unwrap_or(q)),
+        None => (n.accel_xy_psd_m2_per_s3, n.accel_vz_psd_m2_per_s3),
     };
+    let mut q_nn = ekf::process_noise_from_g(n, &g9, u9.target.is_some(), acc_xy, acc_vz);
     for i in 0..3 {
         for j in 0..3 {
             q_nn[(VX + i, VX + j)] +=
@@ -169,7 +226,7 @@ fn blocks(m: &Model, n: &ProcessNoise, b: &ImuBiasParams, x: &StateB, u: &ImuInp
 /// rows; the bias rows are zero.
 pub fn jacobian_a(m: &Model, x: &StateB, u: &ImuInput) -> CovB {
     let n = crate::estimate::EstimatorParams::default();
-    let bl = blocks(m, &n.process_noise, &n.imu_bias, x, u);
+    let bl = blocks(&n.process_noise, &n.imu_bias, &lin(m, x, u));
     let mut a = CovB::zeros();
     a.fixed_view_mut::<NX, NX>(0, 0).copy_from(&bl.a_nn);
     a.fixed_view_mut::<NX, NB>(0, NX).copy_from(&bl.a_nb);
@@ -199,7 +256,7 @@ pub fn process_noise(
     x: &StateB,
     u: &ImuInput,
 ) -> CovB {
-    let bl = blocks(m, n, b, x, u);
+    let bl = blocks(n, b, &lin(m, x, u));
     let mut q = CovB::zeros();
     q.fixed_view_mut::<NX, NX>(0, 0).copy_from(&bl.q_nn);
     for k in 0..3 {
@@ -214,6 +271,9 @@ pub fn process_noise(
 /// `Phi P Phi^T + Q h` is formed from 9 x 9 and 9 x 6 products only:
 /// `P_nn' = (F P_nn + B P_bn) F^T + (F P_nb + B P_bb) B^T + Q_nn h`,
 /// `P_nb' = F P_nb + B P_bb`, `P_bb' = P_bb + Q_bb h`.
+/// `F` and `B` are sparse (32 of 81 and 23 of 54 entries can be non-zero: [`A_NN_NZ`],
+/// [`A_NB_NZ`]); the products skip their zeros and sum the rest in the dense order. The
+/// trigonometry, `G` and `R_b^v1` are computed once ([`Lin`]) for `f`, `A` and `Q`.
 pub fn propagate(
     m: &Model,
     n: &ProcessNoise,
@@ -223,16 +283,24 @@ pub fn propagate(
     u: &ImuInput,
     h: f64,
 ) {
-    let bl = blocks(m, n, b, x, u);
-    let dx = f(m, x, u);
+    let l = lin(m, x, u);
+    let bl = blocks(n, b, &l);
+    let dx = f_lin(&l);
     let fm = SMatrix::<f64, NX, NX>::identity() + bl.a_nn * h;
     let bm = bl.a_nb * h;
     let pnn = p.fixed_view::<NX, NX>(0, 0).into_owned();
     let pnb = p.fixed_view::<NX, NB>(0, NX).into_owned();
     let pbb = p.fixed_view::<NB, NB>(NX, NX).into_owned();
-    let m2 = fm * pnb + bm * pbb;
-    let m1 = fm * pnn + bm * pnb.transpose();
-    let mut new_nn = m1 * fm.transpose() + m2 * bm.transpose() + bl.q_nn * h;
+    // F P_nb + B P_bb and F P_nn + B P_bn as transposes of P^T F^T + ... (P_nn and P_bb
+    // are symmetric in value, but their stored transposes are used so nothing relies on it).
+    let m2 = (ekf::mul_sparse_t(&pnb.transpose(), &fm, &A_NN_NZ)
+        + ekf::mul_sparse_t(&pbb.transpose(), &bm, &A_NB_NZ))
+    .transpose();
+    let m1 = (ekf::mul_sparse_t(&pnn.transpose(), &fm, &A_NN_NZ)
+        + ekf::mul_sparse_t(&pnb, &bm, &A_NB_NZ))
+    .transpose();
+    let mut new_nn =
+        ekf::mul_sparse_t(&m1, &fm, &A_NN_NZ) + ekf::mul_sparse_t(&m2, &bm, &A_NB_NZ) + bl.q_nn * h;
     ekf::symmetrize(&mut new_nn);
     p.fixed_view_mut::<NX, NX>(0, 0).copy_from(&new_nn);
     p.fixed_view_mut::<NX, NB>(0, NX).copy_from(&m2);
@@ -346,5 +414,207 @@ mod tests {
         // The same sums in a different order: equal to round-off (entries are ~1e-3).
         let err = (p - dense).abs().max();
         assert!(err < 1e-16, "max difference {err:e}");
+    }
+    /// The sub-step as it was written before the shared linearisation point and the sparse
+    /// products (dense `Phi P Phi^T` blocks, `G` and the trigonometry recomputed per use):
+    /// the reference the optimised [`propagate`] must reproduce bit for bit.
+    fn reference_propagate(
+        m: &Model,
+        n: &ProcessNoise,
+        b: &ImuBiasParams,
+        x: &mut StateB,
+        p: &mut CovB,
+        u: &ImuInput,
+        h: f64,
+    ) {
+        let m = full_form(m);
+        let (u9, axy) = corrected(x, u);
+        let x9 = nav(x);
+        let mut a_nn = ekf::jacobian_a(&m, &x9, &u9);
+        let g9 = ekf::jacobian_g(&m, &x9, &u9);
+        let (sp, cp) = x[PHI].sin_cos();
+        let (st, ct) = x[THETA].sin_cos();
+        let (ax, ay) = (axy[0], axy[1]);
+        a_nn[(VX, PHI)] += st * cp * ay;
+        a_nn[(VX, THETA)] += -st * ax + ct * sp * ay;
+        a_nn[(VY, PHI)] += -sp * ay;
+        a_nn[(VZ, PHI)] += ct * cp * ay;
+        a_nn[(VZ, THETA)] += -ct * ax - st * sp * ay;
+        let mut a_nb = SMatrix::<f64, NX, NB>::zeros();
+        for k in 0..3 {
+            for i in 0..NX {
+                a_nb[(i, k)] = -g9[(i, k)];
+            }
+        }
+        let r = crate::frames::body_from_vehicle1(x[PHI], x[THETA]).transpose();
+        for i in 0..3 {
+            for k in 0..3 {
+                a_nb[(VX + i, 3 + k)] = -r[(i, k)];
+            }
+        }
+        // The dense G Q_u G^T of ekf::process_noise before the sparse product.
+        let (acc_xy, acc_vz) = match b.unmodelled_accel_psd_m2_per_s3 {
+            Some(q) => (q, b.unmodelled_accel_vz_psd_m2_per_s3.unwrap_or(q)),
+            None => (n.accel_xy_psd_m2_per_s3, n.accel_vz_psd_m2_per_s3),
+        };
+        let qu = SVector::<f64, { ekf::NU }>::new(
+            n.gyro_psd_rad2_per_s,
+            n.gyro_psd_rad2_per_s,
+            n.gyro_psd_rad2_per_s,
+            n.accel_z_psd_m2_per_s3,
+        );
+        let mut q_nn =
+            g9 * SMatrix::<f64, { ekf::NU }, { ekf::NU }>::from_diagonal(&qu) * g9.transpose();
+        let (acc, yaw) = if u9.target.is_some() {
+            (
+                n.target_accel_psd_ff_m2_per_s3,
+                n.target_yaw_rate_psd_ff_rad2_per_s,
+            )
+        } else {
+            (
+                n.target_accel_psd_m2_per_s3,
+                n.target_yaw_rate_psd_rad2_per_s,
+            )
+        };
+        q_nn[(VX, VX)] += acc_xy + acc;
+        q_nn[(VY, VY)] += acc_xy + acc;
+        q_nn[(VZ, VZ)] += acc_vz;
+        q_nn[(PSI, PSI)] += yaw;
+        for i in 0..3 {
+            for j in 0..3 {
+                q_nn[(VX + i, VX + j)] +=
+                    b.accel_xy_psd_m2_per_s3 * (r[(i, 0)] * r[(j, 0)] + r[(i, 1)] * r[(j, 1)]);
+            }
+        }
+        let d9 = ekf::f(&m, &x9, &u9);
+        let mut dx = StateB::zeros();
+        dx.fixed_rows_mut::<NX>(0).copy_from(&d9);
+        dx[VX] += ct * axy[0] + st * sp * axy[1];
+        dx[VY] += cp * axy[1];
+        dx[VZ] += -st * axy[0] + ct * sp * axy[1];
+        let fm = SMatrix::<f64, NX, NX>::identity() + a_nn * h;
+        let bm = a_nb * h;
+        let pnn = p.fixed_view::<NX, NX>(0, 0).into_owned();
+        let pnb = p.fixed_view::<NX, NB>(0, NX).into_owned();
+        let pbb = p.fixed_view::<NB, NB>(NX, NX).into_owned();
+        let m2 = fm * pnb + bm * pbb;
+        let m1 = fm * pnn + bm * pnb.transpose();
+        let mut new_nn = m1 * fm.transpose() + m2 * bm.transpose() + q_nn * h;
+        ekf::symmetrize(&mut new_nn);
+        p.fixed_view_mut::<NX, NX>(0, 0).copy_from(&new_nn);
+        p.fixed_view_mut::<NX, NB>(0, NX).copy_from(&m2);
+        p.fixed_view_mut::<NB, NX>(NX, 0).copy_from(&m2.transpose());
+        for k in 0..3 {
+            p[(BGX + k, BGX + k)] += b.gyro_bias_rw_psd_rad2_per_s3 * h;
+            p[(BAX + k, BAX + k)] += b.accel_bias_rw_psd_m2_per_s5 * h;
+        }
+        *x += dx * h;
+        x[PSI] = wrap_angle(x[PSI]);
+    }
+
+    /// A deterministic pseudo-random sequence in [-1, 1) (splitmix64), for varied test points.
+    fn uniform(seed: &mut u64) -> f64 {
+        *seed = seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = *seed;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^= z >> 31;
+        (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+    }
+
+    /// A random state, input and SPD covariance (`L L^T` with a random lower `L`).
+    fn random_point(seed: &mut u64, ff: bool) -> (StateB, CovB, ImuInput) {
+        let mut x = StateB::from_fn(|_, _| uniform(seed));
+        x[PHI] *= 0.5;
+        x[THETA] *= 0.5;
+        x[PSI] *= 3.0;
+        x[PZ] = -3.0 + uniform(seed);
+        let l = CovB::from_fn(|i, j| if j <= i { 0.03 * uniform(seed) } else { 0.0 });
+        let p = l * l.transpose() + CovB::identity() * 1e-6;
+        let mut u = input(ff);
+        u.gyro_radps += Vector3::from_fn(|_, _| 0.5 * uniform(seed));
+        u.accel_mps2 += Vector3::from_fn(|_, _| 0.5 * uniform(seed));
+        if let Some(t) = u.target.as_mut() {
+            t.accel_mps2 = uniform(seed);
+            t.yaw_rate_radps = uniform(seed);
+        }
+        (x, p, u)
+    }
+
+    /// The optimised sub-step (shared trigonometry, one `G`, sparse `Phi` products) equals
+    /// the dense reference bit for bit over 200 random points in every configuration, and
+    /// over 100 chained steps (so round-off cannot accumulate differently either). `==` on
+    /// f64 is exact (it only identifies +0 and -0).
+    #[test]
+    fn propagate_equals_the_dense_reference_bit_for_bit() {
+        let mut seed = 12u64;
+        let n = crate::estimate::EstimatorParams::default().process_noise;
+        for fr in [false, true] {
+            for ff in [false, true] {
+                for unmodelled in [None, Some(1e-5)] {
+                    let m = model(fr);
+                    let b = ImuBiasParams {
+                        unmodelled_accel_psd_m2_per_s3: unmodelled,
+                        ..ImuBiasParams::default()
+                    };
+                    for _ in 0..50 {
+                        let (x0, p0, u) = random_point(&mut seed, ff);
+                        let (mut xa, mut pa, mut xb, mut pb) = (x0, p0, x0, p0);
+                        propagate(&m, &n, &b, &mut xa, &mut pa, &u, 1.0 / 120.0);
+                        reference_propagate(&m, &n, &b, &mut xb, &mut pb, &u, 1.0 / 120.0);
+                        assert_eq!(xa, xb, "state, fr {fr} ff {ff}");
+                        assert_eq!(pa, pb, "covariance, fr {fr} ff {ff}");
+                    }
+                    let (mut xa, mut pa, u) = random_point(&mut seed, ff);
+                    let (mut xb, mut pb) = (xa, pa);
+                    for _ in 0..100 {
+                        propagate(&m, &n, &b, &mut xa, &mut pa, &u, 0.004);
+                        reference_propagate(&m, &n, &b, &mut xb, &mut pb, &u, 0.004);
+                    }
+                    assert_eq!(pa, pb, "100 steps, fr {fr} ff {ff}");
+                    assert_eq!(xa, xb, "100 steps, fr {fr} ff {ff}");
+                }
+            }
+        }
+    }
+
+    /// Every entry of `A_nn` and `A_nb` outside [`A_NN_NZ`] / [`A_NB_NZ`] is exactly zero at
+    /// random points in every configuration: the sparse products skip only true zeros.
+    #[test]
+    fn analytic_structure_is_the_declared_one() {
+        let mut seed = 7u64;
+        let n = crate::estimate::EstimatorParams::default();
+        for fr in [false, true] {
+            for ff in [false, true] {
+                for _ in 0..50 {
+                    let (x, _, u) = random_point(&mut seed, ff);
+                    let bl = blocks(&n.process_noise, &n.imu_bias, &lin(&model(fr), &x, &u));
+                    for i in 0..NX {
+                        for j in 0..NX {
+                            if !A_NN_NZ[i].contains(&j) {
+                                assert_eq!(bl.a_nn[(i, j)], 0.0, "A_nn ({i}, {j})");
+                            }
+                        }
+                        for j in 0..NB {
+                            if !A_NB_NZ[i].contains(&j) {
+                                assert_eq!(bl.a_nb[(i, j)], 0.0, "A_nb ({i}, {j})");
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// `R_b^v1` from the shared sines and cosines equals the product of the frame rotations.
+    #[test]
+    fn v1_from_body_equals_the_rotation_product() {
+        let mut seed = 3u64;
+        for _ in 0..200 {
+            let (x, _, u) = random_point(&mut seed, false);
+            let l = lin(&model(true), &x, &u);
+            let r = crate::frames::body_from_vehicle1(x[PHI], x[THETA]).transpose();
+            assert_eq!(l.r, r);
+        }
     }
 }
