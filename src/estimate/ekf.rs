@@ -84,6 +84,24 @@ impl TargetFeedforward {
     }
 }
 
+/// `E[k^2]` for the error `D k` that a step `D` of an input between two samples `h` apart
+/// leaves, when the step falls at an instant `tau` uniform in the interval (a robot's input,
+/// a thrust command or a gust changes on its own clock, not the IMU's).
+///
+/// Derivation: the truth integrates the old input for `tau` and the new one for `h - tau`.
+/// With the zero-order hold the filter integrates the old one for `h`: `k = h - tau` and
+/// `E[(h - tau)^2] = (1/h) int_0^h (h - tau)^2 dtau = h^2 / 3` (mean `h / 2`). With the
+/// linear input it integrates the interval's midpoint value `(a + b) / 2`: `k = h / 2 - tau`,
+/// zero-mean, `E[k^2] = h^2 / 12`. A smooth input changes by `u_dot h` per sample, which makes
+/// the added variance `O(h^4)`: negligible, so the model only acts on steps.
+pub fn step_second_moment(h: f64, linear: bool) -> f64 {
+    if linear {
+        h * h / 12.0
+    } else {
+        h * h / 3.0
+    }
+}
+
 /// One input sample, held constant until the next one (zero-order hold).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Input {
@@ -769,6 +787,35 @@ mod tests {
                 d[(PSI, PSI)] += yaw;
                 assert_eq!(sparse, d, "{m:?}");
             }
+        }
+    }
+    /// The derivation of [`step_second_moment`] checked by simulation: a step `D` at a
+    /// uniform instant in `[0, h)`, integrated exactly (the truth) and by the filter's rule
+    /// (hold: the old value for `h`; linear: the interval's midpoint value). Over 20 000
+    /// evenly spaced instants the mean squared error is `D^2 h^2 / 3` and `/ 12` to 0.1 %
+    /// (the midpoint sum of a quadratic converges as `1/n^2`).
+    #[test]
+    fn step_second_moment_matches_the_integrated_error() {
+        let (h, d, n) = (1.0 / 120.0, 1.5, 20_000);
+        let (old, new) = (0.3, 0.3 + d);
+        for linear in [false, true] {
+            let mut sum = 0.0;
+            for k in 0..n {
+                let tau = (k as f64 + 0.5) / n as f64 * h;
+                let truth = old * tau + new * (h - tau);
+                let filter = if linear {
+                    0.5 * (old + new) * h
+                } else {
+                    old * h
+                };
+                sum += (truth - filter).powi(2);
+            }
+            let measured = sum / n as f64;
+            let model = d * d * step_second_moment(h, linear);
+            assert!(
+                (measured / model - 1.0).abs() < 1e-3,
+                "linear {linear}: {measured:e} vs {model:e}"
+            );
         }
     }
 }

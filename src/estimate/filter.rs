@@ -12,7 +12,8 @@
 use nalgebra::{SMatrix, SVector, Vector3};
 
 use super::ekf::{
-    self, Cov, Estimate, ImuBiasEstimate, ImuInput, Model, State, TargetFeedforward, NX,
+    self, Cov, Estimate, ImuBiasEstimate, ImuInput, Model, State, TargetFeedforward, NX, PHI, PSI,
+    THETA, VX, VY, VZ,
 };
 use super::fuse_altimeter::Plate;
 use super::fuse_camera::{CameraMeasurement, CameraModel, CameraSet, ZHEADING, ZSIZE, ZU, ZV};
@@ -811,6 +812,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         }
         match event {
             Event::Imu(u) => {
+                self.add_input_steps(c, t_s, u);
                 c.held = *u;
                 c.held_t_s = t_s;
                 FuseOutcome::Updated(UpdateReport {
@@ -827,6 +829,49 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             Event::Camera(m) => self.fuse_camera(c, t_s, m),
             Event::CameraSet(set) => self.fuse_camera_set(c, t_s, set),
         }
+    }
+
+    /// The input-step model ([`ekf::step_second_moment`]): the change of the communicated
+    /// target input and of the measured specific force from the held sample to `u` (at
+    /// `t_s`), each taken as a step at an unknown instant inside the interval.
+    fn add_input_steps(&self, c: &mut Core<N>, t_s: f64, u: &ImuInput) {
+        if !self.params.process_noise.input_steps {
+            return;
+        }
+        let h = t_s - c.held_t_s;
+        if !(h.is_finite() && h > 0.0) {
+            return;
+        }
+        let linear = self.params.prediction.imu_input == ImuInputForm::Linear;
+        let k2 = ekf::step_second_moment(h, linear);
+        // The relative acceleration's step in vehicle-1: the quadrotor's specific force
+        // (the 9-state model reads a_z only) minus the target's.
+        let mut da = self.specific_force_v1(c, &(u.accel_mps2 - c.held.accel_mps2));
+        let mut dpsi = 0.0;
+        if let (Some(a), Some(b)) = (c.held.target, u.target) {
+            let (acc_a, _) = a.accel_v1(c.x[PSI]);
+            let (acc_b, _) = b.accel_v1(c.x[PSI]);
+            da.x -= acc_b[0] - acc_a[0];
+            da.y -= acc_b[1] - acc_a[1];
+            dpsi = -(b.yaw_rate_radps - a.yaw_rate_radps);
+        }
+        let e = [da.x, da.y, da.z, dpsi];
+        let idx = [VX, VY, VZ, PSI];
+        for i in 0..4 {
+            for j in 0..4 {
+                c.p[(idx[i], idx[j])] += k2 * e[i] * e[j];
+            }
+        }
+    }
+
+    /// A body-axes specific-force change resolved in vehicle-1 at the current attitude (for
+    /// the 9-state model, its z component only: that model does not read a_x, a_y).
+    fn specific_force_v1(&self, c: &Core<N>, d_body: &Vector3<f64>) -> Vector3<f64> {
+        let d = match L::MODEL {
+            FilterModel::Beard9 => Vector3::new(0.0, 0.0, d_body.z),
+            FilterModel::ImuBias => *d_body,
+        };
+        crate::frames::body_from_vehicle1(c.x[PHI], c.x[THETA]).transpose() * d
     }
 
     /// Propagates with `input` from `c.t_s` to `t_s` in equal Euler sub-steps no longer

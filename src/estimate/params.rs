@@ -238,6 +238,12 @@ pub struct ProcessNoise {
     pub target_accel_psd_ff_m2_per_s3: f64,
     /// Residual target yaw-rate noise when `u2` is communicated.
     pub target_yaw_rate_psd_ff_rad2_per_s: f64,
+    /// Input-step model: a change of the measured specific force or of the communicated
+    /// `u1`, `V_t u2`, `u2` between two IMU samples is a step at an unknown instant inside the
+    /// interval; its second moment is added to the velocity and heading covariance
+    /// ([`super::ekf::step_second_moment`]). A missing key means off (the seed's filter).
+    #[serde(default)]
+    pub input_steps: bool,
 }
 
 /// Initial uncertainty and (re)initialisation from a camera frame.
@@ -504,6 +510,7 @@ impl EstimatorParams {
                 target_yaw_rate_psd_rad2_per_s: 0.05,
                 target_accel_psd_ff_m2_per_s3: 1e-4,
                 target_yaw_rate_psd_ff_rad2_per_s: 1e-6,
+                input_steps: false,
             },
             init: InitParams {
                 attitude_sigma_rad: 0.035,
