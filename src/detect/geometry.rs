@@ -131,8 +131,8 @@ pub fn relative_position_from_pixel(
     theta_rad: f64,
     height_m: f64,
 ) -> Option<Vector3<f64>> {
-    let (cam_v1, _) = camera_ray_v1(camera, pixel, phi_rad, theta_rad)?;
-    relative_position_from_camera_height(camera, pixel, phi_rad, theta_rad, height_m - cam_v1.z)
+    let (cam_v1, ray_v1) = camera_ray_v1(camera, pixel, phi_rad, theta_rad)?;
+    cut_tag_plane(cam_v1, ray_v1, height_m - cam_v1.z)
 }
 
 /// As [`relative_position_from_pixel`], from the height of the camera's optical centre above
@@ -146,6 +146,17 @@ pub fn relative_position_from_camera_height(
     camera_height_m: f64,
 ) -> Option<Vector3<f64>> {
     let (cam_v1, ray_v1) = camera_ray_v1(camera, pixel, phi_rad, theta_rad)?;
+    cut_tag_plane(cam_v1, ray_v1, camera_height_m)
+}
+
+/// The vehicle's centre relative to the tag, from the camera's optical centre `cam_v1`
+/// (relative to the vehicle's centre) and the ray `ray_v1` through the tag's pixel (both
+/// vehicle-1), with the optical centre `camera_height_m` above the tag plane.
+fn cut_tag_plane(
+    cam_v1: Vector3<f64>,
+    ray_v1: Vector3<f64>,
+    camera_height_m: f64,
+) -> Option<Vector3<f64>> {
     let t = camera_height_m / ray_v1.z;
     if !(t > 0.0 && t.is_finite()) {
         return None;

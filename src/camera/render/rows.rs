@@ -211,6 +211,8 @@ impl Renderer {
                     jm[2][i] = m2;
                     jm[3][i] = m3;
                 }
+                // The cell lookup is `cell_albedo`'s, written out as an index loop and a
+                // gather loop: calling it from one loop here made the circle ~6 % slower.
                 let mut idx = [0u32; CHUNK];
                 let mut inside = [false; CHUNK];
                 for i in 0..CHUNK {

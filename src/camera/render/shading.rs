@@ -40,10 +40,17 @@ impl SampleGrid {
 }
 
 impl Renderer {
+    /// Albedo of tag cell `(i, j)`, white outside the tag's grid. A masked read and a select
+    /// rather than a branch, so that the lane loops that call it vectorise (`cells` has a
+    /// power-of-two length: the masked index is always in bounds).
     #[inline(always)]
     pub(super) fn cell_albedo(&self, i: i32, j: i32) -> f32 {
-        if i >= 0 && j >= 0 && i < self.total && j < self.total {
-            self.cells[(j * self.total + i) as usize]
+        let total = self.total;
+        let inside = (i >= 0) & (j >= 0) & (i < total) & (j < total);
+        let idx = if inside { (j * total + i) as u32 } else { 0 };
+        let c = self.cells[idx as usize & (self.cells.len() - 1)];
+        if inside {
+            c
         } else {
             self.white
         }
@@ -180,9 +187,6 @@ impl Renderer {
             .texture
             .sample(row(gr, 0, a, b) * idg, row(gr, 1, a, b) * idg);
         let (lo, hi) = (self.plate_lo, self.plate_hi);
-        let total = self.total;
-        let cells = &self.cells[..];
-        let mask = cells.len() - 1;
         let count = (n * n) as usize;
         let mut acc = 0.0;
         for (k, [ox, oy]) in self.outline.blocks.iter().enumerate() {
@@ -199,21 +203,9 @@ impl Renderer {
             }
             // `cell_albedo(floor_i32(s), floor_i32(t))` on the top (s, t are finite there,
             // so the vectorisable floor agrees).
-            let mut idx = [0u32; SAMPLE_LANES];
-            let mut inside = [false; SAMPLE_LANES];
-            for l in 0..SAMPLE_LANES {
-                let (ci, cj) = (floor_i32_finite(s[l]), floor_i32_finite(t[l]));
-                inside[l] = (ci >= 0) & (cj >= 0) & (ci < total) & (cj < total);
-                idx[l] = if inside[l] {
-                    (cj * total + ci) as u32
-                } else {
-                    0
-                };
-            }
             let mut cell = [0.0f32; SAMPLE_LANES];
             for l in 0..SAMPLE_LANES {
-                let c = cells[idx[l] as usize & mask];
-                cell[l] = if inside[l] { c } else { self.white };
+                cell[l] = self.cell_albedo(floor_i32_finite(s[l]), floor_i32_finite(t[l]));
             }
             let mut ground = [0.0f32; SAMPLE_LANES];
             for l in 0..SAMPLE_LANES {
@@ -349,19 +341,6 @@ impl Renderer {
         if self.params.render.antialias != Antialias::Area {
             return;
         }
-        let total = self.total;
-        let cells = &self.cells[..];
-        let mask = cells.len() - 1;
-        let cell = |i: i32, j: i32| {
-            let inside = (i >= 0) & (j >= 0) & (i < total) & (j < total);
-            let idx = if inside { (j * total + i) as u32 } else { 0 };
-            let c = cells[idx as usize & mask];
-            if inside {
-                c
-            } else {
-                self.white
-            }
-        };
         for blk in lanes.chunks(EDGE_LANES) {
             let mut bs = [0.0f32; EDGE_LANES];
             let mut bt = [0.0f32; EDGE_LANES];
@@ -390,10 +369,10 @@ impl Renderer {
                 let vj = floor_i32_finite(bt[k] + 0.5);
                 ds[k] = bs[k] - vi as f32;
                 dt[k] = bt[k] - vj as f32;
-                c[0][k] = cell(vi - 1, vj - 1);
-                c[1][k] = cell(vi, vj - 1);
-                c[2][k] = cell(vi - 1, vj);
-                c[3][k] = cell(vi, vj);
+                c[0][k] = self.cell_albedo(vi - 1, vj - 1);
+                c[1][k] = self.cell_albedo(vi, vj - 1);
+                c[2][k] = self.cell_albedo(vi - 1, vj);
+                c[3][k] = self.cell_albedo(vi, vj);
             }
             let mut fs = [0.0f32; EDGE_LANES];
             let mut ft = [0.0f32; EDGE_LANES];
