@@ -146,8 +146,9 @@ pub fn sim_truth(q: &QuadState, r: &RobotState, plate_height_m: f64) -> SVector<
     )
 }
 
-/// The truth of every state of a filter (the nine relative states, then the IMU's gyro and
-/// accelerometer biases), in the layout of [`crate::estimate::FullState`].
+/// The truth of every state of a filter (the nine relative states, the IMU's gyro and
+/// accelerometer biases, then the z scale factors `gain - 1` of [`crate::estimate::imu_scale`],
+/// whose filter takes the gain as 1), in the layout of [`crate::estimate::FullState`].
 pub fn truth_full(rel: &SVector<f64, NX>, e: &crate::sensors::ImuErrors) -> SVector<f64, NX_MAX> {
     let mut t = SVector::<f64, NX_MAX>::zeros();
     t.fixed_rows_mut::<NX>(0).copy_from(rel);
@@ -155,5 +156,7 @@ pub fn truth_full(rel: &SVector<f64, NX>, e: &crate::sensors::ImuErrors) -> SVec
         .copy_from(&e.gyro_bias_radps);
     t.fixed_rows_mut::<3>(estimate::BAX)
         .copy_from(&e.accel_bias_mps2);
+    t[estimate::imu_scale::SGZ] = e.gyro_gain.z - 1.0;
+    t[estimate::imu_scale::SAZ] = e.accel_gain.z - 1.0;
     t
 }

@@ -61,7 +61,7 @@ impl Models {
             None => GainsFile::default_model()?,
         };
         let estimator = match s.model_path(&m.estimator) {
-            Some(p) => params::load(&p)?,
+            Some(p) => crate::estimate::estimator_file::load(&p)?,
             None => EstimatorParams::load_default()?,
         };
         let detector = match s.model_path(&m.detector) {

@@ -45,6 +45,10 @@ pub struct EvalArgs {
     /// Id of the tracked tag (default: dataset.yaml's, or the bag's tagloop metadata).
     #[arg(long)]
     pub tag_id: Option<u32>,
+    /// Estimator parameters (default the shipped models/estimator.toml): a complete file, or
+    /// an overlay starting with `base = "shipped"` (e.g. datasets/imperfect/estimator.toml).
+    #[arg(long, value_name = "FILE")]
+    pub estimator: Option<PathBuf>,
     #[command(flatten)]
     pub topics: super::bag::TopicArgs,
     #[command(flatten)]
@@ -69,7 +73,12 @@ pub fn run(mut a: EvalArgs) -> anyhow::Result<ExitCode> {
     if let Some(out) = &a.out {
         tagloop::limits::prepare_output_dir(out, a.force, "--out")?;
     }
+    let estimator = match &a.estimator {
+        Some(p) => Some(tagloop::estimate::estimator_file::load(p).context("--estimator")?),
+        None => None,
+    };
     let opts = EvalOptions {
+        estimator,
         detector: a.detector,
         tag_size_m: a.tag_size,
         plate_height_m: a.plate_height,

@@ -133,16 +133,28 @@ pub struct EvalReport {
     pub pos_rmse_xy_m: Option<f64>,
     pub pos_rmse_z_m: Option<f64>,
     pub att_rmse_rad: Option<f64>,
-    /// Mean NEES over every state of the filter (`state_dim`: 9 for `beard9`, 15 with the
-    /// bias states; the truth biases are the ground truth's `b_w` / `b_a` columns).
+    /// Mean NEES over every state of the filter that has a truth (`nees_dof`: 9 for
+    /// `beard9`, 15 with the bias states, whose truth is the ground truth's `b_w` / `b_a`
+    /// columns; a recording carries no scale factors, so the 17-state filter's NEES is that
+    /// of its first 15 states with their marginal covariance).
     pub nees_mean: Option<f64>,
     pub state_dim: usize,
+    pub nees_dof: usize,
     /// Two-sided 95 % chi-square bounds of one NEES sample, and the fraction inside.
     pub nees_bounds: Option<[f64; 2]>,
     pub nees_fraction_inside: Option<f64>,
-    /// Mean centre NIS (2 dof) and altimeter NIS (1 dof).
+    /// Mean centre NIS (2 dof) and altimeter NIS (1 dof). The altimeter's is over the readings
+    /// the filter fused (accepted or re-admitted by its gate): a gated-out outlier is not a
+    /// sample of the noise model the NIS checks; those are counted below.
     pub nis_camera_mean: Option<f64>,
     pub nis_altimeter_mean: Option<f64>,
+    /// Altimeter readings that reached the gate, and those it rejected (and their fraction).
+    pub altimeter_gated: usize,
+    pub altimeter_gated_fraction: Option<f64>,
+    /// Final z scale-factor estimates `[s_gz, s_az]` and their standard deviations
+    /// (`[imu_scale] enabled = true`; null otherwise).
+    pub scale_factor_est: Option<[f64; 2]>,
+    pub scale_factor_sigma: Option<[f64; 2]>,
     /// Final gyro / accelerometer bias estimate (None for `beard9`), and the truth then.
     pub gyro_bias_est: Option<[f64; 3]>,
     pub accel_bias_est: Option<[f64; 3]>,
@@ -191,6 +203,15 @@ pub struct EvalResult {
     pub innovations: Vec<Innovation>,
 }
 
+/// The z scale-factor estimates and standard deviations of a 17-state filter.
+fn scale_factors(full: &crate::estimate::FullState) -> Option<([f64; 2], [f64; 2])> {
+    use crate::estimate::imu_scale::{NXS, SAZ, SGZ};
+    (full.dim == NXS).then(|| {
+        let sd = |i: usize| full.p[(i, i)].max(0.0).sqrt();
+        ([full.x[SGZ], full.x[SAZ]], [sd(SGZ), sd(SAZ)])
+    })
+}
+
 /// The truth relative state at `t_ns` (as [`crate::chain::sim_truth`]).
 pub fn truth_state(seq: &Sequence, t_ns: u64) -> Option<[f64; 9]> {
     let gt = seq.ground_truth_at(t_ns)?;
@@ -207,6 +228,10 @@ struct Replay<'a> {
     feedforward: bool,
     samples: Vec<Sample>,
     nis_altimeter: Vec<f64>,
+    /// Altimeter readings rejected by the gate.
+    altimeter_gated: usize,
+    /// States with a truth (see [`EvalReport::nees_dof`]).
+    nees_dof: usize,
 }
 
 impl Replay<'_> {
@@ -237,7 +262,11 @@ impl Replay<'_> {
                 self.alt_i += 1;
                 let out = self.ekf.fuse_altimeter(s_from_ns(r.t_ns), r.range_m);
                 if let Some(p) = out.report().and_then(|r| r.altimeter) {
-                    self.nis_altimeter.push(p.nis);
+                    if p.fused() {
+                        self.nis_altimeter.push(p.nis);
+                    } else {
+                        self.altimeter_gated += 1;
+                    }
                 }
             }
         }
@@ -274,7 +303,10 @@ impl Replay<'_> {
         });
         let nees = truth_x.zip(errors).and_then(|(t, e)| {
             est.full
-                .nees(&chain::truth_full(&SVector::<f64, 9>::from(t), &e))
+                .nees_of(
+                    &chain::truth_full(&SVector::<f64, 9>::from(t), &e),
+                    self.nees_dof,
+                )
                 .filter(|v| v.is_finite())
         });
         let (gyro_bias, accel_bias) = match (est.imu_bias, gt) {
@@ -398,6 +430,7 @@ pub fn evaluate_observed(
     };
     let ekf = Ekf::new(&params, &camera, tag_size_m, plate_height_m)?.with_plate(plate_size_m)?;
     let state_dim = ekf.state_dim();
+    let nees_dof = state_dim.min(crate::estimate::NXB);
     if !opts.detector.reads_pixels() {
         return Err(EvalError::Invalid(format!(
             "--detector {}: eval replays recorded images, which the `truth` detector cannot \
@@ -423,6 +456,8 @@ pub fn evaluate_observed(
         feedforward: opts.feedforward,
         samples: Vec::with_capacity(seq.imu.len()),
         nis_altimeter: Vec::new(),
+        altimeter_gated: 0,
+        nees_dof,
     };
     let mut errors = seq.problems.clone();
     let mut innovations = Vec::new();
@@ -505,7 +540,9 @@ pub fn evaluate_observed(
         .collect();
     let d = |s: &Sample, t: &[f64; 9], k: usize| s.est_x[k] - t[k];
     let nees: Vec<f64> = replay.samples.iter().filter_map(|s| s.nees).collect();
-    let nees_check = crate::estimate::consistency::BoundCheck::of(&nees, state_dim, 1);
+    let nees_check = crate::estimate::consistency::BoundCheck::of(&nees, nees_dof, 1);
+    let scale = scale_factors(&replay.ekf.estimate().full);
+    let alt_seen = replay.nis_altimeter.len() + replay.altimeter_gated;
     let nis_c: Vec<f64> = innovations.iter().filter_map(|i| i.center_nis).collect();
     let last_bias = replay
         .samples
@@ -602,6 +639,7 @@ pub fn evaluate_observed(
             no_state.clone(),
         ),
         state_dim,
+        nees_dof,
         nees_bounds: nees_check.map(|c| c.bounds),
         nees_fraction_inside: nees_check.map(|c| c.fraction_inside),
         nis_camera_mean: metric("nis_camera_mean", nonempty_mean(&nis_c), no_state.clone()),
@@ -610,6 +648,11 @@ pub fn evaluate_observed(
             nonempty_mean(&replay.nis_altimeter),
             Some("no altimeter reading was fused".into()),
         ),
+        altimeter_gated: replay.altimeter_gated,
+        altimeter_gated_fraction: (alt_seen > 0)
+            .then(|| replay.altimeter_gated as f64 / alt_seen as f64),
+        scale_factor_est: scale.map(|(x, _)| x),
+        scale_factor_sigma: scale.map(|(_, s)| s),
         gyro_bias_est: last_bias.map(|(g, _)| g.0),
         accel_bias_est: last_bias.map(|(_, a)| a.0),
         gyro_bias_true: last_bias.map(|(g, _)| g.1),

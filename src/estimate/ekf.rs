@@ -585,11 +585,11 @@ pub fn joseph_update_with<const N: usize, const M: usize>(
     Ok(())
 }
 
-/// Largest state dimension of the filters ([`crate::estimate::imu_bias::NXB`]).
-pub const NX_MAX: usize = 15;
+/// Largest state dimension of the filters ([`crate::estimate::imu_scale::NXS`]).
+pub const NX_MAX: usize = 17;
 
-/// A filter's whole state and covariance (dimension `dim`, 9 or 15; entries beyond `dim` are
-/// zero), for the NEES over every state.
+/// A filter's whole state and covariance (dimension `dim`, 9, 15 or 17; entries beyond `dim`
+/// are zero), for the NEES over every state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FullState {
     pub dim: usize,
@@ -601,12 +601,22 @@ impl FullState {
     /// NEES of the whole state against `truth` (the first `dim` entries are used: navigation
     /// states, then gyro and accelerometer biases).
     pub fn nees(&self, truth: &SVector<f64, NX_MAX>) -> Option<f64> {
-        match self.dim {
-            NX => nees::<NX>(
-                &truth.fixed_rows::<NX>(0).into_owned(),
-                &self.x.fixed_rows::<NX>(0).into_owned(),
-                &self.p.fixed_view::<NX, NX>(0, 0).into_owned(),
-            ),
+        self.nees_of(truth, self.dim)
+    }
+
+    /// NEES of the first `dim` states (9, 15 or 17, at most the filter's) with their marginal
+    /// covariance, for a truth that has only those (a recording carries no scale factors).
+    pub fn nees_of(&self, truth: &SVector<f64, NX_MAX>, dim: usize) -> Option<f64> {
+        fn head<const D: usize>(s: &FullState, truth: &SVector<f64, NX_MAX>) -> Option<f64> {
+            nees::<D>(
+                &truth.fixed_rows::<D>(0).into_owned(),
+                &s.x.fixed_rows::<D>(0).into_owned(),
+                &s.p.fixed_view::<D, D>(0, 0).into_owned(),
+            )
+        }
+        match dim.min(self.dim) {
+            NX => head::<NX>(self, truth),
+            super::imu_bias::NXB => head::<{ super::imu_bias::NXB }>(self, truth),
             NX_MAX => nees(truth, &self.x, &self.p),
             _ => None,
         }

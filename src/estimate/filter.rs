@@ -19,6 +19,7 @@ use super::fuse_altimeter::Plate;
 use super::fuse_camera::{CameraMeasurement, CameraModel, CameraSet, ZHEADING, ZSIZE, ZU, ZV};
 use super::history::History;
 use super::imu_bias::{self, BAX, BGX, NXB};
+use super::imu_scale;
 use super::lpf::Lpf3;
 use super::params::{EstimatorParams, FilterModel, ImuInputForm};
 pub use super::report::{
@@ -619,6 +620,8 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
 pub enum Ekf {
     Beard9(Filter<NX, Beard9>),
     ImuBias(Filter<NXB, ImuBias15>),
+    /// `imu_bias` with `[imu_scale] enabled = true` ([`super::imu_scale`], 17 states).
+    ImuScale(Filter<{ imu_scale::NXS }, imu_scale::ImuScale17>),
 }
 
 macro_rules! each {
@@ -626,6 +629,7 @@ macro_rules! each {
         match $self {
             Ekf::Beard9($f) => $body,
             Ekf::ImuBias($f) => $body,
+            Ekf::ImuScale($f) => $body,
         }
     };
 }
@@ -643,6 +647,9 @@ impl Ekf {
         Ok(match params.model {
             FilterModel::Beard9 => {
                 Ekf::Beard9(Filter::new(params, camera, tag_size_m, plate_height_m)?)
+            }
+            FilterModel::ImuBias if params.imu_scale.enabled => {
+                Ekf::ImuScale(Filter::new(params, camera, tag_size_m, plate_height_m)?)
             }
             FilterModel::ImuBias => {
                 Ekf::ImuBias(Filter::new(params, camera, tag_size_m, plate_height_m)?)
@@ -667,15 +674,16 @@ impl Ekf {
     pub fn filter_model(&self) -> FilterModel {
         match self {
             Ekf::Beard9(_) => FilterModel::Beard9,
-            Ekf::ImuBias(_) => FilterModel::ImuBias,
+            Ekf::ImuBias(_) | Ekf::ImuScale(_) => FilterModel::ImuBias,
         }
     }
 
-    /// State dimension (9 or 15).
+    /// State dimension (9, 15, or 17 with the scale factors).
     pub fn state_dim(&self) -> usize {
         match self {
             Ekf::Beard9(_) => NX,
             Ekf::ImuBias(_) => NXB,
+            Ekf::ImuScale(_) => imu_scale::NXS,
         }
     }
 

@@ -86,18 +86,24 @@ fn v1_from_body(pt: &ekf::Point) -> Matrix3<f64> {
 /// The linearisation point of the bias-aware model, shared by `f`, `A` and `Q` of one
 /// sub-step: the full-form model, the bias-corrected inputs, the navigation state, the
 /// trigonometry ([`ekf::Point`]) and `R_b^v1`.
-struct Lin {
+pub(super) struct Lin {
     m: Model,
-    u9: Input,
-    axy: [f64; 2],
+    pub(super) u9: Input,
+    pub(super) axy: [f64; 2],
     x9: State,
     pt: ekf::Point,
-    r: Matrix3<f64>,
+    pub(super) r: Matrix3<f64>,
 }
 
 fn lin(m: &Model, x: &StateB, u: &ImuInput) -> Lin {
-    let m = full_form(m);
     let (u9, axy) = corrected(x, u);
+    lin_with(m, x, u9, axy)
+}
+
+/// [`lin`] at already corrected inputs (the scale-factor layout, [`super::imu_scale`],
+/// corrects them itself).
+pub(super) fn lin_with(m: &Model, x: &StateB, u9: Input, axy: [f64; 2]) -> Lin {
+    let m = full_form(m);
     let x9 = nav(x);
     let pt = ekf::Point::new(&m, &x9, &u9);
     let r = v1_from_body(&pt);
@@ -117,7 +123,7 @@ pub fn f(m: &Model, x: &StateB, u: &ImuInput) -> StateB {
     f_lin(&lin(m, x, u))
 }
 
-fn f_lin(l: &Lin) -> StateB {
+pub(super) fn f_lin(l: &Lin) -> StateB {
     let d9 = ekf::f_at(&l.m, &l.x9, &l.u9, &l.pt);
     let mut d = StateB::zeros();
     d.fixed_rows_mut::<NX>(0).copy_from(&d9);
@@ -139,22 +145,22 @@ fn full_form(m: &Model) -> Model {
     }
 }
 
-const NB: usize = NXB - NX;
+pub(super) const NB: usize = NXB - NX;
 
 /// The non-zero blocks of `A` and `Q`: `A_nn` (navigation rows and columns), `A_nb`
 /// (navigation rows, bias columns) and the navigation block of `Q` (the bias rows of `A` are
 /// zero and the bias block of `Q` is the constant random-walk diagonal).
-struct Blocks {
-    a_nn: SMatrix<f64, NX, NX>,
-    a_nb: SMatrix<f64, NX, NB>,
-    q_nn: SMatrix<f64, NX, NX>,
+pub(super) struct Blocks {
+    pub(super) a_nn: SMatrix<f64, NX, NX>,
+    pub(super) a_nb: SMatrix<f64, NX, NB>,
+    pub(super) q_nn: SMatrix<f64, NX, NX>,
 }
 
 /// Columns of `A_nn` (and `Phi_nn = I + A_nn h`) that can be non-zero, row by row, ascending:
 /// [`ekf::jacobian_a`]'s entries for the full form with frame rotation and feedforward, the
 /// diagonal, and the specific-force terms of [`blocks`]. Every other entry is exactly zero
 /// (`analytic_structure_is_the_declared_one` checks it).
-const A_NN_NZ: [&[usize]; NX] = [
+pub(super) const A_NN_NZ: [&[usize]; NX] = [
     &[PX, PY, VX, PHI, THETA],
     &[PX, PY, VY, PHI, THETA],
     &[PZ, VZ],
@@ -181,7 +187,7 @@ const A_NB_NZ: [&[usize]; NX] = [
     &[1, 2],
 ];
 
-fn blocks(n: &ProcessNoise, b: &ImuBiasParams, l: &Lin) -> Blocks {
+pub(super) fn blocks(n: &ProcessNoise, b: &ImuBiasParams, l: &Lin) -> Blocks {
     let (m, x9, u9) = (&l.m, &l.x9, &l.u9);
     let mut a_nn = ekf::jacobian_a_at(m, x9, u9, &l.pt);
     let g9 = ekf::jacobian_g_at(m, x9, &l.pt);

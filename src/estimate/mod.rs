@@ -66,6 +66,7 @@
 
 pub mod consistency;
 pub mod ekf;
+pub mod estimator_file;
 pub mod filter;
 pub mod fuse_accel;
 pub mod fuse_altimeter;
@@ -74,6 +75,7 @@ pub mod fuse_heading;
 pub mod fuse_size;
 pub mod history;
 pub mod imu_bias;
+pub mod imu_scale;
 mod init;
 pub mod lpf;
 pub mod params;

@@ -439,6 +439,9 @@ pub struct EstimatorParams {
     /// The horizontal specific force as an accelerometer-bias observation (`imu_bias`).
     #[serde(default = "SpecificForceFusion::off")]
     pub specific_force: SpecificForceFusion,
+    /// IMU scale-factor states (`[imu_scale]`, [`super::imu_scale`]); off when absent.
+    #[serde(default)]
+    pub imu_scale: super::imu_scale::ImuScaleParams,
 }
 
 /// The sensor noise figures the defaults derive from (the numbers of `models/sensors.toml`,
@@ -577,6 +580,7 @@ impl EstimatorParams {
                 enabled: true,
                 ..SpecificForceFusion::off()
             },
+            imu_scale: Default::default(),
         }
     }
 
@@ -768,6 +772,7 @@ impl Validate for EstimatorParams {
         params::nested("lpf", self.lpf.validate())?;
         params::nested("imu_bias", self.imu_bias.validate())?;
         params::nested("specific_force", self.specific_force.validate())?;
+        params::nested("imu_scale", self.imu_scale.validate_for(self.model))?;
         if self.model == FilterModel::ImuBias && self.prediction.model != ModelForm::Full {
             return Err(FieldError::new(
                 "prediction.model",
