@@ -394,6 +394,7 @@ mod tests {
     fn analytic_jacobian_matches_numerical() {
         let prm = params();
         let mut seed = 17u64;
+        let mut largest = [0.0f64; 2];
         for fr in [false, true] {
             for ff in [false, true] {
                 for _ in 0..50 {
@@ -403,11 +404,14 @@ mod tests {
                     let an = jacobian_a_numerical(&m, &x, &u, 1e-6);
                     let err = (a - an).abs().max();
                     assert!(err < 1e-7, "frame_rotation {fr} ff {ff}: max error {err:e}");
-                    // The scale columns are not trivially zero at these points.
-                    assert!(a.column(SGZ).amax() > 1e-3 && a.column(SAZ).amax() > 1e-3);
+                    largest[0] = largest[0].max(a.column(SGZ).amax());
+                    largest[1] = largest[1].max(a.column(SAZ).amax());
                 }
             }
         }
+        // The scale columns are exercised, not trivially zero (|w_z| up to 0.7 rad/s,
+        // |a_z| ~ g at these points).
+        assert!(largest[0] > 0.1 && largest[1] > 1.0, "{largest:?}");
     }
 
     /// With zero scale factors the model is the 15-state one exactly, and its `A` the
