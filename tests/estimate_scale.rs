@@ -194,7 +194,10 @@ fn known_scale_factors_are_estimated() {
     for (i, name) in [(BGZ, "b_gz"), (BAZ, "b_az")] {
         let sd = r.p[(i, i)].sqrt();
         let err = r.x[i] - r.truth[i];
-        assert!(err.abs() < 3.0 * sd, "{name}: error {err:.2e}, sigma {sd:.2e}");
+        assert!(
+            err.abs() < 3.0 * sd,
+            "{name}: error {err:.2e}, sigma {sd:.2e}"
+        );
     }
 }
 
@@ -221,7 +224,6 @@ fn affected_states_are_consistent_over_runs() {
         };
         let r = run(&prm, &truth, 100 + k, 12.0);
         sum += nees_of(&r, &idx);
-
     }
     let mean = sum / runs as f64;
     let [lo, hi] = consistency::nees_bounds(4, runs as usize, 0.99);

@@ -97,19 +97,36 @@ mod tests {
 
     #[test]
     fn bad_overlays_name_the_file_and_field() {
-        let e = parse("base = \"mine\"\n", origin()).unwrap_err().to_string();
-        assert!(e.contains("user/estimator.toml") && e.contains("`base`"), "{e}");
-        let e = parse("base = \"shipped\"\n[imu_scale]\nenabled = true\n", origin())
+        let e = parse("base = \"mine\"\n", origin())
             .unwrap_err()
             .to_string();
-        assert!(e.contains("user/estimator.toml") && e.contains("gyro_z_sigma"), "{e}");
+        assert!(
+            e.contains("user/estimator.toml") && e.contains("`base`"),
+            "{e}"
+        );
+        let e = parse(
+            "base = \"shipped\"\n[imu_scale]\nenabled = true\n",
+            origin(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("user/estimator.toml") && e.contains("gyro_z_sigma"),
+            "{e}"
+        );
         let e = parse("base = \"shipped\"\n[imu_scale]\nenable = true\n", origin())
             .unwrap_err()
             .to_string();
-        assert!(e.contains("user/estimator.toml") && e.contains("enable"), "{e}");
-        let e = parse("base = \"shipped\"\n[camera]\npixel_sigma_px = \"x\"\n", origin())
-            .unwrap_err()
-            .to_string();
+        assert!(
+            e.contains("user/estimator.toml") && e.contains("enable"),
+            "{e}"
+        );
+        let e = parse(
+            "base = \"shipped\"\n[camera]\npixel_sigma_px = \"x\"\n",
+            origin(),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("pixel_sigma_px"), "{e}");
     }
 }

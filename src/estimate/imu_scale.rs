@@ -204,8 +204,20 @@ fn blocks(n: &ProcessNoise, b: &ImuBiasParams, x: &StateS, l: &imu_bias::Lin) ->
 /// The random-walk PSDs of the six biases and the two scale factors (the diagonal of `Q`'s
 /// extra block).
 fn q_extra(b: &ImuBiasParams, s: &ImuScaleParams) -> [f64; NE] {
-    let (g, a) = (b.gyro_bias_rw_psd_rad2_per_s3, b.accel_bias_rw_psd_m2_per_s5);
-    [g, g, g, a, a, a, s.gyro_z_rw_psd_per_s, s.accel_z_rw_psd_per_s]
+    let (g, a) = (
+        b.gyro_bias_rw_psd_rad2_per_s3,
+        b.accel_bias_rw_psd_m2_per_s5,
+    );
+    [
+        g,
+        g,
+        g,
+        a,
+        a,
+        a,
+        s.gyro_z_rw_psd_per_s,
+        s.accel_z_rw_psd_per_s,
+    ]
 }
 
 /// Analytic `A = df/dx` (17 x 17), checked against [`jacobian_a_numerical`].
@@ -236,7 +248,10 @@ pub fn process_noise(m: &Model, prm: &EstimatorParams, x: &StateS, u: &ImuInput)
     let bl = blocks(&prm.process_noise, &prm.imu_bias, x, &lin(m, x, u));
     let mut q = CovS::zeros();
     q.fixed_view_mut::<NX, NX>(0, 0).copy_from(&bl.q_nn);
-    for (k, v) in q_extra(&prm.imu_bias, &prm.imu_scale).into_iter().enumerate() {
+    for (k, v) in q_extra(&prm.imu_bias, &prm.imu_scale)
+        .into_iter()
+        .enumerate()
+    {
         q[(NX + k, NX + k)] = v;
     }
     q
@@ -269,14 +284,16 @@ pub fn propagate(
     let m1 = (ekf::mul_sparse_t(&pnn.transpose(), &fm, nn)
         + ekf::mul_sparse_t(&pne, &bm, &A_NE_NZ))
     .transpose();
-    let mut new_nn = ekf::mul_sparse_t(&m1, &fm, nn)
-        + ekf::mul_sparse_t(&m2, &bm, &A_NE_NZ)
-        + bl.q_nn * h;
+    let mut new_nn =
+        ekf::mul_sparse_t(&m1, &fm, nn) + ekf::mul_sparse_t(&m2, &bm, &A_NE_NZ) + bl.q_nn * h;
     ekf::symmetrize(&mut new_nn);
     p.fixed_view_mut::<NX, NX>(0, 0).copy_from(&new_nn);
     p.fixed_view_mut::<NX, NE>(0, NX).copy_from(&m2);
     p.fixed_view_mut::<NE, NX>(NX, 0).copy_from(&m2.transpose());
-    for (k, v) in q_extra(&prm.imu_bias, &prm.imu_scale).into_iter().enumerate() {
+    for (k, v) in q_extra(&prm.imu_bias, &prm.imu_scale)
+        .into_iter()
+        .enumerate()
+    {
         p[(NX + k, NX + k)] += v * h;
     }
     *x += dx * h;
