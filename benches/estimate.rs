@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 use tagloop::camera::{Camera, IntrinsicsSpec};
 use tagloop::estimate::ekf::{self, Cov, Input, Model, State};
 use tagloop::estimate::imu_bias;
+use tagloop::estimate::imu_scale;
 use tagloop::estimate::*;
 
 fn camera() -> Camera {
@@ -200,6 +201,38 @@ fn benches(c: &mut Criterion) {
                         &ub,
                         1.0 / 120.0,
                     );
+                    black_box(&x);
+                }
+                clock.now() - t0
+            })
+        });
+
+        // The scale-factor option ([imu_scale], 17 states).
+        let scale_params = {
+            let mut p = params.clone();
+            p.imu_scale.enabled = true;
+            p.imu_scale.gyro_z_sigma = 0.002;
+            p.imu_scale.accel_z_sigma = 0.002;
+            p
+        };
+        let xs = {
+            let mut x = imu_scale::StateS::zeros();
+            x.fixed_rows_mut::<15>(0).copy_from(&xb);
+            x[imu_scale::SGZ] = 0.001;
+            x[imu_scale::SAZ] = -0.001;
+            x
+        };
+        let ps = {
+            let mut p = imu_scale::CovS::identity() * 4e-6;
+            p.fixed_view_mut::<15, 15>(0, 0).copy_from(&pb);
+            p
+        };
+        c.bench_function(&name("predict_substep imu_scale (17 states)"), |b| {
+            b.iter_custom(|iters| {
+                let (mut x, mut p) = (xs, ps);
+                let t0 = clock.now();
+                for _ in 0..iters {
+                    imu_scale::propagate(&model, &scale_params, &mut x, &mut p, &ub, 1.0 / 120.0);
                     black_box(&x);
                 }
                 clock.now() - t0
