@@ -101,10 +101,15 @@ fn sample_metrics_are_physical() {
         "att_rmse_rad",
         "nees_mean",
         "state_dim",
+        "nees_dof",
         "nees_bounds",
         "nees_fraction_inside",
         "nis_camera_mean",
         "nis_altimeter_mean",
+        "altimeter_gated",
+        "altimeter_gated_fraction",
+        "scale_factor_est",
+        "scale_factor_sigma",
         "gyro_bias_est",
         "accel_bias_est",
         "gyro_bias_true",
@@ -196,4 +201,50 @@ fn imu_gap_is_reported_and_the_filter_coasts() {
         .samples
         .iter()
         .all(|s| s.est_x.iter().all(|v| v.is_finite())));
+}
+
+/// `eval --estimator FILE`: the overlay of `datasets/imperfect/` runs the 17-state filter
+/// (NEES over the 15 states a recording has truth for), and a bad file is refused before the
+/// replay with an error naming the file and the field.
+#[test]
+fn eval_takes_an_estimator_file() {
+    let bin = env!("CARGO_BIN_EXE_tagloop");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = fresh_dir("estimator_flag");
+    let run = |est: &Path| {
+        std::process::Command::new(bin)
+            .arg("eval")
+            .arg(sample())
+            .arg("--json")
+            .arg("--out")
+            .arg(&out)
+            .arg("--force")
+            .arg("--estimator")
+            .arg(est)
+            .output()
+            .unwrap()
+    };
+    let ok = run(&root.join("datasets/imperfect/estimator.toml"));
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&ok.stdout).unwrap();
+    assert_eq!(v["state_dim"], 17);
+    assert_eq!(v["nees_dof"], 15);
+    assert_eq!(v["scale_factor_est"].as_array().map(|a| a.len()), Some(2));
+    let bad = fresh_dir("estimator_flag_bad");
+    std::fs::create_dir_all(&bad).unwrap();
+    let file = bad.join("estimator.toml");
+    std::fs::write(&file, "base = \"shipped\"\n[imu_scale]\nenabled = true\ngyro_z_sigma = 0.5\naccel_z_sigma = 0.002\n").unwrap();
+    let e = run(&file);
+    assert!(!e.status.success());
+    let msg = String::from_utf8_lossy(&e.stderr);
+    assert!(
+        msg.contains("--estimator")
+            && msg.contains("estimator.toml")
+            && msg.contains("gyro_z_sigma"),
+        "{msg}"
+    );
 }
