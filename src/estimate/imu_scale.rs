@@ -356,15 +356,16 @@ mod tests {
     }
 
     fn params() -> EstimatorParams {
-        let mut p = EstimatorParams::default();
-        p.imu_scale = ImuScaleParams {
-            enabled: true,
-            gyro_z_sigma: 0.002,
-            accel_z_sigma: 0.002,
-            gyro_z_rw_psd_per_s: 1e-9,
-            accel_z_rw_psd_per_s: 2e-9,
-        };
-        p
+        EstimatorParams {
+            imu_scale: ImuScaleParams {
+                enabled: true,
+                gyro_z_sigma: 0.002,
+                accel_z_sigma: 0.002,
+                gyro_z_rw_psd_per_s: 1e-9,
+                accel_z_rw_psd_per_s: 2e-9,
+            },
+            ..EstimatorParams::default()
+        }
     }
 
     /// A deterministic sequence in [-1, 1) (splitmix64).
@@ -495,9 +496,9 @@ mod tests {
                         &x,
                         &lin(&model(fr), &x, &u),
                     );
-                    for i in 0..NX {
+                    for (i, nz) in A_NE_NZ.iter().enumerate() {
                         for j in 0..NE {
-                            if !A_NE_NZ[i].contains(&j) {
+                            if !nz.contains(&j) {
                                 assert_eq!(bl.a_ne[(i, j)], 0.0, "A_ne ({i}, {j})");
                             }
                         }
