@@ -334,12 +334,12 @@ pub const STATE_NAMES: [&str; NXB] = [
 ];
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::estimate::ekf::TargetFeedforward;
     use crate::estimate::params::ModelForm;
 
-    fn model(frame_rotation: bool) -> Model {
+    pub(in crate::estimate) fn model(frame_rotation: bool) -> Model {
         Model {
             form: ModelForm::Full,
             frame_rotation,
@@ -519,7 +519,7 @@ mod tests {
     }
 
     /// A deterministic pseudo-random sequence in [-1, 1) (splitmix64), for varied test points.
-    fn uniform(seed: &mut u64) -> f64 {
+    pub(in crate::estimate) fn uniform(seed: &mut u64) -> f64 {
         *seed = seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
         let mut z = *seed;
         z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);

@@ -345,15 +345,7 @@ pub const STATE_NAMES: [&str; NXS] = [
 mod tests {
     use super::*;
     use crate::estimate::ekf::TargetFeedforward;
-    use crate::estimate::params::ModelForm;
-
-    fn model(frame_rotation: bool) -> Model {
-        Model {
-            form: ModelForm::Full,
-            frame_rotation,
-            gravity_mps2: 9.81,
-        }
-    }
+    use crate::estimate::imu_bias::tests::{model, uniform};
 
     fn params() -> EstimatorParams {
         EstimatorParams {
@@ -366,16 +358,6 @@ mod tests {
             },
             ..EstimatorParams::default()
         }
-    }
-
-    /// A deterministic sequence in [-1, 1) (splitmix64).
-    fn uniform(seed: &mut u64) -> f64 {
-        *seed = seed.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = *seed;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 52) as f64 - 1.0
     }
 
     /// A random state (tilts within 0.5 rad, scale factors within 5 %), SPD covariance and
