@@ -8,6 +8,7 @@
 //! the same scenario and seed give the same log bit for bit, whatever the thread count.
 
 pub mod batch;
+mod frame;
 pub mod landing;
 pub mod latency_sweep;
 pub mod metrics;
@@ -32,13 +33,12 @@ use crate::control::{
     AltitudeCommand, ControlInput, ControlOutput, Controller, Gains, RelativeFix, Setpoint,
     VisionController,
 };
-use crate::detect::{
-    self, Detection, Detector, DetectorKind, GrayView, Tracker, TruthDetector, WindowOutcome,
-};
+use crate::detect::{self, Detection, Detector, DetectorKind, GrayView, Tracker, TruthDetector};
 use crate::dynamics::{MotorCommand, QuadModel, QuadState, Robot, RobotState};
 use crate::estimate::{self as est_idx, Ekf, TargetFeedforward};
 use crate::pixels;
 use crate::sensors::Sensors;
+use frame::{FrameInput, FrameWorker, Vision};
 use image::{GrayImage, RgbImage};
 use nalgebra::Vector3;
 use rand::SeedableRng;
@@ -179,6 +179,15 @@ pub trait SimObserver {
     fn wants_frames(&self) -> bool {
         true
     }
+    /// Whether the observer uses the frame callbacks ([`SimObserver::scene`],
+    /// [`SimObserver::frame`], [`SimObserver::detector_view`], [`SimObserver::detection`]).
+    /// When it does not (nor [`SimObserver::wants_frames`]), and no GIF or stage executor
+    /// needs the frames, [`Sim::run_observed`] renders and tracks each frame on a worker
+    /// thread while it integrates the frame's latency window, and skips those four
+    /// callbacks; the run's figures are bit-identical either way.
+    fn observes_frames(&self) -> bool {
+        true
+    }
     /// The scene of every frame the detector is given (not for the `truth` detector), before
     /// it is rendered. With [`Sim::renderer`] an observer can render the whole frame itself,
     /// bit-identical to the sim's (the renderer is deterministic), e.g. on another thread
@@ -244,6 +253,9 @@ impl SimObserver for NoObserver {
     fn wants_frames(&self) -> bool {
         false
     }
+    fn observes_frames(&self) -> bool {
+        false
+    }
 }
 
 /// Forwards everything to two observers (e.g. `record --mcap`).
@@ -291,6 +303,9 @@ impl SimObserver for Tee<'_> {
     }
     fn wants_frames(&self) -> bool {
         self.0.wants_frames() || self.1.wants_frames()
+    }
+    fn observes_frames(&self) -> bool {
+        self.0.observes_frames() || self.1.observes_frames()
     }
 }
 
@@ -352,14 +367,11 @@ struct Plant {
     step_index: u64,
 }
 
-/// The software camera: the renderer, its frame buffers, the frame clock and the frames in
-/// flight to the estimator.
+/// The software camera: the renderer, the frame clock and the frames in flight to the
+/// estimator (its frame buffers travel with the tracker, [`Vision`]).
 struct CameraStage {
     /// Shared: observers render whole frames with it ([`FrameScene`]).
     renderer: std::sync::Arc<Renderer>,
-    image: GrayImage,
-    /// The ROI's pixels when only the ROI is rendered.
-    window: Vec<u8>,
     next_cam_s: f64,
     frame_index: u64,
     frames: u64,
@@ -367,6 +379,15 @@ struct CameraStage {
     last_truth_center: [f64; 2],
     render_us: Vec<f64>,
     gif: Vec<RgbImage>,
+}
+
+/// Where the tracker and its frame buffers are.
+enum VisionSlot {
+    /// On the sim thread.
+    Home(Box<Vision>),
+    /// On the [`FrameWorker`], tracking the frame captured at `capture_s`, whose result is
+    /// due at `arrival_s`.
+    Away { capture_s: f64, arrival_s: f64 },
 }
 
 /// The estimator and what the log records of its updates.
@@ -388,7 +409,8 @@ pub struct Sim {
     pub models: Models,
     plant: Plant,
     camera: CameraStage,
-    tracker: Tracker,
+    /// The tracker (track) and the frame buffers it reads.
+    vision: VisionSlot,
     detect_us: Vec<f64>,
     fusion: Fusion,
     command: VisionController,
@@ -468,8 +490,6 @@ impl Sim {
             },
             camera: CameraStage {
                 renderer,
-                image,
-                window: Vec::new(),
                 next_cam_s: 0.0,
                 frame_index: 0,
                 frames: 0,
@@ -478,14 +498,18 @@ impl Sim {
                 render_us: Vec::new(),
                 gif: Vec::new(),
             },
-            tracker: {
-                let t = Tracker::new(detector, tag_id, s.detector.roi);
-                if models.target.extra_tags.is_empty() {
-                    t
-                } else {
-                    t.with_plate(&models.target.tags(), detect::TagSwitch::LANDING)
-                }
-            },
+            vision: VisionSlot::Home(Box::new(Vision {
+                tracker: {
+                    let t = Tracker::new(detector, tag_id, s.detector.roi);
+                    if models.target.extra_tags.is_empty() {
+                        t
+                    } else {
+                        t.with_plate(&models.target.tags(), detect::TagSwitch::LANDING)
+                    }
+                },
+                image,
+                window: Vec::new(),
+            })),
             detect_us: Vec::new(),
             fusion: Fusion {
                 consistency: Consistency {
@@ -546,7 +570,16 @@ impl Sim {
 
     /// The tracking stage (its active plate tag, switches and counters).
     pub fn tracker(&self) -> &Tracker {
-        &self.tracker
+        &self.vision().tracker
+    }
+
+    /// The tracker and its buffers. Only [`Sim::run_observed`] sends them to the frame
+    /// worker, and it takes them back before anything reads them ([`Sim::join_frame`]).
+    fn vision(&self) -> &Vision {
+        match &self.vision {
+            VisionSlot::Home(v) => v,
+            VisionSlot::Away { .. } => unreachable!("the tracker is read while on the worker"),
+        }
     }
 
     /// The filter.
@@ -613,8 +646,16 @@ impl Sim {
         };
         obs.start(&self);
         let wall = Instant::now();
+        let mut worker = self.frame_worker(obs);
         while self.plant.step_index < total && !self.touched_down() {
-            self.step_observed(obs)?;
+            if let Err(e) = self.step_with(obs, worker.as_mut()) {
+                // The frame in flight was captured before the step that failed: a serial
+                // run would have stopped at its error first.
+                if let Some(w) = worker.as_mut() {
+                    self.join_frame(w)?;
+                }
+                return Err(e);
+            }
             if let Some(b) = &bar {
                 if self.plant.step_index.is_multiple_of(500) {
                     b.set_position(self.plant.step_index);
@@ -622,11 +663,15 @@ impl Sim {
                 }
             }
         }
+        if let Some(w) = worker.as_mut() {
+            self.join_frame(w)?;
+        }
+        drop(worker);
         if let Some(b) = bar {
             b.finish_and_clear();
         }
         let wall_s = wall.elapsed().as_secs_f64();
-        let track = self.tracker.stats();
+        let track = self.vision().tracker.stats();
         // A landing ends at touchdown: its figures cover the simulated time.
         let ran = match self.landing {
             Some(_) => Scenario {
@@ -687,7 +732,45 @@ impl Sim {
     /// passed, the altimeter), render and track a frame when one is due, predict with the
     /// IMU and command, integrate the truth.
     pub fn step_observed(&mut self, obs: &mut dyn SimObserver) -> Result<(), SimError> {
+        self.step_with(obs, None)
+    }
+
+    /// The frame worker of [`Sim::run_observed`], when the overlap is possible and worth it:
+    /// the observer does not observe frames, no GIF or stage executor needs them, the frame
+    /// is rendered and detected (not the `truth` detector, which draws the plant's random
+    /// numbers), the latency leaves a window to overlap, and the run is not already one of
+    /// many sharing the cores on rayon's pool (`mc`, sweeps).
+    fn frame_worker(&self, obs: &dyn SimObserver) -> Option<FrameWorker> {
+        let latency_s = self.scenario.camera.latency_s;
+        let eligible = !obs.observes_frames()
+            && !obs.wants_frames()
+            && self.exec.is_none()
+            && self.options.gif_every.is_none()
+            && latency_s > 0.0
+            && latency_s.is_finite()
+            && self.vision().tracker.needs_image()
+            && rayon::current_thread_index().is_none()
+            && std::thread::available_parallelism().is_ok_and(|n| n.get() > 1);
+        eligible
+            .then(|| FrameWorker::start(std::sync::Arc::clone(&self.camera.renderer)))
+            .flatten()
+    }
+
+    /// [`Sim::step_observed`], with the frame's render and track on `worker` when there is
+    /// one: handed over at capture, joined when its result is due or before the next
+    /// capture (the first reader of the tracker).
+    fn step_with(
+        &mut self,
+        obs: &mut dyn SimObserver,
+        mut worker: Option<&mut FrameWorker>,
+    ) -> Result<(), SimError> {
         let t = self.time_s();
+        if let (Some(w), VisionSlot::Away { arrival_s, .. }) = (worker.as_deref_mut(), &self.vision)
+        {
+            if *arrival_s <= t + 1e-12 || t + 1e-12 >= self.camera.next_cam_s {
+                self.join_frame(w)?;
+            }
+        }
         while self.cmd_queue.front().is_some_and(|c| c.0 <= t + 1e-12) {
             if let Some((_, c)) = self.cmd_queue.pop_front() {
                 self.plant_cmd = c;
@@ -698,13 +781,20 @@ impl Sim {
             self.camera.next_cam_s += 1.0 / self.scenario.camera.rate_hz;
             // The frame reaches the detector after exposure and transfer.
             self.detect_done_s = t + self.scenario.camera.latency_s;
-            let detection = self.render_and_track(t, obs)?;
-            self.camera.pending.push_back(Pending {
-                arrival_s: self.detect_done_s,
-                capture_s: t,
-                detection,
-                companions: self.tracker.companions().to_vec(),
-            });
+            let f = self.frame_input(t, obs);
+            match worker {
+                // A non-finite pose stays on this thread, which reports it.
+                Some(w) if f.quad.is_finite() && f.target.is_finite() => self.launch_frame(w, f),
+                _ => {
+                    let detection = self.render_and_track(f, obs)?;
+                    self.camera.pending.push_back(Pending {
+                        arrival_s: self.detect_done_s,
+                        capture_s: t,
+                        detection,
+                        companions: self.vision().tracker.companions().to_vec(),
+                    });
+                }
+            }
         }
         let dist = self.scenario.disturbance_at(t);
         if let Some(imu) = self.plant.sensors.imu(
@@ -827,54 +917,126 @@ impl Sim {
         Ok(())
     }
 
-    /// Renders (or, for the `truth` detector, projects) the frame captured at `t` and tracks
-    /// the tag in it; the result is delivered `latency_s` later.
-    fn render_and_track(
-        &mut self,
-        t: f64,
-        obs: &mut dyn SimObserver,
-    ) -> Result<Option<Detection>, SimError> {
-        self.camera.frames += 1;
-        let qp = quad_pose(&self.plant.quad);
-        let tp = target_pose(&self.plant.robot);
-        let blackout = self.scenario.in_blackout(t);
+    /// The frame captured at `t`: poses, index, blackout and the tracker's predicted ROI
+    /// (read before anything of the frame is tracked).
+    fn frame_input(&self, t: f64, obs: &dyn SimObserver) -> FrameInput {
         let gif_due = self.options.gif_every.is_some_and(|every| {
             (self.camera.frame_index as usize).is_multiple_of(every.max(1))
                 && self.camera.gif.len() < self.options.gif_max_frames
         });
         let ekf = &self.fusion.ekf;
-        let roi = self.tracker.plate_roi(|tag| match tag {
+        let roi = self.vision().tracker.plate_roi(|tag| match tag {
             None => ekf.predicted_roi(),
             Some(t) => ekf.predicted_roi_for(&chain::tag_geometry(t)),
         });
-        let (truth, found) = if self.tracker.needs_image() {
+        FrameInput {
+            t_s: t,
+            quad: quad_pose(&self.plant.quad),
+            target: target_pose(&self.plant.robot),
+            frame_index: self.camera.frame_index,
+            blackout: self.scenario.in_blackout(t),
+            roi,
+            gif: gif_due,
+            whole: gif_due || obs.wants_frames(),
+        }
+    }
+
+    /// Hands the frame `f` to the worker; the sim thread keeps what the steps until its
+    /// arrival read (the frame count and index, the truth centre of the log).
+    fn launch_frame(&mut self, w: &mut FrameWorker, f: FrameInput) {
+        self.camera.frames += 1;
+        self.camera.last_truth_center = self.camera.renderer.truth(&f.quad, &f.target).center;
+        self.camera.frame_index += 1;
+        let away = VisionSlot::Away {
+            capture_s: f.t_s,
+            arrival_s: self.detect_done_s,
+        };
+        match std::mem::replace(&mut self.vision, away) {
+            VisionSlot::Home(v) => w.submit(v, f),
+            VisionSlot::Away { .. } => unreachable!("a frame is joined before the next capture"),
+        }
+    }
+
+    /// Takes back the tracker from the worker with its frame's result (nothing when no frame
+    /// is in flight), as the serial step would have left them at the frame's capture.
+    fn join_frame(&mut self, w: &mut FrameWorker) -> Result<(), SimError> {
+        let VisionSlot::Away {
+            capture_s,
+            arrival_s,
+        } = self.vision
+        else {
+            return Ok(());
+        };
+        let (v, out) = w.join();
+        self.vision = VisionSlot::Home(v);
+        let out = out?;
+        self.camera.render_us.push(out.render_us);
+        self.detect_us.push(out.detect_us);
+        self.camera.pending.push_back(Pending {
+            arrival_s,
+            capture_s,
+            detection: out.found,
+            companions: self.vision().tracker.companions().to_vec(),
+        });
+        Ok(())
+    }
+
+    /// Renders (or, for the `truth` detector, projects) the frame `f` and tracks the tag in
+    /// it; the result is delivered `latency_s` later.
+    fn render_and_track(
+        &mut self,
+        f: FrameInput,
+        obs: &mut dyn SimObserver,
+    ) -> Result<Option<Detection>, SimError> {
+        self.camera.frames += 1;
+        let (t, qp, tp, blackout, roi) = (f.t_s, f.quad, f.target, f.blackout, f.roi);
+        let (truth, found) = if self.vision().tracker.needs_image() {
             obs.scene(&FrameScene {
                 t_s: t,
-                frame_index: self.camera.frame_index,
+                frame_index: f.frame_index,
                 quad: qp,
                 target: tp,
                 blackout,
             });
-            self.render_and_detect(t, &qp, &tp, blackout, roi, gif_due, obs)?
+            let Self {
+                camera,
+                vision,
+                exec,
+                detect_done_s,
+                ..
+            } = self;
+            let VisionSlot::Home(v) = vision else {
+                unreachable!("the serial path keeps the tracker home");
+            };
+            let out = frame::render_and_detect(&camera.renderer, v, &f, exec, detect_done_s, obs)?;
+            self.camera.render_us.push(out.render_us);
+            self.detect_us.push(out.detect_us);
+            (out.truth, out.found)
         } else {
             let truth = self.camera.renderer.truth(&qp, &tp);
-            if self.tracker.active_tag().is_some() {
-                let shown: Vec<_> = self
-                    .camera
+            let Self {
+                camera,
+                vision,
+                plant,
+                ..
+            } = self;
+            let VisionSlot::Home(v) = vision else {
+                unreachable!("the serial path keeps the tracker home");
+            };
+            if v.tracker.active_tag().is_some() {
+                let shown: Vec<_> = camera
                     .renderer
                     .tag_truths(&qp, &tp)
                     .into_iter()
                     .filter(|t| t.truth.visible && !blackout)
                     .map(|t| (t.tag.id, t.truth.corners))
                     .collect();
-                self.tracker.observe_truth_tags(&shown, &mut self.plant.rng);
+                v.tracker.observe_truth_tags(&shown, &mut plant.rng);
             } else {
                 let shown = (truth.visible && !blackout).then_some(&truth.corners);
-                self.tracker.observe_truth(shown, &mut self.plant.rng);
+                v.tracker.observe_truth(shown, &mut plant.rng);
             }
-            let found = self
-                .tracker
-                .track(&GrayView::from_gray(&self.camera.image), None)?;
+            let found = v.tracker.track(&GrayView::from_gray(&v.image), None)?;
             (truth, found)
         };
         self.camera.last_truth_center = truth.center;
@@ -885,137 +1047,14 @@ impl Sim {
             predicted: self.fusion.ekf.predicted_measurement(),
             truth_center_px: truth.center,
         });
-        if gif_due && self.tracker.needs_image() {
-            self.camera.gif.push(output::overlay_tags(
-                &self.camera.image,
-                found.as_ref(),
-                self.tracker.companions(),
-                &truth,
-                t,
-            ));
+        let v = self.vision();
+        if f.gif && v.tracker.needs_image() {
+            let frame =
+                output::overlay_tags(&v.image, found.as_ref(), v.tracker.companions(), &truth, t);
+            self.camera.gif.push(frame);
         }
         self.camera.frame_index += 1;
         Ok(found)
-    }
-
-    /// Renders the frame into `self.camera.image`, or a black one during a blackout (the
-    /// tag's truth either way).
-    fn render_full(
-        &mut self,
-        qp: &QuadPose,
-        tp: &TargetPose,
-        blackout: bool,
-    ) -> Result<crate::camera::FrameTruth, SimError> {
-        let c = &mut self.camera;
-        let t0 = Instant::now();
-        let truth = if blackout {
-            if !qp.is_finite() || !tp.is_finite() {
-                return Err(crate::camera::RenderError::NonFinitePose.into());
-            }
-            c.image.fill(0);
-            c.renderer.truth(qp, tp)
-        } else {
-            c.renderer
-                .render_into(qp, tp, c.frame_index, &mut c.image)?
-        };
-        c.render_us.push(t0.elapsed().as_secs_f64() * 1e6);
-        Ok(truth)
-    }
-
-    /// The tracker's view of the frame captured at `t`. With an ROI and nobody asking for the
-    /// whole frame (observer, GIF), only the ROI is rendered (bit-identical to the same
-    /// pixels of the full frame) and searched; the full frame is rendered when that search
-    /// misses, for the tracker's full-frame fallback.
-    #[allow(clippy::too_many_arguments)]
-    fn render_and_detect(
-        &mut self,
-        t: f64,
-        qp: &QuadPose,
-        tp: &TargetPose,
-        blackout: bool,
-        roi: Option<detect::Roi>,
-        gif_due: bool,
-        obs: &mut dyn SimObserver,
-    ) -> Result<(crate::camera::FrameTruth, Option<Detection>), SimError> {
-        let renderer = &self.camera.renderer;
-        let full_size = (renderer.width(), renderer.height());
-        let window = roi
-            .and_then(|r| r.clamp(full_size.0, full_size.1))
-            .filter(|_| !gif_due && !obs.wants_frames());
-        let Some(win) = window else {
-            let truth = self.render_full(qp, tp, blackout)?;
-            obs.frame(t, &self.camera.image, &truth);
-            obs.detector_view(t, &DetectorView::Full(&self.camera.image));
-            let t0 = Instant::now();
-            let (tracker, image) = (&mut self.tracker, &self.camera.image);
-            let (found, done_s) = threaded::exec_stage(
-                &mut self.exec,
-                StageJob::Detect { capture_s: t },
-                self.detect_done_s,
-                || tracker.track(&GrayView::from_gray(image), roi),
-            );
-            self.detect_done_s = done_s;
-            let found = found?;
-            self.detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
-            return Ok((truth, found));
-        };
-        let c = &mut self.camera;
-        let t0 = Instant::now();
-        c.window.resize(win.width as usize * win.height as usize, 0);
-        let truth = if blackout {
-            c.window.fill(0);
-            c.renderer.truth(qp, tp)
-        } else {
-            let w = crate::camera::Window {
-                x: win.x,
-                y: win.y,
-                width: win.width,
-                height: win.height,
-            };
-            c.renderer
-                .render_window_into(qp, tp, c.frame_index, w, &mut c.window)?
-        };
-        let mut render_us = t0.elapsed().as_secs_f64() * 1e6;
-        let t0 = Instant::now();
-        let view = GrayView::new(&c.window, win.width, win.height, win.width)?;
-        let window_view = detect::WindowView::new(view, win, full_size)?;
-        let tracker = &mut self.tracker;
-        let (outcome, done_s) = threaded::exec_stage(
-            &mut self.exec,
-            StageJob::Detect { capture_s: t },
-            self.detect_done_s,
-            || tracker.track_window(&window_view),
-        );
-        self.detect_done_s = done_s;
-        let outcome = outcome?;
-        let mut detect_us = t0.elapsed().as_secs_f64() * 1e6;
-        let found = match outcome {
-            WindowOutcome::Done(found) => {
-                let pixels = &self.camera.window;
-                obs.detector_view(t, &DetectorView::Window { roi: win, pixels });
-                found
-            }
-            WindowOutcome::NeedFullFrame => {
-                self.render_full(qp, tp, blackout)?;
-                render_us += self.camera.render_us.pop().unwrap_or(0.0);
-                obs.detector_view(t, &DetectorView::Full(&self.camera.image));
-                let t1 = Instant::now();
-                let (tracker, image) = (&mut self.tracker, &self.camera.image);
-                let (found, done_s) = threaded::exec_stage(
-                    &mut self.exec,
-                    StageJob::Detect { capture_s: t },
-                    self.detect_done_s,
-                    || tracker.track_fallback(&GrayView::from_gray(image)),
-                );
-                self.detect_done_s = done_s;
-                let found = found?;
-                detect_us += t1.elapsed().as_secs_f64() * 1e6;
-                found
-            }
-        };
-        self.camera.render_us.push(render_us);
-        self.detect_us.push(detect_us);
-        Ok((truth, found))
     }
 
     /// Fuses an arrived frame's detection (at step `t`) at its capture time, or at its
