@@ -199,6 +199,8 @@ pub(super) struct FrameWorker {
     ran_here: Option<Done>,
     renderer: Arc<Renderer>,
     thread: Option<std::thread::JoinHandle<()>>,
+    /// Frames submitted.
+    pub frames: u64,
 }
 
 impl FrameWorker {
@@ -226,12 +228,14 @@ impl FrameWorker {
             ran_here: None,
             renderer,
             thread: Some(thread),
+            frames: 0,
         })
     }
 
     /// Hands the frame to the worker (or, if it is gone, runs it here); its result is
     /// [`FrameWorker::join`]'s.
     pub fn submit(&mut self, vision: Box<Vision>, f: FrameInput) {
+        self.frames += 1;
         let Some(Err(e)) = self.jobs.as_ref().map(|j| j.send((vision, f))) else {
             return;
         };
@@ -272,5 +276,111 @@ impl Drop for FrameWorker {
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Models, NoObserver, Scenario, Sim, SimObserver, SimOptions, SimResult};
+
+    fn sim(name: &str, duration_s: f64, latency_s: f64) -> Sim {
+        let mut s = Scenario::resolve(name).unwrap();
+        s.duration_s = duration_s;
+        s.settle_s = 0.5;
+        s.camera.latency_s = latency_s;
+        let models = Models::for_scenario(&s).unwrap();
+        Sim::new(s, models, SimOptions::default()).unwrap()
+    }
+
+    /// `run_observed`'s loop with the frame worker, returning the frames it took.
+    fn run_overlapped(mut sim: Sim) -> (SimResult, u64) {
+        let mut w = sim.frame_worker(&NoObserver).expect("the overlap applies");
+        while !sim.finished() {
+            sim.step_with(&mut NoObserver, Some(&mut w)).unwrap();
+        }
+        sim.join_frame(&mut w).unwrap();
+        let frames = w.frames;
+        drop(w);
+        (sim.run().unwrap(), frames)
+    }
+
+    fn run_serial(mut sim: Sim) -> SimResult {
+        while !sim.finished() {
+            sim.step().unwrap();
+        }
+        sim.run().unwrap()
+    }
+
+    /// Tracking each frame on the worker during its latency window changes nothing of the
+    /// run, bit for bit: through ROI hits, a blackout and its full-frame searches (lost), the
+    /// plate's companion tags and the landing supervisor (land), a latency longer than the
+    /// frame period (the next capture joins the frame) and one shorter than a truth step.
+    #[test]
+    fn overlapped_frames_leave_the_run_unchanged() {
+        for (name, duration_s, latency_s) in [
+            ("lost", 4.0, 0.030),
+            ("land", 4.0, 0.030),
+            ("circle", 2.0, 0.050),
+            ("circle", 2.0, 0.0005),
+        ] {
+            let mut with_blackout = sim(name, duration_s, latency_s);
+            if name == "lost" {
+                with_blackout.scenario.camera.blackout_s = vec![[1.5, 2.2]];
+            }
+            let mut serial = sim(name, duration_s, latency_s);
+            serial.scenario.camera.blackout_s = with_blackout.scenario.camera.blackout_s.clone();
+            let (a, on_worker) = run_overlapped(with_blackout);
+            let b = run_serial(serial);
+            let what = format!("{name}, latency {latency_s} s");
+            assert_eq!(
+                on_worker, a.metrics.frames,
+                "{what}: every frame on the worker"
+            );
+            assert!(on_worker > 0, "{what}");
+            // Debug formatting of f64 round-trips exactly and prints NaN: bitwise.
+            assert_eq!(format!("{:?}", a.log), format!("{:?}", b.log), "{what}");
+            let (m, n) = (&a.metrics, &b.metrics);
+            assert_eq!((m.frames, m.detections), (n.frames, n.detections), "{what}");
+            assert_eq!(m.roi_hit_rate, n.roi_hit_rate, "{what}");
+            assert_eq!(a.render_us.len(), b.render_us.len(), "{what}");
+            assert_eq!(a.detect_us.len(), b.detect_us.len(), "{what}");
+            assert_eq!(
+                format!("{:?}", a.consistency),
+                format!("{:?}", b.consistency),
+                "{what}"
+            );
+            assert_eq!(a.rejections, b.rejections, "{what}");
+        }
+    }
+
+    /// Observes frames: the sim must run serially for it.
+    struct Frames;
+    impl SimObserver for Frames {
+        fn wants_frames(&self) -> bool {
+            false
+        }
+    }
+
+    #[test]
+    fn the_overlap_applies_only_where_it_is_exact() {
+        assert!(sim("circle", 1.0, 0.03).frame_worker(&NoObserver).is_some());
+        // Frame callbacks, a zero latency, the GIF, the truth detector: serial.
+        assert!(sim("circle", 1.0, 0.03).frame_worker(&Frames).is_none());
+        assert!(sim("circle", 1.0, 0.0).frame_worker(&NoObserver).is_none());
+        let mut gif = sim("circle", 1.0, 0.03);
+        gif.options.gif_every = Some(3);
+        assert!(gif.frame_worker(&NoObserver).is_none());
+        let mut s = Scenario::resolve("circle").unwrap();
+        s.detector.name = crate::detect::DetectorKind::Truth;
+        let models = Models::for_scenario(&s).unwrap();
+        let truth = Sim::new(s, models, SimOptions::default()).unwrap();
+        assert!(truth.frame_worker(&NoObserver).is_none());
+        // Inside a rayon pool (mc, sweeps) the runs already share the cores.
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let inside = pool.install(|| sim("circle", 1.0, 0.03).frame_worker(&NoObserver).is_none());
+        assert!(inside);
     }
 }
