@@ -23,7 +23,7 @@ use crate::detect::{self, Detection, GrayView, Tracker, WindowOutcome};
 use crossbeam_channel::{Receiver, Sender};
 use image::GrayImage;
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// The tracker and the frame buffers it reads: on the sim thread between frames, on the
 /// worker while a frame is in flight.
@@ -89,7 +89,8 @@ fn render_full(
 /// only the ROI is rendered (bit-identical to the same pixels of the full frame) and
 /// searched; the full frame is rendered when that search misses, for the tracker's
 /// full-frame fallback. The detector calls go through `exec` ([`threaded::exec_stage`],
-/// ready at `*detect_done_s`, which they advance).
+/// ready at `*detect_done_s`, which they advance). `rendered` is called once the pixels the
+/// detector reads first are rendered.
 pub(super) fn render_and_detect(
     renderer: &Renderer,
     v: &mut Vision,
@@ -97,6 +98,7 @@ pub(super) fn render_and_detect(
     exec: &mut Option<Box<dyn StageExec>>,
     detect_done_s: &mut f64,
     obs: &mut dyn SimObserver,
+    rendered: &mut dyn FnMut(),
 ) -> Result<FrameOutput, SimError> {
     let t = f.t_s;
     let full_size = (renderer.width(), renderer.height());
@@ -106,6 +108,7 @@ pub(super) fn render_and_detect(
         .filter(|_| !f.whole);
     let Some(win) = window else {
         let (truth, render_us) = render_full(renderer, &mut v.image, f)?;
+        rendered();
         obs.frame(t, &v.image, &truth);
         obs.detector_view(t, &DetectorView::Full(&v.image));
         let t0 = Instant::now();
@@ -141,6 +144,7 @@ pub(super) fn render_and_detect(
         renderer.render_window_into(&f.quad, &f.target, f.frame_index, w, &mut v.window)?
     };
     let mut render_us = t0.elapsed().as_secs_f64() * 1e6;
+    rendered();
     let t0 = Instant::now();
     let view = GrayView::new(&v.window, win.width, win.height, win.width)?;
     let window_view = detect::WindowView::new(view, win, full_size)?;
@@ -185,50 +189,120 @@ pub(super) fn render_and_detect(
     })
 }
 
-/// A frame handed to the worker, or handed back.
+/// A frame handed to the worker.
 type Job = (Box<Vision>, FrameInput);
-type Done = (Box<Vision>, Result<FrameOutput, SimError>);
+/// A frame handed back: the tracker, and the result or the worker's panic.
+type Done = (
+    Box<Vision>,
+    std::thread::Result<Result<FrameOutput, SimError>>,
+);
 
-/// A thread that runs [`render_and_detect`] on one frame at a time, inline (no stage
-/// executor, no observer), while the sim thread integrates on. The hand-offs are moves
-/// through one-slot channels: nothing is allocated per frame.
+/// How long the worker spins for the next frame before it sleeps: the sim sends it a few
+/// steps after taking the last result back (tens of us), and waking a sleeping thread
+/// takes about as long again.
+const WORKER_SPIN: Duration = Duration::from_micros(50);
+/// How long the sim thread spins for a result whose render has finished (the detector's
+/// time, ~0.1 ms on the circle's ROI, less the sim's own steps) before it sleeps.
+const JOIN_SPIN: Duration = Duration::from_micros(200);
+
+/// Receives from `rx`, spinning up to `spin` first (on a core that would otherwise idle,
+/// so the hand-off skips a blocking receive's sleep and wake-up).
+fn recv_spinning<T>(rx: &Receiver<T>, spin: Duration) -> Result<T, crossbeam_channel::RecvError> {
+    let t0 = Instant::now();
+    loop {
+        for _ in 0..64 {
+            match rx.try_recv() {
+                Ok(v) => return Ok(v),
+                Err(crossbeam_channel::TryRecvError::Disconnected) => {
+                    return Err(crossbeam_channel::RecvError)
+                }
+                Err(crossbeam_channel::TryRecvError::Empty) => std::hint::spin_loop(),
+            }
+        }
+        if t0.elapsed() >= spin {
+            return rx.recv();
+        }
+    }
+}
+
+/// Runs [`render_and_detect`] on one frame at a time, inline (no stage executor, no
+/// observer), while the sim thread integrates on. The worker is one long job on a rayon
+/// pool of its own (as many threads as rayon's global pool would have, so
+/// `RAYON_NUM_THREADS` applies): it renders its share of each frame itself, the pool's
+/// other threads help, and other users of the global pool cannot delay it. The hand-offs
+/// are moves through one-slot channels: nothing is allocated per frame.
 pub(super) struct FrameWorker {
     jobs: Option<Sender<Job>>,
     done: Receiver<Done>,
+    /// One token per frame once its render is done (the detector runs on after it).
+    rendered: Receiver<()>,
+    /// Whether the frame in flight's render is known to be done.
+    rendered_seen: bool,
+    /// The pool's threads.
+    threads: usize,
     /// A frame the worker could not take, run on the sim thread instead.
     ran_here: Option<Done>,
     renderer: Arc<Renderer>,
-    thread: Option<std::thread::JoinHandle<()>>,
     /// Frames submitted.
     pub frames: u64,
+    /// Kept for the worker's lifetime (dropped after the job channel closes).
+    _pool: rayon::ThreadPool,
+}
+
+/// Runs one frame inline, catching a panic (for [`FrameWorker::join`] to resume).
+fn run_frame(
+    renderer: &Renderer,
+    v: &mut Vision,
+    f: &FrameInput,
+    rendered: &mut dyn FnMut(),
+) -> std::thread::Result<Result<FrameOutput, SimError>> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let (mut exec, mut done_s) = (None, 0.0);
+        render_and_detect(
+            renderer,
+            v,
+            f,
+            &mut exec,
+            &mut done_s,
+            &mut NoObserver,
+            rendered,
+        )
+    }))
 }
 
 impl FrameWorker {
-    /// Starts the worker; `None` when no thread can be started (the sim then runs serially).
+    /// Starts the worker; `None` when its pool cannot be built (the sim then runs serially).
     pub fn start(renderer: Arc<Renderer>) -> Option<Self> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .thread_name(|i| format!("tagloop-frame-{i}"))
+            .build()
+            .ok()?;
         let (jobs, job_rx) = crossbeam_channel::bounded::<Job>(1);
         let (done_tx, done) = crossbeam_channel::bounded::<Done>(1);
+        let (rendered_tx, rendered) = crossbeam_channel::bounded::<()>(1);
         let r = Arc::clone(&renderer);
-        let thread = std::thread::Builder::new()
-            .name("tagloop-frame".into())
-            .spawn(move || {
-                let (mut exec, mut done_s) = (None, 0.0);
-                for (mut v, f) in job_rx.iter() {
-                    let out =
-                        render_and_detect(&r, &mut v, &f, &mut exec, &mut done_s, &mut NoObserver);
-                    if done_tx.send((v, out)).is_err() {
-                        break;
-                    }
+        // One job for the whole run (one allocation), until the job channel closes.
+        pool.spawn(move || {
+            while let Ok((mut v, f)) = recv_spinning(&job_rx, WORKER_SPIN) {
+                // The slot is empty: the sim takes each token before the next frame.
+                let out = run_frame(&r, &mut v, &f, &mut || {
+                    let _ = rendered_tx.try_send(());
+                });
+                if done_tx.send((v, out)).is_err() {
+                    break;
                 }
-            })
-            .ok()?;
+            }
+        });
         Some(Self {
             jobs: Some(jobs),
             done,
+            rendered,
+            rendered_seen: false,
+            threads: pool.current_num_threads(),
             ran_here: None,
             renderer,
-            thread: Some(thread),
             frames: 0,
+            _pool: pool,
         })
     }
 
@@ -236,46 +310,57 @@ impl FrameWorker {
     /// [`FrameWorker::join`]'s.
     pub fn submit(&mut self, vision: Box<Vision>, f: FrameInput) {
         self.frames += 1;
+        self.rendered_seen = false;
         let Some(Err(e)) = self.jobs.as_ref().map(|j| j.send((vision, f))) else {
             return;
         };
         let (mut v, f) = e.into_inner();
-        let (mut exec, mut done_s) = (None, 0.0);
-        let out = render_and_detect(
-            &self.renderer,
-            &mut v,
-            &f,
-            &mut exec,
-            &mut done_s,
-            &mut NoObserver,
-        );
+        let out = run_frame(&self.renderer, &mut v, &f, &mut || {});
+        self.rendered_seen = true;
         self.ran_here = Some((v, out));
+    }
+
+    /// Waits until the frame in flight is rendered, when the render has more than one
+    /// thread: the sim's own steps then run beside the detector, on the core the render
+    /// leaves when it ends, instead of taking one from the render.
+    pub fn wait_rendered(&mut self) {
+        if self.rendered_seen || self.threads < 2 {
+            return;
+        }
+        self.rendered_seen = true;
+        // A closed channel means the worker has stopped; `join` reports it.
+        let _ = self.rendered.recv();
     }
 
     /// Waits for the submitted frame. A panic on the worker is resumed here, as if the frame
     /// had been run on this thread.
-    pub fn join(&mut self) -> Done {
-        if let Some(d) = self.ran_here.take() {
-            return d;
+    pub fn join(&mut self) -> (Box<Vision>, Result<FrameOutput, SimError>) {
+        let done = match self.ran_here.take() {
+            Some(d) => Some(d),
+            None => {
+                // Spin only once the render is done: until then the render wants the cores.
+                let spin = if self.rendered_seen {
+                    JOIN_SPIN
+                } else {
+                    Duration::ZERO
+                };
+                recv_spinning(&self.done, spin).ok()
+            }
+        };
+        // Unless it was waited for, the frame's token is still in the slot.
+        let _ = self.rendered.try_recv();
+        match done {
+            Some((v, Ok(out))) => (v, out),
+            Some((_, Err(panic))) => std::panic::resume_unwind(panic),
+            None => unreachable!("the frame worker stops only when its job channel closes"),
         }
-        if let Ok(d) = self.done.recv() {
-            return d;
-        }
-        self.jobs = None;
-        if let Some(Err(panic)) = self.thread.take().map(|t| t.join()) {
-            std::panic::resume_unwind(panic);
-        }
-        unreachable!("the frame worker exits only when its job channel closes or it panics")
     }
 }
 
 impl Drop for FrameWorker {
     fn drop(&mut self) {
-        // Closing the job channel ends the worker's loop.
+        // Closing the job channel ends the worker's job; the pool's threads then exit.
         self.jobs = None;
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
     }
 }
 

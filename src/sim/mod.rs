@@ -769,6 +769,8 @@ impl Sim {
         {
             if *arrival_s <= t + 1e-12 || t + 1e-12 >= self.camera.next_cam_s {
                 self.join_frame(w)?;
+            } else {
+                w.wait_rendered();
             }
         }
         while self.cmd_queue.front().is_some_and(|c| c.0 <= t + 1e-12) {
@@ -1008,7 +1010,15 @@ impl Sim {
             let VisionSlot::Home(v) = vision else {
                 unreachable!("the serial path keeps the tracker home");
             };
-            let out = frame::render_and_detect(&camera.renderer, v, &f, exec, detect_done_s, obs)?;
+            let out = frame::render_and_detect(
+                &camera.renderer,
+                v,
+                &f,
+                exec,
+                detect_done_s,
+                obs,
+                &mut || {},
+            )?;
             self.camera.render_us.push(out.render_us);
             self.detect_us.push(out.detect_us);
             (out.truth, out.found)
