@@ -311,10 +311,13 @@ impl FrameWorker {
     pub fn submit(&mut self, vision: Box<Vision>, f: FrameInput) {
         self.frames += 1;
         self.rendered_seen = false;
-        let Some(Err(e)) = self.jobs.as_ref().map(|j| j.send((vision, f))) else {
-            return;
+        let (mut v, f) = match &self.jobs {
+            Some(jobs) => match jobs.send((vision, f)) {
+                Ok(()) => return,
+                Err(e) => e.into_inner(),
+            },
+            None => (vision, f),
         };
-        let (mut v, f) = e.into_inner();
         let out = run_frame(&self.renderer, &mut v, &f, &mut || {});
         self.rendered_seen = true;
         self.ran_here = Some((v, out));
