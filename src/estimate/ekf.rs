@@ -30,7 +30,7 @@
 
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use super::params::{ModelForm, ProcessNoise};
+use super::params::{MeanIntegration, ModelForm, ProcessNoise};
 use crate::frames::wrap_angle;
 
 /// Number of states.
@@ -481,6 +481,20 @@ pub fn process_noise_from_g(
 /// the `h^2 A P A^T` term that keeps `P` positive semi-definite (and makes `P` the exact
 /// covariance of the Euler-discretised error dynamics). `psi_rel` is wrapped to (-pi, pi].
 pub fn propagate(m: &Model, n: &ProcessNoise, x: &mut State, p: &mut Cov, u: &Input, h: f64) {
+    propagate_with(m, n, x, p, u, h, MeanIntegration::Euler);
+}
+
+/// [`propagate`] with the mean advanced by `integration` (see [`MeanIntegration`]); the
+/// covariance step is the same in both.
+pub fn propagate_with(
+    m: &Model,
+    n: &ProcessNoise,
+    x: &mut State,
+    p: &mut Cov,
+    u: &Input,
+    h: f64,
+    integration: MeanIntegration,
+) {
     let pt = Point::new(m, x, u);
     let a = jacobian_a_at(m, x, u, &pt);
     let g = jacobian_g_at(m, x, &pt);
@@ -491,7 +505,10 @@ pub fn propagate(m: &Model, n: &ProcessNoise, x: &mut State, p: &mut Cov, u: &In
         n.accel_xy_psd_m2_per_s3,
         n.accel_vz_psd_m2_per_s3,
     );
-    let dx = f_at(m, x, u, &pt);
+    let dx = match integration {
+        MeanIntegration::Euler => f_at(m, x, u, &pt),
+        MeanIntegration::Midpoint => f(m, &(*x + f_at(m, x, u, &pt) * (0.5 * h)), u),
+    };
     let phi = Cov::identity() + a * h;
     *p = phi * *p * phi.transpose() + q * h;
     symmetrize(p);

@@ -20,7 +20,7 @@ use super::fuse_camera::{CameraMeasurement, CameraModel, CameraSet, ZHEADING, ZS
 use super::history::History;
 use super::imu_bias::{self, BAX, BGX, NXB};
 use super::lpf::Lpf3;
-use super::params::{EstimatorParams, FilterModel, ImuInputForm};
+use super::params::{AccelZInput, EstimatorParams, FilterModel, ImuInputForm, TargetAccelInput};
 pub use super::report::{
     Counters, EstimateError, FuseOutcome, GateDecision, InitKind, PartReport, Rejection, Source,
     Status, UpdateReport,
@@ -41,7 +41,7 @@ pub(super) const RUN_SIZE: usize = 3;
 pub trait Layout<const N: usize>: std::fmt::Debug + Clone + Copy + Send + Sync + 'static {
     /// Which filter this is.
     const MODEL: FilterModel;
-    /// One Euler sub-step of the state and covariance with the held input.
+    /// One sub-step of the state and covariance with the held input.
     fn propagate(
         model: &Model,
         prm: &EstimatorParams,
@@ -68,7 +68,15 @@ impl Layout<NX> for Beard9 {
         u: &ImuInput,
         h: f64,
     ) {
-        ekf::propagate(model, &prm.process_noise, x, p, &u.beard9(), h);
+        ekf::propagate_with(
+            model,
+            &prm.process_noise,
+            x,
+            p,
+            &u.beard9(),
+            h,
+            prm.prediction.integration,
+        );
     }
     fn extra_variances(_: &EstimatorParams) -> ([f64; NX], [f64; NX], [f64; NX]) {
         ([0.0; NX], [0.0; NX], [0.0; NX])
@@ -89,7 +97,16 @@ impl Layout<NXB> for ImuBias15 {
         u: &ImuInput,
         h: f64,
     ) {
-        imu_bias::propagate(model, &prm.process_noise, &prm.imu_bias, x, p, u, h);
+        imu_bias::propagate_with(
+            model,
+            &prm.process_noise,
+            &prm.imu_bias,
+            x,
+            p,
+            u,
+            h,
+            prm.prediction.integration,
+        );
     }
     fn extra_variances(prm: &EstimatorParams) -> ([f64; NXB], [f64; NXB], [f64; NXB]) {
         let b = &prm.imu_bias;
@@ -271,12 +288,48 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
             if out.report().is_some_and(|r| r.specific_force.is_some()) {
                 self.count(Source::SpecificForce, &out);
             }
+            self.reapply_interval();
         }
         self.last_imu_s = Some(t_s);
         self.history
             .prune(t_s - self.ctx.params.timing.history_s.max(1e-9));
         self.counters.accepted[Source::Imu as usize] += 1;
         Ok(())
+    }
+
+    /// With `measurement_lookahead`: the measurements applied since the previous IMU sample
+    /// were propagated to with that sample held; now that the sample closing their interval
+    /// has arrived, they and it are re-applied from the previous sample's snapshot with the
+    /// interval's input (their outcomes were reported when they were applied; the re-applied
+    /// updates differ only by the hold's error).
+    fn reapply_interval(&mut self) {
+        let prm = &self.ctx.params.prediction;
+        if !(prm.measurement_lookahead && prm.imu_input == ImuInputForm::Linear) {
+            return;
+        }
+        let is_imu = |e: &Event| matches!(e, Event::Imu(_));
+        let newest = self.history.len().saturating_sub(1);
+        let Some(prev) = self
+            .history
+            .last_index_where(|e| is_imu(e))
+            .filter(|&i| i == newest)
+            .and_then(|_| {
+                (0..newest)
+                    .rev()
+                    .find(|&i| self.history.event_holds_at(i, is_imu))
+            })
+        else {
+            return;
+        };
+        if prev + 1 >= newest {
+            return;
+        }
+        let ctx = &self.ctx;
+        if let Some(core) = self.history.replay_from(prev + 1, is_imu, |c, t, e, next| {
+            ctx.apply_next(c, t, e, next);
+        }) {
+            self.core = core;
+        }
     }
 
     fn check_imu(
@@ -413,10 +466,12 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         }
         let n_after = self.history.len() - self.history.count_at_or_before(t_s);
         let ctx = &self.ctx;
-        match self
-            .history
-            .insert_and_replay(t_s, event, |c, t, e, _replay| ctx.apply(c, t, e))
-        {
+        match self.history.insert_and_replay_next(
+            t_s,
+            event,
+            |e| matches!(e, Event::Imu(_)),
+            |c, t, e, _replay, next| ctx.apply_next(c, t, e, next),
+        ) {
             Some((out, core)) => {
                 self.core = core;
                 self.counters.delayed_events += 1;
@@ -771,6 +826,15 @@ fn interpolate(a: &ImuInput, ta_s: f64, b: &ImuInput, tb_s: f64, t_s: f64) -> Im
     }
 }
 
+/// The mean of the target's `u1` over the interval from the sample `a` (at `ta_s`) to `b`
+/// (at `tb_s`): the change of the communicated speed over the interval's length
+/// ([`TargetAccelInput::SpeedDifference`]); `None` without both speeds or a positive interval.
+fn mean_target_accel(a: &ImuInput, ta_s: f64, b: &ImuInput, tb_s: f64) -> Option<f64> {
+    let span = tb_s - ta_s;
+    let (fa, fb) = (a.target?, b.target?);
+    (span.is_finite() && span > 0.0).then(|| (fb.speed_mps - fa.speed_mps) / span)
+}
+
 /// The navigation part (first nine states) of any layout's state.
 pub(super) fn nav<const N: usize>(x: &SVector<f64, N>) -> State {
     x.fixed_rows::<NX>(0).into_owned()
@@ -796,12 +860,29 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
 
     /// Advances `c` to `t_s` and applies `event`.
     pub(super) fn apply(&self, c: &mut Core<N>, t_s: f64, event: &Event) -> FuseOutcome {
+        self.apply_next(c, t_s, event, None)
+    }
+
+    /// [`Ctx::apply`] knowing `next`, the IMU sample after `event` (and its time) if it has
+    /// arrived: with `measurement_lookahead` a measurement inside the interval is then
+    /// propagated to with the interval's input instead of the held sample.
+    pub(super) fn apply_next(
+        &self,
+        c: &mut Core<N>,
+        t_s: f64,
+        event: &Event,
+        next: Option<(&Event, f64)>,
+    ) -> FuseOutcome {
         let t0 = c.t_s;
+        let prm = &self.params.prediction;
+        let linear = prm.imu_input == ImuInputForm::Linear;
         // The input from the last event to this one: the held sample, or with `linear` and
-        // a new IMU sample the interpolation at the interval's midpoint.
-        let input = match event {
-            Event::Imu(u) if self.params.prediction.imu_input == ImuInputForm::Linear => {
-                interpolate(&c.held, c.held_t_s, u, t_s, 0.5 * (t0 + t_s))
+        // the sample closing the interval (this event or, with the lookahead, the next one)
+        // the interval's input at the segment's midpoint.
+        let input = match (event, next) {
+            (Event::Imu(u), _) if linear => self.interval_input(c, u, t_s, 0.5 * (t0 + t_s)),
+            (_, Some((Event::Imu(u), tb))) if linear && prm.measurement_lookahead => {
+                self.interval_input(c, u, tb, 0.5 * (t0 + t_s))
             }
             _ => c.held,
         };
@@ -831,6 +912,27 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         }
     }
 
+    /// The input between the held sample and `b` (at `tb_s`) at time `t_s` with the `linear`
+    /// IMU input: interpolated, the thrust from `b` ([`AccelZInput::NextSample`]) and the
+    /// target's `u1` from its speed change ([`TargetAccelInput::SpeedDifference`]) if so
+    /// configured.
+    fn interval_input(&self, c: &Core<N>, b: &ImuInput, tb_s: f64, t_s: f64) -> ImuInput {
+        let prm = &self.params.prediction;
+        let mut i = interpolate(&c.held, c.held_t_s, b, tb_s, t_s);
+        if prm.accel_z_input == AccelZInput::NextSample {
+            i.accel_mps2.z = b.accel_mps2.z;
+        }
+        if prm.target_accel_input == TargetAccelInput::SpeedDifference {
+            if let (Some(u1), Some(ff)) = (
+                mean_target_accel(&c.held, c.held_t_s, b, tb_s),
+                i.target.as_mut(),
+            ) {
+                ff.accel_mps2 = u1;
+            }
+        }
+        i
+    }
+
     /// The input-step model ([`ekf::step_second_moment`]): the change of the communicated
     /// target input and of the measured specific force from the held sample to `u` (at
     /// `t_s`), each taken as a step at an unknown instant inside the interval.
@@ -846,9 +948,21 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         let k2 = ekf::step_second_moment(h, linear);
         // The relative acceleration's step in vehicle-1: the quadrotor's specific force
         // (the 9-state model reads a_z only) minus the target's.
-        let mut da = self.specific_force_v1(c, &(u.accel_mps2 - c.held.accel_mps2));
+        // With the thrust taken from the next sample its changes fall at the sample
+        // instants: only the other axes' changes (external forces) are steps at unknown
+        // instants.
+        let mut d_body = u.accel_mps2 - c.held.accel_mps2;
+        if self.params.prediction.accel_z_input == AccelZInput::NextSample {
+            d_body.z = 0.0;
+        }
+        let mut da = self.specific_force_v1(c, &d_body);
         let mut dpsi = 0.0;
-        if let (Some(a), Some(b)) = (c.held.target, u.target) {
+        if let (Some(a), Some(mut b)) = (c.held.target, u.target) {
+            // With the speed difference, a step of u1 is integrated exactly: only the turn
+            // (V_t u2) can step at an unknown instant.
+            if self.params.prediction.target_accel_input == TargetAccelInput::SpeedDifference {
+                b.accel_mps2 = a.accel_mps2;
+            }
             let (acc_a, _) = a.accel_v1(c.x[PSI]);
             let (acc_b, _) = b.accel_v1(c.x[PSI]);
             da.x -= acc_b[0] - acc_a[0];

@@ -111,6 +111,75 @@ impl<C: Clone, E> History<C, E> {
     }
 }
 
+impl<C: Clone, E> History<C, E> {
+    /// [`History::insert_and_replay`] with a lookahead: `apply(core, t, event, replay, next)`
+    /// also gets the next later event for which `is_input` holds, with its time (the sample
+    /// that closes the input interval an event falls in, once it is known).
+    pub fn insert_and_replay_next<O>(
+        &mut self,
+        t_s: f64,
+        event: E,
+        is_input: impl Fn(&E) -> bool,
+        mut apply: impl FnMut(&mut C, f64, &E, bool, Option<(&E, f64)>) -> O,
+    ) -> Option<(O, C)> {
+        let idx = self.nodes.partition_point(|n| n.t_s <= t_s);
+        if idx == 0 {
+            return None;
+        }
+        let core = self.nodes[idx - 1].core.clone();
+        self.nodes.insert(idx, Node { t_s, event, core });
+        let mut first = None;
+        let core = self.replay_from(idx, is_input, |c, t, e, next| {
+            let o = apply(c, t, e, first.is_some(), next);
+            if first.is_none() {
+                first = Some(o);
+            }
+        })?;
+        first.map(|o| (o, core))
+    }
+
+    /// Re-applies the events from index `from` on (`from >= 1`), starting from the snapshot
+    /// before it, with the lookahead of [`History::insert_and_replay_next`], and refreshes
+    /// their snapshots. Returns the core after the last event.
+    pub fn replay_from(
+        &mut self,
+        from: usize,
+        is_input: impl Fn(&E) -> bool,
+        mut apply: impl FnMut(&mut C, f64, &E, Option<(&E, f64)>),
+    ) -> Option<C> {
+        if from == 0 || from > self.nodes.len() {
+            return None;
+        }
+        // Index of the next input event after each node, scanning from the newest.
+        let n = self.nodes.len();
+        let mut next_input = vec![None; n];
+        let mut next = None;
+        for i in (from..n).rev() {
+            next_input[i] = next;
+            if is_input(&self.nodes[i].event) {
+                next = Some(i);
+            }
+        }
+        let mut core = self.nodes[from - 1].core.clone();
+        for i in from..n {
+            let ahead = next_input[i].map(|j| (&self.nodes[j].event, self.nodes[j].t_s));
+            apply(&mut core, self.nodes[i].t_s, &self.nodes[i].event, ahead);
+            self.nodes[i].core = core.clone();
+        }
+        Some(core)
+    }
+
+    /// Whether the event at index `i` satisfies `pred`.
+    pub fn event_holds_at(&self, i: usize, pred: impl Fn(&E) -> bool) -> bool {
+        self.nodes.get(i).is_some_and(|n| pred(&n.event))
+    }
+
+    /// Index of the newest event for which `pred` holds.
+    pub fn last_index_where(&self, pred: impl Fn(&E) -> bool) -> Option<usize> {
+        self.nodes.iter().rposition(|n| pred(&n.event))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -135,6 +204,31 @@ mod tests {
         assert_eq!(h.len(), 4);
         // Older than the oldest snapshot: refused.
         assert!(h.insert_and_replay(-1.0, 1.0, add).is_none());
+    }
+
+    /// The lookahead names the next later input event (here: the even values), and the
+    /// replay reproduces the plain one's arithmetic.
+    #[test]
+    fn replay_with_lookahead_sees_the_next_input() {
+        let mut h: History<f64, f64> = History::new();
+        let mut core = 0.0;
+        for (t, e) in [(0.0, 2.0), (1.0, 3.0), (2.0, 4.0), (3.0, 5.0)] {
+            add(&mut core, t, &e, false);
+            h.push(t, e, core);
+        }
+        let even = |e: &f64| *e % 2.0 == 0.0;
+        let mut seen = Vec::new();
+        let (out, now) = h
+            .insert_and_replay_next(1.5, 7.0, even, |c, t, e, r, next| {
+                seen.push((t, next.map(|(e, t)| (*e, t))));
+                add(c, t, e, r)
+            })
+            .unwrap();
+        assert_eq!((out, now), (12.0, 21.0));
+        assert_eq!(
+            seen,
+            vec![(1.5, Some((4.0, 2.0))), (2.0, None), (3.0, None)]
+        );
     }
 
     #[test]

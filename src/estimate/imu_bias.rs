@@ -38,7 +38,7 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 use super::ekf::{
     self, ImuInput, Input, Model, State, NX, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ,
 };
-use super::params::{ImuBiasParams, ProcessNoise};
+use super::params::{ImuBiasParams, MeanIntegration, ProcessNoise};
 use crate::frames::wrap_angle;
 
 /// Number of states of the bias-aware filter.
@@ -283,9 +283,29 @@ pub fn propagate(
     u: &ImuInput,
     h: f64,
 ) {
+    propagate_with(m, n, b, x, p, u, h, MeanIntegration::Euler);
+}
+
+/// [`propagate`] with the mean advanced by `integration`: Euler (`x += h f(x, u)`) or the
+/// explicit midpoint rule (`x += h f(x + (h/2) f(x, u), u)`, one more evaluation of `f`).
+/// The covariance step is the same in both (`Phi` and `Q` at the start of the sub-step).
+#[allow(clippy::too_many_arguments)]
+pub fn propagate_with(
+    m: &Model,
+    n: &ProcessNoise,
+    b: &ImuBiasParams,
+    x: &mut StateB,
+    p: &mut CovB,
+    u: &ImuInput,
+    h: f64,
+    integration: MeanIntegration,
+) {
     let l = lin(m, x, u);
     let bl = blocks(n, b, &l);
-    let dx = f_lin(&l);
+    let dx = match integration {
+        MeanIntegration::Euler => f_lin(&l),
+        MeanIntegration::Midpoint => f(m, &(*x + f_lin(&l) * (0.5 * h)), u),
+    };
     let fm = SMatrix::<f64, NX, NX>::identity() + bl.a_nn * h;
     let bm = bl.a_nb * h;
     let pnn = p.fixed_view::<NX, NX>(0, 0).into_owned();

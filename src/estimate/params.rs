@@ -197,6 +197,75 @@ pub struct PredictionParams {
     /// How the IMU samples drive the propagation between them (absent: `hold`, the seed's).
     #[serde(default)]
     pub imu_input: ImuInputForm,
+    /// How a sub-step advances the state's mean (absent: `euler`, the seed's).
+    #[serde(default)]
+    pub integration: MeanIntegration,
+    /// What drives the body-z specific force (the thrust) between two samples with the
+    /// `linear` input (absent: `interpolated`, as the other axes).
+    #[serde(default)]
+    pub accel_z_input: AccelZInput,
+    /// What drives the communicated target's acceleration `u1` between two samples with the
+    /// `linear` input (absent: `interpolated`).
+    #[serde(default)]
+    pub target_accel_input: TargetAccelInput,
+    /// With the `linear` input: a measurement inside an IMU interval is propagated to with
+    /// the interval's interpolated input once the sample closing the interval has arrived
+    /// (the events since the last sample are re-applied then; absent: `false`, the last
+    /// sample is held up to the measurement and that segment is never redone). A sonar
+    /// sample due at the same instant as an IMU sample but delivered before it otherwise
+    /// has the whole interval held: the attitude lags by `omega_dot h^2 / 2` (0.5 mrad in
+    /// stop-and-go's pitch-up), once every 50 ms at 20 Hz, and that error stays.
+    #[serde(default)]
+    pub measurement_lookahead: bool,
+}
+
+/// The target's `u1` between two samples `a` and `b` (`h` apart) with
+/// [`ImuInputForm::Linear`], when both carry the communicated motion.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum TargetAccelInput {
+    /// Interpolated between `a`'s and `b`'s `u1`.
+    #[default]
+    Interpolated,
+    /// `(V_t,b - V_t,a) / h`: the communicated speed's change is the integral of `u1` over the
+    /// interval, so its mean is exact wherever inside the interval `u1` steps (a robot's
+    /// command changes on its own clock). The interpolated `u1` leaves `D (h/2 - tau)` of
+    /// velocity error for a step `D` at `tau`; stop-and-go's 1.5 m/s^2 steps fall on the
+    /// sample instants, where that is `D h / 2` (6 mm/s) every time, not zero-mean.
+    SpeedDifference,
+}
+
+/// The body-z specific force between two IMU samples `a` (at the interval's start) and `b`
+/// (at its end), with [`ImuInputForm::Linear`].
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum AccelZInput {
+    /// Interpolated between `a` and `b` like the other axes.
+    #[default]
+    Interpolated,
+    /// `b`'s: the thrust is set by the command computed at `a` (a controller at the IMU rate)
+    /// and, with motors much faster than a sample period, constant over the interval, and `a`
+    /// was read before that command acted. So the thrust over the interval is exactly what
+    /// `b` reads (body z carries the thrust alone on a drag-free airframe: `-F/m`, section
+    /// 5.2). The interpolation instead lags each change of thrust by half a sample, a
+    /// velocity error `Delta a_z h / 2` (6 mm/s for a 1.5 m/s^2 change at 120 Hz).
+    NextSample,
+}
+
+/// The mean's integration rule over one sub-step (the covariance is `Phi P Phi^T + Q h` with
+/// `Phi = I + A h` either way).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum MeanIntegration {
+    /// `x += h f(x, u)`: Algorithm 2, line 6. Its error is first order in `h` and systematic
+    /// while the quadrotor rotates: the velocity step uses the attitude at the start of the
+    /// sub-step with the input at its midpoint, `a_z theta_dot h^2 / 2` per step, i.e.
+    /// `a_z Delta_theta h / 2` over a manoeuvre (1 cm/s for stop-and-go's 0.24 rad pitch-up).
+    #[default]
+    Euler,
+    /// The explicit midpoint rule (second-order Runge-Kutta): `x += h f(x + (h/2) f(x, u), u)`;
+    /// its error is second order in `h`.
+    Midpoint,
 }
 
 /// The IMU input between two samples.
@@ -480,9 +549,9 @@ impl SensorNoise {
 
 /// The bias-aware filter's unmodelled acceleration PSD, (m/s^2)^2 / s (see
 /// `models/estimator.toml`).
-pub const UNMODELLED_ACCEL_PSD: f64 = 1e-5;
+pub const UNMODELLED_ACCEL_PSD: f64 = 1e-6;
 /// Its vertical counterpart (see `models/estimator.toml`).
-pub const UNMODELLED_ACCEL_VZ_PSD: f64 = 3e-5;
+pub const UNMODELLED_ACCEL_VZ_PSD: f64 = 5e-6;
 
 /// Chi-square 99.9% quantiles used as the default gates.
 pub const CHI2_999_DOF1: f64 = 10.828;
@@ -500,6 +569,10 @@ impl EstimatorParams {
                 max_substep_s: 0.01,
                 gravity_mps2: 9.81,
                 imu_input: ImuInputForm::Linear,
+                integration: MeanIntegration::Midpoint,
+                accel_z_input: AccelZInput::NextSample,
+                target_accel_input: TargetAccelInput::SpeedDifference,
+                measurement_lookahead: true,
             },
             process_noise: ProcessNoise {
                 gyro_psd_rad2_per_s: s.gyro_noise_density.powi(2),
@@ -508,9 +581,9 @@ impl EstimatorParams {
                 accel_vz_psd_m2_per_s3: 0.01,
                 target_accel_psd_m2_per_s3: 0.25,
                 target_yaw_rate_psd_rad2_per_s: 0.05,
-                target_accel_psd_ff_m2_per_s3: 1e-4,
-                target_yaw_rate_psd_ff_rad2_per_s: 1e-6,
-                input_steps: false,
+                target_accel_psd_ff_m2_per_s3: 1e-7,
+                target_yaw_rate_psd_ff_rad2_per_s: 1e-8,
+                input_steps: true,
             },
             init: InitParams {
                 attitude_sigma_rad: 0.035,
@@ -594,9 +667,9 @@ impl NoiseBySize {
             center_sigma_px: vec![0.0175, 0.0161, 0.0116],
             size_sigma_frac: vec![0.0004, 0.00014, 0.00014],
             heading_sigma_rad: vec![0.00037, 0.00043, 0.00023],
-            center_floor_px: 0.03,
-            size_floor_px: 0.04,
-            heading_floor_rad: 0.0007,
+            center_floor_px: 0.022,
+            size_floor_px: 0.02,
+            heading_floor_rad: 0.001,
         }
     }
 }
