@@ -206,6 +206,32 @@ fn benches(c: &mut Criterion) {
             })
         });
 
+        // The shipped configuration's sub-step (`integration = "midpoint"`: one more
+        // evaluation of f for the mean).
+        c.bench_function(
+            &name("predict_substep imu_bias midpoint (15 states, shipped)"),
+            |b| {
+                b.iter_custom(|iters| {
+                    let (mut x, mut p) = (xb, pb);
+                    let t0 = clock.now();
+                    for _ in 0..iters {
+                        imu_bias::propagate_with(
+                            &model,
+                            &params.process_noise,
+                            &params.imu_bias,
+                            &mut x,
+                            &mut p,
+                            &ub,
+                            1.0 / 120.0,
+                            params.prediction.integration,
+                        );
+                        black_box(&x);
+                    }
+                    clock.now() - t0
+                })
+            },
+        );
+
         for fm in [FilterModel::Beard9, FilterModel::ImuBias] {
             let name = |s: &str| format!("{}/{:?}/{s}", clock.name(), fm);
             c.bench_function(

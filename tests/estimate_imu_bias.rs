@@ -42,6 +42,13 @@ fn run(plate_echo: bool, seed: u64, duration_s: f64) -> Run {
     let mut p = EstimatorParams::load_default().expect("shipped estimator.toml");
     p.altimeter.plate_echo = plate_echo;
     p.altimeter.beam_half_angle_deg = BEAM_DEG;
+    // R for this test's camera (below: 0.1 px centre and size, 2 mrad heading noise), not the
+    // apriltag table's 0.03 px, so the 4-sigma checks test the filter, not an R mismatch.
+    if let Some(n) = p.camera.noise_by_size.as_mut() {
+        n.center_floor_px = 0.1;
+        n.size_floor_px = 0.1;
+        n.heading_floor_rad = 0.002;
+    }
     let cam = camera();
     let ekf = Ekf::new(&p, &cam, TAG_SIZE_M, PLATE_HEIGHT_M).unwrap();
     let mut ekf = ekf.with_plate(PLATE_SIZE_M).unwrap();

@@ -77,11 +77,12 @@ fn contact_ends_a_stepped_run_with_the_touchdown_state() {
 #[test]
 fn a_tag_lost_during_the_descent_aborts_climbs_and_lands_on_the_second_attempt() {
     let mut s = land("land");
-    // The descent starts near 7.5 s; at 9 s the quadrotor is ~2.4 m up, far above the commit
-    // height, and the 1 s blackout is twice the supervisor's lost timeout.
+    // The descent starts near 1.8 s (7.5 s before the session-7 estimator settled sooner);
+    // at 3 s the quadrotor is still ~2 m up, far above the commit height, and the 1 s
+    // blackout is twice the supervisor's lost timeout.
     let sup = s.landing.expect("landing").supervisor;
     assert!(1.0 > 1.5 * sup.lost_timeout_s);
-    s.camera.blackout_s = vec![[9.0, 10.0]];
+    s.camera.blackout_s = vec![[3.0, 4.0]];
     let res = sim::run(s, SimOptions::default()).expect("sim");
     let l = landing_of(&res);
     let phases: Vec<Phase> = res
