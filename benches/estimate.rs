@@ -186,31 +186,19 @@ fn benches(c: &mut Criterion) {
             accel_mps2: Vector3::new(0.1, -0.05, u.accel_z_mps2),
             target: None,
         };
-        c.bench_function(&name("predict_substep imu_bias (15 states)"), |b| {
-            b.iter_custom(|iters| {
-                let (mut x, mut p) = (xb, pb);
-                let t0 = clock.now();
-                for _ in 0..iters {
-                    imu_bias::propagate(
-                        &model,
-                        &params.process_noise,
-                        &params.imu_bias,
-                        &mut x,
-                        &mut p,
-                        &ub,
-                        1.0 / 120.0,
-                    );
-                    black_box(&x);
-                }
-                clock.now() - t0
-            })
-        });
-
-        // The shipped configuration's sub-step (`integration = "midpoint"`: one more
-        // evaluation of f for the mean).
-        c.bench_function(
-            &name("predict_substep imu_bias midpoint (15 states, shipped)"),
-            |b| {
+        // Euler (the name kept from before) and the shipped `integration = "midpoint"` (one
+        // more evaluation of f for the mean).
+        for (label, integration) in [
+            (
+                "predict_substep imu_bias (15 states)",
+                MeanIntegration::Euler,
+            ),
+            (
+                "predict_substep imu_bias midpoint (15 states, shipped)",
+                MeanIntegration::Midpoint,
+            ),
+        ] {
+            c.bench_function(&name(label), |b| {
                 b.iter_custom(|iters| {
                     let (mut x, mut p) = (xb, pb);
                     let t0 = clock.now();
@@ -223,14 +211,14 @@ fn benches(c: &mut Criterion) {
                             &mut p,
                             &ub,
                             1.0 / 120.0,
-                            params.prediction.integration,
+                            integration,
                         );
                         black_box(&x);
                     }
                     clock.now() - t0
                 })
-            },
-        );
+            });
+        }
 
         for fm in [FilterModel::Beard9, FilterModel::ImuBias] {
             let name = |s: &str| format!("{}/{:?}/{s}", clock.name(), fm);
