@@ -161,8 +161,8 @@ impl<C: Clone, E> History<C, E> {
             }
         }
         let mut core = self.nodes[from - 1].core.clone();
-        for i in from..n {
-            let ahead = next_input[i].map(|j| (&self.nodes[j].event, self.nodes[j].t_s));
+        for (i, next) in next_input.iter().enumerate().skip(from) {
+            let ahead = next.map(|j| (&self.nodes[j].event, self.nodes[j].t_s));
             apply(&mut core, self.nodes[i].t_s, &self.nodes[i].event, ahead);
             self.nodes[i].core = core.clone();
         }
