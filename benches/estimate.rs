@@ -187,25 +187,39 @@ fn benches(c: &mut Criterion) {
             accel_mps2: Vector3::new(0.1, -0.05, u.accel_z_mps2),
             target: None,
         };
-        c.bench_function(&name("predict_substep imu_bias (15 states)"), |b| {
-            b.iter_custom(|iters| {
-                let (mut x, mut p) = (xb, pb);
-                let t0 = clock.now();
-                for _ in 0..iters {
-                    imu_bias::propagate(
-                        &model,
-                        &params.process_noise,
-                        &params.imu_bias,
-                        &mut x,
-                        &mut p,
-                        &ub,
-                        1.0 / 120.0,
-                    );
-                    black_box(&x);
-                }
-                clock.now() - t0
-            })
-        });
+        // Euler (the name kept from before) and the shipped `integration = "midpoint"` (one
+        // more evaluation of f for the mean).
+        for (label, integration) in [
+            (
+                "predict_substep imu_bias (15 states)",
+                MeanIntegration::Euler,
+            ),
+            (
+                "predict_substep imu_bias midpoint (15 states, shipped)",
+                MeanIntegration::Midpoint,
+            ),
+        ] {
+            c.bench_function(&name(label), |b| {
+                b.iter_custom(|iters| {
+                    let (mut x, mut p) = (xb, pb);
+                    let t0 = clock.now();
+                    for _ in 0..iters {
+                        imu_bias::propagate_with(
+                            &model,
+                            &params.process_noise,
+                            &params.imu_bias,
+                            &mut x,
+                            &mut p,
+                            &ub,
+                            1.0 / 120.0,
+                            integration,
+                        );
+                        black_box(&x);
+                    }
+                    clock.now() - t0
+                })
+            });
+        }
 
         // The scale-factor option ([imu_scale], 17 states).
         let scale_params = {
