@@ -56,6 +56,11 @@ fn params(scale_sigma: f64) -> EstimatorParams {
     p.process_noise.target_yaw_rate_psd_ff_rad2_per_s = 1e-12;
     p.imu_bias.unmodelled_accel_psd_m2_per_s3 = Some(1e-10);
     p.imu_bias.unmodelled_accel_vz_psd_m2_per_s3 = Some(1e-10);
+    // The truth's specific force is smooth between samples (a bob, not the sim's
+    // instantaneous motors, for which the shipped file takes the thrust from the closing
+    // sample): interpolate it, as for an airframe with motor lag. With "next_sample" the
+    // half-sample lead made these four states' NEES 2.46 for 4 dof, below the bounds.
+    p.prediction.accel_z_input = AccelZInput::Interpolated;
     p.imu_scale = ImuScaleParams {
         enabled: true,
         gyro_z_sigma: scale_sigma,
