@@ -150,19 +150,19 @@ impl<C: Clone, E> History<C, E> {
         if from == 0 || from > self.nodes.len() {
             return None;
         }
-        // Index of the next input event after each node, scanning from the newest.
         let n = self.nodes.len();
-        let mut next_input = vec![None; n];
-        let mut next = None;
-        for i in (from..n).rev() {
-            next_input[i] = next;
-            if is_input(&self.nodes[i].event) {
-                next = Some(i);
-            }
-        }
         let mut core = self.nodes[from - 1].core.clone();
-        for (i, next) in next_input.iter().enumerate().skip(from) {
-            let ahead = next.map(|j| (&self.nodes[j].event, self.nodes[j].t_s));
+        // `next`: the first input event after node `i`, found by one forward scan shared by
+        // all nodes (no allocation: this runs for every sonar sample and delayed frame).
+        let mut next = from;
+        for i in from..n {
+            if next <= i {
+                next = i + 1;
+                while next < n && !is_input(&self.nodes[next].event) {
+                    next += 1;
+                }
+            }
+            let ahead = self.nodes.get(next).map(|node| (&node.event, node.t_s));
             apply(&mut core, self.nodes[i].t_s, &self.nodes[i].event, ahead);
             self.nodes[i].core = core.clone();
         }
