@@ -44,7 +44,7 @@ use serde::{Deserialize, Serialize};
 use super::ekf::{self, ImuInput, Input, Model, NX, PSI};
 use super::filter::{ImuBias15, Layout};
 use super::imu_bias::{self, BAX, BAZ, BGX, BGZ, NB, NXB};
-use super::params::{EstimatorParams, FilterModel, ImuBiasParams, ProcessNoise};
+use super::params::{EstimatorParams, FilterModel, ImuBiasParams, MeanIntegration, ProcessNoise};
 use crate::frames::wrap_angle;
 use crate::params::{self, FieldError};
 
@@ -257,9 +257,12 @@ pub fn process_noise(m: &Model, prm: &EstimatorParams, x: &StateS, u: &ImuInput)
     q
 }
 
-/// One Euler sub-step, `x += f h`, `P = Phi P Phi^T + Q h` with `Phi = [[F, B], [0, I]]`
-/// (`F = I + A_nn h`, `B = A_ne h`), formed from the 9 x 9 and 9 x 8 blocks with the sparse
-/// products of [`imu_bias::propagate`] (see there for the block formula).
+/// One sub-step, `P = Phi P Phi^T + Q h` with `Phi = [[F, B], [0, I]]` (`F = I + A_nn h`,
+/// `B = A_ne h`), formed from the 9 x 9 and 9 x 8 blocks with the sparse products of
+/// [`imu_bias::propagate`] (see there for the block formula); the mean is advanced by the
+/// estimator file's `[prediction] integration` (Euler or midpoint, as in
+/// [`imu_bias::propagate_with`]: the 17-state filter must predict exactly as the 15-state one
+/// it extends, or its noise floors, measured on the 15-state filter, claim too much).
 pub fn propagate(
     m: &Model,
     prm: &EstimatorParams,
@@ -270,7 +273,10 @@ pub fn propagate(
 ) {
     let l = lin(m, x, u);
     let bl = blocks(&prm.process_noise, &prm.imu_bias, x, &l);
-    let dx = f_lin(&l);
+    let dx = match prm.prediction.integration {
+        MeanIntegration::Euler => f_lin(&l),
+        MeanIntegration::Midpoint => f(m, &(*x + f_lin(&l) * (0.5 * h)), u),
+    };
     let fm = SMatrix::<f64, NX, NX>::identity() + bl.a_nn * h;
     let bm = bl.a_ne * h;
     let pnn = p.fixed_view::<NX, NX>(0, 0).into_owned();
@@ -435,11 +441,48 @@ mod tests {
         }
     }
 
+    /// With zero scale factors one sub-step advances the navigation and bias states exactly
+    /// as the 15-state filter's, with either integration rule (the 17-state filter once
+    /// ignored `[prediction] integration` and integrated by Euler while the 15-state one used
+    /// the midpoint rule).
+    #[test]
+    fn zero_scale_propagates_as_the_bias_model() {
+        let mut seed = 13u64;
+        for integration in [MeanIntegration::Euler, MeanIntegration::Midpoint] {
+            let mut prm = params();
+            prm.prediction.integration = integration;
+            for _ in 0..20 {
+                let m = model(true);
+                let (mut x, p0, u) = random_point(&mut seed, true);
+                x[SGZ] = 0.0;
+                x[SAZ] = 0.0;
+                let mut p = p0;
+                let (mut x15, mut p15) = (head(&x), p0.fixed_view::<NXB, NXB>(0, 0).into_owned());
+                let h = 1.0 / 120.0;
+                propagate(&m, &prm, &mut x, &mut p, &u, h);
+                imu_bias::propagate_with(
+                    &m,
+                    &prm.process_noise,
+                    &prm.imu_bias,
+                    &mut x15,
+                    &mut p15,
+                    &u,
+                    h,
+                    integration,
+                );
+                assert_eq!(head(&x), x15, "{integration:?}");
+                // The covariance differs by the scale states' coupling (their columns of
+                // Phi act on the prior's cross terms), so only the mean is compared here.
+            }
+        }
+    }
+
     /// The block-structured sub-step equals the dense `Phi P Phi^T + Q h` (`Phi = I + A h`)
-    /// to round-off (entries ~1e-3, sums of ~40 terms: 1e-16 absolute).
+    /// to round-off (entries ~1e-3, sums of ~40 terms: 1e-16 absolute), with the Euler mean.
     #[test]
     fn block_propagation_equals_dense() {
-        let prm = params();
+        let mut prm = params();
+        prm.prediction.integration = MeanIntegration::Euler;
         let mut seed = 9u64;
         for fr in [false, true] {
             for ff in [false, true] {
