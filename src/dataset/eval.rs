@@ -142,6 +142,9 @@ pub struct EvalReport {
     pub nees_dof: usize,
     /// Two-sided 95 % chi-square bounds of one NEES sample, and the fraction inside.
     pub nees_bounds: Option<[f64; 2]>,
+    /// The NEES's diagnosis by state (`nees_dof` entries, mean of `e_i^2 / P_ii` over the
+    /// scored samples; ~1 each for a consistent filter): which state claims too much.
+    pub nees_by_state: Option<Vec<f64>>,
     pub nees_fraction_inside: Option<f64>,
     /// Mean centre NIS (2 dof) and altimeter NIS (1 dof). The altimeter's is over the readings
     /// the filter fused (accepted or re-admitted by its gate): a gated-out outlier is not a
@@ -232,6 +235,9 @@ struct Replay<'a> {
     altimeter_gated: usize,
     /// States with a truth (see [`EvalReport::nees_dof`]).
     nees_dof: usize,
+    /// Sums of `e_i^2 / P_ii` over the samples with a finite NEES, and their count.
+    nees_by_state_sum: [f64; crate::estimate::NX_MAX],
+    nees_by_state_n: usize,
 }
 
 impl Replay<'_> {
@@ -302,12 +308,17 @@ impl Replay<'_> {
             accel_gain: Vector3::repeat(1.0),
         });
         let nees = truth_x.zip(errors).and_then(|(t, e)| {
-            est.full
-                .nees_of(
-                    &chain::truth_full(&SVector::<f64, 9>::from(t), &e),
-                    self.nees_dof,
-                )
-                .filter(|v| v.is_finite())
+            let truth = chain::truth_full(&SVector::<f64, 9>::from(t), &e);
+            let nees = est
+                .full
+                .nees_of(&truth, self.nees_dof)
+                .filter(|v| v.is_finite())?;
+            let by_state = est.full.normalized_errors_sq(&truth);
+            for (sum, v) in self.nees_by_state_sum.iter_mut().zip(by_state) {
+                *sum += v;
+            }
+            self.nees_by_state_n += 1;
+            Some(nees)
         });
         let (gyro_bias, accel_bias) = match (est.imu_bias, gt) {
             (Some(b), Some(g)) => (
@@ -458,6 +469,8 @@ pub fn evaluate_observed(
         nis_altimeter: Vec::new(),
         altimeter_gated: 0,
         nees_dof,
+        nees_by_state_sum: [0.0; crate::estimate::NX_MAX],
+        nees_by_state_n: 0,
     };
     let mut errors = seq.problems.clone();
     let mut innovations = Vec::new();
@@ -641,6 +654,13 @@ pub fn evaluate_observed(
         state_dim,
         nees_dof,
         nees_bounds: nees_check.map(|c| c.bounds),
+        nees_by_state: (replay.nees_by_state_n > 0).then(|| {
+            let n = replay.nees_by_state_n as f64;
+            replay.nees_by_state_sum[..nees_dof]
+                .iter()
+                .map(|s| s / n)
+                .collect()
+        }),
         nees_fraction_inside: nees_check.map(|c| c.fraction_inside),
         nis_camera_mean: metric("nis_camera_mean", nonempty_mean(&nis_c), no_state.clone()),
         nis_altimeter_mean: metric(
