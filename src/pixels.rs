@@ -114,6 +114,86 @@ pub fn size_rate(fs_pxm: f64, p_z_m: f64, p_z_rate_mps: f64) -> f64 {
     fs_pxm * p_z_rate_mps / (p_z_m * p_z_m)
 }
 
+/// A straight line in the image: a point on it and its unit direction, px.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Line {
+    pub point: [f64; 2],
+    pub dir: [f64; 2],
+}
+
+/// Total-least-squares line fit, accumulated point by point (no allocation): the line
+/// through the points' centroid along the principal axis of their scatter, as AprilTag's
+/// edge refinement fits each tag edge. Moments are taken about `origin` (a point near the
+/// data) so that a sub-pixel bow of a long edge is not lost to cancellation.
+#[derive(Debug, Clone, Copy)]
+pub struct LineFit {
+    origin: [f64; 2],
+    n: f64,
+    sx: f64,
+    sy: f64,
+    sxx: f64,
+    sxy: f64,
+    syy: f64,
+}
+
+impl LineFit {
+    pub fn new(origin: [f64; 2]) -> Self {
+        Self {
+            origin,
+            n: 0.0,
+            sx: 0.0,
+            sy: 0.0,
+            sxx: 0.0,
+            sxy: 0.0,
+            syy: 0.0,
+        }
+    }
+
+    pub fn add(&mut self, p: [f64; 2]) {
+        let (x, y) = (p[0] - self.origin[0], p[1] - self.origin[1]);
+        self.n += 1.0;
+        self.sx += x;
+        self.sy += y;
+        self.sxx += x * x;
+        self.sxy += x * y;
+        self.syy += y * y;
+    }
+
+    /// The fitted line; `None` with fewer than two points or no spread (or non-finite data).
+    pub fn line(&self) -> Option<Line> {
+        if self.n < 2.0 {
+            return None;
+        }
+        let (ex, ey) = (self.sx / self.n, self.sy / self.n);
+        let cxx = self.sxx / self.n - ex * ex;
+        let cxy = self.sxy / self.n - ex * ey;
+        let cyy = self.syy / self.n - ey * ey;
+        if !(cxx + cyy > 0.0) {
+            return None;
+        }
+        // Principal axis of [[cxx, cxy], [cxy, cyy]].
+        let theta = 0.5 * (2.0 * cxy).atan2(cxx - cyy);
+        let (s, c) = theta.sin_cos();
+        let point = [self.origin[0] + ex, self.origin[1] + ey];
+        point
+            .iter()
+            .all(|v| v.is_finite())
+            .then_some(Line { point, dir: [c, s] })
+    }
+}
+
+/// Intersection of two lines; `None` if they are (nearly) parallel.
+pub fn intersect_lines(a: &Line, b: &Line) -> Option<[f64; 2]> {
+    let denom = a.dir[0] * b.dir[1] - a.dir[1] * b.dir[0];
+    if denom.abs() < 1e-9 {
+        return None;
+    }
+    let d = [b.point[0] - a.point[0], b.point[1] - a.point[1]];
+    let t = (d[0] * b.dir[1] - d[1] * b.dir[0]) / denom;
+    let x = [a.point[0] + t * a.dir[0], a.point[1] + t * a.dir[1]];
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -166,5 +246,52 @@ mod tests {
         assert_eq!(height_from_size(fs, size_from_height(fs, 2.0)), 2.0);
         // Climbing (p_z' < 0 above the tag) shrinks the tag.
         assert!(size_rate(fs, -3.0, -1.0) < 0.0);
+    }
+
+    #[test]
+    fn line_fit_recovers_a_line_and_a_bow_shifts_it() {
+        // Points on y = 2 + 0.5 x: the fit is that line.
+        let mut f = LineFit::new([0.0, 0.0]);
+        for i in 0..10 {
+            let x = i as f64;
+            f.add([x, 2.0 + 0.5 * x]);
+        }
+        let l = f.line().unwrap();
+        let slope = l.dir[1] / l.dir[0];
+        assert!((slope - 0.5).abs() < 1e-12, "slope {slope}");
+        assert!((l.point[1] - (2.0 + 0.5 * l.point[0])).abs() < 1e-12);
+        // A symmetric bow b (1 - 4 u^2) on a horizontal edge moves the line by the bow's mean
+        // and keeps its direction (17 points on [-1/2, 1/2]: mean(u^2) = 0.09375).
+        let b = 0.05;
+        let mut f = LineFit::new([300.0, 200.0]);
+        let n = 17;
+        let mut mean_bow = 0.0;
+        for s in 0..n {
+            let u = s as f64 / (n - 1) as f64 - 0.5;
+            let bow = b * (1.0 - 4.0 * u * u);
+            mean_bow += bow / n as f64;
+            f.add([300.0 + 100.0 * u, 200.0 + bow]);
+        }
+        let l = f.line().unwrap();
+        assert!(
+            l.dir[1].abs() < 1e-12,
+            "a symmetric bow keeps the direction"
+        );
+        assert!(
+            (l.point[1] - 200.0 - mean_bow).abs() < 1e-12,
+            "{:?}",
+            l.point
+        );
+        let x = intersect_lines(
+            &l,
+            &Line {
+                point: [310.0, 0.0],
+                dir: [0.0, 1.0],
+            },
+        )
+        .unwrap();
+        assert!((x[0] - 310.0).abs() < 1e-12 && (x[1] - 200.0 - mean_bow).abs() < 1e-12);
+        assert!(intersect_lines(&l, &l).is_none());
+        assert!(LineFit::new([0.0, 0.0]).line().is_none());
     }
 }

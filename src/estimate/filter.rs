@@ -235,7 +235,8 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
             params: params.clone(),
             model,
             camera: CameraModel::new(camera, tag_size_m, params.camera.model)
-                .with_center_model(params.camera.center_model),
+                .with_center_model(params.camera.center_model)
+                .with_corner_model(params.camera.corner_model),
             plate_height_m,
             plate: None,
             floor,

@@ -26,7 +26,7 @@ use super::ekf::{self, State, NX, PHI, PSI, PX, PY, PZ, THETA};
 use super::filter::{embed, nav, Core, Ctx, Layout, RUN_CENTER, RUN_HEADING, RUN_SIZE};
 use super::fuse_heading::{self, heading_from_points};
 use super::fuse_size::{self, size_from_corners};
-use super::params::{CameraModelForm, CenterModel};
+use super::params::{CameraModelForm, CenterModel, CornerModel};
 use super::report::{FuseOutcome, GateDecision, InitKind, PartReport, Rejection, UpdateReport};
 use crate::camera::Camera;
 use crate::frames::{self, wrap_angle};
@@ -126,11 +126,14 @@ struct Pose {
 }
 
 /// The projected tag at one state: centre pixel, the image vector from the centre to the
-/// middle of the top edge, and `eps_s`.
+/// middle of the top edge, and `eps_s`; with the line-fit corners, the samples each edge was
+/// fitted with (kept for the Jacobian's perturbed evaluations, so that a count changing
+/// between `+h` and `-h` cannot put a step into a difference).
 struct Projected {
     center: [f64; 2],
     forward: [f64; 2],
     size: f64,
+    edge_samples: [u16; 4],
 }
 
 impl Projected {
@@ -161,6 +164,17 @@ impl Projected {
     }
 }
 
+/// AprilTag's sample count for refining one edge, `max(16, length / 8)` (apriltag.c,
+/// `refine_edges`), from the chord between the projected corners, px.
+fn detector_edge_samples(corners: &[[f64; 2]; 4]) -> [u16; 4] {
+    std::array::from_fn(|e| {
+        let (a, b) = (corners[e], corners[(e + 1) % 4]);
+        let len = (b[0] - a[0]).hypot(b[1] - a[1]);
+        // Truncated like the library's integer division; capped so a huge quad stays cheap.
+        ((len / 8.0) as u16).clamp(16, 256)
+    })
+}
+
 /// The camera measurement function `c(x)` for one camera and tag.
 #[derive(Debug, Clone, Copy)]
 pub struct CameraModel {
@@ -171,6 +185,8 @@ pub struct CameraModel {
     pub form: CameraModelForm,
     /// Which image point is predicted as the centre (exact model only).
     pub center_model: CenterModel,
+    /// Which quad is predicted as the detector's corners (exact model only).
+    pub corner_model: CornerModel,
     /// Camera optical centre offset in camera coordinates, `R_b^c offset_b`.
     offset_c: Vector3<f64>,
 }
@@ -183,6 +199,7 @@ impl CameraModel {
             tag_offset_m: [0.0, 0.0],
             form,
             center_model: CenterModel::Projected,
+            corner_model: CornerModel::Projected,
             offset_c: camera.camera_from_body * camera.offset_b,
         }
     }
@@ -190,6 +207,12 @@ impl CameraModel {
     /// The same model predicting the centre as `c` says.
     pub fn with_center_model(mut self, c: CenterModel) -> Self {
         self.center_model = c;
+        self
+    }
+
+    /// The same model predicting the detector's corners as `c` says.
+    pub fn with_corner_model(mut self, c: CornerModel) -> Self {
+        self.corner_model = c;
         self
     }
 
@@ -225,8 +248,15 @@ impl CameraModel {
         }
     }
 
-    /// Exact model at one pose: project the centre and the four border corners.
-    fn eval_exact(&self, pose: &Pose, p: &Vector3<f64>) -> Option<Projected> {
+    /// Exact model at one pose: project the centre and the four border corners (or the
+    /// detector's line-fit corners, [`CameraModel::line_fit_corners`], fitting each edge with
+    /// `edge_samples` points, or with the detector's own count when `None`).
+    fn eval_exact(
+        &self,
+        pose: &Pose,
+        p: &Vector3<f64>,
+        edge_samples: Option<[u16; 4]>,
+    ) -> Option<Projected> {
         let cam = &self.camera;
         // Tag centre relative to the optical centre, camera coordinates:
         // R_b^c (R_v1^b (-p) - offset_b), as in Camera::point_in_camera.
@@ -236,23 +266,73 @@ impl CameraModel {
         }
         let (a, b) = (pose.half_fwd_c, pose.half_right_c);
         let center = cam.project_camera(&t0)?;
-        let fl = cam.project_camera(&(t0 + a - b))?;
-        let fr = cam.project_camera(&(t0 + a + b))?;
-        let br = cam.project_camera(&(t0 - a + b))?;
-        let bl = cam.project_camera(&(t0 - a - b))?;
+        let corners_c = [t0 + a - b, t0 + a + b, t0 - a + b, t0 - a - b];
+        let projected = [
+            cam.project_camera(&corners_c[0])?,
+            cam.project_camera(&corners_c[1])?,
+            cam.project_camera(&corners_c[2])?,
+            cam.project_camera(&corners_c[3])?,
+        ];
+        // Straight edges stay straight without distortion: the fit would return the projected
+        // corners, so they are used as they are.
+        let (quad, edge_samples) =
+            if self.corner_model == CornerModel::LineFit && !cam.distortion.is_zero() {
+                let n = edge_samples.unwrap_or_else(|| detector_edge_samples(&projected));
+                (self.line_fit_corners(&corners_c, n)?, n)
+            } else {
+                (projected, [0; 4])
+            };
+        let [fl, fr, br, bl] = quad;
         // The detectors report the homography's image of the centre, the intersection of the
         // diagonals of the (distorted) corners.
         let center = match self.center_model {
             CenterModel::Projected => center,
-            CenterModel::Diagonals => crate::pixels::diagonal_intersection(&[fl, fr, br, bl])?,
+            CenterModel::Diagonals => crate::pixels::diagonal_intersection(&quad)?,
         };
         // The shared convention's top-edge midpoint, on the quad in AprilTag order.
         let mid = crate::pixels::top_edge_midpoint(&[bl, br, fr, fl]);
         Some(Projected {
             center,
             forward: [mid[0] - center[0], mid[1] - center[1]],
-            size: size_from_corners(&[fl, fr, br, bl]),
+            size: size_from_corners(&quad),
+            edge_samples,
         })
+    }
+
+    /// The corners AprilTag's edge refinement reports for the tag whose border corners are
+    /// `corners_c` (camera coordinates, cyclic): each edge is sampled at `n` interior points
+    /// `alpha = (1 + s) / (n + 1)` (the library skips the corners), the points are projected
+    /// through the lens (so they lie on the bowed image of the straight edge), a line is fitted
+    /// to them by total least squares, and adjacent lines are intersected. Sampling uniformly
+    /// along the 3-D edge rather than along the image chord differs by the perspective's
+    /// second order over one edge, far below the detector's noise.
+    fn line_fit_corners(
+        &self,
+        corners_c: &[Vector3<f64>; 4],
+        edge_samples: [u16; 4],
+    ) -> Option<[[f64; 2]; 4]> {
+        let mut lines = [crate::pixels::Line {
+            point: [0.0; 2],
+            dir: [0.0; 2],
+        }; 4];
+        for (e, line) in lines.iter_mut().enumerate() {
+            let (a, b) = (corners_c[e], corners_c[(e + 1) % 4]);
+            let n = edge_samples[e].max(2);
+            let mid = self.camera.project_camera(&(0.5 * (a + b)))?;
+            let mut fit = crate::pixels::LineFit::new(mid);
+            let inv = 1.0 / f64::from(n + 1);
+            for s in 0..n {
+                let alpha = f64::from(1 + s) * inv;
+                fit.add(self.camera.project_camera(&(a + (b - a) * alpha))?);
+            }
+            *line = fit.line()?;
+        }
+        // Corner k joins edge k - 1 (ending at it) and edge k (starting at it).
+        let mut quad = [[0.0; 2]; 4];
+        for (k, corner) in quad.iter_mut().enumerate() {
+            *corner = crate::pixels::intersect_lines(&lines[(k + 3) % 4], &lines[k])?;
+        }
+        Some(quad)
     }
 
     /// Section 6.6's small-angle pixel model. Written for the target relative to the
@@ -295,7 +375,7 @@ impl CameraModel {
         match self.form {
             CameraModelForm::Exact => {
                 let pose = self.pose(x[PHI], x[THETA], x[PSI]);
-                self.eval_exact(&pose, &Vector3::new(x[PX], x[PY], x[PZ]))
+                self.eval_exact(&pose, &Vector3::new(x[PX], x[PY], x[PZ]), None)
                     .map(|pr| pr.to_vector())
             }
             CameraModelForm::SmallAngle => self.eval_small_angle(x),
@@ -317,28 +397,30 @@ impl CameraModel {
             CameraModelForm::Exact => {
                 let pose = self.pose(x[PHI], x[THETA], x[PSI]);
                 let p = Vector3::new(x[PX], x[PY], x[PZ]);
-                let z = self.eval_exact(&pose, &p)?.to_vector();
+                let nominal = self.eval_exact(&pose, &p, None)?;
+                let z = nominal.to_vector();
+                let n = Some(nominal.edge_samples);
                 for (k, col) in [PX, PY, PZ].into_iter().enumerate() {
                     let mut dp = Vector3::zeros();
                     dp[k] = step_m;
-                    let zp = self.eval_exact(&pose, &(p + dp))?;
-                    let zm = self.eval_exact(&pose, &(p - dp))?;
+                    let zp = self.eval_exact(&pose, &(p + dp), n)?;
+                    let zm = self.eval_exact(&pose, &(p - dp), n)?;
                     jac.set_column(col, &Projected::central_difference(&zp, &zm, step_m));
                 }
                 for (k, col) in [PHI, THETA].into_iter().enumerate() {
                     let mut a = [x[PHI], x[THETA], x[PSI]];
                     a[k] += step_rad;
-                    let zp = self.eval_exact(&self.pose(a[0], a[1], a[2]), &p)?;
+                    let zp = self.eval_exact(&self.pose(a[0], a[1], a[2]), &p, n)?;
                     a[k] -= 2.0 * step_rad;
-                    let zm = self.eval_exact(&self.pose(a[0], a[1], a[2]), &p)?;
+                    let zm = self.eval_exact(&self.pose(a[0], a[1], a[2]), &p, n)?;
                     jac.set_column(col, &Projected::central_difference(&zp, &zm, step_rad));
                 }
                 // The relative heading only turns the tag: the rotation is unchanged.
                 let rot = pose.camera_from_v1;
                 let pp = self.pose_with_rotation(rot, x[PSI] + step_rad);
                 let pm = self.pose_with_rotation(rot, x[PSI] - step_rad);
-                let zp = self.eval_exact(&pp, &p)?;
-                let zm = self.eval_exact(&pm, &p)?;
+                let zp = self.eval_exact(&pp, &p, n)?;
+                let zm = self.eval_exact(&pm, &p, n)?;
                 jac.set_column(PSI, &Projected::central_difference(&zp, &zm, step_rad));
                 Some((z, jac))
             }

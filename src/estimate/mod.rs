@@ -94,6 +94,6 @@ pub use fuse_camera::{CameraMeasurement, CameraModel, CameraSet, TagGeometry};
 pub use imu_bias::{BAX, BAY, BAZ, BGX, BGY, BGZ, NXB};
 pub use lpf::{Lpf, Lpf3};
 pub use params::{
-    AccelZInput, CameraModelForm, CenterModel, EstimatorParams, FilterModel, ImuInputForm,
-    MeanIntegration, ModelForm, NoiseBySize, SensorNoise, TargetAccelInput,
+    AccelZInput, CameraModelForm, CenterModel, CornerModel, EstimatorParams, FilterModel,
+    ImuInputForm, MeanIntegration, ModelForm, NoiseBySize, SensorNoise, TargetAccelInput,
 };

@@ -41,6 +41,20 @@ pub enum CenterModel {
     Diagonals,
 }
 
+/// Which image quad the camera model predicts the detector to report.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CornerModel {
+    /// The projections of the tag's four border corners (the seed's model).
+    #[default]
+    Projected,
+    /// Corners where straight lines fitted to the (distorted, hence bowed) border edges
+    /// meet, as AprilTag's edge refinement reports them: under barrel distortion that quad is
+    /// larger than the projected corners (0.09 % of the size at k1 = -0.28). Identical to
+    /// `Projected` for an undistorted camera, where it costs nothing.
+    LineFit,
+}
+
 /// Process noise and priors of the bias states (model `imu_bias`), from the IMU's datasheet
 /// figures.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -439,6 +453,9 @@ pub struct CameraFusion {
     /// The image point predicted as the centre.
     #[serde(default)]
     pub center_model: CenterModel,
+    /// The quad predicted as the detector's corners (centre, size and heading follow it).
+    #[serde(default)]
+    pub corner_model: CornerModel,
     /// Noise from the detector's measured accuracy by tag size; when absent the constant
     /// `pixel_sigma_px`, `heading_sigma_rad` and `size_sigma_px` are used.
     #[serde(default)]
@@ -624,6 +641,7 @@ impl EstimatorParams {
                 jacobian_step_rad: 1e-5,
                 frames_to_valid: 2,
                 center_model: CenterModel::Diagonals,
+                corner_model: CornerModel::LineFit,
                 noise_by_size: Some(NoiseBySize::measured()),
             },
             timing: TimingParams {
