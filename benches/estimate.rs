@@ -301,15 +301,35 @@ fn benches(c: &mut Criterion) {
                 |b| b.iter_custom(timed_frames(0.1)),
             );
         }
-        c.bench_function(&name("camera model + numerical Jacobian (exact)"), |b| {
-            b.iter_custom(|iters| {
-                let t0 = clock.now();
-                for _ in 0..iters {
-                    black_box(cam.predict_with_jacobian(black_box(&x0), 1e-4, 1e-5));
-                }
-                clock.now() - t0
-            })
-        });
+        // The same through a lens with the imperfect recording's barrel distortion: the
+        // projected corners, and the detector's line-fit corners (16 samples per edge at the
+        // ~55 px tag here, 4 x 16 more projections per evaluation, 13 evaluations).
+        let mut lens = camera();
+        lens.distortion.k1 = -0.28;
+        lens.distortion.k2 = 0.074;
+        let lens_model = CameraModel::new(&lens, 0.4, CameraModelForm::Exact)
+            .with_center_model(CenterModel::Diagonals);
+        for (label, m) in [
+            ("camera model + numerical Jacobian (exact)", cam),
+            (
+                "camera model + numerical Jacobian (exact, distorted, projected corners)",
+                lens_model,
+            ),
+            (
+                "camera model + numerical Jacobian (exact, distorted, line-fit corners)",
+                lens_model.with_corner_model(CornerModel::LineFit),
+            ),
+        ] {
+            c.bench_function(&name(label), |b| {
+                b.iter_custom(|iters| {
+                    let t0 = clock.now();
+                    for _ in 0..iters {
+                        black_box(m.predict_with_jacobian(black_box(&x0), 1e-4, 1e-5));
+                    }
+                    clock.now() - t0
+                })
+            });
+        }
     }
 }
 

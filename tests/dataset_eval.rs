@@ -76,6 +76,13 @@ fn sample_metrics_are_physical() {
     // Mean NEES of a consistent 9-state filter is ~9; an overconfident one is in the 100s.
     let nees = m.nees_mean.unwrap();
     assert!(nees.is_finite() && nees < 50.0, "{m:?}");
+    // Its diagnosis by state: one finite, positive entry per scored state.
+    let by_state = m.nees_by_state.as_ref().unwrap();
+    assert_eq!(by_state.len(), m.nees_dof);
+    assert!(
+        by_state.iter().all(|v| v.is_finite() && *v > 0.0),
+        "{by_state:?}"
+    );
     let dir = fresh_dir("sample_out");
     let files = write_outputs(&r, &dir).unwrap();
     assert!(files.gt_tum.is_some());
@@ -103,6 +110,7 @@ fn sample_metrics_are_physical() {
         "state_dim",
         "nees_dof",
         "nees_bounds",
+        "nees_by_state",
         "nees_fraction_inside",
         "nis_camera_mean",
         "nis_altimeter_mean",

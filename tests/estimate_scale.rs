@@ -61,6 +61,12 @@ fn params(scale_sigma: f64) -> EstimatorParams {
     // sample): interpolate it, as for an airframe with motor lag. With "next_sample" the
     // half-sample lead made these four states' NEES 2.46 for 4 dof, below the bounds.
     p.prediction.accel_z_input = AccelZInput::Interpolated;
+    // No input steps either: that model adds the second moment of each sample-to-sample
+    // change of the specific force to the velocity covariance, for the sim's motors that
+    // jump between samples; this truth is smooth, so every change is sensor noise the white
+    // noise already covers (measured over 100 runs: the four states' NEES 3.36 with it,
+    // 3.59 without, for 4 dof).
+    p.process_noise.input_steps = false;
     p.imu_scale = ImuScaleParams {
         enabled: true,
         gyro_z_sigma: scale_sigma,
@@ -206,16 +212,18 @@ fn known_scale_factors_are_estimated() {
     }
 }
 
-/// 20 runs with the truth drawn from the filter's priors (biases from the turn-on spreads,
+/// 60 runs with the truth drawn from the filter's priors (biases from the turn-on spreads,
 /// scale factors from 0.5 %): the mean 4-dof NEES of `b_gz, b_az, s_gz, s_az` at the end of
-/// the runs lies inside the two-sided 99 % bounds of the average of 20 chi-square(4)
-/// variables (99 % rather than 95 % so that the test fails for a real
-/// inconsistency, not one time in twenty).
+/// the runs lies inside the two-sided 99 % bounds of the average of 60 chi-square(4)
+/// variables (99 % rather than 95 % so that the test fails for a real inconsistency, not one
+/// time in twenty). 60 runs, not 20: the mean of 20 has a standard deviation of 0.63 for 4
+/// dof, and this test's first 20 noise seeds sat 1.7 of those below their 100-run mean
+/// (2.43 against 3.59), so 20 runs tested the seeds more than the filter.
 #[test]
 fn affected_states_are_consistent_over_runs() {
     let sigma = 0.005;
     let prm = params(sigma);
-    let runs = 20;
+    let runs = 60;
     let idx = [BGZ, BAZ, SGZ, SAZ];
     let mut draw = ChaCha8Rng::seed_from_u64(2024);
     let mut sum = 0.0;
