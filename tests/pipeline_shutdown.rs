@@ -47,7 +47,17 @@ fn endless() -> impl Source<Out = u64, Feedback = u64> {
     source_fn("endless", |r: FrameRequest| Ok(Some(r.seq)))
 }
 
+/// Panics print their message but no backtrace. With `RUST_BACKTRACE=1` the default hook
+/// captures and symbolises one on the panicking stage thread, inside the timed window: the
+/// first one loads the debug build's DWARF (measured 1.3 s on a cold cache), which is the
+/// hook's cost, not the shutdown's.
+fn panics_without_backtraces() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| std::panic::set_hook(Box::new(|info| eprintln!("{info}"))));
+}
+
 fn run_failing(role: Role, how: How, mode: Mode) -> (PipelineError, Duration) {
+    panics_without_backtraces();
     let pick = |r: Role, name| {
         if r == role {
             failing(name, how)
