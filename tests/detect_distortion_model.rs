@@ -13,10 +13,11 @@ use std::path::Path;
 
 use nalgebra::Vector3;
 use tagloop::camera::{CameraParams, QuadPose, Renderer, TargetParams, TargetPose};
+use tagloop::chain;
 use tagloop::detect::{self, DetectorConfig, GrayView};
 use tagloop::estimate::fuse_camera::{CameraModel, ZHEADING, ZSIZE, ZU, ZV};
 use tagloop::estimate::{CameraModelForm, CenterModel, CornerModel, EstimatorParams, State};
-use tagloop::frames::{self, wrap_angle};
+use tagloop::frames::wrap_angle;
 use tagloop::params;
 
 /// Signed errors (detected - predicted) of one pose: centre u, v (px), heading (rad), size (px).
@@ -62,19 +63,14 @@ impl Rig {
         let d = self.det.detect(&GrayView::from_gray(&img), None).unwrap();
         let d = d.first().filter(|d| !d.border)?;
         let tag_ned = Vector3::new(tag.north_m, tag.east_m, -self.target.plate_height_m);
-        let p = frames::vehicle1_from_vehicle(quad.euler_rad[2]) * (quad.position_ned_m - tag_ned);
-        let [phi, theta, psi] = quad.euler_rad;
-        let x = State::from_column_slice(&[
-            p.x,
-            p.y,
-            p.z,
-            0.0,
-            0.0,
-            0.0,
-            phi,
-            theta,
-            wrap_angle(psi - tag.heading_rad),
-        ]);
+        let x: State = chain::relative_truth(
+            quad.position_ned_m,
+            quad.velocity_ned_mps,
+            quad.euler_rad,
+            tag_ned,
+            tag.speed_mps,
+            tag.heading_rad,
+        );
         let err = |m: &CameraModel| -> Errors {
             let z = m.predict(&x).unwrap();
             [
