@@ -505,10 +505,7 @@ pub fn propagate_with(
         n.accel_xy_psd_m2_per_s3,
         n.accel_vz_psd_m2_per_s3,
     );
-    let dx = match integration {
-        MeanIntegration::Euler => f_at(m, x, u, &pt),
-        MeanIntegration::Midpoint => f(m, &(*x + f_at(m, x, u, &pt) * (0.5 * h)), u),
-    };
+    let dx = integration.rate(x, f_at(m, x, u, &pt), h, |xm| f(m, xm, u));
     let phi = Cov::identity() + a * h;
     *p = phi * *p * phi.transpose() + q * h;
     symmetrize(p);

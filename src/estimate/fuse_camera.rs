@@ -278,7 +278,7 @@ impl CameraModel {
         let (quad, edge_samples) =
             if self.corner_model == CornerModel::LineFit && !cam.distortion.is_zero() {
                 let n = edge_samples.unwrap_or_else(|| detector_edge_samples(&projected));
-                (self.line_fit_corners(&corners_c, n)?, n)
+                (self.line_fit_corners(&corners_c, &projected, n)?, n)
             } else {
                 (projected, [0; 4])
             };
@@ -305,10 +305,12 @@ impl CameraModel {
     /// through the lens (so they lie on the bowed image of the straight edge), a line is fitted
     /// to them by total least squares, and adjacent lines are intersected. Sampling uniformly
     /// along the 3-D edge rather than along the image chord differs by the perspective's
-    /// second order over one edge, far below the detector's noise.
+    /// second order over one edge, far below the detector's noise. `projected` are the
+    /// corners' pixels (each edge's moments are taken about its first corner).
     fn line_fit_corners(
         &self,
         corners_c: &[Vector3<f64>; 4],
+        projected: &[[f64; 2]; 4],
         edge_samples: [u16; 4],
     ) -> Option<[[f64; 2]; 4]> {
         let mut lines = [crate::pixels::Line {
@@ -318,8 +320,7 @@ impl CameraModel {
         for (e, line) in lines.iter_mut().enumerate() {
             let (a, b) = (corners_c[e], corners_c[(e + 1) % 4]);
             let n = edge_samples[e].max(2);
-            let mid = self.camera.project_camera(&(0.5 * (a + b)))?;
-            let mut fit = crate::pixels::LineFit::new(mid);
+            let mut fit = crate::pixels::LineFit::new(projected[e]);
             let inv = 1.0 / f64::from(n + 1);
             for s in 0..n {
                 let alpha = f64::from(1 + s) * inv;

@@ -308,10 +308,7 @@ pub fn propagate_with(
 ) {
     let l = lin(m, x, u);
     let bl = blocks(n, b, &l);
-    let dx = match integration {
-        MeanIntegration::Euler => f_lin(&l),
-        MeanIntegration::Midpoint => f(m, &(*x + f_lin(&l) * (0.5 * h)), u),
-    };
+    let dx = integration.rate(x, f_lin(&l), h, |xm| f(m, xm, u));
     let fm = SMatrix::<f64, NX, NX>::identity() + bl.a_nn * h;
     let bm = bl.a_nb * h;
     let pnn = p.fixed_view::<NX, NX>(0, 0).into_owned();

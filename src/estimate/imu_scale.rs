@@ -44,7 +44,7 @@ use serde::{Deserialize, Serialize};
 use super::ekf::{self, ImuInput, Input, Model, NX, PSI};
 use super::filter::{ImuBias15, Layout};
 use super::imu_bias::{self, BAX, BAZ, BGX, BGZ, NB, NXB};
-use super::params::{EstimatorParams, FilterModel, ImuBiasParams, MeanIntegration, ProcessNoise};
+use super::params::{EstimatorParams, FilterModel, ImuBiasParams, ProcessNoise};
 use crate::frames::wrap_angle;
 use crate::params::{self, FieldError};
 
@@ -273,10 +273,10 @@ pub fn propagate(
 ) {
     let l = lin(m, x, u);
     let bl = blocks(&prm.process_noise, &prm.imu_bias, x, &l);
-    let dx = match prm.prediction.integration {
-        MeanIntegration::Euler => f_lin(&l),
-        MeanIntegration::Midpoint => f(m, &(*x + f_lin(&l) * (0.5 * h)), u),
-    };
+    let dx = prm
+        .prediction
+        .integration
+        .rate(x, f_lin(&l), h, |xm| f(m, xm, u));
     let fm = SMatrix::<f64, NX, NX>::identity() + bl.a_nn * h;
     let bm = bl.a_ne * h;
     let pnn = p.fixed_view::<NX, NX>(0, 0).into_owned();
@@ -352,6 +352,7 @@ mod tests {
     use super::*;
     use crate::estimate::ekf::TargetFeedforward;
     use crate::estimate::imu_bias::tests::{model, uniform};
+    use crate::estimate::params::MeanIntegration;
 
     fn params() -> EstimatorParams {
         EstimatorParams {

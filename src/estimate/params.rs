@@ -49,9 +49,11 @@ pub enum CornerModel {
     #[default]
     Projected,
     /// Corners where straight lines fitted to the (distorted, hence bowed) border edges
-    /// meet, as AprilTag's edge refinement reports them: under barrel distortion that quad is
-    /// larger than the projected corners (0.09 % of the size at k1 = -0.28). Identical to
-    /// `Projected` for an undistorted camera, where it costs nothing.
+    /// meet, as AprilTag's edge refinement (and OpenCV's `edges`) reports them: under barrel
+    /// distortion that quad is larger than the projected corners and its diagonals meet
+    /// elsewhere (k1 = -0.28: +0.095 px size, 0.18 / 0.13 px centre RMS over
+    /// `tests/detect_distortion_model.rs`'s poses). Identical to `Projected` for an
+    /// undistorted camera, where it costs nothing.
     LineFit,
 }
 
@@ -280,6 +282,24 @@ pub enum MeanIntegration {
     /// The explicit midpoint rule (second-order Runge-Kutta): `x += h f(x + (h/2) f(x, u), u)`;
     /// its error is second order in `h`.
     Midpoint,
+}
+
+impl MeanIntegration {
+    /// The rate the mean is advanced with over a sub-step of `h` (`x += h rate`), from the
+    /// rate at its start `k1 = f(x, u)`: `k1` itself (Euler) or `f(x + (h/2) k1, u)`
+    /// (midpoint). Written once for every state layout, which must all predict alike.
+    pub fn rate<const N: usize>(
+        self,
+        x: &nalgebra::SVector<f64, N>,
+        k1: nalgebra::SVector<f64, N>,
+        h: f64,
+        f: impl FnOnce(&nalgebra::SVector<f64, N>) -> nalgebra::SVector<f64, N>,
+    ) -> nalgebra::SVector<f64, N> {
+        match self {
+            Self::Euler => k1,
+            Self::Midpoint => f(&(*x + k1 * (0.5 * h))),
+        }
+    }
 }
 
 /// The IMU input between two samples.
