@@ -150,13 +150,18 @@ impl LineFit {
     }
 
     pub fn add(&mut self, p: [f64; 2]) {
+        self.add_weighted(p, 1.0);
+    }
+
+    /// A point standing for `w` points (a quadrature node, [`edge_sample_rule`]).
+    pub fn add_weighted(&mut self, p: [f64; 2], w: f64) {
         let (x, y) = (p[0] - self.origin[0], p[1] - self.origin[1]);
-        self.n += 1.0;
-        self.sx += x;
-        self.sy += y;
-        self.sxx += x * x;
-        self.sxy += x * y;
-        self.syy += y * y;
+        self.n += w;
+        self.sx += w * x;
+        self.sy += w * y;
+        self.sxx += w * x * x;
+        self.sxy += w * x * y;
+        self.syy += w * y * y;
     }
 
     /// The fitted line; `None` with fewer than two points or no spread (or non-finite data).
@@ -182,6 +187,52 @@ impl LineFit {
     }
 }
 
+/// Nodes of [`edge_sample_rule`]: exact for the sum of any polynomial of degree
+/// `2 EDGE_RULE_NODES - 1` in `alpha` over the samples.
+pub const EDGE_RULE_NODES: usize = 5;
+/// Sample counts [`edge_sample_rule`] tabulates (AprilTag's `max(16, len / 8)` up to a
+/// 2048 px edge).
+pub const EDGE_RULE_SAMPLES: std::ops::RangeInclusive<u16> = 16..=256;
+
+/// Gauss quadrature for a sum over an edge's `n` uniform interior samples, `alpha_s = (1 +
+/// s) / (n + 1)`, `s = 0..n`: nodes `alpha_j` and weights `w_j` (summing to `n`) with
+/// `sum_s f(alpha_s) = sum_j w_j f(alpha_j)` for every polynomial `f` of degree below `2
+/// EDGE_RULE_NODES`. A smooth `f` (a lens-bowed edge's image and its second moments) is
+/// matched to a few millionths of a pixel with 5 lens evaluations instead of 16 or more.
+/// Golub-Welsch on the monic discrete Chebyshev (Gram) recurrence of `{0, ..., n - 1}`:
+/// `a_k = (n - 1) / 2`, `b_k = k^2 (n^2 - k^2) / (4 (4 k^2 - 1))`. `None` outside
+/// [`EDGE_RULE_SAMPLES`]; the table is built once, on first use.
+pub fn edge_sample_rule(n: u16) -> Option<&'static [[f64; 2]; EDGE_RULE_NODES]> {
+    use std::sync::OnceLock;
+    static TABLE: OnceLock<Vec<[[f64; 2]; EDGE_RULE_NODES]>> = OnceLock::new();
+    let first = *EDGE_RULE_SAMPLES.start();
+    if !EDGE_RULE_SAMPLES.contains(&n) {
+        return None;
+    }
+    let table = TABLE.get_or_init(|| EDGE_RULE_SAMPLES.map(gram_gauss_rule).collect());
+    table.get(usize::from(n - first))
+}
+
+fn gram_gauss_rule(n: u16) -> [[f64; 2]; EDGE_RULE_NODES] {
+    type Jacobi = nalgebra::SMatrix<f64, EDGE_RULE_NODES, EDGE_RULE_NODES>;
+    let nf = f64::from(n);
+    let mut j = Jacobi::from_diagonal_element(0.5 * (nf - 1.0));
+    for k in 1..EDGE_RULE_NODES {
+        let kf = k as f64;
+        let b = kf * kf * (nf * nf - kf * kf) / (4.0 * (4.0 * kf * kf - 1.0));
+        j[(k, k - 1)] = b.sqrt();
+        j[(k - 1, k)] = b.sqrt();
+    }
+    let eig = j.symmetric_eigen();
+    let mut rule = [[0.0; 2]; EDGE_RULE_NODES];
+    for (i, node) in rule.iter_mut().enumerate() {
+        let v0 = eig.eigenvectors[(0, i)];
+        *node = [(eig.eigenvalues[i] + 1.0) / (nf + 1.0), nf * v0 * v0];
+    }
+    rule.sort_by(|a, b| a[0].total_cmp(&b[0]));
+    rule
+}
+
 /// Intersection of two lines; `None` if they are (nearly) parallel.
 pub fn intersect_lines(a: &Line, b: &Line) -> Option<[f64; 2]> {
     let denom = a.dir[0] * b.dir[1] - a.dir[1] * b.dir[0];
@@ -205,6 +256,33 @@ mod tests {
             [cx + half, cy - half],
             [cx - half, cy - half],
         ]
+    }
+
+    #[test]
+    fn edge_sample_rule_sums_polynomials_exactly() {
+        // Degree 2 EDGE_RULE_NODES - 1 is the Gauss rule's exactness; degree 2 EDGE_RULE_NODES
+        // must not be exact (else the rule would not be the one claimed). 1e-12 relative is
+        // the table's eigen-solve round-off over sums of order n.
+        for n in [16u16, 17, 37, 128, 256] {
+            let rule = edge_sample_rule(n).expect("tabulated");
+            let alphas: Vec<f64> = (0..n)
+                .map(|s| f64::from(1 + s) / f64::from(n + 1))
+                .collect();
+            for degree in 0..=2 * EDGE_RULE_NODES {
+                let f = |a: f64| (a - 0.3).powi(degree as i32);
+                let exact: f64 = alphas.iter().map(|&a| f(a)).sum();
+                let quad: f64 = rule.iter().map(|[a, w]| w * f(*a)).sum();
+                let err = (quad - exact).abs() / exact.abs().max(1.0);
+                if degree < 2 * EDGE_RULE_NODES {
+                    assert!(err < 1e-12, "n {n} degree {degree}: {quad} vs {exact}");
+                } else {
+                    assert!(err > 1e-9, "n {n} degree {degree} exact: rule too strong?");
+                }
+            }
+            assert!(rule.iter().all(|[a, w]| *a > 0.0 && *a < 1.0 && *w > 0.0));
+        }
+        assert!(edge_sample_rule(15).is_none());
+        assert!(edge_sample_rule(257).is_none());
     }
 
     #[test]
