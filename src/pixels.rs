@@ -173,7 +173,8 @@ impl LineFit {
         let cxx = self.sxx / self.n - ex * ex;
         let cxy = self.sxy / self.n - ex * ey;
         let cyy = self.syy / self.n - ey * ey;
-        if !(cxx + cyy > 0.0) {
+        let spread = cxx + cyy;
+        if !spread.is_finite() || spread <= 0.0 {
             return None;
         }
         // Principal axis of [[cxx, cxy], [cxy, cyy]].

@@ -36,6 +36,9 @@ pub struct Metrics {
     /// Mean centre NIS (2 dof) and altimeter NIS (1 dof) over all updates.
     pub nis_camera_mean: f64,
     pub nis_altimeter_mean: f64,
+    /// Altimeter readings the gate rejected (outliers, the wrong surface): not in
+    /// `nis_altimeter_mean`, which averages the fused ones, as `eval` does.
+    pub altimeter_gated: usize,
     /// Mean NIS (1 dof each) of the camera's heading and size parts.
     pub nis_heading_mean: f64,
     pub nis_size_mean: f64,
@@ -212,6 +215,7 @@ pub fn compute(
         nees_fraction_inside: f64::NAN,
         nis_camera_mean: f64::NAN,
         nis_altimeter_mean: f64::NAN,
+        altimeter_gated: 0,
         nis_heading_mean: f64::NAN,
         nis_size_mean: f64::NAN,
         nees_by_state: Vec::new(),
@@ -247,6 +251,7 @@ pub fn add_consistency(m: &mut Metrics, s: &Scenario, log: &[LogRow], c: &super:
     }
     m.nis_camera_mean = finite_mean(&c.nis_camera);
     m.nis_altimeter_mean = finite_mean(&c.nis_altimeter);
+    m.altimeter_gated = c.altimeter_gated;
     m.nis_heading_mean = finite_mean(&c.nis_heading);
     m.nis_size_mean = finite_mean(&c.nis_size);
     if c.nees_by_state_n > 0 {

@@ -130,8 +130,11 @@ pub struct Consistency {
     pub bias: Vec<BiasRow>,
     /// Centre NIS (2 dof) of every camera update.
     pub nis_camera: Vec<f64>,
-    /// NIS (1 dof) of every altimeter update.
+    /// NIS (1 dof) of every altimeter reading the filter fused (gated ones are not samples of
+    /// its consistency).
     pub nis_altimeter: Vec<f64>,
+    /// Altimeter readings the gate rejected.
+    pub altimeter_gated: usize,
     /// NIS (1 dof each) of the heading and size parts of every camera update.
     pub nis_heading: Vec<f64>,
     pub nis_size: Vec<f64>,
@@ -864,8 +867,15 @@ impl Sim {
                     threaded::exec_stage(&mut self.exec, StageJob::FuseAltimeter, t, || {
                         ekf.fuse_altimeter(t, r)
                     });
+                // As eval: the NIS of the readings the filter used (a gated outlier's NIS is
+                // its distance, not a consistency sample; one 1 % outlier made the mean 300).
                 if let Some(p) = out.report().and_then(|r| r.altimeter) {
-                    self.fusion.consistency.nis_altimeter.push(p.nis);
+                    let c = &mut self.fusion.consistency;
+                    if p.fused() {
+                        c.nis_altimeter.push(p.nis);
+                    } else {
+                        c.altimeter_gated += 1;
+                    }
                 }
             }
         }
