@@ -64,7 +64,7 @@ fn golden_text(label: &str, res: &SimResult) -> String {
     let c = &res.consistency;
     let mut h = Fnv::default();
     h.f64s(&c.nis_camera);
-    h.f64s(&c.nis_altimeter);
+    h.f64s(&c.altimeter.nis);
     for b in &c.bias {
         h.f64s(&[b.t_s]);
         for v in [
@@ -81,7 +81,7 @@ fn golden_text(label: &str, res: &SimResult) -> String {
     out += &format!(
         "# consistency: {} camera NIS, {} altimeter NIS, {} bias rows, hash {:#018x}\n",
         c.nis_camera.len(),
-        c.nis_altimeter.len(),
+        c.altimeter.nis.len(),
         c.bias.len(),
         h.0
     );

@@ -230,9 +230,7 @@ struct Replay<'a> {
     alt_i: usize,
     feedforward: bool,
     samples: Vec<Sample>,
-    nis_altimeter: Vec<f64>,
-    /// Altimeter readings rejected by the gate.
-    altimeter_gated: usize,
+    altimeter: crate::estimate::consistency::AltimeterNis,
     /// States with a truth (see [`EvalReport::nees_dof`]).
     nees_dof: usize,
     /// Sums of `e_i^2 / P_ii` over the samples with a finite NEES, and their count.
@@ -268,11 +266,7 @@ impl Replay<'_> {
                 self.alt_i += 1;
                 let out = self.ekf.fuse_altimeter(s_from_ns(r.t_ns), r.range_m);
                 if let Some(p) = out.report().and_then(|r| r.altimeter) {
-                    if p.fused() {
-                        self.nis_altimeter.push(p.nis);
-                    } else {
-                        self.altimeter_gated += 1;
-                    }
+                    self.altimeter.record(&p);
                 }
             }
         }
@@ -466,8 +460,7 @@ pub fn evaluate_observed(
         alt_i: 0,
         feedforward: opts.feedforward,
         samples: Vec::with_capacity(seq.imu.len()),
-        nis_altimeter: Vec::new(),
-        altimeter_gated: 0,
+        altimeter: Default::default(),
         nees_dof,
         nees_by_state_sum: [0.0; crate::estimate::NX_MAX],
         nees_by_state_n: 0,
@@ -555,7 +548,6 @@ pub fn evaluate_observed(
     let nees: Vec<f64> = replay.samples.iter().filter_map(|s| s.nees).collect();
     let nees_check = crate::estimate::consistency::BoundCheck::of(&nees, nees_dof, 1);
     let scale = scale_factors(&replay.ekf.estimate().full);
-    let alt_seen = replay.nis_altimeter.len() + replay.altimeter_gated;
     let nis_c: Vec<f64> = innovations.iter().filter_map(|i| i.center_nis).collect();
     let last_bias = replay
         .samples
@@ -665,12 +657,11 @@ pub fn evaluate_observed(
         nis_camera_mean: metric("nis_camera_mean", nonempty_mean(&nis_c), no_state.clone()),
         nis_altimeter_mean: metric(
             "nis_altimeter_mean",
-            nonempty_mean(&replay.nis_altimeter),
+            nonempty_mean(&replay.altimeter.nis),
             Some("no altimeter reading was fused".into()),
         ),
-        altimeter_gated: replay.altimeter_gated,
-        altimeter_gated_fraction: (alt_seen > 0)
-            .then(|| replay.altimeter_gated as f64 / alt_seen as f64),
+        altimeter_gated: replay.altimeter.gated,
+        altimeter_gated_fraction: replay.altimeter.gated_fraction(),
         scale_factor_est: scale.map(|(x, _)| x),
         scale_factor_sigma: scale.map(|(_, s)| s),
         gyro_bias_est: last_bias.map(|(g, _)| g.0),

@@ -137,6 +137,32 @@ impl BoundCheck {
     }
 }
 
+/// The altimeter's share of a run's consistency record, for the sim and eval alike: the NIS
+/// (1 dof) of every reading the filter fused, and a count of those its gate rejected (a
+/// gated outlier's NIS is its distance, not a sample of the filter's consistency: a 1 %
+/// outlier rate made the mean 300).
+#[derive(Debug, Clone, Default)]
+pub struct AltimeterNis {
+    pub nis: Vec<f64>,
+    pub gated: usize,
+}
+
+impl AltimeterNis {
+    pub fn record(&mut self, part: &super::report::PartReport) {
+        if part.fused() {
+            self.nis.push(part.nis);
+        } else {
+            self.gated += 1;
+        }
+    }
+
+    /// Fraction of the readings seen that the gate rejected; `None` before the first.
+    pub fn gated_fraction(&self) -> Option<f64> {
+        let seen = self.nis.len() + self.gated;
+        (seen > 0).then(|| self.gated as f64 / seen as f64)
+    }
+}
+
 /// Mean of the finite values, NaN if there are none.
 pub fn finite_mean(values: &[f64]) -> f64 {
     let (s, n) = values

@@ -170,8 +170,10 @@ fn detector_edge_samples(corners: &[[f64; 2]; 4]) -> [u16; 4] {
     std::array::from_fn(|e| {
         let (a, b) = (corners[e], corners[(e + 1) % 4]);
         let len = (b[0] - a[0]).hypot(b[1] - a[1]);
-        // Truncated like the library's integer division; capped so a huge quad stays cheap.
-        ((len / 8.0) as u16).clamp(16, 256)
+        // Truncated like the library's integer division; capped so a huge quad stays cheap
+        // (and within the Gauss rule's table).
+        let range = crate::pixels::EDGE_RULE_SAMPLES;
+        ((len / 8.0) as u16).clamp(*range.start(), *range.end())
     })
 }
 
@@ -223,7 +225,6 @@ impl CameraModel {
         self
     }
 
-    /// The same model predicting the detector's corners as `c` says.
     /// The reference for the Gauss rule: every detector sample projected.
     #[cfg(test)]
     fn with_every_edge_sample(mut self) -> Self {
@@ -231,6 +232,7 @@ impl CameraModel {
         self
     }
 
+    /// The same model predicting the detector's corners as `c` says.
     pub fn with_corner_model(mut self, c: CornerModel) -> Self {
         self.corner_model = c;
         self
@@ -298,10 +300,7 @@ impl CameraModel {
         let (quad, edge_samples) =
             if self.corner_model == CornerModel::LineFit && !cam.distortion.is_zero() {
                 let n = edge_samples.unwrap_or_else(|| detector_edge_samples(&projected));
-                (
-                    self.line_fit_corners(&corners_c, &projected, n, self.edge_sums)?,
-                    n,
-                )
+                (self.line_fit_corners(&corners_c, &projected, n)?, n)
             } else {
                 (projected, [0; 4])
             };
@@ -341,7 +340,6 @@ impl CameraModel {
         corners_c: &[Vector3<f64>; 4],
         projected: &[[f64; 2]; 4],
         edge_samples: [u16; 4],
-        sums: EdgeSums,
     ) -> Option<[[f64; 2]; 4]> {
         let mut lines = [crate::pixels::Line {
             point: [0.0; 2],
@@ -351,7 +349,9 @@ impl CameraModel {
             let (a, b) = (corners_c[e], corners_c[(e + 1) % 4]);
             let n = edge_samples[e].max(2);
             let mut fit = crate::pixels::LineFit::new(projected[e]);
-            match crate::pixels::edge_sample_rule(n).filter(|_| sums == EdgeSums::Quadrature) {
+            match crate::pixels::edge_sample_rule(n)
+                .filter(|_| self.edge_sums == EdgeSums::Quadrature)
+            {
                 Some(rule) => {
                     for &[alpha, w] in rule {
                         fit.add_weighted(self.camera.project_camera(&(a + (b - a) * alpha))?, w);

@@ -250,8 +250,8 @@ pub fn add_consistency(m: &mut Metrics, s: &Scenario, log: &[LogRow], c: &super:
         m.nees_fraction_inside = b.fraction_inside;
     }
     m.nis_camera_mean = finite_mean(&c.nis_camera);
-    m.nis_altimeter_mean = finite_mean(&c.nis_altimeter);
-    m.altimeter_gated = c.altimeter_gated;
+    m.nis_altimeter_mean = finite_mean(&c.altimeter.nis);
+    m.altimeter_gated = c.altimeter.gated;
     m.nis_heading_mean = finite_mean(&c.nis_heading);
     m.nis_size_mean = finite_mean(&c.nis_size);
     if c.nees_by_state_n > 0 {

@@ -130,11 +130,8 @@ pub struct Consistency {
     pub bias: Vec<BiasRow>,
     /// Centre NIS (2 dof) of every camera update.
     pub nis_camera: Vec<f64>,
-    /// NIS (1 dof) of every altimeter reading the filter fused (gated ones are not samples of
-    /// its consistency).
-    pub nis_altimeter: Vec<f64>,
-    /// Altimeter readings the gate rejected.
-    pub altimeter_gated: usize,
+    /// Altimeter NIS of the fused readings, and the gated count.
+    pub altimeter: crate::estimate::consistency::AltimeterNis,
     /// NIS (1 dof each) of the heading and size parts of every camera update.
     pub nis_heading: Vec<f64>,
     pub nis_size: Vec<f64>,
@@ -867,15 +864,8 @@ impl Sim {
                     threaded::exec_stage(&mut self.exec, StageJob::FuseAltimeter, t, || {
                         ekf.fuse_altimeter(t, r)
                     });
-                // As eval: the NIS of the readings the filter used (a gated outlier's NIS is
-                // its distance, not a consistency sample; one 1 % outlier made the mean 300).
                 if let Some(p) = out.report().and_then(|r| r.altimeter) {
-                    let c = &mut self.fusion.consistency;
-                    if p.fused() {
-                        c.nis_altimeter.push(p.nis);
-                    } else {
-                        c.altimeter_gated += 1;
-                    }
+                    self.fusion.consistency.altimeter.record(&p);
                 }
             }
         }
