@@ -1,5 +1,5 @@
-//! Sequence decoding throughput at 640x480 (issue 6 target: eval >= 150 frames/s on this
-//! 2-core machine). Criterion reports frames/s as "elements/s": ordered parallel decode
+//! Sequence decoding throughput at 640x480 (target: eval >= 150 frames/s on a 2-core
+//! machine). Criterion reports frames/s as "elements/s": ordered parallel decode
 //! (`for_each_frame_in_order`) against one-by-one `Sequence::decode`, for a clean rendered-
 //! like image and for the same image with per-pixel sensor noise (PNG's worst realistic case).
 

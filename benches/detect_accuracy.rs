@@ -1,11 +1,11 @@
-//! The detectors' accuracy table against the renderer's ground truth (issue 8, "Accuracy"),
-//! plus the measured pixel-convention offsets of each backend.
+//! The detectors' accuracy table against the renderer's ground truth, plus the measured
+//! pixel-convention offsets of each backend.
 //!
 //! `cargo bench --bench detect_accuracy -- [FRAMES_PER_CONDITION] [SEED] [BARE_FRAMES] [SWEEP]`
 //!
-//! `SWEEP` is `wide` (default, issue 16: tags 15-200+ px from altitudes 0.9-13 m drawn
-//! log-uniformly, roll and pitch up to 60 deg, with a table per tag-size class) or `narrow`
-//! (issue 8's sweep: altitude 1-10 m, tilt up to 20 deg).
+//! `SWEEP` is `wide` (default: tags 15-200+ px from altitudes 0.9-13 m drawn log-uniformly,
+//! roll and pitch up to 60 deg, with a table per tag-size class) or `narrow` (altitude
+//! 1-10 m, tilt up to 20 deg).
 
 use tagloop::camera::{CameraParams, TargetParams};
 use tagloop::detect::accuracy::{self, FrameScore, Stats, SweepSpec};

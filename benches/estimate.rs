@@ -1,4 +1,4 @@
-//! EKF timings (issue 4): one prediction sub-step, one camera update including the numerical
+//! EKF timings: one prediction sub-step, one camera update including the numerical
 //! Jacobian, and the re-propagation of 100 ms of 120 Hz IMU after a delayed frame.
 //!
 //! `cargo bench --no-default-features --bench estimate`

@@ -1,4 +1,4 @@
-//! Rendering throughput (issue 3): one frame at 320x240, 640x480 and 1280x960 with the
+//! Rendering throughput: one frame at 320x240, 640x480 and 1280x960 with the
 //! default camera model (area anti-aliasing, read + shot noise, vignetting, exposure), the
 //! quadrotor hovering 3 m up, slightly off the robot and tilted. Also: a moving quadrotor
 //! (motion blur integrates several instants) and anti-aliasing/noise off at 640x480; and a

@@ -18,12 +18,16 @@ use nalgebra::{SVector, Vector3};
 /// (re-exported as `sim::SimError`) and the pipeline's stages (`pipeline::StagesError`).
 #[derive(Debug, thiserror::Error)]
 pub enum ChainError {
+    /// A model or parameter file fails to load or validate.
     #[error(transparent)]
     Params(#[from] crate::params::ParamError),
+    /// The camera cannot be built from its parameters or cannot render a frame.
     #[error("camera: {0}")]
     Render(#[from] crate::camera::RenderError),
+    /// The tag detector cannot be built (unknown backend, not compiled in, unsupported family).
     #[error("detector: {0}")]
     Detect(#[from] crate::detect::DetectError),
+    /// The estimator's parameters or tag geometry are invalid.
     #[error("estimator: {0}")]
     Estimate(#[from] crate::estimate::EstimateError),
     /// The scenario or the run cannot go on (truth out of bounds, bad option for it).

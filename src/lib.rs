@@ -2,7 +2,7 @@
 //!
 //! A vision-in-the-loop perception pipeline for a quadrotor hovering over, and tracking, an
 //! AprilTag carried by a ground robot. It implements R. Beard, "Quadrotor Dynamics and Control"
-//! (BYU, 2008); doc comments cite its equation numbers, and `../shared/reference/errata.md`
+//! (BYU, 2008); doc comments cite its equation numbers, and `docs/beard-errata.md`
 //! lists where the printed text is wrong.
 //!
 //! Data flow, one module per stage:

@@ -1,9 +1,9 @@
 //! Input limits and guarded file access, shared by every reader and writer.
 //!
 //! Consumes paths and user-supplied numbers; produces bytes, checked numbers or a named
-//! error. Every limit a command enforces is a constant here (listed in the README's
-//! "Limits" section), so a reader never blocks on a FIFO, never reads `/dev/zero` until the
-//! kernel steps in, and no writer replaces a user's files without `--force`.
+//! error. Every limit a command enforces is a constant here (listed in docs/limits.md), so a
+//! reader never blocks on a FIFO, never reads `/dev/zero` until the kernel steps in, and no
+//! writer replaces a user's files without `--force`.
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -34,25 +34,44 @@ pub const RATE_RANGE_HZ: (f64, f64) = (0.1, 1000.0);
 pub const MAX_START_POSITION_M: f64 = 10_000.0;
 /// Truth beyond these bounds stops a simulation (position magnitude, m; speed, m/s).
 pub const MAX_TRUTH_POSITION_M: f64 = 1e4;
+/// Truth speed beyond which a simulation stops, m/s.
 pub const MAX_TRUTH_SPEED_MPS: f64 = 1e3;
 
 /// What went wrong reading an input file.
 #[derive(Debug, Error)]
 pub enum InputError {
+    /// The file does not exist.
     #[error("{path}: not found")]
-    NotFound { path: PathBuf },
+    NotFound {
+        /// The file.
+        path: PathBuf,
+    },
+    /// The path is a directory, FIFO, device or socket, not a regular file.
     #[error("{path}: not a regular file ({kind}); only regular files are read")]
-    NotRegular { path: PathBuf, kind: &'static str },
+    NotRegular {
+        /// The path.
+        path: PathBuf,
+        /// What it is instead (`a directory`, `a FIFO`, ...).
+        kind: &'static str,
+    },
+    /// The file is larger than the cap for its kind.
     #[error("{path}: {size} bytes is over the {cap}-byte limit for {what} files")]
     TooLarge {
+        /// The file.
         path: PathBuf,
+        /// Its size (or the bytes read before stopping), bytes.
         size: u64,
+        /// The cap, bytes.
         cap: u64,
+        /// The kind of file, as the cap names it (`text`, `image`, ...).
         what: &'static str,
     },
+    /// The file's metadata or contents cannot be read (text files: not UTF-8).
     #[error("{path}: cannot read: {source}")]
     Io {
+        /// The file.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
@@ -149,20 +168,48 @@ pub fn read_text(path: &Path) -> Result<String, InputError> {
 /// Why an output directory was refused.
 #[derive(Debug, Error)]
 pub enum OutputError {
+    /// The output directory's path exists and is not a directory.
     #[error("{flag} {path}: exists and is not a directory")]
-    NotADirectory { flag: String, path: PathBuf },
+    NotADirectory {
+        /// The option naming the path (`--out`).
+        flag: String,
+        /// The path.
+        path: PathBuf,
+    },
+    /// The output directory holds files and `--force` is not given.
     #[error("{flag} {path}: directory is not empty (its files would be overwritten); choose another directory or pass --force")]
-    NotEmpty { flag: String, path: PathBuf },
+    NotEmpty {
+        /// The option naming the path (`--out`).
+        flag: String,
+        /// The directory.
+        path: PathBuf,
+    },
+    /// The output file's path is a directory.
     #[error("{flag} {path}: is a directory, expected a file name")]
-    IsADirectory { flag: String, path: PathBuf },
+    IsADirectory {
+        /// The option naming the path (`--out`, `--mcap`).
+        flag: String,
+        /// The path.
+        path: PathBuf,
+    },
+    /// The output file exists and `--force` is not given.
     #[error(
         "{flag} {path}: file exists (it would be overwritten); choose another name or pass --force"
     )]
-    FileExists { flag: String, path: PathBuf },
+    FileExists {
+        /// The option naming the path (`--out`, `--mcap`).
+        flag: String,
+        /// The file.
+        path: PathBuf,
+    },
+    /// The output directory cannot be listed or created.
     #[error("{flag} {path}: cannot create: {source}")]
     Io {
+        /// The option naming the path (`--out`).
         flag: String,
+        /// The directory.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
@@ -219,9 +266,13 @@ pub fn prepare_output_file(path: &Path, force: bool, flag: &str) -> Result<(), O
 #[derive(Debug, Error, PartialEq)]
 #[error("{flag} must be in [{lo}, {hi}], got {value}")]
 pub struct RangeError {
+    /// The flag, as spelled on the command line.
     pub flag: String,
+    /// The value given, formatted.
     pub value: String,
+    /// Lower bound of the range, formatted.
     pub lo: String,
+    /// Upper bound of the range, formatted.
     pub hi: String,
 }
 

@@ -11,16 +11,25 @@ use crate::estimate::EstimatorParams;
 use crate::params::{self, ParamError};
 use crate::scenario::Scenario;
 use crate::sensors::SensorParams;
+use std::path::Path;
 
 /// Every model a run needs.
 #[derive(Debug, Clone)]
 pub struct Models {
+    /// The quadrotor's mass, geometry and rotor constants (`airframe.toml`).
     pub airframe: Airframe,
+    /// Gyro, accelerometer and altimeter models (`sensors.toml`), with the scenario's IMU bias
+    /// overrides applied.
     pub sensors: SensorParams,
+    /// The camera model (`camera.toml`), with the scenario's resolution and noise settings applied.
     pub camera: CameraParams,
+    /// The tag plate on the ground robot (`target.toml`).
     pub target: TargetParams,
+    /// Controller gains (`gains.toml`).
     pub gains: GainsFile,
+    /// The estimator's parameters (`estimator.toml`).
     pub estimator: EstimatorParams,
+    /// Tag detector configuration (`detector.toml`).
     pub detector: DetectorConfig,
 }
 
@@ -83,14 +92,14 @@ impl Models {
 /// A scenario's model file; an embedded scenario (no directory) names the embedded models by
 /// their path relative to `models/scenarios/` (e.g. `../target-landing.toml`), so a path that
 /// is not a file falls back to the embedded model of that name.
-fn load_or_embedded<T: serde::de::DeserializeOwned + crate::params::Validate>(
+fn load_or_embedded<T: crate::params::Shipped>(
     s: &Scenario,
     p: &std::path::Path,
 ) -> Result<T, ParamError> {
     let name = p.file_name().and_then(|n| n.to_str());
     match name {
         Some(n) if s.base_dir.is_none() && !p.exists() && params::embedded(n).is_ok() => {
-            params::load_embedded(n)
+            params::parse(params::embedded(n)?, &Path::new("<embedded>/models").join(n))
         }
         _ => params::load(p),
     }

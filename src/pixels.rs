@@ -117,7 +117,9 @@ pub fn size_rate(fs_pxm: f64, p_z_m: f64, p_z_rate_mps: f64) -> f64 {
 /// A straight line in the image: a point on it and its unit direction, px.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Line {
+    /// A point on the line, px.
     pub point: [f64; 2],
+    /// Unit direction of the line.
     pub dir: [f64; 2],
 }
 
@@ -137,6 +139,7 @@ pub struct LineFit {
 }
 
 impl LineFit {
+    /// An empty fit with moments taken about `origin` (a point near the data), px.
     pub fn new(origin: [f64; 2]) -> Self {
         Self {
             origin,
@@ -149,6 +152,7 @@ impl LineFit {
         }
     }
 
+    /// Adds point `p` with weight 1.
     pub fn add(&mut self, p: [f64; 2]) {
         self.add_weighted(p, 1.0);
     }

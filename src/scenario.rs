@@ -42,11 +42,13 @@ pub const EMBEDDED_SCENARIOS: &[(&str, &str)] = &[
 /// The default scenario of `tagloop sim`.
 pub const DEFAULT_SCENARIO: &str = "circle";
 
+/// `[quad]`: the quadrotor's start and height set point.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct QuadSetup {
     /// Initial position, NED, m.
     pub start_ned_m: [f64; 3],
+    /// Initial yaw, deg.
     #[serde(default)]
     pub yaw_deg: f64,
     /// Height above the tag to hold, m (eps_s^d = f S / height).
@@ -56,19 +58,25 @@ pub struct QuadSetup {
     pub height_step: Option<[f64; 2]>,
 }
 
+/// `[robot]`: the ground robot's start and trajectory.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct RobotSetup {
+    /// Initial position `[north, east]`, m.
     #[serde(default)]
     pub start_ne_m: [f64; 2],
+    /// Initial heading, deg.
     #[serde(default)]
     pub heading_deg: f64,
+    /// The trajectory profile the robot drives.
     pub trajectory: Profile,
 }
 
+/// `[camera]`: frame rate, latency, resolution, noise and blackouts of the simulated camera.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct CameraSetup {
+    /// Frame rate, Hz.
     pub rate_hz: f64,
     /// Capture-to-delivery latency seen by the estimator, s (simulated time).
     pub latency_s: f64,
@@ -89,6 +97,7 @@ pub struct CameraSetup {
     pub delayed_fusion: bool,
 }
 
+/// `[detector]`: which detector runs and how it searches.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct DetectorSetup {
@@ -109,21 +118,26 @@ pub struct DetectorSetup {
 pub enum InputSource {
     /// The EKF's estimate (default).
     Ekf,
-    /// The raw detector measurement (eqs. 42, 43 and Fig. 18), as the seed's equations use.
+    /// The raw detector measurement (eqs. 42, 43 and Fig. 18 of the reference).
     Raw,
     /// Ground truth (debugging).
     Truth,
 }
 
+/// `[control]`: where each control loop takes its input from, and the feedforward.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ControlSetup {
+    /// Input of the horizontal position loop (relative position and velocity).
     #[serde(default = "ekf")]
     pub position_source: InputSource,
+    /// Input of the altitude loop (the tag's image size `eps_s` and its rate).
     #[serde(default = "ekf")]
     pub altitude_source: InputSource,
+    /// Input of the roll and pitch feedback (`raw` has no attitude and uses the EKF's).
     #[serde(default = "ekf")]
     pub attitude_source: InputSource,
+    /// Input of the heading loop (relative yaw `psi_rel`).
     #[serde(default = "ekf")]
     pub heading_source: InputSource,
     /// Section 7.6 feedforward of the robot's communicated `V_t, u1, u2` (controller and
@@ -148,14 +162,19 @@ impl Default for ControlSetup {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Gust {
+    /// Start time, s.
     pub start_s: f64,
+    /// How long the force acts, s.
     pub duration_s: f64,
+    /// Force, NED, N.
     pub force_ned_n: [f64; 3],
 }
 
+/// `[disturbances]`: wind gusts and sensor biases forced on the run.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Disturbances {
+    /// Wind gusts; their forces add where they overlap.
     #[serde(default)]
     pub gusts: Vec<Gust>,
     /// Replaces the sensor model's gyro bias, rad/s.
@@ -237,22 +256,34 @@ impl Validate for LandingSetup {
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ModelFiles {
+    /// Airframe parameters (default the embedded `models/airframe.toml`).
     pub airframe: Option<PathBuf>,
+    /// Sensor models (default the embedded `models/sensors.toml`).
     pub sensors: Option<PathBuf>,
+    /// Camera model (default the embedded `models/camera.toml`).
     pub camera: Option<PathBuf>,
+    /// Ground robot and tag plate (default the embedded `models/target.toml`).
     pub target: Option<PathBuf>,
+    /// Controller gains (default the embedded `models/gains.toml`).
     pub gains: Option<PathBuf>,
+    /// Estimator parameters (default the embedded `models/estimator.toml`).
     pub estimator: Option<PathBuf>,
+    /// Detector settings (default the embedded `models/detector.toml`).
     pub detector: Option<PathBuf>,
 }
 
+/// A closed-loop run: one `models/scenarios/*.toml` file.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Scenario {
+    /// Scenario name, non-empty.
     pub name: String,
+    /// Free text describing the scenario.
     #[serde(default)]
     pub description: String,
+    /// Simulated duration, s.
     pub duration_s: f64,
+    /// Seed of every random stream of the run (same scenario and seed, same run).
     #[serde(default)]
     pub seed: u64,
     /// Truth integration step, s (1 kHz default).
@@ -264,14 +295,21 @@ pub struct Scenario {
     /// Extra window for "the last N seconds" metrics (e.g. after reacquisition), s.
     #[serde(default)]
     pub tail_s: Option<f64>,
+    /// `[quad]` table.
     pub quad: QuadSetup,
+    /// `[robot]` table.
     pub robot: RobotSetup,
+    /// `[camera]` table.
     pub camera: CameraSetup,
+    /// `[detector]` table.
     pub detector: DetectorSetup,
+    /// `[control]` table (default: every loop on the EKF, feedforward on).
     #[serde(default)]
     pub control: ControlSetup,
+    /// `[disturbances]` table (default: none).
     #[serde(default)]
     pub disturbances: Disturbances,
+    /// `[models]` table: model files replacing the embedded defaults.
     #[serde(default)]
     pub models: ModelFiles,
     /// Land on the robot ([`LandingSetup`]); absent: hold the set point for `duration_s`.
@@ -377,7 +415,7 @@ impl Scenario {
         let looks_like_file =
             name_or_path.contains(std::path::MAIN_SEPARATOR) || name_or_path.ends_with(".toml");
         if path.exists() || looks_like_file {
-            let mut s: Scenario = params::load(path)?;
+            let mut s: Scenario = params::load_plain(path)?;
             s.base_dir = path.parent().map(Path::to_path_buf);
             return Ok(s);
         }
@@ -395,7 +433,7 @@ impl Scenario {
                         .join(", "),
                 )
             })?;
-        params::parse(
+        params::parse_plain(
             text,
             &Path::new("<embedded>/models/scenarios").join(format!("{name_or_path}.toml")),
         )
@@ -428,6 +466,7 @@ impl Scenario {
             })
     }
 
+    /// Whether `t_s` falls in one of the camera's blackout windows.
     pub fn in_blackout(&self, t_s: f64) -> bool {
         self.camera
             .blackout_s
@@ -459,7 +498,7 @@ mod tests {
             .map(|(_, t)| *t)
             .expect("land");
         let bad = text.replace("final_height_m = 0.25", "final_height_m = 0.1");
-        let err = params::parse::<Scenario>(&bad, Path::new("land.toml"))
+        let err = params::parse_plain::<Scenario>(&bad, Path::new("land.toml"))
             .unwrap_err()
             .to_string();
         assert!(
@@ -467,7 +506,7 @@ mod tests {
             "{err}"
         );
         let bad = text.replace("max_attempts = 3", "max_attempts = 0");
-        let err = params::parse::<Scenario>(&bad, Path::new("land.toml"))
+        let err = params::parse_plain::<Scenario>(&bad, Path::new("land.toml"))
             .unwrap_err()
             .to_string();
         assert!(err.contains("landing.supervisor.max_attempts"), "{err}");
@@ -478,7 +517,7 @@ mod tests {
         let text = EMBEDDED_SCENARIOS[0]
             .1
             .replace("rate_hz = 30.0", "rate_hz = -30.0");
-        let err = params::parse::<Scenario>(&text, Path::new("bad.toml"))
+        let err = params::parse_plain::<Scenario>(&text, Path::new("bad.toml"))
             .unwrap_err()
             .to_string();
         assert!(

@@ -22,46 +22,47 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
+/// `[gyro]`: rate-gyro model (section 5.1).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct GyroParams {
+    /// Sample rate of the IMU (gyro and accelerometer share this clock), Hz.
     pub rate_hz: f64,
+    /// Gain `k` per axis (1: output calibrated in rad/s).
     pub gain: [f64; 3],
     /// Fixed bias (a known offset, e.g. a scenario's), rad/s.
     pub bias_radps: [f64; 3],
     /// White-noise density, rad/s/sqrt(Hz).
     pub noise_density_radps_per_sqrt_hz: [f64; 3],
     /// Standard deviation of the seeded turn-on bias, rad/s.
-    #[serde(default)]
     pub turn_on_bias_sigma_radps: [f64; 3],
     /// Bias random-walk density, rad/s^2/sqrt(Hz).
-    #[serde(default)]
     pub bias_random_walk_radps2_per_sqrt_hz: [f64; 3],
     /// Correlation time of the bias walk, s (0: a pure random walk).
-    #[serde(default)]
     pub bias_correlation_time_s: f64,
     /// Standard deviation of the seeded scale-factor error (fraction).
-    #[serde(default)]
     pub scale_factor_sigma: [f64; 3],
 }
 
+/// `[accel]`: accelerometer model (section 5.2).
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct AccelParams {
+    /// Accelerometer rate, Hz: sets its per-sample noise sigma (samples follow the gyro's clock).
     pub rate_hz: f64,
+    /// Gain `k` per axis (1: output calibrated in m/s^2).
     pub gain: [f64; 3],
     /// Fixed bias, m/s^2.
     pub bias_mps2: [f64; 3],
     /// White-noise density, m/s^2/sqrt(Hz).
     pub noise_density_mps2_per_sqrt_hz: [f64; 3],
-    #[serde(default)]
+    /// Standard deviation of the seeded turn-on bias, m/s^2.
     pub turn_on_bias_sigma_mps2: [f64; 3],
     /// Bias random-walk density, m/s^3/sqrt(Hz).
-    #[serde(default)]
     pub bias_random_walk_mps3_per_sqrt_hz: [f64; 3],
-    #[serde(default)]
+    /// Correlation time of the bias walk, s (0: a pure random walk).
     pub bias_correlation_time_s: f64,
-    #[serde(default)]
+    /// Standard deviation of the seeded scale-factor error (fraction).
     pub scale_factor_sigma: [f64; 3],
 }
 
@@ -82,24 +83,25 @@ impl AccelParams {
     }
 }
 
+/// `[altimeter]`: ultrasonic altimeter (sonar) model.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct AltimeterParams {
+    /// Sample rate, Hz.
     pub rate_hz: f64,
+    /// White noise, 1 sigma, m.
     pub noise_m: f64,
+    /// Farthest surface that gives a reading, m.
     pub max_range_m: f64,
+    /// Nearest surface that gives a reading (dead zone), m.
     pub min_range_m: f64,
     /// The beam also returns the robot's top plate (off: the ground only).
-    #[serde(default)]
     pub sees_plate: bool,
     /// Beam half-angle, deg.
-    #[serde(default)]
     pub beam_half_angle_deg: f64,
     /// Probability that a reading is an outlier, uniform over the range window.
-    #[serde(default)]
     pub outlier_probability: f64,
     /// Probability that a reading is missing (no echo).
-    #[serde(default)]
     pub dropout_probability: f64,
 }
 
@@ -107,12 +109,27 @@ pub struct AltimeterParams {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SensorParams {
+    /// Rate-gyro model.
     pub gyro: GyroParams,
+    /// Accelerometer model.
     pub accel: AccelParams,
+    /// Ultrasonic altimeter model.
     pub altimeter: AltimeterParams,
 }
 
+impl params::Shipped for SensorParams {
+    const FILE: &'static str = "sensors.toml";
+}
+
+impl Default for SensorParams {
+    /// The shipped `models/sensors.toml`.
+    fn default() -> Self {
+        <Self as params::Shipped>::shipped()
+    }
+}
+
 impl SensorParams {
+    /// The shipped `models/sensors.toml`.
     pub fn default_model() -> Result<Self, ParamError> {
         params::load_embedded("sensors.toml")
     }
@@ -236,15 +253,20 @@ impl Validate for SensorParams {
 /// One IMU sample. Gyro and accelerometer share the gyro's clock (one IMU chip).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ImuSample {
+    /// Sample time, s.
     pub t_s: f64,
+    /// Measured body rates `(p, q, r)`, body frame, rad/s.
     pub gyro_radps: Vector3<f64>,
+    /// Measured specific force, body frame, m/s^2.
     pub accel_mps2: Vector3<f64>,
 }
 
 /// One altimeter sample; `range_m` is `None` when out of range (no echo).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AltimeterSample {
+    /// Sample time, s.
     pub t_s: f64,
+    /// Measured range along body z, m.
     pub range_m: Option<f64>,
 }
 
@@ -264,10 +286,15 @@ pub fn specific_force_body(
 /// `(north_m, east_m)`, turned by `heading_rad`, its top `height_m` above the ground.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlateGeometry {
+    /// Plate centre north, m.
     pub north_m: f64,
+    /// Plate centre east, m.
     pub east_m: f64,
+    /// Plate heading, rad.
     pub heading_rad: f64,
+    /// Height of the plate's top above the ground, m.
     pub height_m: f64,
+    /// Edge of the square plate, m.
     pub size_m: f64,
 }
 
@@ -327,9 +354,13 @@ fn noisy<R: Rng>(rng: &mut R, sigma: f64) -> f64 {
 /// The IMU's current systematic errors: total bias (fixed + turn-on + walk) and gain per axis.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImuErrors {
+    /// Total gyro bias, body frame, rad/s.
     pub gyro_bias_radps: Vector3<f64>,
+    /// Total accelerometer bias, body frame, m/s^2.
     pub accel_bias_mps2: Vector3<f64>,
+    /// Gyro gain per axis, scale-factor error included.
     pub gyro_gain: Vector3<f64>,
+    /// Accelerometer gain per axis, scale-factor error included.
     pub accel_gain: Vector3<f64>,
 }
 
@@ -406,6 +437,7 @@ fn walk<R: Rng>(rng: &mut R, b: f64, q: f64, tau: f64, dt: f64) -> f64 {
 /// Samples the sensors on their own schedules.
 #[derive(Debug, Clone)]
 pub struct Sensors {
+    /// The sensor models sampled.
     pub params: SensorParams,
     next_imu_s: f64,
     next_alt_s: f64,

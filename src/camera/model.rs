@@ -18,17 +18,23 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct IntrinsicsSpec {
+    /// Image width, px.
     pub width: u32,
+    /// Image height, px.
     pub height: u32,
     /// Horizontal field of view, degrees; used when `fx` is absent.
     #[serde(default)]
     pub hfov_deg: Option<f64>,
+    /// Horizontal focal length, px; overrides `hfov_deg`.
     #[serde(default)]
     pub fx: Option<f64>,
+    /// Vertical focal length, px (default `fx`).
     #[serde(default)]
     pub fy: Option<f64>,
+    /// Principal point x, px (default `(W - 1) / 2`).
     #[serde(default)]
     pub cx: Option<f64>,
+    /// Principal point y, px (default `(H - 1) / 2`).
     #[serde(default)]
     pub cy: Option<f64>,
 }
@@ -36,15 +42,23 @@ pub struct IntrinsicsSpec {
 /// Resolved pinhole intrinsics, pixels.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 pub struct Intrinsics {
+    /// Image width, px.
     pub width: u32,
+    /// Image height, px.
     pub height: u32,
+    /// Horizontal focal length, px.
     pub fx: f64,
+    /// Vertical focal length, px.
     pub fy: f64,
+    /// Principal point x (OpenCV pixel convention), px.
     pub cx: f64,
+    /// Principal point y (OpenCV pixel convention), px.
     pub cy: f64,
 }
 
 impl IntrinsicsSpec {
+    /// Resolves the focal lengths and principal point, checking the size (8 to 16384 px a side)
+    /// and the values.
     pub fn resolve(&self) -> Result<Intrinsics, FieldError> {
         if self.width < 8 || self.height < 8 || self.width > 16384 || self.height > 16384 {
             return Err(FieldError::new(
@@ -88,17 +102,22 @@ impl IntrinsicsSpec {
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Distortion {
+    /// First radial coefficient.
     #[serde(default)]
     pub k1: f64,
+    /// Second radial coefficient.
     #[serde(default)]
     pub k2: f64,
+    /// First tangential coefficient.
     #[serde(default)]
     pub p1: f64,
+    /// Second tangential coefficient.
     #[serde(default)]
     pub p2: f64,
 }
 
 impl Distortion {
+    /// Whether every coefficient is zero (no distortion).
     pub fn is_zero(&self) -> bool {
         self.k1 == 0.0 && self.k2 == 0.0 && self.p1 == 0.0 && self.p2 == 0.0
     }
@@ -134,6 +153,7 @@ impl Distortion {
 #[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Mount {
+    /// Optical centre in body coordinates, m.
     #[serde(default)]
     pub offset_m: [f64; 3],
     /// Extra rotation of the camera about its own x, y, z axes, degrees.
@@ -144,7 +164,9 @@ pub struct Mount {
 /// A resolved camera: intrinsics, distortion and the body-to-camera transform.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Camera {
+    /// Pinhole intrinsics.
     pub k: Intrinsics,
+    /// Lens distortion.
     pub distortion: Distortion,
     /// `R_b^c` including the mounting tilt.
     pub camera_from_body: Matrix3<f64>,
@@ -153,6 +175,8 @@ pub struct Camera {
 }
 
 impl Camera {
+    /// The camera with intrinsics `k`, `distortion` and mounting `mount` (tilt applied after the
+    /// nominal section 5.3 rotation).
     pub fn new(k: Intrinsics, distortion: Distortion, mount: &Mount) -> Self {
         let t = mount.tilt_deg.map(f64::to_radians);
         let tilt = frames::rot_x(t[0]) * frames::rot_y(t[1]) * frames::rot_z(t[2]);

@@ -16,17 +16,37 @@ pub const MAX_MOTION_SAMPLES: u32 = 32;
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct CameraParams {
+    /// `[intrinsics]`: image size and field of view or focal lengths.
     pub intrinsics: IntrinsicsSpec,
+    /// `[distortion]`: lens distortion (default none).
     #[serde(default)]
     pub distortion: Distortion,
+    /// `[mount]`: camera position and tilt on the body (default nominal).
     #[serde(default)]
     pub mount: Mount,
+    /// `[render]`: anti-aliasing.
     #[serde(default)]
     pub render: RenderSettings,
+    /// `[scene]`: reflectances and the procedural ground.
     #[serde(default)]
     pub scene: SceneSettings,
+    /// `[sensor]`: exposure, noise, vignetting and motion blur.
     #[serde(default)]
     pub sensor: SensorSettings,
+}
+
+impl params::Shipped for CameraParams {
+    const FILE: &'static str = "camera.toml";
+    /// A file that states its intrinsics states them whole: a field of view or the focal
+    /// lengths and principal point, never a mix with the shipped field of view.
+    const WHOLE_TABLES: &'static [&'static str] = &["intrinsics"];
+}
+
+impl Default for CameraParams {
+    /// The shipped `models/camera.toml`.
+    fn default() -> Self {
+        <Self as params::Shipped>::shipped()
+    }
 }
 
 /// How edges are anti-aliased.
@@ -46,6 +66,7 @@ pub enum Antialias {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct RenderSettings {
+    /// How edges are anti-aliased.
     pub antialias: Antialias,
     /// Samples per axis for supersampled pixels (1..=16).
     pub supersample: u32,
@@ -66,6 +87,7 @@ impl Default for RenderSettings {
 pub struct SceneSettings {
     /// Ground reflectance range of the procedural texture.
     pub ground_albedo_min: f64,
+    /// Upper end of the ground reflectance range.
     pub ground_albedo_max: f64,
     /// Largest wavelength of the ground's value noise, m (rounded to a power-of-two number of
     /// texels, at most the 1024-texel tile; octaves halve it down to 4 texels).
@@ -110,10 +132,15 @@ pub struct SensorSettings {
     /// Exposure (shutter open) time, s: the motion-blur window and, with `exposure.enabled`,
     /// the brightness.
     pub exposure_time_s: f64,
+    /// Brightness from the exposure time and gain.
     pub exposure: ExposureSettings,
+    /// Additive Gaussian read noise.
     pub read_noise: ReadNoiseSettings,
+    /// Photon shot noise.
     pub shot_noise: ShotNoiseSettings,
+    /// Natural (cos^4) vignetting.
     pub vignetting: VignettingSettings,
+    /// Motion blur over the exposure.
     pub motion_blur: MotionBlurSettings,
 }
 
@@ -135,7 +162,9 @@ impl Default for SensorSettings {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExposureSettings {
+    /// Scale the brightness by gain and exposure (off: `DN = 255 * albedo`).
     pub enabled: bool,
+    /// Sensor gain (1: albedo 1 reaches full scale at `full_scale_exposure_s`).
     pub gain: f64,
     /// Exposure at which albedo 1 reaches full scale (255 DN) at gain 1, s.
     pub full_scale_exposure_s: f64,
@@ -155,7 +184,9 @@ impl Default for ExposureSettings {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReadNoiseSettings {
+    /// Add read noise.
     pub enabled: bool,
+    /// Read noise standard deviation, DN.
     pub sigma_dn: f64,
 }
 
@@ -173,7 +204,9 @@ impl Default for ReadNoiseSettings {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct ShotNoiseSettings {
+    /// Add shot noise.
     pub enabled: bool,
+    /// Electrons of a full-scale pixel at gain 1.
     pub full_well_e: f64,
 }
 
@@ -192,7 +225,9 @@ impl Default for ShotNoiseSettings {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct VignettingSettings {
+    /// Apply vignetting.
     pub enabled: bool,
+    /// Fraction of the cos^4 fall-off applied (0: none, 1: the full law).
     pub strength: f64,
 }
 
@@ -210,6 +245,7 @@ impl Default for VignettingSettings {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct MotionBlurSettings {
+    /// Integrate the pose over the exposure.
     pub enabled: bool,
     /// Image motion per time sample, px: `samples = ceil(motion_px / px_per_sample)`.
     pub px_per_sample: f64,

@@ -30,6 +30,7 @@ pub const TAG36H11_NCODES: u32 = 587;
 /// Tag families the renderer can draw.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
 pub enum TagFamily {
+    /// The AprilTag 3 tag36h11 family.
     #[serde(rename = "tag36h11")]
     Tag36h11,
     /// A plain black square of size `S` in a white quiet zone (tag36h11 layout with every data
@@ -42,7 +43,9 @@ pub enum TagFamily {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct TargetParams {
+    /// Family of the tag(s) on the plate.
     pub tag_family: TagFamily,
+    /// Id of the main tag.
     pub tag_id: u32,
     /// Edge of the tag's black border, m.
     pub tag_size_m: f64,
@@ -55,14 +58,28 @@ pub struct TargetParams {
     pub extra_tags: Vec<PlateTag>,
 }
 
+impl params::Shipped for TargetParams {
+    const FILE: &'static str = "target.toml";
+}
+
+impl Default for TargetParams {
+    /// The shipped `models/target.toml`.
+    fn default() -> Self {
+        <Self as params::Shipped>::shipped()
+    }
+}
+
 /// One tag on the plate: its id, the edge of its black border and the offset of its centre
 /// from the plate centre in the plate frame (`[forward, right]`, forward = the robot's heading
 /// `psi_t`, the tag's top edge), m. Tags are not rotated against the plate.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PlateTag {
+    /// Tag id.
     pub id: u32,
+    /// Edge of the tag's black border, m.
     pub size_m: f64,
+    /// Centre offset from the plate centre, `[forward, right]`, m.
     #[serde(default)]
     pub offset_m: [f64; 2],
 }
@@ -91,8 +108,11 @@ pub struct TagGrid {
 /// Where a tag's bitmap lies on the [`TagGrid`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TagPlacement {
+    /// The tag.
     pub tag: PlateTag,
+    /// First grid column of the tag's bitmap.
     pub col0: usize,
+    /// First grid row of the tag's bitmap.
     pub row0: usize,
     /// Grid cells per bitmap cell.
     pub scale: usize,
@@ -255,14 +275,20 @@ impl Validate for TargetParams {
 /// Failure building the scene.
 #[derive(Debug, Error)]
 pub enum SceneError {
+    /// The AprilTag library cannot create the named family.
     #[error("AprilTag family {0} could not be created")]
     FamilyUnavailable(&'static str),
+    /// The tag id is beyond the family's codes.
     #[error("tag id {id} out of range for {family} ({ncodes} codes)")]
     BadId {
+        /// The family.
         family: &'static str,
+        /// The id asked for.
         id: u32,
+        /// Number of codes in the family.
         ncodes: u32,
     },
+    /// The family's code table has a layout the bitmap builder does not handle.
     #[error("AprilTag family layout not supported: {0}")]
     Layout(String),
 }
@@ -274,6 +300,7 @@ pub struct TagBitmap {
     pub total_width: usize,
     /// Cells per side of the black border (its outer edge is the tag size `S`).
     pub width_at_border: usize,
+    /// Cell colours, row-major, `total_width` per row, `true` = white.
     pub white: Vec<bool>,
 }
 
@@ -492,6 +519,7 @@ impl QuadPose {
         }
     }
 
+    /// Whether every value is finite.
     pub fn is_finite(&self) -> bool {
         self.position_ned_m.iter().all(|v| v.is_finite())
             && self.euler_rad.iter().all(|v| v.is_finite())
@@ -503,7 +531,9 @@ impl QuadPose {
 /// The ground robot's pose (section 7.6 unicycle) at the frame time.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TargetPose {
+    /// Plate centre north, NED, m.
     pub north_m: f64,
+    /// Plate centre east, NED, m.
     pub east_m: f64,
     /// `psi_t`, rad: the direction the tag's top edge faces.
     pub heading_rad: f64,
@@ -536,6 +566,7 @@ impl TargetPose {
         }
     }
 
+    /// Whether every value is finite.
     pub fn is_finite(&self) -> bool {
         [
             self.north_m,

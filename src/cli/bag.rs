@@ -5,7 +5,7 @@ use clap::Args;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// The bag's topic names (defaults: the issue's).
+/// The bag's topic names (defaults: the usual ROS 2 driver names).
 #[derive(Args, Debug, Clone)]
 pub struct TopicArgs {
     /// sensor_msgs/Image (mono8, rgb8, bgr8) or CompressedImage (png, jpeg).

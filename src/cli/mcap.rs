@@ -297,7 +297,7 @@ pub enum CompressionArg {
     Zstd,
 }
 
-/// The budget of issue 14: writing may slow `sim --no-video` by at most 20 %.
+/// The MCAP writing budget: `--mcap` may slow `sim --no-video` by at most 20 %.
 #[cfg(feature = "mcap")]
 pub const MCAP_BUDGET_RATIO: f64 = 1.2;
 

@@ -26,8 +26,11 @@ pub struct DesignParams {
     pub torque_fraction: f64,
     /// Step sizes `A` that just saturate each loop.
     pub attitude_step_deg: f64,
+    /// Yaw step `A`, deg.
     pub yaw_step_deg: f64,
+    /// Horizontal position step `A`, m.
     pub position_step_m: f64,
+    /// Height step `A`, m.
     pub altitude_step_m: f64,
     /// Largest commanded tilt; sets the horizontal acceleration limit `g tan(tilt)`.
     pub max_tilt_deg: f64,
@@ -42,10 +45,15 @@ pub struct DesignParams {
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct GainOverrides {
+    /// Roll attitude loop.
     pub roll: Option<PidGains>,
+    /// Pitch attitude loop.
     pub pitch: Option<PidGains>,
+    /// Heading loop.
     pub yaw: Option<PidGains>,
+    /// x position loop (vehicle-1).
     pub x: Option<PidGains>,
+    /// y position loop (vehicle-1).
     pub y: Option<PidGains>,
     /// In eps_s space (eq. 72 with the gains *not* multiplied by fS).
     pub altitude: Option<PidGains>,
@@ -55,12 +63,26 @@ pub struct GainOverrides {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct GainsFile {
+    /// `[design]`: the inputs of the section 7.2 design.
     pub design: DesignParams,
+    /// `[override.<loop>]`: explicit gains replacing the designed ones.
     #[serde(default, rename = "override")]
     pub overrides: GainOverrides,
 }
 
+impl params::Shipped for GainsFile {
+    const FILE: &'static str = "gains.toml";
+}
+
+impl Default for GainsFile {
+    /// The shipped `models/gains.toml`.
+    fn default() -> Self {
+        <Self as params::Shipped>::shipped()
+    }
+}
+
 impl GainsFile {
+    /// The shipped `models/gains.toml`.
     pub fn default_model() -> Result<Self, ParamError> {
         params::load_embedded("gains.toml")
     }
@@ -108,27 +130,36 @@ impl Validate for GainsFile {
 /// One designed loop, with what it was designed from (for printing).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct LoopDesign {
+    /// The gains in use (designed, or the override).
     pub gains: PidGains,
     /// Natural frequency of the PD loop, rad/s.
     pub omega_n: f64,
     /// Actuator limit M and step A used by `k_p = M / A`.
     pub limit_m: f64,
+    /// The step `A`: rad for the attitude and heading loops, m for position and altitude.
     pub step_a: f64,
+    /// The gains come from `[override]` rather than the design.
     pub overridden: bool,
 }
 
 /// All gains of section 7.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Gains {
+    /// Roll attitude loop (section 7.2), torque in N m.
     pub roll: LoopDesign,
+    /// Pitch attitude loop (section 7.2), torque in N m.
     pub pitch: LoopDesign,
+    /// Heading loop (section 7.5), torque in N m.
     pub yaw: LoopDesign,
+    /// x position loop (section 7.4), acceleration in m/s^2.
     pub x: LoopDesign,
+    /// y position loop (section 7.4), acceleration in m/s^2.
     pub y: LoopDesign,
     /// eps_s-space gains (k_ps, k_is, k_ds); eq. (72)'s hatted gains are these times fS.
     pub altitude: LoopDesign,
     /// Horizontal acceleration limit g tan(max_tilt), m/s^2.
     pub accel_limit_mps2: f64,
+    /// Largest commanded roll and pitch, rad.
     pub max_tilt_rad: f64,
     /// Vertical acceleration limit |u_z|, m/s^2.
     pub uz_limit_mps2: f64,

@@ -40,6 +40,7 @@ pub struct LandingParams {
     pub max_attempts: u32,
     /// Height to climb back to after an abort, m; also the rate the climb uses, m/s.
     pub climb_height_m: f64,
+    /// Climb rate after an abort, m/s.
     pub climb_rate_mps: f64,
 }
 
@@ -71,11 +72,13 @@ pub enum AltitudeCommand {
 /// The estimate the supervisor reads at one control update.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LandingInput {
+    /// Time of the update, s.
     pub t_s: f64,
     /// Time of the tracker's most recent fix, if any.
     pub last_fix_s: Option<f64>,
     /// Estimated relative position and velocity (vehicle-1 frame, `p_z < 0` above the tag).
     pub rel_pos_m: Vector3<f64>,
+    /// Estimated relative velocity, vehicle-1, m/s.
     pub rel_vel_mps: Vector3<f64>,
 }
 
@@ -101,6 +104,7 @@ impl Landing {
         }
     }
 
+    /// The supervisor's current phase.
     pub fn phase(&self) -> Phase {
         self.phase
     }

@@ -27,9 +27,13 @@ use serde::Serialize;
 /// (quadrotor relative to the tag, vehicle-1 frame, `p_z < 0` above).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlInput {
+    /// Relative position `p` (quadrotor relative to the tag), vehicle-1, m.
     pub rel_pos_m: Vector3<f64>,
+    /// Relative velocity, vehicle-1, m/s.
     pub rel_vel_mps: Vector3<f64>,
+    /// Roll `phi`, rad.
     pub phi_rad: f64,
+    /// Pitch `theta`, rad.
     pub theta_rad: f64,
     /// Relative heading `psi - psi_t` (section 7.5's `psi_tilde`).
     pub psi_rel_rad: f64,
@@ -37,6 +41,7 @@ pub struct ControlInput {
     pub rates_radps: Vector3<f64>,
     /// `eps_s` and its rate (px, px/s) for the vision altitude loop (72).
     pub eps_s_px: f64,
+    /// Rate of `eps_s`, px/s.
     pub eps_s_rate_pxps: f64,
     /// Target acceleration in the vehicle-1 frame and turn rate, when communicated (7.6).
     pub feedforward: Option<Feedforward>,
@@ -92,8 +97,11 @@ pub struct Setpoint {
 pub struct ControlOutput {
     /// `(F, tau_phi, tau_theta, tau_psi)`.
     pub wrench: [f64; 4],
+    /// Commanded accelerations `(u_x, u_y, u_z)` of the position and altitude loops, m/s^2.
     pub u_xyz: [f64; 3],
+    /// Commanded roll (eq. 67), rad.
     pub phi_c_rad: f64,
+    /// Commanded pitch (eq. 68), rad.
     pub theta_c_rad: f64,
     /// Some input was non-finite: the previous output was held.
     pub held: bool,
@@ -102,6 +110,7 @@ pub struct ControlOutput {
 /// The section 7 controller.
 #[derive(Debug, Clone)]
 pub struct Controller {
+    /// The loop gains.
     pub gains: Gains,
     mass_kg: f64,
     g: f64,
@@ -118,6 +127,8 @@ pub struct Controller {
 }
 
 impl Controller {
+    /// A controller for airframe `af` with `gains`, for a camera of focal length `focal_px` (px)
+    /// and a tag of edge `tag_size_m` (m).
     pub fn new(af: &Airframe, gains: Gains, focal_px: f64, tag_size_m: f64) -> Self {
         let hover = af.mass_kg * af.gravity_mps2;
         Self {
@@ -143,6 +154,7 @@ impl Controller {
         }
     }
 
+    /// `f S`: focal length times tag size, px m (eq. 72's gain factor).
     pub fn fs_pxm(&self) -> f64 {
         self.fs_pxm
     }
@@ -308,6 +320,7 @@ impl Controller {
         })
     }
 
+    /// The output's wrench `(F, tau_phi, tau_theta, tau_psi)` as a vector.
     pub fn wrench(out: &ControlOutput) -> Vector4<f64> {
         Vector4::from(out.wrench)
     }

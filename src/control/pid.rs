@@ -8,8 +8,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PidGains {
+    /// Proportional gain.
     pub kp: f64,
+    /// Integral gain.
     pub ki: f64,
+    /// Derivative gain, on the measured rate.
     pub kd: f64,
     /// Symmetric output limit (|u| <= limit).
     pub limit: f64,
@@ -19,11 +22,13 @@ pub struct PidGains {
 /// so a step in the reference does not kick the output (section 7.2's `-k_d p` form).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Pid {
+    /// Gains and output limit.
     pub gains: PidGains,
     integral: f64,
 }
 
 impl Pid {
+    /// A PID with an empty integrator.
     pub fn new(gains: PidGains) -> Self {
         Self {
             gains,
@@ -31,10 +36,12 @@ impl Pid {
         }
     }
 
+    /// Empties the integrator.
     pub fn reset(&mut self) {
         self.integral = 0.0;
     }
 
+    /// The integrator state `int(e)`.
     pub fn integral(&self) -> f64 {
         self.integral
     }

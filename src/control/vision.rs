@@ -19,13 +19,19 @@ use nalgebra::{Vector3, Vector4};
 /// The relative state a [`ControlInput`] is built from (crate convention, vehicle-1 frame).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RelativeFix {
+    /// Relative position `p` (quadrotor relative to the tag), vehicle-1, m.
     pub pos_m: Vector3<f64>,
+    /// Relative velocity, vehicle-1, m/s.
     pub vel_mps: Vector3<f64>,
+    /// Roll `phi`, rad.
     pub phi_rad: f64,
+    /// Pitch `theta`, rad.
     pub theta_rad: f64,
+    /// Relative heading `psi - psi_t`, rad.
     pub psi_rel_rad: f64,
     /// `eps_s` and its rate, px and px/s.
     pub eps_s_px: f64,
+    /// Rate of `eps_s`, px/s.
     pub eps_s_rate_pxps: f64,
     /// The position is a fix (else the horizontal error and the heading are held at zero).
     pub have_fix: bool,
@@ -184,6 +190,7 @@ impl VisionController {
         self.landing.as_ref()
     }
 
+    /// The section 7 controller.
     pub fn controller(&self) -> &Controller {
         &self.controller
     }

@@ -39,24 +39,32 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 use thiserror::Error;
 
+/// Why an evaluation cannot run or finish.
 #[derive(Debug, Error)]
 pub enum EvalError {
+    /// The sequence cannot be opened or read, or an output file cannot be written.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    /// The detector cannot be created or fails on a frame.
     #[error("detector: {0}")]
     Detect(#[from] DetectError),
+    /// The estimator cannot be built from its parameters or the sequence's camera.
     #[error("estimator: {0}")]
     Estimate(#[from] EstimateError),
+    /// The shipped detector settings do not parse.
     #[error("parameters: {0}")]
     Params(#[from] crate::params::ParamError),
+    /// A plot cannot be drawn or written.
     #[error("plot: {0}")]
     Plot(#[from] crate::plot::PlotError),
+    /// An option is out of range or missing for this sequence (the message says which).
     #[error("eval: {0}")]
     Invalid(String),
 }
 
 /// Smallest and largest tag edge `eval` accepts, m (a 5 mm tag to a 10 m sign).
 pub const MIN_TAG_SIZE_M: f64 = 0.005;
+/// Largest tag edge `eval` accepts, m.
 pub const MAX_TAG_SIZE_M: f64 = 10.0;
 /// Highest tag plane above the ground, m.
 pub const MAX_PLATE_HEIGHT_M: f64 = 10.0;
@@ -96,6 +104,8 @@ pub struct EvalOptions {
 pub trait EvalObserver {
     /// Called once, with the opened sequence, before the first frame.
     fn start(&mut self, _seq: &Sequence) {}
+    /// Called once per decoded frame, with its timestamp (ns), the image and the detection and
+    /// fusion report.
     fn frame(&mut self, _t_ns: u64, _image: &image::GrayImage, _report: &FrameReport<'_>) {}
 }
 
@@ -123,50 +133,71 @@ impl Default for EvalOptions {
 /// The `--json` report (exactly these keys; `null` where a metric has no data).
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalReport {
+    /// Frames the sequence lists in `cam0/data.csv`.
     pub frames: usize,
+    /// Frames decoded and replayed.
     pub frames_read: usize,
+    /// Frames skipped: listed but unusable on reading, plus those that failed to decode.
     pub frames_skipped: usize,
+    /// Frames in which the tracked tag was detected.
     pub detections: usize,
+    /// `detections / frames_read`.
     pub detection_rate: Option<f64>,
+    /// RMS distance of the detected tag centre from the `tags.csv` centre, px.
     pub pixel_rms_px: Option<f64>,
+    /// RMS of the 3-D relative-position error (vehicle-1 frame), m.
     pub pos_rmse_m: Option<f64>,
+    /// RMS of the horizontal relative-position error, m.
     pub pos_rmse_xy_m: Option<f64>,
+    /// RMS of the vertical relative-position error, m.
     pub pos_rmse_z_m: Option<f64>,
+    /// RMS of the roll and pitch errors, rad.
     pub att_rmse_rad: Option<f64>,
     /// Mean NEES over every state of the filter that has a truth (`nees_dof`: 9 for
     /// `beard9`, 15 with the bias states, whose truth is the ground truth's `b_w` / `b_a`
     /// columns; a recording carries no scale factors, so the 17-state filter's NEES is that
     /// of its first 15 states with their marginal covariance).
     pub nees_mean: Option<f64>,
+    /// Number of states of the filter (9, 15 or 17).
     pub state_dim: usize,
+    /// Number of states the NEES covers (those with a truth).
     pub nees_dof: usize,
     /// Two-sided 95 % chi-square bounds of one NEES sample, and the fraction inside.
     pub nees_bounds: Option<[f64; 2]>,
     /// The NEES's diagnosis by state (`nees_dof` entries, mean of `e_i^2 / P_ii` over the
     /// scored samples; ~1 each for a consistent filter): which state claims too much.
     pub nees_by_state: Option<Vec<f64>>,
+    /// Fraction of the NEES samples inside `nees_bounds`.
     pub nees_fraction_inside: Option<f64>,
     /// Mean centre NIS (2 dof) and altimeter NIS (1 dof). The altimeter's is over the readings
     /// the filter fused (accepted or re-admitted by its gate): a gated-out outlier is not a
     /// sample of the noise model the NIS checks; those are counted below.
     pub nis_camera_mean: Option<f64>,
+    /// Mean altimeter NIS (1 dof) over the fused readings.
     pub nis_altimeter_mean: Option<f64>,
     /// Altimeter readings that reached the gate, and those it rejected (and their fraction).
     pub altimeter_gated: usize,
+    /// `altimeter_gated` as a fraction of the readings that reached the gate.
     pub altimeter_gated_fraction: Option<f64>,
     /// Final z scale-factor estimates `[s_gz, s_az]` and their standard deviations
     /// (`[imu_scale] enabled = true`; null otherwise).
     pub scale_factor_est: Option<[f64; 2]>,
+    /// Standard deviations of `scale_factor_est`.
     pub scale_factor_sigma: Option<[f64; 2]>,
     /// Final gyro / accelerometer bias estimate (None for `beard9`), and the truth then.
     pub gyro_bias_est: Option<[f64; 3]>,
+    /// Final accelerometer bias estimate, body frame, m/s^2 (None for `beard9`).
     pub accel_bias_est: Option<[f64; 3]>,
+    /// Ground-truth gyro bias at the last sample with a bias estimate, body frame, rad/s.
     pub gyro_bias_true: Option<[f64; 3]>,
+    /// Ground-truth accelerometer bias at the last sample with a bias estimate, body frame, m/s^2.
     pub accel_bias_true: Option<[f64; 3]>,
     /// Time from the first fix until the gyro-bias estimate is within 10 % of the truth's
     /// magnitude (and stays there), s.
     pub gyro_bias_10pct_s: Option<f64>,
+    /// Frames read per second of replay wall time (decoding, detection and filtering).
     pub fps: f64,
+    /// Non-fatal problems found reading and replaying the sequence (`{file, line, reason}`).
     pub errors: Vec<Problem>,
     /// Why each `null` metric above has no value (metric name -> reason); empty when every
     /// metric was computed.
@@ -176,21 +207,27 @@ pub struct EvalReport {
 /// One scored filter sample (at an IMU time, after the first fix).
 #[derive(Debug, Clone, Copy)]
 pub struct Sample {
+    /// IMU timestamp of the sample, ns.
     pub t_ns: u64,
+    /// Estimated relative state (p v1, v v1, phi, theta, psi_rel): the filter's first 9 states.
     pub est_x: [f64; 9],
+    /// Standard deviations of `est_x`.
     pub est_sigma: [f64; 9],
     /// Truth relative state (p v1, v v1, phi, theta, psi_rel) when ground truth and target
     /// exist at this time.
     pub truth_x: Option<[f64; 9]>,
+    /// NEES over the first `nees_dof` states; `None` without truth or with a singular covariance.
     pub nees: Option<f64>,
     /// Estimated and true gyro bias (bias-aware filter with ground truth), rad/s.
     pub gyro_bias: Option<([f64; 3], [f64; 3])>,
+    /// Estimated and true accelerometer bias (bias-aware filter with ground truth), m/s^2.
     pub accel_bias: Option<([f64; 3], [f64; 3])>,
 }
 
 /// NIS of one fused camera frame.
 #[derive(Debug, Clone, Copy)]
 pub struct Innovation {
+    /// Capture timestamp of the frame, ns.
     pub t_ns: u64,
     /// Tag-centre NIS (2 dof).
     pub center_nis: Option<f64>,
@@ -201,8 +238,11 @@ pub struct Innovation {
 /// Everything an evaluation produced.
 #[derive(Debug, Clone)]
 pub struct EvalResult {
+    /// The `--json` report.
     pub report: EvalReport,
+    /// Every scored filter sample, in time order.
     pub samples: Vec<Sample>,
+    /// The NIS of every fused camera frame, in time order.
     pub innovations: Vec<Innovation>,
 }
 
@@ -703,9 +743,11 @@ fn pose(t_ns: u64, x: &[f64; 9]) -> TumPose {
 /// Files written by [`write_outputs`].
 #[derive(Debug, Clone, Serialize)]
 pub struct OutputFiles {
+    /// The estimated relative trajectory (TUM format).
     pub est_tum: PathBuf,
     /// Absent without ground truth.
     pub gt_tum: Option<PathBuf>,
+    /// The plots written (`estimate.png`, `nis.png`).
     pub plots: Vec<PathBuf>,
 }
 

@@ -17,27 +17,43 @@ pub const FORMAT_VERSION: u32 = 1;
 
 /// File paths relative to the sequence root.
 pub mod paths {
+    /// The sequence description (`DatasetMeta`).
     pub const DATASET_YAML: &str = "dataset.yaml";
+    /// Camera frame index: timestamp and image file name per frame.
     pub const CAM0_CSV: &str = "mav0/cam0/data.csv";
+    /// Directory of the camera images.
     pub const CAM0_DATA: &str = "mav0/cam0/data";
+    /// Camera description (`CameraSensor`).
     pub const CAM0_SENSOR: &str = "mav0/cam0/sensor.yaml";
+    /// Renderer's per-frame tag truth (`TagTruthRecord` rows).
     pub const CAM0_TAGS: &str = "mav0/cam0/tags.csv";
+    /// IMU samples (`ImuRecord` rows).
     pub const IMU0_CSV: &str = "mav0/imu0/data.csv";
+    /// IMU description (`ImuSensor`).
     pub const IMU0_SENSOR: &str = "mav0/imu0/sensor.yaml";
+    /// Altimeter samples (`AltimeterRecord` rows).
     pub const ALTIMETER0_CSV: &str = "mav0/altimeter0/data.csv";
+    /// Ground-truth body state (`GroundTruthRecord` rows).
     pub const GROUND_TRUTH_CSV: &str = "mav0/state_groundtruth_estimate0/data.csv";
+    /// Ground-robot state (`TargetRecord` rows).
     pub const TARGET0_CSV: &str = "mav0/target0/data.csv";
 }
 
 /// CSV header lines as written (EuRoC spelling; the ground-truth header has spaces after the
 /// commas, exactly as in the EuRoC files, the others do not).
 pub mod headers {
+    /// Header of `cam0/data.csv`.
     pub const CAM0: &str = "#timestamp [ns],filename";
+    /// Header of `imu0/data.csv`.
     pub const IMU0: &str = "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]";
+    /// Header of `altimeter0/data.csv`.
     pub const ALTIMETER0: &str = "#timestamp [ns],range [m]";
+    /// Header of `state_groundtruth_estimate0/data.csv` (spaces after the commas, as in EuRoC).
     pub const GROUND_TRUTH: &str = "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z [], v_RS_R_x [m s^-1], v_RS_R_y [m s^-1], v_RS_R_z [m s^-1], b_w_RS_S_x [rad s^-1], b_w_RS_S_y [rad s^-1], b_w_RS_S_z [rad s^-1], b_a_RS_S_x [m s^-2], b_a_RS_S_y [m s^-2], b_a_RS_S_z [m s^-2]";
+    /// Header of `target0/data.csv`.
     pub const TARGET0: &str =
         "#timestamp [ns],p_n [m],p_e [m],p_d [m],psi [rad],v [m s^-1],u1 [m s^-2],u2 [rad s^-1]";
+    /// Header of `cam0/tags.csv`.
     pub const TAGS: &str = "#timestamp [ns],id,c0_x,c0_y,c1_x,c1_y,c2_x,c2_y,c3_x,c3_y,center_x,center_y,size_px,heading_rad,visible";
 }
 
@@ -85,15 +101,19 @@ pub fn fmt_f64(x: f64) -> String {
 /// (EuRoC) sequences, where the caller must supply the tag geometry.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DatasetMeta {
+    /// Format version the sequence was written with (see `FORMAT_VERSION`).
     pub format_version: u32,
     /// Always `NED` for tagloop sequences.
     pub world_frame: String,
+    /// AprilTag family of the tag on the plate, e.g. `tag36h11`.
     pub tag_family: String,
+    /// Id of the main tag on the plate.
     pub tag_id: u32,
     /// Edge of the tag's black border, m.
     pub tag_size_m: f64,
     /// Height of the robot's top plate (the tag plane) above the ground, m.
     pub plate_height_m: f64,
+    /// Gravity the sequence was generated with, m/s^2.
     pub gravity_mps2: f64,
     /// Free text: generator, scenario, seed.
     pub comment: String,
@@ -102,9 +122,11 @@ pub struct DatasetMeta {
 /// `mav0/cam0/sensor.yaml` (EuRoC's camera fields).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CameraSensor {
+    /// Free text (EuRoC's `comment` field).
     pub comment: String,
     /// `T_BS`: sensor (camera) to body, row-major 4x4: `p_B = R_BS p_S + t_BS`.
     pub t_bs: [[f64; 4]; 4],
+    /// Frame rate, Hz.
     pub rate_hz: f64,
     /// `[W, H]`, pixels.
     pub resolution: [u32; 2],
@@ -219,13 +241,19 @@ impl CameraSensor {
 /// `rad s^-1 Hz^-1/2`, `m s^-2 Hz^-1/2`, random walks per `s^-1/2` more); optional on read.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ImuSensor {
+    /// Free text (EuRoC's `comment` field).
     pub comment: String,
     /// `T_BS`: IMU to body. Identity for tagloop (the IMU defines the body frame).
     pub t_bs: [[f64; 4]; 4],
+    /// Sample rate, Hz.
     pub rate_hz: f64,
+    /// Gyro white-noise density, rad s^-1 Hz^-1/2; `None` when the file omits it.
     pub gyroscope_noise_density: Option<f64>,
+    /// Gyro bias random walk, rad s^-2 Hz^-1/2; `None` when the file omits it.
     pub gyroscope_random_walk: Option<f64>,
+    /// Accelerometer white-noise density, m s^-2 Hz^-1/2; `None` when the file omits it.
     pub accelerometer_noise_density: Option<f64>,
+    /// Accelerometer bias random walk, m s^-3 Hz^-1/2; `None` when the file omits it.
     pub accelerometer_random_walk: Option<f64>,
 }
 
@@ -245,6 +273,8 @@ impl ImuSensor {
         }
     }
 
+    /// Physical plausibility (`T_BS` a rigid transform, positive rate, non-negative densities):
+    /// `(field, reason)` of the first problem.
     pub fn check(&self) -> Result<(), (&'static str, String)> {
         check_t_bs(&self.t_bs).map_err(|r| ("T_BS", r))?;
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
@@ -301,6 +331,7 @@ fn check_t_bs(t: &[[f64; 4]; 4]) -> Result<(), String> {
 /// One `imu0` row.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ImuRecord {
+    /// Timestamp, ns.
     pub t_ns: u64,
     /// `w_RS_S`: body rates, body frame, rad/s.
     pub gyro_radps: [f64; 3],
@@ -312,13 +343,16 @@ pub struct ImuRecord {
 /// without an echo, so every row is a finite range.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AltimeterRecord {
+    /// Timestamp, ns.
     pub t_ns: u64,
+    /// Range along body z to the ground, m.
     pub range_m: f64,
 }
 
 /// One `state_groundtruth_estimate0` row (EuRoC's 17 columns).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct GroundTruthRecord {
+    /// Timestamp, ns.
     pub t_ns: u64,
     /// `p_RS_R`: body position in the world (NED), m.
     pub position_m: [f64; 3],
@@ -439,7 +473,9 @@ pub fn euler_from_quat_wxyz(q: [f64; 4]) -> [f64; 3] {
 /// centre, on the top plate (`p_d = -plate_height_m`), NED.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TargetRecord {
+    /// Timestamp, ns.
     pub t_ns: u64,
+    /// Tag centre (on the top plate), NED, m.
     pub position_ned_m: [f64; 3],
     /// Heading `psi_t`, rad.
     pub psi_rad: f64,
@@ -458,11 +494,17 @@ pub struct TargetRecord {
 /// behind the camera has no projection).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TagTruthRecord {
+    /// Timestamp of the frame, ns.
     pub t_ns: u64,
+    /// Tag id.
     pub id: u32,
+    /// Corners in the AprilTag library's order, px.
     pub corners_px: [[f64; 2]; 4],
+    /// Tag centre, px.
     pub center_px: [f64; 2],
+    /// Square root of the corner quad's area, px.
     pub size_px: f64,
+    /// Image heading (crate convention), rad.
     pub heading_rad: f64,
     /// The whole tag lies inside the image (a detector could see it).
     pub visible: bool,

@@ -56,35 +56,71 @@ use thiserror::Error;
 /// A fatal sequence error (reading or writing). Paths are as given by the caller.
 #[derive(Debug, Error)]
 pub enum DatasetError {
+    /// A file or directory cannot be read, created or written.
     #[error("{path}: {source}")]
     Io {
+        /// The file or directory.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
+    /// A required file or directory (the sequence root, a CSV) does not exist.
     #[error("{path}: required file or directory missing")]
-    Missing { path: PathBuf },
+    Missing {
+        /// The missing path.
+        path: PathBuf,
+    },
+    /// A YAML file is malformed (or not UTF-8).
     #[error("{path}: line {line}: {message}")]
     Yaml {
+        /// The file.
         path: PathBuf,
+        /// Line of the problem, 1-based (0: the whole file).
         line: usize,
+        /// What is wrong.
         message: String,
     },
+    /// A YAML file lacks a required field.
     #[error("{path}: missing field `{field}`")]
-    MissingField { path: PathBuf, field: String },
+    MissingField {
+        /// The file.
+        path: PathBuf,
+        /// The missing field.
+        field: String,
+    },
+    /// A YAML field has a wrong type or an implausible value.
     #[error("{path}: field `{field}`: {reason}")]
     Field {
+        /// The file.
         path: PathBuf,
+        /// The offending field.
         field: String,
+        /// Why it is refused.
         reason: String,
     },
+    /// A required stream has no usable rows (no frames listed or readable, no IMU samples).
     #[error("{path}: empty sequence: {reason}")]
-    Empty { path: PathBuf, reason: String },
+    Empty {
+        /// The stream's file.
+        path: PathBuf,
+        /// What is missing.
+        reason: String,
+    },
+    /// The writer's output directory exists and is not empty.
     #[error("{path}: exists and is not empty; a sequence is never written over another")]
-    Exists { path: PathBuf },
+    Exists {
+        /// The directory.
+        path: PathBuf,
+    },
     /// Invalid writer input (or TUM poses); `file` names the stream.
     #[error("{file}: {reason}")]
-    Invalid { file: String, reason: String },
+    Invalid {
+        /// The stream or file the input was for.
+        file: String,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// Not a regular file, or over its size limit (see [`crate::limits`]).
     #[error(transparent)]
     Input(crate::limits::InputError),

@@ -17,12 +17,16 @@ use image::GrayImage;
 use std::path::Path;
 use thiserror::Error;
 
+/// Why a recording cannot run or finish.
 #[derive(Debug, Error)]
 pub enum RecordError {
+    /// The simulation cannot be built or fails.
     #[error(transparent)]
     Sim(#[from] SimError),
+    /// The sequence cannot be written.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    /// The settings cannot make a sequence (the `truth` detector, too few frames).
     #[error("record: {0}")]
     Invalid(String),
 }
@@ -41,10 +45,15 @@ pub struct RecordOptions {
 /// What a recording wrote.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct RecordSummary {
+    /// Scenario name.
     pub scenario: String,
+    /// Seed of the run.
     pub seed: u64,
+    /// Simulated duration, s.
     pub duration_s: f64,
+    /// Image size `[W, H]`, px.
     pub resolution: [u32; 2],
+    /// Rows and frames written per stream.
     pub written: WriteSummary,
 }
 

@@ -29,7 +29,9 @@ use std::path::Path;
 /// One TUM line.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TumPose {
+    /// Timestamp, ns (written as seconds).
     pub t_ns: u64,
+    /// Translation `[tx, ty, tz]`, m.
     pub position_m: [f64; 3],
     /// `[qx, qy, qz, qw]`, TUM's order.
     pub q_xyzw: [f64; 4],
@@ -38,10 +40,13 @@ pub struct TumPose {
 /// The relative pose of the quadrotor with respect to the target (module docs).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RelativePose {
+    /// Timestamp, ns.
     pub t_ns: u64,
     /// `p`, vehicle-1 frame, m.
     pub p_m: [f64; 3],
+    /// Roll `phi`, rad.
     pub phi_rad: f64,
+    /// Pitch `theta`, rad.
     pub theta_rad: f64,
     /// `psi - psi_t`, wrapped to (-pi, pi].
     pub psi_rel_rad: f64,
@@ -61,6 +66,7 @@ impl RelativePose {
         }
     }
 
+    /// The TUM line of this pose: `p` and the rotation of `(phi, theta, psi_rel)` (module docs).
     pub fn to_tum(&self) -> TumPose {
         let [w, x, y, z] = quat_wxyz_from_euler(self.phi_rad, self.theta_rad, self.psi_rel_rad);
         TumPose {

@@ -9,7 +9,7 @@
 //!   checkpoint (every frame, every 64 KiB, and [`SequenceWriter::finish`]). So the file
 //!   always ends on a line boundary when the process stops between two writes, which is where
 //!   a signal or a panic stops it. Rewriting each CSV by temp-and-rename at checkpoints would
-//!   give the same guarantee at O(n^2) cost for long recordings, so appends were chosen. The
+//!   give the same guarantee at O(n^2) cost for long recordings, so the writer appends. The
 //!   one gap, a kernel short write (disk full) or power loss mid-`write_all`, is covered by
 //!   the reader: an unterminated final row is skipped and named, never half-used.
 //! - A frame's `cam0/data.csv` row is appended only after its PNG has been renamed into place,
@@ -168,11 +168,17 @@ fn join(v: &[f64]) -> String {
 /// Counts of what a writer wrote.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct WriteSummary {
+    /// Camera frames written.
     pub frames: u64,
+    /// IMU rows written.
     pub imu: u64,
+    /// Altimeter rows written.
     pub altimeter: u64,
+    /// Ground-truth rows written.
     pub ground_truth: u64,
+    /// Target rows written.
     pub target: u64,
+    /// Tag-truth rows written.
     pub tags: u64,
 }
 
@@ -315,6 +321,7 @@ impl SequenceWriter {
         self.write_altimeter_record(&AltimeterRecord { t_ns, range_m })
     }
 
+    /// One altimeter record (the range must be finite and >= 0).
     pub fn write_altimeter_record(&mut self, r: &AltimeterRecord) -> Result<(), DatasetError> {
         let f = paths::ALTIMETER0_CSV;
         self.alt.check_time(r.t_ns, false)?;

@@ -14,23 +14,31 @@ use std::fmt::Write as _;
 /// A parsed YAML value. Scalars stay text; typed access converts and reports.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Yaml {
+    /// A plain or quoted scalar, as text.
     Scalar(String),
+    /// A flow sequence `[a, b, ...]`.
     Seq(Vec<Yaml>),
+    /// A mapping, entries in file order.
     Map(Vec<Entry>),
 }
 
 /// One `key: value` pair with the 1-based line of its key.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Entry {
+    /// The key.
     pub key: String,
+    /// 1-based line of the key.
     pub line: usize,
+    /// The value.
     pub value: Yaml,
 }
 
 /// A syntax error at a 1-based line.
 #[derive(Debug, Clone, PartialEq)]
 pub struct YamlError {
+    /// 1-based line of the error.
     pub line: usize,
+    /// What is wrong.
     pub message: String,
 }
 
@@ -504,10 +512,12 @@ pub fn as_matrix4(v: &Yaml) -> Result<[[f64; 4]; 4], String> {
 /// Emits flat YAML.
 #[derive(Default)]
 pub struct YamlOut {
+    /// The YAML emitted so far.
     pub text: String,
 }
 
 impl YamlOut {
+    /// Appends `c` as `#` comment lines.
     pub fn comment(&mut self, c: &str) -> &mut Self {
         for l in c.lines() {
             let _ = writeln!(self.text, "# {l}");
@@ -543,10 +553,12 @@ impl YamlOut {
         }
     }
 
+    /// A number, in the shortest form that reads back exactly.
     pub fn num(&mut self, key: &str, value: f64) -> &mut Self {
         self.raw(key, &super::format::fmt_f64(value))
     }
 
+    /// A flow sequence of numbers.
     pub fn list(&mut self, key: &str, values: &[f64]) -> &mut Self {
         let items: Vec<String> = values.iter().map(|v| super::format::fmt_f64(*v)).collect();
         self.raw(key, &format!("[{}]", items.join(", ")))
@@ -568,6 +580,7 @@ impl YamlOut {
         self
     }
 
+    /// An empty line.
     pub fn blank(&mut self) -> &mut Self {
         self.text.push('\n');
         self

@@ -1,4 +1,4 @@
-//! Detector accuracy against the camera renderer's analytic ground truth (issue 8, "Accuracy").
+//! Detector accuracy against the camera renderer's analytic ground truth.
 //!
 //! A seeded sweep of rendered frames: altitude, roll and pitch, yaw, the robot's heading, the
 //! tag's position across the image, with sensor noise and motion blur on and off. Each frame is
@@ -6,7 +6,7 @@
 //! [`FrameTruth`]: centre error, relative `eps_s` error, heading error, and the signed mean
 //! corner offset (which measures a backend's pixel-convention shift). Frames where the tag is
 //! at least `min_size_px` wide and fully in view (every corner at least `edge_margin_px`
-//! inside the image) form the "target class" for which the issue sets its bounds.
+//! inside the image) form the "target class", the frames the accuracy bounds apply to.
 
 use super::{Detection, Detector, GrayView};
 use crate::camera::TargetPose;
@@ -28,6 +28,7 @@ pub struct Condition {
 }
 
 impl Condition {
+    /// The four combinations of noise and blur, clean first.
     pub const ALL: [Condition; 4] = [
         Condition {
             noise: false,
@@ -47,6 +48,7 @@ impl Condition {
         },
     ];
 
+    /// Short name of the condition: `clean`, `noise`, `blur` or `noise+blur`.
     pub fn label(&self) -> &'static str {
         match (self.noise, self.blur) {
             (false, false) => "clean",
@@ -62,6 +64,7 @@ impl Condition {
 pub struct SweepSpec {
     /// Frames per condition.
     pub frames_per_condition: usize,
+    /// Seed of the pose draws and the sensor noise.
     pub seed: u64,
     /// Altitude above the ground, m.
     pub altitude_m: (f64, f64),
@@ -72,11 +75,13 @@ pub struct SweepSpec {
     pub max_tilt_rad: f64,
     /// Horizontal speed (m/s) and body rate (rad/s) bounds for the blurred frames.
     pub max_speed_mps: f64,
+    /// Largest body rate for the blurred frames, rad/s.
     pub max_rate_rad_s: f64,
     /// The target class: tag at least this wide...
     pub min_size_px: f64,
     /// ...and every corner at least this far inside the image area.
     pub edge_margin_px: f64,
+    /// Sensor conditions to sweep, each with `frames_per_condition` frames.
     pub conditions: Vec<Condition>,
 }
 
@@ -100,7 +105,9 @@ impl Default for SweepSpec {
 /// One scored frame for one detector.
 #[derive(Debug, Clone, Serialize)]
 pub struct FrameScore {
+    /// The frame's sensor conditions.
     pub condition: Condition,
+    /// True tag size (square root of the corner quad's area), px.
     pub truth_size_px: f64,
     /// In the target class.
     pub in_class: bool,
@@ -108,10 +115,13 @@ pub struct FrameScore {
     pub in_view: bool,
     /// `None` when missed.
     pub center_err_px: Option<[f64; 2]>,
+    /// `size_px / truth - 1`; `None` when missed.
     pub size_rel_err: Option<f64>,
+    /// Image-heading error, wrapped to (-pi, pi], rad; `None` when missed.
     pub heading_err_rad: Option<f64>,
     /// Mean signed corner error `(dx, dy)` of this frame.
     pub corner_mean_err_px: Option<[f64; 2]>,
+    /// RMS corner error of this frame, px; `None` when missed.
     pub corner_rms_px: Option<f64>,
     /// Detections not matched to the tag.
     pub false_positives: usize,
@@ -120,22 +130,32 @@ pub struct FrameScore {
 /// Aggregates over a set of frame scores.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Stats {
+    /// Frames scored.
     pub frames: usize,
+    /// Frames in which the tag was detected.
     pub detected: usize,
+    /// `detected / frames`.
     pub detection_rate: f64,
+    /// RMS of the centre error over the detected frames, px.
     pub center_rms_px: f64,
     /// RMS and largest |.| of `size_px / truth - 1`.
     pub size_rel_rms: f64,
+    /// Largest |`size_px / truth - 1`|.
     pub size_rel_max: f64,
+    /// RMS of the heading error, deg.
     pub heading_rms_deg: f64,
+    /// Largest |heading error|, deg.
     pub heading_max_deg: f64,
+    /// RMS corner error over all matched corners, px.
     pub corner_rms_px: f64,
     /// Mean signed corner offset over all matched corners, px.
     pub corner_mean_px: [f64; 2],
+    /// Detections not matched to the tag, summed over the frames.
     pub false_positives: usize,
 }
 
 impl Stats {
+    /// Aggregates `scores` (error statistics over the frames where the tag was detected).
     pub fn of<'a>(scores: impl IntoIterator<Item = &'a FrameScore>) -> Stats {
         let mut s = Stats::default();
         let (mut c2, mut s2, mut h2, mut k2, mut m) = (0.0, 0.0, 0.0, 0.0, [0.0; 2]);

@@ -54,6 +54,7 @@ impl Drop for Family {
 /// A tag id and its four corners `[[x, y]; 4]`.
 pub type IdCorners = (u32, [[f64; 2]; 4]);
 
+/// The AprilTag detector (one C detector object, one family).
 pub struct AprilTag {
     td: NonNull<sys::apriltag_detector_t>,
     // Declared after `td` is irrelevant: Drop below destroys the detector first.

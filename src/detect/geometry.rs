@@ -21,9 +21,11 @@ use nalgebra::Vector3;
 pub struct AxisFov {
     /// Horizontal field of view `eta_x`, rad, over `m_x` pixels (image x = body right).
     pub eta_x_rad: f64,
+    /// Pixel count `M_x` along image x.
     pub m_x: f64,
     /// Vertical field of view `eta_y`, rad, over `m_y` pixels (image y = body back).
     pub eta_y_rad: f64,
+    /// Pixel count `M_y` along image y.
     pub m_y: f64,
 }
 

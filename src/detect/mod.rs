@@ -46,9 +46,11 @@ use thiserror::Error;
 /// One detected tag, in OpenCV's pixel convention (see [`crate::camera::model`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Detection {
+    /// Tag id.
     pub id: u32,
     /// Corners in the AprilTag library's order.
     pub corners: [[f64; 2]; 4],
+    /// Tag centre in pixels: the diagonals' intersection unless the backend gives its own.
     pub center: [f64; 2],
     /// `eps_s`: square root of the corner quad's area, pixels.
     pub size_px: f64,
@@ -115,46 +117,75 @@ fn near_edge(c: &[[f64; 2]; 4], size: (u32, u32), border_px: f64) -> bool {
 /// Errors of the detectors.
 #[derive(Debug, Error)]
 pub enum DetectError {
+    /// No detector of that name; the second field lists the known names.
     #[error("unknown detector `{0}` (known: {1})")]
     UnknownDetector(String, String),
+    /// The named detector exists but its cargo feature is off in this build.
     #[error("detector `{0}` is not built in (rebuild with the `{0}` cargo feature)")]
     NotBuiltIn(String),
+    /// The backend does not know the requested tag family.
     #[error("unsupported tag family `{family}` for {backend} (known: {known})")]
     UnknownFamily {
+        /// The family asked for.
         family: String,
+        /// The backend's name.
         backend: &'static str,
+        /// The families the backend knows, comma-separated.
         known: String,
     },
+    /// The image buffer is empty, too large or shorter than its size and stride need, or a
+    /// window does not fit its frame.
     #[error("image buffer: {0}")]
     BadImage(String),
+    /// The backend's library reported an error.
     #[error("{backend}: {message}")]
     Backend {
+        /// The backend's name.
         backend: &'static str,
+        /// The library's message.
         message: String,
     },
     #[error("{path}: {message}")]
-    Image { path: String, message: String },
+    /// An image file cannot be decoded (not an image, truncated JPEG, over the pixel limit).
+    Image {
+        /// The file.
+        path: String,
+        /// Why it cannot be decoded.
+        message: String,
+    },
+    /// A detector settings file is unreadable or invalid.
     #[error(transparent)]
     Params(#[from] ParamError),
+    /// An image file is missing, not a regular file, over the size limit or unreadable.
     #[error(transparent)]
     Input(#[from] limits::InputError),
     /// The image is smaller than the backend can search (the AprilTag C library crashes on
     /// images only a few pixels tall after decimation).
     #[error("{backend}: image {width}x{height} is too small: needs at least {min_width}x{min_height} px ({why}); image skipped")]
     ImageTooSmall {
+        /// The backend's name.
         backend: &'static str,
+        /// Image width, px.
         width: u32,
+        /// Image height, px.
         height: u32,
+        /// Smallest width the backend accepts, px.
         min_width: u32,
+        /// Smallest height the backend accepts, px.
         min_height: u32,
+        /// Why the backend needs that size.
         why: String,
     },
     /// The image is larger than the backend accepts.
     #[error("{backend}: image {width}x{height} is too large: each side must be at most {max_side} px; image skipped")]
     ImageTooLarge {
+        /// The backend's name.
         backend: &'static str,
+        /// Image width, px.
         width: u32,
+        /// Image height, px.
         height: u32,
+        /// Largest side the backend accepts, px.
         max_side: u32,
     },
 }
@@ -327,12 +358,15 @@ impl<'a> GrayView<'a> {
         }
     }
 
+    /// Width, px.
     pub fn width(&self) -> u32 {
         self.width
     }
+    /// Height, px.
     pub fn height(&self) -> u32 {
         self.height
     }
+    /// Bytes from the start of one row to the start of the next.
     pub fn stride(&self) -> u32 {
         self.stride
     }
@@ -400,6 +434,7 @@ impl<'a> WindowView<'a> {
         })
     }
 
+    /// The region of the full frame this view holds.
     pub fn roi(&self) -> Roi {
         self.roi
     }
@@ -409,15 +444,19 @@ impl<'a> WindowView<'a> {
 /// OpenCV's convention relative to the view the backend was given.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RawDetection {
+    /// Tag id.
     pub id: u32,
+    /// Corners in the AprilTag library's order, pixels of the view given to the backend.
     pub corners: [[f64; 2]; 4],
     /// The backend's own centre, if it computes one.
     pub center: Option<[f64; 2]>,
+    /// Decision margin (AprilTag) or border contrast in grey levels (OpenCV).
     pub margin: f64,
 }
 
 /// What one backend does: detect tags in a (sub-)image into a reused buffer.
 pub trait Backend: Send {
+    /// The backend's name: `apriltag` or `opencv`.
     fn name(&self) -> &'static str;
     /// Appends the tags found in `img` to `out` (which the caller clears). `img` may be a
     /// region of a `full_size` frame (backends whose thresholds scale with the image size
@@ -459,6 +498,7 @@ pub fn check_max_side(backend: &'static str, width: u32, height: u32) -> Result<
 /// Counters a detector keeps over its lifetime.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct DetectStats {
+    /// Frames searched (with or without an ROI).
     pub frames: u64,
     /// Frames that came with an ROI.
     pub roi_frames: u64,
@@ -508,6 +548,7 @@ pub trait Detector: Send {
         out: &mut Vec<Detection>,
     ) -> Result<(), DetectError>;
 
+    /// The counters so far, refinement fallbacks included.
     fn stats(&self) -> DetectStats;
 
     /// Whether a `width x height` frame can be searched (see [`Backend::check_input`]);
@@ -551,6 +592,8 @@ pub struct TagDetector<B: Backend> {
 }
 
 impl<B: Backend> TagDetector<B> {
+    /// Wraps `backend`: detections with a corner within `border_px` of the image edge are flagged
+    /// `border`, those with a margin below `min_margin` dropped.
     pub fn new(backend: B, border_px: f64, min_margin: f64) -> Self {
         Self {
             backend,
@@ -561,6 +604,7 @@ impl<B: Backend> TagDetector<B> {
         }
     }
 
+    /// The wrapped backend, for backend-specific settings.
     pub fn backend_mut(&mut self) -> &mut B {
         &mut self.backend
     }
@@ -746,9 +790,11 @@ pub struct AprilTagSettings {
     pub quad_decimate: f32,
     /// Gaussian blur sigma applied before quad detection (negative sharpens, 0 = off).
     pub quad_sigma: f32,
+    /// Worker threads of the library's detector.
     pub nthreads: u32,
     /// Refine the decimated quad edges on the full-resolution image.
     pub refine_edges: bool,
+    /// Sharpening of the decoded tag images (AprilTag's `decode_sharpening`, default 0.25).
     pub decode_sharpening: f64,
     /// Bit errors the decoder may correct (AprilTag's `bits_corrected`, default 2).
     pub bits_corrected: u32,
@@ -774,9 +820,11 @@ impl Default for AprilTagSettings {
 #[serde(rename_all = "lowercase")]
 #[value(rename_all = "lowercase")]
 pub enum CornerRefinement {
+    /// aruco's contour corners, unrefined.
     None,
     /// `cornerSubPix` per detection, window from the tag's cell size.
     Subpix,
+    /// aruco's `CORNER_REFINE_APRILTAG` (AprilTag's quad fit).
     Apriltag,
     /// Lines fitted to the border's edges and intersected (`detect::refine`).
     Edges,
@@ -801,6 +849,7 @@ impl std::str::FromStr for CornerRefinement {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OpenCvSettings {
+    /// Corner refinement mode.
     pub corner_refinement: CornerRefinement,
     /// Largest `cornerSubPix` half-window (subpix), px.
     pub refine_win_px: u32,
@@ -822,8 +871,11 @@ pub struct OpenCvSettings {
     /// Added to the corners for each refinement mode to reach OpenCV's convention (measured
     /// against the apriltag backend on rendered frames).
     pub offset_none_px: f64,
+    /// Corner offset with `subpix` refinement, px.
     pub offset_subpix_px: f64,
+    /// Corner offset with `apriltag` refinement, px.
     pub offset_apriltag_px: f64,
+    /// Corner offset with `edges` refinement, px.
     pub offset_edges_px: f64,
     /// Decode aruco's rejected candidates a second time from edge-refined corners (small
     /// tags whose contour corners put aruco's sampling grid off the cells).
@@ -857,7 +909,9 @@ pub struct DetectorConfig {
     pub family: String,
     /// Detections with a corner within this distance of the image edge are flagged `border`.
     pub border_px: f64,
+    /// Settings of the `apriltag` backend.
     pub apriltag: AprilTagSettings,
+    /// Settings of the `opencv` backend.
     pub opencv: OpenCvSettings,
 }
 
@@ -872,6 +926,10 @@ impl Default for DetectorConfig {
             Err(e) => unreachable!("the embedded models/detector.toml is invalid: {e}"),
         }
     }
+}
+
+impl params::Shipped for DetectorConfig {
+    const FILE: &'static str = "detector.toml";
 }
 
 /// Tag families both backends know.
@@ -944,7 +1002,7 @@ impl DetectorConfig {
         )
     }
 
-    /// Reads a detector settings file.
+    /// Reads a detector settings file (keys it leaves out take the shipped values).
     pub fn load(path: &Path) -> Result<Self, ParamError> {
         params::load(path)
     }
@@ -972,6 +1030,7 @@ impl DetectorKind {
     /// Every kind, in the order messages list them.
     pub const ALL: [DetectorKind; 3] = [Self::Apriltag, Self::Opencv, Self::Truth];
 
+    /// The kind's spelling in scenario files, on the command line and in JSON.
     pub fn name(self) -> &'static str {
         match self {
             Self::Apriltag => "apriltag",

@@ -7,13 +7,13 @@
 //! dictionaries is the AprilTag tag's bottom-right; they are reordered into the AprilTag
 //! library's order (bottom-left, bottom-right, top-right, top-left).
 //!
-//! Corner refinement (issue 16): aruco runs with `CORNER_REFINE_NONE` (integer contour corners)
+//! Corner refinement: aruco runs with `CORNER_REFINE_NONE` (integer contour corners)
 //! except for `apriltag`, and the corners are refined here per detection: `edges` (default)
 //! fits lines to the border's four edges ([`super::refine`]); `subpix` runs `cornerSubPix` with
 //! a half-window of `refine_win_cells` of the tag's cell size. A refinement that fails (weak
 //! edge, a corner that stalls on its start or jumps) keeps the contour corners and is counted
-//! ([`super::DetectStats::refine_fallbacks`]). aruco's fixed `cornerRefinementWinSize` was the
-//! cause of corners 1-1.5 px off on 30-60 px tags: the window covered a whole cell.
+//! ([`super::DetectStats::refine_fallbacks`]). aruco's own refinement is not used: its fixed
+//! `cornerRefinementWinSize` covers a whole cell of a 30-60 px tag and puts corners 1-1.5 px off.
 //!
 //! Rescue: aruco decodes candidates from their integer contour corners, which on tags with
 //! 2-3 px cells puts its sampling grid a third of a cell off, so it rejects most tags under
@@ -85,6 +85,7 @@ pub struct OpenCvAruco {
 unsafe impl Send for OpenCvAruco {}
 
 impl OpenCvAruco {
+    /// The aruco detector for `family` (`tag36h11`, `tag25h9` or `tag16h5`) with settings `s`.
     pub fn new(family: &str, s: &OpenCvSettings) -> Result<Self, DetectError> {
         use aruco::PREDEFINED_DICTIONARY_NAME as D;
         let (dict, wb) = match family {

@@ -26,8 +26,11 @@ pub struct EdgeRefineParams {
     /// `search_first_max_px` for the first pass (the start may be a few px off on a blurred
     /// tag), `search_max_px` for the passes re-centred on fitted lines.
     pub search_cells: f64,
+    /// Smallest half-length of the normal search, px.
     pub search_min_px: f64,
+    /// Largest half-length of the first pass's search, px.
     pub search_first_max_px: f64,
+    /// Largest half-length of the later passes' search, px.
     pub search_max_px: f64,
     /// Passes (each re-centres the search on the previous pass's lines).
     pub passes: u32,

@@ -19,9 +19,13 @@ pub const ROI_SIZE_MARGIN: f64 = 1.0;
 /// A rectangle of pixels: columns `x..x + width`, rows `y..y + height`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Roi {
+    /// First column, px.
     pub x: u32,
+    /// First row, px.
     pub y: u32,
+    /// Width, px.
     pub width: u32,
+    /// Height, px.
     pub height: u32,
 }
 
@@ -69,6 +73,7 @@ impl Roi {
         }
     }
 
+    /// Number of pixels.
     pub fn area(&self) -> u64 {
         u64::from(self.width) * u64::from(self.height)
     }
@@ -83,14 +88,19 @@ impl Roi {
 /// Why no ROI could be formed (the caller then searches the full frame).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum RoiError {
+    /// A centre, covariance, size or parameter is NaN or infinite.
     #[error("ROI input is not finite")]
     NotFinite,
+    /// The pixel covariance is not positive semi-definite.
     #[error("pixel covariance is not positive semi-definite")]
     BadCovariance,
+    /// The tag size, margin or sigma multiple is negative.
     #[error("tag size or margin is negative")]
     NegativeSize,
+    /// The image has no pixels.
     #[error("image is empty")]
     EmptyImage,
+    /// The predicted region lies wholly outside the image.
     #[error("predicted region lies outside the image")]
     OutsideImage,
 }
@@ -196,6 +206,7 @@ pub struct RoiStats {
 }
 
 impl RoiStats {
+    /// Counts a frame searched in an ROI, and whether it found the tag.
     pub fn record_roi(&mut self, hit: bool) {
         self.roi_searches += 1;
         if hit {
@@ -203,6 +214,7 @@ impl RoiStats {
         }
     }
 
+    /// Counts a frame searched in full.
     pub fn record_full(&mut self) {
         self.full_searches += 1;
     }

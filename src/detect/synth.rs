@@ -58,11 +58,15 @@ pub const TAG_CORNERS: [[f64; 2]; 4] = [[-1.0, 1.0], [1.0, 1.0], [1.0, -1.0], [-
 /// Background painted behind the tag.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Background {
+    /// One grey level everywhere.
     Flat(u8),
     /// Smooth value-noise texture around `mean` with amplitude `amp` and feature size `scale_px`.
     Texture {
+        /// Mean grey level.
         mean: f64,
+        /// Amplitude around the mean, grey levels.
         amp: f64,
+        /// Feature size of the noise, px.
         scale_px: f64,
     },
 }
@@ -70,16 +74,22 @@ pub enum Background {
 /// A frame to paint: one tag (or none) and the photometric settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SynthFrame {
+    /// Image width, px.
     pub width: u32,
+    /// Image height, px.
     pub height: u32,
+    /// Tag family, e.g. `tag36h11`.
     pub family: String,
+    /// Tag id.
     pub id: u32,
     /// Image positions (OpenCV convention) of the black border's corners in AprilTag order;
     /// `None` paints background only.
     pub corners: Option<[[f64; 2]; 4]>,
+    /// Background painted behind the tag.
     pub background: Background,
     /// Grey levels of the tag's black and white cells.
     pub black: f64,
+    /// Grey level of the white cells.
     pub white: f64,
     /// Edge of the white plate around the tag relative to the black border's edge (at least
     /// the family's quiet ring, `total_width / width_at_border`; larger values widen it).
@@ -89,6 +99,7 @@ pub struct SynthFrame {
     pub samples: u32,
     /// Gaussian pixel noise, grey levels (0 = off).
     pub noise_sigma: f64,
+    /// Seed of the pixel noise and the background texture.
     pub seed: u64,
 }
 

@@ -73,6 +73,7 @@ impl TagSwitch {
         up_below_px: 140.0,
     };
 
+    /// Checks both thresholds are positive and `up_below_px < down_above_px`.
     pub fn validate(&self) -> Result<(), crate::params::FieldError> {
         crate::params::positive("up_below_px", self.up_below_px)?;
         crate::params::positive("down_above_px", self.down_above_px)?;
@@ -237,18 +238,22 @@ impl Tracker {
         self.detector.observe_truth_tags(tags, rng);
     }
 
+    /// The detector in use.
     pub fn detector(&self) -> &dyn Detector {
         self.detector.as_ref()
     }
 
+    /// The detector in use, mutably.
     pub fn detector_mut(&mut self) -> &mut dyn Detector {
         self.detector.as_mut()
     }
 
+    /// Id of the tag being followed (with a plate, the active tag's).
     pub fn tag_id(&self) -> u32 {
         self.tag_id
     }
 
+    /// The tracker's counters.
     pub fn stats(&self) -> &TrackStats {
         &self.stats
     }

@@ -9,19 +9,39 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Airframe {
+    /// Total mass `M + 4 m`, kg.
     pub mass_kg: f64,
+    /// Arm length `l` (centre to motor axis), m.
     pub arm_length_m: f64,
+    /// Mass `M` of the central body, modelled as a dense sphere (section 2.3), kg.
     pub sphere_mass_kg: f64,
+    /// Radius `R` of the central sphere, m.
     pub sphere_radius_m: f64,
+    /// Point mass `m` of each motor, kg.
     pub motor_mass_kg: f64,
+    /// Thrust per unit PWM `k1` (`F = k1 delta`), N.
     pub k1_n: f64,
+    /// Yaw torque per unit PWM `k2` (`tau = k2 delta`), N m.
     pub k2_nm: f64,
+    /// First-order motor lag, s (0: instantaneous motors, the reference's model).
     #[serde(default)]
     pub motor_time_constant_s: f64,
+    /// Gravity, m/s^2.
     pub gravity_mps2: f64,
     /// Explicit principal inertia `[Jx, Jy, Jz]`, kg m^2; computed from section 2.3 if absent.
     #[serde(default)]
     pub inertia_kgm2: Option<[f64; 3]>,
+}
+
+impl params::Shipped for Airframe {
+    const FILE: &'static str = "airframe.toml";
+}
+
+impl Default for Airframe {
+    /// The shipped `models/airframe.toml`.
+    fn default() -> Self {
+        <Self as params::Shipped>::shipped()
+    }
 }
 
 impl Airframe {
@@ -50,6 +70,7 @@ impl Airframe {
         self.mass_kg * self.gravity_mps2 / (4.0 * self.k1_n)
     }
 
+    /// The section 3 mixer of this airframe.
     pub fn mixer(&self) -> Mixer {
         Mixer::new(self.k1_n, self.k2_nm, self.arm_length_m)
     }
@@ -109,14 +130,20 @@ impl Validate for Airframe {
 
 /// Motor order used everywhere: front, right, back, left.
 pub const FRONT: usize = 0;
+/// Index of the right motor.
 pub const RIGHT: usize = 1;
+/// Index of the back motor.
 pub const BACK: usize = 2;
+/// Index of the left motor.
 pub const LEFT: usize = 3;
 
 /// Index constants of the wrench vector `(F, tau_phi, tau_theta, tau_psi)`.
 pub const THRUST: usize = 0;
+/// Index of the roll torque `tau_phi`.
 pub const TAU_PHI: usize = 1;
+/// Index of the pitch torque `tau_theta`.
 pub const TAU_THETA: usize = 2;
+/// Index of the yaw torque `tau_psi`.
 pub const TAU_PSI: usize = 3;
 
 /// The mixer `M` of section 3 **as corrected by errata item 1** and its inverse.
@@ -126,25 +153,31 @@ pub const TAU_PSI: usize = 3;
 /// (-delta_f + delta_r - delta_b + delta_l)` (front/back spin clockwise, Fig. 12).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Mixer {
+    /// `M`: PWM `(delta_f, delta_r, delta_b, delta_l)` to the wrench
+    /// `(F, tau_phi, tau_theta, tau_psi)`.
     pub m: Matrix4<f64>,
+    /// `M^-1`: wrench to PWM (closed form; the rows of `M` are orthogonal).
     pub m_inv: Matrix4<f64>,
 }
 
 /// PWM commands after clamping to `[0, 1]`, with which motors saturated.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MotorCommand {
+    /// PWM per motor (front, right, back, left), clamped to `[0, 1]`.
     pub pwm: Vector4<f64>,
     /// Per motor: the requested PWM was outside `[0, 1]`.
     pub saturated: [bool; 4],
 }
 
 impl MotorCommand {
+    /// Whether any motor saturated.
     pub fn any_saturated(&self) -> bool {
         self.saturated.iter().any(|s| *s)
     }
 }
 
 impl Mixer {
+    /// The mixer of thrust and torque constants `k1` (N), `k2` (N m) and arm length `l` (m).
     pub fn new(k1: f64, k2: f64, l: f64) -> Self {
         #[rustfmt::skip]
         let m = Matrix4::new(

@@ -47,7 +47,9 @@ impl LandingGear {
 /// across the robot's heading, `height_m` above the ground.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Plate {
+    /// Height of the plate's top above the ground, m.
     pub height_m: f64,
+    /// Edge of the square plate, m.
     pub size_m: f64,
 }
 
@@ -55,7 +57,9 @@ pub struct Plate {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Surface {
+    /// The robot's top plate.
     Plate,
+    /// The ground.
     Ground,
 }
 
@@ -98,7 +102,9 @@ pub struct TouchdownLimits {
 /// The state at first contact.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Touchdown {
+    /// Time of first contact, s.
     pub t_s: f64,
+    /// What the first foot touched.
     pub surface: Surface,
     /// Horizontal distance from the centre of mass to the landing point (the plate centre), m.
     pub error_m: f64,
@@ -108,7 +114,9 @@ pub struct Touchdown {
     pub vz_rel_mps: f64,
     /// Horizontal speed relative to the touched surface, m/s.
     pub vh_rel_mps: f64,
+    /// Roll at contact, rad.
     pub roll_rad: f64,
+    /// Pitch at contact, rad.
     pub pitch_rad: f64,
     /// Every foot is above the plate's footprint at contact.
     pub all_feet_on_plate: bool,

@@ -8,31 +8,43 @@ use super::airframe::{Airframe, Mixer, MotorCommand, TAU_PHI, TAU_PSI, TAU_THETA
 use crate::frames;
 use nalgebra::{SVector, Vector3, Vector4};
 
+/// Number of truth states.
 pub const N_X: usize = 12;
 /// Inertial NED position, m.
 pub const PN: usize = 0;
+/// Index of the east position, NED, m.
 pub const PE: usize = 1;
+/// Index of the down position, NED, m.
 pub const PD: usize = 2;
 /// Body-frame velocity, m/s.
 pub const U: usize = 3;
+/// Index of the body-frame velocity `v` (along y_b), m/s.
 pub const V: usize = 4;
+/// Index of the body-frame velocity `w` (along z_b), m/s.
 pub const W: usize = 5;
 /// Euler angles (3-2-1), rad.
 pub const PHI: usize = 6;
+/// Index of the pitch `theta`, rad.
 pub const THETA: usize = 7;
+/// Index of the yaw `psi`, rad.
 pub const PSI: usize = 8;
 /// Body rates, rad/s.
 pub const P: usize = 9;
+/// Index of the pitch rate `q`, rad/s.
 pub const Q: usize = 10;
+/// Index of the yaw rate `r`, rad/s.
 pub const R: usize = 11;
 
+/// The 12-state truth `(p_n, p_e, p_d, u, v, w, phi, theta, psi, p, q, r)`.
 pub type State = SVector<f64, N_X>;
 
 /// Truth state plus the motors' actual PWM (which lags the command when the airframe has a
 /// motor time constant).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct QuadState {
+    /// The 12-state truth.
     pub x: State,
+    /// Actual PWM of the four motors, in `[0, 1]`.
     pub motors: Vector4<f64>,
 }
 
@@ -50,15 +62,19 @@ impl QuadState {
         }
     }
 
+    /// Position `(p_n, p_e, p_d)`, NED, m.
     pub fn position_ned(&self) -> Vector3<f64> {
         Vector3::new(self.x[PN], self.x[PE], self.x[PD])
     }
+    /// Velocity `(u, v, w)`, body frame, m/s.
     pub fn velocity_body(&self) -> Vector3<f64> {
         Vector3::new(self.x[U], self.x[V], self.x[W])
     }
+    /// Euler angles `(phi, theta, psi)`, rad.
     pub fn euler(&self) -> Vector3<f64> {
         Vector3::new(self.x[PHI], self.x[THETA], self.x[PSI])
     }
+    /// Body rates `(p, q, r)`, rad/s.
     pub fn rates(&self) -> Vector3<f64> {
         Vector3::new(self.x[P], self.x[Q], self.x[R])
     }
@@ -66,6 +82,7 @@ impl QuadState {
     pub fn velocity_ned(&self) -> Vector3<f64> {
         frames::vehicle_from_body(self.x[PHI], self.x[THETA], self.x[PSI]) * self.velocity_body()
     }
+    /// Whether every state and motor value is finite.
     pub fn is_finite(&self) -> bool {
         self.x.iter().all(|v| v.is_finite()) && self.motors.iter().all(|v| v.is_finite())
     }
@@ -74,10 +91,15 @@ impl QuadState {
 /// The truth model: airframe constants resolved once so the derivative does no lookups.
 #[derive(Debug, Clone, Copy)]
 pub struct QuadModel {
+    /// Mass, kg.
     pub mass_kg: f64,
+    /// Gravity, m/s^2.
     pub gravity_mps2: f64,
+    /// Principal moments of inertia `(J_x, J_y, J_z)`, kg m^2.
     pub inertia: Vector3<f64>,
+    /// PWM-to-wrench map of the four motors.
     pub mixer: Mixer,
+    /// First-order motor time constant, s (0: motors follow the command instantly).
     pub motor_time_constant_s: f64,
 }
 
@@ -91,6 +113,7 @@ pub struct StepInput {
 }
 
 impl QuadModel {
+    /// The model of airframe `a`.
     pub fn new(a: &Airframe) -> Self {
         Self {
             mass_kg: a.mass_kg,

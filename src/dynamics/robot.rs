@@ -10,9 +10,13 @@ use serde::{Deserialize, Serialize};
 /// Robot state in the inertial frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct RobotState {
+    /// North position, NED, m.
     pub north_m: f64,
+    /// East position, NED, m.
     pub east_m: f64,
+    /// Forward speed `V_t`, m/s.
     pub speed_mps: f64,
+    /// Heading `psi_t`, rad.
     pub heading_rad: f64,
 }
 
@@ -32,28 +36,45 @@ pub enum Profile {
     /// Stands still.
     Stationary,
     /// Constant speed, constant heading.
-    Line { speed_mps: f64 },
+    Line {
+        /// Speed, m/s.
+        speed_mps: f64,
+    },
     /// Constant speed on a circle of `radius_m`, counter-clockwise seen from above when
     /// `clockwise` is false (NED: a left turn is negative `u2`).
     Circle {
+        /// Radius, m.
         radius_m: f64,
+        /// Speed, m/s.
         speed_mps: f64,
+        /// Turn right (clockwise seen from above, positive `u2`).
         #[serde(default)]
         clockwise: bool,
     },
     /// Alternating full circles left and right (a figure eight).
-    Figure8 { radius_m: f64, speed_mps: f64 },
+    Figure8 {
+        /// Radius of each circle, m.
+        radius_m: f64,
+        /// Speed, m/s.
+        speed_mps: f64,
+    },
     /// Drives at `speed_mps` for `go_s`, brakes at `accel_mps2`, stands for `stop_s`, repeats.
     StopAndGo {
+        /// Cruise speed, m/s.
         speed_mps: f64,
+        /// Magnitude of the acceleration and braking, m/s^2.
         accel_mps2: f64,
+        /// Length of the driving phase (acceleration included), s.
         go_s: f64,
+        /// Length of the stopping phase (braking included), s.
         stop_s: f64,
     },
     /// Piecewise-constant `(t_s, u1, u2)` rows; each row holds until the next row's time.
     Scripted {
+        /// Speed at t = 0, m/s.
         #[serde(default)]
         initial_speed_mps: f64,
+        /// Rows `[t_s, u1 (m/s^2), u2 (rad/s)]`, in increasing time; zero input before the first.
         table: Vec<[f64; 3]>,
     },
 }
@@ -247,13 +268,16 @@ impl Validate for Profile {
 /// The unicycle, section 7.6.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Robot {
+    /// Current state.
     pub state: RobotState,
+    /// The trajectory profile that chooses `u1, u2`.
     pub profile: Profile,
     /// The input in force over the current step (what feedforward is told).
     pub input: RobotInput,
 }
 
 impl Robot {
+    /// A robot at `start` driving `profile` (the start speed is the profile's initial speed).
     pub fn new(profile: Profile, start: RobotState) -> Self {
         let mut state = start;
         state.speed_mps = profile.initial_speed();

@@ -99,7 +99,9 @@ pub struct BoundCheck {
     pub dof: usize,
     /// Number of Monte Carlo runs averaged per sample (1 for a single run).
     pub runs: usize,
+    /// Finite samples checked.
     pub samples: usize,
+    /// Mean of the finite samples.
     pub mean: f64,
     /// Two-sided 95 % bounds of one (run-averaged) sample.
     pub bounds: [f64; 2],
@@ -143,11 +145,14 @@ impl BoundCheck {
 /// outlier rate made the mean 300).
 #[derive(Debug, Clone, Default)]
 pub struct AltimeterNis {
+    /// NIS of every reading the filter fused.
     pub nis: Vec<f64>,
+    /// Readings the gate rejected.
     pub gated: usize,
 }
 
 impl AltimeterNis {
+    /// Records one altimeter part: its NIS when fused, a gated count otherwise.
     pub fn record(&mut self, part: &super::report::PartReport) {
         if part.fused() {
             self.nis.push(part.nis);

@@ -37,24 +37,35 @@ use crate::frames::wrap_angle;
 pub const NX: usize = 9;
 /// State indices.
 pub const PX: usize = 0;
+/// Index of `p_y`, vehicle-1, m.
 pub const PY: usize = 1;
+/// Index of `p_z`, vehicle-1 (negative above the tag), m.
 pub const PZ: usize = 2;
+/// Index of `v_x`, vehicle-1, m/s.
 pub const VX: usize = 3;
+/// Index of `v_y`, vehicle-1, m/s.
 pub const VY: usize = 4;
+/// Index of `v_z`, vehicle-1, m/s.
 pub const VZ: usize = 5;
+/// Index of the roll `phi`, rad.
 pub const PHI: usize = 6;
+/// Index of the pitch `theta`, rad.
 pub const THETA: usize = 7;
+/// Index of the relative heading `psi_rel = psi - psi_t`, rad.
 pub const PSI: usize = 8;
 /// Number of noisy inputs in `G` (gyro p, q, r and accelerometer a_z).
 pub const NU: usize = 4;
 
+/// The 9-state vector `(p, v, phi, theta, psi_rel)`.
 pub type State = SVector<f64, NX>;
+/// Covariance of the 9-state vector.
 pub type Cov = SMatrix<f64, NX, NX>;
 
 /// The target robot's communicated motion (section 7.6): `V_t`, `u1 = V_t_dot`,
 /// `u2 = psi_t_dot`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TargetFeedforward {
+    /// `V_t`: the target's forward speed, m/s.
     pub speed_mps: f64,
     /// `u1`, m/s^2.
     pub accel_mps2: f64,
@@ -63,6 +74,7 @@ pub struct TargetFeedforward {
 }
 
 impl TargetFeedforward {
+    /// Whether all three values are finite.
     pub fn is_finite(&self) -> bool {
         self.speed_mps.is_finite() && self.accel_mps2.is_finite() && self.yaw_rate_radps.is_finite()
     }
@@ -109,6 +121,7 @@ pub struct Input {
     pub gyro_radps: Vector3<f64>,
     /// Accelerometer z, `a_z = -F/m`, m/s^2.
     pub accel_z_mps2: f64,
+    /// The target's communicated motion (section 7.6 feedforward), when known.
     pub target: Option<TargetFeedforward>,
 }
 
@@ -131,6 +144,7 @@ pub struct ImuInput {
     pub gyro_radps: Vector3<f64>,
     /// Accelerometer specific force, body axes, as measured, m/s^2.
     pub accel_mps2: Vector3<f64>,
+    /// The target's communicated motion (section 7.6 feedforward), when known.
     pub target: Option<TargetFeedforward>,
 }
 
@@ -157,8 +171,11 @@ impl ImuInput {
 /// The propagation model's configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Model {
+    /// Full or small-angle form of `f(x, u)`.
     pub form: ModelForm,
+    /// Add the transport terms of the turning vehicle-1 frame (module docs).
     pub frame_rotation: bool,
+    /// Gravity in the `v_z` row, m/s^2.
     pub gravity_mps2: f64,
 }
 
@@ -169,18 +186,24 @@ pub struct Model {
 pub struct Point {
     /// `sin phi, cos phi, sin theta, cos theta`.
     pub sp: f64,
+    /// `cos phi`.
     pub cp: f64,
+    /// `sin theta`.
     pub st: f64,
+    /// `cos theta`.
     pub ct: f64,
     /// `psi_dot` and its partials with respect to `(phi, theta)` and the gyro `(q, r)`.
     pub psi_dot: f64,
+    /// `d psi_dot / d(phi, theta)`.
     pub dpsi: [f64; 2],
+    /// `d psi_dot / d(q, r)`.
     pub dpsi_dqr: [f64; 2],
     /// `m_ddot^v1` and its `psi_rel` derivative ([`TargetFeedforward::accel_v1`]).
     pub target_accel: Option<([f64; 2], [f64; 2])>,
 }
 
 impl Point {
+    /// The shared terms at `(x, u)`.
     pub fn new(m: &Model, x: &State, u: &Input) -> Self {
         let (sp, cp) = x[PHI].sin_cos();
         let (st, ct) = x[THETA].sin_cos();
@@ -606,8 +629,11 @@ pub const NX_MAX: usize = 17;
 /// are zero), for the NEES over every state.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FullState {
+    /// State dimension: 9, 15 or 17.
     pub dim: usize,
+    /// State vector; entries beyond `dim` are zero.
     pub x: SVector<f64, NX_MAX>,
+    /// Covariance; entries beyond `dim` are zero.
     pub p: SMatrix<f64, NX_MAX, NX_MAX>,
 }
 
@@ -657,9 +683,13 @@ impl FullState {
 /// Estimated IMU biases with their standard deviations.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImuBiasEstimate {
+    /// Gyro bias, body frame, rad/s.
     pub gyro_radps: Vector3<f64>,
+    /// Standard deviation of each gyro bias, rad/s.
     pub gyro_sigma_radps: Vector3<f64>,
+    /// Accelerometer bias, body frame, m/s^2.
     pub accel_mps2: Vector3<f64>,
+    /// Standard deviation of each accelerometer bias, m/s^2.
     pub accel_sigma_mps2: Vector3<f64>,
 }
 
@@ -670,6 +700,7 @@ pub struct Estimate {
     pub t_s: f64,
     /// The nine navigation states and their covariance (every filter has them).
     pub x: State,
+    /// Covariance of the nine navigation states.
     pub p: Cov,
     /// The filter has a fix on the tag and it is not older than the lost timeout.
     pub valid: bool,
@@ -688,9 +719,11 @@ impl Estimate {
     pub fn velocity_mps(&self) -> Vector3<f64> {
         Vector3::new(self.x[VX], self.x[VY], self.x[VZ])
     }
+    /// Roll `phi`, rad.
     pub fn roll_rad(&self) -> f64 {
         self.x[PHI]
     }
+    /// Pitch `theta`, rad.
     pub fn pitch_rad(&self) -> f64 {
         self.x[THETA]
     }

@@ -633,10 +633,12 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         &self.ctx.camera
     }
 
+    /// The propagation model in use.
     pub fn model(&self) -> &Model {
         &self.ctx.model
     }
 
+    /// The parameters the filter was built with.
     pub fn params(&self) -> &EstimatorParams {
         &self.ctx.params
     }
@@ -674,7 +676,9 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Ekf {
+    /// Beard's 9-state filter (section 6.6).
     Beard9(Filter<NX, Beard9>),
+    /// The 15-state filter with gyro and accelerometer biases.
     ImuBias(Filter<NXB, ImuBias15>),
     /// `imu_bias` with `[imu_scale] enabled = true` ([`super::imu_scale`], 17 states).
     ImuScale(Filter<{ imu_scale::NXS }, imu_scale::ImuScale17>),
@@ -794,14 +798,17 @@ impl Ekf {
         each!(self, f => f.external_accel_v1_mps2())
     }
 
+    /// See [`Filter::camera_model`].
     pub fn camera_model(&self) -> &CameraModel {
         each!(self, f => f.camera_model())
     }
 
+    /// See [`Filter::model`].
     pub fn model(&self) -> &Model {
         each!(self, f => f.model())
     }
 
+    /// See [`Filter::params`].
     pub fn params(&self) -> &EstimatorParams {
         each!(self, f => f.params())
     }

@@ -23,13 +23,16 @@ use super::report::{FuseOutcome, GateDecision, PartReport, Rejection, UpdateRepo
 /// The robot's top plate: a square of edge `size_m` centred on the tag, aligned with it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Plate {
+    /// Edge of the square plate, m.
     pub size_m: f64,
 }
 
 /// The surface a sonar reading comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Surface {
+    /// The ground.
     Ground,
+    /// The robot's top plate.
     Plate,
 }
 

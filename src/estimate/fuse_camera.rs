@@ -35,11 +35,16 @@ use crate::frames::{self, wrap_angle};
 pub const NZ: usize = 4;
 /// Indices into the camera measurement vector.
 pub const ZU: usize = 0;
+/// Index of the centre's pixel `v` (row).
 pub const ZV: usize = 1;
+/// Index of the image heading, rad.
 pub const ZHEADING: usize = 2;
+/// Index of the size `eps_s`, px.
 pub const ZSIZE: usize = 3;
 
+/// A full camera measurement `(u, v, heading, eps_s)`.
 pub type CameraVector = SVector<f64, NZ>;
+/// Jacobian of the camera measurement with respect to the nine navigation states.
 pub type CameraJacobian = SMatrix<f64, NZ, NX>;
 
 /// One camera frame's tag measurement, stamped with its exposure time by the caller (a
@@ -67,7 +72,9 @@ impl CameraMeasurement {
 /// from the plate centre (`[forward, right]`, plate frame), m.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TagGeometry {
+    /// Edge of the tag's black border, m.
     pub size_m: f64,
+    /// Centre offset from the plate centre, `[forward, right]`, plate frame, m.
     pub offset_m: [f64; 2],
 }
 
@@ -103,10 +110,12 @@ impl CameraSet {
         Self { n, items: out }
     }
 
+    /// The measurements with their tags' geometry, in fusion order.
     pub fn items(&self) -> &[(CameraMeasurement, TagGeometry)] {
         &self.items[..self.n]
     }
 
+    /// Whether every measurement and geometry value is finite.
     pub fn is_finite(&self) -> bool {
         self.items().iter().all(|(m, g)| {
             m.is_finite() && g.size_m.is_finite() && g.offset_m.iter().all(|v| v.is_finite())
@@ -190,10 +199,13 @@ enum EdgeSums {
 /// The camera measurement function `c(x)` for one camera and tag.
 #[derive(Debug, Clone, Copy)]
 pub struct CameraModel {
+    /// The camera (intrinsics, distortion, mounting).
     pub camera: Camera,
+    /// Edge of the tag's black border, m.
     pub tag_size_m: f64,
     /// The tag centre's offset from the plate centre, plate frame `[forward, right]`, m.
     pub tag_offset_m: [f64; 2],
+    /// Exact or small-angle model.
     pub form: CameraModelForm,
     /// Which image point is predicted as the centre (exact model only).
     pub center_model: CenterModel,
@@ -206,6 +218,8 @@ pub struct CameraModel {
 }
 
 impl CameraModel {
+    /// The model of a centred tag of edge `tag_size_m` (m), predicting the projected centre and
+    /// corners.
     pub fn new(camera: &Camera, tag_size_m: f64, form: CameraModelForm) -> Self {
         Self {
             camera: *camera,
@@ -807,7 +821,7 @@ mod tests {
     /// the tag from the image centre to its corners, at 0.6-3 m, tilted up to 0.3 rad, and at
     /// four headings. The bound, 1e-4 px on the centre and size, is a hundredth of the line-fit
     /// model's measured residual against AprilTag (0.009-0.013 px centre RMS,
-    /// tests/detect_distortion_model.rs), so the rule cannot be seen in any fit.
+    /// tests/it/detect_distortion_model.rs), so the rule cannot be seen in any fit.
     #[test]
     fn quadrature_matches_every_sample() {
         let path =

@@ -14,8 +14,11 @@ use std::collections::VecDeque;
 /// One event and the filter core after it.
 #[derive(Debug, Clone)]
 pub struct Node<C, E> {
+    /// Time of the event, s.
     pub t_s: f64,
+    /// The event (an input sample or a measurement).
     pub event: E,
+    /// The filter core after applying the event.
     pub core: C,
 }
 
@@ -32,20 +35,24 @@ impl<C: Clone, E> Default for History<C, E> {
 }
 
 impl<C: Clone, E> History<C, E> {
+    /// An empty history.
     pub fn new() -> Self {
         Self {
             nodes: VecDeque::new(),
         }
     }
 
+    /// Number of events held.
     pub fn len(&self) -> usize {
         self.nodes.len()
     }
 
+    /// Whether no event is held.
     pub fn is_empty(&self) -> bool {
         self.nodes.is_empty()
     }
 
+    /// Drops every event.
     pub fn clear(&mut self) {
         self.nodes.clear();
     }

@@ -45,14 +45,20 @@ use crate::frames::wrap_angle;
 pub const NXB: usize = 15;
 /// Gyro bias, body x/y/z, rad/s.
 pub const BGX: usize = 9;
+/// Index of the gyro bias on body y, rad/s.
 pub const BGY: usize = 10;
+/// Index of the gyro bias on body z, rad/s.
 pub const BGZ: usize = 11;
 /// Accelerometer bias, body x/y/z, m/s^2.
 pub const BAX: usize = 12;
+/// Index of the accelerometer bias on body y, m/s^2.
 pub const BAY: usize = 13;
+/// Index of the accelerometer bias on body z, m/s^2.
 pub const BAZ: usize = 14;
 
+/// The 15-state vector: the nine navigation states, then the gyro and accelerometer biases.
 pub type StateB = SVector<f64, NXB>;
+/// Covariance of the 15-state vector.
 pub type CovB = SMatrix<f64, NXB, NXB>;
 
 /// The navigation part of a bias-aware state.
@@ -438,7 +444,7 @@ pub(super) mod tests {
         let err = (p - dense).abs().max();
         assert!(err < 1e-16, "max difference {err:e}");
     }
-    /// The sub-step as it was written before the shared linearisation point and the sparse
+    /// The sub-step written plainly, without the shared linearisation point and the sparse
     /// products (dense `Phi P Phi^T` blocks, `G` and the trigonometry recomputed per use):
     /// the reference the optimised [`propagate`] must reproduce bit for bit.
     fn reference_propagate(

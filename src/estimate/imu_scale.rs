@@ -16,10 +16,10 @@
 //!
 //! **Why states, and why only the z axes.** Without them the filter estimates the effective
 //! bias `b + s x` and claims the turn-on spread's certainty about it, while the truth is `b`:
-//! measured on the imperfect recording (0.2 % scale factors, README "Session 7"), `b_gz` had
+//! measured on the imperfect recording (`datasets/imperfect`, 0.2 % scale factors), `b_gz` has
 //! a NEES of 3.5 (0.2 % of the circle's 0.33 rad/s yaw rate) and `b_az` 5.1 (0.2 % of g).
 //! Two formulations fix the covariance: scale-factor states, or Schmidt-Kalman "consider"
-//! states (in the covariance, never updated). States were chosen because (1) they need no
+//! states (in the covariance, never updated). States are used because (1) they need no
 //! change to any measurement update: every fusion is written once over the state layout
 //! (`Filter<N, L>`, zero Jacobian columns for the extra states), while a consider state needs
 //! the shared Joseph update to zero its rows of the gain; (2) a user's scale factor becomes
@@ -55,7 +55,9 @@ pub const SGZ: usize = 15;
 /// Accelerometer z scale-factor error (fraction).
 pub const SAZ: usize = 16;
 
+/// The 17-state vector: the 15 of the bias-aware filter, then `s_gz`, `s_az`.
 pub type StateS = SVector<f64, NXS>;
+/// Covariance of the 17-state vector.
 pub type CovS = SMatrix<f64, NXS, NXS>;
 
 /// The states after the navigation block: six biases, then the two scale factors.

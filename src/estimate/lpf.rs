@@ -68,6 +68,7 @@ pub struct Lpf3 {
 }
 
 impl Lpf3 {
+    /// Three filters of cut-off `cutoff_hz`, Hz.
     pub fn new(cutoff_hz: f64) -> Self {
         Self {
             axes: [Lpf::new(cutoff_hz); 3],
@@ -84,6 +85,7 @@ impl Lpf3 {
         self.output()
     }
 
+    /// The filtered vector, `None` until every axis has had a sample.
     pub fn output(&self) -> Option<Vector3<f64>> {
         Some(Vector3::new(
             self.axes[0].output()?,

@@ -7,9 +7,9 @@
 //! `x = (p, v, phi, theta, psi_rel)` with its covariance (see [`ekf`] for the state definition
 //! and the model) and, with the default `model = "imu_bias"`, the gyro and accelerometer
 //! biases ([`imu_bias`]: 15 states, full specific force; the formulation and why are in its
-//! module docs). `model = "beard9"` runs section 6.6's 9-state filter exactly as the seed did
-//! (`tests/estimate_beard9_golden.rs`). Both are one [`Filter`] generic over its [`Layout`]:
-//! every measurement update exists once. [`consistency`] has the chi-square bounds of the
+//! module docs). `model = "beard9"` runs the 9-state filter of section 6.6 of the reference,
+//! its output pinned bit for bit by `tests/it/estimate_beard9_golden.rs`. Both are one
+//! [`Filter`] generic over its [`Layout`]: every measurement update exists once. [`consistency`] has the chi-square bounds of the
 //! NEES / NIS reports.
 //!
 //! Use:

@@ -16,12 +16,10 @@ use serde::{Deserialize, Serialize};
 use super::ekf::NX;
 
 /// Which filter runs (`model = ...` at the top of `models/estimator.toml`).
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
 pub enum FilterModel {
-    /// Beard's 9-state filter of section 6.6, the seed's algorithm (the default of a file
-    /// without the key, so older parameter files keep their meaning).
-    #[default]
+    /// Beard's 9-state filter of section 6.6, the reference's algorithm.
     Beard9,
     /// 15 states: the nine of section 6.6 plus gyro and accelerometer biases, propagated
     /// with the full specific force ([`super::imu_bias`]).
@@ -29,11 +27,10 @@ pub enum FilterModel {
 }
 
 /// Which image point the camera model predicts as the tag centre.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
 pub enum CenterModel {
-    /// The projection of the tag's centre (the seed's model).
-    #[default]
+    /// The projection of the tag's centre (the reference's model).
     Projected,
     /// The intersection of the diagonals of the projected corners, which is what the
     /// detectors report (the homography's image of the centre); differs from the projected
@@ -42,17 +39,16 @@ pub enum CenterModel {
 }
 
 /// Which image quad the camera model predicts the detector to report.
-#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
 pub enum CornerModel {
-    /// The projections of the tag's four border corners (the seed's model).
-    #[default]
+    /// The projections of the tag's four border corners (the reference's model).
     Projected,
     /// Corners where straight lines fitted to the (distorted, hence bowed) border edges
     /// meet, as AprilTag's edge refinement (and OpenCV's `edges`) reports them: under barrel
     /// distortion that quad is larger than the projected corners and its diagonals meet
     /// elsewhere (k1 = -0.28: +0.095 px size, 0.18 / 0.13 px centre RMS over
-    /// `tests/detect_distortion_model.rs`'s poses). Identical to `Projected` for an
+    /// `tests/it/detect_distortion_model.rs`'s poses). Identical to `Projected` for an
     /// undistorted camera, where it costs nothing.
     LineFit,
 }
@@ -76,13 +72,13 @@ pub struct ImuBiasParams {
     /// Unmodelled acceleration of the quadrotor on every velocity axis, (m/s^2)^2 / s. It
     /// replaces `process_noise.accel_xy_psd_m2_per_s3` and `accel_vz_psd_m2_per_s3` (the
     /// 9-state filter's allowance for the specific force it does not read): this filter
-    /// integrates the measured specific force on all three axes. Absent: those two are used.
-    #[serde(default)]
+    /// integrates the measured specific force on all three axes. `"off"`: those two are used.
+    #[serde(with = "crate::params::off_or")]
     pub unmodelled_accel_psd_m2_per_s3: Option<f64>,
     /// The vertical axis' unmodelled acceleration, (m/s^2)^2 / s, where it differs from the
     /// horizontal one (the thrust changes faster than the IMU samples it in a climb).
-    /// Absent: `unmodelled_accel_psd_m2_per_s3` on all three axes.
-    #[serde(default)]
+    /// `"off"`: `unmodelled_accel_psd_m2_per_s3` on all three axes.
+    #[serde(with = "crate::params::off_or")]
     pub unmodelled_accel_vz_psd_m2_per_s3: Option<f64>,
 }
 
@@ -201,6 +197,7 @@ pub enum CameraModelForm {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct PredictionParams {
+    /// Full or small-angle form of `f(x, u)`.
     pub model: ModelForm,
     /// Include the rotation of the vehicle-1 frame with the quadrotor's yaw (`psi_dot x p` and
     /// `psi_dot x v` transport terms) that eqs. (20) and (33) neglect.
@@ -210,38 +207,32 @@ pub struct PredictionParams {
     pub max_substep_s: f64,
     /// Gravity, m/s^2.
     pub gravity_mps2: f64,
-    /// How the IMU samples drive the propagation between them (absent: `hold`, the seed's).
-    #[serde(default)]
+    /// How the IMU samples drive the propagation between them (`hold` is the reference's).
     pub imu_input: ImuInputForm,
-    /// How a sub-step advances the state's mean (absent: `euler`, the seed's).
-    #[serde(default)]
+    /// How a sub-step advances the state's mean (`euler` is the reference's).
     pub integration: MeanIntegration,
     /// What drives the body-z specific force (the thrust) between two samples with the
-    /// `linear` input (absent: `interpolated`, as the other axes).
-    #[serde(default)]
+    /// `linear` input (`interpolated`: as the other axes).
     pub accel_z_input: AccelZInput,
     /// What drives the communicated target's acceleration `u1` between two samples with the
-    /// `linear` input (absent: `interpolated`).
-    #[serde(default)]
+    /// `linear` input.
     pub target_accel_input: TargetAccelInput,
     /// With the `linear` input: a measurement inside an IMU interval is propagated to with
     /// the interval's interpolated input once the sample closing the interval has arrived
-    /// (the events since the last sample are re-applied then; absent: `false`, the last
-    /// sample is held up to the measurement and that segment is never redone). A sonar
+    /// (the events since the last sample are re-applied then; `false`: the last sample is
+    /// held up to the measurement and that segment is never redone). A sonar
     /// sample due at the same instant as an IMU sample but delivered before it otherwise
     /// has the whole interval held: the attitude lags by `omega_dot h^2 / 2` (0.5 mrad in
     /// stop-and-go's pitch-up), once every 50 ms at 20 Hz, and that error stays.
-    #[serde(default)]
     pub measurement_lookahead: bool,
 }
 
 /// The target's `u1` between two samples `a` and `b` (`h` apart) with
 /// [`ImuInputForm::Linear`], when both carry the communicated motion.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
 pub enum TargetAccelInput {
     /// Interpolated between `a`'s and `b`'s `u1`.
-    #[default]
     Interpolated,
     /// `(V_t,b - V_t,a) / h`: the communicated speed's change is the integral of `u1` over the
     /// interval, so its mean is exact wherever inside the interval `u1` steps (a robot's
@@ -253,11 +244,10 @@ pub enum TargetAccelInput {
 
 /// The body-z specific force between two IMU samples `a` (at the interval's start) and `b`
 /// (at its end), with [`ImuInputForm::Linear`].
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
 pub enum AccelZInput {
     /// Interpolated between `a` and `b` like the other axes.
-    #[default]
     Interpolated,
     /// `b`'s: the thrust is set by the command computed at `a` (a controller at the IMU rate)
     /// and, with motors much faster than a sample period, constant over the interval, and `a`
@@ -270,14 +260,13 @@ pub enum AccelZInput {
 
 /// The mean's integration rule over one sub-step (the covariance is `Phi P Phi^T + Q h` with
 /// `Phi = I + A h` either way).
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
 pub enum MeanIntegration {
     /// `x += h f(x, u)`: Algorithm 2, line 6. Its error is first order in `h` and systematic
     /// while the quadrotor rotates: the velocity step uses the attitude at the start of the
     /// sub-step with the input at its midpoint, `a_z theta_dot h^2 / 2` per step, i.e.
     /// `a_z Delta_theta h / 2` over a manoeuvre (1 cm/s for stop-and-go's 0.24 rad pitch-up).
-    #[default]
     Euler,
     /// The explicit midpoint rule (second-order Runge-Kutta): `x += h f(x + (h/2) f(x, u), u)`;
     /// its error is second order in `h`.
@@ -303,13 +292,12 @@ impl MeanIntegration {
 }
 
 /// The IMU input between two samples.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
 #[serde(rename_all = "snake_case")]
 pub enum ImuInputForm {
     /// Zero-order hold: a sample drives the interval after it (Algorithm 2 as printed). The
     /// attitude then lags the truth by half a sample period (`omega_dot h / 2` per unit
     /// time): 4 ms at 120 Hz, which a camera with sub-0.1 px accuracy sees.
-    #[default]
     Hold,
     /// Linear interpolation: once the next sample has arrived, the interval between two
     /// samples is propagated with the interpolated input at each sub-interval's midpoint
@@ -344,8 +332,7 @@ pub struct ProcessNoise {
     /// Input-step model: a change of the measured specific force or of the communicated
     /// `u1`, `V_t u2`, `u2` between two IMU samples is a step at an unknown instant inside the
     /// interval; its second moment is added to the velocity and heading covariance
-    /// ([`super::ekf::step_second_moment`]). A missing key means off (the seed's filter).
-    #[serde(default)]
+    /// ([`super::ekf::step_second_moment`]). Off in the reference's filter.
     pub input_steps: bool,
 }
 
@@ -372,6 +359,7 @@ pub struct InitParams {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct AltimeterFusion {
+    /// Fuse the altimeter.
     pub enabled: bool,
     /// Range noise standard deviation, m.
     pub sigma_m: f64,
@@ -381,23 +369,17 @@ pub struct AltimeterFusion {
     pub max_consecutive_rejections: u32,
     /// Valid range window of the sensor, m.
     pub min_range_m: f64,
+    /// Upper end of the valid range window, m.
     pub max_range_m: f64,
     /// The sonar also returns the robot's top plate: predict the range to the plate while
     /// the beam is on it, to the ground otherwise (needs the plate size, see
-    /// [`super::Ekf::with_plate`]); off = range to the ground only (the seed's model).
-    #[serde(default)]
+    /// [`super::Ekf::with_plate`]); off = range to the ground only (the reference's model).
     pub plate_echo: bool,
     /// Sonar beam half-angle, deg (the footprint's radius is `range tan(half_angle)`).
-    #[serde(default)]
     pub beam_half_angle_deg: f64,
     /// The surface is ambiguous while the beam edge is within this many standard deviations
     /// of the plate edge; then the hypothesis with the smaller NIS inside its gate wins.
-    #[serde(default = "three")]
     pub footprint_sigmas: f64,
-}
-
-fn three() -> f64 {
-    3.0
 }
 
 /// The horizontal specific force as an observation of the accelerometer bias (model
@@ -407,6 +389,7 @@ fn three() -> f64 {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SpecificForceFusion {
+    /// Fuse the horizontal specific force.
     pub enabled: bool,
     /// The x/y samples are averaged over this window and fused once per window, s.
     pub window_s: f64,
@@ -444,19 +427,25 @@ impl Validate for SpecificForceFusion {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct CameraFusion {
+    /// Fuse camera frames.
     pub enabled: bool,
+    /// Exact or small-angle camera measurement model.
     pub model: CameraModelForm,
     /// Tag-centre pixel noise per axis, px.
     pub pixel_sigma_px: f64,
     /// Chi-square gate on the 2-dof centre NIS.
     pub center_gate_chi2: f64,
+    /// Fuse the image heading.
     pub heading_enabled: bool,
     /// Image heading noise, rad.
     pub heading_sigma_rad: f64,
+    /// Chi-square gate on the 1-dof heading NIS.
     pub heading_gate_chi2: f64,
+    /// Fuse the pixel size `eps_s`.
     pub size_enabled: bool,
     /// Pixel size (`eps_s`) noise, px.
     pub size_sigma_px: f64,
+    /// Chi-square gate on the 1-dof size NIS.
     pub size_gate_chi2: f64,
     /// After this many consecutive gate rejections of a part the next one is re-admitted.
     pub max_consecutive_rejections: u32,
@@ -471,14 +460,12 @@ pub struct CameraFusion {
     /// Camera frames fused since (re)initialisation before the estimate is flagged valid.
     pub frames_to_valid: u32,
     /// The image point predicted as the centre.
-    #[serde(default)]
     pub center_model: CenterModel,
     /// The quad predicted as the detector's corners (centre, size and heading follow it).
-    #[serde(default)]
     pub corner_model: CornerModel,
-    /// Noise from the detector's measured accuracy by tag size; when absent the constant
-    /// `pixel_sigma_px`, `heading_sigma_rad` and `size_sigma_px` are used.
-    #[serde(default)]
+    /// Noise from the detector's measured accuracy by tag size; `"off"`: the constant
+    /// `pixel_sigma_px`, `heading_sigma_rad` and `size_sigma_px`.
+    #[serde(with = "crate::params::off_or")]
     pub noise_by_size: Option<NoiseBySize>,
 }
 
@@ -516,12 +503,7 @@ pub struct LpfParams {
     pub gyro_cutoff_hz: f64,
     /// Cut-off of the accelerometer low-pass behind the external-acceleration estimate
     /// ([`super::Ekf::external_accel_v1_mps2`]), Hz.
-    #[serde(default = "five")]
     pub accel_cutoff_hz: f64,
-}
-
-fn five() -> f64 {
-    5.0
 }
 
 /// Everything the estimator reads from `models/estimator.toml`.
@@ -529,21 +511,26 @@ fn five() -> f64 {
 #[serde(deny_unknown_fields)]
 pub struct EstimatorParams {
     /// Which filter: `beard9` (section 6.6) or `imu_bias` (15 states).
-    #[serde(default)]
     pub model: FilterModel,
+    /// `[prediction]`: the propagation model, its sub-steps and inputs.
     pub prediction: PredictionParams,
+    /// `[process_noise]`: the noise densities of the prediction model.
     pub process_noise: ProcessNoise,
+    /// `[init]`: (re)initialisation from a camera frame.
     pub init: InitParams,
+    /// `[altimeter]`: altimeter update (eq. 54).
     pub altimeter: AltimeterFusion,
+    /// `[camera]`: camera update (eqs. 55-57).
     pub camera: CameraFusion,
+    /// `[timing]`: history, admissible delays, lost timeout.
     pub timing: TimingParams,
+    /// `[covariance]`: variance floors and ceilings.
     pub covariance: CovarianceLimits,
+    /// `[lpf]`: gyro and accelerometer low-pass filters.
     pub lpf: LpfParams,
     /// Bias-state noise and priors (used by `imu_bias`).
-    #[serde(default)]
     pub imu_bias: ImuBiasParams,
     /// The horizontal specific force as an accelerometer-bias observation (`imu_bias`).
-    #[serde(default = "SpecificForceFusion::off")]
     pub specific_force: SpecificForceFusion,
     /// IMU scale-factor states (`[imu_scale]`, [`super::imu_scale`]); off when absent.
     #[serde(default)]
@@ -566,8 +553,11 @@ pub struct SensorNoise {
     pub accel_bias_random_walk: f64,
     /// Accelerometer turn-on bias standard deviation, m/s^2.
     pub accel_turn_on_bias_sigma: f64,
+    /// Altimeter noise standard deviation, m.
     pub altimeter_noise_m: f64,
+    /// Altimeter dead zone (nearest valid range), m.
     pub altimeter_min_range_m: f64,
+    /// Altimeter's farthest valid range, m.
     pub altimeter_max_range_m: f64,
 }
 
@@ -595,6 +585,7 @@ pub const UNMODELLED_ACCEL_VZ_PSD: f64 = 5e-6;
 
 /// Chi-square 99.9% quantiles used as the default gates.
 pub const CHI2_999_DOF1: f64 = 10.828;
+/// Chi-square 99.9% quantile with 2 degrees of freedom.
 pub const CHI2_999_DOF2: f64 = 13.816;
 
 impl EstimatorParams {
@@ -717,9 +708,10 @@ impl NoiseBySize {
 }
 
 impl Default for EstimatorParams {
-    /// [`EstimatorParams::from_sensor_noise`] of [`SensorNoise::SHIPPED`].
+    /// The shipped `models/estimator.toml` (equal to [`EstimatorParams::from_sensor_noise`] of
+    /// [`SensorNoise::SHIPPED`], which a test pins).
     fn default() -> Self {
-        Self::from_sensor_noise(&SensorNoise::SHIPPED)
+        <Self as params::Shipped>::shipped()
     }
 }
 

@@ -37,6 +37,7 @@ pub enum Rejection {
 }
 
 impl Rejection {
+    /// Every reason, in counter order.
     pub const ALL: [Rejection; 13] = [
         Rejection::NonFinite,
         Rejection::Invalid,
@@ -53,6 +54,7 @@ impl Rejection {
         Rejection::Disabled,
     ];
 
+    /// The reason's snake_case name in reports and JSON output.
     pub fn name(self) -> &'static str {
         match self {
             Rejection::NonFinite => "non_finite",
@@ -83,16 +85,22 @@ impl Rejection {
 /// centre pixel), or the frame's heading / size parts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Source {
+    /// An IMU sample (propagation).
     Imu,
+    /// An altimeter reading.
     Altimeter,
+    /// A camera frame as a whole, and its tag-centre part.
     Camera,
+    /// The heading part of a camera frame.
     Heading,
+    /// The size (`eps_s`) part of a camera frame.
     Size,
     /// The horizontal specific force as an accelerometer-bias observation.
     SpecificForce,
 }
 
 impl Source {
+    /// Every source, in counter order.
     pub const ALL: [Source; 6] = [
         Source::Imu,
         Source::Altimeter,
@@ -102,6 +110,7 @@ impl Source {
         Source::SpecificForce,
     ];
 
+    /// The source's snake_case name in reports and JSON output.
     pub fn name(self) -> &'static str {
         match self {
             Source::Imu => "imu",
@@ -134,10 +143,12 @@ pub struct Counters {
 }
 
 impl Counters {
+    /// Inputs of source `s` accepted.
     pub fn accepted(&self, s: Source) -> u64 {
         self.accepted[s as usize]
     }
 
+    /// Inputs of source `s` rejected for reason `r`.
     pub fn rejected(&self, s: Source, r: Rejection) -> u64 {
         self.rejected[s as usize][r.index()]
     }
@@ -187,11 +198,14 @@ pub enum GateDecision {
 pub struct PartReport {
     /// Normalised innovation squared with the *predicted* covariance, `nu^T S^-1 nu`.
     pub nis: f64,
+    /// Degrees of freedom of the innovation (the chi-square gate's dimension).
     pub dof: usize,
+    /// What the gate decided.
     pub decision: GateDecision,
 }
 
 impl PartReport {
+    /// Whether the part was fused (accepted or re-admitted).
     pub fn fused(&self) -> bool {
         self.decision != GateDecision::Gated
     }
@@ -200,9 +214,13 @@ impl PartReport {
 /// Per-part results of an update.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct UpdateReport {
+    /// The altimeter reading.
     pub altimeter: Option<PartReport>,
+    /// The tag-centre pixel part of a camera frame.
     pub center: Option<PartReport>,
+    /// The image-heading part of a camera frame.
     pub heading: Option<PartReport>,
+    /// The size (`eps_s`) part of a camera frame.
     pub size: Option<PartReport>,
     /// The specific-force window fused with an IMU sample ([`super::fuse_accel`]).
     pub specific_force: Option<PartReport>,
@@ -264,6 +282,7 @@ impl FuseOutcome {
         self.rejection().is_none()
     }
 
+    /// The per-part report of an update that ran, `None` otherwise.
     pub fn report(&self) -> Option<&UpdateReport> {
         match self {
             FuseOutcome::Updated(u) => Some(u),
@@ -285,14 +304,23 @@ pub struct Status {
     pub last_fix_s: Option<f64>,
     /// Predictions or updates that produced non-finite numbers and were undone.
     pub numerical_faults: u64,
+    /// Counts of every accept and reject decision.
     pub counters: Counters,
 }
 
 /// Construction errors.
 #[derive(Debug, Error)]
 pub enum EstimateError {
+    /// The estimator parameters fail validation.
     #[error("estimator parameters: field `{field}`: {reason}")]
-    Params { field: String, reason: String },
+    Params {
+        /// The offending field.
+        field: String,
+        /// Why it is invalid.
+        reason: String,
+    },
+    /// A geometry argument is not finite or out of range (tag and plate size > 0, plate height
+    /// >= 0): its name and value.
     #[error("{0} must be finite and > 0, got {1}")]
     Geometry(&'static str, f64),
 }

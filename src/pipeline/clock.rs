@@ -21,6 +21,7 @@ pub struct MonotonicClock {
 }
 
 impl MonotonicClock {
+    /// A wall clock whose origin (`now_ns() == 0`) is this call.
     pub fn new() -> Self {
         Self {
             origin: Instant::now(),
@@ -59,6 +60,7 @@ pub struct SimClock {
 }
 
 impl SimClock {
+    /// A simulated clock at 0 ns.
     pub fn new() -> Self {
         Self::default()
     }
@@ -89,7 +91,9 @@ impl Clock for SimClock {
 /// The clock a pipeline run uses: wall or simulated.
 #[derive(Debug)]
 pub enum PipelineClock {
+    /// The wall clock (paced and flat-out runs).
     Wall(MonotonicClock),
+    /// The simulated clock (lockstep runs): deterministic stamps.
     Sim(SimClock),
 }
 

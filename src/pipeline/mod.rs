@@ -17,7 +17,7 @@
 //! at a camera rate in wall-clock time, spin-sleep), flat-out (throughput).
 //!
 //! Paced mode is where latency is measured, and three things keep the pipeline's own cost
-//! off the critical path (each measured on this 2-core VM, see the README):
+//! off the critical path (each measured on a 2-core machine, see docs/latency.md):
 //! - Wake-ahead ([`PipelineConfig::wake_ahead`]): handing a frame to a thread blocked on its
 //!   queue costs 20-130 us here; a stage that is already spinning takes it in ~2 us. So the
 //!   stages are woken in a chain that never keeps more than two threads busy: the detector

@@ -11,12 +11,25 @@ use std::path::{Path, PathBuf};
 /// Errors writing CSV or PNG files; they name the file.
 #[derive(Debug, thiserror::Error)]
 pub enum OutputError {
+    /// Writing the per-frame CSV to `path` fails.
     #[error("writing CSV {path}: {source}")]
-    Csv { path: PathBuf, source: csv::Error },
+    Csv {
+        /// The CSV file being written.
+        path: PathBuf,
+        /// The CSV writer's error.
+        source: csv::Error,
+    },
+    /// Writing CSV to a stream (no file path) fails.
     #[error("writing CSV: {0}")]
     CsvStream(#[from] csv::Error),
+    /// Drawing or saving the PNG plot at `path` fails.
     #[error("drawing plot {path}: {message}")]
-    Plot { path: PathBuf, message: String },
+    Plot {
+        /// The PNG file being drawn.
+        path: PathBuf,
+        /// The plotting backend's error message.
+        message: String,
+    },
 }
 
 impl FrameRecord {

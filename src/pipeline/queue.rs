@@ -28,7 +28,10 @@ pub enum Overflow {
 #[derive(Debug, PartialEq, Eq)]
 pub enum SendOutcome<T> {
     /// Enqueued; `dropped` holds the frames evicted to make room (oldest first).
-    Sent { dropped: Vec<T> },
+    Sent {
+        /// The frames evicted to make room, oldest first (empty if none).
+        dropped: Vec<T>,
+    },
     /// The consumer is gone or shutdown was signalled; the item is returned.
     Closed(T),
 }

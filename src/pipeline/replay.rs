@@ -50,37 +50,64 @@ const DIR_BATCH: usize = 32;
 /// Errors opening a replay source or building its stages. Every variant names the path.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
+    /// The source path does not exist.
     #[error(
         "{path}: no such directory (a source is `render`, a recorded sequence directory or \
          a directory of PNG images)"
     )]
-    NotFound { path: PathBuf },
+    NotFound {
+        /// The path given.
+        path: PathBuf,
+    },
+    /// The source path is not a directory.
     #[error("{path}: not a directory (a source is `render`, a recorded sequence directory or a directory of PNG images)")]
-    NotADirectory { path: PathBuf },
+    NotADirectory {
+        /// The path given.
+        path: PathBuf,
+    },
+    /// Listing the image directory `path` fails.
     #[error("{path}: {source}")]
     Io {
+        /// The directory being listed.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
+    /// The image directory holds no `*.png` file.
     #[error("{path}: no *.png images in the directory")]
-    NoImages { path: PathBuf },
+    NoImages {
+        /// The image directory.
+        path: PathBuf,
+    },
+    /// The directory has PNG images but none of them decodes.
     #[error("{path}: none of the {count} images is usable; first: {first}")]
     NoUsableImages {
+        /// The image directory.
         path: PathBuf,
+        /// PNG files found.
         count: usize,
+        /// The first image's problem.
         first: String,
     },
+    /// None of the sequence's listed camera frames is present and decodes.
     #[error("{path}: none of the {count} frames decodes; first: {first}")]
     NoUsableFrames {
+        /// The sequence's camera list (`mav0/cam0/data.csv`).
         path: PathBuf,
+        /// Camera frames listed.
         count: usize,
+        /// The first frame's problem.
         first: String,
     },
+    /// The recorded sequence cannot be opened (see [`DatasetError`]).
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    /// The scenario, its models or the stages cannot be built.
     #[error(transparent)]
     Stages(#[from] StagesError),
+    /// A setting the recording cannot be run with (frame rate, image size, camera model at the
+    /// images' size, frames the detector cannot search); the message names it.
     #[error("{0}")]
     Config(String),
 }
@@ -166,6 +193,7 @@ impl Preloaded {
         self.frames.len()
     }
 
+    /// Whether no good frame was preloaded.
     pub fn is_empty(&self) -> bool {
         self.frames.is_empty()
     }
@@ -409,7 +437,10 @@ pub enum DirImu {
     /// (gyro 0, specific force `(0, 0, -g)`, section 1's NED body axes). Not a measurement:
     /// it gives the EKF a clock and a neutral input to predict with, so the camera updates
     /// are fused and the ROI tracker runs as on a real flight.
-    LevelAtRest { gravity_mps2: f64 },
+    LevelAtRest {
+        /// Gravity, m/s^2: the sample's specific force is `(0, 0, -gravity_mps2)`.
+        gravity_mps2: f64,
+    },
 }
 
 impl DirImu {
@@ -588,6 +619,7 @@ pub struct ReplayConfig {
     pub scenario: String,
     /// A detector that reads pixels (`apriltag` or `opencv`; `truth` is refused).
     pub detector: DetectorKind,
+    /// ROI tracking: the detector searches the region the EKF predicts for the next frame.
     pub roi: bool,
     /// Image directories: frame rate that sets `t_s = k / rate_hz` and the controller's
     /// step. Sequences use their recorded timestamps and `sensor.yaml` `rate_hz`.
@@ -615,9 +647,13 @@ impl Default for ReplayConfig {
 
 /// A replay source with detect, estimate and control stages built for its camera and tag.
 pub struct ReplayStages<S> {
+    /// The frame source (a recorded sequence or an image directory).
     pub source: S,
+    /// The tag detector stage.
     pub detect: DetectStage,
+    /// The EKF stage.
     pub estimate: EstimateStage,
+    /// The controller and mixer stage.
     pub control: ControlStage,
     /// The ROI cell the detect and estimate stages share.
     pub roi: SharedRoi,

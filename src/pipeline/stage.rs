@@ -17,10 +17,15 @@ pub const CONTROL: usize = 2;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Role {
+    /// The frame source (camera, recording).
     Source,
+    /// The tag detector.
     Detect,
+    /// The state estimator.
     Estimate,
+    /// The controller.
     Control,
+    /// The command sink at the end of the pipeline.
     Sink,
 }
 
@@ -28,6 +33,7 @@ impl Role {
     /// The three processing stages, in stamp-index order.
     pub const STAGES: [Role; NUM_STAGES] = [Role::Detect, Role::Estimate, Role::Control];
 
+    /// Lower-case name (`"detect"`, ...), as in reports and the serde form.
     pub fn as_str(self) -> &'static str {
         match self {
             Role::Source => "source",
@@ -58,7 +64,9 @@ impl fmt::Display for Role {
 /// When a stage touched a frame, on the pipeline clock (ns). Zero = not reached.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StageStamp {
+    /// When the stage started processing the frame, pipeline clock, ns.
     pub enter_ns: u64,
+    /// When the stage finished it (simulated cost included), pipeline clock, ns.
     pub leave_ns: u64,
 }
 
@@ -85,13 +93,19 @@ pub struct FrameMeta {
 /// one pipeline clock.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Stamped<T> {
+    /// Frame number from the source, 0, 1, 2, ...
     pub seq: u64,
+    /// When the frame became available (released by the source), pipeline clock, ns.
     pub capture_ns: u64,
+    /// Enter/leave times of detect, estimate, control (indices [`DETECT`], [`ESTIMATE`],
+    /// [`CONTROL`]).
     pub stages: [StageStamp; NUM_STAGES],
+    /// The message itself (image, detection, estimate, command).
     pub payload: T,
 }
 
 impl<T> Stamped<T> {
+    /// The timing header, without the payload.
     pub fn meta(&self) -> FrameMeta {
         FrameMeta {
             seq: self.seq,
@@ -115,10 +129,12 @@ impl<T> Stamped<T> {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{message}")]
 pub struct StageError {
+    /// What went wrong.
     pub message: String,
 }
 
 impl StageError {
+    /// An error with `message` as its text.
     pub fn new(message: impl fmt::Display) -> Self {
         Self {
             message: message.to_string(),
@@ -141,7 +157,9 @@ pub struct StageSummary {
 
 /// A processing stage (detector, estimator, controller): runs on its own thread.
 pub trait Stage: Send + 'static {
+    /// What the stage takes.
     type In: Send + 'static;
+    /// What the stage hands on.
     type Out: Send + 'static;
 
     /// Short name used in error messages and reports (e.g. `"apriltag"`).
@@ -172,6 +190,7 @@ pub trait Stage: Send + 'static {
 /// A frame request handed to the source.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FrameRequest {
+    /// Number of the frame requested, 0, 1, 2, ...
     pub seq: u64,
     /// Intended capture time on the pipeline clock: the simulated time in lockstep, the
     /// scheduled release time when paced, the current time when flat-out.
@@ -180,11 +199,13 @@ pub struct FrameRequest {
 
 /// The camera end of the pipeline (renderer, recorded sequence, image directory).
 pub trait Source: Send + 'static {
+    /// What the source produces.
     type Out: Send + 'static;
     /// The command type coming back from the controller (closed loop); commands are handed
     /// to [`Source::feedback`] before the next frame is requested.
     type Feedback: Send + 'static;
 
+    /// Short name used in error messages and reports (e.g. `"render"`).
     fn name(&self) -> &'static str;
 
     /// Produce the next frame, or `Ok(None)` at the end of the stream. Errors and panics end
@@ -198,7 +219,9 @@ pub trait Source: Send + 'static {
 
 /// The command end of the pipeline: runs on the thread that called `run`.
 pub trait Sink {
+    /// The command type taken.
     type In;
+    /// Short name used in error messages and reports.
     fn name(&self) -> &'static str;
     /// Take one control command. An error ends the run.
     fn consume(&mut self, cmd: Stamped<Self::In>) -> Result<(), StageError>;
@@ -260,6 +283,7 @@ pub struct FnSource<T, Fb, F> {
     _types: PhantomData<fn(Fb) -> T>,
 }
 
+/// Wrap a closure `FnMut(FrameRequest) -> Result<Option<T>, StageError>` as a [`Source`].
 pub fn source_fn<T, Fb, F>(name: &'static str, f: F) -> FnSource<T, Fb, F>
 where
     F: FnMut(FrameRequest) -> Result<Option<T>, StageError> + Send + 'static,
@@ -294,6 +318,7 @@ pub struct FnSink<T, F> {
     _types: PhantomData<fn(T)>,
 }
 
+/// Wrap a closure `FnMut(Stamped<T>) -> Result<(), StageError>` as a [`Sink`].
 pub fn sink_fn<T, F>(name: &'static str, f: F) -> FnSink<T, F>
 where
     F: FnMut(Stamped<T>) -> Result<(), StageError>,
@@ -321,6 +346,7 @@ where
 /// A sink that keeps every command (tests, lockstep replays).
 #[derive(Debug)]
 pub struct CollectSink<T> {
+    /// The commands consumed, in arrival order.
     pub items: Vec<Stamped<T>>,
 }
 

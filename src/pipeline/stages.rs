@@ -56,15 +56,21 @@ pub enum Trajectory {
     /// Robot at rest; the quadrotor sways `sway_m` around the point `height_m` above it with
     /// angular frequency `omega_radps` (a circle of radius `sway_m`).
     Hover {
+        /// Height above the robot, m.
         height_m: f64,
+        /// Radius of the sway circle, m.
         sway_m: f64,
+        /// Angular frequency of the sway, rad/s.
         omega_radps: f64,
     },
     /// Robot on a circle of radius `radius_m` at `speed_mps` (turning left); the quadrotor
     /// holds `height_m` above it, yaw fixed, so the tag turns in the image.
     Circle {
+        /// Height held above the robot, m.
         height_m: f64,
+        /// Radius of the robot's circle, m.
         radius_m: f64,
+        /// The robot's speed along the circle, m/s.
         speed_mps: f64,
     },
 }
@@ -72,12 +78,15 @@ pub enum Trajectory {
 /// The truth at one instant.
 #[derive(Debug, Clone, Copy)]
 pub struct TruthSample {
+    /// The quadrotor's pose and body rates.
     pub quad: QuadPose,
+    /// The robot's pose, speed and turn rate.
     pub target: TargetPose,
     /// Specific force along body z (the accelerometer's `a_z = -F/m`), m/s^2.
     pub accel_z_mps2: f64,
     /// Robot's acceleration along its heading (`u1`) and turn rate (`u2`).
     pub robot_u1_mps2: f64,
+    /// Robot's turn rate (`u2`), rad/s.
     pub robot_u2_radps: f64,
 }
 
@@ -195,6 +204,7 @@ pub struct ImagePool {
 }
 
 impl ImagePool {
+    /// An empty pool of `width x height` buffers (allocated on first [`ImagePool::take`]).
     pub fn new(width: u32, height: u32) -> Self {
         let (back_tx, back_rx) = unbounded();
         Self {
@@ -261,10 +271,13 @@ impl Drop for PooledImage {
 pub struct CameraFrame {
     /// Truth (capture) time, s.
     pub t_s: f64,
+    /// The grey image, in a buffer that returns to the source's pool on drop.
     pub image: PooledImage,
     /// IMU samples since the previous frame, up to and including `t_s`.
     pub imu: Vec<ImuSample>,
+    /// The robot's communicated motion at `t_s` (section 7.6).
     pub feedforward: TargetFeedforward,
+    /// The tag's true image geometry at `t_s` (not visible when unknown).
     pub truth: FrameTruth,
 }
 
@@ -273,7 +286,9 @@ pub struct CameraFrame {
 pub struct ImuBatch {
     /// The frame's sequence number.
     pub seq: u64,
+    /// The robot's communicated motion at the frame's time (section 7.6).
     pub feedforward: TargetFeedforward,
+    /// The frame's IMU samples (the same as its [`CameraFrame::imu`]).
     pub samples: Vec<ImuSample>,
 }
 
@@ -295,6 +310,7 @@ impl<S: Source<Out = CameraFrame>> ImuTap<S> {
         Self { inner: source, tx }
     }
 
+    /// The wrapped source.
     pub fn inner(&self) -> &S {
         &self.inner
     }
@@ -326,11 +342,15 @@ impl<S: Source<Out = CameraFrame>> Source for ImuTap<S> {
 /// What the detector hands the estimator (the image has gone back to the pool).
 #[derive(Debug, Clone)]
 pub struct DetectedFrame {
+    /// Truth (capture) time of the frame, s.
     pub t_s: f64,
     /// The target tag, if found.
     pub detection: Option<Detection>,
+    /// IMU samples since the previous frame, up to and including `t_s`.
     pub imu: Vec<ImuSample>,
+    /// The robot's communicated motion at `t_s` (section 7.6).
     pub feedforward: TargetFeedforward,
+    /// The tag's true image geometry at `t_s`.
     pub truth: FrameTruth,
     /// The search region used (`None` = full frame).
     pub roi: Option<detect::Roi>,
@@ -339,10 +359,16 @@ pub struct DetectedFrame {
 /// What the estimator hands the controller.
 #[derive(Debug, Clone, Copy)]
 pub struct EstimatedFrame {
+    /// Capture time of the frame the estimate is for, s.
     pub t_s: f64,
+    /// The filter's estimate after this frame's update.
     pub estimate: Estimate,
+    /// Whether the filter has initialised (the estimate is usable).
     pub initialized: bool,
+    /// Body rates for the controller, rad/s: the filter's low-pass rates (eqs. (46)-(48)),
+    /// else the frame's last gyro sample (zero without one).
     pub rates_radps: Vector3<f64>,
+    /// The robot's communicated motion at `t_s` (section 7.6).
     pub feedforward: TargetFeedforward,
     /// Whether this frame's detection was fused.
     pub fused: bool,
@@ -354,8 +380,11 @@ pub struct EstimatedFrame {
 /// The pipeline's output: the motor command.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Command {
+    /// Capture time of the frame the command answers, s.
     pub t_s: f64,
+    /// PWM command of each motor, clamped to `[0, 1]`.
     pub pwm: [f64; 4],
+    /// Whether any motor's command was clamped.
     pub saturated: bool,
     /// The controller held its last output (non-finite input).
     pub held: bool,
@@ -379,6 +408,8 @@ pub struct RenderSource {
 }
 
 impl RenderSource {
+    /// A source rendering `trajectory` at `rate_hz` with exact IMU samples at `imu_rate_hz`
+    /// (from 0.1 s before the first frame); fails on a rate out of range.
     pub fn new(
         renderer: Renderer,
         trajectory: Trajectory,
@@ -419,6 +450,7 @@ impl RenderSource {
         self
     }
 
+    /// The pool the rendered frames' buffers come from.
     pub fn pool(&self) -> &ImagePool {
         &self.pool
     }
@@ -511,6 +543,7 @@ impl DetectStage {
         self.tracker.detector().check_input(width, height)
     }
 
+    /// A tracker for tag `tag_id`; with `use_roi` it searches the region last written to `roi`.
     pub fn new(detector: Box<dyn Detector>, tag_id: u32, roi: SharedRoi, use_roi: bool) -> Self {
         Self {
             tracker: Tracker::new(detector, tag_id, use_roi),
@@ -518,6 +551,7 @@ impl DetectStage {
         }
     }
 
+    /// The tracker's ROI search and hit counts so far.
     pub fn roi_stats(&self) -> RoiStats {
         self.tracker.stats().roi
     }
@@ -600,6 +634,8 @@ pub struct EstimateStage {
 }
 
 impl EstimateStage {
+    /// The stage around `ekf`; with `use_roi` it writes the predicted ROI into `roi` after each
+    /// frame.
     pub fn new(ekf: Ekf, roi: SharedRoi, use_roi: bool) -> Self {
         Self {
             ekf,
@@ -613,6 +649,7 @@ impl EstimateStage {
         }
     }
 
+    /// The filter.
     pub fn ekf(&self) -> &Ekf {
         &self.ekf
     }
@@ -738,6 +775,8 @@ pub struct ControlStage {
 }
 
 impl ControlStage {
+    /// The vision controller and mixer holding the height setpoint `height_m` (m), stepped by
+    /// `dt_s` (s).
     pub fn new(controller: Controller, model: &QuadModel, height_m: f64, dt_s: f64) -> Self {
         Self {
             controller: VisionController::new(controller, model, 0.0),
@@ -805,7 +844,9 @@ pub struct StagesConfig {
     pub detector: DetectorKind,
     /// Camera resolution; `None` = the camera model's.
     pub resolution: Option<(u32, u32)>,
+    /// Camera frame rate, Hz (frame `k` is at `k / rate_hz`; the controller's step is its inverse).
     pub rate_hz: f64,
+    /// ROI tracking: the detector searches the region the EKF predicts for the next frame.
     pub roi: bool,
     /// Sensor noise: in the rendered images, and the IMU read through its error model.
     pub noise: bool,
@@ -826,9 +867,13 @@ impl Default for StagesConfig {
 
 /// The four stages, built from one [`StagesConfig`].
 pub struct RenderStages {
+    /// The software camera source.
     pub source: RenderSource,
+    /// The tag detector stage.
     pub detect: DetectStage,
+    /// The EKF stage.
     pub estimate: EstimateStage,
+    /// The controller and mixer stage.
     pub control: ControlStage,
     /// The ROI cell the detect and estimate stages share.
     pub roi: SharedRoi,

@@ -33,9 +33,12 @@ impl Fate {
 /// One frame's timing and fate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FrameRecord {
+    /// The frame's number, capture time and stage stamps (a stamp is valid only for the stages
+    /// reached, see [`FrameRecord::stages_reached`]).
     pub meta: FrameMeta,
     /// When the sink received the command (completed frames), ns.
     pub sink_ns: Option<u64>,
+    /// What became of the frame.
     pub fate: Fate,
 }
 
@@ -68,7 +71,9 @@ impl FrameRecord {
 /// `produced = completed + dropped + skipped + filtered`, every count summed over stages.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Counters {
+    /// Frames the source produced.
     pub produced: u64,
+    /// Frames that gave a control command.
     pub completed: u64,
     /// Evictions from the input queue of detect, estimate, control, sink.
     pub dropped: [u64; 4],
@@ -93,12 +98,15 @@ pub fn queue_index(role: Role) -> Option<usize> {
 }
 
 impl Counters {
+    /// Queue evictions, all queues.
     pub fn dropped_total(&self) -> u64 {
         self.dropped.iter().sum()
     }
+    /// Failures skipped, all stages.
     pub fn skipped_total(&self) -> u64 {
         self.skipped.iter().sum()
     }
+    /// `Ok(None)` results, all stages.
     pub fn filtered_total(&self) -> u64 {
         self.filtered.iter().sum()
     }
@@ -136,11 +144,17 @@ impl Counters {
 /// min, p50, p90, p99, p99.9, max in microseconds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct Percentiles {
+    /// Smallest value, us.
     pub min: f64,
+    /// Median, us.
     pub p50: f64,
+    /// 90th percentile, us.
     pub p90: f64,
+    /// 99th percentile, us.
     pub p99: f64,
+    /// 99.9th percentile, us.
     pub p999: f64,
+    /// Largest value, us.
     pub max: f64,
 }
 
@@ -166,8 +180,11 @@ impl Percentiles {
 /// Per-stage latency distributions in the report.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct StageLatencies {
+    /// Detector processing time per frame.
     pub detect_us: Percentiles,
+    /// Estimator processing time per frame.
     pub estimate_us: Percentiles,
+    /// Controller processing time per frame.
     pub control_us: Percentiles,
     /// Total time in queues per frame (e2e minus the three processing times).
     pub queue_us: Percentiles,
@@ -186,6 +203,7 @@ pub struct LatencyReport {
     pub throughput_fps: f64,
     /// Frame available -> control command out.
     pub e2e_us: Percentiles,
+    /// Per-stage processing and queueing times.
     pub stages: StageLatencies,
     /// Filled by a detector with ROI tracking; `null` otherwise.
     pub roi_hit_rate: Option<f64>,
@@ -198,9 +216,11 @@ pub struct LatencyReport {
 /// HDR histograms (nanoseconds, 3 significant digits) over completed frames.
 #[derive(Debug, Clone)]
 pub struct LatencyHistograms {
+    /// End to end, frame available -> control command out.
     pub e2e: Histogram<u64>,
     /// Processing time of detect, estimate, control.
     pub stages: [Histogram<u64>; NUM_STAGES],
+    /// Total time in queues per frame (e2e minus the three processing times).
     pub queue: Histogram<u64>,
 }
 
@@ -223,6 +243,7 @@ impl Default for LatencyHistograms {
 }
 
 impl LatencyHistograms {
+    /// The histograms of the completed frames among `records`.
     pub fn from_records(records: &[FrameRecord]) -> Self {
         let mut h = Self::default();
         for r in records {
@@ -268,6 +289,8 @@ pub fn throughput_fps(records: &[FrameRecord]) -> f64 {
 }
 
 impl LatencyReport {
+    /// The report from a run's counters and the histograms and records of its measured frames;
+    /// `warmup_frames` is 0, for the caller to set.
     pub fn new(
         counters: &Counters,
         hist: &LatencyHistograms,

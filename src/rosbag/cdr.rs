@@ -16,11 +16,15 @@ use thiserror::Error;
 pub const HEADER_LE: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
 const HEADER_LEN: usize = 4;
 
+/// A message that does not decode: the field being read, where, and why.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 #[error("CDR: field `{field}` at byte {offset}: {reason}")]
 pub struct CdrError {
+    /// The field being read.
     pub field: String,
+    /// Byte offset in the message (header included) where reading failed.
     pub offset: usize,
+    /// What is wrong.
     pub reason: String,
 }
 
@@ -37,6 +41,7 @@ impl Default for CdrWriter {
 }
 
 impl CdrWriter {
+    /// A writer holding the little-endian header, with room for `n` payload bytes.
     pub fn with_capacity(n: usize) -> Self {
         let mut buf = Vec::with_capacity(n + HEADER_LEN);
         buf.extend_from_slice(&HEADER_LE);
@@ -49,24 +54,30 @@ impl CdrWriter {
         self.buf.resize(self.buf.len() + pad, 0);
     }
 
+    /// `uint8` / `byte`.
     pub fn u8(&mut self, v: u8) {
         self.buf.push(v);
     }
+    /// `bool`, one byte (0 or 1).
     pub fn bool(&mut self, v: bool) {
         self.buf.push(u8::from(v));
     }
+    /// `uint32`, 4-byte aligned.
     pub fn u32(&mut self, v: u32) {
         self.align(4);
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
+    /// `int32`, 4-byte aligned.
     pub fn i32(&mut self, v: i32) {
         self.align(4);
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
+    /// `float32`, 4-byte aligned.
     pub fn f32(&mut self, v: f32) {
         self.align(4);
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
+    /// `float64`, 8-byte aligned.
     pub fn f64(&mut self, v: f64) {
         self.align(8);
         self.buf.extend_from_slice(&v.to_le_bytes());
@@ -76,6 +87,7 @@ impl CdrWriter {
     fn len(&mut self, n: usize) {
         self.u32(u32::try_from(n).unwrap_or(u32::MAX));
     }
+    /// `string`: the `u32` length with the NUL, the bytes, the NUL.
     pub fn string(&mut self, s: &str) {
         self.len(s.len() + 1);
         self.buf.extend_from_slice(s.as_bytes());
@@ -97,6 +109,7 @@ impl CdrWriter {
         self.len(v.len());
         self.f64_array(v);
     }
+    /// The serialized message, header included.
     pub fn finish(self) -> Vec<u8> {
         self.buf
     }
@@ -111,6 +124,8 @@ pub struct CdrReader<'a> {
 }
 
 impl<'a> CdrReader<'a> {
+    /// A reader after `buf`'s encapsulation header; fails on a short buffer or a header that
+    /// is not plain CDR.
     pub fn new(buf: &'a [u8]) -> Result<Self, CdrError> {
         let err = |reason: String| CdrError {
             field: "encapsulation header".into(),
@@ -175,21 +190,27 @@ impl<'a> CdrReader<'a> {
         Ok(a)
     }
 
+    /// `uint8` / `byte`.
     pub fn u8(&mut self, field: &str) -> Result<u8, CdrError> {
         Ok(self.take::<1>(field)?[0])
     }
+    /// `bool` (any non-zero byte is `true`).
     pub fn bool(&mut self, field: &str) -> Result<bool, CdrError> {
         Ok(self.u8(field)? != 0)
     }
+    /// `uint32`.
     pub fn u32(&mut self, field: &str) -> Result<u32, CdrError> {
         Ok(u32::from_le_bytes(self.take::<4>(field)?))
     }
+    /// `int32`.
     pub fn i32(&mut self, field: &str) -> Result<i32, CdrError> {
         Ok(i32::from_le_bytes(self.take::<4>(field)?))
     }
+    /// `float32`.
     pub fn f32(&mut self, field: &str) -> Result<f32, CdrError> {
         Ok(f32::from_le_bytes(self.take::<4>(field)?))
     }
+    /// `float64`.
     pub fn f64(&mut self, field: &str) -> Result<f64, CdrError> {
         Ok(f64::from_le_bytes(self.take::<8>(field)?))
     }
@@ -210,6 +231,7 @@ impl<'a> CdrReader<'a> {
         Ok(n)
     }
 
+    /// `string` (UTF-8, NUL-terminated; a zero length reads as `""`).
     pub fn string(&mut self, field: &str) -> Result<String, CdrError> {
         let n = self.seq_len(field, 1)?;
         if n == 0 {
@@ -235,6 +257,7 @@ impl<'a> CdrReader<'a> {
         Ok(s)
     }
 
+    /// `float64[N]`.
     pub fn f64_array<const N: usize>(&mut self, field: &str) -> Result<[f64; N], CdrError> {
         let mut a = [0.0; N];
         for v in a.iter_mut() {
@@ -243,6 +266,7 @@ impl<'a> CdrReader<'a> {
         Ok(a)
     }
 
+    /// `float64[]`.
     pub fn f64_seq(&mut self, field: &str) -> Result<Vec<f64>, CdrError> {
         let n = self.seq_len(field, 8)?;
         (0..n).map(|_| self.f64(field)).collect()

@@ -344,7 +344,7 @@ fn target_pose(r: &Robot) -> TargetPose {
     t
 }
 
-/// The raw-measurement path (the seed's eqs. 42, 43 and Fig. 18): relative position from the
+/// The raw-measurement path (eqs. 42, 43 and Fig. 18 of the reference): relative position from the
 /// latest tag centre and size through the exact camera model, rates by finite differences.
 #[derive(Debug, Clone, Default)]
 struct RawState {

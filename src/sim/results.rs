@@ -565,7 +565,7 @@ pub fn summarize(table: &Table) -> BTreeMap<String, Stat> {
     out
 }
 
-/// State dimension assumed for a table without a `state_dim` column (the seed's 9-state EKF).
+/// State dimension assumed for a table without a `state_dim` column (the 9-state `beard9` EKF).
 pub const NEES_DOF: f64 = 9.0;
 
 /// NEES over runs: each run's time-averaged NEES (`nees_mean`), its distribution over the
@@ -587,8 +587,8 @@ pub struct NeesStats {
 pub fn nees_stats(table: &Table) -> Option<NeesStats> {
     let s = summarize(table).remove("nees_mean")?;
     let col = table.column("nees_mean")?;
-    // Each run's own state dimension (9 for `beard9`, 15 with the bias states); a table
-    // without the column (older parts) is the seed's 9-state filter.
+    // Each run's own state dimension (9 for `beard9`, 15 with the bias states); a part
+    // without the column comes from a version without the bias states: 9 states.
     let dims = table.column("state_dim");
     let dof_at = |i: usize| {
         dims.and_then(|d| d.f64_at(i))

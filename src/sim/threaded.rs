@@ -23,7 +23,7 @@
 //! plant waits while a stage works, so the jobs do not compete for the CPU with the plant;
 //! the threads' own hand-offs and cache effects are in the measurement. Under
 //! [`Timing::Lockstep`] every job takes zero sim time and the run is bit for bit the inline
-//! [`Sim`] (`tests/sim_threaded.rs`).
+//! [`Sim`] (`tests/it/sim_threaded.rs`).
 
 use super::{Models, NoObserver, Scenario, Sim, SimError, SimObserver, SimOptions, SimResult};
 use crate::pipeline::Percentiles;

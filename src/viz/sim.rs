@@ -41,8 +41,9 @@ pub const PIXEL_BUFFERS: usize = 32;
 /// The topic of the occasional full frames of the `detector` mode.
 pub const FULL_FRAME_TOPIC: &str = "/camera/image_full";
 
-/// Default interval of `/camera/image_full` in the `detector` mode, s of sim time (issue
-/// 14's budget, measured: README "Viewing a run").
+/// Default interval of `/camera/image_full` in the `detector` mode, s of sim time: one full
+/// frame a second keeps `sim --mcap` within the writing budget (`MCAP_BUDGET_RATIO`,
+/// `src/cli/mcap.rs`; docs/viewing.md).
 pub const DEFAULT_FULL_EVERY_S: Option<f64> = Some(1.0);
 
 /// What `/camera/image` carries (`--mcap-frames`).
@@ -64,9 +65,9 @@ impl FrameMode {
         }
     }
 
-    /// The chunk compression that suits the mode's frames (measured: README): the detector's
-    /// mostly black frames shrink 24x with zstd level 1 (16x with LZ4) for no more CPU than
-    /// writing them uncompressed; full frames carry sensor noise, which no fast codec
+    /// The chunk compression that suits the mode's frames (measured: docs/viewing.md): the
+    /// detector's mostly black frames shrink 24x with zstd level 1 (16x with LZ4) for no more
+    /// CPU than writing them uncompressed; full frames carry sensor noise, which no fast codec
     /// compresses much.
     pub fn compression(self) -> Option<super::Compression> {
         match self {

@@ -76,26 +76,38 @@ const FINE_SUPERSAMPLE: u32 = 8;
 /// Why a frame could not be rendered.
 #[derive(Debug, Error)]
 pub enum RenderError {
+    /// The camera or target parameters fail validation.
     #[error("camera/target parameters: field `{}`: {}", .0.field, .0.reason)]
     Params(FieldError),
+    /// The tag bitmap cannot be built (family, id or layout).
     #[error(transparent)]
     Scene(#[from] SceneError),
+    /// The output buffer's size differs from the image (or window) to render.
     #[error("output image is {got_w}x{got_h}, the camera renders {want_w}x{want_h}")]
     ImageSize {
+        /// Width to render, px.
         want_w: u32,
+        /// Height to render, px.
         want_h: u32,
+        /// Width of the buffer given, px (its length for a window buffer).
         got_w: u32,
+        /// Height of the buffer given, px (1 for a window buffer).
         got_h: u32,
     },
+    /// The quadrotor or target pose has a non-finite value.
     #[error("pose is not finite")]
     NonFinitePose,
     #[error(
         "render window {}x{} at ({}, {}) does not lie inside the {width}x{height} image",
         .window.width, .window.height, .window.x, .window.y
     )]
+    /// The render window is empty or reaches outside the image.
     Window {
+        /// The window asked for.
         window: Window,
+        /// Image width, px.
         width: u32,
+        /// Image height, px.
         height: u32,
     },
 }
@@ -125,9 +137,13 @@ unsafe impl Sync for SharedRows {}
 /// A rectangle of the image: columns `x..x + width`, rows `y..y + height` (full-frame pixels).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Window {
+    /// First column, px.
     pub x: u32,
+    /// First row, px.
     pub y: u32,
+    /// Width, px.
     pub width: u32,
+    /// Height, px.
     pub height: u32,
 }
 
@@ -284,26 +300,32 @@ impl Renderer {
         self
     }
 
+    /// The camera model (intrinsics, distortion, mounting).
     pub fn camera(&self) -> &Camera {
         &self.cam
     }
 
+    /// The camera parameters the renderer was built from.
     pub fn params(&self) -> &CameraParams {
         &self.params
     }
 
+    /// The target (robot plate and tags) the renderer draws.
     pub fn target(&self) -> &TargetParams {
         &self.target
     }
 
+    /// Cell bitmap of the main tag.
     pub fn bitmap(&self) -> &TagBitmap {
         &self.bitmap
     }
 
+    /// Image width, px.
     pub fn width(&self) -> u32 {
         self.cam.k.width
     }
 
+    /// Image height, px.
     pub fn height(&self) -> u32 {
         self.cam.k.height
     }

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 /// OpenCV's pixel convention (`(0, 0)` = centre of the top-left pixel), with lens distortion.
 ///
 /// **Corner order = the AprilTag library's** (`apriltag_detection_t::p`, checked against the
-/// detector in `tests/camera_apriltag.rs`): `p[0]` the tag's bottom-left corner, `p[1]`
+/// detector in `tests/it/camera_apriltag.rs`): `p[0]` the tag's bottom-left corner, `p[1]`
 /// bottom-right, `p[2]` top-right, `p[3]` top-left, where "top" is the edge facing the robot's
 /// heading and "left" is the robot's left; counter-clockwise on screen for an unmirrored view.
 /// The corners are the outer corners of the black border (size `S`).
@@ -40,7 +40,9 @@ pub struct FrameTruth {
 /// One of the plate's tags and its ground truth in a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TagTruth {
+    /// The tag.
     pub tag: PlateTag,
+    /// Its ground truth in the frame.
     pub truth: FrameTruth,
 }
 

@@ -11,7 +11,7 @@
 //! trailing `IEND` chunk); [`Sequence::decode`] decodes one frame on demand.
 //!
 //! Nothing here panics on bad input: every index is checked, every number parsed with its
-//! error handled (the proptest fuzz tests in `tests/dataset_fuzz.rs` hold it to that).
+//! error handled (the proptest fuzz tests in `tests/it/dataset_fuzz.rs` hold it to that).
 
 use super::format::{
     header_names, headers, paths, s_from_ns, AltimeterRecord, CameraSensor, DatasetMeta,
@@ -50,8 +50,11 @@ pub use streams::{
 /// `tagloop eval --json`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Problem {
+    /// File relative to the sequence root.
     pub file: String,
+    /// 1-based line of a CSV file; `None` for the whole file.
     pub line: Option<usize>,
+    /// What was wrong and what was done about it.
     pub reason: String,
 }
 
@@ -97,6 +100,7 @@ impl Default for ReadOptions {
 /// One listed, probed frame.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Frame {
+    /// Timestamp, ns.
     pub t_ns: u64,
     /// Image path relative to the sequence root (`mav0/cam0/data/<name>`).
     pub file: String,
@@ -107,7 +111,9 @@ pub struct Frame {
 /// A listed frame skipped at open: its timestamp and why.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SkippedFrame {
+    /// Timestamp, ns.
     pub t_ns: u64,
+    /// Why the frame was skipped.
     pub problem: Problem,
 }
 
@@ -115,7 +121,9 @@ pub struct SkippedFrame {
 /// frames before the first or after the last IMU sample).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ImuGap {
+    /// Start of the gap: the last IMU sample before it (or the first frame), ns.
     pub start_ns: u64,
+    /// End of the gap: the next IMU sample (or the last frame), ns.
     pub end_ns: u64,
 }
 
@@ -123,20 +131,29 @@ pub struct ImuGap {
 /// `(t_ns, id)`); optional streams are `None` when their file is absent.
 #[derive(Debug, Clone)]
 pub struct Sequence {
+    /// The sequence's root directory, as given.
     pub root: PathBuf,
     /// `dataset.yaml`, absent from third-party (EuRoC) sequences.
     pub meta: Option<DatasetMeta>,
+    /// `mav0/cam0/sensor.yaml`.
     pub camera: CameraSensor,
+    /// `mav0/imu0/sensor.yaml`.
     pub imu_sensor: ImuSensor,
     /// Frames that passed the open-time checks, in time order.
     pub frames: Vec<Frame>,
     /// Listed frames skipped at open (their problems are also in `problems`).
     pub skipped_frames: Vec<SkippedFrame>,
+    /// IMU samples (`imu0`, required, never empty).
     pub imu: Vec<ImuRecord>,
+    /// IMU gaps longer than the read options allow, in time order.
     pub imu_gaps: Vec<ImuGap>,
+    /// Altimeter readings (`altimeter0`).
     pub altimeter: Option<Vec<AltimeterRecord>>,
+    /// Ground-truth body states (`state_groundtruth_estimate0`).
     pub ground_truth: Option<Vec<GroundTruthRecord>>,
+    /// Ground-robot states (`target0`).
     pub target: Option<Vec<TargetRecord>>,
+    /// Renderer's tag truth per frame (`cam0/tags.csv`).
     pub tags: Option<Vec<TagTruthRecord>>,
     /// Every non-fatal problem, in the order found.
     pub problems: Vec<Problem>,
@@ -152,6 +169,7 @@ pub struct ProblemSink {
 }
 
 impl ProblemSink {
+    /// A sink for the problems of `file` that lists at most `cap`.
     pub fn new(file: &str, cap: usize) -> Self {
         Self {
             file: file.to_string(),
@@ -161,6 +179,7 @@ impl ProblemSink {
         }
     }
 
+    /// Records a problem at `line` (counted only, once the cap is reached).
     pub fn push(&mut self, line: Option<usize>, reason: impl Into<String>) {
         if self.list.len() < self.cap {
             self.list.push(Problem {
@@ -173,6 +192,7 @@ impl ProblemSink {
         }
     }
 
+    /// The listed problems, plus one summary problem counting the unlisted ones.
     pub fn finish(mut self) -> Vec<Problem> {
         if self.suppressed > 0 {
             self.list.push(Problem {

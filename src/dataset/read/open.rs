@@ -128,6 +128,8 @@ impl Sequence {
         Self::open_with(dir, &ReadOptions::default())
     }
 
+    /// Opens a sequence with explicit read options: fatal errors are `Err`, the rest become
+    /// `problems`.
     pub fn open_with(dir: impl AsRef<Path>, opts: &ReadOptions) -> Result<Self, DatasetError> {
         let root = dir.as_ref().to_path_buf();
         if !root.is_dir() {

@@ -11,10 +11,16 @@ pub enum Mode {
     /// `k * period_ns` (or later, if the stages' simulated costs ran past it) and the next
     /// frame is requested only after frame `k`'s command (or its skip) reached the sink.
     /// Deterministic: same inputs, same outputs and stamps.
-    Lockstep { period_ns: u64 },
+    Lockstep {
+        /// Frame period on the simulated clock, ns (> 0).
+        period_ns: u64,
+    },
     /// The source releases frame `k` at `t0 + k / rate_hz` wall-clock time (spin-sleep),
     /// like a camera: a latency measurement as a robot sees it.
-    Paced { rate_hz: f64 },
+    Paced {
+        /// Release rate, Hz (> 0).
+        rate_hz: f64,
+    },
     /// Frames as fast as the source makes them (throughput).
     FlatOut,
 }
@@ -33,12 +39,16 @@ pub enum FailurePolicy {
 /// Per-stage failure policies.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct FailurePolicies {
+    /// What a detector failure does.
     pub detect: FailurePolicy,
+    /// What an estimator failure does.
     pub estimate: FailurePolicy,
+    /// What a controller failure does.
     pub control: FailurePolicy,
 }
 
 impl FailurePolicies {
+    /// The same policy `p` for every stage.
     pub fn all(p: FailurePolicy) -> Self {
         Self {
             detect: p,
@@ -47,6 +57,7 @@ impl FailurePolicies {
         }
     }
 
+    /// The policy of `role`'s stage (`Abort` for the source and the sink, which cannot skip).
     pub fn get(&self, role: Role) -> FailurePolicy {
         match role {
             Role::Detect => self.detect,
@@ -64,19 +75,22 @@ pub const DEFAULT_WAKE_AHEAD: Duration = Duration::from_micros(250);
 /// Pipeline settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PipelineConfig {
+    /// How frames are released.
     pub mode: Mode,
     /// Capacity of each inter-stage queue (at least 1).
     pub queue_capacity: usize,
+    /// What a full queue does.
     pub overflow: Overflow,
     /// Stop after this many frames (the source may end earlier).
     pub max_frames: Option<u64>,
+    /// What each stage's failure does to the run.
     pub on_failure: FailurePolicies,
     /// After an abort, how long to wait for threads to exit before leaving the stragglers
     /// detached (a stage stuck inside `process` cannot be interrupted).
     pub shutdown_grace: Duration,
     /// Wake-ahead (paced mode only). Handing a frame to a thread blocked on its queue costs
     /// the sender a wake-up system call and the receiver its scheduling latency (together
-    /// 10-40 us per hop on this VM). With wake-ahead, the source, this long before each
+    /// 10-40 us per hop on a 2-core VM). With wake-ahead, the source, this long before each
     /// release time, tells every stage when its frame should arrive (release time plus the
     /// running mean busy time of the stages before it); each stage then sleeps until this
     /// long before its predicted arrival and spins (yielding now and then) until the frame
@@ -100,6 +114,8 @@ pub struct PipelineConfig {
 }
 
 impl PipelineConfig {
+    /// `mode` with the defaults: queues of 1, latest-wins, no frame limit, abort on failure,
+    /// 500 ms shutdown grace, [`DEFAULT_WAKE_AHEAD`], no pinning, no warm-up frames.
     pub fn new(mode: Mode) -> Self {
         Self {
             mode,
@@ -114,6 +130,7 @@ impl PipelineConfig {
         }
     }
 
+    /// Stop after `n` frames.
     pub fn with_max_frames(mut self, n: u64) -> Self {
         self.max_frames = Some(n);
         self

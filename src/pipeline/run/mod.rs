@@ -38,12 +38,15 @@ use wake::{duration_ns, wait_input, Ewma, Prime, Waited, MAX_EXTRA_SPIN_NS};
     what = if *.panicked { "panicked" } else { "failed" }
 )]
 pub struct StageFailure {
+    /// The stage that failed.
     pub role: Role,
     /// The stage's own name ([`Stage::name`]).
     pub name: &'static str,
     /// The frame it failed on, when known.
     pub seq: Option<u64>,
+    /// The error's text, or the panic's message.
     pub message: String,
+    /// Whether the stage panicked (rather than returning an error).
     pub panicked: bool,
     /// Threads still running when the shutdown grace expired (left detached).
     pub stuck: Vec<Role>,
@@ -54,10 +57,13 @@ pub struct StageFailure {
 /// Why a run failed.
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
+    /// A stage (or the source or sink) failed or panicked under an abort policy.
     #[error(transparent)]
     Stage(Box<StageFailure>),
+    /// The configuration is invalid (non-positive period or rate, `run_inline` without lockstep).
     #[error("invalid pipeline configuration: {0}")]
     Config(String),
+    /// A pipeline thread could not be started.
     #[error("could not start pipeline thread: {0}")]
     Spawn(#[from] std::io::Error),
 }
@@ -84,6 +90,7 @@ impl PipelineError {
         self.stage_failure().map(|f| f.role)
     }
 
+    /// The failure's details, for stage failures.
     pub fn stage_failure(&self) -> Option<&StageFailure> {
         match self {
             PipelineError::Stage(f) => Some(f),
@@ -95,10 +102,13 @@ impl PipelineError {
 /// Everything a successful run measured.
 #[derive(Debug, Clone)]
 pub struct RunSummary {
+    /// The latency report (the `bench latency --json` format).
     pub report: LatencyReport,
+    /// Frame accounting over the whole run, warm-up included.
     pub counters: Counters,
     /// One record per produced frame, sorted by `seq`.
     pub records: Vec<FrameRecord>,
+    /// Latency histograms of the completed frames after the warm-up.
     pub histograms: LatencyHistograms,
     /// End-of-run summaries of detect, estimate, control.
     pub stage_summaries: [StageSummary; NUM_STAGES],
@@ -107,17 +117,25 @@ pub struct RunSummary {
 /// A finished run: the sink (with whatever it collected) and the measurements.
 #[derive(Debug)]
 pub struct RunOutput<K> {
+    /// The sink, with whatever it collected.
     pub sink: K,
+    /// What the run measured.
     pub summary: RunSummary,
 }
 
 /// source -> detect -> estimate -> control -> sink.
 pub struct Pipeline<Src, D, E, C, K> {
+    /// Makes the frames.
     pub source: Src,
+    /// The detection stage.
     pub detect: D,
+    /// The estimation stage.
     pub estimate: E,
+    /// The control stage.
     pub control: C,
+    /// Takes the commands.
     pub sink: K,
+    /// How the pipeline runs.
     pub config: PipelineConfig,
 }
 
@@ -280,6 +298,8 @@ macro_rules! impl_pipeline {
 use impl_pipeline;
 
 impl_pipeline! {
+    /// The pipeline from its source, three stages and sink; run it with [`Pipeline::run`] or
+    /// [`Pipeline::run_inline`].
     pub fn new(
         source: Src,
         detect: D,

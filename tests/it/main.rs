@@ -1,0 +1,62 @@
+//! The integration tests, one binary: one module per area (camera, detector, estimator,
+//! dataset, pipeline, sim, CLI), sharing the helpers of `support`. The allocation-counting
+//! test (`tests/camera_alloc.rs`) stays a binary of its own: it installs a global allocator.
+
+mod support;
+
+mod camera_apriltag;
+mod camera_cli;
+mod camera_nested_tags;
+mod camera_render;
+mod camera_sensor;
+mod camera_window;
+mod cli_detector_names;
+mod cli_fuzz;
+mod dataset_bad_input;
+mod dataset_eval;
+mod dataset_fuzz;
+mod dataset_roundtrip;
+mod detect_accuracy;
+mod detect_distortion_model;
+mod detect_geometry;
+mod detect_opencv_corners;
+mod detect_real_photos;
+mod detect_synth;
+mod docs_check;
+mod dynamics_truth;
+mod estimate_accuracy;
+mod estimate_beard9_golden;
+mod estimate_consistency;
+mod estimate_delayed;
+mod estimate_faults;
+mod estimate_imu_bias;
+mod estimate_imu_input;
+mod estimate_interval;
+mod estimate_model;
+mod estimate_scale;
+mod estimate_specific_force;
+mod estimate_tag_offset;
+mod golden_pipeline;
+mod golden_replay;
+mod golden_scenarios;
+mod mc_shard;
+mod mcap_cli;
+mod mcap_frames;
+mod mcap_ros2;
+mod params_defaults;
+mod pipeline_conservation;
+mod pipeline_latest_wins;
+mod pipeline_lockstep;
+mod pipeline_output;
+mod pipeline_replay;
+mod pipeline_roi;
+mod pipeline_shutdown;
+mod pipeline_stages;
+mod pipeline_wake;
+mod regress_hostile_input;
+mod sim_closed_loop;
+mod sim_landing;
+mod sim_latency_sweep;
+mod sim_threaded;
+mod sim_window;
+mod track_nested_tags;
