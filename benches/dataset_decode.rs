@@ -2,6 +2,8 @@
 //! machine). Criterion reports frames/s as "elements/s": ordered parallel decode
 //! (`for_each_frame_in_order`) against one-by-one `Sequence::decode`, for a clean rendered-
 //! like image and for the same image with per-pixel sensor noise (PNG's worst realistic case).
+// criterion_group! defines public functions without doc comments.
+#![allow(missing_docs)]
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion, Throughput};
 use image::{GrayImage, Luma};

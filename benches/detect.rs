@@ -1,6 +1,8 @@
 //! Detector throughput: the AprilTag C library called directly vs through the wrapper
 //! (full frame, decimate 2, one thread), ROI tracking around a 60 px tag, OpenCV aruco, and
 //! 1280x960. Frames come from the detectors' own synthetic painter (`detect::synth`).
+// criterion_group! defines public functions without doc comments.
+#![allow(missing_docs)]
 
 use apriltag_sys as sys;
 use criterion::{black_box, criterion_group, criterion_main, Criterion};

@@ -1,5 +1,7 @@
 //! One RK4 step of the 12-state truth model including the mixer inverse (target: >= 2 M
 //! steps/s on one core, i.e. <= 500 ns per step).
+// criterion_group! defines public functions without doc comments.
+#![allow(missing_docs)]
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::{Vector3, Vector4};

@@ -6,6 +6,8 @@
 //! Each benchmark runs twice: `wall/...` with criterion's wall clock, and `cpu/...` timed with
 //! the thread's CPU clock (`CLOCK_THREAD_CPUTIME_ID`), which is what to read on a shared
 //! machine where the wall clock includes time the benchmark thread spent descheduled.
+// criterion_group! defines public functions without doc comments.
+#![allow(missing_docs)]
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;

@@ -7,6 +7,8 @@
 //! cell edges, the supersampled outline and sides, the contact shadow): a window that holds
 //! only the plate, its outline and sides, seen from the circle scenario's 3 m, at rest and moving
 //! (motion blur multiplies the instants each pixel is shaded at).
+// criterion_group! defines public functions without doc comments.
+#![allow(missing_docs)]
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use std::hint::black_box;

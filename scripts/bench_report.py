@@ -46,7 +46,9 @@ p("Every figure below comes from one run of `scripts/benchmarks.sh`, which build
 p("binary, runs each command shown and writes this file; refresh it with that one command.")
 p("Times are wall-clock; the peers (pybullet's TinyRenderer, pupil-apriltags) ran in the same")
 p("run on the same machine, from PyPI in `.venv-bench`. The docs pages define the metrics;")
-p("their values for this build are here.")
+p("their values for this build are here. The load average below says whether other work")
+p("shared the cores during the run (above about 1 on this 2-core machine, it did, and the")
+p("wall-clock figures are slower than on an idle machine).")
 p("")
 p("| | |")
 p("|---|---|")
@@ -95,7 +97,8 @@ p("tag; tagloop adds exact-area antialiasing of the tag's cells, exposure, read 
 p("and vignetting (on by default), TinyRenderer shades and rasterises RGBA plus depth. Detection:")
 p("both run the AprilTag 3 algorithm with the same settings (tag36h11, `quad_decimate` 2,")
 p("`refine_edges`, `decode_sharpening` 0.25, one thread) on the same 20 rendered PNGs, three")
-p("passes each; only the detection call is timed.")
+p("passes each; only the detection call is timed. Both wrap the same C algorithm, so a ratio")
+p("near 1 is expected; what differs is the build of the C library and the binding.")
 p("")
 
 # ---- dynamics
@@ -213,9 +216,9 @@ for s in ("circle", "hover", "line", "figure8", "stop-and-go", "altitude-step", 
         f"{m['detection_rate']:.3f} | {m['real_time_factor']:.1f}x |"
     )
 p("")
-p("`altitude-step`'s altitude RMS includes its 1.5 m step of the set point. A single run's NEES")
-p("is judged against the bounds of one sample; over many runs the")
-p("run-averaged NEES is the sharper test (`--runs N`, [docs/sim.md](docs/sim.md)).")
+p("`altitude-step`'s altitude RMS includes its 1.5 m step of the set point. A single run's")
+p("NEES is judged against the bounds of one sample; the NEES averaged over many runs is the")
+p("sharper test (`--runs N`, [docs/sim.md](docs/sim.md)).")
 p("")
 
 # ---- latency budget

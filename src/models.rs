@@ -99,7 +99,10 @@ fn load_or_embedded<T: crate::params::Shipped>(
     let name = p.file_name().and_then(|n| n.to_str());
     match name {
         Some(n) if s.base_dir.is_none() && !p.exists() && params::embedded(n).is_ok() => {
-            params::parse(params::embedded(n)?, &Path::new("<embedded>/models").join(n))
+            params::parse(
+                params::embedded(n)?,
+                &Path::new("<embedded>/models").join(n),
+            )
         }
         _ => params::load(p),
     }

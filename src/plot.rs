@@ -10,19 +10,32 @@ use std::path::Path;
 use std::sync::Once;
 use thiserror::Error;
 
+/// Errors drawing or writing a figure; they name the file.
 #[derive(Debug, Error)]
 pub enum PlotError {
+    /// Drawing or saving a plot fails.
     #[error("{path}: {message}")]
-    Draw { path: String, message: String },
+    Draw {
+        /// The PNG file.
+        path: String,
+        /// The plotting backend's error message.
+        message: String,
+    },
+    /// Creating the GIF file fails.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: String,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
+    /// Encoding the GIF fails.
     #[error("{path}: {source}")]
     Image {
+        /// The file.
         path: String,
+        /// The encoder's error.
         #[source]
         source: image::ImageError,
     },
@@ -44,24 +57,33 @@ pub fn ensure_font() {
 
 /// One line on a panel.
 pub struct Series<'a> {
+    /// Legend label.
     pub name: &'a str,
+    /// `(x, y)` points in order (non-finite ones are skipped).
     pub points: Vec<(f64, f64)>,
+    /// Line colour.
     pub color: RGBColor,
 }
 
 /// A shaded band (e.g. estimate +- 3 sigma): `(x, lo, hi)` triples.
 pub struct Band {
+    /// `(x, lo, hi)` triples in x order.
     pub points: Vec<(f64, f64, f64)>,
+    /// Fill colour (drawn at 20 % opacity).
     pub color: RGBColor,
 }
 
 /// One stacked panel of a figure.
 pub struct Panel<'a> {
+    /// The panel's y-axis label.
     pub y_label: &'a str,
+    /// Lines drawn on the panel.
     pub series: Vec<Series<'a>>,
+    /// Shaded bands drawn beneath the lines.
     pub bands: Vec<Band>,
 }
 
+/// Series colours, in order of use (from matplotlib's "tab10" palette).
 pub const COLORS: [RGBColor; 6] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),

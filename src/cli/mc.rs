@@ -24,7 +24,7 @@ pub struct McArgs {
     /// Runs in the whole batch (all shards together); run j has seed hash(scenario seed, j).
     #[arg(long, required = true)]
     pub runs: Option<u64>,
-    /// Parameter sweep file (grid or seeded random sampling, see docs/mc/README.md).
+    /// Parameter sweep file (grid or seeded random sampling, see docs/mc.md).
     #[arg(long)]
     pub sweep: Option<PathBuf>,
     /// Directory for the Parquet part (`part-IIIII-of-KKKKK.parquet`).

@@ -139,7 +139,7 @@ pub struct EvalReport {
     pub frames_read: usize,
     /// Frames skipped: listed but unusable on reading, plus those that failed to decode.
     pub frames_skipped: usize,
-    /// Frames in which the tracked tag was detected.
+    /// Frames in which the tracked tag is detected.
     pub detections: usize,
     /// `detections / frames_read`.
     pub detection_rate: Option<f64>,

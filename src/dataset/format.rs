@@ -101,7 +101,7 @@ pub fn fmt_f64(x: f64) -> String {
 /// (EuRoC) sequences, where the caller must supply the tag geometry.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DatasetMeta {
-    /// Format version the sequence was written with (see `FORMAT_VERSION`).
+    /// Format version of the sequence's files (at most `FORMAT_VERSION`).
     pub format_version: u32,
     /// Always `NED` for tagloop sequences.
     pub world_frame: String,
@@ -113,7 +113,7 @@ pub struct DatasetMeta {
     pub tag_size_m: f64,
     /// Height of the robot's top plate (the tag plane) above the ground, m.
     pub plate_height_m: f64,
-    /// Gravity the sequence was generated with, m/s^2.
+    /// Gravity of the simulation that generated the sequence, m/s^2.
     pub gravity_mps2: f64,
     /// Free text: generator, scenario, seed.
     pub comment: String,

@@ -1,8 +1,8 @@
 //! Recorded image sequences in the EuRoC / ASL layout (`datasets/README.md` is the
 //! field-by-field specification).
 //!
-//! - [`format`]: paths, CSV headers, the record types and frame conventions.
-//! - [`write`]: [`SequenceWriter`], atomic per file.
+//! - [`format`](mod@format): paths, CSV headers, the record types and frame conventions.
+//! - [`write`](mod@write): [`SequenceWriter`], atomic per file.
 //! - [`read`]: [`Sequence::open`], validating, never panicking; non-fatal problems become
 //!   [`Problem`] records (`{file, line, reason}`).
 //! - [`decode`]: [`for_each_frame_in_order`], parallel bounded-memory PNG decoding.
@@ -116,7 +116,7 @@ pub enum DatasetError {
     /// Invalid writer input (or TUM poses); `file` names the stream.
     #[error("{file}: {reason}")]
     Invalid {
-        /// The stream or file the input was for.
+        /// The stream or file the input is for.
         file: String,
         /// What is wrong with it.
         reason: String,

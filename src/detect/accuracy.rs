@@ -132,7 +132,7 @@ pub struct FrameScore {
 pub struct Stats {
     /// Frames scored.
     pub frames: usize,
-    /// Frames in which the tag was detected.
+    /// Frames in which the tag is detected.
     pub detected: usize,
     /// `detected / frames`.
     pub detection_rate: f64,
@@ -155,7 +155,7 @@ pub struct Stats {
 }
 
 impl Stats {
-    /// Aggregates `scores` (error statistics over the frames where the tag was detected).
+    /// Aggregates `scores` (error statistics over the frames where the tag is detected).
     pub fn of<'a>(scores: impl IntoIterator<Item = &'a FrameScore>) -> Stats {
         let mut s = Stats::default();
         let (mut c2, mut s2, mut h2, mut k2, mut m) = (0.0, 0.0, 0.0, 0.0, [0.0; 2]);

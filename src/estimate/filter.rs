@@ -2,7 +2,7 @@
 //! through the history, time checks, counting) and the two state layouts. The measurement
 //! updates live beside their models, one file per measurement as in PX4's ekf2
 //! ([`super::fuse_altimeter`], [`super::fuse_camera`]), the initialisation in
-//! [`super::init`], and the report types in [`super::report`].
+//! `init.rs`, and the report types in [`super::report`].
 //!
 //! Timing convention: an IMU sample at `t_k` is held (zero-order hold) until the next sample;
 //! the filter propagates with the held input to whatever time the next event carries (an IMU
@@ -638,7 +638,7 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         &self.ctx.model
     }
 
-    /// The parameters the filter was built with.
+    /// The parameters the filter is built with.
     pub fn params(&self) -> &EstimatorParams {
         &self.ctx.params
     }

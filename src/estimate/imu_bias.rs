@@ -283,9 +283,9 @@ pub fn process_noise(
 /// `Phi P Phi^T + Q h` is formed from 9 x 9 and 9 x 6 products only:
 /// `P_nn' = (F P_nn + B P_bn) F^T + (F P_nb + B P_bb) B^T + Q_nn h`,
 /// `P_nb' = F P_nb + B P_bb`, `P_bb' = P_bb + Q_bb h`.
-/// `F` and `B` are sparse (32 of 81 and 23 of 54 entries can be non-zero: [`A_NN_NZ`],
-/// [`A_NB_NZ`]); the products skip their zeros and sum the rest in the dense order. The
-/// trigonometry, `G` and `R_b^v1` are computed once ([`Lin`]) for `f`, `A` and `Q`.
+/// `F` and `B` are sparse (32 of 81 and 23 of 54 entries can be non-zero: `A_NN_NZ`,
+/// `A_NB_NZ`); the products skip their zeros and sum the rest in the dense order. The
+/// trigonometry, `G` and `R_b^v1` are computed once (`Lin`) for `f`, `A` and `Q`.
 pub fn propagate(
     m: &Model,
     n: &ProcessNoise,

@@ -187,7 +187,7 @@ impl Counters {
 pub enum GateDecision {
     /// Passed the gate and fused.
     Accepted,
-    /// Failed the gate after a run of rejections: re-admitted (see [`Ekf::fuse_camera`]).
+    /// Failed the gate after a run of rejections: re-admitted (see `Ekf::fuse_camera`).
     Forced,
     /// Failed the gate: not fused.
     Gated,
@@ -205,7 +205,7 @@ pub struct PartReport {
 }
 
 impl PartReport {
-    /// Whether the part was fused (accepted or re-admitted).
+    /// Whether the part is fused (accepted or re-admitted).
     pub fn fused(&self) -> bool {
         self.decision != GateDecision::Gated
     }
@@ -294,7 +294,7 @@ impl FuseOutcome {
 /// Filter health.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Status {
-    /// See [`Estimate::valid`].
+    /// See `Estimate::valid`.
     pub valid: bool,
     /// A camera frame has initialised the relative position at least once.
     pub initialized: bool,

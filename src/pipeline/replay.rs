@@ -14,7 +14,7 @@
 //!
 //! Frames the reader skips (missing, truncated or wrong-size PNGs, found at open) and
 //! frames that fail to decode are left out of the frame list and reported
-//! ([`SequenceSource::skipped`], [`ImageDirSource::skipped`]); nothing here panics on bad
+//! (`SequenceSource::skipped`, `ImageDirSource::skipped`); nothing here panics on bad
 //! input. At the end of the recording the source returns `Ok(None)`: the run ends there
 //! (there is no looping), whatever `max_frames` the pipeline was given.
 //!

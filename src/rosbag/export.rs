@@ -47,9 +47,12 @@ impl std::str::FromStr for ImageEncoding {
     }
 }
 
+/// Export settings.
 #[derive(Debug, Clone)]
 pub struct ExportOptions {
+    /// The topics to write.
     pub topics: Topics,
+    /// How the frames are written.
     pub image_encoding: ImageEncoding,
     /// Overwrite an existing output file.
     pub force: bool,
@@ -68,7 +71,9 @@ impl Default for ExportOptions {
 /// Message counts per topic, and the frames that could not be decoded.
 #[derive(Debug, Clone, Serialize)]
 pub struct ExportSummary {
+    /// Messages written, by topic.
     pub messages: BTreeMap<String, u64>,
+    /// Frames that could not be decoded (left out of the bag).
     pub problems: Vec<Problem>,
 }
 

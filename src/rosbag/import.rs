@@ -36,30 +36,41 @@ const DEFAULT_GRAVITY_MPS2: f64 = 9.81;
 /// Import settings.
 #[derive(Debug, Clone, Default)]
 pub struct ImportOptions {
+    /// The topics to read.
     pub topics: Topics,
     /// Tag geometry; default: the bag's `tagloop` metadata record (written by `export`).
     pub tag_id: Option<u32>,
+    /// Edge of the tag's black border, m; default: the bag's `tagloop` metadata.
     pub tag_size_m: Option<f64>,
+    /// Height of the tag plane above the ground, m; default: the bag's `tagloop` metadata.
     pub plate_height_m: Option<f64>,
 }
 
 /// A topic in the bag that the import did not use.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct UnknownTopic {
+    /// The topic name.
     pub topic: String,
+    /// Its schema name.
     pub schema: String,
+    /// Messages on it.
     pub messages: usize,
 }
 
 /// What an import read and wrote.
 #[derive(Debug, Clone, Serialize)]
 pub struct ImportSummary {
+    /// What the sequence writer wrote.
     pub written: WriteSummary,
+    /// Topics in the bag that were not used.
     pub unknown_topics: Vec<UnknownTopic>,
     /// `tf_static` (with the frame names) or `nominal` (no transform found).
     pub camera_mount: String,
+    /// MCAP chunks in the bag.
     pub chunks: usize,
+    /// Damaged chunks skipped whole.
     pub chunks_skipped: usize,
+    /// What was skipped (damaged chunks, undecodable or repeated messages, bad frames).
     pub problems: Vec<Problem>,
 }
 

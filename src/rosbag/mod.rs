@@ -28,11 +28,17 @@ use thiserror::Error;
 /// Default topic names (the `--*-topic` flags).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Topics {
+    /// Camera images (`sensor_msgs/Image` or `sensor_msgs/CompressedImage`).
     pub image: String,
+    /// Camera calibration (`sensor_msgs/CameraInfo`).
     pub camera_info: String,
+    /// IMU readings (`sensor_msgs/Imu`).
     pub imu: String,
+    /// Altimeter readings (`sensor_msgs/Range`).
     pub range: String,
+    /// The quadrotor's ground truth (`nav_msgs/Odometry`).
     pub truth: String,
+    /// The ground robot's odometry (`nav_msgs/Odometry`; its pose is the tag centre).
     pub target: String,
 }
 
@@ -60,24 +66,48 @@ pub const CAMERA_FRAME: &str = "camera_optical_frame";
 /// Name of the MCAP metadata record holding tagloop's tag geometry.
 pub const METADATA_NAME: &str = "tagloop";
 
+/// Errors importing, exporting or evaluating a bag; they name the file.
 #[derive(Debug, Error)]
 pub enum BagError {
+    /// Reading or writing `path` fails (the bag, the output, the temporary directory).
     #[error("{path}: {source}")]
     Io {
+        /// The file or directory.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
+    /// The bag is not a readable MCAP file (no message could be read).
     #[error("{path}: not an MCAP file: {reason}")]
-    NotMcap { path: PathBuf, reason: String },
+    NotMcap {
+        /// The bag.
+        path: PathBuf,
+        /// Why it cannot be read.
+        reason: String,
+    },
+    /// The bag or the output cannot be used: a required stream or tag setting is missing,
+    /// the camera model is unsupported, the output is a directory, a frame cannot be encoded.
     #[error("{path}: {reason}")]
-    Invalid { path: PathBuf, reason: String },
+    Invalid {
+        /// The bag (import) or the output (export).
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The output exists and `--force` was not given.
     #[error("{path}: exists; pass --force to overwrite it")]
-    Exists { path: PathBuf },
+    Exists {
+        /// The output file.
+        path: PathBuf,
+    },
+    /// Reading or writing the EuRoC sequence fails.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    /// Evaluating the imported sequence fails.
     #[error(transparent)]
     Eval(#[from] crate::dataset::eval::EvalError),
+    /// The MCAP writer fails.
     #[error("MCAP: {0}")]
     Mcap(#[from] ::mcap::McapError),
 }

@@ -152,18 +152,27 @@ pub fn definition(type_name: &str) -> Option<String> {
     Some(out)
 }
 
+/// Schema name of [`Image`].
 pub const IMAGE: &str = "sensor_msgs/msg/Image";
+/// Schema name of [`CompressedImage`].
 pub const COMPRESSED_IMAGE: &str = "sensor_msgs/msg/CompressedImage";
+/// Schema name of [`CameraInfo`].
 pub const CAMERA_INFO: &str = "sensor_msgs/msg/CameraInfo";
+/// Schema name of [`Imu`].
 pub const IMU: &str = "sensor_msgs/msg/Imu";
+/// Schema name of [`Range`].
 pub const RANGE: &str = "sensor_msgs/msg/Range";
+/// Schema name of [`Odometry`].
 pub const ODOMETRY: &str = "nav_msgs/msg/Odometry";
+/// Schema name of [`TfMessage`].
 pub const TF_MESSAGE: &str = "tf2_msgs/msg/TFMessage";
 
 /// `std_msgs/Header`, with the stamp as nanoseconds since the epoch (`sec` >= 0).
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Header {
+    /// `stamp`: the measurement time, ns since the epoch.
     pub stamp_ns: u64,
+    /// The frame the data is in.
     pub frame_id: String,
 }
 
@@ -198,16 +207,24 @@ fn read_header(r: &mut CdrReader) -> Result<Header, CdrError> {
 /// `sensor_msgs/Image`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Image {
+    /// Capture time and the camera's (optical) frame.
     pub header: Header,
+    /// Rows, px.
     pub height: u32,
+    /// Columns, px.
     pub width: u32,
+    /// Pixel encoding (`mono8`, `rgb8`, `bgr8`, ...).
     pub encoding: String,
+    /// Whether multi-byte pixels are big endian (0 or 1).
     pub is_bigendian: u8,
+    /// Row length, bytes.
     pub step: u32,
+    /// The pixels, `step * height` bytes, row by row.
     pub data: Vec<u8>,
 }
 
 impl Image {
+    /// The message as CDR (encapsulation header included).
     pub fn encode(&self) -> Vec<u8> {
         let mut w = CdrWriter::with_capacity(self.data.len() + 64);
         write_header(&mut w, &self.header);
@@ -219,6 +236,7 @@ impl Image {
         w.bytes(&self.data);
         w.finish()
     }
+    /// The message from CDR; a [`CdrError`] names the field that does not decode.
     pub fn decode(b: &[u8]) -> Result<Self, CdrError> {
         let mut r = CdrReader::new(b)?;
         Ok(Self {
@@ -236,12 +254,16 @@ impl Image {
 /// `sensor_msgs/CompressedImage`.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct CompressedImage {
+    /// Capture time and the camera's (optical) frame.
     pub header: Header,
+    /// The compression (`png`, `jpeg`; may carry the pixel format, e.g. `mono8; png compressed`).
     pub format: String,
+    /// The compressed image file's bytes.
     pub data: Vec<u8>,
 }
 
 impl CompressedImage {
+    /// The message as CDR (encapsulation header included).
     pub fn encode(&self) -> Vec<u8> {
         let mut w = CdrWriter::with_capacity(self.data.len() + 64);
         write_header(&mut w, &self.header);
@@ -249,6 +271,7 @@ impl CompressedImage {
         w.bytes(&self.data);
         w.finish()
     }
+    /// The message from CDR; a [`CdrError`] names the field that does not decode.
     pub fn decode(b: &[u8]) -> Result<Self, CdrError> {
         let mut r = CdrReader::new(b)?;
         Ok(Self {
@@ -262,19 +285,30 @@ impl CompressedImage {
 /// `sensor_msgs/CameraInfo` (the ROI is written as all zeros and not read back).
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraInfo {
+    /// Stamp and the camera's optical frame.
     pub header: Header,
+    /// Image rows, px.
     pub height: u32,
+    /// Image columns, px.
     pub width: u32,
+    /// Lens distortion model (`plumb_bob`: `d = [k1, k2, p1, p2, k3]`).
     pub distortion_model: String,
+    /// Distortion coefficients of `distortion_model`.
     pub d: Vec<f64>,
+    /// Intrinsic matrix `K` (`fx, 0, cx; 0, fy, cy; 0, 0, 1`, px), row-major.
     pub k: [f64; 9],
+    /// Rectification rotation, row-major (identity for a monocular camera).
     pub r: [f64; 9],
+    /// Projection matrix `P` (3x4, px), row-major.
     pub p: [f64; 12],
+    /// Horizontal binning (0 or 1: none).
     pub binning_x: u32,
+    /// Vertical binning (0 or 1: none).
     pub binning_y: u32,
 }
 
 impl CameraInfo {
+    /// The message as CDR (encapsulation header included; the ROI all zeros).
     pub fn encode(&self) -> Vec<u8> {
         let mut w = CdrWriter::with_capacity(512);
         write_header(&mut w, &self.header);
@@ -293,6 +327,8 @@ impl CameraInfo {
         w.bool(false);
         w.finish()
     }
+    /// The message from CDR (the ROI is not read); a [`CdrError`] names the field that does
+    /// not decode.
     pub fn decode(b: &[u8]) -> Result<Self, CdrError> {
         let mut r = CdrReader::new(b)?;
         Ok(Self {
@@ -313,17 +349,24 @@ impl CameraInfo {
 /// `sensor_msgs/Imu`, in the header's frame (FLU for `base_link`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Imu {
+    /// Measurement time and the IMU's frame.
     pub header: Header,
     /// `[x, y, z, w]` as on the wire.
     pub orientation_xyzw: [f64; 4],
+    /// Orientation covariance, rad^2, row-major (`[0] = -1`: no orientation).
     pub orientation_covariance: [f64; 9],
+    /// Body rates about x, y, z, rad/s.
     pub angular_velocity: [f64; 3],
+    /// Angular velocity covariance, (rad/s)^2, row-major.
     pub angular_velocity_covariance: [f64; 9],
+    /// Linear acceleration (specific force, gravity included) along x, y, z, m/s^2.
     pub linear_acceleration: [f64; 3],
+    /// Linear acceleration covariance, (m/s^2)^2, row-major.
     pub linear_acceleration_covariance: [f64; 9],
 }
 
 impl Imu {
+    /// The message as CDR (encapsulation header included).
     pub fn encode(&self) -> Vec<u8> {
         let mut w = CdrWriter::with_capacity(400);
         write_header(&mut w, &self.header);
@@ -335,6 +378,7 @@ impl Imu {
         w.f64_array(&self.linear_acceleration_covariance);
         w.finish()
     }
+    /// The message from CDR; a [`CdrError`] names the field that does not decode.
     pub fn decode(b: &[u8]) -> Result<Self, CdrError> {
         let mut r = CdrReader::new(b)?;
         Ok(Self {
@@ -352,16 +396,24 @@ impl Imu {
 /// `sensor_msgs/Range`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Range {
+    /// Measurement time and the sensor's frame.
     pub header: Header,
+    /// `ULTRASOUND` (0) or `INFRARED` (1).
     pub radiation_type: u8,
+    /// Cone angle of the measurement, rad.
     pub field_of_view: f32,
+    /// Shortest measurable range, m.
     pub min_range: f32,
+    /// Longest measurable range, m.
     pub max_range: f32,
+    /// The measured range, m (outside `[min_range, max_range]`: no echo).
     pub range: f32,
+    /// Variance of `range`, m^2 (0: unknown).
     pub variance: f32,
 }
 
 impl Range {
+    /// The message as CDR (encapsulation header included).
     pub fn encode(&self) -> Vec<u8> {
         let mut w = CdrWriter::with_capacity(64);
         write_header(&mut w, &self.header);
@@ -373,6 +425,7 @@ impl Range {
         w.f32(self.variance);
         w.finish()
     }
+    /// The message from CDR; a [`CdrError`] names the field that does not decode.
     pub fn decode(b: &[u8]) -> Result<Self, CdrError> {
         let mut r = CdrReader::new(b)?;
         Ok(Self {
@@ -390,17 +443,26 @@ impl Range {
 /// `nav_msgs/Odometry`: pose in `header.frame_id`, twist in `child_frame_id`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Odometry {
+    /// Stamp and the frame the pose is in (`map`, ENU, for tagloop's bags).
     pub header: Header,
+    /// The body frame the twist is in.
     pub child_frame_id: String,
+    /// Position in `header.frame_id`, m.
     pub position: [f64; 3],
+    /// Orientation of `child_frame_id` in `header.frame_id`, `[x, y, z, w]` as on the wire.
     pub orientation_xyzw: [f64; 4],
+    /// Pose covariance over `(x, y, z, rot x, rot y, rot z)`, row-major.
     pub pose_covariance: [f64; 36],
+    /// Linear velocity in `child_frame_id`, m/s.
     pub linear: [f64; 3],
+    /// Angular velocity in `child_frame_id`, rad/s.
     pub angular: [f64; 3],
+    /// Twist covariance over `(vx, vy, vz, wx, wy, wz)`, row-major.
     pub twist_covariance: [f64; 36],
 }
 
 impl Odometry {
+    /// The message as CDR (encapsulation header included).
     pub fn encode(&self) -> Vec<u8> {
         let mut w = CdrWriter::with_capacity(800);
         write_header(&mut w, &self.header);
@@ -413,6 +475,7 @@ impl Odometry {
         w.f64_array(&self.twist_covariance);
         w.finish()
     }
+    /// The message from CDR; a [`CdrError`] names the field that does not decode.
     pub fn decode(b: &[u8]) -> Result<Self, CdrError> {
         let mut r = CdrReader::new(b)?;
         Ok(Self {
@@ -431,19 +494,25 @@ impl Odometry {
 /// `geometry_msgs/TransformStamped`: `p_parent = R p_child + t`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TransformStamped {
+    /// Stamp and the parent frame.
     pub header: Header,
+    /// The child frame.
     pub child_frame_id: String,
+    /// `t`: the child's origin in the parent frame, m.
     pub translation: [f64; 3],
+    /// `R` as a unit quaternion, `[x, y, z, w]` as on the wire.
     pub rotation_xyzw: [f64; 4],
 }
 
 /// `tf2_msgs/TFMessage`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct TfMessage {
+    /// The transforms, in message order.
     pub transforms: Vec<TransformStamped>,
 }
 
 impl TfMessage {
+    /// The message as CDR (encapsulation header included).
     pub fn encode(&self) -> Vec<u8> {
         let mut w = CdrWriter::with_capacity(128 * self.transforms.len() + 8);
         w.u32(self.transforms.len() as u32);
@@ -455,6 +524,7 @@ impl TfMessage {
         }
         w.finish()
     }
+    /// The message from CDR; a [`CdrError`] names the field that does not decode.
     pub fn decode(b: &[u8]) -> Result<Self, CdrError> {
         let mut r = CdrReader::new(b)?;
         // Each transform is at least 60 bytes (stamp, two empty strings, seven f64).

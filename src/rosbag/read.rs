@@ -15,19 +15,26 @@ use std::collections::HashMap;
 /// A channel as the messages need it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ChannelInfo {
+    /// The channel's topic name.
     pub topic: String,
     /// Schema name (`sensor_msgs/msg/Image`), empty without a schema.
     pub schema_name: String,
+    /// Schema encoding (`ros2msg`), empty without a schema.
     pub schema_encoding: String,
+    /// Message encoding (`cdr`).
     pub message_encoding: String,
 }
 
 /// One message.
 #[derive(Debug, Clone, Copy)]
 pub struct RawMessage<'m> {
+    /// The channel the message was published on.
     pub channel: &'m ChannelInfo,
+    /// When the recorder logged it, ns since the epoch.
     pub log_time_ns: u64,
+    /// When it was published, ns since the epoch.
     pub publish_time_ns: u64,
+    /// The serialized message (CDR for ROS 2 bags).
     pub data: &'m [u8],
 }
 
@@ -36,9 +43,13 @@ pub struct RawMessage<'m> {
 pub struct ScanSummary {
     /// `(name, key -> value)` of every metadata record.
     pub metadata: Vec<(String, std::collections::BTreeMap<String, String>)>,
+    /// Chunks found.
     pub chunks: usize,
+    /// Damaged chunks skipped whole.
     pub chunks_skipped: usize,
+    /// Messages handed on.
     pub messages: usize,
+    /// What was damaged or skipped, and where.
     pub problems: Vec<Problem>,
 }
 

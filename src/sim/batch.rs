@@ -16,7 +16,9 @@ use thiserror::Error;
 pub struct RunSpec {
     /// Index of the run in the whole batch (0-based, shard-independent).
     pub index: u64,
+    /// The run's scenario, with its own seed and any swept values applied.
     pub scenario: Scenario,
+    /// The run's models.
     pub models: Models,
     /// Swept parameters and their values for this run (empty without a sweep).
     pub values: Vec<(String, f64)>,
@@ -25,8 +27,11 @@ pub struct RunSpec {
 /// What one run of a batch produced.
 #[derive(Debug, Clone)]
 pub struct RunOutcome {
+    /// Index of the run in the whole batch (0-based).
     pub index: u64,
+    /// Swept parameters and their values for this run (empty without a sweep).
     pub values: Vec<(String, f64)>,
+    /// The run's metrics.
     pub metrics: Metrics,
     /// Estimator rejection counters, `(source, reason, count)`.
     pub rejections: Vec<(String, String, u64)>,
@@ -102,27 +107,44 @@ impl RunOutcome {
 pub struct Shard {
     /// 0-based.
     pub index: u32,
+    /// Number of shards the batch is split into (at least 1).
     pub count: u32,
 }
 
+/// A shard setting that cannot be used; the errors name the flag or variable.
 #[derive(Debug, Error, PartialEq)]
 pub enum ShardError {
+    /// The value is not a number (environment) or not `I/K` (`--shard`).
     #[error("{source_name}: `{value}` is not a shard `I/K` with 0 <= I < K")]
-    Malformed { source_name: String, value: String },
+    Malformed {
+        /// The flag or environment variable.
+        source_name: String,
+        /// The value given.
+        value: String,
+    },
+    /// The shard index is not below the shard count (or the count is 0 or too large).
     #[error("{source_name}: shard index {index} is not below the shard count {count}")]
     OutOfRange {
+        /// The flag or environment variable.
         source_name: String,
+        /// The index given.
         index: u64,
+        /// The count given.
         count: u64,
     },
+    /// A batch engine's index variable is set but no shard count is known.
     #[error(
         "{index_var} is set but the shard count is not: pass --shard-count K (or set \
          TAGLOOP_SHARD_COUNT)"
     )]
-    NoCount { index_var: String },
+    NoCount {
+        /// The variable that gave the index.
+        index_var: String,
+    },
 }
 
 impl Shard {
+    /// The whole batch as one shard.
     pub const WHOLE: Shard = Shard { index: 0, count: 1 };
 
     /// Parses `I/K` (`source_name` names the flag or variable in errors).

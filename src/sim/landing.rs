@@ -27,6 +27,7 @@ pub struct LandingRun {
 }
 
 impl LandingRun {
+    /// A landing on `plate` with the scenario's gear and touchdown limits, before contact.
     pub fn new(setup: LandingSetup, plate: Plate) -> Self {
         Self {
             setup,
@@ -45,6 +46,7 @@ impl LandingRun {
         self.touchdown.is_some()
     }
 
+    /// The first contact, once it happened.
     pub fn touchdown(&self) -> Option<&Touchdown> {
         self.touchdown.as_ref()
     }
@@ -56,10 +58,12 @@ impl LandingRun {
         }
     }
 
+    /// The supervisor's phases, `(t_s, phase)` at the start and at every change.
     pub fn phases(&self) -> &[(f64, Phase)] {
         &self.phases
     }
 
+    /// The plate the run lands on.
     pub fn plate(&self) -> Plate {
         self.plate
     }
@@ -159,11 +163,15 @@ pub struct LandingMetrics {
     pub touchdown_error_m: f64,
     /// The same offset in the robot's frame, m.
     pub touchdown_forward_m: f64,
+    /// Offset to the robot's right at contact, m.
     pub touchdown_right_m: f64,
     /// Descent and horizontal speed relative to the touched surface, m/s.
     pub touchdown_vz_mps: f64,
+    /// Horizontal speed relative to the touched surface at contact, m/s.
     pub touchdown_vh_mps: f64,
+    /// Roll at contact, rad.
     pub touchdown_roll_rad: f64,
+    /// Pitch at contact, rad.
     pub touchdown_pitch_rad: f64,
     /// Time of contact from the start of the run, s.
     pub time_to_land_s: f64,
@@ -214,17 +222,29 @@ fn percentile(xs: &[f64], q: f64) -> f64 {
 /// touched down counts as not landed.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct LandingSummary {
+    /// Landing runs summarised.
     pub runs: usize,
+    /// Runs that landed.
     pub landed: usize,
+    /// `landed / runs`.
     pub landed_rate: f64,
+    /// Runs that touched down (landed or not).
     pub touchdowns: usize,
+    /// Median touchdown error (centre of mass from the plate centre), m.
     pub touchdown_error_p50_m: f64,
+    /// 95th percentile touchdown error, m.
     pub touchdown_error_p95_m: f64,
+    /// Largest touchdown error, m.
     pub touchdown_error_max_m: f64,
+    /// 95th percentile descent speed at contact, m/s.
     pub touchdown_vz_p95_mps: f64,
+    /// Largest descent speed at contact, m/s.
     pub touchdown_vz_max_mps: f64,
+    /// 95th percentile horizontal speed at contact, m/s.
     pub touchdown_vh_p95_mps: f64,
+    /// Median time of contact from the start of the run, s.
     pub time_to_land_p50_s: f64,
+    /// Most descents any run started.
     pub attempts_max: u64,
     /// Runs with at least one filter re-initialisation.
     pub runs_with_reinit: usize,

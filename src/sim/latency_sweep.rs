@@ -34,8 +34,10 @@ pub enum Fusion {
 }
 
 impl Fusion {
+    /// Both modes, delayed first.
     pub const BOTH: [Fusion; 2] = [Fusion::Delayed, Fusion::AtArrival];
 
+    /// The mode's name in reports (`delayed`, `at_arrival`).
     pub fn name(self) -> &'static str {
         match self {
             Fusion::Delayed => "delayed",
@@ -51,6 +53,7 @@ pub struct LatencySweep {
     pub latencies_ms: Vec<f64>,
     /// Seeds per latency and fusion mode.
     pub runs: usize,
+    /// Fusion modes to run at each latency.
     pub fusion: Vec<Fusion>,
 }
 
@@ -58,13 +61,17 @@ pub struct LatencySweep {
 /// (after the scenario's `settle_s`) of every run that finished.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct LatencyPoint {
+    /// Added latency, ms.
     pub latency_ms: f64,
     /// Scenario latency plus the added one, ms.
     pub total_latency_ms: f64,
+    /// How the frames were fused.
     pub fusion: Fusion,
+    /// Runs at this point (seeds).
     pub runs: usize,
     /// Horizontal quadrotor-to-tag distance (truth): RMS and 95th percentile, m.
     pub tracking_rms_m: Option<f64>,
+    /// 95th percentile of the horizontal quadrotor-to-tag distance, m.
     pub tracking_p95_m: Option<f64>,
     /// EKF relative position error (3-D), RMS, m.
     pub est_pos_rms_m: Option<f64>,

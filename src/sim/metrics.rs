@@ -10,54 +10,79 @@ use serde::Serialize;
 /// against truth. All RMS figures skip the scenario's first `settle_s` seconds.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Metrics {
+    /// The scenario's name.
     pub scenario: String,
+    /// The scenario's random seed.
     pub seed: u64,
+    /// Simulated time, s (a landing's ends at touchdown).
     pub duration_s: f64,
+    /// Camera frames captured.
     pub frames: u64,
+    /// Frames in which the tracker found the tag.
     pub detections: u64,
+    /// `detections / frames` (0 without frames).
     pub detection_rate: f64,
+    /// RMS horizontal distance between quadrotor and tag, m.
     pub tracking_rms_m: f64,
+    /// Largest horizontal distance between quadrotor and tag after the settling time, m.
     pub tracking_max_m: f64,
     /// Tracking RMS over the last `tail_s` seconds (the scenario's, else 5 s).
     pub tracking_tail_rms_m: f64,
+    /// RMS of the height above the tag minus its set point, m.
     pub altitude_rms_m: f64,
+    /// RMS relative heading `psi - psi_t`, rad.
     pub heading_rms_rad: f64,
+    /// RMS 3-D error of the EKF's relative position, m.
     pub est_pos_rms_m: f64,
+    /// RMS horizontal error of the EKF's relative position, m.
     pub est_pos_rms_xy_m: f64,
+    /// RMS vertical error of the EKF's relative position, m.
     pub est_pos_rms_z_m: f64,
+    /// RMS roll and pitch error of the EKF (over both angles), rad.
     pub est_att_rms_rad: f64,
+    /// Mean NEES over the settled samples (NaN without any).
     pub nees_mean: f64,
     /// State dimension of the filter (the NEES's degrees of freedom).
     pub state_dim: usize,
     /// Two-sided 95 % chi-square bounds of one NEES sample, and the fraction of the settled
     /// samples inside them.
     pub nees_bounds: [f64; 2],
+    /// Fraction of the settled NEES samples inside `nees_bounds`.
     pub nees_fraction_inside: f64,
     /// Mean centre NIS (2 dof) and altimeter NIS (1 dof) over all updates.
     pub nis_camera_mean: f64,
+    /// Mean altimeter NIS (1 dof) over the fused readings.
     pub nis_altimeter_mean: f64,
     /// Altimeter readings the gate rejected (outliers, the wrong surface): not in
     /// `nis_altimeter_mean`, which averages the fused ones, as `eval` does.
     pub altimeter_gated: usize,
     /// Mean NIS (1 dof each) of the camera's heading and size parts.
     pub nis_heading_mean: f64,
+    /// Mean NIS (1 dof) of the camera's size part.
     pub nis_size_mean: f64,
     /// Time mean of `e_i^2 / P_ii` per state after the settling time (1 for a consistent
     /// state; empty before a fix).
     pub nees_by_state: Vec<f64>,
     /// Final bias estimates and the true biases at the end (None for `beard9`).
     pub gyro_bias_est: Option<[f64; 3]>,
+    /// True gyro bias at the end, body frame, rad/s.
     pub gyro_bias_true: Option<[f64; 3]>,
+    /// Final accelerometer bias estimate, body frame, m/s^2.
     pub accel_bias_est: Option<[f64; 3]>,
+    /// True accelerometer bias at the end, body frame, m/s^2.
     pub accel_bias_true: Option<[f64; 3]>,
+    /// Non-finite events counted ([`NanCauses::total`]).
     pub nan: u64,
     /// [`Self::nan`] by cause, and the first event.
     #[serde(flatten)]
     pub nan_causes: NanCauses,
+    /// Fraction of control updates with a motor command clamped.
     pub saturation_fraction: f64,
     /// Fraction of ROI searches that found the tag inside the ROI (None without ROI).
     pub roi_hit_rate: Option<f64>,
+    /// Wall-clock time of the run, s.
     pub wall_s: f64,
+    /// Simulated time over wall-clock time.
     pub real_time_factor: f64,
     /// A landing scenario's figures (its keys flattened into this object).
     #[serde(flatten)]
@@ -76,6 +101,7 @@ pub struct NanCauses {
     pub nan_control_input: u64,
     /// Control updates at which the filter's state was non-finite after its first fix.
     pub nan_estimate: u64,
+    /// Sim time of the first event, s.
     pub nan_first_t_s: Option<f64>,
     /// The first event: its cause and, where known, the terms that were not finite.
     pub nan_first_cause: Option<String>,
@@ -84,9 +110,13 @@ pub struct NanCauses {
 /// The kinds of [`NanCauses`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NanCause {
+    /// A non-finite IMU sample ([`NanCauses::nan_imu`]).
     Imu,
+    /// A non-finite truth state ([`NanCauses::nan_truth`]).
     Truth,
+    /// A non-finite controller input ([`NanCauses::nan_control_input`]).
     ControlInput,
+    /// A non-finite filter state ([`NanCauses::nan_estimate`]).
     Estimate,
 }
 
@@ -111,6 +141,7 @@ impl NanCauses {
         }
     }
 
+    /// Events of every cause.
     pub fn total(&self) -> u64 {
         self.nan_imu + self.nan_truth + self.nan_control_input + self.nan_estimate
     }
@@ -139,6 +170,9 @@ fn rms(v: impl Iterator<Item = f64>) -> f64 {
     }
 }
 
+/// The metrics of a run from its scenario, log, camera frame count, detections, NaN total
+/// and wall time. The consistency figures come from [`add_consistency`]; the ROI, NaN-cause
+/// and landing figures are left for the caller.
 pub fn compute(
     s: &Scenario,
     log: &[LogRow],

@@ -73,17 +73,26 @@ impl Default for SimOptions {
 /// One log row, written at every control update (the IMU rate).
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
 pub struct LogRow {
+    /// Sim time of the control update, s.
     pub t_s: f64,
+    /// Quadrotor's true position, NED, m.
     pub quad_ned_m: [f64; 3],
+    /// Quadrotor's true attitude `[phi, theta, psi]`, rad.
     pub quad_euler_rad: [f64; 3],
+    /// Robot's true position `[north, east]`, m.
     pub robot_ne_m: [f64; 2],
+    /// Robot's true heading, rad.
     pub robot_heading_rad: f64,
     /// Truth relative state (crate convention): p (v1), p_dot (v1), phi, theta, psi_rel.
     pub truth_x: [f64; 9],
     /// EKF state and 1-sigma.
     pub est_x: [f64; 9],
+    /// 1-sigma of each state of `est_x`.
     pub est_sigma: [f64; 9],
+    /// The filter has a fix on the tag not older than the lost timeout
+    /// ([`crate::estimate::Estimate::valid`]).
     pub est_valid: bool,
+    /// A camera frame has initialised the filter's relative position at least once.
     pub est_initialized: bool,
     /// NEES of the filter's whole state (9 or 15) against truth (NaN before the first fix).
     pub nees: f64,
@@ -93,19 +102,28 @@ pub struct LogRow {
     pub meas_truth_center: [f64; 2],
     /// NIS of the latest tag-centre update (2 dof), NaN if none.
     pub center_nis: f64,
+    /// The controller's output at this update.
     pub control: ControlOutput,
+    /// PWM command of each motor, clamped to `[0, 1]`.
     pub pwm: [f64; 4],
+    /// Whether any motor's command was clamped.
     pub saturated: bool,
+    /// The altitude loop's height setpoint, m (NaN while a landing commands a descent rate).
     pub height_setpoint_m: f64,
 }
 
 /// What a run produced.
 #[derive(Debug, Clone)]
 pub struct SimResult {
+    /// The scenario that was run.
     pub scenario: Scenario,
+    /// The run's summary metrics.
     pub metrics: Metrics,
+    /// One row per control update.
     pub log: Vec<LogRow>,
+    /// Camera frames with overlays kept for the GIF ([`SimOptions::gif_every`]).
     pub gif: Vec<RgbImage>,
+    /// The controller gains designed for the airframe.
     pub gains: Gains,
     /// Wall time of every detector call, us.
     pub detect_us: Vec<f64>,
@@ -134,22 +152,31 @@ pub struct Consistency {
     pub altimeter: crate::estimate::consistency::AltimeterNis,
     /// NIS (1 dof each) of the heading and size parts of every camera update.
     pub nis_heading: Vec<f64>,
+    /// NIS (1 dof) of the size part of every camera update.
     pub nis_size: Vec<f64>,
     /// Per-state `e_i^2 / P_ii` summed over the settled steps, and their count (the NEES's
     /// diagnosis by state, [`crate::estimate::FullState::normalized_errors_sq`]).
     pub nees_by_state_sum: Vec<f64>,
+    /// Settled steps summed in `nees_by_state_sum`.
     pub nees_by_state_n: u64,
 }
 
 /// Estimated and true IMU biases at one time.
 #[derive(Debug, Clone, Copy, Serialize, PartialEq)]
 pub struct BiasRow {
+    /// Sim time, s.
     pub t_s: f64,
+    /// Estimated gyro bias, body frame, rad/s.
     pub gyro_est_radps: [f64; 3],
+    /// 1-sigma of the estimated gyro bias, rad/s.
     pub gyro_sigma_radps: [f64; 3],
+    /// True gyro bias, body frame, rad/s.
     pub gyro_true_radps: [f64; 3],
+    /// Estimated accelerometer bias, body frame, m/s^2.
     pub accel_est_mps2: [f64; 3],
+    /// 1-sigma of the estimated accelerometer bias, m/s^2.
     pub accel_sigma_mps2: [f64; 3],
+    /// True accelerometer bias, body frame, m/s^2.
     pub accel_true_mps2: [f64; 3],
 }
 
@@ -232,8 +259,11 @@ pub struct FrameScene {
     pub t_s: f64,
     /// The frame's index (selects its noise field).
     pub frame_index: u64,
+    /// The quadrotor's true pose and motion at the capture time.
     pub quad: QuadPose,
+    /// The robot's true pose and motion at the capture time.
     pub target: TargetPose,
+    /// The frame falls in a camera blackout (it is black).
     pub blackout: bool,
 }
 
@@ -244,7 +274,12 @@ pub enum DetectorView<'a> {
     Full(&'a GrayImage),
     /// Only the window `roi` (inside the frame) was rendered: its pixels, row-major,
     /// `roi.width` bytes a row; the same values as those pixels of the full frame.
-    Window { roi: detect::Roi, pixels: &'a [u8] },
+    Window {
+        /// The rendered window, px.
+        roi: detect::Roi,
+        /// The window's pixels, row-major.
+        pixels: &'a [u8],
+    },
 }
 
 /// The observer that ignores everything ([`Sim::step`]).
@@ -405,7 +440,9 @@ struct Fusion {
 /// One closed-loop simulation, its fields grouped by stage: plant (truth and sensors) ->
 /// camera (render) -> tracker (track) -> fusion (fuse) -> command -> plant.
 pub struct Sim {
+    /// The scenario being run.
     pub scenario: Scenario,
+    /// The models the run was built from.
     pub models: Models,
     plant: Plant,
     camera: CameraStage,
@@ -434,6 +471,8 @@ pub struct Sim {
 }
 
 impl Sim {
+    /// A simulation of `scenario` with `models`, the quadrotor at rest at the scenario's start;
+    /// fails when the camera, estimator or detector cannot be built from them.
     pub fn new(scenario: Scenario, models: Models, options: SimOptions) -> Result<Self, SimError> {
         let s = &scenario;
         let model = QuadModel::new(&models.airframe);
@@ -559,6 +598,7 @@ impl Sim {
         self
     }
 
+    /// The controller gains designed for the airframe.
     pub fn gains(&self) -> &Gains {
         &self.gains
     }
@@ -614,6 +654,7 @@ impl Sim {
         self.steps_total()
     }
 
+    /// Sim time reached (truth steps taken times the step), s.
     pub fn time_s(&self) -> f64 {
         self.plant.step_index as f64 * self.scenario.dt_s
     }

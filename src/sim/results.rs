@@ -24,10 +24,19 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use thiserror::Error;
 
+/// Errors writing, reading or merging results files.
 #[derive(Debug, Error)]
 pub enum ResultsError {
+    /// Reading, writing or decoding a file fails, or its contents do not fit the batch.
     #[error("{path}: {message}")]
-    File { path: PathBuf, message: String },
+    File {
+        /// The file or directory.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+    /// The results are inconsistent (a record batch that cannot be built, a run index outside
+    /// the batch).
     #[error("{0}")]
     Invalid(String),
 }
@@ -42,15 +51,23 @@ fn file_err(path: &Path, e: impl std::fmt::Display) -> ResultsError {
 /// The file-level metadata of a part.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PartMeta {
+    /// The scenario's name.
     pub scenario: String,
     /// FNV-1a 64 of the scenario, models and sweep (hex): parts of one batch share it.
     pub config_hash: String,
+    /// Runs in the whole batch.
     pub runs_total: u64,
+    /// This part's shard, 0-based.
     pub shard_index: u32,
+    /// Shards the batch is split into.
     pub shard_count: u32,
+    /// First run index of the shard.
     pub run_start: u64,
+    /// One past the shard's last run index.
     pub run_end: u64,
+    /// tagloop's version.
     pub version: String,
+    /// tagloop's git revision.
     pub git_rev: String,
 }
 
@@ -130,9 +147,13 @@ pub fn fnv1a_hex(parts: &[&str]) -> String {
 /// One column of a results table.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Column {
+    /// Unsigned integers (counts, indices).
     U64(Vec<Option<u64>>),
+    /// Numbers (NaN stored as null).
     F64(Vec<Option<f64>>),
+    /// Strings.
     Str(Vec<Option<String>>),
+    /// Booleans.
     Bool(Vec<Option<bool>>),
 }
 
@@ -225,6 +246,7 @@ impl Column {
 /// Rows of runs, column-wise.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Table {
+    /// `(name, values)` of every column, all of the same length.
     pub columns: Vec<(String, Column)>,
 }
 
@@ -235,7 +257,7 @@ pub const PARAM_PREFIX: &str = "param.";
 
 impl Table {
     /// The empty table of a batch: `run_index`, the metrics' fields (typed from a template
-    /// [`Metrics`] of `scenario`), the swept parameters, `rejections`.
+    /// `Metrics` of `scenario`), the swept parameters, `rejections`.
     pub fn empty(scenario: &Scenario, params: &[String]) -> Self {
         let template = super::metrics::compute(scenario, &[], 0, 0, 0, 1.0);
         let mut columns = vec![(RUN_INDEX.to_string(), Column::U64(vec![]))];
@@ -284,10 +306,12 @@ impl Table {
         t
     }
 
+    /// Number of rows (runs).
     pub fn rows(&self) -> usize {
         self.columns.first().map_or(0, |(_, c)| c.len())
     }
 
+    /// The column named `name`.
     pub fn column(&self, name: &str) -> Option<&Column> {
         self.columns.iter().find(|(n, _)| n == name).map(|(_, c)| c)
     }
@@ -300,6 +324,7 @@ impl Table {
         }
     }
 
+    /// The Arrow schema (every column nullable but `run_index`).
     pub fn schema(&self) -> Schema {
         Schema::new(
             self.columns
@@ -403,8 +428,11 @@ pub fn read_table(path: &Path) -> Result<(Table, PartMeta), ResultsError> {
 /// A directory of parts, merged.
 #[derive(Debug, Clone)]
 pub struct Merged {
+    /// Every part's rows, sorted by run index.
     pub table: Table,
+    /// The part files read and their metadata, in name order.
     pub parts: Vec<(PathBuf, PartMeta)>,
+    /// Runs in the whole batch.
     pub runs_total: u64,
     /// Run indices in `0..runs_total` no part holds.
     pub missing: Vec<u64>,
@@ -523,9 +551,13 @@ pub fn merge_dir(dir: &Path) -> Result<Merged, ResultsError> {
 pub struct Stat {
     /// Runs with a value (null/NaN skipped).
     pub n: usize,
+    /// Mean.
     pub mean: f64,
+    /// Median (nearest rank).
     pub p50: f64,
+    /// 95th percentile (nearest rank).
     pub p95: f64,
+    /// Largest value.
     pub max: f64,
 }
 
@@ -572,18 +604,25 @@ pub const NEES_DOF: f64 = 9.0;
 /// runs, and the ratio of the batch mean to the state dimension (1 for a consistent filter).
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct NeesStats {
+    /// Runs with a finite `nees_mean`.
     pub runs: usize,
+    /// Mean over the runs of `nees_mean`.
     pub mean: f64,
+    /// Median (nearest rank).
     pub p50: f64,
+    /// 95th percentile (nearest rank).
     pub p95: f64,
+    /// Largest `nees_mean`.
     pub max: f64,
     /// State dimension the NEES is over (the first run's `state_dim`).
     pub dof: f64,
+    /// `mean / dof` (1 for a consistent filter).
     pub mean_over_dof: f64,
     /// Runs whose `nees_mean` is more than twice the state dimension.
     pub runs_above_2x_dof: usize,
 }
 
+/// The NEES over the runs of `table`; `None` without a finite `nees_mean`.
 pub fn nees_stats(table: &Table) -> Option<NeesStats> {
     let s = summarize(table).remove("nees_mean")?;
     let col = table.column("nees_mean")?;

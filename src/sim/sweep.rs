@@ -82,25 +82,36 @@ pub const PARAMETERS: &[(&str, &str)] = &[
 /// or a value that the models refuse for a run.
 #[derive(Debug, Error)]
 pub enum SweepError {
+    /// The sweep file cannot be read, parsed or validated.
     #[error(transparent)]
     File(#[from] ParamError),
+    /// A run's swept value makes the scenario or models invalid.
     #[error(
         "{path}: run {run}: `{param}` = {value} is rejected by the models: field `{field}`: {reason}"
     )]
     Invalid {
+        /// The sweep file.
         path: PathBuf,
+        /// The run whose values are refused.
         run: u64,
+        /// The swept parameter.
         param: String,
+        /// Its value in that run.
         value: f64,
+        /// The model or scenario field that refuses it.
         field: String,
+        /// Why.
         reason: String,
     },
 }
 
+/// How a sweep picks each run's values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Sampling {
+    /// Run `j` takes the `j mod G`-th point of the grid of every parameter's values.
     Grid,
+    /// Each parameter is drawn per run (uniform in `[min, max]`, or one of its `values`).
     Random,
 }
 
@@ -141,6 +152,7 @@ pub struct Sweep {
 }
 
 impl Sweep {
+    /// Reads and validates the sweep file at `path`.
     pub fn load(path: &Path) -> Result<Self, SweepError> {
         let text = std::fs::read_to_string(path).map_err(|source| ParamError::Io {
             path: path.to_path_buf(),

@@ -37,13 +37,19 @@ use std::time::Instant;
 pub enum StageJob {
     /// A detector call on the frame captured at `capture_s` (a frame may take two: the ROI
     /// search and the full-frame fallback).
-    Detect { capture_s: f64 },
+    Detect {
+        /// Capture time of the frame, s.
+        capture_s: f64,
+    },
     /// EKF prediction with an IMU sample.
     Predict,
     /// EKF altimeter update.
     FuseAltimeter,
     /// EKF update with the detection of the frame captured at `capture_s`.
-    FuseCamera { capture_s: f64 },
+    FuseCamera {
+        /// Capture time of the frame, s.
+        capture_s: f64,
+    },
     /// Controller update on the latest estimate.
     Control,
 }
@@ -51,12 +57,16 @@ pub enum StageJob {
 /// The three processing threads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StageThread {
+    /// The detector's thread.
     Detect = 0,
+    /// The estimator's thread (prediction, altimeter and camera fusion).
     Estimate = 1,
+    /// The controller's thread.
     Control = 2,
 }
 
 impl StageJob {
+    /// The thread the job runs on.
     pub fn thread(&self) -> StageThread {
         match self {
             StageJob::Detect { .. } => StageThread::Detect,
@@ -115,6 +125,7 @@ pub enum Timing {
 /// Wall-clock time of one frame through the three threads.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FrameLatency {
+    /// Sim time the frame was captured, s.
     pub capture_s: f64,
     /// Detector calls on the frame, us.
     pub detect_us: f64,
@@ -128,6 +139,7 @@ pub struct FrameLatency {
 }
 
 impl FrameLatency {
+    /// Detect, fuse and control time together, us.
     pub fn total_us(&self) -> f64 {
         self.detect_us + self.fuse_us + self.control_us
     }
@@ -156,6 +168,7 @@ pub struct ThreadedExec {
 }
 
 impl ThreadedExec {
+    /// Starts the three threads; returns the executor and the record it fills.
     pub fn new(timing: Timing) -> Result<(Self, Arc<Mutex<ThreadRecord>>), SimError> {
         let pool = |name: &'static str| {
             rayon::ThreadPoolBuilder::new()
@@ -245,17 +258,22 @@ pub fn percentiles_us(values_us: &[f64]) -> Percentiles {
 /// The measured figures of a threaded run (`sim --threaded --json` adds them).
 #[derive(Debug, Clone, Serialize)]
 pub struct ThreadedReport {
+    /// How the processing time mapped onto sim time.
     pub timing: Timing,
     /// Frames whose detection went through detect -> estimate -> control.
     pub frames_closed: usize,
     /// Their processing time (detect + fuse + the first control update after it; each
     /// measured from the hand-off to the thread until its result is back), us.
     pub latency_us: Percentiles,
+    /// Detector time of those frames, us.
     pub detect_us: Percentiles,
+    /// EKF update time of those frames, us.
     pub fuse_us: Percentiles,
+    /// Time of the first control update after each of those frames, us.
     pub control_us: Percentiles,
     /// Every job per thread, us (the estimate thread's include the IMU predictions).
     pub estimate_thread_us: Percentiles,
+    /// Every job of the control thread, us.
     pub control_thread_us: Percentiles,
     /// Sim time from capture to the first command computed after the frame's fusion, ms.
     pub capture_to_command_ms: Percentiles,
@@ -264,6 +282,7 @@ pub struct ThreadedReport {
 }
 
 impl ThreadedReport {
+    /// The report of a run's thread record (`scenario` gives the sensor latency).
     pub fn from_record(r: &ThreadRecord, timing: Timing, scenario: &Scenario) -> Self {
         let of = |f: fn(&FrameLatency) -> f64| -> Vec<f64> { r.frames.iter().map(f).collect() };
         let mut to_cmd = percentiles_us(&of(|f| f.capture_to_command_s * 1e6));

@@ -2,7 +2,7 @@
 //! `record`, `eval` and `bench latency`).
 //!
 //! Consumes what a run produces (camera frames, detections, the EKF, truth, commands; the
-//! sim reports them through [`SimObserver`]); produces, stamped on the run's clock (sim time,
+//! sim reports them through `SimObserver`); produces, stamped on the run's clock (sim time,
 //! or the recording's stamps):
 //!
 //! | topic | schema | what |
@@ -40,30 +40,50 @@ pub use sim::{FrameMode, FrameOptions, McapWritten, SimMcap};
 /// The chunk compression of a run file ([`McapRun::create_with`]).
 pub use ::mcap::Compression;
 
+/// Errors writing a run's MCAP file.
 #[derive(Debug, Error)]
 pub enum VizError {
+    /// The output exists and `--force` was not given.
     #[error("{path}: exists; pass --force to overwrite it")]
-    Exists { path: PathBuf },
+    Exists {
+        /// The output file.
+        path: PathBuf,
+    },
+    /// Creating or writing the file fails, or its writer thread stopped.
     #[error("{path}: {source}")]
     Io {
+        /// The MCAP file.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
+    /// The MCAP writer fails.
     #[error("{path}: MCAP: {source}")]
     Mcap {
+        /// The MCAP file.
         path: PathBuf,
+        /// The writer's error.
         #[source]
         source: ::mcap::McapError,
     },
+    /// A message cannot be encoded (protobuf error, bad image, no schema, channel ids
+    /// exhausted).
     #[error("encoding {topic}: {reason}")]
-    Encode { topic: String, reason: String },
+    Encode {
+        /// The topic of the message.
+        topic: String,
+        /// Why it cannot be encoded.
+        reason: String,
+    },
 }
 
 /// A JSON field value (`NaN` is written as `null`).
 #[derive(Debug, Clone, Copy)]
 pub enum Field {
+    /// A number (`null` when not finite).
     Num(f64),
+    /// A boolean.
     Bool(bool),
 }
 
@@ -869,6 +889,7 @@ impl Poses {
 /// detections as they are decoded, then [`EvalMcap::finish`] adds the estimate, the truth,
 /// the NIS and `/tf` on the recording's clock.
 pub struct EvalMcap {
+    /// The run file (`None`: no `--mcap`, nothing is written).
     pub run: Option<McapRun>,
     /// The sequence under evaluation (its camera, ground truth and target), from `start`.
     seq: Option<crate::dataset::Sequence>,
@@ -876,6 +897,7 @@ pub struct EvalMcap {
 }
 
 impl EvalMcap {
+    /// An evaluation writer into `run` (nothing when `None`).
     pub fn new(run: Option<McapRun>) -> Self {
         Self {
             run,

@@ -58,6 +58,7 @@ pub enum FrameMode {
 }
 
 impl FrameMode {
+    /// The mode's `--mcap-frames` name (`detector`, `full`).
     pub fn name(self) -> &'static str {
         match self {
             FrameMode::Detector => "detector",
@@ -65,8 +66,8 @@ impl FrameMode {
         }
     }
 
-    /// The chunk compression that suits the mode's frames (measured: docs/viewing.md): the
-    /// detector's mostly black frames shrink 24x with zstd level 1 (16x with LZ4) for no more
+    /// The chunk compression that suits the mode's frames (measured with `tagloop bench
+    /// mcap`): the detector's mostly black frames shrink 24x with zstd level 1 (16x with LZ4) for no more
     /// CPU than writing them uncompressed; full frames carry sensor noise, which no fast codec
     /// compresses much.
     pub fn compression(self) -> Option<super::Compression> {
@@ -80,6 +81,7 @@ impl FrameMode {
 /// How a run writes its camera frames.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FrameOptions {
+    /// What `/camera/image` carries.
     pub mode: FrameMode,
     /// `detector` mode: also a full frame on [`FULL_FRAME_TOPIC`] every this many seconds of
     /// sim time, from the first frame on (`None`: none; ignored by `full`).
@@ -211,6 +213,7 @@ enum Event {
 /// What a finished `--mcap` run wrote, and what writing cost the sim.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct McapWritten {
+    /// The MCAP file.
     pub path: PathBuf,
     /// `/camera/image` frames written.
     pub frames: u64,

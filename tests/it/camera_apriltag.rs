@@ -81,9 +81,10 @@ impl Drop for Detector {
 }
 
 fn target(id: u32) -> TargetParams {
-    let mut t: TargetParams = TargetParams::default();
-    t.tag_id = id;
-    t
+    TargetParams {
+        tag_id: id,
+        ..TargetParams::default()
+    }
 }
 
 /// The generated bitmap matches, cell for cell, the library's own drawing of the code

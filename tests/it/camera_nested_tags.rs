@@ -16,7 +16,6 @@ fn landing() -> TargetParams {
     params::load_embedded("target-landing.toml").unwrap()
 }
 
-
 #[test]
 fn layout_nests_the_small_tag_in_black_centre_cells() {
     let t = landing();

@@ -10,8 +10,6 @@ use tagloop::camera::{
 };
 use tagloop::frames::{body_from_vehicle, rot_x, rot_y, rot_z, wrap_angle};
 
-
-
 /// A black square of S = 0.4 m on a 0.8 m plate: at 2.7 m the square's half-diagonal is
 /// 40 px and the plate's inscribed radius 56 px, so a 48 px disc holds the square on white at
 /// any rotation.
@@ -293,7 +291,8 @@ fn distortion_moves_edges_where_truth_says() {
     cam.distortion.k1 = -0.25;
     cam.distortion.k2 = 0.05;
     let r = Renderer::new(&cam, &square_target(), 1).unwrap();
-    let ideal = Renderer::new(&CameraParams::default().ideal_sensor(), &square_target(), 1).unwrap();
+    let ideal =
+        Renderer::new(&CameraParams::default().ideal_sensor(), &square_target(), 1).unwrap();
     let quad = QuadPose::level(0.0, 0.0, 3.0, 0.0);
     let tp = TargetPose::at(-0.5, 1.3, 0.0);
     let (img, truth) = r.render(&quad, &tp, 0).unwrap();
@@ -425,7 +424,12 @@ fn degenerate_poses_are_handled() {
     }
     // Nose pitched up 69 deg, 3 m south of the robot: the camera looks north, 21 deg below
     // the horizon, so the top rows (11 deg above it) see sky and the tag is in view.
-    let ideal = Renderer::new(&CameraParams::default().ideal_sensor(), &TargetParams::default(), 1).unwrap();
+    let ideal = Renderer::new(
+        &CameraParams::default().ideal_sensor(),
+        &TargetParams::default(),
+        1,
+    )
+    .unwrap();
     let quad = QuadPose::at(Vector3::new(-3.0, 0.0, -2.0), [0.0, 1.2, 0.0]);
     let truth = ideal.render_into(&quad, &tp, 0, &mut img).unwrap();
     assert!(truth.visible);
@@ -492,7 +496,9 @@ fn area_and_supersample_modes_agree() {
 /// samples) on oblique low views where the robot's sides fill a large area.
 #[test]
 fn renderer_matches_independent_ray_caster() {
-    let mut cam = CameraParams::default().ideal_sensor().with_resolution(160, 120);
+    let mut cam = CameraParams::default()
+        .ideal_sensor()
+        .with_resolution(160, 120);
     cam.scene.ground_albedo_min = 0.4;
     cam.scene.ground_albedo_max = 0.4;
     cam.scene.shadow_strength = 0.0;

@@ -5,8 +5,6 @@ use image::GrayImage;
 use tagloop::camera::{CameraParams, QuadPose, Renderer, TargetParams, TargetPose};
 use tagloop::params;
 
-
-
 fn pose() -> (QuadPose, TargetPose) {
     (
         QuadPose::at(nalgebra::Vector3::new(0.3, -0.2, -3.0), [0.05, -0.03, 0.4]),
@@ -66,7 +64,9 @@ fn simd_and_portable_paths_agree() {
     let moving = q.moving(nalgebra::Vector3::new(1.0, -2.0, 0.3), [0.4, 0.2, -0.5]);
     for c in [CameraParams::default(), cam] {
         let fast = Renderer::new(&c, &TargetParams::default(), 9).unwrap();
-        let portable = Renderer::new(&c, &TargetParams::default(), 9).unwrap().portable();
+        let portable = Renderer::new(&c, &TargetParams::default(), 9)
+            .unwrap()
+            .portable();
         for quad in [q, moving] {
             let a = fast.render(&quad, &t, 2).unwrap().0;
             let b = portable.render(&quad, &t, 2).unwrap().0;

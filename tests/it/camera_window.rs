@@ -14,7 +14,6 @@ fn base_camera() -> CameraParams {
     CameraParams::default()
 }
 
-
 /// The camera of one case: 320x240 (cheap), principal point off the half-pixel grid.
 fn camera(distort: bool, tilt: [f64; 3], blur: bool, noise: bool, area: bool) -> CameraParams {
     let mut c = base_camera();
@@ -147,7 +146,12 @@ fn every_start_column_matches() {
 
 #[test]
 fn window_outside_the_image_is_an_error() {
-    let r = Renderer::new(&camera(false, [0.0; 3], false, false, true), &TargetParams::default(), 1).unwrap();
+    let r = Renderer::new(
+        &camera(false, [0.0; 3], false, false, true),
+        &TargetParams::default(),
+        1,
+    )
+    .unwrap();
     let quad = QuadPose::level(0.0, 0.0, 3.0, 0.0);
     let tp = TargetPose::at(0.0, 0.0, 0.0);
     let mut buf = vec![0u8; 100];

@@ -12,7 +12,10 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 /// the file-name suffix a file must have, `""` for every file).
 const WORD_SCAN: &[(&str, &str)] = &[
     ("README.md", ""),
-    ("docs", ".md"),
+    ("CHANGELOG.md", ""),
+    ("BENCHMARKS.md", ""),
+    ("docs", ""),
+    ("scripts", ""),
     ("datasets", ""),
     ("models", ""),
     ("src", ""),
@@ -383,11 +386,14 @@ fn markdown_links(text: &str) -> Vec<Link> {
                 }
             }
         }
-        for attr in ["src=\"", "href=\""] {
+        for attr in ["src=", "href="] {
             for (i, _) in line.match_indices(attr) {
                 let rest = &line[i + attr.len()..];
-                if let Some(e) = rest.find('"') {
-                    push(rest[..e].to_string());
+                let Some(q) = rest.chars().next().filter(|c| *c == '"' || *c == '\'') else {
+                    continue;
+                };
+                if let Some(e) = rest[1..].find(q) {
+                    push(rest[1..1 + e].to_string());
                 }
             }
         }
@@ -460,6 +466,31 @@ fn resolve(md_file: &str, target: &str) -> Result<PathBuf, String> {
     Ok(norm)
 }
 
+/// The `.gitignore` pattern that ignores `rel`, if any. Understands the forms a crate's
+/// `.gitignore` uses: `/name` (at the root), `name` (at any depth), `*.ext`, and `dir/`.
+fn ignored_by(rel: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(Path::new(ROOT).join(".gitignore")).ok()?;
+    let parts: Vec<String> = rel
+        .components()
+        .map(|c| c.as_os_str().to_string_lossy().into_owned())
+        .collect();
+    text.lines()
+        .map(str::trim)
+        .filter(|p| !p.is_empty() && !p.starts_with('#') && !p.starts_with('!'))
+        .find(|p| {
+            let pat = p.trim_end_matches('/');
+            if let Some(anchored) = pat.strip_prefix('/') {
+                let a: Vec<&str> = anchored.split('/').collect();
+                parts.len() >= a.len() && parts.iter().zip(&a).all(|(x, y)| x == y)
+            } else if let Some(ext) = pat.strip_prefix('*') {
+                parts.last().is_some_and(|n| n.ends_with(ext))
+            } else {
+                parts.iter().any(|n| n == pat)
+            }
+        })
+        .map(str::to_string)
+}
+
 /// Checks one link; `Err` says why it is broken.
 fn check_link(md_file: &str, target: &str) -> Result<(), String> {
     let rel = resolve(md_file, target)?;
@@ -467,6 +498,12 @@ fn check_link(md_file: &str, target: &str) -> Result<(), String> {
     let full = root.join(&rel);
     if !full.exists() {
         return Err(format!("{} does not exist", rel.display()));
+    }
+    if let Some(pattern) = ignored_by(&rel) {
+        return Err(format!(
+            "{} is ignored by .gitignore (`{pattern}`): a fresh clone lacks it",
+            rel.display()
+        ));
     }
     // A symlink inside the repository may still point out of it.
     let canon = full.canonicalize().map_err(|e| e.to_string())?;
@@ -517,6 +554,7 @@ echo [x](y)
 ```
 [ref]: ../shared/errata.md
 <img src=\"docs/img/frame.png\" alt=\"x\"> [f(x)](math/f(x).md) [web](https://a.b/c) [top](#top)
+<a href='docs/a.md'>a</a>
 ";
     let links: Vec<(usize, String)> = markdown_links(md)
         .into_iter()
@@ -530,6 +568,7 @@ echo [x](y)
         (7, "https://a.b/c"),
         (7, "#top"),
         (7, "docs/img/frame.png"),
+        (8, "docs/a.md"),
     ]
     .into_iter()
     .map(|(n, t)| (n, t.to_string()))
@@ -551,4 +590,8 @@ echo [x](y)
         resolve("docs/sim.md", "/src/lib.rs").unwrap(),
         PathBuf::from("src/lib.rs")
     );
+    assert_eq!(check_link("docs/sim.md", "../src/lib.rs#L3"), Ok(()));
+    assert!(check_link("docs/sim.md", "../src/no-such-file.rs").is_err());
+    // Ignored (or, in a fresh clone, absent): not part of the repository either way.
+    assert!(check_link("README.md", ".venv").is_err());
 }

@@ -8,9 +8,10 @@ use tagloop::chain;
 use tagloop::estimate::{CameraModel, CameraModelForm};
 
 fn target_with(extra: PlateTag) -> TargetParams {
-    let mut t: TargetParams = TargetParams::default();
-    t.extra_tags = vec![extra];
-    t
+    TargetParams {
+        extra_tags: vec![extra],
+        ..TargetParams::default()
+    }
 }
 
 #[test]

@@ -12,7 +12,7 @@ use tagloop::control::GainsFile;
 use tagloop::detect::DetectorConfig;
 use tagloop::dynamics::Airframe;
 use tagloop::estimate::EstimatorParams;
-use tagloop::params::{self, Shipped, Validate};
+use tagloop::params::{self, Shipped};
 use tagloop::sensors::SensorParams;
 
 /// Every leaf key of a TOML table as a path of keys (arrays count as leaves).
@@ -79,7 +79,9 @@ fn check<T: Shipped + DeserializeOwned + PartialEq + Debug>() -> usize {
         match toml::from_str::<T>(&partial) {
             // A table of alternatives (the intrinsics) leaves the choice to validation.
             Ok(v) if T::WHOLE_TABLES.contains(&path[0].as_str()) && v != shipped => {
-                let e = v.validate().expect_err("an incomplete table of alternatives");
+                let e = v
+                    .validate()
+                    .expect_err("an incomplete table of alternatives");
                 assert!(
                     e.reason.contains(leaf.as_str()) || e.field.contains(leaf.as_str()),
                     "{}: without `{name}` refused for another reason: {e:?}",

@@ -17,7 +17,7 @@
 //!   order, a parallelogram (the homography's Jacobian; exact up to ~1e-6 px over one pixel).
 //!   If it stays inside one cell the pixel is flat; otherwise it straddles at most the four
 //!   cells around the nearest grid vertex, and the covered areas of the pixel square on each
-//!   side of the two grid lines are computed exactly ([`super::coverage`]). Edges are
+//!   side of the two grid lines are computed exactly (`coverage.rs`). Edges are
 //!   therefore placed with the precision of the float arithmetic, not of a sample grid.
 //! * **Silhouette** (the plate's outline, the box's sides, the shadow's contact line):
 //!   `supersample x supersample` point samples per pixel, only for pixels within 0.75 px of
@@ -36,11 +36,11 @@
 
 //!
 //! ## Files
-//! - [`geometry`]: the exposure instants and each instant's homographies, outline and pixel box.
-//! - [`shading`]: the reflectance of one pixel near the robot (cell coverage, supersampled outline).
-//! - [`rows`]: the vectorised row loops (ground, plate interior) that call the shading.
-//! - [`sensor`]: exposure, vignetting, noise and quantisation.
-//! - [`truth`]: the analytic ground truth of a frame.
+//! - `geometry.rs`: the exposure instants and each instant's homographies, outline and pixel box.
+//! - `shading.rs`: the reflectance of one pixel near the robot (cell coverage, supersampled outline).
+//! - `rows.rs`: the vectorised row loops (ground, plate interior) that call the shading.
+//! - `sensor.rs`: exposure, vignetting, noise and quantisation.
+//! - `truth.rs`: the analytic ground truth of a frame.
 
 mod geometry;
 mod rows;
@@ -305,7 +305,7 @@ impl Renderer {
         &self.cam
     }
 
-    /// The camera parameters the renderer was built from.
+    /// The camera parameters the renderer is built from.
     pub fn params(&self) -> &CameraParams {
         &self.params
     }

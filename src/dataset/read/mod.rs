@@ -54,7 +54,7 @@ pub struct Problem {
     pub file: String,
     /// 1-based line of a CSV file; `None` for the whole file.
     pub line: Option<usize>,
-    /// What was wrong and what was done about it.
+    /// What is wrong and what the reader does about it.
     pub reason: String,
 }
 
@@ -113,7 +113,7 @@ pub struct Frame {
 pub struct SkippedFrame {
     /// Timestamp, ns.
     pub t_ns: u64,
-    /// Why the frame was skipped.
+    /// Why the frame is skipped.
     pub problem: Problem,
 }
 

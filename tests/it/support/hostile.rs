@@ -28,10 +28,11 @@ impl Run {
 
     /// Failed with rc 1 and `needle` in stderr.
     pub fn assert_error(&self, needle: &str) {
-        assert_eq!(self.code, Some(1), "{self:#?}");
+        let cmd = self.args.join(" ");
+        assert_eq!(self.code, Some(1), "tagloop {cmd}: {self:#?}");
         assert!(
             self.stderr.contains(needle),
-            "stderr lacks `{needle}`: {self:#?}"
+            "tagloop {cmd}: stderr lacks `{needle}`: {self:#?}"
         );
     }
 
