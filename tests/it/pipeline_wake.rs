@@ -12,11 +12,41 @@ use tagloop::pipeline::{
     StageError, Stamped,
 };
 
-/// A pass-through stage that counts its `warm` calls.
+/// A pass-through stage that counts its `warm` calls; with `hold`, it holds each frame until
+/// that counter (the next stage's warm-ups) has moved, or [`HINT_WAIT`] has passed.
 struct Counting {
     name: &'static str,
     warms: Arc<AtomicU64>,
+    hold: Option<Hold>,
 }
+
+/// A counter to wait on, and its value when the last frame was let through.
+struct Hold {
+    warms: Arc<AtomicU64>,
+    last: u64,
+}
+
+impl Hold {
+    fn new(warms: &Arc<AtomicU64>) -> Self {
+        Self {
+            warms: warms.clone(),
+            last: 0,
+        }
+    }
+
+    /// Waits until the counter moves (or [`HINT_WAIT`] passes for a frame without a hint).
+    fn wait(&mut self) {
+        let t0 = std::time::Instant::now();
+        while self.warms.load(Ordering::SeqCst) == self.last && t0.elapsed() < HINT_WAIT {
+            std::thread::sleep(Duration::from_micros(50));
+        }
+        self.last = self.warms.load(Ordering::SeqCst);
+    }
+}
+
+/// How long a held frame waits for a hint that may not come: far longer than a hint takes to
+/// be read, short enough that 40 frames without hints finish in seconds.
+const HINT_WAIT: Duration = Duration::from_millis(200);
 
 impl Stage for Counting {
     type In = u64;
@@ -25,6 +55,9 @@ impl Stage for Counting {
         self.name
     }
     fn process(&mut self, f: Stamped<u64>) -> Result<Option<u64>, StageError> {
+        if let Some(h) = &mut self.hold {
+            h.wait();
+        }
         Ok(Some(f.payload))
     }
     fn warm(&mut self) {
@@ -40,20 +73,30 @@ fn warm_counts(mode: Mode, wake_ahead: bool) -> (u64, u64) {
     if !wake_ahead {
         config.wake_ahead = None;
     }
+    // Where hints are expected, each stage holds its frame until the next stage has read its
+    // hint and warmed (or `HINT_WAIT` has passed, for a frame without a hint), so a stage
+    // never finds its frame already queued because it was descheduled between hint and
+    // frame: the counts depend on what the scheduler decides, not on how fast it is.
+    let hints_expected = wake_ahead && matches!(mode, Mode::Paced { .. });
+    let mut hold_detect = hints_expected.then(|| Hold::new(&we));
     let out = Pipeline::new(
         source_fn::<u64, u64, _>("counter", |r: FrameRequest| Ok(Some(r.seq))),
-        // The detector takes a little time so that the estimator's hint is not stale.
-        stage_fn("detect", |f: Stamped<u64>| {
-            std::thread::sleep(Duration::from_micros(300));
+        stage_fn("detect", move |f: Stamped<u64>| {
+            match &mut hold_detect {
+                Some(h) => h.wait(),
+                None => std::thread::sleep(Duration::from_micros(300)),
+            }
             Ok(Some(f.payload))
         }),
         Counting {
             name: "estimate",
             warms: we.clone(),
+            hold: hints_expected.then(|| Hold::new(&wc)),
         },
         Counting {
             name: "control",
             warms: wc.clone(),
+            hold: None,
         },
         NullSink::default(),
         config,
@@ -68,8 +111,9 @@ fn warm_counts(mode: Mode, wake_ahead: bool) -> (u64, u64) {
 fn stages_are_warmed_only_when_woken_ahead() {
     let (e, c) = warm_counts(Mode::Paced { rate_hz: 200.0 }, true);
     // At most one hint per frame for each. A stage whose frame is already queued when the
-    // hint is read skips warming (the frame must not wait), which a scheduling stall on a
-    // shared machine can cause for many frames, so only a quarter is required.
+    // hint is read skips warming (the frame must not wait); the detector here holds each
+    // frame until the hints are read, so only a hint the source does not send (a frame
+    // released late) goes without a warm-up, and a quarter is the least required.
     assert!(
         (10..=40).contains(&e),
         "estimate warmed {e} times for 40 frames"
