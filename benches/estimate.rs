@@ -12,26 +12,17 @@
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
 use std::time::{Duration, Instant};
-use tagloop::camera::{Camera, IntrinsicsSpec};
+use tagloop::camera::{Camera, CameraParams};
 use tagloop::estimate::ekf::{self, Cov, Input, Model, State};
 use tagloop::estimate::imu_bias;
 use tagloop::estimate::imu_scale;
 use tagloop::estimate::*;
 
+/// The shipped camera (`models/camera.toml`).
 fn camera() -> Camera {
-    Camera::ideal(
-        IntrinsicsSpec {
-            width: 640,
-            height: 480,
-            hfov_deg: Some(80.0),
-            fx: None,
-            fy: None,
-            cx: None,
-            cy: None,
-        }
-        .resolve()
-        .unwrap(),
-    )
+    CameraParams::default()
+        .camera()
+        .expect("the shipped camera")
 }
 
 fn state() -> (State, Cov) {

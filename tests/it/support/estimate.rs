@@ -5,7 +5,7 @@ use nalgebra::{SymmetricEigen, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
-use tagloop::camera::{Camera, IntrinsicsSpec};
+use tagloop::camera::{Camera, CameraParams};
 use tagloop::estimate::ekf::{self, Cov, Input, Model, State};
 use tagloop::estimate::fuse_altimeter;
 use tagloop::estimate::fuse_camera::{CameraModel, CameraVector};
@@ -15,20 +15,12 @@ pub const TAG_SIZE_M: f64 = 0.4;
 pub const PLATE_HEIGHT_M: f64 = 0.3;
 pub const IMU_HZ: f64 = 120.0;
 
-/// The shipped camera: 640x480, 80 deg horizontal field of view, nominal mounting.
+/// The shipped camera (`models/camera.toml`: 640x480, 80 deg horizontal field of view, no
+/// distortion, nominal mounting).
 pub fn camera() -> Camera {
-    let k = IntrinsicsSpec {
-        width: 640,
-        height: 480,
-        hfov_deg: Some(80.0),
-        fx: None,
-        fy: None,
-        cx: None,
-        cy: None,
-    }
-    .resolve()
-    .expect("valid intrinsics");
-    Camera::ideal(k)
+    CameraParams::default()
+        .camera()
+        .expect("the shipped camera")
 }
 
 /// The reference's parameters with Beard's 9-state filter (`tests/golden/estimator_beard9.toml`:
