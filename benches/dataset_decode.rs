@@ -63,6 +63,7 @@ fn make_sequence(name: &str, noise: u8) -> std::path::PathBuf {
         tag_size_m: 0.4,
         plate_height_m: 0.3,
         gravity_mps2: 9.81,
+        extra_tags: Vec::new(),
         comment: "bench".into(),
     };
     let imu = ImuSensor::from_params(

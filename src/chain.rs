@@ -3,19 +3,27 @@
 //!
 //! The stages themselves are [`crate::detect::Tracker`] (track),
 //! [`crate::estimate::Ekf`] (fuse; with [`crate::estimate::Ekf::predicted_roi`] for the
-//! tracker's next window) and [`crate::control::VisionController`] (command). This module
-//! holds the conversions between them that belong to neither side — a detection as the
-//! filter's camera measurement, the truth relative state the filter is scored against — and
-//! the per-frame report observers see. It imports the stage modules; none of them imports it.
+//! tracker's next window) and [`crate::control::VisionController`] (command). [`Chain`] is
+//! the one driver of the fusion side: each caller turns its own source (the sim's plant, a
+//! recording, the pipeline's threads) into events — an IMU sample, an altimeter range, a
+//! tracked frame — and the chain applies them to the filter in the same way for all of them:
+//! every tag of the plate fused as one set, a frame fused once its latency has passed, at its
+//! capture time (delayed fusion) or at its arrival. [`tracker_for_target`] builds the tracker
+//! every caller uses for a target model, and [`frame_roi`] its search window. This module
+//! also holds the conversions between the stages that belong to neither side — a detection
+//! as the filter's camera measurement, the truth relative state the filter is scored
+//! against — and the per-frame report observers see. It imports the stage modules; none of
+//! them imports it.
 
-use crate::detect::{Detection, Roi};
+use crate::detect::{Detection, Detector, Roi, TagSwitch, Tracker};
 use crate::dynamics::{QuadState, RobotState};
-use crate::estimate::{self, CameraMeasurement, Ekf, FuseOutcome, NX, NX_MAX};
+use crate::estimate::{self, CameraMeasurement, Ekf, FuseOutcome, TargetFeedforward, NX, NX_MAX};
 use crate::frames;
 use nalgebra::{SVector, Vector3};
+use std::collections::VecDeque;
 
-/// Errors building or running the chain's stage objects: shared by the closed-loop sim
-/// (re-exported as `sim::SimError`) and the pipeline's stages (`pipeline::StagesError`).
+/// Errors building or running the chain's stage objects: the closed-loop sim's and the
+/// pipeline's stages'.
 #[derive(Debug, thiserror::Error)]
 pub enum ChainError {
     /// A model or parameter file fails to load or validate.
@@ -89,6 +97,196 @@ pub fn fuse_detections(
         })
         .collect();
     ekf.fuse_camera_set(t_capture_s, &estimate::CameraSet::new(&items))
+}
+
+/// The tracker for a target model: the main tag alone, or, when the target defines more tags
+/// (a landing pad with a nested tag), every tag of the plate with the switch between them of
+/// [`TagSwitch::LANDING`].
+pub fn tracker_for_target(
+    detector: Box<dyn Detector>,
+    tags: &[crate::camera::PlateTag],
+    tag_id: u32,
+    use_roi: bool,
+) -> Tracker {
+    let t = Tracker::new(detector, tag_id, use_roi);
+    if tags.len() > 1 {
+        t.with_plate(tags, TagSwitch::LANDING)
+    } else {
+        t
+    }
+}
+
+/// The filter's predicted window around a tag: the main tag's (`None`), or a plate tag's
+/// with its size and offset.
+fn predicted_roi(ekf: &Ekf, tag: Option<&crate::camera::PlateTag>) -> Option<Roi> {
+    match tag {
+        None => ekf.predicted_roi(),
+        Some(t) => ekf.predicted_roi_for(&tag_geometry(t)),
+    }
+}
+
+/// The search window of the tracker's next frame: the filter's predicted window around the
+/// tag the tracker follows (the plate's active tag, with its size and offset).
+pub fn frame_roi(tracker: &Tracker, ekf: &Ekf) -> Option<Roi> {
+    tracker.plate_roi(|tag| predicted_roi(ekf, tag))
+}
+
+/// The filter's predicted windows of every plate tag, taken when the filter and the tracker
+/// are on different threads (the pipeline): the estimate stage writes them, the detect
+/// stage reads [`PredictedRois::frame_roi`] for its next frame.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PredictedRois {
+    main: Option<Roi>,
+    tags: Vec<(crate::camera::PlateTag, Option<Roi>)>,
+}
+
+impl PredictedRois {
+    /// The windows `ekf` predicts for the main tag and, on a plate of several tags, for each
+    /// of `tags`.
+    pub fn of(ekf: &Ekf, tags: &[crate::camera::PlateTag]) -> Self {
+        let tags = if tags.len() > 1 {
+            tags.iter()
+                .map(|t| (*t, predicted_roi(ekf, Some(t))))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Self {
+            main: predicted_roi(ekf, None),
+            tags,
+        }
+    }
+
+    /// [`frame_roi`] from the windows taken.
+    pub fn frame_roi(&self, tracker: &Tracker) -> Option<Roi> {
+        tracker.plate_roi(|tag| match tag {
+            None => self.main,
+            Some(t) => self.tags.iter().find(|(p, _)| p == t).and_then(|(_, r)| *r),
+        })
+    }
+}
+
+/// What the tracker found in one frame, on its way to the filter.
+#[derive(Debug, Clone)]
+pub struct FrameResult {
+    /// Capture time, s.
+    pub capture_s: f64,
+    /// Time the result reaches the filter (capture plus the camera's latency), s.
+    pub arrival_s: f64,
+    /// The tracked tag, if detected.
+    pub detection: Option<Detection>,
+    /// The plate's other tags seen in the same frame (fused with `detection` as one set).
+    pub companions: Vec<Detection>,
+}
+
+impl FrameResult {
+    /// The tracker's result for the frame captured at `capture_s`, due at `arrival_s`.
+    pub fn of_tracker(
+        tracker: &Tracker,
+        capture_s: f64,
+        arrival_s: f64,
+        detection: Option<Detection>,
+    ) -> Self {
+        Self {
+            capture_s,
+            arrival_s,
+            detection,
+            companions: tracker.companions().to_vec(),
+        }
+    }
+}
+
+/// Event times within this of each other are simultaneous: the sim's clock is a float
+/// multiple of its step, so a frame due at a step can compare a rounding error late.
+pub const SAME_TIME_S: f64 = 1e-12;
+
+/// The fusion side of the chain: the filter and the tracked frames in flight to it.
+///
+/// A caller feeds it events in time order; at one instant the order is: the frames that have
+/// arrived ([`Chain::next_arrived`] and [`Chain::fuse_frame`]), the altimeter
+/// ([`Chain::on_altimeter`]), a frame captured now ([`frame_roi`], the tracker, then
+/// [`Chain::on_frame`]), and last the IMU sample ([`Chain::on_imu`]), after which the
+/// controller reads the estimate.
+pub struct Chain {
+    ekf: Ekf,
+    in_flight: VecDeque<FrameResult>,
+    delayed_fusion: bool,
+}
+
+impl Chain {
+    /// The chain around `ekf`. With `delayed_fusion` a frame is fused at its capture time
+    /// (the filter's history replays the IMU since), else at its arrival.
+    pub fn new(ekf: Ekf, delayed_fusion: bool) -> Self {
+        Self {
+            ekf,
+            in_flight: VecDeque::new(),
+            delayed_fusion,
+        }
+    }
+
+    /// The filter.
+    pub fn ekf(&self) -> &Ekf {
+        &self.ekf
+    }
+
+    /// Frames tracked but not yet fused.
+    pub fn in_flight(&self) -> usize {
+        self.in_flight.len()
+    }
+
+    /// An IMU sample at `t_s`: the filter's prediction.
+    pub fn on_imu(
+        &mut self,
+        t_s: f64,
+        gyro_radps: Vector3<f64>,
+        accel_mps2: Vector3<f64>,
+        feedforward: Option<TargetFeedforward>,
+    ) -> Result<(), estimate::Rejection> {
+        self.ekf
+            .predict_imu(t_s, gyro_radps, accel_mps2, feedforward)
+    }
+
+    /// An altimeter range measured at `t_s`.
+    pub fn on_altimeter(&mut self, t_s: f64, range_m: f64) -> FuseOutcome {
+        self.ekf.fuse_altimeter(t_s, range_m)
+    }
+
+    /// A tracked frame starts its way to the filter (fused once [`Chain::next_arrived`] hands
+    /// it back at its arrival).
+    pub fn on_frame(&mut self, f: FrameResult) {
+        self.in_flight.push_back(f);
+    }
+
+    /// The oldest frame in flight whose result has arrived by `t_s`.
+    pub fn next_arrived(&mut self, t_s: f64) -> Option<FrameResult> {
+        if self
+            .in_flight
+            .front()
+            .is_some_and(|p| p.arrival_s <= t_s + SAME_TIME_S)
+        {
+            self.in_flight.pop_front()
+        } else {
+            None
+        }
+    }
+
+    /// The time a frame is fused at: its capture time with delayed-measurement fusion, else
+    /// its arrival (the filter then takes an old frame for a current one).
+    pub fn fusion_stamp_s(&self, f: &FrameResult) -> f64 {
+        if self.delayed_fusion {
+            f.capture_s
+        } else {
+            f.arrival_s
+        }
+    }
+
+    /// Fuses an arrived frame's detections (every plate tag seen, as one set) at
+    /// [`Chain::fusion_stamp_s`]; `None` when the frame holds no detection.
+    pub fn fuse_frame(&mut self, f: &FrameResult) -> Option<FuseOutcome> {
+        let stamp_s = self.fusion_stamp_s(f);
+        let d = f.detection.as_ref()?;
+        Some(fuse_detections(&mut self.ekf, stamp_s, d, &f.companions))
+    }
 }
 
 /// One frame's detection result, for observers (viewers, `eval --mcap`, `record`).

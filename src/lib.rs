@@ -39,6 +39,7 @@
 
 pub mod camera;
 pub mod chain;
+pub mod clock;
 pub mod control;
 pub mod dataset;
 pub mod detect;

@@ -186,7 +186,7 @@ pub type SimRunner<'a> =
         tagloop::sim::Models,
         tagloop::sim::SimOptions,
         &mut dyn tagloop::sim::SimObserver,
-    ) -> Result<tagloop::sim::SimResult, tagloop::sim::SimError>;
+    ) -> Result<tagloop::sim::SimResult, tagloop::chain::ChainError>;
 
 /// The single-threaded [`tagloop::sim::Sim`], for [`run_sim`].
 pub fn inline_sim(
@@ -194,7 +194,7 @@ pub fn inline_sim(
     models: tagloop::sim::Models,
     options: tagloop::sim::SimOptions,
     obs: &mut dyn tagloop::sim::SimObserver,
-) -> Result<tagloop::sim::SimResult, tagloop::sim::SimError> {
+) -> Result<tagloop::sim::SimResult, tagloop::chain::ChainError> {
     tagloop::sim::Sim::new(scenario, models, options)?.run_observed(obs)
 }
 

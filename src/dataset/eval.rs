@@ -25,8 +25,9 @@ use super::format::s_from_ns;
 use super::read::Problem;
 use super::tum::{write_tum, RelativePose, TumPose};
 use super::{for_each_frame_in_order, DatasetError, Sequence};
-use crate::chain::{self, FrameReport};
-use crate::detect::{self, DetectError, DetectorConfig, DetectorKind, GrayView, Tracker};
+use crate::chain::{self, Chain, FrameReport, FrameResult};
+use crate::clock::RunClock;
+use crate::detect::{self, DetectError, DetectorConfig, DetectorKind, GrayView};
 use crate::estimate::{
     Ekf, EstimateError, EstimatorParams, TargetFeedforward, PHI, PSI, PX, PY, PZ, THETA,
 };
@@ -81,8 +82,8 @@ pub struct EvalOptions {
     pub tag_size_m: Option<f64>,
     /// Tag plane height above ground, m; default `dataset.yaml`'s.
     pub plate_height_m: Option<f64>,
-    /// Camera processing latency: a frame is fused (at its capture time) after the IMU has
-    /// been replayed this far past it, s.
+    /// Camera processing latency: a frame's detections reach the filter this long after its
+    /// capture (and are fused at the capture time, as the sim does), s.
     pub latency_s: f64,
     /// Feed the target's recorded motion (`target0`: speed, u1, u2) to the filter as the
     /// section 7.6 feedforward, as the simulator does.
@@ -262,15 +263,23 @@ pub fn truth_state(seq: &Sequence, t_ns: u64) -> Option<[f64; 9]> {
     Some(super::tum::relative_truth(&gt, &tg).into())
 }
 
-/// The merged IMU / altimeter replay.
+/// The recording as the chain's events: IMU, altimeter and frames in time order, at one
+/// instant in the chain's order (arrived frames, the altimeter, a frame captured then, the
+/// IMU sample; see [`Chain`]).
 struct Replay<'a> {
     seq: &'a Sequence,
-    ekf: Ekf,
+    clock: RunClock,
+    chain: Chain,
     imu_i: usize,
     alt_i: usize,
+    /// The instant whose arrived frames and altimeter have been applied (its IMU not yet).
+    opened_ns: Option<u64>,
     feedforward: bool,
     samples: Vec<Sample>,
     altimeter: crate::estimate::consistency::AltimeterNis,
+    innovations: Vec<Innovation>,
+    /// Capture stamps of the frames in flight in the chain, oldest first.
+    in_flight_ns: std::collections::VecDeque<u64>,
     /// States with a truth (see [`EvalReport::nees_dof`]).
     nees_dof: usize,
     /// Sums of `e_i^2 / P_ii` over the samples with a finite NEES, and their count.
@@ -279,35 +288,69 @@ struct Replay<'a> {
 }
 
 impl Replay<'_> {
-    /// Replays every IMU and altimeter sample with a timestamp `<= until_ns`.
-    fn advance(&mut self, until_ns: u64) {
+    /// The next IMU or altimeter stamp.
+    fn next_sensor_ns(&self) -> Option<u64> {
         let alt = self.seq.altimeter.as_deref().unwrap_or(&[]);
-        loop {
-            let ti = self.seq.imu.get(self.imu_i).map(|r| r.t_ns);
-            let ta = alt.get(self.alt_i).map(|r| r.t_ns);
-            let imu_next = match (ti, ta) {
-                (Some(i), Some(a)) => i <= a,
-                (Some(_), None) => true,
-                (None, Some(_)) => false,
-                (None, None) => return,
-            };
-            if imu_next {
-                let r = self.seq.imu[self.imu_i];
-                if r.t_ns > until_ns {
-                    return;
+        let ti = self.seq.imu.get(self.imu_i).map(|r| r.t_ns);
+        let ta = alt.get(self.alt_i).map(|r| r.t_ns);
+        ti.into_iter().chain(ta).min()
+    }
+
+    /// Runs every instant before `t_ns` whole, then opens the instant `t_ns` (its arrived
+    /// frames and altimeter), which is what precedes a frame captured at `t_ns`.
+    fn open(&mut self, t_ns: u64) {
+        while let Some(t) = self.next_sensor_ns().filter(|&t| t < t_ns) {
+            self.instant(t);
+        }
+        self.open_instant(t_ns);
+    }
+
+    /// Runs every remaining instant.
+    fn finish(&mut self) {
+        while let Some(t) = self.next_sensor_ns() {
+            self.instant(t);
+        }
+    }
+
+    /// One instant whole: arrived frames, altimeter, IMU.
+    fn instant(&mut self, t_ns: u64) {
+        self.open_instant(t_ns);
+        while let Some(r) = self
+            .seq
+            .imu
+            .get(self.imu_i)
+            .copied()
+            .filter(|r| r.t_ns == t_ns)
+        {
+            self.imu_i += 1;
+            self.imu(&r);
+        }
+    }
+
+    fn open_instant(&mut self, t_ns: u64) {
+        if self.opened_ns == Some(t_ns) {
+            return;
+        }
+        self.opened_ns = Some(t_ns);
+        let t_s = self.clock.s(t_ns);
+        while let Some(f) = self.chain.next_arrived(t_s) {
+            let capture_ns = self.in_flight_ns.pop_front().unwrap_or(t_ns);
+            if let Some(out) = self.chain.fuse_frame(&f) {
+                if let Some(r) = out.report() {
+                    self.innovations.push(Innovation {
+                        t_ns: capture_ns,
+                        center_nis: r.center.map(|c| c.nis),
+                        camera_nis: r.camera_nis,
+                    });
                 }
-                self.imu_i += 1;
-                self.imu(&r);
-            } else {
-                let r = alt[self.alt_i];
-                if r.t_ns > until_ns {
-                    return;
-                }
-                self.alt_i += 1;
-                let out = self.ekf.fuse_altimeter(s_from_ns(r.t_ns), r.range_m);
-                if let Some(p) = out.report().and_then(|r| r.altimeter) {
-                    self.altimeter.record(&p);
-                }
+            }
+        }
+        let alt = self.seq.altimeter.as_deref().unwrap_or(&[]);
+        while let Some(r) = alt.get(self.alt_i).copied().filter(|r| r.t_ns == t_ns) {
+            self.alt_i += 1;
+            let out = self.chain.on_altimeter(t_s, r.range_m);
+            if let Some(p) = out.report().and_then(|r| r.altimeter) {
+                self.altimeter.record(&p);
             }
         }
     }
@@ -323,16 +366,17 @@ impl Replay<'_> {
             None
         };
         // A rejected sample (non-finite, out of order) is counted by the filter and skipped.
-        let _ = self.ekf.predict_imu(
-            s_from_ns(r.t_ns),
+        let _ = self.chain.on_imu(
+            self.clock.s(r.t_ns),
             Vector3::from(r.gyro_radps),
             Vector3::from(r.accel_mps2),
             ff,
         );
-        if !self.ekf.status().initialized {
+        let ekf = self.chain.ekf();
+        if !ekf.status().initialized {
             return;
         }
-        let est = self.ekf.estimate();
+        let est = ekf.estimate();
         let truth_x = truth_state(self.seq, r.t_ns);
         let gt = self.seq.ground_truth_at(r.t_ns);
         let errors = gt.as_ref().map(|g| crate::sensors::ImuErrors {
@@ -461,7 +505,6 @@ pub fn evaluate_observed(
         }
         config.family = m.tag_family.clone();
     }
-    let latency_ns = (opts.latency_s * 1e9).round() as u64;
     let camera = seq.camera.camera();
     let params = match &opts.estimator {
         Some(p) => p.clone(),
@@ -491,22 +534,34 @@ pub fn evaluate_observed(
             seq.root.join(super::format::paths::CAM0_SENSOR).display()
         ))
     })?;
-    let mut tracker = Tracker::new(detector, tag_id, opts.roi);
+    let plate_tags = match meta {
+        Some(m) => m.plate_tags(),
+        None => vec![crate::camera::PlateTag {
+            id: tag_id,
+            size_m: tag_size_m,
+            offset_m: [0.0, 0.0],
+        }],
+    };
+    let mut tracker = chain::tracker_for_target(detector, &plate_tags, tag_id, opts.roi);
 
+    let clock = seq.clock();
     let mut replay = Replay {
         seq,
-        ekf,
+        clock,
+        chain: Chain::new(ekf, true),
         imu_i: 0,
         alt_i: 0,
+        opened_ns: None,
         feedforward: opts.feedforward,
         samples: Vec::with_capacity(seq.imu.len()),
         altimeter: Default::default(),
+        innovations: Vec::new(),
+        in_flight_ns: Default::default(),
         nees_dof,
         nees_by_state_sum: [0.0; crate::estimate::NX_MAX],
         nees_by_state_n: 0,
     };
     let mut errors = seq.problems.clone();
-    let mut innovations = Vec::new();
     let (mut frames_read, mut decode_failures, mut detections) = (0usize, 0usize, 0usize);
     let mut pixel_err2: Vec<f64> = Vec::new();
 
@@ -514,7 +569,7 @@ pub fn evaluate_observed(
     let wall = Instant::now();
     for_each_frame_in_order::<EvalError, _>(seq, opts.decode_window, |i, img| {
         let frame = &seq.frames[i];
-        replay.advance(frame.t_ns.saturating_add(latency_ns));
+        replay.open(frame.t_ns);
         let img = match img {
             Ok(img) => img,
             Err(p) => {
@@ -524,7 +579,7 @@ pub fn evaluate_observed(
             }
         };
         frames_read += 1;
-        let roi = tracker.roi(|| replay.ekf.predicted_roi());
+        let roi = chain::frame_roi(&tracker, replay.chain.ekf());
         let found = match tracker.track(&GrayView::from_gray(&img), roi) {
             Ok(found) => found,
             Err(e) => {
@@ -536,47 +591,41 @@ pub fn evaluate_observed(
                 return Ok(());
             }
         };
-        let found = found.as_ref();
-        let truth_center_px = seq
+        let tracked_id = found.as_ref().map_or(tag_id, |d| d.id);
+        let truth = seq
             .tags_at(frame.t_ns)
             .iter()
-            .find(|t| t.id == tag_id && t.visible)
-            .map(|t| t.center_px)
-            .unwrap_or([f64::NAN; 2]);
+            .find(|t| t.id == tracked_id && t.visible)
+            .map(|t| t.center_px);
+        let capture_s = clock.s(frame.t_ns);
         obs.frame(
             frame.t_ns,
             &img,
             &FrameReport {
-                t_s: s_from_ns(frame.t_ns),
-                detection: found,
+                t_s: capture_s,
+                detection: found.as_ref(),
                 roi,
-                predicted: replay.ekf.predicted_measurement(),
-                truth_center_px,
+                predicted: replay.chain.ekf().predicted_measurement(),
+                truth_center_px: truth.unwrap_or([f64::NAN; 2]),
             },
         );
-        let Some(d) = found else {
-            return Ok(());
-        };
-        detections += 1;
-        if let Some(t) = seq
-            .tags_at(frame.t_ns)
-            .iter()
-            .find(|t| t.id == tag_id && t.visible)
-        {
-            let e = (d.center[0] - t.center_px[0]).hypot(d.center[1] - t.center_px[1]);
-            pixel_err2.push(e);
+        if let Some(d) = &found {
+            detections += 1;
+            if let Some(t) = truth {
+                pixel_err2.push((d.center[0] - t[0]).hypot(d.center[1] - t[1]));
+            }
         }
-        let out = chain::fuse_detection(&mut replay.ekf, s_from_ns(frame.t_ns), d);
-        if let Some(r) = out.report() {
-            innovations.push(Innovation {
-                t_ns: frame.t_ns,
-                center_nis: r.center.map(|c| c.nis),
-                camera_nis: r.camera_nis,
-            });
-        }
+        replay.in_flight_ns.push_back(frame.t_ns);
+        replay.chain.on_frame(FrameResult::of_tracker(
+            &tracker,
+            capture_s,
+            capture_s + opts.latency_s,
+            found,
+        ));
         Ok(())
     })?;
-    replay.advance(u64::MAX);
+    replay.finish();
+    let innovations = std::mem::take(&mut replay.innovations);
     let wall_s = wall.elapsed().as_secs_f64();
 
     let scored: Vec<(&Sample, [f64; 9])> = replay
@@ -587,7 +636,7 @@ pub fn evaluate_observed(
     let d = |s: &Sample, t: &[f64; 9], k: usize| s.est_x[k] - t[k];
     let nees: Vec<f64> = replay.samples.iter().filter_map(|s| s.nees).collect();
     let nees_check = crate::estimate::consistency::BoundCheck::of(&nees, nees_dof, 1);
-    let scale = scale_factors(&replay.ekf.estimate().full);
+    let scale = scale_factors(&replay.chain.ekf().estimate().full);
     let nis_c: Vec<f64> = innovations.iter().filter_map(|i| i.center_nis).collect();
     let last_bias = replay
         .samples

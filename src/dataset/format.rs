@@ -115,8 +115,24 @@ pub struct DatasetMeta {
     pub plate_height_m: f64,
     /// Gravity of the simulation that generated the sequence, m/s^2.
     pub gravity_mps2: f64,
+    /// The plate's other tags (a landing pad's nested tag): written as `extra_tags`, one
+    /// `[id, size_m, forward_m, right_m]` per tag; empty for a plate with one tag.
+    pub extra_tags: Vec<crate::camera::PlateTag>,
     /// Free text: generator, scenario, seed.
     pub comment: String,
+}
+
+impl DatasetMeta {
+    /// Every tag on the plate, the main one (centred) first.
+    pub fn plate_tags(&self) -> Vec<crate::camera::PlateTag> {
+        std::iter::once(crate::camera::PlateTag {
+            id: self.tag_id,
+            size_m: self.tag_size_m,
+            offset_m: [0.0, 0.0],
+        })
+        .chain(self.extra_tags.iter().copied())
+        .collect()
+    }
 }
 
 /// `mav0/cam0/sensor.yaml` (EuRoC's camera fields).

@@ -10,9 +10,10 @@ use super::{
     WriteSummary,
 };
 use crate::camera::FrameTruth;
+use crate::chain::ChainError;
 use crate::dynamics::{QuadState, Robot};
 use crate::sensors::{AltimeterSample, ImuSample};
-use crate::sim::{Models, Scenario, Sim, SimError, SimObserver, SimOptions};
+use crate::sim::{Models, Scenario, Sim, SimObserver, SimOptions};
 use image::GrayImage;
 use std::path::Path;
 use thiserror::Error;
@@ -22,7 +23,7 @@ use thiserror::Error;
 pub enum RecordError {
     /// The simulation cannot be built or fails.
     #[error(transparent)]
-    Sim(#[from] SimError),
+    Sim(#[from] ChainError),
     /// The sequence cannot be written.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
@@ -197,7 +198,7 @@ pub fn record_observed(
             MIN_RECORD_FRAMES as f64 / scenario.camera.rate_hz
         )));
     }
-    let models = Models::for_scenario(&scenario).map_err(SimError::from)?;
+    let models = Models::for_scenario(&scenario).map_err(ChainError::from)?;
     let mut sim = Sim::new(scenario, models, SimOptions::default())?;
     let s = &sim.scenario;
     let m = &sim.models;
@@ -217,6 +218,7 @@ pub fn record_observed(
         tag_size_m: m.target.tag_size_m,
         plate_height_m: m.target.plate_height_m,
         gravity_mps2: m.airframe.gravity_mps2,
+        extra_tags: m.target.extra_tags.clone(),
         comment: comment.clone(),
     };
     let cam = CameraSensor::from_camera(sim.camera(), s.camera.rate_hz, "tagloop software camera");

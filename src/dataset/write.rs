@@ -473,6 +473,17 @@ fn check_meta(m: &DatasetMeta) -> Result<(), DatasetError> {
             return Err(invalid(f, format!("field `{name}` must be > 0, got {v}")));
         }
     }
+    for t in &m.extra_tags {
+        if !(t.size_m.is_finite() && t.size_m > 0.0 && t.offset_m.iter().all(|v| v.is_finite())) {
+            return Err(invalid(
+                f,
+                format!(
+                    "extra tag {}: size_m must be > 0 and offset_m finite, got {} and {:?}",
+                    t.id, t.size_m, t.offset_m
+                ),
+            ));
+        }
+    }
     if !(m.plate_height_m.is_finite() && m.plate_height_m >= 0.0) {
         return Err(invalid(
             f,
@@ -497,8 +508,27 @@ pub fn dataset_yaml(m: &DatasetMeta) -> String {
         .raw("tag_id", &m.tag_id.to_string())
         .num("tag_size_m", m.tag_size_m)
         .num("plate_height_m", m.plate_height_m)
-        .num("gravity_mps2", m.gravity_mps2)
-        .str("comment", &m.comment);
+        .num("gravity_mps2", m.gravity_mps2);
+    if !m.extra_tags.is_empty() {
+        let tags: Vec<String> = m
+            .extra_tags
+            .iter()
+            .map(|t| {
+                format!(
+                    "[{}, {}, {}, {}]",
+                    t.id,
+                    fmt_f64(t.size_m),
+                    fmt_f64(t.offset_m[0]),
+                    fmt_f64(t.offset_m[1])
+                )
+            })
+            .collect();
+        y.comment(
+            "The plate's other tags: [id, size_m, forward_m, right_m] from the plate centre.",
+        )
+        .raw("extra_tags", &format!("[{}]", tags.join(", ")));
+    }
+    y.str("comment", &m.comment);
     y.text
 }
 

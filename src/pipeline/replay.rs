@@ -26,9 +26,10 @@
 
 use super::stages::{
     camera_frame_source, processing_stages, CameraFrame, ControlStage, DetectStage, EstimateStage,
-    ImagePool, ImuSample, ProcessingStages, SharedRoi, StagesError, TagGeometry,
+    ImagePool, ImuSample, ProcessingStages, SharedRoi, TagGeometry,
 };
 use crate::camera::{Camera, FrameTruth};
+use crate::chain::ChainError;
 use crate::dataset::format::paths;
 use crate::dataset::{for_each_frame_in_order, DatasetError, Problem, Sequence};
 use crate::detect::DetectorKind;
@@ -105,7 +106,7 @@ pub enum ReplayError {
     Dataset(#[from] DatasetError),
     /// The scenario, its models or the stages cannot be built.
     #[error(transparent)]
-    Stages(#[from] StagesError),
+    Stages(#[from] ChainError),
     /// A setting the recording cannot be run with (frame rate, image size, camera model at the
     /// images' size, frames the detector cannot search); the message names it.
     #[error("{0}")]
@@ -114,7 +115,7 @@ pub enum ReplayError {
 
 impl From<crate::params::ParamError> for ReplayError {
     fn from(e: crate::params::ParamError) -> Self {
-        ReplayError::Stages(StagesError::Params(e))
+        ReplayError::Stages(ChainError::Params(e))
     }
 }
 
@@ -714,12 +715,15 @@ pub fn build_sequence_stages(
     let (models, height_m) = scenario_models(&cfg.scenario)?;
     let seq = Sequence::open(dir)?;
     let mut notes = Vec::new();
-    let tag = match &seq.meta {
-        Some(m) => TagGeometry {
-            id: m.tag_id,
-            size_m: m.tag_size_m,
-            plate_height_m: m.plate_height_m,
-        },
+    let (tag, plate) = match &seq.meta {
+        Some(m) => (
+            TagGeometry {
+                id: m.tag_id,
+                size_m: m.tag_size_m,
+                plate_height_m: m.plate_height_m,
+            },
+            m.plate_tags(),
+        ),
         None => {
             notes.push(format!(
                 "{}: no {}; tag id {}, size {} m, plate height {} m from the scenario's \
@@ -730,13 +734,22 @@ pub fn build_sequence_stages(
                 models.target.tag_size_m,
                 models.target.plate_height_m
             ));
-            TagGeometry::of_target(&models.target)
+            (TagGeometry::of_target(&models.target), models.target.tags())
         }
     };
     let camera = seq.camera.camera();
     let source = SequenceSource::from_sequence(&seq, tag.id, cfg.max_frames)?;
     let dt_s = 1.0 / seq.camera.rate_hz;
-    let p = processing_stages(&models, &camera, tag, cfg.detector, cfg.roi, height_m, dt_s)?;
+    let p = processing_stages(
+        &models,
+        &camera,
+        tag,
+        &plate,
+        cfg.detector,
+        cfg.roi,
+        height_m,
+        dt_s,
+    )?;
     let [w, h] = seq.camera.resolution;
     check_frames(&p.detect, &seq.root, w, h)?;
     Ok(ReplayStages::new(source, p, camera, tag.id, notes))
@@ -781,8 +794,18 @@ pub fn build_image_dir_stages(
         ))
     })?;
     let tag = TagGeometry::of_target(&models.target);
+    let plate = models.target.tags();
     let dt_s = 1.0 / cfg.rate_hz;
-    let p = processing_stages(&models, &camera, tag, cfg.detector, cfg.roi, height_m, dt_s)?;
+    let p = processing_stages(
+        &models,
+        &camera,
+        tag,
+        &plate,
+        cfg.detector,
+        cfg.roi,
+        height_m,
+        dt_s,
+    )?;
     check_frames(&p.detect, source.root(), w, h)?;
     Ok(ReplayStages::new(source, p, camera, tag.id, vec![note]))
 }

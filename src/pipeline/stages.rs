@@ -26,7 +26,7 @@
 use super::roi::RoiStats;
 use super::stage::{FrameRequest, Source, Stage, StageError, StageSummary, Stamped};
 use crate::camera::{FrameTruth, QuadPose, Renderer, TargetPose};
-use crate::chain;
+use crate::chain::{self, Chain, ChainError, FrameResult};
 use crate::control::{ControlInput, Controller, RelativeFix, Setpoint, VisionController};
 use crate::detect::{self, Detection, Detector, DetectorKind, GrayView, Tracker};
 use crate::dynamics::QuadModel;
@@ -41,11 +41,9 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::{Arc, Mutex};
 
-/// The detector's next search region, written by the estimate stage, read by the detector.
-pub type SharedRoi = Arc<Mutex<Option<detect::Roi>>>;
-
-/// Errors building the stages.
-pub use crate::chain::ChainError as StagesError;
+/// The detector's next search regions (one per plate tag), written by the estimate stage,
+/// read by the detector.
+pub type SharedRoi = Arc<Mutex<chain::PredictedRois>>;
 
 // ---------------------------------------------------------------------------------------
 // Truth trajectory.
@@ -346,6 +344,8 @@ pub struct DetectedFrame {
     pub t_s: f64,
     /// The target tag, if found.
     pub detection: Option<Detection>,
+    /// The plate's other tags seen in the frame (fused with `detection` as one set).
+    pub companions: Vec<Detection>,
     /// IMU samples since the previous frame, up to and including `t_s`.
     pub imu: Vec<ImuSample>,
     /// The robot's communicated motion at `t_s` (section 7.6).
@@ -416,7 +416,7 @@ impl RenderSource {
         rate_hz: f64,
         imu_rate_hz: f64,
         gravity_mps2: f64,
-    ) -> Result<Self, StagesError> {
+    ) -> Result<Self, ChainError> {
         let (lo, hi) = crate::limits::RATE_RANGE_HZ;
         // Each frame holds imu_rate / rate IMU samples: a tiny rate would allocate terabytes.
         if !(rate_hz.is_finite()
@@ -425,7 +425,7 @@ impl RenderSource {
             && imu_rate_hz > 0.0
             && imu_rate_hz <= 1e5)
         {
-            return Err(StagesError::Config(format!(
+            return Err(ChainError::Config(format!(
                 "camera rate {rate_hz} Hz must be in [{lo}, {hi}] Hz and IMU rate {imu_rate_hz} Hz in (0, 100000]"
             )));
         }
@@ -543,10 +543,18 @@ impl DetectStage {
         self.tracker.detector().check_input(width, height)
     }
 
-    /// A tracker for tag `tag_id`; with `use_roi` it searches the region last written to `roi`.
-    pub fn new(detector: Box<dyn Detector>, tag_id: u32, roi: SharedRoi, use_roi: bool) -> Self {
+    /// A tracker for the plate `tags` (the main tag `tag_id` first; see
+    /// [`chain::tracker_for_target`]); with `use_roi` it searches the region last written
+    /// to `roi`.
+    pub fn new(
+        detector: Box<dyn Detector>,
+        tags: &[crate::camera::PlateTag],
+        tag_id: u32,
+        roi: SharedRoi,
+        use_roi: bool,
+    ) -> Self {
         Self {
-            tracker: Tracker::new(detector, tag_id, use_roi),
+            tracker: chain::tracker_for_target(detector, tags, tag_id, use_roi),
             roi,
         }
     }
@@ -561,18 +569,10 @@ impl DetectStage {
         &mut self,
         image: &GrayImage,
     ) -> Result<(Option<Detection>, Option<detect::Roi>), StageError> {
-        let cell = &self.roi;
-        let mut poisoned = false;
-        let roi = self.tracker.roi(|| match cell.lock() {
-            Ok(r) => *r,
-            Err(_) => {
-                poisoned = true;
-                None
-            }
-        });
-        if poisoned {
-            return Err(StageError::new("ROI lock poisoned"));
-        }
+        let roi = match self.roi.lock() {
+            Ok(r) => r.frame_roi(&self.tracker),
+            Err(_) => return Err(StageError::new("ROI lock poisoned")),
+        };
         let found = self
             .tracker
             .track(&GrayView::from_gray(image), roi)
@@ -600,6 +600,7 @@ impl Stage for DetectStage {
         Ok(Some(DetectedFrame {
             t_s,
             detection,
+            companions: self.tracker.companions().to_vec(),
             imu,
             feedforward,
             truth,
@@ -618,7 +619,9 @@ impl Stage for DetectStage {
 
 /// The EKF; writes the next frame's ROI.
 pub struct EstimateStage {
-    ekf: Ekf,
+    chain: Chain,
+    /// The plate's tags, whose windows the stage predicts.
+    tags: Vec<crate::camera::PlateTag>,
     roi: SharedRoi,
     use_roi: bool,
     /// IMU samples the filter rejected (out of order, non-finite).
@@ -634,11 +637,13 @@ pub struct EstimateStage {
 }
 
 impl EstimateStage {
-    /// The stage around `ekf`; with `use_roi` it writes the predicted ROI into `roi` after each
-    /// frame.
-    pub fn new(ekf: Ekf, roi: SharedRoi, use_roi: bool) -> Self {
+    /// The stage around `ekf` for the plate `tags`; with `use_roi` it writes the predicted
+    /// windows into `roi` after each frame.
+    pub fn new(ekf: Ekf, tags: &[crate::camera::PlateTag], roi: SharedRoi, use_roi: bool) -> Self {
         Self {
-            ekf,
+            // A frame reaches this stage after its detection, and is fused at its capture.
+            chain: Chain::new(ekf, true),
+            tags: tags.to_vec(),
             roi,
             use_roi,
             imu_rejected: 0,
@@ -651,7 +656,7 @@ impl EstimateStage {
 
     /// The filter.
     pub fn ekf(&self) -> &Ekf {
-        &self.ekf
+        self.chain.ekf()
     }
 
     /// Predict through the frame's IMU samples, fuse its detection at the capture time,
@@ -670,8 +675,8 @@ impl EstimateStage {
             }
             self.last_imu_s = s.t_s;
             if self
-                .ekf
-                .predict_imu(s.t_s, s.gyro_radps, s.accel_mps2, Some(feedforward))
+                .chain
+                .on_imu(s.t_s, s.gyro_radps, s.accel_mps2, Some(feedforward))
                 .is_err()
             {
                 self.imu_rejected += 1;
@@ -708,19 +713,25 @@ impl EstimateStage {
     /// through the same samples in the same order first.
     pub fn warm(&mut self) {
         self.apply_fed_imu(None);
-        self.ekf.warm_up();
-        std::hint::black_box(self.ekf.predicted_roi());
-        std::hint::black_box(self.ekf.estimate());
+        self.chain.ekf().warm_up();
+        std::hint::black_box(self.chain.ekf().predicted_roi());
+        std::hint::black_box(self.chain.ekf().estimate());
     }
 
     /// Fuse the frame's detection at its capture time and publish the next ROI.
     pub fn update(&mut self, f: &DetectedFrame) -> Result<EstimatedFrame, StageError> {
-        let fused = match &f.detection {
-            Some(d) => chain::fuse_detection(&mut self.ekf, f.t_s, d).fused(),
-            None => false,
-        };
+        let fused = self
+            .chain
+            .fuse_frame(&FrameResult {
+                capture_s: f.t_s,
+                arrival_s: f.t_s,
+                detection: f.detection.clone(),
+                companions: f.companions.clone(),
+            })
+            .is_some_and(|o| o.fused());
+        let ekf = self.chain.ekf();
         if self.use_roi {
-            let next = self.ekf.predicted_roi();
+            let next = chain::PredictedRois::of(ekf, &self.tags);
             *self
                 .roi
                 .lock()
@@ -733,12 +744,12 @@ impl EstimateStage {
             .unwrap_or_else(Vector3::zeros);
         Ok(EstimatedFrame {
             t_s: f.t_s,
-            estimate: self.ekf.estimate(),
-            initialized: self.ekf.status().initialized,
-            rates_radps: self.ekf.filtered_rates_radps().unwrap_or(rates),
+            estimate: ekf.estimate(),
+            initialized: ekf.status().initialized,
+            rates_radps: ekf.filtered_rates_radps().unwrap_or(rates),
             feedforward: f.feedforward,
             fused,
-            external_accel_v1_mps2: self.ekf.external_accel_v1_mps2(),
+            external_accel_v1_mps2: ekf.external_accel_v1_mps2(),
         })
     }
 }
@@ -880,12 +891,12 @@ pub struct RenderStages {
 }
 
 /// Build the render source and the detect, estimate and control stages.
-pub fn build_render_stages(cfg: &StagesConfig) -> Result<RenderStages, StagesError> {
+pub fn build_render_stages(cfg: &StagesConfig) -> Result<RenderStages, ChainError> {
     let scenario = Scenario::resolve(&cfg.scenario)?;
     let mut models = Models::for_scenario(&scenario)?;
     if let Some((w, h)) = cfg.resolution {
         if w < 16 || h < 16 {
-            return Err(StagesError::Config(format!(
+            return Err(ChainError::Config(format!(
                 "resolution {w}x{h} is too small"
             )));
         }
@@ -899,7 +910,17 @@ pub fn build_render_stages(cfg: &StagesConfig) -> Result<RenderStages, StagesErr
     let tag = TagGeometry::of_target(&models.target);
     let height = scenario.quad.height_m;
     let dt_s = 1.0 / cfg.rate_hz;
-    let p = processing_stages(&models, &camera, tag, cfg.detector, cfg.roi, height, dt_s)?;
+    let plate = models.target.tags();
+    let p = processing_stages(
+        &models,
+        &camera,
+        tag,
+        &plate,
+        cfg.detector,
+        cfg.roi,
+        height,
+        dt_s,
+    )?;
     let trajectory = Trajectory::for_scenario(&scenario.name, height);
     let mut source = RenderSource::new(
         renderer,
@@ -956,14 +977,15 @@ pub(super) fn processing_stages(
     models: &Models,
     camera: &crate::camera::Camera,
     tag: TagGeometry,
+    plate: &[crate::camera::PlateTag],
     detector: DetectorKind,
     roi: bool,
     height_m: f64,
     dt_s: f64,
-) -> Result<ProcessingStages, StagesError> {
+) -> Result<ProcessingStages, ChainError> {
     let ekf = Ekf::new(&models.estimator, camera, tag.size_m, tag.plate_height_m)?;
     if !detector.reads_pixels() {
-        return Err(StagesError::Config(format!(
+        return Err(ChainError::Config(format!(
             "detector `{detector}` reads no pixels (it needs the renderer's truth, which only \
              `sim` has): the pipeline's detect stage takes apriltag or opencv"
         )));
@@ -972,10 +994,10 @@ pub(super) fn processing_stages(
     let model = QuadModel::new(&models.airframe);
     let gains = crate::control::Gains::design(&models.airframe, &models.gains);
     let controller = Controller::new(&models.airframe, gains, camera.k.fx, tag.size_m);
-    let cell: SharedRoi = Arc::new(Mutex::new(None));
+    let cell: SharedRoi = Arc::default();
     Ok(ProcessingStages {
-        detect: DetectStage::new(detector, tag.id, cell.clone(), roi),
-        estimate: EstimateStage::new(ekf, cell.clone(), roi),
+        detect: DetectStage::new(detector, plate, tag.id, cell.clone(), roi),
+        estimate: EstimateStage::new(ekf, plate, cell.clone(), roi),
         control: ControlStage::new(controller, &model, height_m, dt_s),
         roi: cell,
     })

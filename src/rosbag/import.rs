@@ -443,6 +443,7 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
         tag_size_m,
         plate_height_m,
         gravity_mps2: from_meta("gravity_mps2").unwrap_or(DEFAULT_GRAVITY_MPS2),
+        extra_tags: Vec::new(),
         comment: format!("tagloop import of {}", bag.display()),
     };
 

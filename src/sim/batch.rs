@@ -7,7 +7,7 @@
 //! count, and since run `j`'s seed and sweep values are functions of `j` alone, not on how
 //! a batch is split into shards either.
 
-use super::{Metrics, Models, Scenario, SimError, SimOptions, SimResult};
+use super::{ChainError, Metrics, Models, Scenario, SimOptions, SimResult};
 use rayon::prelude::*;
 use thiserror::Error;
 
@@ -60,7 +60,7 @@ pub fn run_seed(base: u64, index: u64) -> u64 {
 pub fn run_batch(
     specs: Vec<RunSpec>,
     on_done: &(dyn Fn() + Sync),
-) -> Result<Vec<RunOutcome>, SimError> {
+) -> Result<Vec<RunOutcome>, ChainError> {
     specs
         .into_par_iter()
         .map(|spec| {
@@ -77,8 +77,8 @@ pub fn run_batch(
 pub fn run_batch_serial(
     specs: Vec<RunSpec>,
     on_done: &dyn Fn(),
-    run: &mut dyn FnMut(Scenario, Models) -> Result<SimResult, SimError>,
-) -> Result<Vec<RunOutcome>, SimError> {
+    run: &mut dyn FnMut(Scenario, Models) -> Result<SimResult, ChainError>,
+) -> Result<Vec<RunOutcome>, ChainError> {
     specs
         .into_iter()
         .map(|spec| {

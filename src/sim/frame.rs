@@ -17,7 +17,7 @@
 //! computes is the same, in the same order.
 
 use super::threaded::{self, StageExec, StageJob};
-use super::{DetectorView, NoObserver, SimError, SimObserver};
+use super::{ChainError, DetectorView, NoObserver, SimObserver};
 use crate::camera::{FrameTruth, QuadPose, Renderer, TargetPose};
 use crate::detect::{self, Detection, GrayView, Tracker, WindowOutcome};
 use crossbeam_channel::{Receiver, Sender};
@@ -70,7 +70,7 @@ fn render_full(
     renderer: &Renderer,
     image: &mut GrayImage,
     f: &FrameInput,
-) -> Result<(FrameTruth, f64), SimError> {
+) -> Result<(FrameTruth, f64), ChainError> {
     let (qp, tp) = (&f.quad, &f.target);
     let t0 = Instant::now();
     let truth = if f.blackout {
@@ -99,7 +99,7 @@ pub(super) fn render_and_detect(
     detect_done_s: &mut f64,
     obs: &mut dyn SimObserver,
     rendered: &mut dyn FnMut(),
-) -> Result<FrameOutput, SimError> {
+) -> Result<FrameOutput, ChainError> {
     let t = f.t_s;
     let full_size = (renderer.width(), renderer.height());
     let window = f
@@ -194,7 +194,7 @@ type Job = (Box<Vision>, FrameInput);
 /// A frame handed back: the tracker, and the result or the worker's panic.
 type Done = (
     Box<Vision>,
-    std::thread::Result<Result<FrameOutput, SimError>>,
+    std::thread::Result<Result<FrameOutput, ChainError>>,
 );
 
 /// How long the worker spins for the next frame before it sleeps: the sim sends it a few
@@ -255,7 +255,7 @@ fn run_frame(
     v: &mut Vision,
     f: &FrameInput,
     rendered: &mut dyn FnMut(),
-) -> std::thread::Result<Result<FrameOutput, SimError>> {
+) -> std::thread::Result<Result<FrameOutput, ChainError>> {
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         let (mut exec, mut done_s) = (None, 0.0);
         render_and_detect(
@@ -337,7 +337,7 @@ impl FrameWorker {
 
     /// Waits for the submitted frame. A panic on the worker is resumed here, as if the frame
     /// had been run on this thread.
-    pub fn join(&mut self) -> (Box<Vision>, Result<FrameOutput, SimError>) {
+    pub fn join(&mut self) -> (Box<Vision>, Result<FrameOutput, ChainError>) {
         let done = match self.ran_here.take() {
             Some(d) => Some(d),
             None => {

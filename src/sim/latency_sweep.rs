@@ -12,7 +12,7 @@
 //! is deterministic, and the points are assembled in input order, so the result does not
 //! depend on the thread count.
 
-use super::{LogRow, Models, Scenario, Sim, SimError, SimOptions};
+use super::{ChainError, LogRow, Models, Scenario, Sim, SimOptions};
 use crate::estimate as est_idx;
 use crate::plot::{self, Panel, Series, COLORS};
 use rayon::prelude::*;
@@ -123,11 +123,11 @@ pub fn parse_latencies_ms(text: &str, base_latency_s: f64, flag: &str) -> Result
 
 /// Half the camera footprint's smaller side at `height_m`: a horizontal error beyond it puts
 /// the tag outside the image of a level camera.
-fn half_footprint_m(models: &Models, height_m: f64) -> Result<f64, SimError> {
+fn half_footprint_m(models: &Models, height_m: f64) -> Result<f64, ChainError> {
     let k = models
         .camera
         .camera()
-        .map_err(|e| SimError::Scenario(format!("camera model: {}: {}", e.field, e.reason)))?
+        .map_err(|e| ChainError::Scenario(format!("camera model: {}: {}", e.field, e.reason)))?
         .k;
     Ok(height_m * 0.5 * (k.width as f64 / k.fx).min(k.height as f64 / k.fy))
 }
@@ -236,15 +236,15 @@ pub fn run(
     models: &Models,
     sweep: &LatencySweep,
     on_done: &(dyn Fn() + Sync),
-) -> Result<Vec<LatencyPoint>, SimError> {
+) -> Result<Vec<LatencyPoint>, ChainError> {
     if sweep.runs == 0 || sweep.latencies_ms.is_empty() || sweep.fusion.is_empty() {
-        return Err(SimError::Scenario(
+        return Err(ChainError::Scenario(
             "latency sweep: needs at least one latency, one fusion mode and one run".into(),
         ));
     }
     let seed_end = base.seed.checked_add(sweep.runs as u64 - 1);
     if seed_end.is_none() {
-        return Err(SimError::Scenario(format!(
+        return Err(ChainError::Scenario(format!(
             "latency sweep: seeds {}..+{} overflow a 64-bit integer",
             base.seed, sweep.runs
         )));

@@ -28,7 +28,7 @@ pub use threaded::{StageExec, StageJob};
 pub use crate::chain::{sim_truth as truth_relative, truth_full, FrameReport};
 
 use crate::camera::{QuadPose, Renderer, TargetPose};
-use crate::chain;
+use crate::chain::{self, Chain, FrameResult, SAME_TIME_S};
 use crate::control::{
     AltitudeCommand, ControlInput, ControlOutput, Controller, Gains, RelativeFix, Setpoint,
     VisionController,
@@ -47,7 +47,7 @@ use serde::Serialize;
 use std::collections::VecDeque;
 use std::time::Instant;
 
-pub use crate::chain::ChainError as SimError;
+use crate::chain::ChainError;
 
 /// Run options that are not part of the scenario.
 #[derive(Debug, Clone)]
@@ -235,7 +235,7 @@ pub trait SimObserver {
 /// Stops a run whose truth has left any physical range (e.g. a gust of 1e300 N): the
 /// metrics of such a run would be meaningless numbers. Limits:
 /// [`crate::limits::MAX_TRUTH_POSITION_M`] and [`crate::limits::MAX_TRUTH_SPEED_MPS`].
-pub fn check_truth_bounds(q: &crate::dynamics::QuadState, t_s: f64) -> Result<(), SimError> {
+pub fn check_truth_bounds(q: &crate::dynamics::QuadState, t_s: f64) -> Result<(), ChainError> {
     let (p, v) = (q.position_ned().norm(), q.velocity_body().norm());
     let (pmax, vmax) = (
         crate::limits::MAX_TRUTH_POSITION_M,
@@ -244,7 +244,7 @@ pub fn check_truth_bounds(q: &crate::dynamics::QuadState, t_s: f64) -> Result<()
     if p.is_finite() && v.is_finite() && p <= pmax && v <= vmax {
         return Ok(());
     }
-    Err(SimError::Scenario(format!(
+    Err(ChainError::Scenario(format!(
         "truth out of bounds at t = {t_s:.3} s: |position| {p:.3e} m (limit {pmax:e}), \
          |velocity| {v:.3e} m/s (limit {vmax:e}); check the scenario's disturbances and models"
     )))
@@ -344,28 +344,6 @@ impl SimObserver for Tee<'_> {
     }
 }
 
-/// A camera frame's result waiting for its delivery time.
-#[derive(Debug, Clone)]
-struct Pending {
-    arrival_s: f64,
-    capture_s: f64,
-    detection: Option<Detection>,
-    /// The plate's other tags seen in the same frame (fused with `detection` as one set).
-    companions: Vec<Detection>,
-}
-
-impl Pending {
-    /// The time a frame is fused at: its capture time with delayed-measurement fusion, else
-    /// its arrival (the filter then takes an old frame for a current one).
-    fn fusion_stamp_s(&self, delayed_fusion: bool) -> f64 {
-        if delayed_fusion {
-            self.capture_s
-        } else {
-            self.arrival_s
-        }
-    }
-}
-
 fn quad_pose(q: &QuadState) -> QuadPose {
     let e = q.euler();
     let w = q.rates();
@@ -410,7 +388,6 @@ struct CameraStage {
     next_cam_s: f64,
     frame_index: u64,
     frames: u64,
-    pending: VecDeque<Pending>,
     last_truth_center: [f64; 2],
     render_us: Vec<f64>,
     gif: Vec<RgbImage>,
@@ -427,7 +404,8 @@ enum VisionSlot {
 
 /// The estimator and what the log records of its updates.
 struct Fusion {
-    ekf: Ekf,
+    /// The filter and the frames in flight to it.
+    chain: Chain,
     consistency: Consistency,
     last_meas: [f64; 4],
     last_center_nis: f64,
@@ -473,7 +451,11 @@ pub struct Sim {
 impl Sim {
     /// A simulation of `scenario` with `models`, the quadrotor at rest at the scenario's start;
     /// fails when the camera, estimator or detector cannot be built from them.
-    pub fn new(scenario: Scenario, models: Models, options: SimOptions) -> Result<Self, SimError> {
+    pub fn new(
+        scenario: Scenario,
+        models: Models,
+        options: SimOptions,
+    ) -> Result<Self, ChainError> {
         let s = &scenario;
         let model = QuadModel::new(&models.airframe);
         let hover = models.airframe.hover_pwm();
@@ -532,20 +514,17 @@ impl Sim {
                 next_cam_s: 0.0,
                 frame_index: 0,
                 frames: 0,
-                pending: VecDeque::new(),
                 last_truth_center: [f64::NAN; 2],
                 render_us: Vec::new(),
                 gif: Vec::new(),
             },
             vision: VisionSlot::Home(Box::new(Vision {
-                tracker: {
-                    let t = Tracker::new(detector, tag_id, s.detector.roi);
-                    if models.target.extra_tags.is_empty() {
-                        t
-                    } else {
-                        t.with_plate(&models.target.tags(), detect::TagSwitch::LANDING)
-                    }
-                },
+                tracker: chain::tracker_for_target(
+                    detector,
+                    &models.target.tags(),
+                    tag_id,
+                    s.detector.roi,
+                ),
                 image,
                 window: Vec::new(),
             })),
@@ -555,7 +534,7 @@ impl Sim {
                     state_dim: ekf.state_dim(),
                     ..Default::default()
                 },
-                ekf,
+                chain: Chain::new(ekf, s.camera.delayed_fusion),
                 last_meas: [f64::NAN; 4],
                 last_center_nis: f64::NAN,
                 raw: RawState::default(),
@@ -624,7 +603,7 @@ impl Sim {
 
     /// The filter.
     pub fn ekf(&self) -> &Ekf {
-        &self.fusion.ekf
+        self.fusion.chain.ekf()
     }
 
     /// The renderer (shared: observers render whole frames with it, [`FrameScene`]).
@@ -664,12 +643,12 @@ impl Sim {
     }
 
     /// Runs to the end of the scenario.
-    pub fn run(self) -> Result<SimResult, SimError> {
+    pub fn run(self) -> Result<SimResult, ChainError> {
         self.run_observed(&mut NoObserver)
     }
 
     /// [`Sim::run`], reporting everything to `obs`.
-    pub fn run_observed(mut self, obs: &mut dyn SimObserver) -> Result<SimResult, SimError> {
+    pub fn run_observed(mut self, obs: &mut dyn SimObserver) -> Result<SimResult, ChainError> {
         let total = self.steps_total();
         let bar = if self.options.progress {
             let b = indicatif::ProgressBar::new(total);
@@ -741,7 +720,7 @@ impl Sim {
             &self.log,
             &self.fusion.consistency,
         );
-        let status = self.fusion.ekf.status();
+        let status = self.fusion.chain.ekf().status();
         let rejections = status
             .counters
             .rejection_table()
@@ -764,7 +743,7 @@ impl Sim {
 
     /// One truth step: sensors due now, camera frames due now, deliveries due now, then the
     /// integration to the next step.
-    pub fn step(&mut self) -> Result<(), SimError> {
+    pub fn step(&mut self) -> Result<(), ChainError> {
         self.step_observed(&mut NoObserver)
     }
 
@@ -772,7 +751,7 @@ impl Sim {
     /// step reads as the chain: fuse what has arrived (camera results whose latency has
     /// passed, the altimeter), render and track a frame when one is due, predict with the
     /// IMU and command, integrate the truth.
-    pub fn step_observed(&mut self, obs: &mut dyn SimObserver) -> Result<(), SimError> {
+    pub fn step_observed(&mut self, obs: &mut dyn SimObserver) -> Result<(), ChainError> {
         self.step_with(obs, None)
     }
 
@@ -804,23 +783,27 @@ impl Sim {
         &mut self,
         obs: &mut dyn SimObserver,
         mut worker: Option<&mut FrameWorker>,
-    ) -> Result<(), SimError> {
+    ) -> Result<(), ChainError> {
         let t = self.time_s();
         if let (Some(w), VisionSlot::Away { arrival_s, .. }) = (worker.as_deref_mut(), &self.vision)
         {
-            if *arrival_s <= t + 1e-12 || t + 1e-12 >= self.camera.next_cam_s {
+            if *arrival_s <= t + SAME_TIME_S || t + SAME_TIME_S >= self.camera.next_cam_s {
                 self.join_frame(w)?;
             } else {
                 w.wait_rendered();
             }
         }
-        while self.cmd_queue.front().is_some_and(|c| c.0 <= t + 1e-12) {
+        while self
+            .cmd_queue
+            .front()
+            .is_some_and(|c| c.0 <= t + SAME_TIME_S)
+        {
             if let Some((_, c)) = self.cmd_queue.pop_front() {
                 self.plant_cmd = c;
             }
         }
         self.fuse_arrived(t, obs);
-        if t + 1e-12 >= self.camera.next_cam_s {
+        if t + SAME_TIME_S >= self.camera.next_cam_s {
             self.camera.next_cam_s += 1.0 / self.scenario.camera.rate_hz;
             // The frame reaches the detector after exposure and transfer.
             self.detect_done_s = t + self.scenario.camera.latency_s;
@@ -830,12 +813,13 @@ impl Sim {
                 Some(w) if f.quad.is_finite() && f.target.is_finite() => self.launch_frame(w, f),
                 _ => {
                     let detection = self.render_and_track(f, obs)?;
-                    self.camera.pending.push_back(Pending {
-                        arrival_s: self.detect_done_s,
-                        capture_s: t,
+                    let r = FrameResult::of_tracker(
+                        &self.vision().tracker,
+                        t,
+                        self.detect_done_s,
                         detection,
-                        companions: self.vision().tracker.companions().to_vec(),
-                    });
+                    );
+                    self.fusion.chain.on_frame(r);
                 }
             }
         }
@@ -875,15 +859,8 @@ impl Sim {
     /// Camera frames whose detection has arrived are fused at their capture time; then the
     /// altimeter's sample, if one is due.
     fn fuse_arrived(&mut self, t: f64, obs: &mut dyn SimObserver) {
-        while self
-            .camera
-            .pending
-            .front()
-            .is_some_and(|p| p.arrival_s <= t + 1e-12)
-        {
-            if let Some(p) = self.camera.pending.pop_front() {
-                self.deliver(t, p);
-            }
+        while let Some(p) = self.fusion.chain.next_arrived(t) {
+            self.deliver(t, p);
         }
         let robot = &self.plant.robot.state;
         let plate = crate::sensors::PlateGeometry {
@@ -900,10 +877,10 @@ impl Sim {
         {
             obs.altimeter(&a);
             if let Some(r) = a.range_m {
-                let ekf = &mut self.fusion.ekf;
+                let chain = &mut self.fusion.chain;
                 let (out, _) =
                     threaded::exec_stage(&mut self.exec, StageJob::FuseAltimeter, t, || {
-                        ekf.fuse_altimeter(t, r)
+                        chain.on_altimeter(t, r)
                     });
                 if let Some(p) = out.report().and_then(|r| r.altimeter) {
                     self.fusion.consistency.altimeter.record(&p);
@@ -915,10 +892,10 @@ impl Sim {
     /// The IMU sample: the filter's prediction and the filtered rates for the controller.
     fn fuse_imu(&mut self, t: f64, imu: &crate::sensors::ImuSample) {
         let ff = self.target_feedforward();
-        let ekf = &mut self.fusion.ekf;
+        let chain = &mut self.fusion.chain;
         let (predicted, done_s) =
             threaded::exec_stage(&mut self.exec, StageJob::Predict, t, || {
-                ekf.predict_imu(t, imu.gyro_radps, imu.accel_mps2, ff)
+                chain.on_imu(t, imu.gyro_radps, imu.accel_mps2, ff)
             });
         self.imu_path_done_s = done_s;
         let finite = |v: &Vector3<f64>| v.iter().all(|x| x.is_finite());
@@ -928,13 +905,14 @@ impl Sim {
         }
         self.fusion.last_rates = self
             .fusion
-            .ekf
+            .chain
+            .ekf()
             .filtered_rates_radps()
             .unwrap_or(imu.gyro_radps);
     }
 
     /// Integrates the truth to `t + dt` under the last command.
-    fn integrate(&mut self, t: f64, dist: Vector3<f64>) -> Result<(), SimError> {
+    fn integrate(&mut self, t: f64, dist: Vector3<f64>) -> Result<(), ChainError> {
         let dt = self.scenario.dt_s;
         let p = &mut self.plant;
         p.robot.step(t, dt);
@@ -948,7 +926,7 @@ impl Sim {
         );
         if !p.quad.is_finite() {
             self.nan.record(metrics::NanCause::Truth, t, String::new);
-            return Err(SimError::Scenario(format!(
+            return Err(ChainError::Scenario(format!(
                 "truth state became non-finite at t = {t:.3} s"
             )));
         }
@@ -967,11 +945,7 @@ impl Sim {
             (self.camera.frame_index as usize).is_multiple_of(every.max(1))
                 && self.camera.gif.len() < self.options.gif_max_frames
         });
-        let ekf = &self.fusion.ekf;
-        let roi = self.vision().tracker.plate_roi(|tag| match tag {
-            None => ekf.predicted_roi(),
-            Some(t) => ekf.predicted_roi_for(&chain::tag_geometry(t)),
-        });
+        let roi = chain::frame_roi(&self.vision().tracker, self.fusion.chain.ekf());
         FrameInput {
             t_s: t,
             quad: quad_pose(&self.plant.quad),
@@ -1002,7 +976,7 @@ impl Sim {
 
     /// Takes back the tracker from the worker with its frame's result (nothing when no frame
     /// is in flight), as the serial step would have left them at the frame's capture.
-    fn join_frame(&mut self, w: &mut FrameWorker) -> Result<(), SimError> {
+    fn join_frame(&mut self, w: &mut FrameWorker) -> Result<(), ChainError> {
         let VisionSlot::Away {
             capture_s,
             arrival_s,
@@ -1015,12 +989,8 @@ impl Sim {
         let out = out?;
         self.camera.render_us.push(out.render_us);
         self.detect_us.push(out.detect_us);
-        self.camera.pending.push_back(Pending {
-            arrival_s,
-            capture_s,
-            detection: out.found,
-            companions: self.vision().tracker.companions().to_vec(),
-        });
+        let r = FrameResult::of_tracker(&self.vision().tracker, capture_s, arrival_s, out.found);
+        self.fusion.chain.on_frame(r);
         Ok(())
     }
 
@@ -1030,7 +1000,7 @@ impl Sim {
         &mut self,
         f: FrameInput,
         obs: &mut dyn SimObserver,
-    ) -> Result<Option<Detection>, SimError> {
+    ) -> Result<Option<Detection>, ChainError> {
         self.camera.frames += 1;
         let (t, qp, tp, blackout, roi) = (f.t_s, f.quad, f.target, f.blackout, f.roi);
         let (truth, found) = if self.vision().tracker.needs_image() {
@@ -1095,7 +1065,7 @@ impl Sim {
             t_s: t,
             detection: found.as_ref(),
             roi,
-            predicted: self.fusion.ekf.predicted_measurement(),
+            predicted: self.fusion.chain.ekf().predicted_measurement(),
             truth_center_px: truth.center,
         });
         let v = self.vision();
@@ -1110,23 +1080,25 @@ impl Sim {
 
     /// Fuses an arrived frame's detection (at step `t`) at its capture time, or at its
     /// arrival without delayed fusion.
-    fn deliver(&mut self, t: f64, p: Pending) {
-        let stamp_s = p.fusion_stamp_s(self.scenario.camera.delayed_fusion);
-        let Some(d) = p.detection else {
+    fn deliver(&mut self, t: f64, p: FrameResult) {
+        let stamp_s = self.fusion.chain.fusion_stamp_s(&p);
+        let Some(d) = &p.detection else {
             return;
         };
-        let companions = p.companions;
         let f = &mut self.fusion;
         f.last_meas = [d.center[0], d.center[1], d.size_px, d.heading_rad];
-        let ekf = &mut f.ekf;
+        let chain = &mut f.chain;
         let (outcome, _) = threaded::exec_stage(
             &mut self.exec,
             StageJob::FuseCamera {
                 capture_s: p.capture_s,
             },
             t,
-            || chain::fuse_detections(ekf, stamp_s, &d, &companions),
+            || chain.fuse_frame(&p),
         );
+        let Some(outcome) = outcome else {
+            return;
+        };
         if let crate::estimate::FuseOutcome::Initialized(k) = outcome {
             f.reinits += u64::from(k != crate::estimate::InitKind::First);
         }
@@ -1143,7 +1115,7 @@ impl Sim {
             c.nis_heading.extend(r.heading.map(|h| h.nis));
             c.nis_size.extend(r.size.map(|h| h.nis));
         }
-        self.update_raw(stamp_s, &d);
+        self.update_raw(stamp_s, d);
     }
 
     /// Raw relative position from one detection: the ray through the centre, rotated to the
@@ -1151,7 +1123,7 @@ impl Sim {
     /// `f S / eps_s`.
     fn update_raw(&mut self, t: f64, d: &Detection) {
         let cam = self.camera.renderer.camera();
-        let est = self.fusion.ekf.estimate();
+        let est = self.fusion.chain.ekf().estimate();
         let (phi, theta) = (est.roll_rad(), est.pitch_rad());
         // Another plate tag's size as the main tag's at the same height (Fig. 18's f S).
         let eps = d.tag.map_or(d.size_px, |tag| {
@@ -1187,8 +1159,8 @@ impl Sim {
         truth: &nalgebra::SVector<f64, { est_idx::NX }>,
     ) -> (ControlInput, bool) {
         let c = &self.scenario.control;
-        let est = self.fusion.ekf.estimate();
-        let initialized = self.fusion.ekf.status().initialized;
+        let est = self.fusion.chain.ekf().estimate();
+        let initialized = self.fusion.chain.ekf().status().initialized;
         let fs = self.command.fs_pxm();
         let ekf = RelativeFix::from_estimate(&est, initialized, fs);
         let pz = truth[est_idx::PZ];
@@ -1245,7 +1217,7 @@ impl Sim {
         // The estimated external acceleration (a gust's force, measured by the accelerometer)
         // is cancelled like a target acceleration: u = m'' - a_ext + PID.
         if c.position_source == InputSource::Ekf {
-            let a = self.fusion.ekf.external_accel_v1_mps2();
+            let a = self.fusion.chain.ekf().external_accel_v1_mps2();
             inp.cancel_estimated_external_accel(fix.have_fix, a);
         }
         (inp, initialized || c.position_source != InputSource::Ekf)
@@ -1261,7 +1233,7 @@ impl Sim {
             offset_m: [0.0, 0.0],
         };
         let last_fix_s = match self.landing {
-            Some(_) => self.fusion.ekf.status().last_fix_s,
+            Some(_) => self.fusion.chain.ekf().status().last_fix_s,
             None => None,
         };
         // Before the first fix: level, hover thrust. A landing's supervisor chooses the
@@ -1286,8 +1258,8 @@ impl Sim {
             let what = || inp.non_finite_terms().join(", ");
             self.nan.record(metrics::NanCause::ControlInput, t, what);
         }
-        let est = self.fusion.ekf.estimate();
-        let initialized = self.fusion.ekf.status().initialized;
+        let est = self.fusion.chain.ekf().estimate();
+        let initialized = self.fusion.chain.ekf().status().initialized;
         let est_x: [f64; 9] = std::array::from_fn(|i| est.x[i]);
         let est_sigma: [f64; 9] = std::array::from_fn(|i| est.sigma(i));
         let errors = self.plant.sensors.imu_errors();
@@ -1352,7 +1324,7 @@ impl Sim {
 }
 
 /// Builds and runs one simulation.
-pub fn run(scenario: Scenario, options: SimOptions) -> Result<SimResult, SimError> {
+pub fn run(scenario: Scenario, options: SimOptions) -> Result<SimResult, ChainError> {
     let models = Models::for_scenario(&scenario)?;
     Sim::new(scenario, models, options)?.run()
 }

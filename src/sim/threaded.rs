@@ -25,7 +25,7 @@
 //! [`Timing::Lockstep`] every job takes zero sim time and the run is bit for bit the inline
 //! [`Sim`] (`tests/it/sim_threaded.rs`).
 
-use super::{Models, NoObserver, Scenario, Sim, SimError, SimObserver, SimOptions, SimResult};
+use super::{ChainError, Models, NoObserver, Scenario, Sim, SimObserver, SimOptions, SimResult};
 use crate::pipeline::Percentiles;
 use hdrhistogram::Histogram;
 use serde::Serialize;
@@ -169,13 +169,13 @@ pub struct ThreadedExec {
 
 impl ThreadedExec {
     /// Starts the three threads; returns the executor and the record it fills.
-    pub fn new(timing: Timing) -> Result<(Self, Arc<Mutex<ThreadRecord>>), SimError> {
+    pub fn new(timing: Timing) -> Result<(Self, Arc<Mutex<ThreadRecord>>), ChainError> {
         let pool = |name: &'static str| {
             rayon::ThreadPoolBuilder::new()
                 .num_threads(1)
                 .thread_name(move |_| format!("tagloop-{name}"))
                 .build()
-                .map_err(|e| SimError::Scenario(format!("cannot start the {name} thread: {e}")))
+                .map_err(|e| ChainError::Scenario(format!("cannot start the {name} thread: {e}")))
         };
         let record = Arc::new(Mutex::new(ThreadRecord::default()));
         Ok((
@@ -317,7 +317,7 @@ pub fn run(
     models: Models,
     options: SimOptions,
     timing: Timing,
-) -> Result<(SimResult, ThreadedReport), SimError> {
+) -> Result<(SimResult, ThreadedReport), ChainError> {
     run_observed(scenario, models, options, timing, &mut NoObserver)
 }
 
@@ -329,7 +329,7 @@ pub fn run_observed(
     options: SimOptions,
     timing: Timing,
     obs: &mut dyn SimObserver,
-) -> Result<(SimResult, ThreadedReport), SimError> {
+) -> Result<(SimResult, ThreadedReport), ChainError> {
     let (exec, record) = ThreadedExec::new(timing)?;
     let res = Sim::new(scenario, models, options)?
         .with_stage_exec(Box::new(exec))

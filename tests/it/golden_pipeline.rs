@@ -29,6 +29,7 @@ fn circle_with_roi_frame_by_frame() {
         let detected = tagloop::pipeline::stages::DetectedFrame {
             t_s: frame.t_s,
             detection: det,
+            companions: Vec::new(),
             imu: frame.imu.clone(),
             feedforward: frame.feedforward,
             truth: frame.truth,

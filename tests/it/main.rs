@@ -10,6 +10,7 @@ mod camera_nested_tags;
 mod camera_render;
 mod camera_sensor;
 mod camera_window;
+mod chain_eval_replays_sim;
 mod cli_detector_names;
 mod cli_fuzz;
 mod dataset_bad_input;

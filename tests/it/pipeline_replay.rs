@@ -94,6 +94,7 @@ fn detect_by_hand<S>(
         let d = DetectedFrame {
             t_s: f.t_s,
             detection,
+            companions: Vec::new(),
             imu: f.imu,
             feedforward: f.feedforward,
             truth: f.truth,

@@ -98,6 +98,7 @@ fn run_frame(s: &mut RenderStages, f: CameraFrame) -> DetectedFrame {
     let d = DetectedFrame {
         t_s: f.t_s,
         detection,
+        companions: Vec::new(),
         imu: f.imu,
         feedforward: f.feedforward,
         truth: f.truth,
@@ -139,6 +140,7 @@ fn lockstep_matches_inline_and_a_plain_loop() {
         let d = DetectedFrame {
             t_s: f.t_s,
             detection,
+            companions: Vec::new(),
             imu: f.imu,
             feedforward: f.feedforward,
             truth: f.truth,

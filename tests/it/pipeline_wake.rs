@@ -149,6 +149,7 @@ fn warming_the_real_stages_does_not_change_their_output() {
         let d = DetectedFrame {
             t_s: frame.t_s,
             detection,
+            companions: Vec::new(),
             imu: frame.imu.clone(),
             feedforward: frame.feedforward,
             truth: frame.truth,
@@ -255,6 +256,7 @@ fn imu_accepted(tap: bool, process: &[u64]) -> u64 {
         let d = DetectedFrame {
             t_s: f.t_s,
             detection,
+            companions: Vec::new(),
             imu: f.imu.clone(),
             feedforward: f.feedforward,
             truth: f.truth,

@@ -160,6 +160,22 @@ pub struct Sequence {
     options: ReadOptions,
 }
 
+impl Sequence {
+    /// The run's clock: its epoch is the earliest sensor stamp (IMU, camera, altimeter), so
+    /// that the filter's seconds, and every result, are the same whenever it was recorded.
+    pub fn clock(&self) -> crate::clock::RunClock {
+        let firsts = [
+            self.imu.first().map(|r| r.t_ns),
+            self.frames.first().map(|f| f.t_ns),
+            self.altimeter
+                .as_deref()
+                .and_then(|a| a.first())
+                .map(|r| r.t_ns),
+        ];
+        crate::clock::RunClock::starting_at(firsts.into_iter().flatten().min().unwrap_or(0))
+    }
+}
+
 /// Collects a file's problems up to a cap, then counts.
 pub struct ProblemSink {
     file: String,

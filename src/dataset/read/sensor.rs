@@ -153,6 +153,46 @@ pub fn parse_imu_sensor(text: &str, path: &Path) -> Result<ImuSensor, DatasetErr
     check_sensor(path, s, ImuSensor::check)
 }
 
+/// `extra_tags: [[id, size_m, forward_m, right_m], ...]`.
+fn parse_extra_tags(v: &Yaml) -> Result<Vec<crate::camera::PlateTag>, String> {
+    let Yaml::Seq(items) = v else {
+        return Err("expected a list of [id, size_m, forward_m, right_m]".into());
+    };
+    items
+        .iter()
+        .enumerate()
+        .map(|(k, item)| {
+            let at = |e: String| format!("tag {k}: {e}");
+            let Yaml::Seq(f) = item else {
+                return Err(at("expected [id, size_m, forward_m, right_m]".into()));
+            };
+            if f.len() != 4 {
+                return Err(at(format!(
+                    "expected 4 numbers [id, size_m, forward_m, right_m], got {}",
+                    f.len()
+                )));
+            }
+            let id = yaml::as_u32(&f[0]).map_err(at)?;
+            let size_m = yaml::as_f64(&f[1]).map_err(at)?;
+            let offset_m = [
+                yaml::as_f64(&f[2]).map_err(at)?,
+                yaml::as_f64(&f[3]).map_err(at)?,
+            ];
+            if !(size_m > 0.0 && size_m.is_finite()) {
+                return Err(at(format!("size_m must be > 0, got {size_m}")));
+            }
+            if !offset_m.iter().all(|v| v.is_finite()) {
+                return Err(at(format!("offset must be finite, got {offset_m:?}")));
+            }
+            Ok(crate::camera::PlateTag {
+                id,
+                size_m,
+                offset_m,
+            })
+        })
+        .collect()
+}
+
 /// Parses `dataset.yaml` text (every field required but `comment`).
 pub fn parse_dataset_meta(text: &str, path: &Path) -> Result<DatasetMeta, DatasetError> {
     let map = yaml::parse(text).map_err(|e| fatal_yaml(path, e))?;
@@ -195,6 +235,7 @@ pub fn parse_dataset_meta(text: &str, path: &Path) -> Result<DatasetMeta, Datase
         tag_size_m,
         plate_height_m,
         gravity_mps2,
+        extra_tags: f.opt("extra_tags", parse_extra_tags)?.unwrap_or_default(),
         comment: f
             .opt("comment", |v| yaml::as_str(v).map(str::to_string))?
             .unwrap_or_default(),

@@ -31,6 +31,7 @@ pub fn meta() -> DatasetMeta {
         tag_size_m: 0.4,
         plate_height_m: 0.3,
         gravity_mps2: 9.81,
+        extra_tags: Vec::new(),
         comment: "synthetic test sequence".into(),
     }
 }
