@@ -30,6 +30,7 @@ use super::stages::{
 };
 use crate::camera::{Camera, FrameTruth};
 use crate::chain::ChainError;
+use crate::clock::RunClock;
 use crate::dataset::format::paths;
 use crate::dataset::{for_each_frame_in_order, DatasetError, Problem, Sequence};
 use crate::detect::DetectorKind;
@@ -266,11 +267,6 @@ fn zero_feedforward() -> TargetFeedforward {
     }
 }
 
-/// Seconds from `origin_ns` to `t_ns` (negative before it).
-fn rel_s(t_ns: u64, origin_ns: u64) -> f64 {
-    (i128::from(t_ns) - i128::from(origin_ns)) as f64 * 1e-9
-}
-
 // ---------------------------------------------------------------------------------------
 // Recorded sequence.
 
@@ -281,7 +277,7 @@ fn rel_s(t_ns: u64, origin_ns: u64) -> f64 {
 /// it), so a skipped frame's samples go to the next good one and none is lost; its
 /// feedforward is `target0`'s speed, `u1` and `u2` at `t_k` (zero without `target0`); its
 /// truth is the `tags.csv` row of the tracked tag (not visible without one). Times are
-/// relative to the first good frame. The altimeter stream is not replayed (the pipeline's
+/// seconds on the sequence's clock ([`Sequence::clock`]). The altimeter stream is not replayed (the pipeline's
 /// frames carry no altimeter).
 ///
 /// Memory: every frame the run may use is decoded up front, `W * H` bytes each (see the
@@ -289,7 +285,7 @@ fn rel_s(t_ns: u64, origin_ns: u64) -> f64 {
 #[derive(Debug)]
 pub struct SequenceSource {
     store: Preloaded,
-    origin_ns: u64,
+    clock: RunClock,
     frames_listed: usize,
     problems: Vec<Problem>,
 }
@@ -345,7 +341,7 @@ impl SequenceSource {
                 first,
             });
         }
-        let origin_ns = good[0].0;
+        let clock = seq.clock();
         let [w, h] = seq.camera.resolution;
         let mut imu_i = 0usize;
         let mut prev_ns: Option<u64> = None;
@@ -363,7 +359,7 @@ impl SequenceSource {
             while imu_i < seq.imu.len() && seq.imu[imu_i].t_ns <= t_ns {
                 let r = &seq.imu[imu_i];
                 imu.push(ImuSample {
-                    t_s: rel_s(r.t_ns, origin_ns),
+                    t_s: clock.s(r.t_ns),
                     gyro_radps: Vector3::from(r.gyro_radps),
                     accel_mps2: Vector3::from(r.accel_mps2),
                 });
@@ -391,7 +387,7 @@ impl SequenceSource {
                 })
                 .unwrap_or_else(no_truth);
             frames.push(PreloadedFrame {
-                t_s: rel_s(t_ns, origin_ns),
+                t_s: clock.s(t_ns),
                 image,
                 imu,
                 feedforward,
@@ -400,7 +396,7 @@ impl SequenceSource {
         }
         Ok(Self {
             store: Preloaded::new(frames, (w, h), seq.root.clone(), skipped, truncated),
-            origin_ns,
+            clock,
             frames_listed: seq.frames_listed(),
             problems: seq.problems.clone(),
         })
@@ -416,9 +412,9 @@ impl SequenceSource {
         &self.problems
     }
 
-    /// Timestamp of frame 0 (the time origin of `t_s`), ns.
+    /// The stamp `t_s` counts from (the sequence's epoch, [`Sequence::clock`]), ns.
     pub fn origin_ns(&self) -> u64 {
-        self.origin_ns
+        self.clock.epoch_ns()
     }
 }
 

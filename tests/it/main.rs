@@ -13,6 +13,7 @@ mod camera_window;
 mod chain_eval_replays_sim;
 mod cli_detector_names;
 mod cli_fuzz;
+mod clock_epoch_shift;
 mod dataset_bad_input;
 mod dataset_eval;
 mod dataset_fuzz;
