@@ -70,9 +70,10 @@ fn env_u64(name: &str, default: u64) -> u64 {
         .unwrap_or(default)
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+fn median(v: Vec<f64>) -> f64 {
+    tagloop::stats::Sorted::finite(v)
+        .median()
+        .unwrap_or(f64::NAN)
 }
 
 fn overhead_report() {

@@ -57,5 +57,7 @@ pub mod rosbag;
 pub mod scenario;
 pub mod sensors;
 pub mod sim;
+/// Sample statistics: nearest-rank percentiles, median, mean and RMS.
+pub mod stats;
 #[cfg(feature = "mcap")]
 pub mod viz;

@@ -5,6 +5,7 @@ use nalgebra::{Vector3, Vector4};
 use std::process::ExitCode;
 use std::time::Instant;
 use tagloop::dynamics::{Airframe, QuadModel, QuadState};
+use tagloop::stats::Sorted;
 
 #[derive(Args, Debug)]
 pub struct DynamicsBenchArgs {
@@ -36,15 +37,17 @@ pub fn run_dynamics(a: DynamicsBenchArgs) -> anyhow::Result<ExitCode> {
         checksum += s.x.sum();
         rates.push(a.steps as f64 / dt);
     }
-    rates.sort_by(f64::total_cmp);
-    let median = rates[rates.len() / 2];
+    let rates = Sorted::finite(rates);
+    let (Some(median), Some(min), Some(max)) = (rates.median(), rates.min(), rates.max()) else {
+        anyhow::bail!("no repetition gave a finite rate");
+    };
     if a.json {
         println!(
             "{}",
             serde_json::json!({
                 "steps": a.steps, "repeats": rates.len(), "steps_per_s_median": median,
-                "ns_per_step_median": 1e9 / median, "steps_per_s_min": rates[0],
-                "steps_per_s_max": rates[rates.len() - 1], "checksum": checksum,
+                "ns_per_step_median": 1e9 / median, "steps_per_s_min": min,
+                "steps_per_s_max": max, "checksum": checksum,
             })
         );
     } else {

@@ -9,6 +9,7 @@ use std::time::Instant;
 use tagloop::detect::{
     self, synth, CornerRefinement, Detection, Detector, DetectorConfig, GrayView, Roi,
 };
+use tagloop::stats::Sorted;
 
 /// Detector selection and overrides shared by both subcommands.
 #[derive(Args, Debug, Clone)]
@@ -213,14 +214,6 @@ pub fn bench_frames(
         .collect()
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
-}
-
 pub fn run_bench(a: DetectBenchArgs) -> anyhow::Result<ExitCode> {
     use tagloop::limits::{count_in_range, flag_in_range, MAX_BENCH_FRAMES, MAX_DISTINCT_FRAMES};
     count_in_range("--frames", a.frames as u64, 1, MAX_BENCH_FRAMES)?;
@@ -264,8 +257,11 @@ pub fn run_bench(a: DetectBenchArgs) -> anyhow::Result<ExitCode> {
         detected += usize::from(!dets.is_empty());
     }
     let total_s: f64 = times_us.iter().sum::<f64>() * 1e-6;
-    times_us.sort_by(f64::total_cmp);
-    let (p50, p99) = (percentile(&times_us, 0.5), percentile(&times_us, 0.99));
+    // Nearest rank, as the sim's reports.
+    let times_us = Sorted::finite(times_us);
+    let (Some(p50), Some(p99)) = (times_us.percentile(0.5), times_us.percentile(0.99)) else {
+        anyhow::bail!("no detector call was timed");
+    };
     let fps = a.frames as f64 / total_s;
     let stats = det.stats();
     if a.json {

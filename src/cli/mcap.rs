@@ -301,15 +301,13 @@ pub enum CompressionArg {
 #[cfg(feature = "mcap")]
 pub const MCAP_BUDGET_RATIO: f64 = 1.2;
 
+/// [`tagloop::stats::Sorted::median`] of the finite values; NaN (JSON null) without any, as
+/// the CPU times are on a system without a process CPU clock.
 #[cfg(feature = "mcap")]
 fn median(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    match s.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => s[n / 2],
-        n => 0.5 * (s[n / 2 - 1] + s[n / 2]),
-    }
+    tagloop::stats::Sorted::finite(v.iter().copied())
+        .median()
+        .unwrap_or(f64::NAN)
 }
 
 /// The process's CPU time (user + system, every thread, finished ones too), s; Linux

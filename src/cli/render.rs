@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 use tagloop::camera::{CameraParams, QuadPose, Renderer, TargetParams, TargetPose};
 use tagloop::params;
+use tagloop::stats::Sorted;
 
 /// Parses `a,b,c` into three numbers.
 fn triple(s: &str) -> Result<[f64; 3], String> {
@@ -264,10 +265,12 @@ pub fn run_bench(a: RenderBenchArgs) -> anyhow::Result<ExitCode> {
         Ok(())
     })?;
     let total_ms: f64 = ms.iter().sum();
-    ms.sort_by(f64::total_cmp);
-    let pct = |p: f64| ms[((ms.len() - 1) as f64 * p).round() as usize];
+    // Nearest rank, as the sim's reports.
+    let ms = Sorted::finite(ms);
+    let (Some(p50), Some(p99)) = (ms.percentile(0.5), ms.percentile(0.99)) else {
+        bail!("no frame was timed");
+    };
     let fps = ms.len() as f64 / (total_ms / 1e3);
-    let (p50, p99) = (pct(0.5), pct(0.99));
     if a.json {
         let v = json!({
             "frames": ms.len(),

@@ -254,13 +254,13 @@ mod tests {
     use super::*;
     use crate::detect::synth::{self, Background, SynthFrame};
 
+    /// RMS corner distance, px.
     fn rms(a: &[[f64; 2]; 4], b: &[[f64; 2]; 4]) -> f64 {
-        let s: f64 = a
+        let d = a
             .iter()
             .zip(b)
-            .map(|(p, q)| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2))
-            .sum();
-        (s / 4.0).sqrt()
+            .map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1]));
+        crate::stats::rms(d).expect("four corners")
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! Per-frame records, counters, HDR latency histograms and the [`LatencyReport`].
 
 use super::stage::{FrameMeta, Role, StageStamp, CONTROL, DETECT, ESTIMATE, NUM_STAGES};
+use crate::stats::Sorted;
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
@@ -159,8 +160,23 @@ pub struct Percentiles {
 }
 
 impl Percentiles {
-    /// From a histogram of nanoseconds. An empty histogram gives all zeros (the report's
-    /// frame counts say there was nothing to measure).
+    /// Exact nearest-rank percentiles ([`Sorted::percentile`]) of samples in microseconds.
+    /// No samples give all zeros, as an empty histogram does.
+    pub fn from_sorted_us(s: &Sorted) -> Self {
+        let p = |q: f64| s.percentile(q).unwrap_or(0.0);
+        Self {
+            min: s.min().unwrap_or(0.0),
+            p50: p(0.50),
+            p90: p(0.90),
+            p99: p(0.99),
+            p999: p(0.999),
+            max: s.max().unwrap_or(0.0),
+        }
+    }
+
+    /// From a histogram of nanoseconds (3 significant digits: the nearest-rank sample's
+    /// bucket, see [`crate::stats`]). An empty histogram gives all zeros (the report's frame
+    /// counts say there was nothing to measure).
     pub fn from_ns_histogram(h: &Histogram<u64>) -> Self {
         if h.is_empty() {
             return Self::default();
@@ -321,17 +337,11 @@ impl LatencyReport {
         if reports.is_empty() {
             return None;
         }
-        fn median(mut v: Vec<f64>) -> Option<f64> {
-            v.sort_by(f64::total_cmp);
-            let n = v.len();
-            match n {
-                0 => None,
-                _ if n % 2 == 1 => Some(v[n / 2]),
-                _ => Some(0.5 * (v[n / 2 - 1] + v[n / 2])),
-            }
+        fn median(v: impl IntoIterator<Item = f64>) -> Option<f64> {
+            Sorted::finite(v).median()
         }
         let med = |f: &dyn Fn(&LatencyReport) -> f64| -> f64 {
-            median(reports.iter().map(f).collect()).unwrap_or(0.0)
+            median(reports.iter().map(f)).unwrap_or(0.0)
         };
         let pct = |get: &dyn Fn(&LatencyReport) -> Percentiles| Percentiles {
             min: med(&|r| get(r).min),
@@ -341,7 +351,7 @@ impl LatencyReport {
             p999: med(&|r| get(r).p999),
             max: med(&|r| get(r).max),
         };
-        let roi_hit_rate = median(reports.iter().filter_map(|r| r.roi_hit_rate).collect());
+        let roi_hit_rate = median(reports.iter().filter_map(|r| r.roi_hit_rate));
         Some(LatencyReport {
             frames: med(&|r| r.frames as f64).round() as u64,
             dropped: med(&|r| r.dropped as f64).round() as u64,

@@ -23,6 +23,7 @@ use crate::dataset::{
     WriteSummary,
 };
 use crate::rep103;
+use crate::stats::Sorted;
 use image::GrayImage;
 use nalgebra::{Matrix3, Vector3};
 use serde::Serialize;
@@ -150,11 +151,11 @@ fn sort_stream<T>(v: &mut Vec<Stamped<T>>, topic: &str, problems: &mut Vec<Probl
     }
 }
 
+/// The rate of a stream from the [`Sorted::median`] interval between its stamps; `None`
+/// with fewer than two messages or a zero median interval.
 fn median_rate_hz<T>(v: &[Stamped<T>]) -> Option<f64> {
-    let mut d: Vec<u64> = v.windows(2).map(|w| w[1].t_ns - w[0].t_ns).collect();
-    d.sort_unstable();
-    let m = *d.get(d.len() / 2)?;
-    (m > 0).then(|| 1e9 / m as f64)
+    let m = Sorted::finite(v.windows(2).map(|w| (w[1].t_ns - w[0].t_ns) as f64)).median()?;
+    (m > 0.0).then(|| 1e9 / m)
 }
 
 /// An image message (raw or compressed) as 8-bit gray.

@@ -13,6 +13,7 @@ use crate::dynamics::contact::{self, Plate, Surface, Touchdown};
 use crate::dynamics::{QuadState, RobotState};
 use crate::plot::{self, Panel, Series, COLORS};
 use crate::scenario::LandingSetup;
+use crate::stats::Sorted;
 use serde::Serialize;
 use std::path::Path;
 
@@ -206,17 +207,6 @@ impl LandingMetrics {
     }
 }
 
-/// Nearest-rank percentile `q` in `[0, 1]` of finite values (NaN when there are none).
-fn percentile(xs: &[f64], q: f64) -> f64 {
-    let mut v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let idx = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
-    v[idx]
-}
-
 /// The landing envelope over runs (`sim --runs N` on a landing scenario). Percentiles are
 /// nearest-rank over the runs that touched down (`touchdowns` of them); a run that never
 /// touched down counts as not landed.
@@ -259,7 +249,10 @@ impl LandingSummary {
         if runs.is_empty() {
             return None;
         }
-        let col = |f: fn(&LandingMetrics) -> f64| runs.iter().map(|m| f(m)).collect::<Vec<_>>();
+        // A run without touchdown has NaN touchdown figures: left out of the percentiles.
+        let col = |f: fn(&LandingMetrics) -> f64| Sorted::finite(runs.iter().map(|m| f(m)));
+        // NaN when no run touched down (the summary's `touchdowns` is 0 then).
+        let pct = |s: &Sorted, q: f64| s.percentile(q).unwrap_or(f64::NAN);
         let err = col(|m| m.touchdown_error_m);
         let vz = col(|m| m.touchdown_vz_mps);
         let landed = runs.iter().filter(|m| m.landed).count();
@@ -282,14 +275,14 @@ impl LandingSummary {
             runs: runs.len(),
             landed,
             landed_rate: landed as f64 / runs.len() as f64,
-            touchdowns: err.iter().filter(|x| x.is_finite()).count(),
-            touchdown_error_p50_m: percentile(&err, 0.5),
-            touchdown_error_p95_m: percentile(&err, 0.95),
-            touchdown_error_max_m: percentile(&err, 1.0),
-            touchdown_vz_p95_mps: percentile(&vz, 0.95),
-            touchdown_vz_max_mps: percentile(&vz, 1.0),
-            touchdown_vh_p95_mps: percentile(&col(|m| m.touchdown_vh_mps), 0.95),
-            time_to_land_p50_s: percentile(&col(|m| m.time_to_land_s), 0.5),
+            touchdowns: err.len(),
+            touchdown_error_p50_m: pct(&err, 0.5),
+            touchdown_error_p95_m: pct(&err, 0.95),
+            touchdown_error_max_m: pct(&err, 1.0),
+            touchdown_vz_p95_mps: pct(&vz, 0.95),
+            touchdown_vz_max_mps: pct(&vz, 1.0),
+            touchdown_vh_p95_mps: pct(&col(|m| m.touchdown_vh_mps), 0.95),
+            time_to_land_p50_s: pct(&col(|m| m.time_to_land_s), 0.5),
             attempts_max: runs.iter().map(|m| m.attempts).max().unwrap_or(0),
             runs_with_reinit: runs.iter().filter(|m| m.ekf_reinits > 0).count(),
             failures,

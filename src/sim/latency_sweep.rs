@@ -15,6 +15,7 @@
 use super::{LogRow, Models, Scenario, Sim, SimError, SimOptions};
 use crate::estimate as est_idx;
 use crate::plot::{self, Panel, Series, COLORS};
+use crate::stats;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::Path;
@@ -71,7 +72,7 @@ pub struct LatencyPoint {
     pub runs: usize,
     /// Horizontal quadrotor-to-tag distance (truth): RMS and 95th percentile, m.
     pub tracking_rms_m: Option<f64>,
-    /// 95th percentile of the horizontal quadrotor-to-tag distance, m.
+    /// 95th percentile (nearest rank) of the horizontal quadrotor-to-tag distance, m.
     pub tracking_p95_m: Option<f64>,
     /// EKF relative position error (3-D), RMS, m.
     pub est_pos_rms_m: Option<f64>,
@@ -188,21 +189,6 @@ fn one_run(s: Scenario, models: &Models, lost_beyond_m: f64) -> RunFigures {
     }
 }
 
-fn rms(v: &[f64]) -> Option<f64> {
-    (!v.is_empty()).then(|| (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt())
-}
-
-/// Nearest-rank 95th percentile (as [`super::metrics::summarize`]).
-fn p95(v: &[f64]) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    let mut xs = v.to_vec();
-    xs.sort_by(f64::total_cmp);
-    let idx = ((0.95 * xs.len() as f64).ceil() as usize).clamp(1, xs.len()) - 1;
-    Some(xs[idx])
-}
-
 fn point(base: &Scenario, latency_ms: f64, fusion: Fusion, runs: &[RunFigures]) -> LatencyPoint {
     let tracking: Vec<f64> = runs.iter().flat_map(|r| r.tracking_m.clone()).collect();
     let est: Vec<f64> = runs.iter().flat_map(|r| r.est_pos_err_m.clone()).collect();
@@ -219,9 +205,10 @@ fn point(base: &Scenario, latency_ms: f64, fusion: Fusion, runs: &[RunFigures]) 
         total_latency_ms: base.camera.latency_s * 1e3 + latency_ms,
         fusion,
         runs: runs.len(),
-        tracking_rms_m: rms(&tracking),
-        tracking_p95_m: p95(&tracking),
-        est_pos_rms_m: rms(&est),
+        tracking_rms_m: stats::rms(tracking.iter().copied()),
+        // Over the finite samples: a run with a NaN distance counts as diverged.
+        tracking_p95_m: stats::Sorted::finite(tracking.iter().copied()).percentile(0.95),
+        est_pos_rms_m: stats::rms(est),
         diverged: runs.iter().filter(|r| r.diverged).count(),
         stale_frames: runs.iter().map(|r| r.stale_frames).sum(),
         note,
@@ -424,13 +411,5 @@ mod tests {
         }
         // 970 ms + the scenario's 30 ms is the limit itself.
         assert!(parse_latencies_ms("970", 0.03, "--latency-sweep").is_ok());
-    }
-
-    #[test]
-    fn percentile_and_rms_of_known_samples() {
-        let v: Vec<f64> = (1..=100).map(f64::from).collect();
-        assert_eq!(p95(&v), Some(95.0));
-        assert_eq!(rms(&[3.0, 4.0, 0.0, 0.0]), Some(2.5));
-        assert_eq!(rms(&[]), None);
     }
 }

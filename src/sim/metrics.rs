@@ -2,6 +2,7 @@
 
 use super::{LogRow, Scenario};
 use crate::estimate as est_idx;
+use crate::stats;
 use serde::Serialize;
 
 /// Figures of one run. Tracking = horizontal distance between quadrotor and tag (truth);
@@ -157,17 +158,9 @@ pub fn non_finite_states(x: &[f64]) -> String {
         .join(", ")
 }
 
+/// [`stats::rms`], NaN for no samples: a metric without data is NaN (stored as null).
 fn rms(v: impl Iterator<Item = f64>) -> f64 {
-    let (mut s, mut n) = (0.0, 0usize);
-    for x in v {
-        s += x * x;
-        n += 1;
-    }
-    if n == 0 {
-        f64::NAN
-    } else {
-        (s / n as f64).sqrt()
-    }
+    stats::rms(v).unwrap_or(f64::NAN)
 }
 
 /// The metrics of a run from its scenario, log, camera frame count, detections, NaN total
@@ -239,11 +232,7 @@ pub fn compute(
                 r.est_x[est_idx::THETA] - r.truth_x[est_idx::THETA],
             ]
         })),
-        nees_mean: if nees.is_empty() {
-            f64::NAN
-        } else {
-            nees.iter().sum::<f64>() / nees.len() as f64
-        },
+        nees_mean: stats::mean(nees).unwrap_or(f64::NAN),
         state_dim: 0,
         nees_bounds: [f64::NAN; 2],
         nees_fraction_inside: f64::NAN,
@@ -339,7 +328,7 @@ pub fn flat_row(m: &Metrics) -> Vec<(String, String)> {
     out
 }
 
-/// Mean and 95th percentile of each numeric metric over Monte Carlo runs.
+/// Mean and 95th percentile (nearest rank) of each numeric metric over Monte Carlo runs.
 pub fn summarize(runs: &[Metrics]) -> (serde_json::Value, serde_json::Value) {
     let values: Vec<serde_json::Value> = runs
         .iter()
@@ -349,19 +338,19 @@ pub fn summarize(runs: &[Metrics]) -> (serde_json::Value, serde_json::Value) {
     let mut p95 = serde_json::Map::new();
     if let Some(serde_json::Value::Object(first)) = values.first() {
         for key in first.keys() {
-            let mut xs: Vec<f64> = values
+            let xs: Vec<f64> = values
                 .iter()
                 .filter_map(|v| v.get(key).and_then(|x| x.as_f64()))
                 .collect();
             if xs.len() != values.len() || key == "seed" {
                 continue;
             }
-            xs.sort_by(f64::total_cmp);
-            let m = xs.iter().sum::<f64>() / xs.len() as f64;
-            // Nearest-rank 95th percentile.
-            let idx = ((0.95 * xs.len() as f64).ceil() as usize).clamp(1, xs.len()) - 1;
-            mean.insert(key.clone(), serde_json::json!(m));
-            p95.insert(key.clone(), serde_json::json!(xs[idx]));
+            // JSON numbers are finite (a NaN metric is null, and skipped the key above).
+            let xs = stats::Sorted::finite(xs);
+            if let (Some(m), Some(p)) = (xs.mean(), xs.percentile(0.95)) {
+                mean.insert(key.clone(), serde_json::json!(m));
+                p95.insert(key.clone(), serde_json::json!(p));
+            }
         }
     }
     (

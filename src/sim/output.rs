@@ -5,6 +5,7 @@ use crate::camera::FrameTruth;
 use crate::detect::Detection;
 use crate::estimate as est_idx;
 use crate::plot::{self, Band, Panel, Series, COLORS};
+use crate::stats::Sorted;
 use image::{imageops, GrayImage, Rgb, RgbImage};
 use std::path::{Path, PathBuf};
 
@@ -435,15 +436,11 @@ pub fn summary(res: &SimResult) -> String {
     if let Some(l) = &m.landing {
         s += &super::landing::summary_line(l);
     }
-    if !res.detect_us.is_empty() {
-        let mut d = res.detect_us.clone();
-        d.sort_by(f64::total_cmp);
-        let mut r = res.render_us.clone();
-        r.sort_by(f64::total_cmp);
+    let p50 = |v: &[f64]| Sorted::finite(v.iter().copied()).percentile(0.5);
+    if let Some(d) = p50(&res.detect_us) {
         s += &format!(
-            "  time per frame: render p50 {:.0} us, detect p50 {:.0} us\n",
-            r.get(r.len() / 2).copied().unwrap_or(f64::NAN),
-            d[d.len() / 2]
+            "  time per frame: render p50 {:.0} us, detect p50 {d:.0} us\n",
+            p50(&res.render_us).unwrap_or(f64::NAN),
         );
     }
     s

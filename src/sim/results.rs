@@ -11,6 +11,7 @@
 
 use super::batch::RunOutcome;
 use super::Scenario;
+use crate::stats;
 use arrow_array::{
     Array, ArrayRef, BooleanArray, Float64Array, RecordBatch, StringArray, UInt64Array,
 };
@@ -561,36 +562,29 @@ pub struct Stat {
     pub max: f64,
 }
 
-/// Nearest-rank percentile of sorted values.
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let idx = ((q * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len()) - 1;
-    sorted[idx]
-}
-
-/// Mean, p50, p95 (nearest rank) and max of every numeric column but the run index, seed
-/// and swept parameters; columns without any value are left out.
+/// Mean, p50, p95 ([`stats::Sorted::percentile`], nearest rank) and max of the finite values
+/// of every numeric column but the run index, seed and swept parameters; columns without
+/// any finite value are left out.
 pub fn summarize(table: &Table) -> BTreeMap<String, Stat> {
     let mut out = BTreeMap::new();
     for (name, col) in &table.columns {
         if name == RUN_INDEX || name == "seed" || name.starts_with(PARAM_PREFIX) {
             continue;
         }
-        let mut xs: Vec<f64> = (0..col.len())
-            .filter_map(|i| col.f64_at(i))
-            .filter(|v| v.is_finite())
-            .collect();
-        if xs.is_empty() {
+        let xs = stats::Sorted::finite((0..col.len()).filter_map(|i| col.f64_at(i)));
+        let (Some(mean), Some(p50), Some(p95), Some(max)) =
+            (xs.mean(), xs.percentile(0.5), xs.percentile(0.95), xs.max())
+        else {
             continue;
-        }
-        xs.sort_by(f64::total_cmp);
+        };
         out.insert(
             name.clone(),
             Stat {
                 n: xs.len(),
-                mean: xs.iter().sum::<f64>() / xs.len() as f64,
-                p50: percentile(&xs, 0.5),
-                p95: percentile(&xs, 0.95),
-                max: xs[xs.len() - 1],
+                mean,
+                p50,
+                p95,
+                max,
             },
         );
     }
@@ -740,10 +734,22 @@ mod tests {
     }
 
     #[test]
-    fn percentiles_are_nearest_rank() {
-        let xs: Vec<f64> = (1..=20).map(f64::from).collect();
-        assert_eq!(percentile(&xs, 0.5), 10.0);
-        assert_eq!(percentile(&xs, 0.95), 19.0);
-        assert_eq!(percentile(&[4.0], 0.95), 4.0);
+    fn summary_percentiles_are_nearest_rank() {
+        let sc = Scenario::resolve("hover").unwrap();
+        let runs: Vec<RunOutcome> = (1..=20u64)
+            .rev()
+            .map(|frames| RunOutcome {
+                index: frames,
+                values: vec![],
+                metrics: super::super::metrics::compute(&sc, &[], frames, 0, 0, 2.0),
+                rejections: vec![],
+                settled_nees: vec![],
+            })
+            .collect();
+        let s = summarize(&Table::from_outcomes(&sc, &[], &runs));
+        let f = &s["frames"];
+        // Of 1..=20: the 10th and the 19th smallest.
+        assert_eq!((f.n, f.p50, f.p95, f.max), (20, 10.0, 19.0, 20.0));
+        assert_eq!(f.mean, 10.5);
     }
 }

@@ -27,7 +27,7 @@
 
 use super::{Models, NoObserver, Scenario, Sim, SimError, SimObserver, SimOptions, SimResult};
 use crate::pipeline::Percentiles;
-use hdrhistogram::Histogram;
+use crate::stats::Sorted;
 use serde::Serialize;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -241,18 +241,10 @@ impl StageExec for ThreadedExec {
     }
 }
 
-/// Percentiles of a list of microseconds (all zeros when empty; the counts say so).
+/// Exact nearest-rank percentiles of the finite values of a list of microseconds (all zeros
+/// when there are none; the counts say so).
 pub fn percentiles_us(values_us: &[f64]) -> Percentiles {
-    // 1 ns to 1000 s at 3 significant digits.
-    let Ok(mut h) = Histogram::<u64>::new_with_bounds(1, 1_000_000_000_000, 3) else {
-        return Percentiles::default();
-    };
-    for v in values_us {
-        if v.is_finite() && *v >= 0.0 {
-            h.saturating_record(((v * 1e3).round() as u64).max(1));
-        }
-    }
-    Percentiles::from_ns_histogram(&h)
+    Percentiles::from_sorted_us(&Sorted::finite(values_us.iter().copied()))
 }
 
 /// The measured figures of a threaded run (`sim --threaded --json` adds them).

@@ -108,14 +108,11 @@ pub(super) fn imu_to_body(
     Ok(())
 }
 
-/// Median interval between consecutive IMU samples, ns (`None` with fewer than two).
+/// Median interval between consecutive IMU samples ([`crate::stats::Sorted::median`]), ns
+/// (`None` with fewer than two).
 pub(super) fn median_interval_ns(rows: &[(usize, ImuRecord)]) -> Option<f64> {
-    let mut dts: Vec<u64> = rows.windows(2).map(|w| w[1].1.t_ns - w[0].1.t_ns).collect();
-    if dts.is_empty() {
-        return None;
-    }
-    let mid = dts.len() / 2;
-    Some(*dts.select_nth_unstable(mid).1 as f64)
+    let dts = rows.windows(2).map(|w| (w[1].1.t_ns - w[0].1.t_ns) as f64);
+    crate::stats::Sorted::finite(dts).median()
 }
 
 pub(super) fn strip_lines<T>(rows: Vec<(usize, T)>) -> Vec<T> {
