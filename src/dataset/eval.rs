@@ -33,6 +33,7 @@ use crate::estimate::{
 };
 use crate::frames;
 use crate::plot::{self, Band, Panel, Series, COLORS};
+use crate::stats::rms;
 use nalgebra::{SVector, Vector3};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -440,15 +441,6 @@ pub fn gyro_bias_settling_s(samples: &[Sample], frac: f64) -> Option<f64> {
         Some(i) if i + 1 < with.len() => Some(s_from_ns(with[i + 1].0 - t0)),
         Some(_) => None,
     }
-}
-
-fn rms(v: impl Iterator<Item = f64>) -> Option<f64> {
-    let (mut s, mut n) = (0.0, 0usize);
-    for x in v {
-        s += x * x;
-        n += 1;
-    }
-    (n > 0).then(|| (s / n as f64).sqrt())
 }
 
 /// Replays `seq` (already opened) and scores it.

@@ -785,14 +785,36 @@ impl Sim {
         mut worker: Option<&mut FrameWorker>,
     ) -> Result<(), ChainError> {
         let t = self.time_s();
-        if let (Some(w), VisionSlot::Away { arrival_s, .. }) = (worker.as_deref_mut(), &self.vision)
-        {
-            if *arrival_s <= t + SAME_TIME_S || t + SAME_TIME_S >= self.camera.next_cam_s {
-                self.join_frame(w)?;
-            } else {
-                w.wait_rendered();
-            }
+        self.join_due_frame(t, worker.as_deref_mut())?;
+        self.apply_finished_commands(t);
+        self.fuse_arrived(t, obs);
+        self.capture_due_frame(t, obs, worker)?;
+        let dist = self.scenario.disturbance_at(t);
+        self.imu_and_command(t, &dist, obs);
+        self.integrate(t, dist)
+    }
+
+    /// The frame on the worker comes back when its result is due, or before the next
+    /// capture (which reads the tracker); otherwise the step waits only for its render (the
+    /// renderer's pool is the sim's too).
+    fn join_due_frame(
+        &mut self,
+        t: f64,
+        worker: Option<&mut FrameWorker>,
+    ) -> Result<(), ChainError> {
+        let (Some(w), VisionSlot::Away { arrival_s, .. }) = (worker, &self.vision) else {
+            return Ok(());
+        };
+        if *arrival_s <= t + SAME_TIME_S || t + SAME_TIME_S >= self.camera.next_cam_s {
+            self.join_frame(w)
+        } else {
+            w.wait_rendered();
+            Ok(())
         }
+    }
+
+    /// The plant flies each command whose computation has finished by `t`.
+    fn apply_finished_commands(&mut self, t: f64) {
         while self
             .cmd_queue
             .front()
@@ -802,45 +824,59 @@ impl Sim {
                 self.plant_cmd = c;
             }
         }
-        self.fuse_arrived(t, obs);
-        if t + SAME_TIME_S >= self.camera.next_cam_s {
-            self.camera.next_cam_s += 1.0 / self.scenario.camera.rate_hz;
-            // The frame reaches the detector after exposure and transfer.
-            self.detect_done_s = t + self.scenario.camera.latency_s;
-            let f = self.frame_input(t, obs);
-            match worker {
-                // A non-finite pose stays on this thread, which reports it.
-                Some(w) if f.quad.is_finite() && f.target.is_finite() => self.launch_frame(w, f),
-                _ => {
-                    let detection = self.render_and_track(f, obs)?;
-                    let r = FrameResult::of_tracker(
-                        &self.vision().tracker,
-                        t,
-                        self.detect_done_s,
-                        detection,
-                    );
-                    self.fusion.chain.on_frame(r);
-                }
+    }
+
+    /// A frame due at `t` is rendered and tracked (on the worker when there is one) and starts
+    /// its way to the filter, which it reaches after the camera's latency.
+    fn capture_due_frame(
+        &mut self,
+        t: f64,
+        obs: &mut dyn SimObserver,
+        worker: Option<&mut FrameWorker>,
+    ) -> Result<(), ChainError> {
+        if t + SAME_TIME_S < self.camera.next_cam_s {
+            return Ok(());
+        }
+        self.camera.next_cam_s += 1.0 / self.scenario.camera.rate_hz;
+        // The frame reaches the detector after exposure and transfer.
+        self.detect_done_s = t + self.scenario.camera.latency_s;
+        let f = self.frame_input(t, obs);
+        match worker {
+            // A non-finite pose stays on this thread, which reports it.
+            Some(w) if f.quad.is_finite() && f.target.is_finite() => self.launch_frame(w, f),
+            _ => {
+                let detection = self.render_and_track(f, obs)?;
+                let r = FrameResult::of_tracker(
+                    &self.vision().tracker,
+                    t,
+                    self.detect_done_s,
+                    detection,
+                );
+                self.fusion.chain.on_frame(r);
             }
         }
-        let dist = self.scenario.disturbance_at(t);
-        if let Some(imu) = self.plant.sensors.imu(
+        Ok(())
+    }
+
+    /// The IMU sample due at `t`: the filter's prediction, the controller and the log row.
+    fn imu_and_command(&mut self, t: f64, dist: &Vector3<f64>, obs: &mut dyn SimObserver) {
+        let Some(imu) = self.plant.sensors.imu(
             t,
             &self.plant.model,
             &self.plant.quad,
-            &dist,
+            dist,
             &mut self.plant.rng,
-        ) {
-            obs.imu(&imu);
-            obs.imu_errors(t, &self.plant.sensors.imu_errors());
-            obs.truth(t, &self.plant.quad, &self.plant.robot);
-            self.fuse_imu(t, &imu);
-            self.command(t, 1.0 / self.models.sensors.gyro.rate_hz);
-            if let Some(row) = self.log.last() {
-                obs.log(row);
-            }
+        ) else {
+            return;
+        };
+        obs.imu(&imu);
+        obs.imu_errors(t, &self.plant.sensors.imu_errors());
+        obs.truth(t, &self.plant.quad, &self.plant.robot);
+        self.fuse_imu(t, &imu);
+        self.command(t, 1.0 / self.models.sensors.gyro.rate_hz);
+        if let Some(row) = self.log.last() {
+            obs.log(row);
         }
-        self.integrate(t, dist)
     }
 
     /// The robot's communicated motion (section 7.6), when the scenario feeds it forward.
