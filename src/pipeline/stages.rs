@@ -71,6 +71,21 @@ pub enum Trajectory {
         /// The robot's speed along the circle, m/s.
         speed_mps: f64,
     },
+    /// A landing approach: the robot drives a straight line north at `speed_mps`; the
+    /// quadrotor, over the tag, descends from `start_height_m` to `final_height_m` (above
+    /// the ground, as the other trajectories' heights) in
+    /// `descent_s` on a half-cosine (at rest in height at both ends), then holds. Low down
+    /// the tracker hands over to the landing pad's nested tag, as in the sim.
+    Descent {
+        /// Start height above the tag, m.
+        start_height_m: f64,
+        /// Height held after the descent, m.
+        final_height_m: f64,
+        /// Duration of the descent, s.
+        descent_s: f64,
+        /// The robot's speed, m/s.
+        speed_mps: f64,
+    },
 }
 
 /// The truth at one instant.
@@ -91,10 +106,27 @@ pub struct TruthSample {
 pub use crate::sensors::ImuSample;
 
 impl Trajectory {
-    /// By scenario name: `hover` (3 m, 0.15 m sway at 0.5 rad/s), anything else a circle of
-    /// 2 m at 0.5 m/s, 3 m up.
-    pub fn for_scenario(name: &str, height_m: f64) -> Self {
-        match name {
+    /// For a scenario: a landing scenario's descent (from its start height to the
+    /// supervisor's final height above the tag plane, `plate_height_m` up, at 60 % of its
+    /// descent-rate cap, over the robot at the speed its profile reaches), `hover` (0.15 m
+    /// sway at 0.5 rad/s), anything else a circle of 2 m at 0.5 m/s; all from the scenario's
+    /// start height.
+    pub fn for_scenario(scenario: &Scenario, plate_height_m: f64) -> Self {
+        let height_m = scenario.quad.height_m;
+        if let Some(l) = &scenario.landing {
+            let sup = &l.supervisor;
+            let final_height_m = (sup.final_height_m + plate_height_m).min(height_m);
+            // Half-cosine: the mean rate is 2/pi of the peak; the peak is 60 % of the cap.
+            let peak_mps = 0.6 * sup.max_descent_rate_mps;
+            let descent_s = std::f64::consts::FRAC_PI_2 * (height_m - final_height_m) / peak_mps;
+            return Trajectory::Descent {
+                start_height_m: height_m,
+                final_height_m,
+                descent_s: descent_s.max(1e-3),
+                speed_mps: cruise_speed_mps(scenario),
+            };
+        }
+        match scenario.name.as_str() {
             "hover" => Trajectory::Hover {
                 height_m,
                 sway_m: 0.15,
@@ -142,6 +174,32 @@ impl Trajectory {
                 quad[0].z = -height_m;
                 (quad, robot, w * t, v, w)
             }
+            Trajectory::Descent {
+                start_height_m: h0,
+                final_height_m: h1,
+                descent_s: big_t,
+                speed_mps: v,
+            } => {
+                let robot = [
+                    Vector3::new(v * t, 0.0, 0.0),
+                    Vector3::new(v, 0.0, 0.0),
+                    Vector3::zeros(),
+                ];
+                let mut quad = robot;
+                let (h, h_dot, h_ddot) = if t < big_t {
+                    let w = std::f64::consts::PI / big_t;
+                    let (s, c) = (w * t).sin_cos();
+                    let a = 0.5 * (h0 - h1);
+                    (h1 + a * (1.0 + c), -a * w * s, -a * w * w * c)
+                } else {
+                    (h1, 0.0, 0.0)
+                };
+                // NED: down is minus the height.
+                quad[0].z = -h;
+                quad[1].z = -h_dot;
+                quad[2].z = -h_ddot;
+                (quad, robot, 0.0, v, 0.0)
+            }
         }
     }
 
@@ -149,6 +207,8 @@ impl Trajectory {
     /// only: eq. (16)'s translational part with `psi = 0`: `a_n = -g tan(theta)`,
     /// `a_e = g tan(phi) / cos(theta)`.
     fn attitude(a: &Vector3<f64>, g: f64) -> (f64, f64) {
+        // Thrust also carries the vertical acceleration: the tilt balances `g - a_d`.
+        let g = g - a.z;
         let theta = (-a.x / g).atan();
         let phi = (a.y * theta.cos() / g).atan();
         (phi, theta)
@@ -172,7 +232,7 @@ impl Trajectory {
         TruthSample {
             quad,
             target,
-            accel_z_mps2: -g / (phi.cos() * theta.cos()),
+            accel_z_mps2: -(g - q[2].z) / (phi.cos() * theta.cos()),
             robot_u1_mps2: 0.0,
             robot_u2_radps: turn,
         }
@@ -186,6 +246,29 @@ impl Trajectory {
             gyro_radps: Vector3::from(s.quad.body_rates_rad_s),
             accel_mps2: Vector3::new(0.0, 0.0, s.accel_z_mps2),
         }
+    }
+}
+
+/// The speed a scenario's robot settles at: its profile run for 20 s from rest.
+fn cruise_speed_mps(scenario: &Scenario) -> f64 {
+    let mut robot = crate::dynamics::Robot::new(
+        scenario.robot.trajectory.clone(),
+        crate::dynamics::RobotState {
+            north_m: 0.0,
+            east_m: 0.0,
+            speed_mps: 0.0,
+            heading_rad: 0.0,
+        },
+    );
+    let dt_s = 0.01;
+    for k in 0..2000 {
+        robot.step(f64::from(k) * dt_s, dt_s);
+    }
+    let v = robot.state.speed_mps;
+    if v.is_finite() {
+        v
+    } else {
+        0.0
     }
 }
 
@@ -559,6 +642,21 @@ impl DetectStage {
         }
     }
 
+    /// The plate's other tags seen in the last frame (see [`Tracker::companions`]).
+    pub fn companions(&self) -> &[Detection] {
+        self.tracker.companions()
+    }
+
+    /// Hand-overs between the plate's tags so far (see [`Tracker::tag_switches`]).
+    pub fn tag_switches(&self) -> u64 {
+        self.tracker.tag_switches()
+    }
+
+    /// The plate tag the tracker follows (`None`: a single-tag target).
+    pub fn active_tag(&self) -> Option<crate::camera::PlateTag> {
+        self.tracker.active_tag()
+    }
+
     /// The tracker's ROI search and hit counts so far.
     pub fn roi_stats(&self) -> RoiStats {
         self.tracker.stats().roi
@@ -921,7 +1019,7 @@ pub fn build_render_stages(cfg: &StagesConfig) -> Result<RenderStages, ChainErro
         height,
         dt_s,
     )?;
-    let trajectory = Trajectory::for_scenario(&scenario.name, height);
+    let trajectory = Trajectory::for_scenario(&scenario, models.target.plate_height_m);
     let mut source = RenderSource::new(
         renderer,
         trajectory,

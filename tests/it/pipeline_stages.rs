@@ -98,7 +98,7 @@ fn run_frame(s: &mut RenderStages, f: CameraFrame) -> DetectedFrame {
     let d = DetectedFrame {
         t_s: f.t_s,
         detection,
-        companions: Vec::new(),
+        companions: s.detect.companions().to_vec(),
         imu: f.imu,
         feedforward: f.feedforward,
         truth: f.truth,
@@ -212,4 +212,41 @@ fn failing_detector_ends_the_run_naming_the_stage() {
         );
         assert!(msg.contains("injected detector failure"), "{msg}");
     }
+}
+
+/// `bench latency --scenario land-moving` runs the sim's landing chain: the source descends
+/// over the moving robot to the supervisor's final height, and the detect stage hands over
+/// to the landing pad's nested tag (the big tag overflows the image below ~0.8 m), whose
+/// detections the estimate stage fuses with the big tag's while both are seen.
+#[test]
+fn the_landing_scenario_switches_to_the_nested_tag() {
+    let cfg = StagesConfig {
+        scenario: "land-moving".into(),
+        resolution: None,
+        ..config(true)
+    };
+    let mut s = build_render_stages(&cfg).expect("stages build");
+    let big = s.detect.active_tag().expect("a plate of several tags");
+    // The descent, pi/2 * (3 - 0.3 - 0.25) m / 0.3 m/s = 12.8 s, passes the hand-over
+    // (~0.76 m) at ~9 s and ends 1 s into the hold.
+    let mut with_companions = 0;
+    for seq in 0..415 {
+        let f = s.source.frame(seq).expect("frame");
+        let d = run_frame(&mut s, f);
+        with_companions += usize::from(!d.companions.is_empty());
+    }
+    let small = s.detect.active_tag().expect("plate tag");
+    assert!(s.detect.tag_switches() >= 1, "no hand-over");
+    assert!(
+        small.size_m < big.size_m,
+        "ends on the {} m tag",
+        small.size_m
+    );
+    assert!(with_companions > 0, "no frame saw two plate tags");
+    let est = s.estimate.ekf().estimate();
+    assert!(est.valid, "the estimate holds through the switch");
+    // 0.25 m above the tag at the end: the filter's height within 2 cm (pixel noise at
+    // ~200 px tags gives millimetres).
+    let h = -est.x[tagloop::estimate::PZ];
+    assert!((h - 0.25).abs() < 0.02, "height {h} m");
 }
