@@ -13,7 +13,7 @@ use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
 use std::time::{Duration, Instant};
 use tagloop::camera::{Camera, CameraParams};
-use tagloop::estimate::ekf::{self, Cov, Input, Model, State};
+use tagloop::estimate::beard9::{self, Cov, Input, Model, State};
 use tagloop::estimate::imu_bias;
 use tagloop::estimate::imu_scale;
 use tagloop::estimate::*;
@@ -151,7 +151,7 @@ fn benches(c: &mut Criterion) {
                 let (mut x, mut p) = (x0, p0);
                 let t0 = clock.now();
                 for _ in 0..iters {
-                    ekf::propagate(
+                    beard9::propagate(
                         &model,
                         &params.process_noise,
                         &mut x,

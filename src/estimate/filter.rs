@@ -1,7 +1,7 @@
 //! The estimator object: prediction from the IMU, the event machinery (delayed fusion
 //! through the history, time checks, counting) and the two state layouts. The measurement
 //! updates live beside their models, one file per measurement as in PX4's ekf2
-//! ([`super::fuse_altimeter`], [`super::fuse_camera`]), the initialisation in
+//! ([`super::fuse_altimeter`], [`super::camera_model`]), the initialisation in
 //! `init.rs`, and the report types in [`super::report`].
 //!
 //! Timing convention: an IMU sample at `t_k` is held (zero-order hold) until the next sample;
@@ -11,12 +11,12 @@
 
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use super::ekf::{
+use super::beard9::{
     self, Cov, Estimate, ImuBiasEstimate, ImuInput, Model, State, TargetFeedforward, NX, PHI, PSI,
     THETA, VX, VY, VZ,
 };
 use super::fuse_altimeter::Plate;
-use super::fuse_camera::{CameraMeasurement, CameraModel, CameraSet, ZHEADING, ZSIZE, ZU, ZV};
+use super::camera_model::{CameraMeasurement, CameraModel, CameraSet, ZHEADING, ZSIZE, ZU, ZV};
 use super::history::History;
 use super::imu_bias::{self, BAX, BGX, NXB};
 use super::imu_scale;
@@ -55,7 +55,7 @@ pub trait Layout<const N: usize>: std::fmt::Debug + Clone + Copy + Send + Sync +
     fn extra_variances(prm: &EstimatorParams) -> ([f64; N], [f64; N], [f64; N]);
 }
 
-/// Beard's 9-state filter (section 6.6): [`ekf::propagate`] with `a_z` only.
+/// Beard's 9-state filter (section 6.6): [`beard9::propagate`] with `a_z` only.
 #[derive(Debug, Clone, Copy)]
 pub struct Beard9;
 
@@ -69,7 +69,7 @@ impl Layout<NX> for Beard9 {
         u: &ImuInput,
         h: f64,
     ) {
-        ekf::propagate_with(
+        beard9::propagate_with(
             model,
             &prm.process_noise,
             x,
@@ -546,7 +546,7 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
     /// The current estimate (at the newest event's time).
     pub fn estimate(&self) -> Estimate {
         let (x, p) = (&self.core.x, &self.core.p);
-        let mut full = ekf::FullState {
+        let mut full = beard9::FullState {
             dim: N,
             x: SVector::zeros(),
             p: SMatrix::zeros(),
@@ -621,7 +621,7 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         let a = self.accel.output()?;
         let x = &self.core.x;
         let (ax, ay) = (a.x - x[BAX], a.y - x[BAX + 1]);
-        let r = crate::frames::body_from_vehicle1(x[ekf::PHI], x[ekf::THETA]).transpose();
+        let r = crate::frames::body_from_vehicle1(x[beard9::PHI], x[beard9::THETA]).transpose();
         Some(nalgebra::Vector2::new(
             r[(0, 0)] * ax + r[(0, 1)] * ay,
             r[(1, 0)] * ax + r[(1, 1)] * ay,
@@ -654,7 +654,7 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         c.x.fixed_rows_mut::<NX>(0).copy_from(x);
         c.p = SMatrix::from_diagonal(&SVector::from(init));
         c.p.fixed_view_mut::<NX, NX>(0, 0).copy_from(p);
-        ekf::symmetrize(&mut c.p);
+        beard9::symmetrize(&mut c.p);
         c.initialized = true;
         c.last_fix_s = t_s;
         c.frames_since_init = self.ctx.params.camera.frames_to_valid;
@@ -871,7 +871,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
     }
 
     pub(super) fn limit(&self, p: &mut SMatrix<f64, N, N>) {
-        ekf::limit_variances(p, &self.floor, &self.ceiling);
+        beard9::limit_variances(p, &self.floor, &self.ceiling);
     }
 
     /// Advances `c` to `t_s` and applies `event`.
@@ -949,7 +949,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         i
     }
 
-    /// The input-step model ([`ekf::step_second_moment`]): the change of the communicated
+    /// The input-step model ([`beard9::step_second_moment`]): the change of the communicated
     /// target input and of the measured specific force from the held sample to `u` (at
     /// `t_s`), each taken as a step at an unknown instant inside the interval.
     fn add_input_steps(&self, c: &mut Core<N>, t_s: f64, u: &ImuInput) {
@@ -961,7 +961,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             return;
         }
         let linear = self.params.prediction.imu_input == ImuInputForm::Linear;
-        let k2 = ekf::step_second_moment(h, linear);
+        let k2 = beard9::step_second_moment(h, linear);
         // The relative acceleration's step in vehicle-1: the quadrotor's specific force
         // (the 9-state model reads a_z only) minus the target's.
         // With the thrust taken from the next sample its changes fall at the sample

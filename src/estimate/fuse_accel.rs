@@ -24,7 +24,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::ekf::{self, ImuInput};
+use super::beard9::{self, ImuInput};
 use super::filter::{Core, Ctx, Layout};
 use super::imu_bias::{BAX, BAY, NXB};
 use super::report::{GateDecision, PartReport};
@@ -78,7 +78,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             h[(0, BAX)] = 1.0;
             h[(1, BAY)] = 1.0;
             let r = SMatrix::<f64, 2, 2>::identity() * var;
-            if ekf::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
+            if beard9::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
                 c.numerical_faults += 1;
                 return None;
             }

@@ -16,7 +16,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::ekf::{self, State, NX, PHI, PSI, PX, PY, PZ, THETA};
+use super::beard9::{self, State, NX, PHI, PSI, PX, PY, PZ, THETA};
 use super::filter::{embed, nav, Core, Ctx, Layout, RUN_ALT};
 use super::report::{FuseOutcome, GateDecision, PartReport, Rejection, UpdateReport};
 
@@ -187,7 +187,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             }
             GateDecision::Accepted => {}
         }
-        if ekf::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
+        if beard9::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
             c.numerical_faults += 1;
             return FuseOutcome::Rejected(Rejection::Numerical);
         }

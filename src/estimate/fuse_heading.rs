@@ -11,7 +11,7 @@
 
 use crate::frames::wrap_angle;
 
-use super::ekf::{State, PSI};
+use super::beard9::{State, PSI};
 
 /// Heading of the image vector from `center` to `top_mid`, rad in (-pi, pi] (the crate's
 /// convention, written once in [`crate::pixels`]).

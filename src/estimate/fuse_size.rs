@@ -6,7 +6,7 @@
 //! camera mounting; looking straight down it equals `f S / h` with `h = -p_z` the height
 //! above the tag, the small-angle model.
 
-use super::ekf::{State, PZ};
+use super::beard9::{State, PZ};
 
 /// Square root of the area of a quad given by its corners in cyclic order, px (the crate's
 /// `eps_s`, written once in [`crate::pixels`]).

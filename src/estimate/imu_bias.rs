@@ -2,7 +2,7 @@
 //! with the gyro bias (3) and the accelerometer bias (3), driven by the full specific force.
 //!
 //! State (15): `x = (p, v, phi, theta, psi_rel, b_g, b_a)`, the first nine exactly as in
-//! [`super::ekf`] (same indices), then [`BGX`]..[`BGZ`] (gyro bias, rad/s) and
+//! [`super::beard9`] (same indices), then [`BGX`]..[`BGZ`] (gyro bias, rad/s) and
 //! [`BAX`]..[`BAZ`] (accelerometer bias, m/s^2), both in body axes.
 //!
 //! **Formulation: augmented state, Euler angles.** The filter keeps section 6.6's total-state
@@ -18,7 +18,7 @@
 //! here.
 //!
 //! Model: with `w = w_m - b_g` and `a = a_m - b_a` (measured minus bias),
-//! - `p_dot = v` (plus the frame-rotation transport terms of [`super::ekf`]);
+//! - `p_dot = v` (plus the frame-rotation transport terms of [`super::beard9`]);
 //! - `v_dot = R_b^v1(phi, theta) a + g e_3 - m_ddot^v1`: eqs. (35)-(37) generalised from
 //!   `(0, 0, a_z)` to the full specific force, so a gust's horizontal force, which the
 //!   accelerometer measures in `a_x, a_y`, moves the velocity estimate directly;
@@ -35,7 +35,7 @@
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
-use super::ekf::{
+use super::beard9::{
     self, ImuInput, Input, Model, State, NX, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ,
 };
 use super::params::{ImuBiasParams, MeanIntegration, ProcessNoise};
@@ -84,20 +84,20 @@ fn corrected(x: &StateB, u: &ImuInput) -> (Input, [f64; 2]) {
 /// `R_b^v1(phi, theta)`, body to vehicle-1 (errata item 4: `R_v1^b = R_phi R_theta`),
 /// written out from the shared sines and cosines: every entry of `R_phi R_theta` is a single
 /// product, so this equals `frames::body_from_vehicle1(phi, theta)^T` to the bit.
-fn v1_from_body(pt: &ekf::Point) -> Matrix3<f64> {
+fn v1_from_body(pt: &beard9::Point) -> Matrix3<f64> {
     let (sp, cp, st, ct) = (pt.sp, pt.cp, pt.st, pt.ct);
     Matrix3::new(ct, sp * st, cp * st, 0.0, cp, -sp, -st, sp * ct, cp * ct)
 }
 
 /// The linearisation point of the bias-aware model, shared by `f`, `A` and `Q` of one
 /// sub-step: the full-form model, the bias-corrected inputs, the navigation state, the
-/// trigonometry ([`ekf::Point`]) and `R_b^v1`.
+/// trigonometry ([`beard9::Point`]) and `R_b^v1`.
 pub(super) struct Lin {
     m: Model,
     pub(super) u9: Input,
     pub(super) axy: [f64; 2],
     x9: State,
-    pt: ekf::Point,
+    pt: beard9::Point,
     pub(super) r: Matrix3<f64>,
 }
 
@@ -111,7 +111,7 @@ fn lin(m: &Model, x: &StateB, u: &ImuInput) -> Lin {
 pub(super) fn lin_with(m: &Model, x: &StateB, u9: Input, axy: [f64; 2]) -> Lin {
     let m = full_form(m);
     let x9 = nav(x);
-    let pt = ekf::Point::new(&m, &x9, &u9);
+    let pt = beard9::Point::new(&m, &x9, &u9);
     let r = v1_from_body(&pt);
     Lin {
         m,
@@ -130,7 +130,7 @@ pub fn f(m: &Model, x: &StateB, u: &ImuInput) -> StateB {
 }
 
 pub(super) fn f_lin(l: &Lin) -> StateB {
-    let d9 = ekf::f_at(&l.m, &l.x9, &l.u9, &l.pt);
+    let d9 = beard9::f_at(&l.m, &l.x9, &l.u9, &l.pt);
     let mut d = StateB::zeros();
     d.fixed_rows_mut::<NX>(0).copy_from(&d9);
     let (sp, cp, st, ct) = (l.pt.sp, l.pt.cp, l.pt.st, l.pt.ct);
@@ -163,7 +163,7 @@ pub(super) struct Blocks {
 }
 
 /// Columns of `A_nn` (and `Phi_nn = I + A_nn h`) that can be non-zero, row by row, ascending:
-/// [`ekf::jacobian_a`]'s entries for the full form with frame rotation and feedforward, the
+/// [`beard9::jacobian_a`]'s entries for the full form with frame rotation and feedforward, the
 /// diagonal, and the specific-force terms of [`blocks`]. Every other entry is exactly zero
 /// (`analytic_structure_is_the_declared_one` checks it).
 pub(super) const A_NN_NZ: [&[usize]; NX] = [
@@ -195,8 +195,8 @@ const A_NB_NZ: [&[usize]; NX] = [
 
 pub(super) fn blocks(n: &ProcessNoise, b: &ImuBiasParams, l: &Lin) -> Blocks {
     let (m, x9, u9) = (&l.m, &l.x9, &l.u9);
-    let mut a_nn = ekf::jacobian_a_at(m, x9, u9, &l.pt);
-    let g9 = ekf::jacobian_g_at(m, x9, &l.pt);
+    let mut a_nn = beard9::jacobian_a_at(m, x9, u9, &l.pt);
+    let g9 = beard9::jacobian_g_at(m, x9, &l.pt);
     let (sp, cp, st, ct) = (l.pt.sp, l.pt.cp, l.pt.st, l.pt.ct);
     let (ax, ay) = (l.axy[0], l.axy[1]);
     // Derivatives of R_b^v1 (a_x, a_y, 0) with respect to phi and theta.
@@ -222,7 +222,7 @@ pub(super) fn blocks(n: &ProcessNoise, b: &ImuBiasParams, l: &Lin) -> Blocks {
         Some(q) => (q, b.unmodelled_accel_vz_psd_m2_per_s3.unwrap_or(q)),
         None => (n.accel_xy_psd_m2_per_s3, n.accel_vz_psd_m2_per_s3),
     };
-    let mut q_nn = ekf::process_noise_from_g(n, &g9, u9.target.is_some(), acc_xy, acc_vz);
+    let mut q_nn = beard9::process_noise_from_g(n, &g9, u9.target.is_some(), acc_xy, acc_vz);
     for i in 0..3 {
         for j in 0..3 {
             q_nn[(VX + i, VX + j)] +=
@@ -232,9 +232,9 @@ pub(super) fn blocks(n: &ProcessNoise, b: &ImuBiasParams, l: &Lin) -> Blocks {
     Blocks { a_nn, a_nb, q_nn }
 }
 
-/// Analytic `A = df/dx` (15 x 15). The navigation block is [`ekf::jacobian_a`] at the
+/// Analytic `A = df/dx` (15 x 15). The navigation block is [`beard9::jacobian_a`] at the
 /// corrected input plus the derivatives of the horizontal specific-force terms; the bias
-/// columns are `-G` of the gyro columns ([`ekf::jacobian_g`]) and `-R_b^v1` on the velocity
+/// columns are `-G` of the gyro columns ([`beard9::jacobian_g`]) and `-R_b^v1` on the velocity
 /// rows; the bias rows are zero.
 pub fn jacobian_a(m: &Model, x: &StateB, u: &ImuInput) -> CovB {
     let n = crate::estimate::EstimatorParams::default();
@@ -258,7 +258,7 @@ pub fn jacobian_a_numerical(m: &Model, x: &StateB, u: &ImuInput, h: f64) -> CovB
     a
 }
 
-/// Continuous-time process noise: [`ekf::process_noise`] (gyro and `a_z` white noise through
+/// Continuous-time process noise: [`beard9::process_noise`] (gyro and `a_z` white noise through
 /// `G`, unmodelled acceleration, target random walks) on the navigation block, the white noise
 /// of `a_x, a_y` through `R_b^v1`, and the bias random walks on the bias block.
 pub fn process_noise(
@@ -322,15 +322,15 @@ pub fn propagate_with(
     let pbb = p.fixed_view::<NB, NB>(NX, NX).into_owned();
     // F P_nb + B P_bb and F P_nn + B P_bn as transposes of P^T F^T + ... (P_nn and P_bb
     // are symmetric in value, but their stored transposes are used so nothing relies on it).
-    let m2 = (ekf::mul_sparse_t(&pnb.transpose(), &fm, &A_NN_NZ)
-        + ekf::mul_sparse_t(&pbb.transpose(), &bm, &A_NB_NZ))
+    let m2 = (beard9::mul_sparse_t(&pnb.transpose(), &fm, &A_NN_NZ)
+        + beard9::mul_sparse_t(&pbb.transpose(), &bm, &A_NB_NZ))
     .transpose();
-    let m1 = (ekf::mul_sparse_t(&pnn.transpose(), &fm, &A_NN_NZ)
-        + ekf::mul_sparse_t(&pnb, &bm, &A_NB_NZ))
+    let m1 = (beard9::mul_sparse_t(&pnn.transpose(), &fm, &A_NN_NZ)
+        + beard9::mul_sparse_t(&pnb, &bm, &A_NB_NZ))
     .transpose();
     let mut new_nn =
-        ekf::mul_sparse_t(&m1, &fm, &A_NN_NZ) + ekf::mul_sparse_t(&m2, &bm, &A_NB_NZ) + bl.q_nn * h;
-    ekf::symmetrize(&mut new_nn);
+        beard9::mul_sparse_t(&m1, &fm, &A_NN_NZ) + beard9::mul_sparse_t(&m2, &bm, &A_NB_NZ) + bl.q_nn * h;
+    beard9::symmetrize(&mut new_nn);
     p.fixed_view_mut::<NX, NX>(0, 0).copy_from(&new_nn);
     p.fixed_view_mut::<NX, NB>(0, NX).copy_from(&m2);
     p.fixed_view_mut::<NB, NX>(NX, 0).copy_from(&m2.transpose());
@@ -359,7 +359,7 @@ pub const STATE_NAMES: [&str; NXB] = [
 #[cfg(test)]
 pub(super) mod tests {
     use super::*;
-    use crate::estimate::ekf::TargetFeedforward;
+    use crate::estimate::beard9::TargetFeedforward;
     use crate::estimate::params::ModelForm;
 
     pub(in crate::estimate) fn model(frame_rotation: bool) -> Model {
@@ -416,7 +416,7 @@ pub(super) mod tests {
         u.accel_mps2.x = 0.0;
         u.accel_mps2.y = 0.0;
         let d = f(&m, &x, &u);
-        let d9 = ekf::f(&m, &nav(&x), &u.beard9());
+        let d9 = beard9::f(&m, &nav(&x), &u.beard9());
         assert_eq!(d.fixed_rows::<NX>(0).into_owned(), d9);
         assert!(d.fixed_rows::<6>(NX).iter().all(|v| *v == 0.0));
     }
@@ -459,8 +459,8 @@ pub(super) mod tests {
         let m = full_form(m);
         let (u9, axy) = corrected(x, u);
         let x9 = nav(x);
-        let mut a_nn = ekf::jacobian_a(&m, &x9, &u9);
-        let g9 = ekf::jacobian_g(&m, &x9, &u9);
+        let mut a_nn = beard9::jacobian_a(&m, &x9, &u9);
+        let g9 = beard9::jacobian_g(&m, &x9, &u9);
         let (sp, cp) = x[PHI].sin_cos();
         let (st, ct) = x[THETA].sin_cos();
         let (ax, ay) = (axy[0], axy[1]);
@@ -481,19 +481,19 @@ pub(super) mod tests {
                 a_nb[(VX + i, 3 + k)] = -r[(i, k)];
             }
         }
-        // The dense G Q_u G^T of ekf::process_noise before the sparse product.
+        // The dense G Q_u G^T of beard9::process_noise before the sparse product.
         let (acc_xy, acc_vz) = match b.unmodelled_accel_psd_m2_per_s3 {
             Some(q) => (q, b.unmodelled_accel_vz_psd_m2_per_s3.unwrap_or(q)),
             None => (n.accel_xy_psd_m2_per_s3, n.accel_vz_psd_m2_per_s3),
         };
-        let qu = SVector::<f64, { ekf::NU }>::new(
+        let qu = SVector::<f64, { beard9::NU }>::new(
             n.gyro_psd_rad2_per_s,
             n.gyro_psd_rad2_per_s,
             n.gyro_psd_rad2_per_s,
             n.accel_z_psd_m2_per_s3,
         );
         let mut q_nn =
-            g9 * SMatrix::<f64, { ekf::NU }, { ekf::NU }>::from_diagonal(&qu) * g9.transpose();
+            g9 * SMatrix::<f64, { beard9::NU }, { beard9::NU }>::from_diagonal(&qu) * g9.transpose();
         let (acc, yaw) = if u9.target.is_some() {
             (
                 n.target_accel_psd_ff_m2_per_s3,
@@ -515,7 +515,7 @@ pub(super) mod tests {
                     b.accel_xy_psd_m2_per_s3 * (r[(i, 0)] * r[(j, 0)] + r[(i, 1)] * r[(j, 1)]);
             }
         }
-        let d9 = ekf::f(&m, &x9, &u9);
+        let d9 = beard9::f(&m, &x9, &u9);
         let mut dx = StateB::zeros();
         dx.fixed_rows_mut::<NX>(0).copy_from(&d9);
         dx[VX] += ct * axy[0] + st * sp * axy[1];
@@ -529,7 +529,7 @@ pub(super) mod tests {
         let m2 = fm * pnb + bm * pbb;
         let m1 = fm * pnn + bm * pnb.transpose();
         let mut new_nn = m1 * fm.transpose() + m2 * bm.transpose() + q_nn * h;
-        ekf::symmetrize(&mut new_nn);
+        beard9::symmetrize(&mut new_nn);
         p.fixed_view_mut::<NX, NX>(0, 0).copy_from(&new_nn);
         p.fixed_view_mut::<NX, NB>(0, NX).copy_from(&m2);
         p.fixed_view_mut::<NB, NX>(NX, 0).copy_from(&m2.transpose());

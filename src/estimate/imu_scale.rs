@@ -41,7 +41,7 @@
 use nalgebra::{SMatrix, SVector, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::ekf::{self, ImuInput, Input, Model, NX, PSI};
+use super::beard9::{self, ImuInput, Input, Model, NX, PSI};
 use super::filter::{ImuBias15, Layout};
 use super::imu_bias::{self, BAX, BAZ, BGX, BGZ, NB, NXB};
 use super::params::{EstimatorParams, FilterModel, ImuBiasParams, ProcessNoise};
@@ -286,15 +286,15 @@ pub fn propagate(
     let pee = p.fixed_view::<NE, NE>(NX, NX).into_owned();
     let nn = &imu_bias::A_NN_NZ;
     // F P_ne + B P_ee and F P_nn + B P_en, as transposes of the right products.
-    let m2 = (ekf::mul_sparse_t(&pne.transpose(), &fm, nn)
-        + ekf::mul_sparse_t(&pee.transpose(), &bm, &A_NE_NZ))
+    let m2 = (beard9::mul_sparse_t(&pne.transpose(), &fm, nn)
+        + beard9::mul_sparse_t(&pee.transpose(), &bm, &A_NE_NZ))
     .transpose();
-    let m1 = (ekf::mul_sparse_t(&pnn.transpose(), &fm, nn)
-        + ekf::mul_sparse_t(&pne, &bm, &A_NE_NZ))
+    let m1 = (beard9::mul_sparse_t(&pnn.transpose(), &fm, nn)
+        + beard9::mul_sparse_t(&pne, &bm, &A_NE_NZ))
     .transpose();
     let mut new_nn =
-        ekf::mul_sparse_t(&m1, &fm, nn) + ekf::mul_sparse_t(&m2, &bm, &A_NE_NZ) + bl.q_nn * h;
-    ekf::symmetrize(&mut new_nn);
+        beard9::mul_sparse_t(&m1, &fm, nn) + beard9::mul_sparse_t(&m2, &bm, &A_NE_NZ) + bl.q_nn * h;
+    beard9::symmetrize(&mut new_nn);
     p.fixed_view_mut::<NX, NX>(0, 0).copy_from(&new_nn);
     p.fixed_view_mut::<NX, NE>(0, NX).copy_from(&m2);
     p.fixed_view_mut::<NE, NX>(NX, 0).copy_from(&m2.transpose());
@@ -352,7 +352,7 @@ pub const STATE_NAMES: [&str; NXS] = [
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimate::ekf::TargetFeedforward;
+    use crate::estimate::beard9::TargetFeedforward;
     use crate::estimate::imu_bias::tests::{model, uniform};
     use crate::estimate::params::MeanIntegration;
 
@@ -373,10 +373,10 @@ mod tests {
     /// input (rates within 0.7 rad/s, specific force around hover).
     fn random_point(seed: &mut u64, ff: bool) -> (StateS, CovS, ImuInput) {
         let mut x = StateS::from_fn(|_, _| uniform(seed));
-        x[ekf::PHI] *= 0.5;
-        x[ekf::THETA] *= 0.5;
+        x[beard9::PHI] *= 0.5;
+        x[beard9::THETA] *= 0.5;
         x[PSI] *= 3.0;
-        x[ekf::PZ] = -3.0 + uniform(seed);
+        x[beard9::PZ] = -3.0 + uniform(seed);
         for i in BGX..NXB {
             x[i] *= 0.05;
         }

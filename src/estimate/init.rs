@@ -5,9 +5,9 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::ekf::{ImuInput, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
+use super::beard9::{ImuInput, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
 use super::filter::{nav, Core, Ctx, Layout, RUN_CENTER, RUN_HEADING, RUN_SIZE};
-use super::fuse_camera::{CameraMeasurement, CameraModel};
+use super::camera_model::{CameraMeasurement, CameraModel};
 use super::report::{FuseOutcome, InitKind, Rejection};
 
 impl<const N: usize, L: Layout<N>> Ctx<N, L> {

@@ -4,7 +4,7 @@
 //! Consumes IMU samples (gyro, accelerometer), altimeter ranges, camera tag measurements
 //! (centre pixel, image heading, pixel size, stamped with the exposure time) and, optionally,
 //! the target robot's communicated `V_t, u1, u2`; produces the relative estimate
-//! `x = (p, v, phi, theta, psi_rel)` with its covariance (see [`ekf`] for the state definition
+//! `x = (p, v, phi, theta, psi_rel)` with its covariance (see [`beard9`] for the state definition
 //! and the model) and, with the default `model = "imu_bias"`, the gyro and accelerometer
 //! biases ([`imu_bias`]: 15 states, full specific force; the formulation and why are in its
 //! module docs). `model = "beard9"` runs the 9-state filter of section 6.6 of the reference,
@@ -41,7 +41,7 @@
 //!
 //! Modelling choices (documented where they are made): the velocity state is the relative
 //! velocity, so the section 7.6 feedforward enters only as the target acceleration
-//! ([`ekf`]); the altimeter measures range along body z to the plate while it is under the
+//! ([`beard9`]); the altimeter measures range along body z to the plate while it is under the
 //! beam and to the ground otherwise ([`fuse_altimeter`]); the centre is predicted as the
 //! detectors compute it, the diagonals' intersection of the projected corners, and its noise
 //! follows the detector's measured accuracy by tag size ([`params::NoiseBySize`]); `eps_s` is the square root of the exact projected quad area
@@ -52,7 +52,7 @@
 //!
 //! Files (as PX4's ekf2 splits its filter): [`filter`] the estimator object, its event
 //! machinery and the two state layouts; one fusion per measurement beside its model
-//! ([`fuse_altimeter`], [`fuse_camera`] with its heading and size parts, [`fuse_accel`]);
+//! ([`fuse_altimeter`], [`camera_model`] with its heading and size parts, [`fuse_accel`]);
 //! the initialisation in `init.rs`; the report types in [`report`].
 //!
 //! Robustness (the practice of PX4 ekf2's landing-target estimator and robot_localization):
@@ -64,13 +64,13 @@
 //! reacquisition. Every rejection is returned as a [`Rejection`] and counted in
 //! [`Status::counters`].
 
+pub mod beard9;
+pub mod camera_model;
 pub mod consistency;
-pub mod ekf;
 pub mod estimator_file;
 pub mod filter;
 pub mod fuse_accel;
 pub mod fuse_altimeter;
-pub mod fuse_camera;
 pub mod fuse_heading;
 pub mod fuse_size;
 pub mod history;
@@ -82,7 +82,7 @@ pub mod params;
 mod predict_pixels;
 pub mod report;
 
-pub use ekf::{
+pub use beard9::{
     Cov, Estimate, FullState, ImuBiasEstimate, ImuInput, Input, Model, State, TargetFeedforward,
     NX, NX_MAX, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ,
 };
@@ -90,7 +90,7 @@ pub use filter::{
     Beard9, Counters, Ekf, EstimateError, Filter, FuseOutcome, GateDecision, ImuBias15, InitKind,
     Layout, PartReport, Rejection, Source, Status, UpdateReport,
 };
-pub use fuse_camera::{CameraMeasurement, CameraModel, CameraSet, TagGeometry};
+pub use camera_model::{CameraMeasurement, CameraModel, CameraSet, TagGeometry};
 pub use imu_bias::{BAX, BAY, BAZ, BGX, BGY, BGZ, NXB};
 pub use lpf::{Lpf, Lpf3};
 pub use params::{

@@ -13,7 +13,7 @@
 use crate::params::{self, FieldError, Validate};
 use serde::{Deserialize, Serialize};
 
-use super::ekf::NX;
+use super::beard9::NX;
 
 /// Which filter runs (`model = ...` at the top of `models/estimator.toml`).
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
@@ -332,7 +332,7 @@ pub struct ProcessNoise {
     /// Input-step model: a change of the measured specific force or of the communicated
     /// `u1`, `V_t u2`, `u2` between two IMU samples is a step at an unknown instant inside the
     /// interval; its second moment is added to the velocity and heading covariance
-    /// ([`super::ekf::step_second_moment`]). Off in the reference's filter.
+    /// ([`super::beard9::step_second_moment`]). Off in the reference's filter.
     pub input_steps: bool,
 }
 

@@ -5,7 +5,7 @@
 //! Consumes the filter's estimate and its camera; produces `(u, v, heading, size)` and a
 //! [`crate::detect::Roi`] by [`crate::detect::roi::roi_from_prediction`]'s 3-sigma policy.
 
-use super::fuse_camera::{TagGeometry, ZSIZE, ZU, ZV};
+use super::camera_model::{TagGeometry, ZSIZE, ZU, ZV};
 use super::params::CameraModelForm;
 use super::{CameraModel, Ekf};
 
@@ -18,7 +18,7 @@ impl Ekf {
     }
 
     /// The predicted camera measurement `(u, v, heading, size)` (indices [`ZU`], [`ZV`],
-    /// [`super::fuse_camera::ZHEADING`], [`ZSIZE`]) while the estimate is valid.
+    /// [`super::camera_model::ZHEADING`], [`ZSIZE`]) while the estimate is valid.
     pub fn predicted_measurement(&self) -> Option<[f64; 4]> {
         self.predicted_measurement_of(self.exact_pixel_model())
     }

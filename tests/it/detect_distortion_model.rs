@@ -15,7 +15,7 @@ use nalgebra::Vector3;
 use tagloop::camera::{CameraParams, QuadPose, Renderer, TargetParams, TargetPose};
 use tagloop::chain;
 use tagloop::detect::{self, DetectorConfig, GrayView};
-use tagloop::estimate::fuse_camera::{CameraModel, ZHEADING, ZSIZE, ZU, ZV};
+use tagloop::estimate::camera_model::{CameraModel, ZHEADING, ZSIZE, ZU, ZV};
 use tagloop::estimate::{CameraModelForm, CenterModel, CornerModel, EstimatorParams, State};
 use tagloop::frames::wrap_angle;
 use tagloop::params;

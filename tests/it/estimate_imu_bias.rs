@@ -11,7 +11,7 @@ use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tagloop::dynamics::{QuadState, PHI, THETA};
-use tagloop::estimate::fuse_camera::{CameraModel, ZHEADING, ZSIZE, ZU, ZV};
+use tagloop::estimate::camera_model::{CameraModel, ZHEADING, ZSIZE, ZU, ZV};
 use tagloop::estimate::*;
 use tagloop::sensors::{true_range_m, PlateGeometry};
 

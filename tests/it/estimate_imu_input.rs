@@ -4,7 +4,7 @@
 
 use crate::support::estimate::*;
 use nalgebra::Vector3;
-use tagloop::estimate::ekf::PHI;
+use tagloop::estimate::beard9::PHI;
 use tagloop::estimate::*;
 
 const RATE_HZ: f64 = 120.0;

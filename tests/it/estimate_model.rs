@@ -11,8 +11,8 @@ use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
 use std::path::Path;
 use tagloop::camera::{Camera, Distortion, Mount};
-use tagloop::estimate::ekf::{self, Input, Model, State};
-use tagloop::estimate::fuse_camera::{CameraModel, ZHEADING, ZSIZE, ZU, ZV};
+use tagloop::estimate::beard9::{self, Input, Model, State};
+use tagloop::estimate::camera_model::{CameraModel, ZHEADING, ZSIZE, ZU, ZV};
 use tagloop::estimate::fuse_size::size_from_corners;
 use tagloop::estimate::{fuse_altimeter, fuse_heading, *};
 use tagloop::frames;
@@ -71,8 +71,8 @@ fn analytic_a_matches_numerical() {
             for _ in 0..200 {
                 let x = random_state(&mut rng);
                 let u = random_input(&mut rng, ff);
-                let a = ekf::jacobian_a(&m, &x, &u);
-                let an = ekf::jacobian_a_numerical(&m, &x, &u, 1e-6);
+                let a = beard9::jacobian_a(&m, &x, &u);
+                let an = beard9::jacobian_a_numerical(&m, &x, &u, 1e-6);
                 let err = (a - an).abs().max();
                 assert!(err < 1e-6, "{m:?} ff={ff}: |A - A_num| = {err}\n{a}\n{an}");
             }
@@ -97,7 +97,7 @@ fn errata_sign_of_last_row_theta_entry() {
         accel_z_mps2: -9.81,
         target: None,
     };
-    let a = ekf::jacobian_a(&m, &x, &u);
+    let a = beard9::jacobian_a(&m, &x, &u);
     let (sp, cp) = 0.2f64.sin_cos();
     let (st, ct) = 0.3f64.sin_cos();
     let corrected = (0.5 * sp + 0.7 * cp) * st / (ct * ct);
@@ -112,7 +112,7 @@ fn input_jacobian_matches_numerical() {
         for _ in 0..100 {
             let x = random_state(&mut rng);
             let u = random_input(&mut rng, false);
-            let g = ekf::jacobian_g(&m, &x, &u);
+            let g = beard9::jacobian_g(&m, &x, &u);
             let h = 1e-6;
             for j in 0..4 {
                 let (mut up, mut um) = (u, u);
@@ -123,7 +123,7 @@ fn input_jacobian_matches_numerical() {
                     up.accel_z_mps2 += h;
                     um.accel_z_mps2 -= h;
                 }
-                let col = (ekf::f(&m, &x, &up) - ekf::f(&m, &x, &um)) / (2.0 * h);
+                let col = (beard9::f(&m, &x, &up) - beard9::f(&m, &x, &um)) / (2.0 * h);
                 let err = (col - g.column(j)).abs().max();
                 assert!(err < 1e-6, "{m:?} input {j}: {err}");
             }

@@ -14,7 +14,7 @@ use crate::support::estimate::*;
 use nalgebra::{SMatrix, SVector, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use tagloop::estimate::fuse_camera::{CameraModel, ZHEADING, ZSIZE, ZU, ZV};
+use tagloop::estimate::camera_model::{CameraModel, ZHEADING, ZSIZE, ZU, ZV};
 use tagloop::estimate::imu_scale::{ImuScaleParams, NXS, SAZ, SGZ};
 use tagloop::estimate::*;
 

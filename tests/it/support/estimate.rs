@@ -6,9 +6,9 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use tagloop::camera::{Camera, CameraParams};
-use tagloop::estimate::ekf::{self, Cov, Input, Model, State};
+use tagloop::estimate::beard9::{self, Cov, Input, Model, State};
 use tagloop::estimate::fuse_altimeter;
-use tagloop::estimate::fuse_camera::{CameraModel, CameraVector};
+use tagloop::estimate::camera_model::{CameraModel, CameraVector};
 use tagloop::estimate::*;
 
 pub const TAG_SIZE_M: f64 = 0.4;
@@ -44,7 +44,7 @@ pub fn gauss(rng: &mut ChaCha8Rng) -> f64 {
 pub fn sample_cov(rng: &mut ChaCha8Rng, cov: &Cov) -> State {
     let eig = SymmetricEigen::new(*cov);
     let mut out = State::zeros();
-    for i in 0..ekf::NX {
+    for i in 0..beard9::NX {
         let l = eig.eigenvalues[i].max(0.0).sqrt();
         out += eig.eigenvectors.column(i) * (l * gauss(rng));
     }
@@ -110,9 +110,9 @@ impl OwnModelTruth {
 
     /// One Euler step with process noise `N(0, Q(x, u) h)`.
     pub fn step(&mut self, rng: &mut ChaCha8Rng, u: &Input, h: f64) {
-        let q = ekf::process_noise(&self.model, &self.noise, &self.x, u) * h;
+        let q = beard9::process_noise(&self.model, &self.noise, &self.x, u) * h;
         let w = sample_cov(rng, &q);
-        self.x += ekf::f(&self.model, &self.x, u) * h + w;
+        self.x += beard9::f(&self.model, &self.x, u) * h + w;
         self.x[PSI] = tagloop::frames::wrap_angle(self.x[PSI]);
         self.t_s += h;
     }
@@ -148,7 +148,7 @@ pub fn nominal_start() -> (State, Cov) {
     let x0 = State::from_column_slice(&[0.1, -0.1, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.3]);
     let sig = [0.05, 0.05, 0.1, 0.1, 0.1, 0.1, 0.02, 0.02, 0.05];
     let mut p0 = Cov::zeros();
-    for i in 0..ekf::NX {
+    for i in 0..beard9::NX {
         p0[(i, i)] = sig[i] * sig[i];
     }
     (x0, p0)

@@ -22,7 +22,7 @@
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
-use super::ekf::{self, State, NX, PHI, PSI, PX, PY, PZ, THETA};
+use super::beard9::{self, State, NX, PHI, PSI, PX, PY, PZ, THETA};
 use super::filter::{embed, nav, Core, Ctx, Layout, RUN_CENTER, RUN_HEADING, RUN_SIZE};
 use super::fuse_heading::{self, heading_from_points};
 use super::fuse_size::{self, size_from_corners};
@@ -795,9 +795,9 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
         }
         let result = if heading_forced || size_forced {
             // P was reset above: recompute P H^T and S.
-            ekf::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r)
+            beard9::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r)
         } else {
-            ekf::joseph_update_with(&mut c.x, &mut c.p, &h, &pht, &s, &nu, &r)
+            beard9::joseph_update_with(&mut c.x, &mut c.p, &h, &pht, &s, &nu, &r)
         };
         if result.is_err() {
             c.numerical_faults += 1;
