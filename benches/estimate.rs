@@ -13,7 +13,7 @@ use criterion::{black_box, criterion_group, criterion_main, Criterion};
 use nalgebra::Vector3;
 use std::time::{Duration, Instant};
 use tagloop::camera::{Camera, CameraParams};
-use tagloop::estimate::beard9::{self, Cov, Input, Model, State};
+use tagloop::estimate::beard9;
 use tagloop::estimate::imu_bias;
 use tagloop::estimate::imu_scale;
 use tagloop::estimate::*;

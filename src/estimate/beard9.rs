@@ -1,13 +1,6 @@
-//! The continuous-discrete EKF's state, propagation model and covariance algebra
-//! (Beard 2008, section 6.6, Algorithm 2).
-//!
-//! State (9): `x = (p_x, p_y, p_z, v_x, v_y, v_z, phi, theta, psi_rel)`:
-//! - `p = R_v^v1(psi) (p_quad - p_tag)`, the quadrotor relative to the tag centre in the
-//!   vehicle-1 frame (`p_z < 0` above the tag);
-//! - `v = R_v^v1(psi) (v_quad - v_tag)`, the relative velocity resolved in vehicle-1 (equal to
-//!   `p_dot` when the rotation of the vehicle-1 frame is neglected, as eqs. (20) and (33) do);
-//! - `phi, theta` the quadrotor's roll and pitch;
-//! - `psi_rel = psi - psi_t` the relative heading (section 7.5's `psi_tilde`).
+//! Beard's 9-state filter (Beard 2008, section 6.6, Algorithm 2, `model = "beard9"`): the
+//! propagation model of the navigation state ([`super::state`]), its Jacobians and process
+//! noise, and the Euler sub-step that advances the state and its covariance.
 //!
 //! Input `u`: gyro `(p, q, r)`, accelerometer `a_z = -F/m` (specific force, section 5.2), and
 //! optionally the target's communicated `V_t, u1, u2` (section 7.6 feedforward).
@@ -28,38 +21,15 @@
 //! transport terms `p_dot += psi_dot (p_y, -p_x, 0)` and `v_dot += psi_dot (v_y, -v_x, 0)`
 //! (`d/dt R_v^v1(psi) = psi_dot [[0, 1, 0], [-1, 0, 0], [0, 0, 0]] R_v^v1`).
 
-use nalgebra::{SMatrix, SVector, Vector3};
+use nalgebra::{SMatrix, Vector3};
 
+use super::kalman::{mul_sparse_t, symmetrize};
 use super::params::{MeanIntegration, ModelForm, ProcessNoise};
+use super::state::{Cov, State, NX, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
 use crate::frames::wrap_angle;
 
-/// Number of states.
-pub const NX: usize = 9;
-/// State indices.
-pub const PX: usize = 0;
-/// Index of `p_y`, vehicle-1, m.
-pub const PY: usize = 1;
-/// Index of `p_z`, vehicle-1 (negative above the tag), m.
-pub const PZ: usize = 2;
-/// Index of `v_x`, vehicle-1, m/s.
-pub const VX: usize = 3;
-/// Index of `v_y`, vehicle-1, m/s.
-pub const VY: usize = 4;
-/// Index of `v_z`, vehicle-1, m/s.
-pub const VZ: usize = 5;
-/// Index of the roll `phi`, rad.
-pub const PHI: usize = 6;
-/// Index of the pitch `theta`, rad.
-pub const THETA: usize = 7;
-/// Index of the relative heading `psi_rel = psi - psi_t`, rad.
-pub const PSI: usize = 8;
 /// Number of noisy inputs in `G` (gyro p, q, r and accelerometer a_z).
 pub const NU: usize = 4;
-
-/// The 9-state vector `(p, v, phi, theta, psi_rel)`.
-pub type State = SVector<f64, NX>;
-/// Covariance of the 9-state vector.
-pub type Cov = SMatrix<f64, NX, NX>;
 
 /// The target robot's communicated motion (section 7.6): `V_t`, `u1 = V_t_dot`,
 /// `u2 = psi_t_dot`.
@@ -410,29 +380,6 @@ pub fn jacobian_g_at(m: &Model, x: &State, pt: &Point) -> SMatrix<f64, NX, NU> {
     g
 }
 
-/// `M S^T` for a sparse `S` (`NX x K`) whose row `j` is non-zero in the columns `nz[j]`
-/// only: column `j` of the result is the sum of `M`'s columns `k in nz[j]` weighted by
-/// `S_jk`, added in ascending `k` as the dense product adds every `k`, so the result equals
-/// the dense one to the bit (the skipped terms are exact zeros; only the sign of an entry
-/// that is exactly zero could differ). `S M' = (M'^T S^T)^T` gives the left products.
-#[inline(always)]
-pub fn mul_sparse_t<const R: usize, const K: usize>(
-    m: &SMatrix<f64, R, K>,
-    s: &SMatrix<f64, NX, K>,
-    nz: &[&[usize]; NX],
-) -> SMatrix<f64, R, NX> {
-    let mut out = SMatrix::<f64, R, NX>::zeros();
-    for (j, cols) in nz.iter().enumerate() {
-        for &k in cols.iter() {
-            let w = s[(j, k)];
-            for i in 0..R {
-                out[(i, j)] += m[(i, k)] * w;
-            }
-        }
-    }
-    out
-}
-
 /// Columns of `G` that can be non-zero, row by row (either form, with frame rotation): the
 /// gyro through the Euler kinematics and the frame-rotation terms, `a_z` on the velocity rows.
 const G_NZ: [&[usize]; NX] = [
@@ -536,228 +483,10 @@ pub fn propagate_with(
     x[PSI] = wrap_angle(x[PSI]);
 }
 
-/// `P = (P + P^T) / 2` (any state dimension).
-pub fn symmetrize<const N: usize>(p: &mut SMatrix<f64, N, N>) {
-    for i in 0..N {
-        for j in (i + 1)..N {
-            let v = 0.5 * (p[(i, j)] + p[(j, i)]);
-            p[(i, j)] = v;
-            p[(j, i)] = v;
-        }
-    }
-}
-
-/// Variance floor and ceiling: a diagonal below the floor is raised to it; one above the
-/// ceiling is brought down by scaling its row and column (a congruence, so `P` stays PSD).
-pub fn limit_variances<const N: usize>(
-    p: &mut SMatrix<f64, N, N>,
-    floor: &[f64; N],
-    ceiling: &[f64; N],
-) {
-    for i in 0..N {
-        let d = p[(i, i)];
-        if d > ceiling[i] {
-            let s = (ceiling[i] / d).sqrt();
-            for j in 0..N {
-                p[(i, j)] *= s;
-                p[(j, i)] *= s;
-            }
-        } else if d < floor[i] || d.is_nan() {
-            p[(i, i)] = floor[i];
-        }
-    }
-}
-
-/// Why an update could not be computed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum UpdateError {
-    /// The innovation covariance is not positive definite.
-    SingularInnovation,
-    /// The result contains NaN or infinity.
-    NonFinite,
-}
-
-/// Kalman update in Joseph form, eq. (53) `P = (I - K H) P (I - K H)^T + K R K^T` (valid
-/// for any gain), symmetrised; Algorithm 2, lines 10-13, with `K = P H^T (R + H P H^T)^-1`.
-/// Unlike line 12's `(I - K H) P` it stays PSD under round-off and suboptimal gains. Leaves
-/// `x` and `P` untouched on error.
-pub fn joseph_update<const N: usize, const M: usize>(
-    x: &mut SVector<f64, N>,
-    p: &mut SMatrix<f64, N, N>,
-    h: &SMatrix<f64, M, N>,
-    innovation: &SVector<f64, M>,
-    r: &SMatrix<f64, M, M>,
-) -> Result<(), UpdateError> {
-    let pht = *p * h.transpose();
-    let s = h * pht + r;
-    joseph_update_with(x, p, h, &pht, &s, innovation, r)
-}
-
-/// [`joseph_update`] with `P H^T` and `S = H P H^T + R` already computed. The product form is
-/// evaluated by associativity without forming `I - K H`: with `A = (I - K H) P = P - K (P
-/// H^T)^T`, `P+ = A (I - K H)^T + K R K^T = A - (A H^T - K R) K^T` (exactly the Joseph
-/// product, at a third of the cost).
-pub fn joseph_update_with<const N: usize, const M: usize>(
-    x: &mut SVector<f64, N>,
-    p: &mut SMatrix<f64, N, N>,
-    h: &SMatrix<f64, M, N>,
-    pht: &SMatrix<f64, N, M>,
-    s: &SMatrix<f64, M, M>,
-    innovation: &SVector<f64, M>,
-    r: &SMatrix<f64, M, M>,
-) -> Result<(), UpdateError> {
-    let chol = s.cholesky().ok_or(UpdateError::SingularInnovation)?;
-    // K = P H^T S^-1  <=>  S K^T = H P (S symmetric).
-    let k = chol.solve(&pht.transpose()).transpose();
-    let a = *p - k * pht.transpose();
-    let mut p_new = a - (a * h.transpose() - k * r) * k.transpose();
-    symmetrize(&mut p_new);
-    let x_new = *x + k * innovation;
-    if !x_new.iter().all(|v| v.is_finite()) || !p_new.iter().all(|v| v.is_finite()) {
-        return Err(UpdateError::NonFinite);
-    }
-    *x = x_new;
-    x[PSI] = wrap_angle(x[PSI]);
-    *p = p_new;
-    Ok(())
-}
-
-/// Largest state dimension of the filters ([`crate::estimate::imu_scale::NXS`]).
-pub const NX_MAX: usize = 17;
-
-/// A filter's whole state and covariance (dimension `dim`, 9, 15 or 17; entries beyond `dim`
-/// are zero), for the NEES over every state.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FullState {
-    /// State dimension: 9, 15 or 17.
-    pub dim: usize,
-    /// State vector; entries beyond `dim` are zero.
-    pub x: SVector<f64, NX_MAX>,
-    /// Covariance; entries beyond `dim` are zero.
-    pub p: SMatrix<f64, NX_MAX, NX_MAX>,
-}
-
-impl FullState {
-    /// NEES of the whole state against `truth` (the first `dim` entries are used: navigation
-    /// states, then gyro and accelerometer biases).
-    pub fn nees(&self, truth: &SVector<f64, NX_MAX>) -> Option<f64> {
-        self.nees_of(truth, self.dim)
-    }
-
-    /// NEES of the first `dim` states (9, 15 or 17, at most the filter's) with their marginal
-    /// covariance, for a truth that has only those (a recording carries no scale factors).
-    pub fn nees_of(&self, truth: &SVector<f64, NX_MAX>, dim: usize) -> Option<f64> {
-        fn head<const D: usize>(s: &FullState, truth: &SVector<f64, NX_MAX>) -> Option<f64> {
-            nees::<D>(
-                &truth.fixed_rows::<D>(0).into_owned(),
-                &s.x.fixed_rows::<D>(0).into_owned(),
-                &s.p.fixed_view::<D, D>(0, 0).into_owned(),
-            )
-        }
-        match dim.min(self.dim) {
-            NX => head::<NX>(self, truth),
-            super::imu_bias::NXB => head::<{ super::imu_bias::NXB }>(self, truth),
-            NX_MAX => nees(truth, &self.x, &self.p),
-            _ => None,
-        }
-    }
-
-    /// The NEES's diagnosis by state: `e_i^2 / P_ii` for each of the first `dim` states (the
-    /// rest zero), with the heading error wrapped. A consistent filter averages 1 in every
-    /// entry; an entry far above 1 names the state whose covariance claims too much, one far
-    /// below the state it is too pessimistic about. (The full NEES also weighs the
-    /// correlations, so it is not the sum of these.)
-    pub fn normalized_errors_sq(&self, truth: &SVector<f64, NX_MAX>) -> [f64; NX_MAX] {
-        let mut e = truth - self.x;
-        e[PSI] = wrap_angle(e[PSI]);
-        std::array::from_fn(|i| {
-            if i < self.dim {
-                e[i] * e[i] / self.p[(i, i)]
-            } else {
-                0.0
-            }
-        })
-    }
-}
-
-/// Estimated IMU biases with their standard deviations.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ImuBiasEstimate {
-    /// Gyro bias, body frame, rad/s.
-    pub gyro_radps: Vector3<f64>,
-    /// Standard deviation of each gyro bias, rad/s.
-    pub gyro_sigma_radps: Vector3<f64>,
-    /// Accelerometer bias, body frame, m/s^2.
-    pub accel_mps2: Vector3<f64>,
-    /// Standard deviation of each accelerometer bias, m/s^2.
-    pub accel_sigma_mps2: Vector3<f64>,
-}
-
-/// The filter's output: state, covariance, time and validity.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Estimate {
-    /// Time of the estimate (the newest event fused or predicted to), s.
-    pub t_s: f64,
-    /// The nine navigation states and their covariance (every filter has them).
-    pub x: State,
-    /// Covariance of the nine navigation states.
-    pub p: Cov,
-    /// The filter has a fix on the tag and it is not older than the lost timeout.
-    pub valid: bool,
-    /// The IMU biases, for a filter that estimates them.
-    pub imu_bias: Option<ImuBiasEstimate>,
-    /// Every state, for consistency checks.
-    pub full: FullState,
-}
-
-impl Estimate {
-    /// Relative position `p` (quadrotor relative to the tag, vehicle-1), m.
-    pub fn position_m(&self) -> Vector3<f64> {
-        Vector3::new(self.x[PX], self.x[PY], self.x[PZ])
-    }
-    /// Relative velocity resolved in vehicle-1, m/s.
-    pub fn velocity_mps(&self) -> Vector3<f64> {
-        Vector3::new(self.x[VX], self.x[VY], self.x[VZ])
-    }
-    /// Roll `phi`, rad.
-    pub fn roll_rad(&self) -> f64 {
-        self.x[PHI]
-    }
-    /// Pitch `theta`, rad.
-    pub fn pitch_rad(&self) -> f64 {
-        self.x[THETA]
-    }
-    /// `psi_rel = psi - psi_t`, rad.
-    pub fn psi_rel_rad(&self) -> f64 {
-        self.x[PSI]
-    }
-    /// Standard deviation of state `i`.
-    pub fn sigma(&self, i: usize) -> f64 {
-        self.p[(i, i)].max(0.0).sqrt()
-    }
-    /// Height above the tag plate, `-p_z`, m.
-    pub fn height_above_tag_m(&self) -> f64 {
-        -self.x[PZ]
-    }
-}
-
-/// Normalised estimation error squared `e^T P^-1 e`, `e = x_true - x_hat` with the heading
-/// error wrapped; `None` if `P` is not positive definite. Any state layout whose first nine
-/// entries are the navigation states of [`State`].
-pub fn nees<const N: usize>(
-    x_true: &SVector<f64, N>,
-    est: &SVector<f64, N>,
-    p: &SMatrix<f64, N, N>,
-) -> Option<f64> {
-    let mut e = x_true - est;
-    e[PSI] = wrap_angle(e[PSI]);
-    let chol = p.cholesky()?;
-    Some(e.dot(&chol.solve(&e)))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::SVector;
 
     fn models() -> Vec<Model> {
         let mut out = Vec::new();

@@ -1,15 +1,16 @@
 //! Camera measurement model: the tag centre pixel (eqs. 55-56), the image heading (57) and the
 //! pixel size `eps_s`, through the **exact** projection of [`crate::camera::Camera`] (section
 //! 5.3 mounting, tilt, offset, distortion), with numerical central-difference Jacobians, or
-//! the small-angle model of section 6.6 for comparison.
+//! the small-angle model of section 6.6 for comparison. The filter's camera update is in
+//! [`super::fuse_camera`]; the (re)initialisation from a frame uses the inverse models here
+//! ([`CameraModel::position_from_size`], [`CameraModel::psi_rel_from_heading`]).
 //!
 //! Geometry: the tag centre is the origin of the relative frame, so seen from the quadrotor it
 //! is at `-p` in vehicle-1 and at `p^b = R_v1^b(phi, theta) (-p)` in body coordinates
 //! (`R_v1^b = R_phi R_theta`, errata item 4); [`Camera::point_in_camera`]'s transform (offset
 //! and tilt) and [`Camera::project_camera`] give the pixel. The tag's border corners are
 //! `-p + (S/2)(+-fwd +- right)` with `fwd = (cos psi_rel, -sin psi_rel, 0)` and
-//! `right = (sin psi_rel, cos psi_rel, 0)` in vehicle-1 (see [`super::fuse_heading`]).
-//!
+//! `right = (sin psi_rel, cos psi_rel, 0)` in vehicle-1 (see **Heading** below).
 //!
 //! A tag need not sit at the plate centre (the relative frame's origin): a tag of edge
 //! `size_m` with centre offset `(o_f, o_r)` in the plate frame (forward along the robot's
@@ -19,15 +20,26 @@
 //!
 //! Measurement vector `z = (u, v, heading, eps_s)`: OpenCV pixels of the centre (so
 //! `eps_x = u - cx`, `eps_y = v - cy`), radians, pixels.
+//!
+//! **Heading** (eq. 57 in the crate convention): the angle of the tag's forward direction
+//! (centre to the middle of its top edge) measured in the image from `-y` (body forward)
+//! towards `+x` (body right), wrapped to (-pi, pi]. In vehicle-1 the tag's forward axis is
+//! `R_v^v1(psi) (cos psi_t, sin psi_t, 0) = (cos(-psi_rel), sin(-psi_rel), 0)` and its right
+//! axis `(sin psi_rel, cos psi_rel, 0)`. The exact model projects the tag centre and its
+//! top-edge corners and measures the angle between them in the image; a level quadrotor sees
+//! `-psi_rel` (Beard's `pi/2 + psi` with the `pi/2` removed by measuring from the image `-y`
+//! axis, and the sign fixed by `psi_rel = psi - psi_t`).
+//!
+//! **Size** `eps_s` (section 7.1, Fig. 18): the square root of the area of the tag's projected
+//! quad (its black border), AprilTag's size convention. The exact model projects the four
+//! border corners and takes the square root of the shoelace area, so it accounts for tilt,
+//! perspective and the camera mounting; looking straight down it equals `f S / h` with
+//! `h = -p_z` the height above the tag, the small-angle model.
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
-use super::beard9::{self, State, NX, PHI, PSI, PX, PY, PZ, THETA};
-use super::filter::{embed, nav, Core, Ctx, Layout, RUN_CENTER, RUN_HEADING, RUN_SIZE};
-use super::fuse_heading::{self, heading_from_points};
-use super::fuse_size::{self, size_from_corners};
 use super::params::{CameraModelForm, CenterModel, CornerModel};
-use super::report::{FuseOutcome, GateDecision, InitKind, PartReport, Rejection, UpdateReport};
+use super::state::{State, NX, PHI, PSI, PX, PY, PZ, THETA};
 use crate::camera::Camera;
 use crate::frames::{self, wrap_angle};
 
@@ -418,8 +430,8 @@ impl CameraModel {
         Some(CameraVector::new(
             ex + k.cx,
             ey + k.cy,
-            fuse_heading::predict_small_angle(x),
-            fuse_size::predict_small_angle(x, self.focal_px(), self.tag_size_m)?,
+            heading_small_angle(x),
+            size_small_angle(x, self.focal_px(), self.tag_size_m)?,
         ))
     }
 
@@ -594,7 +606,7 @@ impl CameraModel {
             let slope = wrap_angle(zp[ZHEADING] - zm[ZHEADING]) / (2.0 * h);
             // d(heading)/d(psi_rel) = -1 for a level camera; keep that if the slope degenerates.
             let slope = if slope.abs() > 0.1 { slope } else { -1.0 };
-            let step = fuse_heading::innovation(heading_rad, z[ZHEADING]) / slope;
+            let step = heading_innovation(heading_rad, z[ZHEADING]) / slope;
             xs[PSI] = wrap_angle(xs[PSI] + step);
             if step.abs() < 1e-12 {
                 break;
@@ -604,212 +616,33 @@ impl CameraModel {
     }
 }
 
-// ----- fusion (the filter's camera update: centre, heading and size together) -----
+/// Heading of the image vector from `center` to `top_mid`, rad in (-pi, pi] (the crate's
+/// convention, written once in [`crate::pixels`]).
+pub use crate::pixels::heading_from_points;
 
-impl<const N: usize, L: Layout<N>> Ctx<N, L> {
-    pub(super) fn fuse_camera(
-        &self,
-        c: &mut Core<N>,
-        t_s: f64,
-        m: &CameraMeasurement,
-    ) -> FuseOutcome {
-        self.fuse_camera_with(c, t_s, m, &self.camera)
+/// Small-angle heading model (level camera): `-psi_rel`.
+fn heading_small_angle(x: &State) -> f64 {
+    wrap_angle(-x[PSI])
+}
+
+/// Heading innovation `y - h`, wrapped to (-pi, pi].
+pub fn heading_innovation(measured_rad: f64, predicted_rad: f64) -> f64 {
+    wrap_angle(measured_rad - predicted_rad)
+}
+
+/// Square root of the area of a quad given by its corners in cyclic order, px (the crate's
+/// `eps_s`, written once in [`crate::pixels`]).
+pub fn size_from_corners(c: &[[f64; 2]; 4]) -> f64 {
+    crate::pixels::size_px(c)
+}
+
+/// Small-angle size model `eps_s = f S / (-p_z)`; `None` unless the quadrotor is above the tag.
+fn size_small_angle(x: &State, focal_px: f64, tag_size_m: f64) -> Option<f64> {
+    let h = -x[PZ];
+    if h <= 1e-6 {
+        return None;
     }
-
-    /// A frame's measurement set: each tag's measurement fused in turn with its own geometry
-    /// (sequential updates; the tags' pixel errors are independent, so this equals one
-    /// stacked update of the linearised model, and it keeps each tag's chi-square gates).
-    /// Only the first may initialise or reacquire (a later one can still force a re-admission
-    /// like any frame); the outcome reported is the first's.
-    pub(super) fn fuse_camera_set(
-        &self,
-        c: &mut Core<N>,
-        t_s: f64,
-        set: &CameraSet,
-    ) -> FuseOutcome {
-        let mut first = None;
-        for (m, tag) in set.items() {
-            let model = self.camera.with_tag(tag.size_m, tag.offset_m);
-            if first.is_some() && !c.initialized {
-                break;
-            }
-            // A further tag updates only: whether the frame reacquires is the first's call.
-            if first.is_some() && t_s - c.last_fix_s > self.params.timing.lost_timeout_s {
-                break;
-            }
-            let out = self.fuse_camera_with(c, t_s, m, &model);
-            first.get_or_insert(out);
-        }
-        first.unwrap_or(FuseOutcome::Rejected(Rejection::Invalid))
-    }
-
-    pub(super) fn fuse_camera_with(
-        &self,
-        c: &mut Core<N>,
-        t_s: f64,
-        m: &CameraMeasurement,
-        model: &CameraModel,
-    ) -> FuseOutcome {
-        let prm = &self.params.camera;
-        if !c.initialized {
-            return self.initialize_with(c, t_s, m, InitKind::First, model);
-        }
-        if t_s - c.last_fix_s > self.params.timing.lost_timeout_s {
-            return self.initialize_with(c, t_s, m, InitKind::Reacquired, model);
-        }
-        let Some((z, jac9)) =
-            model.predict_with_jacobian(&nav(&c.x), prm.jacobian_step_m, prm.jacobian_step_rad)
-        else {
-            return FuseOutcome::Rejected(Rejection::Geometry);
-        };
-        let jac: SMatrix<f64, NZ, N> = embed(&jac9);
-        let use_heading = prm.heading_enabled && m.heading_rad.is_some();
-        let use_size = prm.size_enabled && m.size_px.is_some();
-        let present = [true, true, use_heading, use_size];
-        let mut nu = SVector::<f64, NZ>::zeros();
-        nu[ZU] = m.center_px[0] - z[ZU];
-        nu[ZV] = m.center_px[1] - z[ZV];
-        if let Some(h) = m.heading_rad.filter(|_| use_heading) {
-            nu[ZHEADING] = fuse_heading::innovation(h, z[ZHEADING]);
-        }
-        if let Some(s) = m.size_px.filter(|_| use_size) {
-            nu[ZSIZE] = s - z[ZSIZE];
-        }
-        let sig = match &prm.noise_by_size {
-            Some(law) => {
-                let [c, h, s] = law.sigmas(m.size_px.unwrap_or(z[ZSIZE]));
-                [c, c, h, s]
-            }
-            None => [
-                prm.pixel_sigma_px,
-                prm.pixel_sigma_px,
-                prm.heading_sigma_rad,
-                prm.size_sigma_px,
-            ],
-        };
-        let pht = c.p * jac.transpose();
-        let s_full = jac * pht;
-        // NIS of the centre (2 dof), heading and size (1 dof each), and all present parts.
-        let mut s_c = s_full.fixed_view::<2, 2>(0, 0).into_owned();
-        s_c[(0, 0)] += sig[0] * sig[0];
-        s_c[(1, 1)] += sig[1] * sig[1];
-        let nu_c = nu.fixed_rows::<2>(0).into_owned();
-        let Some(nis_c) = s_c.cholesky().map(|ch| nu_c.dot(&ch.solve(&nu_c))) else {
-            return FuseOutcome::Rejected(Rejection::Numerical);
-        };
-        let nis_1 = |i: usize| nu[i] * nu[i] / (s_full[(i, i)] + sig[i] * sig[i]);
-        let mut s_all = s_full;
-        for i in 0..NZ {
-            s_all[(i, i)] += sig[i] * sig[i];
-        }
-        let (mut s_mask, mut nu_mask) = (s_all, nu);
-        for i in 0..NZ {
-            if !present[i] {
-                for j in 0..NZ {
-                    s_mask[(i, j)] = 0.0;
-                    s_mask[(j, i)] = 0.0;
-                }
-                s_mask[(i, i)] = 1.0;
-                nu_mask[i] = 0.0;
-            }
-        }
-        let dof = present.iter().filter(|p| **p).count();
-        let camera_nis = s_mask
-            .cholesky()
-            .map(|ch| (nu_mask.dot(&ch.solve(&nu_mask)), dof));
-
-        let max_run = prm.max_consecutive_rejections;
-        let center = PartReport {
-            nis: nis_c,
-            dof: 2,
-            decision: self.gate(
-                nis_c,
-                prm.center_gate_chi2,
-                &mut c.gate_runs[RUN_CENTER],
-                max_run,
-            ),
-        };
-        if center.decision == GateDecision::Forced && nis_c > prm.forced_reinit_nis {
-            return self.initialize_with(c, t_s, m, InitKind::Forced, model);
-        }
-        let part = |i: usize, gate: f64, run: &mut u32| {
-            let nis = nis_1(i);
-            PartReport {
-                nis,
-                dof: 1,
-                decision: self.gate(nis, gate, run, max_run),
-            }
-        };
-        let heading = use_heading.then(|| {
-            part(
-                ZHEADING,
-                prm.heading_gate_chi2,
-                &mut c.gate_runs[RUN_HEADING],
-            )
-        });
-        let size = use_size.then(|| part(ZSIZE, prm.size_gate_chi2, &mut c.gate_runs[RUN_SIZE]));
-        let report = UpdateReport {
-            center: Some(center),
-            heading,
-            size,
-            camera_nis,
-            ..Default::default()
-        };
-        let heading_forced = heading.is_some_and(|h| h.decision == GateDecision::Forced);
-        let size_forced = size.is_some_and(|s| s.decision == GateDecision::Forced);
-        if heading_forced {
-            Self::reset_block(
-                &mut c.p,
-                &[PSI],
-                &[self.params.init.heading_sigma_rad.powi(2)],
-            );
-        }
-        if size_forced {
-            let var = (self.params.init.range_sigma_frac * (-c.x[PZ]).abs().max(0.1)).powi(2);
-            Self::reset_block(&mut c.p, &[PZ], &[var]);
-        }
-        let fused = [
-            center.fused(),
-            center.fused(),
-            heading.is_some_and(|h| h.fused()),
-            size.is_some_and(|s| s.fused()),
-        ];
-        if !fused.iter().any(|f| *f) {
-            return FuseOutcome::Updated(report);
-        }
-        // One update with the fused rows; the others get zero rows (no effect on K or P).
-        let mut h = jac;
-        let (mut pht, mut s) = (pht, s_all);
-        let mut r = SMatrix::<f64, NZ, NZ>::identity();
-        for i in 0..NZ {
-            if fused[i] {
-                r[(i, i)] = sig[i] * sig[i];
-            } else {
-                h.row_mut(i).fill(0.0);
-                pht.column_mut(i).fill(0.0);
-                s.row_mut(i).fill(0.0);
-                s.column_mut(i).fill(0.0);
-                s[(i, i)] = 1.0;
-                nu[i] = 0.0;
-            }
-        }
-        let result = if heading_forced || size_forced {
-            // P was reset above: recompute P H^T and S.
-            beard9::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r)
-        } else {
-            beard9::joseph_update_with(&mut c.x, &mut c.p, &h, &pht, &s, &nu, &r)
-        };
-        if result.is_err() {
-            c.numerical_faults += 1;
-            return FuseOutcome::Rejected(Rejection::Numerical);
-        }
-        self.limit(&mut c.p);
-        if center.fused() {
-            c.last_fix_s = t_s;
-            c.frames_since_init = c.frames_since_init.saturating_add(1);
-        }
-        FuseOutcome::Updated(report)
-    }
+    Some(focal_px * tag_size_m / h)
 }
 
 #[cfg(test)]

@@ -1,8 +1,10 @@
-//! The estimator object: prediction from the IMU, the event machinery (delayed fusion
-//! through the history, time checks, counting) and the two state layouts. The measurement
-//! updates live beside their models, one file per measurement as in PX4's ekf2
-//! ([`super::fuse_altimeter`], [`super::camera_model`]), the initialisation in
-//! `init.rs`, and the report types in [`super::report`].
+//! The filter over one state layout, [`Filter`]: prediction from the IMU and the event
+//! machinery (delayed fusion through the history, time checks, counting), written once for
+//! every [`Layout`]. The measurement updates live beside their models, one file per
+//! measurement as in PX4's ekf2 ([`super::fuse_altimeter`], [`super::fuse_camera`],
+//! [`super::fuse_accel`]); the machinery applies them through the traits below
+//! (`AltimeterUpdate`, `CameraUpdate`, `SpecificForceUpdate`), so it depends on none of
+//! them. The initialisation is in `init.rs`, the report types in [`super::report`].
 //!
 //! Timing convention: an IMU sample at `t_k` is held (zero-order hold) until the next sample;
 //! the filter propagates with the held input to whatever time the next event carries (an IMU
@@ -11,21 +13,19 @@
 
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use super::beard9::{
-    self, Cov, Estimate, ImuBiasEstimate, ImuInput, Model, State, TargetFeedforward, NX, PHI, PSI,
-    THETA, VX, VY, VZ,
-};
-use super::fuse_altimeter::Plate;
+use super::beard9::{self, ImuInput, Model, TargetFeedforward};
 use super::camera_model::{CameraMeasurement, CameraModel, CameraSet, ZHEADING, ZSIZE, ZU, ZV};
 use super::history::History;
-use super::imu_bias::{self, BAX, BGX, NXB};
-use super::imu_scale;
+use super::imu_bias::{BAX, BGX, NXB};
+use super::kalman;
+use super::layout::Layout;
 use super::lpf::Lpf3;
 use super::params::{AccelZInput, EstimatorParams, FilterModel, ImuInputForm, TargetAccelInput};
-pub use super::report::{
-    Counters, EstimateError, FuseOutcome, GateDecision, InitKind, PartReport, Rejection, Source,
-    Status, UpdateReport,
+use super::report::{
+    Counters, Estimate, EstimateError, FullState, FuseOutcome, GateDecision, ImuBiasEstimate,
+    InitKind, PartReport, Rejection, Source, Status, UpdateReport,
 };
+use super::state::{nav, Cov, State, NX, PHI, PSI, THETA, VX, VY, VZ};
 use crate::camera::Camera;
 use crate::params::Validate;
 
@@ -35,95 +35,37 @@ pub(super) const RUN_CENTER: usize = 1;
 pub(super) const RUN_HEADING: usize = 2;
 pub(super) const RUN_SIZE: usize = 3;
 
-/// The state layout of a filter: its propagation model, initial covariance and variance
-/// limits. The measurement updates are written once, generic over the layout: the navigation
-/// states are the first nine of every layout ([`NX`], same indices), and the measurement
-/// Jacobians get zero columns for the rest.
-pub trait Layout<const N: usize>: std::fmt::Debug + Clone + Copy + Send + Sync + 'static {
-    /// Which filter this is.
-    const MODEL: FilterModel;
-    /// One sub-step of the state and covariance with the held input.
-    fn propagate(
-        model: &Model,
-        prm: &EstimatorParams,
-        x: &mut SVector<f64, N>,
-        p: &mut SMatrix<f64, N, N>,
-        u: &ImuInput,
-        h: f64,
-    );
-    /// Variances of the non-navigation states at start-up, and their floor and ceiling.
-    fn extra_variances(prm: &EstimatorParams) -> ([f64; N], [f64; N], [f64; N]);
+/// The robot's top plate: a square of edge `size_m` centred on the tag, aligned with it (the
+/// second surface of the altimeter model, [`super::fuse_altimeter`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plate {
+    /// Edge of the square plate, m.
+    pub size_m: f64,
 }
 
-/// Beard's 9-state filter (section 6.6): [`beard9::propagate`] with `a_z` only.
-#[derive(Debug, Clone, Copy)]
-pub struct Beard9;
-
-impl Layout<NX> for Beard9 {
-    const MODEL: FilterModel = FilterModel::Beard9;
-    fn propagate(
-        model: &Model,
-        prm: &EstimatorParams,
-        x: &mut State,
-        p: &mut Cov,
-        u: &ImuInput,
-        h: f64,
-    ) {
-        beard9::propagate_with(
-            model,
-            &prm.process_noise,
-            x,
-            p,
-            &u.beard9(),
-            h,
-            prm.prediction.integration,
-        );
-    }
-    fn extra_variances(_: &EstimatorParams) -> ([f64; NX], [f64; NX], [f64; NX]) {
-        ([0.0; NX], [0.0; NX], [0.0; NX])
-    }
+/// The altimeter update ([`super::fuse_altimeter`]), as the event machinery applies it.
+pub(super) trait AltimeterUpdate<const N: usize> {
+    /// Fuses the range `range_m` sampled at `t_s` into `c`, which is at `t_s`.
+    fn fuse_altimeter(&self, c: &mut Core<N>, t_s: f64, range_m: f64) -> FuseOutcome;
 }
 
-/// The bias-aware 15-state filter ([`imu_bias`]).
-#[derive(Debug, Clone, Copy)]
-pub struct ImuBias15;
+/// The camera update ([`super::fuse_camera`]), as the event machinery applies it.
+pub(super) trait CameraUpdate<const N: usize> {
+    /// Fuses (or initialises from) one tag measurement captured at `t_s` into `c`.
+    fn fuse_camera(&self, c: &mut Core<N>, t_s: f64, m: &CameraMeasurement) -> FuseOutcome;
+    /// Fuses one frame's measurements of several tags captured at `t_s` into `c`.
+    fn fuse_camera_set(&self, c: &mut Core<N>, t_s: f64, set: &CameraSet) -> FuseOutcome;
+}
 
-impl Layout<NXB> for ImuBias15 {
-    const MODEL: FilterModel = FilterModel::ImuBias;
-    fn propagate(
-        model: &Model,
-        prm: &EstimatorParams,
-        x: &mut imu_bias::StateB,
-        p: &mut imu_bias::CovB,
-        u: &ImuInput,
-        h: f64,
-    ) {
-        imu_bias::propagate_with(
-            model,
-            &prm.process_noise,
-            &prm.imu_bias,
-            x,
-            p,
-            u,
-            h,
-            prm.prediction.integration,
-        );
-    }
-    fn extra_variances(prm: &EstimatorParams) -> ([f64; NXB], [f64; NXB], [f64; NXB]) {
-        let b = &prm.imu_bias;
-        let (mut init, mut floor, mut ceil) = ([0.0; NXB], [0.0; NXB], [0.0; NXB]);
-        for k in 0..3 {
-            init[BGX + k] = b.gyro_bias_sigma_radps.powi(2);
-            init[BAX + k] = b.accel_bias_sigma_mps2.powi(2);
-            // Floors far below any reachable variance (they only guard round-off); ceilings at
-            // 10x the turn-on spread, so a long coast cannot inflate the bias beyond belief.
-            floor[BGX + k] = 1e-14;
-            floor[BAX + k] = 1e-12;
-            ceil[BGX + k] = 100.0 * init[BGX + k];
-            ceil[BAX + k] = 100.0 * init[BAX + k];
-        }
-        (init, floor, ceil)
-    }
+/// The specific-force observation of the accelerometer bias ([`super::fuse_accel`]), as the
+/// event machinery applies it with every IMU sample.
+pub(super) trait SpecificForceUpdate<const N: usize> {
+    /// Whether this filter fuses the specific force.
+    fn fuses_specific_force(&self) -> bool;
+    /// Adds the held sample's horizontal specific force over `dt_s` to the window.
+    fn accumulate_specific_force(&self, c: &mut Core<N>, held: &ImuInput, dt_s: f64);
+    /// Fuses the window's mean once it is complete.
+    fn fuse_specific_force(&self, c: &mut Core<N>) -> Option<PartReport>;
 }
 
 /// Everything the history snapshots: the part of the filter that events change.
@@ -154,7 +96,7 @@ pub(super) enum Event {
     Camera(CameraMeasurement),
     /// Several tags of one frame.
     CameraSet(CameraSet),
-    /// Marks a state set by [`Ekf::reset_to`].
+    /// Marks a state set by [`Filter::reset_to`].
     Reset,
 }
 
@@ -176,7 +118,7 @@ pub(super) struct Ctx<const N: usize, L> {
 /// the module docs of [`crate::estimate`], for one state layout `L` of dimension `N`.
 #[derive(Debug, Clone)]
 pub struct Filter<const N: usize, L: Layout<N>> {
-    ctx: Ctx<N, L>,
+    pub(super) ctx: Ctx<N, L>,
     core: Core<N>,
     history: History<Core<N>, Event>,
     counters: Counters,
@@ -184,8 +126,8 @@ pub struct Filter<const N: usize, L: Layout<N>> {
     /// Low-passed accelerometer, for [`Filter::external_accel_v1_mps2`].
     accel: Lpf3,
     last_imu_s: Option<f64>,
-    last_alt_s: Option<f64>,
-    last_cam_s: Option<f64>,
+    pub(super) last_alt_s: Option<f64>,
+    pub(super) last_cam_s: Option<f64>,
 }
 
 impl<const N: usize, L: Layout<N>> Filter<N, L> {
@@ -355,7 +297,11 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
     }
 
     /// Admissibility of a measurement time relative to the IMU clock and the history.
-    fn check_time(&self, t_s: f64, last_same_sensor: Option<f64>) -> Result<(), Rejection> {
+    pub(super) fn check_time(
+        &self,
+        t_s: f64,
+        last_same_sensor: Option<f64>,
+    ) -> Result<(), Rejection> {
         let tm = &self.ctx.params.timing;
         let Some(now) = self.last_imu_s else {
             return Err(Rejection::NoImu);
@@ -372,95 +318,9 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         Ok(())
     }
 
-    /// Altimeter range (m) sampled at `t_capture_s`: eq. (54) for a tilted sonar over the
-    /// ground (see [`super::fuse_altimeter`]). Before the first camera fix the reading is
-    /// only kept for the initial height (`NoFix`).
-    pub fn fuse_altimeter(&mut self, t_capture_s: f64, range_m: f64) -> FuseOutcome {
-        let out = self.fuse_altimeter_inner(t_capture_s, range_m);
-        self.count(Source::Altimeter, &out);
-        out
-    }
-
-    fn fuse_altimeter_inner(&mut self, t_s: f64, range_m: f64) -> FuseOutcome {
-        let a = &self.ctx.params.altimeter;
-        if !t_s.is_finite() || !range_m.is_finite() {
-            return FuseOutcome::Rejected(Rejection::NonFinite);
-        }
-        if !a.enabled {
-            return FuseOutcome::Rejected(Rejection::Disabled);
-        }
-        if range_m < a.min_range_m || range_m > a.max_range_m {
-            return FuseOutcome::Rejected(Rejection::OutOfRange);
-        }
-        if let Err(r) = self.check_time(t_s, self.last_alt_s) {
-            return FuseOutcome::Rejected(r);
-        }
-        self.last_alt_s = Some(t_s);
-        self.insert(t_s, Event::Altimeter(range_m))
-    }
-
-    /// A camera frame's tag measurement, captured (exposure time) at `t_capture_s`. A frame
-    /// older than the newest IMU sample is fused at its capture time and the later samples
-    /// are re-propagated (delayed fusion). The centre, heading and size parts are gated
-    /// separately with chi-square tests on their NIS and fused together in one Joseph-form
-    /// update. Without a fix (start-up, or no fused frame for `lost_timeout_s`) the frame
-    /// initialises the relative position instead. A part failing its gate
-    /// `max_consecutive_rejections` times in a row is re-admitted, so the filter cannot lock
-    /// itself out: the centre is fused ungated, or re-initialises the position if its NIS
-    /// exceeds `forced_reinit_nis` (a persistent gross error); the heading and size are fused
-    /// after resetting the variance of the state they observe.
-    pub fn fuse_camera(&mut self, t_capture_s: f64, m: &CameraMeasurement) -> FuseOutcome {
-        let out = self.fuse_camera_inner(t_capture_s, m);
-        self.count(Source::Camera, &out);
-        out
-    }
-
-    /// One frame's measurements of several of the plate's tags, each with its tag's size and
-    /// offset ([`CameraSet`]), fused in turn at `t_capture_s` as [`Filter::fuse_camera`] does
-    /// (delayed fusion included); counted as one camera frame.
-    pub fn fuse_camera_set(&mut self, t_capture_s: f64, set: &CameraSet) -> FuseOutcome {
-        let items = set.items();
-        let out = if items.is_empty() {
-            FuseOutcome::Rejected(Rejection::Invalid)
-        } else if !t_capture_s.is_finite() || !set.is_finite() {
-            FuseOutcome::Rejected(Rejection::NonFinite)
-        } else if items
-            .iter()
-            .any(|(m, g)| m.size_px.is_some_and(|s| s <= 0.0) || g.size_m <= 0.0)
-        {
-            FuseOutcome::Rejected(Rejection::Invalid)
-        } else if !self.ctx.params.camera.enabled {
-            FuseOutcome::Rejected(Rejection::Disabled)
-        } else if let Err(r) = self.check_time(t_capture_s, self.last_cam_s) {
-            FuseOutcome::Rejected(r)
-        } else {
-            self.last_cam_s = Some(t_capture_s);
-            self.insert(t_capture_s, Event::CameraSet(*set))
-        };
-        self.count(Source::Camera, &out);
-        out
-    }
-
-    fn fuse_camera_inner(&mut self, t_s: f64, m: &CameraMeasurement) -> FuseOutcome {
-        if !t_s.is_finite() || !m.is_finite() {
-            return FuseOutcome::Rejected(Rejection::NonFinite);
-        }
-        if m.size_px.is_some_and(|s| s <= 0.0) {
-            return FuseOutcome::Rejected(Rejection::Invalid);
-        }
-        if !self.ctx.params.camera.enabled {
-            return FuseOutcome::Rejected(Rejection::Disabled);
-        }
-        if let Err(r) = self.check_time(t_s, self.last_cam_s) {
-            return FuseOutcome::Rejected(r);
-        }
-        self.last_cam_s = Some(t_s);
-        self.insert(t_s, Event::Camera(*m))
-    }
-
     /// Applies an event now or, if it is older than the current estimate, at its time
     /// through the history.
-    fn insert(&mut self, t_s: f64, event: Event) -> FuseOutcome {
+    pub(super) fn insert(&mut self, t_s: f64, event: Event) -> FuseOutcome {
         if t_s >= self.core.t_s {
             let out = self.ctx.apply(&mut self.core, t_s, &event);
             self.history.push(t_s, event, self.core.clone());
@@ -484,7 +344,7 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         }
     }
 
-    fn count(&mut self, source: Source, out: &FuseOutcome) {
+    pub(super) fn count(&mut self, source: Source, out: &FuseOutcome) {
         let c = &mut self.counters;
         match out {
             FuseOutcome::Rejected(r) => c.reject(source, *r),
@@ -546,7 +406,7 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
     /// The current estimate (at the newest event's time).
     pub fn estimate(&self) -> Estimate {
         let (x, p) = (&self.core.x, &self.core.p);
-        let mut full = beard9::FullState {
+        let mut full = FullState {
             dim: N,
             x: SVector::zeros(),
             p: SMatrix::zeros(),
@@ -621,7 +481,7 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         let a = self.accel.output()?;
         let x = &self.core.x;
         let (ax, ay) = (a.x - x[BAX], a.y - x[BAX + 1]);
-        let r = crate::frames::body_from_vehicle1(x[beard9::PHI], x[beard9::THETA]).transpose();
+        let r = crate::frames::body_from_vehicle1(x[PHI], x[THETA]).transpose();
         Some(nalgebra::Vector2::new(
             r[(0, 0)] * ax + r[(0, 1)] * ay,
             r[(1, 0)] * ax + r[(1, 1)] * ay,
@@ -654,7 +514,7 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         c.x.fixed_rows_mut::<NX>(0).copy_from(x);
         c.p = SMatrix::from_diagonal(&SVector::from(init));
         c.p.fixed_view_mut::<NX, NX>(0, 0).copy_from(p);
-        beard9::symmetrize(&mut c.p);
+        kalman::symmetrize(&mut c.p);
         c.initialized = true;
         c.last_fix_s = t_s;
         c.frames_since_init = self.ctx.params.camera.frames_to_valid;
@@ -668,157 +528,6 @@ impl<const N: usize, L: Layout<N>> Filter<N, L> {
         self.last_cam_s = None;
     }
 }
-
-/// The estimator: Beard's 9-state filter or the bias-aware 15-state filter, as
-/// `model` in the parameters selects; both are [`Filter`] over their [`Layout`].
-// One filter per estimator, created once and moved rarely: the 15-state variant's inline
-// size (its covariance) is not worth a heap indirection on every call.
-#[allow(clippy::large_enum_variant)]
-#[derive(Debug, Clone)]
-pub enum Ekf {
-    /// Beard's 9-state filter (section 6.6).
-    Beard9(Filter<NX, Beard9>),
-    /// The 15-state filter with gyro and accelerometer biases.
-    ImuBias(Filter<NXB, ImuBias15>),
-    /// `imu_bias` with `[imu_scale] enabled = true` ([`super::imu_scale`], 17 states).
-    ImuScale(Filter<{ imu_scale::NXS }, imu_scale::ImuScale17>),
-}
-
-macro_rules! each {
-    ($self:expr, $f:ident => $body:expr) => {
-        match $self {
-            Ekf::Beard9($f) => $body,
-            Ekf::ImuBias($f) => $body,
-            Ekf::ImuScale($f) => $body,
-        }
-    };
-}
-
-impl Ekf {
-    /// A filter for `camera` and a tag of border edge `tag_size_m` on a plate
-    /// `plate_height_m` above the ground (see [`Filter::new`]); `params.model` chooses the
-    /// state layout.
-    pub fn new(
-        params: &EstimatorParams,
-        camera: &Camera,
-        tag_size_m: f64,
-        plate_height_m: f64,
-    ) -> Result<Self, EstimateError> {
-        Ok(match params.model {
-            FilterModel::Beard9 => {
-                Ekf::Beard9(Filter::new(params, camera, tag_size_m, plate_height_m)?)
-            }
-            FilterModel::ImuBias if params.imu_scale.enabled => {
-                Ekf::ImuScale(Filter::new(params, camera, tag_size_m, plate_height_m)?)
-            }
-            FilterModel::ImuBias => {
-                Ekf::ImuBias(Filter::new(params, camera, tag_size_m, plate_height_m)?)
-            }
-        })
-    }
-
-    /// The robot's top plate (square, edge `plate_size_m`, centred on the tag) for the
-    /// two-surface altimeter model (`altimeter.plate_echo`).
-    pub fn with_plate(mut self, plate_size_m: f64) -> Result<Self, EstimateError> {
-        if !(plate_size_m.is_finite() && plate_size_m > 0.0) {
-            return Err(EstimateError::Geometry("plate_size_m", plate_size_m));
-        }
-        let plate = Plate {
-            size_m: plate_size_m,
-        };
-        each!(&mut self, f => f.ctx.plate = Some(plate));
-        Ok(self)
-    }
-
-    /// Which filter runs.
-    pub fn filter_model(&self) -> FilterModel {
-        match self {
-            Ekf::Beard9(_) => FilterModel::Beard9,
-            Ekf::ImuBias(_) | Ekf::ImuScale(_) => FilterModel::ImuBias,
-        }
-    }
-
-    /// State dimension (9, 15, or 17 with the scale factors).
-    pub fn state_dim(&self) -> usize {
-        match self {
-            Ekf::Beard9(_) => NX,
-            Ekf::ImuBias(_) => NXB,
-            Ekf::ImuScale(_) => imu_scale::NXS,
-        }
-    }
-
-    /// See [`Filter::predict_imu`].
-    pub fn predict_imu(
-        &mut self,
-        t_s: f64,
-        gyro_radps: Vector3<f64>,
-        accel_mps2: Vector3<f64>,
-        target_ff: Option<TargetFeedforward>,
-    ) -> Result<(), Rejection> {
-        each!(self, f => f.predict_imu(t_s, gyro_radps, accel_mps2, target_ff))
-    }
-
-    /// See [`Filter::fuse_altimeter`].
-    pub fn fuse_altimeter(&mut self, t_capture_s: f64, range_m: f64) -> FuseOutcome {
-        each!(self, f => f.fuse_altimeter(t_capture_s, range_m))
-    }
-
-    /// See [`Filter::fuse_camera`].
-    pub fn fuse_camera(&mut self, t_capture_s: f64, m: &CameraMeasurement) -> FuseOutcome {
-        each!(self, f => f.fuse_camera(t_capture_s, m))
-    }
-
-    /// See [`Filter::fuse_camera_set`].
-    pub fn fuse_camera_set(&mut self, t_capture_s: f64, set: &CameraSet) -> FuseOutcome {
-        each!(self, f => f.fuse_camera_set(t_capture_s, set))
-    }
-
-    /// See [`Filter::warm_up`].
-    pub fn warm_up(&self) {
-        each!(self, f => f.warm_up())
-    }
-
-    /// See [`Filter::estimate`].
-    pub fn estimate(&self) -> Estimate {
-        each!(self, f => f.estimate())
-    }
-
-    /// See [`Filter::status`].
-    pub fn status(&self) -> Status {
-        each!(self, f => f.status())
-    }
-
-    /// See [`Filter::filtered_rates_radps`].
-    pub fn filtered_rates_radps(&self) -> Option<Vector3<f64>> {
-        each!(self, f => f.filtered_rates_radps())
-    }
-
-    /// See [`Filter::external_accel_v1_mps2`].
-    pub fn external_accel_v1_mps2(&self) -> Option<nalgebra::Vector2<f64>> {
-        each!(self, f => f.external_accel_v1_mps2())
-    }
-
-    /// See [`Filter::camera_model`].
-    pub fn camera_model(&self) -> &CameraModel {
-        each!(self, f => f.camera_model())
-    }
-
-    /// See [`Filter::model`].
-    pub fn model(&self) -> &Model {
-        each!(self, f => f.model())
-    }
-
-    /// See [`Filter::params`].
-    pub fn params(&self) -> &EstimatorParams {
-        each!(self, f => f.params())
-    }
-
-    /// See [`Filter::reset_to`] (the bias states, if any, restart at zero with their prior).
-    pub fn reset_to(&mut self, t_s: f64, x: &State, p: &Cov) {
-        each!(self, f => f.reset_to(t_s, x, p))
-    }
-}
-
 /// The gyro, accelerometer and target feedforward linearly interpolated at `t_s` between the
 /// sample `a` (at `ta_s`) and `b` (at `tb_s`); the feedforward is `a`'s unless both have one.
 /// Falls back to `a` when the interval is degenerate (the first sample, or equal times).
@@ -850,19 +559,6 @@ fn mean_target_accel(a: &ImuInput, ta_s: f64, b: &ImuInput, tb_s: f64) -> Option
     let (fa, fb) = (a.target?, b.target?);
     (span.is_finite() && span > 0.0).then(|| (fb.speed_mps - fa.speed_mps) / span)
 }
-
-/// The navigation part (first nine states) of any layout's state.
-pub(super) fn nav<const N: usize>(x: &SVector<f64, N>) -> State {
-    x.fixed_rows::<NX>(0).into_owned()
-}
-
-/// A navigation-state Jacobian with zero columns for the remaining states.
-pub(super) fn embed<const M: usize, const N: usize>(h: &SMatrix<f64, M, NX>) -> SMatrix<f64, M, N> {
-    let mut out = SMatrix::<f64, M, N>::zeros();
-    out.fixed_view_mut::<M, NX>(0, 0).copy_from(h);
-    out
-}
-
 impl<const N: usize, L: Layout<N>> Ctx<N, L> {
     pub(super) fn valid(&self, c: &Core<N>) -> bool {
         c.initialized
@@ -871,7 +567,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
     }
 
     pub(super) fn limit(&self, p: &mut SMatrix<f64, N, N>) {
-        beard9::limit_variances(p, &self.floor, &self.ceiling);
+        kalman::limit_variances(p, &self.floor, &self.ceiling);
     }
 
     /// Advances `c` to `t_s` and applies `event`.

@@ -24,20 +24,22 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::beard9::{self, ImuInput};
-use super::filter::{Core, Ctx, Layout};
+use super::beard9::ImuInput;
+use super::filter::{Core, Ctx, SpecificForceUpdate};
 use super::imu_bias::{BAX, BAY, NXB};
+use super::kalman;
+use super::layout::Layout;
 use super::report::{GateDecision, PartReport};
 
-impl<const N: usize, L: Layout<N>> Ctx<N, L> {
+impl<const N: usize, L: Layout<N>> SpecificForceUpdate<N> for Ctx<N, L> {
     /// Whether this filter fuses the specific force (a layout with accelerometer-bias states,
     /// and the observation enabled).
-    pub(super) fn fuses_specific_force(&self) -> bool {
+    fn fuses_specific_force(&self) -> bool {
         N >= NXB && self.params.specific_force.enabled
     }
 
     /// Adds the held sample's horizontal specific force over `dt_s` to the window.
-    pub(super) fn accumulate_specific_force(&self, c: &mut Core<N>, held: &ImuInput, dt_s: f64) {
+    fn accumulate_specific_force(&self, c: &mut Core<N>, held: &ImuInput, dt_s: f64) {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return;
         }
@@ -47,7 +49,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
     }
 
     /// Fuses the window's mean once it spans `window_s`, and starts the next window.
-    pub(super) fn fuse_specific_force(&self, c: &mut Core<N>) -> Option<PartReport> {
+    fn fuse_specific_force(&self, c: &mut Core<N>) -> Option<PartReport> {
         let prm = &self.params.specific_force;
         let t = c.sf_window_s;
         if t < prm.window_s - 1e-9 {
@@ -78,7 +80,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             h[(0, BAX)] = 1.0;
             h[(1, BAY)] = 1.0;
             let r = SMatrix::<f64, 2, 2>::identity() * var;
-            if beard9::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
+            if kalman::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
                 c.numerical_faults += 1;
                 return None;
             }

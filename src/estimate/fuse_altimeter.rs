@@ -1,4 +1,5 @@
-//! Altimeter measurement model, eq. (54) generalised to a tilted sonar over the ground.
+//! Altimeter measurement model, eq. (54) generalised to a tilted sonar over the ground, its
+//! update in the filter and the entry point [`Ekf::fuse_altimeter`].
 //!
 //! The ultrasonic range finder looks along body z and reports the range to the surface
 //! below. The relative state is referred to the tag plate, whose top is `plate_height_m` above
@@ -6,7 +7,6 @@
 //! `y = (-p_z + plate_height_m) / (cos(phi) cos(theta))`,
 //! which reduces to eq. (54), `y = -p_z`, for a level quadrotor with the plate at ground
 //! level. Pass `plate_height_m = 0` for a sonar that sees the plate itself.
-
 //!
 //! **Two surfaces.** A sonar over a ground robot also sees the robot: its beam returns the
 //! nearest surface inside its cone, the plate (top at the tag, offset 0) while the plate is
@@ -16,16 +16,12 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::beard9::{self, State, NX, PHI, PSI, PX, PY, PZ, THETA};
-use super::filter::{embed, nav, Core, Ctx, Layout, RUN_ALT};
-use super::report::{FuseOutcome, GateDecision, PartReport, Rejection, UpdateReport};
-
-/// The robot's top plate: a square of edge `size_m` centred on the tag, aligned with it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Plate {
-    /// Edge of the square plate, m.
-    pub size_m: f64,
-}
+use super::ekf::{each, Ekf};
+use super::filter::{AltimeterUpdate, Core, Ctx, Event, Filter, Plate, RUN_ALT};
+use super::kalman;
+use super::layout::Layout;
+use super::report::{FuseOutcome, GateDecision, PartReport, Rejection, Source, UpdateReport};
+use super::state::{embed, nav, State, NX, PHI, PSI, PX, PY, PZ, THETA};
 
 /// The surface a sonar reading comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -86,10 +82,44 @@ pub fn jacobian(x: &State, plate_height_m: f64) -> Option<SMatrix<f64, 1, NX>> {
     Some(h)
 }
 
-// ----- fusion (the filter's altimeter update) -----
+impl Ekf {
+    /// See [`Filter::fuse_altimeter`].
+    pub fn fuse_altimeter(&mut self, t_capture_s: f64, range_m: f64) -> FuseOutcome {
+        each!(self, f => f.fuse_altimeter(t_capture_s, range_m))
+    }
+}
+
+impl<const N: usize, L: Layout<N>> Filter<N, L> {
+    /// Altimeter range (m) sampled at `t_capture_s`: eq. (54) for a tilted sonar over the
+    /// ground (see the module docs). Before the first camera fix the reading is
+    /// only kept for the initial height (`NoFix`).
+    pub fn fuse_altimeter(&mut self, t_capture_s: f64, range_m: f64) -> FuseOutcome {
+        let out = self.fuse_altimeter_inner(t_capture_s, range_m);
+        self.count(Source::Altimeter, &out);
+        out
+    }
+
+    fn fuse_altimeter_inner(&mut self, t_s: f64, range_m: f64) -> FuseOutcome {
+        let a = &self.ctx.params.altimeter;
+        if !t_s.is_finite() || !range_m.is_finite() {
+            return FuseOutcome::Rejected(Rejection::NonFinite);
+        }
+        if !a.enabled {
+            return FuseOutcome::Rejected(Rejection::Disabled);
+        }
+        if range_m < a.min_range_m || range_m > a.max_range_m {
+            return FuseOutcome::Rejected(Rejection::OutOfRange);
+        }
+        if let Err(r) = self.check_time(t_s, self.last_alt_s) {
+            return FuseOutcome::Rejected(r);
+        }
+        self.last_alt_s = Some(t_s);
+        self.insert(t_s, Event::Altimeter(range_m))
+    }
+}
 
 impl<const N: usize, L: Layout<N>> Ctx<N, L> {
-    /// The surfaces the sonar may see at the state `x` (see [`fuse_altimeter`]), and whether
+    /// The surfaces the sonar may see at the state `x` (see the module docs), and whether
     /// the first is certain from the geometry (the beam footprint, with its uncertainty, is
     /// wholly on or wholly off the plate). With the plate echo on, the other surface is
     /// always the second candidate: a reading that fails the expected surface's gate but fits
@@ -118,8 +148,10 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             None => ([Some(Surface::Plate), Some(Surface::Ground)], false),
         }
     }
+}
 
-    pub(super) fn fuse_altimeter(&self, c: &mut Core<N>, t_s: f64, range_m: f64) -> FuseOutcome {
+impl<const N: usize, L: Layout<N>> AltimeterUpdate<N> for Ctx<N, L> {
+    fn fuse_altimeter(&self, c: &mut Core<N>, t_s: f64, range_m: f64) -> FuseOutcome {
         c.last_alt = Some((t_s, range_m));
         if !c.initialized {
             return FuseOutcome::Rejected(Rejection::NoFix);
@@ -187,7 +219,7 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             }
             GateDecision::Accepted => {}
         }
-        if beard9::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
+        if kalman::joseph_update(&mut c.x, &mut c.p, &h, &nu, &r).is_err() {
             c.numerical_faults += 1;
             return FuseOutcome::Rejected(Rejection::Numerical);
         }

@@ -35,10 +35,10 @@
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
-use super::beard9::{
-    self, ImuInput, Input, Model, State, NX, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ,
-};
+use super::beard9::{self, ImuInput, Input, Model};
+use super::kalman::{mul_sparse_t, symmetrize};
 use super::params::{ImuBiasParams, MeanIntegration, ProcessNoise};
+use super::state::{State, NX, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
 use crate::frames::wrap_angle;
 
 /// Number of states of the bias-aware filter.
@@ -322,15 +322,14 @@ pub fn propagate_with(
     let pbb = p.fixed_view::<NB, NB>(NX, NX).into_owned();
     // F P_nb + B P_bb and F P_nn + B P_bn as transposes of P^T F^T + ... (P_nn and P_bb
     // are symmetric in value, but their stored transposes are used so nothing relies on it).
-    let m2 = (beard9::mul_sparse_t(&pnb.transpose(), &fm, &A_NN_NZ)
-        + beard9::mul_sparse_t(&pbb.transpose(), &bm, &A_NB_NZ))
+    let m2 = (mul_sparse_t(&pnb.transpose(), &fm, &A_NN_NZ)
+        + mul_sparse_t(&pbb.transpose(), &bm, &A_NB_NZ))
     .transpose();
-    let m1 = (beard9::mul_sparse_t(&pnn.transpose(), &fm, &A_NN_NZ)
-        + beard9::mul_sparse_t(&pnb, &bm, &A_NB_NZ))
-    .transpose();
+    let m1 = (mul_sparse_t(&pnn.transpose(), &fm, &A_NN_NZ) + mul_sparse_t(&pnb, &bm, &A_NB_NZ))
+        .transpose();
     let mut new_nn =
-        beard9::mul_sparse_t(&m1, &fm, &A_NN_NZ) + beard9::mul_sparse_t(&m2, &bm, &A_NB_NZ) + bl.q_nn * h;
-    beard9::symmetrize(&mut new_nn);
+        mul_sparse_t(&m1, &fm, &A_NN_NZ) + mul_sparse_t(&m2, &bm, &A_NB_NZ) + bl.q_nn * h;
+    symmetrize(&mut new_nn);
     p.fixed_view_mut::<NX, NX>(0, 0).copy_from(&new_nn);
     p.fixed_view_mut::<NX, NB>(0, NX).copy_from(&m2);
     p.fixed_view_mut::<NB, NX>(NX, 0).copy_from(&m2.transpose());
@@ -492,8 +491,9 @@ pub(super) mod tests {
             n.gyro_psd_rad2_per_s,
             n.accel_z_psd_m2_per_s3,
         );
-        let mut q_nn =
-            g9 * SMatrix::<f64, { beard9::NU }, { beard9::NU }>::from_diagonal(&qu) * g9.transpose();
+        let mut q_nn = g9
+            * SMatrix::<f64, { beard9::NU }, { beard9::NU }>::from_diagonal(&qu)
+            * g9.transpose();
         let (acc, yaw) = if u9.target.is_some() {
             (
                 n.target_accel_psd_ff_m2_per_s3,
@@ -529,7 +529,7 @@ pub(super) mod tests {
         let m2 = fm * pnb + bm * pbb;
         let m1 = fm * pnn + bm * pnb.transpose();
         let mut new_nn = m1 * fm.transpose() + m2 * bm.transpose() + q_nn * h;
-        beard9::symmetrize(&mut new_nn);
+        symmetrize(&mut new_nn);
         p.fixed_view_mut::<NX, NX>(0, 0).copy_from(&new_nn);
         p.fixed_view_mut::<NX, NB>(0, NX).copy_from(&m2);
         p.fixed_view_mut::<NB, NX>(NX, 0).copy_from(&m2.transpose());

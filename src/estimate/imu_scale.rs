@@ -39,14 +39,13 @@
 //! block products with eight bias-like columns instead of six.
 
 use nalgebra::{SMatrix, SVector, Vector3};
-use serde::{Deserialize, Serialize};
 
-use super::beard9::{self, ImuInput, Input, Model, NX, PSI};
-use super::filter::{ImuBias15, Layout};
+use super::beard9::{ImuInput, Input, Model};
 use super::imu_bias::{self, BAX, BAZ, BGX, BGZ, NB, NXB};
-use super::params::{EstimatorParams, FilterModel, ImuBiasParams, ProcessNoise};
+use super::kalman::{mul_sparse_t, symmetrize};
+use super::params::{EstimatorParams, ImuBiasParams, ImuScaleParams, ProcessNoise};
+use super::state::{NX, PSI};
 use crate::frames::wrap_angle;
-use crate::params::{self, FieldError};
 
 /// Number of states of the scale-factor filter.
 pub const NXS: usize = 17;
@@ -62,62 +61,6 @@ pub type CovS = SMatrix<f64, NXS, NXS>;
 
 /// The states after the navigation block: six biases, then the two scale factors.
 const NE: usize = NXS - NX;
-
-/// `[imu_scale]` of the estimator file: the scale-factor states' prior and random walk. The
-/// prior is the user's knowledge of the IMU (its datasheet or calibration report), not the
-/// simulator's truth.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
-#[serde(deny_unknown_fields)]
-pub struct ImuScaleParams {
-    /// Estimate the z scale factors (17 states). Absent: off.
-    #[serde(default)]
-    pub enabled: bool,
-    /// Prior standard deviation of the gyro z scale factor, fraction (0.002 = 0.2 %).
-    #[serde(default)]
-    pub gyro_z_sigma: f64,
-    /// Prior standard deviation of the accelerometer z scale factor, fraction.
-    #[serde(default)]
-    pub accel_z_sigma: f64,
-    /// Random-walk PSD of the gyro z scale factor, 1/s (0: constant).
-    #[serde(default)]
-    pub gyro_z_rw_psd_per_s: f64,
-    /// Random-walk PSD of the accelerometer z scale factor, 1/s (0: constant).
-    #[serde(default)]
-    pub accel_z_rw_psd_per_s: f64,
-}
-
-/// The largest prior accepted: 10 %. A larger error is a wrong gain, to be calibrated, and
-/// beyond it the first-order covariance of `1 / (1 + s)` is no longer a good model.
-pub const MAX_SCALE_SIGMA: f64 = 0.1;
-
-impl ImuScaleParams {
-    /// Checks the section for the filter `model` it would extend.
-    pub fn validate_for(&self, model: FilterModel) -> Result<(), FieldError> {
-        if !self.enabled {
-            return Ok(());
-        }
-        if model != FilterModel::ImuBias {
-            return Err(FieldError::new(
-                "enabled",
-                "the scale-factor states extend model = \"imu_bias\" (the top-level `model`)",
-            ));
-        }
-        for (name, v) in [
-            ("gyro_z_sigma", self.gyro_z_sigma),
-            ("accel_z_sigma", self.accel_z_sigma),
-        ] {
-            params::positive(name, v)?;
-            if v > MAX_SCALE_SIGMA {
-                return Err(FieldError::new(
-                    name,
-                    format!("{v} is above {MAX_SCALE_SIGMA} (10 %): calibrate the gain instead"),
-                ));
-            }
-        }
-        params::non_negative("gyro_z_rw_psd_per_s", self.gyro_z_rw_psd_per_s)?;
-        params::non_negative("accel_z_rw_psd_per_s", self.accel_z_rw_psd_per_s)
-    }
-}
 
 /// The 15 bias-aware states of a scale-factor state.
 fn head(x: &StateS) -> imu_bias::StateB {
@@ -286,15 +229,13 @@ pub fn propagate(
     let pee = p.fixed_view::<NE, NE>(NX, NX).into_owned();
     let nn = &imu_bias::A_NN_NZ;
     // F P_ne + B P_ee and F P_nn + B P_en, as transposes of the right products.
-    let m2 = (beard9::mul_sparse_t(&pne.transpose(), &fm, nn)
-        + beard9::mul_sparse_t(&pee.transpose(), &bm, &A_NE_NZ))
+    let m2 = (mul_sparse_t(&pne.transpose(), &fm, nn)
+        + mul_sparse_t(&pee.transpose(), &bm, &A_NE_NZ))
     .transpose();
-    let m1 = (beard9::mul_sparse_t(&pnn.transpose(), &fm, nn)
-        + beard9::mul_sparse_t(&pne, &bm, &A_NE_NZ))
-    .transpose();
-    let mut new_nn =
-        beard9::mul_sparse_t(&m1, &fm, nn) + beard9::mul_sparse_t(&m2, &bm, &A_NE_NZ) + bl.q_nn * h;
-    beard9::symmetrize(&mut new_nn);
+    let m1 =
+        (mul_sparse_t(&pnn.transpose(), &fm, nn) + mul_sparse_t(&pne, &bm, &A_NE_NZ)).transpose();
+    let mut new_nn = mul_sparse_t(&m1, &fm, nn) + mul_sparse_t(&m2, &bm, &A_NE_NZ) + bl.q_nn * h;
+    symmetrize(&mut new_nn);
     p.fixed_view_mut::<NX, NX>(0, 0).copy_from(&new_nn);
     p.fixed_view_mut::<NX, NE>(0, NX).copy_from(&m2);
     p.fixed_view_mut::<NE, NX>(NX, 0).copy_from(&m2.transpose());
@@ -306,40 +247,6 @@ pub fn propagate(
     }
     *x += dx * h;
     x[PSI] = wrap_angle(x[PSI]);
-}
-
-/// The 17-state filter: [`imu_bias`] with the z scale factors ([`propagate`]).
-#[derive(Debug, Clone, Copy)]
-pub struct ImuScale17;
-
-impl Layout<NXS> for ImuScale17 {
-    const MODEL: FilterModel = FilterModel::ImuBias;
-    fn propagate(
-        model: &Model,
-        prm: &EstimatorParams,
-        x: &mut StateS,
-        p: &mut CovS,
-        u: &ImuInput,
-        h: f64,
-    ) {
-        propagate(model, prm, x, p, u, h);
-    }
-    fn extra_variances(prm: &EstimatorParams) -> ([f64; NXS], [f64; NXS], [f64; NXS]) {
-        let (i15, f15, c15) = ImuBias15::extra_variances(prm);
-        let (mut init, mut floor, mut ceil) = ([0.0; NXS], [0.0; NXS], [0.0; NXS]);
-        init[..NXB].copy_from_slice(&i15);
-        floor[..NXB].copy_from_slice(&f15);
-        ceil[..NXB].copy_from_slice(&c15);
-        let s = &prm.imu_scale;
-        for (i, sigma) in [(SGZ, s.gyro_z_sigma), (SAZ, s.accel_z_sigma)] {
-            init[i] = sigma * sigma;
-            // Round-off guard only (a 1e-6 scale factor is far below any IMU's calibration).
-            floor[i] = 1e-14;
-            // The prior at most 10x wider after a long coast (as the biases).
-            ceil[i] = 100.0 * init[i];
-        }
-        (init, floor, ceil)
-    }
 }
 
 /// Index names of the 17 states, for logs and reports (the first 15 are
@@ -355,6 +262,7 @@ mod tests {
     use crate::estimate::beard9::TargetFeedforward;
     use crate::estimate::imu_bias::tests::{model, uniform};
     use crate::estimate::params::MeanIntegration;
+    use crate::estimate::state::{PHI, PZ, THETA};
 
     fn params() -> EstimatorParams {
         EstimatorParams {
@@ -373,10 +281,10 @@ mod tests {
     /// input (rates within 0.7 rad/s, specific force around hover).
     fn random_point(seed: &mut u64, ff: bool) -> (StateS, CovS, ImuInput) {
         let mut x = StateS::from_fn(|_, _| uniform(seed));
-        x[beard9::PHI] *= 0.5;
-        x[beard9::THETA] *= 0.5;
+        x[PHI] *= 0.5;
+        x[THETA] *= 0.5;
         x[PSI] *= 3.0;
-        x[beard9::PZ] = -3.0 + uniform(seed);
+        x[PZ] = -3.0 + uniform(seed);
         for i in BGX..NXB {
             x[i] *= 0.05;
         }
@@ -534,26 +442,5 @@ mod tests {
                 }
             }
         }
-    }
-
-    #[test]
-    fn validation_names_the_field() {
-        let mut s = params().imu_scale;
-        assert!(s.validate_for(FilterModel::ImuBias).is_ok());
-        let e = s.validate_for(FilterModel::Beard9).unwrap_err();
-        assert_eq!(e.field, "enabled");
-        s.accel_z_sigma = 0.5;
-        let e = s.validate_for(FilterModel::ImuBias).unwrap_err();
-        assert_eq!(e.field, "accel_z_sigma");
-        s.accel_z_sigma = 0.0;
-        let e = s.validate_for(FilterModel::ImuBias).unwrap_err();
-        assert_eq!(e.field, "accel_z_sigma");
-        s.accel_z_sigma = 0.002;
-        s.gyro_z_rw_psd_per_s = f64::NAN;
-        let e = s.validate_for(FilterModel::ImuBias).unwrap_err();
-        assert_eq!(e.field, "gyro_z_rw_psd_per_s");
-        // Off, nothing else is read.
-        let off = ImuScaleParams::default();
-        assert!(off.validate_for(FilterModel::Beard9).is_ok());
     }
 }

@@ -5,10 +5,12 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::beard9::{ImuInput, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
-use super::filter::{nav, Core, Ctx, Layout, RUN_CENTER, RUN_HEADING, RUN_SIZE};
+use super::beard9::ImuInput;
 use super::camera_model::{CameraMeasurement, CameraModel};
+use super::filter::{Core, Ctx, RUN_CENTER, RUN_HEADING, RUN_SIZE};
+use super::layout::Layout;
 use super::report::{FuseOutcome, InitKind, Rejection};
+use super::state::{nav, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
 
 impl<const N: usize, L: Layout<N>> Ctx<N, L> {
     pub(super) fn initial_core(&self) -> Core<N> {

@@ -13,7 +13,7 @@
 use crate::params::{self, FieldError, Validate};
 use serde::{Deserialize, Serialize};
 
-use super::beard9::NX;
+use super::state::NX;
 
 /// Which filter runs (`model = ...` at the top of `models/estimator.toml`).
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
@@ -85,6 +85,62 @@ pub struct ImuBiasParams {
 impl Default for ImuBiasParams {
     fn default() -> Self {
         EstimatorParams::default().imu_bias
+    }
+}
+
+/// `[imu_scale]` of the estimator file: the scale-factor states' prior and random walk. The
+/// prior is the user's knowledge of the IMU (its datasheet or calibration report), not the
+/// simulator's truth.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
+#[serde(deny_unknown_fields)]
+pub struct ImuScaleParams {
+    /// Estimate the z scale factors (17 states). Absent: off.
+    #[serde(default)]
+    pub enabled: bool,
+    /// Prior standard deviation of the gyro z scale factor, fraction (0.002 = 0.2 %).
+    #[serde(default)]
+    pub gyro_z_sigma: f64,
+    /// Prior standard deviation of the accelerometer z scale factor, fraction.
+    #[serde(default)]
+    pub accel_z_sigma: f64,
+    /// Random-walk PSD of the gyro z scale factor, 1/s (0: constant).
+    #[serde(default)]
+    pub gyro_z_rw_psd_per_s: f64,
+    /// Random-walk PSD of the accelerometer z scale factor, 1/s (0: constant).
+    #[serde(default)]
+    pub accel_z_rw_psd_per_s: f64,
+}
+
+/// The largest prior accepted: 10 %. A larger error is a wrong gain, to be calibrated, and
+/// beyond it the first-order covariance of `1 / (1 + s)` is no longer a good model.
+pub const MAX_SCALE_SIGMA: f64 = 0.1;
+
+impl ImuScaleParams {
+    /// Checks the section for the filter `model` it would extend.
+    pub fn validate_for(&self, model: FilterModel) -> Result<(), FieldError> {
+        if !self.enabled {
+            return Ok(());
+        }
+        if model != FilterModel::ImuBias {
+            return Err(FieldError::new(
+                "enabled",
+                "the scale-factor states extend model = \"imu_bias\" (the top-level `model`)",
+            ));
+        }
+        for (name, v) in [
+            ("gyro_z_sigma", self.gyro_z_sigma),
+            ("accel_z_sigma", self.accel_z_sigma),
+        ] {
+            params::positive(name, v)?;
+            if v > MAX_SCALE_SIGMA {
+                return Err(FieldError::new(
+                    name,
+                    format!("{v} is above {MAX_SCALE_SIGMA} (10 %): calibrate the gain instead"),
+                ));
+            }
+        }
+        params::non_negative("gyro_z_rw_psd_per_s", self.gyro_z_rw_psd_per_s)?;
+        params::non_negative("accel_z_rw_psd_per_s", self.accel_z_rw_psd_per_s)
     }
 }
 
@@ -534,7 +590,7 @@ pub struct EstimatorParams {
     pub specific_force: SpecificForceFusion,
     /// IMU scale-factor states (`[imu_scale]`, [`super::imu_scale`]); off when absent.
     #[serde(default)]
-    pub imu_scale: super::imu_scale::ImuScaleParams,
+    pub imu_scale: ImuScaleParams,
 }
 
 /// The sensor noise figures the defaults derive from (the numbers of `models/sensors.toml`,
@@ -883,5 +939,37 @@ impl Validate for EstimatorParams {
             ));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn imu_scale_validation_names_the_field() {
+        let mut s = ImuScaleParams {
+            enabled: true,
+            gyro_z_sigma: 0.002,
+            accel_z_sigma: 0.002,
+            gyro_z_rw_psd_per_s: 1e-9,
+            accel_z_rw_psd_per_s: 2e-9,
+        };
+        assert!(s.validate_for(FilterModel::ImuBias).is_ok());
+        let e = s.validate_for(FilterModel::Beard9).unwrap_err();
+        assert_eq!(e.field, "enabled");
+        s.accel_z_sigma = 0.5;
+        let e = s.validate_for(FilterModel::ImuBias).unwrap_err();
+        assert_eq!(e.field, "accel_z_sigma");
+        s.accel_z_sigma = 0.0;
+        let e = s.validate_for(FilterModel::ImuBias).unwrap_err();
+        assert_eq!(e.field, "accel_z_sigma");
+        s.accel_z_sigma = 0.002;
+        s.gyro_z_rw_psd_per_s = f64::NAN;
+        let e = s.validate_for(FilterModel::ImuBias).unwrap_err();
+        assert_eq!(e.field, "gyro_z_rw_psd_per_s");
+        // Off, nothing else is read.
+        let off = ImuScaleParams::default();
+        assert!(off.validate_for(FilterModel::Beard9).is_ok());
     }
 }

@@ -5,9 +5,9 @@
 //! Consumes the filter's estimate and its camera; produces `(u, v, heading, size)` and a
 //! [`crate::detect::Roi`] by [`crate::detect::roi::roi_from_prediction`]'s 3-sigma policy.
 
-use super::camera_model::{TagGeometry, ZSIZE, ZU, ZV};
+use super::camera_model::{CameraModel, TagGeometry, ZSIZE, ZU, ZV};
+use super::ekf::Ekf;
 use super::params::CameraModelForm;
-use super::{CameraModel, Ekf};
 
 impl Ekf {
     /// The exact pixel model of the filter's camera and tag (projected centre), whatever

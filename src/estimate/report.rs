@@ -1,8 +1,135 @@
-//! What the estimator reports: the outcome of every sample and measurement (accepted, gated,
-//! rejected and why), per-part innovation statistics, the counters of every decision, the
-//! filter's health and its construction errors. The types are shared by both state layouts.
+//! What the estimator reports: its estimate (the navigation states with their covariance,
+//! the IMU biases, every state for the NEES), the outcome of every sample and measurement
+//! (accepted, gated, rejected and why), per-part innovation statistics, the counters of every
+//! decision, the filter's health and its construction errors. The types are shared by every
+//! state layout.
 
+use nalgebra::{SMatrix, SVector, Vector3};
 use thiserror::Error;
+
+use super::imu_bias::NXB;
+use super::kalman::nees;
+use super::state::{Cov, State, NX, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
+use crate::frames::wrap_angle;
+
+/// Largest state dimension of the filters ([`crate::estimate::imu_scale::NXS`]).
+pub const NX_MAX: usize = 17;
+
+/// A filter's whole state and covariance (dimension `dim`, 9, 15 or 17; entries beyond `dim`
+/// are zero), for the NEES over every state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FullState {
+    /// State dimension: 9, 15 or 17.
+    pub dim: usize,
+    /// State vector; entries beyond `dim` are zero.
+    pub x: SVector<f64, NX_MAX>,
+    /// Covariance; entries beyond `dim` are zero.
+    pub p: SMatrix<f64, NX_MAX, NX_MAX>,
+}
+
+impl FullState {
+    /// NEES of the whole state against `truth` (the first `dim` entries are used: navigation
+    /// states, then gyro and accelerometer biases).
+    pub fn nees(&self, truth: &SVector<f64, NX_MAX>) -> Option<f64> {
+        self.nees_of(truth, self.dim)
+    }
+
+    /// NEES of the first `dim` states (9, 15 or 17, at most the filter's) with their marginal
+    /// covariance, for a truth that has only those (a recording carries no scale factors).
+    pub fn nees_of(&self, truth: &SVector<f64, NX_MAX>, dim: usize) -> Option<f64> {
+        fn head<const D: usize>(s: &FullState, truth: &SVector<f64, NX_MAX>) -> Option<f64> {
+            nees::<D>(
+                &truth.fixed_rows::<D>(0).into_owned(),
+                &s.x.fixed_rows::<D>(0).into_owned(),
+                &s.p.fixed_view::<D, D>(0, 0).into_owned(),
+            )
+        }
+        match dim.min(self.dim) {
+            NX => head::<NX>(self, truth),
+            NXB => head::<NXB>(self, truth),
+            NX_MAX => nees(truth, &self.x, &self.p),
+            _ => None,
+        }
+    }
+
+    /// The NEES's diagnosis by state: `e_i^2 / P_ii` for each of the first `dim` states (the
+    /// rest zero), with the heading error wrapped. A consistent filter averages 1 in every
+    /// entry; an entry far above 1 names the state whose covariance claims too much, one far
+    /// below the state it is too pessimistic about. (The full NEES also weighs the
+    /// correlations, so it is not the sum of these.)
+    pub fn normalized_errors_sq(&self, truth: &SVector<f64, NX_MAX>) -> [f64; NX_MAX] {
+        let mut e = truth - self.x;
+        e[PSI] = wrap_angle(e[PSI]);
+        std::array::from_fn(|i| {
+            if i < self.dim {
+                e[i] * e[i] / self.p[(i, i)]
+            } else {
+                0.0
+            }
+        })
+    }
+}
+
+/// Estimated IMU biases with their standard deviations.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuBiasEstimate {
+    /// Gyro bias, body frame, rad/s.
+    pub gyro_radps: Vector3<f64>,
+    /// Standard deviation of each gyro bias, rad/s.
+    pub gyro_sigma_radps: Vector3<f64>,
+    /// Accelerometer bias, body frame, m/s^2.
+    pub accel_mps2: Vector3<f64>,
+    /// Standard deviation of each accelerometer bias, m/s^2.
+    pub accel_sigma_mps2: Vector3<f64>,
+}
+
+/// The filter's output: state, covariance, time and validity.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// Time of the estimate (the newest event fused or predicted to), s.
+    pub t_s: f64,
+    /// The nine navigation states and their covariance (every filter has them).
+    pub x: State,
+    /// Covariance of the nine navigation states.
+    pub p: Cov,
+    /// The filter has a fix on the tag and it is not older than the lost timeout.
+    pub valid: bool,
+    /// The IMU biases, for a filter that estimates them.
+    pub imu_bias: Option<ImuBiasEstimate>,
+    /// Every state, for consistency checks.
+    pub full: FullState,
+}
+
+impl Estimate {
+    /// Relative position `p` (quadrotor relative to the tag, vehicle-1), m.
+    pub fn position_m(&self) -> Vector3<f64> {
+        Vector3::new(self.x[PX], self.x[PY], self.x[PZ])
+    }
+    /// Relative velocity resolved in vehicle-1, m/s.
+    pub fn velocity_mps(&self) -> Vector3<f64> {
+        Vector3::new(self.x[VX], self.x[VY], self.x[VZ])
+    }
+    /// Roll `phi`, rad.
+    pub fn roll_rad(&self) -> f64 {
+        self.x[PHI]
+    }
+    /// Pitch `theta`, rad.
+    pub fn pitch_rad(&self) -> f64 {
+        self.x[THETA]
+    }
+    /// `psi_rel = psi - psi_t`, rad.
+    pub fn psi_rel_rad(&self) -> f64 {
+        self.x[PSI]
+    }
+    /// Standard deviation of state `i`.
+    pub fn sigma(&self, i: usize) -> f64 {
+        self.p[(i, i)].max(0.0).sqrt()
+    }
+    /// Height above the tag plate, `-p_z`, m.
+    pub fn height_above_tag_m(&self) -> f64 {
+        -self.x[PZ]
+    }
+}
 
 /// Why a sample or measurement was not (fully) used. Every occurrence is counted in
 /// [`Counters`].

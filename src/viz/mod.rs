@@ -21,8 +21,8 @@
 //! run's configuration is an MCAP metadata record named `tagloop`.
 
 use crate::camera::Camera;
-use crate::estimate::beard9::{PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
 use crate::estimate::camera_model::{ZHEADING, ZSIZE, ZU, ZV};
+use crate::estimate::{PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
 use crate::rep103;
 use crate::sim::FrameReport;
 use foxglove::messages as fg;

@@ -15,8 +15,7 @@ use crate::support::estimate::*;
 use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use tagloop::estimate::fuse_heading::heading_from_points;
-use tagloop::estimate::fuse_size::size_from_corners;
+use tagloop::estimate::camera_model::{heading_from_points, size_from_corners};
 use tagloop::estimate::*;
 use tagloop::frames::{self, wrap_angle};
 

@@ -8,7 +8,7 @@ use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::collections::VecDeque;
-use tagloop::estimate::beard9::{self, Estimate};
+use tagloop::estimate::kalman;
 use tagloop::estimate::*;
 
 const RUNS: usize = 50;
@@ -50,7 +50,7 @@ fn monte_carlo(p: &EstimatorParams, with_ff: bool) -> Sums {
             })
         };
         let mut u = truth.control(ff(0.0));
-        let acc = |u: &beard9::Input| Vector3::new(0.0, 0.0, u.accel_z_mps2);
+        let acc = |u: &Input| Vector3::new(0.0, 0.0, u.accel_z_mps2);
         ekf.predict_imu(0.0, u.gyro_radps, acc(&u), u.target)
             .unwrap();
         ekf.reset_to(0.0, &x0, &p0);
@@ -84,7 +84,7 @@ fn monte_carlo(p: &EstimatorParams, with_ff: bool) -> Sums {
                 i_cam += 1;
             }
             let e: Estimate = ekf.estimate();
-            let nees = beard9::nees(&truth.x, &e.x, &e.p).expect("P positive definite");
+            let nees = kalman::nees(&truth.x, &e.x, &e.p).expect("P positive definite");
             add(&mut sums.nees, k - 1, nees);
         }
     }

@@ -6,7 +6,6 @@ use crate::support::estimate::*;
 use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use tagloop::estimate::beard9::Input;
 use tagloop::estimate::*;
 
 fn acc(u: &Input) -> Vector3<f64> {

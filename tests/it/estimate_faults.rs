@@ -7,7 +7,6 @@ use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
-use tagloop::estimate::beard9::Input;
 use tagloop::estimate::*;
 
 fn acc(u: &Input) -> Vector3<f64> {

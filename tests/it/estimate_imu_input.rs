@@ -4,7 +4,6 @@
 
 use crate::support::estimate::*;
 use nalgebra::Vector3;
-use tagloop::estimate::beard9::PHI;
 use tagloop::estimate::*;
 
 const RATE_HZ: f64 = 120.0;

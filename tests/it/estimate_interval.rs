@@ -5,7 +5,6 @@
 
 use crate::support::estimate::*;
 use nalgebra::Vector3;
-use tagloop::estimate::beard9::{THETA, VX, VZ};
 use tagloop::estimate::*;
 
 const G: f64 = 9.81;

@@ -11,10 +11,12 @@ use rand_chacha::ChaCha8Rng;
 use std::f64::consts::PI;
 use std::path::Path;
 use tagloop::camera::{Camera, Distortion, Mount};
-use tagloop::estimate::beard9::{self, Input, Model, State};
-use tagloop::estimate::camera_model::{CameraModel, ZHEADING, ZSIZE, ZU, ZV};
-use tagloop::estimate::fuse_size::size_from_corners;
-use tagloop::estimate::{fuse_altimeter, fuse_heading, *};
+use tagloop::estimate::beard9;
+use tagloop::estimate::camera_model::{
+    heading_from_points, heading_innovation, size_from_corners, CameraModel, ZHEADING, ZSIZE, ZU,
+    ZV,
+};
+use tagloop::estimate::{fuse_altimeter, *};
 use tagloop::frames;
 
 fn random_state(rng: &mut ChaCha8Rng) -> State {
@@ -308,7 +310,7 @@ fn project_from_ned(
     let top = [(fl[0] + fr[0]) / 2.0, (fl[1] + fr[1]) / 2.0];
     (
         center,
-        fuse_heading::heading_from_points(center, top),
+        heading_from_points(center, top),
         size_from_corners(&[fl, fr, br, bl]),
     )
 }
@@ -348,7 +350,7 @@ fn exact_model_matches_independent_ned_projection() {
             let z = model.predict(&x).unwrap();
             let (c, h, s) = project_from_ned(&cam, quad, phi, theta, psi, tag, psi_t);
             assert!((z[ZU] - c[0]).abs() < 1e-9 && (z[ZV] - c[1]).abs() < 1e-9);
-            assert!(fuse_heading::innovation(z[ZHEADING], h).abs() < 1e-9);
+            assert!(heading_innovation(z[ZHEADING], h).abs() < 1e-9);
             assert!((z[ZSIZE] - s).abs() < 1e-9);
         }
     }
@@ -382,7 +384,7 @@ fn heading_convention_level_quadrotor() {
         let z = model.predict(&x).unwrap();
         let expected = frames::wrap_angle(psi_t - psi);
         assert!(
-            fuse_heading::innovation(z[ZHEADING], expected).abs() < 1e-9,
+            heading_innovation(z[ZHEADING], expected).abs() < 1e-9,
             "psi {psi} psi_t {psi_t}: {} vs {expected}",
             z[ZHEADING]
         );
@@ -484,7 +486,7 @@ fn initialisation_inverts_the_projection() {
         assert!(rel < 0.03, "from size: {rel}");
         let psi = model.psi_rel_from_heading(&x, z[ZHEADING]);
         assert!(
-            fuse_heading::innovation(psi, x[PSI]).abs() < 1e-9,
+            heading_innovation(psi, x[PSI]).abs() < 1e-9,
             "{psi} vs {}",
             x[PSI]
         );

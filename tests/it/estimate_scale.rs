@@ -15,7 +15,8 @@ use nalgebra::{SMatrix, SVector, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use tagloop::estimate::camera_model::{CameraModel, ZHEADING, ZSIZE, ZU, ZV};
-use tagloop::estimate::imu_scale::{ImuScaleParams, NXS, SAZ, SGZ};
+use tagloop::estimate::imu_scale::{NXS, SAZ, SGZ};
+use tagloop::estimate::params::ImuScaleParams;
 use tagloop::estimate::*;
 
 const G: f64 = 9.81;

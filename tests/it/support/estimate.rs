@@ -6,9 +6,9 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use tagloop::camera::{Camera, CameraParams};
-use tagloop::estimate::beard9::{self, Cov, Input, Model, State};
-use tagloop::estimate::fuse_altimeter;
+use tagloop::estimate::beard9;
 use tagloop::estimate::camera_model::{CameraModel, CameraVector};
+use tagloop::estimate::fuse_altimeter;
 use tagloop::estimate::*;
 
 pub const TAG_SIZE_M: f64 = 0.4;
@@ -44,7 +44,7 @@ pub fn gauss(rng: &mut ChaCha8Rng) -> f64 {
 pub fn sample_cov(rng: &mut ChaCha8Rng, cov: &Cov) -> State {
     let eig = SymmetricEigen::new(*cov);
     let mut out = State::zeros();
-    for i in 0..beard9::NX {
+    for i in 0..NX {
         let l = eig.eigenvalues[i].max(0.0).sqrt();
         out += eig.eigenvectors.column(i) * (l * gauss(rng));
     }
@@ -148,7 +148,7 @@ pub fn nominal_start() -> (State, Cov) {
     let x0 = State::from_column_slice(&[0.1, -0.1, -3.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.3]);
     let sig = [0.05, 0.05, 0.1, 0.1, 0.1, 0.1, 0.02, 0.02, 0.05];
     let mut p0 = Cov::zeros();
-    for i in 0..beard9::NX {
+    for i in 0..NX {
         p0[(i, i)] = sig[i] * sig[i];
     }
     (x0, p0)
