@@ -9,8 +9,13 @@
 //! `v` yawed by psi), vehicle-2 (`v2`, `v1` pitched by theta), body (`b`, `v2` rolled by phi:
 //! x nose, y right, z belly) and camera (`c`, section 5.3: x = body right, y = body back,
 //! z = optical axis = body z).
+//!
+//! Quaternions are Hamilton's (`i j k = -1`, the convention of nalgebra and ROS), stored as
+//! `[w, x, y, z]`. Unlike the matrices above, a quaternion here is an *attitude*: the rotation
+//! taking body vectors to the vehicle (world) frame, whose matrix is `R_b^v` (eq. 16's), as the
+//! dataset files and ROS messages store it.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 use std::f64::consts::PI;
 
 /// Right-handed frame rotation about x by `phi` (section 1.1, `R_v2^b(phi)`).
@@ -92,6 +97,62 @@ pub fn wrap_angle(a: f64) -> f64 {
     w
 }
 
+/// The unit quaternion of `q_wxyz = [w, x, y, z]` (Hamilton), normalised here.
+pub fn quat_from_wxyz(q_wxyz: [f64; 4]) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_quaternion(Quaternion::new(q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3]))
+}
+
+/// `[w, x, y, z]` of `q` with `w >= 0`: `q` and `-q` are the same rotation, and one sign keeps
+/// files diff-friendly.
+pub fn wxyz_of(q: UnitQuaternion<f64>) -> [f64; 4] {
+    let q = if q.w < 0.0 {
+        UnitQuaternion::new_unchecked(-q.into_inner())
+    } else {
+        q
+    };
+    [q.w, q.i, q.j, q.k]
+}
+
+/// `[w, x, y, z]` (`w >= 0`) of the rotation matrix `r` (orthonormalised by nalgebra's
+/// conversion): `R_b^v` gives the body-to-world attitude.
+pub fn quat_wxyz_from_matrix(r: &Matrix3<f64>) -> [f64; 4] {
+    wxyz_of(UnitQuaternion::from_rotation_matrix(
+        &Rotation3::from_matrix_unchecked(*r),
+    ))
+}
+
+/// The rotation matrix of `[w, x, y, z]` (normalised here): `R_b^v` of a body-to-world
+/// attitude, `p^v = R p^b`.
+pub fn matrix_from_quat_wxyz(q_wxyz: [f64; 4]) -> Matrix3<f64> {
+    quat_from_wxyz(q_wxyz).to_rotation_matrix().into_inner()
+}
+
+/// Body-to-world attitude `[w, x, y, z]` (`w >= 0`) of Beard's Euler angles: the rotation
+/// whose matrix is `R_b^v = R_v^b(phi, theta, psi)^T`, i.e. yaw about z, then pitch, then
+/// roll, applied to body vectors.
+pub fn quat_wxyz_from_euler(phi: f64, theta: f64, psi: f64) -> [f64; 4] {
+    quat_wxyz_from_matrix(&vehicle_from_body(phi, theta, psi))
+}
+
+/// Beard's `[phi, theta, psi]` of a body-to-world attitude `[w, x, y, z]` (normalised here),
+/// `psi` in (-pi, pi]. With `R_v^b = R^T`: `theta = -asin(R_v^b[0][2])`,
+/// `phi = atan2(R_v^b[1][2], R_v^b[2][2])`, `psi = atan2(R_v^b[0][1], R_v^b[0][0])` (section
+/// 1.2.5's matrix).
+pub fn euler_from_quat_wxyz(q_wxyz: [f64; 4]) -> [f64; 3] {
+    let r_vb = matrix_from_quat_wxyz(q_wxyz).transpose();
+    let theta = -r_vb[(0, 2)].clamp(-1.0, 1.0).asin();
+    let phi = r_vb[(1, 2)].atan2(r_vb[(2, 2)]);
+    let psi = r_vb[(0, 1)].atan2(r_vb[(0, 0)]);
+    [phi, theta, wrap_angle(psi)]
+}
+
+/// `R_b^v1 = R_v1^b(phi, theta)^T` (body to vehicle-1) from the sines and cosines of roll and
+/// pitch, for a caller that has them already: every entry of `R_phi R_theta` is a single
+/// product, so this equals [`body_from_vehicle1`]`(phi, theta)^T` to the bit.
+pub fn vehicle1_from_body_sin_cos(sp: f64, cp: f64, st: f64, ct: f64) -> Matrix3<f64> {
+    Matrix3::new(ct, sp * st, cp * st, 0.0, cp, -sp, -st, sp * ct, cp * ct)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -146,6 +207,32 @@ mod tests {
             prop_assert!((qx - rot_x(mu) * p).abs().max() < 1e-12);
         }
 
+        /// The attitude quaternion of the Euler angles has the matrix `R_b^v`, unit norm and
+        /// `w >= 0`, and gives the angles back (away from gimbal lock, where `psi` and `phi`
+        /// are no longer separate).
+        #[test]
+        fn quaternion_round_trips_the_euler_angles(phi in angle(), theta in -1.4f64..1.4, psi in angle()) {
+            let q = quat_wxyz_from_euler(phi, theta, psi);
+            prop_assert!(q[0] >= 0.0);
+            prop_assert!((q.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-12);
+            let r = matrix_from_quat_wxyz(q);
+            prop_assert!((r - vehicle_from_body(phi, theta, psi)).abs().max() < 1e-12);
+            let e = euler_from_quat_wxyz(q);
+            prop_assert!((e[0] - phi).abs() < 1e-9 && (e[1] - theta).abs() < 1e-9);
+            prop_assert!(wrap_angle(e[2] - psi).abs() < 1e-9);
+        }
+
+        /// The sine-cosine form of `R_b^v1` is the transposed rotation product to the bit.
+        #[test]
+        fn vehicle1_from_body_sin_cos_is_the_product(phi in angle(), theta in angle()) {
+            let (sp, cp) = phi.sin_cos();
+            let (st, ct) = theta.sin_cos();
+            prop_assert_eq!(
+                vehicle1_from_body_sin_cos(sp, cp, st, ct),
+                body_from_vehicle1(phi, theta).transpose()
+            );
+        }
+
         #[test]
         fn wrap_is_in_range_and_equivalent(a in -100.0f64..100.0) {
             let w = wrap_angle(a);
@@ -183,6 +270,44 @@ mod tests {
         assert_eq!(c * Vector3::y(), Vector3::new(1.0, 0.0, 0.0));
         assert_eq!(c * Vector3::z(), Vector3::new(0.0, 0.0, 1.0));
         assert!((c.determinant() - 1.0).abs() < TOL);
+    }
+
+    /// The normalisation and the sign: a scaled quaternion is the same attitude, and
+    /// `-q` comes back as `q`.
+    #[test]
+    fn quaternion_normalisation_and_sign() {
+        let q = quat_wxyz_from_euler(0.3, -0.2, 2.9);
+        let scaled = q.map(|v| 2.5 * v);
+        assert!(
+            (matrix_from_quat_wxyz(scaled) - matrix_from_quat_wxyz(q))
+                .abs()
+                .max()
+                < 1e-15
+        );
+        let negated = q.map(|v| -v);
+        let back = wxyz_of(quat_from_wxyz(negated));
+        assert!(back.iter().zip(&q).all(|(a, b)| (a - b).abs() < 1e-15));
+        assert_eq!(quat_wxyz_from_euler(0.0, 0.0, 0.0), [1.0, 0.0, 0.0, 0.0]);
+    }
+
+    /// The dataset records convert with `dataset::format`'s own functions: the two must give
+    /// the same bits, since the files written with one are read beside values computed with
+    /// the other.
+    #[test]
+    fn dataset_format_quaternions_are_these() {
+        for k in 0..50 {
+            let a = |w: f64| (w * (k as f64 + 1.0)).sin();
+            let (phi, theta, psi) = (a(0.7), 1.4 * a(1.3), 3.1 * a(0.4));
+            let q = quat_wxyz_from_euler(phi, theta, psi);
+            assert_eq!(
+                q,
+                crate::dataset::format::quat_wxyz_from_euler(phi, theta, psi)
+            );
+            assert_eq!(
+                euler_from_quat_wxyz(q),
+                crate::dataset::format::euler_from_quat_wxyz(q)
+            );
+        }
     }
 
     #[test]

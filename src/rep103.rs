@@ -13,7 +13,8 @@
 //! vector is exact in floating point; rotations go through matrices and come back to within
 //! rounding (~1e-16).
 
-use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use crate::frames::{self, matrix_from_quat_wxyz, quat_wxyz_from_matrix};
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use std::f64::consts::FRAC_PI_2;
 
 /// `p_ENU = R p_NED` (and `p_NED = R p_ENU`: the matrix is its own inverse).
@@ -46,62 +47,41 @@ pub fn frd_from_flu_vec(v: [f64; 3]) -> [f64; 3] {
     [v[0], -v[1], -v[2]]
 }
 
-/// Unit quaternion from `[w, x, y, z]` (normalised here).
-fn quat(q_wxyz: [f64; 4]) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-        q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3],
-    ))
-}
-
-fn wxyz(q: UnitQuaternion<f64>) -> [f64; 4] {
-    // Same rotation either sign; `w >= 0` keeps files diff-friendly (as datasets/README.md).
-    let q = if q.w < 0.0 {
-        UnitQuaternion::new_unchecked(-q.into_inner())
-    } else {
-        q
-    };
-    [q.w, q.i, q.j, q.k]
-}
-
-fn from_matrix(r: Matrix3<f64>) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r))
-}
-
 /// Body-to-world attitude: tagloop's `q` (FRD body to NED world, `[w, x, y, z]`) as the ROS
 /// `base_link` (FLU) to ENU world quaternion, `[w, x, y, z]`.
 pub fn q_enu_flu_from_q_ned_frd(q_ned_frd: [f64; 4]) -> [f64; 4] {
-    let r = quat(q_ned_frd).to_rotation_matrix().into_inner();
-    wxyz(from_matrix(enu_from_ned() * r * flu_from_frd()))
+    let r = matrix_from_quat_wxyz(q_ned_frd);
+    quat_wxyz_from_matrix(&(enu_from_ned() * r * flu_from_frd()))
 }
 
 /// The inverse of [`q_enu_flu_from_q_ned_frd`].
 pub fn q_ned_frd_from_q_enu_flu(q_enu_flu: [f64; 4]) -> [f64; 4] {
-    let r = quat(q_enu_flu).to_rotation_matrix().into_inner();
-    wxyz(from_matrix(enu_from_ned() * r * flu_from_frd()))
+    let r = matrix_from_quat_wxyz(q_enu_flu);
+    quat_wxyz_from_matrix(&(enu_from_ned() * r * flu_from_frd()))
 }
 
 /// `psi_NED = pi/2 - psi_ENU`, wrapped to `(-pi, pi]`.
 pub fn yaw_ned_from_enu(psi_enu_rad: f64) -> f64 {
-    crate::frames::wrap_angle(FRAC_PI_2 - psi_enu_rad)
+    frames::wrap_angle(FRAC_PI_2 - psi_enu_rad)
 }
 
 /// `psi_ENU = pi/2 - psi_NED`, wrapped to `(-pi, pi]`.
 pub fn yaw_enu_from_ned(psi_ned_rad: f64) -> f64 {
-    crate::frames::wrap_angle(FRAC_PI_2 - psi_ned_rad)
+    frames::wrap_angle(FRAC_PI_2 - psi_ned_rad)
 }
 
 /// ENU-world quaternion `[w, x, y, z]` of a level body with NED heading `psi_ned_rad` (a
 /// ground robot): a rotation about ENU z by `psi_ENU`.
 pub fn q_enu_level_from_yaw_ned(psi_ned_rad: f64) -> [f64; 4] {
     let q = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_enu_from_ned(psi_ned_rad));
-    wxyz(q)
+    frames::wxyz_of(q)
 }
 
 /// NED heading of an ENU-world quaternion `[w, x, y, z]` (the yaw of its 3-2-1 angles after
 /// conversion to NED / FRD).
 pub fn yaw_ned_from_q_enu(q_enu_wxyz: [f64; 4]) -> f64 {
     let q = q_ned_frd_from_q_enu_flu(q_enu_wxyz);
-    crate::dataset::format::euler_from_quat_wxyz(q)[2]
+    frames::euler_from_quat_wxyz(q)[2]
 }
 
 /// Camera mount, ROS side: `R_FLU_C` (camera optical frame to `base_link`) from tagloop's
@@ -115,21 +95,10 @@ pub fn camera_from_body_frd(flu_from_camera: &Matrix3<f64>) -> Matrix3<f64> {
     (flu_from_frd() * flu_from_camera).transpose()
 }
 
-/// Quaternion `[w, x, y, z]` of a rotation matrix (orthonormalised by nalgebra's
-/// conversion).
-pub fn quat_wxyz_of(r: &Matrix3<f64>) -> [f64; 4] {
-    wxyz(from_matrix(*r))
-}
-
-/// Rotation matrix of a quaternion `[w, x, y, z]` (normalised here).
-pub fn matrix_of(q_wxyz: [f64; 4]) -> Matrix3<f64> {
-    quat(q_wxyz).to_rotation_matrix().into_inner()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::format::{euler_from_quat_wxyz, quat_wxyz_from_euler};
+    use crate::frames::{euler_from_quat_wxyz, quat_wxyz_from_euler};
     use proptest::prelude::*;
 
     const G: f64 = 9.81;
@@ -202,8 +171,8 @@ mod tests {
                                  v in prop::array::uniform3(-5.0f64..5.0)) {
             // A body vector taken to the world is the same vector whichever convention does it.
             let q = quat_wxyz_from_euler(phi, theta, psi);
-            let w_ned = matrix_of(q) * Vector3::from(v);
-            let w_enu = matrix_of(q_enu_flu_from_q_ned_frd(q)) * Vector3::from(flu_from_frd_vec(v));
+            let w_ned = matrix_from_quat_wxyz(q) * Vector3::from(v);
+            let w_enu = matrix_from_quat_wxyz(q_enu_flu_from_q_ned_frd(q)) * Vector3::from(flu_from_frd_vec(v));
             let back = ned_from_enu_vec([w_enu.x, w_enu.y, w_enu.z]);
             for k in 0..3 {
                 prop_assert!((back[k] - w_ned[k]).abs() < 1e-9);
@@ -214,7 +183,7 @@ mod tests {
         fn yaw_formula_matches_quaternion(phi in -1.0f64..1.0, theta in -1.0f64..1.0, psi in -3.1f64..3.1) {
             // The ENU yaw of the converted attitude (3-2-1 about z up) is pi/2 - psi_NED.
             let q = q_enu_flu_from_q_ned_frd(quat_wxyz_from_euler(phi, theta, psi));
-            let r = matrix_of(q);
+            let r = matrix_from_quat_wxyz(q);
             // Heading of the body x axis projected on the ENU ground plane.
             let x = r * Vector3::x();
             let psi_enu = x.y.atan2(x.x);

@@ -18,10 +18,11 @@
 //! - Timestamps are written as exact decimal seconds (`ns / 1e9` to 9 digits), so estimate
 //!   and truth of the same frame share the same stamp and evo associates them one to one.
 
-use super::format::{fmt_f64, quat_wxyz_from_euler, GroundTruthRecord, TargetRecord};
+use super::format::{fmt_f64, GroundTruthRecord, TargetRecord};
 use super::write::write_atomic;
 use super::DatasetError;
 use crate::estimate as est_idx;
+use crate::frames::quat_wxyz_from_euler;
 use nalgebra::Vector3;
 use std::fmt::Write as _;
 use std::path::Path;

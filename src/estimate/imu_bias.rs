@@ -39,7 +39,7 @@ use super::beard9::{self, ImuInput, Input, Model};
 use super::kalman::{mul_sparse_t, symmetrize};
 use super::params::{ImuBiasParams, MeanIntegration, ProcessNoise};
 use super::state::{State, NX, PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
-use crate::frames::wrap_angle;
+use crate::frames::{self, wrap_angle};
 
 /// Number of states of the bias-aware filter.
 pub const NXB: usize = 15;
@@ -81,14 +81,6 @@ fn corrected(x: &StateB, u: &ImuInput) -> (Input, [f64; 2]) {
     )
 }
 
-/// `R_b^v1(phi, theta)`, body to vehicle-1 (errata item 4: `R_v1^b = R_phi R_theta`),
-/// written out from the shared sines and cosines: every entry of `R_phi R_theta` is a single
-/// product, so this equals `frames::body_from_vehicle1(phi, theta)^T` to the bit.
-fn v1_from_body(pt: &beard9::Point) -> Matrix3<f64> {
-    let (sp, cp, st, ct) = (pt.sp, pt.cp, pt.st, pt.ct);
-    Matrix3::new(ct, sp * st, cp * st, 0.0, cp, -sp, -st, sp * ct, cp * ct)
-}
-
 /// The linearisation point of the bias-aware model, shared by `f`, `A` and `Q` of one
 /// sub-step: the full-form model, the bias-corrected inputs, the navigation state, the
 /// trigonometry ([`beard9::Point`]) and `R_b^v1`.
@@ -112,7 +104,8 @@ pub(super) fn lin_with(m: &Model, x: &StateB, u9: Input, axy: [f64; 2]) -> Lin {
     let m = full_form(m);
     let x9 = nav(x);
     let pt = beard9::Point::new(&m, &x9, &u9);
-    let r = v1_from_body(&pt);
+    // R_b^v1 (errata item 4: R_v1^b = R_phi R_theta) from the shared sines and cosines.
+    let r = frames::vehicle1_from_body_sin_cos(pt.sp, pt.cp, pt.st, pt.ct);
     Lin {
         m,
         u9,

@@ -7,6 +7,7 @@
 use super::msgs::{self, CameraInfo, CompressedImage, Header, Image, Imu, Odometry, Range};
 use super::{BagError, Topics, BODY_FRAME, CAMERA_FRAME, METADATA_NAME, TF_STATIC, WORLD_FRAME};
 use crate::dataset::{Problem, Sequence};
+use crate::frames;
 use crate::rep103;
 use nalgebra::Vector3;
 use serde::Serialize;
@@ -213,7 +214,7 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
         .unwrap_or(0)
         .min(seq.imu.first().map(|r| r.t_ns).unwrap_or(u64::MAX));
     let r_flu_c = rep103::flu_from_camera(&cam.camera_from_body);
-    let q = rep103::quat_wxyz_of(&r_flu_c);
+    let q = frames::quat_wxyz_from_matrix(&r_flu_c);
     let off = cam.offset_b;
     let mut transforms = vec![msgs::TransformStamped {
         header: header(t0, BODY_FRAME),
@@ -319,7 +320,8 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
                 let g = &v[i];
                 let q = rep103::q_enu_flu_from_q_ned_frd(g.q_wxyz);
                 // Twist in the child (body) frame, REP-105.
-                let v_b = rep103::matrix_of(g.q_wxyz).transpose() * Vector3::from(g.velocity_mps);
+                let v_b = frames::matrix_from_quat_wxyz(g.q_wxyz).transpose()
+                    * Vector3::from(g.velocity_mps);
                 let m = Odometry {
                     header: header(t_ns, WORLD_FRAME),
                     child_frame_id: BODY_FRAME.into(),

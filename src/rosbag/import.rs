@@ -22,6 +22,7 @@ use crate::dataset::{
     AltimeterRecord, GroundTruthRecord, ImuRecord, Problem, Sequence, SequenceWriter, TargetRecord,
     WriteSummary,
 };
+use crate::frames;
 use crate::rep103;
 use image::GrayImage;
 use nalgebra::{Matrix3, Vector3};
@@ -118,7 +119,7 @@ fn static_transform(
         }
         let tf = tfs.iter().find(|tf| tf.child_frame_id == frame)?;
         let [x, y, z, w] = tf.rotation_xyzw;
-        let rp = rep103::matrix_of([w, x, y, z]);
+        let rp = frames::matrix_from_quat_wxyz([w, x, y, z]);
         // p_up = Rp p_frame + tp, and p_frame = r p_child + t.
         t = rp * t + Vector3::from(tf.translation);
         r = rp * r;
@@ -569,7 +570,7 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
         let q = rep103::q_ned_frd_from_q_enu_flu([qw, x, y, z]);
         // REP-105: the twist is in the child (body) frame.
         let v_b = rep103::frd_from_flu_vec(o.linear);
-        let v_n = rep103::matrix_of(q) * Vector3::from(v_b);
+        let v_n = frames::matrix_from_quat_wxyz(q) * Vector3::from(v_b);
         let rec = GroundTruthRecord {
             t_ns: m.t_ns,
             position_m: rep103::ned_from_enu_vec(o.position),

@@ -23,6 +23,7 @@
 use crate::camera::Camera;
 use crate::estimate::camera_model::{ZHEADING, ZSIZE, ZU, ZV};
 use crate::estimate::{PHI, PSI, PX, PY, PZ, THETA, VX, VY, VZ};
+use crate::frames;
 use crate::rep103;
 use crate::sim::FrameReport;
 use foxglove::messages as fg;
@@ -836,15 +837,14 @@ impl Poses {
     /// `psi_est = psi_rel + psi_t`); `quad` -> `camera` (optical frame).
     fn transforms(&self, t_ns: u64, camera: &Camera) -> fg::FrameTransforms {
         let [phi, theta, psi] = self.quad_euler_rad;
-        let q_quad = rep103::q_enu_flu_from_q_ned_frd(
-            crate::dataset::format::quat_wxyz_from_euler(phi, theta, psi),
-        );
+        let q_quad =
+            rep103::q_enu_flu_from_q_ned_frd(frames::quat_wxyz_from_euler(phi, theta, psi));
         let x = &self.est_x;
         let psi_est = x[PSI] + self.robot_heading_rad;
         let p_rel = nalgebra::Vector3::new(x[PX], x[PY], x[PZ]);
         let p_est = nalgebra::Vector3::from(self.tag_ned_m)
             + crate::frames::vehicle1_from_vehicle(psi_est).transpose() * p_rel;
-        let q_est = rep103::q_enu_flu_from_q_ned_frd(crate::dataset::format::quat_wxyz_from_euler(
+        let q_est = rep103::q_enu_flu_from_q_ned_frd(frames::quat_wxyz_from_euler(
             x[PHI], x[THETA], psi_est,
         ));
         let r_flu_c = rep103::flu_from_camera(&camera.camera_from_body);
@@ -869,7 +869,7 @@ impl Poses {
                 "quad",
                 "camera",
                 rep103::flu_from_frd_vec([off.x, off.y, off.z]),
-                rep103::quat_wxyz_of(&r_flu_c),
+                frames::quat_wxyz_from_matrix(&r_flu_c),
             ),
         ];
         if self.est_initialized && p_est.iter().all(|v| v.is_finite()) {

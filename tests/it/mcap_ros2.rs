@@ -184,9 +184,14 @@ fn bag_in_ros_frames_evaluates_like_its_euroc_twin() {
                     .unwrap()
                     .clone();
                 let [x, y, z, w] = cam.rotation_xyzw;
-                let r_bc = tagloop::rep103::matrix_of([w, x, y, z]);
-                let r1 = tagloop::rep103::matrix_of([(a / 2.0).cos(), 0.0, 0.0, (a / 2.0).sin()]);
-                let q2 = tagloop::rep103::quat_wxyz_of(&(r1.transpose() * r_bc));
+                let r_bc = tagloop::frames::matrix_from_quat_wxyz([w, x, y, z]);
+                let r1 = tagloop::frames::matrix_from_quat_wxyz([
+                    (a / 2.0).cos(),
+                    0.0,
+                    0.0,
+                    (a / 2.0).sin(),
+                ]);
+                let q2 = tagloop::frames::quat_wxyz_from_matrix(&(r1.transpose() * r_bc));
                 let mut link = cam.clone();
                 link.child_frame_id = "camera_link".into();
                 link.rotation_xyzw = quat_z(a);

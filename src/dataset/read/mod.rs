@@ -23,7 +23,6 @@ use crate::frames::wrap_angle;
 use crate::limits;
 use image::codecs::png::PngDecoder;
 use image::{ColorType, DynamicImage, GrayImage, ImageDecoder};
-use nalgebra::{Quaternion, UnitQuaternion};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::fs;

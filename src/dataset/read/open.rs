@@ -2,6 +2,7 @@
 //! body frame, and the lookups (interpolated ground truth and target at a time).
 
 use super::*;
+use crate::frames;
 
 pub(super) const PNG_SIGNATURE: [u8; 8] = [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n'];
 /// The `IEND` chunk every complete PNG ends with: length 0, type, CRC.
@@ -428,8 +429,8 @@ impl Sequence {
         let gt = self.ground_truth.as_ref()?;
         let (a, b, s) = bracket(gt, t_ns, |r| r.t_ns, self.options.max_interp_span_s)?;
         let lerp3 = |x: [f64; 3], y: [f64; 3]| [0, 1, 2].map(|k| x[k] + s * (y[k] - x[k]));
-        let qa = unit_quat(a.q_wxyz);
-        let qb = unit_quat(b.q_wxyz);
+        let qa = frames::quat_from_wxyz(a.q_wxyz);
+        let qb = frames::quat_from_wxyz(b.q_wxyz);
         let q = qa
             .try_slerp(&qb, s, 1e-9)
             .unwrap_or(if s < 0.5 { qa } else { qb });
@@ -458,10 +459,6 @@ impl Sequence {
             u2_radps: lerp(a.u2_radps, b.u2_radps),
         })
     }
-}
-
-pub(super) fn unit_quat(q: [f64; 4]) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3]))
 }
 
 /// The samples around `t` and the interpolation fraction; an exact hit gives `(r, r, 0)`.
