@@ -290,26 +290,6 @@ mod tests {
         assert_eq!(quat_wxyz_from_euler(0.0, 0.0, 0.0), [1.0, 0.0, 0.0, 0.0]);
     }
 
-    /// The dataset records convert with `dataset::format`'s own functions: the two must give
-    /// the same bits, since the files written with one are read beside values computed with
-    /// the other.
-    #[test]
-    fn dataset_format_quaternions_are_these() {
-        for k in 0..50 {
-            let a = |w: f64| (w * (k as f64 + 1.0)).sin();
-            let (phi, theta, psi) = (a(0.7), 1.4 * a(1.3), 3.1 * a(0.4));
-            let q = quat_wxyz_from_euler(phi, theta, psi);
-            assert_eq!(
-                q,
-                crate::dataset::format::quat_wxyz_from_euler(phi, theta, psi)
-            );
-            assert_eq!(
-                euler_from_quat_wxyz(q),
-                crate::dataset::format::euler_from_quat_wxyz(q)
-            );
-        }
-    }
-
     #[test]
     fn wrap_edges() {
         assert_eq!(wrap_angle(PI), PI);

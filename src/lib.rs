@@ -13,6 +13,20 @@
 //! [`dataset`] records and replays image sequences; [`viz`] writes a run as MCAP (Foxglove
 //! schemas) and [`rosbag`] reads and writes ROS 2 bags (frames converted by [`rep103`]).
 //!
+//! ## Where a library user starts
+//! - A closed-loop run: [`sim::run`] on a [`sim::Scenario`] (`Scenario::resolve("land-moving")`
+//!   or a file), or [`sim::Sim::new`] and [`sim::Sim::step_observed`] with a
+//!   [`sim::SimObserver`] to see every sample, frame and log row.
+//! - A recorded sequence: [`dataset::Sequence::open`] (EuRoC layout), then
+//!   [`dataset::eval::evaluate`]; a ROS 2 bag through [`rosbag::import::evaluate_bag`];
+//!   [`dataset::record::record`] writes a sequence from a scenario.
+//! - Latency: [`pipeline::stages::build_render_stages`] or
+//!   [`pipeline::replay::build_sequence_stages`], run by [`pipeline::Pipeline`].
+//! - The stages alone: [`detect::create`] and [`detect::Tracker`] (track),
+//!   [`estimate::Ekf`] (fuse), [`control::VisionController`] (command), joined by
+//!   [`chain::Chain`], the fusion driver every caller above shares; time from sensor stamps
+//!   through [`clock::RunClock`].
+//!
 //! ## Conventions (stated once; tests pin them against the renderer)
 //! - **Inertial frame**: NED, ground plane at `p_d = 0`, gravity `+g` along `d`.
 //! - **Truth state** (12): `p_n, p_e, p_d` (NED position, so altitude `h = -p_d`), body velocity

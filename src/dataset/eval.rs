@@ -699,7 +699,7 @@ pub fn evaluate_observed(
             (frames_read > 0).then(|| detections as f64 / frames_read as f64),
             Some("no frame could be read".into()),
         ),
-        pixel_rms_px: metric("pixel_rms_px", rms(pixel_err2.into_iter()), no_pixels),
+        pixel_rms_px: metric("pixel_rms_px", rms(pixel_err2), no_pixels),
         pos_rmse_m: metric(
             "pos_rmse_m",
             rms(scored

@@ -8,8 +8,7 @@
 //! nanoseconds, pixels in OpenCV's convention (`(0, 0)` = centre of the top-left pixel).
 
 use crate::camera::{Camera, Distortion, Intrinsics};
-use crate::frames;
-use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 /// `format_version` written to `dataset.yaml`; the reader accepts versions up to this one.
@@ -458,32 +457,7 @@ impl TargetRecord {
     }
 }
 
-/// Body-to-world quaternion `[w, x, y, z]` of Beard's Euler angles: the rotation whose matrix
-/// is `R_b^v = R_v^b(phi, theta, psi)^T`, i.e. yaw about z, then pitch, then roll, applied to
-/// body vectors.
-pub fn quat_wxyz_from_euler(phi: f64, theta: f64, psi: f64) -> [f64; 4] {
-    let r = frames::vehicle_from_body(phi, theta, psi);
-    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
-    let q = if q.w < 0.0 {
-        // Same rotation; a non-negative w keeps files diff-friendly.
-        UnitQuaternion::new_unchecked(-q.into_inner())
-    } else {
-        q
-    };
-    [q.w, q.i, q.j, q.k]
-}
-
-/// Beard's `[phi, theta, psi]` from a body-to-world quaternion `[w, x, y, z]` (normalised
-/// here). With `R_v^b = R^T`: `theta = -asin(R_v^b[0][2])`, `phi = atan2(R_v^b[1][2],
-/// R_v^b[2][2])`, `psi = atan2(R_v^b[0][1], R_v^b[0][0])` (section 1.2.5's matrix).
-pub fn euler_from_quat_wxyz(q: [f64; 4]) -> [f64; 3] {
-    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
-    let r_vb = q.to_rotation_matrix().into_inner().transpose();
-    let theta = -r_vb[(0, 2)].clamp(-1.0, 1.0).asin();
-    let phi = r_vb[(1, 2)].atan2(r_vb[(2, 2)]);
-    let psi = r_vb[(0, 1)].atan2(r_vb[(0, 0)]);
-    [phi, theta, frames::wrap_angle(psi)]
-}
+pub use crate::frames::{euler_from_quat_wxyz, quat_wxyz_from_euler};
 
 /// One `target0` row: the ground robot (section 7.6 unicycle). The position is the tag
 /// centre, on the top plate (`p_d = -plate_height_m`), NED.
@@ -561,9 +535,16 @@ mod tests {
     fn quaternion_matches_beard_rotation() {
         let (phi, theta, psi) = (0.3, -0.2, 2.9);
         let q = quat_wxyz_from_euler(phi, theta, psi);
-        let uq = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
+        let uq = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            q[0], q[1], q[2], q[3],
+        ));
         let r = uq.to_rotation_matrix().into_inner();
-        assert!((r - frames::vehicle_from_body(phi, theta, psi)).abs().max() < 1e-12);
+        assert!(
+            (r - crate::frames::vehicle_from_body(phi, theta, psi))
+                .abs()
+                .max()
+                < 1e-12
+        );
         let e = euler_from_quat_wxyz(q);
         assert!((e[0] - phi).abs() < 1e-12 && (e[1] - theta).abs() < 1e-12);
         assert!((e[2] - psi).abs() < 1e-12);

@@ -711,15 +711,13 @@ pub fn build_sequence_stages(
     let (models, height_m) = scenario_models(&cfg.scenario)?;
     let seq = Sequence::open(dir)?;
     let mut notes = Vec::new();
-    let (tag, plate) = match &seq.meta {
-        Some(m) => (
-            TagGeometry {
-                id: m.tag_id,
-                size_m: m.tag_size_m,
-                plate_height_m: m.plate_height_m,
-            },
-            m.plate_tags(),
-        ),
+    let tag = match &seq.meta {
+        Some(m) => TagGeometry {
+            id: m.tag_id,
+            size_m: m.tag_size_m,
+            plate_height_m: m.plate_height_m,
+            plate: m.plate_tags(),
+        },
         None => {
             notes.push(format!(
                 "{}: no {}; tag id {}, size {} m, plate height {} m from the scenario's \
@@ -730,7 +728,7 @@ pub fn build_sequence_stages(
                 models.target.tag_size_m,
                 models.target.plate_height_m
             ));
-            (TagGeometry::of_target(&models.target), models.target.tags())
+            TagGeometry::of_target(&models.target)
         }
     };
     let camera = seq.camera.camera();
@@ -739,8 +737,7 @@ pub fn build_sequence_stages(
     let p = processing_stages(
         &models,
         &camera,
-        tag,
-        &plate,
+        &tag,
         cfg.detector,
         cfg.roi,
         height_m,
@@ -790,13 +787,11 @@ pub fn build_image_dir_stages(
         ))
     })?;
     let tag = TagGeometry::of_target(&models.target);
-    let plate = models.target.tags();
     let dt_s = 1.0 / cfg.rate_hz;
     let p = processing_stages(
         &models,
         &camera,
-        tag,
-        &plate,
+        &tag,
         cfg.detector,
         cfg.roi,
         height_m,

@@ -1008,17 +1008,7 @@ pub fn build_render_stages(cfg: &StagesConfig) -> Result<RenderStages, ChainErro
     let tag = TagGeometry::of_target(&models.target);
     let height = scenario.quad.height_m;
     let dt_s = 1.0 / cfg.rate_hz;
-    let plate = models.target.tags();
-    let p = processing_stages(
-        &models,
-        &camera,
-        tag,
-        &plate,
-        cfg.detector,
-        cfg.roi,
-        height,
-        dt_s,
-    )?;
+    let p = processing_stages(&models, &camera, &tag, cfg.detector, cfg.roi, height, dt_s)?;
     let trajectory = Trajectory::for_scenario(&scenario, models.target.plate_height_m);
     let mut source = RenderSource::new(
         renderer,
@@ -1041,12 +1031,14 @@ pub fn build_render_stages(cfg: &StagesConfig) -> Result<RenderStages, ChainErro
     })
 }
 
-/// The tracked tag: the id the detector keeps, the geometry the EKF and pixel model use.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The tracked tag: the id the detector keeps, the geometry the EKF and pixel model use,
+/// and every tag of its plate (the main one first) for the tracker.
+#[derive(Debug, Clone, PartialEq)]
 pub(super) struct TagGeometry {
     pub id: u32,
     pub size_m: f64,
     pub plate_height_m: f64,
+    pub plate: Vec<crate::camera::PlateTag>,
 }
 
 impl TagGeometry {
@@ -1056,6 +1048,7 @@ impl TagGeometry {
             id: t.tag_id,
             size_m: t.tag_size_m,
             plate_height_m: t.plate_height_m,
+            plate: t.tags(),
         }
     }
 }
@@ -1074,8 +1067,7 @@ pub(super) struct ProcessingStages {
 pub(super) fn processing_stages(
     models: &Models,
     camera: &crate::camera::Camera,
-    tag: TagGeometry,
-    plate: &[crate::camera::PlateTag],
+    tag: &TagGeometry,
     detector: DetectorKind,
     roi: bool,
     height_m: f64,
@@ -1094,8 +1086,8 @@ pub(super) fn processing_stages(
     let controller = Controller::new(&models.airframe, gains, camera.k.fx, tag.size_m);
     let cell: SharedRoi = Arc::default();
     Ok(ProcessingStages {
-        detect: DetectStage::new(detector, plate, tag.id, cell.clone(), roi),
-        estimate: EstimateStage::new(ekf, plate, cell.clone(), roi),
+        detect: DetectStage::new(detector, &tag.plate, tag.id, cell.clone(), roi),
+        estimate: EstimateStage::new(ekf, &tag.plate, cell.clone(), roi),
         control: ControlStage::new(controller, &model, height_m, dt_s),
         roi: cell,
     })

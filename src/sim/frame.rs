@@ -17,8 +17,12 @@
 //! computes is the same, in the same order.
 
 use super::threaded::{self, StageExec, StageJob};
-use super::{ChainError, DetectorView, NoObserver, SimObserver};
+use super::{
+    output, quad_pose, target_pose, ChainError, DetectorView, FrameScene, NoObserver, SimObserver,
+    VisionSlot,
+};
 use crate::camera::{FrameTruth, QuadPose, Renderer, TargetPose};
+use crate::chain::{self, FrameReport, FrameResult};
 use crate::detect::{self, Detection, GrayView, Tracker, WindowOutcome};
 use crossbeam_channel::{Receiver, Sender};
 use image::GrayImage;
@@ -364,6 +368,150 @@ impl Drop for FrameWorker {
     fn drop(&mut self) {
         // Closing the job channel ends the worker's job; the pool's threads then exit.
         self.jobs = None;
+    }
+}
+
+/// The camera phase of a step: a frame's inputs, its render and track on this thread or
+/// the worker, and its result handed to the chain.
+impl super::Sim {
+    /// The frame captured at `t`: poses, index, blackout and the tracker's predicted ROI
+    /// (read before anything of the frame is tracked).
+    pub(super) fn frame_input(&self, t: f64, obs: &dyn SimObserver) -> FrameInput {
+        let gif_due = self.options.gif_every.is_some_and(|every| {
+            (self.camera.frame_index as usize).is_multiple_of(every.max(1))
+                && self.camera.gif.len() < self.options.gif_max_frames
+        });
+        let roi = chain::frame_roi(&self.vision().tracker, self.fusion.chain.ekf());
+        FrameInput {
+            t_s: t,
+            quad: quad_pose(&self.plant.quad),
+            target: target_pose(&self.plant.robot),
+            frame_index: self.camera.frame_index,
+            blackout: self.scenario.in_blackout(t),
+            roi,
+            gif: gif_due,
+            whole: gif_due || obs.wants_frames(),
+        }
+    }
+
+    /// Hands the frame `f` to the worker; the sim thread keeps what the steps until its
+    /// arrival read (the frame count and index, the truth centre of the log).
+    pub(super) fn launch_frame(&mut self, w: &mut FrameWorker, f: FrameInput) {
+        self.camera.frames += 1;
+        self.camera.last_truth_center = self.camera.renderer.truth(&f.quad, &f.target).center;
+        self.camera.frame_index += 1;
+        let away = VisionSlot::Away {
+            capture_s: f.t_s,
+            arrival_s: self.detect_done_s,
+        };
+        match std::mem::replace(&mut self.vision, away) {
+            VisionSlot::Home(v) => w.submit(v, f),
+            VisionSlot::Away { .. } => unreachable!("a frame is joined before the next capture"),
+        }
+    }
+
+    /// Takes back the tracker from the worker with its frame's result (nothing when no frame
+    /// is in flight), as the serial step would have left them at the frame's capture.
+    pub(super) fn join_frame(&mut self, w: &mut FrameWorker) -> Result<(), ChainError> {
+        let VisionSlot::Away {
+            capture_s,
+            arrival_s,
+        } = self.vision
+        else {
+            return Ok(());
+        };
+        let (v, out) = w.join();
+        self.vision = VisionSlot::Home(v);
+        let out = out?;
+        self.camera.render_us.push(out.render_us);
+        self.detect_us.push(out.detect_us);
+        let r = FrameResult::of_tracker(&self.vision().tracker, capture_s, arrival_s, out.found);
+        self.fusion.chain.on_frame(r);
+        Ok(())
+    }
+
+    /// Renders (or, for the `truth` detector, projects) the frame `f` and tracks the tag in
+    /// it; the result is delivered `latency_s` later.
+    pub(super) fn render_and_track(
+        &mut self,
+        f: FrameInput,
+        obs: &mut dyn SimObserver,
+    ) -> Result<Option<Detection>, ChainError> {
+        self.camera.frames += 1;
+        let (t, qp, tp, blackout, roi) = (f.t_s, f.quad, f.target, f.blackout, f.roi);
+        let (truth, found) = if self.vision().tracker.needs_image() {
+            obs.scene(&FrameScene {
+                t_s: t,
+                frame_index: f.frame_index,
+                quad: qp,
+                target: tp,
+                blackout,
+            });
+            let Self {
+                camera,
+                vision,
+                exec,
+                detect_done_s,
+                ..
+            } = self;
+            let VisionSlot::Home(v) = vision else {
+                unreachable!("the serial path keeps the tracker home");
+            };
+            let out = render_and_detect(
+                &camera.renderer,
+                v,
+                &f,
+                exec,
+                detect_done_s,
+                obs,
+                &mut || {},
+            )?;
+            self.camera.render_us.push(out.render_us);
+            self.detect_us.push(out.detect_us);
+            (out.truth, out.found)
+        } else {
+            let truth = self.camera.renderer.truth(&qp, &tp);
+            let Self {
+                camera,
+                vision,
+                plant,
+                ..
+            } = self;
+            let VisionSlot::Home(v) = vision else {
+                unreachable!("the serial path keeps the tracker home");
+            };
+            if v.tracker.active_tag().is_some() {
+                let shown: Vec<_> = camera
+                    .renderer
+                    .tag_truths(&qp, &tp)
+                    .into_iter()
+                    .filter(|t| t.truth.visible && !blackout)
+                    .map(|t| (t.tag.id, t.truth.corners))
+                    .collect();
+                v.tracker.observe_truth_tags(&shown, &mut plant.rng);
+            } else {
+                let shown = (truth.visible && !blackout).then_some(&truth.corners);
+                v.tracker.observe_truth(shown, &mut plant.rng);
+            }
+            let found = v.tracker.track(&GrayView::from_gray(&v.image), None)?;
+            (truth, found)
+        };
+        self.camera.last_truth_center = truth.center;
+        obs.detection(&FrameReport {
+            t_s: t,
+            detection: found.as_ref(),
+            roi,
+            predicted: self.fusion.chain.ekf().predicted_measurement(),
+            truth_center_px: truth.center,
+        });
+        let v = self.vision();
+        if f.gif && v.tracker.needs_image() {
+            let frame =
+                output::overlay_tags(&v.image, found.as_ref(), v.tracker.companions(), &truth, t);
+            self.camera.gif.push(frame);
+        }
+        self.camera.frame_index += 1;
+        Ok(found)
     }
 }
 

@@ -8,10 +8,13 @@
 //! the same scenario and seed give the same log bit for bit, whatever the thread count.
 
 pub mod batch;
+mod command;
+use command::RawState;
 mod frame;
 pub mod landing;
 pub mod latency_sweep;
 pub mod metrics;
+mod observe;
 pub mod output;
 #[cfg(feature = "parquet")]
 pub mod results;
@@ -22,6 +25,7 @@ pub use crate::models::Models;
 /// Scenarios are crate-level configuration ([`crate::scenario`]); re-exported here.
 pub use crate::scenario;
 pub use metrics::Metrics;
+pub use observe::{DetectorView, FrameScene, NoObserver, SimObserver, Tee};
 pub use scenario::{InputSource, Scenario, DEFAULT_SCENARIO, EMBEDDED_SCENARIOS};
 pub use threaded::{StageExec, StageJob};
 
@@ -33,13 +37,13 @@ use crate::control::{
     AltitudeCommand, ControlInput, ControlOutput, Controller, Gains, RelativeFix, Setpoint,
     VisionController,
 };
-use crate::detect::{self, Detection, Detector, DetectorKind, GrayView, Tracker, TruthDetector};
+use crate::detect::{self, Detection, Detector, DetectorKind, Tracker, TruthDetector};
 use crate::dynamics::{MotorCommand, QuadModel, QuadState, Robot, RobotState};
 use crate::estimate::{self as est_idx, Ekf, TargetFeedforward};
 use crate::pixels;
 use crate::sensors::Sensors;
-use frame::{FrameInput, FrameWorker, Vision};
-use image::{GrayImage, RgbImage};
+use frame::{FrameWorker, Vision};
+use image::RgbImage;
 use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -180,58 +184,6 @@ pub struct BiasRow {
     pub accel_true_mps2: [f64; 3],
 }
 
-/// Receives what the simulation produces, for recording (`tagloop record`). Every method
-/// has an empty default; the observer cannot change the run (it sees shared references
-/// only), so an observed run is bit-identical to an unobserved one. Errors are the
-/// observer's to keep (e.g. store the first and check it after each step).
-pub trait SimObserver {
-    /// Called once before the first step (by [`Sim::run_observed`] and `record`).
-    fn start(&mut self, _sim: &Sim) {}
-    /// An IMU sample, as the EKF receives it.
-    fn imu(&mut self, _sample: &crate::sensors::ImuSample) {}
-    /// An altimeter sample (`range_m` is `None` without an echo).
-    fn altimeter(&mut self, _sample: &crate::sensors::AltimeterSample) {}
-    /// A rendered camera frame at its capture time `t_s`: the image the detector saw
-    /// (after any blackout) and the renderer's truth. Not called for the `truth` detector,
-    /// which renders nothing.
-    fn frame(&mut self, _t_s: f64, _image: &GrayImage, _truth: &crate::camera::FrameTruth) {}
-    /// The truth state at `t_s` (called at every IMU sample, before the sample's control
-    /// update changes the command): quadrotor and robot.
-    fn truth(&mut self, _t_s: f64, _quad: &QuadState, _robot: &Robot) {}
-    /// The IMU's true biases and gains at `t_s` (called just before [`SimObserver::truth`]).
-    fn imu_errors(&mut self, _t_s: f64, _errors: &crate::sensors::ImuErrors) {}
-    /// Whether [`SimObserver::frame`] wants whole frames. When it does not, a frame whose
-    /// tag the tracker's ROI predicts is rendered inside the ROI only (the frame callback is
-    /// then skipped); the run's figures are the same either way.
-    fn wants_frames(&self) -> bool {
-        true
-    }
-    /// Whether the observer uses the frame callbacks ([`SimObserver::scene`],
-    /// [`SimObserver::frame`], [`SimObserver::detector_view`], [`SimObserver::detection`]).
-    /// When it does not (nor [`SimObserver::wants_frames`]), and no GIF or stage executor
-    /// needs the frames, [`Sim::run_observed`] renders and tracks each frame on a worker
-    /// thread while it integrates the frame's latency window, and skips those four
-    /// callbacks; the run's figures are bit-identical either way.
-    fn observes_frames(&self) -> bool {
-        true
-    }
-    /// The scene of every frame the detector is given (not for the `truth` detector), before
-    /// it is rendered. With [`Sim::renderer`] an observer can render the whole frame itself,
-    /// bit-identical to the sim's (the renderer is deterministic), e.g. on another thread
-    /// while the sim renders the ROI only (`wants_frames` false).
-    fn scene(&mut self, _scene: &FrameScene) {}
-    /// The pixels the detector was given for the frame captured at `t_s` (after `scene` and
-    /// `frame`, before `detection`; not for the `truth` detector): the ROI window when only
-    /// that was rendered, else the whole frame (which also covers a window search that
-    /// missed and fell back to it).
-    fn detector_view(&mut self, _t_s: f64, _view: &DetectorView<'_>) {}
-    /// What the detector made of the frame captured at `t_s` (called after `frame`, and
-    /// also for the `truth` detector).
-    fn detection(&mut self, _report: &FrameReport<'_>) {}
-    /// A log row, at every control update (the IMU rate), as it is appended to the log.
-    fn log(&mut self, _row: &LogRow) {}
-}
-
 /// Stops a run whose truth has left any physical range (e.g. a gust of 1e300 N): the
 /// metrics of such a run would be meaningless numbers. Limits:
 /// [`crate::limits::MAX_TRUTH_POSITION_M`] and [`crate::limits::MAX_TRUTH_SPEED_MPS`].
@@ -250,100 +202,6 @@ pub fn check_truth_bounds(q: &crate::dynamics::QuadState, t_s: f64) -> Result<()
     )))
 }
 
-/// What a frame shows, for observers that render it themselves ([`SimObserver::scene`]):
-/// [`Renderer::render_into`] with these poses and `frame_index` gives the frame the
-/// detector saw; during a blackout that frame is black.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FrameScene {
-    /// Capture time, s.
-    pub t_s: f64,
-    /// The frame's index (selects its noise field).
-    pub frame_index: u64,
-    /// The quadrotor's true pose and motion at the capture time.
-    pub quad: QuadPose,
-    /// The robot's true pose and motion at the capture time.
-    pub target: TargetPose,
-    /// The frame falls in a camera blackout (it is black).
-    pub blackout: bool,
-}
-
-/// The pixels one frame's detector read ([`SimObserver::detector_view`]).
-#[derive(Debug, Clone, Copy)]
-pub enum DetectorView<'a> {
-    /// The whole frame (black during a blackout).
-    Full(&'a GrayImage),
-    /// Only the window `roi` (inside the frame) was rendered: its pixels, row-major,
-    /// `roi.width` bytes a row; the same values as those pixels of the full frame.
-    Window {
-        /// The rendered window, px.
-        roi: detect::Roi,
-        /// The window's pixels, row-major.
-        pixels: &'a [u8],
-    },
-}
-
-/// The observer that ignores everything ([`Sim::step`]).
-pub struct NoObserver;
-impl SimObserver for NoObserver {
-    fn wants_frames(&self) -> bool {
-        false
-    }
-    fn observes_frames(&self) -> bool {
-        false
-    }
-}
-
-/// Forwards everything to two observers (e.g. `record --mcap`).
-pub struct Tee<'a>(pub &'a mut dyn SimObserver, pub &'a mut dyn SimObserver);
-impl SimObserver for Tee<'_> {
-    fn start(&mut self, sim: &Sim) {
-        self.0.start(sim);
-        self.1.start(sim);
-    }
-    fn imu(&mut self, s: &crate::sensors::ImuSample) {
-        self.0.imu(s);
-        self.1.imu(s);
-    }
-    fn altimeter(&mut self, s: &crate::sensors::AltimeterSample) {
-        self.0.altimeter(s);
-        self.1.altimeter(s);
-    }
-    fn frame(&mut self, t_s: f64, image: &GrayImage, truth: &crate::camera::FrameTruth) {
-        self.0.frame(t_s, image, truth);
-        self.1.frame(t_s, image, truth);
-    }
-    fn truth(&mut self, t_s: f64, quad: &QuadState, robot: &Robot) {
-        self.0.truth(t_s, quad, robot);
-        self.1.truth(t_s, quad, robot);
-    }
-    fn scene(&mut self, s: &FrameScene) {
-        self.0.scene(s);
-        self.1.scene(s);
-    }
-    fn detector_view(&mut self, t_s: f64, v: &DetectorView<'_>) {
-        self.0.detector_view(t_s, v);
-        self.1.detector_view(t_s, v);
-    }
-    fn detection(&mut self, r: &FrameReport<'_>) {
-        self.0.detection(r);
-        self.1.detection(r);
-    }
-    fn log(&mut self, row: &LogRow) {
-        self.0.log(row);
-        self.1.log(row);
-    }
-    fn imu_errors(&mut self, t_s: f64, e: &crate::sensors::ImuErrors) {
-        self.0.imu_errors(t_s, e);
-        self.1.imu_errors(t_s, e);
-    }
-    fn wants_frames(&self) -> bool {
-        self.0.wants_frames() || self.1.wants_frames()
-    }
-    fn observes_frames(&self) -> bool {
-        self.0.observes_frames() || self.1.observes_frames()
-    }
-}
-
 fn quad_pose(q: &QuadState) -> QuadPose {
     let e = q.euler();
     let w = q.rates();
@@ -355,18 +213,6 @@ fn target_pose(r: &Robot) -> TargetPose {
     t.speed_mps = r.state.speed_mps;
     t.turn_rate_rad_s = r.input.u2;
     t
-}
-
-/// The raw-measurement path (eqs. 42, 43 and Fig. 18 of the reference): relative position from the
-/// latest tag centre and size through the exact camera model, rates by finite differences.
-#[derive(Debug, Clone, Default)]
-struct RawState {
-    last: Option<(f64, Vector3<f64>, f64)>,
-    pos: Option<Vector3<f64>>,
-    vel: Vector3<f64>,
-    eps: Option<f64>,
-    eps_rate: f64,
-    heading: f64,
 }
 
 /// The truth: quadrotor and robot dynamics, the IMU and altimeter, and the run's random
@@ -974,146 +820,6 @@ impl Sim {
         Ok(())
     }
 
-    /// The frame captured at `t`: poses, index, blackout and the tracker's predicted ROI
-    /// (read before anything of the frame is tracked).
-    fn frame_input(&self, t: f64, obs: &dyn SimObserver) -> FrameInput {
-        let gif_due = self.options.gif_every.is_some_and(|every| {
-            (self.camera.frame_index as usize).is_multiple_of(every.max(1))
-                && self.camera.gif.len() < self.options.gif_max_frames
-        });
-        let roi = chain::frame_roi(&self.vision().tracker, self.fusion.chain.ekf());
-        FrameInput {
-            t_s: t,
-            quad: quad_pose(&self.plant.quad),
-            target: target_pose(&self.plant.robot),
-            frame_index: self.camera.frame_index,
-            blackout: self.scenario.in_blackout(t),
-            roi,
-            gif: gif_due,
-            whole: gif_due || obs.wants_frames(),
-        }
-    }
-
-    /// Hands the frame `f` to the worker; the sim thread keeps what the steps until its
-    /// arrival read (the frame count and index, the truth centre of the log).
-    fn launch_frame(&mut self, w: &mut FrameWorker, f: FrameInput) {
-        self.camera.frames += 1;
-        self.camera.last_truth_center = self.camera.renderer.truth(&f.quad, &f.target).center;
-        self.camera.frame_index += 1;
-        let away = VisionSlot::Away {
-            capture_s: f.t_s,
-            arrival_s: self.detect_done_s,
-        };
-        match std::mem::replace(&mut self.vision, away) {
-            VisionSlot::Home(v) => w.submit(v, f),
-            VisionSlot::Away { .. } => unreachable!("a frame is joined before the next capture"),
-        }
-    }
-
-    /// Takes back the tracker from the worker with its frame's result (nothing when no frame
-    /// is in flight), as the serial step would have left them at the frame's capture.
-    fn join_frame(&mut self, w: &mut FrameWorker) -> Result<(), ChainError> {
-        let VisionSlot::Away {
-            capture_s,
-            arrival_s,
-        } = self.vision
-        else {
-            return Ok(());
-        };
-        let (v, out) = w.join();
-        self.vision = VisionSlot::Home(v);
-        let out = out?;
-        self.camera.render_us.push(out.render_us);
-        self.detect_us.push(out.detect_us);
-        let r = FrameResult::of_tracker(&self.vision().tracker, capture_s, arrival_s, out.found);
-        self.fusion.chain.on_frame(r);
-        Ok(())
-    }
-
-    /// Renders (or, for the `truth` detector, projects) the frame `f` and tracks the tag in
-    /// it; the result is delivered `latency_s` later.
-    fn render_and_track(
-        &mut self,
-        f: FrameInput,
-        obs: &mut dyn SimObserver,
-    ) -> Result<Option<Detection>, ChainError> {
-        self.camera.frames += 1;
-        let (t, qp, tp, blackout, roi) = (f.t_s, f.quad, f.target, f.blackout, f.roi);
-        let (truth, found) = if self.vision().tracker.needs_image() {
-            obs.scene(&FrameScene {
-                t_s: t,
-                frame_index: f.frame_index,
-                quad: qp,
-                target: tp,
-                blackout,
-            });
-            let Self {
-                camera,
-                vision,
-                exec,
-                detect_done_s,
-                ..
-            } = self;
-            let VisionSlot::Home(v) = vision else {
-                unreachable!("the serial path keeps the tracker home");
-            };
-            let out = frame::render_and_detect(
-                &camera.renderer,
-                v,
-                &f,
-                exec,
-                detect_done_s,
-                obs,
-                &mut || {},
-            )?;
-            self.camera.render_us.push(out.render_us);
-            self.detect_us.push(out.detect_us);
-            (out.truth, out.found)
-        } else {
-            let truth = self.camera.renderer.truth(&qp, &tp);
-            let Self {
-                camera,
-                vision,
-                plant,
-                ..
-            } = self;
-            let VisionSlot::Home(v) = vision else {
-                unreachable!("the serial path keeps the tracker home");
-            };
-            if v.tracker.active_tag().is_some() {
-                let shown: Vec<_> = camera
-                    .renderer
-                    .tag_truths(&qp, &tp)
-                    .into_iter()
-                    .filter(|t| t.truth.visible && !blackout)
-                    .map(|t| (t.tag.id, t.truth.corners))
-                    .collect();
-                v.tracker.observe_truth_tags(&shown, &mut plant.rng);
-            } else {
-                let shown = (truth.visible && !blackout).then_some(&truth.corners);
-                v.tracker.observe_truth(shown, &mut plant.rng);
-            }
-            let found = v.tracker.track(&GrayView::from_gray(&v.image), None)?;
-            (truth, found)
-        };
-        self.camera.last_truth_center = truth.center;
-        obs.detection(&FrameReport {
-            t_s: t,
-            detection: found.as_ref(),
-            roi,
-            predicted: self.fusion.chain.ekf().predicted_measurement(),
-            truth_center_px: truth.center,
-        });
-        let v = self.vision();
-        if f.gif && v.tracker.needs_image() {
-            let frame =
-                output::overlay_tags(&v.image, found.as_ref(), v.tracker.companions(), &truth, t);
-            self.camera.gif.push(frame);
-        }
-        self.camera.frame_index += 1;
-        Ok(found)
-    }
-
     /// Fuses an arrived frame's detection (at step `t`) at its capture time, or at its
     /// arrival without delayed fusion.
     fn deliver(&mut self, t: f64, p: FrameResult) {
@@ -1152,210 +858,6 @@ impl Sim {
             c.nis_size.extend(r.size.map(|h| h.nis));
         }
         self.update_raw(stamp_s, d);
-    }
-
-    /// Raw relative position from one detection: the ray through the centre, rotated to the
-    /// vehicle-1 frame with the current attitude estimate, scaled by Fig. 18's height
-    /// `f S / eps_s`.
-    fn update_raw(&mut self, t: f64, d: &Detection) {
-        let cam = self.camera.renderer.camera();
-        let est = self.fusion.chain.ekf().estimate();
-        let (phi, theta) = (est.roll_rad(), est.pitch_rad());
-        // Another plate tag's size as the main tag's at the same height (Fig. 18's f S).
-        let eps = d.tag.map_or(d.size_px, |tag| {
-            d.size_px * self.models.target.tag_size_m / tag.size_m
-        });
-        if !(eps > 0.0 && eps.is_finite()) {
-            return;
-        }
-        // Fig. 18 gives the camera's height; the ray starts at the camera (mount offset).
-        let h = pixels::height_from_size(self.command.fs_pxm(), eps);
-        let Some(p) =
-            detect::geometry::relative_position_from_camera_height(cam, d.center, phi, theta, h)
-        else {
-            return;
-        };
-        let raw = &mut self.fusion.raw;
-        // First-order low-pass on the finite differences (20 rad/s) keeps the derivative usable.
-        if let Some((t0, p0, e0)) = raw.last {
-            let dt = (t - t0).max(1e-3);
-            let a = 1.0 - (-20.0 * dt).exp();
-            raw.vel += ((p - p0) / dt - raw.vel) * a;
-            raw.eps_rate += ((eps - e0) / dt - raw.eps_rate) * a;
-        }
-        raw.last = Some((t, p, eps));
-        raw.pos = Some(p);
-        raw.eps = Some(eps);
-        raw.heading = d.heading_rad;
-    }
-
-    /// The control input from each loop's configured source (EKF, raw detector, truth).
-    fn control_input(
-        &self,
-        truth: &nalgebra::SVector<f64, { est_idx::NX }>,
-    ) -> (ControlInput, bool) {
-        let c = &self.scenario.control;
-        let est = self.fusion.chain.ekf().estimate();
-        let initialized = self.fusion.chain.ekf().status().initialized;
-        let fs = self.command.fs_pxm();
-        let ekf = RelativeFix::from_estimate(&est, initialized, fs);
-        let pz = truth[est_idx::PZ];
-        let from_truth = RelativeFix {
-            pos_m: truth.fixed_rows::<3>(est_idx::PX).into_owned(),
-            vel_mps: truth.fixed_rows::<3>(est_idx::VX).into_owned(),
-            phi_rad: truth[est_idx::PHI],
-            theta_rad: truth[est_idx::THETA],
-            psi_rel_rad: truth[est_idx::PSI],
-            eps_s_px: pixels::size_from_height(fs, -pz),
-            eps_s_rate_pxps: pixels::size_rate(fs, pz, truth[est_idx::VZ]),
-            have_fix: true,
-            no_velocity: false,
-        };
-        let r = &self.fusion.raw;
-        let raw = RelativeFix {
-            pos_m: r.pos.unwrap_or_default(),
-            vel_mps: r.vel,
-            psi_rel_rad: -r.heading,
-            eps_s_px: r.eps.unwrap_or(f64::NAN),
-            eps_s_rate_pxps: r.eps_rate,
-            have_fix: r.pos.is_some(),
-            no_velocity: false,
-            ..ekf
-        };
-        let pick = |src: InputSource| match src {
-            InputSource::Truth => &from_truth,
-            InputSource::Raw => &raw,
-            InputSource::Ekf => &ekf,
-        };
-        let (att, pos, alt, head) = (
-            // The raw path has no attitude of its own: the EKF's.
-            match c.attitude_source {
-                InputSource::Truth => &from_truth,
-                _ => &ekf,
-            },
-            pick(c.position_source),
-            pick(c.altitude_source),
-            pick(c.heading_source),
-        );
-        let fix = RelativeFix {
-            pos_m: pos.pos_m,
-            vel_mps: pos.vel_mps,
-            phi_rad: att.phi_rad,
-            theta_rad: att.theta_rad,
-            psi_rel_rad: head.psi_rel_rad,
-            eps_s_px: alt.eps_s_px,
-            eps_s_rate_pxps: alt.eps_s_rate_pxps,
-            have_fix: pos.have_fix,
-            no_velocity: pos.no_velocity,
-        };
-        let mut inp =
-            ControlInput::from_fix(&fix, self.fusion.last_rates, self.target_feedforward());
-        // The estimated external acceleration (a gust's force, measured by the accelerometer)
-        // is cancelled like a target acceleration: u = m'' - a_ext + PID.
-        if c.position_source == InputSource::Ekf {
-            let a = self.fusion.chain.ekf().external_accel_v1_mps2();
-            inp.cancel_estimated_external_accel(fix.have_fix, a);
-        }
-        (inp, initialized || c.position_source != InputSource::Ekf)
-    }
-
-    /// The controller and mixer at an IMU sample, and the log row.
-    fn command(&mut self, t: f64, dt: f64) {
-        let plate = self.models.target.plate_height_m;
-        let truth = chain::sim_truth(&self.plant.quad, &self.plant.robot.state, plate);
-        let (inp, ready) = self.control_input(&truth);
-        let sp = Setpoint {
-            height_m: self.scenario.height_setpoint(t),
-            offset_m: [0.0, 0.0],
-        };
-        let last_fix_s = match self.landing {
-            Some(_) => self.fusion.chain.ekf().status().last_fix_s,
-            None => None,
-        };
-        // Before the first fix: level, hover thrust. A landing's supervisor chooses the
-        // altitude command.
-        let vision = &mut self.command;
-        let ((out, cmd, alt), done_s): ((ControlOutput, _, _), _) = threaded::exec_stage(
-            &mut self.exec,
-            StageJob::Control,
-            self.imu_path_done_s,
-            || vision.update_landing(t, last_fix_s, ready.then_some(&inp), &sp, dt),
-        );
-        if let (Some(l), Some(s)) = (&mut self.landing, self.command.landing()) {
-            l.note_phase(t, s.phase());
-        }
-        // The plant flies the command once its computation has finished (at once inline).
-        if done_s <= t {
-            self.plant_cmd = cmd;
-        } else {
-            self.cmd_queue.push_back((done_s, cmd));
-        }
-        if out.held {
-            let what = || inp.non_finite_terms().join(", ");
-            self.nan.record(metrics::NanCause::ControlInput, t, what);
-        }
-        let est = self.fusion.chain.ekf().estimate();
-        let initialized = self.fusion.chain.ekf().status().initialized;
-        let est_x: [f64; 9] = std::array::from_fn(|i| est.x[i]);
-        let est_sigma: [f64; 9] = std::array::from_fn(|i| est.sigma(i));
-        let errors = self.plant.sensors.imu_errors();
-        let nees = if initialized {
-            est.full
-                .nees(&truth_full(&truth, &errors))
-                .unwrap_or(f64::NAN)
-        } else {
-            f64::NAN
-        };
-        if nees.is_finite() && t >= self.scenario.settle_s {
-            let by_state = est.full.normalized_errors_sq(&truth_full(&truth, &errors));
-            let c = &mut self.fusion.consistency;
-            c.nees_by_state_sum.resize(c.state_dim, 0.0);
-            for (sum, v) in c.nees_by_state_sum.iter_mut().zip(by_state) {
-                *sum += v;
-            }
-            c.nees_by_state_n += 1;
-        }
-        if let (true, Some(b)) = (initialized, est.imu_bias) {
-            self.fusion.consistency.bias.push(BiasRow {
-                t_s: t,
-                gyro_est_radps: b.gyro_radps.into(),
-                gyro_sigma_radps: b.gyro_sigma_radps.into(),
-                gyro_true_radps: errors.gyro_bias_radps.into(),
-                accel_est_mps2: b.accel_mps2.into(),
-                accel_sigma_mps2: b.accel_sigma_mps2.into(),
-                accel_true_mps2: errors.accel_bias_mps2.into(),
-            });
-        }
-        if initialized && !est_x.iter().all(|v| v.is_finite()) {
-            let what = || metrics::non_finite_states(&est_x);
-            self.nan.record(metrics::NanCause::Estimate, t, what);
-        }
-        let (q, r) = (&self.plant.quad, &self.plant.robot.state);
-        let e = q.euler();
-        self.log.push(LogRow {
-            t_s: t,
-            quad_ned_m: q.position_ned().into(),
-            quad_euler_rad: [e.x, e.y, e.z],
-            robot_ne_m: [r.north_m, r.east_m],
-            robot_heading_rad: r.heading_rad,
-            truth_x: std::array::from_fn(|i| truth[i]),
-            est_x,
-            est_sigma,
-            est_valid: est.valid,
-            est_initialized: initialized,
-            nees,
-            meas: self.fusion.last_meas,
-            meas_truth_center: self.camera.last_truth_center,
-            center_nis: self.fusion.last_center_nis,
-            control: out,
-            pwm: cmd.pwm.into(),
-            saturated: cmd.any_saturated(),
-            height_setpoint_m: match alt {
-                AltitudeCommand::Height(h) => h,
-                AltitudeCommand::DescentRate(_) => f64::NAN,
-            },
-        });
-        self.fusion.last_center_nis = f64::NAN;
     }
 }
 

@@ -16,7 +16,7 @@ struct Log(Vec<LogRow>);
 
 impl SimObserver for Log {
     fn log(&mut self, row: &LogRow) {
-        self.0.push(row.clone());
+        self.0.push(*row);
     }
 }
 
