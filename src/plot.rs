@@ -4,6 +4,7 @@
 //! machine with no fonts installed.
 
 use image::{GrayImage, Rgb, RgbImage};
+use plotters::coord::ranged1d::{Ranged, ValueFormatter};
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::Path;
@@ -83,6 +84,21 @@ pub struct Panel<'a> {
     pub bands: Vec<Band>,
 }
 
+/// How [`styled_panels`] draws a panel beyond its series and bands.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PanelStyle {
+    /// Fixed x-axis range `(lo, hi)`, so panels with points missing at either end still share
+    /// the figure's x axis; else the data's own range.
+    pub x_range: Option<(f64, f64)>,
+    /// Fixed y-axis range `(lo, hi)` (e.g. a fraction's 0..1), else the data's own range.
+    pub y_range: Option<(f64, f64)>,
+    /// Logarithmic y axis, for errors that span decades (non-positive values are not drawn).
+    pub log_y: bool,
+    /// Marks each finite point with a dot, so a point between missing neighbours still shows;
+    /// the x axis is padded so a dot at either end is drawn whole.
+    pub markers: bool,
+}
+
 /// Series colours, in order of use (from matplotlib's "tab10" palette).
 pub const COLORS: [RGBColor; 6] = [
     RGBColor(31, 119, 180),
@@ -130,6 +146,18 @@ fn draw_err(path: &Path, e: impl std::fmt::Display) -> PlotError {
 
 /// Stacked time-series panels sharing the x axis.
 pub fn panels(path: &Path, title: &str, x_label: &str, panels: &[Panel]) -> Result<(), PlotError> {
+    styled_panels(path, title, x_label, panels, &[])
+}
+
+/// [`panels`] with a [`PanelStyle`] per panel, in the same order (panels past the end of
+/// `styles` take the default).
+pub fn styled_panels(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    panels: &[Panel],
+    styles: &[PanelStyle],
+) -> Result<(), PlotError> {
     ensure_font();
     let h = 260 * panels.len().max(1) as u32 + 40;
     let root = BitMapBackend::new(path, (1000, h)).into_drawing_area();
@@ -138,56 +166,145 @@ pub fn panels(path: &Path, title: &str, x_label: &str, panels: &[Panel]) -> Resu
         .titled(title, ("sans-serif", 22))
         .map_err(|e| draw_err(path, e))?;
     let areas = root.split_evenly((panels.len().max(1), 1));
-    for (area, panel) in areas.iter().zip(panels) {
-        let Some((x0, x1, y0, y1)) = range_of(panel) else {
+    for (i, (area, panel)) in areas.iter().zip(panels).enumerate() {
+        let style = styles.get(i).copied().unwrap_or_default();
+        let Some((mut x0, mut x1, mut y0, mut y1)) = range_of(panel) else {
             continue;
         };
-        let mut chart = ChartBuilder::on(area)
-            .margin(8)
-            .x_label_area_size(30)
-            .y_label_area_size(70)
-            .build_cartesian_2d(x0..x1, y0..y1)
-            .map_err(|e| draw_err(path, e))?;
-        chart
-            .configure_mesh()
-            .x_desc(x_label)
-            .y_desc(panel.y_label)
-            .label_style(("sans-serif", 13))
-            .draw()
-            .map_err(|e| draw_err(path, e))?;
-        for b in &panel.bands {
-            let mut poly: Vec<(f64, f64)> = b.points.iter().map(|p| (p.0, p.2)).collect();
-            poly.extend(b.points.iter().rev().map(|p| (p.0, p.1)));
-            chart
-                .draw_series(std::iter::once(Polygon::new(
-                    poly,
-                    b.color.mix(0.2).filled(),
-                )))
-                .map_err(|e| draw_err(path, e))?;
+        if let Some((lo, hi)) = style.x_range.filter(|(lo, hi)| lo < hi) {
+            (x0, x1) = (lo, hi);
         }
-        draw_series_with_legend(&mut chart, &panel.series, path)?;
+        if style.markers {
+            let pad = (x1 - x0) * 0.02;
+            (x0, x1) = (x0 - pad, x1 + pad);
+        }
+        if style.log_y {
+            let Some((lo, hi)) = positive_y_range_of(panel) else {
+                continue;
+            };
+            (y0, y1) = (lo, hi);
+        }
+        if let Some((lo, hi)) = style
+            .y_range
+            .filter(|(lo, hi)| lo < hi && (!style.log_y || *lo > 0.0))
+        {
+            (y0, y1) = (lo, hi);
+        }
+        let builder = |area| {
+            let mut b = ChartBuilder::on(area);
+            b.margin(8).x_label_area_size(30).y_label_area_size(70);
+            b
+        };
+        if style.log_y {
+            let chart = builder(area)
+                .build_cartesian_2d(x0..x1, (y0..y1).log_scale())
+                .map_err(|e| draw_err(path, e))?;
+            draw_panel(chart, panel, style, x_label, path)?;
+        } else {
+            let chart = builder(area)
+                .build_cartesian_2d(x0..x1, y0..y1)
+                .map_err(|e| draw_err(path, e))?;
+            draw_panel(chart, panel, style, x_label, path)?;
+        }
     }
     root.present().map_err(|e| draw_err(path, e))?;
     Ok(())
 }
 
-type Chart<'a, 'b> =
-    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+/// The y range of a panel's positive finite values, widened to whole decades, so a
+/// logarithmic axis has labelled powers of ten at both ends.
+fn positive_y_range_of(panel: &Panel) -> Option<(f64, f64)> {
+    let ys = panel
+        .series
+        .iter()
+        .flat_map(|s| s.points.iter().map(|p| p.1))
+        .chain(
+            panel
+                .bands
+                .iter()
+                .flat_map(|b| b.points.iter().flat_map(|p| [p.1, p.2])),
+        );
+    let (lo, hi) = ys
+        .filter(|y| y.is_finite() && *y > 0.0)
+        .fold(None, |r: Option<(f64, f64)>, y| {
+            Some(r.map_or((y, y), |(lo, hi)| (lo.min(y), hi.max(y))))
+        })?;
+    let lo_exp = (lo / 1.1).log10().floor();
+    let hi_exp = (hi * 1.1).log10().ceil().max(lo_exp + 1.0);
+    // A little beyond the decades, so their labels sit inside the axis.
+    Some((10f64.powf(lo_exp) / 1.15, 10f64.powf(hi_exp) * 1.15))
+}
 
-/// Draws each series as a line (non-finite points skipped) and the legend box.
-fn draw_series_with_legend<'a, 'b: 'a>(
-    chart: &mut Chart<'a, 'b>,
-    series: &[Series],
+/// The mesh, bands, dots, lines and legend of one panel, on a linear or logarithmic y axis.
+fn draw_panel<'a, 'b: 'a, Y>(
+    mut chart: Chart<'a, 'b, Y>,
+    panel: &Panel,
+    style: PanelStyle,
+    x_label: &str,
     path: &Path,
-) -> Result<(), PlotError> {
+) -> Result<(), PlotError>
+where
+    Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
+{
+    let mut mesh = chart.configure_mesh();
+    mesh.x_desc(x_label)
+        .y_desc(panel.y_label)
+        .label_style(("sans-serif", 13));
+    if style.log_y {
+        // Few enough labels that plotters puts them on the powers of ten only (more would
+        // crowd labels between two of them).
+        mesh.y_labels(4);
+    }
+    mesh.draw().map_err(|e| draw_err(path, e))?;
+    for b in &panel.bands {
+        let mut poly: Vec<(f64, f64)> = b.points.iter().map(|p| (p.0, p.2)).collect();
+        poly.extend(b.points.iter().rev().map(|p| (p.0, p.1)));
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                poly,
+                b.color.mix(0.2).filled(),
+            )))
+            .map_err(|e| draw_err(path, e))?;
+    }
+    let drawable =
+        |p: &(f64, f64)| p.0.is_finite() && p.1.is_finite() && (!style.log_y || p.1 > 0.0);
+    if style.markers {
+        // The first series draws larger dots, so where another meets it its dot rings the
+        // other's.
+        for (i, s) in panel.series.iter().enumerate() {
+            let size = if i == 0 { 6 } else { 4 };
+            let color = s.color;
+            chart
+                .draw_series(
+                    s.points
+                        .iter()
+                        .filter(|p| drawable(p))
+                        .map(|&p| Circle::new(p, size, color.filled())),
+                )
+                .map_err(|e| draw_err(path, e))?;
+        }
+    }
+    draw_series_with_legend(&mut chart, &panel.series, &drawable, path)
+}
+
+type Chart<'a, 'b, Y = RangedCoordf64> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, Y>>;
+
+/// Draws each series as a line through the points `keep` accepts, and the legend box.
+fn draw_series_with_legend<'a, 'b: 'a, Y>(
+    chart: &mut Chart<'a, 'b, Y>,
+    series: &[Series],
+    keep: &dyn Fn(&(f64, f64)) -> bool,
+    path: &Path,
+) -> Result<(), PlotError>
+where
+    Y: Ranged<ValueType = f64>,
+{
     for s in series {
         let color = s.color;
         chart
             .draw_series(LineSeries::new(
-                s.points
-                    .iter()
-                    .copied()
-                    .filter(|p| p.0.is_finite() && p.1.is_finite()),
+                s.points.iter().copied().filter(|p| keep(p)),
                 color.stroke_width(2),
             ))
             .map_err(|e| draw_err(path, e))?
@@ -269,7 +386,12 @@ pub fn xy_points(
             .label(s.name)
             .legend(move |(x, y)| Circle::new((x + 9, y), 3, color.filled()));
     }
-    draw_series_with_legend(&mut chart, series, path)?;
+    draw_series_with_legend(
+        &mut chart,
+        series,
+        &|p| p.0.is_finite() && p.1.is_finite(),
+        path,
+    )?;
     root.present().map_err(|e| draw_err(path, e))?;
     Ok(())
 }

@@ -14,7 +14,7 @@
 
 use super::{LogRow, Models, Scenario, Sim, SimError, SimOptions};
 use crate::estimate as est_idx;
-use crate::plot::{self, Panel, Series, COLORS};
+use crate::plot::{self, Panel, PanelStyle, Series, COLORS};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::Path;
@@ -83,6 +83,15 @@ pub struct LatencyPoint {
     pub stale_frames: u64,
     /// Why a figure is missing (every run failed), else `None`.
     pub note: Option<String>,
+    /// Median over the runs that held (did not diverge) of each run's own tracking RMS, m;
+    /// `None` when every run diverged.
+    pub held_median_tracking_rms_m: Option<f64>,
+    /// Median over the runs that held of each run's own tracking p95, m; `None` when every
+    /// run diverged.
+    pub held_median_tracking_p95_m: Option<f64>,
+    /// Median over the runs that held of each run's own estimate position RMS, m; `None`
+    /// when every run diverged (or no held run's estimate initialised).
+    pub held_median_est_pos_rms_m: Option<f64>,
 }
 
 /// One run's contribution to its point.
@@ -203,6 +212,12 @@ fn p95(v: &[f64]) -> Option<f64> {
     Some(xs[idx])
 }
 
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    (n > 0).then(|| (v[(n - 1) / 2] + v[n / 2]) / 2.0)
+}
+
 fn point(base: &Scenario, latency_ms: f64, fusion: Fusion, runs: &[RunFigures]) -> LatencyPoint {
     let tracking: Vec<f64> = runs.iter().flat_map(|r| r.tracking_m.clone()).collect();
     let est: Vec<f64> = runs.iter().flat_map(|r| r.est_pos_err_m.clone()).collect();
@@ -214,6 +229,12 @@ fn point(base: &Scenario, latency_ms: f64, fusion: Fusion, runs: &[RunFigures]) 
             format!("every run failed: {}", failures.join("; "))
         }
     });
+    // A diverged run's error is a lost tag, not an error level: the held medians leave it
+    // out, so one lost run does not stand for the point (the pooled figures keep it).
+    let held: Vec<&RunFigures> = runs.iter().filter(|r| !r.diverged).collect();
+    let held_median = |per_run: fn(&RunFigures) -> Option<f64>| {
+        median(held.iter().filter_map(|r| per_run(r)).collect())
+    };
     LatencyPoint {
         latency_ms,
         total_latency_ms: base.camera.latency_s * 1e3 + latency_ms,
@@ -225,6 +246,9 @@ fn point(base: &Scenario, latency_ms: f64, fusion: Fusion, runs: &[RunFigures]) 
         diverged: runs.iter().filter(|r| r.diverged).count(),
         stale_frames: runs.iter().map(|r| r.stale_frames).sum(),
         note,
+        held_median_tracking_rms_m: held_median(|r| rms(&r.tracking_m)),
+        held_median_tracking_p95_m: held_median(|r| p95(&r.tracking_m)),
+        held_median_est_pos_rms_m: held_median(|r| rms(&r.est_pos_err_m)),
     }
 }
 
@@ -329,8 +353,10 @@ pub fn table(points: &[LatencyPoint]) -> String {
     s
 }
 
-/// `latency_budget.png`: tracking RMS and p95, and the estimate's RMS, against the added
-/// latency, one line per fusion mode.
+/// `latency_budget.png`, against the added latency, one line per fusion mode: the medians
+/// over the runs that held of the tracking RMS and p95 and of the estimate's RMS (log axes;
+/// a point where every run diverged is left out), and the fraction of runs that diverged
+/// (0..1).
 pub fn write_plot(
     path: &Path,
     scenario: &str,
@@ -340,57 +366,78 @@ pub fn write_plot(
         points
             .iter()
             .filter(|p| p.fusion == fusion)
-            // A point with a diverged run is a lost tag, not an error level: left out (the
-            // table and the JSON keep it), else it would flatten every other point.
-            .map(|p| {
-                let v = get(p).filter(|_| p.diverged == 0);
-                (p.latency_ms, v.unwrap_or(f64::NAN))
-            })
+            .map(|p| (p.latency_ms, get(p).unwrap_or(f64::NAN)))
             .collect()
     };
     let color = |f: Fusion, i: usize| COLORS[(f as usize) * 2 + i];
     let mut tracking = Vec::new();
     let mut estimate = Vec::new();
+    let mut diverged = Vec::new();
     for f in Fusion::BOTH {
         if !points.iter().any(|p| p.fusion == f) {
             continue;
         }
-        let label = |what: &str| -> &'static str {
-            // Series names must outlive the figure; there are four fixed labels.
-            match (f, what) {
-                (Fusion::Delayed, "rms") => "tracking RMS, delayed fusion",
-                (Fusion::Delayed, _) => "tracking p95, delayed fusion",
-                (Fusion::AtArrival, "rms") => "tracking RMS, fused at arrival",
-                (Fusion::AtArrival, _) => "tracking p95, fused at arrival",
-            }
+        // Series names must outlive the figure: fixed labels per mode.
+        let (rms_label, p95_label, est_label, diverged_label) = match f {
+            Fusion::Delayed => (
+                "tracking RMS, delayed fusion",
+                "tracking p95, delayed fusion",
+                "estimate RMS, delayed fusion",
+                "diverged, delayed fusion",
+            ),
+            Fusion::AtArrival => (
+                "tracking RMS, fused at arrival",
+                "tracking p95, fused at arrival",
+                "estimate RMS, fused at arrival",
+                "diverged, fused at arrival",
+            ),
         };
         tracking.push(Series {
-            name: label("rms"),
-            points: line(f, |p| p.tracking_rms_m),
+            name: rms_label,
+            points: line(f, |p| p.held_median_tracking_rms_m),
             color: color(f, 0),
         });
         tracking.push(Series {
-            name: label("p95"),
-            points: line(f, |p| p.tracking_p95_m),
+            name: p95_label,
+            points: line(f, |p| p.held_median_tracking_p95_m),
             color: color(f, 1),
         });
         estimate.push(Series {
-            name: match f {
-                Fusion::Delayed => "estimate RMS, delayed fusion",
-                Fusion::AtArrival => "estimate RMS, fused at arrival",
-            },
-            points: line(f, |p| p.est_pos_rms_m),
+            name: est_label,
+            points: line(f, |p| p.held_median_est_pos_rms_m),
+            color: color(f, 0),
+        });
+        diverged.push(Series {
+            name: diverged_label,
+            points: line(f, |p| {
+                (p.runs > 0).then(|| p.diverged as f64 / p.runs as f64)
+            }),
             color: color(f, 0),
         });
     }
     let runs = points.first().map_or(0, |p| p.runs);
-    let left_out = points.iter().filter(|p| p.diverged > 0).count();
-    plot::panels(
+    let (lo_ms, hi_ms) = points
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |r, p| {
+            (r.0.min(p.latency_ms), r.1.max(p.latency_ms))
+        });
+    let x_range = Some(if hi_ms > lo_ms {
+        (lo_ms, hi_ms)
+    } else {
+        (lo_ms - 1.0, lo_ms + 1.0)
+    });
+    // The at-arrival errors are decades above the delayed ones: a log axis keeps both read.
+    let errors = PanelStyle {
+        x_range,
+        y_range: None,
+        log_y: true,
+        markers: true,
+    };
+    plot::styled_panels(
         path,
         &format!(
-            "{scenario}: latency budget ({runs} seeds per point; {left_out} of {} points with a \
-             diverged run left out)",
-            points.len()
+            "{scenario}: latency budget ({runs} seeds per point; errors: median over the runs \
+             that held)"
         ),
         "added detector-to-controller latency, ms",
         &[
@@ -403,6 +450,21 @@ pub fn write_plot(
                 y_label: "relative position estimate error, m",
                 series: estimate,
                 bands: Vec::new(),
+            },
+            Panel {
+                y_label: "fraction of runs diverged",
+                series: diverged,
+                bands: Vec::new(),
+            },
+        ],
+        &[
+            errors,
+            errors,
+            PanelStyle {
+                x_range,
+                y_range: Some((-0.05, 1.05)),
+                log_y: false,
+                markers: true,
             },
         ],
     )
@@ -427,10 +489,13 @@ mod tests {
     }
 
     #[test]
-    fn percentile_and_rms_of_known_samples() {
+    fn percentile_rms_and_median_of_known_samples() {
         let v: Vec<f64> = (1..=100).map(f64::from).collect();
         assert_eq!(p95(&v), Some(95.0));
         assert_eq!(rms(&[3.0, 4.0, 0.0, 0.0]), Some(2.5));
         assert_eq!(rms(&[]), None);
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(vec![4.0, 1.0, 3.0, 2.0]), Some(2.5));
+        assert_eq!(median(Vec::new()), None);
     }
 }
