@@ -3,12 +3,14 @@
 //! recorded ground truth.
 //!
 //! ## Replay order
-//! The IMU and altimeter streams are merged by timestamp (an IMU sample before an altimeter
-//! sample with the same stamp, so the altimeter is never "in the future" of the filter). A
-//! camera frame captured at `t` is detected and fused at its capture time `t` once the
-//! streams have been replayed up to `t + latency` (delayed fusion in [`Ekf::fuse_camera`];
-//! `latency = 0` by default). An IMU gap (listed by the reader in `errors`) is simply
-//! propagated over with the last sample held: the filter coasts.
+//! The recording is replayed as the chain's events ([`crate::chain::Chain`]), in the order
+//! the simulator applies them at one instant: the frames whose detections have arrived
+//! (captured at `t`, arriving at `t + latency`, fused at `t`), the altimeter, a frame
+//! captured now (its search window predicted from the filter as it stands, every plate tag
+//! of `dataset.yaml` tracked), and last the IMU sample. Times are seconds from the
+//! sequence's earliest sensor stamp ([`Sequence::clock`]), so a recording's epoch does not
+//! change the result. An IMU gap (listed by the reader in `errors`) is propagated over with
+//! the last sample held: the filter coasts.
 //!
 //! ## Metrics
 //! - `detection_rate` = frames with the tag detected / frames read (decoded).
