@@ -79,7 +79,7 @@ pub enum InputError {
 
 impl InputError {
     /// The file is absent (callers with optional files treat this as "not given").
-    pub fn is_not_found(&self) -> bool {
+    pub(crate) fn is_not_found(&self) -> bool {
         matches!(self, Self::NotFound { .. })
     }
 }
@@ -103,7 +103,7 @@ fn file_kind(ft: &std::fs::FileType) -> &'static str {
 
 /// Checks that `path` is a regular file (symlinks followed) of at most `cap` bytes, without
 /// opening it (opening a FIFO blocks). Returns its size.
-pub fn check_regular(path: &Path, cap: u64, what: &'static str) -> Result<u64, InputError> {
+pub(crate) fn check_regular(path: &Path, cap: u64, what: &'static str) -> Result<u64, InputError> {
     let meta = std::fs::metadata(path).map_err(|source| {
         if source.kind() == std::io::ErrorKind::NotFound {
             InputError::NotFound {
@@ -136,7 +136,11 @@ pub fn check_regular(path: &Path, cap: u64, what: &'static str) -> Result<u64, I
 
 /// Reads a regular file of at most `cap` bytes (`what` names the kind of file in the error).
 /// The read itself is bounded too, so a file that grows while read cannot exceed `cap`.
-pub fn read_capped(path: &Path, cap: u64, what: &'static str) -> Result<Vec<u8>, InputError> {
+pub(crate) fn read_capped(
+    path: &Path,
+    cap: u64,
+    what: &'static str,
+) -> Result<Vec<u8>, InputError> {
     let size = check_regular(path, cap, what)?;
     let io = |source| InputError::Io {
         path: path.to_path_buf(),
@@ -157,7 +161,7 @@ pub fn read_capped(path: &Path, cap: u64, what: &'static str) -> Result<Vec<u8>,
 }
 
 /// [`read_capped`] for text (TOML, YAML): at most [`MAX_TEXT_FILE_BYTES`], UTF-8.
-pub fn read_text(path: &Path) -> Result<String, InputError> {
+pub(crate) fn read_text(path: &Path) -> Result<String, InputError> {
     let bytes = read_capped(path, MAX_TEXT_FILE_BYTES, "text")?;
     String::from_utf8(bytes).map_err(|e| InputError::Io {
         path: path.to_path_buf(),

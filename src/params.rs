@@ -77,14 +77,14 @@ pub trait Validate {
 
 /// Reads and validates a file of a struct with no shipped file (a scenario, a sweep): every
 /// key it leaves out takes the serde default its struct documents.
-pub fn load_plain<T: DeserializeOwned + Validate>(path: &Path) -> Result<T, ParamError> {
+pub(crate) fn load_plain<T: DeserializeOwned + Validate>(path: &Path) -> Result<T, ParamError> {
     // Regular files only, at most `limits::MAX_TEXT_FILE_BYTES`.
     let text = crate::limits::read_text(path)?;
     parse_plain(&text, path)
 }
 
 /// [`load_plain`] on TOML text; `origin` names it in errors (a path or `<embedded>/x.toml`).
-pub fn parse_plain<T: DeserializeOwned + Validate>(
+pub(crate) fn parse_plain<T: DeserializeOwned + Validate>(
     text: &str,
     origin: &Path,
 ) -> Result<T, ParamError> {
@@ -179,7 +179,7 @@ pub fn parse<T: Shipped>(text: &str, origin: &Path) -> Result<T, ParamError> {
 }
 
 /// Deep merge of `over` into `into`: tables key by key, everything else replaced.
-pub fn merge_tables(into: &mut toml::Table, over: toml::Table) {
+pub(crate) fn merge_tables(into: &mut toml::Table, over: toml::Table) {
     for (k, v) in over {
         match (into.get_mut(&k), v) {
             (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge_tables(a, b),
@@ -203,7 +203,7 @@ pub mod off_or {
     pub const OFF: &str = "off";
 
     /// `"off"` as `None`, anything else as the value (its errors name the missing or bad key).
-    pub fn deserialize<'de, D, T>(d: D) -> Result<Option<T>, D::Error>
+    pub(crate) fn deserialize<'de, D, T>(d: D) -> Result<Option<T>, D::Error>
     where
         D: Deserializer<'de>,
         T: DeserializeOwned,
@@ -290,7 +290,7 @@ pub fn positive(field: &str, value: f64) -> Result<(), FieldError> {
 }
 
 /// `value` must be finite and >= 0.
-pub fn non_negative(field: &str, value: f64) -> Result<(), FieldError> {
+pub(crate) fn non_negative(field: &str, value: f64) -> Result<(), FieldError> {
     finite(field, value)?;
     if value >= 0.0 {
         Ok(())
@@ -300,7 +300,7 @@ pub fn non_negative(field: &str, value: f64) -> Result<(), FieldError> {
 }
 
 /// `value` must lie in `[lo, hi]`.
-pub fn in_range(field: &str, value: f64, lo: f64, hi: f64) -> Result<(), FieldError> {
+pub(crate) fn in_range(field: &str, value: f64, lo: f64, hi: f64) -> Result<(), FieldError> {
     finite(field, value)?;
     if (lo..=hi).contains(&value) {
         Ok(())
@@ -313,7 +313,7 @@ pub fn in_range(field: &str, value: f64, lo: f64, hi: f64) -> Result<(), FieldEr
 }
 
 /// Every entry of a fixed-size array must be finite.
-pub fn all_finite<const N: usize>(field: &str, v: &[f64; N]) -> Result<(), FieldError> {
+pub(crate) fn all_finite<const N: usize>(field: &str, v: &[f64; N]) -> Result<(), FieldError> {
     for (i, x) in v.iter().enumerate() {
         finite(&format!("{field}[{i}]"), *x)?;
     }

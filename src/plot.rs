@@ -334,7 +334,7 @@ pub fn xy(
 }
 
 /// [`xy`] with scattered points besides the lines (e.g. touchdown points on a plate).
-pub fn xy_points(
+pub(crate) fn xy_points(
     path: &Path,
     title: &str,
     x_label: &str,
@@ -397,7 +397,7 @@ pub fn xy_points(
 }
 
 /// Draws a line into an RGB image (Bresenham; pixels outside the image are skipped).
-pub fn draw_line(img: &mut RgbImage, a: [f64; 2], b: [f64; 2], color: Rgb<u8>) {
+pub(crate) fn draw_line(img: &mut RgbImage, a: [f64; 2], b: [f64; 2], color: Rgb<u8>) {
     if !(a
         .iter()
         .chain(b.iter())
@@ -431,7 +431,7 @@ pub fn draw_line(img: &mut RgbImage, a: [f64; 2], b: [f64; 2], color: Rgb<u8>) {
 }
 
 /// A grayscale frame as RGB, ready for overlays.
-pub fn to_rgb(gray: &GrayImage) -> RgbImage {
+pub(crate) fn to_rgb(gray: &GrayImage) -> RgbImage {
     RgbImage::from_fn(gray.width(), gray.height(), |x, y| {
         let v = gray.get_pixel(x, y).0[0];
         Rgb([v, v, v])

@@ -440,7 +440,7 @@ impl Scenario {
     }
 
     /// Path of an optional model file, relative to the scenario's directory.
-    pub fn model_path(&self, p: &Option<PathBuf>) -> Option<PathBuf> {
+    pub(crate) fn model_path(&self, p: &Option<PathBuf>) -> Option<PathBuf> {
         p.as_ref().map(|p| match &self.base_dir {
             Some(d) if p.is_relative() => d.join(p),
             _ => p.clone(),
@@ -448,7 +448,7 @@ impl Scenario {
     }
 
     /// The height set point at time `t_s`.
-    pub fn height_setpoint(&self, t_s: f64) -> f64 {
+    pub(crate) fn height_setpoint(&self, t_s: f64) -> f64 {
         match self.quad.height_step {
             Some([t, h]) if t_s >= t => h,
             _ => self.quad.height_m,
@@ -456,7 +456,7 @@ impl Scenario {
     }
 
     /// The gust force in force at `t_s`.
-    pub fn disturbance_at(&self, t_s: f64) -> nalgebra::Vector3<f64> {
+    pub(crate) fn disturbance_at(&self, t_s: f64) -> nalgebra::Vector3<f64> {
         self.disturbances
             .gusts
             .iter()
@@ -467,7 +467,7 @@ impl Scenario {
     }
 
     /// Whether `t_s` falls in one of the camera's blackout windows.
-    pub fn in_blackout(&self, t_s: f64) -> bool {
+    pub(crate) fn in_blackout(&self, t_s: f64) -> bool {
         self.camera
             .blackout_s
             .iter()

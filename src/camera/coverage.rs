@@ -14,7 +14,7 @@
 /// Written as selects rather than branches (every case is computed, then chosen in the
 /// order of the cases), so that it vectorises; the chosen case's arithmetic is the same.
 #[inline(always)]
-pub fn half_plane(alpha: f32, beta: f32, gamma: f32) -> f32 {
+pub(crate) fn half_plane(alpha: f32, beta: f32, gamma: f32) -> f32 {
     let (a, b) = (alpha.abs(), beta.abs());
     let (p, q) = if a >= b { (a, b) } else { (b, a) };
     let z = -gamma;
@@ -41,7 +41,7 @@ pub fn half_plane(alpha: f32, beta: f32, gamma: f32) -> f32 {
 /// Area of the intersection of the unit pixel with both half-planes `l1 < 0` and `l2 < 0`
 /// (each `[alpha, beta, gamma]`), by clipping the square (Sutherland-Hodgman) and the
 /// shoelace formula.
-pub fn quadrant(l1: [f32; 3], l2: [f32; 3]) -> f32 {
+pub(crate) fn quadrant(l1: [f32; 3], l2: [f32; 3]) -> f32 {
     let mut a = [[0.0f32; 2]; 8];
     let mut b = [[0.0f32; 2]; 8];
     a[..4].copy_from_slice(&[[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]]);

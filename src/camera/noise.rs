@@ -76,7 +76,7 @@ impl Default for GaussianTable {
 
 /// The noise key of a seed (the first output of `ChaCha8Rng::seed_from_u64(seed)`), kept
 /// separate from the ground texture's stream.
-pub fn noise_key(seed: u64) -> u64 {
+pub(crate) fn noise_key(seed: u64) -> u64 {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     rng.set_stream(1);
     rng.next_u64()
@@ -84,7 +84,7 @@ pub fn noise_key(seed: u64) -> u64 {
 
 /// Murmur3's 64-bit finaliser: a bijective mix with full avalanche.
 #[inline(always)]
-pub fn mix64(mut h: u64) -> u64 {
+pub(crate) fn mix64(mut h: u64) -> u64 {
     h ^= h >> 33;
     h = h.wrapping_mul(0xff51_afd7_ed55_8ccd);
     h ^= h >> 33;
@@ -95,14 +95,14 @@ pub fn mix64(mut h: u64) -> u64 {
 
 /// The per-frame key: every frame of a seed gets an unrelated noise field.
 #[inline]
-pub fn frame_key(key: u64, frame: u64) -> u64 {
+pub(crate) fn frame_key(key: u64, frame: u64) -> u64 {
     mix64(key ^ mix64(frame.wrapping_add(0x9e37_79b9_7f4a_7c15)))
 }
 
 /// A 32-bit bijective integer hash with low bias (multiply-xorshift, C. Wellons'
 /// "lowbias32" constants). 32-bit so the per-pixel loop vectorises.
 #[inline(always)]
-pub fn hash32(mut x: u32) -> u32 {
+pub(crate) fn hash32(mut x: u32) -> u32 {
     x ^= x >> 16;
     x = x.wrapping_mul(0x7feb_352d);
     x ^= x >> 15;
@@ -114,7 +114,7 @@ pub fn hash32(mut x: u32) -> u32 {
 /// The hash of pixel `index` in a frame: two keyed rounds of [`hash32`], a different
 /// bijection of the pixel indices for every frame key.
 #[inline(always)]
-pub fn pixel_hash(frame_key: u64, index: u32) -> u32 {
+pub(crate) fn pixel_hash(frame_key: u64, index: u32) -> u32 {
     hash32(hash32(index ^ frame_key as u32) ^ (frame_key >> 32) as u32)
 }
 

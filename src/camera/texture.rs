@@ -33,7 +33,7 @@ pub struct GroundTexture {
 /// Floor of an `f32` as `i32` without a libm call (the baseline x86-64 target has no
 /// `roundss`). Saturates for huge or NaN input like `as` does.
 #[inline(always)]
-pub fn floor_i32(x: f32) -> i32 {
+pub(crate) fn floor_i32(x: f32) -> i32 {
     let i = x as i32;
     i - ((x < i as f32) as i32)
 }
@@ -42,14 +42,14 @@ pub fn floor_i32(x: f32) -> i32 {
 /// and the texture's phase is meaningless anyway (rays grazing the horizon).
 #[inline(always)]
 #[allow(clippy::manual_clamp)] // clamp would keep NaN
-pub fn clamp_coord(x: f32) -> f32 {
+pub(crate) fn clamp_coord(x: f32) -> f32 {
     x.max(-16_777_216.0).min(16_777_216.0)
 }
 
 /// Floor of a value already passed through [`clamp_coord`]; unlike `as`, the conversion
 /// vectorises (no saturation fix-up).
 #[inline(always)]
-pub fn floor_i32_finite(x: f32) -> i32 {
+pub(crate) fn floor_i32_finite(x: f32) -> i32 {
     let c = clamp_coord(x);
     // SAFETY: `c` is finite and within +-2^24, well inside i32.
     let i = unsafe { c.to_int_unchecked::<i32>() };
@@ -124,7 +124,7 @@ impl GroundTexture {
     }
 
     /// The tile's edge, m.
-    pub fn tile_m(&self) -> f64 {
+    pub(crate) fn tile_m(&self) -> f64 {
         self.texel_m * TILE as f64
     }
 
@@ -154,7 +154,12 @@ impl GroundTexture {
     /// the compiler vectorises (index and weight arithmetic, one gathered load per point,
     /// blending).
     #[inline(always)]
-    pub fn sample_chunk(&self, xs: &[f32; CHUNK], ys: &[f32; CHUNK], out: &mut [f32; CHUNK]) {
+    pub(crate) fn sample_chunk(
+        &self,
+        xs: &[f32; CHUNK],
+        ys: &[f32; CHUNK],
+        out: &mut [f32; CHUNK],
+    ) {
         let mut idx = [0u32; CHUNK];
         let mut fx = [0.0f32; CHUNK];
         let mut fy = [0.0f32; CHUNK];

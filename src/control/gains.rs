@@ -166,7 +166,7 @@ pub struct Gains {
 }
 
 /// Section 7.2's design of a loop `J x'' = u`, limit `m`, step `a`.
-pub fn design_loop(j: f64, m: f64, a: f64, zeta: f64, ki_ratio: f64) -> LoopDesign {
+pub(crate) fn design_loop(j: f64, m: f64, a: f64, zeta: f64, ki_ratio: f64) -> LoopDesign {
     let kp = m / a;
     let omega_n = (kp / j).sqrt();
     let kd = 2.0 * zeta * omega_n * j;

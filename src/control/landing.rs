@@ -105,7 +105,7 @@ impl Landing {
     }
 
     /// The supervisor's current phase.
-    pub fn phase(&self) -> Phase {
+    pub(crate) fn phase(&self) -> Phase {
         self.phase
     }
 

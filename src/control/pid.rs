@@ -42,7 +42,7 @@ impl Pid {
     }
 
     /// The integrator state `int(e)`.
-    pub fn integral(&self) -> f64 {
+    pub(crate) fn integral(&self) -> f64 {
         self.integral
     }
 

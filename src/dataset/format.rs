@@ -59,7 +59,7 @@ pub mod headers {
 /// Column names of a header line, normalised for comparison: leading `#` dropped, each name
 /// trimmed, its `[unit]` suffix removed, lower-cased. So `#timestamp [ns]`, `#timestamp` and
 /// `# Timestamp` all read as `timestamp`.
-pub fn header_names(header: &str) -> Vec<String> {
+pub(crate) fn header_names(header: &str) -> Vec<String> {
     let h = header.trim().trim_start_matches('#');
     h.split(',')
         .map(|c| {
@@ -80,7 +80,7 @@ pub fn ns_from_s(t_s: f64) -> Option<u64> {
 }
 
 /// Integer nanoseconds to seconds.
-pub fn s_from_ns(t_ns: u64) -> f64 {
+pub(crate) fn s_from_ns(t_ns: u64) -> f64 {
     t_ns as f64 * 1e-9
 }
 

@@ -100,7 +100,7 @@ pub fn seconds_str(t_ns: u64) -> String {
 }
 
 /// One TUM line (without newline).
-pub fn tum_line(p: &TumPose) -> String {
+pub(crate) fn tum_line(p: &TumPose) -> String {
     let mut s = seconds_str(p.t_ns);
     for v in p.position_m.iter().chain(p.q_xyzw.iter()) {
         let _ = write!(s, " {}", fmt_f64(*v));

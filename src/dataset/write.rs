@@ -53,7 +53,7 @@ fn invalid(file: &str, reason: impl Into<String>) -> DatasetError {
 }
 
 /// Writes `bytes` to `path` atomically: a hidden temporary file beside it, then `rename`.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
@@ -322,7 +322,10 @@ impl SequenceWriter {
     }
 
     /// One altimeter record (the range must be finite and >= 0).
-    pub fn write_altimeter_record(&mut self, r: &AltimeterRecord) -> Result<(), DatasetError> {
+    pub(crate) fn write_altimeter_record(
+        &mut self,
+        r: &AltimeterRecord,
+    ) -> Result<(), DatasetError> {
         let f = paths::ALTIMETER0_CSV;
         self.alt.check_time(r.t_ns, false)?;
         if !(r.range_m.is_finite() && r.range_m >= 0.0) {
@@ -497,7 +500,7 @@ fn check_meta(m: &DatasetMeta) -> Result<(), DatasetError> {
 }
 
 /// `dataset.yaml` text.
-pub fn dataset_yaml(m: &DatasetMeta) -> String {
+pub(crate) fn dataset_yaml(m: &DatasetMeta) -> String {
     let mut y = YamlOut::default();
     y.comment("tagloop sequence, EuRoC / ASL layout (see datasets/README.md).")
         .comment("Timestamps: integer ns. Quaternions: body-to-world, w x y z.")
@@ -533,7 +536,7 @@ pub fn dataset_yaml(m: &DatasetMeta) -> String {
 }
 
 /// `cam0/sensor.yaml` text, in EuRoC's field order.
-pub fn camera_yaml(c: &CameraSensor) -> String {
+pub(crate) fn camera_yaml(c: &CameraSensor) -> String {
     let mut y = YamlOut::default();
     y.comment("General sensor definitions.")
         .raw("sensor_type", "camera")
@@ -556,7 +559,7 @@ pub fn camera_yaml(c: &CameraSensor) -> String {
 }
 
 /// `imu0/sensor.yaml` text, in EuRoC's field order.
-pub fn imu_yaml(s: &ImuSensor) -> String {
+pub(crate) fn imu_yaml(s: &ImuSensor) -> String {
     let mut y = YamlOut::default();
     y.comment("Default imu sensor yaml file")
         .raw("sensor_type", "imu")

@@ -455,7 +455,7 @@ pub fn as_f64(v: &Yaml) -> Result<f64, String> {
 }
 
 /// A scalar as a non-negative integer (`20` or `20.0`).
-pub fn as_u32(v: &Yaml) -> Result<u32, String> {
+pub(crate) fn as_u32(v: &Yaml) -> Result<u32, String> {
     let x = as_f64(v)?;
     if x >= 0.0 && x <= u32::MAX as f64 && x.fract() == 0.0 {
         Ok(x as u32)
@@ -465,7 +465,7 @@ pub fn as_u32(v: &Yaml) -> Result<u32, String> {
 }
 
 /// A sequence of exactly `N` numbers.
-pub fn as_f64_array<const N: usize>(v: &Yaml) -> Result<[f64; N], String> {
+pub(crate) fn as_f64_array<const N: usize>(v: &Yaml) -> Result<[f64; N], String> {
     match v {
         Yaml::Seq(items) if items.len() == N => {
             let mut out = [0.0; N];
@@ -489,7 +489,7 @@ pub fn as_str(v: &Yaml) -> Result<&str, String> {
 
 /// A 4x4 matrix written as `{cols: 4, rows: 4, data: [16 numbers]}` (EuRoC) or OpenCV's
 /// `!!opencv-matrix` with `rows, cols, dt, data` in any order; `data` is row-major.
-pub fn as_matrix4(v: &Yaml) -> Result<[[f64; 4]; 4], String> {
+pub(crate) fn as_matrix4(v: &Yaml) -> Result<[[f64; 4]; 4], String> {
     let Yaml::Map(m) = v else {
         return Err("expected a mapping with rows, cols, data".into());
     };
@@ -565,7 +565,7 @@ impl YamlOut {
     }
 
     /// EuRoC's `T_BS` layout: `cols`, `rows`, then `data` with one matrix row per line.
-    pub fn matrix4(&mut self, key: &str, m: &[[f64; 4]; 4]) -> &mut Self {
+    pub(crate) fn matrix4(&mut self, key: &str, m: &[[f64; 4]; 4]) -> &mut Self {
         let _ = writeln!(self.text, "{key}:\n  cols: 4\n  rows: 4");
         let rows: Vec<String> = m
             .iter()
@@ -581,7 +581,7 @@ impl YamlOut {
     }
 
     /// An empty line.
-    pub fn blank(&mut self) -> &mut Self {
+    pub(crate) fn blank(&mut self) -> &mut Self {
         self.text.push('\n');
         self
     }

@@ -197,7 +197,7 @@ impl Stats {
 }
 
 /// Scores a frame's detections against its truth.
-pub fn score(
+pub(crate) fn score(
     condition: Condition,
     truth: &FrameTruth,
     tag_id: u32,

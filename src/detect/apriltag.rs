@@ -79,7 +79,7 @@ pub const MIN_DECIMATED_SIDE_PX: u32 = 8;
 /// The size of the image the library's quad detection sees after `quad_decimate`
 /// (`image_u8_decimate`: 1.5 keeps 2 of every 3 pixels, other factors are truncated to an
 /// integer `f` and keep `1 + (n - 1) / f`).
-pub fn decimated_size(width: u32, height: u32, decimate: f32) -> (u32, u32) {
+pub(crate) fn decimated_size(width: u32, height: u32, decimate: f32) -> (u32, u32) {
     if decimate <= 1.0 {
         (width, height)
     } else if decimate == 1.5 {
@@ -96,7 +96,7 @@ pub fn decimated_size(width: u32, height: u32, decimate: f32) -> (u32, u32) {
 /// Whether the C library can take a `width x height` image at decimation `decimate`:
 /// at least [`MIN_DECIMATED_SIDE_PX`] per side after decimation and at most
 /// [`crate::limits::MAX_IMAGE_SIDE_PX`] (the library asserts `< 32768`).
-pub fn check_size(width: u32, height: u32, decimate: f32) -> Result<(), DetectError> {
+pub(crate) fn check_size(width: u32, height: u32, decimate: f32) -> Result<(), DetectError> {
     super::check_max_side("apriltag", width, height)?;
     let (dw, dh) = decimated_size(width, height, decimate);
     if dw < MIN_DECIMATED_SIDE_PX || dh < MIN_DECIMATED_SIDE_PX {
@@ -162,7 +162,7 @@ impl AprilTag {
 
     /// Applies detector settings (decimation, sigma, threads, edge refinement...); the family
     /// and its decoding tables stay.
-    pub fn configure(&mut self, s: &AprilTagSettings) {
+    pub(crate) fn configure(&mut self, s: &AprilTagSettings) {
         // SAFETY: `td` is valid and exclusively ours.
         let td = unsafe { self.td.as_mut() };
         td.nthreads = s.nthreads.max(1) as i32;
@@ -313,7 +313,7 @@ pub fn tag_image(family: &str, id: u32) -> Option<image::GrayImage> {
 
 /// Side of the tag's black border square in cells of [`tag_image`] (`width_at_border`), and
 /// the full width including the quiet ring (`total_width`).
-pub fn family_widths(family: &str) -> Option<(u32, u32)> {
+pub(crate) fn family_widths(family: &str) -> Option<(u32, u32)> {
     let fam = Family::new(family).ok()?;
     // SAFETY: valid family.
     let f = unsafe { fam.ptr.as_ref() };

@@ -33,7 +33,7 @@ impl Detection {
     /// Builds a detection from corners (AprilTag order, OpenCV convention, full-frame pixels),
     /// deriving size, heading and the border flag. `center` is the projective centre (the
     /// diagonals' intersection) unless the backend gives one.
-    pub fn from_corners(
+    pub(crate) fn from_corners(
         id: u32,
         corners: [[f64; 2]; 4],
         center: Option<[f64; 2]>,

@@ -140,7 +140,7 @@ pub fn relative_position_from_pixel(
 /// As [`relative_position_from_pixel`], from the height of the camera's optical centre above
 /// the tag plane (m) — what the tag's size gives (Fig. 18, [`crate::pixels::height_from_size`]).
 /// The result is still the vehicle's centre relative to the tag: the mount offset is added.
-pub fn relative_position_from_camera_height(
+pub(crate) fn relative_position_from_camera_height(
     camera: &Camera,
     pixel: [f64; 2],
     phi_rad: f64,

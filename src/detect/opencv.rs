@@ -140,7 +140,7 @@ impl OpenCvAruco {
     }
 
     /// Applies the refinement settings.
-    pub fn configure(&mut self, s: &OpenCvSettings) -> Result<(), DetectError> {
+    pub(crate) fn configure(&mut self, s: &OpenCvSettings) -> Result<(), DetectError> {
         // `subpix` and `edges` refine here, per detection, from aruco's contour corners:
         // aruco's own CORNER_REFINE_SUBPIX uses one window for every tag (too large for small
         // tags, whose corners it then drags onto the data cells or leaves on integers).

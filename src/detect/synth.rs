@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 pub type Homography = SMatrix<f64, 3, 3>;
 
 /// The homography that maps `src[i]` to `dst[i]` (four point pairs, no three collinear).
-pub fn homography(src: &[[f64; 2]; 4], dst: &[[f64; 2]; 4]) -> Option<Homography> {
+pub(crate) fn homography(src: &[[f64; 2]; 4], dst: &[[f64; 2]; 4]) -> Option<Homography> {
     let mut a = SMatrix::<f64, 8, 8>::zeros();
     let mut b = SVector::<f64, 8>::zeros();
     for i in 0..4 {

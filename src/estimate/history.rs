@@ -58,17 +58,17 @@ impl<C: Clone, E> History<C, E> {
     }
 
     /// Time of the oldest snapshot (the earliest time an event can still be inserted at).
-    pub fn oldest_s(&self) -> Option<f64> {
+    pub(crate) fn oldest_s(&self) -> Option<f64> {
         self.nodes.front().map(|n| n.t_s)
     }
 
     /// Time of the newest event.
-    pub fn newest_s(&self) -> Option<f64> {
+    pub(crate) fn newest_s(&self) -> Option<f64> {
         self.nodes.back().map(|n| n.t_s)
     }
 
     /// Number of stored events at or before `t_s`.
-    pub fn count_at_or_before(&self, t_s: f64) -> usize {
+    pub(crate) fn count_at_or_before(&self, t_s: f64) -> usize {
         self.nodes.partition_point(|n| n.t_s <= t_s)
     }
 
@@ -80,7 +80,7 @@ impl<C: Clone, E> History<C, E> {
 
     /// Drops old nodes but keeps the newest one at or before `keep_from_s`, so an event at
     /// `keep_from_s` or later can still be inserted.
-    pub fn prune(&mut self, keep_from_s: f64) {
+    pub(crate) fn prune(&mut self, keep_from_s: f64) {
         while self.nodes.len() >= 2 && self.nodes[1].t_s <= keep_from_s {
             self.nodes.pop_front();
         }
@@ -122,7 +122,7 @@ impl<C: Clone, E> History<C, E> {
     /// [`History::insert_and_replay`] with a lookahead: `apply(core, t, event, replay, next)`
     /// also gets the next later event for which `is_input` holds, with its time (the sample
     /// that closes the input interval an event falls in, once it is known).
-    pub fn insert_and_replay_next<O>(
+    pub(crate) fn insert_and_replay_next<O>(
         &mut self,
         t_s: f64,
         event: E,
@@ -148,7 +148,7 @@ impl<C: Clone, E> History<C, E> {
     /// Re-applies the events from index `from` on (`from >= 1`), starting from the snapshot
     /// before it, with the lookahead of [`History::insert_and_replay_next`], and refreshes
     /// their snapshots. Returns the core after the last event.
-    pub fn replay_from(
+    pub(crate) fn replay_from(
         &mut self,
         from: usize,
         is_input: impl Fn(&E) -> bool,
@@ -177,12 +177,12 @@ impl<C: Clone, E> History<C, E> {
     }
 
     /// Whether the event at index `i` satisfies `pred`.
-    pub fn event_holds_at(&self, i: usize, pred: impl Fn(&E) -> bool) -> bool {
+    pub(crate) fn event_holds_at(&self, i: usize, pred: impl Fn(&E) -> bool) -> bool {
         self.nodes.get(i).is_some_and(|n| pred(&n.event))
     }
 
     /// Index of the newest event for which `pred` holds.
-    pub fn last_index_where(&self, pred: impl Fn(&E) -> bool) -> Option<usize> {
+    pub(crate) fn last_index_where(&self, pred: impl Fn(&E) -> bool) -> Option<usize> {
         self.nodes.iter().rposition(|n| pred(&n.event))
     }
 }

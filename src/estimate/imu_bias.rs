@@ -62,7 +62,7 @@ pub type StateB = SVector<f64, NXB>;
 pub type CovB = SMatrix<f64, NXB, NXB>;
 
 /// The navigation part of a bias-aware state.
-pub fn nav(x: &StateB) -> State {
+pub(crate) fn nav(x: &StateB) -> State {
     x.fixed_rows::<NX>(0).into_owned()
 }
 

@@ -31,7 +31,7 @@ pub fn mul_sparse_t<const R: usize, const K: usize>(
 }
 
 /// `P = (P + P^T) / 2` (any state dimension).
-pub fn symmetrize<const N: usize>(p: &mut SMatrix<f64, N, N>) {
+pub(crate) fn symmetrize<const N: usize>(p: &mut SMatrix<f64, N, N>) {
     for i in 0..N {
         for j in (i + 1)..N {
             let v = 0.5 * (p[(i, j)] + p[(j, i)]);
@@ -43,7 +43,7 @@ pub fn symmetrize<const N: usize>(p: &mut SMatrix<f64, N, N>) {
 
 /// Variance floor and ceiling: a diagonal below the floor is raised to it; one above the
 /// ceiling is brought down by scaling its row and column (a congruence, so `P` stays PSD).
-pub fn limit_variances<const N: usize>(
+pub(crate) fn limit_variances<const N: usize>(
     p: &mut SMatrix<f64, N, N>,
     floor: &[f64; N],
     ceiling: &[f64; N],
@@ -75,7 +75,7 @@ pub enum UpdateError {
 /// for any gain), symmetrised; Algorithm 2, lines 10-13, with `K = P H^T (R + H P H^T)^-1`.
 /// Unlike line 12's `(I - K H) P` it stays PSD under round-off and suboptimal gains. Leaves
 /// `x` and `P` untouched on error.
-pub fn joseph_update<const N: usize, const M: usize>(
+pub(crate) fn joseph_update<const N: usize, const M: usize>(
     x: &mut SVector<f64, N>,
     p: &mut SMatrix<f64, N, N>,
     h: &SMatrix<f64, M, N>,
@@ -91,7 +91,7 @@ pub fn joseph_update<const N: usize, const M: usize>(
 /// evaluated by associativity without forming `I - K H`: with `A = (I - K H) P = P - K (P
 /// H^T)^T`, `P+ = A (I - K H)^T + K R K^T = A - (A H^T - K R) K^T` (exactly the Joseph
 /// product, at a third of the cost).
-pub fn joseph_update_with<const N: usize, const M: usize>(
+pub(crate) fn joseph_update_with<const N: usize, const M: usize>(
     x: &mut SVector<f64, N>,
     p: &mut SMatrix<f64, N, N>,
     h: &SMatrix<f64, M, N>,

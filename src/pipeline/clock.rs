@@ -29,13 +29,13 @@ impl MonotonicClock {
     }
 
     /// The [`Instant`] at which `now_ns() == t_ns`.
-    pub fn instant_at(&self, t_ns: u64) -> Instant {
+    pub(crate) fn instant_at(&self, t_ns: u64) -> Instant {
         self.origin + Duration::from_nanos(t_ns)
     }
 
     /// Sleep until `now_ns() >= t_ns` (see [`sleep_until`]). Returns `false` if `stop` was
     /// raised before the deadline.
-    pub fn sleep_until_ns(&self, t_ns: u64, stop: &AtomicBool) -> bool {
+    pub(crate) fn sleep_until_ns(&self, t_ns: u64, stop: &AtomicBool) -> bool {
         sleep_until(self.instant_at(t_ns), stop)
     }
 }
@@ -67,12 +67,12 @@ impl SimClock {
 
     /// Move the clock forward to `t_ns` (no effect if it is already later: the clock is
     /// monotonic).
-    pub fn advance_to(&self, t_ns: u64) {
+    pub(crate) fn advance_to(&self, t_ns: u64) {
         self.ns.fetch_max(t_ns, Ordering::AcqRel);
     }
 
     /// Move the clock forward by `dt_ns`.
-    pub fn advance_by(&self, dt_ns: u64) {
+    pub(crate) fn advance_by(&self, dt_ns: u64) {
         // Saturating add on an atomic: a single writer at a time in lockstep, but stay safe.
         let _ = self
             .ns
@@ -99,7 +99,7 @@ pub enum PipelineClock {
 
 impl PipelineClock {
     /// Advance a simulated clock by a stage's simulated cost; no effect on the wall clock.
-    pub fn charge_sim_cost(&self, dt_ns: u64) {
+    pub(crate) fn charge_sim_cost(&self, dt_ns: u64) {
         if let PipelineClock::Sim(c) = self {
             c.advance_by(dt_ns);
         }

@@ -249,7 +249,7 @@ macro_rules! preloaded_source {
 
 /// Truth for a frame without any: not visible, NaN geometry (as the renderer reports a tag
 /// it cannot see).
-pub fn no_truth() -> FrameTruth {
+pub(crate) fn no_truth() -> FrameTruth {
     FrameTruth {
         corners: [[f64::NAN; 2]; 4],
         center: [f64::NAN; 2],
@@ -303,7 +303,7 @@ impl SequenceSource {
     }
 
     /// Preloads from an opened sequence (see [`SequenceSource::open`]).
-    pub fn from_sequence(
+    pub(crate) fn from_sequence(
         seq: &Sequence,
         tag_id: u32,
         max_frames: Option<usize>,

@@ -45,7 +45,7 @@ impl Role {
     }
 
     /// Index into [`Stamped::stages`] for the processing stages.
-    pub fn stage_index(self) -> Option<usize> {
+    pub(crate) fn stage_index(self) -> Option<usize> {
         match self {
             Role::Detect => Some(DETECT),
             Role::Estimate => Some(ESTIMATE),
@@ -115,7 +115,7 @@ impl<T> Stamped<T> {
     }
 
     /// Same header, new payload.
-    pub fn with_payload<U>(meta: FrameMeta, payload: U) -> Stamped<U> {
+    pub(crate) fn with_payload<U>(meta: FrameMeta, payload: U) -> Stamped<U> {
         Stamped {
             seq: meta.seq,
             capture_ns: meta.capture_ns,

@@ -88,7 +88,7 @@ pub struct Counters {
 
 /// Index into [`Counters::dropped`] for the queue in front of `role` (detect, estimate,
 /// control, sink).
-pub fn queue_index(role: Role) -> Option<usize> {
+pub(crate) fn queue_index(role: Role) -> Option<usize> {
     match role {
         Role::Detect => Some(0),
         Role::Estimate => Some(1),
@@ -112,7 +112,7 @@ impl Counters {
         self.filtered.iter().sum()
     }
     /// Frames that produced no command, for whatever reason.
-    pub fn lost_total(&self) -> u64 {
+    pub(crate) fn lost_total(&self) -> u64 {
         self.dropped_total() + self.skipped_total() + self.filtered_total()
     }
     /// No frame lost silently: `produced = completed + dropped + skipped + filtered`.
@@ -162,7 +162,7 @@ pub struct Percentiles {
 impl Percentiles {
     /// Exact nearest-rank percentiles ([`Sorted::percentile`]) of samples in microseconds.
     /// No samples give all zeros, as an empty histogram does.
-    pub fn from_sorted_us(s: &Sorted) -> Self {
+    pub(crate) fn from_sorted_us(s: &Sorted) -> Self {
         let p = |q: f64| s.percentile(q).unwrap_or(0.0);
         Self {
             min: s.min().unwrap_or(0.0),
@@ -260,7 +260,7 @@ impl Default for LatencyHistograms {
 
 impl LatencyHistograms {
     /// The histograms of the completed frames among `records`.
-    pub fn from_records(records: &[FrameRecord]) -> Self {
+    pub(crate) fn from_records(records: &[FrameRecord]) -> Self {
         let mut h = Self::default();
         for r in records {
             if let (Some(e2e), Some(q)) = (r.e2e_ns(), r.queue_ns()) {

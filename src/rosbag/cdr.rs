@@ -99,13 +99,13 @@ impl CdrWriter {
         self.buf.extend_from_slice(b);
     }
     /// `float64[N]`.
-    pub fn f64_array(&mut self, v: &[f64]) {
+    pub(crate) fn f64_array(&mut self, v: &[f64]) {
         for &x in v {
             self.f64(x);
         }
     }
     /// `float64[]`.
-    pub fn f64_seq(&mut self, v: &[f64]) {
+    pub(crate) fn f64_seq(&mut self, v: &[f64]) {
         self.len(v.len());
         self.f64_array(v);
     }
@@ -258,7 +258,7 @@ impl<'a> CdrReader<'a> {
     }
 
     /// `float64[N]`.
-    pub fn f64_array<const N: usize>(&mut self, field: &str) -> Result<[f64; N], CdrError> {
+    pub(crate) fn f64_array<const N: usize>(&mut self, field: &str) -> Result<[f64; N], CdrError> {
         let mut a = [0.0; N];
         for v in a.iter_mut() {
             *v = self.f64(field)?;
@@ -267,7 +267,7 @@ impl<'a> CdrReader<'a> {
     }
 
     /// `float64[]`.
-    pub fn f64_seq(&mut self, field: &str) -> Result<Vec<f64>, CdrError> {
+    pub(crate) fn f64_seq(&mut self, field: &str) -> Result<Vec<f64>, CdrError> {
         let n = self.seq_len(field, 8)?;
         (0..n).map(|_| self.f64(field)).collect()
     }

@@ -160,7 +160,7 @@ fn median_rate_hz<T>(v: &[Stamped<T>]) -> Option<f64> {
 }
 
 /// An image message (raw or compressed) as 8-bit gray.
-pub fn gray_from_message(schema: &str, data: &[u8]) -> Result<(u64, GrayImage), String> {
+pub(crate) fn gray_from_message(schema: &str, data: &[u8]) -> Result<(u64, GrayImage), String> {
     if schema == msgs::IMAGE {
         let m = Image::decode(data).map_err(|e| e.to_string())?;
         let ch = match m.encoding.as_str() {

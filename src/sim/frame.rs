@@ -312,7 +312,7 @@ impl FrameWorker {
 
     /// Hands the frame to the worker (or, if it is gone, runs it here); its result is
     /// [`FrameWorker::join`]'s.
-    pub fn submit(&mut self, vision: Box<Vision>, f: FrameInput) {
+    pub(crate) fn submit(&mut self, vision: Box<Vision>, f: FrameInput) {
         self.frames += 1;
         self.rendered_seen = false;
         let (mut v, f) = match &self.jobs {
@@ -330,7 +330,7 @@ impl FrameWorker {
     /// Waits until the frame in flight is rendered, when the render has more than one
     /// thread: the sim's own steps then run beside the detector, on the core the render
     /// leaves when it ends, instead of taking one from the render.
-    pub fn wait_rendered(&mut self) {
+    pub(crate) fn wait_rendered(&mut self) {
         if self.rendered_seen || self.threads < 2 {
             return;
         }

@@ -53,7 +53,7 @@ impl LandingRun {
     }
 
     /// Records the supervisor's phase at `t_s` (kept only when it changes).
-    pub fn note_phase(&mut self, t_s: f64, phase: Phase) {
+    pub(crate) fn note_phase(&mut self, t_s: f64, phase: Phase) {
         if self.phases.last().is_none_or(|p| p.1 != phase) {
             self.phases.push((t_s, phase));
         }
@@ -186,7 +186,7 @@ pub struct LandingMetrics {
 
 impl LandingMetrics {
     /// Before a run (also the typed template of the Parquet schema).
-    pub fn not_run() -> Self {
+    pub(crate) fn not_run() -> Self {
         Self {
             landed: false,
             outcome: "not run".into(),
@@ -318,7 +318,7 @@ impl LandingSummary {
 }
 
 /// One run's landing outcome as a summary line.
-pub fn summary_line(m: &LandingMetrics) -> String {
+pub(crate) fn summary_line(m: &LandingMetrics) -> String {
     if m.touchdown_error_m.is_finite() {
         format!(
             "  landing: {} after {:.2} s, {} attempt(s): on the {}, error {:.3} m (forward \
@@ -399,7 +399,7 @@ pub fn write_touchdown_plot(
 
 /// `descent.png`: height above the tag (truth, estimate, set point) and the tag's size in
 /// pixels against time, the supervisor's phases in the title.
-pub fn write_descent_plot(
+pub(crate) fn write_descent_plot(
     path: &Path,
     name: &str,
     log: &[LogRow],

@@ -143,7 +143,12 @@ fn half_footprint_m(models: &Models, height_m: f64) -> Result<f64, ChainError> {
 }
 
 /// The scenario of one run: the added latency, the fusion mode and the seed.
-pub fn run_scenario(base: &Scenario, latency_ms: f64, fusion: Fusion, seed: u64) -> Scenario {
+pub(crate) fn run_scenario(
+    base: &Scenario,
+    latency_ms: f64,
+    fusion: Fusion,
+    seed: u64,
+) -> Scenario {
     let mut s = base.clone();
     s.camera.latency_s = base.camera.latency_s + latency_ms * 1e-3;
     s.camera.delayed_fusion = fusion == Fusion::Delayed;
@@ -286,7 +291,7 @@ pub fn run(
 
 /// The 0 ms (else smallest-latency) delayed-fusion tracking RMS, the reference of the
 /// "x baseline" column.
-pub fn baseline_rms_m(points: &[LatencyPoint]) -> Option<f64> {
+pub(crate) fn baseline_rms_m(points: &[LatencyPoint]) -> Option<f64> {
     points
         .iter()
         .filter(|p| p.fusion == Fusion::Delayed)

@@ -149,7 +149,7 @@ impl NanCauses {
 }
 
 /// The names of the non-finite entries of a filter state (`p_x`, ..., `b_az`).
-pub fn non_finite_states(x: &[f64]) -> String {
+pub(crate) fn non_finite_states(x: &[f64]) -> String {
     x.iter()
         .zip(crate::estimate::imu_bias::STATE_NAMES)
         .filter(|(v, _)| !v.is_finite())

@@ -17,7 +17,7 @@ pub fn overlay(img: &GrayImage, det: Option<&Detection>, truth: &FrameTruth, t_s
 
 /// [`overlay`] with the plate's other detected tags (`others`) outlined in grey, so that the
 /// tracked (green) tag shows which one is active when the plate carries several.
-pub fn overlay_tags(
+pub(crate) fn overlay_tags(
     img: &GrayImage,
     det: Option<&Detection>,
     others: &[Detection],

@@ -187,7 +187,7 @@ impl Column {
     }
 
     /// Row `i` as f64 (numbers only).
-    pub fn f64_at(&self, i: usize) -> Option<f64> {
+    pub(crate) fn f64_at(&self, i: usize) -> Option<f64> {
         match self {
             Column::U64(v) => v[i].map(|x| x as f64),
             Column::F64(v) => v[i],

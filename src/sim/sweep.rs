@@ -266,7 +266,7 @@ impl Sweep {
     }
 
     /// Number of grid points (`None` for random sampling).
-    pub fn grid_points(&self) -> Option<u64> {
+    pub(crate) fn grid_points(&self) -> Option<u64> {
         (self.sampling == Sampling::Grid).then(|| {
             self.axes
                 .iter()

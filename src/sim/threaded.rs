@@ -87,7 +87,7 @@ pub trait StageExec {
 
 /// Runs `f` through `exec` (inline, in zero sim time, without one); returns its result and
 /// the sim time it is available.
-pub fn exec_stage<R: Send>(
+pub(crate) fn exec_stage<R: Send>(
     exec: &mut Option<Box<dyn StageExec>>,
     what: StageJob,
     ready_s: f64,
@@ -140,7 +140,7 @@ pub struct FrameLatency {
 
 impl FrameLatency {
     /// Detect, fuse and control time together, us.
-    pub fn total_us(&self) -> f64 {
+    pub(crate) fn total_us(&self) -> f64 {
         self.detect_us + self.fuse_us + self.control_us
     }
 }
@@ -243,7 +243,7 @@ impl StageExec for ThreadedExec {
 
 /// Exact nearest-rank percentiles of the finite values of a list of microseconds (all zeros
 /// when there are none; the counts say so).
-pub fn percentiles_us(values_us: &[f64]) -> Percentiles {
+pub(crate) fn percentiles_us(values_us: &[f64]) -> Percentiles {
     Percentiles::from_sorted_us(&Sorted::finite(values_us.iter().copied()))
 }
 
@@ -275,7 +275,7 @@ pub struct ThreadedReport {
 
 impl ThreadedReport {
     /// The report of a run's thread record (`scenario` gives the sensor latency).
-    pub fn from_record(r: &ThreadRecord, timing: Timing, scenario: &Scenario) -> Self {
+    pub(crate) fn from_record(r: &ThreadRecord, timing: Timing, scenario: &Scenario) -> Self {
         let of = |f: fn(&FrameLatency) -> f64| -> Vec<f64> { r.frames.iter().map(f).collect() };
         let mut to_cmd = percentiles_us(&of(|f| f.capture_to_command_s * 1e6));
         for v in [

@@ -119,7 +119,7 @@ impl FrameOptions {
 /// Writes the detector's view into a zeroed `frame` of `width` px a row: the window `roi`'s
 /// `pixels` (row-major, `roi.width` a row) at its place, or with `roi` `None` the whole
 /// frame's `pixels`.
-pub fn paste_view(
+pub(crate) fn paste_view(
     frame: &mut [u8],
     width: u32,
     roi: Option<Roi>,

@@ -278,7 +278,13 @@ impl McapRun {
     }
 
     /// One JSON message; the schema (written with the first message) lists the same fields.
-    pub fn write_json(&mut self, topic: &str, title: &str, t_ns: u64, fields: &[(&str, Field)]) {
+    pub(crate) fn write_json(
+        &mut self,
+        topic: &str,
+        title: &str,
+        t_ns: u64,
+        fields: &[(&str, Field)],
+    ) {
         let r = (|| {
             let c = match self.channels.get(topic) {
                 Some(&c) => c,
@@ -294,7 +300,7 @@ impl McapRun {
 
     /// Channel metadata for `topic` (e.g. what its images show), written with the channel:
     /// call it before the topic's first message.
-    pub fn topic_metadata(&mut self, topic: &str, entries: BTreeMap<String, String>) {
+    pub(crate) fn topic_metadata(&mut self, topic: &str, entries: BTreeMap<String, String>) {
         self.topic_meta.insert(topic.to_string(), entries);
     }
 
@@ -308,7 +314,7 @@ impl McapRun {
     }
 
     /// A gray frame on `/camera/image` and the calibration on `/camera/calibration`.
-    pub fn camera_frame(&mut self, t_ns: u64, image: &GrayImage, camera: &Camera) {
+    pub(crate) fn camera_frame(&mut self, t_ns: u64, image: &GrayImage, camera: &Camera) {
         self.camera_frame_with(t_ns, image.dimensions(), camera, |px| {
             let src = image
                 .as_raw()
@@ -322,7 +328,7 @@ impl McapRun {
     /// [`McapRun::camera_frame`] for a `width x height` frame that `fill` writes (row-major,
     /// one byte per pixel, the slice zeroed before) straight into the message; a `fill`
     /// error skips the frame and is reported by [`McapRun::finish`].
-    pub fn camera_frame_with(
+    pub(crate) fn camera_frame_with(
         &mut self,
         t_ns: u64,
         size: (u32, u32),
@@ -335,7 +341,7 @@ impl McapRun {
 
     /// A mono8 `foxglove.RawImage` on `topic` (frame `camera`) that `fill` writes as in
     /// [`McapRun::camera_frame_with`], without the calibration.
-    pub fn image_with(
+    pub(crate) fn image_with(
         &mut self,
         topic: &str,
         t_ns: u64,

@@ -48,7 +48,7 @@ pub struct TagTruth {
 
 impl Renderer {
     /// The main tag's corners in AprilTag order, as NED points.
-    pub fn tag_corners_ned(&self, target: &TargetPose) -> [Vector3<f64>; 4] {
+    pub(crate) fn tag_corners_ned(&self, target: &TargetPose) -> [Vector3<f64>; 4] {
         self.corners_ned_of(target, &self.placements[0])
     }
 

@@ -260,7 +260,7 @@ fn scale_factors(full: &crate::estimate::FullState) -> Option<([f64; 2], [f64; 2
 }
 
 /// The truth relative state at `t_ns` (as [`crate::chain::sim_truth`]).
-pub fn truth_state(seq: &Sequence, t_ns: u64) -> Option<[f64; 9]> {
+pub(crate) fn truth_state(seq: &Sequence, t_ns: u64) -> Option<[f64; 9]> {
     let gt = seq.ground_truth_at(t_ns)?;
     let tg = seq.target_at(t_ns)?;
     Some(super::tum::relative_truth(&gt, &tg).into())
@@ -422,7 +422,7 @@ impl Replay<'_> {
 
 /// Seconds from the first sample (the first fix) until the gyro-bias error is within `frac` of
 /// the true bias's magnitude for good; `None` if it never settles or there is no bias truth.
-pub fn gyro_bias_settling_s(samples: &[Sample], frac: f64) -> Option<f64> {
+pub(crate) fn gyro_bias_settling_s(samples: &[Sample], frac: f64) -> Option<f64> {
     let with: Vec<(u64, f64, f64)> = samples
         .iter()
         .filter_map(|s| {

@@ -70,7 +70,7 @@ pub const MAX_SCALE_SIGMA: f64 = 0.1;
 
 impl ImuScaleParams {
     /// Checks the section for the filter `model` it would extend.
-    pub fn validate_for(&self, model: FilterModel) -> Result<(), FieldError> {
+    pub(crate) fn validate_for(&self, model: FilterModel) -> Result<(), FieldError> {
         if !self.enabled {
             return Ok(());
         }

@@ -235,7 +235,7 @@ impl RenderSource {
 
     /// Read the IMU through `sensors`' gains, biases and seeded white noise (section 5.1)
     /// instead of exactly.
-    pub fn with_imu_errors(mut self, sensors: SensorParams, seed: u64) -> Self {
+    pub(crate) fn with_imu_errors(mut self, sensors: SensorParams, seed: u64) -> Self {
         self.imu_errors = Some((sensors, ChaCha8Rng::seed_from_u64(seed)));
         self
     }
@@ -325,7 +325,7 @@ pub struct DetectStage {
 impl DetectStage {
     /// Whether the detector can search `width x height` frames (see
     /// [`Detector::check_input`]); sources check their frame size once, up front.
-    pub fn check_frame_size(
+    pub(crate) fn check_frame_size(
         &self,
         width: u32,
         height: u32,
@@ -506,7 +506,7 @@ impl EstimateStage {
     }
 
     /// Have the source's IMU batches delivered straight to this stage (see [`ImuTap`]).
-    pub fn set_imu_feed(&mut self, rx: Receiver<ImuBatch>) {
+    pub(crate) fn set_imu_feed(&mut self, rx: Receiver<ImuBatch>) {
         self.imu_feed = Some(rx);
     }
 
@@ -750,7 +750,7 @@ pub(super) struct TagGeometry {
 
 impl TagGeometry {
     /// The tag of a target model (`models/target.toml`).
-    pub fn of_target(t: &crate::camera::TargetParams) -> Self {
+    pub(crate) fn of_target(t: &crate::camera::TargetParams) -> Self {
         Self {
             id: t.tag_id,
             size_m: t.tag_size_m,
