@@ -229,11 +229,6 @@ impl Chain {
         &self.ekf
     }
 
-    /// Frames tracked but not yet fused.
-    pub fn in_flight(&self) -> usize {
-        self.in_flight.len()
-    }
-
     /// An IMU sample at `t_s`: the filter's prediction.
     pub fn on_imu(
         &mut self,
@@ -286,6 +281,19 @@ impl Chain {
         let stamp_s = self.fusion_stamp_s(f);
         let d = f.detection.as_ref()?;
         Some(fuse_detections(&mut self.ekf, stamp_s, d, &f.companions))
+    }
+
+    /// [`Chain::fuse_frame`] for a frame whose detections reach the filter with the frame
+    /// itself (the pipeline's estimate stage, where the latency is real): fused at its
+    /// capture time `capture_s`, without the frame passing through the in-flight queue.
+    pub fn fuse_arrived(
+        &mut self,
+        capture_s: f64,
+        detection: Option<&Detection>,
+        companions: &[Detection],
+    ) -> Option<FuseOutcome> {
+        let d = detection?;
+        Some(fuse_detections(&mut self.ekf, capture_s, d, companions))
     }
 }
 

@@ -528,14 +528,15 @@ pub fn evaluate_observed(
             seq.root.join(super::format::paths::CAM0_SENSOR).display()
         ))
     })?;
-    let plate_tags = match meta {
-        Some(m) => m.plate_tags(),
-        None => vec![crate::camera::PlateTag {
-            id: tag_id,
-            size_m: tag_size_m,
-            offset_m: [0.0, 0.0],
-        }],
-    };
+    // The main tag as this evaluation takes it (flags over dataset.yaml), then the plate's
+    // other tags as recorded.
+    let plate_tags: Vec<_> = std::iter::once(crate::camera::PlateTag {
+        id: tag_id,
+        size_m: tag_size_m,
+        offset_m: [0.0, 0.0],
+    })
+    .chain(meta.iter().flat_map(|m| m.extra_tags.iter().copied()))
+    .collect();
     let mut tracker = chain::tracker_for_target(detector, &plate_tags, tag_id, opts.roi);
 
     let clock = seq.clock();

@@ -26,7 +26,7 @@
 use super::roi::RoiStats;
 use super::stage::{FrameRequest, Source, Stage, StageError, StageSummary, Stamped};
 use crate::camera::{FrameTruth, Renderer};
-use crate::chain::{self, Chain, ChainError, FrameResult};
+use crate::chain::{self, Chain, ChainError};
 use crate::control::{ControlInput, Controller, RelativeFix, Setpoint, VisionController};
 use crate::detect::{self, Detection, Detector, DetectorKind, GrayView, Tracker};
 use crate::dynamics::QuadModel;
@@ -527,12 +527,7 @@ impl EstimateStage {
     pub fn update(&mut self, f: &DetectedFrame) -> Result<EstimatedFrame, StageError> {
         let fused = self
             .chain
-            .fuse_frame(&FrameResult {
-                capture_s: f.t_s,
-                arrival_s: f.t_s,
-                detection: f.detection.clone(),
-                companions: f.companions.clone(),
-            })
+            .fuse_arrived(f.t_s, f.detection.as_ref(), &f.companions)
             .is_some_and(|o| o.fused());
         let ekf = self.chain.ekf();
         if self.use_roi {
