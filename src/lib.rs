@@ -60,6 +60,7 @@ pub mod detect;
 pub mod dynamics;
 pub mod estimate;
 pub mod frames;
+pub mod interrupt;
 pub mod limits;
 pub mod models;
 pub mod params;
