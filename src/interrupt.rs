@@ -13,9 +13,15 @@ pub struct StopFlag(Arc<AtomicBool>);
 
 impl StopFlag {
     /// A flag that SIGINT and SIGTERM set (signal_hook::flag::register for both).
+    ///
+    /// A second SIGINT or SIGTERM while the flag is set ends the process at once, with
+    /// status 130 or 143, so a run that stops slowly can still be ended from the keyboard.
     pub fn on_signals() -> std::io::Result<Self> {
+        use signal_hook::consts::{SIGINT, SIGTERM};
         let flag = Self::never();
-        for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        for (signal, status) in [(SIGINT, 130), (SIGTERM, 143)] {
+            // Registered first, so it sees the flag as the previous signal left it.
+            signal_hook::flag::register_conditional_shutdown(signal, status, Arc::clone(&flag.0))?;
             signal_hook::flag::register(signal, Arc::clone(&flag.0))?;
         }
         Ok(flag)

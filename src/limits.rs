@@ -37,6 +37,33 @@ pub const MAX_TRUTH_POSITION_M: f64 = 1e4;
 /// Truth speed beyond which a simulation stops, m/s.
 pub const MAX_TRUTH_SPEED_MPS: f64 = 1e3;
 
+/// Largest robot acceleration `|u1|` a trajectory may ask for, m/s^2 (2 g: beyond the
+/// traction of any wheeled ground robot).
+pub const MAX_ROBOT_ACCEL_MPS2: f64 = 20.0;
+/// Largest robot yaw rate `|u2|` a trajectory may ask for, rad/s.
+pub const MAX_ROBOT_YAW_RATE_RADPS: f64 = 10.0;
+/// Largest robot speed a trajectory may start with or cruise at, m/s.
+pub const MAX_ROBOT_SPEED_MPS: f64 = 20.0;
+/// Largest altimeter range a reading may have, m (far beyond any sonar or lidar
+/// altimeter; a larger value is a corrupt reading).
+pub const MAX_ALTIMETER_RANGE_M: f64 = 10_000.0;
+/// Largest wind-gust force per axis, N (ten times the weight of the shipped airframe; a
+/// larger one throws the quadrotor out of the simulated volume at once).
+pub const MAX_GUST_FORCE_N: f64 = 100.0;
+/// Magnitude from which [`readable`] prints a number in scientific notation.
+pub const READABLE_LARGE: f64 = 1e6;
+
+/// A number for an error message: plain below [`READABLE_LARGE`] in magnitude, scientific
+/// (`1e300`) from there and for tiny non-zero values, so no message holds a 300-digit number.
+pub fn readable(v: f64) -> String {
+    let a = v.abs();
+    if v.is_finite() && (a >= READABLE_LARGE || (a > 0.0 && a < 1e-6)) {
+        format!("{v:e}")
+    } else {
+        format!("{v}")
+    }
+}
+
 /// What went wrong reading an input file.
 #[derive(Debug, Error)]
 pub enum InputError {
@@ -98,6 +125,20 @@ fn file_kind(ft: &std::fs::FileType) -> &'static str {
         "a socket"
     } else {
         "not a file"
+    }
+}
+
+/// Refuses a path that exists but is neither a regular file nor a directory (symlinks
+/// followed), naming what it is, without opening it: opening a FIFO blocks, and a device
+/// reads without end. An absent path passes (the caller reports it in its own terms).
+pub fn check_openable(path: &Path) -> Result<(), InputError> {
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_file() || m.is_dir() => Ok(()),
+        Ok(m) => Err(InputError::NotRegular {
+            path: path.to_path_buf(),
+            kind: file_kind(&m.file_type()),
+        }),
+        Err(_) => Ok(()),
     }
 }
 
@@ -206,6 +247,18 @@ pub enum OutputError {
         /// The file.
         path: PathBuf,
     },
+    /// Another run holds the directory's lock file.
+    #[error("{flag} {path}: in use by another run (lock file {lock}, held by {holder})")]
+    InUse {
+        /// The option naming the path (`--out`).
+        flag: String,
+        /// The directory.
+        path: PathBuf,
+        /// The lock file.
+        lock: PathBuf,
+        /// Who holds it.
+        holder: String,
+    },
     /// The output directory cannot be listed or created.
     #[error("{flag} {path}: cannot create: {source}")]
     Io {
@@ -250,6 +303,116 @@ pub fn prepare_output_dir(dir: &Path, force: bool, flag: &str) -> Result<(), Out
     }
 }
 
+/// The temporary name every writer uses beside its final file: `.NAME.tmp` in the same
+/// directory (so the final `rename` is atomic, and a killed run leaves only this hidden name).
+pub fn temp_sibling(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.tmp"))
+}
+
+/// The lock file that claims an output directory for one run ([`claim_output_dir`]).
+pub const OUTPUT_LOCK_NAME: &str = ".tagloop.lock";
+
+/// An output directory claimed by this process: its lock file is created exclusively and
+/// removed when the claim is dropped.
+#[derive(Debug)]
+pub struct OutputClaim {
+    lock: PathBuf,
+}
+
+impl OutputClaim {
+    /// The lock file.
+    pub fn lock_path(&self) -> &Path {
+        &self.lock
+    }
+}
+
+impl Drop for OutputClaim {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.lock);
+    }
+}
+
+/// Claims the exclusive lock file `name` in `dir` (which must exist): the exclusive create
+/// is atomic, so of two runs at once exactly one gets it. `flag` names the option in errors.
+pub fn claim_lock(dir: &Path, name: &str, flag: &str) -> Result<OutputClaim, OutputError> {
+    let lock = dir.join(name);
+    match std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&lock)
+    {
+        Ok(mut f) => {
+            use std::io::Write;
+            let _ = writeln!(f, "{}", std::process::id());
+            Ok(OutputClaim { lock })
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            let pid = std::fs::read_to_string(&lock)
+                .ok()
+                .and_then(|t| t.trim().parse::<u32>().ok());
+            let holder = match pid {
+                Some(p) if Path::new(&format!("/proc/{p}")).exists() => {
+                    format!("process {p}, still running")
+                }
+                Some(p) => format!("process {p}, no longer running: remove the lock file if no run is using the directory"),
+                None => "an unknown process".to_string(),
+            };
+            Err(OutputError::InUse {
+                flag: flag.to_string(),
+                path: dir.to_path_buf(),
+                lock,
+                holder,
+            })
+        }
+        Err(source) => Err(OutputError::Io {
+            flag: flag.to_string(),
+            path: lock,
+            source,
+        }),
+    }
+}
+
+/// [`prepare_output_dir`], then claims the directory for this run ([`claim_lock`] of
+/// [`OUTPUT_LOCK_NAME`]) before checking that it is empty, so a second run at once is refused
+/// by name even with `force`. Hold the claim until the outputs are written.
+pub fn claim_output_dir(dir: &Path, force: bool, flag: &str) -> Result<OutputClaim, OutputError> {
+    match std::fs::metadata(dir) {
+        Ok(m) if !m.is_dir() => {
+            return Err(OutputError::NotADirectory {
+                flag: flag.to_string(),
+                path: dir.to_path_buf(),
+            })
+        }
+        Ok(_) => {}
+        Err(_) => std::fs::create_dir_all(dir).map_err(|source| OutputError::Io {
+            flag: flag.to_string(),
+            path: dir.to_path_buf(),
+            source,
+        })?,
+    }
+    let claim = claim_lock(dir, OUTPUT_LOCK_NAME, flag)?;
+    let io = |source| OutputError::Io {
+        flag: flag.to_string(),
+        path: dir.to_path_buf(),
+        source,
+    };
+    let others = std::fs::read_dir(dir)
+        .map_err(io)?
+        .filter_map(Result::ok)
+        .any(|e| e.file_name() != OUTPUT_LOCK_NAME);
+    if !force && others {
+        return Err(OutputError::NotEmpty {
+            flag: flag.to_string(),
+            path: dir.to_path_buf(),
+        });
+    }
+    Ok(claim)
+}
+
 /// Checks that an output file may be written: refuses an existing directory, and an existing
 /// file unless `force`. `flag` names the option in errors (`--out`, `--mcap`).
 pub fn prepare_output_file(path: &Path, force: bool, flag: &str) -> Result<(), OutputError> {
@@ -285,7 +448,12 @@ pub fn flag_in_range(flag: &str, value: f64, lo: f64, hi: f64) -> Result<f64, Ra
     if value.is_finite() && (lo..=hi).contains(&value) {
         Ok(value)
     } else {
-        Err(RangeError::new(flag, value, lo, hi))
+        Err(RangeError {
+            flag: flag.into(),
+            value: readable(value),
+            lo: readable(lo),
+            hi: readable(hi),
+        })
     }
 }
 
@@ -375,7 +543,7 @@ mod tests {
         let e = flag_in_range("--rate", 1e-9, 0.1, 1000.0)
             .unwrap_err()
             .to_string();
-        assert_eq!(e, "--rate must be in [0.1, 1000], got 0.000000001");
+        assert_eq!(e, "--rate must be in [0.1, 1000], got 1e-9");
         assert!(flag_in_range("--rate", f64::NAN, 0.1, 1000.0).is_err());
         assert!(count_in_range("--runs", 0, 1, MAX_RUNS).is_err());
         assert_eq!(count_in_range("--runs", 3, 1, MAX_RUNS), Ok(3));

@@ -285,7 +285,10 @@ pub fn positive(field: &str, value: f64) -> Result<(), FieldError> {
     if value > 0.0 {
         Ok(())
     } else {
-        Err(FieldError::new(field, format!("must be > 0, got {value}")))
+        Err(FieldError::new(
+            field,
+            format!("must be > 0, got {}", crate::limits::readable(value)),
+        ))
     }
 }
 
@@ -295,7 +298,10 @@ pub(crate) fn non_negative(field: &str, value: f64) -> Result<(), FieldError> {
     if value >= 0.0 {
         Ok(())
     } else {
-        Err(FieldError::new(field, format!("must be >= 0, got {value}")))
+        Err(FieldError::new(
+            field,
+            format!("must be >= 0, got {}", crate::limits::readable(value)),
+        ))
     }
 }
 
@@ -307,7 +313,12 @@ pub(crate) fn in_range(field: &str, value: f64, lo: f64, hi: f64) -> Result<(), 
     } else {
         Err(FieldError::new(
             field,
-            format!("must be in [{lo}, {hi}], got {value}"),
+            format!(
+                "must be in [{}, {}], got {}",
+                crate::limits::readable(lo),
+                crate::limits::readable(hi),
+                crate::limits::readable(value)
+            ),
         ))
     }
 }

@@ -389,10 +389,14 @@ impl Validate for Scenario {
         for (i, g) in self.disturbances.gusts.iter().enumerate() {
             params::non_negative(&format!("disturbances.gusts[{i}].start_s"), g.start_s)?;
             params::positive(&format!("disturbances.gusts[{i}].duration_s"), g.duration_s)?;
-            params::all_finite(
-                &format!("disturbances.gusts[{i}].force_ned_n"),
-                &g.force_ned_n,
-            )?;
+            for (k, f) in g.force_ned_n.iter().enumerate() {
+                params::in_range(
+                    &format!("disturbances.gusts[{i}].force_ned_n[{k}]"),
+                    *f,
+                    -crate::limits::MAX_GUST_FORCE_N,
+                    crate::limits::MAX_GUST_FORCE_N,
+                )?;
+            }
         }
         if let Some(b) = &self.disturbances.gyro_bias_radps {
             params::all_finite("disturbances.gyro_bias_radps", b)?;

@@ -368,6 +368,8 @@ impl Validate for SceneSettings {
 
 impl Validate for SensorSettings {
     fn validate(&self) -> Result<(), FieldError> {
+        // Zero exposure renders an all-black frame: no light reaches the sensor.
+        params::positive("exposure_time_s", self.exposure_time_s)?;
         params::in_range("exposure_time_s", self.exposure_time_s, 0.0, 1.0)?;
         params::positive("exposure.gain", self.exposure.gain)?;
         params::positive(

@@ -224,6 +224,18 @@ impl Validate for TargetParams {
                 ),
             ));
         }
+        // The plate first: a nested tag's offset is checked against it.
+        // The bitmap's white ring must fit on the plate: 10 cells of S / 8.
+        let min_plate = self.tag_size_m * 10.0 / 8.0;
+        if self.plate_size_m < min_plate * (1.0 - 1e-12) || self.plate_size_m > 1000.0 {
+            return Err(FieldError::new(
+                "plate_size_m",
+                format!(
+                    "must be >= 1.25 tag_size_m = {min_plate} (the white quiet-zone ring) and <= 1000, got {}",
+                    crate::limits::readable(self.plate_size_m)
+                ),
+            ));
+        }
         for (i, t) in self.extra_tags.iter().enumerate() {
             let f = |name: &str| format!("extra_tags[{i}].{name}");
             params::in_range(&f("size_m"), t.size_m, 1e-3, 100.0)?;
@@ -256,17 +268,6 @@ impl Validate for TargetParams {
         }
         if !self.extra_tags.is_empty() {
             self.grid()?;
-        }
-        // The bitmap's white ring must fit on the plate: 10 cells of S / 8.
-        let min_plate = self.tag_size_m * 10.0 / 8.0;
-        if self.plate_size_m < min_plate * (1.0 - 1e-12) || self.plate_size_m > 1000.0 {
-            return Err(FieldError::new(
-                "plate_size_m",
-                format!(
-                    "must be >= 1.25 tag_size_m = {min_plate} (the white quiet-zone ring) and <= 1000, got {}",
-                    self.plate_size_m
-                ),
-            ));
         }
         Ok(())
     }

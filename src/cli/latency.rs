@@ -385,7 +385,7 @@ pub fn run(mut a: LatencyArgs) -> anyhow::Result<ExitCode> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("out/latency"));
-    tagloop::limits::prepare_output_dir(&out, a.force || a.out.is_none(), "--out")?;
+    let _claim = tagloop::limits::claim_output_dir(&out, a.force || a.out.is_none(), "--out")?;
     tagloop::limits::count_in_range("--repeat", a.repeat as u64, 1, 1000)?;
     a.mcap.force = a.force;
     // Opened (and an existing file refused) before the runs.

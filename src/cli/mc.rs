@@ -69,18 +69,72 @@ pub struct MergeArgs {
     pub json: bool,
 }
 
-/// A progress bar on a terminal (stderr), nothing in batch jobs or with `--json`.
-pub fn batch_bar(len: u64, quiet: bool) -> Option<indicatif::ProgressBar> {
-    if quiet || !std::io::stderr().is_terminal() {
-        return None;
+/// Progress of a batch on stderr, also under `--json` (stdout stays JSON): a bar on a
+/// terminal; in batch jobs and pipes one line at each tenth of the batch and at most every
+/// [`PROGRESS_LINE_S`] seconds between.
+pub struct BatchProgress {
+    bar: Option<indicatif::ProgressBar>,
+    len: u64,
+    done: std::sync::atomic::AtomicU64,
+    start: std::time::Instant,
+    last_line: std::sync::Mutex<std::time::Instant>,
+}
+
+/// Longest gap between two progress lines when stderr is not a terminal, s.
+pub const PROGRESS_LINE_S: f64 = 30.0;
+
+impl BatchProgress {
+    /// One finished run (called from the batch's threads).
+    pub fn inc(&self, n: u64) {
+        use std::sync::atomic::Ordering;
+        if let Some(b) = &self.bar {
+            b.inc(n);
+            return;
+        }
+        let done = self.done.fetch_add(n, Ordering::Relaxed) + n;
+        let tenth = |k: u64| k * 10 / self.len.max(1);
+        let now = std::time::Instant::now();
+        let mut last = self.last_line.lock().unwrap_or_else(|e| e.into_inner());
+        let decile = tenth(done) != tenth(done - n);
+        if decile || now.duration_since(*last).as_secs_f64() >= PROGRESS_LINE_S {
+            *last = now;
+            let el = now.duration_since(self.start).as_secs_f64();
+            let eta = el / done.max(1) as f64 * self.len.saturating_sub(done) as f64;
+            eprintln!(
+                "runs {done}/{} ({:.0} %), {el:.0} s elapsed, eta {eta:.0} s",
+                self.len,
+                100.0 * done as f64 / self.len.max(1) as f64
+            );
+        }
     }
-    let b = indicatif::ProgressBar::new(len);
-    b.set_style(
-        indicatif::ProgressStyle::with_template("runs [{bar:40}] {pos}/{len} eta {eta}")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    Some(b)
+
+    /// Clears the bar (the lines stay).
+    pub fn finish_and_clear(self) {
+        if let Some(b) = self.bar {
+            b.finish_and_clear();
+        }
+    }
+}
+
+/// The progress of a batch of `len` runs ([`BatchProgress`]).
+pub fn batch_bar(len: u64) -> Option<BatchProgress> {
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(len);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("runs [{bar:40}] {pos}/{len} eta {eta}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        b
+    });
+    let now = std::time::Instant::now();
+    Some(BatchProgress {
+        bar,
+        len,
+        done: std::sync::atomic::AtomicU64::new(0),
+        start: now,
+        last_line: std::sync::Mutex::new(now),
+    })
 }
 
 #[cfg(not(feature = "parquet"))]
@@ -109,6 +163,18 @@ pub fn run(a: McArgs) -> anyhow::Result<ExitCode> {
     let range = shard.range(runs);
     std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     let part = out.join(results::part_name(shard.index, shard.count));
+    // Before the claim, so that a signal from the moment the shard is claimed is handled.
+    let interrupt = super::Interrupt::install()?;
+    // One process per shard: a second run of the same shard at once is refused by name.
+    let lock_name = format!(".{}.lock", results::part_name(shard.index, shard.count));
+    let _claim = tagloop::limits::claim_lock(&out, &lock_name, "--out").with_context(|| {
+        format!(
+            "shard {}/{} is already being run into {}",
+            shard.index,
+            shard.count,
+            out.display()
+        )
+    })?;
     anyhow::ensure!(
         a.force || !part.exists(),
         "{} exists (pass --force to replace it)",
@@ -134,15 +200,29 @@ pub fn run(a: McArgs) -> anyhow::Result<ExitCode> {
             values,
         });
     }
-    let bar = batch_bar(specs.len() as u64, a.json);
+    let bar = batch_bar(specs.len() as u64);
     let wall = std::time::Instant::now();
-    let outcomes = batch::run_batch(specs, &|| {
-        if let Some(b) = &bar {
-            b.inc(1);
-        }
-    })?;
+    let total = specs.len();
+    let outcomes = batch::run_batch_until(
+        specs,
+        &|| {
+            if let Some(b) = &bar {
+                b.inc(1);
+            }
+        },
+        &interrupt.stop,
+    )?;
     if let Some(b) = bar {
         b.finish_and_clear();
+    }
+    if interrupt.is_set() {
+        return Ok(interrupt.exit(&format!(
+            "{} of {total} runs of shard {}/{} had finished; {} not written (run the shard again)",
+            outcomes.len(),
+            shard.index,
+            shard.count,
+            part.display()
+        )));
     }
     let wall_s = wall.elapsed().as_secs_f64();
     let names = sweep.as_ref().map(Sweep::names).unwrap_or_default();

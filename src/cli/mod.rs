@@ -143,6 +143,46 @@ pub fn parse_resolution(s: &str) -> Result<(u32, u32), String> {
     Ok((w, h))
 }
 
+/// SIGINT / SIGTERM handling of the commands that stop cleanly (`sim`, `record`, `mc`):
+/// the run polls [`Interrupt::stop`], finishes or discards its outputs, and exits with
+/// 128 + the signal's number.
+pub struct Interrupt {
+    /// Set by either signal.
+    pub stop: tagloop::interrupt::StopFlag,
+    /// Set by SIGTERM only (which exit status to use).
+    term: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl Interrupt {
+    /// Installs the handlers (from here on, the first signal only sets the flag).
+    pub fn install() -> anyhow::Result<Self> {
+        let stop = tagloop::interrupt::StopFlag::on_signals()
+            .map_err(|e| anyhow::anyhow!("installing the SIGINT/SIGTERM handler: {e}"))?;
+        let term = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        signal_hook::flag::register(signal_hook::consts::SIGTERM, std::sync::Arc::clone(&term))
+            .map_err(|e| anyhow::anyhow!("installing the SIGTERM handler: {e}"))?;
+        Ok(Self { stop, term })
+    }
+
+    /// Whether a signal arrived.
+    pub fn is_set(&self) -> bool {
+        self.stop.is_set()
+    }
+
+    /// Prints `what` happened to the outputs and returns the exit status (130 SIGINT, 143
+    /// SIGTERM).
+    pub fn exit(&self, what: &str) -> ExitCode {
+        let term = self.term.load(std::sync::atomic::Ordering::Relaxed);
+        let (name, code) = if term {
+            ("SIGTERM", 143)
+        } else {
+            ("SIGINT", 130)
+        };
+        eprintln!("interrupted by {name}: {what}");
+        ExitCode::from(code)
+    }
+}
+
 /// An error and its causes on one line, each cause once: library errors often embed their
 /// source in their own message, which `{:#}` would then print a second time.
 pub fn error_message(e: &anyhow::Error) -> String {

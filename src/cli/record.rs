@@ -40,9 +40,29 @@ pub fn run(mut a: RecordArgs) -> anyhow::Result<ExitCode> {
     if a.no_noise {
         s.camera.noise = false;
     }
-    let opts = RecordOptions { progress: !a.json };
+    let interrupt = super::Interrupt::install()?;
+    let opts = RecordOptions {
+        progress: !a.json,
+        stop: interrupt.stop.clone(),
+    };
     let (summary, mcap) = super::mcap::run_record(s, &a.out, &opts, &a.mcap)
         .with_context(|| format!("recording {}", a.out.display()))?;
+    if summary.interrupted {
+        // The sequence is a readable prefix by construction; say how much of it there is.
+        let mut what = format!(
+            "stopped at t = {:.3} s: {} holds the {} frames recorded so far (a complete, shorter sequence)",
+            summary.duration_s,
+            a.out.display(),
+            summary.written.frames
+        );
+        if let Some(w) = &mcap {
+            what.push_str(&format!(
+                "; {} finalised (complete, with its index) up to that time",
+                w.path.display()
+            ));
+        }
+        return Ok(interrupt.exit(&what));
+    }
     if a.json {
         let mut v = serde_json::to_value(&summary)?;
         super::mcap::add_json(&mut v, mcap.as_ref());

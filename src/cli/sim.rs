@@ -45,7 +45,7 @@ pub struct SimArgs {
     #[arg(long, value_name = "MS,MS,...")]
     pub latency_sweep: Option<String>,
     /// Seeds (seed, seed+1, ...) per latency and fusion mode of --latency-sweep.
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 4, requires = "latency_sweep")]
     pub sweep_runs: usize,
     /// Close the loop through the detect, estimate and control threads: each stage's
     /// measured wall-clock time becomes sim time before its result (and the command) moves
@@ -87,10 +87,12 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join(&scenario.name));
     // The default directory is the tool's own and is reused; a given one is the user's.
-    tagloop::limits::prepare_output_dir(&out_dir, a.force || a.out.is_none(), "--out")?;
+    // Claimed for the whole run: a second run on the same directory at once is refused.
+    let _claim = tagloop::limits::claim_output_dir(&out_dir, a.force || a.out.is_none(), "--out")?;
     if let Some(list) = &a.latency_sweep {
         return latency_sweep::run(&a, list, &scenario, &out_dir);
     }
+    let interrupt = super::Interrupt::install()?;
 
     let timing = a.threaded.then_some(if a.lockstep {
         sim::threaded::Timing::Lockstep
@@ -116,7 +118,7 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
                 }
             })
             .collect();
-        let bar = super::mc::batch_bar(a.runs as u64, a.json);
+        let bar = super::mc::batch_bar(a.runs as u64);
         let tick = || {
             if let Some(b) = &bar {
                 b.inc(1);
@@ -126,13 +128,25 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         // load.
         let mut threaded = Vec::new();
         let outcomes = match timing {
-            None => batch::run_batch(specs, &tick)?,
+            None => batch::run_batch_until(specs, &tick, &interrupt.stop)?,
             Some(t) => batch::run_batch_serial(specs, &tick, &mut |s, m| {
-                let (res, report) = sim::threaded::run(s, m, SimOptions::default(), t)?;
+                let options = SimOptions {
+                    stop: interrupt.stop.clone(),
+                    ..SimOptions::default()
+                };
+                let (res, report) = sim::threaded::run(s, m, options, t)?;
                 threaded.push(report);
                 Ok(res)
             })?,
         };
+        if interrupt.is_set() {
+            return Ok(interrupt.exit(&format!(
+                "{} of {} runs had finished; nothing written to {}",
+                outcomes.len(),
+                a.runs,
+                out_dir.display()
+            )));
+        }
         let times: Vec<f64> = outcomes
             .first()
             .map(|o| o.settled_nees.iter().map(|p| p.0).collect())
@@ -246,6 +260,7 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         gif_every: video.then_some(gif_every),
         gif_max_frames: 200,
         progress: !a.json,
+        stop: interrupt.stop.clone(),
     };
     let mut threaded = None;
     let (res, mcap) = super::mcap::run_sim(
@@ -263,6 +278,21 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
             Ok(res)
         },
     )?;
+    if interrupt.is_set() {
+        let mut what = format!(
+            "stopped at t = {:.3} s of {} s; nothing written to {}",
+            res.log.last().map_or(0.0, |r| r.t_s),
+            res.scenario.duration_s,
+            out_dir.display()
+        );
+        if let Some(w) = &mcap {
+            what.push_str(&format!(
+                "; {} finalised (complete, with its index) up to that time",
+                w.path.display()
+            ));
+        }
+        return Ok(interrupt.exit(&what));
+    }
     if !a.json {
         eprintln!(
             "gains (successive loop closure, section 7.2):\n{}",

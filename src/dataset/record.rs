@@ -41,6 +41,9 @@ pub const MIN_RECORD_FRAMES: u32 = 10;
 pub struct RecordOptions {
     /// Show a progress bar on stderr.
     pub progress: bool,
+    /// Ends the recording at the next step once set (SIGINT, SIGTERM); what was written is a
+    /// readable, shorter sequence.
+    pub stop: crate::interrupt::StopFlag,
 }
 
 /// What a recording wrote.
@@ -56,6 +59,9 @@ pub struct RecordSummary {
     pub resolution: [u32; 2],
     /// Rows and frames written per stream.
     pub written: WriteSummary,
+    /// Whether a stop request ended the recording early (`duration_s` is then the simulated
+    /// time recorded).
+    pub interrupted: bool,
 }
 
 /// Writes each observed item; keeps the first error (the run stops at the next step).
@@ -247,7 +253,7 @@ pub fn record_observed(
     });
     let mut step = 0u64;
     extra.start(&sim);
-    while !sim.finished() {
+    while !sim.finished() && !opts.stop.is_set() {
         sim.step_observed(&mut crate::sim::Tee(&mut rec, extra))?;
         if let Some(e) = rec.error.take() {
             return Err(e.into());
@@ -264,12 +270,18 @@ pub fn record_observed(
         b.finish_and_clear();
     }
     let written = rec.w.finish()?;
+    let interrupted = !sim.finished();
     let s = &sim.scenario;
     Ok(RecordSummary {
         scenario: s.name.clone(),
         seed: s.seed,
-        duration_s: s.duration_s,
+        duration_s: if interrupted {
+            sim.time_s()
+        } else {
+            s.duration_s
+        },
         resolution: cam.resolution,
         written,
+        interrupted,
     })
 }

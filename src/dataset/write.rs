@@ -54,11 +54,7 @@ fn invalid(file: &str, reason: impl Into<String>) -> DatasetError {
 
 /// Writes `bytes` to `path` atomically: a hidden temporary file beside it, then `rename`.
 pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    let tmp = crate::limits::temp_sibling(path);
     {
         let mut f = File::create(&tmp).map_err(io_err(&tmp))?;
         f.write_all(bytes).map_err(io_err(&tmp))?;
@@ -290,7 +286,8 @@ impl SequenceWriter {
                 ),
             ));
         }
-        let name = format!("{t_ns}.png");
+        // 19 digits, as EuRoC names them: file-name order is time order.
+        let name = format!("{t_ns:019}.png");
         let path = self.root.join(paths::CAM0_DATA).join(&name);
         let mut png = Vec::with_capacity(pixels.len() / 2);
         PngEncoder::new_with_quality(&mut png, self.compression, FilterType::Adaptive)

@@ -240,6 +240,12 @@ impl Validate for Profile {
             } => {
                 params::in_range("speed_mps", *speed_mps, 0.0, 20.0)?;
                 params::positive("accel_mps2", *accel_mps2)?;
+                params::in_range(
+                    "accel_mps2",
+                    *accel_mps2,
+                    0.0,
+                    crate::limits::MAX_ROBOT_ACCEL_MPS2,
+                )?;
                 params::positive("go_s", *go_s)?;
                 params::non_negative("stop_s", *stop_s)
             }
@@ -247,10 +253,30 @@ impl Validate for Profile {
                 initial_speed_mps,
                 table,
             } => {
-                params::finite("initial_speed_mps", *initial_speed_mps)?;
+                use crate::limits::{
+                    MAX_ROBOT_ACCEL_MPS2, MAX_ROBOT_SPEED_MPS, MAX_ROBOT_YAW_RATE_RADPS,
+                };
+                params::in_range(
+                    "initial_speed_mps",
+                    *initial_speed_mps,
+                    -MAX_ROBOT_SPEED_MPS,
+                    MAX_ROBOT_SPEED_MPS,
+                )?;
                 let mut last = f64::NEG_INFINITY;
                 for (i, row) in table.iter().enumerate() {
                     params::all_finite(&format!("table[{i}]"), row)?;
+                    params::in_range(
+                        &format!("table[{i}][1] (u1, m/s^2)"),
+                        row[1],
+                        -MAX_ROBOT_ACCEL_MPS2,
+                        MAX_ROBOT_ACCEL_MPS2,
+                    )?;
+                    params::in_range(
+                        &format!("table[{i}][2] (u2, rad/s)"),
+                        row[2],
+                        -MAX_ROBOT_YAW_RATE_RADPS,
+                        MAX_ROBOT_YAW_RATE_RADPS,
+                    )?;
                     if row[0] <= last {
                         return Err(FieldError::new(
                             format!("table[{i}]"),

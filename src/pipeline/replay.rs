@@ -37,7 +37,7 @@ use crate::detect::DetectorKind;
 use crate::estimate::TargetFeedforward;
 use crate::models::Models;
 use crate::scenario::Scenario;
-use image::{GrayImage, ImageFormat};
+use image::GrayImage;
 use nalgebra::Vector3;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -475,9 +475,18 @@ pub struct ImageDirSource {
 fn decode_png(path: &Path) -> Result<GrayImage, String> {
     let bytes = crate::limits::read_capped(path, crate::limits::MAX_IMAGE_FILE_BYTES, "image")
         .map_err(|e| e.to_string())?;
-    image::load_from_memory_with_format(&bytes, ImageFormat::Png)
-        .map(|d| d.into_luma8())
-        .map_err(|e| format!("cannot decode PNG: {e}"))
+    // The detector's decoder: one pixel limit, checked in one place.
+    crate::detect::decode_gray(&bytes)
+}
+
+/// The sort key of an image name: names that are integers (timestamps, EuRoC's or unpadded)
+/// in numeric order, before any other name, which sort by name.
+fn frame_order(name: &std::ffi::OsStr) -> (Option<u128>, std::ffi::OsString) {
+    let stem = Path::new(name).file_stem().and_then(|s| s.to_str());
+    (
+        stem.and_then(|s| s.parse::<u128>().ok()),
+        name.to_os_string(),
+    )
 }
 
 impl ImageDirSource {
@@ -520,7 +529,11 @@ impl ImageDirSource {
         if names.is_empty() {
             return Err(ReplayError::NoImages { path: root });
         }
-        names.sort();
+        // Some(n) sorts after None: put the numeric names first.
+        names.sort_by_key(|n| {
+            let (num, name) = frame_order(n);
+            (num.is_none(), num, name)
+        });
         let limit = max_frames.unwrap_or(usize::MAX);
         let mut size: Option<(u32, u32)> = None;
         let mut images: Vec<GrayImage> = Vec::new();

@@ -357,6 +357,14 @@ fn finite(v: &[f64]) -> bool {
 
 /// Imports `bag` into the new sequence directory `out` (which must not exist or be empty).
 pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSummary, BagError> {
+    if let Err(crate::limits::InputError::NotRegular { kind, .. }) =
+        crate::limits::check_openable(bag)
+    {
+        return Err(BagError::Invalid {
+            path: bag.to_path_buf(),
+            reason: format!("is {kind}, not a regular file: a bag is read from an .mcap file"),
+        });
+    }
     let buf = std::fs::read(bag).map_err(|source| BagError::Io {
         path: bag.to_path_buf(),
         source,

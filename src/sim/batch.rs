@@ -8,6 +8,7 @@
 //! a batch is split into shards either.
 
 use super::{ChainError, Metrics, Models, Scenario, SimOptions, SimResult};
+use crate::interrupt::StopFlag;
 use rayon::prelude::*;
 use thiserror::Error;
 
@@ -61,14 +62,36 @@ pub fn run_batch(
     specs: Vec<RunSpec>,
     on_done: &(dyn Fn() + Sync),
 ) -> Result<Vec<RunOutcome>, ChainError> {
-    specs
+    run_batch_until(specs, on_done, &StopFlag::never())
+}
+
+/// [`run_batch`] that stops starting runs once `stop` is set, and ends the runs in progress
+/// early; only the runs that finished in full are returned (in the specs' order). The caller
+/// tells an interrupted batch by `stop.is_set()`.
+pub fn run_batch_until(
+    specs: Vec<RunSpec>,
+    on_done: &(dyn Fn() + Sync),
+    stop: &StopFlag,
+) -> Result<Vec<RunOutcome>, ChainError> {
+    let done: Vec<Option<RunOutcome>> = specs
         .into_par_iter()
         .map(|spec| {
-            let res = super::Sim::new(spec.scenario, spec.models, SimOptions::default())?.run()?;
+            if stop.is_set() {
+                return Ok(None);
+            }
+            let options = SimOptions {
+                stop: stop.clone(),
+                ..SimOptions::default()
+            };
+            let res = super::Sim::new(spec.scenario, spec.models, options)?.run()?;
+            if stop.is_set() {
+                return Ok(None);
+            }
             on_done();
-            Ok(RunOutcome::new(spec.index, spec.values, res))
+            Ok(Some(RunOutcome::new(spec.index, spec.values, res)))
         })
-        .collect()
+        .collect::<Result<_, ChainError>>()?;
+    Ok(done.into_iter().flatten().collect())
 }
 
 /// Runs every spec one after the other with `run` (a run that must have the machine to
@@ -131,6 +154,26 @@ pub enum ShardError {
         index: u64,
         /// The count given.
         count: u64,
+    },
+    /// `SLURM_ARRAY_TASK_ID` is below `SLURM_ARRAY_TASK_MIN`.
+    #[error("SLURM_ARRAY_TASK_ID {id} is below SLURM_ARRAY_TASK_MIN {min}")]
+    BelowMin {
+        /// The task id.
+        id: u64,
+        /// The array's first id.
+        min: u64,
+    },
+    /// Two sources give different shard counts.
+    #[error("{flag} {given} disagrees with {var} {env}: give one of them (or make them agree)")]
+    CountMismatch {
+        /// The flag or variable that gave a count (`--shard-count`, `TAGLOOP_SHARD_COUNT`).
+        flag: String,
+        /// Its count.
+        given: u64,
+        /// The batch engine's variable.
+        var: String,
+        /// Its count.
+        env: u64,
     },
     /// A batch engine's index variable is set but no shard count is known.
     #[error(
@@ -200,22 +243,31 @@ impl Shard {
                     }),
             }
         };
-        let given_count = match count {
-            Some(k) => Some(k as u64),
-            None => num("TAGLOOP_SHARD_COUNT")?,
+        let (given_count, count_name) = match count {
+            Some(k) => (Some(k as u64), "--shard-count"),
+            None => (num("TAGLOOP_SHARD_COUNT")?, "TAGLOOP_SHARD_COUNT"),
         };
         if let Some(id) = num("SLURM_ARRAY_TASK_ID")? {
             let min = num("SLURM_ARRAY_TASK_MIN")?.unwrap_or(0);
-            let index = id.checked_sub(min).ok_or(ShardError::OutOfRange {
-                source_name: "SLURM_ARRAY_TASK_ID".into(),
-                index: id,
-                count: min,
-            })?;
-            let k = match given_count {
-                Some(k) => k,
-                None => num("SLURM_ARRAY_TASK_COUNT")?.ok_or(ShardError::NoCount {
-                    index_var: "SLURM_ARRAY_TASK_ID (without SLURM_ARRAY_TASK_COUNT)".into(),
-                })?,
+            let index = id
+                .checked_sub(min)
+                .ok_or(ShardError::BelowMin { id, min })?;
+            let slurm = num("SLURM_ARRAY_TASK_COUNT")?;
+            let k = match (given_count, slurm) {
+                (Some(k), Some(e)) if k != e => {
+                    return Err(ShardError::CountMismatch {
+                        flag: count_name.into(),
+                        given: k,
+                        var: "SLURM_ARRAY_TASK_COUNT".into(),
+                        env: e,
+                    })
+                }
+                (Some(k), _) | (None, Some(k)) => k,
+                (None, None) => {
+                    return Err(ShardError::NoCount {
+                        index_var: "SLURM_ARRAY_TASK_ID (without SLURM_ARRAY_TASK_COUNT)".into(),
+                    })
+                }
             };
             return Self::checked(index, k, "SLURM_ARRAY_TASK_ID");
         }
@@ -324,5 +376,32 @@ mod tests {
         let bad = env_of(&[("HQ_TASK_ID", "one"), ("TAGLOOP_SHARD_COUNT", "2")]);
         let e = Shard::resolve(None, None, &bad).unwrap_err();
         assert!(e.to_string().contains("HQ_TASK_ID"), "{e}");
+    }
+
+    #[test]
+    fn slurm_min_and_count_conflicts_are_named() {
+        let below = env_of(&[
+            ("SLURM_ARRAY_TASK_ID", "3"),
+            ("SLURM_ARRAY_TASK_MIN", "5"),
+            ("SLURM_ARRAY_TASK_COUNT", "4"),
+        ]);
+        let e = Shard::resolve(None, None, &below).unwrap_err().to_string();
+        assert_eq!(e, "SLURM_ARRAY_TASK_ID 3 is below SLURM_ARRAY_TASK_MIN 5");
+        let four = env_of(&[
+            ("SLURM_ARRAY_TASK_ID", "1"),
+            ("SLURM_ARRAY_TASK_COUNT", "4"),
+        ]);
+        let e = Shard::resolve(None, Some(3), &four)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--shard-count 3") && e.contains("SLURM_ARRAY_TASK_COUNT 4"),
+            "{e}"
+        );
+        // Agreeing counts are fine.
+        assert_eq!(
+            Shard::resolve(None, Some(4), &four).unwrap(),
+            Shard { index: 1, count: 4 }
+        );
     }
 }

@@ -63,6 +63,9 @@ pub struct SimOptions {
     pub gif_max_frames: usize,
     /// Show a progress bar on stderr.
     pub progress: bool,
+    /// Ends the run early, at the next step, once set (SIGINT, SIGTERM); the result then
+    /// covers the simulated time so far.
+    pub stop: crate::interrupt::StopFlag,
 }
 
 impl Default for SimOptions {
@@ -71,6 +74,7 @@ impl Default for SimOptions {
             gif_every: None,
             gif_max_frames: 150,
             progress: false,
+            stop: crate::interrupt::StopFlag::never(),
         }
     }
 }
@@ -430,7 +434,7 @@ impl Sim {
         obs.start(&self);
         let wall = Instant::now();
         let mut worker = self.frame_worker(obs);
-        while self.plant.step_index < total && !self.touched_down() {
+        while self.plant.step_index < total && !self.touched_down() && !self.options.stop.is_set() {
             if let Err(e) = self.step_with(obs, worker.as_mut()) {
                 // The frame in flight was captured before the step that failed: a serial
                 // run would have stopped at its error first.
@@ -456,7 +460,12 @@ impl Sim {
         let wall_s = wall.elapsed().as_secs_f64();
         let track = self.vision().tracker.stats();
         // A landing ends at touchdown: its figures cover the simulated time.
+        let stopped = self.plant.step_index < total && self.options.stop.is_set();
         let ran = match self.landing {
+            _ if stopped => Scenario {
+                duration_s: self.time_s(),
+                ..self.scenario.clone()
+            },
             Some(_) => Scenario {
                 duration_s: self.time_s(),
                 ..self.scenario.clone()

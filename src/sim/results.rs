@@ -371,7 +371,7 @@ pub fn write_table(path: &Path, table: &Table, meta: &PartMeta) -> Result<(), Re
         .set_created_by(format!("tagloop {}", meta.version))
         .build();
     // Written to a temporary name and renamed, so a killed shard leaves no half part.
-    let tmp = path.with_extension("parquet.tmp");
+    let tmp = crate::limits::temp_sibling(path);
     let file = std::fs::File::create(&tmp).map_err(|e| file_err(&tmp, e))?;
     let mut w =
         ArrowWriter::try_new(file, batch.schema(), Some(props)).map_err(|e| file_err(path, e))?;
@@ -382,6 +382,7 @@ pub fn write_table(path: &Path, table: &Table, meta: &PartMeta) -> Result<(), Re
 
 /// Reads a results file written by [`write_table`].
 pub fn read_table(path: &Path) -> Result<(Table, PartMeta), ResultsError> {
+    crate::limits::check_openable(path).map_err(|e| ResultsError::Invalid(e.to_string()))?;
     let file = std::fs::File::open(path).map_err(|e| file_err(path, e))?;
     let b = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| file_err(path, e))?;
     let kv = b
@@ -462,8 +463,13 @@ pub fn merge_dir(dir: &Path) -> Result<Merged, ResultsError> {
     }
     let mut table: Option<Table> = None;
     let mut parts = Vec::new();
+    // Which part holds each run, to name both files of a duplicate.
+    let mut holder: std::collections::BTreeMap<u64, Vec<PathBuf>> = Default::default();
     for p in &paths {
         let (t, meta) = read_table(p)?;
+        for j in t.run_indices() {
+            holder.entry(j).or_default().push(p.clone());
+        }
         if let Some((first, m0)) = parts.first().map(|(f, m): &(PathBuf, PartMeta)| (f, m)) {
             for (what, a, b) in [
                 ("configuration hash", &m0.config_hash, &meta.config_hash),
@@ -532,6 +538,25 @@ pub fn merge_dir(dir: &Path) -> Result<Merged, ResultsError> {
         }
     }
     duplicates.sort_unstable();
+    if !duplicates.is_empty() {
+        // A part copied or run twice: which copy is right cannot be told, so nothing is merged.
+        let shown: Vec<String> = duplicates
+            .iter()
+            .take(5)
+            .map(|j| {
+                let files: Vec<String> =
+                    holder[j].iter().map(|f| f.display().to_string()).collect();
+                format!("run {j} in {}", files.join(" and "))
+            })
+            .collect();
+        return Err(ResultsError::Invalid(format!(
+            "{}: {} runs are held by more than one part ({}{}); remove the extra part, nothing was written",
+            dir.display(),
+            duplicates.len(),
+            shown.join("; "),
+            if duplicates.len() > 5 { "; ..." } else { "" }
+        )));
+    }
     let missing = (0..runs_total)
         .filter(|&j| count[j as usize] == 0)
         .collect();

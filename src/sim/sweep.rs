@@ -87,7 +87,8 @@ pub enum SweepError {
     File(#[from] ParamError),
     /// A run's swept value makes the scenario or models invalid.
     #[error(
-        "{path}: run {run}: `{param}` = {value} is rejected by the models: field `{field}`: {reason}"
+        "{path}: run {run}: `{param}` = {} is rejected by the models: field `{field}`: {reason}",
+        crate::limits::readable(*.value)
     )]
     Invalid {
         /// The sweep file.

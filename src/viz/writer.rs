@@ -46,6 +46,8 @@ pub struct McapRun {
     tx: Option<crossbeam_channel::Sender<Job>>,
     thread: Option<std::thread::JoinHandle<Result<(), VizError>>>,
     path: PathBuf,
+    /// The file being written, renamed to `path` by a successful [`McapRun::finish`].
+    tmp: PathBuf,
     channels: HashMap<String, u16>,
     next_id: u16,
     seq: HashMap<u16, u32>,
@@ -135,8 +137,11 @@ impl McapRun {
                 path: path.to_path_buf(),
             });
         }
-        let file = File::create(path).map_err(|source| VizError::Io {
-            path: path.to_path_buf(),
+        // Written under a hidden temporary name and renamed by `finish`: a killed run never
+        // leaves a file without its footer under the final name.
+        let tmp = crate::limits::temp_sibling(path);
+        let file = File::create(&tmp).map_err(|source| VizError::Io {
+            path: tmp.clone(),
             source,
         })?;
         let level = match compression {
@@ -167,6 +172,7 @@ impl McapRun {
             tx: Some(tx),
             thread: Some(thread),
             path: path.to_path_buf(),
+            tmp,
             channels: HashMap::new(),
             next_id: 1,
             seq: HashMap::new(),
@@ -401,17 +407,22 @@ impl McapRun {
             return Err(e);
         }
         written?;
+        std::fs::rename(&self.tmp, &self.path).map_err(|source| VizError::Io {
+            path: self.path.clone(),
+            source,
+        })?;
         Ok(self.path.clone())
     }
 }
 
 impl Drop for McapRun {
+    /// A run that is not finished (an error) leaves nothing: the temporary file goes.
     fn drop(&mut self) {
-        // Closing the queue lets the writer finish the file; wait so it is complete.
         self.tx = None;
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
+        let _ = std::fs::remove_file(&self.tmp);
     }
 }
 
@@ -484,5 +495,20 @@ mod tests {
         let run = McapRun::create(&p, true).unwrap();
         run.finish().unwrap();
         assert_ne!(std::fs::read(&p).unwrap(), b"keep me");
+    }
+
+    #[test]
+    fn the_final_name_appears_only_when_finished() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("run.mcap");
+        let tmp = crate::limits::temp_sibling(&p);
+        let run = McapRun::create(&p, false).unwrap();
+        assert!(!p.exists() && tmp.exists());
+        run.finish().unwrap();
+        assert!(p.exists() && !tmp.exists());
+        // Dropped unfinished (an error in the run): nothing is left.
+        let q = dir.path().join("dropped.mcap");
+        drop(McapRun::create(&q, false).unwrap());
+        assert!(!q.exists() && !crate::limits::temp_sibling(&q).exists());
     }
 }

@@ -278,3 +278,134 @@ fn eval_survives_mutated_sequences() {
         assert!(Path::new(&seq).exists());
     }
 }
+
+/// `export` then `import` with mutated bag bytes, `mc` with random flag values and
+/// `mc merge` of mutated parts: no crash, no hang, JSON only on stdout.
+#[test]
+fn bags_and_batches_survive_mutations() {
+    let d = scratch("cli_fuzz", "bags");
+    let mut rng = ChaCha8Rng::seed_from_u64(SEED + 4);
+    let seq = d.join("seq");
+    copy_dir(&sample(), &seq);
+    let r = tagloop(
+        &["export", "seq", "--ros2", "bag.mcap", "--json"],
+        &d,
+        TIMEOUT,
+    );
+    check(&r, true);
+    let bag = std::fs::read(d.join("bag.mcap")).unwrap_or_default();
+    for k in 0..6 {
+        let name = format!("b{k}.mcap");
+        std::fs::write(d.join(&name), mutate(&mut rng, &bag)).unwrap();
+        let out = format!("imp{k}");
+        let r = tagloop(&["import", &name, "--out", &out, "--json"], &d, TIMEOUT);
+        check(&r, true);
+    }
+    for (k, flag) in ["--image-topic", "--imu-topic"].iter().enumerate() {
+        let v = ["", "/camera/image_raw", " "][rng.gen_range(0..3)];
+        let flag_value = format!("{flag}={v}");
+        let out = format!("exp{k}.mcap");
+        let r = tagloop(
+            &["export", "seq", "--ros2", &out, "--json", &flag_value],
+            &d,
+            TIMEOUT,
+        );
+        check(&r, true);
+    }
+    const MC: &[&str] = &["mc", "hover", "--detector", "truth", "--duration", "0.3"];
+    for (k, flag) in ["--runs", "--shard", "--shard-count", "--seed"]
+        .iter()
+        .enumerate()
+    {
+        let value = if *flag == "--shard" {
+            format!("{}/{}", number(&mut rng), number(&mut rng))
+        } else {
+            number(&mut rng)
+        };
+        let flag_value = format!("{flag}={value}");
+        let out = format!("mc{k}");
+        let mut args = MC.to_vec();
+        if *flag != "--runs" {
+            args.extend(["--runs", "2"]);
+        }
+        args.extend(["--json", "--out", &out, &flag_value]);
+        check(&tagloop(&args, &d, TIMEOUT), true);
+    }
+    let r = tagloop(
+        &[MC, &["--runs", "2", "--out", "parts", "--json"][..]].concat(),
+        &d,
+        TIMEOUT,
+    );
+    check(&r, true);
+    let part = std::fs::read(d.join("parts/part-00000-of-00001.parquet")).unwrap_or_default();
+    for k in 0..4 {
+        let m = d.join(format!("merge{k}"));
+        std::fs::create_dir_all(&m).unwrap();
+        std::fs::write(
+            m.join("part-00000-of-00001.parquet"),
+            mutate(&mut rng, &part),
+        )
+        .unwrap();
+        let dir = format!("merge{k}");
+        check(
+            &tagloop(&["mc", "merge", &dir, "--json"], &d, TIMEOUT),
+            true,
+        );
+    }
+}
+
+/// The landing scenario's own fields given random values.
+#[test]
+fn landing_fields_fail_cleanly() {
+    let d = scratch("cli_fuzz", "landing");
+    let mut rng = ChaCha8Rng::seed_from_u64(SEED + 5);
+    // The scenario names its target model relative to itself.
+    std::fs::write(
+        d.join("target-landing.toml"),
+        std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("models/target-landing.toml"))
+            .unwrap(),
+    )
+    .unwrap();
+    let base =
+        scenario_text("land-moving").replace("../target-landing.toml", "target-landing.toml");
+    let keys = [
+        "settle_radius_m = 0.08",
+        "descent_time_constant_s = 3.0",
+        "max_descent_rate_mps = 0.5",
+        "final_height_m = 0.25",
+        "commit_height_m = 0.4",
+        "max_attempts = 3",
+        "max_vz_mps = 0.5",
+        "max_tilt_rad = 0.26",
+        "feet_below_cg_m = 0.12",
+        "feet_half_span_m = 0.12",
+    ];
+    for (k, from) in keys.iter().enumerate() {
+        let key = from.split(" = ").next().unwrap();
+        let text = base.replace(from, &format!("{key} = {}", number(&mut rng)));
+        let name = format!("l{k}.toml");
+        std::fs::write(d.join(&name), text).unwrap();
+        let out = format!("o{k}");
+        let r = tagloop(
+            &[
+                "sim",
+                "--scenario",
+                &name,
+                "--detector",
+                "truth",
+                "--duration",
+                "0.5",
+                "--no-video",
+                "--json",
+                "--out",
+                &out,
+            ],
+            &d,
+            TIMEOUT,
+        );
+        check(&r, true);
+        if r.code != Some(0) {
+            assert!(r.stderr.contains(&name), "names the file: {r:#?}");
+        }
+    }
+}

@@ -42,7 +42,7 @@ pub fn run(
     };
     let models = Models::for_scenario(scenario)?;
     let total = (sweep.latencies_ms.len() * sweep.fusion.len() * runs) as u64;
-    let bar = crate::cli::mc::batch_bar(total, a.json);
+    let bar = crate::cli::mc::batch_bar(total);
     let wall = std::time::Instant::now();
     let points = latency_sweep::run(scenario, &models, &sweep, &|| {
         if let Some(b) = &bar {

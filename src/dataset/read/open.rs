@@ -16,6 +16,7 @@ pub fn probe_png(path: &Path) -> Result<(u32, u32), String> {
         limits::InputError::NotFound { .. } => "missing image".to_string(),
         other => other.to_string(),
     })?;
+    crate::limits::check_openable(path).map_err(|e| e.to_string())?;
     let mut f = match fs::File::open(path) {
         Ok(f) => f,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err("missing image".into()),
@@ -130,6 +131,7 @@ impl Sequence {
     /// `problems`.
     pub fn open_with(dir: impl AsRef<Path>, opts: &ReadOptions) -> Result<Self, DatasetError> {
         let root = dir.as_ref().to_path_buf();
+        crate::limits::check_openable(&root)?;
         if !root.is_dir() {
             return Err(DatasetError::Missing { path: root });
         }

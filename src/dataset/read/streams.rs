@@ -68,8 +68,18 @@ pub fn parse_altimeter_csv(bytes: &[u8], sink: &mut ProblemSink) -> Vec<(usize, 
     let rows = parse_csv_rows(bytes, headers::ALTIMETER0, sink, |f| {
         let t_ns = parse_ts(f[0])?;
         let range_m = parse_num(l[1], f[1])?;
+        let max = crate::limits::MAX_ALTIMETER_RANGE_M;
         if range_m < 0.0 {
-            return Err(format!("range {range_m} m is negative"));
+            return Err(format!(
+                "range {} m is negative",
+                crate::limits::readable(range_m)
+            ));
+        }
+        if range_m > max {
+            return Err(format!(
+                "range {} m is beyond the plausible {max} m",
+                crate::limits::readable(range_m)
+            ));
         }
         Ok(AltimeterRecord { t_ns, range_m })
     });
