@@ -438,7 +438,8 @@ pub struct Merged {
     pub runs_total: u64,
     /// Run indices in `0..runs_total` no part holds.
     pub missing: Vec<u64>,
-    /// Run indices held more than once (each listed once).
+    /// Run indices held more than once (each listed once); always empty, as
+    /// [`merge_dir`] refuses such a batch, naming the parts.
     pub duplicates: Vec<u64>,
     /// Shards `i` of `k` with no part file.
     pub missing_shards: Vec<u32>,

@@ -179,14 +179,20 @@ fn four_shards_merge_to_the_unsharded_batch() {
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("MISSING runs: 4, 5"), "{text}");
 
-    // A duplicated run (the same shard twice under another name) is reported.
+    // A duplicated run (the same shard twice under another name) is refused, naming both.
     std::fs::copy(
         sharded.join("part-00001-of-00004.parquet"),
         sharded.join("part-00001-of-00004-copy.parquet"),
     )
     .unwrap();
-    let m = merge_dir(&sharded).unwrap();
-    assert_eq!(m.duplicates, vec![2, 3]);
+    let e = merge_dir(&sharded).unwrap_err().to_string();
+    assert!(
+        e.contains("run 2 in ")
+            && e.contains("part-00001-of-00004-copy.parquet and ")
+            && e.contains("part-00001-of-00004.parquet;"),
+        "{e}"
+    );
+    std::fs::remove_file(sharded.join("part-00001-of-00004-copy.parquet")).unwrap();
 
     // Existing parts are not overwritten without --force.
     let o = mc(&sharded, &sweep, &["--shard", "0/4"]).output().unwrap();
