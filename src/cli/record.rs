@@ -57,8 +57,8 @@ pub fn run(mut a: RecordArgs) -> anyhow::Result<ExitCode> {
         );
         if let Some(w) = &mcap {
             what.push_str(&format!(
-                "; {} finalised (complete, with its index) up to that time",
-                w.path.display()
+                "; finalised up to that time (complete, with its index): {}",
+                super::mcap::describe(w)
             ));
         }
         return Ok(interrupt.exit(&what));
