@@ -6,6 +6,7 @@ mod support;
 
 mod camera_apriltag;
 mod camera_cli;
+mod camera_fast_paths;
 mod camera_nested_tags;
 mod camera_render;
 mod camera_sensor;

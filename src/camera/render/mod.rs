@@ -179,6 +179,12 @@ pub struct Renderer {
     outline: shading::SampleGrid,
     /// Use the AVX2 row loop when the CPU has it.
     simd: bool,
+    /// Resolve the lanes near the robot in the row loops' vector paths; when false, every
+    /// such pixel takes the scalar per-pixel shading ([`Renderer::reference`]).
+    fast: bool,
+    /// `(albedo, n, mean)`: [`shading::uniform_mean`] of each cell albedo for the sample
+    /// counts `n` of [`Renderer::tag_pixel`]'s supersampling.
+    uniform: Vec<(f32, u32, f32)>,
 }
 
 impl Renderer {
@@ -218,6 +224,13 @@ impl Renderer {
         // Padded to a power of two so the vector loops bound their (in-range) indices with a
         // mask rather than an integer division per lane; the padding is never read.
         cells.resize(cells.len().next_power_of_two(), sc.white_albedo as f32);
+        let mut uniform = Vec::new();
+        let ss = params.render.supersample;
+        for c in [sc.white_albedo as f32, sc.black_albedo as f32] {
+            for n in [ss, ss.max(FINE_SUPERSAMPLE)] {
+                uniform.push((c, n, shading::uniform_mean(c, n)));
+            }
+        }
         let half_plate = 0.5 * target.plate_size_m / cell_m;
         let c0 = total as f64 / 2.0;
         let texture = GroundTexture::new(
@@ -264,6 +277,8 @@ impl Renderer {
                 _ => params.render.supersample,
             }),
             simd: true,
+            fast: true,
+            uniform,
         })
     }
 
@@ -297,6 +312,15 @@ impl Renderer {
     #[doc(hidden)]
     pub fn portable(mut self) -> Self {
         self.simd = false;
+        self
+    }
+
+    /// Resolves every pixel near the robot with the scalar per-pixel shading instead of the
+    /// row loops' vector paths (plate interior, cell edges): the reference that pins the fast
+    /// paths bit for bit.
+    #[doc(hidden)]
+    pub fn reference(mut self) -> Self {
+        self.fast = false;
         self
     }
 

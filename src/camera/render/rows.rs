@@ -237,29 +237,57 @@ impl Renderer {
                     val[i] = if inside[i] { c } else { self.white };
                 }
             }
-            // Cell-edge lanes, compacted and resolved a vector at a time.
-            let mut edges = [0u8; CHUNK];
-            let mut n_edges = 0;
-            for i in lo..hi {
-                edges[n_edges] = i as u8;
-                let edge = interior[i] & !flat[i] & g.in_bbox((x0 + i) as i32, y as i32);
-                n_edges += edge as usize;
+            // The lanes of `lo..hi` that the vector loops above did not resolve (one bit
+            // each); a chunk inside one cell per lane (most of the plate top when the tag
+            // fills the frame) has none and skips straight to the sum.
+            let mut rest = 0u64;
+            if self.fast {
+                for (i, &f) in flat.iter().enumerate() {
+                    rest |= ((!f & (i >= lo) & (i < hi)) as u64) << i;
+                }
+            } else {
+                // The reference path: every lane near the robot by the per-pixel shading.
+                for i in lo..hi {
+                    rest |= 1u64 << i;
+                    interior[i] = false;
+                }
             }
-            let mut done = [false; CHUNK];
-            self.tag_edges(
-                &edges[..n_edges],
-                &s,
-                &t,
-                &jm,
-                &hs,
-                &ht,
-                &mut val,
-                &mut done,
-            );
-            for i in lo..hi {
-                if !flat[i] & !done[i] {
+            if rest != 0 {
+                let (bx, by) = ((x0 as i32, (x0 + CHUNK) as i32 - 1), y as i32);
+                // The chunk's columns all inside the instant's pixel box (the usual case
+                // near the robot): no per-lane box test.
+                let all_in = g.in_bbox(bx.0, by) & g.in_bbox(bx.1, by);
+                // Cell-edge lanes, compacted and resolved a vector at a time.
+                let mut edges = [0u8; CHUNK];
+                let mut n_edges = 0;
+                let mut m = rest;
+                while m != 0 {
+                    let i = m.trailing_zeros() as usize;
+                    m &= m - 1;
+                    edges[n_edges] = i as u8;
+                    let edge = interior[i] & (all_in || g.in_bbox((x0 + i) as i32, by));
+                    n_edges += edge as usize;
+                }
+                let mut done = [false; CHUNK];
+                self.tag_edges(
+                    &edges[..n_edges],
+                    &s,
+                    &t,
+                    &jm,
+                    &hs,
+                    &ht,
+                    &mut val,
+                    &mut done,
+                );
+                let mut m = rest;
+                while m != 0 {
+                    let i = m.trailing_zeros() as usize;
+                    m &= m - 1;
+                    if done[i] {
+                        continue;
+                    }
                     let x = x0 + i;
-                    val[i] = if g.in_bbox(x as i32, y as i32) {
+                    val[i] = if all_in || g.in_bbox(x as i32, by) {
                         if interior[i] {
                             let j = [jm[0][i], jm[1][i], jm[2][i], jm[3][i]];
                             self.tag_pixel(s[i], t[i], j, hs[i], ht[i])
@@ -273,6 +301,9 @@ impl Renderer {
                         self.ground_plain(g, a[i], b[i])
                     };
                 }
+            }
+            // Lanes outside `lo..hi` are summed too (never read), so the loop vectorises.
+            for i in 0..CHUNK {
                 acc[i] += val[i];
             }
         }

@@ -39,6 +39,17 @@ impl SampleGrid {
     }
 }
 
+/// The mean of `n x n` samples of albedo `c` as the sampling loops compute it: `c` added
+/// `n^2` times in order, times `step^2`.
+pub(super) fn uniform_mean(c: f32, n: u32) -> f32 {
+    let step = 1.0 / n as f32;
+    let mut acc = 0.0f32;
+    for _ in 0..n * n {
+        acc += c;
+    }
+    acc * step * step
+}
+
 impl Renderer {
     /// Albedo of tag cell `(i, j)`, white outside the tag's grid. A masked read and a select
     /// rather than a branch, so that the lane loops that call it vectorise (`cells` has a
@@ -271,6 +282,11 @@ impl Renderer {
             } else {
                 self.params.render.supersample
             };
+            if self.fast {
+                if let Some(v) = self.uniform_footprint(s, t, hs, ht, n) {
+                    return v;
+                }
+            }
             let mut acc = 0.0;
             let step = 1.0 / n as f32;
             for iy in 0..n {
@@ -316,6 +332,35 @@ impl Renderer {
             fs * ft
         };
         q * c_mm + (fs - q) * c_mp + (ft - q) * c_pm + (1.0 - fs - ft + q) * c_pp
+    }
+
+    /// The supersampled value of [`Renderer::tag_pixel`] when every one of its `n x n`
+    /// samples falls in a cell of one albedo: then the sum is that albedo added `n^2` times,
+    /// precomputed ([`uniform_mean`]), and equal bit for bit to the sampling loop. The
+    /// samples lie within `(s, t) +- (hs, ht)` (offsets below half a pixel); the cells of that
+    /// box, widened by a margin far above the samples' rounding, are checked instead of
+    /// the samples themselves (a few cells for the footprints of up to a few cells this
+    /// serves; larger boxes return `None` and are sampled).
+    #[inline]
+    fn uniform_footprint(&self, s: f32, t: f32, hs: f32, ht: f32, n: u32) -> Option<f32> {
+        const PAD: f32 = 1e-3;
+        let (i0, i1) = (floor_i32(s - hs - PAD), floor_i32(s + hs + PAD));
+        let (j0, j1) = (floor_i32(t - ht - PAD), floor_i32(t + ht + PAD));
+        if (i1 - i0 + 1) * (j1 - j0 + 1) > (n * n) as i32 / 2 {
+            return None;
+        }
+        let c = self.cell_albedo(i0, j0);
+        for j in j0..=j1 {
+            for i in i0..=i1 {
+                if self.cell_albedo(i, j) != c {
+                    return None;
+                }
+            }
+        }
+        self.uniform
+            .iter()
+            .find(|u| u.0 == c && u.1 == n)
+            .map(|u| u.2)
     }
 
     /// [`Renderer::tag_pixel`] for the chunk lanes `lanes` (cell-edge pixels: footprint on

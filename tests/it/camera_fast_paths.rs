@@ -1,0 +1,119 @@
+//! The row loops' fast paths (plate interior in vector loops, chunks resolved without the
+//! per-lane fallback, cell-edge lanes in blocks) against the reference path, which resolves
+//! every pixel near the robot with the scalar per-pixel shading: bit for bit, on the landing
+//! pad (both nested tags) from 3 m down to a few centimetres above the plate, tilted, yawed,
+//! moving (motion blur), with and without noise, lens distortion and each antialiasing mode.
+
+use tagloop::camera::{Antialias, CameraParams, QuadPose, Renderer, TargetParams, TargetPose};
+use tagloop::params;
+
+const PLATE_M: f64 = 0.3;
+
+fn landing() -> TargetParams {
+    params::load_embedded("target-landing.toml").unwrap()
+}
+
+/// Asserts that the fast and the reference renderers give the same bytes for `q`, `p`.
+fn same(
+    fast: &Renderer,
+    reference: &Renderer,
+    q: &QuadPose,
+    p: &TargetPose,
+    frame: u64,
+    what: &str,
+) {
+    let (a, _) = fast.render(q, p, frame).unwrap();
+    let (b, _) = reference.render(q, p, frame).unwrap();
+    if let Some(i) = a.as_raw().iter().zip(b.as_raw()).position(|(x, y)| x != y) {
+        let w = a.width() as usize;
+        panic!(
+            "{what}: pixel ({}, {}) is {} on the fast path, {} on the reference path",
+            i % w,
+            i / w,
+            a.as_raw()[i],
+            b.as_raw()[i]
+        );
+    }
+}
+
+fn camera(w: u32, h: u32, aa: Antialias, distort: bool, noise: bool) -> CameraParams {
+    let mut cam = CameraParams::default();
+    cam.intrinsics.width = w;
+    cam.intrinsics.height = h;
+    cam.render.antialias = aa;
+    if !noise {
+        cam = cam.without_noise();
+    }
+    if distort {
+        cam.distortion.k1 = -0.12;
+        cam.distortion.k2 = 0.03;
+    }
+    cam
+}
+
+/// Heights above the plate, m: far (tag small, outline in view), near (tag fills the
+/// frame), very low (cells of tens of pixels, plate sides at the image edges).
+const HEIGHTS_M: [f64; 7] = [2.7, 1.1, 0.5, 0.25, 0.1, 0.06, 0.03];
+
+#[test]
+fn landing_pad_fast_paths_equal_the_reference() {
+    let t = landing();
+    for (aa, distort, noise) in [
+        (Antialias::Area, false, true),
+        (Antialias::Area, true, false),
+        (Antialias::Supersample, false, false),
+        (Antialias::None, false, true),
+    ] {
+        let cam = camera(320, 240, aa, distort, noise);
+        let fast = Renderer::new(&cam, &t, 4).unwrap();
+        let reference = Renderer::new(&cam, &t, 4).unwrap().reference();
+        for (k, &h) in HEIGHTS_M.iter().enumerate() {
+            let k = k as f64;
+            let q = QuadPose::at(
+                nalgebra::Vector3::new(0.013 * k - 0.02, 0.007 - 0.011 * k, -(PLATE_M + h)),
+                [0.04 * (k - 3.0), -0.03 * k + 0.05, 0.37 * k + 0.1],
+            );
+            let p = TargetPose::at(0.002 * k, -0.003, 0.21 * k);
+            let what = format!("{aa:?} distort {distort} noise {noise} h {h}");
+            same(&fast, &reference, &q, &p, k as u64, &what);
+            // Motion blur: several instants, each with its own homographies.
+            let q = q.moving(nalgebra::Vector3::new(0.8, -0.5, 0.3), [0.4, -0.3, 0.6]);
+            let p = TargetPose {
+                speed_mps: 1.0,
+                turn_rate_rad_s: 0.2,
+                ..p
+            };
+            same(
+                &fast,
+                &reference,
+                &q,
+                &p,
+                k as u64 + 100,
+                &format!("{what} moving"),
+            );
+        }
+    }
+}
+
+/// The single-tag plate and the portable (non-AVX2) build of the fast paths, full size.
+#[test]
+fn single_tag_and_portable_fast_paths_equal_the_reference() {
+    let t = TargetParams::default();
+    let cam = CameraParams::default();
+    let reference = Renderer::new(&cam, &t, 8).unwrap().reference();
+    let fast = Renderer::new(&cam, &t, 8).unwrap();
+    let portable = Renderer::new(&cam, &t, 8).unwrap().portable();
+    for (k, h) in [3.0, 0.6, 0.08].into_iter().enumerate() {
+        let q = QuadPose::level(0.03, -0.01, PLATE_M + h, 0.4 + k as f64);
+        let p = TargetPose::at(0.0, 0.0, 0.1);
+        same(&fast, &reference, &q, &p, k as u64, &format!("avx2 h {h}"));
+        same(
+            &portable,
+            &reference,
+            &q,
+            &p,
+            k as u64,
+            &format!("portable h {h}"),
+        );
+    }
+}
