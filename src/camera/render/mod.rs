@@ -19,6 +19,9 @@
 //!   cells around the nearest grid vertex, and the covered areas of the pixel square on each
 //!   side of the two grid lines are computed exactly (`coverage.rs`). Edges are
 //!   therefore placed with the precision of the float arithmetic, not of a sample grid.
+//!   A footprint wider than a cell is supersampled, unless every cell it can reach has one
+//!   albedo: then the samples' mean is that albedo's precomputed `n^2`-sample mean, the
+//!   same bits the sampling loop gives.
 //! * **Silhouette** (the plate's outline, the box's sides, the shadow's contact line):
 //!   `supersample x supersample` point samples per pixel, only for pixels within 0.75 px of
 //!   the box's projected outline.
@@ -38,7 +41,10 @@
 //! ## Files
 //! - `geometry.rs`: the exposure instants and each instant's homographies, outline and pixel box.
 //! - `shading.rs`: the reflectance of one pixel near the robot (cell coverage, supersampled outline).
-//! - `rows.rs`: the vectorised row loops (ground, plate interior) that call the shading.
+//! - `rows.rs`: the vectorised row loops (ground, plate interior) that call the shading; a
+//!   chunk whose lanes all lie inside one cell each skips the per-lane fallback entirely.
+//!   [`Renderer::reference`] sends every pixel near the robot through the scalar per-pixel
+//!   shading instead, and tests pin the two together bit for bit.
 //! - `sensor.rs`: exposure, vignetting, noise and quantisation.
 //! - `truth.rs`: the analytic ground truth of a frame.
 

@@ -247,9 +247,9 @@ impl Renderer {
                 }
             } else {
                 // The reference path: every lane near the robot by the per-pixel shading.
-                for i in lo..hi {
+                for (i, inner) in interior.iter_mut().enumerate().take(hi).skip(lo) {
                     rest |= 1u64 << i;
-                    interior[i] = false;
+                    *inner = false;
                 }
             }
             if rest != 0 {
