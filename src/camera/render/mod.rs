@@ -19,6 +19,9 @@
 //!   cells around the nearest grid vertex, and the covered areas of the pixel square on each
 //!   side of the two grid lines are computed exactly (`coverage.rs`). Edges are
 //!   therefore placed with the precision of the float arithmetic, not of a sample grid.
+//!   A footprint wider than a cell is supersampled, unless every cell it can reach has one
+//!   albedo: then the samples' mean is that albedo's precomputed `n^2`-sample mean, the
+//!   same bits the sampling loop gives.
 //! * **Silhouette** (the plate's outline, the box's sides, the shadow's contact line):
 //!   `supersample x supersample` point samples per pixel, only for pixels within 0.75 px of
 //!   the box's projected outline.
@@ -38,7 +41,10 @@
 //! ## Files
 //! - `geometry.rs`: the exposure instants and each instant's homographies, outline and pixel box.
 //! - `shading.rs`: the reflectance of one pixel near the robot (cell coverage, supersampled outline).
-//! - `rows.rs`: the vectorised row loops (ground, plate interior) that call the shading.
+//! - `rows.rs`: the vectorised row loops (ground, plate interior) that call the shading; a
+//!   chunk whose lanes all lie inside one cell each skips the per-lane fallback entirely.
+//!   [`Renderer::reference`] sends every pixel near the robot through the scalar per-pixel
+//!   shading instead, and tests pin the two together bit for bit.
 //! - `sensor.rs`: exposure, vignetting, noise and quantisation.
 //! - `truth.rs`: the analytic ground truth of a frame.
 
@@ -179,6 +185,12 @@ pub struct Renderer {
     outline: shading::SampleGrid,
     /// Use the AVX2 row loop when the CPU has it.
     simd: bool,
+    /// Resolve the lanes near the robot in the row loops' vector paths; when false, every
+    /// such pixel takes the scalar per-pixel shading ([`Renderer::reference`]).
+    fast: bool,
+    /// `(albedo, n, mean)`: [`shading::uniform_mean`] of each cell albedo for the sample
+    /// counts `n` of [`Renderer::tag_pixel`]'s supersampling.
+    uniform: Vec<(f32, u32, f32)>,
 }
 
 impl Renderer {
@@ -218,6 +230,13 @@ impl Renderer {
         // Padded to a power of two so the vector loops bound their (in-range) indices with a
         // mask rather than an integer division per lane; the padding is never read.
         cells.resize(cells.len().next_power_of_two(), sc.white_albedo as f32);
+        let mut uniform = Vec::new();
+        let ss = params.render.supersample;
+        for c in [sc.white_albedo as f32, sc.black_albedo as f32] {
+            for n in [ss, ss.max(FINE_SUPERSAMPLE)] {
+                uniform.push((c, n, shading::uniform_mean(c, n)));
+            }
+        }
         let half_plate = 0.5 * target.plate_size_m / cell_m;
         let c0 = total as f64 / 2.0;
         let texture = GroundTexture::new(
@@ -264,6 +283,8 @@ impl Renderer {
                 _ => params.render.supersample,
             }),
             simd: true,
+            fast: true,
+            uniform,
         })
     }
 
@@ -297,6 +318,15 @@ impl Renderer {
     #[doc(hidden)]
     pub fn portable(mut self) -> Self {
         self.simd = false;
+        self
+    }
+
+    /// Resolves every pixel near the robot with the scalar per-pixel shading instead of the
+    /// row loops' vector paths (plate interior, cell edges): the reference that pins the fast
+    /// paths bit for bit.
+    #[doc(hidden)]
+    pub fn reference(mut self) -> Self {
+        self.fast = false;
         self
     }
 
