@@ -74,5 +74,6 @@ pub mod sensors;
 pub mod sim;
 /// Sample statistics: nearest-rank percentiles, median, mean and RMS.
 pub mod stats;
+pub mod tune;
 #[cfg(feature = "mcap")]
 pub mod viz;

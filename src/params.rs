@@ -141,6 +141,33 @@ pub fn load<T: Shipped>(path: &Path) -> Result<T, ParamError> {
 /// replaces the shipped one whole. A top-level `base` key, if present, must be
 /// [`SHIPPED_BASE`].
 pub fn parse<T: Shipped>(text: &str, origin: &Path) -> Result<T, ParamError> {
+    let base: toml::Table = toml::from_str(embedded(T::FILE)?).map_err(|e| ParamError::Parse {
+        path: origin.to_path_buf(),
+        message: format!("embedded {}: {e}", T::FILE),
+    })?;
+    parse_over_table(text, origin, base).map(|(v, _)| v)
+}
+
+/// [`parse`] read over `base` instead of the shipped file (a base that is itself the shipped
+/// file with some values replaced, e.g. by a recording's calibration); also returns the keys
+/// the text names, so that a caller can say which values the file set.
+pub(crate) fn parse_over<T: Shipped + serde::Serialize>(
+    text: &str,
+    origin: &Path,
+    base: &T,
+) -> Result<(T, toml::Table), ParamError> {
+    let base = toml::Table::try_from(base).map_err(|e| ParamError::Parse {
+        path: origin.to_path_buf(),
+        message: format!("base parameters: {e}"),
+    })?;
+    parse_over_table(text, origin, base)
+}
+
+fn parse_over_table<T: Shipped>(
+    text: &str,
+    origin: &Path,
+    mut merged: toml::Table,
+) -> Result<(T, toml::Table), ParamError> {
     let parse_err = |message: String| ParamError::Parse {
         path: origin.to_path_buf(),
         message: message.trim_end().replace('\n', " | "),
@@ -159,13 +186,12 @@ pub fn parse<T: Shipped>(text: &str, origin: &Path) -> Result<T, ParamError> {
             });
         }
     }
-    let mut merged: toml::Table = toml::from_str(embedded(T::FILE)?)
-        .map_err(|e| parse_err(format!("embedded {}: {e}", T::FILE)))?;
     for t in T::WHOLE_TABLES {
         if user.contains_key(*t) {
             merged.remove(*t);
         }
     }
+    let named = user.clone();
     merge_tables(&mut merged, user);
     let value: T = toml::Value::Table(merged)
         .try_into()
@@ -175,7 +201,7 @@ pub fn parse<T: Shipped>(text: &str, origin: &Path) -> Result<T, ParamError> {
         field: e.field,
         reason: e.reason,
     })?;
-    Ok(value)
+    Ok((value, named))
 }
 
 /// Deep merge of `over` into `into`: tables key by key, everything else replaced.

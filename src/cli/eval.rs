@@ -45,8 +45,10 @@ pub struct EvalArgs {
     /// Id of the tracked tag (default: dataset.yaml's, or the bag's tagloop metadata).
     #[arg(long)]
     pub tag_id: Option<u32>,
-    /// Estimator parameters (default the shipped models/estimator.toml): a complete file, or
-    /// an overlay starting with `base = "shipped"` (e.g. datasets/imperfect/estimator.toml).
+    /// Estimator parameters: a complete file, or an overlay starting with `base = "shipped"`
+    /// (e.g. datasets/imperfect/estimator.toml). Every value it names wins over the
+    /// recording's calibration (imu0/sensor.yaml, a bag's IMU covariance), which wins over
+    /// the shipped models/estimator.toml.
     #[arg(long, value_name = "FILE")]
     pub estimator: Option<PathBuf>,
     #[command(flatten)]
@@ -73,12 +75,13 @@ pub fn run(mut a: EvalArgs) -> anyhow::Result<ExitCode> {
     if let Some(out) = &a.out {
         tagloop::limits::prepare_output_dir(out, a.force, "--out")?;
     }
-    let estimator = match &a.estimator {
-        Some(p) => Some(tagloop::estimate::estimator_file::load(p).context("--estimator")?),
-        None => None,
-    };
+    // Validate the file before the (long) replay; the replay reads it over the recording's
+    // calibration (estimator file > recording > shipped default).
+    if let Some(p) = &a.estimator {
+        tagloop::estimate::estimator_file::load(p).context("--estimator")?;
+    }
     let opts = EvalOptions {
-        estimator,
+        estimator_file: a.estimator.clone(),
         detector: a.detector,
         tag_size_m: a.tag_size,
         plate_height_m: a.plate_height,

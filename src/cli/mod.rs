@@ -14,6 +14,7 @@ mod mcap;
 mod record;
 mod render;
 mod sim;
+mod tune;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -38,6 +39,8 @@ pub enum Command {
     Record(record::RecordArgs),
     /// Evaluate estimation on a recorded sequence (EuRoC directory or ROS 2 bag .mcap).
     Eval(eval::EvalArgs),
+    /// Fit the camera floors, unmodelled acceleration and sonar noise on recordings.
+    Tune(tune::TuneArgs),
     /// Sharded Monte Carlo batch with Parquet results (`mc merge DIR` to combine shards).
     Mc(mc::McArgs),
     /// Export a sequence as a ROS 2 bag (MCAP, CDR).
@@ -164,6 +167,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Detect(a) => detect::run(a),
         Command::Record(a) => record::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Tune(a) => tune::run(a),
         Command::Mc(a) => mc::run(a),
         Command::Export(a) => bag::run_export(a),
         Command::Import(a) => bag::run_import(a),

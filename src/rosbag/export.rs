@@ -282,6 +282,14 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
     let k = cam.k;
     let dist = cam.distortion;
     let mut problems = Vec::new();
+    // The IMU's stated densities as per-sample covariances (density^2 times the rate), zero
+    // (unknown) where imu0/sensor.yaml states none.
+    let rate_cov = |d: Option<f64>| {
+        let v = d.map_or(0.0, |d| d * d * seq.imu_sensor.rate_hz);
+        [v, 0.0, 0.0, 0.0, v, 0.0, 0.0, 0.0, v]
+    };
+    let gyro_cov = rate_cov(seq.imu_sensor.gyroscope_noise_density);
+    let accel_cov = rate_cov(seq.imu_sensor.accelerometer_noise_density);
     for (t_ns, kind, i) in events {
         match kind {
             Kind::Imu => {
@@ -292,9 +300,9 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
                     // -1: no orientation estimate (sensor_msgs/Imu's convention).
                     orientation_covariance: [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
                     angular_velocity: rep103::flu_from_frd_vec(r.gyro_radps),
-                    angular_velocity_covariance: [0.0; 9],
+                    angular_velocity_covariance: gyro_cov,
                     linear_acceleration: rep103::flu_from_frd_vec(r.accel_mps2),
-                    linear_acceleration_covariance: [0.0; 9],
+                    linear_acceleration_covariance: accel_cov,
                 };
                 put(&mut w, c_imu, &t.imu, t_ns, &m.encode())?;
             }

@@ -507,13 +507,18 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
         intrinsics: [ci.k[0], ci.k[4], ci.k[2], ci.k[5]],
         distortion_coefficients: [d[0], d[1], d[2], d[3]],
     };
+    // The first message's covariances, as densities (the bag's calibration, which eval uses).
+    let imu_rate_hz = median_rate_hz(&s.imu).unwrap_or(100.0);
+    let first = s.imu.first().map(|m| &m.v);
+    let density =
+        |c: fn(&Imu) -> &[f64; 9]| first.and_then(|m| Imu::noise_density(c(m), imu_rate_hz));
     let imu_sensor = ImuSensor {
         comment: format!("imported from {}", t.imu),
         t_bs: IDENTITY4,
-        rate_hz: median_rate_hz(&s.imu).unwrap_or(100.0),
-        gyroscope_noise_density: None,
+        rate_hz: imu_rate_hz,
+        gyroscope_noise_density: density(|m| &m.angular_velocity_covariance),
         gyroscope_random_walk: None,
-        accelerometer_noise_density: None,
+        accelerometer_noise_density: density(|m| &m.linear_acceleration_covariance),
         accelerometer_random_walk: None,
     };
     let mut w = SequenceWriter::create(out, &meta, &camera, &imu_sensor)?;

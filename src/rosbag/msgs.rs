@@ -378,6 +378,24 @@ impl Imu {
         w.f64_array(&self.linear_acceleration_covariance);
         w.finish()
     }
+    /// The white-noise density of a rate covariance `cov` of samples at `rate_hz`,
+    /// `sqrt(var / rate_hz)` (a sample's variance is the density squared over the sample
+    /// interval) of the largest diagonal variance; `None` where the message states none
+    /// (all zero: unknown, REP-145; `[0] = -1`: not provided) or states a non-finite or
+    /// negative one.
+    pub fn noise_density(cov: &[f64; 9], rate_hz: f64) -> Option<f64> {
+        let diag = [cov[0], cov[4], cov[8]];
+        if cov.iter().all(|v| *v == 0.0) || cov[0] == -1.0 {
+            return None;
+        }
+        if !(rate_hz.is_finite() && rate_hz > 0.0)
+            || diag.iter().any(|v| !(v.is_finite() && *v >= 0.0))
+        {
+            return None;
+        }
+        Some((diag.iter().copied().fold(0.0, f64::max) / rate_hz).sqrt())
+    }
+
     /// The message from CDR; a [`CdrError`] names the field that does not decode.
     pub fn decode(b: &[u8]) -> Result<Self, CdrError> {
         let mut r = CdrReader::new(b)?;

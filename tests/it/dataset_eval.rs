@@ -107,6 +107,12 @@ fn sample_metrics_are_physical() {
         "nees_mean",
         "state_dim",
         "nees_dof",
+        "nees_states",
+        "nees_left_out",
+        "noise_source",
+        "noise",
+        "nis_heading_mean",
+        "nis_size_mean",
         "nees_bounds",
         "nees_by_state",
         "nees_fraction_inside",
@@ -238,7 +244,10 @@ fn eval_takes_an_estimator_file() {
     );
     let v: serde_json::Value = serde_json::from_slice(&ok.stdout).unwrap();
     assert_eq!(v["state_dim"], 17);
-    assert_eq!(v["nees_dof"], 15);
+    // The sample's truth biases are all zero (no bias truth) and no recording has scale
+    // factors: the NEES covers the nine navigation states, the other eight are named.
+    assert_eq!(v["nees_dof"], 9);
+    assert_eq!(v["nees_left_out"].as_object().map(|o| o.len()), Some(8));
     assert_eq!(v["scale_factor_est"].as_array().map(|a| a.len()), Some(2));
     let bad = fresh_dir("estimator_flag_bad");
     std::fs::create_dir_all(&bad).unwrap();
@@ -253,4 +262,50 @@ fn eval_takes_an_estimator_file() {
             && msg.contains("gyro_z_sigma"),
         "{msg}"
     );
+}
+
+/// The sample's imu0/sensor.yaml states its densities (and zero random walks): eval filters
+/// with them, says so, and an estimator file wins for the keys it names only.
+#[test]
+fn eval_takes_the_imu_noise_from_the_recording() {
+    use tagloop::dataset::eval::NoiseSource;
+    let seq = Sequence::open(sample()).unwrap();
+    let r = evaluate(&seq, &EvalOptions::default()).unwrap().report;
+    assert_eq!(r.noise_source.imu, NoiseSource::Recording);
+    assert_eq!(r.noise_source.camera, NoiseSource::Default);
+    let stated = &seq.imu_sensor;
+    // sqrt of the squared density: exact to an ulp or two.
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-15 * b.abs().max(1e-300);
+    assert!(close(
+        r.noise.imu.gyroscope_noise_density,
+        stated.gyroscope_noise_density.unwrap()
+    ));
+    assert!(close(
+        r.noise.imu.accelerometer_noise_density,
+        stated.accelerometer_noise_density.unwrap()
+    ));
+    assert_eq!(r.noise.imu.gyroscope_random_walk, 0.0);
+    // The sample's truth biases are all zero: the bias states are left out, with a reason.
+    assert_eq!(r.nees_dof, 9);
+    assert_eq!(r.nees_left_out.len(), 6);
+    let dir = fresh_dir("noise_file");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("est.toml");
+    std::fs::write(
+        &file,
+        "base = \"shipped\"\n[process_noise]\ngyro_psd_rad2_per_s = 1e-7\n",
+    )
+    .unwrap();
+    let opts = EvalOptions {
+        estimator_file: Some(file),
+        ..Default::default()
+    };
+    let r = evaluate(&seq, &opts).unwrap().report;
+    assert_eq!(r.noise_source.imu, NoiseSource::EstimatorFile);
+    assert!(close(r.noise.imu.gyroscope_noise_density, 1e-7f64.sqrt()));
+    // The accelerometer's figure the file leaves out is still the recording's.
+    assert!(close(
+        r.noise.imu.accelerometer_noise_density,
+        stated.accelerometer_noise_density.unwrap()
+    ));
 }

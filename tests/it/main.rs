@@ -62,3 +62,4 @@ mod sim_latency_sweep;
 mod sim_threaded;
 mod sim_window;
 mod track_nested_tags;
+mod tune_cross_validation;

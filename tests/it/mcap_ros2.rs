@@ -67,15 +67,40 @@ fn assert_same_metrics(a: &EvalReport, b: &EvalReport) {
 fn euroc_to_bag_to_eval_matches_eval_on_the_folder() {
     let dir = tempfile::tempdir().unwrap();
     let bag = export_sample(dir.path(), ImageEncoding::Mono8);
-    let (res, summary) = evaluate_bag(
+    // The same parameters on both sides: a bag carries the IMU's noise densities but not
+    // its bias random walks, which the sample's sensor.yaml states (0).
+    let same = EvalOptions {
+        estimator: Some(tagloop::estimate::EstimatorParams::default()),
+        ..Default::default()
+    };
+    let (res, summary) =
+        evaluate_bag(&bag, &ImportOptions::default(), &same, &mut NoEvalObserver).unwrap();
+    let seq = Sequence::open(sample_dir()).unwrap();
+    assert_same_metrics(&evaluate(&seq, &same).unwrap().report, &res.report);
+    let euroc = euroc_report();
+    let (res, _) = evaluate_bag(
         &bag,
         &ImportOptions::default(),
         &EvalOptions::default(),
         &mut NoEvalObserver,
     )
     .unwrap();
-    let euroc = euroc_report();
-    assert_same_metrics(&euroc, &res.report);
+    // The IMU densities travel as the messages' covariances (density^2 times the stated
+    // 120 Hz) and come back as densities with the stamps' median rate: the sample's stamps
+    // are whole milliseconds (8 and 9 ms steps), a median of 125 Hz, so sqrt(125 / 120) =
+    // 2.1 % apart; 3 % bounds that, a unit error (a factor of 120) is far outside.
+    use tagloop::dataset::eval::NoiseSource;
+    assert_eq!(euroc.noise_source.imu, NoiseSource::Recording);
+    assert_eq!(res.report.noise_source.imu, NoiseSource::Recording);
+    let (a, b) = (euroc.noise.imu, res.report.noise.imu);
+    for (x, y) in [
+        (a.gyroscope_noise_density, b.gyroscope_noise_density),
+        (a.accelerometer_noise_density, b.accelerometer_noise_density),
+    ] {
+        assert!((x - y).abs() <= 0.03 * x, "EuRoC {x} vs bag {y}");
+    }
+    // The sample's truth has no bias (all zero), nor has a bag: the same 9 states are scored.
+    assert_eq!((euroc.nees_dof, res.report.nees_dof), (9, 9));
     assert!(
         summary.camera_mount.starts_with("tf_static"),
         "{}",
@@ -455,4 +480,52 @@ fn independent_python_reader_accepts_the_files() {
             assert_eq!(v["views_checked"]["window"], 3, "{v}");
         }
     }
+}
+
+/// A recording with bias truth (the gyro-bias scenario) scores 15 states from its folder;
+/// through a bag, which has no bias truth, the NEES covers the 9 navigation states, says
+/// which it left out and why, and its NEES per dof is the folder's.
+#[test]
+fn bag_without_bias_truth_scores_the_states_it_has() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq_dir = dir.path().join("seq");
+    let mut s = tagloop::sim::Scenario::resolve("gyro-bias").unwrap();
+    s.duration_s = 3.0;
+    s.camera.resolution = Some([320, 240]);
+    tagloop::dataset::record::record(s, &seq_dir, &Default::default()).unwrap();
+    let seq = Sequence::open(&seq_dir).unwrap();
+    let folder = evaluate(&seq, &EvalOptions::default()).unwrap().report;
+    let bag = dir.path().join("b.mcap");
+    export(&seq, &bag, &ExportOptions::default()).unwrap();
+    let (res, _) = evaluate_bag(
+        &bag,
+        &ImportOptions::default(),
+        &EvalOptions::default(),
+        &mut NoEvalObserver,
+    )
+    .unwrap();
+    let b = &res.report;
+    assert_eq!(folder.nees_dof, 15, "{folder:?}");
+    assert!(
+        folder.nees_left_out.is_empty(),
+        "{:?}",
+        folder.nees_left_out
+    );
+    assert_eq!(b.nees_dof, 9);
+    assert_eq!(b.nees_states.len(), 9);
+    assert_eq!(b.nees_left_out.len(), 6, "{:?}", b.nees_left_out);
+    assert!(b.nees_left_out["b_gz"].contains("no bias truth"));
+    // The same consistency per dof as the folder's: compared against zero biases the bag's
+    // mean was hundreds of times the folder's; over the states with a truth the two NEES per
+    // dof agree within 50 % (the 9 states are a subset of the 15, with their marginal
+    // covariance).
+    let per_dof = |r: &EvalReport| r.nees_mean.unwrap() / r.nees_dof as f64;
+    let ratio = per_dof(b) / per_dof(&folder);
+    assert!(
+        (1.0 / 1.5..=1.5).contains(&ratio),
+        "bag NEES {:?} (9 dof) vs folder {:?} (15 dof)",
+        b.nees_mean,
+        folder.nees_mean
+    );
+    assert!(b.nees_bounds.unwrap()[1] < folder.nees_bounds.unwrap()[1]);
 }

@@ -40,7 +40,9 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 use thiserror::Error;
 
+pub mod noise;
 mod output;
+pub use noise::{NoiseSource, NoiseSources, NoiseUsed};
 pub use output::{write_outputs, OutputFiles};
 
 /// Why an evaluation cannot run or finish.
@@ -98,8 +100,13 @@ pub struct EvalOptions {
     /// Edge of the robot's top plate (the sonar's second surface), m; default
     /// `models/target.toml`'s.
     pub plate_size_m: Option<f64>,
-    /// Estimator parameters; default the shipped `models/estimator.toml`.
+    /// Estimator parameters used exactly as given (the recording's calibration is not read;
+    /// `noise_source` says `estimator_file` for every sensor). Default: the shipped
+    /// `models/estimator.toml` with the recording's IMU figures ([`noise`]).
     pub estimator: Option<EstimatorParams>,
+    /// An estimator file read over the recording's values (`eval --estimator FILE`): every
+    /// key it names wins over the recording, which wins over the shipped file ([`noise`]).
+    pub estimator_file: Option<std::path::PathBuf>,
     /// Id of the tracked tag; default `dataset.yaml`'s (else 0).
     pub tag_id: Option<u32>,
 }
@@ -129,6 +136,7 @@ impl Default for EvalOptions {
             roi: true,
             plate_size_m: None,
             estimator: None,
+            estimator_file: None,
             tag_id: None,
         }
     }
@@ -157,15 +165,25 @@ pub struct EvalReport {
     pub pos_rmse_z_m: Option<f64>,
     /// RMS of the roll and pitch errors, rad.
     pub att_rmse_rad: Option<f64>,
-    /// Mean NEES over every state of the filter that has a truth (`nees_dof`: 9 for
-    /// `beard9`, 15 with the bias states, whose truth is the ground truth's `b_w` / `b_a`
-    /// columns; a recording carries no scale factors, so the 17-state filter's NEES is that
-    /// of its first 15 states with their marginal covariance).
+    /// Mean NEES over the states of the filter that have a truth (`nees_states`), with
+    /// their marginal covariance: the nine navigation states, and the six bias states when
+    /// the ground truth's `b_w` / `b_a` columns carry a bias (not all exactly zero, which is
+    /// what a bag's Odometry gives). A recording carries no scale factors: a 17-state
+    /// filter's are always left out.
     pub nees_mean: Option<f64>,
     /// Number of states of the filter (9, 15 or 17).
     pub state_dim: usize,
-    /// Number of states the NEES covers (those with a truth).
+    /// Number of states the NEES covers (those with a truth): the chi-square dof of
+    /// `nees_bounds`.
     pub nees_dof: usize,
+    /// Names of the states the NEES covers, in state order.
+    pub nees_states: Vec<&'static str>,
+    /// States of the filter left out of the NEES, and why (state name -> reason).
+    pub nees_left_out: BTreeMap<String, String>,
+    /// Where each sensor's noise came from (estimator file > recording > shipped default).
+    pub noise_source: NoiseSources,
+    /// The noise values the filter used.
+    pub noise: NoiseUsed,
     /// Two-sided 95 % chi-square bounds of one NEES sample, and the fraction inside.
     pub nees_bounds: Option<[f64; 2]>,
     /// The NEES's diagnosis by state (`nees_dof` entries, mean of `e_i^2 / P_ii` over the
@@ -179,6 +197,10 @@ pub struct EvalReport {
     pub nis_camera_mean: Option<f64>,
     /// Mean altimeter NIS (1 dof) over the fused readings.
     pub nis_altimeter_mean: Option<f64>,
+    /// Mean image-heading NIS (1 dof) over the frames whose heading was fused.
+    pub nis_heading_mean: Option<f64>,
+    /// Mean tag-size NIS (1 dof) over the frames whose size was fused.
+    pub nis_size_mean: Option<f64>,
     /// Altimeter readings that reached the gate, and those it rejected (and their fraction).
     pub altimeter_gated: usize,
     /// `altimeter_gated` as a fraction of the readings that reached the gate.
@@ -235,6 +257,10 @@ pub struct Innovation {
     pub t_ns: u64,
     /// Tag-centre NIS (2 dof).
     pub center_nis: Option<f64>,
+    /// Image-heading NIS (1 dof), when the heading was fused.
+    pub heading_nis: Option<f64>,
+    /// Tag-size NIS (1 dof), when the size was fused.
+    pub size_nis: Option<f64>,
     /// Joint NIS of every part of the frame and its dimension.
     pub camera_nis: Option<(f64, usize)>,
 }
@@ -343,6 +369,8 @@ impl Replay<'_> {
                     self.innovations.push(Innovation {
                         t_ns: capture_ns,
                         center_nis: r.center.map(|c| c.nis),
+                        heading_nis: r.heading.filter(|p| p.fused()).map(|p| p.nis),
+                        size_nis: r.size.filter(|p| p.fused()).map(|p| p.nis),
                         camera_nis: r.camera_nis,
                     });
                 }
@@ -445,6 +473,67 @@ pub(crate) fn gyro_bias_settling_s(samples: &[Sample], frac: f64) -> Option<f64>
     }
 }
 
+/// The estimator parameters for `seq` and where each sensor's noise comes from: `opts`'
+/// parameters as given, else its estimator file read over the recording's IMU figures, else
+/// the shipped file with those figures.
+fn resolve_params(
+    seq: &Sequence,
+    opts: &EvalOptions,
+) -> Result<(EstimatorParams, NoiseSources), EvalError> {
+    if let Some(p) = &opts.estimator {
+        let f = NoiseSource::EstimatorFile;
+        return Ok((
+            p.clone(),
+            NoiseSources {
+                imu: f,
+                camera: f,
+                altimeter: f,
+            },
+        ));
+    }
+    let (recording, stated) =
+        noise::with_recording_imu(&EstimatorParams::load_default()?, &seq.imu_sensor);
+    match &opts.estimator_file {
+        None => Ok((recording, noise::sources(None, stated))),
+        Some(path) => {
+            let text = crate::limits::read_text(path).map_err(crate::params::ParamError::from)?;
+            let (p, named) = crate::params::parse_over(&text, path, &recording)?;
+            Ok((p, noise::sources(Some(&named), stated)))
+        }
+    }
+}
+
+/// The NEES's dof for a filter of `state_dim` states on `seq`, and the states left out with
+/// the reason: biases without a bias truth, scale factors always (no recording has them).
+fn nees_coverage(seq: &Sequence, state_dim: usize) -> (usize, BTreeMap<String, String>) {
+    use crate::estimate::{imu_scale::STATE_NAMES, NXB};
+    let mut left = BTreeMap::new();
+    let bias_truth = seq.ground_truth.as_ref().is_some_and(|g| {
+        g.iter()
+            .any(|r| r.gyro_bias_radps != [0.0; 3] || r.accel_bias_mps2 != [0.0; 3])
+    });
+    let dof = if state_dim >= NXB && !bias_truth {
+        for name in &STATE_NAMES[9..NXB] {
+            left.insert(
+                name.to_string(),
+                "no bias truth: the ground truth's b_w / b_a columns are all zero or absent \
+                 (a ROS 2 bag's Odometry carries none)"
+                    .to_string(),
+            );
+        }
+        9
+    } else {
+        state_dim.min(NXB)
+    };
+    for name in STATE_NAMES.iter().take(state_dim).skip(NXB) {
+        left.insert(
+            name.to_string(),
+            "no scale-factor truth: a recording does not carry the IMU's scale factors".into(),
+        );
+    }
+    (dof, left)
+}
+
 /// Replays `seq` (already opened) and scores it.
 pub fn evaluate(seq: &Sequence, opts: &EvalOptions) -> Result<EvalResult, EvalError> {
     evaluate_observed(seq, opts, &mut NoEvalObserver)
@@ -500,10 +589,7 @@ pub fn evaluate_observed(
         config.family = m.tag_family.clone();
     }
     let camera = seq.camera.camera();
-    let params = match &opts.estimator {
-        Some(p) => p.clone(),
-        None => EstimatorParams::load_default()?,
-    };
+    let (params, noise_source) = resolve_params(seq, opts)?;
     let plate_size_m = match opts.plate_size_m {
         Some(s) => s,
         None => {
@@ -512,7 +598,7 @@ pub fn evaluate_observed(
     };
     let ekf = Ekf::new(&params, &camera, tag_size_m, plate_height_m)?.with_plate(plate_size_m)?;
     let state_dim = ekf.state_dim();
-    let nees_dof = state_dim.min(crate::estimate::NXB);
+    let (nees_dof, nees_left_out) = nees_coverage(seq, state_dim);
     if !opts.detector.reads_pixels() {
         return Err(EvalError::Invalid(format!(
             "--detector {}: eval replays recorded images, which the `truth` detector cannot \
@@ -559,6 +645,7 @@ pub fn evaluate_observed(
     let mut errors = seq.problems.clone();
     let (mut frames_read, mut decode_failures, mut detections) = (0usize, 0usize, 0usize);
     let mut pixel_err2: Vec<f64> = Vec::new();
+    let mut tag_sizes_px: Vec<f64> = Vec::new();
 
     obs.start(seq);
     let wall = Instant::now();
@@ -606,6 +693,7 @@ pub fn evaluate_observed(
         );
         if let Some(d) = &found {
             detections += 1;
+            tag_sizes_px.push(d.size_px);
             if let Some(t) = truth {
                 pixel_err2.push((d.center[0] - t[0]).hypot(d.center[1] - t[1]));
             }
@@ -633,6 +721,8 @@ pub fn evaluate_observed(
     let nees_check = crate::estimate::consistency::BoundCheck::of(&nees, nees_dof, 1);
     let scale = scale_factors(&replay.chain.ekf().estimate().full);
     let nis_c: Vec<f64> = innovations.iter().filter_map(|i| i.center_nis).collect();
+    let nis_h: Vec<f64> = innovations.iter().filter_map(|i| i.heading_nis).collect();
+    let nis_s: Vec<f64> = innovations.iter().filter_map(|i| i.size_nis).collect();
     let last_bias = replay
         .samples
         .iter()
@@ -729,6 +819,17 @@ pub fn evaluate_observed(
         ),
         state_dim,
         nees_dof,
+        nees_states: crate::estimate::imu_scale::STATE_NAMES[..nees_dof].to_vec(),
+        nees_left_out,
+        noise_source,
+        noise: NoiseUsed {
+            imu: noise::ImuNoiseUsed::of(&params),
+            camera: noise::CameraNoiseUsed::of(
+                &params,
+                crate::stats::Sorted::finite(tag_sizes_px).median(),
+            ),
+            altimeter_sigma_m: params.altimeter.sigma_m,
+        },
         nees_bounds: nees_check.map(|c| c.bounds),
         nees_by_state: (replay.nees_by_state_n > 0).then(|| {
             let n = replay.nees_by_state_n as f64;
@@ -743,6 +844,16 @@ pub fn evaluate_observed(
             "nis_altimeter_mean",
             nonempty_mean(&replay.altimeter.nis),
             Some("no altimeter reading was fused".into()),
+        ),
+        nis_heading_mean: metric(
+            "nis_heading_mean",
+            nonempty_mean(&nis_h),
+            Some("no image heading was fused".into()),
+        ),
+        nis_size_mean: metric(
+            "nis_size_mean",
+            nonempty_mean(&nis_s),
+            Some("no tag size was fused".into()),
         ),
         altimeter_gated: replay.altimeter.gated,
         altimeter_gated_fraction: replay.altimeter.gated_fraction(),
