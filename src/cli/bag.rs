@@ -1,5 +1,5 @@
-//! `tagloop export SEQ --ros2 OUT.mcap` and `tagloop import BAG.mcap --out SEQ`: EuRoC
-//! sequences to and from ROS 2 bags (MCAP storage, CDR).
+//! `tagloop export SEQ --ros2 OUT` and `tagloop import BAG --out SEQ`: EuRoC sequences to
+//! and from ROS 2 bags (rosbag2 folders, bare MCAP or sqlite3 files; CDR).
 
 use clap::Args;
 use std::path::PathBuf;
@@ -46,9 +46,14 @@ impl TopicArgs {
 pub struct ExportArgs {
     /// Sequence directory (EuRoC layout).
     pub seq: PathBuf,
-    /// Write a ROS 2 bag (MCAP storage, CDR) here.
-    #[arg(long, value_name = "OUT.mcap")]
+    /// Write a ROS 2 bag here: a rosbag2 folder (metadata.yaml + MCAP storage, as `ros2 bag
+    /// record` writes it), or one bare MCAP file if the path ends in `.mcap`.
+    #[arg(long, value_name = "OUT")]
     pub ros2: PathBuf,
+    /// Message definitions and metadata version: humble (Range without `variance`, metadata
+    /// version 5) or jazzy (version 8).
+    #[arg(long, default_value = "jazzy", value_parser = ["humble", "jazzy"])]
+    pub distro: String,
     /// Image message: mono8, rgb8, bgr8 (sensor_msgs/Image) or png, jpeg (CompressedImage).
     #[arg(long, default_value = "mono8")]
     pub image_encoding: String,
@@ -64,7 +69,8 @@ pub struct ExportArgs {
 
 #[derive(Args, Debug)]
 pub struct ImportArgs {
-    /// ROS 2 bag (MCAP file).
+    /// ROS 2 bag: a rosbag2 folder (metadata.yaml; split bags read in order), or a bare MCAP
+    /// or sqlite3 (.db3) file; told by content.
     pub bag: PathBuf,
     /// New sequence directory (must not exist or be empty).
     #[arg(long)]
@@ -117,14 +123,23 @@ pub fn run_export(a: ExportArgs) -> anyhow::Result<ExitCode> {
         topics: a.topics.topics(),
         image_encoding: enc,
         force: a.force,
+        distro: a
+            .distro
+            .parse()
+            .map_err(|e: String| anyhow::anyhow!("--distro: {e}"))?,
     };
+    opts.topics.check().map_err(|e| anyhow::anyhow!("{e}"))?;
     let s = export(&seq, &a.ros2, &opts)?;
     if a.json {
         let mut v = serde_json::to_value(&s)?;
         v["out"] = a.ros2.display().to_string().into();
         println!("{v}");
     } else {
-        println!("wrote {}:", a.ros2.display());
+        let layout = match s.layout {
+            tagloop::rosbag::export::Layout::Rosbag2Folder => "rosbag2 folder",
+            tagloop::rosbag::export::Layout::McapFile => "MCAP file",
+        };
+        println!("wrote {} ({layout}, {}):", a.ros2.display(), s.distro);
         for (t, n) in &s.messages {
             println!("  {t:<24} {n} messages");
         }

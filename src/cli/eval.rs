@@ -9,7 +9,8 @@ use tagloop::dataset::Sequence;
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// Sequence directory (EuRoC layout), or a ROS 2 bag (`.mcap` file; see the topic flags).
+    /// Sequence directory (EuRoC layout), or a ROS 2 bag: a rosbag2 folder, a bare MCAP or
+    /// sqlite3 file (told by content; see the topic flags).
     pub seq: PathBuf,
     /// apriltag | opencv (`truth` needs a renderer and is refused).
     #[arg(long, value_enum, default_value_t = tagloop::detect::DetectorKind::Apriltag)]
@@ -55,11 +56,10 @@ pub struct EvalArgs {
     pub mcap: super::mcap::McapArgs,
 }
 
-/// A ROS 2 bag rather than a EuRoC directory.
-fn is_bag(p: &std::path::Path) -> bool {
-    p.is_file()
-        && p.extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+/// A ROS 2 bag rather than a EuRoC directory (by content; anything else is refused naming
+/// what was looked for).
+fn is_bag(p: &std::path::Path) -> anyhow::Result<bool> {
+    Ok(tagloop::dataset::detect_input(p)?.is_bag())
 }
 
 fn fmt(v: Option<f64>, scale: f64, unit: &str) -> String {
@@ -197,7 +197,7 @@ fn evaluate_any(
         meta.insert("roi".to_string(), opts.roi.to_string());
         r.metadata("tagloop", meta);
     }
-    let (result, notes) = if is_bag(&a.seq) {
+    let (result, notes) = if is_bag(&a.seq)? {
         let iopts = super::bag::import_options(
             &a.topics,
             &super::bag::TagArgs {
@@ -223,7 +223,7 @@ fn evaluate_any(
 ) -> anyhow::Result<(EvalResult, Option<serde_json::Value>, Option<PathBuf>)> {
     a.mcap.open()?;
     anyhow::ensure!(
-        !is_bag(&a.seq),
+        !is_bag(&a.seq)?,
         "{}: reading ROS 2 bags needs tagloop built with the `mcap` feature",
         a.seq.display()
     );

@@ -48,7 +48,8 @@ pub struct LatencyArgs {
     pub roi: bool,
     #[arg(long, value_enum, default_value = "paced")]
     pub mode: ModeArg,
-    /// `render` (the software camera on the scenario's trajectory), a recorded EuRoC
+    /// `render` (the software camera on the scenario's trajectory), a ROS 2 bag (rosbag2
+    /// folder, MCAP or sqlite3 file, imported first), a recorded EuRoC
     /// sequence directory (one holding `mav0/cam0/data.csv`: its camera, tag, IMU and
     /// timestamps), or a directory of `*.png` images (file-name order, `t = k / --rate`, no
     /// recorded IMU: see --no-synthetic-imu; the scenario's camera at the images' size). Recorded frames are decoded into
@@ -168,6 +169,21 @@ pub fn run_once(
             };
             Ok((summary, info))
         }
+        SourceKind::Bag(bag) => {
+            let (_tmp, seq_dir) = import_bag_source(&bag)?;
+            let s = build_sequence_stages(&seq_dir, &replay_cfg)
+                .with_context(|| format!("--source {}: opening the imported bag", bag.display()))?;
+            let info = SourceInfo {
+                label: format!("bag {}", bag.display()),
+                resolution: (s.camera.k.width, s.camera.k.height),
+                available: Some(s.source.len() as u64),
+                skipped: s.source.skipped().to_vec(),
+                notes: s.notes.clone(),
+            };
+            check_warmup(a, &info)?;
+            let summary = run_stages(a, s.source, s.detect, s.estimate, s.control)?;
+            Ok((summary, info))
+        }
         SourceKind::Sequence(dir) => {
             let s = build_sequence_stages(&dir, &replay_cfg)
                 .with_context(|| format!("--source {}: opening the sequence", dir.display()))?;
@@ -213,6 +229,34 @@ fn check_warmup(a: &LatencyArgs, info: &SourceInfo) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// A bag `--source` imported (default topics, tagloop's metadata for the tag) into a
+/// temporary sequence; the directory lives as long as the returned guard.
+#[cfg(feature = "mcap")]
+fn import_bag_source(bag: &std::path::Path) -> anyhow::Result<(tempfile::TempDir, PathBuf)> {
+    let tmp = tempfile::Builder::new()
+        .prefix("tagloop-bag-")
+        .tempdir()
+        .context("creating a temporary directory for the bag")?;
+    let seq = tmp.path().join("seq");
+    tagloop::rosbag::import::import(bag, &seq, &Default::default()).with_context(|| {
+        format!(
+            "--source {}: importing the bag (a bag without tagloop's metadata needs \
+             `tagloop import BAG --out SEQ --tag-id .. --tag-size .. --plate-height ..` \
+             first, then --source SEQ)",
+            bag.display()
+        )
+    })?;
+    Ok((tmp, seq))
+}
+
+#[cfg(not(feature = "mcap"))]
+fn import_bag_source(bag: &std::path::Path) -> anyhow::Result<((), PathBuf)> {
+    bail!(
+        "--source {}: reading ROS 2 bags needs tagloop built with the `mcap` feature",
+        bag.display()
+    )
 }
 
 /// Runs the pipeline on any camera-frame source with the mode options of `a`.

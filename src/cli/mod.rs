@@ -36,13 +36,13 @@ pub enum Command {
     Detect(detect::DetectArgs),
     /// Record an image sequence (EuRoC layout).
     Record(record::RecordArgs),
-    /// Evaluate estimation on a recorded sequence (EuRoC directory or ROS 2 bag .mcap).
+    /// Evaluate estimation on a recorded sequence (EuRoC directory or ROS 2 bag).
     Eval(eval::EvalArgs),
     /// Sharded Monte Carlo batch with Parquet results (`mc merge DIR` to combine shards).
     Mc(mc::McArgs),
-    /// Export a sequence as a ROS 2 bag (MCAP, CDR).
+    /// Export a sequence as a ROS 2 bag (rosbag2 folder or MCAP file, CDR).
     Export(bag::ExportArgs),
-    /// Import a ROS 2 bag (MCAP, CDR) as a EuRoC sequence.
+    /// Import a ROS 2 bag (rosbag2 folder, MCAP or sqlite3; CDR) as a EuRoC sequence.
     Import(bag::ImportArgs),
     /// Benchmarks: dynamics, render, detect, latency, mcap.
     #[command(subcommand)]

@@ -46,7 +46,9 @@ pub use format::{
     AltimeterRecord, CameraSensor, DatasetMeta, GroundTruthRecord, ImuRecord, ImuSensor,
     TagTruthRecord, TargetRecord, FORMAT_VERSION,
 };
-pub use read::{Frame, ImuGap, Problem, ReadOptions, Sequence, SkippedFrame};
+pub use read::{
+    detect_input, Frame, ImuGap, InputKind, Problem, ReadOptions, Sequence, SkippedFrame,
+};
 pub use tum::{write_tum, RelativePose, TumPose};
 pub use write::{SequenceWriter, WriteSummary};
 
@@ -105,6 +107,15 @@ pub enum DatasetError {
         /// The stream's file.
         path: PathBuf,
         /// What is missing.
+        reason: String,
+    },
+    /// An input is none of the kinds tagloop reads ([`read::InputKind`]): what was looked
+    /// for and what was found.
+    #[error("{path}: {reason}")]
+    Unrecognized {
+        /// The input.
+        path: PathBuf,
+        /// What was looked for and what the input holds instead.
         reason: String,
     },
     /// The writer's output directory exists and is not empty.

@@ -129,11 +129,15 @@ pub enum SourceKind {
     Sequence(PathBuf),
     /// Any other directory: its `*.png` files.
     ImageDir(PathBuf),
+    /// A ROS 2 bag (a rosbag2 folder, a bare MCAP or sqlite3 file; told by content):
+    /// imported into a temporary sequence, then replayed as one.
+    Bag(PathBuf),
 }
 
-/// Classifies a `--source` argument: `render`, an existing directory holding
-/// `mav0/cam0/data.csv` (a sequence), any other existing directory (images); anything else
-/// is an error naming the path.
+/// Classifies a `--source` argument: `render`, a ROS 2 bag (a rosbag2 folder, an MCAP or
+/// sqlite3 file, by content), an existing directory holding `mav0/cam0/data.csv` (a
+/// sequence), any other existing directory (images); anything else is an error naming the
+/// path and what was looked for.
 pub fn classify_source(arg: &str) -> Result<SourceKind, ReplayError> {
     if arg == "render" {
         return Ok(SourceKind::Render);
@@ -141,6 +145,11 @@ pub fn classify_source(arg: &str) -> Result<SourceKind, ReplayError> {
     let path = PathBuf::from(arg);
     if !path.exists() {
         return Err(ReplayError::NotFound { path });
+    }
+    if path.is_file() || path.join(crate::dataset::read::ROSBAG2_METADATA).is_file() {
+        if crate::dataset::detect_input(&path)?.is_bag() {
+            return Ok(SourceKind::Bag(path));
+        }
     }
     if !path.is_dir() {
         return Err(ReplayError::NotADirectory { path });

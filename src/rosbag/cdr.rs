@@ -190,6 +190,11 @@ impl<'a> CdrReader<'a> {
         Ok(a)
     }
 
+    /// Bytes left after the read position (alignment padding included).
+    pub fn remaining(&self) -> usize {
+        self.buf.len() - self.pos
+    }
+
     /// `uint8` / `byte`.
     pub fn u8(&mut self, field: &str) -> Result<u8, CdrError> {
         Ok(self.take::<1>(field)?[0])

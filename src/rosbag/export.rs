@@ -1,10 +1,18 @@
-//! A EuRoC sequence -> a ROS 2 bag (`tagloop export SEQ --ros2 OUT.mcap`), with the
-//! messages and frames [`super::import`] reads: images in the camera's optical frame, IMU in
-//! `base_link` (FLU), odometry in an ENU `map`, the camera mount on `/tf_static`. Log time =
+//! A EuRoC sequence -> a ROS 2 bag (`tagloop export SEQ --ros2 OUT`), with the messages and
+//! frames [`super::import`] reads: images in the camera's optical frame, IMU in `base_link`
+//! (FLU), odometry in an ENU `map`, the camera mount on `/tf_static`. Log time =
 //! `header.stamp`; messages are written in stamp order. The tag geometry goes into a
-//! `tagloop` metadata record so that `import` / `eval` need no flags for tagloop's own bags.
+//! `tagloop` metadata record (and, in a Jazzy folder, `custom_data`) so that `import` /
+//! `eval` need no flags for tagloop's own bags.
+//!
+//! Layout ([`Layout::for_path`]): `OUT` is a rosbag2 folder as `ros2 bag record` writes it
+//! (`metadata.yaml` and `OUT_0.mcap`: what `ros2 bag info`, `ros2 bag play` and rosbags'
+//! `Reader` open), unless it ends in `.mcap`, which is one bare MCAP file. Either is written
+//! under a temporary name beside it and renamed when complete, so an interrupted export
+//! leaves nothing that looks like a bag. [`Distro`] picks the message definitions and the
+//! metadata version (Humble: 5, Jazzy: 8).
 
-use super::msgs::{self, CameraInfo, CompressedImage, Header, Image, Imu, Odometry, Range};
+use super::msgs::{self, CameraInfo, CompressedImage, Distro, Header, Image, Imu, Odometry, Range};
 use super::{BagError, Topics, BODY_FRAME, CAMERA_FRAME, METADATA_NAME, TF_STATIC, WORLD_FRAME};
 use crate::dataset::{Problem, Sequence};
 use crate::frames;
@@ -13,7 +21,7 @@ use nalgebra::Vector3;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::io::BufWriter;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// How the frames are written.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -55,8 +63,10 @@ pub struct ExportOptions {
     pub topics: Topics,
     /// How the frames are written.
     pub image_encoding: ImageEncoding,
-    /// Overwrite an existing output file.
+    /// Overwrite an existing output file (or rosbag2 folder).
     pub force: bool,
+    /// The message definitions and metadata version to write.
+    pub distro: Distro,
 }
 
 impl Default for ExportOptions {
@@ -65,17 +75,58 @@ impl Default for ExportOptions {
             topics: Topics::default(),
             image_encoding: ImageEncoding::Mono8,
             force: false,
+            distro: Distro::default(),
         }
     }
 }
 
-/// Message counts per topic, and the frames that could not be decoded.
+/// How the bag lies on disk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Layout {
+    /// A rosbag2 folder: `metadata.yaml` and one MCAP storage file.
+    Rosbag2Folder,
+    /// One bare MCAP file.
+    McapFile,
+}
+
+impl Layout {
+    /// A path ending in `.mcap` is a bare MCAP file; any other a rosbag2 folder.
+    pub fn for_path(out: &Path) -> Self {
+        if out
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+        {
+            Self::McapFile
+        } else {
+            Self::Rosbag2Folder
+        }
+    }
+}
+
+/// Message counts per topic, and what could not be exported.
 #[derive(Debug, Clone, Serialize)]
 pub struct ExportSummary {
+    /// How the bag was written.
+    pub layout: Layout,
+    /// The distribution whose definitions the bag follows (`humble`, `jazzy`).
+    pub distro: String,
+    /// The storage files written (one), paths as given.
+    pub files: Vec<String>,
     /// Messages written, by topic.
     pub messages: BTreeMap<String, u64>,
-    /// Frames that could not be decoded (left out of the bag).
+    /// What was left out: frames the sequence reader skipped (missing, truncated, wrong
+    /// size) and frames that could not be decoded.
     pub problems: Vec<Problem>,
+}
+
+/// What [`write_mcap`] wrote, for `metadata.yaml`.
+struct Written {
+    /// `(type, messages, transient_local)` by topic, in channel order.
+    topics: Vec<(String, &'static str, u64, bool)>,
+    start_ns: u64,
+    end_ns: u64,
+    problems: Vec<Problem>,
 }
 
 /// QoS rosbag2 records for a topic (`offered_qos_profiles` channel metadata): reliable,
@@ -98,25 +149,200 @@ enum Kind {
     Image,
 }
 
-/// Refuses to overwrite `path` without `force`.
+/// Refuses to overwrite `path` without `force`, and with it anything but what the layout
+/// writes: a bare file is replaced only by a file, a folder only if it is a rosbag2 folder
+/// (it has `metadata.yaml`) or empty.
 pub fn check_output(path: &Path, force: bool) -> Result<(), BagError> {
-    if path.exists() && !force {
+    let invalid = |reason: &str| BagError::Invalid {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    };
+    let Ok(meta) = std::fs::symlink_metadata(path) else {
+        return Ok(());
+    };
+    if !force {
         return Err(BagError::Exists {
             path: path.to_path_buf(),
         });
     }
-    if path.is_dir() {
-        return Err(BagError::Invalid {
-            path: path.to_path_buf(),
-            reason: "is a directory".into(),
-        });
+    match Layout::for_path(path) {
+        Layout::McapFile if meta.is_dir() => Err(invalid("is a directory")),
+        Layout::McapFile => Ok(()),
+        Layout::Rosbag2Folder if !meta.is_dir() => Err(invalid(
+            "exists and is not a directory (a path ending in .mcap writes a bare MCAP file)",
+        )),
+        Layout::Rosbag2Folder => {
+            let empty = std::fs::read_dir(path)
+                .map(|mut d| d.next().is_none())
+                .unwrap_or(false);
+            if empty || path.join(crate::dataset::read::ROSBAG2_METADATA).is_file() {
+                Ok(())
+            } else {
+                Err(invalid(
+                    "is a non-empty directory without metadata.yaml, not a rosbag2 folder; \
+                     it is not replaced even with --force",
+                ))
+            }
+        }
     }
-    Ok(())
 }
 
-/// Writes `seq` as a ROS 2 bag at `out`.
+/// A name beside `out` for writing before the rename.
+fn temporary_beside(out: &Path) -> PathBuf {
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "bag".into());
+    out.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
+}
+
+/// Writes `seq` as a ROS 2 bag at `out` ([`Layout::for_path`]).
 pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<ExportSummary, BagError> {
+    opts.topics.check().map_err(|reason| BagError::Invalid {
+        path: out.to_path_buf(),
+        reason,
+    })?;
     check_output(out, opts.force)?;
+    let layout = Layout::for_path(out);
+    let tmp = temporary_beside(out);
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |source| BagError::Io { path, source }
+    };
+    let result = (|| -> Result<(Written, PathBuf), BagError> {
+        match layout {
+            Layout::McapFile => {
+                let w = write_mcap(seq, &tmp, opts)?;
+                Ok((w, out.to_path_buf()))
+            }
+            Layout::Rosbag2Folder => {
+                std::fs::create_dir(&tmp).map_err(io(&tmp))?;
+                let stem = out
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "bag".into());
+                let storage = format!("{stem}_0.mcap");
+                let w = write_mcap(seq, &tmp.join(&storage), opts)?;
+                let yaml = metadata_yaml(&w, &storage, seq, opts.distro);
+                let meta = tmp.join(crate::dataset::read::ROSBAG2_METADATA);
+                std::fs::write(&meta, yaml).map_err(io(&meta))?;
+                Ok((w, out.join(storage)))
+            }
+        }
+    })();
+    let (written, storage) = match result {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp).or_else(|_| std::fs::remove_file(&tmp));
+            return Err(e);
+        }
+    };
+    if layout == Layout::Rosbag2Folder && out.is_dir() {
+        // check_output allowed it: an empty folder or an earlier bag, replaced whole.
+        std::fs::remove_dir_all(out).map_err(io(out))?;
+    }
+    std::fs::rename(&tmp, out).map_err(io(out))?;
+    let mut problems = seq.problems.clone();
+    problems.extend(written.problems);
+    Ok(ExportSummary {
+        layout,
+        distro: opts.distro.name().into(),
+        files: vec![storage.display().to_string()],
+        messages: written
+            .topics
+            .iter()
+            .filter(|t| t.2 > 0)
+            .map(|t| (t.0.clone(), t.2))
+            .collect(),
+        problems,
+    })
+}
+
+/// A YAML double-quoted scalar (JSON's string syntax is a subset of it).
+fn quoted(s: &str) -> String {
+    serde_json::to_string(s).unwrap_or_else(|_| "\"\"".into())
+}
+
+/// rosbag2's `metadata.yaml` for one storage file: version 5 (Humble) or 8 (Jazzy, with
+/// `type_description_hash`, `custom_data` holding tagloop's geometry, and `ros_distro`).
+fn metadata_yaml(w: &Written, storage: &str, seq: &Sequence, distro: Distro) -> String {
+    use std::fmt::Write as _;
+    let jazzy = distro == Distro::Jazzy;
+    let count: u64 = w.topics.iter().map(|t| t.2).sum();
+    let (start, duration) = if count == 0 {
+        (0, 0)
+    } else {
+        (w.start_ns, w.end_ns - w.start_ns)
+    };
+    let mut y = String::new();
+    let _ = writeln!(y, "rosbag2_bagfile_information:");
+    let _ = writeln!(y, "  version: {}", if jazzy { 8 } else { 5 });
+    let _ = writeln!(y, "  storage_identifier: mcap");
+    let _ = writeln!(y, "  duration:\n    nanoseconds: {duration}");
+    let _ = writeln!(y, "  starting_time:\n    nanoseconds_since_epoch: {start}");
+    let _ = writeln!(y, "  message_count: {count}");
+    let _ = writeln!(y, "  topics_with_message_count:");
+    for (topic, ty, n, latched) in &w.topics {
+        let _ = writeln!(y, "    - topic_metadata:");
+        let _ = writeln!(y, "        name: {}", quoted(topic));
+        let _ = writeln!(y, "        type: {ty}");
+        let _ = writeln!(y, "        serialization_format: cdr");
+        let _ = writeln!(
+            y,
+            "        offered_qos_profiles: {}",
+            quoted(&qos(*latched))
+        );
+        if jazzy {
+            let _ = writeln!(y, "        type_description_hash: \"\"");
+        }
+        let _ = writeln!(y, "      message_count: {n}");
+    }
+    let _ = writeln!(y, "  compression_format: \"\"");
+    let _ = writeln!(y, "  compression_mode: \"\"");
+    let _ = writeln!(y, "  relative_file_paths:\n    - {}", quoted(storage));
+    let _ = writeln!(y, "  files:\n    - path: {}", quoted(storage));
+    let _ = writeln!(
+        y,
+        "      starting_time:\n        nanoseconds_since_epoch: {start}"
+    );
+    let _ = writeln!(y, "      duration:\n        nanoseconds: {duration}");
+    let _ = writeln!(y, "      message_count: {count}");
+    if jazzy {
+        let geometry = tag_geometry(seq);
+        if geometry.is_empty() {
+            let _ = writeln!(y, "  custom_data: ~");
+        } else {
+            let _ = writeln!(y, "  custom_data:");
+            for (k, v) in geometry {
+                let key = format!("{}{k}", super::read::CUSTOM_DATA_PREFIX);
+                let _ = writeln!(y, "    {}: {}", quoted(&key), quoted(&v));
+            }
+        }
+        let _ = writeln!(y, "  ros_distro: jazzy");
+    }
+    y
+}
+
+/// tagloop's tag geometry as text (the `tagloop` metadata record's entries); empty without
+/// `dataset.yaml`.
+fn tag_geometry(seq: &Sequence) -> BTreeMap<String, String> {
+    let mut md = BTreeMap::new();
+    if let Some(m) = &seq.meta {
+        md.insert("tag_id".to_string(), m.tag_id.to_string());
+        md.insert("tag_family".to_string(), m.tag_family.clone());
+        md.insert("tag_size_m".to_string(), format!("{:?}", m.tag_size_m));
+        md.insert(
+            "plate_height_m".to_string(),
+            format!("{:?}", m.plate_height_m),
+        );
+        md.insert("gravity_mps2".to_string(), format!("{:?}", m.gravity_mps2));
+    }
+    md
+}
+
+/// Writes the messages of `seq` as one MCAP file at `path`.
+fn write_mcap(seq: &Sequence, path: &Path, opts: &ExportOptions) -> Result<Written, BagError> {
+    let out = path;
     let io = |source| BagError::Io {
         path: out.to_path_buf(),
         source,
@@ -128,17 +354,21 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
         .compression(Some(::mcap::Compression::Zstd))
         .create(BufWriter::new(file))?;
     let t = &opts.topics;
+    let distro = opts.distro;
     let image_type = match opts.image_encoding {
         ImageEncoding::Png | ImageEncoding::Jpeg => msgs::COMPRESSED_IMAGE,
         _ => msgs::IMAGE,
     };
-    let channel = |w: &mut ::mcap::Writer<BufWriter<std::fs::File>>,
-                   topic: &str,
-                   ty: &str|
+    let mut topic_list: Vec<(String, &'static str, bool)> = Vec::new();
+    let mut channel = |w: &mut ::mcap::Writer<BufWriter<std::fs::File>>,
+                       topic: &str,
+                       ty: &'static str|
      -> Result<u16, BagError> {
-        let def = msgs::definition(ty).unwrap_or_default();
+        let def = msgs::definition_for(ty, distro).unwrap_or_default();
         let schema = w.add_schema(ty, "ros2msg", def.as_bytes())?;
-        let meta = BTreeMap::from([("offered_qos_profiles".to_string(), qos(topic == TF_STATIC))]);
+        let latched = topic == TF_STATIC;
+        let meta = BTreeMap::from([("offered_qos_profiles".to_string(), qos(latched))]);
+        topic_list.push((topic.to_string(), ty, latched));
         Ok(w.add_channel(schema, topic, "cdr", &meta)?)
     };
     let c_tf = channel(&mut w, TF_STATIC, msgs::TF_MESSAGE)?;
@@ -161,16 +391,8 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
         .then(|| channel(&mut w, &t.target, msgs::ODOMETRY))
         .transpose()?;
 
-    if let Some(m) = &seq.meta {
-        let mut md = BTreeMap::new();
-        md.insert("tag_id".to_string(), m.tag_id.to_string());
-        md.insert("tag_family".to_string(), m.tag_family.clone());
-        md.insert("tag_size_m".to_string(), format!("{:?}", m.tag_size_m));
-        md.insert(
-            "plate_height_m".to_string(),
-            format!("{:?}", m.plate_height_m),
-        );
-        md.insert("gravity_mps2".to_string(), format!("{:?}", m.gravity_mps2));
+    if seq.meta.is_some() {
+        let mut md = tag_geometry(seq);
         md.insert("source".to_string(), seq.root.display().to_string());
         w.write_metadata(&::mcap::records::Metadata {
             name: METADATA_NAME.to_string(),
@@ -180,6 +402,7 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
 
     let mut counts: BTreeMap<String, u64> = BTreeMap::new();
     let mut seqno: BTreeMap<u16, u32> = BTreeMap::new();
+    let (mut start_ns, mut end_ns) = (u64::MAX, 0u64);
     let mut put = |w: &mut ::mcap::Writer<BufWriter<std::fs::File>>,
                    ch: u16,
                    topic: &str,
@@ -198,6 +421,8 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
             data,
         )?;
         *counts.entry(topic.to_string()).or_default() += 1;
+        start_ns = start_ns.min(t_ns);
+        end_ns = end_ns.max(t_ns);
         Ok(())
     };
     let header = |t_ns: u64, frame: &str| Header {
@@ -311,7 +536,7 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
                     range: v[i].range_m as f32,
                     variance: 0.0,
                 };
-                put(&mut w, ch, &t.range, t_ns, &m.encode())?;
+                put(&mut w, ch, &t.range, t_ns, &m.encode_for(distro))?;
             }
             Kind::Truth => {
                 let (Some(ch), Some(v)) = (c_truth, seq.ground_truth.as_ref()) else {
@@ -387,8 +612,18 @@ pub fn export(seq: &Sequence, out: &Path, opts: &ExportOptions) -> Result<Export
         }
     }
     w.finish()?;
-    Ok(ExportSummary {
-        messages: counts,
+    drop(put);
+    let topics = topic_list
+        .into_iter()
+        .map(|(topic, ty, latched)| {
+            let n = counts.get(&topic).copied().unwrap_or(0);
+            (topic, ty, n, latched)
+        })
+        .collect();
+    Ok(Written {
+        topics,
+        start_ns,
+        end_ns,
         problems,
     })
 }

@@ -14,7 +14,7 @@
 //! frame is written, so memory holds only the frames that arrived out of order.
 
 use super::msgs::{self, CameraInfo, CompressedImage, Image, Imu, Odometry, Range, TfMessage};
-use super::read::{scan, RawMessage};
+use super::read::{Bag, RawMessage};
 use super::{BagError, Topics, BODY_FRAME, METADATA_NAME, TF_STATIC};
 use crate::dataset::eval::{evaluate_observed, EvalObserver, EvalOptions, EvalResult};
 use crate::dataset::format::{CameraSensor, DatasetMeta, ImuSensor, FORMAT_VERSION, IDENTITY4};
@@ -93,7 +93,67 @@ struct Streams {
     truth: Vec<Stamped<Odometry>>,
     target: Vec<Stamped<Odometry>>,
     tf_static: Vec<msgs::TransformStamped>,
-    counts: BTreeMap<String, (String, usize)>,
+    counts: BTreeMap<String, TopicSeen>,
+    /// The first reason a message of a used topic was skipped, by topic.
+    first_bad: HashMap<String, String>,
+}
+
+/// What a topic holds: its schema names and message encodings (two or more when several
+/// channels share the topic) and its message count.
+#[derive(Default)]
+struct TopicSeen {
+    schemas: Vec<String>,
+    encodings: Vec<String>,
+    messages: usize,
+}
+
+impl TopicSeen {
+    fn schema(&self) -> String {
+        self.schemas.join(" + ")
+    }
+}
+
+impl Streams {
+    /// What the bag holds on `topic`, for an error: its schemas, encodings, count and why
+    /// its messages were not read; or, if it is absent, every topic of the bag.
+    fn describe(&self, topic: &str) -> String {
+        let list = |v: &[String]| {
+            v.iter()
+                .map(|x| format!("`{x}`"))
+                .collect::<Vec<_>>()
+                .join(" and ")
+        };
+        match self.counts.get(topic) {
+            Some(t) => {
+                let mut d = format!(
+                    "`{topic}` has {} messages of type {} in message encoding {}",
+                    t.messages,
+                    list(&t.schemas),
+                    list(&t.encodings)
+                );
+                if let Some(first) = self.first_bad.get(topic) {
+                    d.push_str(&format!("; first skipped at {first}"));
+                }
+                d
+            }
+            None if self.counts.is_empty() => {
+                format!("`{topic}` is absent: the bag has no message")
+            }
+            None => format!(
+                "`{topic}` is absent; the bag has {}",
+                self.counts
+                    .iter()
+                    .map(|(k, t)| format!(
+                        "`{k}` ({} messages of `{}`, {})",
+                        t.messages,
+                        t.schema(),
+                        t.encodings.join(" + ")
+                    ))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        }
+    }
 }
 
 fn problem(file: &str, reason: String) -> Problem {
@@ -223,21 +283,23 @@ fn luma(r: u8, g: u8, b: u8) -> u8 {
 
 /// The first pass: every non-image stream, and the stamps of the images.
 fn collect(
-    buf: &[u8],
-    file: &str,
+    bag: &Bag,
     topics: &Topics,
     problems: &mut Vec<Problem>,
-) -> (Streams, super::read::ScanSummary) {
+) -> Result<(Streams, super::read::ScanSummary), BagError> {
     let mut s = Streams::default();
     let mut bad: HashMap<String, usize> = HashMap::new();
     let mut first_bad: HashMap<String, String> = HashMap::new();
-    let summary = scan(buf, file, |m: RawMessage| {
+    let summary = bag.scan(|m: RawMessage| {
         let c = m.channel;
-        let e = s
-            .counts
-            .entry(c.topic.clone())
-            .or_insert_with(|| (c.schema_name.clone(), 0));
-        e.1 += 1;
+        let e = s.counts.entry(c.topic.clone()).or_default();
+        e.messages += 1;
+        if !e.schemas.contains(&c.schema_name) {
+            e.schemas.push(c.schema_name.clone());
+        }
+        if !e.encodings.contains(&c.message_encoding) {
+            e.encodings.push(c.message_encoding.clone());
+        }
         let topic = c.topic.as_str();
         let used = [
             topics.image.as_str(),
@@ -338,17 +400,57 @@ fn collect(
         if let Err(e) = res {
             fail(e);
         }
-    });
+    })?;
     let mut bad: Vec<_> = bad.into_iter().collect();
     bad.sort();
     for (topic, n) in bad {
-        let first = first_bad.remove(&topic).unwrap_or_default();
+        let first = first_bad.get(&topic).cloned().unwrap_or_default();
         problems.push(problem(
             &topic,
             format!("{n} messages skipped; first at {first}"),
         ));
     }
-    (s, summary)
+    s.first_bad = first_bad;
+    Ok((s, summary))
+}
+
+/// Where tagloop's geometry comes from in a bag (an MCAP metadata record or `custom_data`).
+const META_SOURCE: &str = "the bag's tagloop metadata (MCAP metadata record `tagloop`, or metadata.yaml custom_data `tagloop.*`)";
+
+/// A geometry value: the flag's when given, else the bag's metadata entry `key`; either must
+/// be a finite number in `[lo, hi]` (the error names the flag or the bag's field).
+fn geometry_value(
+    flag_value: Option<f64>,
+    flag: &str,
+    meta: &BTreeMap<String, String>,
+    key: &str,
+    (lo, hi): (f64, f64),
+) -> Result<Option<f64>, String> {
+    let in_range = |v: f64| v.is_finite() && (lo..=hi).contains(&v);
+    if let Some(v) = flag_value {
+        return if in_range(v) {
+            Ok(Some(v))
+        } else {
+            Err(format!("{flag} {v} is outside [{lo}, {hi}]"))
+        };
+    }
+    let Some(text) = meta.get(key) else {
+        return Ok(None);
+    };
+    match text.trim().parse::<f64>() {
+        Ok(v) if in_range(v) => Ok(Some(v)),
+        Ok(v) => Err(format!(
+            "{META_SOURCE}: field `{key}` is {v}, outside [{lo}, {hi}] (override it with {})",
+            if flag.is_empty() {
+                "nothing: fix the bag"
+            } else {
+                flag
+            }
+        )),
+        Err(_) => Err(format!(
+            "{META_SOURCE}: field `{key}` is `{text}`, not a number"
+        )),
+    }
 }
 
 fn finite(v: &[f64]) -> bool {
@@ -357,18 +459,18 @@ fn finite(v: &[f64]) -> bool {
 
 /// Imports `bag` into the new sequence directory `out` (which must not exist or be empty).
 pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSummary, BagError> {
-    let buf = std::fs::read(bag).map_err(|source| BagError::Io {
+    opts.topics.check().map_err(|reason| BagError::Invalid {
         path: bag.to_path_buf(),
-        source,
+        reason,
     })?;
-    let file = bag.display().to_string();
+    let bag_files = Bag::open(bag)?;
     let invalid = |reason: String| BagError::Invalid {
         path: bag.to_path_buf(),
         reason,
     };
     let mut problems = Vec::new();
     let t = &opts.topics;
-    let (mut s, scan_summary) = collect(&buf, &file, t, &mut problems);
+    let (mut s, scan_summary) = collect(&bag_files, t, &mut problems)?;
     problems.extend(scan_summary.problems.iter().cloned());
     if scan_summary.messages == 0 && !scan_summary.problems.is_empty() {
         return Err(BagError::NotMcap {
@@ -388,10 +490,10 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
         .counts
         .iter()
         .filter(|(k, _)| !used.contains(k) && k.as_str() != TF_STATIC)
-        .map(|(k, (schema, n))| UnknownTopic {
+        .map(|(k, seen)| UnknownTopic {
             topic: k.clone(),
-            schema: schema.clone(),
-            messages: *n,
+            schema: seen.schema(),
+            messages: seen.messages,
         })
         .collect();
     sort_stream(&mut s.frames, &t.image, &mut problems);
@@ -401,15 +503,19 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
     sort_stream(&mut s.target, &t.target, &mut problems);
     if s.frames.is_empty() {
         return Err(invalid(format!(
-            "no readable image on `{}` (topics in the bag: {})",
+            "no readable image ({} or {}, cdr) on `{}`: {}",
+            msgs::IMAGE,
+            msgs::COMPRESSED_IMAGE,
             t.image,
-            s.counts.keys().cloned().collect::<Vec<_>>().join(", ")
+            s.describe(&t.image)
         )));
     }
     if s.imu.is_empty() {
         return Err(invalid(format!(
-            "no readable sensor_msgs/Imu on `{}`",
-            t.imu
+            "no readable {} (cdr) on `{}`: {}",
+            msgs::IMU,
+            t.imu,
+            s.describe(&t.imu)
         )));
     }
 
@@ -420,31 +526,60 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
         .find(|(n, _)| n == METADATA_NAME)
         .map(|(_, m)| m.clone())
         .unwrap_or_default();
-    let from_meta = |k: &str| meta_rec.get(k).and_then(|v| v.parse::<f64>().ok());
-    let tag_size_m = opts.tag_size_m.or(from_meta("tag_size_m")).ok_or_else(|| {
+    let geometry = |flag_value: Option<f64>, flag: &str, key: &str, lo: f64, hi: f64| {
+        geometry_value(flag_value, flag, &meta_rec, key, (lo, hi)).map_err(invalid)
+    };
+    use crate::dataset::eval::{MAX_PLATE_HEIGHT_M, MAX_TAG_SIZE_M, MIN_TAG_SIZE_M};
+    let tag_size_m = geometry(
+        opts.tag_size_m,
+        "--tag-size",
+        "tag_size_m",
+        MIN_TAG_SIZE_M,
+        MAX_TAG_SIZE_M,
+    )?
+    .ok_or_else(|| {
         invalid("no tag size: pass --tag-size (the tag's black-border edge, m)".into())
     })?;
-    let plate_height_m = opts
-        .plate_height_m
-        .or(from_meta("plate_height_m"))
-        .ok_or_else(|| {
-            invalid("no plate height: pass --plate-height (tag plane above the ground, m)".into())
-        })?;
-    let tag_id = opts
-        .tag_id
-        .or(meta_rec.get("tag_id").and_then(|v| v.parse().ok()))
-        .ok_or_else(|| invalid("no tag id: pass --tag-id".into()))?;
+    let plate_height_m = geometry(
+        opts.plate_height_m,
+        "--plate-height",
+        "plate_height_m",
+        0.0,
+        MAX_PLATE_HEIGHT_M,
+    )?
+    .ok_or_else(|| {
+        invalid("no plate height: pass --plate-height (tag plane above the ground, m)".into())
+    })?;
+    // Gravity only documents the recording (eval does not use it): a plausible range.
+    let gravity_mps2 = geometry(None, "", "gravity_mps2", 1.0, 30.0)?;
+    let tag_id = match (opts.tag_id, meta_rec.get("tag_id")) {
+        (Some(id), _) => id,
+        (None, Some(v)) => v.trim().parse().map_err(|_| {
+            invalid(format!(
+                "{}: field `tag_id` is `{v}`, not a tag id (an integer >= 0)",
+                META_SOURCE
+            ))
+        })?,
+        (None, None) => return Err(invalid("no tag id: pass --tag-id".into())),
+    };
+    let tag_family = match meta_rec.get("tag_family") {
+        Some(f) if !crate::detect::FAMILIES.contains(&f.as_str()) => {
+            return Err(invalid(format!(
+                "{META_SOURCE}: field `tag_family` is `{f}`, not one the detectors know ({})",
+                crate::detect::FAMILIES.join(", ")
+            )))
+        }
+        Some(f) => f.clone(),
+        None => "tag36h11".into(),
+    };
     let meta = DatasetMeta {
         format_version: FORMAT_VERSION,
         world_frame: "NED".into(),
-        tag_family: meta_rec
-            .get("tag_family")
-            .cloned()
-            .unwrap_or_else(|| "tag36h11".into()),
+        tag_family,
         tag_id,
         tag_size_m,
         plate_height_m,
-        gravity_mps2: from_meta("gravity_mps2").unwrap_or(DEFAULT_GRAVITY_MPS2),
+        gravity_mps2: gravity_mps2.unwrap_or(DEFAULT_GRAVITY_MPS2),
         extra_tags: Vec::new(),
         comment: format!("tagloop import of {}", bag.display()),
     };
@@ -452,8 +587,10 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
     // Camera: CameraInfo + the mount from /tf_static (else nominal).
     let ci = s.camera_info.clone().ok_or_else(|| {
         invalid(format!(
-            "no readable sensor_msgs/CameraInfo on `{}`",
-            t.camera_info
+            "no readable {} (cdr) on `{}`: {}",
+            msgs::CAMERA_INFO,
+            t.camera_info,
+            s.describe(&t.camera_info)
         ))
     })?;
     if ci.distortion_model != "plumb_bob" && !(ci.distortion_model.is_empty() && ci.d.is_empty()) {
@@ -642,7 +779,7 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
             }
         }
     };
-    scan(&buf, &file, |m: RawMessage| {
+    bag_files.scan(|m: RawMessage| {
         if m.channel.topic != image_topic || write_err.is_some() {
             return;
         }
@@ -691,7 +828,7 @@ pub fn import(bag: &Path, out: &Path, opts: &ImportOptions) -> Result<ImportSumm
             pending.insert(t_ns, img);
             flush(&mut pending, &mut next, &mut w, &mut write_err);
         }
-    });
+    })?;
     if let Some(e) = write_err {
         return Err(e);
     }

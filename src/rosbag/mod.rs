@@ -55,6 +55,43 @@ impl Default for Topics {
     }
 }
 
+impl Topics {
+    /// Every topic with the flag that sets it, in a fixed order.
+    pub fn named(&self) -> [(&'static str, &str); 6] {
+        [
+            ("--image-topic", &self.image),
+            ("--camera-info-topic", &self.camera_info),
+            ("--imu-topic", &self.imu),
+            ("--range-topic", &self.range),
+            ("--truth-topic", &self.truth),
+            ("--target-topic", &self.target),
+        ]
+    }
+
+    /// Refuses an empty topic name, one with white space, and two streams (or a stream and
+    /// `/tf_static`) on one topic: a topic carries one message type.
+    pub fn check(&self) -> Result<(), String> {
+        let named = self.named();
+        for (i, (flag, topic)) in named.iter().enumerate() {
+            if topic.is_empty() {
+                return Err(format!("{flag} is empty: a topic needs a name"));
+            }
+            if topic.chars().any(char::is_whitespace) {
+                return Err(format!("{flag} `{topic}` contains white space"));
+            }
+            if *topic == TF_STATIC {
+                return Err(format!("{flag} `{topic}` is the static transforms' topic"));
+            }
+            if let Some((other, _)) = named[..i].iter().find(|(_, t)| t == topic) {
+                return Err(format!(
+                    "{flag} and {other} are both `{topic}`: a topic carries one message type"
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The static transforms topic.
 pub const TF_STATIC: &str = "/tf_static";
 /// REP-105 body frame.
@@ -78,8 +115,8 @@ pub enum BagError {
         #[source]
         source: std::io::Error,
     },
-    /// The bag is not a readable MCAP file (no message could be read).
-    #[error("{path}: not an MCAP file: {reason}")]
+    /// No message of the bag could be read (its storage files are damaged or not bags).
+    #[error("{path}: no message could be read: {reason}")]
     NotMcap {
         /// The bag.
         path: PathBuf,

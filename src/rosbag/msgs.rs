@@ -152,6 +152,50 @@ pub fn definition(type_name: &str) -> Option<String> {
     Some(out)
 }
 
+/// The ROS 2 distribution whose message definitions a bag follows. They differ, for the
+/// types here, in `sensor_msgs/Range` only: Jazzy appends `float32 variance`, Humble (and
+/// Iron) have no such field.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Distro {
+    /// ROS 2 Humble Hawksbill (rosbag2 metadata version 5).
+    Humble,
+    /// ROS 2 Jazzy Jalisco (rosbag2 metadata version 8).
+    #[default]
+    Jazzy,
+}
+
+impl Distro {
+    /// The lowercase name (`humble`, `jazzy`), as `ros_distro` spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Humble => "humble",
+            Self::Jazzy => "jazzy",
+        }
+    }
+}
+
+impl std::str::FromStr for Distro {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "humble" => Ok(Self::Humble),
+            "jazzy" => Ok(Self::Jazzy),
+            _ => Err(format!("distro `{s}`: expected humble or jazzy")),
+        }
+    }
+}
+
+/// [`definition`] as `distro` defines the type (Humble's `Range` has no `variance`).
+pub fn definition_for(type_name: &str, distro: Distro) -> Option<String> {
+    let d = definition(type_name)?;
+    Some(match distro {
+        Distro::Humble if full_name(type_name) == RANGE => {
+            d.replace("float32 range\nfloat32 variance\n", "float32 range\n")
+        }
+        _ => d,
+    })
+}
+
 /// Schema name of [`Image`].
 pub const IMAGE: &str = "sensor_msgs/msg/Image";
 /// Schema name of [`CompressedImage`].
@@ -413,8 +457,12 @@ pub struct Range {
 }
 
 impl Range {
-    /// The message as CDR (encapsulation header included).
+    /// The message as Jazzy's CDR (encapsulation header included).
     pub fn encode(&self) -> Vec<u8> {
+        self.encode_for(Distro::Jazzy)
+    }
+    /// The message as `distro`'s CDR: Humble's has no `variance`.
+    pub fn encode_for(&self, distro: Distro) -> Vec<u8> {
         let mut w = CdrWriter::with_capacity(64);
         write_header(&mut w, &self.header);
         w.u8(self.radiation_type);
@@ -422,20 +470,37 @@ impl Range {
         w.f32(self.min_range);
         w.f32(self.max_range);
         w.f32(self.range);
-        w.f32(self.variance);
+        if distro == Distro::Jazzy {
+            w.f32(self.variance);
+        }
         w.finish()
     }
-    /// The message from CDR; a [`CdrError`] names the field that does not decode.
+    /// The message from Humble's or Jazzy's CDR (a message that ends after `range` is
+    /// Humble's: `variance` reads as 0, unknown); a [`CdrError`] names the field that does
+    /// not decode.
     pub fn decode(b: &[u8]) -> Result<Self, CdrError> {
         let mut r = CdrReader::new(b)?;
+        let header = read_header(&mut r)?;
+        let radiation_type = r.u8("radiation_type")?;
+        let field_of_view = r.f32("field_of_view")?;
+        let min_range = r.f32("min_range")?;
+        let max_range = r.f32("max_range")?;
+        let range = r.f32("range")?;
+        // `range` ends 4-aligned, so any bytes left are Jazzy's `variance` (or damage that
+        // its read reports).
+        let variance = if r.remaining() == 0 {
+            0.0
+        } else {
+            r.f32("variance")?
+        };
         Ok(Self {
-            header: read_header(&mut r)?,
-            radiation_type: r.u8("radiation_type")?,
-            field_of_view: r.f32("field_of_view")?,
-            min_range: r.f32("min_range")?,
-            max_range: r.f32("max_range")?,
-            range: r.f32("range")?,
-            variance: r.f32("variance")?,
+            header,
+            radiation_type,
+            field_of_view,
+            min_range,
+            max_range,
+            range,
+            variance,
         })
     }
 }

@@ -55,6 +55,7 @@ mod pipeline_roi;
 mod pipeline_shutdown;
 mod pipeline_stages;
 mod pipeline_wake;
+mod regress_bags;
 mod regress_hostile_input;
 mod sim_closed_loop;
 mod sim_landing;

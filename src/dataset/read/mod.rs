@@ -36,7 +36,7 @@ mod streams;
 
 pub use csv::parse_csv_rows;
 use csv::{clip, keep_increasing, labels, nums, parse_num, parse_ts};
-pub use open::probe_png;
+pub use open::{detect_input, probe_png, InputKind, MCAP_MAGIC, ROSBAG2_METADATA, SQLITE_MAGIC};
 use sensor::read_text;
 pub use sensor::{parse_camera_sensor, parse_dataset_meta, parse_imu_sensor};
 pub use streams::{

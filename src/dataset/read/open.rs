@@ -48,6 +48,124 @@ pub fn probe_png(path: &Path) -> Result<(u32, u32), String> {
     Ok((w, h))
 }
 
+/// The first bytes of an MCAP file.
+pub const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+/// The first bytes of an SQLite 3 database (rosbag2's `sqlite3` storage, `.db3`).
+pub const SQLITE_MAGIC: &[u8] = b"SQLite format 3\0";
+/// The file rosbag2 writes in a bag folder.
+pub const ROSBAG2_METADATA: &str = "metadata.yaml";
+
+/// What an input holds, told by its content (not its name).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputKind {
+    /// A EuRoC sequence directory (`mav0/`).
+    Euroc,
+    /// A rosbag2 folder (`metadata.yaml` and its storage files), as `ros2 bag record`
+    /// writes it.
+    Rosbag2Folder,
+    /// A bare MCAP file (`\x89MCAP0\r\n`).
+    Mcap,
+    /// A bare sqlite3 bag file (`SQLite format 3`).
+    Sqlite3,
+}
+
+impl InputKind {
+    /// A ROS 2 bag of any layout.
+    pub fn is_bag(self) -> bool {
+        self != Self::Euroc
+    }
+}
+
+const LOOKED_FOR: &str = "looked for a EuRoC sequence directory (mav0/), a rosbag2 folder \
+    (metadata.yaml), an MCAP file (first bytes 89 4D 43 41 50 30 0D 0A) or a sqlite3 bag \
+    (first bytes \"SQLite format 3\")";
+
+/// Tells what `path` holds: a directory with `metadata.yaml` is a rosbag2 folder, one with
+/// `mav0/` a EuRoC sequence; a regular file is an MCAP or sqlite3 bag by its first bytes.
+/// Anything else is one error naming what was looked for and what was found.
+pub fn detect_input(path: &Path) -> Result<InputKind, DatasetError> {
+    let unrecognized = |found: String| DatasetError::Unrecognized {
+        path: path.to_path_buf(),
+        reason: format!("{found}; {LOOKED_FOR}"),
+    };
+    let meta = match fs::metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(DatasetError::Missing {
+                path: path.to_path_buf(),
+            })
+        }
+        Err(source) => {
+            return Err(DatasetError::Io {
+                path: path.to_path_buf(),
+                source,
+            })
+        }
+    };
+    if meta.is_dir() {
+        if path.join(ROSBAG2_METADATA).is_file() {
+            return Ok(InputKind::Rosbag2Folder);
+        }
+        if path.join("mav0").is_dir() {
+            return Ok(InputKind::Euroc);
+        }
+        let mut names: Vec<String> = fs::read_dir(path)
+            .map_err(|source| DatasetError::Io {
+                path: path.to_path_buf(),
+                source,
+            })?
+            .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+            .collect();
+        names.sort();
+        let n = names.len();
+        names.truncate(5);
+        let found = if n == 0 {
+            "an empty directory".to_string()
+        } else {
+            format!(
+                "a directory with {n} entries ({}{}) but neither mav0/ nor {ROSBAG2_METADATA}",
+                names.join(", "),
+                if n > names.len() { ", ..." } else { "" }
+            )
+        };
+        return Err(unrecognized(found));
+    }
+    // Never open a FIFO or a device (opening a FIFO blocks).
+    let len = limits::check_regular(path, u64::MAX, "bag")?;
+    let mut head = [0u8; 16];
+    let mut f = fs::File::open(path).map_err(|source| DatasetError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let mut got = 0;
+    while got < head.len() {
+        match f.read(&mut head[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(source) => {
+                return Err(DatasetError::Io {
+                    path: path.to_path_buf(),
+                    source,
+                })
+            }
+        }
+    }
+    let head = &head[..got];
+    if head.starts_with(MCAP_MAGIC) {
+        return Ok(InputKind::Mcap);
+    }
+    if head.starts_with(SQLITE_MAGIC) {
+        return Ok(InputKind::Sqlite3);
+    }
+    let found = if len == 0 {
+        "an empty file (0 bytes)".to_string()
+    } else {
+        let hex: Vec<String> = head.iter().take(8).map(|b| format!("{b:02X}")).collect();
+        format!("a {len}-byte file starting with {}", hex.join(" "))
+    };
+    Err(unrecognized(found))
+}
+
 /// Reads an optional CSV: `None` when the file does not exist.
 pub(super) fn read_optional(
     root: &Path,
