@@ -2,18 +2,20 @@
 //! per run, and the merge of a directory of parts with its summary.
 //!
 //! Consumes [`RunOutcome`]s and the batch's [`PartMeta`]; produces `part-IIIII-of-KKKKK.parquet`
-//! files whose columns are `run_index`, every field of [`super::Metrics`] (the metrics of
-//! `sim --json`, NaN stored as null), `param.NAME` for each swept parameter and `rejections`
-//! (the estimator's rejection counters as JSON), and whose key-value metadata holds the
-//! configuration hash, tagloop's version and git revision, the shard and its run range.
+//! files (zstd) whose columns are `run_index`, every field of [`super::Metrics`] (the metrics
+//! of `sim --json`, NaN stored as null; vectors as `list<double>`), `param.NAME` for each
+//! swept parameter and `rejections` (the estimator's rejection counters as JSON), and whose
+//! key-value metadata holds the configuration hash, tagloop's version and git revision, the
+//! shard and its run range, and the names of `nees_by_state`'s elements.
 //! Column types come from the metrics' Rust types (a template run), so every part of a batch
 //! has the same schema whatever its values, even an empty one.
 
 use super::batch::RunOutcome;
 use super::Scenario;
 use crate::stats;
+use arrow_array::types::Float64Type;
 use arrow_array::{
-    Array, ArrayRef, BooleanArray, Float64Array, RecordBatch, StringArray, UInt64Array,
+    Array, ArrayRef, BooleanArray, Float64Array, ListArray, RecordBatch, StringArray, UInt64Array,
 };
 use arrow_schema::{DataType, Field, Schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
@@ -156,6 +158,13 @@ pub enum Column {
     Str(Vec<Option<String>>),
     /// Booleans.
     Bool(Vec<Option<bool>>),
+    /// Vectors of numbers (`list<double>`; a NaN element stored as null).
+    List(Vec<Option<Vec<Option<f64>>>>),
+}
+
+/// The Arrow type of [`Column::List`].
+fn list_type() -> DataType {
+    DataType::List(Arc::new(Field::new("item", DataType::Float64, true)))
 }
 
 impl Column {
@@ -165,6 +174,7 @@ impl Column {
             Column::F64(v) => v.len(),
             Column::Str(v) => v.len(),
             Column::Bool(v) => v.len(),
+            Column::List(v) => v.len(),
         }
     }
 
@@ -174,6 +184,7 @@ impl Column {
             Column::F64(_) => DataType::Float64,
             Column::Str(_) => DataType::Utf8,
             Column::Bool(_) => DataType::Boolean,
+            Column::List(_) => list_type(),
         }
     }
 
@@ -183,6 +194,10 @@ impl Column {
             Column::F64(c) => c.push(v.and_then(|x| x.as_f64())),
             Column::Str(c) => c.push(v.and_then(|x| x.as_str()).map(str::to_string)),
             Column::Bool(c) => c.push(v.and_then(|x| x.as_bool())),
+            Column::List(c) => c.push(
+                v.and_then(|x| x.as_array())
+                    .map(|a| a.iter().map(|e| e.as_f64()).collect()),
+            ),
         }
     }
 
@@ -204,6 +219,7 @@ impl Column {
             Column::F64(v) => Column::F64(p(v, order)),
             Column::Str(v) => Column::Str(p(v, order)),
             Column::Bool(v) => Column::Bool(p(v, order)),
+            Column::List(v) => Column::List(p(v, order)),
         }
     }
 
@@ -213,6 +229,7 @@ impl Column {
             (Column::F64(a), Column::F64(b)) => a.extend_from_slice(b),
             (Column::Str(a), Column::Str(b)) => a.extend_from_slice(b),
             (Column::Bool(a), Column::Bool(b)) => a.extend_from_slice(b),
+            (Column::List(a), Column::List(b)) => a.extend_from_slice(b),
             _ => return false,
         }
         true
@@ -224,6 +241,9 @@ impl Column {
             Column::F64(v) => Arc::new(Float64Array::from(v.clone())),
             Column::Str(v) => Arc::new(StringArray::from(v.clone())),
             Column::Bool(v) => Arc::new(BooleanArray::from(v.clone())),
+            Column::List(v) => Arc::new(ListArray::from_iter_primitive::<Float64Type, _, _>(
+                v.iter().cloned(),
+            )),
         }
     }
 
@@ -239,6 +259,19 @@ impl Column {
                     .collect(),
             ),
             DataType::Boolean => Column::Bool(any.downcast_ref::<BooleanArray>()?.iter().collect()),
+            t if *t == list_type() => {
+                let l = any.downcast_ref::<ListArray>()?;
+                let mut rows = Vec::with_capacity(l.len());
+                for row in l.iter() {
+                    rows.push(match row {
+                        None => None,
+                        Some(a) => {
+                            Some(a.as_any().downcast_ref::<Float64Array>()?.iter().collect())
+                        }
+                    });
+                }
+                Column::List(rows)
+            }
             _ => return None,
         })
     }
@@ -260,13 +293,23 @@ impl Table {
     /// The empty table of a batch: `run_index`, the metrics' fields (typed from a template
     /// `Metrics` of `scenario`), the swept parameters, `rejections`.
     pub fn empty(scenario: &Scenario, params: &[String]) -> Self {
-        let template = super::metrics::compute(scenario, &[], 0, 0, 0, 1.0);
+        let mut template = super::metrics::compute(scenario, &[], 0, 0, 0, 1.0);
+        // Optional fields are typed by their `Some` form: `None` serializes as null, which
+        // would type a vector or a text as a double column.
+        template.gyro_bias_est = Some([0.0; 3]);
+        template.gyro_bias_true = Some([0.0; 3]);
+        template.accel_bias_est = Some([0.0; 3]);
+        template.accel_bias_true = Some([0.0; 3]);
+        template.roi_hit_rate = Some(0.0);
+        template.nan_causes.nan_first_t_s = Some(0.0);
+        template.nan_causes.nan_first_cause = Some(String::new());
         let mut columns = vec![(RUN_INDEX.to_string(), Column::U64(vec![]))];
         if let Ok(serde_json::Value::Object(m)) = serde_json::to_value(&template) {
             for (k, v) in m {
                 let col = match v {
                     serde_json::Value::String(_) => Column::Str(vec![]),
                     serde_json::Value::Bool(_) => Column::Bool(vec![]),
+                    serde_json::Value::Array(_) => Column::List(vec![]),
                     serde_json::Value::Number(n) if n.is_u64() => Column::U64(vec![]),
                     _ => Column::F64(vec![]),
                 };
@@ -363,12 +406,38 @@ pub fn part_name(shard_index: u32, shard_count: u32) -> String {
     format!("part-{shard_index:05}-of-{shard_count:05}.parquet")
 }
 
-/// Writes `table` with `meta` to `path` (uncompressed Parquet, one row group).
+/// Key of the file metadata entry naming the elements of `nees_by_state` (a JSON list).
+pub const STATE_NAMES_KEY: &str = "tagloop.nees_by_state.names";
+
+/// The filter's state names for a state of `dim` entries: the 15-state bias filter's
+/// (whose first 9 are `beard9`'s), or the 17-state scale filter's.
+pub fn state_names(dim: usize) -> Vec<&'static str> {
+    use crate::estimate::{imu_bias, imu_scale};
+    if dim == imu_scale::NXS {
+        imu_scale::STATE_NAMES.to_vec()
+    } else {
+        imu_bias::STATE_NAMES[..dim.min(imu_bias::NXB)].to_vec()
+    }
+}
+
+/// Writes `table` with `meta` to `path` (Parquet, zstd, one row group); the file metadata
+/// also names the `nees_by_state` elements ([`STATE_NAMES_KEY`]).
 pub fn write_table(path: &Path, table: &Table, meta: &PartMeta) -> Result<(), ResultsError> {
     let batch = table.to_batch()?;
+    let mut kv = meta.to_kv();
+    let dim = table
+        .column("state_dim")
+        .and_then(|c| (0..table.rows()).find_map(|i| c.f64_at(i)));
+    if let Some(dim) = dim {
+        let names = serde_json::json!(state_names(dim as usize)).to_string();
+        kv.push(KeyValue::new(STATE_NAMES_KEY.to_string(), names));
+    }
     let props = WriterProperties::builder()
-        .set_key_value_metadata(Some(meta.to_kv()))
+        .set_key_value_metadata(Some(kv))
         .set_created_by(format!("tagloop {}", meta.version))
+        .set_compression(parquet::basic::Compression::ZSTD(
+            parquet::basic::ZstdLevel::default(),
+        ))
         .build();
     // Written to a temporary name and renamed, so a killed shard leaves no half part.
     let tmp = path.with_extension("parquet.tmp");
@@ -399,6 +468,7 @@ pub fn read_table(path: &Path) -> Result<(Table, PartMeta), ResultsError> {
             DataType::Float64 => Column::F64(vec![]),
             DataType::Utf8 => Column::Str(vec![]),
             DataType::Boolean => Column::Bool(vec![]),
+            t if *t == list_type() => Column::List(vec![]),
             other => {
                 return Err(file_err(
                     path,
