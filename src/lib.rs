@@ -11,7 +11,8 @@
 //! (LPF + continuous-discrete EKF) -> [`control`] (section 7 PID loops) -> back to
 //! [`dynamics`]. [`sim`] closes the loop; [`pipeline`] runs the stages on threads;
 //! [`dataset`] records and replays image sequences; [`viz`] writes a run as MCAP (Foxglove
-//! schemas) and [`rosbag`] reads and writes ROS 2 bags (frames converted by [`rep103`]).
+//! schemas) and [`rosbag`] reads and writes ROS 2 bags (frames converted by [`rep103`]);
+//! [`live`] runs the chain on a real camera with the autopilot on MAVLink.
 //!
 //! ## Where a library user starts
 //! - A closed-loop run: [`sim::run`] on a [`sim::Scenario`] (`Scenario::resolve("land-moving")`
@@ -60,7 +61,9 @@ pub mod detect;
 pub mod dynamics;
 pub mod estimate;
 pub mod frames;
+pub mod interrupt;
 pub mod limits;
+pub mod live;
 pub mod models;
 pub mod params;
 pub mod pipeline;

@@ -9,6 +9,7 @@ mod bench;
 mod detect;
 mod eval;
 mod latency;
+mod live;
 mod mc;
 mod mcap;
 mod record;
@@ -44,6 +45,8 @@ pub enum Command {
     Export(bag::ExportArgs),
     /// Import a ROS 2 bag (MCAP, CDR) as a EuRoC sequence.
     Import(bag::ImportArgs),
+    /// A live camera in, MAVLink LANDING_TARGET out to PX4 / ArduPilot, latency per stage.
+    Live(live::LiveArgs),
     /// Benchmarks: dynamics, render, detect, latency, mcap.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -167,6 +170,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Mc(a) => mc::run(a),
         Command::Export(a) => bag::run_export(a),
         Command::Import(a) => bag::run_import(a),
+        Command::Live(a) => live::run(a),
         Command::Bench(BenchCommand::Dynamics(a)) => bench::run_dynamics(a),
         Command::Bench(BenchCommand::Render(a)) => render::run_bench(a),
         Command::Bench(BenchCommand::Detect(a)) => detect::run_bench(a),

@@ -41,6 +41,7 @@ mod estimate_tag_offset;
 mod golden_pipeline;
 mod golden_replay;
 mod golden_scenarios;
+mod live_loopback;
 mod mc_shard;
 mod mcap_cli;
 mod mcap_frames;
