@@ -114,6 +114,7 @@ def main():
             next_corrupt = elapsed + 0.1
             bad = bytearray(link.highres_imu_encode(fc_ns() // 1000, 0, 0, -9.8, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0).pack(link))
             bad[-1] ^= 0xFF  # the CRC's high byte
+            link.seq = (link.seq + 1) % 256  # pack() leaves the sequence to send()
             conn.write(bytes(bad))
             # A MAVLink 2 frame of message id 0xABCDEF (not in the common set), its own sequence.
             payload = b"\x01\x02\x03\x04"
