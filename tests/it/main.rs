@@ -43,6 +43,7 @@ mod golden_pipeline;
 mod golden_replay;
 mod golden_scenarios;
 mod mc_parquet;
+mod live_loopback;
 mod mc_shard;
 mod mcap_cli;
 mod mcap_frames;
