@@ -38,7 +38,7 @@ impl Models {
     pub fn for_scenario(s: &Scenario) -> Result<Self, ParamError> {
         let m = &s.models;
         let airframe = match s.model_path(&m.airframe) {
-            Some(p) => params::load(&p)?,
+            Some(p) => load_or_embedded(s, &p)?,
             None => Airframe::default_model()?,
         };
         let mut sensors: SensorParams = match s.model_path(&m.sensors) {

@@ -229,6 +229,10 @@ pub mod off_or {
 /// The model files compiled into the binary, by file name relative to `models/`.
 pub const EMBEDDED: &[(&str, &str)] = &[
     ("airframe.toml", include_str!("../models/airframe.toml")),
+    (
+        "airframe-reference.toml",
+        include_str!("../models/airframe-reference.toml"),
+    ),
     ("sensors.toml", include_str!("../models/sensors.toml")),
     ("camera.toml", include_str!("../models/camera.toml")),
     ("target.toml", include_str!("../models/target.toml")),

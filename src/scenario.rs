@@ -309,6 +309,10 @@ pub struct Scenario {
     /// `[disturbances]` table (default: none).
     #[serde(default)]
     pub disturbances: Disturbances,
+    /// `[wind]` table: mean wind and Dryden turbulence (default: calm). Only an airframe with
+    /// `[aero] model = "full"` feels it.
+    #[serde(default)]
+    pub wind: crate::dynamics::wind::WindSetup,
     /// `[models]` table: model files replacing the embedded defaults.
     #[serde(default)]
     pub models: ModelFiles,
@@ -400,6 +404,7 @@ impl Validate for Scenario {
         if let Some(b) = &self.disturbances.accel_bias_mps2 {
             params::all_finite("disturbances.accel_bias_mps2", b)?;
         }
+        self.wind.validate()?;
         if let Some(l) = &self.landing {
             l.validate()?;
         }

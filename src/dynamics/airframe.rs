@@ -23,14 +23,58 @@ pub struct Airframe {
     pub k1_n: f64,
     /// Yaw torque per unit PWM `k2` (`tau = k2 delta`), N m.
     pub k2_nm: f64,
-    /// First-order motor lag, s (0: instantaneous motors, the reference's model).
-    #[serde(default)]
+    /// First-order motor lag while the thrust rises, s (0: instantaneous motors, the
+    /// reference's model).
     pub motor_time_constant_s: f64,
+    /// First-order motor lag while the thrust falls, s (rotors spin down on drag alone, so
+    /// more slowly than the ESC spins them up).
+    pub motor_time_constant_down_s: f64,
     /// Gravity, m/s^2.
     pub gravity_mps2: f64,
     /// Explicit principal inertia `[Jx, Jy, Jz]`, kg m^2; computed from section 2.3 if absent.
     #[serde(default)]
     pub inertia_kgm2: Option<[f64; 3]>,
+    /// `[aero]`: the air around the airframe (drag, ground effect); see `docs/aerodynamics.md`.
+    pub aero: Aero,
+}
+
+/// Which aerodynamic terms the truth model carries.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum AeroModel {
+    /// The reference's drag-free rigid body (section 3): thrust along `-z_b`, no drag, no
+    /// ground effect, and wind has nothing to push on.
+    None,
+    /// Rotor drag, frame drag and ground effect, with the air's velocity from the wind.
+    Full,
+}
+
+/// `[aero]` of `models/airframe.toml`: drag and ground-effect coefficients.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Aero {
+    /// `none` (the reference's drag-free body) or `full`.
+    pub model: AeroModel,
+    /// Lumped rotor drag of the four rotors at hover thrust, body `(x, y, z)`, N/(m/s):
+    /// `F = -D v_air` per axis, each rotor's share scaling with its rotor speed
+    /// (`sqrt(T_i / T_hover)`).
+    pub rotor_drag_n_per_mps: [f64; 3],
+    /// Frame (parasitic) drag `rho C_D A / 2` per body axis, N/(m/s)^2: `F = -c |v| v`.
+    pub frame_drag_n_per_mps2: [f64; 3],
+    /// Rotor radius `R` (Cheeseman-Bennett ground effect), m.
+    pub rotor_radius_m: f64,
+    /// Ground effect on thrust (`T / T_inf = 1 / (1 - (R / 4 z)^2)`) on or off.
+    pub ground_effect: bool,
+    /// Smallest rotor height over a surface the ground-effect formula is evaluated at, in
+    /// rotor radii (the formula diverges at `z = R / 4`; measurements flatten near `z = R / 2`).
+    pub ground_effect_min_height_radii: f64,
+}
+
+impl Aero {
+    /// Whether the full model is on.
+    pub fn is_full(&self) -> bool {
+        self.model == AeroModel::Full
+    }
 }
 
 impl params::Shipped for Airframe {
@@ -48,6 +92,12 @@ impl Airframe {
     /// The embedded default airframe.
     pub fn default_model() -> Result<Self, params::ParamError> {
         params::load_embedded("airframe.toml")
+    }
+
+    /// The reference's airframe (`models/airframe-reference.toml`): the shipped one with a
+    /// drag-free body and instantaneous motors.
+    pub fn reference_model() -> Result<Self, params::ParamError> {
+        params::load_embedded("airframe-reference.toml")
     }
 
     /// Section 2.3: a dense sphere (M, R) plus four motor point masses m at distance l,
@@ -85,7 +135,41 @@ impl Validate for Airframe {
         params::non_negative("motor_mass_kg", self.motor_mass_kg)?;
         params::positive("k1_n", self.k1_n)?;
         params::positive("k2_nm", self.k2_nm)?;
-        params::non_negative("motor_time_constant_s", self.motor_time_constant_s)?;
+        params::in_range("motor_time_constant_s", self.motor_time_constant_s, 0.0, 1.0)?;
+        params::in_range(
+            "motor_time_constant_down_s",
+            self.motor_time_constant_down_s,
+            0.0,
+            1.0,
+        )?;
+        if (self.motor_time_constant_s == 0.0) != (self.motor_time_constant_down_s == 0.0) {
+            return Err(FieldError::new(
+                "motor_time_constant_down_s",
+                "must be 0 exactly when motor_time_constant_s is (instantaneous motors both ways)",
+            ));
+        }
+        let a = &self.aero;
+        for i in 0..3 {
+            params::in_range(
+                &format!("aero.rotor_drag_n_per_mps[{i}]"),
+                a.rotor_drag_n_per_mps[i],
+                0.0,
+                100.0,
+            )?;
+            params::in_range(
+                &format!("aero.frame_drag_n_per_mps2[{i}]"),
+                a.frame_drag_n_per_mps2[i],
+                0.0,
+                100.0,
+            )?;
+        }
+        params::in_range("aero.rotor_radius_m", a.rotor_radius_m, 1e-3, 2.0)?;
+        params::in_range(
+            "aero.ground_effect_min_height_radii",
+            a.ground_effect_min_height_radii,
+            0.3,
+            10.0,
+        )?;
         params::in_range("gravity_mps2", self.gravity_mps2, 0.0, 100.0)?;
         let parts = self.sphere_mass_kg + 4.0 * self.motor_mass_kg;
         if parts > self.mass_kg * (1.0 + 1e-9) {

@@ -8,8 +8,9 @@ pub mod airframe;
 pub mod contact;
 pub mod quad;
 pub mod robot;
+pub mod wind;
 
-pub use airframe::{Airframe, Mixer, MotorCommand, BACK, FRONT, LEFT, RIGHT};
+pub use airframe::{Aero, AeroModel, Airframe, Mixer, MotorCommand, BACK, FRONT, LEFT, RIGHT};
 pub use quad::{
     QuadModel, QuadState, State, StepInput, N_X, P, PD, PE, PHI, PN, PSI, Q, R, THETA, U, V, W,
 };

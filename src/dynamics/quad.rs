@@ -4,7 +4,10 @@
 //! produces the 12-state truth. The simplified models of section 4 are never used here: the
 //! estimator and controller use them, and the mismatch is part of what a user measures.
 
-use super::airframe::{Airframe, Mixer, MotorCommand, TAU_PHI, TAU_PSI, TAU_THETA, THRUST};
+use super::airframe::{
+    Aero, Airframe, Mixer, MotorCommand, BACK, FRONT, LEFT, RIGHT, TAU_PHI, TAU_PSI, TAU_THETA,
+    THRUST,
+};
 use crate::frames;
 use nalgebra::{SVector, Vector3, Vector4};
 
@@ -99,8 +102,47 @@ pub struct QuadModel {
     pub inertia: Vector3<f64>,
     /// PWM-to-wrench map of the four motors.
     pub mixer: Mixer,
-    /// First-order motor time constant, s (0: motors follow the command instantly).
+    /// First-order motor time constant while the thrust rises, s (0: motors follow the
+    /// command instantly).
     pub motor_time_constant_s: f64,
+    /// First-order motor time constant while the thrust falls, s.
+    pub motor_time_constant_down_s: f64,
+    /// Drag and ground-effect terms ([`Aero`]); `model = none` is the reference's body.
+    pub aero: Aero,
+    /// Arm length `l`, m (where the rotors sit, for ground effect).
+    pub arm_length_m: f64,
+    /// Thrust per unit PWM `k1`, N (for each rotor's share of the rotor drag).
+    pub k1_n: f64,
+}
+
+/// Rotor hubs in body axes (front, right, back, left), `l` along `x_b` / `y_b`.
+pub fn rotor_hubs_body_m(arm_length_m: f64) -> [Vector3<f64>; 4] {
+    let l = arm_length_m;
+    let mut h = [Vector3::zeros(); 4];
+    h[FRONT] = Vector3::new(l, 0.0, 0.0);
+    h[RIGHT] = Vector3::new(0.0, l, 0.0);
+    h[BACK] = Vector3::new(-l, 0.0, 0.0);
+    h[LEFT] = Vector3::new(0.0, -l, 0.0);
+    h
+}
+
+/// Cheeseman-Bennett (1955) ground effect: `T / T_inf = 1 / (1 - (R / 4 z)^2)` for a rotor of
+/// radius `R` at height `z` over a surface, with `z` held at `min_radii R` below it.
+pub fn ground_effect_ratio(height_m: f64, rotor_radius_m: f64, min_radii: f64) -> f64 {
+    let z = height_m.max(min_radii * rotor_radius_m);
+    let k = rotor_radius_m / (4.0 * z);
+    1.0 / (1.0 - k * k)
+}
+
+/// Linear rotor drag plus quadratic frame drag on the air-relative body velocity `v_air_b`,
+/// N, body axes: `F_i = -(D_i s + c_i |v_i|) v_i`, `s` the rotors' mean `sqrt(T_j / T_hover)`.
+pub fn drag_body_n(aero: &Aero, v_air_b: &Vector3<f64>, rotor_speed_ratio: f64) -> Vector3<f64> {
+    let d = &aero.rotor_drag_n_per_mps;
+    let c = &aero.frame_drag_n_per_mps2;
+    Vector3::from_fn(|i, _| {
+        let v = v_air_b[i];
+        -(d[i] * rotor_speed_ratio + c[i] * v.abs()) * v
+    })
 }
 
 /// Inputs held constant over one integration step.
@@ -110,6 +152,11 @@ pub struct StepInput {
     pub pwm_cmd: Vector4<f64>,
     /// External force in the inertial NED frame, N (wind gust); zero by default.
     pub disturbance_ned_n: Vector3<f64>,
+    /// Wind (the air's velocity), NED, m/s: what drag acts against with the full model.
+    pub wind_ned_mps: Vector3<f64>,
+    /// `p_d` of the surface under each rotor hub (front, right, back, left), m: the ground
+    /// (0) or the robot's plate (`-h_plate`), for ground effect.
+    pub surface_pd_m: [f64; 4],
 }
 
 impl QuadModel {
@@ -121,7 +168,80 @@ impl QuadModel {
             inertia: a.inertia(),
             mixer: a.mixer(),
             motor_time_constant_s: a.motor_time_constant_s,
+            motor_time_constant_down_s: a.motor_time_constant_down_s,
+            aero: a.aero,
+            arm_length_m: a.arm_length_m,
+            k1_n: a.k1_n,
         }
+    }
+
+    /// Each rotor's ground-effect thrust ratio over the surfaces under it (1 without ground
+    /// effect); rotors at the hubs, in the centre of mass's plane.
+    pub fn ground_effect(&self, x: &State, surface_pd_m: &[f64; 4]) -> Vector4<f64> {
+        if !(self.aero.is_full() && self.aero.ground_effect) {
+            return Vector4::repeat(1.0);
+        }
+        let r = frames::vehicle_from_body(x[PHI], x[THETA], x[PSI]);
+        let hubs = rotor_hubs_body_m(self.arm_length_m);
+        Vector4::from_fn(|i, _| {
+            let hub_pd = x[PD] + (r * hubs[i]).z;
+            ground_effect_ratio(
+                surface_pd_m[i] - hub_pd,
+                self.aero.rotor_radius_m,
+                self.aero.ground_effect_min_height_radii,
+            )
+        })
+    }
+
+    /// The full model's thrust-per-PWM scaled motors (ground effect) and drag force in body
+    /// axes, N, for state `x` under `motors` in the air of `input`.
+    fn aero_terms(
+        &self,
+        x: &State,
+        motors: &Vector4<f64>,
+        input: &StepInput,
+    ) -> (Vector4<f64>, Vector3<f64>) {
+        let ge = self.ground_effect(x, &input.surface_pd_m);
+        let r_bv = frames::vehicle_from_body(x[PHI], x[THETA], x[PSI]);
+        let v_air_b = Vector3::new(x[U], x[V], x[W]) - r_bv.transpose() * input.wind_ned_mps;
+        let hover_thrust = 0.25 * self.mass_kg * self.gravity_mps2;
+        let speed_ratio = 0.25
+            * motors
+                .iter()
+                .map(|d| (self.k1_n * d.max(0.0) / hover_thrust).sqrt())
+                .sum::<f64>();
+        (
+            motors.component_mul(&ge),
+            drag_body_n(&self.aero, &v_air_b, speed_ratio),
+        )
+    }
+
+    /// Every force on the body but gravity and the motors' nominal thrust `k1 delta`, in NED,
+    /// N: the disturbance, plus with the full model the drag and ground effect's extra
+    /// thrust. What the accelerometer reads beyond `-F/m` ([`crate::sensors`]).
+    pub fn external_force_ned(&self, s: &QuadState, input: &StepInput) -> Vector3<f64> {
+        if !self.aero.is_full() {
+            return input.disturbance_ned_n;
+        }
+        let (m_ge, drag_b) = self.aero_terms(&s.x, &s.motors, input);
+        let extra_thrust = self.mixer.wrench(&m_ge)[THRUST] - self.mixer.wrench(&s.motors)[THRUST];
+        let f_b = drag_b - Vector3::new(0.0, 0.0, extra_thrust);
+        let r_bv = frames::vehicle_from_body(s.x[PHI], s.x[THETA], s.x[PSI]);
+        input.disturbance_ned_n + r_bv * f_b
+    }
+
+    /// Eqs. (16)-(19) in the air of `input`: the reference's right-hand side with the full
+    /// model's drag added to eq. (17) and its ground effect on each rotor's thrust.
+    pub fn derivative_in(&self, x: &State, motors: &Vector4<f64>, input: &StepInput) -> State {
+        if !self.aero.is_full() {
+            return self.derivative(x, motors, &input.disturbance_ned_n);
+        }
+        let (m_ge, drag_b) = self.aero_terms(x, motors, input);
+        let mut dx = self.derivative(x, &m_ge, &input.disturbance_ned_n);
+        dx[U] += drag_b.x / self.mass_kg;
+        dx[V] += drag_b.y / self.mass_kg;
+        dx[W] += drag_b.z / self.mass_kg;
+        dx
     }
 
     /// Eqs. (16)-(19) for the state `x` under the actual motor PWM `motors`.
@@ -176,20 +296,25 @@ impl QuadModel {
         dx
     }
 
-    /// First-order motor lag `d delta / dt = (cmd - delta) / tau` (instantaneous if tau = 0).
+    /// First-order motor lag `d delta / dt = (cmd - delta) / tau`, `tau` the rising or the
+    /// falling time constant by the sign of `cmd - delta`.
     fn motor_rate(&self, motors: &Vector4<f64>, cmd: &Vector4<f64>) -> Vector4<f64> {
-        (cmd - motors) / self.motor_time_constant_s
+        let (up, down) = (self.motor_time_constant_s, self.motor_time_constant_down_s);
+        Vector4::from_fn(|i, _| {
+            let e = cmd[i] - motors[i];
+            e / if e >= 0.0 { up } else { down }
+        })
     }
 
     /// One classical RK4 step of length `dt_s`.
     pub fn rk4_step(&self, s: &QuadState, input: &StepInput, dt_s: f64) -> QuadState {
-        let dist = &input.disturbance_ned_n;
+        let dist = input;
         if self.motor_time_constant_s <= 0.0 {
             let m = input.pwm_cmd;
-            let k1 = self.derivative(&s.x, &m, dist);
-            let k2 = self.derivative(&(s.x + k1 * (0.5 * dt_s)), &m, dist);
-            let k3 = self.derivative(&(s.x + k2 * (0.5 * dt_s)), &m, dist);
-            let k4 = self.derivative(&(s.x + k3 * dt_s), &m, dist);
+            let k1 = self.derivative_in(&s.x, &m, dist);
+            let k2 = self.derivative_in(&(s.x + k1 * (0.5 * dt_s)), &m, dist);
+            let k3 = self.derivative_in(&(s.x + k2 * (0.5 * dt_s)), &m, dist);
+            let k4 = self.derivative_in(&(s.x + k3 * dt_s), &m, dist);
             return QuadState {
                 x: s.x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt_s / 6.0),
                 motors: m,
@@ -197,16 +322,16 @@ impl QuadModel {
         }
         let c = &input.pwm_cmd;
         let (x0, m0) = (s.x, s.motors);
-        let k1 = self.derivative(&x0, &m0, dist);
+        let k1 = self.derivative_in(&x0, &m0, dist);
         let l1 = self.motor_rate(&m0, c);
         let (x1, m1) = (x0 + k1 * (0.5 * dt_s), m0 + l1 * (0.5 * dt_s));
-        let k2 = self.derivative(&x1, &m1, dist);
+        let k2 = self.derivative_in(&x1, &m1, dist);
         let l2 = self.motor_rate(&m1, c);
         let (x2, m2) = (x0 + k2 * (0.5 * dt_s), m0 + l2 * (0.5 * dt_s));
-        let k3 = self.derivative(&x2, &m2, dist);
+        let k3 = self.derivative_in(&x2, &m2, dist);
         let l3 = self.motor_rate(&m2, c);
         let (x3, m3) = (x0 + k3 * dt_s, m0 + l3 * dt_s);
-        let k4 = self.derivative(&x3, &m3, dist);
+        let k4 = self.derivative_in(&x3, &m3, dist);
         let l4 = self.motor_rate(&m3, c);
         QuadState {
             x: x0 + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (dt_s / 6.0),
@@ -228,6 +353,7 @@ impl QuadModel {
             &StepInput {
                 pwm_cmd: cmd.pwm,
                 disturbance_ned_n,
+                ..Default::default()
             },
             dt_s,
         );

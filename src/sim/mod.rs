@@ -141,6 +141,8 @@ struct Plant {
     sensors: Sensors,
     rng: ChaCha8Rng,
     step_index: u64,
+    /// The mean wind and its turbulence (their own random stream).
+    wind: crate::dynamics::wind::Wind,
 }
 
 /// The software camera: the renderer, the frame clock and the frames in flight to the
@@ -267,6 +269,11 @@ impl Sim {
             plant: Plant {
                 sensors: Sensors::seeded(models.sensors.clone(), s.seed),
                 rng: ChaCha8Rng::seed_from_u64(s.seed ^ 0x0074_6167_6c6f_6f70),
+                wind: crate::dynamics::wind::Wind::new(
+                s.wind,
+                s.seed ^ 0x0077_696e_6421,
+                -s.quad.start_ned_m[2],
+            ),
                 model,
                 quad,
                 robot,
@@ -552,9 +559,37 @@ impl Sim {
         self.apply_finished_commands(t);
         self.fuse_arrived(t, obs);
         self.capture_due_frame(t, obs, worker)?;
-        let dist = self.scenario.disturbance_at(t);
-        self.imu_and_command(t, &dist, obs);
-        self.integrate(t, dist)
+        let air = self.air_at(t);
+        self.imu_and_command(t, &air, obs);
+        self.integrate(t, air)
+    }
+
+    /// The step's disturbance force, wind and the surfaces under the rotors (motor command
+    /// filled in by [`Sim::integrate`]).
+    fn air_at(&mut self, t: f64) -> crate::dynamics::StepInput {
+        let mut input = crate::dynamics::StepInput {
+            disturbance_ned_n: self.scenario.disturbance_at(t),
+            ..Default::default()
+        };
+        let p = &mut self.plant;
+        if !p.model.aero.is_full() {
+            return input;
+        }
+        let q = &p.quad;
+        input.wind_ned_mps = p.wind.step(self.scenario.dt_s, -q.x[crate::dynamics::PD]);
+        let plate = crate::dynamics::contact::Plate {
+            height_m: self.models.target.plate_height_m,
+            size_m: self.models.target.plate_size_m,
+        };
+        let e = q.euler();
+        let r = crate::frames::vehicle_from_body(e.x, e.y, e.z);
+        let hubs = crate::dynamics::quad::rotor_hubs_body_m(p.model.arm_length_m);
+        for (i, h) in hubs.iter().enumerate() {
+            let hub = q.position_ned() + r * h;
+            input.surface_pd_m[i] =
+                crate::dynamics::contact::surface_below(hub.x, hub.y, &p.robot.state, &plate).1;
+        }
+        input
     }
 
     /// The frame on the worker comes back when its result is due, or before the next
@@ -622,12 +657,19 @@ impl Sim {
     }
 
     /// The IMU sample due at `t`: the filter's prediction, the controller and the log row.
-    fn imu_and_command(&mut self, t: f64, dist: &Vector3<f64>, obs: &mut dyn SimObserver) {
+    fn imu_and_command(
+        &mut self,
+        t: f64,
+        air: &crate::dynamics::StepInput,
+        obs: &mut dyn SimObserver,
+    ) {
+        // What the accelerometer feels beyond the nominal thrust: gusts, drag, ground effect.
+        let dist = self.plant.model.external_force_ned(&self.plant.quad, air);
         let Some(imu) = self.plant.sensors.imu(
             t,
             &self.plant.model,
             &self.plant.quad,
-            dist,
+            &dist,
             &mut self.plant.rng,
         ) else {
             return;
@@ -711,7 +753,7 @@ impl Sim {
     }
 
     /// Integrates the truth to `t + dt` under the last command.
-    fn integrate(&mut self, t: f64, dist: Vector3<f64>) -> Result<(), ChainError> {
+    fn integrate(&mut self, t: f64, air: crate::dynamics::StepInput) -> Result<(), ChainError> {
         let dt = self.scenario.dt_s;
         let p = &mut self.plant;
         p.robot.step(t, dt);
@@ -719,7 +761,7 @@ impl Sim {
             &p.quad,
             &crate::dynamics::StepInput {
                 pwm_cmd: self.plant_cmd.pwm,
-                disturbance_ned_n: dist,
+                ..air
             },
             dt,
         );

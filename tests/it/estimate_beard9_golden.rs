@@ -1,6 +1,7 @@
 //! Golden identity of Beard's 9-state filter: with `model = "beard9"` and the reference's
 //! sensor figures (`tests/golden/`), the closed loop reproduces, bit for bit, the log of the
-//! dedicated 9-state implementation that the filter generic over its state layout replaces.
+//! dedicated 9-state implementation that the filter generic over its state layout replaces,
+//! on the reference's drag-free airframe.
 //!
 //! The expected hashes are FNV-1a 64 of that implementation's `log.csv` (git commit 34eaf95,
 //! `tagloop sim --scenario NAME --duration 4 --no-video --out DIR`); two short scenarios keep
@@ -22,6 +23,7 @@ fn golden(name: &str, expected: u64) {
     s.settle_s = s.settle_s.min(2.0);
     s.models.sensors = Some(dir.join("sensors_seed.toml"));
     s.models.estimator = Some(dir.join("estimator_beard9.toml"));
+    s.models.airframe = Some(crate::support::golden::reference_airframe());
     let res = sim::run(s, SimOptions::default()).expect("sim");
     let tmp =
         std::env::temp_dir().join(format!("tagloop_golden_{}_{name}.csv", std::process::id()));

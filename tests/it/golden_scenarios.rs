@@ -9,9 +9,11 @@
 //! consistency record, and one row per simulated second with the running hash up to that
 //! row, so a mismatch names the second in which the runs part.
 //!
+//! Every run flies the reference's drag-free airframe (`models/airframe-reference.toml`).
+//!
 //! `TAGLOOP_BLESS=1 cargo test --test it golden_scenarios` rewrites them.
 
-use crate::support::golden::{check, csv_line, Fnv};
+use crate::support::golden::{check, csv_line, reference_airframe, Fnv};
 use tagloop::sim::{self, LogRow, Scenario, SimOptions, SimResult, EMBEDDED_SCENARIOS};
 
 /// Every value of a log row, in `output::csv_header`'s order plus the flags the CSV leaves out.
@@ -107,6 +109,7 @@ fn golden_text(label: &str, res: &SimResult) -> String {
 
 fn scenario(name: &str, detector: Option<&str>, duration_s: Option<f64>) -> Scenario {
     let mut s = Scenario::resolve(name).expect("embedded scenario");
+    s.models.airframe = Some(reference_airframe());
     if let Some(d) = detector {
         s.detector.name = d.parse().expect("detector name");
     }

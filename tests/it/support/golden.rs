@@ -100,3 +100,10 @@ fn first_difference(a: &str, b: &str) -> (usize, usize, String, String) {
         }
     }
 }
+
+/// The reference's drag-free airframe with instantaneous motors
+/// (`models/airframe-reference.toml`): every golden run pins it, so that the goldens keep
+/// proving Beard's model bit for bit whatever the shipped airframe's air.
+pub fn reference_airframe() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/airframe-reference.toml")
+}
