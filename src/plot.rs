@@ -464,3 +464,118 @@ pub fn write_gif(path: &Path, frames: &[RgbImage], delay_ms: u32) -> Result<(), 
     }
     Ok(())
 }
+
+/// One cell of [`heat_maps`]: its value on each map (NaN: no data, drawn grey) and a label
+/// written in it on every map.
+pub struct HeatCell {
+    /// Value on the first and second map.
+    pub values: [f64; 2],
+    /// Text in the cell (failure marks).
+    pub label: String,
+}
+
+/// Colour of `v` on a white-to-blue scale over `[lo, hi]` (`invert`: blue at `lo`).
+fn heat_color(v: f64, lo: f64, hi: f64, invert: bool) -> RGBColor {
+    if !v.is_finite() {
+        return RGBColor(200, 200, 200);
+    }
+    let mut t = ((v - lo) / (hi - lo)).clamp(0.0, 1.0);
+    if invert {
+        t = 1.0 - t;
+    }
+    let mix = |a: f64, b: f64| (a + (b - a) * t).round() as u8;
+    RGBColor(mix(255.0, 8.0), mix(255.0, 81.0), mix(255.0, 156.0))
+}
+
+/// Two heat maps side by side over the grid `xs` x `ys` (cells in `(y, x)` row-major order),
+/// each with its `(name, lo, hi)` colour range; the first map is blue at `hi` (a rate: more
+/// is better), the second blue at `lo` (an error). Every cell shows its value and label.
+pub fn heat_maps(
+    path: &Path,
+    title: &str,
+    x: (&str, &[f64]),
+    y: (&str, &[f64]),
+    cells: &[HeatCell],
+    maps: [(&str, f64, f64); 2],
+) -> Result<(), PlotError> {
+    ensure_font();
+    let (nx, ny) = (x.1.len(), y.1.len());
+    if nx == 0 || ny == 0 || cells.len() != nx * ny {
+        return Err(draw_err(path, "heat map: empty grid or cells not nx x ny"));
+    }
+    let root = BitMapBackend::new(path, (1400, 640)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| draw_err(path, e))?;
+    let root = root
+        .titled(title, ("sans-serif", 18))
+        .map_err(|e| draw_err(path, e))?;
+    let areas = root.split_evenly((1, 2));
+    let fmt = |v: f64| {
+        let s = format!("{v:.3}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    };
+    for (m, area) in areas.iter().enumerate() {
+        let (name, lo, hi) = maps[m];
+        let mut chart = ChartBuilder::on(area)
+            .caption(name, ("sans-serif", 18))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(-0.5..nx as f64 - 0.5, -0.5..ny as f64 - 0.5)
+            .map_err(|e| draw_err(path, e))?;
+        let xl = |v: &f64| {
+            let i = v.round();
+            if (v - i).abs() < 1e-9 && i >= 0.0 && (i as usize) < nx {
+                fmt(x.1[i as usize])
+            } else {
+                String::new()
+            }
+        };
+        let yl = |v: &f64| {
+            let i = v.round();
+            if (v - i).abs() < 1e-9 && i >= 0.0 && (i as usize) < ny {
+                fmt(y.1[i as usize])
+            } else {
+                String::new()
+            }
+        };
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .x_labels(nx.min(20))
+            .y_labels(ny.min(20))
+            .x_label_formatter(&xl)
+            .y_label_formatter(&yl)
+            .x_desc(x.0)
+            .y_desc(y.0)
+            .draw()
+            .map_err(|e| draw_err(path, e))?;
+        for (k, c) in cells.iter().enumerate() {
+            let (ix, iy) = ((k % nx) as f64, (k / nx) as f64);
+            let v = c.values[m];
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(ix - 0.5, iy - 0.5), (ix + 0.5, iy + 0.5)],
+                    heat_color(v, lo, hi, m == 1).filled(),
+                )))
+                .map_err(|e| draw_err(path, e))?;
+            let text = if v.is_finite() {
+                format!("{v:.2}")
+            } else {
+                "-".into()
+            };
+            let dark = heat_color(v, lo, hi, m == 1).0 < 110;
+            let color = if dark { WHITE } else { BLACK };
+            for (j, line) in [text, c.label.clone()].iter().enumerate() {
+                chart
+                    .draw_series(std::iter::once(Text::new(
+                        line.clone(),
+                        (ix - 0.35, iy + 0.2 - 0.3 * j as f64),
+                        ("sans-serif", 14).into_font().color(&color),
+                    )))
+                    .map_err(|e| draw_err(path, e))?;
+            }
+        }
+    }
+    root.present().map_err(|e| draw_err(path, e))?;
+    Ok(())
+}

@@ -61,12 +61,16 @@ pub struct MergeArgs {
     /// Merged file (default DIR/merged.parquet).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Replace an existing merged file.
+    /// Replace an existing merged file (and landing_envelope.png).
     #[arg(long)]
     pub force: bool,
     /// Print one JSON object instead of the summary.
     #[arg(long)]
     pub json: bool,
+    /// The two swept parameters the landing envelope is drawn over, `X,Y` (default: the
+    /// first two swept parameters of a landing batch; docs/landing.md).
+    #[arg(long, value_name = "X,Y")]
+    pub envelope: Option<String>,
 }
 
 /// A progress bar on a terminal (stderr), nothing in batch jobs or with `--json`.
@@ -210,12 +214,24 @@ fn merge(a: MergeArgs) -> anyhow::Result<ExitCode> {
         "{} exists (pass --force to replace it)",
         out.display()
     );
+    let png = out
+        .parent()
+        .unwrap_or(std::path::Path::new("."))
+        .join("landing_envelope.png");
     let m = results::merge(&a.dir, &out)?;
     let complete = m.missing.is_empty() && m.duplicates.is_empty();
+    let envelope = landing_envelope(&m, a.envelope.as_deref(), &png, a.force)?;
     if a.json {
-        println!("{}", results::merge_json(&m, &out));
+        let mut v = results::merge_json(&m, &out);
+        if let Some(e) = &envelope {
+            v["landing_envelope"] = envelope_json(e, &png);
+        }
+        println!("{v}");
     } else {
         print!("{}", results::merge_text(&m, &out, &a.dir));
+        if let Some(e) = &envelope {
+            print!("{}", envelope_text(e, &png));
+        }
     }
     // Incomplete or duplicated batches are written but reported with a failing status.
     Ok(if complete {
@@ -223,6 +239,135 @@ fn merge(a: MergeArgs) -> anyhow::Result<ExitCode> {
     } else {
         ExitCode::from(2)
     })
+}
+
+/// The landing envelope of a merged landing batch over `axes` (`X,Y`), drawn to `png`;
+/// `None` for a batch that is not a swept landing batch and names no axes.
+#[cfg(feature = "parquet")]
+fn landing_envelope(
+    m: &results::Merged,
+    axes: Option<&str>,
+    png: &std::path::Path,
+    force: bool,
+) -> anyhow::Result<Option<tagloop::sim::envelope::Envelope>> {
+    use tagloop::sim::results::PARAM_PREFIX;
+    let params: Vec<String> = m
+        .table
+        .column_names()
+        .iter()
+        .filter_map(|n| n.strip_prefix(PARAM_PREFIX).map(str::to_string))
+        .collect();
+    let (x, y) = match axes {
+        Some(s) => {
+            let (x, y) = s.split_once(',').ok_or_else(|| {
+                anyhow::anyhow!("--envelope {s}: give two swept parameters as X,Y")
+            })?;
+            for p in [x, y] {
+                anyhow::ensure!(
+                    params.iter().any(|q| q == p),
+                    "--envelope {s}: `{p}` is not a swept parameter of this batch (swept: {})",
+                    params.join(", ")
+                );
+            }
+            (x.to_string(), y.to_string())
+        }
+        None if m.table.column("landed").is_some() && !params.is_empty() => {
+            let x = params[0].clone();
+            let y = params.get(1).cloned().unwrap_or_else(|| x.clone());
+            (x, y)
+        }
+        None => return Ok(None),
+    };
+    anyhow::ensure!(
+        force || !png.exists(),
+        "{} exists (pass --force to replace it)",
+        png.display()
+    );
+    let e = tagloop::sim::envelope::Envelope::of(&m.table, &x, &y)
+        .map_err(|why| anyhow::anyhow!("landing envelope over {x}, {y}: {why}"))?;
+    // Drawn to a temporary name, then renamed: a killed merge leaves no complete-looking
+    // figure.
+    let tmp = png.with_extension("png.part");
+    e.draw(
+        &tmp,
+        &format!("{}: landing envelope", m.parts[0].1.scenario),
+    )?;
+    std::fs::rename(&tmp, png).with_context(|| format!("{}", png.display()))?;
+    Ok(Some(e))
+}
+
+#[cfg(feature = "parquet")]
+fn envelope_json(e: &tagloop::sim::envelope::Envelope, png: &std::path::Path) -> serde_json::Value {
+    let edge: Vec<serde_json::Value> = e
+        .edge_along_x()
+        .into_iter()
+        .map(|(y, edge)| {
+            serde_json::json!({
+                e.y_param.as_str(): y,
+                "edge": edge.map(|(x, c)| serde_json::json!({
+                    e.x_param.as_str(): x,
+                    "cause": c.map(|c| c.name()),
+                })),
+            })
+        })
+        .collect();
+    serde_json::json!({
+        "png": png.display().to_string(),
+        "x": e.x_param,
+        "y": e.y_param,
+        "cells": e.cells,
+        "edge_landed_rate": tagloop::sim::envelope::EDGE_LANDED_RATE,
+        "edge_along_x": edge,
+    })
+}
+
+#[cfg(feature = "parquet")]
+fn envelope_text(e: &tagloop::sim::envelope::Envelope, png: &std::path::Path) -> String {
+    use std::fmt::Write;
+    let mut s = format!(
+        "  landing envelope over {} x {} ({} cells) -> {}\n",
+        e.x_param,
+        e.y_param,
+        e.cells.len(),
+        png.display()
+    );
+    for c in &e.cells {
+        let f: Vec<String> = c
+            .failures
+            .iter()
+            .map(|(k, n)| format!("{n} {}", k.name()))
+            .collect();
+        let _ = writeln!(
+            s,
+            "    {} {:<8} {} {:<8} runs {:>4} landed {:>6.1} % err p95 {:>6.2} cm vz p95 {:.3} m/s {}",
+            e.x_param,
+            c.x,
+            e.y_param,
+            c.y,
+            c.runs,
+            100.0 * c.landed_rate,
+            100.0 * c.touchdown_error_p95_m,
+            c.touchdown_vz_p95_mps,
+            f.join(", ")
+        );
+    }
+    for (y, edge) in e.edge_along_x() {
+        let _ = match edge {
+            Some((x, c)) => writeln!(
+                s,
+                "    edge at {} = {y}: landed < 90 % from {} = {x} ({})",
+                e.y_param,
+                e.x_param,
+                c.map_or("no failure cause", |c| c.name())
+            ),
+            None => writeln!(
+                s,
+                "    edge at {} = {y}: none (>= 90 % everywhere)",
+                e.y_param
+            ),
+        };
+    }
+    s
 }
 
 #[cfg(feature = "parquet")]

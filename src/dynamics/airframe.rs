@@ -135,7 +135,12 @@ impl Validate for Airframe {
         params::non_negative("motor_mass_kg", self.motor_mass_kg)?;
         params::positive("k1_n", self.k1_n)?;
         params::positive("k2_nm", self.k2_nm)?;
-        params::in_range("motor_time_constant_s", self.motor_time_constant_s, 0.0, 1.0)?;
+        params::in_range(
+            "motor_time_constant_s",
+            self.motor_time_constant_s,
+            0.0,
+            1.0,
+        )?;
         params::in_range(
             "motor_time_constant_down_s",
             self.motor_time_constant_down_s,

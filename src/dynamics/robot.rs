@@ -151,6 +151,31 @@ impl Profile {
 }
 
 impl Profile {
+    /// The speed the profile cruises at: its `speed_mps`, a scripted table's settled speed
+    /// (0 for a table that never settles), 0 standing still.
+    pub fn cruise_speed(&self) -> f64 {
+        match self {
+            Profile::Stationary => 0.0,
+            Profile::Line { speed_mps }
+            | Profile::Circle { speed_mps, .. }
+            | Profile::Figure8 { speed_mps, .. }
+            | Profile::StopAndGo { speed_mps, .. } => *speed_mps,
+            Profile::Scripted {
+                initial_speed_mps,
+                table,
+            } => {
+                if table.last().is_some_and(|r| r[1] != 0.0) {
+                    return 0.0;
+                }
+                *initial_speed_mps
+                    + table
+                        .windows(2)
+                        .map(|w| w[0][1] * (w[1][0] - w[0][0]))
+                        .sum::<f64>()
+            }
+        }
+    }
+
     /// The same profile driven at cruise speed `v_mps` (a sweep's `robot_speed_mps`): the
     /// speed of `line`, `circle`, `figure8` and `stop_and_go` is replaced (the circle keeps its
     /// radius, so the yaw rate scales with the speed); a `scripted` table keeps its times and

@@ -139,8 +139,7 @@ impl DrydenScales {
         if axis == 0 {
             s * s * 2.0 * l / (std::f64::consts::PI * v_mps) / (1.0 + x * x)
         } else {
-            s * s * l / (std::f64::consts::PI * v_mps) * (1.0 + 3.0 * x * x)
-                / (1.0 + x * x).powi(2)
+            s * s * l / (std::f64::consts::PI * v_mps) * (1.0 + 3.0 * x * x) / (1.0 + x * x).powi(2)
         }
     }
 }
@@ -421,7 +420,10 @@ mod tests {
             // is ~sqrt(2 / 850) = 4.9 % of sigma^2, and 25 % is five of those.
             let var = series[axis].iter().map(|v| v * v).sum::<f64>() / n as f64;
             let s2 = sc.sigma_mps[axis].powi(2);
-            assert!((var / s2 - 1.0).abs() < 0.25, "axis {axis}: var {var} vs {s2}");
+            assert!(
+                (var / s2 - 1.0).abs() < 0.25,
+                "axis {axis}: var {var} vs {s2}"
+            );
         }
     }
 

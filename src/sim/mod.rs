@@ -9,6 +9,8 @@
 
 pub mod batch;
 mod command;
+#[cfg(feature = "parquet")]
+pub mod envelope;
 use command::RawState;
 mod frame;
 pub mod landing;
@@ -270,10 +272,10 @@ impl Sim {
                 sensors: Sensors::seeded(models.sensors.clone(), s.seed),
                 rng: ChaCha8Rng::seed_from_u64(s.seed ^ 0x0074_6167_6c6f_6f70),
                 wind: crate::dynamics::wind::Wind::new(
-                s.wind,
-                s.seed ^ 0x0077_696e_6421,
-                -s.quad.start_ned_m[2],
-            ),
+                    s.wind,
+                    s.seed ^ 0x0077_696e_6421,
+                    -s.quad.start_ned_m[2],
+                ),
                 model,
                 quad,
                 robot,

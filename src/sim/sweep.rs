@@ -18,6 +18,8 @@
 
 use super::batch::run_seed;
 use super::{Models, Scenario};
+use crate::dynamics::wind::Turbulence;
+use crate::dynamics::Profile;
 use crate::params::{FieldError, ParamError, Validate};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -53,6 +55,27 @@ pub const PARAMETERS: &[(&str, &str)] = &[
     (
         "wind_down_n",
         "constant wind force along down over the whole run, N",
+    ),
+    (
+        "wind_speed_mps",
+        "scenario wind.speed_mps: mean wind, m/s (felt with airframe [aero] model = \"full\")",
+    ),
+    (
+        "wind_from_deg",
+        "scenario wind.from_deg: where the mean wind blows from, deg clockwise from north",
+    ),
+    (
+        "turbulence",
+        "scenario wind.turbulence, Dryden (MIL-F-8785C): 0 none, 1 light, 2 moderate, 3 severe",
+    ),
+    (
+        "robot_path",
+        "robot path at the trajectory's cruise speed, from rest at 0.5 m/s^2: 0 straight, \
+         1 turning at 0.3 rad/s, 2 braking stop-and-go (go 3 s, stop 2 s, 1.5 m/s^2)",
+    ),
+    (
+        "sensor_set",
+        "0 the shipped sensors and camera, 1 datasets/imperfect's sensors.toml and camera.toml",
     ),
     (
         "read_noise_dn",
@@ -324,7 +347,9 @@ impl Sweep {
         scenario: &mut Scenario,
         models: &mut Models,
     ) -> Result<(), SweepError> {
-        for (name, v) in values {
+        // The path is laid at the cruise speed the other parameters (robot_speed_mps) leave.
+        let (path, rest): (Vec<_>, Vec<_>) = values.iter().partition(|(n, _)| n == "robot_path");
+        for (name, v) in rest.into_iter().chain(path) {
             let refuse = |e: FieldError| SweepError::Invalid {
                 path: self.path.clone(),
                 run,
@@ -344,6 +369,46 @@ impl Sweep {
         }
         Ok(())
     }
+}
+
+/// `datasets/imperfect`'s IMU and sonar (every imperfection on), for `sensor_set = 1`.
+const IMPERFECT_SENSORS: &str = include_str!("../../datasets/imperfect/sensors.toml");
+/// `datasets/imperfect`'s lens (EuRoC-like distortion), for `sensor_set = 1`.
+const IMPERFECT_CAMERA: &str = include_str!("../../datasets/imperfect/camera.toml");
+
+/// Yaw rate of the turning path, rad/s.
+pub const TURN_RATE_RADPS: f64 = 0.3;
+/// Acceleration of the paths' start from rest, m/s^2 (as `land-moving`).
+const PATH_ACCEL_MPS2: f64 = 0.5;
+
+/// The sweep's robot paths at cruise speed `v_mps`: 0 straight, 1 turning at
+/// [`TURN_RATE_RADPS`], 2 stop-and-go; the first two from rest at 0.5 m/s^2.
+fn robot_path(code: u32, v_mps: f64) -> Result<Profile, FieldError> {
+    let ramp_s = v_mps.abs() / PATH_ACCEL_MPS2;
+    let accel = PATH_ACCEL_MPS2.copysign(v_mps);
+    let scripted = |u2: f64| {
+        let table = if ramp_s > 0.0 {
+            vec![[0.0, accel, u2], [ramp_s, 0.0, u2]]
+        } else {
+            vec![[0.0, 0.0, u2]]
+        };
+        Profile::Scripted {
+            initial_speed_mps: 0.0,
+            table,
+        }
+    };
+    let p = match code {
+        0 => scripted(0.0),
+        1 => scripted(TURN_RATE_RADPS),
+        _ => Profile::StopAndGo {
+            speed_mps: v_mps.max(0.0),
+            accel_mps2: 1.5,
+            go_s: 3.0,
+            stop_s: 2.0,
+        },
+    };
+    p.validate()?;
+    Ok(p)
 }
 
 fn whole(name: &str, v: f64, lo: f64, hi: f64) -> Result<u32, FieldError> {
@@ -384,6 +449,36 @@ fn apply_one(name: &str, v: f64, s: &mut Scenario, m: &mut Models) -> Result<(),
         "wind_north_n" => wind(s, 0),
         "wind_east_n" => wind(s, 1),
         "wind_down_n" => wind(s, 2),
+        "wind_speed_mps" => s.wind.speed_mps = v,
+        "wind_from_deg" => s.wind.from_deg = v,
+        "turbulence" => {
+            s.wind.turbulence = Turbulence::from_code(v).ok_or_else(|| {
+                FieldError::new(
+                    "wind.turbulence",
+                    format!("{v} is not a level code (0 none, 1 light, 2 moderate, 3 severe)"),
+                )
+            })?
+        }
+        "robot_path" => {
+            let code = whole("robot_path", v, 0.0, 2.0)?;
+            s.robot.trajectory = robot_path(code, s.robot.trajectory.cruise_speed())?;
+        }
+        "sensor_set" => match whole("sensor_set", v, 0.0, 1.0)? {
+            0 => {}
+            _ => {
+                let sensors = Path::new("<embedded>/datasets/imperfect/sensors.toml");
+                m.sensors = crate::params::parse(IMPERFECT_SENSORS, sensors)
+                    .map_err(|e| FieldError::new("sensor_set", e.to_string()))?;
+                let camera = Path::new("<embedded>/datasets/imperfect/camera.toml");
+                let c: crate::camera::CameraParams = crate::params::parse(IMPERFECT_CAMERA, camera)
+                    .map_err(|e| FieldError::new("sensor_set", e.to_string()))?;
+                let c = match s.camera.resolution {
+                    Some([w, h]) => c.with_resolution(w, h),
+                    None => c,
+                };
+                m.camera = if s.camera.noise { c } else { c.without_noise() };
+            }
+        },
         "read_noise_dn" => {
             m.camera.sensor.read_noise.enabled = true;
             m.camera.sensor.read_noise.sigma_dn = v;
@@ -484,7 +579,7 @@ mod tests {
     fn every_parameter_applies() {
         for (name, _) in PARAMETERS {
             // Hover's robot stands still, which `robot_speed_mps` refuses (its own test).
-            let base = if *name == "robot_speed_mps" {
+            let base = if matches!(*name, "robot_speed_mps" | "robot_path") {
                 "land-moving"
             } else {
                 "hover"
@@ -498,6 +593,9 @@ mod tests {
                 "latency_s" => 0.05,
                 "tag_size_m" => 0.2,
                 "robot_speed_mps" => 1.5,
+                "wind_speed_mps" => 3.0,
+                "turbulence" | "sensor_set" => 1.0,
+                "robot_path" => 1.0,
                 "gains.zeta" => 0.8,
                 "gains.bandwidth_separation" => 6.0,
                 "gains.ki_ratio" => 0.05,

@@ -149,7 +149,10 @@ fn drag_gives_the_terminal_velocity_of_its_formula() {
     for _ in 0..60_000 {
         s = m.rk4_step(&s, &input, 1e-3);
     }
-    let (d, c) = (a.aero.rotor_drag_n_per_mps[0], a.aero.frame_drag_n_per_mps2[0]);
+    let (d, c) = (
+        a.aero.rotor_drag_n_per_mps[0],
+        a.aero.frame_drag_n_per_mps2[0],
+    );
     let v_t = (-d + (d * d + 4.0 * c * push_n).sqrt()) / (2.0 * c);
     // 60 s is > 20 time constants m / (D + 2 c v) of the approach: the residual is below 1e-6.
     assert!(
@@ -209,7 +212,10 @@ fn ground_effect_matches_cheeseman_bennett_over_ground_and_plate() {
             };
             let expected = 1.0 / (1.0 - (r / (4.0 * z)).powi(2));
             let ge = m.ground_effect(&s.x, &input.surface_pd_m);
-            assert!((ge - Vector4::repeat(expected)).abs().max() < 1e-15, "{label}");
+            assert!(
+                (ge - Vector4::repeat(expected)).abs().max() < 1e-15,
+                "{label}"
+            );
             // w' = g - k1 sum(delta) ratio / m: at hover PWM, w' = g (1 - ratio).
             let dx = m.derivative_in(&s.x, &s.motors, &input);
             let ratio = 1.0 - dx[W] / a.gravity_mps2;
