@@ -61,8 +61,8 @@ pub enum ReplayError {
         /// The path given.
         path: PathBuf,
     },
-    /// The source path is not a directory.
-    #[error("{path}: not a directory (a source is `render`, a recorded sequence directory or a directory of PNG images)")]
+    /// The source path is neither a directory nor a ROS 2 bag file.
+    #[error("{path}: neither a directory nor a ROS 2 bag by its content (a source is `render`, a recorded sequence directory, a directory of PNG images, a rosbag2 folder, or an MCAP or sqlite3 bag file)")]
     NotADirectory {
         /// The path given.
         path: PathBuf,
@@ -147,8 +147,14 @@ pub fn classify_source(arg: &str) -> Result<SourceKind, ReplayError> {
         return Err(ReplayError::NotFound { path });
     }
     if path.is_file() || path.join(crate::dataset::read::ROSBAG2_METADATA).is_file() {
-        if crate::dataset::detect_input(&path)?.is_bag() {
-            return Ok(SourceKind::Bag(path));
+        match crate::dataset::detect_input(&path) {
+            Ok(kind) if kind.is_bag() => return Ok(SourceKind::Bag(path)),
+            Ok(_) => {}
+            // A file that is no bag: the error lists every kind of source, images included.
+            Err(crate::dataset::DatasetError::Unrecognized { .. }) if path.is_file() => {
+                return Err(ReplayError::NotADirectory { path })
+            }
+            Err(e) => return Err(e.into()),
         }
     }
     if !path.is_dir() {

@@ -75,7 +75,7 @@ fn vector_metrics_are_lists_named_in_the_metadata_and_no_column_is_null_by_type(
         .filter(|(_, c)| (0..t.rows()).all(|i| is_null(c, i)))
         .map(|(n, _)| n.as_str())
         .collect();
-    assert_eq!(all_null, ["nan_first_t_s", "nan_first_cause"]);
+    assert_eq!(all_null, ["nan_first_cause", "nan_first_t_s"]);
 
     let b = ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(&part).unwrap()).unwrap();
     let md = b.metadata();
@@ -109,9 +109,9 @@ s = t.schema
 assert str(s.field("nees_by_state").type) == "list<item: double>", s.field("nees_by_state").type
 names = json.loads(pq.read_metadata(p).metadata[b"tagloop.nees_by_state.names"])
 assert all(len(v) == len(names) for v in t.column("nees_by_state").to_pylist())
-n = duckdb.sql(f"SELECT count(*) FROM (SELECT unnest(gyro_bias_est) FROM '{p}')").fetchone()[0]
+n = duckdb.sql(f"SELECT count(*) FROM (SELECT unnest(gyro_bias_est) FROM '{p}')").fetchall()[0][0]
 assert n == 3 * t.num_rows, n
-lo, hi = duckdb.sql(f"SELECT nees_bounds[1], nees_bounds[2] FROM '{p}' LIMIT 1").fetchone()
+lo, hi = duckdb.sql(f"SELECT nees_bounds[1], nees_bounds[2] FROM '{p}' LIMIT 1").fetchall()[0]
 assert 0 < lo < hi, (lo, hi)
 print("ok")
 "#;

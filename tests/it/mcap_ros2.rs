@@ -263,9 +263,15 @@ fn bag_in_ros_frames_evaluates_like_its_euroc_twin() {
     let bag = dir.path().join("ros_frames.mcap");
     write_bag(&bag, &out, None);
 
-    let (res, summary) =
-        evaluate_bag(&bag, &flags(), &EvalOptions::default(), &mut NoEvalObserver).unwrap();
-    assert_same_metrics(&euroc_report(), &res.report);
+    // The same filter on both sides: the bag's IMU covariances come back as densities at the
+    // stamps' median rate, 2.1 % from the sample's sensor.yaml (see the export round trip).
+    let same = EvalOptions {
+        estimator: Some(tagloop::estimate::EstimatorParams::default()),
+        ..Default::default()
+    };
+    let (res, summary) = evaluate_bag(&bag, &flags(), &same, &mut NoEvalObserver).unwrap();
+    let seq = Sequence::open(sample_dir()).unwrap();
+    assert_same_metrics(&evaluate(&seq, &same).unwrap().report, &res.report);
     assert_eq!(
         summary.camera_mount,
         "tf_static base_link <- camera_optical_frame"

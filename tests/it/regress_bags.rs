@@ -44,13 +44,22 @@ fn flags() -> ImportOptions {
     }
 }
 
+/// One filter for both sides of a comparison: a bag written by another tool states no IMU
+/// noise (zero covariances), while the sample's sensor.yaml states its densities.
+fn same_filter() -> EvalOptions {
+    EvalOptions {
+        estimator: Some(tagloop::estimate::EstimatorParams::default()),
+        ..Default::default()
+    }
+}
+
 fn euroc_report() -> EvalReport {
     let seq = Sequence::open(sample()).unwrap();
-    evaluate(&seq, &EvalOptions::default()).unwrap().report
+    evaluate(&seq, &same_filter()).unwrap().report
 }
 
 fn bag_report(bag: &Path, opts: &ImportOptions) -> EvalReport {
-    evaluate_bag(bag, opts, &EvalOptions::default(), &mut NoEvalObserver)
+    evaluate_bag(bag, opts, &same_filter(), &mut NoEvalObserver)
         .unwrap_or_else(|e| panic!("{}: {e}", bag.display()))
         .0
         .report

@@ -29,10 +29,17 @@ fn land_touches_down_on_the_plate_centre() {
         "error {} m",
         l.touchdown_error_m
     );
-    // The final segment's 0.2 m/s, give or take the rate loop's error.
+    // Drag-free, the touchdown is the final segment's 0.2 m/s, give or take the rate loop's
+    // error. In the shipped air, ground effect adds thrust in the last rotor radius over the
+    // plate: it can only slow the touchdown, never reverse it.
+    let mut still = land("land");
+    still.models.airframe = Some(crate::support::golden::reference_airframe());
+    let r = sim::run(still, SimOptions::default()).expect("drag-free sim");
+    let vz_ref = landing_of(&r).touchdown_vz_mps;
+    assert!((vz_ref - 0.2).abs() < 0.05, "drag-free vz {vz_ref}");
     assert!(
-        (l.touchdown_vz_mps - 0.2).abs() < 0.05,
-        "vz {}",
+        l.touchdown_vz_mps > 0.0 && l.touchdown_vz_mps < vz_ref,
+        "vz {} m/s in ground effect, {vz_ref} m/s drag-free",
         l.touchdown_vz_mps
     );
     assert!(l.touchdown_vh_mps < 0.1, "vh {}", l.touchdown_vh_mps);
