@@ -193,7 +193,8 @@ pub fn run(a: LiveArgs) -> anyhow::Result<ExitCode> {
         }
     };
     let summary = tagloop::live::run(&opts, &stop, &mut on_frame)?;
-    drop(on_frame);
+    // The summary below prints through its own handle.
+    drop(out);
     if json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {

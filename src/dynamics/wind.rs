@@ -65,13 +65,15 @@ impl Turbulence {
 
     /// The level of a sweep's `turbulence` code (0 none, 1 light, 2 moderate, 3 severe).
     pub fn from_code(code: f64) -> Option<Self> {
-        match code {
-            c if c == 0.0 => Some(Turbulence::None),
-            c if c == 1.0 => Some(Turbulence::Light),
-            c if c == 2.0 => Some(Turbulence::Moderate),
-            c if c == 3.0 => Some(Turbulence::Severe),
-            _ => None,
-        }
+        [
+            Turbulence::None,
+            Turbulence::Light,
+            Turbulence::Moderate,
+            Turbulence::Severe,
+        ]
+        .into_iter()
+        .zip([0.0, 1.0, 2.0, 3.0])
+        .find_map(|(level, c)| (code == c).then_some(level))
     }
 }
 
@@ -242,6 +244,7 @@ impl Dryden {
         let n_u = self.normal();
         self.u = a_u * self.u + sc.sigma_mps[0] * (1.0 - a_u * a_u).sqrt() * n_u;
         let mut out = [self.u, 0.0, 0.0];
+        #[allow(clippy::needless_range_loop)] // `axis` also picks the filter state and scales.
         for axis in 1..3 {
             let l = sc.length_m[axis];
             let (phi, chol) = second_order_step(v / l, dt_s);
@@ -376,9 +379,9 @@ mod tests {
         for i in 0..n {
             let g = d.step(dt, h, wind.speed_mps);
             // Wind from the north: longitudinal is south (-n), lateral is west (-e).
-            series[0][i] = -g.x;
-            series[1][i] = -g.y;
-            series[2][i] = g.z;
+            for (s, v) in series.iter_mut().zip([-g.x, -g.y, g.z]) {
+                s[i] = v;
+            }
         }
         let sc = DrydenScales::low_altitude(h, wind.turbulence.w20_mps());
         // Bands from 2x the bin spacing (clear of the window's leakage at DC) to a fifth of
@@ -392,10 +395,10 @@ mod tests {
             k0 = (k0 + m).max(k0 * 3 / 2);
         }
         let rel_sd = (1.5 / (k_seg * m) as f64).sqrt();
-        for axis in 0..3 {
+        for (axis, x) in series.iter().enumerate() {
             let mut ratios = Vec::new();
             for ks in &bands {
-                let est = welch(&series[axis], dt, seg, ks);
+                let est = welch(x, dt, seg, ks);
                 let (mut e, mut t) = (0.0, 0.0);
                 for (k, v) in ks.iter().zip(&est) {
                     let omega = 2.0 * std::f64::consts::PI * *k as f64 / (seg as f64 * dt);

@@ -620,7 +620,7 @@ fn write_mcap(seq: &Sequence, path: &Path, opts: &ExportOptions) -> Result<Writt
         }
     }
     w.finish()?;
-    drop(put);
+    // `put` borrows `counts` and the stamps mutably; its last use ends that borrow.
     let topics = topic_list
         .into_iter()
         .map(|(topic, ty, latched)| {

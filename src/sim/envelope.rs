@@ -85,6 +85,10 @@ pub struct Cell {
     pub failures: BTreeMap<FailureCause, usize>,
 }
 
+/// One point of the envelope's edge: a y value and, where the landed rate drops under
+/// [`EDGE_LANDED_RATE`] along x, the first such x with that cell's most frequent failure.
+pub type EdgePoint = (f64, Option<(f64, Option<FailureCause>)>);
+
 /// The envelope over two swept parameters.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct Envelope {
@@ -196,7 +200,7 @@ impl Envelope {
 
     /// For each y value, the smallest x whose landed rate is under [`EDGE_LANDED_RATE`],
     /// with that cell's most frequent failure cause.
-    pub fn edge_along_x(&self) -> Vec<(f64, Option<(f64, Option<FailureCause>)>)> {
+    pub fn edge_along_x(&self) -> Vec<EdgePoint> {
         self.ys
             .iter()
             .enumerate()

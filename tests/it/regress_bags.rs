@@ -79,7 +79,10 @@ fn assert_same_metrics(what: &str, a: &EvalReport, b: &EvalReport) {
 type Msg = (String, String, String, u64, Vec<u8>);
 
 /// Every message of an MCAP file.
-fn read_mcap(path: &Path) -> (Vec<Msg>, Vec<(String, BTreeMap<String, String>)>) {
+/// A metadata record: its name and key-value pairs.
+type Metadata = (String, BTreeMap<String, String>);
+
+fn read_mcap(path: &Path) -> (Vec<Msg>, Vec<Metadata>) {
     let buf = std::fs::read(path).unwrap();
     let mut out = Vec::new();
     let s = scan(&buf, "bag", |m| {
