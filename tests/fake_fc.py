@@ -4,7 +4,16 @@ It replays a tagloop EuRoC sequence's IMU, ground truth and altimeter in real ti
 127.0.0.1 as HIGHRES_IMU, ATTITUDE_QUATERNION, LOCAL_POSITION_NED and DISTANCE_SENSOR,
 answers TIMESYNC requests, and logs every message tagloop sends as one JSON line on stdout.
 Its clock is the host's CLOCK_MONOTONIC plus --offset-ns, so a test can check tagloop's
-time alignment exactly. The replay starts when the first message from tagloop arrives.
+time alignment exactly. Each replayed message carries the autopilot-clock time of its
+recording instant (as an autopilot stamps a sample when it is taken, not when it is sent).
+
+The replay starts when the first message from tagloop arrives, or, with --start-on-stdin, at
+the host time of a line `{"start_host_ns": N}` on stdin: the recording's first frame instant
+is then host time N, so that a camera that released that frame at N (tagloop's image
+directory source) and the replayed IMU show the same recording instant at the same host time.
+In that mode it streams, as an autopilot that sends HIGHRES_IMU on request, only once tagloop
+has asked for it (SET_MESSAGE_INTERVAL); events whose instant is past by then go out at once,
+with their stamps.
 
 Faults: --corrupt N sends N HIGHRES_IMU frames with a broken CRC and N frames of a message
 id outside the common set; --silent-after S stops all streaming S seconds into the replay.
@@ -15,6 +24,7 @@ import csv
 import json
 import os
 import sys
+import threading
 import time
 
 os.environ["MAVLINK20"] = "1"
@@ -31,6 +41,15 @@ def rows(path):
         return [[float(x) for x in row] for row in r if row]
 
 
+def first_column(path):
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        r = csv.reader(f)
+        next(r)
+        return [int(row[0]) for row in r if row]
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seq", required=True)
@@ -39,6 +58,7 @@ def main():
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--corrupt", type=int, default=0)
     ap.add_argument("--silent-after", type=float, default=None)
+    ap.add_argument("--start-on-stdin", action="store_true")
     a = ap.parse_args()
 
     def fc_ns():
@@ -50,7 +70,22 @@ def main():
     alt = rows(os.path.join(m, "altimeter0", "data.csv"))
     events = [(r[0], 0, r) for r in imu] + [(r[0], 1, r) for r in gt] + [(r[0], 2, r) for r in alt]
     events.sort(key=lambda e: (e[0], e[1]))
-    t_rec0 = events[0][0]
+    frames = first_column(os.path.join(m, "cam0", "data.csv"))
+    # The recording instant that the replay's start maps to: the first frame's, else the first event's.
+    t_rec0 = min(frames) if frames else events[0][0]
+
+    start_line = {}
+    if a.start_on_stdin:
+
+        def read_start():
+            for line in sys.stdin:
+                try:
+                    start_line["host_ns"] = int(json.loads(line)["start_host_ns"])
+                    return
+                except (ValueError, KeyError):
+                    continue
+
+        threading.Thread(target=read_start, daemon=True).start()
 
     conn = mavutil.mavlink_connection(a.connect, source_system=1, source_component=1, dialect="common")
     link = conn.mav
@@ -65,6 +100,7 @@ def main():
 
     log({"ready": True})
     started = None
+    requested = set()
     next_hb = 0.0
     k = 0
     corrupt_left = a.corrupt
@@ -80,25 +116,30 @@ def main():
             if msg is None:
                 break
             t = msg.get_type()
-            if started is None and t in ("HEARTBEAT", "TIMESYNC"):
-                started = time.monotonic()
+            if started is None and not a.start_on_stdin and t in ("HEARTBEAT", "TIMESYNC"):
+                started = time.monotonic_ns()
             if t == "TIMESYNC" and msg.tc1 == 0:
                 link.timesync_send(fc_ns(), msg.ts1)
             elif t == "LANDING_TARGET":
                 log({"landing_target": msg.to_dict(), "recv_fc_ns": fc_ns()})
             elif t == "COMMAND_LONG":
+                requested.add((msg.command, int(msg.param1)))
                 log({"command": msg.command, "param1": msg.param1, "param2": msg.param2})
             elif t == "HEARTBEAT":
                 log({"heartbeat": msg.type, "sysid": msg.get_srcSystem(), "compid": msg.get_srcComponent()})
+        if started is None and "host_ns" in start_line and (511, 105) in requested:
+            started = start_line["host_ns"]
         if started is None:
             time.sleep(0.002)
             continue
-        elapsed = time.monotonic() - started
+        elapsed_ns = time.monotonic_ns() - started
+        elapsed = elapsed_ns * 1e-9
         silent = a.silent_after is not None and elapsed > a.silent_after
-        while not silent and k < len(events) and (events[k][0] - t_rec0) * 1e-9 <= elapsed:
-            _, kind, r = events[k]
+        while not silent and k < len(events) and events[k][0] - t_rec0 <= elapsed_ns:
+            t_ev, kind, r = events[k]
             k += 1
-            t = fc_ns()
+            # The recording instant on the autopilot's clock.
+            t = int(started + (t_ev - t_rec0)) + a.offset_ns
             if kind == 0:
                 link.highres_imu_send(t // 1000, r[4], r[5], r[6], r[1], r[2], r[3], 0, 0, 0, 0, 0, 0, 0, 0x3F)
             elif kind == 1:

@@ -77,6 +77,11 @@ pub struct LiveArgs {
     /// autopilot's HEARTBEAT.
     #[arg(long, value_enum)]
     pub autopilot: Option<tagloop::live::landing_target::AutopilotForm>,
+    /// The tag's motion: moving (unknown, a ground robot) or stationary (a pad on the
+    /// ground, a parked robot: the filter then holds the tilt, and the horizontal position,
+    /// far tighter).
+    #[arg(long, value_enum, default_value = "moving")]
+    pub target_motion: tagloop::live::TargetMotion,
     /// One JSON object per frame (detection, estimate, LANDING_TARGET, latency per stage),
     /// then a summary object with `"summary": true`.
     #[arg(long)]
@@ -179,6 +184,7 @@ pub fn run(a: LiveArgs) -> anyhow::Result<ExitCode> {
         roi: !a.no_roi,
         record: a.record.clone(),
         autopilot: a.autopilot,
+        target_motion: a.target_motion,
     };
     let stop = tagloop::interrupt::StopFlag::on_signals()
         .context("installing the SIGINT / SIGTERM handler")?;

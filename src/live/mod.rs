@@ -39,7 +39,7 @@ use crate::clock::RunClock;
 use crate::dataset::format::{AltimeterRecord, ImuRecord};
 use crate::dataset::{CameraSensor, DatasetMeta, ImuSensor, SequenceWriter};
 use crate::detect::{self, DetectorConfig, DetectorKind, GrayView};
-use crate::estimate::{Ekf, EstimatorParams, PSI};
+use crate::estimate::{Ekf, EstimatorParams, TargetFeedforward, PSI};
 use crate::interrupt::StopFlag;
 use camera::{host_monotonic_ns, CameraSpec, FrameSource, Grabbed, StampSource};
 use landing_target::{AutopilotForm, LandingTarget, RelativeEstimate, VehiclePose};
@@ -119,6 +119,39 @@ pub struct LiveOptions {
     /// `--autopilot`: the `LANDING_TARGET` form; `None` = from the autopilot's `HEARTBEAT`
     /// (ArduPilot's for `MAV_AUTOPILOT_ARDUPILOTMEGA`, else PX4's).
     pub autopilot: Option<AutopilotForm>,
+    /// `--target-motion`: what the filter assumes of the tag's motion.
+    pub target_motion: TargetMotion,
+}
+
+/// What the filter knows of the tag's motion (`--target-motion`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum TargetMotion {
+    /// Unknown: the tag's acceleration and turn rate are process noise
+    /// (`target_accel_psd_m2_per_s3`, `target_yaw_rate_psd_rad2_per_s`), as for a ground
+    /// robot that does not report its motion. A tilt error and a tag acceleration then look
+    /// alike, so the horizontal position is looser.
+    #[default]
+    Moving,
+    /// At rest (a pad on the ground, a parked robot): every IMU sample carries the tag's
+    /// motion as zero speed, acceleration and turn rate (the section 7.6 feedforward, with
+    /// its `_ff` process noise), which keeps the tilt, and with it the horizontal position,
+    /// observable.
+    Stationary,
+}
+
+impl TargetMotion {
+    /// The feedforward each IMU sample carries.
+    pub fn feedforward(self) -> Option<TargetFeedforward> {
+        match self {
+            Self::Moving => None,
+            Self::Stationary => Some(TargetFeedforward {
+                speed_mps: 0.0,
+                accel_mps2: 0.0,
+                yaw_rate_radps: 0.0,
+            }),
+        }
+    }
 }
 
 /// The filter's estimate as reported per frame.
@@ -241,6 +274,8 @@ pub struct LiveSummary {
     pub camera: String,
     /// The calibration's format.
     pub calibration: String,
+    /// What the filter assumed of the tag's motion (`--target-motion`).
+    pub target_motion: TargetMotion,
     /// Frames processed.
     pub frames: u64,
     /// Frames with the tag detected.
@@ -496,6 +531,7 @@ pub fn run(
                 &mut ap,
                 &mut chain,
                 &clock,
+                opts.target_motion.feedforward(),
                 recording.as_mut().map(|r| &mut r.writer),
             )?;
         } else {
@@ -503,7 +539,7 @@ pub fn run(
                 capture_s,
                 Vector3::zeros(),
                 Vector3::new(0.0, 0.0, -gravity),
-                None,
+                opts.target_motion.feedforward(),
             );
         }
         let est_link_ns = t_est0.elapsed().as_nanos() as u64;
@@ -644,6 +680,7 @@ pub fn run(
         summary: true,
         camera: cam.describe(),
         calibration: calib.format.name().into(),
+        target_motion: opts.target_motion,
         frames,
         detections,
         landing_targets_sent: link.as_ref().map_or(0, |l| l.landing_targets_sent),
@@ -728,13 +765,14 @@ fn imu_of(msg: &MavMessage) -> Option<(i64, Vector3<f64>, Vector3<f64>)> {
     }
 }
 
-/// Applies every message received since the last call: IMU and range to the chain (and the
-/// recording), the rest to the autopilot state.
+/// Applies every message received since the last call: IMU (with the tag's motion `ff`) and
+/// range to the chain (and the recording), the rest to the autopilot state.
 fn apply_link(
     l: &mut Link,
     ap: &mut Autopilot,
     chain: &mut Chain,
     clock: &RunClock,
+    ff: Option<TargetFeedforward>,
     mut rec: Option<&mut SequenceWriter>,
 ) -> Result<(), LiveError> {
     let msgs: Vec<_> = l.drain().collect();
@@ -753,7 +791,7 @@ fn apply_link(
                 continue;
             }
             ap.last_imu_ns = Some(t);
-            let _ = chain.on_imu(clock.s(t), gyro, accel, None);
+            let _ = chain.on_imu(clock.s(t), gyro, accel, ff);
             if let Some(w) = rec.as_deref_mut() {
                 w.write_imu(&ImuRecord {
                     t_ns: t,

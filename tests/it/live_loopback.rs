@@ -28,9 +28,8 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
-/// A 3 s hover straight above the tag (the shipped hover without its approach, so that the
-/// fake autopilot's replay, which starts when it first hears tagloop, differs from the
-/// camera's clock by a near-constant pose), recorded at 320x240 without sensor noise.
+/// A 3 s hover straight above the parked robot's tag (the shipped hover without its
+/// approach), recorded at 320x240 without sensor noise.
 fn record_hover(dir: &Path) -> PathBuf {
     let hover = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("models/scenarios/hover.toml"),
@@ -78,6 +77,7 @@ struct FakeFc {
 }
 
 impl FakeFc {
+    /// With `--start-on-stdin` in `extra` the replay waits for [`FakeFc::start_replay`].
     fn start(py: &Path, seq: &Path, port: u16, extra: &[&str]) -> Self {
         let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fake_fc.py");
         let mut child = Command::new(py)
@@ -87,6 +87,7 @@ impl FakeFc {
             .args(["--connect", &format!("udpout:127.0.0.1:{port}")])
             .args(["--offset-ns", &FC_OFFSET_NS.to_string(), "--duration", "12"])
             .args(extra)
+            .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
@@ -105,6 +106,18 @@ impl FakeFc {
             .expect("fake FC did not start");
         assert_eq!(ready["ready"], true);
         Self { child, lines: rx }
+    }
+
+    /// Maps the recording's first frame instant to host time `host_ns` (`--start-on-stdin`).
+    fn start_replay(&mut self, host_ns: u64) {
+        use std::io::Write;
+        let stdin = self
+            .child
+            .stdin
+            .as_mut()
+            .expect("the fake FC's stdin is piped");
+        writeln!(stdin, "{{\"start_host_ns\": {host_ns}}}").unwrap();
+        stdin.flush().unwrap();
     }
 
     /// Everything it logged so far (after `settle` for the last messages to arrive).
@@ -179,18 +192,36 @@ fn live_answers_every_frame_on_the_autopilot_clock() {
     let seq = Sequence::open(&seq_dir).unwrap();
     let port = free_udp_port();
     // Corrupt frames: 5 HIGHRES_IMU with a broken CRC and 5 of an id outside the common set.
-    let mut fc = FakeFc::start(&py, &seq_dir, port, &["--corrupt", "5"]);
-    let out = Command::new(bin())
+    // The replay starts from live's first frame: the image directory releases the
+    // recording's frame k at its start plus k / rate, so the replayed IMU shows the same
+    // recording instant at the same host time only if its start is that frame's release.
+    let mut fc = FakeFc::start(&py, &seq_dir, port, &["--corrupt", "5", "--start-on-stdin"]);
+    // The hover's robot is parked: the filter is told so.
+    let mut child = Command::new(bin())
         .args(live_args(&seq_dir, port))
-        .args(["--frames", "60"])
-        .output()
+        .args(["--frames", "60", "--target-motion", "stationary"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let run = parse_live(&out.stdout);
+    let mut stdout = Vec::new();
+    for l in BufReader::new(child.stdout.take().unwrap())
+        .lines()
+        .map_while(Result::ok)
+    {
+        if stdout.is_empty() {
+            let first: Value = serde_json::from_str(&l).unwrap_or_else(|e| panic!("{e}: {l}"));
+            assert_eq!(first["frame"], 0, "{first}");
+            fc.start_replay(first["t_capture_ns"].as_u64().unwrap());
+        }
+        stdout.extend_from_slice(l.as_bytes());
+        stdout.push(b'\n');
+    }
+    let status = child.wait().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(status.success(), "{stderr}");
+    let run = parse_live(&stdout);
     let fc_log = fc.collect(Duration::from_millis(300));
     let s = &run.summary;
     assert_eq!(s["frames"], 60, "{s}");
@@ -283,9 +314,18 @@ fn live_answers_every_frame_on_the_autopilot_clock() {
         "angle error {worst_angle} rad > {angle_bound}"
     );
     assert!(with_pos >= 30, "only {with_pos} frames with a position");
-    // The horizontal tag position is reported, not bounded: on this recording it is 0.15 to
-    // 0.3 m off while `eval` of the same frames and IMU is at 1.4 cm RMS, an open difference
-    // between the live and the replayed fusion (docs/live.md, "Known gaps").
+    // The horizontal tag position against the truth. The filter's horizontal sigma is 4 to
+    // 9 mm per axis over these frames (1.2 cm radial at most) and `eval` of the same
+    // recording is at 1.1 cm RMS; 5 cm is 4 of those radial sigmas, and what the host adds
+    // (IMU stamps mapped within half a TIMESYNC round trip, frames released within a
+    // millisecond of their recording instant, the vehicle position one 120 Hz sample old at
+    // under 0.1 m/s) is below a millimetre. A filter that takes the parked tag for a moving
+    // one is 0.15 to 0.3 m off, and a replay 70 ms off the camera 0.5 m.
+    let pos_bound_m = 0.05;
+    assert!(
+        worst_pos <= pos_bound_m,
+        "horizontal tag position {worst_pos} m off > {pos_bound_m} m"
+    );
 
     // The rate requests reached the autopilot, and the corrupt frames were counted.
     let requested: Vec<i64> = fc_log
