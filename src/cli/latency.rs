@@ -169,26 +169,25 @@ pub fn run_once(
             };
             Ok((summary, info))
         }
-        SourceKind::Bag(bag) => {
-            let (_tmp, seq_dir) = import_bag_source(&bag)?;
-            let s = build_sequence_stages(&seq_dir, &replay_cfg)
-                .with_context(|| format!("--source {}: opening the imported bag", bag.display()))?;
-            let info = SourceInfo {
-                label: format!("bag {}", bag.display()),
-                resolution: (s.camera.k.width, s.camera.k.height),
-                available: Some(s.source.len() as u64),
-                skipped: s.source.skipped().to_vec(),
-                notes: s.notes.clone(),
+        SourceKind::Bag(_) | SourceKind::Sequence(_) => {
+            // A bag replays as the sequence it imports to (kept until the run ends).
+            let (_imported, dir, label, context) = match &kind {
+                SourceKind::Bag(bag) => {
+                    let (tmp, dir) = import_bag_source(bag)?;
+                    let label = format!("bag {}", bag.display());
+                    let context = format!("--source {}: opening the imported bag", bag.display());
+                    (Some(tmp), dir, label, context)
+                }
+                SourceKind::Sequence(dir) => {
+                    let label = format!("sequence {}", dir.display());
+                    let context = format!("--source {}: opening the sequence", dir.display());
+                    (None, dir.clone(), label, context)
+                }
+                _ => unreachable!("the outer arm matches only bags and sequences"),
             };
-            check_warmup(a, &info)?;
-            let summary = run_stages(a, s.source, s.detect, s.estimate, s.control)?;
-            Ok((summary, info))
-        }
-        SourceKind::Sequence(dir) => {
-            let s = build_sequence_stages(&dir, &replay_cfg)
-                .with_context(|| format!("--source {}: opening the sequence", dir.display()))?;
+            let s = build_sequence_stages(&dir, &replay_cfg).with_context(|| context)?;
             let info = SourceInfo {
-                label: format!("sequence {}", dir.display()),
+                label,
                 resolution: (s.camera.k.width, s.camera.k.height),
                 available: Some(s.source.len() as u64),
                 skipped: s.source.skipped().to_vec(),

@@ -54,8 +54,8 @@ const DIR_BATCH: usize = 32;
 pub enum ReplayError {
     /// The source path does not exist.
     #[error(
-        "{path}: no such directory (a source is `render`, a recorded sequence directory or \
-         a directory of PNG images)"
+        "{path}: no such file or directory (a source is `render`, a recorded sequence \
+         directory, a directory of PNG images, a rosbag2 folder, or an MCAP or sqlite3 bag file)"
     )]
     NotFound {
         /// The path given.
