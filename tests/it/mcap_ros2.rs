@@ -69,10 +69,7 @@ fn euroc_to_bag_to_eval_matches_eval_on_the_folder() {
     let bag = export_sample(dir.path(), ImageEncoding::Mono8);
     // The same parameters on both sides: a bag carries the IMU's noise densities but not
     // its bias random walks, which the sample's sensor.yaml states (0).
-    let same = EvalOptions {
-        estimator: Some(tagloop::estimate::EstimatorParams::default()),
-        ..Default::default()
-    };
+    let same = crate::support::dataset::same_filter();
     let (res, summary) =
         evaluate_bag(&bag, &ImportOptions::default(), &same, &mut NoEvalObserver).unwrap();
     let seq = Sequence::open(sample_dir()).unwrap();
@@ -265,10 +262,7 @@ fn bag_in_ros_frames_evaluates_like_its_euroc_twin() {
 
     // The same filter on both sides: the bag's IMU covariances come back as densities at the
     // stamps' median rate, 2.1 % from the sample's sensor.yaml (see the export round trip).
-    let same = EvalOptions {
-        estimator: Some(tagloop::estimate::EstimatorParams::default()),
-        ..Default::default()
-    };
+    let same = crate::support::dataset::same_filter();
     let (res, summary) = evaluate_bag(&bag, &flags(), &same, &mut NoEvalObserver).unwrap();
     let seq = Sequence::open(sample_dir()).unwrap();
     assert_same_metrics(&evaluate(&seq, &same).unwrap().report, &res.report);

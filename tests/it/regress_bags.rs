@@ -6,13 +6,13 @@
 #![cfg(feature = "mcap")]
 
 use crate::support::checkers::venv_python;
-use crate::support::dataset::copy_dir;
+use crate::support::dataset::{copy_dir, same_filter};
 use crate::support::hostile::{sample, scratch, tagloop, Run};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
-use tagloop::dataset::eval::{evaluate, EvalOptions, EvalReport, NoEvalObserver};
+use tagloop::dataset::eval::{evaluate, EvalReport, NoEvalObserver};
 use tagloop::dataset::Sequence;
 use tagloop::rosbag::export::{export, ExportOptions, Layout};
 use tagloop::rosbag::import::{evaluate_bag, import, ImportOptions};
@@ -40,15 +40,6 @@ fn flags() -> ImportOptions {
         tag_id: Some(m.tag_id),
         tag_size_m: Some(m.tag_size_m),
         plate_height_m: Some(m.plate_height_m),
-        ..Default::default()
-    }
-}
-
-/// One filter for both sides of a comparison: a bag written by another tool states no IMU
-/// noise (zero covariances), while the sample's sensor.yaml states its densities.
-fn same_filter() -> EvalOptions {
-    EvalOptions {
-        estimator: Some(tagloop::estimate::EstimatorParams::default()),
         ..Default::default()
     }
 }

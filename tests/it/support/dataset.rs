@@ -211,3 +211,13 @@ pub fn copy_dir(from: &Path, to: &Path) {
         }
     }
 }
+
+/// Eval options with the shipped estimator stated as a file, so two recordings of the same
+/// data (a EuRoC folder and a bag) filter with one set of noise values whatever each of them
+/// states: a bag carries IMU noise as covariances (or none) and no bias random walks.
+pub fn same_filter() -> tagloop::dataset::eval::EvalOptions {
+    tagloop::dataset::eval::EvalOptions {
+        estimator: Some(tagloop::estimate::EstimatorParams::default()),
+        ..Default::default()
+    }
+}
