@@ -117,3 +117,49 @@ fn single_tag_and_portable_fast_paths_equal_the_reference() {
         );
     }
 }
+
+/// A robot whose box and shadow lie entirely behind the camera plane (the quadrotor tilted
+/// away from a robot far beyond the horizon) is culled: the frame is the ground alone, the
+/// same bytes as with the robot out of view in front of the camera (where its pixel box is
+/// empty and every pixel takes the ground path on both renderers).
+#[test]
+fn robot_behind_the_camera_is_culled_to_the_ground_alone() {
+    let t = TargetParams::default();
+    for distort in [false, true] {
+        let cam = camera(320, 240, Antialias::Area, distort, true);
+        let fast = Renderer::new(&cam, &t, 5).unwrap();
+        let reference = Renderer::new(&cam, &t, 5).unwrap().reference();
+        let tilt = 20f64.to_radians();
+        for (k, (n, e)) in [(1.0e5f64, 1.0e5f64), (-1.0e5, 3.0e4), (50.0, -80.0)]
+            .into_iter()
+            .enumerate()
+        {
+            // Pitch and roll away from the robot: its direction is behind the camera. Nose up
+            // (theta > 0) points the downward camera north, right wing down (phi > 0) west.
+            let (dn, de) = (n - 10.0, e + 20.0);
+            let mut q = QuadPose::level(10.0, -20.0, 2.0 + k as f64, 0.0);
+            q.euler_rad[1] = -tilt * dn.signum();
+            q.euler_rad[0] = tilt * de.signum();
+            let behind = TargetPose::at(n, e, 0.3);
+            // The mirror image of that direction: in front of the camera, 70 degrees or more
+            // off its axis, outside the field of view.
+            let out_of_view =
+                TargetPose::at(10.0 - 1.0e5 * dn.signum(), -20.0 - 1.0e5 * de.signum(), 0.3);
+            let what = format!("robot at ({n}, {e}) distort {distort}");
+            same(
+                &fast,
+                &reference,
+                &q,
+                &out_of_view,
+                k as u64,
+                &format!("{what}, out of view"),
+            );
+            let (a, _) = fast.render(&q, &behind, k as u64).unwrap();
+            let (b, _) = fast.render(&q, &out_of_view, k as u64).unwrap();
+            assert!(
+                a.as_raw() == b.as_raw(),
+                "{what}: the culled frame is not the ground alone"
+            );
+        }
+    }
+}

@@ -114,18 +114,28 @@ fn error_or_panic_in_any_stage_aborts_naming_it() {
 
 #[test]
 fn abort_returns_in_time_even_with_a_stuck_stage() {
-    // The controller sleeps on frame 0 far longer than the run needs to fail (30 s against
-    // the 25 ms of frames before the failure); meanwhile the detector fails on frame 5. The
-    // run returns while the controller still sleeps: the stuck thread is detached and
-    // reported, never joined.
+    // The controller sleeps on the first frame it gets far longer than the run needs to fail
+    // (30 s); the detector fails on frame 5 or the first frame after the controller has gone
+    // to sleep, whichever is later, so the order of events does not depend on the machine's
+    // load. The run returns while the controller still sleeps: the stuck thread is detached
+    // and reported, never joined.
+    let asleep = Arc::new(AtomicBool::new(false));
     let woke = Arc::new(AtomicBool::new(false));
-    let w = woke.clone();
+    let (a, w) = (asleep.clone(), woke.clone());
+    let det = stage_fn("det", move |f: Stamped<u64>| {
+        if f.seq >= FAIL_AT && asleep.load(Ordering::SeqCst) {
+            return Err(StageError::new("synthetic failure"));
+        }
+        Ok(Some(f.payload))
+    });
+    let mut first = true;
     let p = Pipeline::new(
         endless(),
-        failing("det", How::Error),
+        det,
         ok("est"),
         stage_fn("stuck-ctl", move |f: Stamped<u64>| {
-            if f.seq == 0 {
+            if std::mem::take(&mut first) {
+                a.store(true, Ordering::SeqCst);
                 std::thread::sleep(Duration::from_secs(30));
                 w.store(true, Ordering::SeqCst);
             }

@@ -356,6 +356,9 @@ impl Renderer {
         let mut bbox_pts = [[0.0f64; 2]; 8];
         let mut behind = false;
         let mut shadow_behind = false;
+        // Every point of box and shadow strictly behind the camera plane: the convex hull of
+        // box and shadow lies behind it and no pixel's ray (always z > 0) can meet it.
+        let mut all_behind = true;
         for (i, &(s, t)) in sq.iter().enumerate() {
             let top = to_cam(self.plate_point(target, s, t, z_top));
             let bottom = to_cam(self.plate_point(target, s, t, 0.0));
@@ -364,6 +367,7 @@ impl Renderer {
                 if t < c0 { t - r_sh } else { t + r_sh },
             );
             let shadow = to_cam(self.plate_point(target, es, et, 0.0));
+            all_behind &= top.z <= 0.0 && bottom.z <= 0.0 && shadow.z <= 0.0;
             behind |= top.z <= 1e-6 || bottom.z <= 1e-6;
             shadow_behind |= shadow.z <= 1e-6 || top.z <= 1e-6;
             if !behind {
@@ -374,6 +378,11 @@ impl Renderer {
                 bbox_pts[i] = ray_coords(&top);
                 bbox_pts[i + 4] = ray_coords(&shadow);
             }
+        }
+        if all_behind && self.fast {
+            // Nothing to draw: the default bbox is empty and no pixel takes the robot's path
+            // (the reference path still shades the whole frame per pixel, which pins this).
+            return g;
         }
         if behind {
             g.whole = true;
