@@ -3,6 +3,7 @@
 
     mcap_check.py run FILE.mcap    a run (`sim --mcap`): Foxglove protobuf + JSON topics
     mcap_check.py ros2 FILE.mcap   a ROS 2 bag (`export --ros2`): ros2msg schemas, CDR
+    mcap_check.py live FILE.mcap   a live run (`live --mcap`): the run topics a live run has
 
 Decodes every message with the PyPI decoders (protobuf from the schemas' descriptor sets,
 CDR from the ros2msg definitions), checks schemas, encodings, per-topic log-time order and
@@ -35,6 +36,16 @@ RUN_TOPICS = {
     "/truth/state": ("tagloop.TruthState", "jsonschema", "json"),
     "/control/command": ("tagloop.ControlCommand", "jsonschema", "json"),
     "/nis": ("tagloop.Nis", "jsonschema", "json"),
+}
+
+# A live run (`live --mcap`): no truth, so no /tf, /truth/state or /nis; its output instead.
+LIVE_TOPICS = {
+    "/camera/image": RUN_TOPICS["/camera/image"],
+    "/camera/calibration": RUN_TOPICS["/camera/calibration"],
+    "/camera/detections": RUN_TOPICS["/camera/detections"],
+    "/estimate/state": RUN_TOPICS["/estimate/state"],
+    "/landing_target": ("tagloop.LandingTarget", "jsonschema", "json"),
+    "/latency": ("tagloop.LiveLatency", "jsonschema", "json"),
 }
 
 # Written only by some runs (`sim --mcap-full-every`), checked when present.
@@ -91,7 +102,7 @@ def check_detector_view(image, full, box):
     return "window"
 
 
-def check_run(path, required):
+def check_run(path, required, live=False):
     from mcap_protobuf.decoder import DecoderFactory
 
     counts = defaultdict(int)
@@ -102,7 +113,10 @@ def check_run(path, required):
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
         check("tagloop" in meta, f"no `tagloop` metadata record (have {list(meta)})")
-        check("seed" in meta["tagloop"], "configuration metadata lacks the seed")
+        if live:
+            check(meta["tagloop"].get("command") == "live", "metadata: command is not live")
+        else:
+            check("seed" in meta["tagloop"], "configuration metadata lacks the seed")
         mode = meta["tagloop"].get("mcap_frames")
         check(mode in ("detector", "full"), f"mcap_frames metadata {mode!r}")
         channels = {c.topic: c for c in reader.get_summary().channels.values()}
@@ -111,7 +125,8 @@ def check_run(path, required):
         props = {}
         for schema, channel, message in reader.iter_messages():
             t = channel.topic
-            known = RUN_TOPICS.get(t) or OPTIONAL_RUN_TOPICS.get(t)
+            known = required.get(t) or OPTIONAL_RUN_TOPICS.get(t)
+            check(known is not None or not live, f"{t}: not a topic of a live run")
             if known:
                 name, senc, menc = known
                 check(schema.name == name, f"{t}: schema {schema.name}, expected {name}")
@@ -120,7 +135,7 @@ def check_run(path, required):
             check(message.log_time >= last.get(t, 0), f"{t}: log time goes back at {message.log_time}")
             last[t] = message.log_time
             counts[t] += 1
-            if RUN_TOPICS.get(t, ("", "", ""))[2] == "json":
+            if required.get(t, ("", "", ""))[2] == "json":
                 if t not in props:
                     props[t] = set(json.loads(schema.data)["properties"])
                 obj = json.loads(message.data)
@@ -217,11 +232,13 @@ def check_ros2(path, required):
 
 
 def main():
-    if len(sys.argv) < 3 or sys.argv[1] not in ("run", "ros2"):
+    if len(sys.argv) < 3 or sys.argv[1] not in ("run", "ros2", "live"):
         fail(__doc__)
     kind, path = sys.argv[1], sys.argv[2]
     if kind == "run":
         out = check_run(path, RUN_TOPICS)
+    elif kind == "live":
+        out = check_run(path, LIVE_TOPICS, live=True)
     else:
         out = check_ros2(path, ROS2_TYPES)
     print(json.dumps(out))

@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use tagloop::dataset::Problem;
 use tagloop::detect::DetectorKind;
 use tagloop::pipeline::replay::{
-    build_image_dir_stages, build_sequence_stages, classify_source, ReplayConfig, SourceKind,
+    build_camera_stages, build_sequence_stages, classify_source, ReplayConfig, SourceKind,
 };
 use tagloop::pipeline::stages::{
     build_render_stages, CameraFrame, Command, ControlStage, DetectStage, EstimateStage, ImuTap,
@@ -37,29 +37,40 @@ pub struct LatencyArgs {
     /// Camera resolution WxH (`--source render` only: recorded frames keep their size).
     #[arg(long, default_value = "640x480", value_parser = super::parse_resolution)]
     pub resolution: (u32, u32),
-    /// Camera rate, Hz, in [0.1, 1000] (paced release rate; lockstep period).
-    #[arg(long, default_value_t = 30.0)]
-    pub rate: f64,
+    /// Camera rate, Hz, in [0.1, 1000] (paced release rate; lockstep period; the release
+    /// rate of a camera source: default 30 for image directories, a video file's own frame
+    /// times).
+    #[arg(long, value_name = "HZ")]
+    pub rate: Option<f64>,
     /// Frames to run.
     #[arg(long, default_value_t = 300)]
     pub frames: u64,
     /// ROI tracking: the estimator's prediction chooses the detector's search region.
     #[arg(long)]
     pub roi: bool,
+    /// paced | flat-out | lockstep. A camera source paces itself (its device, its file's
+    /// frame times, --rate): paced and flat-out then both release each frame as it arrives.
     #[arg(long, value_enum, default_value = "paced")]
     pub mode: ModeArg,
     /// `render` (the software camera on the scenario's trajectory), a ROS 2 bag (rosbag2
-    /// folder, MCAP or sqlite3 file, imported first), a recorded EuRoC
-    /// sequence directory (one holding `mav0/cam0/data.csv`: its camera, tag, IMU and
-    /// timestamps), or a directory of `*.png` images (file-name order, `t = k / --rate`, no
-    /// recorded IMU: see --no-synthetic-imu; the scenario's camera at the images' size). Recorded frames are decoded into
-    /// memory before the run (up to --frames of them) and the run ends at the last one.
+    /// folder, MCAP or sqlite3 file, imported first), a recorded EuRoC sequence directory
+    /// (one holding `mav0/cam0/data.csv`: its camera, tag, IMU and timestamps), or a camera
+    /// as `tagloop live --camera` takes it: a directory of images (.png, .jpg, .pgm; in
+    /// timestamp order when every name is a number, else by name; released at --rate), a
+    /// video file (at its frame times, or --rate), `/dev/videoN` (V4L2) or `gst:PIPELINE`.
+    /// A bag or sequence is decoded into memory before the run (up to --frames); a camera
+    /// decodes as it delivers. The run ends at the last frame. A camera has no IMU (see
+    /// --no-synthetic-imu) and takes --calib, else the scenario's camera at its frame size.
     #[arg(long, default_value = "render")]
     pub source: String,
+    /// Camera sources: the calibration (the formats `tagloop live --calib` reads); its size
+    /// must match the frames.
+    #[arg(long, value_name = "FILE")]
+    pub calib: Option<PathBuf>,
     /// Scenario for models and trajectory: hover or circle (or a scenario file).
     #[arg(long, default_value = "hover")]
     pub scenario: String,
-    /// Image-directory sources: give the frames no IMU at all. By default each frame gets
+    /// Camera sources: give the frames no IMU at all. By default each frame gets
     /// one synthetic level-at-rest sample (gyro 0, accel (0, 0, -g)), without which the EKF
     /// has no time base, rejects every detection and never predicts an ROI.
     #[arg(long)]
@@ -102,6 +113,16 @@ pub struct LatencyArgs {
     pub mcap: super::mcap::McapArgs,
 }
 
+impl LatencyArgs {
+    /// `--rate`, default 30 Hz.
+    pub fn rate_hz(&self) -> f64 {
+        self.rate.unwrap_or(DEFAULT_RATE_HZ)
+    }
+}
+
+/// `--rate`'s default, Hz.
+pub const DEFAULT_RATE_HZ: f64 = 30.0;
+
 /// What the source was and what it left out, for the human output (the JSON report keeps
 /// its keys; these go to stderr there).
 #[derive(Debug, Clone, Default)]
@@ -116,6 +137,8 @@ pub struct SourceInfo {
     pub skipped: Vec<Problem>,
     /// Other notes (e.g. where the tag geometry came from).
     pub notes: Vec<String>,
+    /// A live camera (it paces itself and ends where it ends).
+    pub camera: bool,
 }
 
 /// One pipeline run with the real stages, on the `--source` the arguments name.
@@ -132,7 +155,9 @@ pub fn run_once(
         );
     }
     let (lo, hi) = tagloop::limits::RATE_RANGE_HZ;
-    tagloop::limits::flag_in_range("--rate", a.rate, lo, hi)?;
+    if let Some(r) = a.rate {
+        tagloop::limits::flag_in_range("--rate", r, lo, hi)?;
+    }
     tagloop::limits::count_in_range("--frames", a.frames, 1, tagloop::limits::MAX_BENCH_FRAMES)?;
     if a.warmup >= a.frames {
         bail!(
@@ -146,7 +171,7 @@ pub fn run_once(
         scenario: a.scenario.clone(),
         detector,
         roi,
-        rate_hz: a.rate,
+        rate_hz: a.rate_hz(),
         max_frames: Some(usize::try_from(a.frames).unwrap_or(usize::MAX)),
         synthetic_imu: !a.no_synthetic_imu,
     };
@@ -156,12 +181,12 @@ pub fn run_once(
                 scenario: a.scenario.clone(),
                 detector,
                 resolution: Some(resolution),
-                rate_hz: a.rate,
+                rate_hz: a.rate_hz(),
                 roi,
                 noise: !a.no_noise,
             };
             let s = build_render_stages(&cfg).context("building the pipeline stages")?;
-            let summary = run_stages(a, s.source, s.detect, s.estimate, s.control)?;
+            let summary = run_stages(a, s.source, s.detect, s.estimate, s.control, false)?;
             let info = SourceInfo {
                 label: "render".into(),
                 resolution,
@@ -192,24 +217,24 @@ pub fn run_once(
                 available: Some(s.source.len() as u64),
                 skipped: s.source.skipped().to_vec(),
                 notes: s.notes.clone(),
+                camera: false,
             };
             check_warmup(a, &info)?;
-            let summary = run_stages(a, s.source, s.detect, s.estimate, s.control)?;
+            let summary = run_stages(a, s.source, s.detect, s.estimate, s.control, false)?;
             Ok((summary, info))
         }
-        SourceKind::ImageDir(dir) => {
-            let s = build_image_dir_stages(&dir, &replay_cfg).with_context(|| {
-                format!("--source {}: opening the image directory", dir.display())
-            })?;
+        SourceKind::ImageDir(_) | SourceKind::Camera(_) => {
+            let s = build_camera_stages(&a.source, a.rate, a.calib.as_deref(), &replay_cfg)
+                .with_context(|| format!("--source {}: opening the camera", a.source))?;
             let info = SourceInfo {
-                label: format!("images {}", dir.display()),
+                label: format!("camera {}", a.source),
                 resolution: s.source.resolution(),
-                available: Some(s.source.len() as u64),
-                skipped: s.source.skipped().to_vec(),
+                available: None,
+                skipped: Vec::new(),
                 notes: s.notes.clone(),
+                camera: true,
             };
-            check_warmup(a, &info)?;
-            let summary = run_stages(a, s.source, s.detect, s.estimate, s.control)?;
+            let summary = run_stages(a, s.source, s.detect, s.estimate, s.control, true)?;
             Ok((summary, info))
         }
     }
@@ -258,19 +283,25 @@ fn import_bag_source(bag: &std::path::Path) -> anyhow::Result<((), PathBuf)> {
     )
 }
 
-/// Runs the pipeline on any camera-frame source with the mode options of `a`.
+/// Runs the pipeline on any camera-frame source with the mode options of `a`;
+/// `self_paced`: the source paces itself (a camera), so a paced run releases each frame as
+/// it arrives.
 fn run_stages<S: Source<Out = CameraFrame, Feedback = Command>>(
     a: &LatencyArgs,
     source: S,
     detect: DetectStage,
     estimate: EstimateStage,
     control: ControlStage,
+    self_paced: bool,
 ) -> anyhow::Result<RunSummary> {
     let mode = match a.mode {
-        ModeArg::Paced => Mode::Paced { rate_hz: a.rate },
+        ModeArg::Paced if self_paced => Mode::FlatOut,
+        ModeArg::Paced => Mode::Paced {
+            rate_hz: a.rate_hz(),
+        },
         ModeArg::FlatOut => Mode::FlatOut,
         ModeArg::Lockstep => Mode::Lockstep {
-            period_ns: (1e9 / a.rate).round().max(1.0) as u64,
+            period_ns: (1e9 / a.rate_hz()).round().max(1.0) as u64,
         },
     };
     let mut config = PipelineConfig::new(mode).with_max_frames(a.frames);
@@ -307,7 +338,7 @@ fn print_human(a: &LatencyArgs, r: &LatencyReport, info: &SourceInfo, what: &str
         a.detector,
         info.resolution.0,
         info.resolution.1,
-        a.rate,
+        a.rate_hz(),
         a.mode,
         if a.roi { "on" } else { "off" },
         r.frames,
@@ -378,7 +409,7 @@ fn sweep(a: &LatencyArgs) -> anyhow::Result<ExitCode> {
                     res.0,
                     res.1,
                     if roi { "on" } else { "off" },
-                    a.rate,
+                    a.rate_hz(),
                     r.frames,
                     r.dropped,
                     r.stages.detect_us.p50,
@@ -405,6 +436,13 @@ fn source_notes(a: &LatencyArgs, s: &RunSummary, info: &SourceInfo) -> Vec<Strin
             info.skipped.len()
         ));
         out.extend(info.skipped.iter().map(|p| format!("  skipped: {p}")));
+    }
+    if info.camera && s.report.frames < a.frames {
+        out.push(format!(
+            "camera {}: ended after {} frames, before the --frames {} requested (the end of \
+             the file or directory, or a device lost after its reconnects)",
+            a.source, s.report.frames, a.frames
+        ));
     }
     if let Some(n) = info.available {
         if s.report.frames < a.frames {

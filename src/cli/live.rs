@@ -82,6 +82,16 @@ pub struct LiveArgs {
     /// far tighter).
     #[arg(long, value_enum, default_value = "moving")]
     pub target_motion: tagloop::live::TargetMotion,
+    /// Also write the run as one MCAP file as `sim --mcap` writes it (opens in Foxglove and
+    /// Rerun): every frame in full on /camera/image with /camera/calibration, the detections
+    /// on /camera/detections, /estimate/state, /landing_target and /latency, each stamped
+    /// with its frame's capture time (host CLOCK_MONOTONIC). Written under a hidden name and
+    /// renamed into place when the run ends (also on SIGINT / SIGTERM).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub mcap: Option<PathBuf>,
+    /// Overwrite an existing --mcap file.
+    #[arg(long)]
+    pub force: bool,
     /// One JSON object per frame (detection, estimate, LANDING_TARGET, latency per stage),
     /// then a summary object with `"summary": true`.
     #[arg(long)]
@@ -186,25 +196,102 @@ pub fn run(a: LiveArgs) -> anyhow::Result<ExitCode> {
         autopilot: a.autopilot,
         target_motion: a.target_motion,
     };
+    // Opened (and an existing file refused) before the camera and the link.
+    let mcap_args = super::mcap::McapArgs {
+        mcap: a.mcap.clone(),
+        force: a.force,
+    };
+    let mut mcap = open_mcap(&mcap_args, &opts)?;
     let stop = tagloop::interrupt::StopFlag::on_signals()
         .context("installing the SIGINT / SIGTERM handler")?;
     let json = a.json;
     let mut out = std::io::stdout().lock();
-    let mut on_frame = |line: &tagloop::live::FrameLine, _: &image::GrayImage| {
+    let mut on_frame = |f: &tagloop::live::LiveFrame<'_>| {
         if json {
-            if let Ok(s) = serde_json::to_string(line) {
+            if let Ok(s) = serde_json::to_string(f.line) {
                 let _ = writeln!(out, "{s}");
                 let _ = out.flush();
             }
         }
+        write_mcap_frame(&mut mcap, f);
     };
     let summary = tagloop::live::run(&opts, &stop, &mut on_frame)?;
     // The summary below prints through its own handle.
     drop(out);
+    let mcap_path = finish_mcap(mcap)?;
     if json {
-        println!("{}", serde_json::to_string(&summary)?);
+        let mut v = serde_json::to_value(&summary)?;
+        v["mcap"] = serde_json::to_value(&mcap_path)?;
+        println!("{v}");
     } else {
         print_human(&summary);
+        if let Some(p) = &mcap_path {
+            println!("wrote {}", p.display());
+        }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(feature = "mcap")]
+type LiveMcap = tagloop::viz::LiveMcap;
+#[cfg(not(feature = "mcap"))]
+type LiveMcap = std::convert::Infallible;
+
+/// The `--mcap` writer with the run's configuration, if `--mcap` was given.
+#[cfg(feature = "mcap")]
+fn open_mcap(
+    args: &super::mcap::McapArgs,
+    o: &LiveOptions,
+) -> anyhow::Result<Option<LiveMcap>> {
+    let Some(run) = args.open()? else {
+        return Ok(None);
+    };
+    let meta = std::collections::BTreeMap::from([
+        ("command".to_string(), "live".to_string()),
+        ("camera".into(), o.camera.clone()),
+        ("calib".into(), o.calib.display().to_string()),
+        ("mavlink".into(), o.mavlink.clone().unwrap_or_else(|| "none".into())),
+        ("detector".into(), o.detector.to_string()),
+        ("tag_family".into(), o.tag_family.clone()),
+        ("tag_id".into(), o.tag_id.to_string()),
+        ("tag_size_m".into(), format!("{:?}", o.tag_size_m)),
+        ("plate_height_m".into(), format!("{:?}", o.plate_height_m)),
+        ("roi".into(), o.roi.to_string()),
+        (
+            "target_motion".into(),
+            serde_json::to_value(o.target_motion)?
+                .as_str()
+                .unwrap_or_default()
+                .to_string(),
+        ),
+    ]);
+    Ok(Some(tagloop::viz::LiveMcap::new(run, meta)))
+}
+
+#[cfg(not(feature = "mcap"))]
+fn open_mcap(
+    args: &super::mcap::McapArgs,
+    _: &LiveOptions,
+) -> anyhow::Result<Option<LiveMcap>> {
+    args.open()
+}
+
+#[cfg(feature = "mcap")]
+fn write_mcap_frame(m: &mut Option<LiveMcap>, f: &tagloop::live::LiveFrame<'_>) {
+    if let Some(m) = m.as_mut() {
+        m.frame(f);
+    }
+}
+
+#[cfg(not(feature = "mcap"))]
+fn write_mcap_frame(_: &mut Option<LiveMcap>, _: &tagloop::live::LiveFrame<'_>) {}
+
+#[cfg(feature = "mcap")]
+fn finish_mcap(m: Option<LiveMcap>) -> anyhow::Result<Option<PathBuf>> {
+    Ok(m.map(LiveMcap::finish).transpose()?)
+}
+
+#[cfg(not(feature = "mcap"))]
+fn finish_mcap(m: Option<LiveMcap>) -> anyhow::Result<Option<PathBuf>> {
+    Ok(m.map(|n| match n {}))
 }

@@ -162,8 +162,9 @@ pub struct Grabbed {
     pub name: Option<String>,
 }
 
-/// A camera that delivers frames one by one.
-pub trait FrameSource {
+/// A camera that delivers frames one by one (`Send`: `bench latency --source` runs it on the
+/// pipeline's source thread).
+pub trait FrameSource: Send {
     /// The next frame; `Ok(None)` at the end of a file or directory, or when `stop` is set.
     fn next_frame(&mut self, stop: &StopFlag) -> Result<Option<Grabbed>, CameraError>;
     /// Frames the source skipped (undecodable, wrong size), with why.

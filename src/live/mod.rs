@@ -298,6 +298,27 @@ pub struct LiveSummary {
     pub recorded: Option<PathBuf>,
 }
 
+/// One frame as the run leaves it, for what writes the run (the CLI's `--json` lines and
+/// `--mcap` file): its line, the pixels, and what the chain knew of it.
+pub struct LiveFrame<'a> {
+    /// The frame's `--json` line.
+    pub line: &'a FrameLine,
+    /// The frame as grabbed, gray.
+    pub image: &'a image::GrayImage,
+    /// The calibration's camera.
+    pub camera: &'a crate::camera::Camera,
+    /// The tracker's result, its search window and the filter's predicted tag (times on the
+    /// run clock; no truth: `truth_center_px` is NaN).
+    pub report: crate::chain::FrameReport<'a>,
+    /// The filter's nine states after the frame (crate convention, indexed by
+    /// [`crate::estimate::PX`] ...).
+    pub est_x: [f64; 9],
+    /// Their standard deviations.
+    pub est_sigma: [f64; 9],
+    /// Whether the filter has started.
+    pub initialized: bool,
+}
+
 /// The autopilot state the loop keeps between frames.
 #[derive(Default)]
 struct Autopilot {
@@ -381,11 +402,11 @@ fn ms(ns: u64) -> f64 {
 }
 
 /// Runs live until `--frames`, the end of the camera, or `stop`; `on_frame` sees every
-/// frame's line (the CLI prints it).
+/// frame (the CLI prints its line and writes it to `--mcap`).
 pub fn run(
     opts: &LiveOptions,
     stop: &StopFlag,
-    on_frame: &mut dyn FnMut(&FrameLine, &image::GrayImage),
+    on_frame: &mut dyn FnMut(&LiveFrame<'_>),
 ) -> Result<LiveSummary, LiveError> {
     if let Some(a) = &opts.mavlink {
         link::check_address(a)?;
@@ -545,6 +566,7 @@ pub fn run(
         let est_link_ns = t_est0.elapsed().as_nanos() as u64;
         let stale = link.is_some() && ap.last_imu_ns.is_none_or(|t| g.t_ns > t + STALE_AFTER_NS);
 
+        let predicted = chain.ekf().predicted_measurement();
         let t_det0 = Instant::now();
         let roi = chain::frame_roi(&tracker, chain.ekf());
         let found = tracker.track(&GrayView::from_gray(&g.image), roi)?;
@@ -639,7 +661,21 @@ pub fn run(
             timesync_rtt_ns: ap.timesync.best().map(|b| b.rtt_ns),
             latency_ms: lat,
         };
-        on_frame(&line, &g.image);
+        on_frame(&LiveFrame {
+            line: &line,
+            image: &g.image,
+            camera: &cam_model,
+            report: crate::chain::FrameReport {
+                t_s: capture_s,
+                detection: found.as_ref(),
+                roi,
+                predicted,
+                truth_center_px: [f64::NAN; 2],
+            },
+            est_x: std::array::from_fn(|i| est.x[i]),
+            est_sigma: std::array::from_fn(|i| est.sigma(i)),
+            initialized,
+        });
         if let Some(r) = recording.as_mut() {
             r.writer
                 .write_frame(g.t_ns, g.image.width(), g.image.height(), g.image.as_raw())?;

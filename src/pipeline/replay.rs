@@ -55,14 +55,15 @@ pub enum ReplayError {
     /// The source path does not exist.
     #[error(
         "{path}: no such file or directory (a source is `render`, a recorded sequence \
-         directory, a directory of PNG images, a rosbag2 folder, or an MCAP or sqlite3 bag file)"
+         directory, a rosbag2 folder, an MCAP or sqlite3 bag file, a directory of images, a \
+         video file, /dev/videoN or gst:PIPELINE)"
     )]
     NotFound {
         /// The path given.
         path: PathBuf,
     },
-    /// The source path is neither a directory nor a ROS 2 bag file.
-    #[error("{path}: neither a directory nor a ROS 2 bag by its content (a source is `render`, a recorded sequence directory, a directory of PNG images, a rosbag2 folder, or an MCAP or sqlite3 bag file)")]
+    /// The source path is neither a directory nor a file (e.g. a socket).
+    #[error("{path}: neither a directory nor a file (a source is `render`, a recorded sequence directory, a rosbag2 folder, an MCAP or sqlite3 bag file, a directory of images, a video file, /dev/videoN or gst:PIPELINE)")]
     NotADirectory {
         /// The path given.
         path: PathBuf,
@@ -102,9 +103,12 @@ pub enum ReplayError {
         /// The first frame's problem.
         first: String,
     },
-    /// The recorded sequence cannot be opened (see [`DatasetError`]).
+    /// The recorded sequence or the calibration file cannot be read (see [`DatasetError`]).
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    /// A live camera source cannot be opened or read.
+    #[error(transparent)]
+    Camera(#[from] crate::live::camera::CameraError),
     /// The scenario, its models or the stages cannot be built.
     #[error(transparent)]
     Stages(#[from] ChainError),
@@ -127,20 +131,28 @@ pub enum SourceKind {
     Render,
     /// A directory with `mav0/cam0/data.csv`: a recorded EuRoC sequence.
     Sequence(PathBuf),
-    /// Any other directory: its `*.png` files.
+    /// Any other directory: its images (`bench latency` reads it as a live camera,
+    /// [`CameraSource`]).
     ImageDir(PathBuf),
     /// A ROS 2 bag (a rosbag2 folder, a bare MCAP or sqlite3 file; told by content):
     /// imported into a temporary sequence, then replayed as one.
     Bag(PathBuf),
+    /// A live camera other than a directory ([`CameraSource`]): `/dev/videoN`,
+    /// `gst:PIPELINE`, or a file that is no bag (a video file, as OpenCV decodes it).
+    Camera(String),
 }
 
-/// Classifies a `--source` argument: `render`, a ROS 2 bag (a rosbag2 folder, an MCAP or
-/// sqlite3 file, by content), an existing directory holding `mav0/cam0/data.csv` (a
-/// sequence), any other existing directory (images); anything else is an error naming the
-/// path and what was looked for.
+/// Classifies a `--source` argument: `render`, `gst:PIPELINE` and `/dev/...` (cameras), a
+/// ROS 2 bag (a rosbag2 folder, an MCAP or sqlite3 file, by content), any other file (a
+/// video file), an existing directory holding `mav0/cam0/data.csv` (a sequence), any other
+/// existing directory (images); a path that does not exist is an error naming it and what
+/// was looked for.
 pub fn classify_source(arg: &str) -> Result<SourceKind, ReplayError> {
     if arg == "render" {
         return Ok(SourceKind::Render);
+    }
+    if arg.starts_with("gst:") || arg.starts_with("/dev/") {
+        return Ok(SourceKind::Camera(arg.to_string()));
     }
     let path = PathBuf::from(arg);
     if !path.exists() {
@@ -150,9 +162,9 @@ pub fn classify_source(arg: &str) -> Result<SourceKind, ReplayError> {
         match crate::dataset::detect_input(&path) {
             Ok(kind) if kind.is_bag() => return Ok(SourceKind::Bag(path)),
             Ok(_) => {}
-            // A file that is no bag: the error lists every kind of source, images included.
+            // A file that is no bag: a video file, for OpenCV to decode.
             Err(crate::dataset::DatasetError::Unrecognized { .. }) if path.is_file() => {
-                return Err(ReplayError::NotADirectory { path })
+                return Ok(SourceKind::Camera(arg.to_string()))
             }
             Err(e) => return Err(e.into()),
         }
@@ -633,6 +645,104 @@ impl ImageDirSource {
 preloaded_source!(ImageDirSource, "image-dir");
 
 // ---------------------------------------------------------------------------------------
+// Live camera.
+
+/// A live camera ([`crate::live::camera`]: an image directory, a video file, a V4L2 device
+/// or a GStreamer pipeline, the sources `tagloop live --camera` takes) as a frame source.
+///
+/// Unlike the recorded sources it decodes as it goes and paces itself (an image directory
+/// at its rate, a video file at its frame times or its rate, a device at the device's):
+/// `next_frame` blocks until the camera delivers, so the pipeline runs unpaced behind it.
+/// Frame `k`'s `t_s` is its capture stamp ([`crate::live::camera::Grabbed::t_ns`], host
+/// `CLOCK_MONOTONIC`) relative to the first frame's; each frame carries the IMU samples
+/// [`DirImu`] says, zero feedforward and no truth. A frame of another size than the first
+/// is skipped. The run ends where the camera does (the end of a file or directory, a device
+/// lost after its reconnects).
+pub struct CameraSource {
+    camera: Box<dyn crate::live::camera::FrameSource>,
+    /// The first frame, grabbed at open to learn the frame size.
+    first: Option<crate::live::camera::Grabbed>,
+    origin_ns: u64,
+    width: u32,
+    height: u32,
+    pool: ImagePool,
+    imu: DirImu,
+    stop: crate::interrupt::StopFlag,
+    description: String,
+}
+
+impl CameraSource {
+    /// Opens the camera `arg` (`--camera`'s forms) released at `rate_hz` (image directories:
+    /// default 30 Hz; video files: default their frame times) and grabs its first frame.
+    pub fn open(arg: &str, rate_hz: Option<f64>, imu: DirImu) -> Result<Self, ReplayError> {
+        use crate::live::camera;
+        let spec = camera::CameraSpec::parse(arg)?;
+        let mut cam = camera::open(&spec, arg, rate_hz)?;
+        let stop = crate::interrupt::StopFlag::never();
+        let first = cam.next_frame(&stop)?.ok_or_else(|| {
+            ReplayError::Config(format!(
+                "--source {arg}: the camera delivered no frame{}",
+                match cam.skipped().first() {
+                    Some(s) => format!(" ({s})"),
+                    None => String::new(),
+                }
+            ))
+        })?;
+        let (width, height) = first.image.dimensions();
+        Ok(Self {
+            description: cam.describe(),
+            camera: cam,
+            origin_ns: first.t_ns,
+            first: Some(first),
+            width,
+            height,
+            pool: ImagePool::new(width, height),
+            imu,
+            stop,
+        })
+    }
+
+    /// The frame size (the first frame's), px.
+    pub fn resolution(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+
+    /// The camera, and how its frames are released and stamped.
+    pub fn describe(&self) -> &str {
+        &self.description
+    }
+
+    /// The next frame of the first frame's size, `None` at the camera's end.
+    fn next(&mut self) -> Result<Option<CameraFrame>, crate::pipeline::StageError> {
+        loop {
+            let g = match self.first.take() {
+                Some(g) => g,
+                None => match self.camera.next_frame(&self.stop) {
+                    Ok(Some(g)) => g,
+                    Ok(None) => return Ok(None),
+                    Err(e) => return Err(crate::pipeline::StageError::new(e)),
+                },
+            };
+            if g.image.dimensions() != (self.width, self.height) {
+                continue;
+            }
+            let t_s = g.t_ns.saturating_sub(self.origin_ns) as f64 * 1e-9;
+            let mut image = self.pool.take();
+            image.copy_from_slice(g.image.as_raw());
+            return Ok(Some(CameraFrame {
+                t_s,
+                image,
+                imu: self.imu.samples(t_s),
+                feedforward: zero_feedforward(),
+                truth: no_truth(),
+            }));
+        }
+    }
+}
+
+camera_frame_source!(CameraSource, "camera", |s, _seq| s.next());
+
+// ---------------------------------------------------------------------------------------
 // Building.
 
 /// What to build around a replay source.
@@ -776,6 +886,67 @@ pub fn build_sequence_stages(
     Ok(ReplayStages::new(source, p, camera, tag.id, notes))
 }
 
+/// The IMU of a source without one ([`ReplayConfig::synthetic_imu`]), and the note saying so.
+fn synthetic_imu(cfg: &ReplayConfig, g: f64, what: &str) -> (DirImu, String) {
+    if cfg.synthetic_imu {
+        (
+            DirImu::LevelAtRest { gravity_mps2: g },
+            format!(
+                "{what} carry no IMU: each frame gets one synthetic level-at-rest sample \
+                 (gyro 0, accel (0, 0, -{g}) m/s^2) so that the EKF runs"
+            ),
+        )
+    } else {
+        (
+            DirImu::Empty,
+            format!("{what} carry no IMU and none is synthesised: the EKF never starts (no ROI)"),
+        )
+    }
+}
+
+/// The stages around a source of `w x h` frames without a recording's camera or tag: the
+/// camera is `camera` (a calibration) or the scenario's `camera.toml` at the frames' size,
+/// the tag the scenario's target model, the controller's step `1 / rate_hz`.
+fn stages_without_recording<S>(
+    source: S,
+    models: &Models,
+    height_m: f64,
+    (w, h): (u32, u32),
+    root: &Path,
+    camera: Option<Camera>,
+    cfg: &ReplayConfig,
+    notes: Vec<String>,
+) -> Result<ReplayStages<S>, ReplayError> {
+    if w < 16 || h < 16 {
+        return Err(ReplayError::Config(format!(
+            "{}: images are {w}x{h}, too small (at least 16x16)",
+            root.display()
+        )));
+    }
+    let camera = match camera {
+        Some(c) => c,
+        None => models.camera.with_resolution(w, h).camera().map_err(|e| {
+            ReplayError::Config(format!(
+                "camera model (camera.toml) at {w}x{h}: field `{}`: {}",
+                e.field, e.reason
+            ))
+        })?,
+    };
+    let tag = TagGeometry::of_target(&models.target);
+    let dt_s = 1.0 / cfg.rate_hz;
+    let p = processing_stages(
+        models,
+        &camera,
+        &tag,
+        cfg.detector,
+        cfg.roi,
+        height_m,
+        dt_s,
+    )?;
+    check_frames(&p.detect, root, w, h)?;
+    Ok(ReplayStages::new(source, p, camera, tag.id, notes))
+}
+
 /// The PNG images of `dir` as the source; the camera is the scenario's `camera.toml` at the
 /// images' size, the tag the scenario's target model, the controller's step `1 / rate_hz`.
 /// The IMU is [`ReplayConfig::synthetic_imu`]'s choice (said in [`ReplayStages::notes`]).
@@ -784,47 +955,43 @@ pub fn build_image_dir_stages(
     cfg: &ReplayConfig,
 ) -> Result<ReplayStages<ImageDirSource>, ReplayError> {
     let (models, height_m) = scenario_models(&cfg.scenario)?;
-    let g = models.airframe.gravity_mps2;
-    let (imu, note) = if cfg.synthetic_imu {
-        (
-            DirImu::LevelAtRest { gravity_mps2: g },
-            format!(
-                "images carry no IMU: each frame gets one synthetic level-at-rest sample \
-                 (gyro 0, accel (0, 0, -{g}) m/s^2) so that the EKF runs"
-            ),
-        )
-    } else {
-        (
-            DirImu::Empty,
-            "images carry no IMU and none is synthesised: the EKF never starts (no ROI)"
-                .to_string(),
-        )
-    };
+    let (imu, note) = synthetic_imu(cfg, models.airframe.gravity_mps2, "images");
     let source = ImageDirSource::open(dir, cfg.rate_hz, cfg.max_frames, imu)?;
+    let size = source.resolution();
+    let root = source.root().to_path_buf();
+    stages_without_recording(source, &models, height_m, size, &root, None, cfg, vec![note])
+}
+
+/// A live camera ([`CameraSource`], `--camera`'s forms) as the source, released at
+/// `rate_hz` (see [`CameraSource::open`]). The camera is the calibration file `calib`
+/// (the formats `tagloop live --calib` reads; its size must be the frames') or else the
+/// scenario's `camera.toml` at the frames' size; the tag the scenario's target model; the
+/// controller's step `1 / cfg.rate_hz`; the IMU [`ReplayConfig::synthetic_imu`]'s choice.
+pub fn build_camera_stages(
+    arg: &str,
+    rate_hz: Option<f64>,
+    calib: Option<&Path>,
+    cfg: &ReplayConfig,
+) -> Result<ReplayStages<CameraSource>, ReplayError> {
+    let (models, height_m) = scenario_models(&cfg.scenario)?;
+    let (imu, note) = synthetic_imu(cfg, models.airframe.gravity_mps2, "camera frames");
+    let source = CameraSource::open(arg, rate_hz, imu)?;
     let (w, h) = source.resolution();
-    if w < 16 || h < 16 {
-        return Err(ReplayError::Config(format!(
-            "{}: images are {w}x{h}, too small (at least 16x16)",
-            source.root().display()
-        )));
-    }
-    let camera = models.camera.with_resolution(w, h).camera().map_err(|e| {
-        ReplayError::Config(format!(
-            "camera model (camera.toml) at {w}x{h}: field `{}`: {}",
-            e.field, e.reason
-        ))
-    })?;
-    let tag = TagGeometry::of_target(&models.target);
-    let dt_s = 1.0 / cfg.rate_hz;
-    let p = processing_stages(
-        &models,
-        &camera,
-        &tag,
-        cfg.detector,
-        cfg.roi,
-        height_m,
-        dt_s,
-    )?;
-    check_frames(&p.detect, source.root(), w, h)?;
-    Ok(ReplayStages::new(source, p, camera, tag.id, vec![note]))
+    let mut notes = vec![source.describe().to_string(), note];
+    let camera = match calib {
+        Some(path) => {
+            let c = crate::live::calib::read_calibration(path, rate_hz.unwrap_or(cfg.rate_hz))?;
+            c.check_frame_size(path, w, h)?;
+            notes.extend(c.notes.iter().map(|n| format!("calibration: {n}")));
+            Some(c.camera())
+        }
+        None => {
+            notes.push(format!(
+                "no --calib: the scenario's camera model (camera.toml) at {w}x{h}"
+            ));
+            None
+        }
+    };
+    let root = PathBuf::from(arg);
+    stages_without_recording(source, &models, height_m, (w, h), &root, camera, cfg, notes)
 }

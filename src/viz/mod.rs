@@ -1,5 +1,5 @@
 //! A run as one MCAP file that Foxglove and Rerun open (`--mcap FILE.mcap` on `sim`,
-//! `record`, `eval` and `bench latency`).
+//! `record`, `eval`, `live` and `bench latency`).
 //!
 //! Consumes what a run produces (camera frames, detections, the EKF, truth, commands; the
 //! sim reports them through `SimObserver`); produces, stamped on the run's clock (sim time,
@@ -22,11 +22,13 @@
 
 mod eval;
 mod json;
+mod live;
 mod messages;
 pub mod sim;
 mod writer;
 
 pub use eval::EvalMcap;
+pub use live::LiveMcap;
 pub use json::{config_entries, state_fields, write_estimate, write_latency, write_truth, Field};
 pub use messages::{annotations, ns};
 pub use sim::{FrameMode, FrameOptions, McapWritten, SimMcap};

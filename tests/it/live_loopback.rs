@@ -4,7 +4,8 @@
 //! attitude, local position and range finder. Checked: `LANDING_TARGET` answers per frame,
 //! its angles and local position against the truth, `time_usec` monotonic and on the fake
 //! autopilot's clock, the rate requests, and the faults (corrupt frames, a silent link,
-//! SIGINT with `--record`, the camera ending, a calibration of another size).
+//! SIGINT with `--record`, the camera ending, a calibration of another size), and the run's
+//! `--mcap` file read back with PyPI `mcap`.
 #![cfg(any(feature = "mcap", feature = "parquet"))]
 
 use serde_json::Value;
@@ -184,7 +185,8 @@ fn frame_t_ns(f: &Value) -> u64 {
 
 #[test]
 fn live_answers_every_frame_on_the_autopilot_clock() {
-    let Some(py) = crate::support::checkers::venv_python(&["pymavlink"]) else {
+    let Some(py) = crate::support::checkers::venv_python(&["pymavlink", "mcap", "mcap_protobuf"])
+    else {
         return;
     };
     let dir = tmp("main");
@@ -199,7 +201,8 @@ fn live_answers_every_frame_on_the_autopilot_clock() {
     // The hover's robot is parked: the filter is told so.
     let mut child = Command::new(bin())
         .args(live_args(&seq_dir, port))
-        .args(["--frames", "60", "--target-motion", "stationary"])
+        .args(["--frames", "60", "--target-motion", "stationary", "--mcap"])
+        .arg(dir.join("live.mcap"))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -349,7 +352,53 @@ fn live_answers_every_frame_on_the_autopilot_clock() {
     for stage in ["capture", "detect", "estimate", "send", "total"] {
         assert!(s["latency_ms"][stage]["p50"].is_number(), "{stage}: {s}");
     }
+    check_mcap(&py, &dir.join("live.mcap"), &run);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The run's `--mcap` file through the PyPI `mcap` reader (`tests/mcap_check.py live`):
+/// one image, calibration, overlay, estimate and latency message per frame answered, one
+/// `/landing_target` per frame with a `LANDING_TARGET`, each at its frame's capture time.
+fn check_mcap(py: &Path, file: &Path, run: &LiveRun) {
+    assert_eq!(
+        run.summary["mcap"].as_str(),
+        Some(file.to_str().unwrap()),
+        "{}",
+        run.summary
+    );
+    let out = Command::new(py)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/mcap_check.py"))
+        .arg("live")
+        .arg(file)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_str(stdout.trim()).unwrap();
+    let frames = run.frames.len() as u64;
+    let answered = run
+        .frames
+        .iter()
+        .filter(|f| !f["landing_target"].is_null())
+        .count() as u64;
+    let topics = &v["topics"];
+    for t in [
+        "/camera/image",
+        "/camera/calibration",
+        "/camera/detections",
+        "/estimate/state",
+        "/latency",
+    ] {
+        assert_eq!(topics[t].as_u64(), Some(frames), "{t}: {v}");
+    }
+    assert_eq!(topics["/landing_target"].as_u64(), Some(answered), "{v}");
+    assert_eq!(topics.as_object().unwrap().len(), 6, "{v}");
+    // Log times are the frames' capture times (one image per capture time).
+    assert_eq!(v["frames"].as_u64(), Some(frames), "{v}");
 }
 
 #[test]
@@ -399,7 +448,8 @@ fn live_silent_link_keeps_detecting_without_position() {
 
 #[test]
 fn live_sigint_closes_a_recording_that_evaluates() {
-    let Some(py) = crate::support::checkers::venv_python(&["pymavlink"]) else {
+    let Some(py) = crate::support::checkers::venv_python(&["pymavlink", "mcap", "mcap_protobuf"])
+    else {
         return;
     };
     let dir = tmp("sigint");
@@ -411,6 +461,8 @@ fn live_sigint_closes_a_recording_that_evaluates() {
         .args(live_args(&seq_dir, port))
         .arg("--record")
         .arg(&rec)
+        .arg("--mcap")
+        .arg(dir.join("live.mcap"))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -482,6 +534,8 @@ fn live_sigint_closes_a_recording_that_evaluates() {
     let frames = run.summary["frames"].as_u64().unwrap();
     assert_eq!(r["frames_read"].as_u64().unwrap(), frames, "{r}");
     assert!(r["detections"].as_u64().unwrap() >= frames - 1, "{r}");
+    // The MCAP file too is complete, with every frame up to the signal.
+    check_mcap(&py, &dir.join("live.mcap"), &run);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -373,9 +373,17 @@ fn sources_are_classified_and_bad_paths_named() {
         .expect("missing sequence");
     assert!(e.to_string().contains(m), "{e}");
 
+    // A file that is no bag is a video file, for OpenCV to decode.
     let file = imgs.join("img_000.png");
-    let e = classify_source(file.to_str().expect("utf-8")).expect_err("a file");
-    assert!(matches!(e, ReplayError::NotADirectory { .. }), "{e}");
+    let f = file.to_str().expect("utf-8");
+    assert_eq!(
+        classify_source(f).expect("a file"),
+        SourceKind::Camera(f.to_string())
+    );
+    assert_eq!(
+        classify_source("/dev/video9").expect("a device"),
+        SourceKind::Camera("/dev/video9".into())
+    );
 
     let empty = fresh_dir("no_pngs");
     fs::write(empty.join("readme.txt"), "no images here").expect("write");
