@@ -660,9 +660,8 @@ preloaded_source!(ImageDirSource, "image-dir");
 /// lost after its reconnects).
 pub struct CameraSource {
     camera: Box<dyn crate::live::camera::FrameSource>,
-    /// The first frame, grabbed at open to learn the frame size.
-    first: Option<crate::live::camera::Grabbed>,
-    origin_ns: u64,
+    /// The first frame's capture stamp, ns.
+    origin_ns: Option<u64>,
     width: u32,
     height: u32,
     pool: ImagePool,
@@ -673,7 +672,8 @@ pub struct CameraSource {
 
 impl CameraSource {
     /// Opens the camera `arg` (`--camera`'s forms) released at `rate_hz` (image directories:
-    /// default 30 Hz; video files: default their frame times) and grabs its first frame.
+    /// default 30 Hz; video files: default their frame times). Its first frame is read to
+    /// learn the frame size, then the camera is opened again for the run.
     pub fn open(arg: &str, rate_hz: Option<f64>, imu: DirImu) -> Result<Self, ReplayError> {
         use crate::live::camera;
         let spec = camera::CameraSpec::parse(arg)?;
@@ -689,11 +689,15 @@ impl CameraSource {
             ))
         })?;
         let (width, height) = first.image.dimensions();
+        // Opened again, so that a file's or directory's release schedule starts with the
+        // run, not with this probe (its slots would have passed while the stages are built,
+        // and the first frames would arrive in a burst).
+        drop(cam);
+        let cam = camera::open(&spec, arg, rate_hz)?;
         Ok(Self {
             description: cam.describe(),
             camera: cam,
-            origin_ns: first.t_ns,
-            first: Some(first),
+            origin_ns: None,
             width,
             height,
             pool: ImagePool::new(width, height),
@@ -715,18 +719,16 @@ impl CameraSource {
     /// The next frame of the first frame's size, `None` at the camera's end.
     fn next(&mut self) -> Result<Option<CameraFrame>, crate::pipeline::StageError> {
         loop {
-            let g = match self.first.take() {
-                Some(g) => g,
-                None => match self.camera.next_frame(&self.stop) {
-                    Ok(Some(g)) => g,
-                    Ok(None) => return Ok(None),
-                    Err(e) => return Err(crate::pipeline::StageError::new(e)),
-                },
+            let g = match self.camera.next_frame(&self.stop) {
+                Ok(Some(g)) => g,
+                Ok(None) => return Ok(None),
+                Err(e) => return Err(crate::pipeline::StageError::new(e)),
             };
             if g.image.dimensions() != (self.width, self.height) {
                 continue;
             }
-            let t_s = g.t_ns.saturating_sub(self.origin_ns) as f64 * 1e-9;
+            let origin = *self.origin_ns.get_or_insert(g.t_ns);
+            let t_s = g.t_ns.saturating_sub(origin) as f64 * 1e-9;
             let mut image = self.pool.take();
             image.copy_from_slice(g.image.as_raw());
             return Ok(Some(CameraFrame {

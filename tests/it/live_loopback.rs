@@ -594,3 +594,113 @@ fn live_camera_only_ends_with_the_directory_and_checks_the_calibration() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A video file as the camera: the hover's frames written as MJPG in an AVI by OpenCV's
+/// built-in MJPEG writer (no FFmpeg needed), then read by `live --camera FILE.avi`
+/// (camera-only) and `bench latency --source FILE.avi` through the same camera source.
+#[cfg(feature = "opencv")]
+#[test]
+fn live_and_bench_latency_read_a_video_file() {
+    use opencv::core::{Mat, Size};
+    use opencv::prelude::*;
+    use opencv::{imgcodecs, imgproc, videoio};
+    const FRAMES: usize = 20;
+    let dir = tmp("video");
+    let seq_dir = record_hover(&dir);
+    let writers = videoio::get_writer_backends().unwrap();
+    assert!(
+        writers
+            .iter()
+            .any(|b| b as i32 == videoio::CAP_OPENCV_MJPEG),
+        "OpenCV has no built-in MJPEG writer: {:?}",
+        writers.to_vec()
+    );
+    let mut names: Vec<_> = std::fs::read_dir(seq_dir.join("mav0/cam0/data"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    names.sort();
+    assert!(names.len() >= FRAMES);
+    let avi = dir.join("hover.avi");
+    let fourcc = videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
+    let mut w = videoio::VideoWriter::new_with_backend(
+        avi.to_str().unwrap(),
+        videoio::CAP_OPENCV_MJPEG,
+        fourcc,
+        30.0,
+        Size::new(320, 240),
+        true,
+    )
+    .unwrap();
+    assert!(w.is_opened().unwrap(), "the MJPEG writer did not open {avi:?}");
+    for p in names.iter().take(FRAMES) {
+        let gray = imgcodecs::imread(p.to_str().unwrap(), imgcodecs::IMREAD_GRAYSCALE).unwrap();
+        let mut bgr = Mat::default();
+        imgproc::cvt_color_def(&gray, &mut bgr, imgproc::COLOR_GRAY2BGR).unwrap();
+        w.write(&bgr).unwrap();
+    }
+    w.release().unwrap();
+    let calib = seq_dir.join("mav0/cam0/sensor.yaml");
+
+    // live: every frame read at the file's frame times, the tag detected in each, and the
+    // file's end ends the run.
+    let out = Command::new(bin())
+        .args(["live", "--camera"])
+        .arg(&avi)
+        .arg("--calib")
+        .arg(&calib)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = parse_live(&out.stdout);
+    let s = &run.summary;
+    assert_eq!(s["end"], "camera-ended", "{s}");
+    assert_eq!(s["frames"], FRAMES as u64, "{s}");
+    assert_eq!(s["detections"], FRAMES as u64, "{s}");
+    assert!(s["camera"].as_str().unwrap().starts_with("video file"), "{s}");
+    assert!(run
+        .frames
+        .iter()
+        .all(|f| f["detected"] == true && f["stamp"] == "file-position"));
+    // Released at the file's 30 fps: the capture stamps 1/30 s apart (to the ns rounding).
+    let t: Vec<u64> = run
+        .frames
+        .iter()
+        .map(|f| f["t_capture_ns"].as_u64().unwrap())
+        .collect();
+    assert!(
+        t.windows(2).all(|w| (w[1] - w[0]).abs_diff(33_333_333) <= 1_000),
+        "{t:?}"
+    );
+
+    // bench latency: the same frames through the pipeline (none dropped: the camera paces
+    // them at 30 fps), the run ending with the file.
+    let out = Command::new(bin())
+        .args(["bench", "latency", "--source"])
+        .arg(&avi)
+        .arg("--calib")
+        .arg(&calib)
+        .args(["--frames", "100", "--warmup", "5", "--json", "--out"])
+        .arg(dir.join("bench"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["frames"], FRAMES as u64, "{r}");
+    println!("{r}\n{stderr}");
+    assert_eq!(r["dropped"], 0, "{r}");
+    for stage in ["detect_us", "estimate_us", "control_us"] {
+        assert!(r["stages"][stage]["p50"].as_f64().unwrap() > 0.0, "{stage}: {r}");
+    }
+    assert!(
+        stderr.contains(&format!("ended after {FRAMES} frames")),
+        "{stderr}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
