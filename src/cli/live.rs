@@ -239,10 +239,7 @@ type LiveMcap = std::convert::Infallible;
 
 /// The `--mcap` writer with the run's configuration, if `--mcap` was given.
 #[cfg(feature = "mcap")]
-fn open_mcap(
-    args: &super::mcap::McapArgs,
-    o: &LiveOptions,
-) -> anyhow::Result<Option<LiveMcap>> {
+fn open_mcap(args: &super::mcap::McapArgs, o: &LiveOptions) -> anyhow::Result<Option<LiveMcap>> {
     let Some(run) = args.open()? else {
         return Ok(None);
     };
@@ -250,7 +247,10 @@ fn open_mcap(
         ("command".to_string(), "live".to_string()),
         ("camera".into(), o.camera.clone()),
         ("calib".into(), o.calib.display().to_string()),
-        ("mavlink".into(), o.mavlink.clone().unwrap_or_else(|| "none".into())),
+        (
+            "mavlink".into(),
+            o.mavlink.clone().unwrap_or_else(|| "none".into()),
+        ),
         ("detector".into(), o.detector.to_string()),
         ("tag_family".into(), o.tag_family.clone()),
         ("tag_id".into(), o.tag_id.to_string()),
@@ -269,10 +269,7 @@ fn open_mcap(
 }
 
 #[cfg(not(feature = "mcap"))]
-fn open_mcap(
-    args: &super::mcap::McapArgs,
-    _: &LiveOptions,
-) -> anyhow::Result<Option<LiveMcap>> {
+fn open_mcap(args: &super::mcap::McapArgs, _: &LiveOptions) -> anyhow::Result<Option<LiveMcap>> {
     args.open()
 }
 

@@ -936,15 +936,7 @@ fn stages_without_recording<S>(
     };
     let tag = TagGeometry::of_target(&models.target);
     let dt_s = 1.0 / cfg.rate_hz;
-    let p = processing_stages(
-        models,
-        &camera,
-        &tag,
-        cfg.detector,
-        cfg.roi,
-        height_m,
-        dt_s,
-    )?;
+    let p = processing_stages(models, &camera, &tag, cfg.detector, cfg.roi, height_m, dt_s)?;
     check_frames(&p.detect, root, w, h)?;
     Ok(ReplayStages::new(source, p, camera, tag.id, notes))
 }
@@ -961,7 +953,16 @@ pub fn build_image_dir_stages(
     let source = ImageDirSource::open(dir, cfg.rate_hz, cfg.max_frames, imu)?;
     let size = source.resolution();
     let root = source.root().to_path_buf();
-    stages_without_recording(source, &models, height_m, size, &root, None, cfg, vec![note])
+    stages_without_recording(
+        source,
+        &models,
+        height_m,
+        size,
+        &root,
+        None,
+        cfg,
+        vec![note],
+    )
 }
 
 /// A live camera ([`CameraSource`], `--camera`'s forms) as the source, released at

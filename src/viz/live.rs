@@ -48,10 +48,7 @@ impl LiveMcap {
             &f.est_x,
             &f.est_sigma,
             &[
-                (
-                    "valid",
-                    Field::Bool(line.estimate.is_some_and(|e| e.valid)),
-                ),
+                ("valid", Field::Bool(line.estimate.is_some_and(|e| e.valid))),
                 ("initialized", Field::Bool(f.initialized)),
                 ("stale", Field::Bool(line.estimate.is_some_and(|e| e.stale))),
             ],

@@ -13,6 +13,7 @@
 //! | `/camera/detections` | `foxglove.ImageAnnotations` | tag quad (green), centre (red), heading arrow (yellow), ROI box (blue), EKF-predicted tag (magenta), true centre (cyan) |
 //! | `/tf` | `foxglove.FrameTransforms` | `world` (ENU) -> `quad` (truth, FLU), `quad_estimate`, `robot` (tag centre); `quad` -> `camera` (optical) |
 //! | `/estimate/state`, `/truth/state`, `/control/command`, `/nis`, `/latency` | JSON schema | named fields with units in the names |
+//! | `/landing_target` | JSON schema | `live`: the `LANDING_TARGET` of each frame with the tag ([`LiveMcap`]) |
 //!
 //! The viewers work in REP-103 frames, so `/tf` is ENU / FLU (converted by
 //! [`crate::rep103`]); the JSON topics keep tagloop's conventions (NED, FRD, the relative
@@ -28,8 +29,8 @@ pub mod sim;
 mod writer;
 
 pub use eval::EvalMcap;
-pub use live::LiveMcap;
 pub use json::{config_entries, state_fields, write_estimate, write_latency, write_truth, Field};
+pub use live::LiveMcap;
 pub use messages::{annotations, ns};
 pub use sim::{FrameMode, FrameOptions, McapWritten, SimMcap};
 pub use writer::McapRun;

@@ -632,7 +632,10 @@ fn live_and_bench_latency_read_a_video_file() {
         true,
     )
     .unwrap();
-    assert!(w.is_opened().unwrap(), "the MJPEG writer did not open {avi:?}");
+    assert!(
+        w.is_opened().unwrap(),
+        "the MJPEG writer did not open {avi:?}"
+    );
     for p in names.iter().take(FRAMES) {
         let gray = imgcodecs::imread(p.to_str().unwrap(), imgcodecs::IMREAD_GRAYSCALE).unwrap();
         let mut bgr = Mat::default();
@@ -662,7 +665,10 @@ fn live_and_bench_latency_read_a_video_file() {
     assert_eq!(s["end"], "camera-ended", "{s}");
     assert_eq!(s["frames"], FRAMES as u64, "{s}");
     assert_eq!(s["detections"], FRAMES as u64, "{s}");
-    assert!(s["camera"].as_str().unwrap().starts_with("video file"), "{s}");
+    assert!(
+        s["camera"].as_str().unwrap().starts_with("video file"),
+        "{s}"
+    );
     assert!(run
         .frames
         .iter()
@@ -674,7 +680,8 @@ fn live_and_bench_latency_read_a_video_file() {
         .map(|f| f["t_capture_ns"].as_u64().unwrap())
         .collect();
     assert!(
-        t.windows(2).all(|w| (w[1] - w[0]).abs_diff(33_333_333) <= 1_000),
+        t.windows(2)
+            .all(|w| (w[1] - w[0]).abs_diff(33_333_333) <= 1_000),
         "{t:?}"
     );
 
@@ -696,7 +703,10 @@ fn live_and_bench_latency_read_a_video_file() {
     println!("{r}\n{stderr}");
     assert_eq!(r["dropped"], 0, "{r}");
     for stage in ["detect_us", "estimate_us", "control_us"] {
-        assert!(r["stages"][stage]["p50"].as_f64().unwrap() > 0.0, "{stage}: {r}");
+        assert!(
+            r["stages"][stage]["p50"].as_f64().unwrap() > 0.0,
+            "{stage}: {r}"
+        );
     }
     assert!(
         stderr.contains(&format!("ended after {FRAMES} frames")),
