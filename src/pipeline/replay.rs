@@ -911,8 +911,7 @@ fn synthetic_imu(cfg: &ReplayConfig, g: f64, what: &str) -> (DirImu, String) {
 /// the tag the scenario's target model, the controller's step `1 / rate_hz`.
 fn stages_without_recording<S>(
     source: S,
-    models: &Models,
-    height_m: f64,
+    (models, height_m): &(Models, f64),
     (w, h): (u32, u32),
     root: &Path,
     camera: Option<Camera>,
@@ -936,7 +935,15 @@ fn stages_without_recording<S>(
     };
     let tag = TagGeometry::of_target(&models.target);
     let dt_s = 1.0 / cfg.rate_hz;
-    let p = processing_stages(models, &camera, &tag, cfg.detector, cfg.roi, height_m, dt_s)?;
+    let p = processing_stages(
+        models,
+        &camera,
+        &tag,
+        cfg.detector,
+        cfg.roi,
+        *height_m,
+        dt_s,
+    )?;
     check_frames(&p.detect, root, w, h)?;
     Ok(ReplayStages::new(source, p, camera, tag.id, notes))
 }
@@ -948,21 +955,12 @@ pub fn build_image_dir_stages(
     dir: impl AsRef<Path>,
     cfg: &ReplayConfig,
 ) -> Result<ReplayStages<ImageDirSource>, ReplayError> {
-    let (models, height_m) = scenario_models(&cfg.scenario)?;
-    let (imu, note) = synthetic_imu(cfg, models.airframe.gravity_mps2, "images");
+    let scenario = scenario_models(&cfg.scenario)?;
+    let (imu, note) = synthetic_imu(cfg, scenario.0.airframe.gravity_mps2, "images");
     let source = ImageDirSource::open(dir, cfg.rate_hz, cfg.max_frames, imu)?;
     let size = source.resolution();
     let root = source.root().to_path_buf();
-    stages_without_recording(
-        source,
-        &models,
-        height_m,
-        size,
-        &root,
-        None,
-        cfg,
-        vec![note],
-    )
+    stages_without_recording(source, &scenario, size, &root, None, cfg, vec![note])
 }
 
 /// A live camera ([`CameraSource`], `--camera`'s forms) as the source, released at
@@ -976,8 +974,8 @@ pub fn build_camera_stages(
     calib: Option<&Path>,
     cfg: &ReplayConfig,
 ) -> Result<ReplayStages<CameraSource>, ReplayError> {
-    let (models, height_m) = scenario_models(&cfg.scenario)?;
-    let (imu, note) = synthetic_imu(cfg, models.airframe.gravity_mps2, "camera frames");
+    let scenario = scenario_models(&cfg.scenario)?;
+    let (imu, note) = synthetic_imu(cfg, scenario.0.airframe.gravity_mps2, "camera frames");
     let source = CameraSource::open(arg, rate_hz, imu)?;
     let (w, h) = source.resolution();
     let mut notes = vec![source.describe().to_string(), note];
@@ -996,5 +994,5 @@ pub fn build_camera_stages(
         }
     };
     let root = PathBuf::from(arg);
-    stages_without_recording(source, &models, height_m, (w, h), &root, camera, cfg, notes)
+    stages_without_recording(source, &scenario, (w, h), &root, camera, cfg, notes)
 }
