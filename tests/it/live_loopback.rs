@@ -4,7 +4,8 @@
 //! attitude, local position and range finder. Checked: `LANDING_TARGET` answers per frame,
 //! its angles and local position against the truth, `time_usec` monotonic and on the fake
 //! autopilot's clock, the rate requests, and the faults (corrupt frames, a silent link,
-//! SIGINT with `--record`, the camera ending, a calibration of another size).
+//! SIGINT with `--record`, the camera ending, a calibration of another size), and the run's
+//! `--mcap` file read back with PyPI `mcap`.
 #![cfg(any(feature = "mcap", feature = "parquet"))]
 
 use serde_json::Value;
@@ -184,7 +185,8 @@ fn frame_t_ns(f: &Value) -> u64 {
 
 #[test]
 fn live_answers_every_frame_on_the_autopilot_clock() {
-    let Some(py) = crate::support::checkers::venv_python(&["pymavlink"]) else {
+    let Some(py) = crate::support::checkers::venv_python(&["pymavlink", "mcap", "mcap_protobuf"])
+    else {
         return;
     };
     let dir = tmp("main");
@@ -199,7 +201,8 @@ fn live_answers_every_frame_on_the_autopilot_clock() {
     // The hover's robot is parked: the filter is told so.
     let mut child = Command::new(bin())
         .args(live_args(&seq_dir, port))
-        .args(["--frames", "60", "--target-motion", "stationary"])
+        .args(["--frames", "60", "--target-motion", "stationary", "--mcap"])
+        .arg(dir.join("live.mcap"))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -349,7 +352,53 @@ fn live_answers_every_frame_on_the_autopilot_clock() {
     for stage in ["capture", "detect", "estimate", "send", "total"] {
         assert!(s["latency_ms"][stage]["p50"].is_number(), "{stage}: {s}");
     }
+    check_mcap(&py, &dir.join("live.mcap"), &run);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The run's `--mcap` file through the PyPI `mcap` reader (`tests/mcap_check.py live`):
+/// one image, calibration, overlay, estimate and latency message per frame answered, one
+/// `/landing_target` per frame with a `LANDING_TARGET`, each at its frame's capture time.
+fn check_mcap(py: &Path, file: &Path, run: &LiveRun) {
+    assert_eq!(
+        run.summary["mcap"].as_str(),
+        Some(file.to_str().unwrap()),
+        "{}",
+        run.summary
+    );
+    let out = Command::new(py)
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/mcap_check.py"))
+        .arg("live")
+        .arg(file)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_str(stdout.trim()).unwrap();
+    let frames = run.frames.len() as u64;
+    let answered = run
+        .frames
+        .iter()
+        .filter(|f| !f["landing_target"].is_null())
+        .count() as u64;
+    let topics = &v["topics"];
+    for t in [
+        "/camera/image",
+        "/camera/calibration",
+        "/camera/detections",
+        "/estimate/state",
+        "/latency",
+    ] {
+        assert_eq!(topics[t].as_u64(), Some(frames), "{t}: {v}");
+    }
+    assert_eq!(topics["/landing_target"].as_u64(), Some(answered), "{v}");
+    assert_eq!(topics.as_object().unwrap().len(), 6, "{v}");
+    // Log times are the frames' capture times (one image per capture time).
+    assert_eq!(v["frames"].as_u64(), Some(frames), "{v}");
 }
 
 #[test]
@@ -399,7 +448,8 @@ fn live_silent_link_keeps_detecting_without_position() {
 
 #[test]
 fn live_sigint_closes_a_recording_that_evaluates() {
-    let Some(py) = crate::support::checkers::venv_python(&["pymavlink"]) else {
+    let Some(py) = crate::support::checkers::venv_python(&["pymavlink", "mcap", "mcap_protobuf"])
+    else {
         return;
     };
     let dir = tmp("sigint");
@@ -411,6 +461,8 @@ fn live_sigint_closes_a_recording_that_evaluates() {
         .args(live_args(&seq_dir, port))
         .arg("--record")
         .arg(&rec)
+        .arg("--mcap")
+        .arg(dir.join("live.mcap"))
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -482,6 +534,8 @@ fn live_sigint_closes_a_recording_that_evaluates() {
     let frames = run.summary["frames"].as_u64().unwrap();
     assert_eq!(r["frames_read"].as_u64().unwrap(), frames, "{r}");
     assert!(r["detections"].as_u64().unwrap() >= frames - 1, "{r}");
+    // The MCAP file too is complete, with every frame up to the signal.
+    check_mcap(&py, &dir.join("live.mcap"), &run);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -537,6 +591,126 @@ fn live_camera_only_ends_with_the_directory_and_checks_the_calibration() {
     assert!(
         err.contains("image_width") && err.contains("320x240"),
         "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A video file as the camera: the hover's frames written as MJPG in an AVI by OpenCV's
+/// built-in MJPEG writer (no FFmpeg needed), then read by `live --camera FILE.avi`
+/// (camera-only) and `bench latency --source FILE.avi` through the same camera source.
+#[cfg(feature = "opencv")]
+#[test]
+fn live_and_bench_latency_read_a_video_file() {
+    use opencv::core::{Mat, Size};
+    use opencv::prelude::*;
+    use opencv::{imgcodecs, imgproc, videoio};
+    const FRAMES: usize = 20;
+    let dir = tmp("video");
+    let seq_dir = record_hover(&dir);
+    let writers = videoio::get_writer_backends().unwrap();
+    assert!(
+        writers
+            .iter()
+            .any(|b| b as i32 == videoio::CAP_OPENCV_MJPEG),
+        "OpenCV has no built-in MJPEG writer: {:?}",
+        writers.to_vec()
+    );
+    let mut names: Vec<_> = std::fs::read_dir(seq_dir.join("mav0/cam0/data"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    names.sort();
+    assert!(names.len() >= FRAMES);
+    let avi = dir.join("hover.avi");
+    let fourcc = videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
+    let mut w = videoio::VideoWriter::new_with_backend(
+        avi.to_str().unwrap(),
+        videoio::CAP_OPENCV_MJPEG,
+        fourcc,
+        30.0,
+        Size::new(320, 240),
+        true,
+    )
+    .unwrap();
+    assert!(
+        w.is_opened().unwrap(),
+        "the MJPEG writer did not open {avi:?}"
+    );
+    for p in names.iter().take(FRAMES) {
+        let gray = imgcodecs::imread(p.to_str().unwrap(), imgcodecs::IMREAD_GRAYSCALE).unwrap();
+        let mut bgr = Mat::default();
+        imgproc::cvt_color_def(&gray, &mut bgr, imgproc::COLOR_GRAY2BGR).unwrap();
+        w.write(&bgr).unwrap();
+    }
+    w.release().unwrap();
+    let calib = seq_dir.join("mav0/cam0/sensor.yaml");
+
+    // live: every frame read at the file's frame times, the tag detected in each, and the
+    // file's end ends the run.
+    let out = Command::new(bin())
+        .args(["live", "--camera"])
+        .arg(&avi)
+        .arg("--calib")
+        .arg(&calib)
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = parse_live(&out.stdout);
+    let s = &run.summary;
+    assert_eq!(s["end"], "camera-ended", "{s}");
+    assert_eq!(s["frames"], FRAMES as u64, "{s}");
+    assert_eq!(s["detections"], FRAMES as u64, "{s}");
+    assert!(
+        s["camera"].as_str().unwrap().starts_with("video file"),
+        "{s}"
+    );
+    assert!(run
+        .frames
+        .iter()
+        .all(|f| f["detected"] == true && f["stamp"] == "file-position"));
+    // Released at the file's 30 fps: the capture stamps 1/30 s apart (to the ns rounding).
+    let t: Vec<u64> = run
+        .frames
+        .iter()
+        .map(|f| f["t_capture_ns"].as_u64().unwrap())
+        .collect();
+    assert!(
+        t.windows(2)
+            .all(|w| (w[1] - w[0]).abs_diff(33_333_333) <= 1_000),
+        "{t:?}"
+    );
+
+    // bench latency: the same frames through the pipeline (none dropped: the camera paces
+    // them at 30 fps), the run ending with the file.
+    let out = Command::new(bin())
+        .args(["bench", "latency", "--source"])
+        .arg(&avi)
+        .arg("--calib")
+        .arg(&calib)
+        .args(["--frames", "100", "--warmup", "5", "--json", "--out"])
+        .arg(dir.join("bench"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["frames"], FRAMES as u64, "{r}");
+    println!("{r}\n{stderr}");
+    assert_eq!(r["dropped"], 0, "{r}");
+    for stage in ["detect_us", "estimate_us", "control_us"] {
+        assert!(
+            r["stages"][stage]["p50"].as_f64().unwrap() > 0.0,
+            "{stage}: {r}"
+        );
+    }
+    assert!(
+        stderr.contains(&format!("ended after {FRAMES} frames")),
+        "{stderr}"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
