@@ -220,6 +220,15 @@ pub fn list_images(dir: &Path) -> std::io::Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// Reads and decodes one image file to 8-bit gray through the detector's decoder (one file
+/// size and pixel limit, truncated JPEGs refused); the error says why, the caller names the
+/// file.
+pub(crate) fn decode_image_file(path: &Path) -> Result<image::GrayImage, String> {
+    let bytes = crate::limits::read_capped(path, crate::limits::MAX_IMAGE_FILE_BYTES, "image")
+        .map_err(|e| e.to_string())?;
+    crate::detect::decode_gray(&bytes)
+}
+
 /// A directory of images released at a fixed rate.
 pub struct ImageDirCamera {
     dir: PathBuf,
@@ -275,14 +284,7 @@ impl FrameSource for ImageDirCamera {
                 .file_name()
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_default();
-            let img =
-                crate::limits::read_capped(&path, crate::limits::MAX_IMAGE_FILE_BYTES, "image")
-                    .map_err(|e| e.to_string())
-                    .and_then(|b| {
-                        image::load_from_memory(&b)
-                            .map(|d| d.into_luma8())
-                            .map_err(|e| format!("cannot decode: {e}"))
-                    });
+            let img = decode_image_file(&path);
             let img = match img {
                 Ok(i) => i,
                 Err(reason) => {

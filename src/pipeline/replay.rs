@@ -480,10 +480,10 @@ impl DirImu {
     }
 }
 
-/// A directory of PNG images (no EuRoC layout) as a frame source.
+/// A directory of images (no EuRoC layout) as a preloaded frame source.
 ///
-/// Frames are the `*.png` files (extension in any case) in file-name order, converted to
-/// 8-bit gray; frame `k` has `t_s = k / rate_hz`, the IMU samples [`DirImu`] says (none
+/// Frames are the images [`crate::live::camera::list_images`] lists (PNG, JPEG, PGM; in
+/// timestamp order when every name is a number, else by name), converted to 8-bit gray; frame `k` has `t_s = k / rate_hz`, the IMU samples [`DirImu`] says (none
 /// recorded), zero feedforward and no truth. Every image must have the size of the
 /// first usable one; an image of another size, or one that does not decode, is skipped
 /// and reported (as a sequence's frames are).
@@ -496,24 +496,6 @@ pub struct ImageDirSource {
     width: u32,
     height: u32,
     files: usize,
-}
-
-/// Decodes one PNG file to 8-bit gray; the error says why (the caller names the file).
-fn decode_png(path: &Path) -> Result<GrayImage, String> {
-    let bytes = crate::limits::read_capped(path, crate::limits::MAX_IMAGE_FILE_BYTES, "image")
-        .map_err(|e| e.to_string())?;
-    // The detector's decoder: one pixel limit, checked in one place.
-    crate::detect::decode_gray(&bytes)
-}
-
-/// The sort key of an image name: names that are integers (timestamps, EuRoC's or unpadded)
-/// in numeric order, before any other name, which sort by name.
-fn frame_order(name: &std::ffi::OsStr) -> (Option<u128>, std::ffi::OsString) {
-    let stem = Path::new(name).file_stem().and_then(|s| s.to_str());
-    (
-        stem.and_then(|s| s.parse::<u128>().ok()),
-        name.to_os_string(),
-    )
 }
 
 impl ImageDirSource {
@@ -542,25 +524,16 @@ impl ImageDirSource {
             path: root.clone(),
             source,
         };
-        let mut names: Vec<std::ffi::OsString> = Vec::new();
-        for entry in std::fs::read_dir(&root).map_err(io)? {
-            let entry = entry.map_err(io)?;
-            let path = entry.path();
-            let is_png = path
-                .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("png"));
-            if is_png && path.is_file() {
-                names.push(entry.file_name());
-            }
-        }
+        // One listing and order for every image-directory reader (`live --camera`, `bench
+        // latency --source`): timestamp order when every name is a number, else by name.
+        let names: Vec<std::ffi::OsString> = crate::live::camera::list_images(&root)
+            .map_err(io)?
+            .into_iter()
+            .filter_map(|p| p.file_name().map(|n| n.to_os_string()))
+            .collect();
         if names.is_empty() {
             return Err(ReplayError::NoImages { path: root });
         }
-        // Some(n) sorts after None: put the numeric names first.
-        names.sort_by_key(|n| {
-            let (num, name) = frame_order(n);
-            (num.is_none(), num, name)
-        });
         let limit = max_frames.unwrap_or(usize::MAX);
         let mut size: Option<(u32, u32)> = None;
         let mut images: Vec<GrayImage> = Vec::new();
@@ -569,7 +542,7 @@ impl ImageDirSource {
         'batches: for batch in names.chunks(DIR_BATCH) {
             let decoded: Vec<Result<GrayImage, String>> = batch
                 .par_iter()
-                .map(|n| decode_png(&root.join(n)))
+                .map(|n| crate::live::camera::decode_image_file(&root.join(n)))
                 .collect();
             for (name, r) in batch.iter().zip(decoded) {
                 if images.len() >= limit {
@@ -631,7 +604,7 @@ impl ImageDirSource {
         })
     }
 
-    /// `*.png` files in the directory.
+    /// Image files in the directory.
     pub fn files(&self) -> usize {
         self.files
     }

@@ -129,6 +129,22 @@ fn image_directories_replay_numeric_names_in_numeric_order() {
     let skipped = src.skipped();
     assert_eq!(skipped.len(), 1, "{skipped:?}");
     assert_eq!(skipped[0].file, "10034000000.png", "{skipped:?}");
+    // The camera reader (`live --camera`, `bench latency --source`) lists them the same way.
+    let (names, skipped) = camera_frames(&d);
+    assert_eq!(names, ["0.png", "34000000.png"]);
+    assert!(skipped[0].starts_with("10034000000.png"), "{skipped:?}");
+}
+
+/// Every frame an image-directory camera delivers (released at 1 kHz), and what it skipped.
+fn camera_frames(d: &std::path::Path) -> (Vec<String>, Vec<String>) {
+    use tagloop::live::camera::{FrameSource, ImageDirCamera};
+    let mut cam = ImageDirCamera::open(d, 1000.0).unwrap();
+    let stop = tagloop::interrupt::StopFlag::never();
+    let mut names = Vec::new();
+    while let Some(g) = cam.next_frame(&stop).unwrap() {
+        names.push(g.name.unwrap_or_default());
+    }
+    (names, cam.skipped().to_vec())
 }
 
 #[test]
@@ -144,6 +160,10 @@ fn bench_latency_source_refuses_images_over_the_pixel_limit() {
     assert_eq!(s.len(), 1, "{s:?}");
     let limit = tagloop::limits::MAX_IMAGE_PIXELS.to_string();
     assert!(s[0].reason.contains(&limit), "{}", s[0].reason);
+    // The camera reader holds the same limit.
+    let (names, skipped) = camera_frames(&d);
+    assert_eq!(names, ["1.png"]);
+    assert!(skipped[0].contains(&limit), "{skipped:?}");
 }
 
 #[test]
