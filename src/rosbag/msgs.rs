@@ -76,6 +76,18 @@ const DEFINITIONS: &[(&str, &str)] = &[
         "tf2_msgs/msg/TFMessage",
         "geometry_msgs/TransformStamped[] transforms\n",
     ),
+    (
+        "std_msgs/msg/MultiArrayDimension",
+        "string label\nuint32 size\nuint32 stride\n",
+    ),
+    (
+        "std_msgs/msg/MultiArrayLayout",
+        "MultiArrayDimension[] dim\nuint32 data_offset\n",
+    ),
+    (
+        "std_msgs/msg/Float64MultiArray",
+        "MultiArrayLayout layout\nfloat64[] data\n",
+    ),
 ];
 
 const PRIMITIVES: &[&str] = &[
@@ -196,6 +208,8 @@ pub fn definition_for(type_name: &str, distro: Distro) -> Option<String> {
     })
 }
 
+/// Schema name of [`Float64MultiArray`].
+pub const FLOAT64_MULTI_ARRAY: &str = "std_msgs/msg/Float64MultiArray";
 /// Schema name of [`Image`].
 pub const IMAGE: &str = "sensor_msgs/msg/Image";
 /// Schema name of [`CompressedImage`].
@@ -291,6 +305,39 @@ impl Image {
             is_bigendian: r.u8("is_bigendian")?,
             step: r.u32("step")?,
             data: r.bytes("data")?.to_vec(),
+        })
+    }
+}
+
+/// `std_msgs/Float64MultiArray`: numbers without a header. Written with an empty layout
+/// (a flat array); the layout's dimensions are read and dropped.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Float64MultiArray {
+    /// The values.
+    pub data: Vec<f64>,
+}
+
+impl Float64MultiArray {
+    /// The message as CDR (encapsulation header included).
+    pub fn encode(&self) -> Vec<u8> {
+        let mut w = CdrWriter::with_capacity(16 + 8 * self.data.len());
+        w.u32(0); // layout.dim: no dimensions
+        w.u32(0); // layout.data_offset
+        w.f64_seq(&self.data);
+        w.finish()
+    }
+    /// The message from CDR; a [`CdrError`] names the field that does not decode.
+    pub fn decode(b: &[u8]) -> Result<Self, CdrError> {
+        let mut r = CdrReader::new(b)?;
+        let dims = r.u32("layout.dim")?;
+        for _ in 0..dims {
+            r.string("layout.dim.label")?;
+            r.u32("layout.dim.size")?;
+            r.u32("layout.dim.stride")?;
+        }
+        r.u32("layout.data_offset")?;
+        Ok(Self {
+            data: r.f64_seq("data")?,
         })
     }
 }
@@ -667,6 +714,25 @@ mod tests {
             assert!(d.contains("MSG: builtin_interfaces/Time"), "{t}");
         }
         assert!(definition("foo_msgs/msg/Bar").is_none());
+    }
+
+    #[test]
+    fn float64_multi_array_is_a_flat_array() {
+        let m = Float64MultiArray {
+            data: vec![1.5, -2.0],
+        };
+        let b = m.encode();
+        // Header, no dimensions, data_offset 0, count 2, 4 bytes of padding to the 8-byte
+        // alignment of the doubles, the doubles.
+        assert_eq!(b.len(), 4 + 4 + 4 + 4 + 4 + 16);
+        assert_eq!(&b[12..16], &2u32.to_le_bytes());
+        assert_eq!(Float64MultiArray::decode(&b).unwrap(), m);
+        let d = definition(FLOAT64_MULTI_ARRAY).unwrap();
+        let deps: Vec<&str> = d.lines().filter_map(|l| l.strip_prefix("MSG: ")).collect();
+        assert_eq!(
+            deps,
+            ["std_msgs/MultiArrayLayout", "std_msgs/MultiArrayDimension"]
+        );
     }
 
     #[test]

@@ -101,7 +101,7 @@ impl crate::dataset::eval::EvalObserver for EvalMcap {
     fn frame(&mut self, t_ns: u64, image: &GrayImage, r: &FrameReport<'_>) {
         if let (Some(run), Some(cam)) = (self.run.as_mut(), self.camera.as_ref()) {
             run.camera_frame(t_ns, image, cam);
-            run.detections(t_ns, r);
+            run.detections(t_ns, r, cam);
         }
     }
 }

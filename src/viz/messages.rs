@@ -156,6 +156,114 @@ pub fn annotations(t_ns: u64, r: &FrameReport<'_>) -> fg::ImageAnnotations {
     }
 }
 
+/// Spacing of the points that trace an overlay line on [`OVERLAY_TOPIC`], px: close
+/// enough that the dots read as a line at a viewer's default point size.
+pub const OVERLAY_SPACING_PX: f64 = 2.0;
+
+/// Depth of the overlay points in the camera's optical frame, m. Any positive depth
+/// projects to the same pixels; 1 m keeps the points inside a 3D view's camera frustum.
+pub const OVERLAY_DEPTH_M: f64 = 1.0;
+
+/// The topic of the overlay as points ([`overlay_points`]), under the image's topic so that
+/// Rerun draws it in the image's view.
+pub const OVERLAY_TOPIC: &str = "/camera/image/detections";
+
+/// Number of points that trace a segment of `len_px`: both ends and one point every
+/// [`OVERLAY_SPACING_PX`] between them.
+fn segment_points(len_px: f64) -> usize {
+    (len_px / OVERLAY_SPACING_PX).ceil().max(1.0) as usize + 1
+}
+
+/// Number of points on a circle of `diameter_px`: one every [`OVERLAY_SPACING_PX`] of the
+/// circumference, at least 8.
+fn circle_points(diameter_px: f64) -> usize {
+    ((std::f64::consts::PI * diameter_px / OVERLAY_SPACING_PX).ceil() as usize).max(8)
+}
+
+/// The segments a points annotation draws, by its type.
+fn segments(a: &fg::PointsAnnotation) -> Vec<(fg::Point2, fg::Point2)> {
+    use fg::points_annotation::Type;
+    let p = &a.points;
+    let pair = |i: usize, j: usize| (p[i].clone(), p[j].clone());
+    match Type::try_from(a.r#type) {
+        Ok(Type::LineLoop) if p.len() > 1 => (0..p.len()).map(|i| pair(i, (i + 1) % p.len())).collect(),
+        Ok(Type::LineStrip) => (1..p.len()).map(|i| pair(i - 1, i)).collect(),
+        Ok(Type::LineList) => (1..p.len()).step_by(2).map(|i| pair(i - 1, i)).collect(),
+        // Points (and a one-point loop): each a zero-length segment, drawn as two points.
+        _ => (0..p.len()).map(|i| pair(i, i)).collect(),
+    }
+}
+
+/// `foxglove.Color` to RGBA bytes (white without a colour).
+fn rgba(c: Option<&fg::Color>) -> [u8; 4] {
+    let b = |v: f64| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+    c.map_or([255; 4], |c| [b(c.r), b(c.g), b(c.b), b(c.a)])
+}
+
+/// The overlay `a` (lines and circles; the label text is left out) as a `foxglove.PointCloud`
+/// in the `camera` frame: the lines traced by points [`OVERLAY_SPACING_PX`] apart, each
+/// circle by a ring, every point at depth [`OVERLAY_DEPTH_M`] on the ray of its pixel
+/// (`x = (u - cx) / fx * z`, `y = (v - cy) / fy * z`, with the `K` of
+/// `/camera/calibration`), so that the camera's pinhole projects it onto the annotation's
+/// pixel. Rerun's MCAP loader decodes this schema (it does not decode ImageAnnotations) and
+/// projects the points into the image's 2D view. Points are `x, y, z` float32 then
+/// `red, green, blue, alpha` uint8: 16 bytes each.
+pub fn overlay_points(a: &fg::ImageAnnotations, camera: &Camera) -> fg::PointCloud {
+    use fg::packed_element_field::NumericType;
+    let k = &camera.k;
+    let mut data = Vec::new();
+    let mut push = |u: f64, v: f64, c: [u8; 4]| {
+        let z = OVERLAY_DEPTH_M;
+        for x in [(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z] {
+            data.extend_from_slice(&(x as f32).to_le_bytes());
+        }
+        data.extend_from_slice(&c);
+    };
+    for pa in &a.points {
+        let c = rgba(pa.outline_color.as_ref());
+        for (p, q) in segments(pa) {
+            let len = (q.x - p.x).hypot(q.y - p.y);
+            let n = segment_points(len) - 1;
+            for i in 0..=n {
+                let f = i as f64 / n as f64;
+                push(p.x + f * (q.x - p.x), p.y + f * (q.y - p.y), c);
+            }
+        }
+    }
+    for ci in &a.circles {
+        let Some(o) = ci.position.as_ref() else {
+            continue;
+        };
+        let c = rgba(ci.outline_color.as_ref());
+        let n = circle_points(ci.diameter);
+        for i in 0..n {
+            let (s, co) = (std::f64::consts::TAU * i as f64 / n as f64).sin_cos();
+            push(o.x + 0.5 * ci.diameter * co, o.y + 0.5 * ci.diameter * s, c);
+        }
+    }
+    let field = |name: &str, offset: u32, ty: NumericType| fg::PackedElementField {
+        name: name.into(),
+        offset,
+        r#type: ty as i32,
+    };
+    fg::PointCloud {
+        timestamp: a.timestamp,
+        frame_id: "camera".into(),
+        pose: None,
+        point_stride: 16,
+        fields: vec![
+            field("x", 0, NumericType::Float32),
+            field("y", 4, NumericType::Float32),
+            field("z", 8, NumericType::Float32),
+            field("red", 12, NumericType::Uint8),
+            field("green", 13, NumericType::Uint8),
+            field("blue", 14, NumericType::Uint8),
+            field("alpha", 15, NumericType::Uint8),
+        ],
+        data: data.into(),
+    }
+}
+
 /// A pose in the viewers' frames: ENU position, FLU-to-ENU rotation.
 fn transform(
     t_ns: u64,

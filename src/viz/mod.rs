@@ -13,12 +13,16 @@
 //! | `/camera/detections` | `foxglove.ImageAnnotations` | tag quad (green), centre (red), heading arrow (yellow), ROI box (blue), EKF-predicted tag (magenta), true centre (cyan) |
 //! | `/tf` | `foxglove.FrameTransforms` | `world` (ENU) -> `quad` (truth, FLU), `quad_estimate`, `robot` (tag centre); `quad` -> `camera` (optical) |
 //! | `/estimate/state`, `/truth/state`, `/control/command`, `/nis`, `/latency` | JSON schema | named fields with units in the names |
+//! | `/camera/image/detections` | `foxglove.PointCloud` | the overlay as points in the camera frame ([`overlay_points`]), for Rerun |
+//! | `/series/<topic>/<field>` | `std_msgs/msg/Float64MultiArray` (CDR) | every JSON field as a one-number series ([`series_topic`]), for Rerun |
 //!
 //! The viewers work in REP-103 frames, so `/tf` is ENU / FLU (converted by
 //! [`crate::rep103`]); the JSON topics keep tagloop's conventions (NED, FRD, the relative
 //! state of `src/lib.rs`). Annotation pixels are shifted by half a pixel: Foxglove's origin
 //! is the top-left corner of the top-left pixel, tagloop's (OpenCV's) its centre. The
-//! run's configuration is an MCAP metadata record named `tagloop`.
+//! run's configuration is an MCAP metadata record named `tagloop`. Rerun's MCAP loader
+//! decodes neither `foxglove.ImageAnnotations` nor JSON, so the overlay and the JSON fields
+//! are written a second time in schemas it does decode.
 
 mod eval;
 mod json;
@@ -28,9 +32,11 @@ mod writer;
 
 pub use eval::EvalMcap;
 pub use json::{config_entries, state_fields, write_estimate, write_latency, write_truth, Field};
-pub use messages::{annotations, ns};
+pub use messages::{
+    annotations, ns, overlay_points, OVERLAY_DEPTH_M, OVERLAY_SPACING_PX, OVERLAY_TOPIC,
+};
 pub use sim::{FrameMode, FrameOptions, McapWritten, SimMcap};
-pub use writer::McapRun;
+pub use writer::{series_topic, McapRun};
 
 // The sim's writer places the same poses on `/tf` as eval's.
 use messages::Poses;

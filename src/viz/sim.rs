@@ -270,7 +270,11 @@ impl Encoder {
                 // The sim thread may have gone (its pool is full): then the buffer is freed.
                 let _ = self.recycle.send(pixels);
             }
-            Event::Detection(r) => self.run.detections(ns(r.t_s), &r.view()),
+            Event::Detection(r) => {
+                if let Some(cam) = self.camera {
+                    self.run.detections(ns(r.t_s), &r.view(), &cam);
+                }
+            }
             Event::Log(row) => self.log(&row),
         }
     }

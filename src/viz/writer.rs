@@ -3,7 +3,7 @@
 //! bounded queue, and camera frames encoded in place.
 
 use super::json::{json_message, json_schema};
-use super::messages::{annotations, ts};
+use super::messages::{annotations, overlay_points, ts, OVERLAY_TOPIC};
 use super::{Compression, Field, VizError};
 use crate::camera::Camera;
 use crate::sim::FrameReport;
@@ -53,6 +53,8 @@ pub struct McapRun {
     seq: HashMap<u16, u32>,
     /// Channel metadata of topics not yet written ([`McapRun::topic_metadata`]).
     topic_meta: HashMap<String, BTreeMap<String, String>>,
+    /// The channels of a JSON topic's series ([`series_topic`]), in field order.
+    series: HashMap<String, Vec<u16>>,
     /// The first error on this side; the run goes on and [`McapRun::finish`] reports it.
     error: Option<VizError>,
 }
@@ -177,6 +179,7 @@ impl McapRun {
             next_id: 1,
             seq: HashMap::new(),
             topic_meta: HashMap::new(),
+            series: HashMap::new(),
             error: None,
         })
     }
@@ -299,9 +302,46 @@ impl McapRun {
                     self.channel(topic, (title, "jsonschema", schema.as_bytes()), "json")?
                 }
             };
-            self.put(c, t_ns, json_message(fields).into_bytes())
+            self.put(c, t_ns, json_message(fields).into_bytes())?;
+            self.write_series(topic, t_ns, fields)
         })();
         self.keep(r);
+    }
+
+    /// Every field of a JSON message also as a one-number `std_msgs/Float64MultiArray`
+    /// (CDR) on [`series_topic`]: the schema Rerun's MCAP loader turns into a plottable
+    /// scalar series (it keeps JSON as opaque bytes). A boolean is 0 or 1; `NaN` stays `NaN`
+    /// (a gap in a plot).
+    fn write_series(
+        &mut self,
+        topic: &str,
+        t_ns: u64,
+        fields: &[(&str, Field)],
+    ) -> Result<(), VizError> {
+        use crate::rosbag::msgs::{definition, Float64MultiArray, FLOAT64_MULTI_ARRAY};
+        let mut ids = self.series.remove(topic).unwrap_or_default();
+        if ids.len() != fields.len() {
+            let def = definition(FLOAT64_MULTI_ARRAY).unwrap_or_default();
+            ids = fields
+                .iter()
+                .map(|(name, _)| {
+                    self.channel(
+                        &series_topic(topic, name),
+                        (FLOAT64_MULTI_ARRAY, "ros2msg", def.as_bytes()),
+                        "cdr",
+                    )
+                })
+                .collect::<Result<_, _>>()?;
+        }
+        let r = ids.iter().zip(fields).try_for_each(|(&c, (_, v))| {
+            let x = match *v {
+                Field::Num(x) => x,
+                Field::Bool(b) => f64::from(u8::from(b)),
+            };
+            self.put(c, t_ns, Float64MultiArray { data: vec![x] }.encode())
+        });
+        self.series.insert(topic.to_string(), ids);
+        r
     }
 
     /// Channel metadata for `topic` (e.g. what its images show), written with the channel:
@@ -382,9 +422,12 @@ impl McapRun {
         );
     }
 
-    /// The detection overlay on `/camera/detections`.
-    pub fn detections(&mut self, t_ns: u64, r: &FrameReport<'_>) {
-        self.write("/camera/detections", t_ns, &annotations(t_ns, r));
+    /// The detection overlay on `/camera/detections`, and the same overlay as points on
+    /// [`OVERLAY_TOPIC`] ([`overlay_points`], through `camera`'s intrinsics).
+    pub fn detections(&mut self, t_ns: u64, r: &FrameReport<'_>, camera: &Camera) {
+        let a = annotations(t_ns, r);
+        self.write(OVERLAY_TOPIC, t_ns, &overlay_points(&a, camera));
+        self.write("/camera/detections", t_ns, &a);
     }
 
     /// The file being written.
@@ -424,6 +467,12 @@ impl Drop for McapRun {
         }
         let _ = std::fs::remove_file(&self.tmp);
     }
+}
+
+/// The topic of field `field` of JSON topic `topic` as a scalar series:
+/// `/series/estimate/state/p_x_m` for `p_x_m` of `/estimate/state`.
+pub fn series_topic(topic: &str, field: &str) -> String {
+    format!("/series{topic}/{field}")
 }
 
 /// `RawImage.data`: field 6, length-delimited.

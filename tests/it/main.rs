@@ -47,6 +47,7 @@ mod mc_parquet;
 mod mc_shard;
 mod mcap_cli;
 mod mcap_frames;
+mod mcap_rerun;
 mod mcap_ros2;
 mod params_defaults;
 mod pipeline_conservation;

@@ -283,3 +283,37 @@ print("pyarrow ok", t.num_rows)
     }
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// The Dask job file (`docs/mc/dask-shards.py`) on a `distributed.LocalCluster` bound to
+/// 127.0.0.1: its shards, merged by `tagloop mc merge`, equal the unsharded batch (every
+/// column but the wall-clock ones, bit for bit). Skipped with a message without dask in the
+/// `.venv`; a failure under `CI=true`.
+#[test]
+fn dask_job_file_shards_merge_to_the_unsharded_batch() {
+    let Some(py) = crate::support::checkers::venv_python(&["dask", "distributed"]) else {
+        return;
+    };
+    let root = tmp("dask");
+    let sweep = sweep_file(&root);
+    let (whole, sharded) = (root.join("whole"), root.join("dask"));
+    ok(mc(&whole, &sweep, &[]).output().unwrap());
+    let job = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/mc/dask-shards.py");
+    let o = ok(Command::new(py)
+        .arg(job)
+        .args(["--shards", "3", "--workers", "2", "--tagloop", BIN, "--out"])
+        .arg(&sharded)
+        .args(["--", "hover", "--runs", RUNS, "--duration", "1.5", "--sweep"])
+        .arg(&sweep)
+        .output()
+        .unwrap());
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["runs"], 8, "{report}");
+    assert_eq!(report["parts"], 3, "{report}");
+    assert_eq!(report["missing"], serde_json::json!([]));
+    let (merged, meta) = read_table(&sharded.join("merged.parquet")).unwrap();
+    let (single, _) = read_table(&whole.join("part-00000-of-00001.parquet")).unwrap();
+    assert_eq!(merged.run_indices(), (0..8).collect::<Vec<u64>>());
+    assert_eq!(deterministic(&merged), deterministic(&single));
+    assert_eq!((meta.run_start, meta.run_end, meta.runs_total), (0, 8, 8));
+    std::fs::remove_dir_all(&root).unwrap();
+}
