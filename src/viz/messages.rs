@@ -186,7 +186,9 @@ fn segments(a: &fg::PointsAnnotation) -> Vec<(fg::Point2, fg::Point2)> {
     let p = &a.points;
     let pair = |i: usize, j: usize| (p[i].clone(), p[j].clone());
     match Type::try_from(a.r#type) {
-        Ok(Type::LineLoop) if p.len() > 1 => (0..p.len()).map(|i| pair(i, (i + 1) % p.len())).collect(),
+        Ok(Type::LineLoop) if p.len() > 1 => {
+            (0..p.len()).map(|i| pair(i, (i + 1) % p.len())).collect()
+        }
         Ok(Type::LineStrip) => (1..p.len()).map(|i| pair(i - 1, i)).collect(),
         Ok(Type::LineList) => (1..p.len()).step_by(2).map(|i| pair(i - 1, i)).collect(),
         // Points (and a one-point loop): each a zero-length segment, drawn as two points.
@@ -359,6 +361,91 @@ impl Poses {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The points of a cloud: `([x, y, z], [r, g, b, a])`.
+    fn cloud_points(c: &fg::PointCloud) -> Vec<([f32; 3], [u8; 4])> {
+        let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        c.data
+            .chunks_exact(c.point_stride as usize)
+            .map(|p| {
+                (
+                    [f(&p[0..4]), f(&p[4..8]), f(&p[8..12])],
+                    [p[12], p[13], p[14], p[15]],
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn overlay_points_project_onto_the_annotation() {
+        use fg::points_annotation::Type;
+        let cam = Camera::ideal(crate::camera::Intrinsics {
+            width: 640,
+            height: 480,
+            fx: 400.0,
+            fy: 410.0,
+            cx: 319.5,
+            cy: 239.5,
+        });
+        let p = |x: f64, y: f64| fg::Point2 { x, y };
+        let a = fg::ImageAnnotations {
+            timestamp: Some(ts(5)),
+            // A 10 px loop side, then a 3 px list segment: 6 + 6 + 6 + 6 and 3 points.
+            points: vec![
+                polyline(
+                    5,
+                    Type::LineLoop,
+                    vec![
+                        p(100.0, 50.0),
+                        p(110.0, 50.0),
+                        p(110.0, 60.0),
+                        p(100.0, 60.0),
+                    ],
+                    color(0.0, 1.0, 0.0),
+                    1.0,
+                ),
+                polyline(
+                    5,
+                    Type::LineList,
+                    vec![p(0.0, 0.0), p(3.0, 0.0)],
+                    color(1.0, 0.0, 0.0),
+                    1.0,
+                ),
+            ],
+            // pi * 4 / 2 rounds up to 7, below the minimum of 8.
+            circles: vec![circle(5, [200.0, 100.0], 4.0, color(0.0, 0.0, 1.0))],
+            texts: vec![],
+            metadata: vec![],
+        };
+        let c = overlay_points(&a, &cam);
+        assert_eq!(c.frame_id, "camera");
+        let pts = cloud_points(&c);
+        assert_eq!(pts.len(), 4 * 6 + 3 + 8);
+        let k = &cam.k;
+        // Pinhole projection of each point, as a viewer does with the calibration's K.
+        let uv: Vec<[f64; 2]> = pts
+            .iter()
+            .map(|(x, _)| {
+                let [x, y, z] = x.map(f64::from);
+                assert!((z - OVERLAY_DEPTH_M).abs() < 1e-12);
+                [k.fx * x / z + k.cx, k.fy * y / z + k.cy]
+            })
+            .collect();
+        // float32 at 1 m: ~1e-7 relative, 1e-4 px at fx = 400.
+        let near = |q: [f64; 2], w: [f64; 2]| (q[0] - w[0]).hypot(q[1] - w[1]) < 1e-3;
+        assert!(near(uv[0], [100.0, 50.0]) && near(uv[1], [102.0, 50.0]));
+        assert!(near(uv[5], [110.0, 50.0]) && near(uv[23], [100.0, 50.0]));
+        assert!(near(uv[24], [0.0, 0.0]) && near(uv[26], [3.0, 0.0]));
+        assert!(uv[27..]
+            .iter()
+            .all(|q| ((q[0] - 200.5).hypot(q[1] - 100.5) - 2.0).abs() < 1e-3));
+        assert_eq!(pts[0].1, [0, 255, 0, 255]);
+        assert_eq!(pts[24].1, [255, 0, 0, 255]);
+        assert_eq!(pts[27].1, [0, 0, 255, 255]);
+        // Nothing annotated: an empty cloud (which clears the previous frame's points).
+        let empty = fg::ImageAnnotations::default();
+        assert!(overlay_points(&empty, &cam).data.is_empty());
+    }
 
     #[test]
     fn heading_arrow_points_up_the_image_at_zero() {

@@ -302,7 +302,15 @@ fn dask_job_file_shards_merge_to_the_unsharded_batch() {
         .arg(job)
         .args(["--shards", "3", "--workers", "2", "--tagloop", BIN, "--out"])
         .arg(&sharded)
-        .args(["--", "hover", "--runs", RUNS, "--duration", "1.5", "--sweep"])
+        .args([
+            "--",
+            "hover",
+            "--runs",
+            RUNS,
+            "--duration",
+            "1.5",
+            "--sweep",
+        ])
         .arg(&sweep)
         .output()
         .unwrap());
