@@ -184,7 +184,7 @@ fn circle_points(diameter_px: f64) -> usize {
 fn segments(a: &fg::PointsAnnotation) -> Vec<(fg::Point2, fg::Point2)> {
     use fg::points_annotation::Type;
     let p = &a.points;
-    let pair = |i: usize, j: usize| (p[i].clone(), p[j].clone());
+    let pair = |i: usize, j: usize| (p[i], p[j]);
     match Type::try_from(a.r#type) {
         Ok(Type::LineLoop) if p.len() > 1 => {
             (0..p.len()).map(|i| pair(i, (i + 1) % p.len())).collect()
