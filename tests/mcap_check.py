@@ -46,7 +46,11 @@ LIVE_TOPICS = {
     "/estimate/state": RUN_TOPICS["/estimate/state"],
     "/landing_target": ("tagloop.LandingTarget", "jsonschema", "json"),
     "/latency": ("tagloop.LiveLatency", "jsonschema", "json"),
+    "/camera/image/detections": ("foxglove.PointCloud", "protobuf", "protobuf"),
 }
+
+# Each JSON field again as a one-number series for Rerun: /series/<json topic>/<field>.
+SERIES = ("std_msgs/msg/Float64MultiArray", "ros2msg", "cdr")
 
 # Written only by some runs (`sim --mcap-full-every`), checked when present.
 OPTIONAL_RUN_TOPICS = {
@@ -123,8 +127,16 @@ def check_run(path, required, live=False):
         view = channels["/camera/image"].metadata.get("tagloop.view", "")
         check(view.startswith(mode), f"/camera/image channel metadata {view!r} for mode {mode}")
         props = {}
+        series = defaultdict(int)
         for schema, channel, message in reader.iter_messages():
             t = channel.topic
+            if live and t.startswith("/series/"):
+                parent = "/".join(t.split("/")[:-1])[len("/series"):]
+                check(required.get(parent, ("", "", ""))[2] == "json", f"{t}: a series of no JSON topic")
+                got = (schema.name, schema.encoding, channel.message_encoding)
+                check(got == SERIES, f"{t}: schema {got}, expected {SERIES}")
+                series[t] += 1
+                continue
             known = required.get(t) or OPTIONAL_RUN_TOPICS.get(t)
             check(known is not None or not live, f"{t}: not a topic of a live run")
             if known:
@@ -173,13 +185,25 @@ def check_run(path, required, live=False):
     for t in required:
         check(counts.get(t, 0) > 0, f"no message on {t} (topics: {dict(counts)})")
     check(counts["/camera/image"] == counts["/camera/detections"], "one overlay per frame")
+    if live:
+        for t, n in series.items():
+            parent = "/".join(t.split("/")[:-1])[len("/series"):]
+            check(n == counts[parent], f"{t}: {n} samples for {counts[parent]} messages on {parent}")
+        for t, (_, _, menc) in required.items():
+            check(menc != "json" or any(k.startswith(f"/series{t}/") for k in series), f"{t}: no series")
     # The detector's view against the full frames (written at the same stamps).
     for t_ns, full in fulls.items():
         check(t_ns in frames, f"full frame at {t_ns} ns without a /camera/image frame")
         if mode == "detector":
             box = roi_box(boxes[t_ns], full.width, full.height) if t_ns in boxes else None
             views[check_detector_view(images[t_ns], full, box)] += 1
-    return {"topics": dict(counts), "frames": len(frames), "mode": mode, "views_checked": dict(views)}
+    return {
+        "topics": dict(counts),
+        "series": len(series) if live else None,
+        "frames": len(frames),
+        "mode": mode,
+        "views_checked": dict(views),
+    }
 
 
 def check_ros2(path, required):

@@ -41,7 +41,7 @@ impl LiveMcap {
         let t = line.t_capture_ns;
         let run = &mut self.run;
         run.camera_frame(t, f.image, f.camera);
-        run.detections(t, &f.report);
+        run.detections(t, &f.report, f.camera);
         write_estimate(
             run,
             t,

@@ -156,6 +156,116 @@ pub fn annotations(t_ns: u64, r: &FrameReport<'_>) -> fg::ImageAnnotations {
     }
 }
 
+/// Spacing of the points that trace an overlay line on [`OVERLAY_TOPIC`], px: close
+/// enough that the dots read as a line at a viewer's default point size.
+pub const OVERLAY_SPACING_PX: f64 = 2.0;
+
+/// Depth of the overlay points in the camera's optical frame, m. Any positive depth
+/// projects to the same pixels; 1 m keeps the points inside a 3D view's camera frustum.
+pub const OVERLAY_DEPTH_M: f64 = 1.0;
+
+/// The topic of the overlay as points ([`overlay_points`]), under the image's topic so that
+/// Rerun draws it in the image's view.
+pub const OVERLAY_TOPIC: &str = "/camera/image/detections";
+
+/// Number of points that trace a segment of `len_px`: both ends and one point every
+/// [`OVERLAY_SPACING_PX`] between them.
+fn segment_points(len_px: f64) -> usize {
+    (len_px / OVERLAY_SPACING_PX).ceil().max(1.0) as usize + 1
+}
+
+/// Number of points on a circle of `diameter_px`: one every [`OVERLAY_SPACING_PX`] of the
+/// circumference, at least 8.
+fn circle_points(diameter_px: f64) -> usize {
+    ((std::f64::consts::PI * diameter_px / OVERLAY_SPACING_PX).ceil() as usize).max(8)
+}
+
+/// The segments a points annotation draws, by its type.
+fn segments(a: &fg::PointsAnnotation) -> Vec<(fg::Point2, fg::Point2)> {
+    use fg::points_annotation::Type;
+    let p = &a.points;
+    let pair = |i: usize, j: usize| (p[i], p[j]);
+    match Type::try_from(a.r#type) {
+        Ok(Type::LineLoop) if p.len() > 1 => {
+            (0..p.len()).map(|i| pair(i, (i + 1) % p.len())).collect()
+        }
+        Ok(Type::LineStrip) => (1..p.len()).map(|i| pair(i - 1, i)).collect(),
+        Ok(Type::LineList) => (1..p.len()).step_by(2).map(|i| pair(i - 1, i)).collect(),
+        // Points (and a one-point loop): each a zero-length segment, drawn as two points.
+        _ => (0..p.len()).map(|i| pair(i, i)).collect(),
+    }
+}
+
+/// `foxglove.Color` to RGBA bytes (white without a colour).
+fn rgba(c: Option<&fg::Color>) -> [u8; 4] {
+    let b = |v: f64| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+    c.map_or([255; 4], |c| [b(c.r), b(c.g), b(c.b), b(c.a)])
+}
+
+/// The overlay `a` (lines and circles; the label text is left out) as a `foxglove.PointCloud`
+/// in the `camera` frame: the lines traced by points [`OVERLAY_SPACING_PX`] apart, each
+/// circle by a ring, every point at depth [`OVERLAY_DEPTH_M`] on the ray of its pixel
+/// (`x = (u - cx) / fx * z`, `y = (v - cy) / fy * z`, with the `K` of
+/// `/camera/calibration`), so that the camera's pinhole projects it onto the annotation's
+/// pixel. Rerun's MCAP loader decodes this schema (it does not decode ImageAnnotations) and
+/// projects the points into the image's 2D view. Points are `x, y, z` float32 then
+/// `red, green, blue, alpha` uint8: 16 bytes each.
+pub fn overlay_points(a: &fg::ImageAnnotations, camera: &Camera) -> fg::PointCloud {
+    use fg::packed_element_field::NumericType;
+    let k = &camera.k;
+    let mut data = Vec::new();
+    let mut push = |u: f64, v: f64, c: [u8; 4]| {
+        let z = OVERLAY_DEPTH_M;
+        for x in [(u - k.cx) / k.fx * z, (v - k.cy) / k.fy * z, z] {
+            data.extend_from_slice(&(x as f32).to_le_bytes());
+        }
+        data.extend_from_slice(&c);
+    };
+    for pa in &a.points {
+        let c = rgba(pa.outline_color.as_ref());
+        for (p, q) in segments(pa) {
+            let len = (q.x - p.x).hypot(q.y - p.y);
+            let n = segment_points(len) - 1;
+            for i in 0..=n {
+                let f = i as f64 / n as f64;
+                push(p.x + f * (q.x - p.x), p.y + f * (q.y - p.y), c);
+            }
+        }
+    }
+    for ci in &a.circles {
+        let Some(o) = ci.position.as_ref() else {
+            continue;
+        };
+        let c = rgba(ci.outline_color.as_ref());
+        let n = circle_points(ci.diameter);
+        for i in 0..n {
+            let (s, co) = (std::f64::consts::TAU * i as f64 / n as f64).sin_cos();
+            push(o.x + 0.5 * ci.diameter * co, o.y + 0.5 * ci.diameter * s, c);
+        }
+    }
+    let field = |name: &str, offset: u32, ty: NumericType| fg::PackedElementField {
+        name: name.into(),
+        offset,
+        r#type: ty as i32,
+    };
+    fg::PointCloud {
+        timestamp: a.timestamp,
+        frame_id: "camera".into(),
+        pose: None,
+        point_stride: 16,
+        fields: vec![
+            field("x", 0, NumericType::Float32),
+            field("y", 4, NumericType::Float32),
+            field("z", 8, NumericType::Float32),
+            field("red", 12, NumericType::Uint8),
+            field("green", 13, NumericType::Uint8),
+            field("blue", 14, NumericType::Uint8),
+            field("alpha", 15, NumericType::Uint8),
+        ],
+        data: data.into(),
+    }
+}
+
 /// A pose in the viewers' frames: ENU position, FLU-to-ENU rotation.
 fn transform(
     t_ns: u64,
@@ -251,6 +361,91 @@ impl Poses {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The points of a cloud: `([x, y, z], [r, g, b, a])`.
+    fn cloud_points(c: &fg::PointCloud) -> Vec<([f32; 3], [u8; 4])> {
+        let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        c.data
+            .chunks_exact(c.point_stride as usize)
+            .map(|p| {
+                (
+                    [f(&p[0..4]), f(&p[4..8]), f(&p[8..12])],
+                    [p[12], p[13], p[14], p[15]],
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn overlay_points_project_onto_the_annotation() {
+        use fg::points_annotation::Type;
+        let cam = Camera::ideal(crate::camera::Intrinsics {
+            width: 640,
+            height: 480,
+            fx: 400.0,
+            fy: 410.0,
+            cx: 319.5,
+            cy: 239.5,
+        });
+        let p = |x: f64, y: f64| fg::Point2 { x, y };
+        let a = fg::ImageAnnotations {
+            timestamp: Some(ts(5)),
+            // A 10 px loop side, then a 3 px list segment: 6 + 6 + 6 + 6 and 3 points.
+            points: vec![
+                polyline(
+                    5,
+                    Type::LineLoop,
+                    vec![
+                        p(100.0, 50.0),
+                        p(110.0, 50.0),
+                        p(110.0, 60.0),
+                        p(100.0, 60.0),
+                    ],
+                    color(0.0, 1.0, 0.0),
+                    1.0,
+                ),
+                polyline(
+                    5,
+                    Type::LineList,
+                    vec![p(0.0, 0.0), p(3.0, 0.0)],
+                    color(1.0, 0.0, 0.0),
+                    1.0,
+                ),
+            ],
+            // pi * 4 / 2 rounds up to 7, below the minimum of 8.
+            circles: vec![circle(5, [200.0, 100.0], 4.0, color(0.0, 0.0, 1.0))],
+            texts: vec![],
+            metadata: vec![],
+        };
+        let c = overlay_points(&a, &cam);
+        assert_eq!(c.frame_id, "camera");
+        let pts = cloud_points(&c);
+        assert_eq!(pts.len(), 4 * 6 + 3 + 8);
+        let k = &cam.k;
+        // Pinhole projection of each point, as a viewer does with the calibration's K.
+        let uv: Vec<[f64; 2]> = pts
+            .iter()
+            .map(|(x, _)| {
+                let [x, y, z] = x.map(f64::from);
+                assert!((z - OVERLAY_DEPTH_M).abs() < 1e-12);
+                [k.fx * x / z + k.cx, k.fy * y / z + k.cy]
+            })
+            .collect();
+        // float32 at 1 m: ~1e-7 relative, 1e-4 px at fx = 400.
+        let near = |q: [f64; 2], w: [f64; 2]| (q[0] - w[0]).hypot(q[1] - w[1]) < 1e-3;
+        assert!(near(uv[0], [100.0, 50.0]) && near(uv[1], [102.0, 50.0]));
+        assert!(near(uv[5], [110.0, 50.0]) && near(uv[23], [100.0, 50.0]));
+        assert!(near(uv[24], [0.0, 0.0]) && near(uv[26], [3.0, 0.0]));
+        assert!(uv[27..]
+            .iter()
+            .all(|q| ((q[0] - 200.5).hypot(q[1] - 100.5) - 2.0).abs() < 1e-3));
+        assert_eq!(pts[0].1, [0, 255, 0, 255]);
+        assert_eq!(pts[24].1, [255, 0, 0, 255]);
+        assert_eq!(pts[27].1, [0, 0, 255, 255]);
+        // Nothing annotated: an empty cloud (which clears the previous frame's points).
+        let empty = fg::ImageAnnotations::default();
+        assert!(overlay_points(&empty, &cam).data.is_empty());
+    }
 
     #[test]
     fn heading_arrow_points_up_the_image_at_zero() {

@@ -390,13 +390,16 @@ fn check_mcap(py: &Path, file: &Path, run: &LiveRun) {
         "/camera/image",
         "/camera/calibration",
         "/camera/detections",
+        "/camera/image/detections",
         "/estimate/state",
         "/latency",
     ] {
         assert_eq!(topics[t].as_u64(), Some(frames), "{t}: {v}");
     }
     assert_eq!(topics["/landing_target"].as_u64(), Some(answered), "{v}");
-    assert_eq!(topics.as_object().unwrap().len(), 6, "{v}");
+    assert_eq!(topics.as_object().unwrap().len(), 7, "{v}");
+    // The checker matched every series' samples to its JSON topic's messages.
+    assert!(v["series"].as_u64().is_some_and(|n| n > 0), "{v}");
     // Log times are the frames' capture times (one image per capture time).
     assert_eq!(v["frames"].as_u64(), Some(frames), "{v}");
 }
