@@ -43,12 +43,12 @@ mod tests {
 
     #[test]
     fn an_overlay_changes_only_what_it_names() {
-        let text = "base = \"shipped\"\n[imu_scale]\nenabled = true\ngyro_z_sigma = 0.002\n\
+        let text = "base = \"shipped\"\n[imu_scale]\nenabled = false\ngyro_z_sigma = 0.004\n\
                     accel_z_sigma = 0.003\n[camera]\npixel_sigma_px = 0.7\n";
         let p = parse(text, origin()).unwrap();
         let mut want = EstimatorParams::load_default().unwrap();
-        want.imu_scale.enabled = true;
-        want.imu_scale.gyro_z_sigma = 0.002;
+        want.imu_scale.enabled = false;
+        want.imu_scale.gyro_z_sigma = 0.004;
         want.imu_scale.accel_z_sigma = 0.003;
         want.camera.pixel_sigma_px = 0.7;
         assert_eq!(p, want);
@@ -64,7 +64,7 @@ mod tests {
             "{e}"
         );
         let e = parse(
-            "base = \"shipped\"\n[imu_scale]\nenabled = true\n",
+            "base = \"shipped\"\n[imu_scale]\ngyro_z_sigma = 0.0\n",
             origin(),
         )
         .unwrap_err()

@@ -43,25 +43,26 @@ impl Default for ImuBiasParams {
 
 /// `[imu_scale]` of the estimator file: the scale-factor states' prior and random walk. The
 /// prior is the user's knowledge of the IMU (its datasheet or calibration report), not the
-/// simulator's truth.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq, Default)]
+/// simulator's truth. Read by `model = "imu_bias"` only (`beard9` estimates no IMU error).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ImuScaleParams {
-    /// Estimate the z scale factors (17 states). Absent: off.
-    #[serde(default)]
+    /// Estimate the z scale factors (17 states); `false`: the 15-state filter.
     pub enabled: bool,
     /// Prior standard deviation of the gyro z scale factor, fraction (0.002 = 0.2 %).
-    #[serde(default)]
     pub gyro_z_sigma: f64,
     /// Prior standard deviation of the accelerometer z scale factor, fraction.
-    #[serde(default)]
     pub accel_z_sigma: f64,
     /// Random-walk PSD of the gyro z scale factor, 1/s (0: constant).
-    #[serde(default)]
     pub gyro_z_rw_psd_per_s: f64,
     /// Random-walk PSD of the accelerometer z scale factor, 1/s (0: constant).
-    #[serde(default)]
     pub accel_z_rw_psd_per_s: f64,
+}
+
+impl Default for ImuScaleParams {
+    fn default() -> Self {
+        EstimatorParams::default().imu_scale
+    }
 }
 
 /// The largest prior accepted: 10 %. A larger error is a wrong gain, to be calibrated, and
@@ -71,14 +72,9 @@ pub const MAX_SCALE_SIGMA: f64 = 0.1;
 impl ImuScaleParams {
     /// Checks the section for the filter `model` it would extend.
     pub(crate) fn validate_for(&self, model: FilterModel) -> Result<(), FieldError> {
-        if !self.enabled {
+        // The scale-factor states extend `imu_bias`; `beard9` reads none of the section.
+        if !self.enabled || model != FilterModel::ImuBias {
             return Ok(());
-        }
-        if model != FilterModel::ImuBias {
-            return Err(FieldError::new(
-                "enabled",
-                "the scale-factor states extend model = \"imu_bias\" (the top-level `model`)",
-            ));
         }
         for (name, v) in [
             ("gyro_z_sigma", self.gyro_z_sigma),
@@ -193,8 +189,6 @@ mod tests {
             accel_z_rw_psd_per_s: 2e-9,
         };
         assert!(s.validate_for(FilterModel::ImuBias).is_ok());
-        let e = s.validate_for(FilterModel::Beard9).unwrap_err();
-        assert_eq!(e.field, "enabled");
         s.accel_z_sigma = 0.5;
         let e = s.validate_for(FilterModel::ImuBias).unwrap_err();
         assert_eq!(e.field, "accel_z_sigma");
@@ -205,8 +199,9 @@ mod tests {
         s.gyro_z_rw_psd_per_s = f64::NAN;
         let e = s.validate_for(FilterModel::ImuBias).unwrap_err();
         assert_eq!(e.field, "gyro_z_rw_psd_per_s");
-        // Off, nothing else is read.
-        let off = ImuScaleParams::default();
-        assert!(off.validate_for(FilterModel::Beard9).is_ok());
+        // Off, or under `beard9` (no IMU-error states), nothing else is read.
+        assert!(s.validate_for(FilterModel::Beard9).is_ok());
+        s.enabled = false;
+        assert!(s.validate_for(FilterModel::ImuBias).is_ok());
     }
 }

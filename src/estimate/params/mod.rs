@@ -65,8 +65,7 @@ pub struct EstimatorParams {
     pub imu_bias: ImuBiasParams,
     /// The horizontal specific force as an accelerometer-bias observation (`imu_bias`).
     pub specific_force: SpecificForceFusion,
-    /// IMU scale-factor states (`[imu_scale]`, [`super::imu_scale`]); off when absent.
-    #[serde(default)]
+    /// IMU scale-factor states (`[imu_scale]`, [`super::imu_scale`], `imu_bias` only).
     pub imu_scale: ImuScaleParams,
 }
 
@@ -115,6 +114,9 @@ impl SensorNoise {
 pub const UNMODELLED_ACCEL_PSD: f64 = 1e-6;
 /// Its vertical counterpart (see `models/estimator.toml`).
 pub const UNMODELLED_ACCEL_VZ_PSD: f64 = 5e-6;
+/// The prior of the IMU's z scale-factor errors, fraction, 1 sigma (see
+/// `models/estimator.toml` `[imu_scale]`).
+pub const SCALE_FACTOR_SIGMA: f64 = 0.002;
 
 /// Chi-square 99.9% quantiles used as the default gates.
 pub const CHI2_999_DOF1: f64 = 10.828;
@@ -215,7 +217,13 @@ impl EstimatorParams {
                 enabled: true,
                 ..SpecificForceFusion::off()
             },
-            imu_scale: Default::default(),
+            imu_scale: ImuScaleParams {
+                enabled: true,
+                gyro_z_sigma: SCALE_FACTOR_SIGMA,
+                accel_z_sigma: SCALE_FACTOR_SIGMA,
+                gyro_z_rw_psd_per_s: 0.0,
+                accel_z_rw_psd_per_s: 0.0,
+            },
         }
     }
 
