@@ -38,6 +38,8 @@ struct Run {
 
 fn run(plate_echo: bool, seed: u64, duration_s: f64) -> Run {
     let mut p = EstimatorParams::load_default().expect("shipped estimator.toml");
+    // The 15-state filter: this truth's IMU has no scale-factor error.
+    p.imu_scale.enabled = false;
     p.altimeter.plate_echo = plate_echo;
     p.altimeter.beam_half_angle_deg = BEAM_DEG;
     // R for this test's camera (below: 0.1 px centre and size, 2 mrad heading noise), not the
