@@ -285,9 +285,10 @@ fn eval_takes_the_imu_noise_from_the_recording() {
         stated.accelerometer_noise_density.unwrap()
     ));
     assert_eq!(r.noise.imu.gyroscope_random_walk, 0.0);
-    // The sample's truth biases are all zero: the bias states are left out, with a reason.
+    // The sample's truth biases are all zero and no recording carries scale factors: the
+    // six bias and two scale-factor states are left out, with a reason.
     assert_eq!(r.nees_dof, 9);
-    assert_eq!(r.nees_left_out.len(), 6);
+    assert_eq!(r.nees_left_out.len(), 8, "{:?}", r.nees_left_out);
     let dir = fresh_dir("noise_file");
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("est.toml");

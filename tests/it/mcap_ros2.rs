@@ -482,9 +482,10 @@ fn independent_python_reader_accepts_the_files() {
     }
 }
 
-/// A recording with bias truth (the gyro-bias scenario) scores 15 states from its folder;
-/// through a bag, which has no bias truth, the NEES covers the 9 navigation states, says
-/// which it left out and why, and its NEES per dof is the folder's.
+/// A recording with bias truth (the gyro-bias scenario) scores 15 of the shipped filter's 17
+/// states from its folder (no recording carries the IMU's scale factors); through a bag,
+/// which has no bias truth either, the NEES covers the 9 navigation states, says which it
+/// left out and why, and its NEES per dof is the folder's.
 #[test]
 fn bag_without_bias_truth_scores_the_states_it_has() {
     let dir = tempfile::tempdir().unwrap();
@@ -506,15 +507,14 @@ fn bag_without_bias_truth_scores_the_states_it_has() {
     .unwrap();
     let b = &res.report;
     assert_eq!(folder.nees_dof, 15, "{folder:?}");
-    assert!(
-        folder.nees_left_out.is_empty(),
-        "{:?}",
-        folder.nees_left_out
-    );
+    let left: Vec<&str> = folder.nees_left_out.keys().map(|k| k.as_str()).collect();
+    assert_eq!(left, ["s_az", "s_gz"], "{:?}", folder.nees_left_out);
+    assert!(folder.nees_left_out["s_gz"].contains("no scale-factor truth"));
     assert_eq!(b.nees_dof, 9);
     assert_eq!(b.nees_states.len(), 9);
-    assert_eq!(b.nees_left_out.len(), 6, "{:?}", b.nees_left_out);
+    assert_eq!(b.nees_left_out.len(), 8, "{:?}", b.nees_left_out);
     assert!(b.nees_left_out["b_gz"].contains("no bias truth"));
+    assert!(b.nees_left_out["s_az"].contains("no scale-factor truth"));
     // The same consistency per dof as the folder's: compared against zero biases the bag's
     // mean was hundreds of times the folder's; over the states with a truth the two NEES per
     // dof agree within 50 % (the 9 states are a subset of the 15, with their marginal
