@@ -313,6 +313,19 @@ pub fn temp_sibling(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.tmp"))
 }
 
+/// [`temp_sibling`] for writers that pick the format from the extension (the plotting
+/// backends): `dir/.NAME.tmp.EXT` for `dir/NAME.EXT`.
+pub fn temp_sibling_keeping_extension(path: &Path) -> PathBuf {
+    match (path.file_stem(), path.extension()) {
+        (Some(stem), Some(ext)) => path.with_file_name(format!(
+            ".{}.tmp.{}",
+            stem.to_string_lossy(),
+            ext.to_string_lossy()
+        )),
+        _ => temp_sibling(path),
+    }
+}
+
 /// The lock file that claims an output directory for one run ([`claim_output_dir`]).
 pub const OUTPUT_LOCK_NAME: &str = ".tagloop.lock";
 

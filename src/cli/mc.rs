@@ -367,7 +367,7 @@ fn landing_envelope(
         .map_err(|why| anyhow::anyhow!("landing envelope over {x}, {y}: {why}"))?;
     // Drawn to a temporary name, then renamed: a killed merge leaves no complete-looking
     // figure.
-    let tmp = png.with_extension("png.part");
+    let tmp = tagloop::limits::temp_sibling_keeping_extension(png);
     e.draw(
         &tmp,
         &format!("{}: landing envelope", m.parts[0].1.scenario),

@@ -325,3 +325,60 @@ fn dask_job_file_shards_merge_to_the_unsharded_batch() {
     assert_eq!((meta.run_start, meta.run_end, meta.runs_total), (0, 8, 8));
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// `mc merge --envelope X,Y` on a swept landing batch draws `landing_envelope.png` beside the
+/// merged file (written under a temporary name with the image's extension, then renamed) and
+/// reports the envelope in `--json`.
+#[test]
+fn merge_draws_the_landing_envelope() {
+    let root = tmp("envelope");
+    let sweep = root.join("sweep.toml");
+    std::fs::write(
+        &sweep,
+        "sampling = \"grid\"\n[params.robot_speed_mps]\nvalues = [0.5, 1.0]\n\
+         [params.wind_speed_mps]\nvalues = [0.0, 1.0]\n",
+    )
+    .unwrap();
+    let out = root.join("batch");
+    ok(Command::new(BIN)
+        .args([
+            "mc",
+            "land-moving",
+            "--runs",
+            "4",
+            "--detector",
+            "truth",
+            "--duration",
+            "2",
+        ])
+        .arg("--sweep")
+        .arg(&sweep)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap());
+    let o = ok(Command::new(BIN)
+        .args([
+            "mc",
+            "merge",
+            "--json",
+            "--envelope",
+            "robot_speed_mps,wind_speed_mps",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap());
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(report["landing_envelope"].is_object(), "{report}");
+    let png = out.join("landing_envelope.png");
+    let img = image::open(&png).unwrap_or_else(|e| panic!("{}: {e}", png.display()));
+    assert!(img.width() > 100 && img.height() > 100);
+    let names: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        !names.iter().any(|n| n.contains(".tmp")),
+        "a temporary file is left: {names:?}"
+    );
+}
