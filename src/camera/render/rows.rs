@@ -349,10 +349,12 @@ impl Renderer {
         albedo: &mut [f32; CHUNK],
     ) {
         let w = self.width() as usize;
+        // In `i32` (columns are far below 2^31), which the vector units compare natively.
         let mut shade = [false; CHUNK];
+        let (x0i, wi, lo_i, hi_i) = (x0 as i32, w as i32, x_lo as i32, x_hi as i32);
         for (i, sh) in shade.iter_mut().enumerate() {
-            let start = (x0 + i) / CHUNK * CHUNK;
-            *sh = x_lo < (start + CHUNK).min(w) && x_hi > start;
+            let start = (x0i + i as i32) & !(CHUNK as i32 - 1);
+            *sh = (lo_i < (start + CHUNK as i32).min(wi)) & (hi_i > start);
         }
         let shadow = shade[..n].iter().any(|&v| v);
         let mut a = [0.0f32; CHUNK];

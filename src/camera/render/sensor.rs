@@ -74,10 +74,13 @@ impl Renderer {
             let yn2 = yn * yn;
             // `(chunk start - cx) + offset in the chunk`, with the full frame's chunks, so that
             // a window rounds as the full render does.
+            // In `i32` (image columns are far below 2^24, so every conversion is exact and the
+            // same value as from `usize`): AVX2 converts 32-bit integers to floats natively.
             let mut xf = [0.0f32; CHUNK];
+            let x0i = x0 as i32;
             for (i, v) in xf.iter_mut().enumerate() {
-                let x = x0 + i;
-                *v = (x / CHUNK * CHUNK) as f32 - cx + (x % CHUNK) as f32;
+                let x = x0i + i as i32;
+                *v = (x & !(CHUNK as i32 - 1)) as f32 - cx + (x & (CHUNK as i32 - 1)) as f32;
             }
             for i in 0..CHUNK {
                 let xn = xf[i] * ifx;
