@@ -163,3 +163,55 @@ fn robot_behind_the_camera_is_culled_to_the_ground_alone() {
         }
     }
 }
+
+/// Beside the plate and low (the box's sides, the contact shadow and the plate's outline
+/// fill the frame) and high over it (footprints wider than the nested tag's cells, whose
+/// supersampled pixels are resolved a vector of pixels at a time): each antialiasing mode,
+/// with and without distortion, at rest and moving.
+#[test]
+fn sides_shadow_and_wide_footprints_equal_the_reference() {
+    let t = landing();
+    for (aa, distort) in [
+        (Antialias::Area, false),
+        (Antialias::Area, true),
+        (Antialias::Supersample, false),
+        (Antialias::None, false),
+    ] {
+        let cam = camera(320, 240, aa, distort, false);
+        let fast = Renderer::new(&cam, &t, 6).unwrap();
+        let reference = Renderer::new(&cam, &t, 6).unwrap().reference();
+        // (offset from the plate centre, m; height above the plate, m; yaw, rad)
+        for (k, (off, h, yaw)) in [
+            (0.5, 0.1, 0.3),
+            (0.36, 0.05, 1.2),
+            (0.28, 0.2, -0.7),
+            (0.2, 1.6, 0.5),
+            (0.05, 3.2, 2.0),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let kf = k as f64;
+            let q = QuadPose::at(
+                nalgebra::Vector3::new(
+                    off * (0.9 * kf).cos(),
+                    off * (0.9 * kf).sin(),
+                    -(PLATE_M + h),
+                ),
+                [0.05 * (kf - 2.0), 0.04 - 0.02 * kf, yaw],
+            );
+            let p = TargetPose::at(0.01 * kf, -0.02, 0.4 * kf);
+            let what = format!("{aa:?} distort {distort} offset {off} h {h}");
+            same(&fast, &reference, &q, &p, k as u64, &what);
+            let q = q.moving(nalgebra::Vector3::new(-0.6, 0.9, 0.2), [0.3, 0.5, -0.4]);
+            same(
+                &fast,
+                &reference,
+                &q,
+                &p,
+                k as u64 + 50,
+                &format!("{what} moving"),
+            );
+        }
+    }
+}

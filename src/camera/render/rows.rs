@@ -2,7 +2,7 @@
 //! vectorises (ground, plate interior), the remaining pixels near the robot by
 //! [`Renderer::shade`]; AVX2 and portable builds of the same code.
 
-use super::geometry::{hom3, FrameSetup, PoseGeom};
+use super::geometry::{hom3, mul2, row, FrameSetup, PoseGeom};
 use super::Renderer;
 use crate::camera::texture::{floor_i32, floor_i32_finite, CHUNK};
 
@@ -182,11 +182,12 @@ impl Renderer {
             let mut hs = [0.0f32; CHUNK];
             let mut ht = [0.0f32; CHUNK];
             let mut jm = [[0.0f32; CHUNK]; 4];
+            // The ray meets the plate's plane in front of the camera.
+            let mut front = [false; CHUNK];
             if g.top_visible && !g.underground {
                 let h = &g.top;
                 // The same arithmetic as `shade` and `tag_pixel`.
                 let mut inv = [0.0f32; CHUNK];
-                let mut front = [false; CHUNK];
                 for i in 0..CHUNK {
                     let (ns, nt, d) = hom3(h, a[i], b[i]);
                     front[i] = d > 0.0;
@@ -260,15 +261,24 @@ impl Renderer {
                 // Cell-edge lanes, compacted and resolved a vector at a time.
                 let mut edges = [0u8; CHUNK];
                 let mut n_edges = 0;
+                // Lanes in the pixel box whose footprint leaves the plate interior (sides,
+                // ground, outline): `shade` past its `tag_pixel` return.
+                let mut outer = 0u64;
                 let mut m = rest;
                 while m != 0 {
                     let i = m.trailing_zeros() as usize;
                     m &= m - 1;
                     edges[n_edges] = i as u8;
-                    let edge = interior[i] & (all_in || g.in_bbox((x0 + i) as i32, by));
-                    n_edges += edge as usize;
+                    let in_box = all_in || g.in_bbox((x0 + i) as i32, by);
+                    n_edges += (interior[i] & in_box) as usize;
+                    outer |= ((!interior[i] & in_box) as u64) << i;
                 }
                 let mut done = [false; CHUNK];
+                if self.fast && outer != 0 && !g.underground {
+                    self.off_plate(
+                        g, &a, &b, &r, &s, &t, &hs, &ht, &front, outer, &mut val, &mut done,
+                    );
+                }
                 self.tag_edges(
                     &edges[..n_edges],
                     &s,
@@ -279,6 +289,18 @@ impl Renderer {
                     &mut val,
                     &mut done,
                 );
+                if self.fast {
+                    self.tag_sampled(
+                        &edges[..n_edges],
+                        &s,
+                        &t,
+                        &jm,
+                        &hs,
+                        &ht,
+                        &mut val,
+                        &mut done,
+                    );
+                }
                 let mut m = rest;
                 while m != 0 {
                     let i = m.trailing_zeros() as usize;
@@ -309,6 +331,96 @@ impl Renderer {
         }
         for i in lo..hi {
             albedo[i] = acc[i] * f.inv_n;
+        }
+    }
+
+    /// [`Renderer::shade`] past its plate-interior case for the lanes of a chunk, in vector
+    /// loops: lanes whose centre lies beyond the classification margin of the box's outline
+    /// get the shadowed ground, lanes whose footprint misses the plate top and lands inside
+    /// the box's footprint on the ground get the sides' albedo; `val` and `done` are set for
+    /// those. The rest (the outline, supersampled) is left to `shade`. Each lane's
+    /// arithmetic is `shade`'s (`s, t, hs, ht, front` are the plate top's from the caller),
+    /// so the values are bit-identical; only the lanes of `outer` (one bit each) are set,
+    /// and the caller skips instants underground.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub(super) fn off_plate(
+        &self,
+        g: &PoseGeom,
+        a: &[f32; CHUNK],
+        b: &[f32; CHUNK],
+        r: &[[f32; CHUNK]; 4],
+        s: &[f32; CHUNK],
+        t: &[f32; CHUNK],
+        hs: &[f32; CHUNK],
+        ht: &[f32; CHUNK],
+        front: &[bool; CHUNK],
+        outer: u64,
+        val: &mut [f32; CHUNK],
+        done: &mut [bool; CHUNK],
+    ) {
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        let mut off_top = [false; CHUNK];
+        if g.top_visible {
+            for i in 0..CHUNK {
+                off_top[i] = front[i]
+                    & ((s[i] + hs[i] < lo)
+                        | (s[i] - hs[i] > hi)
+                        | (t[i] + ht[i] < lo)
+                        | (t[i] - ht[i] > hi));
+            }
+        }
+        let mut far = [false; CHUNK];
+        if !g.whole {
+            let mut dist = [f32::MIN; CHUNK];
+            for l in &g.hull[..g.n_hull] {
+                for i in 0..CHUNK {
+                    dist[i] = dist[i].max(l[0] * a[i] + l[1] * b[i] + l[2]);
+                }
+            }
+            for i in 0..CHUNK {
+                far[i] = dist[i] > self.margin;
+            }
+        }
+        let gr = &g.ground;
+        let mut seen = [false; CHUNK];
+        let mut gx = [0.0f32; CHUNK];
+        let mut gy = [0.0f32; CHUNK];
+        let mut sg = [0.0f32; CHUNK];
+        let mut tg = [0.0f32; CHUNK];
+        let mut inside = [false; CHUNK];
+        for i in 0..CHUNK {
+            let den = row(gr, 4, a[i], b[i]);
+            seen[i] = den > 0.0;
+            let inv = 1.0 / den;
+            gx[i] = row(gr, 0, a[i], b[i]) * inv;
+            gy[i] = row(gr, 1, a[i], b[i]) * inv;
+            let (s, t) = (row(gr, 2, a[i], b[i]) * inv, row(gr, 3, a[i], b[i]) * inv);
+            sg[i] = s;
+            tg[i] = t;
+            let j = mul2(
+                [
+                    (gr[6] - s * gr[12]) * inv,
+                    (gr[7] - s * gr[13]) * inv,
+                    (gr[9] - t * gr[12]) * inv,
+                    (gr[10] - t * gr[13]) * inv,
+                ],
+                [r[0][i], r[1][i], r[2][i], r[3][i]],
+            );
+            let hs = 0.5 * (j[0].abs() + j[1].abs());
+            let ht = 0.5 * (j[2].abs() + j[3].abs());
+            inside[i] = seen[i] & (s - hs > lo) & (s + hs < hi) & (t - ht > lo) & (t + ht < hi);
+        }
+        let mut tex = [0.0f32; CHUNK];
+        self.texture.sample_chunk(&gx, &gy, &mut tex);
+        for i in 0..CHUNK {
+            let ground = tex[i] * (1.0 - self.shadow(sg[i], tg[i]));
+            let ground = if seen[i] { ground } else { self.sky };
+            let side = off_top[i] & inside[i];
+            let v = if far[i] { ground } else { self.side };
+            let take = (far[i] | side) & ((outer >> i) & 1 != 0);
+            val[i] = if take { v } else { val[i] };
+            done[i] = take;
         }
     }
 

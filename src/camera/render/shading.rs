@@ -455,6 +455,98 @@ impl Renderer {
         }
     }
 
+    /// [`Renderer::tag_pixel`]'s supersampled case for the chunk lanes `lanes` (footprint on
+    /// the plate, crossing a cell line, left over by [`Renderer::tag_edges`]): footprints of
+    /// one albedo by [`Renderer::uniform_footprint`], the others' `n x n` point samples
+    /// [`EDGE_LANES`] pixels at a time, one pixel per vector lane, each lane adding its
+    /// samples in the scalar loop's order, so the means are bit-identical. Sets `val` and
+    /// `done` for the lanes it resolves (all of them, except with antialiasing off).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub(super) fn tag_sampled(
+        &self,
+        lanes: &[u8],
+        s: &[f32; CHUNK],
+        t: &[f32; CHUNK],
+        jm: &[[f32; CHUNK]; 4],
+        hs: &[f32; CHUNK],
+        ht: &[f32; CHUNK],
+        val: &mut [f32; CHUNK],
+        done: &mut [bool; CHUNK],
+    ) {
+        let mode = self.params.render.antialias;
+        if mode == Antialias::None {
+            return;
+        }
+        let ss = self.params.render.supersample;
+        let fine = ss.max(FINE_SUPERSAMPLE);
+        // Lanes to sample, by sample count: `ss` (supersample mode, narrow footprints) and
+        // `fine` (footprints wider than a cell).
+        let mut coarse_l = [0u8; CHUNK];
+        let mut fine_l = [0u8; CHUNK];
+        let (mut n_coarse, mut n_fine) = (0, 0);
+        for &i in lanes {
+            let k = i as usize;
+            if done[k] {
+                continue;
+            }
+            let wide = hs[k] > 0.5 || ht[k] > 0.5;
+            if mode != Antialias::Supersample && !wide {
+                continue;
+            }
+            let n = if wide { fine } else { ss };
+            if let Some(v) = self.uniform_footprint(s[k], t[k], hs[k], ht[k], n) {
+                val[k] = v;
+                done[k] = true;
+            } else if wide {
+                fine_l[n_fine] = i;
+                n_fine += 1;
+            } else {
+                coarse_l[n_coarse] = i;
+                n_coarse += 1;
+            }
+        }
+        for (list, n) in [(&fine_l[..n_fine], fine), (&coarse_l[..n_coarse], ss)] {
+            for blk in list.chunks(EDGE_LANES) {
+                // Unused lanes repeat the first pixel (computed, never stored).
+                let first = blk[0] as usize;
+                let mut bs = [s[first]; EDGE_LANES];
+                let mut bt = [t[first]; EDGE_LANES];
+                let mut bj = [[0.0f32; EDGE_LANES]; 4];
+                for (c, bc) in bj.iter_mut().enumerate() {
+                    *bc = [jm[c][first]; EDGE_LANES];
+                }
+                for (k, &i) in blk.iter().enumerate() {
+                    let i = i as usize;
+                    bs[k] = s[i];
+                    bt[k] = t[i];
+                    for (c, bc) in bj.iter_mut().enumerate() {
+                        bc[k] = jm[c][i];
+                    }
+                }
+                let step = 1.0 / n as f32;
+                let mut acc = [0.0f32; EDGE_LANES];
+                for iy in 0..n {
+                    let oy = (iy as f32 + 0.5) * step - 0.5;
+                    for ix in 0..n {
+                        let ox = (ix as f32 + 0.5) * step - 0.5;
+                        for k in 0..EDGE_LANES {
+                            let ss = bs[k] + bj[0][k] * ox + bj[1][k] * oy;
+                            let tt = bt[k] + bj[2][k] * ox + bj[3][k] * oy;
+                            // The samples lie on the plate (finite, small): the vectorisable
+                            // floor agrees with `floor_i32`.
+                            acc[k] += self.cell_albedo(floor_i32_finite(ss), floor_i32_finite(tt));
+                        }
+                    }
+                }
+                for (k, &i) in blk.iter().enumerate() {
+                    val[i as usize] = acc[k] * step * step;
+                    done[i as usize] = true;
+                }
+            }
+        }
+    }
+
     /// Reflectance of a pixel near the robot at one instant.
     #[inline(always)]
     pub(super) fn shade(&self, g: &PoseGeom, a: f32, b: f32, jr: [f32; 4]) -> f32 {
