@@ -43,6 +43,10 @@
 //! - `shading.rs`: the reflectance of one pixel near the robot (cell coverage, supersampled outline).
 //! - `rows.rs`: the vectorised row loops (ground, plate interior) that call the shading; a
 //!   chunk whose lanes all lie inside one cell each skips the per-lane fallback entirely.
+//!   Near the robot the lanes off the plate interior (shadowed ground, the box's sides)
+//!   are resolved for the whole chunk in vector loops, cell-edge lanes a vector at a time
+//!   (exact areas; supersampled footprints one pixel per vector lane), and only the
+//!   outline's supersampled pixels go through the scalar per-pixel shading.
 //!   [`Renderer::reference`] sends every pixel near the robot through the scalar per-pixel
 //!   shading instead, and tests pin the two together bit for bit.
 //! - `sensor.rs`: exposure, vignetting, noise and quantisation.
