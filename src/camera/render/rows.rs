@@ -413,15 +413,38 @@ impl Renderer {
         }
         let mut tex = [0.0f32; CHUNK];
         self.texture.sample_chunk(&gx, &gy, &mut tex);
+        let mut dark = tex;
+        if self.any_in_shadow(&sg, &tg) {
+            for i in 0..CHUNK {
+                dark[i] = tex[i] * (1.0 - self.shadow(sg[i], tg[i]));
+            }
+        }
         for i in 0..CHUNK {
-            let ground = tex[i] * (1.0 - self.shadow(sg[i], tg[i]));
-            let ground = if seen[i] { ground } else { self.sky };
+            let ground = if seen[i] { dark[i] } else { self.sky };
             let side = off_top[i] & inside[i];
             let v = if far[i] { ground } else { self.side };
             let take = (far[i] | side) & ((outer >> i) & 1 != 0);
             val[i] = if take { v } else { val[i] };
             done[i] = take;
         }
+    }
+
+    /// Whether any of the ground points `(s, t)` (cell coordinates) may lie within the
+    /// contact shadow's reach. When none does, [`Renderer::shadow`] is zero at every one
+    /// (`tex * (1 - 0)` is `tex`) and the caller skips it. A point at least the radius
+    /// times `1 + 1e-3` beyond the footprint along one axis is out of reach: the rounding of
+    /// `shadow`'s distance is below `1e-6` relative. NaN counts as within reach.
+    #[inline(always)]
+    pub(super) fn any_in_shadow(&self, s: &[f32; CHUNK], t: &[f32; CHUNK]) -> bool {
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        let reach = self.shadow_radius_cells * (1.0 + 1e-3);
+        let mut near = 0u32;
+        for i in 0..CHUNK {
+            let dx = (lo - s[i]).max(s[i] - hi);
+            let dy = (lo - t[i]).max(t[i] - hi);
+            near |= (!((dx >= reach) | (dy >= reach))) as u32;
+        }
+        near != 0
     }
 
     /// The pixels `x` on row `y` (pinhole ray coordinates) within the classification margin
@@ -506,11 +529,17 @@ impl Renderer {
             let mut tex = [0.0f32; CHUNK];
             self.texture.sample_chunk(&tx, &ty, &mut tex);
             if shadow {
+                let mut s = [0.0f32; CHUNK];
+                let mut t = [0.0f32; CHUNK];
                 for i in 0..CHUNK {
-                    let s = (h[6] * a[i] + h[7] * b[i] + h[8]) * inv[i];
-                    let t = (h[9] * a[i] + h[10] * b[i] + h[11]) * inv[i];
-                    let dark = tex[i] * (1.0 - self.shadow(s, t));
-                    tex[i] = if shade[i] { dark } else { tex[i] };
+                    s[i] = (h[6] * a[i] + h[7] * b[i] + h[8]) * inv[i];
+                    t[i] = (h[9] * a[i] + h[10] * b[i] + h[11]) * inv[i];
+                }
+                if self.any_in_shadow(&s, &t) {
+                    for i in 0..CHUNK {
+                        let dark = tex[i] * (1.0 - self.shadow(s[i], t[i]));
+                        tex[i] = if shade[i] { dark } else { tex[i] };
+                    }
                 }
             }
             for i in 0..CHUNK {
@@ -520,5 +549,51 @@ impl Renderer {
         for i in 0..CHUNK {
             albedo[i] = acc[i] * f.inv_n;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{CameraParams, TargetParams};
+
+    /// Chunks of ground points swept across the shadow's reach, along each axis and the
+    /// diagonals: wherever `any_in_shadow` lets the caller skip the shadow, it is zero at
+    /// every point (and it is not skipped everywhere).
+    #[test]
+    fn skipped_shadow_is_zero() {
+        let r = Renderer::new(&CameraParams::default(), &TargetParams::default(), 1).unwrap();
+        let (lo, hi, reach) = (r.plate_lo, r.plate_hi, r.shadow_radius_cells);
+        let mut skipped = 0;
+        for step in 0..400 {
+            // Across the reach in steps of 1e-4 of it (the skip starts at 1 + 1e-3), then out
+            // to twice the reach.
+            let d =
+                reach * (0.995 + (step % 100) as f32 * 1e-4) + (step / 100) as f32 * 0.3 * reach;
+            for (ds, dt) in [
+                (1.0f32, 0.0f32),
+                (0.0, 1.0),
+                (-1.0, 0.0),
+                (0.0, -1.0),
+                (0.7, 0.7),
+            ] {
+                let mut s = [0.0f32; CHUNK];
+                let mut t = [0.0f32; CHUNK];
+                for i in 0..CHUNK {
+                    let along = (i as f32 / CHUNK as f32 - 0.5) * (hi - lo);
+                    let c = 0.5 * (lo + hi);
+                    let out = 0.5 * (hi - lo) + d;
+                    s[i] = c + ds * out + dt * along;
+                    t[i] = c + dt * out + ds * along;
+                }
+                if !r.any_in_shadow(&s, &t) {
+                    skipped += 1;
+                    for i in 0..CHUNK {
+                        assert_eq!(r.shadow(s[i], t[i]), 0.0, "({}, {})", s[i], t[i]);
+                    }
+                }
+            }
+        }
+        assert!(skipped > 0 && skipped < 2000, "{skipped} chunks skipped");
     }
 }
