@@ -18,6 +18,10 @@ const IOTA: [f32; CHUNK] = {
     a
 };
 
+/// Off-plate lanes from which a chunk resolves them in [`Renderer::off_plate`]'s vector
+/// pass rather than one by one in [`Renderer::shade`] (the same values either way).
+const OFF_PLATE_MIN_LANES: u32 = 8;
+
 impl Renderer {
     /// Rows from `y0` of the columns `xa..xb` into `rows` (`xb - xa` bytes per row).
     pub(super) fn render_rows(
@@ -274,7 +278,9 @@ impl Renderer {
                     outer |= ((!interior[i] & in_box) as u64) << i;
                 }
                 let mut done = [false; CHUNK];
-                if self.fast && outer != 0 && !g.underground {
+                // The vector pass costs a whole chunk of ground lookups: worth it from about
+                // a vector of such lanes (fewer, at the outline's ends, take `shade`).
+                if self.fast && outer.count_ones() >= OFF_PLATE_MIN_LANES && !g.underground {
                     self.off_plate(
                         g, &a, &b, &r, &s, &t, &hs, &ht, &front, outer, &mut val, &mut done,
                     );
