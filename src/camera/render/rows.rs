@@ -2,7 +2,7 @@
 //! vectorises (ground, plate interior), the remaining pixels near the robot by
 //! [`Renderer::shade`]; AVX2 and portable builds of the same code.
 
-use super::geometry::{hom3, FrameSetup, PoseGeom};
+use super::geometry::{hom3, mul2, row, FrameSetup, PoseGeom};
 use super::Renderer;
 use crate::camera::texture::{floor_i32, floor_i32_finite, CHUNK};
 
@@ -17,6 +17,10 @@ const IOTA: [f32; CHUNK] = {
     }
     a
 };
+
+/// Off-plate lanes from which a chunk resolves them in [`Renderer::off_plate`]'s vector
+/// pass rather than one by one in [`Renderer::shade`] (the same values either way).
+const OFF_PLATE_MIN_LANES: u32 = 8;
 
 impl Renderer {
     /// Rows from `y0` of the columns `xa..xb` into `rows` (`xb - xa` bytes per row).
@@ -182,11 +186,12 @@ impl Renderer {
             let mut hs = [0.0f32; CHUNK];
             let mut ht = [0.0f32; CHUNK];
             let mut jm = [[0.0f32; CHUNK]; 4];
+            // The ray meets the plate's plane in front of the camera.
+            let mut front = [false; CHUNK];
             if g.top_visible && !g.underground {
                 let h = &g.top;
                 // The same arithmetic as `shade` and `tag_pixel`.
                 let mut inv = [0.0f32; CHUNK];
-                let mut front = [false; CHUNK];
                 for i in 0..CHUNK {
                     let (ns, nt, d) = hom3(h, a[i], b[i]);
                     front[i] = d > 0.0;
@@ -260,15 +265,26 @@ impl Renderer {
                 // Cell-edge lanes, compacted and resolved a vector at a time.
                 let mut edges = [0u8; CHUNK];
                 let mut n_edges = 0;
+                // Lanes in the pixel box whose footprint leaves the plate interior (sides,
+                // ground, outline): `shade` past its `tag_pixel` return.
+                let mut outer = 0u64;
                 let mut m = rest;
                 while m != 0 {
                     let i = m.trailing_zeros() as usize;
                     m &= m - 1;
                     edges[n_edges] = i as u8;
-                    let edge = interior[i] & (all_in || g.in_bbox((x0 + i) as i32, by));
-                    n_edges += edge as usize;
+                    let in_box = all_in || g.in_bbox((x0 + i) as i32, by);
+                    n_edges += (interior[i] & in_box) as usize;
+                    outer |= ((!interior[i] & in_box) as u64) << i;
                 }
                 let mut done = [false; CHUNK];
+                // The vector pass costs a whole chunk of ground lookups: worth it from about
+                // a vector of such lanes (fewer, at the outline's ends, take `shade`).
+                if self.fast && outer.count_ones() >= OFF_PLATE_MIN_LANES && !g.underground {
+                    self.off_plate(
+                        g, &a, &b, &r, &s, &t, &hs, &ht, &front, outer, &mut val, &mut done,
+                    );
+                }
                 self.tag_edges(
                     &edges[..n_edges],
                     &s,
@@ -279,6 +295,18 @@ impl Renderer {
                     &mut val,
                     &mut done,
                 );
+                if self.fast {
+                    self.tag_sampled(
+                        &edges[..n_edges],
+                        &s,
+                        &t,
+                        &jm,
+                        &hs,
+                        &ht,
+                        &mut val,
+                        &mut done,
+                    );
+                }
                 let mut m = rest;
                 while m != 0 {
                     let i = m.trailing_zeros() as usize;
@@ -310,6 +338,119 @@ impl Renderer {
         for i in lo..hi {
             albedo[i] = acc[i] * f.inv_n;
         }
+    }
+
+    /// [`Renderer::shade`] past its plate-interior case for the lanes of a chunk, in vector
+    /// loops: lanes whose centre lies beyond the classification margin of the box's outline
+    /// get the shadowed ground, lanes whose footprint misses the plate top and lands inside
+    /// the box's footprint on the ground get the sides' albedo; `val` and `done` are set for
+    /// those. The rest (the outline, supersampled) is left to `shade`. Each lane's
+    /// arithmetic is `shade`'s (`s, t, hs, ht, front` are the plate top's from the caller),
+    /// so the values are bit-identical; only the lanes of `outer` (one bit each) are set,
+    /// and the caller skips instants underground.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub(super) fn off_plate(
+        &self,
+        g: &PoseGeom,
+        a: &[f32; CHUNK],
+        b: &[f32; CHUNK],
+        r: &[[f32; CHUNK]; 4],
+        s: &[f32; CHUNK],
+        t: &[f32; CHUNK],
+        hs: &[f32; CHUNK],
+        ht: &[f32; CHUNK],
+        front: &[bool; CHUNK],
+        outer: u64,
+        val: &mut [f32; CHUNK],
+        done: &mut [bool; CHUNK],
+    ) {
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        let mut off_top = [false; CHUNK];
+        if g.top_visible {
+            for i in 0..CHUNK {
+                off_top[i] = front[i]
+                    & ((s[i] + hs[i] < lo)
+                        | (s[i] - hs[i] > hi)
+                        | (t[i] + ht[i] < lo)
+                        | (t[i] - ht[i] > hi));
+            }
+        }
+        let mut far = [false; CHUNK];
+        if !g.whole {
+            let mut dist = [f32::MIN; CHUNK];
+            for l in &g.hull[..g.n_hull] {
+                for i in 0..CHUNK {
+                    dist[i] = dist[i].max(l[0] * a[i] + l[1] * b[i] + l[2]);
+                }
+            }
+            for i in 0..CHUNK {
+                far[i] = dist[i] > self.margin;
+            }
+        }
+        let gr = &g.ground;
+        let mut seen = [false; CHUNK];
+        let mut gx = [0.0f32; CHUNK];
+        let mut gy = [0.0f32; CHUNK];
+        let mut sg = [0.0f32; CHUNK];
+        let mut tg = [0.0f32; CHUNK];
+        let mut inside = [false; CHUNK];
+        for i in 0..CHUNK {
+            let den = row(gr, 4, a[i], b[i]);
+            seen[i] = den > 0.0;
+            let inv = 1.0 / den;
+            gx[i] = row(gr, 0, a[i], b[i]) * inv;
+            gy[i] = row(gr, 1, a[i], b[i]) * inv;
+            let (s, t) = (row(gr, 2, a[i], b[i]) * inv, row(gr, 3, a[i], b[i]) * inv);
+            sg[i] = s;
+            tg[i] = t;
+            let j = mul2(
+                [
+                    (gr[6] - s * gr[12]) * inv,
+                    (gr[7] - s * gr[13]) * inv,
+                    (gr[9] - t * gr[12]) * inv,
+                    (gr[10] - t * gr[13]) * inv,
+                ],
+                [r[0][i], r[1][i], r[2][i], r[3][i]],
+            );
+            let hs = 0.5 * (j[0].abs() + j[1].abs());
+            let ht = 0.5 * (j[2].abs() + j[3].abs());
+            inside[i] = seen[i] & (s - hs > lo) & (s + hs < hi) & (t - ht > lo) & (t + ht < hi);
+        }
+        let mut tex = [0.0f32; CHUNK];
+        self.texture.sample_chunk(&gx, &gy, &mut tex);
+        let mut dark = tex;
+        if self.any_in_shadow(&sg, &tg) {
+            for i in 0..CHUNK {
+                dark[i] = tex[i] * (1.0 - self.shadow(sg[i], tg[i]));
+            }
+        }
+        for i in 0..CHUNK {
+            let ground = if seen[i] { dark[i] } else { self.sky };
+            let side = off_top[i] & inside[i];
+            let v = if far[i] { ground } else { self.side };
+            let take = (far[i] | side) & ((outer >> i) & 1 != 0);
+            val[i] = if take { v } else { val[i] };
+            done[i] = take;
+        }
+    }
+
+    /// Whether any of the ground points `(s, t)` (cell coordinates) may lie within the
+    /// contact shadow's reach. When none does, [`Renderer::shadow`] is zero at every one
+    /// (`tex * (1 - 0)` is `tex`) and the caller skips it. A point at least the radius
+    /// times `1 + 1e-3` beyond the footprint along one axis is out of reach: the rounding of
+    /// `shadow`'s distance is below `1e-6` relative. NaN counts as within reach.
+    #[inline(always)]
+    pub(super) fn any_in_shadow(&self, s: &[f32; CHUNK], t: &[f32; CHUNK]) -> bool {
+        let (lo, hi) = (self.plate_lo, self.plate_hi);
+        let reach = self.shadow_radius_cells * (1.0 + 1e-3);
+        let mut near = 0u32;
+        for i in 0..CHUNK {
+            let dx = (lo - s[i]).max(s[i] - hi);
+            let dy = (lo - t[i]).max(t[i] - hi);
+            near |= (!((dx >= reach) | (dy >= reach))) as u32;
+        }
+        near != 0
     }
 
     /// The pixels `x` on row `y` (pinhole ray coordinates) within the classification margin
@@ -349,10 +490,12 @@ impl Renderer {
         albedo: &mut [f32; CHUNK],
     ) {
         let w = self.width() as usize;
+        // In `i32` (columns are far below 2^31), which the vector units compare natively.
         let mut shade = [false; CHUNK];
+        let (x0i, wi, lo_i, hi_i) = (x0 as i32, w as i32, x_lo as i32, x_hi as i32);
         for (i, sh) in shade.iter_mut().enumerate() {
-            let start = (x0 + i) / CHUNK * CHUNK;
-            *sh = x_lo < (start + CHUNK).min(w) && x_hi > start;
+            let start = (x0i + i as i32) & !(CHUNK as i32 - 1);
+            *sh = (lo_i < (start + CHUNK as i32).min(wi)) & (hi_i > start);
         }
         let shadow = shade[..n].iter().any(|&v| v);
         let mut a = [0.0f32; CHUNK];
@@ -392,11 +535,17 @@ impl Renderer {
             let mut tex = [0.0f32; CHUNK];
             self.texture.sample_chunk(&tx, &ty, &mut tex);
             if shadow {
+                let mut s = [0.0f32; CHUNK];
+                let mut t = [0.0f32; CHUNK];
                 for i in 0..CHUNK {
-                    let s = (h[6] * a[i] + h[7] * b[i] + h[8]) * inv[i];
-                    let t = (h[9] * a[i] + h[10] * b[i] + h[11]) * inv[i];
-                    let dark = tex[i] * (1.0 - self.shadow(s, t));
-                    tex[i] = if shade[i] { dark } else { tex[i] };
+                    s[i] = (h[6] * a[i] + h[7] * b[i] + h[8]) * inv[i];
+                    t[i] = (h[9] * a[i] + h[10] * b[i] + h[11]) * inv[i];
+                }
+                if self.any_in_shadow(&s, &t) {
+                    for i in 0..CHUNK {
+                        let dark = tex[i] * (1.0 - self.shadow(s[i], t[i]));
+                        tex[i] = if shade[i] { dark } else { tex[i] };
+                    }
                 }
             }
             for i in 0..CHUNK {
@@ -406,5 +555,51 @@ impl Renderer {
         for i in 0..CHUNK {
             albedo[i] = acc[i] * f.inv_n;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{CameraParams, TargetParams};
+
+    /// Chunks of ground points swept across the shadow's reach, along each axis and the
+    /// diagonals: wherever `any_in_shadow` lets the caller skip the shadow, it is zero at
+    /// every point (and it is not skipped everywhere).
+    #[test]
+    fn skipped_shadow_is_zero() {
+        let r = Renderer::new(&CameraParams::default(), &TargetParams::default(), 1).unwrap();
+        let (lo, hi, reach) = (r.plate_lo, r.plate_hi, r.shadow_radius_cells);
+        let mut skipped = 0;
+        for step in 0..400 {
+            // Across the reach in steps of 1e-4 of it (the skip starts at 1 + 1e-3), then out
+            // to twice the reach.
+            let d =
+                reach * (0.995 + (step % 100) as f32 * 1e-4) + (step / 100) as f32 * 0.3 * reach;
+            for (ds, dt) in [
+                (1.0f32, 0.0f32),
+                (0.0, 1.0),
+                (-1.0, 0.0),
+                (0.0, -1.0),
+                (0.7, 0.7),
+            ] {
+                let mut s = [0.0f32; CHUNK];
+                let mut t = [0.0f32; CHUNK];
+                for i in 0..CHUNK {
+                    let along = (i as f32 / CHUNK as f32 - 0.5) * (hi - lo);
+                    let c = 0.5 * (lo + hi);
+                    let out = 0.5 * (hi - lo) + d;
+                    s[i] = c + ds * out + dt * along;
+                    t[i] = c + dt * out + ds * along;
+                }
+                if !r.any_in_shadow(&s, &t) {
+                    skipped += 1;
+                    for i in 0..CHUNK {
+                        assert_eq!(r.shadow(s[i], t[i]), 0.0, "({}, {})", s[i], t[i]);
+                    }
+                }
+            }
+        }
+        assert!(skipped > 0 && skipped < 2000, "{skipped} chunks skipped");
     }
 }
