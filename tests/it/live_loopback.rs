@@ -135,6 +135,16 @@ struct LiveRun {
     summary: Value,
 }
 
+/// The frames of a recorded sequence, in time order (their names are 19-digit stamps).
+fn recorded_frames(seq_dir: &Path) -> Vec<PathBuf> {
+    let mut names: Vec<_> = std::fs::read_dir(seq_dir.join("mav0/cam0/data"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    names.sort();
+    names
+}
+
 fn parse_live(stdout: &[u8]) -> LiveRun {
     let text = String::from_utf8_lossy(stdout);
     let mut frames = Vec::new();
@@ -549,11 +559,7 @@ fn live_camera_only_ends_with_the_directory_and_checks_the_calibration() {
     // Five frames: the run ends with the directory, camera-only (synthetic level IMU).
     let imgs = dir.join("five");
     std::fs::create_dir_all(&imgs).unwrap();
-    let mut names: Vec<_> = std::fs::read_dir(seq_dir.join("mav0/cam0/data"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    names.sort();
+    let names = recorded_frames(&seq_dir);
     for p in names.iter().take(5) {
         std::fs::copy(p, imgs.join(p.file_name().unwrap())).unwrap();
     }
@@ -618,11 +624,7 @@ fn live_and_bench_latency_read_a_video_file() {
         "OpenCV has no built-in MJPEG writer: {:?}",
         writers.to_vec()
     );
-    let mut names: Vec<_> = std::fs::read_dir(seq_dir.join("mav0/cam0/data"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    names.sort();
+    let names = recorded_frames(&seq_dir);
     assert!(names.len() >= FRAMES);
     let avi = dir.join("hover.avi");
     let fourcc = videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
