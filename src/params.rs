@@ -268,6 +268,10 @@ pub const EMBEDDED: &[(&str, &str)] = &[
     ),
     ("gains.toml", include_str!("../models/gains.toml")),
     ("estimator.toml", include_str!("../models/estimator.toml")),
+    (
+        "estimator-reference.toml",
+        include_str!("../models/estimator-reference.toml"),
+    ),
     ("detector.toml", include_str!("../models/detector.toml")),
 ];
 

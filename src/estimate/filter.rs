@@ -87,6 +87,14 @@ pub(super) struct Core<const N: usize> {
     /// `(a_x, a_y)` and the time it spans.
     pub(super) sf_sum: [f64; 2],
     pub(super) sf_window_s: f64,
+    /// The window's time integral of the predicted drag `(d_x, d_y)` and whether every
+    /// sample of it had one (the target's motion known).
+    pub(super) sf_drag_sum: [f64; 2],
+    pub(super) sf_drag_known: bool,
+    /// The window's time integral of the drag's variance from the velocity's, `J P_vv J^T`.
+    pub(super) sf_drag_var_sum: nalgebra::Matrix2<f64>,
+    /// Whether a sample of the window came before the first fix (with a drag model).
+    pub(super) sf_pre_fix: bool,
 }
 
 #[derive(Debug, Clone, Copy)]

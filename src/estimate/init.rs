@@ -38,6 +38,10 @@ impl<const N: usize, L: Layout<N>> Ctx<N, L> {
             numerical_faults: 0,
             sf_sum: [0.0; 2],
             sf_window_s: 0.0,
+            sf_drag_sum: [0.0; 2],
+            sf_drag_known: true,
+            sf_pre_fix: false,
+            sf_drag_var_sum: nalgebra::Matrix2::zeros(),
         }
     }
 

@@ -584,6 +584,25 @@ fn shipped_parameters_are_derived_from_sensors_toml() {
     json_close(&also, &shipped, "default");
 }
 
+/// The specific-force update's drag per unit mass is the shipped airframe's rotor and frame
+/// drag divided by its mass (body x and y): the estimator predicts what the truth applies.
+#[test]
+fn shipped_drag_model_is_the_airframes() {
+    let a = tagloop::dynamics::Airframe::default_model().unwrap();
+    let sf = EstimatorParams::default().specific_force;
+    for i in 0..2 {
+        let lin = a.aero.rotor_drag_n_per_mps[i] / a.mass_kg;
+        let quad = a.aero.frame_drag_n_per_mps2[i] / a.mass_kg;
+        assert!((sf.drag_linear_per_s[i] - lin).abs() < 1e-12, "axis {i}: {lin}");
+        assert!((sf.drag_quadratic_per_m[i] - quad).abs() < 1e-12, "axis {i}: {quad}");
+    }
+    // The reference airframe's estimator file predicts none.
+    let text = tagloop::params::embedded("estimator-reference.toml").unwrap();
+    let r: EstimatorParams =
+        tagloop::params::parse(&text, Path::new("estimator-reference.toml")).unwrap();
+    assert!(!r.specific_force.models_drag());
+}
+
 #[test]
 fn parameter_errors_name_the_field() {
     let text = tagloop::params::embedded("estimator.toml")

@@ -133,3 +133,32 @@ fn beard9_has_no_specific_force_update() {
     assert_eq!(ekf.status().counters.accepted(Source::SpecificForce), 0);
     assert!(ekf.external_accel_v1_mps2().is_none());
 }
+
+/// Rotor drag is a real force, not a bias: following the robot along a line at 1 m/s, the
+/// shipped airframe's accelerometer x reads `-0.185 m/s^2` of drag on top of its bias. The
+/// shipped filter predicts it from the velocity and learns the bias within 4 sigma; the
+/// drag-free update (`models/estimator-reference.toml`) takes it as bias and is off by about the
+/// drag, far outside its sigma (which is what bent attitude and position in that filter).
+#[test]
+fn rotor_drag_is_predicted_not_learnt_as_bias() {
+    use tagloop::scenario::Scenario;
+    use tagloop::sim::{self, SimOptions};
+    let run = |estimator: Option<&str>| {
+        let mut s = Scenario::resolve("line").unwrap();
+        s.duration_s = 15.0;
+        s.settle_s = s.settle_s.min(7.0);
+        s.seed = 10;
+        s.models.estimator =
+            estimator.map(|f| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(f));
+        let r = sim::run(s, SimOptions::default()).unwrap();
+        let b = *r.consistency.bias.last().expect("bias rows");
+        (b.accel_est_mps2[0] - b.accel_true_mps2[0], b.accel_sigma_mps2[0])
+    };
+    let (err, sigma) = run(None);
+    assert!(err.abs() < 4.0 * sigma, "drag modelled: error {err} sigma {sigma}");
+    let (err_free, sigma_free) = run(Some("models/estimator-reference.toml"));
+    assert!(
+        err_free.abs() > 0.1 && err_free.abs() > 4.0 * sigma_free,
+        "drag-free update: error {err_free} sigma {sigma_free}"
+    );
+}

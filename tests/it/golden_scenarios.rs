@@ -13,7 +13,7 @@
 //!
 //! `TAGLOOP_BLESS=1 cargo test --test it golden_scenarios` rewrites them.
 
-use crate::support::golden::{check, csv_line, reference_airframe, Fnv};
+use crate::support::golden::{check, csv_line, reference_airframe, reference_estimator, Fnv};
 use tagloop::sim::{self, LogRow, Scenario, SimOptions, SimResult, EMBEDDED_SCENARIOS};
 
 /// Every value of a log row, in `output::csv_header`'s order plus the flags the CSV leaves out.
@@ -110,6 +110,7 @@ fn golden_text(label: &str, res: &SimResult) -> String {
 fn scenario(name: &str, detector: Option<&str>, duration_s: Option<f64>) -> Scenario {
     let mut s = Scenario::resolve(name).expect("embedded scenario");
     s.models.airframe = Some(reference_airframe());
+    s.models.estimator = Some(reference_estimator());
     if let Some(d) = detector {
         s.detector.name = d.parse().expect("detector name");
     }

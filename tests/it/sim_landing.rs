@@ -34,6 +34,7 @@ fn land_touches_down_on_the_plate_centre() {
     // plate: it can only slow the touchdown, never reverse it.
     let mut still = land("land");
     still.models.airframe = Some(crate::support::golden::reference_airframe());
+    still.models.estimator = Some(crate::support::golden::reference_estimator());
     let r = sim::run(still, SimOptions::default()).expect("drag-free sim");
     let vz_ref = landing_of(&r).touchdown_vz_mps;
     assert!((vz_ref - 0.2).abs() < 0.05, "drag-free vz {vz_ref}");

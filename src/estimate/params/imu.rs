@@ -2,7 +2,7 @@
 //! (the horizontal specific force as a bias observation), `[imu_scale]` (the scale-factor
 //! states) and `[lpf]` (the gyro and accelerometer low-pass filters).
 
-use super::{EstimatorParams, FilterModel, CHI2_999_DOF2};
+use super::{EstimatorParams, FilterModel};
 use crate::params::{self, FieldError, Validate};
 use serde::{Deserialize, Serialize};
 
@@ -113,17 +113,22 @@ pub struct SpecificForceFusion {
     /// it and is never re-admitted: it is a real force, which the propagation already takes
     /// from the accelerometer, not a bias.
     pub gate_chi2: f64,
+    /// The airframe's linear (rotor) drag per unit mass along body x and y, 1/s: the
+    /// accelerometer's x/y axes read `-(D_i + c_i |v_i|) v_i` of the body velocity `v`
+    /// (no wind known), which the update predicts instead of taking as bias. `[0, 0]`: a
+    /// drag-free airframe (the reference's, section 3).
+    pub drag_linear_per_s: [f64; 2],
+    /// The quadratic (frame) drag per unit mass along body x and y, `c_i`, 1/m.
+    pub drag_quadratic_per_m: [f64; 2],
 }
 
 impl SpecificForceFusion {
-    /// Off: parameter files written before the observation existed keep their meaning.
-    pub fn off() -> Self {
-        Self {
-            enabled: false,
-            window_s: 0.1,
-            external_sigma_mps2: 0.005,
-            gate_chi2: CHI2_999_DOF2,
-        }
+    /// Whether the update predicts a drag force.
+    pub fn models_drag(&self) -> bool {
+        self.drag_linear_per_s
+            .iter()
+            .chain(&self.drag_quadratic_per_m)
+            .any(|&d| d != 0.0)
     }
 }
 
@@ -131,7 +136,17 @@ impl Validate for SpecificForceFusion {
     fn validate(&self) -> Result<(), FieldError> {
         params::in_range("window_s", self.window_s, 1e-3, 10.0)?;
         params::non_negative("external_sigma_mps2", self.external_sigma_mps2)?;
-        params::in_range("gate_chi2", self.gate_chi2, 0.1, 1e6)
+        params::in_range("gate_chi2", self.gate_chi2, 0.1, 1e6)?;
+        for (name, v) in [
+            ("drag_linear_per_s", &self.drag_linear_per_s),
+            ("drag_quadratic_per_m", &self.drag_quadratic_per_m),
+        ] {
+            for (i, &d) in v.iter().enumerate() {
+                // 10 1/s would stop a 1 kg airframe from 10 m/s in 0.1 s: no rotorcraft.
+                params::in_range(&format!("{name}[{i}]"), d, 0.0, 10.0)?;
+            }
+        }
+        Ok(())
     }
 }
 

@@ -118,6 +118,13 @@ pub const UNMODELLED_ACCEL_VZ_PSD: f64 = 5e-6;
 /// `models/estimator.toml` `[imu_scale]`).
 pub const SCALE_FACTOR_SIGMA: f64 = 0.002;
 
+/// The shipped airframe's rotor drag per unit mass, body x and y, 1/s
+/// (`models/airframe.toml` `rotor_drag_n_per_mps / mass_kg`, which a test pins).
+pub const SHIPPED_DRAG_LINEAR_PER_S: [f64; 2] = [0.173, 0.173];
+/// The shipped airframe's frame drag per unit mass, body x and y, 1/m
+/// (`frame_drag_n_per_mps2 / mass_kg`).
+pub const SHIPPED_DRAG_QUADRATIC_PER_M: [f64; 2] = [0.012, 0.012];
+
 /// Chi-square 99.9% quantiles used as the default gates.
 pub const CHI2_999_DOF1: f64 = 10.828;
 /// Chi-square 99.9% quantile with 2 degrees of freedom.
@@ -215,7 +222,11 @@ impl EstimatorParams {
             },
             specific_force: SpecificForceFusion {
                 enabled: true,
-                ..SpecificForceFusion::off()
+                window_s: 0.1,
+                external_sigma_mps2: 0.005,
+                gate_chi2: CHI2_999_DOF2,
+                drag_linear_per_s: SHIPPED_DRAG_LINEAR_PER_S,
+                drag_quadratic_per_m: SHIPPED_DRAG_QUADRATIC_PER_M,
             },
             imu_scale: ImuScaleParams {
                 enabled: true,

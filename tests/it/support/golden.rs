@@ -107,3 +107,9 @@ fn first_difference(a: &str, b: &str) -> (usize, usize, String, String) {
 pub fn reference_airframe() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/airframe-reference.toml")
 }
+
+/// The estimator of the drag-free airframe (`models/estimator-reference.toml`: no drag in
+/// its specific-force model), pinned with [`reference_airframe`].
+pub fn reference_estimator() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/estimator-reference.toml")
+}
