@@ -49,8 +49,9 @@ LIVE_TOPICS = {
     "/camera/image/detections": ("foxglove.PointCloud", "protobuf", "protobuf"),
 }
 
-# Each JSON field again as a one-number series for Rerun: /series/<json topic>/<field>.
-SERIES = ("std_msgs/msg/Float64MultiArray", "ros2msg", "cdr")
+# Each JSON topic's fields again as named numbers for Rerun: /series/<json topic>, one
+# sensor_msgs/JointState per JSON message (name = the fields, position = the values).
+SERIES = ("sensor_msgs/msg/JointState", "ros2msg", "cdr")
 
 # Written only by some runs (`sim --mcap-full-every`), checked when present.
 OPTIONAL_RUN_TOPICS = {
@@ -128,14 +129,17 @@ def check_run(path, required, live=False):
         check(view.startswith(mode), f"/camera/image channel metadata {view!r} for mode {mode}")
         props = {}
         series = defaultdict(int)
+        json_msgs = defaultdict(list)
+        series_msgs = defaultdict(list)
         for schema, channel, message in reader.iter_messages():
             t = channel.topic
-            if live and t.startswith("/series/"):
-                parent = "/".join(t.split("/")[:-1])[len("/series"):]
+            if t.startswith("/series/"):
+                parent = t[len("/series"):]
                 check(required.get(parent, ("", "", ""))[2] == "json", f"{t}: a series of no JSON topic")
                 got = (schema.name, schema.encoding, channel.message_encoding)
                 check(got == SERIES, f"{t}: schema {got}, expected {SERIES}")
                 series[t] += 1
+                series_msgs[parent].append((message.log_time, message.data))
                 continue
             known = required.get(t) or OPTIONAL_RUN_TOPICS.get(t)
             check(known is not None or not live, f"{t}: not a topic of a live run")
@@ -152,9 +156,10 @@ def check_run(path, required, live=False):
                     props[t] = set(json.loads(schema.data)["properties"])
                 obj = json.loads(message.data)
                 check(set(obj) == props[t], f"{t}: fields {sorted(obj)} differ from the schema's")
+                json_msgs[t].append((message.log_time, obj))
         # Decode the protobuf topics with the descriptors the file carries; the full frames first (a few), to compare the detector's views at their stamps.
         fulls = {m.log_time: p for _, _, m, p in reader.iter_decoded_messages(topics=["/camera/image_full"])}
-        images, boxes = {}, {}
+        images, boxes, overlay_stamps = {}, {}, set()
         for schema, channel, message, proto in reader.iter_decoded_messages(
             topics=["/camera/image", "/camera/image_full", "/camera/detections", "/tf", "/camera/calibration"]
         ):
@@ -175,6 +180,7 @@ def check_run(path, required, live=False):
                 check(len(proto.K) == 9 and proto.K[0] > 0, "calibration K")
             if t == "/camera/detections":
                 check(stamp == message.log_time, "annotation timestamp != log time")
+                overlay_stamps.add(message.log_time)
             elif t == "/tf":
                 names = {(tf.parent_frame_id, tf.child_frame_id) for tf in proto.transforms}
                 check(("world", "quad") in names and ("quad", "camera") in names, f"tf frames {names}")
@@ -184,13 +190,30 @@ def check_run(path, required, live=False):
                     check(abs(n - 1) < 1e-9, f"tf {tf.child_frame_id}: quaternion norm {n}")
     for t in required:
         check(counts.get(t, 0) > 0, f"no message on {t} (topics: {dict(counts)})")
-    check(counts["/camera/image"] == counts["/camera/detections"], "one overlay per frame")
-    if live:
-        for t, n in series.items():
-            parent = "/".join(t.split("/")[:-1])[len("/series"):]
-            check(n == counts[parent], f"{t}: {n} samples for {counts[parent]} messages on {parent}")
-        for t, (_, _, menc) in required.items():
-            check(menc != "json" or any(k.startswith(f"/series{t}/") for k in series), f"{t}: no series")
+    # The images may be fewer than the frames (an image rate): each has the overlay of its frame.
+    check(counts["/camera/image"] <= counts["/camera/detections"], "more images than overlays")
+    check(frames <= overlay_stamps, "an image without the overlay of its frame")
+    check(counts["/camera/detections"] == counts.get("/camera/image/detections", counts["/camera/detections"]), "two overlay topics differ")
+    # Every JSON message again as one JointState of its fields, in order, at its log time.
+    from mcap_ros2.decoder import DecoderFactory as Ros2Decoders
+    decode = {}
+    for t, (_, _, menc) in required.items():
+        if menc != "json":
+            continue
+        got = series_msgs.get(t, [])
+        check(len(got) == len(json_msgs[t]), f"/series{t}: {len(got)} messages for {len(json_msgs[t])} on {t}")
+        for (ts, data), (tj, obj) in zip(got, json_msgs[t]):
+            if t not in decode:
+                sch = reader.get_summary().schemas
+                sid = next(c.schema_id for c in reader.get_summary().channels.values() if c.topic == f"/series{t}")
+                decode[t] = Ros2Decoders().decoder_for("cdr", sch[sid])
+            js = decode[t](data)
+            check(ts == tj, f"/series{t}: message at {ts} ns against {tj} ns")
+            check(list(js.name) == list(obj), f"/series{t}: names {list(js.name)} != fields {list(obj)}")
+            for name, x in zip(js.name, js.position):
+                want = obj[name]
+                want = float("nan") if want is None else float(want)
+                check(x == want or (x != x and want != want), f"/series{t} {name} at {ts} ns: {x} != {want}")
     # The detector's view against the full frames (written at the same stamps).
     for t_ns, full in fulls.items():
         check(t_ns in frames, f"full frame at {t_ns} ns without a /camera/image frame")
@@ -199,7 +222,7 @@ def check_run(path, required, live=False):
             views[check_detector_view(images[t_ns], full, box)] += 1
     return {
         "topics": dict(counts),
-        "series": len(series) if live else None,
+        "series": len(series),
         "frames": len(frames),
         "mode": mode,
         "views_checked": dict(views),

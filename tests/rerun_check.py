@@ -12,8 +12,9 @@ readers decode it:
   `foxglove.ImageAnnotations`; projected through the `Pinhole` Rerun made of
   `/camera/calibration`, every annotation vertex has a point on it and every point lies on
   an annotation line or circle;
-- the series: `Scalars` on `/series/<topic>/<field>` for the estimate, truth, command and NIS,
-  one per JSON message, equal to the JSON values;
+- the series: per JSON topic (the estimate, truth, command and NIS) one `Scalars` row on
+  `/series/<topic>/position` per JSON message, named (`SeriesLines:names`) by the JSON
+  fields in order, every value equal to the JSON value;
 - the timeline: with `--timeline-type duration` the `message_log_time` timeline is a duration
   that starts at the run's first stamp (the file's first message), which is time zero.
 
@@ -32,12 +33,7 @@ from rerun.chunk import McapReader
 
 OVERLAY = "/camera/image/detections"
 SPACING_PX = 2.0  # OVERLAY_SPACING_PX
-SERIES = {
-    "/estimate/state": ["p_x_m", "p_z_m", "psi_rel_rad", "sigma_p_x_m", "valid"],
-    "/truth/state": ["p_x_m", "p_z_m", "psi_rel_rad"],
-    "/control/command": ["thrust_n"],
-    "/nis": ["center_nis_2dof"],
-}
+SERIES = ("/estimate/state", "/truth/state", "/control/command", "/nis")
 # The points are float32 on rays at 1 m: about 1e-7 m of rounding, 1e-4 px at these focal
 # lengths; 1e-2 px leaves room and still tells a point on a line from one beside it.
 TOL_PX = 1e-2
@@ -138,7 +134,7 @@ def main(path):
     k = np.asarray(pin[0]["Pinhole:image_from_camera"][0], dtype=float).reshape(3, 3, order="F")
     check(pin[0]["Pinhole:parent_frame"] == ["camera"], f"pinhole parent {pin[0]['Pinhole:parent_frame']}")
 
-    # The overlay.
+    # The overlay (every frame; the images may be fewer).
     clouds = {t: c for t, c in ent[OVERLAY] if "Points3D:positions" in c}
     check(len(clouds) == len(anns) and len(anns) > 0, f"{len(clouds)} overlay frames for {len(anns)} annotated frames")
     total_points = 0
@@ -162,21 +158,24 @@ def main(path):
                 d = float(np.min(np.hypot(uv[:, 0] - q.x, uv[:, 1] - q.y)))
                 check(d < TOL_PX, f"{t} ns: annotation vertex ({q.x:.2f}, {q.y:.2f}) has no point ({d:.4f} px)")
 
-    # The series.
+    # The series: one row of named scalars per JSON message, the names the JSON fields.
     series_rows = {}
-    for topic, fields in SERIES.items():
+    for topic in SERIES:
         msgs = json_msgs[topic]
         check(msgs, f"no JSON messages on {topic}")
-        for field in fields:
-            e = f"/series{topic}/{field}"
-            got = [(t, c["Scalars:scalars"]) for t, c in ent.get(e, []) if "Scalars:scalars" in c]
-            check(len(got) == len(msgs), f"{e}: {len(got)} scalars for {len(msgs)} messages")
-            for (t, v), (tj, obj) in zip(sorted(got), msgs):
-                want = obj[field]
+        e = f"/series{topic}/position"
+        got = sorted((t, c) for t, c in ent.get(e, []) if "Scalars:scalars" in c)
+        check(len(got) == len(msgs), f"{e}: {len(got)} rows for {len(msgs)} messages")
+        for (t, c), (tj, obj) in zip(got, msgs):
+            names, v = c.get("SeriesLines:names"), c["Scalars:scalars"]
+            check(t == tj, f"{e}: row at {t} ns against the message at {tj} ns")
+            check(names == list(obj), f"{e} at {t} ns: names {names} != fields {list(obj)}")
+            check(len(v) == len(obj), f"{e} at {t} ns: {len(v)} values for {len(obj)} fields")
+            for name, x in zip(names, v):
+                want = obj[name]
                 want = float("nan") if want is None else float(want)
-                check(t == tj and len(v) == 1, f"{e}: row at {t} ns against the message at {tj} ns")
-                check(v[0] == want or (math.isnan(v[0]) and math.isnan(want)), f"{e} at {t} ns: {v[0]} != {want}")
-            series_rows[e] = len(got)
+                check(x == want or (math.isnan(x) and math.isnan(want)), f"{e} {name} at {t} ns: {x} != {want}")
+        series_rows[e] = {"rows": len(got), "fields": len(msgs[0][1])}
 
     print(json.dumps({
         "overlay_frames": len(clouds),

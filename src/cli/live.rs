@@ -83,12 +83,17 @@ pub struct LiveArgs {
     #[arg(long, value_enum, default_value = "moving")]
     pub target_motion: tagloop::live::TargetMotion,
     /// Also write the run as one MCAP file as `sim --mcap` writes it (opens in Foxglove and
-    /// Rerun): every frame in full on /camera/image with /camera/calibration, the detections
+    /// Rerun): frames in full on /camera/image (at --mcap-image-rate) with
+    /// /camera/calibration, the detections of every frame
     /// on /camera/detections, /estimate/state, /landing_target and /latency, each stamped
     /// with its frame's capture time (host CLOCK_MONOTONIC). Written under a hidden name and
     /// renamed into place when the run ends (also on SIGINT / SIGTERM).
     #[arg(long, value_name = "FILE.mcap")]
     pub mcap: Option<PathBuf>,
+    /// Rate of the frames on --mcap's `/camera/image`, Hz of capture time, in [0.001, 1000]
+    /// (default 10; at or above the camera's rate: every frame).
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
+    pub mcap_image_rate: Option<f64>,
     /// Overwrite an existing --mcap file.
     #[arg(long)]
     pub force: bool,
@@ -201,7 +206,8 @@ pub fn run(a: LiveArgs) -> anyhow::Result<ExitCode> {
         mcap: a.mcap.clone(),
         force: a.force,
     };
-    let mut mcap = open_mcap(&mcap_args, &opts)?;
+    let image_rate_hz = super::mcap::image_rate_hz(a.mcap_image_rate, a.mcap.is_some(), "--mcap")?;
+    let mut mcap = open_mcap(&mcap_args, &opts, image_rate_hz)?;
     let stop = tagloop::interrupt::StopFlag::on_signals()
         .context("installing the SIGINT / SIGTERM handler")?;
     let json = a.json;
@@ -239,7 +245,11 @@ type LiveMcap = std::convert::Infallible;
 
 /// The `--mcap` writer with the run's configuration, if `--mcap` was given.
 #[cfg(feature = "mcap")]
-fn open_mcap(args: &super::mcap::McapArgs, o: &LiveOptions) -> anyhow::Result<Option<LiveMcap>> {
+fn open_mcap(
+    args: &super::mcap::McapArgs,
+    o: &LiveOptions,
+    image_rate_hz: Option<f64>,
+) -> anyhow::Result<Option<LiveMcap>> {
     let Some(run) = args.open()? else {
         return Ok(None);
     };
@@ -265,11 +275,15 @@ fn open_mcap(args: &super::mcap::McapArgs, o: &LiveOptions) -> anyhow::Result<Op
                 .to_string(),
         ),
     ]);
-    Ok(Some(tagloop::viz::LiveMcap::new(run, meta)))
+    Ok(Some(tagloop::viz::LiveMcap::new(run, meta, image_rate_hz)))
 }
 
 #[cfg(not(feature = "mcap"))]
-fn open_mcap(args: &super::mcap::McapArgs, _: &LiveOptions) -> anyhow::Result<Option<LiveMcap>> {
+fn open_mcap(
+    args: &super::mcap::McapArgs,
+    _: &LiveOptions,
+    _: Option<f64>,
+) -> anyhow::Result<Option<LiveMcap>> {
     args.open()
 }
 

@@ -35,10 +35,38 @@ pub struct McapFramesArgs {
     /// SECONDS of sim time, in [0, 3600]; 0 writes none (default 1).
     #[arg(long, value_name = "SECONDS", allow_negative_numbers = true)]
     pub mcap_full_every: Option<f64>,
+    /// Rate of the full-size frames on --mcap's `/camera/image`, Hz of sim time, in
+    /// [0.001, 1000] (default 10; at or above the camera's rate: every frame). The overlay,
+    /// poses, estimate and series keep every frame and sample.
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
+    pub mcap_image_rate: Option<f64>,
 }
 
 /// Longest `--mcap-full-every`, s.
 pub const MAX_FULL_EVERY_S: f64 = 3600.0;
+
+/// Range of `--mcap-image-rate`, Hz.
+pub const IMAGE_RATE_RANGE_HZ: (f64, f64) = (0.001, 1000.0);
+
+/// The checked `--mcap-image-rate` (`value`; the default without one); `have_mcap`: whether
+/// the command writes an MCAP file (`flag` names it in the error).
+pub fn image_rate_hz(
+    value: Option<f64>,
+    have_mcap: bool,
+    flag: &str,
+) -> anyhow::Result<Option<f64>> {
+    match value {
+        Some(_) if !have_mcap => anyhow::bail!(
+            "--mcap-image-rate sets what {flag} writes: give {flag} FILE.mcap as well"
+        ),
+        Some(r) => {
+            let (lo, hi) = IMAGE_RATE_RANGE_HZ;
+            tagloop::limits::flag_in_range("--mcap-image-rate", r, lo, hi)?;
+            Ok(Some(r))
+        }
+        None => Ok(default_image_rate_hz()),
+    }
+}
 
 impl McapFramesArgs {
     /// The checked frame options; `have_mcap`: whether the command writes an MCAP file
@@ -48,6 +76,8 @@ impl McapFramesArgs {
             Some("--mcap-frames")
         } else if self.mcap_full_every.is_some() {
             Some("--mcap-full-every")
+        } else if self.mcap_image_rate.is_some() {
+            Some("--mcap-image-rate")
         } else {
             None
         };
@@ -69,6 +99,7 @@ impl McapFramesArgs {
         Ok(FramesChoice {
             mode,
             full_every_s: every,
+            image_rate_hz: image_rate_hz(self.mcap_image_rate, have_mcap, flag)?,
         })
     }
 }
@@ -83,11 +114,22 @@ fn default_full_every_s() -> Option<f64> {
     None
 }
 
+/// Default `--mcap-image-rate`, Hz (the library's, measured against the budget).
+#[cfg(feature = "mcap")]
+fn default_image_rate_hz() -> Option<f64> {
+    tagloop::viz::sim::DEFAULT_IMAGE_RATE_HZ
+}
+#[cfg(not(feature = "mcap"))]
+fn default_image_rate_hz() -> Option<f64> {
+    None
+}
+
 /// The checked `--mcap-frames` / `--mcap-full-every`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FramesChoice {
     pub mode: FramesArg,
     pub full_every_s: Option<f64>,
+    pub image_rate_hz: Option<f64>,
 }
 
 impl FramesChoice {
@@ -108,6 +150,7 @@ impl FramesChoice {
                 FramesArg::Full => FrameMode::Full,
             },
             full_every_s: self.full_every_s,
+            image_rate_hz: self.image_rate_hz,
         }
     }
 }
@@ -234,6 +277,7 @@ pub fn add_json(v: &mut serde_json::Value, written: Option<&Written>) {
     if let Some(w) = written {
         v["mcap"] = serde_json::json!(w.path.display().to_string());
         v["mcap_frames"] = serde_json::json!(w.frames);
+        v["mcap_overlays"] = serde_json::json!(w.overlays);
         v["mcap_frame_mode"] = serde_json::json!(w.frame_mode.name());
         v["mcap_full_frames"] = serde_json::json!(w.full_frames);
         v["mcap_queue_wait_s"] = serde_json::json!(w.queue_wait_s);
@@ -405,7 +449,7 @@ pub fn run_bench(a: McapBenchArgs) -> anyhow::Result<std::process::ExitCode> {
         with_cpu.push(cpu() - c0);
         with_thread.push(thread_cpu() - h0);
         anyhow::ensure!(
-            res.metrics.frames == res_mcap.metrics.frames && w.frames == res.metrics.frames,
+            res.metrics.frames == res_mcap.metrics.frames && w.overlays == res.metrics.frames,
             "run {i}: the observed run differs from the plain one"
         );
         wait.push(w.queue_wait_s);
@@ -433,7 +477,8 @@ pub fn run_bench(a: McapBenchArgs) -> anyhow::Result<std::process::ExitCode> {
     let ratio = m / p;
     let v = serde_json::json!({
         "scenario": scenario.name, "duration_s": scenario.duration_s, "runs": a.runs,
-        "frames": choice.name(), "full_every_s": choice.full_every_s, "compression": codec,
+        "frames": choice.name(), "full_every_s": choice.full_every_s,
+        "image_rate_hz": choice.image_rate_hz, "compression": codec,
         "frames_written": frames, "full_frames_written": full_frames, "mcap_bytes": bytes,
         "plain_median_s": p, "mcap_median_s": m, "ratio": ratio,
         "plain_cpu_median_s": pc, "mcap_cpu_median_s": mc, "cpu_ratio": mc / pc,

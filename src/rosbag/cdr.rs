@@ -48,6 +48,13 @@ impl CdrWriter {
         Self { buf }
     }
 
+    /// A writer into `buf` (cleared; its allocation is kept), holding the header.
+    pub fn reusing(mut buf: Vec<u8>) -> Self {
+        buf.clear();
+        buf.extend_from_slice(&HEADER_LE);
+        Self { buf }
+    }
+
     fn align(&mut self, n: usize) {
         let pos = self.buf.len() - HEADER_LEN;
         let pad = (n - pos % n) % n;

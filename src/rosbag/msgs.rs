@@ -77,16 +77,8 @@ const DEFINITIONS: &[(&str, &str)] = &[
         "geometry_msgs/TransformStamped[] transforms\n",
     ),
     (
-        "std_msgs/msg/MultiArrayDimension",
-        "string label\nuint32 size\nuint32 stride\n",
-    ),
-    (
-        "std_msgs/msg/MultiArrayLayout",
-        "MultiArrayDimension[] dim\nuint32 data_offset\n",
-    ),
-    (
-        "std_msgs/msg/Float64MultiArray",
-        "MultiArrayLayout layout\nfloat64[] data\n",
+        "sensor_msgs/msg/JointState",
+        "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n",
     ),
 ];
 
@@ -208,8 +200,8 @@ pub fn definition_for(type_name: &str, distro: Distro) -> Option<String> {
     })
 }
 
-/// Schema name of [`Float64MultiArray`].
-pub const FLOAT64_MULTI_ARRAY: &str = "std_msgs/msg/Float64MultiArray";
+/// Schema name of [`JointState`].
+pub const JOINT_STATE: &str = "sensor_msgs/msg/JointState";
 /// Schema name of [`Image`].
 pub const IMAGE: &str = "sensor_msgs/msg/Image";
 /// Schema name of [`CompressedImage`].
@@ -309,35 +301,70 @@ impl Image {
     }
 }
 
-/// `std_msgs/Float64MultiArray`: numbers without a header. Written with an empty layout
-/// (a flat array); the layout's dimensions are read and dropped.
+/// `sensor_msgs/JointState` with names and positions only (`velocity` and `effort` empty):
+/// a set of named numbers on one stamp, which viewers (Rerun) plot as named scalar series.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Float64MultiArray {
+pub struct JointState {
+    /// Stamp and frame.
+    pub header: Header,
+    /// One name per position.
+    pub name: Vec<String>,
     /// The values.
-    pub data: Vec<f64>,
+    pub position: Vec<f64>,
 }
 
-impl Float64MultiArray {
+impl JointState {
     /// The message as CDR (encapsulation header included).
     pub fn encode(&self) -> Vec<u8> {
-        let mut w = CdrWriter::with_capacity(16 + 8 * self.data.len());
-        w.u32(0); // layout.dim: no dimensions
-        w.u32(0); // layout.data_offset
-        w.f64_seq(&self.data);
-        w.finish()
+        let mut out = Vec::new();
+        JointState::encode_into(
+            &mut out,
+            &self.header,
+            self.name.iter().map(String::as_str),
+            self.position.iter().copied(),
+        );
+        out
     }
-    /// The message from CDR; a [`CdrError`] names the field that does not decode.
+
+    /// Encodes a message of `names` and `positions` (as many) into `out` (cleared first;
+    /// its allocation is kept), without building a [`JointState`].
+    pub fn encode_into<'a>(
+        out: &mut Vec<u8>,
+        header: &Header,
+        names: impl ExactSizeIterator<Item = &'a str>,
+        positions: impl ExactSizeIterator<Item = f64>,
+    ) {
+        let mut w = CdrWriter::reusing(std::mem::take(out));
+        write_header(&mut w, header);
+        w.u32(u32::try_from(names.len()).unwrap_or(u32::MAX));
+        for n in names {
+            w.string(n);
+        }
+        w.u32(u32::try_from(positions.len()).unwrap_or(u32::MAX));
+        for x in positions {
+            w.f64(x);
+        }
+        w.u32(0); // velocity: none
+        w.u32(0); // effort: none
+        *out = w.finish();
+    }
+
+    /// The message from CDR; a [`CdrError`] names the field that does not decode (the
+    /// velocities and efforts are read and dropped).
     pub fn decode(b: &[u8]) -> Result<Self, CdrError> {
         let mut r = CdrReader::new(b)?;
-        let dims = r.u32("layout.dim")?;
-        for _ in 0..dims {
-            r.string("layout.dim.label")?;
-            r.u32("layout.dim.size")?;
-            r.u32("layout.dim.stride")?;
-        }
-        r.u32("layout.data_offset")?;
+        let header = read_header(&mut r)?;
+        // Collected through `Result` (no capacity taken from the claimed count): a bad
+        // count fails on the first missing name.
+        let n = r.u32("name")?;
+        let name = (0..n).map(|_| r.string("name")).collect::<Result<_, _>>()?;
+        let position = r.f64_seq("position")?;
+        r.f64_seq("velocity")?;
+        r.f64_seq("effort")?;
         Ok(Self {
-            data: r.f64_seq("data")?,
+            header,
+            name,
+            position,
         })
     }
 }
@@ -717,22 +744,33 @@ mod tests {
     }
 
     #[test]
-    fn float64_multi_array_is_a_flat_array() {
-        let m = Float64MultiArray {
-            data: vec![1.5, -2.0],
+    fn joint_state_round_trips_and_reuses_the_buffer() {
+        let m = JointState {
+            header: Header {
+                stamp_ns: 1_500_000_000,
+                frame_id: String::new(),
+            },
+            name: vec!["p_x_m".into(), "ok".into()],
+            position: vec![1.5, f64::NAN],
         };
         let b = m.encode();
-        // Header, no dimensions, data_offset 0, count 2, 4 bytes of padding to the 8-byte
-        // alignment of the doubles, the doubles.
-        assert_eq!(b.len(), 4 + 4 + 4 + 4 + 4 + 16);
-        assert_eq!(&b[12..16], &2u32.to_le_bytes());
-        assert_eq!(Float64MultiArray::decode(&b).unwrap(), m);
-        let d = definition(FLOAT64_MULTI_ARRAY).unwrap();
-        let deps: Vec<&str> = d.lines().filter_map(|l| l.strip_prefix("MSG: ")).collect();
-        assert_eq!(
-            deps,
-            ["std_msgs/MultiArrayLayout", "std_msgs/MultiArrayDimension"]
+        let d = JointState::decode(&b).unwrap();
+        assert_eq!((&d.header, &d.name), (&m.header, &m.name));
+        assert_eq!(d.position[0], 1.5);
+        assert!(d.position[1].is_nan(), "NaN stays NaN");
+        // Into a used buffer: the same bytes, the old content gone.
+        let mut out = vec![7u8; 300];
+        JointState::encode_into(
+            &mut out,
+            &m.header,
+            ["p_x_m", "ok"].into_iter(),
+            [1.5, f64::NAN].into_iter(),
         );
+        assert_eq!(out, b);
+        assert!(out.capacity() >= 300, "the allocation is kept");
+        let d = definition(JOINT_STATE).unwrap();
+        let deps: Vec<&str> = d.lines().filter_map(|l| l.strip_prefix("MSG: ")).collect();
+        assert_eq!(deps, ["std_msgs/Header", "builtin_interfaces/Time"]);
     }
 
     #[test]

@@ -31,16 +31,26 @@ pub(super) fn json_schema(title: &str, fields: &[(&str, Field)]) -> String {
     )
 }
 
-pub(super) fn json_message(fields: &[(&str, Field)]) -> String {
-    let parts: Vec<String> = fields
-        .iter()
-        .map(|(k, v)| match v {
-            Field::Num(x) if x.is_finite() => format!("\"{k}\":{x:?}"),
-            Field::Num(_) => format!("\"{k}\":null"),
-            Field::Bool(b) => format!("\"{k}\":{b}"),
-        })
-        .collect();
-    format!("{{{}}}", parts.join(","))
+/// The JSON text of `fields` into `out` (appended), without intermediate strings: numbers
+/// in Rust's shortest round-trip form, `null` for a non-finite one.
+pub(super) fn json_message_into(out: &mut Vec<u8>, fields: &[(&str, Field)]) {
+    use std::io::Write;
+    out.push(b'{');
+    for (i, (k, v)) in fields.iter().enumerate() {
+        if i > 0 {
+            out.push(b',');
+        }
+        out.push(b'"');
+        out.extend_from_slice(k.as_bytes());
+        out.extend_from_slice(b"\":");
+        // Writing into a Vec cannot fail.
+        let _ = match v {
+            Field::Num(x) if x.is_finite() => write!(out, "{x:?}"),
+            Field::Num(_) => out.write_all(b"null"),
+            Field::Bool(b) => write!(out, "{b}"),
+        };
+    }
+    out.push(b'}');
 }
 
 /// The JSON fields of the 9-state relative estimate, through the estimator's index constants.
@@ -169,7 +179,14 @@ mod tests {
             ("nan_m", Field::Num(f64::NAN)),
             ("ok", Field::Bool(true)),
         ];
-        let m: serde_json::Value = serde_json::from_str(&json_message(&f)).unwrap();
+        let mut text = b"old".to_vec();
+        text.clear();
+        json_message_into(&mut text, &f);
+        assert_eq!(
+            std::str::from_utf8(&text).unwrap(),
+            r#"{"p_x_m":1.5,"nan_m":null,"ok":true}"#
+        );
+        let m: serde_json::Value = serde_json::from_slice(&text).unwrap();
         assert_eq!(m["p_x_m"], 1.5);
         assert!(m["nan_m"].is_null(), "NaN is null, not an invalid token");
         assert_eq!(m["ok"], true);

@@ -46,6 +46,59 @@ pub const FULL_FRAME_TOPIC: &str = "/camera/image_full";
 /// `src/cli/mcap.rs`; docs/viewing.md).
 pub const DEFAULT_FULL_EVERY_S: Option<f64> = Some(1.0);
 
+/// Default rate of the full-size `/camera/image` frames, Hz of sim time: every third frame
+/// of the default 30 Hz camera, which keeps `sim --mcap` within the writing budget (a
+/// 640x480 frame is 300 kB to encode and compress; the overlay, poses and series stay at
+/// their full rates).
+pub const DEFAULT_IMAGE_RATE_HZ: Option<f64> = Some(10.0);
+
+/// When a periodic output is due on the sim's clock: at the first time, then at the first
+/// time at or after each further `every_s`. Frame times are sums of `1 / rate`, so a time
+/// within 1 ns of the due time counts as on it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cadence {
+    every_s: Option<f64>,
+    next_s: f64,
+}
+
+impl Cadence {
+    /// Due every `every_s` seconds (`None`, zero or not finite: every time).
+    pub fn every(every_s: Option<f64>) -> Self {
+        Self {
+            every_s: every_s.filter(|s| *s > 0.0 && s.is_finite()),
+            next_s: f64::NEG_INFINITY,
+        }
+    }
+
+    /// Due `rate_hz` times a second (`None` or not positive and finite: every time).
+    pub fn rate(rate_hz: Option<f64>) -> Self {
+        Self::every(
+            rate_hz
+                .filter(|r| *r > 0.0 && r.is_finite())
+                .map(|r| 1.0 / r),
+        )
+    }
+
+    /// Whether an output at `t_s` is due (and if so, counts it).
+    pub fn due(&mut self, t_s: f64) -> bool {
+        let Some(every) = self.every_s else {
+            return true;
+        };
+        if t_s + 1e-9 < self.next_s {
+            return false;
+        }
+        self.next_s = if self.next_s.is_finite() {
+            self.next_s
+        } else {
+            t_s
+        };
+        while self.next_s <= t_s + 1e-9 {
+            self.next_s += every;
+        }
+        true
+    }
+}
+
 /// What `/camera/image` carries (`--mcap-frames`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -86,6 +139,9 @@ pub struct FrameOptions {
     /// `detector` mode: also a full frame on [`FULL_FRAME_TOPIC`] every this many seconds of
     /// sim time, from the first frame on (`None`: none; ignored by `full`).
     pub full_every_s: Option<f64>,
+    /// Rate of the `/camera/image` frames, Hz of sim time, from the first frame on (`None`:
+    /// every frame). A frame with a full frame on [`FULL_FRAME_TOPIC`] is always one of them.
+    pub image_rate_hz: Option<f64>,
 }
 
 impl Default for FrameOptions {
@@ -93,17 +149,19 @@ impl Default for FrameOptions {
         Self {
             mode: FrameMode::Detector,
             full_every_s: DEFAULT_FULL_EVERY_S,
+            image_rate_hz: DEFAULT_IMAGE_RATE_HZ,
         }
     }
 }
 
 impl FrameOptions {
-    /// The detector's view alone (e.g. `record --mcap`, whose sim renders every frame in
-    /// full already).
+    /// The detector's view of every frame alone (e.g. `record --mcap`, whose sim renders
+    /// every frame in full already).
     pub fn detector_only() -> Self {
         Self {
             mode: FrameMode::Detector,
             full_every_s: None,
+            image_rate_hz: None,
         }
     }
 
@@ -215,8 +273,10 @@ enum Event {
 pub struct McapWritten {
     /// The MCAP file.
     pub path: PathBuf,
-    /// `/camera/image` frames written.
+    /// `/camera/image` frames written ([`FrameOptions::image_rate_hz`]).
     pub frames: u64,
+    /// Frames with their overlay on `/camera/detections`: every frame of the run.
+    pub overlays: u64,
     /// What they show (`detector` or `full`).
     pub frame_mode: FrameMode,
     /// Full frames written on [`FULL_FRAME_TOPIC`] (`detector` mode).
@@ -241,6 +301,7 @@ struct Encoder {
     mode: FrameMode,
     frames: u64,
     full_frames: u64,
+    overlays: u64,
     /// Hands the views' buffers back to the sim thread.
     recycle: Sender<Vec<u8>>,
 }
@@ -273,6 +334,7 @@ impl Encoder {
             Event::Detection(r) => {
                 if let Some(cam) = self.camera {
                     self.run.detections(ns(r.t_s), &r.view(), &cam);
+                    self.overlays += 1;
                 }
             }
             Event::Log(row) => self.log(&row),
@@ -409,8 +471,8 @@ impl Encoder {
 }
 
 /// What the encoder thread ends with: the closed file (or the run's first error), the
-/// `/camera/image` frames and the full frames written.
-type EncoderEnd = (Result<PathBuf, VizError>, u64, u64);
+/// `/camera/image` frames, the full frames and the overlays written.
+type EncoderEnd = (Result<PathBuf, VizError>, u64, u64, u64);
 
 /// Writes a simulation as it runs ([`crate::sim::Sim::run_observed`]; `record --mcap` tees
 /// it with the recorder). Call [`SimMcap::finish`] after the run.
@@ -422,11 +484,15 @@ pub struct SimMcap {
     /// The views' buffers the encoder is done with, and how many exist.
     recycled: Receiver<Vec<u8>>,
     buffers: usize,
-    /// Sim time of the next full frame ([`FrameOptions::full_every_s`]).
-    next_full_s: f64,
+    /// When a full frame is due ([`FrameOptions::full_every_s`]).
+    full_cadence: Cadence,
+    /// When a `/camera/image` frame is due ([`FrameOptions::image_rate_hz`]).
+    image_cadence: Cadence,
     /// The current frame's scene, while its full frame is due and it is not known yet
     /// whether the sim rendered the whole frame itself.
     due: Option<FrameScene>,
+    /// Whether the current frame goes to `/camera/image`.
+    image_due: bool,
     queue_wait: Duration,
     /// Set when the encoder thread is gone (it panicked); reported by `finish`.
     lost: bool,
@@ -489,6 +555,7 @@ impl SimMcap {
             mode: frames.mode,
             frames: 0,
             full_frames: 0,
+            overlays: 0,
             recycle,
         };
         let thread = std::thread::Builder::new()
@@ -497,8 +564,8 @@ impl SimMcap {
                 for ev in rx {
                     enc.apply(ev);
                 }
-                let (frames, full) = (enc.frames, enc.full_frames);
-                (enc.run.finish(), frames, full)
+                let (frames, full, overlays) = (enc.frames, enc.full_frames, enc.overlays);
+                (enc.run.finish(), frames, full, overlays)
             })
             .map_err(|source| VizError::Io {
                 path: path.clone(),
@@ -511,8 +578,10 @@ impl SimMcap {
             frames,
             recycled,
             buffers: 0,
-            next_full_s: 0.0,
+            full_cadence: Cadence::every(frames.full_interval_s()),
+            image_cadence: Cadence::rate(frames.image_rate_hz),
             due: None,
+            image_due: false,
             queue_wait: Duration::ZERO,
             lost: false,
         })
@@ -568,7 +637,7 @@ impl SimMcap {
             path: self.path.clone(),
             source: std::io::Error::other("the MCAP encoder thread panicked"),
         };
-        let (written, frames, full_frames) = match joined {
+        let (written, frames, full_frames, overlays) = match joined {
             Some(Ok(r)) => r,
             _ => return Err(gone()),
         };
@@ -578,6 +647,7 @@ impl SimMcap {
         Ok(McapWritten {
             path: written?,
             frames,
+            overlays,
             frame_mode: self.frames.mode,
             full_frames,
             queue_wait_s: self.queue_wait.as_secs_f64(),
@@ -613,6 +683,12 @@ impl SimObserver for SimMcap {
                 .full_interval_s()
                 .map_or("none".into(), |s| format!("{s:?}")),
         );
+        meta.insert(
+            "mcap_image_rate_hz".into(),
+            self.frames
+                .image_rate_hz
+                .map_or("every frame".into(), |r| format!("{r:?}")),
+        );
         self.send(Event::Start {
             meta,
             camera: *sim.camera(),
@@ -629,20 +705,17 @@ impl SimObserver for SimMcap {
     fn frame(&mut self, _t_s: f64, _image: &GrayImage, _truth: &FrameTruth) {}
 
     fn scene(&mut self, scene: &FrameScene) {
+        let image = self.image_cadence.due(scene.t_s);
         if self.frames.mode == FrameMode::Full {
-            self.send(Event::Scene(*scene));
-            return;
-        }
-        let Some(every) = self.frames.full_interval_s() else {
-            return;
-        };
-        // 1 ns of slack: frame times are sums of 1 / rate.
-        if scene.t_s + 1e-9 >= self.next_full_s {
-            while self.next_full_s <= scene.t_s + 1e-9 {
-                self.next_full_s += every;
+            if image {
+                self.send(Event::Scene(*scene));
             }
-            self.due = Some(*scene);
+            return;
         }
+        let full = self.frames.full_interval_s().is_some() && self.full_cadence.due(scene.t_s);
+        self.due = full.then_some(*scene);
+        // The full frames' detector views are on `/camera/image` too (to compare them).
+        self.image_due = image || full;
     }
 
     fn detector_view(&mut self, t_s: f64, view: &DetectorView<'_>) {
@@ -650,6 +723,9 @@ impl SimObserver for SimMcap {
             return;
         }
         let due = self.due.take();
+        if !std::mem::take(&mut self.image_due) {
+            return;
+        }
         let (roi, src) = match *view {
             DetectorView::Full(image) => (None, image.as_raw().as_slice()),
             DetectorView::Window { roi, pixels } => (Some(roi), pixels),
@@ -734,6 +810,7 @@ mod tests {
             FrameOptions {
                 mode,
                 full_every_s: s,
+                image_rate_hz: None,
             }
             .full_interval_s()
         };
@@ -742,5 +819,34 @@ mod tests {
         assert_eq!(every(FrameMode::Detector, Some(f64::NAN)), None);
         assert_eq!(every(FrameMode::Detector, None), None);
         assert_eq!(every(FrameMode::Full, Some(1.0)), None);
+    }
+
+    #[test]
+    fn cadence_is_due_at_the_first_time_and_once_per_interval() {
+        // A 30 Hz camera's frame times (sums of 1 / 30) at 10 Hz: every third frame.
+        let mut c = Cadence::rate(Some(10.0));
+        let mut t = 0.0;
+        let mut due = Vec::new();
+        for k in 0..31 {
+            if c.due(t) {
+                due.push(k);
+            }
+            t += 1.0 / 30.0;
+        }
+        assert_eq!(due, [0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30]);
+        // From a first time that is not 0; at a rate above the camera's, every frame.
+        let mut c = Cadence::every(Some(0.5));
+        let due: Vec<bool> = [2.0, 2.3, 2.5, 2.6, 3.2]
+            .iter()
+            .map(|&t| c.due(t))
+            .collect();
+        assert_eq!(due, [true, false, true, false, true]);
+        let mut c = Cadence::rate(Some(1000.0));
+        assert!((0..5).all(|k| c.due(f64::from(k) / 30.0)));
+        // No rate: every time.
+        for r in [None, Some(0.0), Some(f64::NAN), Some(-1.0)] {
+            let mut c = Cadence::rate(r);
+            assert!(c.due(0.0) && c.due(0.0) && c.due(1e-3), "{r:?}");
+        }
     }
 }

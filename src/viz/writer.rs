@@ -2,7 +2,7 @@
 //! message, messages encoded on the caller's thread and written by a writer thread behind a
 //! bounded queue, and camera frames encoded in place.
 
-use super::json::{json_message, json_schema};
+use super::json::{json_message_into, json_schema};
 use super::messages::{annotations, overlay_points, ts, OVERLAY_TOPIC};
 use super::{Compression, Field, VizError};
 use crate::camera::Camera;
@@ -39,11 +39,32 @@ enum Job {
     Metadata(::mcap::records::Metadata),
 }
 
+/// Messages the writer thread may be behind by. A 10 s run has ~10 messages per IMU sample
+/// (120 Hz) and ~5 per camera frame: 4096 is a few seconds of run time, so the encoding side
+/// rides out a slow chunk (compression, a disk flush) without waiting.
+const WRITE_QUEUE: usize = 4096;
+
+/// Message buffers handed back by the writer thread for reuse, at most.
+const RECYCLED_BUFFERS: usize = 1024;
+
+/// Largest buffer worth handing back, bytes: the JSON, series, `/tf` and overlay messages
+/// (a few kB); whole images (hundreds of kB) are left to the allocator, so the pool stays
+/// small.
+const RECYCLE_MAX_BYTES: usize = 64 << 10;
+
+/// A JSON topic's channels: the JSON messages and their series ([`series_topic`]).
+struct JsonTopic {
+    json: u16,
+    series: u16,
+}
+
 /// The MCAP file of one run. Messages are encoded on the caller's thread and written (and
 /// flushed to disk) by a writer thread behind a bounded queue, so the run pays for the
-/// encoding only; a slow disk blocks the run rather than filling memory.
+/// encoding only; a slow disk blocks the run rather than filling memory. The writer thread
+/// hands the small message buffers back, so the steady state allocates none.
 pub struct McapRun {
     tx: Option<crossbeam_channel::Sender<Job>>,
+    recycled: crossbeam_channel::Receiver<Vec<u8>>,
     thread: Option<std::thread::JoinHandle<Result<(), VizError>>>,
     path: PathBuf,
     /// The file being written, renamed to `path` by a successful [`McapRun::finish`].
@@ -53,8 +74,10 @@ pub struct McapRun {
     seq: HashMap<u16, u32>,
     /// Channel metadata of topics not yet written ([`McapRun::topic_metadata`]).
     topic_meta: HashMap<String, BTreeMap<String, String>>,
-    /// The channels of a JSON topic's series ([`series_topic`]), in field order.
-    series: HashMap<String, Vec<u16>>,
+    /// The channels of each JSON topic.
+    json: HashMap<String, JsonTopic>,
+    /// The camera whose calibration was written last (it goes out again on a change).
+    calibrated: Option<Camera>,
     /// The first error on this side; the run goes on and [`McapRun::finish`] reports it.
     error: Option<VizError>,
 }
@@ -64,6 +87,7 @@ pub struct McapRun {
 fn writer_loop(
     mut w: ::mcap::Writer<BufWriter<File>>,
     rx: crossbeam_channel::Receiver<Job>,
+    recycle: crossbeam_channel::Sender<Vec<u8>>,
     path: PathBuf,
 ) -> Result<(), VizError> {
     let e = |source| VizError::Mcap {
@@ -98,15 +122,22 @@ fn writer_loop(
                 sequence,
                 t_ns,
                 data,
-            } => w.write_to_known_channel(
-                &::mcap::records::MessageHeader {
-                    channel_id: channel,
-                    sequence,
-                    log_time: t_ns,
-                    publish_time: t_ns,
-                },
-                &data,
-            ),
+            } => {
+                let r = w.write_to_known_channel(
+                    &::mcap::records::MessageHeader {
+                        channel_id: channel,
+                        sequence,
+                        log_time: t_ns,
+                        publish_time: t_ns,
+                    },
+                    &data,
+                );
+                if data.capacity() <= RECYCLE_MAX_BYTES {
+                    // A full pool (the encoding side is not asking) frees the buffer.
+                    let _ = recycle.try_send(data);
+                }
+                r
+            }
             Job::Metadata(m) => w.write_metadata(&m),
         };
         if let Err(err) = r {
@@ -161,17 +192,19 @@ impl McapRun {
                 path: path.to_path_buf(),
                 source,
             })?;
-        let (tx, rx) = crossbeam_channel::bounded(256);
+        let (tx, rx) = crossbeam_channel::bounded(WRITE_QUEUE);
+        let (recycle, recycled) = crossbeam_channel::bounded(RECYCLED_BUFFERS);
         let p = path.to_path_buf();
         let thread = std::thread::Builder::new()
             .name("mcap-writer".into())
-            .spawn(move || writer_loop(w, rx, p))
+            .spawn(move || writer_loop(w, rx, recycle, p))
             .map_err(|source| VizError::Io {
                 path: path.to_path_buf(),
                 source,
             })?;
         Ok(Self {
             tx: Some(tx),
+            recycled,
             thread: Some(thread),
             path: path.to_path_buf(),
             tmp,
@@ -179,9 +212,17 @@ impl McapRun {
             next_id: 1,
             seq: HashMap::new(),
             topic_meta: HashMap::new(),
-            series: HashMap::new(),
+            json: HashMap::new(),
+            calibrated: None,
             error: None,
         })
+    }
+
+    /// An empty buffer for a message: one the writer thread is done with, else a new one.
+    fn buffer(&mut self) -> Vec<u8> {
+        let mut b = self.recycled.try_recv().unwrap_or_default();
+        b.clear();
+        b
     }
 
     fn keep(&mut self, r: Result<(), VizError>) {
@@ -252,7 +293,7 @@ impl McapRun {
     /// One Foxglove well-known message (protobuf).
     pub fn write<T: Encode>(&mut self, topic: &str, t_ns: u64, msg: &T) {
         let r = (|| {
-            let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(256));
+            let mut buf = self.buffer();
             msg.encode(&mut buf).map_err(|e| VizError::Encode {
                 topic: topic.into(),
                 reason: e.to_string(),
@@ -287,6 +328,10 @@ impl McapRun {
     }
 
     /// One JSON message; the schema (written with the first message) lists the same fields.
+    /// Its fields also go out as one `sensor_msgs/JointState` on [`series_topic`] (names =
+    /// the field names, positions = the values): the schema Rerun's MCAP loader turns into
+    /// named scalar series (it keeps JSON as opaque bytes). A boolean is 0 or 1; `NaN`
+    /// stays `NaN` (a gap in a plot). A topic keeps the fields of its first message.
     pub(crate) fn write_json(
         &mut self,
         topic: &str,
@@ -295,53 +340,43 @@ impl McapRun {
         fields: &[(&str, Field)],
     ) {
         let r = (|| {
-            let c = match self.channels.get(topic) {
-                Some(&c) => c,
+            let ch = match self.json.get(topic) {
+                Some(c) => (c.json, c.series),
                 None => {
+                    use crate::rosbag::msgs::{definition, JOINT_STATE};
                     let schema = json_schema(title, fields);
-                    self.channel(topic, (title, "jsonschema", schema.as_bytes()), "json")?
+                    let json =
+                        self.channel(topic, (title, "jsonschema", schema.as_bytes()), "json")?;
+                    let def = definition(JOINT_STATE).unwrap_or_default();
+                    let series = self.channel(
+                        &series_topic(topic),
+                        (JOINT_STATE, "ros2msg", def.as_bytes()),
+                        "cdr",
+                    )?;
+                    self.json
+                        .insert(topic.to_string(), JsonTopic { json, series });
+                    (json, series)
                 }
             };
-            self.put(c, t_ns, json_message(fields).into_bytes())?;
-            self.write_series(topic, t_ns, fields)
+            let mut buf = self.buffer();
+            json_message_into(&mut buf, fields);
+            self.put(ch.0, t_ns, buf)?;
+            let mut buf = self.buffer();
+            crate::rosbag::msgs::JointState::encode_into(
+                &mut buf,
+                &crate::rosbag::msgs::Header {
+                    stamp_ns: t_ns,
+                    frame_id: String::new(),
+                },
+                fields.iter().map(|(name, _)| *name),
+                fields.iter().map(|(_, v)| match *v {
+                    Field::Num(x) => x,
+                    Field::Bool(b) => f64::from(u8::from(b)),
+                }),
+            );
+            self.put(ch.1, t_ns, buf)
         })();
         self.keep(r);
-    }
-
-    /// Every field of a JSON message also as a one-number `std_msgs/Float64MultiArray`
-    /// (CDR) on [`series_topic`]: the schema Rerun's MCAP loader turns into a plottable
-    /// scalar series (it keeps JSON as opaque bytes). A boolean is 0 or 1; `NaN` stays `NaN`
-    /// (a gap in a plot).
-    fn write_series(
-        &mut self,
-        topic: &str,
-        t_ns: u64,
-        fields: &[(&str, Field)],
-    ) -> Result<(), VizError> {
-        use crate::rosbag::msgs::{definition, Float64MultiArray, FLOAT64_MULTI_ARRAY};
-        let mut ids = self.series.remove(topic).unwrap_or_default();
-        if ids.len() != fields.len() {
-            let def = definition(FLOAT64_MULTI_ARRAY).unwrap_or_default();
-            ids = fields
-                .iter()
-                .map(|(name, _)| {
-                    self.channel(
-                        &series_topic(topic, name),
-                        (FLOAT64_MULTI_ARRAY, "ros2msg", def.as_bytes()),
-                        "cdr",
-                    )
-                })
-                .collect::<Result<_, _>>()?;
-        }
-        let r = ids.iter().zip(fields).try_for_each(|(&c, (_, v))| {
-            let x = match *v {
-                Field::Num(x) => x,
-                Field::Bool(b) => f64::from(u8::from(b)),
-            };
-            self.put(c, t_ns, Float64MultiArray { data: vec![x] }.encode())
-        });
-        self.series.insert(topic.to_string(), ids);
-        r
     }
 
     /// Channel metadata for `topic` (e.g. what its images show), written with the channel:
@@ -359,7 +394,8 @@ impl McapRun {
         self.keep(r);
     }
 
-    /// A gray frame on `/camera/image` and the calibration on `/camera/calibration`.
+    /// A gray frame on `/camera/image` and, with the first frame and whenever `camera`
+    /// changes, the calibration on `/camera/calibration`.
     pub(crate) fn camera_frame(&mut self, t_ns: u64, image: &GrayImage, camera: &Camera) {
         self.camera_frame_with(t_ns, image.dimensions(), camera, |px| {
             let src = image
@@ -382,7 +418,10 @@ impl McapRun {
         fill: impl FnOnce(&mut [u8]) -> Result<(), String>,
     ) {
         self.image_with("/camera/image", t_ns, size, fill);
-        self.calibration(t_ns, camera);
+        if self.calibrated != Some(*camera) {
+            self.calibration(t_ns, camera);
+            self.calibrated = Some(*camera);
+        }
     }
 
     /// A mono8 `foxglove.RawImage` on `topic` (frame `camera`) that `fill` writes as in
@@ -469,10 +508,11 @@ impl Drop for McapRun {
     }
 }
 
-/// The topic of field `field` of JSON topic `topic` as a scalar series:
-/// `/series/estimate/state/p_x_m` for `p_x_m` of `/estimate/state`.
-pub fn series_topic(topic: &str, field: &str) -> String {
-    format!("/series{topic}/{field}")
+/// The topic of JSON topic `topic`'s fields as named scalar series: `/series/estimate/state`
+/// for `/estimate/state` (Rerun shows them under `/series/estimate/state/position`, one
+/// series per field name).
+pub fn series_topic(topic: &str) -> String {
+    format!("/series{topic}")
 }
 
 /// `RawImage.data`: field 6, length-delimited.

@@ -367,7 +367,8 @@ fn live_answers_every_frame_on_the_autopilot_clock() {
 }
 
 /// The run's `--mcap` file through the PyPI `mcap` reader (`tests/mcap_check.py live`):
-/// one image, calibration, overlay, estimate and latency message per frame answered, one
+/// images at 10 Hz of the capture times, the calibration once, one overlay, estimate and
+/// latency message per frame answered, one
 /// `/landing_target` per frame with a `LANDING_TARGET`, each at its frame's capture time.
 fn check_mcap(py: &Path, file: &Path, run: &LiveRun) {
     assert_eq!(
@@ -396,9 +397,18 @@ fn check_mcap(py: &Path, file: &Path, run: &LiveRun) {
         .filter(|f| !f["landing_target"].is_null())
         .count() as u64;
     let topics = &v["topics"];
+    // Images at the default 10 Hz of the capture times; the calibration once (it does not
+    // change); every frame's overlay, estimate and latency.
+    let mut cadence = tagloop::viz::sim::Cadence::rate(tagloop::viz::sim::DEFAULT_IMAGE_RATE_HZ);
+    let images = run
+        .frames
+        .iter()
+        .filter(|f| cadence.due(f["t_capture_ns"].as_u64().unwrap() as f64 * 1e-9))
+        .count() as u64;
+    assert!(images > 0 && images < frames, "{images} of {frames}");
+    assert_eq!(topics["/camera/image"].as_u64(), Some(images), "{v}");
+    assert_eq!(topics["/camera/calibration"].as_u64(), Some(1), "{v}");
     for t in [
-        "/camera/image",
-        "/camera/calibration",
         "/camera/detections",
         "/camera/image/detections",
         "/estimate/state",
@@ -411,7 +421,7 @@ fn check_mcap(py: &Path, file: &Path, run: &LiveRun) {
     // The checker matched every series' samples to its JSON topic's messages.
     assert!(v["series"].as_u64().is_some_and(|n| n > 0), "{v}");
     // Log times are the frames' capture times (one image per capture time).
-    assert_eq!(v["frames"].as_u64(), Some(frames), "{v}");
+    assert_eq!(v["frames"].as_u64(), Some(images), "{v}");
 }
 
 #[test]

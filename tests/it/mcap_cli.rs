@@ -123,5 +123,7 @@ fn sim_json_names_the_frame_mode() {
     assert_eq!(v["mcap_frame_mode"], "detector");
     // Full frames at t = 0, 0.2, 0.4 s.
     assert_eq!(v["mcap_full_frames"], 3, "{v}");
-    assert_eq!(v["mcap_frames"], v["frames"], "{v}");
+    // Every frame's overlay; images at 10 Hz (t = 0, 0.1, ... 0.4 s), the full frames' among them.
+    assert_eq!(v["mcap_overlays"], v["frames"], "{v}");
+    assert_eq!(v["mcap_frames"], 5, "{v}");
 }

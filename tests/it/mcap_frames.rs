@@ -7,7 +7,9 @@
 //!   frames on `/camera/image_full` (one per second of sim time) are the sim's full frames;
 //! - `full`: the encoder renders every frame in full from its scene, and each one equals the
 //!   frame the sim renders when it renders every frame in full (an observer that wants them,
-//!   tee'd with the MCAP writer).
+//!   tee'd with the MCAP writer);
+//! - at the default image rate (10 Hz of a 30 Hz camera) `/camera/image` holds every third
+//!   of those frames, from the first, while `/camera/detections` keeps every frame.
 //!
 //! The expected messages are built here from the sim's own pixels with the plain Foxglove
 //! encoding, independently of the writer's in-place encoding.
@@ -20,6 +22,7 @@ use std::path::Path;
 use tagloop::camera::FrameTruth;
 use tagloop::detect::Roi;
 use tagloop::sim::{DetectorView, Models, Scenario, Sim, SimObserver, SimOptions, SimResult, Tee};
+use tagloop::viz::sim::Cadence;
 use tagloop::viz::{FrameMode, FrameOptions, McapRun, SimMcap};
 
 const W: u32 = 320;
@@ -73,7 +76,7 @@ fn run(
         None => sim.run_observed(&mut mcap).unwrap(),
     };
     let w = mcap.finish().unwrap();
-    assert_eq!(w.frames, res.metrics.frames);
+    assert_eq!(w.overlays, res.metrics.frames);
     (res, w)
 }
 
@@ -89,6 +92,27 @@ fn images(path: &Path, topic: &str) -> Vec<(u64, Vec<u8>)> {
     });
     assert!(s.problems.is_empty(), "{:?}", s.problems);
     out
+}
+
+/// Log times of the messages on `topic`.
+fn stamps(path: &Path, topic: &str) -> Vec<u64> {
+    let buf = std::fs::read(path).unwrap();
+    let mut out = Vec::new();
+    let s = tagloop::rosbag::read::scan(&buf, "run.mcap", |m| {
+        if m.channel.topic == topic {
+            out.push(m.log_time_ns);
+        }
+    });
+    assert!(s.problems.is_empty(), "{:?}", s.problems);
+    out
+}
+
+/// Every frame on `/camera/image` (and a full frame a second).
+fn every_frame() -> FrameOptions {
+    FrameOptions {
+        image_rate_hz: None,
+        ..FrameOptions::default()
+    }
 }
 
 /// The plain Foxglove encoding of a `W x H` mono8 frame stamped `t_ns`.
@@ -138,9 +162,10 @@ fn detector_view_frames_are_the_pixels_the_sim_rendered() {
     let (roi_only, full) = (dir.path().join("roi.mcap"), dir.path().join("full.mcap"));
     let mut views = Views::default();
     let mut frames = Frames::default();
-    let (a, wa) = run(&roi_only, FrameOptions::default(), Some(&mut views));
-    // The same run with every frame rendered in full by the sim: the reference pixels.
-    let (b, _) = run(&full, FrameOptions::default(), Some(&mut frames));
+    let (a, wa) = run(&roi_only, every_frame(), Some(&mut views));
+    // The same run with every frame rendered in full by the sim: the reference pixels; its
+    // file at the default image rate.
+    let (b, wb) = run(&full, FrameOptions::default(), Some(&mut frames));
     assert_eq!(format!("{:?}", a.log), format!("{:?}", b.log));
     let hit = a.metrics.roi_hit_rate.expect("ROI tracking is on");
     assert!(hit > 0.5, "ROI hit rate {hit}");
@@ -197,6 +222,25 @@ fn detector_view_frames_are_the_pixels_the_sim_rendered() {
         );
         assert!(*msg == encoded(*t_ns, reference), "full frame at {t_s} s");
     }
+    // At the default rate: every third frame (10 of 30 Hz), from the first, each the sim's
+    // whole frame (its detector's view in that run); the overlay of every frame.
+    let mut cadence = Cadence::rate(tagloop::viz::sim::DEFAULT_IMAGE_RATE_HZ);
+    let picked: Vec<_> = frames.0.iter().filter(|(t, _)| cadence.due(*t)).collect();
+    let sampled = images(&full, "/camera/image");
+    assert_eq!(sampled.len(), picked.len());
+    assert_eq!(wb.frames as usize, picked.len());
+    assert_eq!(picked.len(), frames.0.len().div_ceil(3));
+    for ((t_s, px), (t_ns, msg)) in picked.iter().zip(&sampled) {
+        assert_eq!(*t_ns, tagloop::viz::ns(*t_s));
+        assert!(*msg == encoded(*t_ns, px), "sampled frame at {t_s} s");
+    }
+    let overlays = stamps(&full, "/camera/detections");
+    assert_eq!(overlays.len(), frames.0.len());
+    assert_eq!(
+        stamps(&full, "/camera/calibration").len(),
+        1,
+        "once: it never changes"
+    );
     let meta = channel_metadata(&roi_only);
     assert!(meta["/camera/image"]["tagloop.view"].starts_with("detector"));
     assert!(meta[tagloop::viz::sim::FULL_FRAME_TOPIC]["tagloop.view"].starts_with("full"));
@@ -209,6 +253,7 @@ fn full_mode_frames_are_the_frames_the_sim_renders() {
     let opts = FrameOptions {
         mode: FrameMode::Full,
         full_every_s: None,
+        image_rate_hz: None,
     };
     let mut frames = Frames::default();
     let (a, wa) = run(&roi_only, opts, None);

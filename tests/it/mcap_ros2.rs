@@ -374,8 +374,9 @@ fn short_scenario() -> tagloop::sim::Scenario {
     s
 }
 
-/// A short sim written as `sim --mcap` writes it (the detector's view, zstd chunks), with a
-/// full frame every 0.25 s (4 in the run: the first one acquires, the others are windows).
+/// A short sim written as `sim --mcap` writes it (the detector's view at 10 Hz, zstd
+/// chunks), with a full frame every 0.25 s (4 in the run: the first one acquires, the others
+/// are windows).
 fn sim_mcap(path: &Path) -> tagloop::sim::SimResult {
     use tagloop::sim::{Models, Sim, SimOptions};
     use tagloop::viz::{FrameMode, FrameOptions};
@@ -387,6 +388,7 @@ fn sim_mcap(path: &Path) -> tagloop::sim::SimResult {
     let frames = FrameOptions {
         mode: FrameMode::Detector,
         full_every_s: Some(0.25),
+        image_rate_hz: Some(10.0),
     };
     let mut obs = tagloop::viz::SimMcap::with_frames(run, frames).unwrap();
     let res = sim.run_observed(&mut obs).unwrap();
@@ -396,6 +398,7 @@ fn sim_mcap(path: &Path) -> tagloop::sim::SimResult {
 
 #[test]
 fn sim_mcap_is_complete_and_does_not_change_the_run() {
+    use tagloop::viz::sim::Cadence;
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("run.mcap");
     let observed = sim_mcap(&p);
@@ -408,11 +411,15 @@ fn sim_mcap_is_complete_and_does_not_change_the_run() {
     let buf = std::fs::read(&p).unwrap();
     let mut counts: BTreeMap<String, (String, usize)> = BTreeMap::new();
     let mut last: BTreeMap<String, u64> = BTreeMap::new();
+    let mut overlay_stamps = Vec::new();
     let s = scan(&buf, "run.mcap", |m| {
         let e = counts
             .entry(m.channel.topic.clone())
             .or_insert((m.channel.schema_name.clone(), 0));
         e.1 += 1;
+        if m.channel.topic == "/camera/detections" {
+            overlay_stamps.push(m.log_time_ns);
+        }
         let l = last.entry(m.channel.topic.clone()).or_insert(0);
         assert!(m.log_time_ns >= *l, "{} goes back in time", m.channel.topic);
         *l = m.log_time_ns;
@@ -424,9 +431,21 @@ fn sim_mcap_is_complete_and_does_not_change_the_run() {
         .any(|(n, m)| n == "tagloop" && m.contains_key("seed")));
     let n = |t: &str| counts.get(t).map(|c| c.1).unwrap_or(0);
     let frames = plain.metrics.frames as usize;
-    assert_eq!(n("/camera/image"), frames);
-    assert_eq!(n("/camera/calibration"), frames);
     assert_eq!(n("/camera/detections"), frames);
+    assert_eq!(n("/camera/image/detections"), frames);
+    // Images at 10 Hz of the 30 Hz frames, and at each full frame's stamp.
+    let (mut image, mut full) = (Cadence::rate(Some(10.0)), Cadence::every(Some(0.25)));
+    let want = overlay_stamps
+        .iter()
+        .filter(|&&t| {
+            let t_s = t as f64 * 1e-9;
+            let i = image.due(t_s);
+            full.due(t_s) || i
+        })
+        .count();
+    assert!(want > frames / 3 && want < frames / 2, "{want} of {frames}");
+    assert_eq!(n("/camera/image"), want);
+    assert_eq!(n("/camera/calibration"), 1);
     assert_eq!(n("/camera/image_full"), 4);
     for t in [
         "/tf",
@@ -434,9 +453,19 @@ fn sim_mcap_is_complete_and_does_not_change_the_run() {
         "/truth/state",
         "/control/command",
         "/nis",
+        "/series/estimate/state",
+        "/series/truth/state",
+        "/series/control/command",
+        "/series/nis",
     ] {
         assert_eq!(n(t), plain.log.len(), "{t}");
     }
+    assert_eq!(counts["/series/nis"].0, "sensor_msgs/msg/JointState");
+    // One series topic per JSON topic, none per field.
+    assert_eq!(
+        counts.keys().filter(|t| t.starts_with("/series/")).count(),
+        4
+    );
     assert_eq!(counts["/camera/image"].0, "foxglove.RawImage");
     assert_eq!(counts["/tf"].0, "foxglove.FrameTransforms");
     assert_eq!(counts["/camera/detections"].0, "foxglove.ImageAnnotations");
@@ -472,7 +501,13 @@ fn independent_python_reader_accepts_the_files() {
             assert_eq!(v["topics"]["/imu/data"], 420);
             assert_eq!(v["topics"]["/camera/image_raw"], 105);
         } else {
-            assert!(v["frames"].as_u64().unwrap() > 20);
+            // 1 s of 30 Hz frames: images at 10 Hz and at the full frames (0.25 s apart),
+            // the overlay of all 30.
+            let images = v["frames"].as_u64().unwrap();
+            assert!((10..=14).contains(&images), "{v}");
+            assert_eq!(v["topics"]["/camera/detections"], 30, "{v}");
+            // A JointState series per JSON topic (checked value by value against it).
+            assert_eq!(v["series"], 4, "{v}");
             // The detector's view checked against the full frames: the acquisition's whole
             // frame and the tracking windows.
             assert_eq!(v["mode"], "detector");
