@@ -19,7 +19,7 @@ pub enum FramesArg {
     /// The detector's view: the pixels the sim rendered for the detector (the ROI window, or
     /// the whole frame when it rendered one), black elsewhere. Cheap.
     Detector,
-    /// Every frame rendered in full for the file (about 5x the sim's own CPU time).
+    /// The frames rendered in full for the file (at 30 Hz, about 5x the sim's own CPU time).
     Full,
 }
 
@@ -27,8 +27,8 @@ pub enum FramesArg {
 #[derive(clap::Args, Debug, Clone, Default)]
 pub struct McapFramesArgs {
     /// What --mcap's `/camera/image` shows: `detector` (default; the pixels the detector
-    /// read, black elsewhere, so the overlay lines up) or `full` (every frame rendered in
-    /// full for the file: about 5x the sim's own CPU time).
+    /// read, black elsewhere, so the overlay lines up) or `full` (the frames rendered in
+    /// full for the file: at 30 Hz about 5x the sim's own CPU time).
     #[arg(long, value_enum, value_name = "MODE")]
     pub mcap_frames: Option<FramesArg>,
     /// With `--mcap-frames detector`: also one full frame on `/camera/image_full` every

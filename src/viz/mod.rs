@@ -7,15 +7,15 @@
 //!
 //! | topic | schema | what |
 //! |---|---|---|
-//! | `/camera/image` | `foxglove.RawImage` (protobuf), `mono8` | every frame: in a sim the detector's view by default ([`sim::FrameMode`]) |
+//! | `/camera/image` | `foxglove.RawImage` (protobuf), `mono8` | frames at their own rate ([`sim::FrameOptions::image_rate_hz`]): in a sim the detector's view by default ([`sim::FrameMode`]) |
 //! | `/camera/image_full` | `foxglove.RawImage`, `mono8` | a sim's occasional whole frame ([`sim::FrameOptions`]) |
-//! | `/camera/calibration` | `foxglove.CameraCalibration`, `plumb_bob` | with every frame |
-//! | `/camera/detections` | `foxglove.ImageAnnotations` | tag quad (green), centre (red), heading arrow (yellow), ROI box (blue), EKF-predicted tag (magenta), true centre (cyan) |
+//! | `/camera/calibration` | `foxglove.CameraCalibration`, `plumb_bob` | with the first frame and on a change |
+//! | `/camera/detections` | `foxglove.ImageAnnotations` | every frame: tag quad (green), centre (red), heading arrow (yellow), ROI box (blue), EKF-predicted tag (magenta), true centre (cyan) |
 //! | `/tf` | `foxglove.FrameTransforms` | `world` (ENU) -> `quad` (truth, FLU), `quad_estimate`, `robot` (tag centre); `quad` -> `camera` (optical) |
 //! | `/estimate/state`, `/truth/state`, `/control/command`, `/nis`, `/latency` | JSON schema | named fields with units in the names |
 //! | `/landing_target` | JSON schema | `live`: the `LANDING_TARGET` of each frame with the tag ([`LiveMcap`]) |
 //! | `/camera/image/detections` | `foxglove.PointCloud` | the overlay as points in the camera frame ([`overlay_points`]), for Rerun |
-//! | `/series/<topic>/<field>` | `std_msgs/msg/Float64MultiArray` (CDR) | every JSON field as a one-number series ([`series_topic`]), for Rerun |
+//! | `/series/<topic>` | `sensor_msgs/msg/JointState` (CDR) | each JSON message's fields as named numbers ([`series_topic`]), for Rerun |
 //!
 //! The viewers work in REP-103 frames, so `/tf` is ENU / FLU (converted by
 //! [`crate::rep103`]); the JSON topics keep tagloop's conventions (NED, FRD, the relative

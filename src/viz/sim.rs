@@ -4,14 +4,16 @@
 //! detector read, its result, the log rows); produces the topics of [`crate::viz`]. The sim
 //! thread only copies those records into a bounded queue; an encoder thread encodes every
 //! message and hands it to the file writer thread of [`McapRun`]. The sim keeps rendering
-//! only the detector's ROI (`wants_frames` is false). `/camera/image` is, by [`FrameMode`]:
+//! only the detector's ROI (`wants_frames` is false). `/camera/image` carries the frames due
+//! at [`FrameOptions::image_rate_hz`] (the overlay, poses and series keep every frame and
+//! sample); by [`FrameMode`] it is:
 //!
 //! - `detector` (default): the detector's view, the pixels the sim rendered for the detector
 //!   (the ROI window, or the whole frame when it rendered one), 0 elsewhere; nothing is
 //!   rendered for the file, and the mostly black frames compress well. With
 //!   [`FrameOptions::full_every_s`] a full frame goes to `/camera/image_full` at that
 //!   interval of sim time (the sim's own when it rendered one, else the encoder renders it);
-//! - `full`: every frame rendered in full by the encoder from its [`FrameScene`] with the
+//! - `full`: the frames rendered in full by the encoder from their [`FrameScene`] with the
 //!   sim's own (shared, deterministic) renderer, so it is bit-identical to the frame the sim
 //!   would render; about 5x the sim's own CPU time.
 //!
@@ -514,7 +516,7 @@ impl SimMcap {
                 "detector: the pixels the detector read (its ROI window, or the whole frame \
                  when the sim rendered one), 0 elsewhere"
             }
-            FrameMode::Full => "full: every frame rendered in full",
+            FrameMode::Full => "full: the frames rendered in full",
         };
         run.topic_metadata(
             "/camera/image",
