@@ -136,9 +136,10 @@ fn beard9_has_no_specific_force_update() {
 
 /// Rotor drag is a real force, not a bias: following the robot along a line at 1 m/s, the
 /// shipped airframe's accelerometer x reads `-0.185 m/s^2` of drag on top of its bias. The
-/// shipped filter predicts it from the velocity and learns the bias within 4 sigma; the
-/// drag-free update (`models/estimator-reference.toml`) takes it as bias and is off by about the
-/// drag, far outside its sigma (which is what bent attitude and position in that filter).
+/// shipped filter predicts it from the velocity: its windows pass the 99.9 % gate as a
+/// consistent update's do (all but a few of the 150) and the bias ends within 4 sigma of the
+/// truth. The drag-free update (`models/estimator-reference.toml`) sees a residual of ~0.185
+/// against a window sigma of ~0.014 (NIS ~170): it gates most windows of the steady flight.
 #[test]
 fn rotor_drag_is_predicted_not_learnt_as_bias() {
     use tagloop::scenario::Scenario;
@@ -152,13 +153,23 @@ fn rotor_drag_is_predicted_not_learnt_as_bias() {
             estimator.map(|f| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(f));
         let r = sim::run(s, SimOptions::default()).unwrap();
         let b = *r.consistency.bias.last().expect("bias rows");
-        (b.accel_est_mps2[0] - b.accel_true_mps2[0], b.accel_sigma_mps2[0])
+        let gated = r
+            .rejections
+            .iter()
+            .filter(|(src, why, _)| src == "specific_force" && why == "gate")
+            .map(|r| r.2)
+            .sum::<u64>();
+        (b.accel_est_mps2[0] - b.accel_true_mps2[0], b.accel_sigma_mps2[0], gated)
     };
-    let (err, sigma) = run(None);
+    // 15 s of 0.1 s windows.
+    let windows = 150;
+    let (err, sigma, gated) = run(None);
     assert!(err.abs() < 4.0 * sigma, "drag modelled: error {err} sigma {sigma}");
-    let (err_free, sigma_free) = run(Some("models/estimator-reference.toml"));
+    assert!(gated * 10 < windows, "drag modelled: {gated} of {windows} windows gated");
+    let (err_free, sigma_free, gated_free) = run(Some("models/estimator-reference.toml"));
     assert!(
-        err_free.abs() > 0.1 && err_free.abs() > 4.0 * sigma_free,
-        "drag-free update: error {err_free} sigma {sigma_free}"
+        gated_free * 2 > windows,
+        "drag-free update: {gated_free} of {windows} windows gated (error {err_free}, sigma \
+         {sigma_free})"
     );
 }
