@@ -45,11 +45,11 @@ use nalgebra::{SMatrix, SVector};
 use super::beard9::{ImuInput, TargetFeedforward};
 use super::filter::{Core, Ctx, SpecificForceUpdate};
 use super::imu_bias::{BAX, BAY, NXB};
-use super::params::SpecificForceFusion;
-use super::state::{PHI, THETA, VX, VY, VZ};
 use super::kalman;
 use super::layout::Layout;
+use super::params::SpecificForceFusion;
 use super::report::{GateDecision, PartReport};
+use super::state::{PHI, THETA, VX, VY, VZ};
 
 impl<const N: usize, L: Layout<N>> SpecificForceUpdate<N> for Ctx<N, L> {
     /// Whether this filter fuses the specific force (a layout with accelerometer-bias states,
@@ -134,8 +134,7 @@ impl<const N: usize, L: Layout<N>> SpecificForceUpdate<N> for Ctx<N, L> {
                 // The bias alone is updated: the drag model's own error (the rotors' speed,
                 // the wind) is larger than what it would tell the velocity. The velocity's
                 // uncertainty enters the innovation's covariance.
-                let nu =
-                    SVector::<f64, 2>::new(z[0] - c.x[BAX] - d[0], z[1] - c.x[BAY] - d[1]);
+                let nu = SVector::<f64, 2>::new(z[0] - c.x[BAX] - d[0], z[1] - c.x[BAY] - d[1]);
                 let s = SMatrix::<f64, 2, 2>::new(
                     c.p[(BAX, BAX)] + var + jv[(0, 0)],
                     c.p[(BAX, BAY)] + jv[(0, 1)],

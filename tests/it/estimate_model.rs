@@ -593,13 +593,19 @@ fn shipped_drag_model_is_the_airframes() {
     for i in 0..2 {
         let lin = a.aero.rotor_drag_n_per_mps[i] / a.mass_kg;
         let quad = a.aero.frame_drag_n_per_mps2[i] / a.mass_kg;
-        assert!((sf.drag_linear_per_s[i] - lin).abs() < 1e-12, "axis {i}: {lin}");
-        assert!((sf.drag_quadratic_per_m[i] - quad).abs() < 1e-12, "axis {i}: {quad}");
+        assert!(
+            (sf.drag_linear_per_s[i] - lin).abs() < 1e-12,
+            "axis {i}: {lin}"
+        );
+        assert!(
+            (sf.drag_quadratic_per_m[i] - quad).abs() < 1e-12,
+            "axis {i}: {quad}"
+        );
     }
     // The reference airframe's estimator file predicts none.
     let text = tagloop::params::embedded("estimator-reference.toml").unwrap();
     let r: EstimatorParams =
-        tagloop::params::parse(&text, Path::new("estimator-reference.toml")).unwrap();
+        tagloop::params::parse(text, Path::new("estimator-reference.toml")).unwrap();
     assert!(!r.specific_force.models_drag());
 }
 

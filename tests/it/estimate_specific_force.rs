@@ -159,13 +159,23 @@ fn rotor_drag_is_predicted_not_learnt_as_bias() {
             .filter(|(src, why, _)| src == "specific_force" && why == "gate")
             .map(|r| r.2)
             .sum::<u64>();
-        (b.accel_est_mps2[0] - b.accel_true_mps2[0], b.accel_sigma_mps2[0], gated)
+        (
+            b.accel_est_mps2[0] - b.accel_true_mps2[0],
+            b.accel_sigma_mps2[0],
+            gated,
+        )
     };
     // 15 s of 0.1 s windows.
     let windows = 150;
     let (err, sigma, gated) = run(None);
-    assert!(err.abs() < 4.0 * sigma, "drag modelled: error {err} sigma {sigma}");
-    assert!(gated * 10 < windows, "drag modelled: {gated} of {windows} windows gated");
+    assert!(
+        err.abs() < 4.0 * sigma,
+        "drag modelled: error {err} sigma {sigma}"
+    );
+    assert!(
+        gated * 10 < windows,
+        "drag modelled: {gated} of {windows} windows gated"
+    );
     let (err_free, sigma_free, gated_free) = run(Some("models/estimator-reference.toml"));
     assert!(
         gated_free * 2 > windows,
