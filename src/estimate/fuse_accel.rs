@@ -92,15 +92,10 @@ impl<const N: usize, L: Layout<N>> SpecificForceUpdate<N> for Ctx<N, L> {
         }
         let z = [c.sf_sum[0] / t, c.sf_sum[1] / t];
         let predicts_drag = prm.models_drag() && c.sf_drag_known && c.held.target.is_some();
-        if c.sf_pre_fix || (predicts_drag && !c.initialized) {
+        if c.sf_pre_fix {
             // A window flown (in part) before the first fix, at a speed not estimated: its
             // drag is unknown, so it says nothing about the bias.
-            c.sf_sum = [0.0; 2];
-            c.sf_window_s = 0.0;
-            c.sf_drag_sum = [0.0; 2];
-            c.sf_drag_var_sum = SMatrix::zeros();
-            c.sf_drag_known = true;
-            c.sf_pre_fix = false;
+            start_window(c);
             return None;
         }
         // The window's mean drag, and the variance of its error from the velocity's at each
@@ -113,11 +108,7 @@ impl<const N: usize, L: Layout<N>> SpecificForceUpdate<N> for Ctx<N, L> {
                 c.sf_drag_var_sum / t,
             )
         });
-        c.sf_sum = [0.0; 2];
-        c.sf_window_s = 0.0;
-        c.sf_drag_sum = [0.0; 2];
-        c.sf_drag_var_sum = SMatrix::zeros();
-        c.sf_drag_known = true;
+        start_window(c);
         let var = self.params.imu_bias.accel_xy_psd_m2_per_s3 / t + prm.external_sigma_mps2.powi(2);
         let (nu, s, jv) = match drag {
             None => (
@@ -170,6 +161,16 @@ impl<const N: usize, L: Layout<N>> SpecificForceUpdate<N> for Ctx<N, L> {
             decision,
         })
     }
+}
+
+/// Empties the specific-force window for the next one.
+fn start_window<const N: usize>(c: &mut Core<N>) {
+    c.sf_sum = [0.0; 2];
+    c.sf_window_s = 0.0;
+    c.sf_drag_sum = [0.0; 2];
+    c.sf_drag_var_sum = SMatrix::zeros();
+    c.sf_drag_known = true;
+    c.sf_pre_fix = false;
 }
 
 /// The drag per unit mass along body x and y, m/s^2, at the state `x` with the target moving
