@@ -16,9 +16,11 @@
 //! without this observation the camera cannot tell them apart (6 cm at 3 m for the
 //! ADIS16448's 20 mg turn-on spread) and the estimate keeps that error for the whole flight.
 //!
-//! A window whose mean fails the chi-square gate (a gust, steady wind) is not fused: a
-//! persistent external force is real, the propagation already uses it, and the bias keeps
-//! what it had learnt. The samples' noise enters both the propagation and this update; over a
+//! A window whose mean fails the chi-square gate (a gust) is not fused: the force is real, the
+//! propagation already uses it, and the bias keeps what it had learnt. A steady wind's drag is
+//! indistinguishable from the bias at a constant heading (both a constant body-frame force):
+//! the update takes it as bias when it arrives within the bias prior's gate
+//! (docs/aerodynamics.md). The samples' noise enters both the propagation and this update; over a
 //! 0.1 s window its effect on the velocity (`sigma T`, ~1 mm/s) is negligible against the
 //! other terms, so the correlation is not modelled.
 //!
@@ -29,8 +31,8 @@
 //! move the bias estimate by as much and, through the tilt it is confused with, the attitude
 //! and position. With `drag_linear_per_s` / `drag_quadratic_per_m` set the update predicts
 //! `h(x) = b_a,xy + mean(d_xy)` with `v = R_v1^b (v_rel + m_dot^v1)` the body velocity over the
-//! ground (the relative velocity plus the target's communicated velocity; the wind is
-//! unknown, so a wind's drag stays an external force the gate keeps out). Only the bias is
+//! ground (the relative velocity plus the target's communicated velocity; the wind is not
+//! estimated). Only the bias is
 //! updated: the velocity's uncertainty through the drag's Jacobian `J` adds `J P_vv J^T`
 //! (averaged over the window's samples) to the noise, and the velocity is left to the camera (a drag model's error of 1 % of the
 //! rotors' speed would otherwise move it by centimetres per second in every window). A window

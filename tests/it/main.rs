@@ -67,6 +67,7 @@ mod sim_closed_loop;
 mod sim_landing;
 mod sim_latency_sweep;
 mod sim_threaded;
+mod sim_wind;
 mod sim_window;
 mod track_nested_tags;
 mod tune_cross_validation;
