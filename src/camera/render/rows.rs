@@ -18,6 +18,29 @@ const IOTA: [f32; CHUNK] = {
     a
 };
 
+/// The lanes of `v` set, one bit each (lane `i` is bit `i`): eight lanes a step, each
+/// step's bytes (0 or 1) gathered into one byte by a multiplication (the bits of the eight
+/// bytes land, in order, in the product's top byte without carries).
+#[inline(always)]
+fn lane_mask(v: &[bool; CHUNK]) -> u64 {
+    let mut m = 0u64;
+    for (k, w) in v.chunks_exact(8).enumerate() {
+        let bytes = u64::from_le_bytes(std::array::from_fn(|j| w[j] as u8));
+        m |= (bytes.wrapping_mul(0x0102_0408_1020_4080) >> 56) << (8 * k);
+    }
+    m
+}
+
+// The lane masks hold one chunk in a `u64`.
+const _: () = assert!(CHUNK == 64);
+
+/// Bits `lo..hi` set (`lo <= hi <= CHUNK`).
+#[inline(always)]
+fn lane_span(lo: usize, hi: usize) -> u64 {
+    let upto = |n: usize| if n >= 64 { u64::MAX } else { (1u64 << n) - 1 };
+    upto(hi) & !upto(lo)
+}
+
 /// Off-plate lanes from which a chunk resolves them in [`Renderer::off_plate`]'s vector
 /// pass rather than one by one in [`Renderer::shade`] (the same values either way).
 const OFF_PLATE_MIN_LANES: u32 = 8;
@@ -174,6 +197,8 @@ impl Renderer {
         let total = self.total;
         let cells = &self.cells[..];
         let mask = cells.len() - 1;
+        // Lanes `lo..hi` (one bit each).
+        let span = lane_span(lo, hi);
         let mut acc = [0.0f32; CHUNK];
         for g in &f.geoms[..f.n] {
             let mut val = [0.0f32; CHUNK];
@@ -247,9 +272,7 @@ impl Renderer {
             // fills the frame) has none and skips straight to the sum.
             let mut rest = 0u64;
             if self.fast {
-                for (i, &f) in flat.iter().enumerate() {
-                    rest |= ((!f & (i >= lo) & (i < hi)) as u64) << i;
-                }
+                rest = !lane_mask(&flat) & span;
             } else {
                 // The reference path: every lane near the robot by the per-pixel shading.
                 for (i, inner) in interior.iter_mut().enumerate().take(hi).skip(lo) {
@@ -268,14 +291,27 @@ impl Renderer {
                 // Lanes in the pixel box whose footprint leaves the plate interior (sides,
                 // ground, outline): `shade` past its `tag_pixel` return.
                 let mut outer = 0u64;
-                let mut m = rest;
-                while m != 0 {
-                    let i = m.trailing_zeros() as usize;
-                    m &= m - 1;
-                    edges[n_edges] = i as u8;
-                    let in_box = all_in || g.in_bbox((x0 + i) as i32, by);
-                    n_edges += (interior[i] & in_box) as usize;
-                    outer |= ((!interior[i] & in_box) as u64) << i;
+                if all_in {
+                    // Every lane is in the box: the two sets are bit masks of `interior`,
+                    // and only the cell-edge lanes are visited to compact them.
+                    let inner = lane_mask(&interior);
+                    outer = rest & !inner;
+                    let mut m = rest & inner;
+                    while m != 0 {
+                        edges[n_edges] = m.trailing_zeros() as u8;
+                        n_edges += 1;
+                        m &= m - 1;
+                    }
+                } else {
+                    let mut m = rest;
+                    while m != 0 {
+                        let i = m.trailing_zeros() as usize;
+                        m &= m - 1;
+                        edges[n_edges] = i as u8;
+                        let in_box = g.in_bbox((x0 + i) as i32, by);
+                        n_edges += (interior[i] & in_box) as usize;
+                        outer |= ((!interior[i] & in_box) as u64) << i;
+                    }
                 }
                 let mut done = [false; CHUNK];
                 // The vector pass costs a whole chunk of ground lookups: worth it from about
@@ -307,13 +343,11 @@ impl Renderer {
                         &mut done,
                     );
                 }
-                let mut m = rest;
+                // The lanes no vector pass resolved.
+                let mut m = rest & !lane_mask(&done);
                 while m != 0 {
                     let i = m.trailing_zeros() as usize;
                     m &= m - 1;
-                    if done[i] {
-                        continue;
-                    }
                     let x = x0 + i;
                     val[i] = if all_in || g.in_bbox(x as i32, by) {
                         if interior[i] {
@@ -417,12 +451,17 @@ impl Renderer {
             let ht = 0.5 * (j[2].abs() + j[3].abs());
             inside[i] = seen[i] & (s - hs > lo) & (s + hs < hi) & (t - ht > lo) & (t + ht < hi);
         }
-        let mut tex = [0.0f32; CHUNK];
-        self.texture.sample_chunk(&gx, &gy, &mut tex);
-        let mut dark = tex;
-        if self.any_in_shadow(&sg, &tg) {
-            for i in 0..CHUNK {
-                dark[i] = tex[i] * (1.0 - self.shadow(sg[i], tg[i]));
+        // The shadowed ground is only taken by the lanes of `outer` beyond the margin: a
+        // chunk whose such lanes all see the box's sides (low beside the box) skips it.
+        let mut dark = [0.0f32; CHUNK];
+        if lane_mask(&far) & outer != 0 {
+            let mut tex = [0.0f32; CHUNK];
+            self.texture.sample_chunk(&gx, &gy, &mut tex);
+            dark = tex;
+            if self.any_in_shadow(&sg, &tg) {
+                for i in 0..CHUNK {
+                    dark[i] = tex[i] * (1.0 - self.shadow(sg[i], tg[i]));
+                }
             }
         }
         for i in 0..CHUNK {
@@ -562,6 +601,29 @@ impl Renderer {
 mod tests {
     use super::*;
     use crate::camera::{CameraParams, TargetParams};
+
+    /// The packed masks against a bit-by-bit loop, over patterns that set each lane alone,
+    /// all lanes, none, and pseudo-random mixes.
+    #[test]
+    fn lane_masks_pack_every_lane() {
+        let mut x = 0x9e37_79b9_7f4a_7c15u64;
+        let mut patterns = vec![0u64, u64::MAX];
+        patterns.extend((0..64).map(|i| 1u64 << i));
+        for _ in 0..200 {
+            x = crate::camera::noise::mix64(x);
+            patterns.push(x);
+        }
+        for p in patterns {
+            let v: [bool; CHUNK] = std::array::from_fn(|i| (p >> i) & 1 != 0);
+            assert_eq!(lane_mask(&v), p, "{p:#x}");
+        }
+        for lo in 0..=CHUNK {
+            for hi in lo..=CHUNK {
+                let want = (lo..hi).fold(0u64, |m, i| m | 1 << i);
+                assert_eq!(lane_span(lo, hi), want, "{lo}..{hi}");
+            }
+        }
+    }
 
     /// Chunks of ground points swept across the shadow's reach, along each axis and the
     /// diagonals: wherever `any_in_shadow` lets the caller skip the shadow, it is zero at
