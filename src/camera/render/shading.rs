@@ -212,22 +212,42 @@ impl Renderer {
                 sg[l] = sg0 + jg[0] * ox[l] + jg[1] * oy[l];
                 tg[l] = tg0 + jg[2] * ox[l] + jg[3] * oy[l];
             }
+            // Each sample is the plate top's cell, the sides' albedo or the shadowed ground;
+            // a block computes only the kinds some of its samples take (a pixel on the top's
+            // edge sees no ground, one on the box's foot no cell).
+            let mut on_top = [false; SAMPLE_LANES];
+            let mut side = [false; SAMPLE_LANES];
+            let (mut any_top, mut any_off) = (false, false);
+            for l in 0..SAMPLE_LANES {
+                on_top[l] = (s[l] >= lo) & (s[l] <= hi) & (t[l] >= lo) & (t[l] <= hi);
+                any_top |= on_top[l];
+                any_off |= !on_top[l];
+            }
+            let mut any_ground = false;
+            if any_off {
+                for l in 0..SAMPLE_LANES {
+                    side[l] = segment_hits_square_lane([s[l], t[l]], [sg[l], tg[l]], lo, hi);
+                    any_ground |= !on_top[l] & !side[l];
+                }
+            }
             // `cell_albedo(floor_i32(s), floor_i32(t))` on the top (s, t are finite there,
             // so the vectorisable floor agrees).
             let mut cell = [0.0f32; SAMPLE_LANES];
-            for l in 0..SAMPLE_LANES {
-                cell[l] = self.cell_albedo(floor_i32_finite(s[l]), floor_i32_finite(t[l]));
+            if any_top {
+                for l in 0..SAMPLE_LANES {
+                    cell[l] = self.cell_albedo(floor_i32_finite(s[l]), floor_i32_finite(t[l]));
+                }
             }
             let mut ground = [0.0f32; SAMPLE_LANES];
-            for l in 0..SAMPLE_LANES {
-                ground[l] = tex * (1.0 - self.shadow(sg[l], tg[l]));
+            if any_ground {
+                for l in 0..SAMPLE_LANES {
+                    ground[l] = tex * (1.0 - self.shadow(sg[l], tg[l]));
+                }
             }
             let mut v = [0.0f32; SAMPLE_LANES];
             for l in 0..SAMPLE_LANES {
-                let on_top = (s[l] >= lo) & (s[l] <= hi) & (t[l] >= lo) & (t[l] <= hi);
-                let side = segment_hits_square_lane([s[l], t[l]], [sg[l], tg[l]], lo, hi);
-                let off = if side { self.side } else { ground[l] };
-                v[l] = if on_top { cell[l] } else { off };
+                let off = if side[l] { self.side } else { ground[l] };
+                v[l] = if on_top[l] { cell[l] } else { off };
             }
             let m = SAMPLE_LANES.min(count - k * SAMPLE_LANES);
             for &x in &v[..m] {
@@ -611,5 +631,134 @@ impl Renderer {
             }
         }
         self.supersample(g, a, b, jr)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::{CameraParams, QuadPose, TargetParams, TargetPose};
+
+    /// [`Renderer::supersample`]'s block loop as it reads without skipping: every sample
+    /// computes its cell, the sides' test and the shadowed ground, and one is selected.
+    /// Also returns the kinds the samples took (bit 0 the top, 1 the sides, 2 the ground).
+    fn supersample_every_kind(
+        r: &Renderer,
+        g: &PoseGeom,
+        a: f32,
+        b: f32,
+        jr: [f32; 4],
+    ) -> (f32, u32) {
+        let n = r.outline.n;
+        let h = &g.top;
+        let gr = &g.ground;
+        let (ns, nt, d) = hom3(h, a, b);
+        let dg = row(gr, 4, a, b);
+        let (id, idg) = (1.0 / d, 1.0 / dg);
+        let (s0, t0) = (ns * id, nt * id);
+        let jt = mul2(
+            [
+                (h[0] - s0 * h[6]) * id,
+                (h[1] - s0 * h[7]) * id,
+                (h[3] - t0 * h[6]) * id,
+                (h[4] - t0 * h[7]) * id,
+            ],
+            jr,
+        );
+        let (sg0, tg0) = (row(gr, 2, a, b) * idg, row(gr, 3, a, b) * idg);
+        let jg = mul2(
+            [
+                (gr[6] - sg0 * gr[12]) * idg,
+                (gr[7] - sg0 * gr[13]) * idg,
+                (gr[9] - tg0 * gr[12]) * idg,
+                (gr[10] - tg0 * gr[13]) * idg,
+            ],
+            jr,
+        );
+        let tex = r
+            .texture
+            .sample(row(gr, 0, a, b) * idg, row(gr, 1, a, b) * idg);
+        let (lo, hi) = (r.plate_lo, r.plate_hi);
+        let step = 1.0 / n as f32;
+        let mut acc = 0.0;
+        let mut kinds = 0;
+        for iy in 0..n {
+            let oy = (iy as f32 + 0.5) * step - 0.5;
+            for ix in 0..n {
+                let ox = (ix as f32 + 0.5) * step - 0.5;
+                let s = s0 + jt[0] * ox + jt[1] * oy;
+                let t = t0 + jt[2] * ox + jt[3] * oy;
+                let sg = sg0 + jg[0] * ox + jg[1] * oy;
+                let tg = tg0 + jg[2] * ox + jg[3] * oy;
+                let cell = r.cell_albedo(floor_i32_finite(s), floor_i32_finite(t));
+                let ground = tex * (1.0 - r.shadow(sg, tg));
+                let on_top = (s >= lo) & (s <= hi) & (t >= lo) & (t <= hi);
+                let side = segment_hits_square_lane([s, t], [sg, tg], lo, hi);
+                let off = if side { r.side } else { ground };
+                acc += if on_top { cell } else { off };
+                kinds |= if on_top {
+                    1
+                } else if side {
+                    2
+                } else {
+                    4
+                };
+            }
+        }
+        (acc * step * step, kinds)
+    }
+
+    /// Every pixel of low views beside and over the landing pad (the top's edge, the box's
+    /// foot, the outline against the ground, both nested tags) for which `supersample`
+    /// takes its affine path: the blocks that skip the kinds no sample takes give the bits
+    /// of the loop that computes them all, and each kind of pixel occurs.
+    #[test]
+    fn skipped_sample_kinds_leave_the_mean() {
+        let cam = CameraParams::default();
+        let target: TargetParams = crate::params::load_embedded("target-landing.toml").unwrap();
+        let r = Renderer::new(&cam, &target, 3).unwrap();
+        // Pixels by the kinds their samples take.
+        let mut seen = [0u32; 8];
+        for (k, (n, e, alt, yaw)) in [
+            (0.5, 0.0, 0.4, 0.0),
+            (0.27, 0.42, 0.4, 0.4),
+            (-0.21, 0.45, 0.36, 0.8),
+            (0.1, -0.05, 0.45, 1.9),
+            // Higher: the top's outline meets the ground directly on its far side.
+            (0.05, 0.02, 1.4, 0.3),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let q = QuadPose::at(nalgebra::Vector3::new(n, e, -alt), [0.02, -0.03, yaw]);
+            let p = TargetPose::at(0.0, 0.0, 0.2 * k as f64);
+            let f = r.setup(&q, &p, k as u64);
+            let g = &f.geoms[0];
+            assert!(g.top_visible && r.rays.is_none());
+            let jr = [1.0, 0.0, 0.0, 1.0];
+            for y in (0..r.height()).step_by(2) {
+                for x in 0..r.width() {
+                    let (a, b) = (x as f32, y as f32);
+                    let (_, _, d) = hom3(&g.top, a, b);
+                    let dg = row(&g.ground, 4, a, b);
+                    // `supersample`'s own guard for its affine path.
+                    let spread = |p: f32, q: f32| 0.5 * (p.abs() + q.abs());
+                    if d <= 100.0 * spread(g.top[6], g.top[7])
+                        || dg <= 100.0 * spread(g.ground[12], g.ground[13])
+                    {
+                        continue;
+                    }
+                    let (want, kinds) = supersample_every_kind(&r, g, a, b, jr);
+                    let got = r.supersample(g, a, b, jr);
+                    assert_eq!(got.to_bits(), want.to_bits(), "pose {k} pixel ({x}, {y})");
+                    seen[kinds as usize] += 1;
+                }
+            }
+        }
+        // Top alone, sides alone, ground alone; top and sides (no ground), sides and
+        // ground (no cell), top and ground (the outline against the ground).
+        for kinds in [1, 2, 4, 3, 6, 5] {
+            assert!(seen[kinds] > 0, "no pixel of kinds {kinds:#b}: {seen:?}");
+        }
     }
 }
