@@ -166,7 +166,8 @@ pub struct Renderer {
     bitmap: TagBitmap,
     /// Where each of the plate's tags (main first) lies on the cell grid.
     placements: Vec<TagPlacement>,
-    /// Albedo of each grid cell (row-major, `total` per row), padded to a power of two. The
+    /// Albedo of each grid cell (row-major, `total` per row), padded with white to a power
+    /// of two (past the grid, so entry `total^2` is white). The
     /// grid is the main bitmap, refined when the plate carries extra tags
     /// ([`TargetParams::grid`]).
     cells: Vec<f32>,
@@ -180,7 +181,6 @@ pub struct Renderer {
     noise_key: u64,
     rays: Option<RayMap>,
     margin: f32,
-    white: f32,
     side: f32,
     sky: f32,
     shadow_strength: f32,
@@ -232,8 +232,10 @@ impl Renderer {
             })
             .collect();
         // Padded to a power of two so the vector loops bound their (in-range) indices with a
-        // mask rather than an integer division per lane; the padding is never read.
-        cells.resize(cells.len().next_power_of_two(), sc.white_albedo as f32);
+        // mask rather than an integer division per lane, with at least one white entry past
+        // the grid: index `total^2` is the albedo outside the tag's grid (a load rather than
+        // a select between two loads, which the vector loops turn into scalar code).
+        cells.resize((cells.len() + 1).next_power_of_two(), sc.white_albedo as f32);
         let mut uniform = Vec::new();
         let ss = params.render.supersample;
         for c in [sc.white_albedo as f32, sc.black_albedo as f32] {
@@ -277,7 +279,6 @@ impl Renderer {
             noise_key: noise::noise_key(seed),
             rays,
             margin,
-            white: sc.white_albedo as f32,
             side: sc.side_albedo as f32,
             sky: sc.sky_albedo as f32,
             shadow_strength: sc.shadow_strength as f32,

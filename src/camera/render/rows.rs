@@ -244,7 +244,6 @@ impl Renderer {
                 // The cell lookup is `cell_albedo`'s, written out as an index loop and a
                 // gather loop: calling it from one loop here made the circle ~6 % slower.
                 let mut idx = [0u32; CHUNK];
-                let mut inside = [false; CHUNK];
                 for i in 0..CHUNK {
                     interior[i] = front[i]
                         & (s[i] - hs[i] > plo)
@@ -255,16 +254,21 @@ impl Renderer {
                     let dt = t[i] - floor_i32_finite(t[i] + 0.5) as f32;
                     flat[i] = interior[i] & (ds.abs() >= hs[i]) & (dt.abs() >= ht[i]);
                     let (ci, cj) = (floor_i32_finite(s[i]), floor_i32_finite(t[i]));
-                    inside[i] = (ci >= 0) & (cj >= 0) & (ci < total) & (cj < total);
-                    idx[i] = if inside[i] {
+                    let inside = (ci >= 0) & (cj >= 0) & (ci < total) & (cj < total);
+                    // Outside the grid: the white padding entry `total^2`.
+                    idx[i] = if inside {
                         (cj * total + ci) as u32
                     } else {
-                        0
+                        (total * total) as u32
                     };
                 }
-                for i in 0..CHUNK {
-                    let c = cells[idx[i] as usize & mask];
-                    val[i] = if inside[i] { c } else { self.white };
+                // Only the flat lanes keep this value (every other lane of `lo..hi` is
+                // resolved below): a chunk with none (the box's sides, the outline) skips
+                // the gather.
+                if lane_mask(&flat) & span != 0 {
+                    for i in 0..CHUNK {
+                        val[i] = cells[idx[i] as usize & mask];
+                    }
                 }
             }
             // The lanes of `lo..hi` that the vector loops above did not resolve (one bit
@@ -464,10 +468,13 @@ impl Renderer {
                 }
             }
         }
+        // Values, not fields, in the selects (a select between two loads compiles to a load
+        // through a selected address, lane by lane).
+        let (sky, side_albedo) = (self.sky, self.side);
         for i in 0..CHUNK {
-            let ground = if seen[i] { dark[i] } else { self.sky };
+            let ground = if seen[i] { dark[i] } else { sky };
             let side = off_top[i] & inside[i];
-            let v = if far[i] { ground } else { self.side };
+            let v = if far[i] { ground } else { side_albedo };
             let take = (far[i] | side) & ((outer >> i) & 1 != 0);
             val[i] = if take { v } else { val[i] };
             done[i] = take;
@@ -536,7 +543,7 @@ impl Renderer {
             let start = (x0i + i as i32) & !(CHUNK as i32 - 1);
             *sh = (lo_i < (start + CHUNK as i32).min(wi)) & (hi_i > start);
         }
-        let shadow = shade[..n].iter().any(|&v| v);
+        let shadow = lane_mask(&shade) & lane_span(0, n) != 0;
         let mut a = [0.0f32; CHUNK];
         let mut b = [0.0f32; CHUNK];
         match &self.rays {
@@ -555,6 +562,9 @@ impl Renderer {
                 }
             }
         }
+        // A value, not a field, in the select of the sum (a select between two loads
+        // compiles to a load through a selected address, lane by lane).
+        let sky = self.sky;
         let mut acc = [0.0f32; CHUNK];
         for g in &f.geoms[..f.n] {
             if g.underground {
@@ -588,7 +598,7 @@ impl Renderer {
                 }
             }
             for i in 0..CHUNK {
-                acc[i] += if inv[i] > 0.0 { tex[i] } else { self.sky };
+                acc[i] += if inv[i] > 0.0 { tex[i] } else { sky };
             }
         }
         for i in 0..CHUNK {

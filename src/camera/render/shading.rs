@@ -53,18 +53,18 @@ pub(super) fn uniform_mean(c: f32, n: u32) -> f32 {
 impl Renderer {
     /// Albedo of tag cell `(i, j)`, white outside the tag's grid. A masked read and a select
     /// rather than a branch, so that the lane loops that call it vectorise (`cells` has a
-    /// power-of-two length: the masked index is always in bounds).
+    /// power-of-two length: the masked index is always in bounds; outside the grid it reads
+    /// the white entry `total^2` of the padding).
     #[inline(always)]
     pub(super) fn cell_albedo(&self, i: i32, j: i32) -> f32 {
         let total = self.total;
         let inside = (i >= 0) & (j >= 0) & (i < total) & (j < total);
-        let idx = if inside { (j * total + i) as u32 } else { 0 };
-        let c = self.cells[idx as usize & (self.cells.len() - 1)];
-        if inside {
-            c
+        let idx = if inside {
+            (j * total + i) as u32
         } else {
-            self.white
-        }
+            (total * total) as u32
+        };
+        self.cells[idx as usize & (self.cells.len() - 1)]
     }
 
     /// Ground without the robot's shadow (pixels far from the robot).
@@ -198,6 +198,9 @@ impl Renderer {
             .texture
             .sample(row(gr, 0, a, b) * idg, row(gr, 1, a, b) * idg);
         let (lo, hi) = (self.plate_lo, self.plate_hi);
+        // A value, not a field, in the select below (a select between two loads compiles to
+        // a load through a selected address, lane by lane).
+        let side_albedo = self.side;
         let count = (n * n) as usize;
         let mut acc = 0.0;
         for (k, [ox, oy]) in self.outline.blocks.iter().enumerate() {
@@ -246,7 +249,7 @@ impl Renderer {
             }
             let mut v = [0.0f32; SAMPLE_LANES];
             for l in 0..SAMPLE_LANES {
-                let off = if side[l] { self.side } else { ground[l] };
+                let off = if side[l] { side_albedo } else { ground[l] };
                 v[l] = if on_top[l] { cell[l] } else { off };
             }
             let m = SAMPLE_LANES.min(count - k * SAMPLE_LANES);
