@@ -24,7 +24,8 @@
 //!   same bits the sampling loop gives.
 //! * **Silhouette** (the plate's outline, the box's sides, the shadow's contact line):
 //!   `supersample x supersample` point samples per pixel, only for pixels within 0.75 px of
-//!   the box's projected outline.
+//!   the box's projected outline; a block of samples looks up cells, tests the sides and
+//!   shades the ground only if one of its samples takes that kind.
 //! * **Ground**: one bilinear texture sample per pixel (the texture is smooth at the texel
 //!   scale, so it needs no area filter).
 //! * **Motion blur**: the quadrotor and the robot move at constant velocity and rates over the
@@ -235,7 +236,10 @@ impl Renderer {
         // mask rather than an integer division per lane, with at least one white entry past
         // the grid: index `total^2` is the albedo outside the tag's grid (a load rather than
         // a select between two loads, which the vector loops turn into scalar code).
-        cells.resize((cells.len() + 1).next_power_of_two(), sc.white_albedo as f32);
+        cells.resize(
+            (cells.len() + 1).next_power_of_two(),
+            sc.white_albedo as f32,
+        );
         let mut uniform = Vec::new();
         let ss = params.render.supersample;
         for c in [sc.white_albedo as f32, sc.black_albedo as f32] {
