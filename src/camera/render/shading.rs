@@ -50,6 +50,19 @@ pub(super) fn uniform_mean(c: f32, n: u32) -> f32 {
     acc * step * step
 }
 
+/// A pixel's plate-top `(s0, t0)` and ground `(sg0, tg0)` coordinates at its centre, their
+/// Jacobians over its footprint (row-major 2 x 2), and the ground texture at the centre
+/// ([`Renderer::centre_planes`]).
+pub(super) struct CentrePlanes {
+    s0: f32,
+    t0: f32,
+    jt: [f32; 4],
+    sg0: f32,
+    tg0: f32,
+    jg: [f32; 4],
+    tex: f32,
+}
+
 impl Renderer {
     /// Albedo of tag cell `(i, j)`, white outside the tag's grid. A masked read and a select
     /// rather than a branch, so that the lane loops that call it vectorise (`cells` has a
@@ -145,6 +158,54 @@ impl Renderer {
             .sample(row(gr, 0, a, b) * inv, row(gr, 1, a, b) * inv);
         tex * (1.0 - self.shadow(s, t))
     }
+    /// The plate-top coordinates and the ground coordinates at the pixel centre `(a, b)`
+    /// (the top's [`hom3`] `(ns, nt, d)` and the ground's denominator `dg`, already
+    /// computed by the caller), their Jacobians over the pixel's footprint `jr`, and the
+    /// ground texture read at the centre.
+    #[inline(always)]
+    pub(super) fn centre_planes(
+        &self,
+        g: &PoseGeom,
+        a: f32,
+        b: f32,
+        jr: [f32; 4],
+        (ns, nt, d): (f32, f32, f32),
+        dg: f32,
+    ) -> CentrePlanes {
+        let (h, gr) = (&g.top, &g.ground);
+        let (id, idg) = (1.0 / d, 1.0 / dg);
+        let (s0, t0) = (ns * id, nt * id);
+        let jt = mul2(
+            [
+                (h[0] - s0 * h[6]) * id,
+                (h[1] - s0 * h[7]) * id,
+                (h[3] - t0 * h[6]) * id,
+                (h[4] - t0 * h[7]) * id,
+            ],
+            jr,
+        );
+        let (sg0, tg0) = (row(gr, 2, a, b) * idg, row(gr, 3, a, b) * idg);
+        let jg = mul2(
+            [
+                (gr[6] - sg0 * gr[12]) * idg,
+                (gr[7] - sg0 * gr[13]) * idg,
+                (gr[9] - tg0 * gr[12]) * idg,
+                (gr[10] - tg0 * gr[13]) * idg,
+            ],
+            jr,
+        );
+        CentrePlanes {
+            s0,
+            t0,
+            jt,
+            sg0,
+            tg0,
+            jg,
+            tex: self
+                .texture
+                .sample(row(gr, 0, a, b) * idg, row(gr, 1, a, b) * idg),
+        }
+    }
 
     /// Mean of the `n x n` point samples of [`Renderer::outline`] over the pixel footprint
     /// `(a, b) + jr [-1/2, 1/2]^2`.
@@ -173,30 +234,15 @@ impl Renderer {
         if d <= 100.0 * spread(h[6], h[7]) || dg <= 100.0 * spread(gr[12], gr[13]) {
             return self.supersample_exact(g, a, b, jr, n);
         }
-        let (id, idg) = (1.0 / d, 1.0 / dg);
-        let (s0, t0) = (ns * id, nt * id);
-        let jt = mul2(
-            [
-                (h[0] - s0 * h[6]) * id,
-                (h[1] - s0 * h[7]) * id,
-                (h[3] - t0 * h[6]) * id,
-                (h[4] - t0 * h[7]) * id,
-            ],
-            jr,
-        );
-        let (sg0, tg0) = (row(gr, 2, a, b) * idg, row(gr, 3, a, b) * idg);
-        let jg = mul2(
-            [
-                (gr[6] - sg0 * gr[12]) * idg,
-                (gr[7] - sg0 * gr[13]) * idg,
-                (gr[9] - tg0 * gr[12]) * idg,
-                (gr[10] - tg0 * gr[13]) * idg,
-            ],
-            jr,
-        );
-        let tex = self
-            .texture
-            .sample(row(gr, 0, a, b) * idg, row(gr, 1, a, b) * idg);
+        let CentrePlanes {
+            s0,
+            t0,
+            jt,
+            sg0,
+            tg0,
+            jg,
+            tex,
+        } = self.centre_planes(g, a, b, jr, (ns, nt, d), dg);
         let (lo, hi) = (self.plate_lo, self.plate_hi);
         // A value, not a field, in the select below (a select between two loads compiles to
         // a load through a selected address, lane by lane).
@@ -657,30 +703,15 @@ mod tests {
         let gr = &g.ground;
         let (ns, nt, d) = hom3(h, a, b);
         let dg = row(gr, 4, a, b);
-        let (id, idg) = (1.0 / d, 1.0 / dg);
-        let (s0, t0) = (ns * id, nt * id);
-        let jt = mul2(
-            [
-                (h[0] - s0 * h[6]) * id,
-                (h[1] - s0 * h[7]) * id,
-                (h[3] - t0 * h[6]) * id,
-                (h[4] - t0 * h[7]) * id,
-            ],
-            jr,
-        );
-        let (sg0, tg0) = (row(gr, 2, a, b) * idg, row(gr, 3, a, b) * idg);
-        let jg = mul2(
-            [
-                (gr[6] - sg0 * gr[12]) * idg,
-                (gr[7] - sg0 * gr[13]) * idg,
-                (gr[9] - tg0 * gr[12]) * idg,
-                (gr[10] - tg0 * gr[13]) * idg,
-            ],
-            jr,
-        );
-        let tex = r
-            .texture
-            .sample(row(gr, 0, a, b) * idg, row(gr, 1, a, b) * idg);
+        let CentrePlanes {
+            s0,
+            t0,
+            jt,
+            sg0,
+            tg0,
+            jg,
+            tex,
+        } = r.centre_planes(g, a, b, jr, (ns, nt, d), dg);
         let (lo, hi) = (r.plate_lo, r.plate_hi);
         let step = 1.0 / n as f32;
         let mut acc = 0.0;
