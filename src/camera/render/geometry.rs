@@ -85,6 +85,20 @@ pub(super) fn row(h: &[f32], i: usize, a: f32, b: f32) -> f32 {
     h[3 * i] * a + h[3 * i + 1] * b + h[3 * i + 2]
 }
 
+/// Jacobian in the pixel `(a, b)`, row-major, of the plane point `(s, t) = (row_k / row_w,
+/// row_{k+1} / row_w)` with `w = k + 2`, at that point and `inv = 1 / row_w`: the plate top's
+/// homography has `k = 0`, the ground map's plane coordinates `k = 2`.
+#[inline(always)]
+pub(super) fn plane_jacobian(h: &[f32], k: usize, s: f32, t: f32, inv: f32) -> [f32; 4] {
+    let (u, v, w) = (3 * k, 3 * k + 3, 3 * k + 6);
+    [
+        (h[u] - s * h[w]) * inv,
+        (h[u + 1] - s * h[w + 1]) * inv,
+        (h[v] - t * h[w]) * inv,
+        (h[v + 1] - t * h[w + 1]) * inv,
+    ]
+}
+
 /// 2x2 product `j1 * j2`, row-major.
 #[inline(always)]
 pub(super) fn mul2(j1: [f32; 4], j2: [f32; 4]) -> [f32; 4] {

@@ -2,7 +2,7 @@
 //! vectorises (ground, plate interior), the remaining pixels near the robot by
 //! [`Renderer::shade`]; AVX2 and portable builds of the same code.
 
-use super::geometry::{hom3, mul2, row, FrameSetup, PoseGeom};
+use super::geometry::{hom3, mul2, plane_jacobian, row, FrameSetup, PoseGeom};
 use super::Renderer;
 use crate::camera::texture::{floor_i32, floor_i32_finite, CHUNK};
 
@@ -443,12 +443,7 @@ impl Renderer {
             sg[i] = s;
             tg[i] = t;
             let j = mul2(
-                [
-                    (gr[6] - s * gr[12]) * inv,
-                    (gr[7] - s * gr[13]) * inv,
-                    (gr[9] - t * gr[12]) * inv,
-                    (gr[10] - t * gr[13]) * inv,
-                ],
+                plane_jacobian(gr, 2, s, t, inv),
                 [r[0][i], r[1][i], r[2][i], r[3][i]],
             );
             let hs = 0.5 * (j[0].abs() + j[1].abs());

@@ -1,7 +1,9 @@
 //! Per-pixel shading near the robot: exact-area coverage of the tag's cell edges, the
 //! supersampled silhouette (plate outline, sides, contact shadow) and the ground.
 
-use super::geometry::{hom3, mul2, row, segment_hits_square, segment_hits_square_lane, PoseGeom};
+use super::geometry::{
+    hom3, mul2, plane_jacobian, row, segment_hits_square, segment_hits_square_lane, PoseGeom,
+};
 use super::{Renderer, FINE_SUPERSAMPLE};
 use crate::camera::coverage;
 use crate::camera::params::Antialias;
@@ -175,25 +177,9 @@ impl Renderer {
         let (h, gr) = (&g.top, &g.ground);
         let (id, idg) = (1.0 / d, 1.0 / dg);
         let (s0, t0) = (ns * id, nt * id);
-        let jt = mul2(
-            [
-                (h[0] - s0 * h[6]) * id,
-                (h[1] - s0 * h[7]) * id,
-                (h[3] - t0 * h[6]) * id,
-                (h[4] - t0 * h[7]) * id,
-            ],
-            jr,
-        );
+        let jt = mul2(plane_jacobian(h, 0, s0, t0, id), jr);
         let (sg0, tg0) = (row(gr, 2, a, b) * idg, row(gr, 3, a, b) * idg);
-        let jg = mul2(
-            [
-                (gr[6] - sg0 * gr[12]) * idg,
-                (gr[7] - sg0 * gr[13]) * idg,
-                (gr[9] - tg0 * gr[12]) * idg,
-                (gr[10] - tg0 * gr[13]) * idg,
-            ],
-            jr,
-        );
+        let jg = mul2(plane_jacobian(gr, 2, sg0, tg0, idg), jr);
         CentrePlanes {
             s0,
             t0,
@@ -630,14 +616,7 @@ impl Renderer {
             if d > 0.0 {
                 let inv = 1.0 / d;
                 let (s, t) = (ns * inv, nt * inv);
-                let h = &g.top;
-                let jh = [
-                    (h[0] - s * h[6]) * inv,
-                    (h[1] - s * h[7]) * inv,
-                    (h[3] - t * h[6]) * inv,
-                    (h[4] - t * h[7]) * inv,
-                ];
-                let j = mul2(jh, jr);
+                let j = mul2(plane_jacobian(&g.top, 0, s, t, inv), jr);
                 let hs = 0.5 * (j[0].abs() + j[1].abs());
                 let ht = 0.5 * (j[2].abs() + j[3].abs());
                 if s - hs > lo && s + hs < hi && t - ht > lo && t + ht < hi {
@@ -663,15 +642,7 @@ impl Renderer {
             if den > 0.0 {
                 let inv = 1.0 / den;
                 let (s, t) = (row(gr, 2, a, b) * inv, row(gr, 3, a, b) * inv);
-                let j = mul2(
-                    [
-                        (gr[6] - s * gr[12]) * inv,
-                        (gr[7] - s * gr[13]) * inv,
-                        (gr[9] - t * gr[12]) * inv,
-                        (gr[10] - t * gr[13]) * inv,
-                    ],
-                    jr,
-                );
+                let j = mul2(plane_jacobian(gr, 2, s, t, inv), jr);
                 let hs = 0.5 * (j[0].abs() + j[1].abs());
                 let ht = 0.5 * (j[2].abs() + j[3].abs());
                 if s - hs > lo && s + hs < hi && t - ht > lo && t + ht < hi {
