@@ -32,9 +32,11 @@ pub(super) fn json_schema(title: &str, fields: &[(&str, Field)]) -> String {
 }
 
 /// The JSON text of `fields` into `out` (appended), without intermediate strings: numbers
-/// in Rust's shortest round-trip form, `null` for a non-finite one.
+/// in the shortest form that reads back to the same `f64` (Ryu, as serde_json writes them:
+/// a run writes tens of thousands of these, and `{:?}` takes several times as long), `null`
+/// for a non-finite one.
 pub(super) fn json_message_into(out: &mut Vec<u8>, fields: &[(&str, Field)]) {
-    use std::io::Write;
+    let mut num = ryu::Buffer::new();
     out.push(b'{');
     for (i, (k, v)) in fields.iter().enumerate() {
         if i > 0 {
@@ -43,12 +45,14 @@ pub(super) fn json_message_into(out: &mut Vec<u8>, fields: &[(&str, Field)]) {
         out.push(b'"');
         out.extend_from_slice(k.as_bytes());
         out.extend_from_slice(b"\":");
-        // Writing into a Vec cannot fail.
-        let _ = match v {
-            Field::Num(x) if x.is_finite() => write!(out, "{x:?}"),
-            Field::Num(_) => out.write_all(b"null"),
-            Field::Bool(b) => write!(out, "{b}"),
-        };
+        match *v {
+            Field::Num(x) if x.is_finite() => {
+                out.extend_from_slice(num.format_finite(x).as_bytes())
+            }
+            Field::Num(_) => out.extend_from_slice(b"null"),
+            Field::Bool(true) => out.extend_from_slice(b"true"),
+            Field::Bool(false) => out.extend_from_slice(b"false"),
+        }
     }
     out.push(b'}');
 }
@@ -190,6 +194,30 @@ mod tests {
         assert_eq!(m["p_x_m"], 1.5);
         assert!(m["nan_m"].is_null(), "NaN is null, not an invalid token");
         assert_eq!(m["ok"], true);
+        // Every finite value reads back to the same bits (tiny, huge, negative zero,
+        // subnormal, the largest).
+        for x in [
+            0.1,
+            -0.0,
+            1e-7,
+            1e15,
+            1e21,
+            -123.456e-300,
+            f64::MIN_POSITIVE / 8.0,
+            f64::MAX,
+            std::f64::consts::PI,
+        ] {
+            let mut text = Vec::new();
+            json_message_into(&mut text, &[("x", Field::Num(x))]);
+            let m: serde_json::Value = serde_json::from_slice(&text).unwrap();
+            let back = m["x"].as_f64().unwrap();
+            assert_eq!(
+                back.to_bits(),
+                x.to_bits(),
+                "{x:e}: {}",
+                String::from_utf8_lossy(&text)
+            );
+        }
         let s: serde_json::Value = serde_json::from_str(&json_schema("T", &f)).unwrap();
         let props = s["properties"].as_object().unwrap();
         assert_eq!(props.len(), 3);
