@@ -39,10 +39,19 @@ enum Job {
     Metadata(::mcap::records::Metadata),
 }
 
-/// Messages the writer thread may be behind by. A 10 s run has ~10 messages per IMU sample
-/// (120 Hz) and ~5 per camera frame: 4096 is a few seconds of run time, so the encoding side
-/// rides out a slow chunk (compression, a disk flush) without waiting.
-const WRITE_QUEUE: usize = 4096;
+/// Batches the writer thread may be behind by. A run has ~10 messages per IMU sample (120
+/// Hz) and ~5 per camera frame: 64 batches of [`BATCH_JOBS`] are a few seconds of run time,
+/// so the encoding side rides out a slow chunk (compression, a disk flush) without waiting.
+const WRITE_QUEUE: usize = 64;
+
+/// Jobs handed to the writer thread at a time. One hand-off per message woke the writer for
+/// each of them (a run's tens of thousands of messages cost more in context switches than
+/// in writing); a batch wakes it once.
+const BATCH_JOBS: usize = 64;
+
+/// Message bytes that send a batch early (camera frames are hundreds of kB each), so the
+/// queue holds at most [`WRITE_QUEUE`] times this much.
+const BATCH_BYTES: usize = 1 << 20;
 
 /// Message buffers handed back by the writer thread for reuse, at most.
 const RECYCLED_BUFFERS: usize = 1024;
@@ -63,8 +72,13 @@ struct JsonTopic {
 /// encoding only; a slow disk blocks the run rather than filling memory. The writer thread
 /// hands the small message buffers back, so the steady state allocates none.
 pub struct McapRun {
-    tx: Option<crossbeam_channel::Sender<Job>>,
+    tx: Option<crossbeam_channel::Sender<Vec<Job>>>,
     recycled: crossbeam_channel::Receiver<Vec<u8>>,
+    /// Emptied batches handed back by the writer thread.
+    recycled_batches: crossbeam_channel::Receiver<Vec<Job>>,
+    /// The jobs not yet handed to the writer thread, and their message bytes.
+    batch: Vec<Job>,
+    batch_bytes: usize,
     thread: Option<std::thread::JoinHandle<Result<(), VizError>>>,
     path: PathBuf,
     /// The file being written, renamed to `path` by a successful [`McapRun::finish`].
@@ -86,8 +100,9 @@ pub struct McapRun {
 /// run never blocks on it) and reports that error.
 fn writer_loop(
     mut w: ::mcap::Writer<BufWriter<File>>,
-    rx: crossbeam_channel::Receiver<Job>,
+    rx: crossbeam_channel::Receiver<Vec<Job>>,
     recycle: crossbeam_channel::Sender<Vec<u8>>,
+    recycle_batch: crossbeam_channel::Sender<Vec<Job>>,
     path: PathBuf,
 ) -> Result<(), VizError> {
     let e = |source| VizError::Mcap {
@@ -95,59 +110,70 @@ fn writer_loop(
         source,
     };
     let mut first: Option<VizError> = None;
-    for job in rx {
-        if first.is_some() {
-            continue;
-        }
-        let r = match job {
-            Job::Schema {
-                id,
-                name,
-                encoding,
-                data,
-            } => w
-                .add_schema_with_id(id, &name, &encoding, &data)
-                .map(|_| ()),
-            Job::Channel {
-                id,
-                schema_id,
-                topic,
-                encoding,
-                metadata,
-            } => w
-                .add_channel_with_id(id, schema_id, &topic, &encoding, &metadata)
-                .map(|_| ()),
-            Job::Message {
-                channel,
-                sequence,
-                t_ns,
-                data,
-            } => {
-                let r = w.write_to_known_channel(
-                    &::mcap::records::MessageHeader {
-                        channel_id: channel,
-                        sequence,
-                        log_time: t_ns,
-                        publish_time: t_ns,
-                    },
-                    &data,
-                );
-                if data.capacity() <= RECYCLE_MAX_BYTES {
-                    // A full pool (the encoding side is not asking) frees the buffer.
-                    let _ = recycle.try_send(data);
+    for mut batch in rx {
+        for job in batch.drain(..) {
+            if first.is_none() {
+                if let Err(err) = write_job(&mut w, job, &recycle) {
+                    first = Some(e(err));
                 }
-                r
             }
-            Job::Metadata(m) => w.write_metadata(&m),
-        };
-        if let Err(err) = r {
-            first = Some(e(err));
         }
+        // A full pool (the encoding side is not asking) frees the batch.
+        let _ = recycle_batch.try_send(batch);
     }
     if let Some(err) = first {
         return Err(err);
     }
     w.finish().map(|_| ()).map_err(e)
+}
+
+/// One job of [`writer_loop`]; a message's buffer goes back to the encoding side.
+fn write_job(
+    w: &mut ::mcap::Writer<BufWriter<File>>,
+    job: Job,
+    recycle: &crossbeam_channel::Sender<Vec<u8>>,
+) -> Result<(), ::mcap::McapError> {
+    match job {
+        Job::Schema {
+            id,
+            name,
+            encoding,
+            data,
+        } => w
+            .add_schema_with_id(id, &name, &encoding, &data)
+            .map(|_| ()),
+        Job::Channel {
+            id,
+            schema_id,
+            topic,
+            encoding,
+            metadata,
+        } => w
+            .add_channel_with_id(id, schema_id, &topic, &encoding, &metadata)
+            .map(|_| ()),
+        Job::Message {
+            channel,
+            sequence,
+            t_ns,
+            data,
+        } => {
+            let r = w.write_to_known_channel(
+                &::mcap::records::MessageHeader {
+                    channel_id: channel,
+                    sequence,
+                    log_time: t_ns,
+                    publish_time: t_ns,
+                },
+                &data,
+            );
+            if data.capacity() <= RECYCLE_MAX_BYTES {
+                // A full pool (the encoding side is not asking) frees the buffer.
+                let _ = recycle.try_send(data);
+            }
+            r
+        }
+        Job::Metadata(m) => w.write_metadata(&m),
+    }
 }
 
 impl McapRun {
@@ -194,10 +220,11 @@ impl McapRun {
             })?;
         let (tx, rx) = crossbeam_channel::bounded(WRITE_QUEUE);
         let (recycle, recycled) = crossbeam_channel::bounded(RECYCLED_BUFFERS);
+        let (recycle_batch, recycled_batches) = crossbeam_channel::bounded(WRITE_QUEUE + 1);
         let p = path.to_path_buf();
         let thread = std::thread::Builder::new()
             .name("mcap-writer".into())
-            .spawn(move || writer_loop(w, rx, recycle, p))
+            .spawn(move || writer_loop(w, rx, recycle, recycle_batch, p))
             .map_err(|source| VizError::Io {
                 path: path.to_path_buf(),
                 source,
@@ -205,6 +232,9 @@ impl McapRun {
         Ok(Self {
             tx: Some(tx),
             recycled,
+            recycled_batches,
+            batch: Vec::with_capacity(BATCH_JOBS),
+            batch_bytes: 0,
             thread: Some(thread),
             path: path.to_path_buf(),
             tmp,
@@ -231,13 +261,36 @@ impl McapRun {
         }
     }
 
+    /// Queues `job` for the writer thread; the batch goes when it is full.
     fn send(&mut self, job: Job) -> Result<(), VizError> {
+        if let Job::Message { data, .. } = &job {
+            self.batch_bytes += data.len();
+        }
+        self.batch.push(job);
+        if self.batch.len() >= BATCH_JOBS || self.batch_bytes >= BATCH_BYTES {
+            self.flush()
+        } else {
+            Ok(())
+        }
+    }
+
+    /// Hands the queued jobs to the writer thread.
+    fn flush(&mut self) -> Result<(), VizError> {
+        if self.batch.is_empty() {
+            return Ok(());
+        }
+        let empty = self
+            .recycled_batches
+            .try_recv()
+            .unwrap_or_else(|_| Vec::with_capacity(BATCH_JOBS));
+        let batch = std::mem::replace(&mut self.batch, empty);
+        self.batch_bytes = 0;
         let gone = || VizError::Io {
             path: self.path.clone(),
             source: std::io::Error::other("the MCAP writer thread stopped"),
         };
         match &self.tx {
-            Some(tx) => tx.send(job).map_err(|_| gone()),
+            Some(tx) => tx.send(batch).map_err(|_| gone()),
             None => Err(gone()),
         }
     }
@@ -476,6 +529,8 @@ impl McapRun {
 
     /// Writes the index and closes the file; reports the first error of the run.
     pub fn finish(mut self) -> Result<PathBuf, VizError> {
+        let flushed = self.flush();
+        self.keep(flushed);
         self.tx = None;
         let written = match self.thread.take().map(|t| t.join()) {
             Some(Ok(r)) => r,
