@@ -36,6 +36,10 @@ use std::time::{Duration, Instant};
 /// bytes, so the queue holds 0.5 MB: about 5 s of sim time at the default rates).
 pub const QUEUE_RECORDS: usize = 1024;
 
+/// Records handed to the encoder at a time: one hand-off per log row woke the encoder
+/// thread at the IMU rate; a batch wakes it once.
+const EVENT_BATCH: usize = 32;
+
 /// Pixel buffers (the detector's views) in flight to the encoder at most: 32 full 640x480
 /// frames are 10 MB; ROI windows are a few kB each.
 pub const PIXEL_BUFFERS: usize = 32;
@@ -479,7 +483,11 @@ type EncoderEnd = (Result<PathBuf, VizError>, u64, u64, u64);
 /// Writes a simulation as it runs ([`crate::sim::Sim::run_observed`]; `record --mcap` tees
 /// it with the recorder). Call [`SimMcap::finish`] after the run.
 pub struct SimMcap {
-    tx: Option<Sender<Event>>,
+    tx: Option<Sender<Vec<Event>>>,
+    /// The records not yet handed to the encoder.
+    pending: Vec<Event>,
+    /// Emptied batches handed back by the encoder.
+    recycled_batches: Receiver<Vec<Event>>,
     thread: Option<std::thread::JoinHandle<EncoderEnd>>,
     path: PathBuf,
     frames: FrameOptions,
@@ -509,8 +517,10 @@ impl SimMcap {
     /// Starts the encoder thread on `run`, writing the frames as `frames` says.
     pub fn with_frames(mut run: McapRun, frames: FrameOptions) -> Result<Self, VizError> {
         let path = run.path().to_path_buf();
-        let (tx, rx) = crossbeam_channel::bounded::<Event>(QUEUE_RECORDS);
+        let (tx, rx) = crossbeam_channel::bounded::<Vec<Event>>(QUEUE_RECORDS / EVENT_BATCH);
         let (recycle, recycled) = crossbeam_channel::bounded(PIXEL_BUFFERS);
+        let (recycle_batch, recycled_batches) =
+            crossbeam_channel::bounded(QUEUE_RECORDS / EVENT_BATCH + 1);
         let view = match frames.mode {
             FrameMode::Detector => {
                 "detector: the pixels the detector read (its ROI window, or the whole frame \
@@ -563,8 +573,12 @@ impl SimMcap {
         let thread = std::thread::Builder::new()
             .name("mcap-encoder".into())
             .spawn(move || {
-                for ev in rx {
-                    enc.apply(ev);
+                for mut batch in rx {
+                    for ev in batch.drain(..) {
+                        enc.apply(ev);
+                    }
+                    // The sim may have gone (its pool is full): then the batch is freed.
+                    let _ = recycle_batch.try_send(batch);
                 }
                 let (frames, full, overlays) = (enc.frames, enc.full_frames, enc.overlays);
                 (enc.run.finish(), frames, full, overlays)
@@ -575,6 +589,8 @@ impl SimMcap {
             })?;
         Ok(Self {
             tx: Some(tx),
+            pending: Vec::with_capacity(EVENT_BATCH),
+            recycled_batches,
             thread: Some(thread),
             path,
             frames,
@@ -599,6 +615,8 @@ impl SimMcap {
             self.buffers += 1;
             return Some(Vec::new());
         }
+        // Buffers queued here come back only once the encoder has them.
+        self.flush();
         let t0 = Instant::now();
         let b = self.recycled.recv();
         self.queue_wait += t0.elapsed();
@@ -608,21 +626,39 @@ impl SimMcap {
         b.ok()
     }
 
-    /// Queues `ev`; waits (and counts the wait) while the queue is full.
+    /// Queues `ev`; the batch goes to the encoder when it is full.
     fn send(&mut self, ev: Event) {
+        self.pending.push(ev);
+        if self.pending.len() >= EVENT_BATCH {
+            self.flush();
+        }
+    }
+
+    /// Hands the queued records to the encoder; waits (and counts the wait) while its queue
+    /// is full.
+    fn flush(&mut self) {
+        if self.pending.is_empty() {
+            return;
+        }
         let Some(tx) = &self.tx else {
+            self.pending.clear();
             return;
         };
-        let ev = match tx.try_send(ev) {
+        let empty = self
+            .recycled_batches
+            .try_recv()
+            .unwrap_or_else(|_| Vec::with_capacity(EVENT_BATCH));
+        let batch = std::mem::replace(&mut self.pending, empty);
+        let batch = match tx.try_send(batch) {
             Ok(()) => return,
-            Err(TrySendError::Full(ev)) => ev,
+            Err(TrySendError::Full(b)) => b,
             Err(TrySendError::Disconnected(_)) => {
                 self.lost = true;
                 return;
             }
         };
         let t0 = Instant::now();
-        if tx.send(ev).is_err() {
+        if tx.send(batch).is_err() {
             self.lost = true;
         }
         self.queue_wait += t0.elapsed();
@@ -631,6 +667,7 @@ impl SimMcap {
     /// Waits for the encoder to write everything and close the file; reports the first error
     /// of the run.
     pub fn finish(mut self) -> Result<McapWritten, VizError> {
+        self.flush();
         self.tx = None;
         let t0 = Instant::now();
         let joined = self.thread.take().map(|t| t.join());
@@ -661,6 +698,7 @@ impl SimMcap {
 impl Drop for SimMcap {
     fn drop(&mut self) {
         // Closing the queue lets the encoder finish the file; wait so it is complete.
+        self.flush();
         self.tx = None;
         if let Some(t) = self.thread.take() {
             let _ = t.join();
