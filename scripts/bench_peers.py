@@ -7,6 +7,8 @@
   bench_peers.py detect REPEATS IMAGE...      pupil-apriltags on the same PNG files that
                                               `tagloop detect` times, with tagloop's shipped
                                               AprilTag settings
+  bench_peers.py detect-threads N REPEATS IMAGE...
+                                              the same with the library's `nthreads` = N
 
 Each prints one JSON object: per-frame times in milliseconds (p50, p99) and frames per second.
 Only the library call is timed (not image decoding or Python set-up).
@@ -92,13 +94,13 @@ def render(width, height, frames):
     }
 
 
-def detect(repeats, paths):
+def detect(repeats, paths, nthreads=1):
     import pupil_apriltags
     from PIL import Image
 
     det = pupil_apriltags.Detector(
         families="tag36h11",
-        nthreads=1,
+        nthreads=nthreads,
         quad_decimate=2.0,
         quad_sigma=0.0,
         refine_edges=1,
@@ -106,19 +108,22 @@ def detect(repeats, paths):
     )
     images = [np.ascontiguousarray(np.asarray(Image.open(q).convert("L"))) for q in paths]
     det.detect(images[0])  # untimed warm-up
-    ms, found = [], 0
+    ms, found, tags_found = [], 0, 0
     for _ in range(repeats):
         for img in images:
             t0 = time.perf_counter()
             tags = det.detect(img)
             ms.append((time.perf_counter() - t0) * 1e3)
             found += bool(tags)
+            tags_found += len(tags)
     return {
         "peer": "pupil-apriltags",
         "version": __import__("importlib.metadata").metadata.version("pupil-apriltags"),
         "images": len(images),
         "calls": len(ms),
         "detected": found,
+        "tags_per_image": tags_found / max(len(ms), 1),
+        "nthreads": nthreads,
         "fps": len(ms) / (sum(ms) / 1e3),
         "ms_per_frame": percentiles(ms),
     }
@@ -129,6 +134,8 @@ def main():
         out = render(int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4]))
     elif len(sys.argv) >= 4 and sys.argv[1] == "detect":
         out = detect(int(sys.argv[2]), sys.argv[3:])
+    elif len(sys.argv) >= 5 and sys.argv[1] == "detect-threads":
+        out = detect(int(sys.argv[3]), sys.argv[4:], nthreads=int(sys.argv[2]))
     else:
         sys.exit(__doc__)
     print(json.dumps(out))

@@ -4,7 +4,7 @@
 # (pybullet's TinyRenderer, pupil-apriltags) in the same run from a venv it creates
 # (.venv-bench, PyPI), and writes the tables with the command of every figure.
 #
-#   scripts/benchmarks.sh            # about 4 minutes on 2 cores, once the binary is built
+#   scripts/benchmarks.sh            # about 10 minutes on 2 cores, once the binary is built
 #
 # Environment: CARGO_TARGET_DIR (where the release binary is built), TAGLOOP_BENCH_VENV (the
 # peers' venv, default .venv-bench), TAGLOOP_BENCH_OUT (default BENCHMARKS.md). Run it on an
@@ -42,6 +42,14 @@ run() {
   printf 'tagloop %s\n' "$*" >"$work/$id.cmd"
   "$bin" "$@" >"$work/$id.out"
 }
+# timed ID CMD...: `run`, and the process's wall time (start-up included) in ID.wall.
+timed() {
+  local id=$1 t0 t1
+  t0=$(date +%s.%N)
+  run "$@"
+  t1=$(date +%s.%N)
+  awk -v a="$t0" -v b="$t1" 'BEGIN { printf "%.3f\n", b - a }' >"$work/$id.wall"
+}
 # peer ID ARGS...: the peers' script in the venv.
 peer() {
   local id=$1
@@ -75,6 +83,11 @@ run render_1280 bench render --resolution 1280x960 --frames 200 --json
 run render_640_t1 bench render --resolution 640x480 --frames 500 --threads 1 --json
 run render_640_moving bench render --resolution 640x480 --frames 500 --moving --json
 peer peer_render render 640 480 100
+# The landing pad from 0.1 m above the plate, beside it (3 runs each).
+for k in 1 2 3; do
+  run "render_pad_$k" bench render --scenario land-moving --altitude 0.4 --json
+  run "render_pad_t1_$k" bench render --scenario land-moving --altitude 0.4 --threads 1 --json
+done
 
 # Detection: the bench's synthetic sequence, then the same rendered PNGs for tagloop and
 # pupil-apriltags (20 poses at 2.5-3.5 m, tag 45-65 px).
@@ -95,6 +108,15 @@ run detect_files detect --json "${frames[@]}" "${frames[@]}" "${frames[@]}"
 printf 'tagloop detect --json FRAMES x 3\n' >"$work/detect_files.cmd"
 peer peer_detect detect 3 "${frames[@]}"
 printf 'scripts/bench_peers.py detect 3 FRAMES\n' >"$work/peer_detect.cmd"
+# The three photos the tests use, 10 passes, one and two threads, both libraries.
+nasa=(tests/data/apriltag-nasa/*.jpg)
+for n in 1 2; do
+  passes=()
+  for _ in $(seq 10); do passes+=("${nasa[@]}"); done
+  run "nasa_t$n" detect --json --threads "$n" "${passes[@]}"
+  printf 'tagloop detect --json --threads %s tests/data/apriltag-nasa/*.jpg (x10)\n' "$n" >"$work/nasa_t$n.cmd"
+  peer "peer_nasa_t$n" detect-threads "$n" 10 "${nasa[@]}"
+done
 
 # Detector-to-controller latency through the threaded pipeline.
 run latency bench latency --roi --frames 330 --repeat 3 --json --out "$work/latency" --force
@@ -103,6 +125,7 @@ run latency_sample bench latency --source datasets/sample --roi --repeat 3 --jso
 # Closed loop: real-time factor (3 runs) and each embedded scenario once.
 for k in 1 2 3; do
   run "sim_circle_$k" sim --scenario circle --no-video --json --out "$work/sim-circle" --force
+  run "sim_land_moving_$k" sim --scenario land-moving --no-video --json --out "$work/sim-land-moving" --force
 done
 for s in circle hover line figure8 stop-and-go altitude-step lost gust gyro-bias; do
   run "scenario_$s" sim --scenario "$s" --no-video --json --out "$work/scenario-$s" --force
@@ -113,8 +136,15 @@ run land_moving sim --scenario land-moving --runs 10 --no-video --json --out "$w
 
 # Batches, recorded sequences, MCAP.
 run mc mc circle --runs 20 --out "$work/mc" --json
+for k in 1 2 3; do
+  timed "mc100_$k" mc circle --runs 100 --out "$work/mc100" --force --json
+done
 run eval eval datasets/sample --json --out "$work/eval" --force
 run mcap bench mcap --runs 3 --json
+for k in 1 2 3; do
+  run "mcap_$k" bench mcap --json
+  run "latency_$k" bench latency --roi --json --out "$work/latency-$k" --force
+done
 
 echo "\"$(cut -d' ' -f1-3 /proc/loadavg)\"" >"$work/load_end.json"
 "$venv/bin/python" scripts/bench_report.py "$work" >"$out.tmp"

@@ -5,13 +5,46 @@ use clap::Parser;
 
 mod cli;
 
+/// Exit status of a command whose standard output was closed under it (`tagloop ... | head`):
+/// 128 + SIGPIPE, what a shell reports for a tool the signal ended.
+const BROKEN_PIPE_EXIT: u8 = 141;
+
+/// Whether a panic is `println!` finding its reader gone.
+fn is_broken_pipe(info: &std::panic::PanicHookInfo<'_>) -> bool {
+    let msg = info
+        .payload()
+        .downcast_ref::<String>()
+        .map(String::as_str)
+        .or_else(|| info.payload().downcast_ref::<&str>().copied());
+    msg.is_some_and(|m| m.starts_with("failed printing to stdout") && m.contains("Broken pipe"))
+}
+
 fn main() -> std::process::ExitCode {
+    // Rust ignores SIGPIPE, so a closed pipe makes `println!` panic; a reader that stops
+    // early is not an error of the command: it ends quietly, as other tools do. (SIGPIPE stays
+    // ignored: a MAVLink TCP peer that goes away is an error to report, not a signal.)
+    let default_hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        if !is_broken_pipe(info) {
+            default_hook(info);
+        }
+    }));
     let args = cli::Cli::parse();
-    match cli::run(args) {
-        Ok(code) => code,
-        Err(e) => {
+    match std::panic::catch_unwind(|| cli::run(args)) {
+        Ok(Ok(code)) => code,
+        Ok(Err(e)) => {
             eprintln!("error: {}", cli::error_message(&e));
             std::process::ExitCode::from(1)
+        }
+        Err(panic) => {
+            let broken = panic
+                .downcast_ref::<String>()
+                .is_some_and(|m| m.starts_with("failed printing to stdout"));
+            if broken {
+                std::process::ExitCode::from(BROKEN_PIPE_EXIT)
+            } else {
+                std::panic::resume_unwind(panic)
+            }
         }
     }
 }
