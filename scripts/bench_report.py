@@ -136,6 +136,19 @@ p("`--moving` gives the quadrotor a velocity and body rates, so motion blur inte
 p("instants per frame. In a closed-loop run the renderer draws only the detector's search")
 p("window while it tracks, a small fraction of these full frames.")
 p("")
+p("The landing pad seen from 0.1 m above the plate, beside it (the box's side, its contact")
+p("shadow and the ground fill the frame), median of 3 runs:")
+p("")
+p("| command | resolution | threads | frames/s (3 runs) | exposure samples per frame |")
+p("|---|---|---|---|---|")
+for i in ("render_pad", "render_pad_t1"):
+    rs = [one(f"{i}_{k}") for k in (1, 2, 3)]
+    fps = sorted(r["fps"] for r in rs)
+    p(
+        f"| `{cmd(i + '_1')}` | {rs[0]['width']}x{rs[0]['height']} | {rs[0]['threads']} | "
+        f"**{f(fps[1])}** ({', '.join(f(x) for x in fps)}) | {rs[0]['mean_exposure_samples']:.1f} |"
+    )
+p("")
 
 # ---- detect
 p("## Detection")
@@ -164,6 +177,35 @@ p(
     f"| `{cmd('peer_detect')}` (pupil-apriltags {pdet['version']}) | {pdet['ms_per_frame']['p50']:.2f} | "
     f"{pdet['detected']} of {pdet['calls']} |"
 )
+p("")
+
+# The NASA photos: per-image times of the 10 passes (tagloop's `time_us`, pupil's own timer).
+nasa = {}
+for n in (1, 2):
+    d = [x for x in lines(f"nasa_t{n}") if "time_us" in x]
+    nasa[n] = (
+        statistics.median(x["time_us"] for x in d) / 1e3,
+        sum(len(x["detections"]) for x in d) / max(len(d), 1),
+        one(f"peer_nasa_t{n}"),
+    )
+p("The three photos of `tests/data/apriltag-nasa` (799x533, 9-12 tags each), the median of")
+p("the per-image times over 10 passes:")
+p("")
+p("| library | 1 thread ms | 2 threads ms | tags per photo |")
+p("|---|---|---|---|")
+p(
+    f"| tagloop (AprilTag 3.4.5), `{cmd('nasa_t1').replace('--threads 1', '--threads N')}` | "
+    f"{nasa[1][0]:.2f} | {nasa[2][0]:.2f} | {nasa[1][1]:.1f} |"
+)
+pn = nasa[1][2]
+p(
+    f"| pupil-apriltags {pn['version']}, `scripts/bench_peers.py detect-threads N 10 PHOTOS` | "
+    f"{pn['ms_per_frame']['p50']:.2f} | {nasa[2][2]['ms_per_frame']['p50']:.2f} | {pn['tags_per_image']:.1f} |"
+)
+p("")
+p("pupil-apriltags bundles an older AprilTag, which finds fewer tags in these photos (each")
+p("decoded tag costs time). On a 2-vCPU machine AprilTag's own worker pool costs more than it")
+p("saves, so the shipped `nthreads = 1` is the faster setting.")
 p("")
 
 # ---- latency
@@ -281,6 +323,56 @@ p(
     f"CPU {mp['plain_cpu_median_s']:.2f} / {mp['mcap_cpu_median_s']:.2f} s; file "
     f"{mp['mcap_bytes'] / 1e6:.1f} MB ({mp['frames']} view) |"
 )
+p("")
+# ---- speed targets
+p("## Speed targets")
+p("")
+p("Each command three times in this run (median first, then every run); the target is met")
+p("when the median is (frames/s, real-time factor, wall time) or every run is (ratios).")
+p("")
+p("| what | command | this run | target | met |")
+p("|---|---|---|---|---|")
+pad = sorted(one(f"render_pad_{k}")["fps"] for k in (1, 2, 3))
+p(
+    f"| landing pad at 0.4 m, frames/s | `{cmd('render_pad_1')}` | {f(pad[1])} ({', '.join(f(x) for x in pad)}) | "
+    f">= 1500 | {'yes' if pad[1] >= 1500 else 'no'} |"
+)
+for name, i, target in (("land-moving", "sim_land_moving", 60), ("circle", "sim_circle", 100)):
+    r = sorted(one(f"{i}_{k}")["real_time_factor"] for k in (1, 2, 3))
+    p(
+        f"| `{name}` sim, real-time factor | `{cmd(i + '_1')}` | {r[1]:.1f}x ({', '.join('%.1f' % x for x in r)}) | "
+        f">= {target}x | {'yes' if r[1] >= target else 'no'} |"
+    )
+walls = []
+for k in (1, 2, 3):
+    with open(os.path.join(W, f"mc100_{k}.wall")) as fh:
+        walls.append(float(fh.read()))
+ws = sorted(walls)
+p(
+    f"| `mc circle`, 100 runs of 30 s, process wall s | `{cmd('mc100_1')}` | {ws[1]:.1f} ({', '.join('%.1f' % x for x in ws)}) | "
+    f"< 30 | {'yes' if ws[1] < 30 else 'no'} |"
+)
+mr = [one(f"mcap_{k}")["ratio"] for k in (1, 2, 3)]
+p(
+    f"| `--mcap` over plain, wall ratio | `{cmd('mcap_1')}` | {statistics.median(mr):.2f} ({', '.join('%.2f' % x for x in mr)}) | "
+    f"<= 1.20 every run | {'yes' if max(mr) <= 1.2 else 'no'} |"
+)
+lr = []
+for k in (1, 2, 3):
+    e = one(f"latency_{k}")["e2e_us"]
+    lr.append(e["p99"] / e["p50"])
+p(
+    f"| latency e2e p99 / p50 | `{cmd('latency_1')}` | {statistics.median(lr):.2f} ({', '.join('%.2f' % x for x in lr)}) | "
+    f"<= 1.5 every run | {'yes' if max(lr) <= 1.5 else 'no'} |"
+)
+p(
+    f"| AprilTag on the NASA photos, 2 threads, ms | (the table above) | {nasa[2][0]:.2f} | "
+    f"<= pupil-apriltags {nasa[2][2]['ms_per_frame']['p50']:.2f} | "
+    f"{'yes' if nasa[2][0] <= nasa[2][2]['ms_per_frame']['p50'] else 'no'} |"
+)
+p("")
+p("The landing envelope (800 landings in wind, about 40 minutes) is in")
+p("[docs/landing.md](docs/landing.md) with its command.")
 p("")
 p("Not in this file: the criterion micro-benchmarks in `benches/` (`cargo bench --bench NAME`:")
 p("dynamics, render, detect, estimate, pipeline, dataset decode) and the detector accuracy sweep")
