@@ -296,3 +296,46 @@ fn full_mode_frames_are_the_frames_the_sim_renders() {
     assert!(images(&roi_only, tagloop::viz::sim::FULL_FRAME_TOPIC).is_empty());
     assert!(channel_metadata(&roi_only)["/camera/image"]["tagloop.view"].starts_with("full"));
 }
+
+/// The sim tracks each frame on a worker thread when it can (the MCAP writer does not want
+/// whole frames) and on its own thread inside a rayon pool (`mc`, sweeps): the file is the
+/// same, byte for byte, in both frame modes. A frame's callbacks come when it is due on the
+/// sim thread either way, so the messages are in the same order.
+#[test]
+fn the_file_does_not_depend_on_the_frame_worker() {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, frames) in [
+        ("detector", every_frame()),
+        (
+            "full",
+            FrameOptions {
+                mode: FrameMode::Full,
+                ..FrameOptions::default()
+            },
+        ),
+    ] {
+        let (threaded, serial) = (
+            dir.path().join(format!("{name}-worker.mcap")),
+            dir.path().join(format!("{name}-serial.mcap")),
+        );
+        let (a, _) = run(&threaded, frames, None);
+        // On a pool's thread the sim tracks every frame itself.
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let (b, _) = pool.install(|| run(&serial, frames, None));
+        assert_eq!(format!("{:?}", a.log), format!("{:?}", b.log), "{name}");
+        let (x, y) = (
+            std::fs::read(&threaded).unwrap(),
+            std::fs::read(&serial).unwrap(),
+        );
+        assert!(x.len() > 100_000, "{name}: {} bytes", x.len());
+        assert!(
+            x == y,
+            "{name}: the files differ ({} and {} bytes)",
+            x.len(),
+            y.len()
+        );
+    }
+}
