@@ -188,6 +188,8 @@ pub struct Renderer {
     shadow_radius_cells: f32,
     /// The outline's supersampling grid ([`Renderer::supersample`]).
     outline: shading::SampleGrid,
+    /// `1 + xn^2` per image column for the vignetting ([`Renderer::vignetting_columns`]).
+    vignette_cols: Vec<f32>,
     /// Use the AVX2 row loop when the CPU has it.
     simd: bool,
     /// Resolve the lanes near the robot in the row loops' vector paths; when false, every
@@ -291,6 +293,7 @@ impl Renderer {
                 super::params::Antialias::None => 1,
                 _ => params.render.supersample,
             }),
+            vignette_cols: Self::vignetting_columns(&cam),
             simd: true,
             fast: true,
             uniform,

@@ -532,13 +532,19 @@ impl Renderer {
     ) {
         let w = self.width() as usize;
         // In `i32` (columns are far below 2^31), which the vector units compare natively.
-        let mut shade = [false; CHUNK];
         let (x0i, wi, lo_i, hi_i) = (x0 as i32, w as i32, x_lo as i32, x_hi as i32);
-        for (i, sh) in shade.iter_mut().enumerate() {
-            let start = (x0i + i as i32) & !(CHUNK as i32 - 1);
-            *sh = (lo_i < (start + CHUNK as i32).min(wi)) & (hi_i > start);
-        }
-        let shadow = lane_mask(&shade) & lane_span(0, n) != 0;
+        let overlaps = |start: i32| (lo_i < (start + CHUNK as i32).min(wi)) & (hi_i > start);
+        let (shade, shadow) = if x0 % CHUNK == 0 {
+            // A full-frame chunk (every full render's, most of a window's): one decision.
+            let sh = overlaps(x0i);
+            ([sh; CHUNK], sh)
+        } else {
+            let mut shade = [false; CHUNK];
+            for (i, sh) in shade.iter_mut().enumerate() {
+                *sh = overlaps((x0i + i as i32) & !(CHUNK as i32 - 1));
+            }
+            (shade, lane_mask(&shade) & lane_span(0, n) != 0)
+        };
         let mut a = [0.0f32; CHUNK];
         let mut b = [0.0f32; CHUNK];
         match &self.rays {

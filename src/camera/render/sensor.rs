@@ -56,6 +56,21 @@ impl Renderer {
         }
     }
 
+    /// `1 + xn^2` per image column `x` (`xn = (x - cx) / fx`, written as the full frame's
+    /// `(chunk start - cx) + offset in the chunk`, so that a window rounds as the full render
+    /// does), padded by a chunk of columns past the image so that any chunk's slice exists.
+    pub(super) fn vignetting_columns(cam: &crate::camera::Camera) -> Vec<f32> {
+        let (ifx, cx) = (1.0 / cam.k.fx as f32, cam.k.cx as f32);
+        // In `i32` (image columns are far below 2^24, so every conversion is exact).
+        (0..(cam.k.width as usize + CHUNK) as i32)
+            .map(|x| {
+                let xf = (x & !(CHUNK as i32 - 1)) as f32 - cx + (x & (CHUNK as i32 - 1)) as f32;
+                let xn = xf * ifx;
+                1.0 + xn * xn
+            })
+            .collect()
+    }
+
     /// Exposure, vignetting, noise and quantisation for up to `CHUNK` pixels from `(x0, y)`.
     #[inline(always)]
     pub(super) fn sensor_chunk(
@@ -69,22 +84,16 @@ impl Renderer {
         let k = &self.cam.k;
         let mut m = [0.0f32; CHUNK];
         if s.vignetting > 0.0 {
-            let (ifx, cx) = (1.0 / k.fx as f32, k.cx as f32);
             let yn = (y as f32 - k.cy as f32) / k.fy as f32;
             let yn2 = yn * yn;
-            // `(chunk start - cx) + offset in the chunk`, with the full frame's chunks, so that
-            // a window rounds as the full render does.
-            // In `i32` (image columns are far below 2^24, so every conversion is exact and the
-            // same value as from `usize`): AVX2 converts 32-bit integers to floats natively.
-            let mut xf = [0.0f32; CHUNK];
-            let x0i = x0 as i32;
-            for (i, v) in xf.iter_mut().enumerate() {
-                let x = x0i + i as i32;
-                *v = (x & !(CHUNK as i32 - 1)) as f32 - cx + (x & (CHUNK as i32 - 1)) as f32;
-            }
+            // `1 + xn^2` of the chunk's columns (`vignetting_columns`): the sum
+            // `1 + xn^2 + yn^2` is evaluated left to right, so its first addition does not
+            // depend on the row.
+            let col: &[f32; CHUNK] = self.vignette_cols[x0..x0 + CHUNK]
+                .try_into()
+                .expect("the column table is padded by a chunk");
             for i in 0..CHUNK {
-                let xn = xf[i] * ifx;
-                let c2 = 1.0 / (1.0 + xn * xn + yn2);
+                let c2 = 1.0 / (col[i] + yn2);
                 m[i] = albedo[i] * s.scale * (1.0 - s.vignetting * (1.0 - c2 * c2));
             }
         } else {

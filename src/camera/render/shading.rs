@@ -284,9 +284,17 @@ impl Renderer {
                 let off = if side[l] { side_albedo } else { ground[l] };
                 v[l] = if on_top[l] { cell[l] } else { off };
             }
+            // In sample order; a whole block as a fixed-length loop (unrolled, no per-sample
+            // bound test), the padded last block up to its count.
             let m = SAMPLE_LANES.min(count - k * SAMPLE_LANES);
-            for &x in &v[..m] {
-                acc += x;
+            if m == SAMPLE_LANES {
+                for &x in &v {
+                    acc += x;
+                }
+            } else {
+                for &x in &v[..m] {
+                    acc += x;
+                }
             }
         }
         let step = 1.0 / n as f32;
