@@ -108,9 +108,7 @@ impl Renderer {
                 *h = noise::pixel_hash(s.key, base.wrapping_add(i as u32));
             }
             let mut z = [0.0f32; CHUNK];
-            for i in 0..CHUNK {
-                z[i] = self.gauss.draw(hash[i]);
-            }
+            self.gauss.draw_chunk(self.simd, &hash, &mut z);
             for i in 0..CHUNK {
                 let var = s.read_var + s.shot_per_dn * m[i].max(0.0);
                 m[i] += z[i] * var.sqrt();
