@@ -7,7 +7,6 @@
 //! - [`render`]: the renderer and the per-frame ground truth ([`FrameTruth`]).
 
 mod coverage;
-mod gather;
 pub mod model;
 mod noise;
 pub mod params;

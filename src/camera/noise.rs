@@ -62,26 +62,9 @@ impl GaussianTable {
     }
 
     /// The draw for a 32-bit hash (its top bits select the entry).
-    #[cfg(test)]
     #[inline(always)]
     pub fn draw(&self, hash: u32) -> f32 {
         self.table[(hash >> (32 - TABLE_BITS)) as usize]
-    }
-
-    /// [`GaussianTable::draw`] for each of `hash`; AVX2 gathers when `avx2` (set only on a
-    /// CPU that has it).
-    #[inline(always)]
-    pub(crate) fn draw_chunk<const N: usize>(
-        &self,
-        avx2: bool,
-        hash: &[u32; N],
-        out: &mut [f32; N],
-    ) {
-        let mut idx = [0u32; N];
-        for i in 0..N {
-            idx[i] = hash[i] >> (32 - TABLE_BITS);
-        }
-        super::gather::gather_f32(avx2, &self.table[..], &idx, out);
     }
 }
 

@@ -171,8 +171,6 @@ impl GroundTexture {
             fy[i] = y - iy as f32;
             idx[i] = ((iy & MASK) * TILE as i32 + (ix & MASK)) as u32;
         }
-        // A plain loop rather than an AVX2 gather: the tile is megabytes, and on the machines
-        // measured a gather that misses the cache was no faster than the lane-by-lane loads.
         let quads = &self.quads[..TILE * TILE];
         let mut q = [0u32; CHUNK];
         for i in 0..CHUNK {

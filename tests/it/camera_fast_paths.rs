@@ -2,8 +2,7 @@
 //! per-lane fallback, cell-edge lanes in blocks) against the reference path, which resolves
 //! every pixel near the robot with the scalar per-pixel shading: bit for bit, on the landing
 //! pad (both nested tags) from 3 m down to a few centimetres above the plate, tilted, yawed,
-//! moving (motion blur), with and without noise, lens distortion and each antialiasing mode;
-//! the portable (non-AVX2) build, whose table lookups are plain loads, too.
+//! moving (motion blur), with and without noise, lens distortion and each antialiasing mode.
 
 use tagloop::camera::{Antialias, CameraParams, QuadPose, Renderer, TargetParams, TargetPose};
 use tagloop::params;
@@ -68,9 +67,6 @@ fn landing_pad_fast_paths_equal_the_reference() {
         let cam = camera(320, 240, aa, distort, noise);
         let fast = Renderer::new(&cam, &t, 4).unwrap();
         let reference = Renderer::new(&cam, &t, 4).unwrap().reference();
-        // The portable build: its table lookups are plain loads where the AVX2 build
-        // gathers (tag cells on the plate and at cell edges, the noise's table).
-        let portable = Renderer::new(&cam, &t, 4).unwrap().portable();
         for (k, &h) in HEIGHTS_M.iter().enumerate() {
             let k = k as f64;
             let q = QuadPose::at(
@@ -80,14 +76,6 @@ fn landing_pad_fast_paths_equal_the_reference() {
             let p = TargetPose::at(0.002 * k, -0.003, 0.21 * k);
             let what = format!("{aa:?} distort {distort} noise {noise} h {h}");
             same(&fast, &reference, &q, &p, k as u64, &what);
-            same(
-                &portable,
-                &reference,
-                &q,
-                &p,
-                k as u64,
-                &format!("{what} portable"),
-            );
             // Motion blur: several instants, each with its own homographies.
             let q = q.moving(nalgebra::Vector3::new(0.8, -0.5, 0.3), [0.4, -0.3, 0.6]);
             let p = TargetPose {
@@ -95,16 +83,14 @@ fn landing_pad_fast_paths_equal_the_reference() {
                 turn_rate_rad_s: 0.2,
                 ..p
             };
-            for (r, name) in [(&fast, "fast"), (&portable, "portable")] {
-                same(
-                    r,
-                    &reference,
-                    &q,
-                    &p,
-                    k as u64 + 100,
-                    &format!("{what} moving, {name}"),
-                );
-            }
+            same(
+                &fast,
+                &reference,
+                &q,
+                &p,
+                k as u64 + 100,
+                &format!("{what} moving"),
+            );
         }
     }
 }

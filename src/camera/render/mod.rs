@@ -50,11 +50,7 @@
 //!   outline's supersampled pixels go through the scalar per-pixel shading.
 //!   [`Renderer::reference`] sends every pixel near the robot through the scalar per-pixel
 //!   shading instead, and tests pin the two together bit for bit.
-//!   In the AVX2 build the lane loops' lookups of tag cells (plate interior, cell edges,
-//!   outline samples) and of the noise's inverse CDF are gathers (`camera/gather.rs`); the
-//!   portable build reads the same entries with plain loads.
-//! - `sensor.rs`: exposure, vignetting (its `1 + xn^2` per column built once), noise and
-//!   quantisation.
+//! - `sensor.rs`: exposure, vignetting, noise and quantisation.
 //! - `truth.rs`: the analytic ground truth of a frame.
 
 mod geometry;
@@ -194,7 +190,7 @@ pub struct Renderer {
     outline: shading::SampleGrid,
     /// `1 + xn^2` per image column for the vignetting ([`Renderer::vignetting_columns`]).
     vignette_cols: Vec<f32>,
-    /// Use the AVX2 row loop and gathers (set when the CPU has AVX2).
+    /// Use the AVX2 row loop when the CPU has it.
     simd: bool,
     /// Resolve the lanes near the robot in the row loops' vector paths; when false, every
     /// such pixel takes the scalar per-pixel shading ([`Renderer::reference`]).
@@ -298,7 +294,7 @@ impl Renderer {
                 _ => params.render.supersample,
             }),
             vignette_cols: Self::vignetting_columns(&cam),
-            simd: super::gather::cpu_has_avx2(),
+            simd: true,
             fast: true,
             uniform,
         })

@@ -4,7 +4,6 @@
 
 use super::geometry::{hom3, mul2, plane_jacobian, row, FrameSetup, PoseGeom};
 use super::Renderer;
-use crate::camera::gather::gather_f32;
 use crate::camera::texture::{floor_i32, floor_i32_finite, CHUNK};
 
 /// `0.0, 1.0, ..., CHUNK - 1` (pixel offsets within a chunk, without integer-to-float
@@ -197,6 +196,7 @@ impl Renderer {
         let (plo, phi) = (self.plate_lo, self.plate_hi);
         let total = self.total;
         let cells = &self.cells[..];
+        let mask = cells.len() - 1;
         // Lanes `lo..hi` (one bit each).
         let span = lane_span(lo, hi);
         let mut acc = [0.0f32; CHUNK];
@@ -266,7 +266,9 @@ impl Renderer {
                 // resolved below): a chunk with none (the box's sides, the outline) skips
                 // the gather.
                 if lane_mask(&flat) & span != 0 {
-                    gather_f32(self.simd, cells, &idx, &mut val);
+                    for i in 0..CHUNK {
+                        val[i] = cells[idx[i] as usize & mask];
+                    }
                 }
             }
             // The lanes of `lo..hi` that the vector loops above did not resolve (one bit

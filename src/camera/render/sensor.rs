@@ -108,7 +108,9 @@ impl Renderer {
                 *h = noise::pixel_hash(s.key, base.wrapping_add(i as u32));
             }
             let mut z = [0.0f32; CHUNK];
-            self.gauss.draw_chunk(self.simd, &hash, &mut z);
+            for i in 0..CHUNK {
+                z[i] = self.gauss.draw(hash[i]);
+            }
             for i in 0..CHUNK {
                 let var = s.read_var + s.shot_per_dn * m[i].max(0.0);
                 m[i] += z[i] * var.sqrt();

@@ -6,7 +6,6 @@ use super::geometry::{
 };
 use super::{Renderer, FINE_SUPERSAMPLE};
 use crate::camera::coverage;
-use crate::camera::gather::gather_f32;
 use crate::camera::params::Antialias;
 use crate::camera::texture::{floor_i32, floor_i32_finite, CHUNK};
 
@@ -73,20 +72,14 @@ impl Renderer {
     /// the white entry `total^2` of the padding).
     #[inline(always)]
     pub(super) fn cell_albedo(&self, i: i32, j: i32) -> f32 {
-        self.cells[self.cell_index(i, j) as usize & (self.cells.len() - 1)]
-    }
-
-    /// The entry of `cells` that [`Renderer::cell_albedo`] reads for cell `(i, j)` (before
-    /// its mask), for the lane loops that gather a block of cells at once.
-    #[inline(always)]
-    pub(super) fn cell_index(&self, i: i32, j: i32) -> u32 {
         let total = self.total;
         let inside = (i >= 0) & (j >= 0) & (i < total) & (j < total);
-        if inside {
+        let idx = if inside {
             (j * total + i) as u32
         } else {
             (total * total) as u32
-        }
+        };
+        self.cells[idx as usize & (self.cells.len() - 1)]
     }
 
     /// Ground without the robot's shadow (pixels far from the robot).
@@ -276,11 +269,9 @@ impl Renderer {
             // so the vectorisable floor agrees).
             let mut cell = [0.0f32; SAMPLE_LANES];
             if any_top {
-                let mut idx = [0u32; SAMPLE_LANES];
                 for l in 0..SAMPLE_LANES {
-                    idx[l] = self.cell_index(floor_i32_finite(s[l]), floor_i32_finite(t[l]));
+                    cell[l] = self.cell_albedo(floor_i32_finite(s[l]), floor_i32_finite(t[l]));
                 }
-                gather_f32(self.simd, &self.cells, &idx, &mut cell);
             }
             let mut ground = [0.0f32; SAMPLE_LANES];
             if any_ground {
@@ -479,7 +470,6 @@ impl Renderer {
             let mut dt = [0.0f32; EDGE_LANES];
             // Cells (vi - 1, vj - 1), (vi, vj - 1), (vi - 1, vj), (vi, vj) around the vertex.
             let mut c = [[0.0f32; EDGE_LANES]; 4];
-            let mut ci = [[0u32; EDGE_LANES]; 4];
             for k in 0..EDGE_LANES {
                 // The plate interior is finite and small, so the vectorisable floor agrees
                 // with `floor_i32`.
@@ -487,13 +477,10 @@ impl Renderer {
                 let vj = floor_i32_finite(bt[k] + 0.5);
                 ds[k] = bs[k] - vi as f32;
                 dt[k] = bt[k] - vj as f32;
-                ci[0][k] = self.cell_index(vi - 1, vj - 1);
-                ci[1][k] = self.cell_index(vi, vj - 1);
-                ci[2][k] = self.cell_index(vi - 1, vj);
-                ci[3][k] = self.cell_index(vi, vj);
-            }
-            for (cc, ii) in c.iter_mut().zip(&ci) {
-                gather_f32(self.simd, &self.cells, ii, cc);
+                c[0][k] = self.cell_albedo(vi - 1, vj - 1);
+                c[1][k] = self.cell_albedo(vi, vj - 1);
+                c[2][k] = self.cell_albedo(vi - 1, vj);
+                c[3][k] = self.cell_albedo(vi, vj);
             }
             let mut fs = [0.0f32; EDGE_LANES];
             let mut ft = [0.0f32; EDGE_LANES];
@@ -606,18 +593,12 @@ impl Renderer {
                     let oy = (iy as f32 + 0.5) * step - 0.5;
                     for ix in 0..n {
                         let ox = (ix as f32 + 0.5) * step - 0.5;
-                        let mut idx = [0u32; EDGE_LANES];
                         for k in 0..EDGE_LANES {
                             let ss = bs[k] + bj[0][k] * ox + bj[1][k] * oy;
                             let tt = bt[k] + bj[2][k] * ox + bj[3][k] * oy;
                             // The samples lie on the plate (finite, small): the vectorisable
                             // floor agrees with `floor_i32`.
-                            idx[k] = self.cell_index(floor_i32_finite(ss), floor_i32_finite(tt));
-                        }
-                        let mut cell = [0.0f32; EDGE_LANES];
-                        gather_f32(self.simd, &self.cells, &idx, &mut cell);
-                        for k in 0..EDGE_LANES {
-                            acc[k] += cell[k];
+                            acc[k] += self.cell_albedo(floor_i32_finite(ss), floor_i32_finite(tt));
                         }
                     }
                 }
