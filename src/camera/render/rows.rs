@@ -534,7 +534,7 @@ impl Renderer {
         // In `i32` (columns are far below 2^31), which the vector units compare natively.
         let (x0i, wi, lo_i, hi_i) = (x0 as i32, w as i32, x_lo as i32, x_hi as i32);
         let overlaps = |start: i32| (lo_i < (start + CHUNK as i32).min(wi)) & (hi_i > start);
-        let (shade, shadow) = if x0 % CHUNK == 0 {
+        let (shade, shadow) = if x0.is_multiple_of(CHUNK) {
             // A full-frame chunk (every full render's, most of a window's): one decision.
             let sh = overlaps(x0i);
             ([sh; CHUNK], sh)
