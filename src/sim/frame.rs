@@ -18,7 +18,8 @@
 
 use super::threaded::{self, StageExec, StageJob};
 use super::{
-    output, quad_pose, target_pose, ChainError, DetectorView, FrameScene, SimObserver, VisionSlot,
+    output, quad_pose, target_pose, ChainError, DetectorView, FrameScene, NoObserver, SimObserver,
+    VisionSlot,
 };
 use crate::camera::{FrameTruth, QuadPose, Renderer, TargetPose};
 use crate::chain::{self, FrameReport, FrameResult};
@@ -56,42 +57,11 @@ pub(super) struct FrameInput {
     pub whole: bool,
 }
 
-/// Which pixels the detector read, in the [`Vision`] buffers: what the frame's observer
-/// callbacks show ([`super::Sim::notify_frame`]).
-#[derive(Debug, Clone, Copy)]
-pub(super) enum Seen {
-    /// The whole frame, rendered for the detector: [`SimObserver::frame`] and the full view.
-    Whole,
-    /// The ROI window only.
-    Window(detect::Roi),
-    /// The whole frame, rendered after the window search missed: the full view.
-    Fallback,
-}
-
-/// A tracked frame's observer callbacks ([`SimObserver::frame`], `detector_view`,
-/// `detection`), held from the capture until the frame is due on the sim thread (its result
-/// arrives or the next frame is captured), where the serial run and the frame worker's
-/// alike deliver them: an observer sees the same calls in the same order either way.
-#[derive(Debug, Clone)]
-pub(super) struct FrameNotice {
-    pub t_s: f64,
-    pub roi: Option<detect::Roi>,
-    /// The filter's predicted measurement at the capture.
-    pub predicted: Option<[f64; 4]>,
-    pub truth: FrameTruth,
-    pub found: Option<Detection>,
-    pub seen: Seen,
-    /// When the frame's result reaches the filter, s.
-    pub arrival_s: f64,
-}
-
 /// What [`render_and_detect`] made of a frame.
 #[derive(Debug, Clone)]
 pub(super) struct FrameOutput {
     pub truth: FrameTruth,
     pub found: Option<Detection>,
-    /// What the detector read.
-    pub seen: Seen,
     /// Wall time of the frame's renders (window and any full-frame fallback), us.
     pub render_us: f64,
     /// Wall time of its detector calls, us.
@@ -131,6 +101,7 @@ pub(super) fn render_and_detect(
     f: &FrameInput,
     exec: &mut Option<Box<dyn StageExec>>,
     detect_done_s: &mut f64,
+    obs: &mut dyn SimObserver,
     rendered: &mut dyn FnMut(),
 ) -> Result<FrameOutput, ChainError> {
     let t = f.t_s;
@@ -142,6 +113,8 @@ pub(super) fn render_and_detect(
     let Some(win) = window else {
         let (truth, render_us) = render_full(renderer, &mut v.image, f)?;
         rendered();
+        obs.frame(t, &v.image, &truth);
+        obs.detector_view(t, &DetectorView::Full(&v.image));
         let t0 = Instant::now();
         let (tracker, image) = (&mut v.tracker, &v.image);
         let (found, done_s) = threaded::exec_stage(
@@ -156,7 +129,6 @@ pub(super) fn render_and_detect(
         return Ok(FrameOutput {
             truth,
             found,
-            seen: Seen::Whole,
             render_us,
             detect_us,
         });
@@ -190,10 +162,15 @@ pub(super) fn render_and_detect(
     *detect_done_s = done_s;
     let outcome = outcome?;
     let mut detect_us = t0.elapsed().as_secs_f64() * 1e6;
-    let (found, seen) = match outcome {
-        WindowOutcome::Done(found) => (found, Seen::Window(win)),
+    let found = match outcome {
+        WindowOutcome::Done(found) => {
+            let pixels = &v.window;
+            obs.detector_view(t, &DetectorView::Window { roi: win, pixels });
+            found
+        }
         WindowOutcome::NeedFullFrame => {
             render_us += render_full(renderer, &mut v.image, f)?.1;
+            obs.detector_view(t, &DetectorView::Full(&v.image));
             let t1 = Instant::now();
             let (tracker, image) = (&mut v.tracker, &v.image);
             let (found, done_s) = threaded::exec_stage(
@@ -205,13 +182,12 @@ pub(super) fn render_and_detect(
             *detect_done_s = done_s;
             let found = found?;
             detect_us += t1.elapsed().as_secs_f64() * 1e6;
-            (found, Seen::Fallback)
+            found
         }
     };
     Ok(FrameOutput {
         truth,
         found,
-        seen,
         render_us,
         detect_us,
     })
@@ -253,9 +229,8 @@ fn recv_spinning<T>(rx: &Receiver<T>, spin: Duration) -> Result<T, crossbeam_cha
     }
 }
 
-/// Runs [`render_and_detect`] on one frame at a time, inline (no stage executor; the
-/// observer hears of the frame when the sim takes it back), while the sim thread integrates
-/// on. The worker is one long job on a rayon
+/// Runs [`render_and_detect`] on one frame at a time, inline (no stage executor, no
+/// observer), while the sim thread integrates on. The worker is one long job on a rayon
 /// pool of its own (as many threads as rayon's global pool would have, so
 /// `RAYON_NUM_THREADS` applies): it renders its share of each frame itself, the pool's
 /// other threads help, and other users of the global pool cannot delay it. The hand-offs
@@ -287,7 +262,15 @@ fn run_frame(
 ) -> std::thread::Result<Result<FrameOutput, ChainError>> {
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         let (mut exec, mut done_s) = (None, 0.0);
-        render_and_detect(renderer, v, f, &mut exec, &mut done_s, rendered)
+        render_and_detect(
+            renderer,
+            v,
+            f,
+            &mut exec,
+            &mut done_s,
+            &mut NoObserver,
+            rendered,
+        )
     }))
 }
 
@@ -412,29 +395,14 @@ impl super::Sim {
     }
 
     /// Hands the frame `f` to the worker; the sim thread keeps what the steps until its
-    /// arrival read (the frame count and index, the truth centre of the log) and what the
-    /// frame's callbacks report of the capture.
-    pub(super) fn launch_frame(
-        &mut self,
-        w: &mut FrameWorker,
-        f: FrameInput,
-        obs: &mut dyn SimObserver,
-    ) {
-        obs.scene(&FrameScene {
-            t_s: f.t_s,
-            frame_index: f.frame_index,
-            quad: f.quad,
-            target: f.target,
-            blackout: f.blackout,
-        });
+    /// arrival read (the frame count and index, the truth centre of the log).
+    pub(super) fn launch_frame(&mut self, w: &mut FrameWorker, f: FrameInput) {
         self.camera.frames += 1;
         self.camera.last_truth_center = self.camera.renderer.truth(&f.quad, &f.target).center;
         self.camera.frame_index += 1;
         let away = VisionSlot::Away {
             capture_s: f.t_s,
             arrival_s: self.detect_done_s,
-            roi: f.roi,
-            predicted: self.fusion.chain.ekf().predicted_measurement(),
         };
         match std::mem::replace(&mut self.vision, away) {
             VisionSlot::Home(v) => w.submit(v, f),
@@ -443,18 +411,11 @@ impl super::Sim {
     }
 
     /// Takes back the tracker from the worker with its frame's result (nothing when no frame
-    /// is in flight), as the serial step would have left them at the frame's capture, and
-    /// tells `obs` of the frame.
-    pub(super) fn join_frame(
-        &mut self,
-        w: &mut FrameWorker,
-        obs: &mut dyn SimObserver,
-    ) -> Result<(), ChainError> {
+    /// is in flight), as the serial step would have left them at the frame's capture.
+    pub(super) fn join_frame(&mut self, w: &mut FrameWorker) -> Result<(), ChainError> {
         let VisionSlot::Away {
             capture_s,
             arrival_s,
-            roi,
-            predicted,
         } = self.vision
         else {
             return Ok(());
@@ -464,51 +425,9 @@ impl super::Sim {
         let out = out?;
         self.camera.render_us.push(out.render_us);
         self.detect_us.push(out.detect_us);
-        self.notice = Some(FrameNotice {
-            t_s: capture_s,
-            roi,
-            predicted,
-            truth: out.truth,
-            found: out.found.clone(),
-            seen: out.seen,
-            arrival_s,
-        });
-        self.notify_frame(obs);
         let r = FrameResult::of_tracker(&self.vision().tracker, capture_s, arrival_s, out.found);
         self.fusion.chain.on_frame(r);
         Ok(())
-    }
-
-    /// The held frame's callbacks ([`FrameNotice`]; nothing when none is held): its pixels
-    /// from the [`Vision`] buffers, which no later frame has overwritten yet.
-    pub(super) fn notify_frame(&mut self, obs: &mut dyn SimObserver) {
-        let Some(n) = self.notice.take() else {
-            return;
-        };
-        let VisionSlot::Home(v) = &self.vision else {
-            unreachable!("a frame's callbacks come once the tracker is home");
-        };
-        match n.seen {
-            Seen::Whole => {
-                obs.frame(n.t_s, &v.image, &n.truth);
-                obs.detector_view(n.t_s, &DetectorView::Full(&v.image));
-            }
-            Seen::Window(roi) => obs.detector_view(
-                n.t_s,
-                &DetectorView::Window {
-                    roi,
-                    pixels: &v.window,
-                },
-            ),
-            Seen::Fallback => obs.detector_view(n.t_s, &DetectorView::Full(&v.image)),
-        }
-        obs.detection(&FrameReport {
-            t_s: n.t_s,
-            detection: n.found.as_ref(),
-            roi: n.roi,
-            predicted: n.predicted,
-            truth_center_px: n.truth.center,
-        });
     }
 
     /// Renders (or, for the `truth` detector, projects) the frame `f` and tracks the tag in
@@ -538,18 +457,17 @@ impl super::Sim {
             let VisionSlot::Home(v) = vision else {
                 unreachable!("the serial path keeps the tracker home");
             };
-            let out = render_and_detect(&camera.renderer, v, &f, exec, detect_done_s, &mut || {})?;
+            let out = render_and_detect(
+                &camera.renderer,
+                v,
+                &f,
+                exec,
+                detect_done_s,
+                obs,
+                &mut || {},
+            )?;
             self.camera.render_us.push(out.render_us);
             self.detect_us.push(out.detect_us);
-            self.notice = Some(FrameNotice {
-                t_s: t,
-                roi,
-                predicted: self.fusion.chain.ekf().predicted_measurement(),
-                truth: out.truth,
-                found: out.found.clone(),
-                seen: out.seen,
-                arrival_s: self.detect_done_s,
-            });
             (out.truth, out.found)
         } else {
             let truth = self.camera.renderer.truth(&qp, &tp);
@@ -576,16 +494,16 @@ impl super::Sim {
                 v.tracker.observe_truth(shown, &mut plant.rng);
             }
             let found = v.tracker.track(&GrayView::from_gray(&v.image), None)?;
-            obs.detection(&FrameReport {
-                t_s: t,
-                detection: found.as_ref(),
-                roi,
-                predicted: self.fusion.chain.ekf().predicted_measurement(),
-                truth_center_px: truth.center,
-            });
             (truth, found)
         };
         self.camera.last_truth_center = truth.center;
+        obs.detection(&FrameReport {
+            t_s: t,
+            detection: found.as_ref(),
+            roi,
+            predicted: self.fusion.chain.ekf().predicted_measurement(),
+            truth_center_px: truth.center,
+        });
         let v = self.vision();
         if f.gif && v.tracker.needs_image() {
             let frame =
@@ -616,7 +534,7 @@ mod tests {
         while !sim.finished() {
             sim.step_with(&mut NoObserver, Some(&mut w)).unwrap();
         }
-        sim.join_frame(&mut w, &mut NoObserver).unwrap();
+        sim.join_frame(&mut w).unwrap();
         let frames = w.frames;
         drop(w);
         (sim.run().unwrap(), frames)
@@ -671,27 +589,19 @@ mod tests {
         }
     }
 
-    /// Wants every frame whole: the sim must run serially for it.
-    struct WholeFrames;
-    impl SimObserver for WholeFrames {}
-
-    /// Takes the detector's views: they come back with the tracker.
-    struct Views;
-    impl SimObserver for Views {
+    /// Observes frames: the sim must run serially for it.
+    struct Frames;
+    impl SimObserver for Frames {
         fn wants_frames(&self) -> bool {
             false
         }
-        fn detector_view(&mut self, _t_s: f64, _view: &super::DetectorView<'_>) {}
     }
 
     #[test]
     fn the_overlap_applies_only_where_it_is_exact() {
         assert!(sim("circle", 1.0, 0.03).frame_worker(&NoObserver).is_some());
-        assert!(sim("circle", 1.0, 0.03).frame_worker(&Views).is_some());
-        // Whole frames, a zero latency, the GIF, the truth detector: serial.
-        assert!(sim("circle", 1.0, 0.03)
-            .frame_worker(&WholeFrames)
-            .is_none());
+        // Frame callbacks, a zero latency, the GIF, the truth detector: serial.
+        assert!(sim("circle", 1.0, 0.03).frame_worker(&Frames).is_none());
         assert!(sim("circle", 1.0, 0.0).frame_worker(&NoObserver).is_none());
         let mut gif = sim("circle", 1.0, 0.03);
         gif.options.gif_every = Some(3);

@@ -169,14 +169,8 @@ enum VisionSlot {
     /// On the sim thread.
     Home(Box<Vision>),
     /// On the [`FrameWorker`], tracking the frame captured at `capture_s`, whose result is
-    /// due at `arrival_s`; with the frame's ROI and the filter's predicted measurement at the
-    /// capture, for its callbacks.
-    Away {
-        capture_s: f64,
-        arrival_s: f64,
-        roi: Option<crate::detect::Roi>,
-        predicted: Option<[f64; 4]>,
-    },
+    /// due at `arrival_s`.
+    Away { capture_s: f64, arrival_s: f64 },
 }
 
 /// The estimator and what the log records of its updates.
@@ -203,13 +197,6 @@ pub struct Sim {
     camera: CameraStage,
     /// The tracker (track) and the frame buffers it reads.
     vision: VisionSlot,
-    /// The last tracked frame's observer callbacks, until the frame is due.
-    notice: Option<frame::FrameNotice>,
-    /// Whether a frame tracked on this thread holds its callbacks until it is due, as a
-    /// frame on the worker does ([`Sim::run_observed`]: the observer then sees the same
-    /// sequence with and without the worker); [`Sim::step_observed`] alone gives them at the
-    /// capture.
-    defer_notices: bool,
     detect_us: Vec<f64>,
     fusion: Fusion,
     command: VisionController,
@@ -317,8 +304,6 @@ impl Sim {
                 image,
                 window: Vec::new(),
             })),
-            notice: None,
-            defer_notices: false,
             detect_us: Vec::new(),
             fusion: Fusion {
                 consistency: Consistency {
@@ -457,16 +442,14 @@ impl Sim {
         };
         obs.start(&self);
         let wall = Instant::now();
-        self.defer_notices = true;
         let mut worker = self.frame_worker(obs);
         while self.plant.step_index < total && !self.touched_down() && !self.options.stop.is_set() {
             if let Err(e) = self.step_with(obs, worker.as_mut()) {
                 // The frame in flight was captured before the step that failed: a serial
                 // run would have stopped at its error first.
                 if let Some(w) = worker.as_mut() {
-                    self.join_frame(w, obs)?;
+                    self.join_frame(w)?;
                 }
-                self.notify_frame(obs);
                 return Err(e);
             }
             if let Some(b) = &bar {
@@ -477,9 +460,8 @@ impl Sim {
             }
         }
         if let Some(w) = worker.as_mut() {
-            self.join_frame(w, obs)?;
+            self.join_frame(w)?;
         }
-        self.notify_frame(obs);
         drop(worker);
         if let Some(b) = bar {
             b.finish_and_clear();
@@ -555,13 +537,14 @@ impl Sim {
     }
 
     /// The frame worker of [`Sim::run_observed`], when the overlap is possible and worth it:
-    /// the observer does not want whole frames, no GIF or stage executor needs them, the
-    /// frame is rendered and detected (not the `truth` detector, which draws the plant's
-    /// random numbers), the latency leaves a window to overlap, and the run is not already
-    /// one of many sharing the cores on rayon's pool (`mc`, sweeps).
+    /// the observer does not observe frames, no GIF or stage executor needs them, the frame
+    /// is rendered and detected (not the `truth` detector, which draws the plant's random
+    /// numbers), the latency leaves a window to overlap, and the run is not already one of
+    /// many sharing the cores on rayon's pool (`mc`, sweeps).
     fn frame_worker(&self, obs: &dyn SimObserver) -> Option<FrameWorker> {
         let latency_s = self.scenario.camera.latency_s;
-        let eligible = !obs.wants_frames()
+        let eligible = !obs.observes_frames()
+            && !obs.wants_frames()
             && self.exec.is_none()
             && self.options.gif_every.is_none()
             && latency_s > 0.0
@@ -583,7 +566,7 @@ impl Sim {
         mut worker: Option<&mut FrameWorker>,
     ) -> Result<(), ChainError> {
         let t = self.time_s();
-        self.join_due_frame(t, worker.as_deref_mut(), obs)?;
+        self.join_due_frame(t, worker.as_deref_mut())?;
         self.apply_finished_commands(t);
         self.fuse_arrived(t, obs);
         self.capture_due_frame(t, obs, worker)?;
@@ -627,27 +610,15 @@ impl Sim {
         &mut self,
         t: f64,
         worker: Option<&mut FrameWorker>,
-        obs: &mut dyn SimObserver,
     ) -> Result<(), ChainError> {
-        let due = |arrival_s: f64| {
-            arrival_s <= t + SAME_TIME_S || t + SAME_TIME_S >= self.camera.next_cam_s
+        let (Some(w), VisionSlot::Away { arrival_s, .. }) = (worker, &self.vision) else {
+            return Ok(());
         };
-        match (worker, &self.vision) {
-            (Some(w), VisionSlot::Away { arrival_s, .. }) => {
-                if due(*arrival_s) {
-                    self.join_frame(w, obs)
-                } else {
-                    w.wait_rendered();
-                    Ok(())
-                }
-            }
-            // A frame tracked on this thread: its callbacks at the same point.
-            _ => {
-                if self.notice.as_ref().is_some_and(|n| due(n.arrival_s)) {
-                    self.notify_frame(obs);
-                }
-                Ok(())
-            }
+        if *arrival_s <= t + SAME_TIME_S || t + SAME_TIME_S >= self.camera.next_cam_s {
+            self.join_frame(w)
+        } else {
+            w.wait_rendered();
+            Ok(())
         }
     }
 
@@ -681,12 +652,9 @@ impl Sim {
         let f = self.frame_input(t, obs);
         match worker {
             // A non-finite pose stays on this thread, which reports it.
-            Some(w) if f.quad.is_finite() && f.target.is_finite() => self.launch_frame(w, f, obs),
+            Some(w) if f.quad.is_finite() && f.target.is_finite() => self.launch_frame(w, f),
             _ => {
                 let detection = self.render_and_track(f, obs)?;
-                if !self.defer_notices {
-                    self.notify_frame(obs);
-                }
                 let r = FrameResult::of_tracker(
                     &self.vision().tracker,
                     t,

@@ -31,15 +31,17 @@ pub trait SimObserver {
     fn imu_errors(&mut self, _t_s: f64, _errors: &crate::sensors::ImuErrors) {}
     /// Whether [`SimObserver::frame`] wants whole frames. When it does not, a frame whose
     /// tag the tracker's ROI predicts is rendered inside the ROI only (the frame callback is
-    /// then skipped), and [`Sim::run_observed`] may render and track each frame on a worker
-    /// thread while it integrates the frame's latency window; the run's figures are the same
-    /// either way.
-    ///
-    /// In [`Sim::run_observed`] a frame's `frame`, `detector_view` and `detection` come when
-    /// the frame is due on the sim thread (its result reaches the filter, or the next frame
-    /// is captured), with or without the worker, so the sequence of callbacks does not
-    /// depend on the thread count; [`Sim::step_observed`] alone gives them at the capture.
+    /// then skipped); the run's figures are the same either way.
     fn wants_frames(&self) -> bool {
+        true
+    }
+    /// Whether the observer uses the frame callbacks ([`SimObserver::scene`],
+    /// [`SimObserver::frame`], [`SimObserver::detector_view`], [`SimObserver::detection`]).
+    /// When it does not (nor [`SimObserver::wants_frames`]), and no GIF or stage executor
+    /// needs the frames, [`Sim::run_observed`] renders and tracks each frame on a worker
+    /// thread while it integrates the frame's latency window, and skips those four
+    /// callbacks; the run's figures are bit-identical either way.
+    fn observes_frames(&self) -> bool {
         true
     }
     /// The scene of every frame the detector is given (not for the `truth` detector), before
@@ -97,6 +99,9 @@ impl SimObserver for NoObserver {
     fn wants_frames(&self) -> bool {
         false
     }
+    fn observes_frames(&self) -> bool {
+        false
+    }
 }
 
 /// Forwards everything to two observers (e.g. `record --mcap`).
@@ -144,5 +149,8 @@ impl SimObserver for Tee<'_> {
     }
     fn wants_frames(&self) -> bool {
         self.0.wants_frames() || self.1.wants_frames()
+    }
+    fn observes_frames(&self) -> bool {
+        self.0.observes_frames() || self.1.observes_frames()
     }
 }
