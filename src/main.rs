@@ -9,13 +9,13 @@ mod cli;
 /// 128 + SIGPIPE, what a shell reports for a tool the signal ended.
 const BROKEN_PIPE_EXIT: u8 = 141;
 
-/// Whether a panic is `println!` finding its reader gone.
-fn is_broken_pipe(info: &std::panic::PanicHookInfo<'_>) -> bool {
-    let msg = info
-        .payload()
+/// Whether a panic's payload is `println!` finding its reader gone (any other failure to
+/// print, e.g. a full disk under a redirect, stays a panic).
+fn is_broken_pipe(payload: &(dyn std::any::Any + Send)) -> bool {
+    let msg = payload
         .downcast_ref::<String>()
         .map(String::as_str)
-        .or_else(|| info.payload().downcast_ref::<&str>().copied());
+        .or_else(|| payload.downcast_ref::<&str>().copied());
     msg.is_some_and(|m| m.starts_with("failed printing to stdout") && m.contains("Broken pipe"))
 }
 
@@ -25,7 +25,7 @@ fn main() -> std::process::ExitCode {
     // ignored: a MAVLink TCP peer that goes away is an error to report, not a signal.)
     let default_hook = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
-        if !is_broken_pipe(info) {
+        if !is_broken_pipe(info.payload()) {
             default_hook(info);
         }
     }));
@@ -36,15 +36,9 @@ fn main() -> std::process::ExitCode {
             eprintln!("error: {}", cli::error_message(&e));
             std::process::ExitCode::from(1)
         }
-        Err(panic) => {
-            let broken = panic
-                .downcast_ref::<String>()
-                .is_some_and(|m| m.starts_with("failed printing to stdout"));
-            if broken {
-                std::process::ExitCode::from(BROKEN_PIPE_EXIT)
-            } else {
-                std::panic::resume_unwind(panic)
-            }
+        Err(panic) if is_broken_pipe(panic.as_ref()) => {
+            std::process::ExitCode::from(BROKEN_PIPE_EXIT)
         }
+        Err(panic) => std::panic::resume_unwind(panic),
     }
 }

@@ -43,6 +43,20 @@ pub use writer::{series_topic, McapRun};
 
 // The sim's writer places the same poses on `/tf` as eval's.
 use messages::Poses;
+
+/// The items queued in `pending`, to hand to another thread as one batch; `pending` is left
+/// with an emptied batch that thread handed back through `recycled` (or a new one of
+/// `capacity`), so the steady state allocates none.
+pub(crate) fn take_batch<T>(
+    pending: &mut Vec<T>,
+    recycled: &crossbeam_channel::Receiver<Vec<T>>,
+    capacity: usize,
+) -> Vec<T> {
+    let empty = recycled
+        .try_recv()
+        .unwrap_or_else(|_| Vec::with_capacity(capacity));
+    std::mem::replace(pending, empty)
+}
 use std::path::PathBuf;
 use thiserror::Error;
 

@@ -644,11 +644,7 @@ impl SimMcap {
             self.pending.clear();
             return;
         };
-        let empty = self
-            .recycled_batches
-            .try_recv()
-            .unwrap_or_else(|_| Vec::with_capacity(EVENT_BATCH));
-        let batch = std::mem::replace(&mut self.pending, empty);
+        let batch = super::take_batch(&mut self.pending, &self.recycled_batches, EVENT_BATCH);
         let batch = match tx.try_send(batch) {
             Ok(()) => return,
             Err(TrySendError::Full(b)) => b,

@@ -279,11 +279,7 @@ impl McapRun {
         if self.batch.is_empty() {
             return Ok(());
         }
-        let empty = self
-            .recycled_batches
-            .try_recv()
-            .unwrap_or_else(|_| Vec::with_capacity(BATCH_JOBS));
-        let batch = std::mem::replace(&mut self.batch, empty);
+        let batch = super::take_batch(&mut self.batch, &self.recycled_batches, BATCH_JOBS);
         self.batch_bytes = 0;
         let gone = || VizError::Io {
             path: self.path.clone(),
