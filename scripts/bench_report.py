@@ -24,6 +24,12 @@ def one(i):
     return lines(i)[-1]
 
 
+def wall(i):
+    """The process wall time `timed` wrote, s."""
+    with open(os.path.join(W, f"{i}.wall")) as fh:
+        return float(fh.read())
+
+
 def cmd(i):
     with open(os.path.join(W, f"{i}.cmd")) as f:
         return f.read().strip().replace(W, "/tmp")
@@ -187,6 +193,7 @@ for n in (1, 2):
         statistics.median(x["time_us"] for x in d) / 1e3,
         sum(len(x["detections"]) for x in d) / max(len(d), 1),
         one(f"peer_nasa_t{n}"),
+        wall(f"nasa_t{n}") / max(len(d), 1) * 1e3,
     )
 p("The three photos of `tests/data/apriltag-nasa` (799x533, 9-12 tags each), the median of")
 p("the per-image times over 10 passes:")
@@ -202,10 +209,17 @@ p(
     f"| pupil-apriltags {pn['version']}, `scripts/bench_peers.py detect-threads N 10 PHOTOS` | "
     f"{pn['ms_per_frame']['p50']:.2f} | {nasa[2][2]['ms_per_frame']['p50']:.2f} | {pn['tags_per_image']:.1f} |"
 )
+p(
+    f"| tagloop, the whole command's wall time per photo (start-up and JPEG decoding included) | "
+    f"{nasa[1][3]:.2f} | {nasa[2][3]:.2f} | |"
+)
 p("")
 p("pupil-apriltags bundles an older AprilTag, which finds fewer tags in these photos (each")
 p("decoded tag costs time). On a 2-vCPU machine AprilTag's own worker pool costs more than it")
-p("saves, so the shipped `nthreads = 1` is the faster setting.")
+p("saves (one call keeps about one CPU busy with either library), so the shipped")
+p("`nthreads = 1` is the faster setting, and `tagloop detect --threads N` given several files")
+p("searches N of them at once with one library thread each: the 2-thread column is then the")
+p("time of one call while another photo is searched beside it.")
 p("")
 
 # ---- latency

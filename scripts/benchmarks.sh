@@ -113,7 +113,7 @@ nasa=(tests/data/apriltag-nasa/*.jpg)
 for n in 1 2; do
   passes=()
   for _ in $(seq 10); do passes+=("${nasa[@]}"); done
-  run "nasa_t$n" detect --json --threads "$n" "${passes[@]}"
+  timed "nasa_t$n" detect --json --threads "$n" "${passes[@]}"
   printf 'tagloop detect --json --threads %s tests/data/apriltag-nasa/*.jpg (x10)\n' "$n" >"$work/nasa_t$n.cmd"
   peer "peer_nasa_t$n" detect-threads "$n" 10 "${nasa[@]}"
 done

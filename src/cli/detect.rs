@@ -23,7 +23,8 @@ pub struct DetectorOpts {
     /// Override apriltag quad_decimate.
     #[arg(long)]
     pub decimate: Option<f32>,
-    /// Override the worker threads (apriltag nthreads and opencv nthreads).
+    /// Override the worker threads (apriltag nthreads and opencv nthreads). `tagloop detect`
+    /// given several files searches this many of them at once, one library thread each.
     #[arg(long)]
     pub threads: Option<u32>,
     /// Override apriltag refine_edges (true|false).
@@ -88,57 +89,86 @@ fn detection_json(d: &Detection) -> serde_json::Value {
     })
 }
 
-pub fn run(a: DetectArgs) -> anyhow::Result<ExitCode> {
-    let mut det = a.opts.build()?;
-    let mut failed = 0usize;
+/// What `detect` found in one file: the image's size and detections with the library call's
+/// time, or the reason it was skipped.
+enum FileResult {
+    Found {
+        width: u32,
+        height: u32,
+        time_us: f64,
+        dets: Vec<Detection>,
+    },
+    /// The error, and whether its message names the file already (the loader's does).
+    Failed(String, bool),
+}
+
+/// Loads one file and searches it.
+fn detect_file(det: &mut dyn Detector, path: &std::path::Path) -> FileResult {
+    let img = match detect::load_gray(path) {
+        Ok(i) => i,
+        Err(e) => return FileResult::Failed(e.to_string(), true),
+    };
+    let view = GrayView::from_gray(&img);
     let mut dets = Vec::new();
-    for path in &a.images {
-        let shown = path.display().to_string();
-        let img = match detect::load_gray(path) {
-            Ok(i) => i,
-            Err(e) => {
-                failed += 1;
+    let t0 = Instant::now();
+    let r = det.detect_into(&view, None, &mut dets);
+    let time_us = t0.elapsed().as_secs_f64() * 1e6;
+    match r {
+        Ok(()) => FileResult::Found {
+            width: img.width(),
+            height: img.height(),
+            time_us,
+            dets,
+        },
+        Err(e) => FileResult::Failed(e.to_string(), false),
+    }
+}
+
+/// Prints one file's result (text or a JSON line); returns whether it failed.
+fn print_file(path: &std::path::Path, name: &str, r: &FileResult, json_out: bool) -> bool {
+    let shown = path.display().to_string();
+    match r {
+        FileResult::Failed(e, named) => {
+            if *named {
                 eprintln!("tagloop detect: {e}");
-                if a.json {
-                    println!("{}", json!({ "image": shown, "error": e.to_string() }));
-                }
-                continue;
+            } else {
+                eprintln!("tagloop detect: {shown}: {e}");
             }
-        };
-        let view = GrayView::from_gray(&img);
-        let t0 = Instant::now();
-        let r = det.detect_into(&view, None, &mut dets);
-        let time_us = t0.elapsed().as_secs_f64() * 1e6;
-        if let Err(e) = r {
-            failed += 1;
-            eprintln!("tagloop detect: {shown}: {e}");
-            if a.json {
-                println!("{}", json!({ "image": shown, "error": e.to_string() }));
+            if json_out {
+                println!("{}", json!({ "image": shown, "error": e }));
             }
-            continue;
+            true
         }
-        if a.json {
+        FileResult::Found {
+            width,
+            height,
+            time_us,
+            dets,
+        } if json_out => {
             println!(
                 "{}",
                 json!({
                     "image": shown,
-                    "width": img.width(),
-                    "height": img.height(),
-                    "detector": det.name(),
+                    "width": width,
+                    "height": height,
+                    "detector": name,
                     "time_us": time_us.round(),
                     "detections": dets.iter().map(detection_json).collect::<Vec<_>>(),
                 })
             );
-        } else {
+            false
+        }
+        FileResult::Found {
+            width,
+            height,
+            time_us,
+            dets,
+        } => {
             println!(
-                "{shown}: {}x{}, {} tag(s), {} in {:.0} us",
-                img.width(),
-                img.height(),
+                "{shown}: {width}x{height}, {} tag(s), {name} in {time_us:.0} us",
                 dets.len(),
-                det.name(),
-                time_us
             );
-            for d in &dets {
+            for d in dets {
                 println!(
                     "  id {:>4}  centre ({:8.2}, {:8.2})  size {:7.2} px  heading {:7.2} deg  margin {:6.1}{}",
                     d.id,
@@ -150,7 +180,65 @@ pub fn run(a: DetectArgs) -> anyhow::Result<ExitCode> {
                     if d.border { "  BORDER" } else { "" }
                 );
             }
+            false
         }
+    }
+}
+
+/// How many files `detect` searches at once: with `--threads N` and several files, N files
+/// (one library thread each), which keeps both decoding and the search busy on every core;
+/// one file gets the library's own N threads.
+fn file_workers(threads: Option<u32>, files: usize) -> usize {
+    match threads {
+        Some(n) if n > 1 && files > 1 => (n as usize).min(files),
+        _ => 1,
+    }
+}
+
+pub fn run(a: DetectArgs) -> anyhow::Result<ExitCode> {
+    let workers = file_workers(a.opts.threads, a.images.len());
+    let mut failed = 0usize;
+    if workers == 1 {
+        let mut det = a.opts.build()?;
+        let name = det.name();
+        for path in &a.images {
+            let r = detect_file(det.as_mut(), path);
+            failed += print_file(path, name, &r, a.json) as usize;
+        }
+    } else {
+        let one_thread = DetectorOpts {
+            threads: Some(1),
+            ..a.opts.clone()
+        };
+        let dets = (0..workers)
+            .map(|_| one_thread.build())
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let name = dets[0].name();
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let (tx, rx) = crossbeam_channel::unbounded::<(usize, FileResult)>();
+        std::thread::scope(|scope| {
+            for mut det in dets {
+                let (tx, next, images) = (tx.clone(), &next, &a.images);
+                scope.spawn(move || loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(path) = images.get(i) else { break };
+                    if tx.send((i, detect_file(det.as_mut(), path))).is_err() {
+                        break;
+                    }
+                });
+            }
+            drop(tx);
+            // Printed in the order the files were given, whichever worker finishes first.
+            let mut pending = std::collections::BTreeMap::new();
+            let mut printed = 0usize;
+            for (i, r) in rx {
+                pending.insert(i, r);
+                while let Some(r) = pending.remove(&printed) {
+                    failed += print_file(&a.images[printed], name, &r, a.json) as usize;
+                    printed += 1;
+                }
+            }
+        });
     }
     if failed > 0 {
         eprintln!(

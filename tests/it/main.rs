@@ -13,6 +13,7 @@ mod camera_sensor;
 mod camera_window;
 mod chain_eval_replays_sim;
 mod cli_broken_pipe;
+mod cli_detect_files;
 mod cli_detector_names;
 mod cli_fuzz;
 mod clock_epoch_shift;
