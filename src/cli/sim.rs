@@ -127,11 +127,13 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         // --threaded: one run at a time, so that no run's measured stage times carry another's
         // load.
         let mut threaded = Vec::new();
+        let tables = tagloop::detect::apriltag::FamilyTables::new();
         let outcomes = match timing {
             None => batch::run_batch_until(specs, &tick, &interrupt.stop)?,
             Some(t) => batch::run_batch_serial(specs, &tick, &mut |s, m| {
                 let options = SimOptions {
                     stop: interrupt.stop.clone(),
+                    detector_tables: tables.clone(),
                     ..SimOptions::default()
                 };
                 let (res, report) = sim::threaded::run(s, m, options, t)?;
@@ -261,6 +263,7 @@ pub fn run(mut a: SimArgs) -> anyhow::Result<ExitCode> {
         gif_max_frames: 200,
         progress: !a.json,
         stop: interrupt.stop.clone(),
+        ..SimOptions::default()
     };
     let mut threaded = None;
     let (res, mcap) = super::mcap::run_sim(

@@ -50,6 +50,128 @@ impl Drop for Family {
     }
 }
 
+/// A family with the library's decoding table for `bits_corrected` built (about 19 MB and
+/// 7 ms for tag36h11 with 2 bits), which detectors share: the library only reads it while
+/// decoding. Detectors created through one [`FamilyTables`] (the runs of a batch) build it
+/// once.
+pub struct FamilyTable {
+    family: Family,
+    name: String,
+    bits_corrected: u32,
+}
+
+// SAFETY: after `new` the family and its table are only read (by `apriltag_detector_detect`
+// of the detectors using it, from any thread) until `drop`, which runs once no detector
+// holds it (every holder keeps an `Arc`).
+unsafe impl Send for FamilyTable {}
+unsafe impl Sync for FamilyTable {}
+
+impl FamilyTable {
+    /// The family `name` with its table for `bits_corrected` bits.
+    pub fn new(name: &str, bits_corrected: u32) -> Result<Self, DetectError> {
+        let family = Family::new(name)?;
+        // The table is built by adding the family to a detector; the detector is then let go
+        // of without it (a detector frees the tables of its families when destroyed).
+        let td = new_detector()?;
+        // SAFETY: valid detector and family; `detach_families` empties the detector's list
+        // before it is destroyed, so the table stays with the family.
+        unsafe {
+            sys::apriltag_detector_add_family_bits(
+                td.as_ptr(),
+                family.ptr.as_ptr(),
+                bits_corrected as i32,
+            );
+            detach_families(td);
+            sys::apriltag_detector_destroy(td.as_ptr());
+        }
+        Ok(Self {
+            family,
+            name: name.to_string(),
+            bits_corrected,
+        })
+    }
+}
+
+impl Drop for FamilyTable {
+    fn drop(&mut self) {
+        // The library frees a family's table through a detector that holds the family.
+        if let Ok(td) = new_detector() {
+            // SAFETY: the family already has its table, so adding it builds nothing; the
+            // detector's destruction frees the table and leaves the family to `Family`'s drop.
+            unsafe {
+                sys::apriltag_detector_add_family_bits(
+                    td.as_ptr(),
+                    self.family.ptr.as_ptr(),
+                    self.bits_corrected as i32,
+                );
+                sys::apriltag_detector_destroy(td.as_ptr());
+            }
+        }
+    }
+}
+
+/// Family tables shared by the detectors made through clones of one value (the runs of a
+/// batch); each `(family, bits_corrected)` is built once, on first use.
+#[derive(Clone, Default)]
+pub struct FamilyTables {
+    tables: std::sync::Arc<std::sync::Mutex<Vec<std::sync::Arc<FamilyTable>>>>,
+}
+
+impl std::fmt::Debug for FamilyTables {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let n = self.tables.lock().map_or(0, |t| t.len());
+        f.debug_struct("FamilyTables").field("built", &n).finish()
+    }
+}
+
+impl FamilyTables {
+    /// No tables yet.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// The table of `name` for `bits_corrected`, built now if no detector of these tables
+    /// used it yet.
+    pub fn get(
+        &self,
+        name: &str,
+        bits_corrected: u32,
+    ) -> Result<std::sync::Arc<FamilyTable>, DetectError> {
+        // A panic while building leaves the list as it was: the lock's poison is ignored.
+        let mut tables = self.tables.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(t) = tables
+            .iter()
+            .find(|t| t.name == name && t.bits_corrected == bits_corrected)
+        {
+            return Ok(t.clone());
+        }
+        let t = std::sync::Arc::new(FamilyTable::new(name, bits_corrected)?);
+        tables.push(t.clone());
+        Ok(t)
+    }
+}
+
+/// A new C detector object.
+fn new_detector() -> Result<NonNull<sys::apriltag_detector_t>, DetectError> {
+    // SAFETY: no input; returns a heap object or NULL.
+    NonNull::new(unsafe { sys::apriltag_detector_create() }).ok_or_else(|| DetectError::Backend {
+        backend: "apriltag",
+        message: "apriltag_detector_create returned NULL".into(),
+    })
+}
+
+/// Empties the detector's family list without freeing the families' tables (what
+/// `zarray_clear` does), so that destroying the detector leaves them to their owner.
+///
+/// # Safety
+/// `td` is a valid detector.
+unsafe fn detach_families(td: NonNull<sys::apriltag_detector_t>) {
+    let list = (*td.as_ptr()).tag_families;
+    if let Some(list) = list.as_mut() {
+        list.size = 0;
+    }
+}
+
 /// The AprilTag detector (one C detector object, one family).
 /// A tag id and its four corners `[[x, y]; 4]`.
 pub type IdCorners = (u32, [[f64; 2]; 4]);
@@ -57,8 +179,9 @@ pub type IdCorners = (u32, [[f64; 2]; 4]);
 /// The AprilTag detector (one C detector object, one family).
 pub struct AprilTag {
     td: NonNull<sys::apriltag_detector_t>,
-    // Declared after `td` is irrelevant: Drop below destroys the detector first.
-    family: Option<Family>,
+    /// The family and its decoding table, perhaps shared with other detectors: held while
+    /// `td` points into it (Drop below detaches it before destroying the detector).
+    _family: std::sync::Arc<FamilyTable>,
     max_hamming: u32,
     offset_px: f64,
     /// Copy of the frame when the library would otherwise modify the caller's pixels.
@@ -129,33 +252,37 @@ unsafe impl Send for AprilTag {}
 impl AprilTag {
     /// Creates the detector for `family` with the given settings.
     pub fn new(family: &str, s: &AprilTagSettings) -> Result<Self, DetectError> {
-        let family = Family::new(family)?;
-        // SAFETY: no input; returns a heap object or NULL.
-        let td = NonNull::new(unsafe { sys::apriltag_detector_create() }).ok_or_else(|| {
-            DetectError::Backend {
-                backend: "apriltag",
-                message: "apriltag_detector_create returned NULL".into(),
-            }
-        })?;
+        Self::with_tables(family, s, &FamilyTables::new())
+    }
+
+    /// [`AprilTag::new`] with the family's decoding table from `tables` (built there on
+    /// first use and shared with the other detectors made from them).
+    pub fn with_tables(
+        family: &str,
+        s: &AprilTagSettings,
+        tables: &FamilyTables,
+    ) -> Result<Self, DetectError> {
+        let family = tables.get(family, s.bits_corrected)?;
+        let td = new_detector()?;
+        // SAFETY: `td` and the family are valid; the family already has its table for
+        // `bits_corrected`, so the library only adds it to the detector's list. `me` holds the
+        // family until after the detector is destroyed (see Drop).
+        unsafe {
+            sys::apriltag_detector_add_family_bits(
+                td.as_ptr(),
+                family.family.ptr.as_ptr(),
+                s.bits_corrected as i32,
+            );
+        }
         let mut me = Self {
             td,
-            family: None,
+            _family: family,
             max_hamming: s.max_hamming,
             offset_px: s.offset_px,
             scratch: Vec::new(),
             copy_input: false,
             decimate: 1.0,
         };
-        // SAFETY: `td` and the family are valid; the detector keeps a pointer to the family,
-        // which `me` owns and frees only after the detector (see Drop).
-        unsafe {
-            sys::apriltag_detector_add_family_bits(
-                td.as_ptr(),
-                family.ptr.as_ptr(),
-                s.bits_corrected as i32,
-            );
-        }
-        me.family = Some(family);
         me.configure(s);
         Ok(me)
     }
@@ -275,9 +402,12 @@ impl Backend for AprilTag {
 
 impl Drop for AprilTag {
     fn drop(&mut self) {
-        // SAFETY: destroy the detector (which references the family) before the family.
-        unsafe { sys::apriltag_detector_destroy(self.td.as_ptr()) };
-        self.family.take();
+        // SAFETY: the detector is ours; its family list is emptied first so that destroying
+        // it leaves the (perhaps shared) table to `FamilyTable`, dropped after this.
+        unsafe {
+            detach_families(self.td);
+            sys::apriltag_detector_destroy(self.td.as_ptr());
+        }
     }
 }
 

@@ -213,9 +213,20 @@ pub fn is_available(name: &str) -> bool {
 
 /// A detector by name (`apriltag` or `opencv`).
 pub fn create(name: &str, config: &DetectorConfig) -> Result<Box<dyn Detector>, DetectError> {
+    create_with_tables(name, config, &apriltag::FamilyTables::new())
+}
+
+/// [`create`] with AprilTag's decoding tables from `tables`, shared with the other detectors
+/// made from them (a batch's runs build the table once instead of once per run).
+pub fn create_with_tables(
+    name: &str,
+    config: &DetectorConfig,
+    tables: &apriltag::FamilyTables,
+) -> Result<Box<dyn Detector>, DetectError> {
     match name {
         "apriltag" => {
-            let backend = apriltag::AprilTag::new(&config.family, &config.apriltag)?;
+            let backend =
+                apriltag::AprilTag::with_tables(&config.family, &config.apriltag, tables)?;
             Ok(Box::new(TagDetector::new(
                 backend,
                 config.border_px,

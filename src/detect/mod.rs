@@ -47,8 +47,8 @@ pub use config::{
 };
 pub use detection::{keep_best_per_tag, Detection};
 pub use detector::{
-    check_max_side, create, is_available, Backend, DetectStats, Detector, DetectorKind,
-    RawDetection, DETECTORS,
+    check_max_side, create, create_with_tables, is_available, Backend, DetectStats, Detector,
+    DetectorKind, RawDetection, DETECTORS,
 };
 pub use image_file::{decode_gray, jpeg_is_complete, load_gray, luma601};
 pub use roi::{Roi, RoiStats};

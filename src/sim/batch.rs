@@ -73,6 +73,7 @@ pub fn run_batch_until(
     on_done: &(dyn Fn() + Sync),
     stop: &StopFlag,
 ) -> Result<Vec<RunOutcome>, ChainError> {
+    let tables = crate::detect::apriltag::FamilyTables::new();
     let done: Vec<Option<RunOutcome>> = specs
         .into_par_iter()
         .map(|spec| {
@@ -81,6 +82,7 @@ pub fn run_batch_until(
             }
             let options = SimOptions {
                 stop: stop.clone(),
+                detector_tables: tables.clone(),
                 ..SimOptions::default()
             };
             let res = super::Sim::new(spec.scenario, spec.models, options)?.run()?;

@@ -68,6 +68,10 @@ pub struct SimOptions {
     /// Ends the run early, at the next step, once set (SIGINT, SIGTERM); the result then
     /// covers the simulated time so far.
     pub stop: crate::interrupt::StopFlag,
+    /// Where the run's AprilTag detector takes its family's decoding table: a batch hands
+    /// every run clones of one value, so the table is built once (results do not depend on
+    /// it).
+    pub detector_tables: crate::detect::apriltag::FamilyTables,
 }
 
 impl Default for SimOptions {
@@ -77,6 +81,7 @@ impl Default for SimOptions {
             gif_max_frames: 150,
             progress: false,
             stop: crate::interrupt::StopFlag::never(),
+            detector_tables: crate::detect::apriltag::FamilyTables::new(),
         }
     }
 }
@@ -268,7 +273,9 @@ impl Sim {
                 (camera.k.width, camera.k.height),
                 models.detector.border_px,
             )),
-            kind => detect::create(kind.name(), &models.detector)?,
+            kind => {
+                detect::create_with_tables(kind.name(), &models.detector, &options.detector_tables)?
+            }
         };
         let image = renderer.new_image();
         Ok(Self {

@@ -356,3 +356,54 @@ fn opencv_recall_and_corner_error_on_real_photos() {
         floor.rms_px
     );
 }
+
+/// Detectors made from one `FamilyTables` share one decoding table: built once, it outlives
+/// the detector that built it, serves detectors on other threads at the same time, and they
+/// find exactly what a detector with a table of its own finds.
+#[test]
+fn detectors_sharing_a_decoding_table_find_what_a_lone_one_finds() {
+    let dir = data_dir();
+    let cfg = upstream_config();
+    let photos: Vec<_> = PHOTOS
+        .iter()
+        .map(|name| library_luma(&dir.join(format!("{name}.jpg"))))
+        .collect();
+    let mut lone = detect::create("apriltag", &cfg).unwrap();
+    let want: Vec<_> = photos
+        .iter()
+        .map(|img| lone.detect(&GrayView::from_gray(img), None).unwrap())
+        .collect();
+
+    let tables = apriltag::FamilyTables::new();
+    let first = tables.get(&cfg.family, cfg.apriltag.bits_corrected).unwrap();
+    let again = tables.get(&cfg.family, cfg.apriltag.bits_corrected).unwrap();
+    assert!(std::sync::Arc::ptr_eq(&first, &again), "built once");
+    drop((first, again));
+    // The detector that built the table goes first; the others keep using it.
+    drop(detect::create_with_tables("apriltag", &cfg, &tables).unwrap());
+    let got: Vec<Vec<_>> = std::thread::scope(|s| {
+        let workers: Vec<_> = (0..2)
+            .map(|_| {
+                let (tables, cfg, photos) = (tables.clone(), &cfg, &photos);
+                s.spawn(move || {
+                    let mut det = detect::create_with_tables("apriltag", cfg, &tables).unwrap();
+                    photos
+                        .iter()
+                        .map(|img| det.detect(&GrayView::from_gray(img), None).unwrap())
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        workers.into_iter().map(|w| w.join().unwrap()).collect()
+    });
+    for dets in got {
+        assert_eq!(dets.len(), want.len());
+        for (g, w) in dets.iter().zip(&want) {
+            assert!(!w.is_empty());
+            assert_eq!(g.len(), w.len());
+            for (a, b) in g.iter().zip(w) {
+                assert_eq!((a.id, a.corners, a.margin), (b.id, b.corners, b.margin));
+            }
+        }
+    }
+}
