@@ -51,7 +51,7 @@ fn two_threads_print_what_one_thread_prints_in_file_order() {
     // A JPEG start-of-image marker and then nothing a decoder can use.
     std::fs::write(&damaged, [0xff, 0xd8, 0xff, 0xe0, 0x00]).unwrap();
     let p = photos();
-    let files: Vec<PathBuf> = [&p[..], &[damaged.clone()], &p[..], &p[..1]].concat();
+    let files: Vec<PathBuf> = [&p[..], std::slice::from_ref(&damaged), &p[..], &p[..1]].concat();
 
     let (code1, one, err1) = detect(1, &files);
     let (code2, two, err2) = detect(2, &files);

@@ -375,8 +375,12 @@ fn detectors_sharing_a_decoding_table_find_what_a_lone_one_finds() {
         .collect();
 
     let tables = apriltag::FamilyTables::new();
-    let first = tables.get(&cfg.family, cfg.apriltag.bits_corrected).unwrap();
-    let again = tables.get(&cfg.family, cfg.apriltag.bits_corrected).unwrap();
+    let first = tables
+        .get(&cfg.family, cfg.apriltag.bits_corrected)
+        .unwrap();
+    let again = tables
+        .get(&cfg.family, cfg.apriltag.bits_corrected)
+        .unwrap();
     assert!(std::sync::Arc::ptr_eq(&first, &again), "built once");
     drop((first, again));
     // The detector that built the table goes first; the others keep using it.
