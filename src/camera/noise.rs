@@ -33,8 +33,13 @@ impl GaussianTable {
         let mut cdf = 0.0;
         let mut x = LO;
         let mut i = 0;
+        // A step's right end is the next step's left end, the same `x + h` (`x` advances by
+        // that very sum), so its density is computed once.
+        let mut pdf_left = pdf(x);
         for _ in 0..STEPS {
-            let next = cdf + h / 6.0 * (pdf(x) + 4.0 * pdf(x + h / 2.0) + pdf(x + h));
+            let pdf_right = pdf(x + h);
+            let next = cdf + h / 6.0 * (pdf_left + 4.0 * pdf(x + h / 2.0) + pdf_right);
+            pdf_left = pdf_right;
             while i < TABLE_SIZE {
                 let p = (i as f64 + 0.5) / TABLE_SIZE as f64;
                 if p > next {
@@ -121,6 +126,44 @@ pub(crate) fn pixel_hash(frame_key: u64, index: u32) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The table with every density evaluated where the integration rule names it.
+    fn reference_table() -> Vec<f32> {
+        const LO: f64 = -8.0;
+        const STEPS: usize = 1 << 17;
+        let h = -2.0 * LO / STEPS as f64;
+        let pdf = |x: f64| (-0.5 * x * x).exp() / (2.0 * std::f64::consts::PI).sqrt();
+        let mut quantiles = vec![0.0f64; TABLE_SIZE];
+        let (mut cdf, mut x, mut i) = (0.0, LO, 0);
+        for _ in 0..STEPS {
+            let next = cdf + h / 6.0 * (pdf(x) + 4.0 * pdf(x + h / 2.0) + pdf(x + h));
+            while i < TABLE_SIZE {
+                let p = (i as f64 + 0.5) / TABLE_SIZE as f64;
+                if p > next {
+                    break;
+                }
+                quantiles[i] = x + h * (p - cdf) / (next - cdf);
+                i += 1;
+            }
+            cdf = next;
+            x += h;
+        }
+        let sym: Vec<f64> = (0..TABLE_SIZE)
+            .map(|k| 0.5 * (quantiles[k] - quantiles[TABLE_SIZE - 1 - k]))
+            .collect();
+        let var = sym.iter().map(|q| q * q).sum::<f64>() / TABLE_SIZE as f64;
+        let scale = 1.0 / var.sqrt();
+        sym.iter().map(|q| (q * scale) as f32).collect()
+    }
+
+    #[test]
+    fn table_is_the_reference_bit_for_bit() {
+        let t = GaussianTable::new();
+        let r = reference_table();
+        for (k, (a, b)) in t.table.iter().zip(&r).enumerate() {
+            assert_eq!(a.to_bits(), b.to_bits(), "entry {k}");
+        }
+    }
 
     #[test]
     fn table_is_standard_normal() {

@@ -56,6 +56,53 @@ pub(crate) fn floor_i32_finite(x: f32) -> i32 {
     i - ((c < i as f32) as i32)
 }
 
+/// The smallest and largest value of a NaN-free `field`. Minimum and maximum are exact, so
+/// eight interleaved running extremes (which vectorise) give the sequential fold's result.
+fn field_range(field: &[f64]) -> (f64, f64) {
+    let mut lo = [f64::INFINITY; 8];
+    let mut hi = [f64::NEG_INFINITY; 8];
+    let mut chunks = field.chunks_exact(8);
+    for c in &mut chunks {
+        for k in 0..8 {
+            lo[k] = lo[k].min(c[k]);
+            hi[k] = hi[k].max(c[k]);
+        }
+    }
+    let rest = chunks.remainder().iter();
+    let lo = lo
+        .iter()
+        .chain(rest.clone())
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    let hi = hi
+        .iter()
+        .chain(rest)
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
+    (lo, hi)
+}
+
+/// `x.round()` (half away from zero) for `x` in [0, 255]: the integer part by truncation,
+/// plus one when the exact remainder `x - t` (no rounding: `t` and `x` share the exponent
+/// range) is at least a half. A branch-free form of what `f64::round` computes through a
+/// library call on x86-64 without SSE4.1.
+#[inline(always)]
+fn round_code(x: f64) -> u8 {
+    // i32 rather than u32: SSE2 converts packed doubles to i32 (the loop vectorises).
+    let t = x as i32;
+    (t + ((x - t as f64) >= 0.5) as i32) as u8
+}
+
+/// The field scaled to its range and quantised to 0-255.
+fn texel_codes(field: &[f64]) -> Vec<u8> {
+    let (lo, hi) = field_range(field);
+    let span = (hi - lo).max(1e-12);
+    field
+        .iter()
+        .map(|v| round_code((v - lo) / span * 255.0))
+        .collect()
+}
+
 impl GroundTexture {
     /// `feature_m` is the largest period (rounded to a power of two of texels).
     pub fn new(seed: u64, texel_m: f64, feature_m: f64, albedo_min: f64, albedo_max: f64) -> Self {
@@ -63,12 +110,13 @@ impl GroundTexture {
         let want = (feature_m / texel_m).clamp(MIN_PERIOD as f64, TILE as f64);
         let mut period = 1usize << want.log2().round() as u32;
         period = period.clamp(MIN_PERIOD, TILE);
-        let mut field = vec![0.0f64; TILE * TILE];
+        // Per octave: the smoothstep weights of each texel coordinate (separable), the x
+        // interpolation of every lattice row (it does not depend on y), and the amplitude.
+        let mut octaves: Vec<(Vec<(usize, usize, f64)>, Vec<f64>, f64)> = Vec::new();
         let mut amplitude = 1.0;
         while period >= MIN_PERIOD {
             let n = TILE / period;
             let lattice: Vec<f64> = (0..n * n).map(|_| rng.gen::<f64>()).collect();
-            // Smoothstep-weighted interpolation; separable weights per texel coordinate.
             let weights: Vec<(usize, usize, f64)> = (0..TILE)
                 .map(|x| {
                     let cell = x / period;
@@ -77,7 +125,6 @@ impl GroundTexture {
                     (cell, (cell + 1) % n, w)
                 })
                 .collect();
-            // The x interpolation of every lattice row, once (it does not depend on y).
             let mut along_x = vec![0.0f64; n * TILE];
             for (yl, out) in along_x.chunks_exact_mut(TILE).enumerate() {
                 for (x, v) in out.iter_mut().enumerate() {
@@ -85,7 +132,15 @@ impl GroundTexture {
                     *v = lattice[yl * n + x0] * (1.0 - wx) + lattice[yl * n + x1] * wx;
                 }
             }
-            for (y, out) in field.chunks_exact_mut(TILE).enumerate() {
+            octaves.push((weights, along_x, amplitude));
+            amplitude *= PERSISTENCE;
+            period /= 2;
+        }
+        // Row by row, every octave in turn (the sums in the same order as octave by octave
+        // over the whole field, with the row in cache).
+        let mut field = vec![0.0f64; TILE * TILE];
+        for (y, out) in field.chunks_exact_mut(TILE).enumerate() {
+            for (weights, along_x, amplitude) in &octaves {
                 let (y0, y1, wy) = weights[y];
                 let (ra, rb) = (
                     &along_x[y0 * TILE..(y0 + 1) * TILE],
@@ -95,16 +150,8 @@ impl GroundTexture {
                     out[x] += amplitude * (ra[x] * (1.0 - wy) + rb[x] * wy);
                 }
             }
-            amplitude *= PERSISTENCE;
-            period /= 2;
         }
-        let lo = field.iter().cloned().fold(f64::INFINITY, f64::min);
-        let hi = field.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
-        let span = (hi - lo).max(1e-12);
-        let texels: Vec<u8> = field
-            .iter()
-            .map(|v| ((v - lo) / span * 255.0).round() as u8)
-            .collect();
+        let texels = texel_codes(&field);
         let quads = (0..TILE * TILE)
             .map(|i| {
                 let (x, y) = (i % TILE, i / TILE);
@@ -195,6 +242,46 @@ mod tests {
             assert_eq!(floor_i32_finite(x), clamp_coord(x).floor() as i32, "{x}");
         }
         assert_eq!(floor_i32_finite(f32::NAN), -16_777_216);
+    }
+
+    /// The quantisation as written first: a fold for the range, `f64::round` per texel.
+    fn texel_codes_reference(field: &[f64]) -> Vec<u8> {
+        let lo = field.iter().cloned().fold(f64::INFINITY, f64::min);
+        let hi = field.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let span = (hi - lo).max(1e-12);
+        field
+            .iter()
+            .map(|v| ((v - lo) / span * 255.0).round() as u8)
+            .collect()
+    }
+
+    #[test]
+    fn quantisation_is_the_reference_bit_for_bit() {
+        // Every half-way point and its neighbours one ulp either side, the ends, and a
+        // pseudo-random field with a remainder that does not fill a chunk of eight.
+        let mut xs = vec![0.0f64, 255.0, 0.49999999999999994, 254.99999999999997];
+        for k in 0..=255 {
+            let h = k as f64 + 0.5;
+            xs.extend([
+                h,
+                h.next_down(),
+                h.next_up(),
+                k as f64,
+                (k as f64).next_up(),
+            ]);
+        }
+        xs.retain(|x| (0.0..=255.0).contains(x));
+        for &x in &xs {
+            assert_eq!(round_code(x), x.round() as u8, "{x:e}");
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let field: Vec<f64> = (0..100_003).map(|_| rng.gen::<f64>() * 3.0 - 1.0).collect();
+        assert_eq!(
+            field_range(&field).0,
+            field.iter().cloned().fold(f64::INFINITY, f64::min)
+        );
+        assert!(texel_codes(&field) == texel_codes_reference(&field));
+        assert!(texel_codes(&xs) == texel_codes_reference(&xs));
     }
 
     #[test]
