@@ -56,6 +56,9 @@ pub(crate) fn floor_i32_finite(x: f32) -> i32 {
     i - ((c < i as f32) as i32)
 }
 
+/// Interpolation of one texel coordinate: the two lattice cells and the second's weight.
+type Weight = (usize, usize, f64);
+
 /// The smallest and largest value of a NaN-free `field`. Minimum and maximum are exact, so
 /// eight interleaved running extremes (which vectorise) give the sequential fold's result.
 fn field_range(field: &[f64]) -> (f64, f64) {
@@ -112,12 +115,12 @@ impl GroundTexture {
         period = period.clamp(MIN_PERIOD, TILE);
         // Per octave: the smoothstep weights of each texel coordinate (separable), the x
         // interpolation of every lattice row (it does not depend on y), and the amplitude.
-        let mut octaves: Vec<(Vec<(usize, usize, f64)>, Vec<f64>, f64)> = Vec::new();
+        let mut octaves: Vec<(Vec<Weight>, Vec<f64>, f64)> = Vec::new();
         let mut amplitude = 1.0;
         while period >= MIN_PERIOD {
             let n = TILE / period;
             let lattice: Vec<f64> = (0..n * n).map(|_| rng.gen::<f64>()).collect();
-            let weights: Vec<(usize, usize, f64)> = (0..TILE)
+            let weights: Vec<Weight> = (0..TILE)
                 .map(|x| {
                     let cell = x / period;
                     let f = (x % period) as f64 / period as f64;
