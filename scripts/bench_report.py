@@ -195,7 +195,8 @@ for n in (1, 2):
         one(f"peer_nasa_t{n}"),
         wall(f"nasa_t{n}") / max(len(d), 1) * 1e3,
     )
-p("The three photos of `tests/data/apriltag-nasa` (799x533, 9-12 tags each), the median of")
+p("The three photos of `tests/data/apriltag-nasa` (799x533, 10-25 tags each in the library's")
+p("references at full resolution), the median of")
 p("the per-image times over 10 passes:")
 p("")
 p("| library | 1 thread ms | 2 threads ms | tags per photo |")
@@ -384,6 +385,11 @@ p(
     f"<= pupil-apriltags {nasa[2][2]['ms_per_frame']['p50']:.2f} | "
     f"{'yes' if nasa[2][0] <= nasa[2][2]['ms_per_frame']['p50'] else 'no'} |"
 )
+p("")
+p("The AprilTag row compares one call's time: tagloop's with two photos searched at once (one")
+p("library thread each), pupil-apriltags' with the library's two threads on one photo. One")
+p(f"thread against one thread, tagloop's call takes {nasa[1][0]:.2f} ms and pupil-apriltags'")
+p(f"{nasa[1][2]['ms_per_frame']['p50']:.2f} ms (it decodes fewer tags).")
 p("")
 p("The landing envelope (800 landings in wind, about 40 minutes) is in")
 p("[docs/landing.md](docs/landing.md) with its command.")
