@@ -60,8 +60,16 @@ impl DetectorOpts {
     }
 
     fn build(&self) -> anyhow::Result<Box<dyn Detector>> {
+        self.build_with(&detect::apriltag::FamilyTables::new())
+    }
+
+    /// [`DetectorOpts::build`] with AprilTag's decoding table from `tables`.
+    fn build_with(
+        &self,
+        tables: &detect::apriltag::FamilyTables,
+    ) -> anyhow::Result<Box<dyn Detector>> {
         let c = self.config()?;
-        Ok(detect::create(&self.detector, &c)?)
+        Ok(detect::create_with_tables(&self.detector, &c, tables)?)
     }
 }
 
@@ -210,8 +218,9 @@ pub fn run(a: DetectArgs) -> anyhow::Result<ExitCode> {
             threads: Some(1),
             ..a.opts.clone()
         };
+        let tables = detect::apriltag::FamilyTables::new();
         let dets = (0..workers)
-            .map(|_| one_thread.build())
+            .map(|_| one_thread.build_with(&tables))
             .collect::<anyhow::Result<Vec<_>>>()?;
         let name = dets[0].name();
         let next = std::sync::atomic::AtomicUsize::new(0);
