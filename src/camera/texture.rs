@@ -87,7 +87,7 @@ fn field_range(field: &[f64]) -> (f64, f64) {
 
 /// `x.round()` (half away from zero) for `x` in [0, 255]: the integer part by truncation,
 /// plus one when the exact remainder `x - t` (no rounding: `t` and `x` share the exponent
-/// range) is at least a half. A branch-free form of what `f64::round` computes through a
+/// range) is at least a half: what `f64::round` computes, with a compare where that is a
 /// library call on x86-64 without SSE4.1.
 #[inline(always)]
 fn round_code(x: f64) -> u8 {
@@ -247,7 +247,7 @@ mod tests {
         assert_eq!(floor_i32_finite(f32::NAN), -16_777_216);
     }
 
-    /// The quantisation as written first: a fold for the range, `f64::round` per texel.
+    /// The reference quantisation: a fold for the range, `f64::round` per texel.
     fn texel_codes_reference(field: &[f64]) -> Vec<u8> {
         let lo = field.iter().cloned().fold(f64::INFINITY, f64::min);
         let hi = field.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
