@@ -22,8 +22,8 @@ fn is_broken_pipe(payload: &(dyn std::any::Any + Send)) -> bool {
 /// Keeps the C library's and the renderer's per-frame buffers in the heap (Linux, glibc).
 /// By default glibc serves each block over 128 KiB (every detector image buffer, a frame's
 /// pixels) with its own `mmap` and returns it on `free`, and it trims freed heap above
-/// 128 KiB, so every frame faults its buffers in again: about 5 % of a Monte Carlo run's
-/// CPU time in the kernel. With these thresholds a freed buffer is reused by the next frame;
+/// 128 KiB, so every frame faults its buffers in again: about 4 % of a Monte Carlo batch's
+/// CPU time, in the kernel. With these thresholds a freed buffer is reused by the next frame;
 /// the process keeps at most its peak working set, which the next frame needs anyway.
 #[cfg(all(target_os = "linux", target_env = "gnu"))]
 fn keep_frame_buffers_in_heap() {

@@ -86,9 +86,9 @@ fn field_range(field: &[f64]) -> (f64, f64) {
 }
 
 /// `x.round()` (half away from zero) for `x` in [0, 255]: the integer part by truncation,
-/// plus one when the exact remainder `x - t` (no rounding: `t` and `x` share the exponent
-/// range) is at least a half: what `f64::round` computes, with a compare where that is a
-/// library call on x86-64 without SSE4.1.
+/// plus one when the remainder `x - t` is at least a half. The remainder is exact (`t = 0`,
+/// or `t <= x < 2t`: Sterbenz), so this is what `f64::round` computes, with a compare where
+/// that is a library call on x86-64 without SSE4.1.
 #[inline(always)]
 fn round_code(x: f64) -> u8 {
     // i32 rather than u32: SSE2 converts packed doubles to i32 (the loop vectorises).

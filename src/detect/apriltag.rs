@@ -1,7 +1,8 @@
 //! Safe wrapper over the AprilTag 3.4.5 C library (`apriltag-sys` 0.4, built from its bundled
 //! source and linked statically: see `.cargo/config.toml`).
 //!
-//! The wrapper owns one `apriltag_detector_t` and one family, both created once. Per frame it
+//! The wrapper owns one `apriltag_detector_t`, created once, and holds one family with its
+//! decoding table, which the detectors made from one [`FamilyTables`] share. Per frame it
 //! points an `image_u8_t` header at the caller's pixels (no copy; a ROI is the same buffer
 //! with an offset and the full stride), runs the detector, copies the detections out and
 //! frees the library's list. The one exception: with `quad_decimate <= 1` and a non-zero
@@ -172,7 +173,6 @@ unsafe fn detach_families(td: NonNull<sys::apriltag_detector_t>) {
     }
 }
 
-/// The AprilTag detector (one C detector object, one family).
 /// A tag id and its four corners `[[x, y]; 4]`.
 pub type IdCorners = (u32, [[f64; 2]; 4]);
 

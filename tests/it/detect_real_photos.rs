@@ -383,7 +383,7 @@ fn detectors_sharing_a_decoding_table_find_what_a_lone_one_finds() {
         .unwrap();
     assert!(std::sync::Arc::ptr_eq(&first, &again), "built once");
     drop((first, again));
-    // The detector that built the table goes first; the others keep using it.
+    // A detector made from the tables goes first; dropping it leaves the table to the others.
     drop(detect::create_with_tables("apriltag", &cfg, &tables).unwrap());
     let got: Vec<Vec<_>> = std::thread::scope(|s| {
         let workers: Vec<_> = (0..2)
