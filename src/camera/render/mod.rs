@@ -71,6 +71,7 @@ use geometry::FrameSetup;
 use geometry::RayMap;
 use image::GrayImage;
 use serde::{Deserialize, Serialize};
+use shading::CellTable;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use thiserror::Error;
 
@@ -167,11 +168,10 @@ pub struct Renderer {
     bitmap: TagBitmap,
     /// Where each of the plate's tags (main first) lies on the cell grid.
     placements: Vec<TagPlacement>,
-    /// Albedo of each grid cell (row-major, `total` per row), padded with white to a power
-    /// of two (past the grid, so entry `total^2` is white). The
-    /// grid is the main bitmap, refined when the plate carries extra tags
-    /// ([`TargetParams::grid`]).
-    cells: Vec<f32>,
+    /// Albedo of each grid cell, with a white margin around the grid that covers the plate
+    /// top and two cells beyond it ([`CellTable`]). The grid is the main bitmap, refined
+    /// when the plate carries extra tags ([`TargetParams::grid`]).
+    cells: CellTable,
     total: i32,
     cell_m: f64,
     /// The plate square in cell coordinates, `[plate_lo, plate_hi]^2`.
@@ -224,23 +224,14 @@ impl Renderer {
             (&composite, grid.total as i32, grid.cell_m)
         };
         let sc = &params.scene;
-        let mut cells: Vec<f32> = white
-            .iter()
-            .map(|&w| {
-                if w {
-                    sc.white_albedo as f32
-                } else {
-                    sc.black_albedo as f32
-                }
-            })
-            .collect();
-        // Padded to a power of two so the vector loops bound their (in-range) indices with a
-        // mask rather than an integer division per lane, with at least one white entry past
-        // the grid: index `total^2` is the albedo outside the tag's grid (a load rather than
-        // a select between two loads, which the vector loops turn into scalar code).
-        cells.resize(
-            (cells.len() + 1).next_power_of_two(),
-            sc.white_albedo as f32,
+        let half_plate = 0.5 * target.plate_size_m / cell_m;
+        let c0 = total as f64 / 2.0;
+        let (plate_lo, plate_hi) = ((c0 - half_plate) as f32, (c0 + half_plate) as f32);
+        let cells = CellTable::new(
+            white,
+            total,
+            (plate_lo, plate_hi),
+            (sc.white_albedo as f32, sc.black_albedo as f32),
         );
         let mut uniform = Vec::new();
         let ss = params.render.supersample;
@@ -249,8 +240,6 @@ impl Renderer {
                 uniform.push((c, n, shading::uniform_mean(c, n)));
             }
         }
-        let half_plate = 0.5 * target.plate_size_m / cell_m;
-        let c0 = total as f64 / 2.0;
         let texture = GroundTexture::new(
             seed,
             sc.ground_texel_m,
@@ -278,8 +267,8 @@ impl Renderer {
             cells,
             total,
             cell_m,
-            plate_lo: (c0 - half_plate) as f32,
-            plate_hi: (c0 + half_plate) as f32,
+            plate_lo,
+            plate_hi,
             texture,
             gauss: GaussianTable::new(),
             noise_key: noise::noise_key(seed),

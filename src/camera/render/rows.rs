@@ -194,9 +194,7 @@ impl Renderer {
             }
         }
         let (plo, phi) = (self.plate_lo, self.plate_hi);
-        let total = self.total;
-        let cells = &self.cells[..];
-        let mask = cells.len() - 1;
+        let cells = &self.cells;
         // Lanes `lo..hi` (one bit each).
         let span = lane_span(lo, hi);
         let mut acc = [0.0f32; CHUNK];
@@ -241,8 +239,10 @@ impl Renderer {
                     jm[2][i] = m2;
                     jm[3][i] = m3;
                 }
-                // The cell lookup is `cell_albedo`'s, written out as an index loop and a
+                // The cell lookup is `plate_cell`'s, written out as an index loop and a
                 // gather loop: calling it from one loop here made the circle ~6 % slower.
+                // A flat lane's cell is on the plate top, so in the table; the other lanes'
+                // entries are read and discarded.
                 let mut idx = [0u32; CHUNK];
                 for i in 0..CHUNK {
                     interior[i] = front[i]
@@ -253,21 +253,14 @@ impl Renderer {
                     let ds = s[i] - floor_i32_finite(s[i] + 0.5) as f32;
                     let dt = t[i] - floor_i32_finite(t[i] + 0.5) as f32;
                     flat[i] = interior[i] & (ds.abs() >= hs[i]) & (dt.abs() >= ht[i]);
-                    let (ci, cj) = (floor_i32_finite(s[i]), floor_i32_finite(t[i]));
-                    let inside = (ci >= 0) & (cj >= 0) & (ci < total) & (cj < total);
-                    // Outside the grid: the white padding entry `total^2`.
-                    idx[i] = if inside {
-                        (cj * total + ci) as u32
-                    } else {
-                        (total * total) as u32
-                    };
+                    idx[i] = cells.index(floor_i32_finite(s[i]), floor_i32_finite(t[i]));
                 }
                 // Only the flat lanes keep this value (every other lane of `lo..hi` is
                 // resolved below): a chunk with none (the box's sides, the outline) skips
                 // the gather.
                 if lane_mask(&flat) & span != 0 {
                     for i in 0..CHUNK {
-                        val[i] = cells[idx[i] as usize & mask];
+                        val[i] = cells.at(idx[i]);
                     }
                 }
             }

@@ -65,21 +65,103 @@ pub(super) struct CentrePlanes {
     tex: f32,
 }
 
+/// The albedo of the tag grid's cells in a square table with a white margin around the
+/// grid: cell `(i, j)` is entry `j * stride + i + base`. The margin reaches two cells beyond
+/// the plate top on every side, so every cell a lookup from the plate top reads (a point's
+/// cell, a vertex's four neighbours, the cells under a footprint's samples) is in the table
+/// and needs no test against the grid's bounds. The length is a power of two: any index,
+/// masked, stays in bounds.
+pub(super) struct CellTable {
+    albedo: Vec<f32>,
+    /// `origin * stride + origin`, where `origin` is the margin's width left of and above
+    /// cell `(0, 0)`.
+    base: i32,
+    stride: i32,
+    /// The cells of the table, `first..=last` in both `i` and `j`.
+    first: i32,
+    last: i32,
+}
+
+impl CellTable {
+    /// The table of a `total x total` grid (`white`, row-major) on the plate top
+    /// `[lo, hi]^2` (cell coordinates).
+    pub(super) fn new(
+        white: &[bool],
+        total: i32,
+        (lo, hi): (f32, f32),
+        (white_albedo, black_albedo): (f32, f32),
+    ) -> Self {
+        // At least one white cell on each side of the grid, whatever the plate's size.
+        let first = (floor_i32(lo) - 2).min(-1);
+        let last = (floor_i32(hi) + 2).max(total);
+        let (origin, stride) = (-first, last - first + 1);
+        let mut albedo = vec![white_albedo; (stride as usize).pow(2).next_power_of_two()];
+        for (k, &w) in white.iter().enumerate() {
+            let (i, j) = (k as i32 % total, k as i32 / total);
+            if !w {
+                albedo[((j + origin) * stride + i + origin) as usize] = black_albedo;
+            }
+        }
+        Self {
+            albedo,
+            base: origin * stride + origin,
+            stride,
+            first,
+            last,
+        }
+    }
+
+    /// The entry of cell `(i, j)`, unmasked (wrapping: any `i`, `j` give some index).
+    #[inline(always)]
+    pub(super) fn index(&self, i: i32, j: i32) -> u32 {
+        j.wrapping_mul(self.stride)
+            .wrapping_add(i)
+            .wrapping_add(self.base) as u32
+    }
+
+    /// The albedo at entry `idx`, masked into the table.
+    #[inline(always)]
+    pub(super) fn at(&self, idx: u32) -> f32 {
+        self.albedo[idx as usize & (self.albedo.len() - 1)]
+    }
+
+    /// Albedo of cell `(i, j)` of the table (the plate top and its margin); for other cells
+    /// some entry of the table, which the caller discards (a lane off the plate).
+    #[inline(always)]
+    pub(super) fn on_plate(&self, i: i32, j: i32) -> f32 {
+        self.at(self.index(i, j))
+    }
+
+    /// Albedo of any cell `(i, j)`: white outside the grid. A masked read and a select
+    /// rather than a branch, so that a lane loop calling it vectorises.
+    #[inline(always)]
+    pub(super) fn get(&self, i: i32, j: i32) -> f32 {
+        let (a, b) = (self.first, self.last);
+        let inside = (i >= a) & (j >= a) & (i <= b) & (j <= b);
+        // Entry 0 is the margin's corner cell: white.
+        self.at(if inside { self.index(i, j) } else { 0 })
+    }
+
+    /// The cells of the table in each axis, `first..=last`.
+    #[cfg(test)]
+    pub(super) fn range(&self) -> std::ops::RangeInclusive<i32> {
+        self.first..=self.last
+    }
+}
+
 impl Renderer {
-    /// Albedo of tag cell `(i, j)`, white outside the tag's grid. A masked read and a select
-    /// rather than a branch, so that the lane loops that call it vectorise (`cells` has a
-    /// power-of-two length: the masked index is always in bounds; outside the grid it reads
-    /// the white entry `total^2` of the padding).
+    /// Albedo of tag cell `(i, j)`, white outside the tag's grid ([`CellTable::get`]).
     #[inline(always)]
     pub(super) fn cell_albedo(&self, i: i32, j: i32) -> f32 {
-        let total = self.total;
-        let inside = (i >= 0) & (j >= 0) & (i < total) & (j < total);
-        let idx = if inside {
-            (j * total + i) as u32
-        } else {
-            (total * total) as u32
-        };
-        self.cells[idx as usize & (self.cells.len() - 1)]
+        self.cells.get(i, j)
+    }
+
+    /// Albedo of tag cell `(i, j)` of the plate top or its two-cell margin, without bound
+    /// tests ([`CellTable::on_plate`]): for the lane loops, whose lanes on the plate read
+    /// only such cells.
+    #[inline(always)]
+    pub(super) fn plate_cell(&self, i: i32, j: i32) -> f32 {
+        self.cells.on_plate(i, j)
     }
 
     /// Ground without the robot's shadow (pixels far from the robot).
@@ -266,11 +348,11 @@ impl Renderer {
                 }
             }
             // `cell_albedo(floor_i32(s), floor_i32(t))` on the top (s, t are finite there,
-            // so the vectorisable floor agrees).
+            // so the vectorisable floor agrees, and the cell is in the table).
             let mut cell = [0.0f32; SAMPLE_LANES];
             if any_top {
                 for l in 0..SAMPLE_LANES {
-                    cell[l] = self.cell_albedo(floor_i32_finite(s[l]), floor_i32_finite(t[l]));
+                    cell[l] = self.plate_cell(floor_i32_finite(s[l]), floor_i32_finite(t[l]));
                 }
             }
             let mut ground = [0.0f32; SAMPLE_LANES];
@@ -477,10 +559,10 @@ impl Renderer {
                 let vj = floor_i32_finite(bt[k] + 0.5);
                 ds[k] = bs[k] - vi as f32;
                 dt[k] = bt[k] - vj as f32;
-                c[0][k] = self.cell_albedo(vi - 1, vj - 1);
-                c[1][k] = self.cell_albedo(vi, vj - 1);
-                c[2][k] = self.cell_albedo(vi - 1, vj);
-                c[3][k] = self.cell_albedo(vi, vj);
+                c[0][k] = self.plate_cell(vi - 1, vj - 1);
+                c[1][k] = self.plate_cell(vi, vj - 1);
+                c[2][k] = self.plate_cell(vi - 1, vj);
+                c[3][k] = self.plate_cell(vi, vj);
             }
             let mut fs = [0.0f32; EDGE_LANES];
             let mut ft = [0.0f32; EDGE_LANES];
@@ -598,7 +680,7 @@ impl Renderer {
                             let tt = bt[k] + bj[2][k] * ox + bj[3][k] * oy;
                             // The samples lie on the plate (finite, small): the vectorisable
                             // floor agrees with `floor_i32`.
-                            acc[k] += self.cell_albedo(floor_i32_finite(ss), floor_i32_finite(tt));
+                            acc[k] += self.plate_cell(floor_i32_finite(ss), floor_i32_finite(tt));
                         }
                     }
                 }
@@ -719,6 +801,68 @@ mod tests {
             }
         }
         (acc * step * step, kinds)
+    }
+
+    /// The cell table against its definition, for the single tag and the landing pad's
+    /// refined grid: every cell the table holds (the grid, and white around it) is read the
+    /// same unchecked as checked, the table reaches two cells past the plate top, and any
+    /// cell beyond the table is white.
+    #[test]
+    fn cell_table_holds_the_grid_and_white_around_the_plate() {
+        use crate::camera::scene::TagBitmap;
+        let cam = CameraParams::default();
+        let sc = &cam.scene;
+        for name in ["target.toml", "target-landing.toml"] {
+            let target: TargetParams = crate::params::load_embedded(name).unwrap();
+            let r = Renderer::new(&cam, &target, 1).unwrap();
+            let (white, total) = if target.extra_tags.is_empty() {
+                let b = TagBitmap::for_target(&target).unwrap();
+                (b.white.clone(), b.total_width as i32)
+            } else {
+                let grid = target.grid().unwrap();
+                (
+                    TagBitmap::composite(&target, &grid).unwrap(),
+                    grid.total as i32,
+                )
+            };
+            assert_eq!(total, r.total, "{name}");
+            let want = |i: i32, j: i32| {
+                let inside = (0..total).contains(&i) && (0..total).contains(&j);
+                if inside && !white[(j * total + i) as usize] {
+                    sc.black_albedo as f32
+                } else {
+                    sc.white_albedo as f32
+                }
+            };
+            let range = r.cells.range();
+            let (first, last) = (*range.start(), *range.end());
+            assert!(first <= floor_i32(r.plate_lo) - 2, "{name}: {first}");
+            assert!(last >= floor_i32(r.plate_hi) + 2, "{name}: {last}");
+            let mut black = 0;
+            for j in first - 3..=last + 3 {
+                for i in first - 3..=last + 3 {
+                    let v = r.cell_albedo(i, j);
+                    assert_eq!(v.to_bits(), want(i, j).to_bits(), "{name}: cell ({i}, {j})");
+                    if range.contains(&i) && range.contains(&j) {
+                        assert_eq!(
+                            r.plate_cell(i, j).to_bits(),
+                            v.to_bits(),
+                            "{name}: ({i}, {j})"
+                        );
+                    }
+                    black += (v == sc.black_albedo as f32) as usize;
+                }
+            }
+            assert_eq!(black, white.iter().filter(|&&w| !w).count(), "{name}");
+            // Far outside (rays grazing the horizon give huge cell indices): white.
+            for (i, j) in [(i32::MIN, 0), (0, i32::MAX), (1 << 24, -(1 << 24))] {
+                assert_eq!(
+                    r.cell_albedo(i, j),
+                    sc.white_albedo as f32,
+                    "{name}: ({i}, {j})"
+                );
+            }
+        }
     }
 
     /// Every pixel of low views beside and over the landing pad (the top's edge, the box's
