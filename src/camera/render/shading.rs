@@ -73,6 +73,11 @@ pub(super) struct CentrePlanes {
 /// masked, stays in bounds.
 pub(super) struct CellTable {
     albedo: Vec<f32>,
+    /// Black cells of the table below and left of each corner: entry `y * (stride + 1) + x`
+    /// counts the cells `first..first + x` x `first..first + y`.
+    black_below: Vec<u32>,
+    white: f32,
+    black: f32,
     /// `origin * stride + origin`, where `origin` is the margin's width left of and above
     /// cell `(0, 0)`.
     base: i32,
@@ -102,8 +107,24 @@ impl CellTable {
                 albedo[((j + origin) * stride + i + origin) as usize] = black_albedo;
             }
         }
+        let (n, w1) = (stride as usize, stride as usize + 1);
+        let mut black_below = vec![0u32; w1 * w1];
+        for y in 0..n {
+            for x in 0..n {
+                let (i, j) = (x as i32 - origin, y as i32 - origin);
+                let in_grid = (0..total).contains(&i) && (0..total).contains(&j);
+                let is_black = in_grid && !white[(j * total + i) as usize];
+                black_below[(y + 1) * w1 + x + 1] = black_below[y * w1 + x + 1]
+                    + black_below[(y + 1) * w1 + x]
+                    - black_below[y * w1 + x]
+                    + is_black as u32;
+            }
+        }
         Self {
             albedo,
+            black_below,
+            white: white_albedo,
+            black: black_albedo,
             base: origin * stride + origin,
             stride,
             first,
@@ -140,6 +161,28 @@ impl CellTable {
         let inside = (i >= a) & (j >= a) & (i <= b) & (j <= b);
         // Entry 0 is the margin's corner cell: white.
         self.at(if inside { self.index(i, j) } else { 0 })
+    }
+
+    /// The albedo of the cells `i0..=i1` x `j0..=j1` when they all have one (all white or
+    /// all black); `None` when they differ, the box is empty or it leaves the table.
+    pub(super) fn uniform(&self, (i0, i1): (i32, i32), (j0, j1): (i32, i32)) -> Option<f32> {
+        let (a, b) = (self.first, self.last);
+        if i0 < a || j0 < a || i1 > b || j1 > b || i0 > i1 || j0 > j1 {
+            return None;
+        }
+        let w1 = self.stride as usize + 1;
+        let corner = |i: i32, j: i32| self.black_below[(j - a) as usize * w1 + (i - a) as usize];
+        // Inclusion-exclusion; the two sums first, so no step goes below zero.
+        let black =
+            (corner(i1 + 1, j1 + 1) + corner(i0, j0)) - (corner(i0, j1 + 1) + corner(i1 + 1, j0));
+        let area = ((i1 - i0 + 1) * (j1 - j0 + 1)) as u32;
+        if black == 0 {
+            Some(self.white)
+        } else if black == area {
+            Some(self.black)
+        } else {
+            None
+        }
     }
 
     /// The cells of the table in each axis, `first..=last`.
@@ -483,25 +526,15 @@ impl Renderer {
     /// samples falls in a cell of one albedo: then the sum is that albedo added `n^2` times,
     /// precomputed ([`uniform_mean`]), and equal bit for bit to the sampling loop. The
     /// samples lie within `(s, t) +- (hs, ht)` (offsets below half a pixel); the cells of that
-    /// box, widened by a margin far above the samples' rounding, are checked instead of
-    /// the samples themselves (a few cells for the footprints of up to a few cells this
-    /// serves; larger boxes return `None` and are sampled).
+    /// box, widened by a margin far above the samples' rounding, are tested instead of the
+    /// samples themselves, by their count of black cells ([`CellTable::uniform`]), whatever
+    /// the box's size.
     #[inline]
     fn uniform_footprint(&self, s: f32, t: f32, hs: f32, ht: f32, n: u32) -> Option<f32> {
         const PAD: f32 = 1e-3;
         let (i0, i1) = (floor_i32(s - hs - PAD), floor_i32(s + hs + PAD));
         let (j0, j1) = (floor_i32(t - ht - PAD), floor_i32(t + ht + PAD));
-        if (i1 - i0 + 1) * (j1 - j0 + 1) > (n * n) as i32 / 2 {
-            return None;
-        }
-        let c = self.cell_albedo(i0, j0);
-        for j in j0..=j1 {
-            for i in i0..=i1 {
-                if self.cell_albedo(i, j) != c {
-                    return None;
-                }
-            }
-        }
+        let c = self.cells.uniform((i0, i1), (j0, j1))?;
         self.uniform
             .iter()
             .find(|u| u.0 == c && u.1 == n)
@@ -862,6 +895,67 @@ mod tests {
                     "{name}: ({i}, {j})"
                 );
             }
+        }
+    }
+
+    /// [`CellTable::uniform`]'s count of black cells against a scan of the box's cells, for
+    /// every box of up to 7 x 7 cells in the table of either target and for boxes as large
+    /// as the table; boxes that leave the table give `None`.
+    #[test]
+    fn uniform_boxes_match_a_scan_of_their_cells() {
+        let cam = CameraParams::default();
+        for name in ["target.toml", "target-landing.toml"] {
+            let target: TargetParams = crate::params::load_embedded(name).unwrap();
+            let r = Renderer::new(&cam, &target, 1).unwrap();
+            let range = r.cells.range();
+            let (a, b) = (*range.start(), *range.end());
+            let scan = |(i0, i1): (i32, i32), (j0, j1): (i32, i32)| {
+                let c = r.cell_albedo(i0, j0);
+                let same = (j0..=j1).all(|j| (i0..=i1).all(|i| r.cell_albedo(i, j) == c));
+                same.then_some(c)
+            };
+            let (mut uniform, mut mixed) = (0, 0);
+            for j0 in a..=b {
+                for i0 in a..=b {
+                    for (w, h) in (1..=7).flat_map(|w| (1..=7).map(move |h| (w, h))) {
+                        let (i1, j1) = (i0 + w - 1, j0 + h - 1);
+                        let got = r.cells.uniform((i0, i1), (j0, j1));
+                        if i1 > b || j1 > b {
+                            assert_eq!(got, None, "{name}: ({i0}..={i1}, {j0}..={j1})");
+                            continue;
+                        }
+                        let want = scan((i0, i1), (j0, j1));
+                        assert_eq!(got, want, "{name}: ({i0}..={i1}, {j0}..={j1})");
+                        if want.is_some() {
+                            uniform += 1;
+                        } else {
+                            mixed += 1;
+                        }
+                    }
+                }
+            }
+            assert!(
+                uniform > 0 && mixed > 0,
+                "{name}: {uniform} uniform, {mixed} mixed"
+            );
+            // The whole table (mixed), its white margin alone, and boxes past its edges.
+            assert_eq!(r.cells.uniform((a, b), (a, b)), None);
+            assert_eq!(
+                r.cells.uniform((a, b), (a, a)),
+                Some(cam.scene.white_albedo as f32)
+            );
+            for (i, j) in [
+                ((a - 1, a), (a, a)),
+                ((b, b + 1), (a, a)),
+                ((a, a), (b, b + 1)),
+            ] {
+                assert_eq!(r.cells.uniform(i, j), None, "{name}: {i:?} {j:?}");
+            }
+            assert_eq!(
+                r.cells.uniform((a + 1, a), (a, a)),
+                None,
+                "{name}: empty box"
+            );
         }
     }
 
