@@ -15,6 +15,11 @@ const EDGE_LANES: usize = 8;
 /// Samples evaluated together by [`Renderer::supersample`] (two AVX2 vectors).
 const SAMPLE_LANES: usize = 16;
 
+/// Samples per axis at most: [`crate::camera::params::RenderSettings`] validates
+/// `supersample` to at most 16, and [`FINE_SUPERSAMPLE`] is below it.
+const MAX_SAMPLES: usize = 16;
+const _: () = assert!(FINE_SUPERSAMPLE as usize <= MAX_SAMPLES);
+
 /// The point samples of an `n x n` supersampled pixel: offsets from the pixel centre in
 /// pixel units, in summation order (row by row), in blocks of [`SAMPLE_LANES`]; the last
 /// block is padded with the centre (computed, never summed).
@@ -703,14 +708,33 @@ impl Renderer {
                     }
                 }
                 let step = 1.0 / n as f32;
+                // A sample's `s + j0 ox + j1 oy` adds left to right: its first sum depends on
+                // the column alone, so it is computed once per column (`cs`, `ct`) and each
+                // sample adds its row's term, the same operations in the same order.
+                let (mut cs, mut ct) = (
+                    [[0.0f32; EDGE_LANES]; MAX_SAMPLES],
+                    [[0.0f32; EDGE_LANES]; MAX_SAMPLES],
+                );
+                for ix in 0..n as usize {
+                    let ox = (ix as f32 + 0.5) * step - 0.5;
+                    for k in 0..EDGE_LANES {
+                        cs[ix][k] = bs[k] + bj[0][k] * ox;
+                        ct[ix][k] = bt[k] + bj[2][k] * ox;
+                    }
+                }
                 let mut acc = [0.0f32; EDGE_LANES];
                 for iy in 0..n {
                     let oy = (iy as f32 + 0.5) * step - 0.5;
-                    for ix in 0..n {
-                        let ox = (ix as f32 + 0.5) * step - 0.5;
+                    let mut rs = [0.0f32; EDGE_LANES];
+                    let mut rt = [0.0f32; EDGE_LANES];
+                    for k in 0..EDGE_LANES {
+                        rs[k] = bj[1][k] * oy;
+                        rt[k] = bj[3][k] * oy;
+                    }
+                    for (cs, ct) in cs[..n as usize].iter().zip(&ct[..n as usize]) {
                         for k in 0..EDGE_LANES {
-                            let ss = bs[k] + bj[0][k] * ox + bj[1][k] * oy;
-                            let tt = bt[k] + bj[2][k] * ox + bj[3][k] * oy;
+                            let ss = cs[k] + rs[k];
+                            let tt = ct[k] + rt[k];
                             // The samples lie on the plate (finite, small): the vectorisable
                             // floor agrees with `floor_i32`.
                             acc[k] += self.plate_cell(floor_i32_finite(ss), floor_i32_finite(tt));
