@@ -105,20 +105,17 @@ impl CellTable {
         let first = (floor_i32(lo) - 2).min(-1);
         let last = (floor_i32(hi) + 2).max(total);
         let (origin, stride) = (-first, last - first + 1);
-        let mut albedo = vec![white_albedo; (stride as usize).pow(2).next_power_of_two()];
-        for (k, &w) in white.iter().enumerate() {
-            let (i, j) = (k as i32 % total, k as i32 / total);
-            if !w {
-                albedo[((j + origin) * stride + i + origin) as usize] = black_albedo;
-            }
-        }
         let (n, w1) = (stride as usize, stride as usize + 1);
+        let mut albedo = vec![white_albedo; (n * n).next_power_of_two()];
         let mut black_below = vec![0u32; w1 * w1];
         for y in 0..n {
             for x in 0..n {
                 let (i, j) = (x as i32 - origin, y as i32 - origin);
                 let in_grid = (0..total).contains(&i) && (0..total).contains(&j);
                 let is_black = in_grid && !white[(j * total + i) as usize];
+                if is_black {
+                    albedo[y * n + x] = black_albedo;
+                }
                 black_below[(y + 1) * w1 + x + 1] = black_below[y * w1 + x + 1]
                     + black_below[(y + 1) * w1 + x]
                     - black_below[y * w1 + x]
